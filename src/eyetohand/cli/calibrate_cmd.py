@@ -1,0 +1,39 @@
+"""``eyetohand calibrate PAIRS -o CALIB.json``"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from ..models import MODELS
+from ..optimize import OPTIMIZERS
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("calibrate", help="fit a calibration to point pairs",
+                       description="Fit a model to point pairs (CSV or JSON with u,v,x,y,z) and write the calibration file.")
+    p.add_argument("pairs", help="point pairs, CSV with header u,v,x,y,z (any order, optional id) or JSON")
+    p.add_argument("-o", "--output", required=True, help="calibration file to write (JSON)")
+    p.add_argument("--model", default="paper", choices=list(MODELS), help="model (default: %(default)s)")
+    p.add_argument("--optimizer", default="none", choices=list(OPTIMIZERS), help="refinement (default: %(default)s)")
+    p.add_argument("--preset", default=None, help="optimizer preset (pso: paper or scaled)")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default: %(default)s)")
+    p.add_argument("--units", default=None, help="robot unit of the pairs (default: mm, or the JSON file's)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..calibration import calibrate
+    from ..pairs import load_pairs
+    from .progress import progress_bar
+
+    pairs = load_pairs(args.pairs, units=args.units)
+    settings = {"preset": args.preset} if args.preset else None
+    with progress_bar(enabled=not args.quiet and args.optimizer != "none", desc=args.optimizer) as prog:
+        cal = calibrate(pairs, model=args.model, optimizer=args.optimizer, seed=args.seed,
+                        settings=settings, progress=prog)
+    cal.save(args.output)
+    print(cal.summary())
+    print(f"wrote {args.output}")
+    return 0

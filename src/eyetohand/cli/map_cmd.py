@@ -1,0 +1,55 @@
+"""``eyetohand map CALIB.json POINTS -o OUT.csv``"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import sys
+
+import numpy as np
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("map", help="map pixels to robot coordinates with a calibration",
+                       description="Map pixels (CSV with u,v and optional z and id) to robot x,y,z.")
+    p.add_argument("calibration", help="calibration file from 'eyetohand calibrate'")
+    p.add_argument("points", help="CSV with columns u,v (optional z, id)")
+    p.add_argument("-o", "--output", default="-", help="output CSV (default: print to stdout)")
+    p.set_defaults(func=run)
+
+
+def read_points(path: str) -> tuple[list[str] | None, np.ndarray, np.ndarray | None]:
+    """(ids or None, uv (N, 2), z (N,) or None) from a CSV with u,v[,z][,id]."""
+    from ..pairs import _number, read_table
+    from pathlib import Path
+    cols, lines, _ = read_table(path, ("u", "v"), ("z", "id"))
+    name = Path(path).name
+    uv = np.array([[_number(cols[c][i], f"{name} line {lines[i]}", c) for c in ("u", "v")]
+                   for i in range(len(lines))])
+    z = None
+    if "z" in cols:
+        z = np.array([_number(cols["z"][i], f"{name} line {lines[i]}", "z") for i in range(len(lines))])
+    ids = [s.strip() for s in cols["id"]] if "id" in cols else None
+    return ids, uv, z
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..calibration import Calibration
+    from ..io import atomic_write_text
+
+    cal = Calibration.load(args.calibration)
+    ids, uv, z = read_points(args.points)
+    xyz = cal.map(uv, z)
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow((["id"] if ids is not None else []) + ["u", "v", "x", "y", "z"])
+    for i in range(len(uv)):
+        w.writerow(([ids[i]] if ids is not None else []) + [f"{uv[i, 0]:.6g}", f"{uv[i, 1]:.6g}"]
+                   + [f"{c:.6f}" for c in xyz[i]])
+    if args.output == "-":
+        sys.stdout.write(buf.getvalue())
+    else:
+        atomic_write_text(args.output, buf.getvalue())
+        print(f"mapped {len(uv)} points ({cal.units}); wrote {args.output}")
+    return 0

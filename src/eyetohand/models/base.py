@@ -1,0 +1,252 @@
+"""The one interface every calibration model implements, and the registry.
+
+A model maps pixels ``uv`` (N, 2) to robot points ``xyz`` (N, 3).  Its
+parameters are one flat vector (what the optimizers move); everything else it
+needs (normalisation, working height, ...) lives in ``state``, which the
+optimizers never touch.  The primitive is :meth:`Model.forward`, vectorised
+over any leading batch of parameter vectors, so that the particle swarm
+evaluates a whole population in a few array operations and least squares
+evaluates one vector with the same code.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from typing import Any, ClassVar
+
+import numpy as np
+
+from ..errors import CalibrationFileError, InputError, MappingError
+from ..pairs import PointPairs, check_geometry
+
+#: name -> model class; filled by :func:`register_model`
+MODELS: dict[str, type["Model"]] = {}
+
+
+def register_model(cls: type["Model"]) -> type["Model"]:
+    """Class decorator: add ``cls`` to :data:`MODELS` under ``cls.kind``."""
+    if cls.kind in MODELS:
+        raise RuntimeError(f"model kind {cls.kind!r} registered twice")
+    MODELS[cls.kind] = cls
+    return cls
+
+
+def get_model(kind: str) -> type["Model"]:
+    """The model class registered as ``kind`` (InputError naming the choices if none)."""
+    try:
+        return MODELS[kind]
+    except KeyError:
+        raise InputError(f"unknown model {kind!r}; choose one of {', '.join(MODELS)}") from None
+
+
+class Model(ABC):
+    """Base class of every model.
+
+    Subclasses set ``kind``, ``summary``, ``param_names`` (or override
+    :attr:`names`), implement :meth:`_fit` and :meth:`forward`, and may
+    override :meth:`min_pairs` and :meth:`check`.
+
+    Parameters
+    ----------
+    params : (D,) array_like
+        Flat parameter vector.
+    state : dict
+        JSON-serialisable non-optimised state.  Single-height models keep the
+        working height ``z0`` and its tolerance ``z_tol`` here.
+    """
+
+    kind: ClassVar[str]
+    summary: ClassVar[str] = ""
+    #: True when the model maps at any height z inside its calibrated range
+    multi_height: ClassVar[bool] = False
+
+    def __init__(self, params: Any, state: dict[str, Any] | None = None):
+        self.params = np.asarray(params, dtype=float).copy()
+        self.state = dict(state or {})
+
+    # ----------------------------------------------------------------- fitting
+    @classmethod
+    def min_pairs(cls) -> int:
+        """Smallest number of pairs that determines the model."""
+        return 3
+
+    @classmethod
+    def check(cls, pairs: PointPairs) -> None:
+        """Raise DegenerateError when ``pairs`` cannot determine the model."""
+        check_geometry(pairs, cls.kind, cls.min_pairs())
+
+    @classmethod
+    def fit(cls, pairs: PointPairs, **options: Any) -> "Model":
+        """Closed-form (linear) estimate from ``pairs``, after :meth:`check`."""
+        cls.check(pairs)
+        return cls._fit(pairs, **options)
+
+    @classmethod
+    @abstractmethod
+    def _fit(cls, pairs: PointPairs, **options: Any) -> "Model":
+        ...
+
+    # ----------------------------------------------------------------- mapping
+    @abstractmethod
+    def forward(self, params: np.ndarray, uv: np.ndarray, z: np.ndarray) -> np.ndarray:
+        """Robot points for ``uv`` under parameter vector(s) ``params``.
+
+        Parameters
+        ----------
+        params : (..., D) ndarray
+        uv : (N, 2) ndarray
+        z : (N,) ndarray
+            Height of each point (ignored by single-height models, which
+            return their working height).
+
+        Returns
+        -------
+        (..., N, 3) ndarray
+        """
+
+    def __call__(self, uv: Any, z: Any = None) -> np.ndarray:
+        """Map pixels ``uv`` (N, 2) (or one (2,) pixel) to robot ``xyz`` (N, 3)."""
+        uv = np.asarray(uv, dtype=float)
+        single = uv.ndim == 1
+        uv = np.atleast_2d(uv)
+        if uv.ndim != 2 or uv.shape[1] != 2:
+            raise InputError(f"`uv` must have shape (N, 2); got {np.shape(uv)}")
+        if not np.isfinite(uv).all():
+            raise InputError(f"`uv` row {int(np.argwhere(~np.isfinite(uv))[0, 0])} is not finite")
+        zz = self.heights_for(z, len(uv))
+        out = self.forward(self.params, uv, zz)
+        return out[0] if single else out
+
+    def heights_for(self, z: Any, n: int) -> np.ndarray:
+        """Validated (n,) heights for mapping; single-height models refuse other heights."""
+        z0 = float(self.state.get("z0", 0.0))
+        if z is None:
+            if self.multi_height:
+                raise MappingError(f"model {self.kind!r} was calibrated at several heights; give the height z of each point")
+            return np.full(n, z0)
+        zz = np.broadcast_to(np.asarray(z, dtype=float), (n,)).astype(float)
+        if not np.isfinite(zz).all():
+            raise InputError("every z must be finite")
+        if not self.multi_height:
+            tol = float(self.state.get("z_tol", 1e-6))
+            bad = np.abs(zz - z0) > tol
+            if bad.any():
+                raise MappingError(
+                    f"this calibration holds for the working height z = {z0:g} only "
+                    f"(point {int(np.argmax(bad))} asks for z = {zz[bad][0]:g}); calibrate with "
+                    "pairs at two or more heights (model 'multiheight') to map at other heights")
+        else:
+            lo, hi = self.state.get("z_range", (-np.inf, np.inf))
+            margin = float(self.state.get("z_tol", 0.0))
+            bad = (zz < lo - margin) | (zz > hi + margin)
+            if bad.any():
+                raise MappingError(
+                    f"z = {zz[bad][0]:g} is outside the calibrated heights [{lo:g}, {hi:g}]")
+        return zz
+
+    def residuals(self, pairs: PointPairs) -> np.ndarray:
+        """Mapped minus actual robot position for every pair, (N, 3)."""
+        return self.forward(self.params, pairs.uv, pairs.z) - pairs.xyz
+
+    # ----------------------------------------------------------------- params
+    @property
+    def n_params(self) -> int:
+        return int(self.params.size)
+
+    @property
+    def names(self) -> list[str]:
+        """A name for each entry of the parameter vector."""
+        names = getattr(self, "param_names", None)
+        if names is not None and len(names) == self.n_params:
+            return list(names)
+        return [f"p{i}" for i in range(self.n_params)]
+
+    def with_params(self, params: Any) -> "Model":
+        """A copy with another parameter vector and the same state."""
+        params = np.asarray(params, dtype=float)
+        if params.shape != self.params.shape:
+            raise ValueError(f"expected {self.params.shape} parameters, got {params.shape}")
+        return type(self)(params, self.state)
+
+    def param_scale(self, pairs: PointPairs) -> np.ndarray:
+        """Typical size of a meaningful change of each parameter: the step that
+        moves the mapped points by about one robot unit rms (from a numeric
+        Jacobian).  Used for optimizer spreads and finite differences."""
+        p = self.params
+        h = 1e-6 * np.maximum(np.abs(p), 1e-6)
+        P = p + np.diag(h)                                  # (D, D): one perturbed copy per parameter
+        base = self.forward(p, pairs.uv, pairs.z)
+        d = (self.forward(P, pairs.uv, pairs.z) - base) / h[:, None, None]
+        sens = np.sqrt(np.mean(np.sum(d * d, axis=-1), axis=-1))   # robot units per unit parameter
+        return 1.0 / np.maximum(sens, 1e-300)
+
+    # ----------------------------------------------------------------- files
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "kind": self.kind,
+            "params": [float(v) for v in self.params.ravel()],
+            "param_names": self.names,
+            "state": _jsonable(self.state),
+        }
+
+    @classmethod
+    def from_dict(cls, data: Any) -> "Model":
+        """Model from :meth:`to_dict` output, checked (CalibrationFileError)."""
+        if not isinstance(data, dict):
+            raise CalibrationFileError("'model' must be an object")
+        kind = data.get("kind")
+        if kind not in MODELS:
+            raise CalibrationFileError(f"'model.kind' is {kind!r}; known kinds: {', '.join(MODELS)}")
+        sub = MODELS[kind]
+        params = data.get("params")
+        if not isinstance(params, list) or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in params):
+            raise CalibrationFileError("'model.params' must be a list of numbers")
+        arr = np.asarray(params, dtype=float)
+        if not np.isfinite(arr).all():
+            raise CalibrationFileError("'model.params' holds a value that is not finite")
+        state = data.get("state", {})
+        if not isinstance(state, dict):
+            raise CalibrationFileError("'model.state' must be an object")
+        model = sub._from_state(arr, state)
+        expected = model.expected_n_params()
+        if expected is not None and arr.size != expected:
+            raise CalibrationFileError(f"model {kind!r} has {expected} parameters; the file has {arr.size}")
+        return model
+
+    @classmethod
+    def _from_state(cls, params: np.ndarray, state: dict[str, Any]) -> "Model":
+        return cls(params, state)
+
+    def expected_n_params(self) -> int | None:
+        names = getattr(self, "param_names", None)
+        return len(names) if names is not None else None
+
+    def __repr__(self) -> str:
+        return f"<{type(self).__name__} {self.kind} with {self.n_params} parameters>"
+
+
+def _jsonable(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _jsonable(obj.tolist())
+    if isinstance(obj, (np.floating, np.integer)):
+        return obj.item()
+    return obj
+
+
+def planar_state(pairs: PointPairs) -> dict[str, Any]:
+    """State shared by single-height models: working height and its tolerance."""
+    z0 = float(np.mean(pairs.z))
+    span = float(np.ptp(pairs.xyz[:, :2], axis=0).max())
+    return {"z0": z0, "z_tol": max(float(np.ptp(pairs.z)), 1e-6 * max(span, 1.0, abs(z0)))}
+
+
+def normalisation(pts: np.ndarray) -> np.ndarray:
+    """Hartley similarity T (3, 3) moving ``pts`` (N, 2) to centroid 0, rms radius sqrt(2)."""
+    c = pts.mean(axis=0)
+    r = np.sqrt(np.mean(np.sum((pts - c) ** 2, axis=1)))
+    s = np.sqrt(2.0) / r if r > 0 else 1.0
+    return np.array([[s, 0, -s * c[0]], [0, s, -s * c[1]], [0, 0, 1.0]])

@@ -1,0 +1,158 @@
+"""The paper's 12-parameter model: matrix B of eq. (8)-(9), mapped by eq. (10)-(13).
+
+Forward (robot to image), eq. (9)::
+
+    u = b11 x + b12 y + b13 z + b14
+    v = b21 x + b22 y + b23 z + b24
+    1 = b31 x + b32 y + b33 z + b34
+
+Inverse (image to robot), eq. (10)-(13): with ``M = B[:, :3]`` and
+``P = (u - b14, v - b24, 1 - b34)``, ``R = M^-1 P``.  The parameter vector is
+the paper's encoding ``[b11 .. b14, b21 .. b24, b31 .. b34]`` (section IV.B.1).
+
+Estimation
+----------
+The paper derives B from the 3x4 projection A of eq. (2)-(7) by DLT with
+``a34 = 1`` and then ``b_ij = a_ij / Z_c`` for a fixed camera distance Z_c.
+
+* Points at two or more heights: the 11-unknown system of eq. (5)-(6) is
+  solved by least squares on Hartley-normalised points (robot points centred
+  and scaled to rms radius sqrt(3), pixels to sqrt(2)), denormalised, scaled to
+  ``a34 = 1``, and divided by the mean depth ``Z_c = mean(a3 . X_i)``.
+* All points at one height z0 (the paper's own data): eq. (5)-(6) have rank
+  8, not 11 - the z column of A cannot be told from its constant column, and
+  the projective row loses one more degree of freedom.  The well-posed
+  problem that remains under the paper's own assumption of a constant Z_c is
+  rows 1-2 of eq. (9) on the plane: ``u = b11 x + b12 y + c1`` and
+  ``v = b21 x + b22 y + c2``, six unknowns solved by linear least squares in
+  the image (normalised).  The unidentifiable entries are fixed by a gauge:
+  ``b13 = b23 = 0``, ``b14 = c1``, ``b24 = c2``, ``b31 = b32 = 0``,
+  ``b33 = 1/s`` and ``b34 = 1 - z0/s`` with ``s = max(|z0|, robot spread)``,
+  so that row 3 of eq. (9) holds exactly for every point and eq. (13)
+  returns z = z0.  Every gauge gives the same mapping.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from ..errors import DegenerateError
+from ..pairs import PointPairs
+from .base import Model, normalisation, planar_state, register_model
+
+NAMES = [f"b{r}{c}" for r in (1, 2, 3) for c in (1, 2, 3, 4)]
+
+
+@register_model
+class PaperModel(Model):
+    """The paper's matrix B (12 parameters), eq. (8)-(13)."""
+
+    kind = "paper"
+    summary = "the paper's 3x4 matrix B, eq. (8)-(13): affine at one working height"
+    param_names = NAMES
+
+    @classmethod
+    def min_pairs(cls) -> int:
+        return 3
+
+    @classmethod
+    def check(cls, pairs: PointPairs) -> None:
+        super().check(pairs)
+        if not pairs.is_coplanar() and len(pairs) < 6:
+            # 2n > 11 of section V.1
+            raise DegenerateError(
+                f"model 'paper' with points at several heights solves eq. (5)-(6) for 11 unknowns and "
+                f"needs 2n > 11, at least 6 pairs; got {len(pairs)}")
+
+    @property
+    def B(self) -> np.ndarray:
+        """The 3x4 matrix B of eq. (8)."""
+        return self.params.reshape(3, 4)
+
+    @classmethod
+    def _fit(cls, pairs: PointPairs, **options: Any) -> "PaperModel":
+        state = planar_state(pairs)
+        if pairs.is_coplanar():
+            b, cond = _fit_coplanar(pairs)
+            state["solve"] = "coplanar: rows 1-2 of eq. (9) by least squares, gauge-fixed row 3"
+        else:
+            b, cond = _fit_dlt(pairs)
+            state["solve"] = "eq. (5)-(6) by least squares (normalised), B = A / mean(Zc)"
+            state["z_tol"] = state["z_tol"]
+        state["condition_number"] = cond
+        return cls(b.ravel(), state)
+
+    def forward(self, params: np.ndarray, uv: np.ndarray, z: np.ndarray) -> np.ndarray:
+        B = params.reshape(params.shape[:-1] + (3, 4))
+        M = B[..., :, :3]                                          # (..., 3, 3)
+        u, v = uv[:, 0], uv[:, 1]
+        P = np.stack(np.broadcast_arrays(
+            u - B[..., 0, 3, None], v - B[..., 1, 3, None],
+            np.broadcast_to(1.0 - B[..., 2, 3, None], B.shape[:-2] + (uv.shape[0],))), axis=-1)  # (..., N, 3)
+        # eq. (13): R = M^-1 P, for every parameter vector and every point at once
+        Minv = _inv3(M)
+        return np.einsum("...ij,...nj->...ni", Minv, P)
+
+
+def _inv3(M: np.ndarray) -> np.ndarray:
+    """Inverse of a batch of 3x3 matrices by the adjugate (NaN where singular)."""
+    a, b, c = M[..., 0, 0], M[..., 0, 1], M[..., 0, 2]
+    d, e, f = M[..., 1, 0], M[..., 1, 1], M[..., 1, 2]
+    g, h, i = M[..., 2, 0], M[..., 2, 1], M[..., 2, 2]
+    A, B_, C = e * i - f * h, -(d * i - f * g), d * h - e * g
+    det = a * A + b * B_ + c * C
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = np.stack([
+            np.stack([A, -(b * i - c * h), b * f - c * e], axis=-1),
+            np.stack([B_, a * i - c * g, -(a * f - c * d)], axis=-1),
+            np.stack([C, -(a * h - b * g), a * e - b * d], axis=-1),
+        ], axis=-2) / det[..., None, None]
+    return inv
+
+
+def _fit_coplanar(pairs: PointPairs) -> tuple[np.ndarray, float]:
+    xy, uv = pairs.xyz[:, :2], pairs.uv
+    T = normalisation(xy)
+    S = normalisation(uv)
+    xn = (T[:2, :2] @ xy.T).T + T[:2, 2]
+    un = (S[:2, :2] @ uv.T).T + S[:2, 2]
+    D = np.column_stack([xn, np.ones(len(xn))])                    # (N, 3)
+    coef, *_ = np.linalg.lstsq(D, un, rcond=None)                  # (3, 2): un = D @ coef
+    Hn = np.vstack([coef.T, [0.0, 0.0, 1.0]])                      # normalised affine 3x3
+    H = np.linalg.inv(S) @ Hn @ T                                   # pixel = H [x, y, 1]
+    z0 = float(np.mean(pairs.z))
+    s = max(abs(z0), float(np.sqrt(np.mean(np.sum((xy - xy.mean(0)) ** 2, axis=1)))))
+    B = np.array([
+        [H[0, 0], H[0, 1], 0.0, H[0, 2]],
+        [H[1, 0], H[1, 1], 0.0, H[1, 2]],
+        [0.0, 0.0, 1.0 / s, 1.0 - z0 / s],
+    ])
+    return B, float(np.linalg.cond(D))
+
+
+def _fit_dlt(pairs: PointPairs) -> tuple[np.ndarray, float]:
+    xyz, uv = pairs.xyz, pairs.uv
+    c = xyz.mean(axis=0)
+    r = np.sqrt(np.mean(np.sum((xyz - c) ** 2, axis=1)))
+    s3 = np.sqrt(3.0) / r
+    T3 = np.diag([s3, s3, s3, 1.0])
+    T3[:3, 3] = -s3 * c
+    S = normalisation(uv)
+    Xn = (T3 @ np.column_stack([xyz, np.ones(len(xyz))]).T).T       # (N, 4)
+    un = (S[:2, :2] @ uv.T).T + S[:2, 2]
+    n = len(xyz)
+    # eq. (5): homogeneous form of the 2n equations (4), solved by SVD in normalised coordinates
+    G = np.zeros((2 * n, 12))
+    G[0::2, 0:4] = Xn
+    G[0::2, 8:12] = -un[:, :1] * Xn
+    G[1::2, 4:8] = Xn
+    G[1::2, 8:12] = -un[:, 1:] * Xn
+    _, sv, vt = np.linalg.svd(G)
+    An = vt[-1].reshape(3, 4)
+    A = np.linalg.inv(S) @ An @ T3
+    A = A / A[2, 3]                                                 # a34 = 1, as in eq. (5)
+    Zc = np.column_stack([xyz, np.ones(n)]) @ A[2]
+    B = A / float(np.mean(Zc))                                      # b_ij = a_ij / Zc, eq. (8)
+    return B, float(sv[0] / sv[-2]) if sv[-2] > 0 else float("inf")

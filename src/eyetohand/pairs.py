@@ -1,0 +1,364 @@
+"""Point pairs: pixels ``(u, v)`` with the robot positions ``(x, y, z)`` seen there.
+
+This module is the edge where user files and arrays are validated.  Every
+problem gets an :class:`~eyetohand.errors.InputError` whose message names the
+file, the line (as a spreadsheet counts rows: the header is line 1) and the
+column.  Geometry checks that depend on the model (too few pairs, all on one
+line) live in :func:`check_geometry`.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterable, Sequence
+
+import numpy as np
+
+from .errors import DegenerateError, InputError
+from .units import check_units
+
+REQUIRED = ("u", "v", "x", "y", "z")
+POINT_COLUMNS = ("u", "v")
+
+
+@dataclass(frozen=True, eq=False)
+class PointPairs:
+    """Validated calibration pairs.
+
+    Attributes
+    ----------
+    uv : (N, 2) ndarray of float64
+        Pixel coordinates, convention of ``docs/conventions.md``.
+    xyz : (N, 3) ndarray of float64
+        Robot coordinates in the robot base frame, in ``units``.
+    ids : tuple of str, length N
+        A name for every pair (the ``id`` column, or ``"0"``, ``"1"``, ...).
+    units : str
+        Robot length unit (``"mm"`` by default).
+    source : str
+        Where the pairs came from, for messages.
+    """
+
+    uv: np.ndarray
+    xyz: np.ndarray
+    ids: tuple[str, ...]
+    units: str = "mm"
+    source: str = "<array>"
+    _lines: tuple[int, ...] | None = field(default=None, repr=False)
+
+    def __len__(self) -> int:
+        return self.uv.shape[0]
+
+    @property
+    def z(self) -> np.ndarray:
+        return self.xyz[:, 2]
+
+    def where(self, i: int) -> str:
+        """Human-readable location of pair ``i`` (file line, or index and id)."""
+        if self._lines is not None:
+            return f"{self.source} line {self._lines[i]}"
+        return f"pair {i} (id {self.ids[i]!r})"
+
+    def subset(self, index: Sequence[int] | np.ndarray) -> "PointPairs":
+        """Pairs ``index`` (integer indices or boolean mask), in that order."""
+        idx = np.arange(len(self))[np.asarray(index)]
+        lines = None if self._lines is None else tuple(self._lines[i] for i in idx)
+        return PointPairs(
+            self.uv[idx].copy(), self.xyz[idx].copy(),
+            tuple(self.ids[i] for i in idx), self.units, self.source, lines,
+        )
+
+    def to_records(self) -> list[dict[str, Any]]:
+        return [
+            {"id": i, "u": float(a), "v": float(b), "x": float(c), "y": float(d), "z": float(e)}
+            for i, (a, b), (c, d, e) in zip(self.ids, self.uv, self.xyz)
+        ]
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"units": self.units, "pairs": self.to_records()}
+
+    @classmethod
+    def from_dict(cls, data: Any, source: str = "<json>") -> "PointPairs":
+        """Pairs from ``{"units": ..., "pairs": [...]}`` or a bare list of records."""
+        return pairs_from_records(data, source=source)
+
+    def is_coplanar(self, tol: float | None = None) -> bool:
+        """True when every robot z is the same (within ``tol``)."""
+        return bool(np.ptp(self.z) <= _plane_tol(self.xyz, tol))
+
+    def heights(self, tol: float | None = None) -> np.ndarray:
+        """Distinct working heights, sorted (z values closer than ``tol`` merged)."""
+        zs = np.sort(self.z)
+        t = _plane_tol(self.xyz, tol)
+        groups = np.split(zs, np.nonzero(np.diff(zs) > t)[0] + 1)
+        return np.array([g.mean() for g in groups])
+
+    def to_csv(self, path: str | Path) -> None:
+        write_pairs_csv(path, self)
+
+
+def _plane_tol(xyz: np.ndarray, tol: float | None) -> float:
+    if tol is not None:
+        return tol
+    span = float(np.ptp(xyz[:, :2], axis=0).max()) if len(xyz) else 0.0
+    return 1e-6 * max(span, 1.0)
+
+
+# --------------------------------------------------------------------------- parsing
+
+def _number(text: str, where: str, col: str) -> float:
+    s = text.strip()
+    if s == "":
+        raise InputError(f"{where}: column {col!r} is empty")
+    try:
+        val = float(s)
+    except ValueError:
+        hint = " (use '.' as the decimal mark)" if "," in s else ""
+        raise InputError(f"{where}: column {col!r} is not a number ({s!r}){hint}") from None
+    if not math.isfinite(val):
+        raise InputError(f"{where}: column {col!r} is {s!r}; every value must be finite")
+    return val
+
+
+def _sniff_delimiter(header: str) -> str:
+    counts = {d: header.count(d) for d in (",", ";", "\t")}
+    best = max(counts, key=counts.get)
+    return best if counts[best] > 0 else ","
+
+
+def read_table(path: str | Path, required: Iterable[str], optional: Iterable[str] = ()) -> tuple[
+        dict[str, list[str]], list[int], list[str]]:
+    """Read a CSV with a header into columns of strings.
+
+    Returns ``(columns, lines, header)`` where ``columns`` maps each required
+    and present optional column (lower-cased) to its cells and ``lines`` the
+    file line of each row.  Blank lines are skipped; other columns ignored.
+    """
+    path = Path(path)
+    name = path.name
+    try:
+        text = path.read_text(encoding="utf-8-sig")
+    except FileNotFoundError:
+        raise InputError(f"{path}: no such file") from None
+    except IsADirectoryError:
+        raise InputError(f"{path}: is a folder, not a file") from None
+    except UnicodeDecodeError:
+        raise InputError(f"{path}: not a text file (cannot be read as UTF-8)") from None
+    lines_txt = text.splitlines()
+    first = next((i for i, l in enumerate(lines_txt) if l.strip()), None)
+    if first is None:
+        raise InputError(f"{name}: the file is empty; expected a header line and one row per pair")
+    reader = csv.reader(io.StringIO(text), delimiter=_sniff_delimiter(lines_txt[first]))
+    header: list[str] | None = None
+    rows: list[tuple[int, list[str]]] = []
+    for row in reader:
+        lineno = reader.line_num
+        if not any(c.strip() for c in row):
+            continue
+        if header is None:
+            header = [c.strip().lower() for c in row]
+            continue
+        rows.append((lineno, row))
+    assert header is not None
+    required = list(required)
+    missing = [c for c in required if c not in header]
+    if missing:
+        raise InputError(
+            f"{name}: missing column{'s' if len(missing) > 1 else ''} "
+            f"{', '.join(repr(c) for c in missing)} in the header line "
+            f"(found {', '.join(repr(c) for c in header)}; needed {', '.join(required)})"
+        )
+    dup = sorted({c for c in header if header.count(c) > 1 and c in set(required) | set(optional)})
+    if dup:
+        raise InputError(f"{name}: column {dup[0]!r} appears more than once in the header line")
+    if not rows:
+        raise InputError(f"{name}: the file has a header but no rows")
+    wanted = required + [c for c in optional if c in header]
+    idx = {c: header.index(c) for c in wanted}
+    cols: dict[str, list[str]] = {c: [] for c in wanted}
+    lines: list[int] = []
+    for lineno, row in rows:
+        for c in wanted:
+            j = idx[c]
+            cols[c].append(row[j] if j < len(row) else "")
+        lines.append(lineno)
+    return cols, lines, header
+
+
+def load_pairs(path: str | Path, units: str | None = None) -> PointPairs:
+    """Load point pairs from a CSV (columns ``u,v,x,y,z`` in any order, optional
+    ``id``) or a JSON file (``{"units": "mm", "pairs": [{"u":..}, ...]}`` or a
+    list of such records).
+
+    Parameters
+    ----------
+    path : str or Path
+    units : str, optional
+        Robot unit; overrides a JSON file's ``units``.  Default ``"mm"``.
+
+    Raises
+    ------
+    InputError
+        With the file, line and column of the first problem found.
+    """
+    path = Path(path)
+    if path.suffix.lower() == ".json":
+        try:
+            data = json.loads(path.read_text(encoding="utf-8-sig"))
+        except FileNotFoundError:
+            raise InputError(f"{path}: no such file") from None
+        except json.JSONDecodeError as exc:
+            raise InputError(f"{path.name}: not valid JSON (line {exc.lineno}, column {exc.colno}: {exc.msg})") from None
+        pairs = pairs_from_records(data, source=path.name, units=units)
+        return pairs
+    cols, lines, _ = read_table(path, REQUIRED, ("id",))
+    name = path.name
+    n = len(lines)
+    vals = np.empty((n, 5))
+    for j, c in enumerate(REQUIRED):
+        for i in range(n):
+            vals[i, j] = _number(cols[c][i], f"{name} line {lines[i]}", c)
+    ids = [s.strip() for s in cols["id"]] if "id" in cols else [str(i) for i in range(n)]
+    for i, s in enumerate(ids):
+        if s == "":
+            raise InputError(f"{name} line {lines[i]}: column 'id' is empty")
+    return _make(vals[:, :2], vals[:, 2:], ids, units or "mm", name, tuple(lines))
+
+
+def pairs_from_records(data: Any, source: str = "<json>", units: str | None = None) -> PointPairs:
+    """Pairs from JSON-like records; messages name ``pairs[i].field``."""
+    file_units = None
+    if isinstance(data, dict):
+        if "pairs" not in data:
+            raise InputError(f"{source}: expected an object with a 'pairs' list, or a list of pairs")
+        file_units = data.get("units")
+        data = data["pairs"]
+    if not isinstance(data, list):
+        raise InputError(f"{source}: 'pairs' must be a list of objects with u, v, x, y, z")
+    if not data:
+        raise InputError(f"{source}: 'pairs' is empty; expected one object per pair")
+    n = len(data)
+    vals = np.empty((n, 5))
+    ids: list[str] = []
+    for i, rec in enumerate(data):
+        where = f"{source}: pairs[{i}]"
+        if not isinstance(rec, dict):
+            raise InputError(f"{where} must be an object with u, v, x, y, z; got {type(rec).__name__}")
+        for j, c in enumerate(REQUIRED):
+            if c not in rec:
+                raise InputError(f"{where}: missing field {c!r}")
+            v = rec[c]
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                raise InputError(f"{where}.{c} is not a number ({v!r})")
+            if not math.isfinite(v):
+                raise InputError(f"{where}.{c} is {v}; every value must be finite")
+            vals[i, j] = float(v)
+        ids.append(str(rec.get("id", i)))
+    try:
+        return _make(vals[:, :2], vals[:, 2:], ids, units or file_units or "mm", source, None)
+    except InputError as exc:
+        raise InputError(str(exc)) from None
+
+
+def pairs_from_arrays(uv: Any, xyz: Any, ids: Sequence[Any] | None = None, units: str = "mm",
+                      source: str = "<array>") -> PointPairs:
+    """Validated pairs from ``uv`` (N, 2) and ``xyz`` (N, 3) (or (N, 2) with z = 0)."""
+    try:
+        uv = np.asarray(uv, dtype=float)
+        xyz = np.asarray(xyz, dtype=float)
+    except (TypeError, ValueError):
+        raise InputError("`uv` and `xyz` must be numeric arrays") from None
+    if uv.ndim != 2 or uv.shape[1] != 2:
+        raise InputError(f"`uv` must have shape (N, 2); got {uv.shape}")
+    if xyz.ndim == 2 and xyz.shape[1] == 2:
+        xyz = np.column_stack([xyz, np.zeros(len(xyz))])
+    if xyz.ndim != 2 or xyz.shape[1] != 3:
+        raise InputError(f"`xyz` must have shape (N, 3); got {xyz.shape}")
+    if len(uv) != len(xyz):
+        raise InputError(f"`uv` has {len(uv)} rows but `xyz` has {len(xyz)}")
+    if len(uv) == 0:
+        raise InputError("no pairs given")
+    bad = ~np.isfinite(np.column_stack([uv, xyz]))
+    if bad.any():
+        i, j = np.argwhere(bad)[0]
+        raise InputError(f"pair {i}: {REQUIRED[j]} is {np.column_stack([uv, xyz])[i, j]}; every value must be finite")
+    ids = [str(i) for i in range(len(uv))] if ids is None else [str(s) for s in ids]
+    if len(ids) != len(uv):
+        raise InputError(f"`ids` has {len(ids)} entries for {len(uv)} pairs")
+    return _make(uv.copy(), xyz.copy(), ids, units, source, None)
+
+
+def _make(uv: np.ndarray, xyz: np.ndarray, ids: list[str], units: str, source: str,
+          lines: tuple[int, ...] | None) -> PointPairs:
+    check_units(units)
+    pairs = PointPairs(uv, xyz, tuple(ids), units, source, lines)
+    _check_duplicates(pairs)
+    return pairs
+
+
+def _check_duplicates(p: PointPairs) -> None:
+    seen_id: dict[str, int] = {}
+    for i, s in enumerate(p.ids):
+        if s in seen_id:
+            raise InputError(f"{p.where(i)}: id {s!r} is used twice (also at {_short(p, seen_id[s])})")
+        seen_id[s] = i
+    # exact duplicates of the pixel: the same pair twice, or one pixel claimed by two robot positions
+    order = np.lexsort((p.uv[:, 1], p.uv[:, 0]))
+    same = np.all(p.uv[order[1:]] == p.uv[order[:-1]], axis=1)
+    if same.any():
+        k = int(np.argmax(same))
+        a, b = sorted((int(order[k]), int(order[k + 1])))
+        if np.all(p.xyz[a] == p.xyz[b]):
+            raise InputError(f"{p.where(b)}: duplicates the pair at {_short(p, a)}; remove one of them")
+        raise InputError(
+            f"{p.where(b)}: pixel ({p.uv[b, 0]:g}, {p.uv[b, 1]:g}) is also at {_short(p, a)} "
+            f"with a different robot position; one pixel cannot see two positions at one height")
+
+
+def _short(p: PointPairs, i: int) -> str:
+    return f"line {p._lines[i]}" if p._lines is not None else f"pair {i}"
+
+
+# --------------------------------------------------------------------------- geometry
+
+def check_geometry(pairs: PointPairs, model: str, min_pairs: int, need_plane: bool = True) -> None:
+    """Raise :class:`DegenerateError` when ``pairs`` cannot determine ``model``.
+
+    Checks the count (``min_pairs``) and that the pixels and the robot points
+    are not all on one line (``need_plane``), with messages that say what the
+    model needs.
+    """
+    n = len(pairs)
+    if n < min_pairs:
+        raise DegenerateError(
+            f"model {model!r} needs at least {min_pairs} pairs; got {n}")
+    if need_plane:
+        for name, pts, unit in (("pixels", pairs.uv, "px"), ("robot points", pairs.xyz[:, :2], pairs.units)):
+            ratio = collinearity(pts)
+            if ratio < 1e-6:
+                raise DegenerateError(
+                    f"model {model!r} needs pairs that are not all on one line; the {name} "
+                    f"are collinear (spread across the line {ratio:.1e} of the spread along it)")
+
+
+def collinearity(pts: np.ndarray) -> float:
+    """Ratio of the smallest to the largest singular value of centred ``pts``
+    (0 for points on one line, 1 for an isotropic cloud)."""
+    c = pts - pts.mean(axis=0)
+    s = np.linalg.svd(c, compute_uv=False)
+    return float(s[-1] / s[0]) if s[0] > 0 else 0.0
+
+
+def write_pairs_csv(path: str | Path, pairs: PointPairs) -> None:
+    from .io import atomic_write_text
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(["id", "u", "v", "x", "y", "z"])
+    for rec in pairs.to_records():
+        w.writerow([rec["id"]] + [repr(rec[c]) for c in REQUIRED])
+    atomic_write_text(path, buf.getvalue())
