@@ -162,7 +162,8 @@ class Calibration:
 
 
 def calibrate(pairs: PointPairs, model: str = "paper", optimizer: str = "none", seed: int | None = 0,
-              settings: dict[str, Any] | None = None, progress: Progress | None = None) -> Calibration:
+              settings: dict[str, Any] | None = None, progress: Progress | None = None,
+              outliers: str = "none") -> Calibration:
     """Fit ``model`` to ``pairs`` and refine it with ``optimizer``.
 
     Parameters
@@ -170,7 +171,8 @@ def calibrate(pairs: PointPairs, model: str = "paper", optimizer: str = "none", 
     pairs : PointPairs
         From :func:`eyetohand.load_pairs` or :func:`eyetohand.pairs_from_arrays`.
     model : str
-        A key of :data:`eyetohand.models.MODELS`.
+        A key of :data:`eyetohand.models.MODELS`, or ``"auto"`` to choose one
+        by cross-validation (:mod:`eyetohand.select`).
     optimizer : str
         A key of :data:`eyetohand.optimize.OPTIMIZERS` (``none``, ``pso``, ...).
     seed : int, optional
@@ -179,6 +181,9 @@ def calibrate(pairs: PointPairs, model: str = "paper", optimizer: str = "none", 
         Optimizer settings (for ``pso``: ``{"preset": "paper"}`` and overrides).
     progress : callable, optional
         ``progress(generation, n_generations, best_fitness)``.
+    outliers : str
+        ``"none"`` keeps every pair; other modes (:mod:`eyetohand.robust`)
+        reject mis-detected pairs before the fit and report them by id.
 
     Returns
     -------
@@ -186,11 +191,24 @@ def calibrate(pairs: PointPairs, model: str = "paper", optimizer: str = "none", 
     """
     if not isinstance(pairs, PointPairs):
         raise InputError("`pairs` must be PointPairs (use eyetohand.load_pairs or pairs_from_arrays)")
-    cls = get_model(model)
     run = get_optimizer(optimizer)
-    fitted = cls.fit(pairs)
-    res: OptimResult = run(fitted, pairs, seed=seed, settings=settings, progress=progress)
+    diagnostics: dict[str, Any] = {}
+    if model == "auto":
+        from .select import choose_model
+        selection = choose_model(pairs, optimizer=optimizer, seed=seed, outliers=outliers)
+        model = selection.kind
+        diagnostics["selection"] = selection.to_dict()
+    cls = get_model(model)
+    fit_pairs = pairs
+    if outliers != "none":
+        from .robust import find_outliers
+        report = find_outliers(pairs, model, mode=outliers, seed=seed)
+        diagnostics["outliers"] = report.to_dict()
+        fit_pairs = pairs.subset(report.inliers)
+    fitted = cls.fit(fit_pairs)
+    res: OptimResult = run(fitted, fit_pairs, seed=seed, settings=settings, progress=progress)
     final = fitted.with_params(res.params)
+    diagnostics.update(describe_fit(final, fit_pairs))
     return Calibration(
         model=final, pairs=pairs,
         optimizer={"name": optimizer, "seed": seed, "settings": res.settings,
@@ -198,4 +216,15 @@ def calibrate(pairs: PointPairs, model: str = "paper", optimizer: str = "none", 
                    "nfev": res.nfev, "message": res.message},
         metrics=residual_metrics(final.residuals(pairs)),
         history=list(res.history),
+        diagnostics=diagnostics,
     )
+
+
+def describe_fit(model: Model, pairs: PointPairs) -> dict[str, Any]:
+    """Diagnostics stored with every calibration: conditioning, calibrated area,
+    noise and uncertainty (JSON-serialisable)."""
+    out: dict[str, Any] = {}
+    cond = model.state.get("condition_number")
+    if cond is not None:
+        out["condition_number"] = float(cond)
+    return out

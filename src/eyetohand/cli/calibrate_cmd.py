@@ -12,7 +12,10 @@ from ..optimize import OPTIMIZERS
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("calibrate", help="fit a calibration to point pairs",
                        description="Fit a model to point pairs (CSV or JSON with u,v,x,y,z) and write the calibration file.")
-    p.add_argument("pairs", help="point pairs, CSV with header u,v,x,y,z (any order, optional id) or JSON")
+    p.add_argument("pairs", nargs="?", help="point pairs, CSV with header u,v,x,y,z (any order, optional id) or JSON")
+    p.add_argument("--detections", help="detections CSV from 'eyetohand detect' (pairs with --robot)")
+    p.add_argument("--images", help="folder of target images: detect, then pair with --robot")
+    p.add_argument("--robot", help="robot log CSV with columns image,x,y,z")
     p.add_argument("-o", "--output", required=True, help="calibration file to write (JSON)")
     p.add_argument("--model", default="paper", choices=list(MODELS), help="model (default: %(default)s)")
     p.add_argument("--optimizer", default="none", choices=list(OPTIMIZERS), help="refinement (default: %(default)s)")
@@ -26,9 +29,16 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from ..calibration import calibrate
     from ..pairs import load_pairs
+    from ..errors import InputError
     from .progress import progress_bar
 
-    pairs = load_pairs(args.pairs, units=args.units)
+    if args.detections or args.images:
+        from ..workflow import pairs_for_cli
+        pairs = pairs_for_cli(args)
+    elif args.pairs:
+        pairs = load_pairs(args.pairs, units=args.units)
+    else:
+        raise InputError("give a point-pair file, or --detections/--images with --robot")
     settings = {"preset": args.preset} if args.preset else None
     with progress_bar(enabled=not args.quiet and args.optimizer != "none", desc=args.optimizer) as prog:
         cal = calibrate(pairs, model=args.model, optimizer=args.optimizer, seed=args.seed,

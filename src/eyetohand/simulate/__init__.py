@@ -1,0 +1,1 @@
+"""Virtual cells and rendered target images with known ground truth."""
