@@ -1,0 +1,378 @@
+"""The hybrid particle swarm optimizer of section IV (PSO with GA crossover and mutation).
+
+One generation, in the order of the paper's step list (section IV.B):
+
+1. move every particle by the standard PSO update, eq. (14)-(15), and
+   evaluate the fitness of eq. (16) for the whole population at once;
+2. update the personal bests ``pbest`` and the global best ``gbest``;
+3. crossover with the personal best: each particle takes the segment
+   ``[i, j)`` of its encoding (random per particle) from its ``pbest``;
+4. crossover with the global best: the same with ``gbest`` (a new segment);
+5. mutation: each particle is perturbed by normally distributed noise;
+6. after each of 3-5 the new individual replaces the particle only if its
+   fitness is better ("best individual strategy": elitist retention);
+7. stop after ``n_generations`` or when the global best has not improved by
+   more than ``tol`` (relative) over the last ``patience`` generations.
+
+The optimizer is generic: it moves ``model.params`` (any registered model)
+and evaluates populations with :func:`eyetohand.optimize.objective.fitness`.
+
+Where this departs from or reads into the paper
+-----------------------------------------------
+* Encoding: real-valued (the paper says "integer encoding" of 12 real
+  parameters; see the paper's README).
+* Initial population: normal around the starting (linear) solution, eq. (8).
+  The paper's "variance sqrt(2)" is read literally as variance, i.e.
+  standard deviation ``2 ** 0.25 = 1.189`` for every raw parameter ``b_ij``
+  (preset ``paper``).  As the ``b_ij`` differ by orders of magnitude
+  (``b34`` ~ 1e-3, ``b14`` ~ 1e3) this spread is enormous for some entries and
+  tiny for others; preset ``scaled`` instead spreads each parameter by a
+  factor times :meth:`~eyetohand.models.base.Model.param_scale`.
+* The starting solution itself is particle 0 of the initial population, so
+  the result is never worse than it (elitism from generation 0).
+* Initial velocities are zero (the paper does not say); no velocity clamp.
+* Crossover copies the segment from the best (the paper: "the intermediate
+  individual coding is crossed with the individual extremes and the
+  population extremes"); mutation adds ``N(0, mutation_spread**2)`` to every
+  coordinate of a random segment (the paper: "randomly generating particles
+  by normal distribution").  The paper gives no mutation spread; both
+  presets use the same rule as for the initial spread.
+* Accepted crossover/mutation children move the particle but keep its
+  velocity.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from ..errors import InputError
+from ..models.base import Model
+from ..pairs import PointPairs
+from . import OptimResult, Progress, register_optimizer
+from .objective import fitness
+
+SPREAD_MODES = ("absolute", "scaled")
+
+
+@dataclass(frozen=True)
+class PSOSettings:
+    """Settings of the hybrid PSO (all JSON-able).
+
+    Attributes
+    ----------
+    preset : str
+        ``"paper"`` or ``"scaled"``: where the defaults came from.
+    n_particles : int
+        Population size (paper: 200).
+    n_generations : int
+        Maximum number of generations (paper: 150).
+    w, c1, c2 : float
+        Inertia weight and acceleration factors of eq. (14) (paper: 0.7153,
+        1.4801, 1.4801).
+    spread_mode : str
+        ``"absolute"``: ``init_spread`` and ``mutation_spread`` are standard
+        deviations in raw parameter units, the same for every parameter (the
+        paper's rule); ``"scaled"``: they are factors times
+        ``model.param_scale(pairs)`` (per parameter).
+    init_spread : float
+        Standard deviation (or factor) of the normal initial population
+        around the starting solution.
+    mutation_spread : float
+        Standard deviation (or factor) of the mutation noise.
+    crossover : bool
+        Apply the two crossover steps of IV.B.3.
+    mutation : bool
+        Apply the mutation step of IV.B.4.
+    tol : float
+        Relative improvement of the global best that counts as progress.
+    patience : int
+        Stop when the global best improved by no more than ``tol`` (relative)
+        over this many generations.
+    """
+
+    preset: str = "paper"
+    n_particles: int = 200
+    n_generations: int = 150
+    w: float = 0.7153
+    c1: float = 1.4801
+    c2: float = 1.4801
+    spread_mode: str = "absolute"
+    init_spread: float = 2.0 ** 0.25       # "variance sqrt(2)": std = 2**(1/4)
+    mutation_spread: float = 2.0 ** 0.25
+    crossover: bool = True
+    mutation: bool = True
+    tol: float = 1e-9
+    patience: int = 150
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+#: the two presets; ``settings={"preset": ..., <field>: value}`` overrides fields
+PRESETS: dict[str, PSOSettings] = {
+    "paper": PSOSettings(),
+    "scaled": PSOSettings(preset="scaled", spread_mode="scaled", init_spread=0.05, mutation_spread=0.01,
+                          patience=40),
+}
+
+_INT_KEYS = {"n_particles": 2, "n_generations": 1, "patience": 1}       # key -> minimum
+_FLOAT_KEYS = ("w", "c1", "c2", "init_spread", "mutation_spread", "tol")
+_BOOL_KEYS = ("crossover", "mutation")
+
+
+def resolve_settings(settings: dict[str, Any] | None) -> PSOSettings:
+    """Validated :class:`PSOSettings` from a settings dict (InputError naming the key).
+
+    Parameters
+    ----------
+    settings : dict or None
+        ``{"preset": "paper" | "scaled", <field>: value, ...}``; ``None`` is the
+        paper preset.
+    """
+    if settings is None:
+        settings = {}
+    if isinstance(settings, PSOSettings):
+        settings = settings.to_dict()
+    if not isinstance(settings, dict):
+        raise InputError(f"pso settings must be a dict; got {type(settings).__name__}")
+    fields = {f.name for f in dataclasses.fields(PSOSettings)}
+    unknown = sorted(str(k) for k in settings if k not in fields)
+    if unknown:
+        raise InputError(f"unknown pso setting {unknown[0]!r}; known: {', '.join(sorted(fields))}")
+    preset = settings.get("preset", "paper")
+    if preset not in PRESETS:
+        raise InputError(f"pso setting 'preset' must be one of {', '.join(PRESETS)}; got {preset!r}")
+    values: dict[str, Any] = {}
+    for key, val in settings.items():
+        if key == "preset":
+            continue
+        if key in _INT_KEYS:
+            if isinstance(val, bool) or not isinstance(val, (int, np.integer)) or val < _INT_KEYS[key]:
+                raise InputError(f"pso setting {key!r} must be an integer >= {_INT_KEYS[key]}; got {val!r}")
+            val = int(val)
+        elif key in _FLOAT_KEYS:
+            if isinstance(val, bool) or not isinstance(val, (int, float, np.integer, np.floating)) \
+                    or not math.isfinite(val) or val < 0:
+                raise InputError(f"pso setting {key!r} must be a finite number >= 0; got {val!r}")
+            val = float(val)
+        elif key in _BOOL_KEYS:
+            if not isinstance(val, (bool, np.bool_)):
+                raise InputError(f"pso setting {key!r} must be true or false; got {val!r}")
+            val = bool(val)
+        elif key == "spread_mode":
+            if val not in SPREAD_MODES:
+                raise InputError(f"pso setting 'spread_mode' must be one of {', '.join(SPREAD_MODES)}; got {val!r}")
+        values[key] = val
+    out = dataclasses.replace(PRESETS[preset], **values)
+    if out.init_spread == 0:
+        raise InputError("pso setting 'init_spread' must be > 0")
+    return out
+
+
+# --------------------------------------------------------------------------- operators
+# Pure functions over whole populations, (K, D) in and out.
+
+def velocity_update(V: np.ndarray, X: np.ndarray, pbest: np.ndarray, gbest: np.ndarray,
+                    w: float, c1: float, c2: float, rng: np.random.Generator) -> np.ndarray:
+    """Eq. (14): ``V <- w V + c1 r1 (pbest - X) + c2 r2 (gbest - X)``.
+
+    Parameters
+    ----------
+    V, X, pbest : (K, D) ndarray
+        Velocities, positions and personal bests.
+    gbest : (D,) ndarray
+        Global best.
+    rng : Generator
+        Draws ``r1`` and ``r2``, uniform on [0, 1), one per particle and dimension.
+
+    Returns
+    -------
+    (K, D) ndarray
+    """
+    r1 = rng.random(X.shape)
+    r2 = rng.random(X.shape)
+    return w * V + c1 * r1 * (pbest - X) + c2 * r2 * (gbest - X)
+
+
+def segment_mask(n: int, d: int, rng: np.random.Generator) -> np.ndarray:
+    """A random segment ``[i, j)`` of the encoding for each of ``n`` particles.
+
+    ``i`` is uniform on ``0 .. d-1`` and ``j`` uniform on ``i+1 .. d``, so
+    every segment holds at least one coordinate.
+
+    Returns
+    -------
+    (n, d) bool ndarray
+    """
+    i = rng.integers(0, d, size=n)
+    j = rng.integers(i + 1, d + 1)
+    k = np.arange(d)
+    return (k >= i[:, None]) & (k < j[:, None])
+
+
+def crossover(X: np.ndarray, best: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Section IV.B.3: each particle takes a random segment of its encoding from ``best``.
+
+    Parameters
+    ----------
+    X : (K, D) ndarray
+    best : (K, D) or (D,) ndarray
+        Personal bests, or the global best.
+
+    Returns
+    -------
+    (K, D) ndarray, new individuals.
+    """
+    mask = segment_mask(X.shape[0], X.shape[1], rng)
+    return np.where(mask, best, X)
+
+
+def mutate(X: np.ndarray, spread: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Section IV.B.4: normally distributed perturbation of a random segment.
+
+    Parameters
+    ----------
+    X : (K, D) ndarray
+    spread : (D,) ndarray
+        Standard deviation of the noise for each parameter.
+
+    Returns
+    -------
+    (K, D) ndarray, new individuals.
+    """
+    mask = segment_mask(X.shape[0], X.shape[1], rng)
+    noise = rng.standard_normal(X.shape) * spread
+    return X + np.where(mask, noise, 0.0)
+
+
+def keep_better(X: np.ndarray, f: np.ndarray, C: np.ndarray, fc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Best individual strategy: a child replaces its parent only if it is fitter.
+
+    Parameters
+    ----------
+    X, C : (K, D) ndarray
+        Parents and children.
+    f, fc : (K,) ndarray
+        Their fitness (eq. (16)).
+
+    Returns
+    -------
+    X, f : the retained population and its fitness.
+    """
+    better = fc < f
+    return np.where(better[:, None], C, X), np.where(better, fc, f)
+
+
+def update_bests(X: np.ndarray, f: np.ndarray, pbest: np.ndarray, pbest_f: np.ndarray,
+                 gbest: np.ndarray, gbest_f: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """Personal bests (K, D), their fitness (K,), global best (D,) and its fitness after
+    seeing population ``X`` (K, D) with fitness ``f`` (K,)."""
+    better = f < pbest_f
+    pbest = np.where(better[:, None], X, pbest)
+    pbest_f = np.where(better, f, pbest_f)
+    k = int(np.argmin(pbest_f))
+    if pbest_f[k] < gbest_f:
+        gbest, gbest_f = pbest[k].copy(), float(pbest_f[k])
+    return pbest, pbest_f, gbest, gbest_f
+
+
+# --------------------------------------------------------------------------- driver
+
+@register_optimizer("pso", "hybrid particle swarm with GA crossover and mutation, section IV (presets paper, scaled)")
+def run(model: Model, pairs: PointPairs, *, seed: int | None = 0, settings: dict[str, Any] | None = None,
+        progress: Progress | None = None) -> OptimResult:
+    """Refine ``model.params`` by the hybrid PSO of section IV.
+
+    Parameters
+    ----------
+    model : Model
+        A fitted model; its ``params`` (D,) are the starting (linear) solution.
+    pairs : PointPairs
+        The calibration pairs of the fitness, eq. (16).
+    seed : int, optional
+        Seed of ``np.random.default_rng``; the same seed gives a bit-identical
+        result and history.
+    settings : dict, optional
+        ``{"preset": "paper" | "scaled", ...}`` with overrides of any
+        :class:`PSOSettings` field.
+    progress : callable, optional
+        ``progress(generation, n_generations, best_fitness)`` after every generation.
+
+    Returns
+    -------
+    OptimResult
+        ``history[g]`` is the global best fitness after generation ``g + 1``;
+        ``nfev`` counts particle evaluations.
+    """
+    s = resolve_settings(settings)
+    rng = np.random.default_rng(seed)
+    p0 = np.asarray(model.params, dtype=float)
+    D, K = p0.size, s.n_particles
+
+    def evaluate(P: np.ndarray) -> np.ndarray:          # eq. (16), whole population at once
+        with np.errstate(all="ignore"):
+            return fitness(model, P, pairs)
+
+    f_start = float(evaluate(p0[None, :])[0])
+    if s.spread_mode == "scaled":
+        scale = np.asarray(model.param_scale(pairs), dtype=float)
+        scale = np.where(np.isfinite(scale) & (scale > 0), scale, np.maximum(np.abs(p0), 1.0))
+    else:
+        scale = np.ones(D)
+    init_sd = s.init_spread * scale
+    mut_sd = s.mutation_spread * scale
+
+    # initial population: normal around the linear solution, which is particle 0
+    X = p0 + rng.standard_normal((K, D)) * init_sd
+    X[0] = p0
+    V = np.zeros_like(X)
+    f = evaluate(X)
+    nfev = K
+    pbest, pbest_f = X.copy(), f.copy()
+    g = int(np.argmin(f))
+    gbest, gbest_f = X[g].copy(), float(f[g])
+
+    f_init = gbest_f
+    history: list[float] = []
+    message = f"reached {s.n_generations} generations"
+    for gen in range(1, s.n_generations + 1):
+        V = velocity_update(V, X, pbest, gbest, s.w, s.c1, s.c2, rng)   # eq. (14)
+        X = X + V                                                         # eq. (15)
+        f = evaluate(X)                                                   # eq. (16)
+        nfev += K
+        pbest, pbest_f, gbest, gbest_f = update_bests(X, f, pbest, pbest_f, gbest, gbest_f)
+        if s.crossover:
+            C = crossover(X, pbest, rng)                                  # IV.B.3, with pbest
+            X, f = keep_better(X, f, C, evaluate(C))
+            pbest, pbest_f, gbest, gbest_f = update_bests(X, f, pbest, pbest_f, gbest, gbest_f)
+            C = crossover(X, gbest, rng)                                  # IV.B.3, with gbest
+            X, f = keep_better(X, f, C, evaluate(C))
+            nfev += 2 * K
+        if s.mutation and s.mutation_spread > 0:
+            C = mutate(X, mut_sd, rng)                                    # IV.B.4
+            X, f = keep_better(X, f, C, evaluate(C))
+            nfev += K
+        pbest, pbest_f, gbest, gbest_f = update_bests(X, f, pbest, pbest_f, gbest, gbest_f)
+        history.append(gbest_f)
+        if progress is not None:
+            progress(gen, s.n_generations, gbest_f)
+        if gen >= s.patience:
+            ref = history[gen - 1 - s.patience] if gen > s.patience else f_init
+            if not (ref - gbest_f > s.tol * abs(ref)):
+                message = (f"stalled: no relative improvement above {s.tol:g} in {s.patience} generations "
+                           f"(stopped after {gen})")
+                break
+
+    if not gbest_f <= f_start:          # cannot happen (p0 is in the population); kept as a guarantee
+        gbest, gbest_f = p0.copy(), f_start
+    return OptimResult(params=gbest, fitness=gbest_f, fitness_start=f_start, history=history,
+                       nfev=nfev, message=message, settings=s.to_dict())
+
+
+__all__ = ["PRESETS", "PSOSettings", "crossover", "keep_better", "mutate", "resolve_settings", "run",
+           "segment_mask", "update_bests", "velocity_update"]
