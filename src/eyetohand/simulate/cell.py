@@ -1,0 +1,528 @@
+"""A virtual robot cell: a distorted pinhole camera above the robot's work plane(s).
+
+Everything here is ground truth for tests and benchmarks.  Frames:
+
+* **world**: millimetres, ``z`` up (towards the camera); the camera looks at
+  the world origin, which lies on the main work plane.
+* **camera**: OpenCV convention, ``x`` right, ``y`` down, ``z`` along the
+  optical axis; pixel ``(u, v)`` with ``(0, 0)`` at the centre of the top-left
+  pixel, ``u`` right, ``v`` down (``docs/conventions.md``).
+* **robot**: the robot base frame, in the cell's ``units`` (``"mm"`` or
+  ``"m"``), a rotation about world ``z`` plus an offset of the world frame,
+  with ``z`` either up (``mirrored=True``) or down (``mirrored=False``).
+
+Handedness: a camera whose ``v`` points down, looking down at a robot whose
+``z`` points up, sees the robot's ``x, y`` with the opposite handedness to its
+``u, v``: ``det d(x, y)/d(u, v) < 0``.  This is the usual case (and the
+paper's data): ``mirrored=True``.  ``mirrored=False`` turns the robot frame by
+180 degrees about its ``x`` axis (``z`` pointing away from the camera, as for
+a ceiling-mounted robot), so that image and robot frames have the same
+handedness.  Both frames are proper right-handed frames, so the cell is
+physically possible either way.
+
+Projection uses the Brown-Conrady model of OpenCV (``k1, k2, p1, p2, k3``);
+:meth:`Cell.backproject` inverts it exactly (Newton's method on the
+distortion, converged to 1e-15 in normalised coordinates) and intersects the
+ray with the plane robot-``z`` = ``z``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, replace
+from typing import Any, Callable
+
+import numpy as np
+
+from ..errors import InputError
+from ..pairs import PointPairs, pairs_from_arrays
+
+_UNIT_MM = {"mm": 1.0, "m": 1000.0}
+
+
+def _rot(axis: np.ndarray, deg: float) -> np.ndarray:
+    """Rotation matrix (3, 3) by ``deg`` degrees about unit ``axis`` (Rodrigues)."""
+    a = np.asarray(axis, dtype=float)
+    a = a / np.linalg.norm(a)
+    t = np.deg2rad(deg)
+    K = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+    return np.eye(3) + np.sin(t) * K + (1 - np.cos(t)) * (K @ K)
+
+
+@dataclass(frozen=True)
+class Camera:
+    """A pinhole camera with Brown-Conrady distortion, looking at the world origin.
+
+    Parameters
+    ----------
+    width, height : int
+        Image size in pixels.
+    fx, fy : float
+        Focal lengths in pixels.
+    cx, cy : float, optional
+        Principal point in pixels (default: the image centre, ``(width-1)/2``,
+        ``(height-1)/2`` in the pixel-centre convention).
+    k1, k2, k3, p1, p2 : float
+        Radial and tangential distortion of normalised coordinates (OpenCV order
+        ``(k1, k2, p1, p2, k3)``).
+    distance : float
+        Distance in mm from the camera centre to the world origin, along the
+        optical axis.
+    tilt : float
+        Angle in degrees between the optical axis and the world vertical.
+    tilt_axis : float
+        Direction in degrees (in the world x-y plane, from world x) of the axis
+        the camera is tilted about.
+    yaw : float
+        Rotation in degrees of the camera about its optical axis.
+    """
+
+    width: int = 1280
+    height: int = 1024
+    fx: float = 2000.0
+    fy: float = 2000.0
+    cx: float | None = None
+    cy: float | None = None
+    k1: float = 0.0
+    k2: float = 0.0
+    k3: float = 0.0
+    p1: float = 0.0
+    p2: float = 0.0
+    distance: float = 600.0
+    tilt: float = 0.0
+    tilt_axis: float = 0.0
+    yaw: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.cx is None:
+            object.__setattr__(self, "cx", (self.width - 1) / 2.0)
+        if self.cy is None:
+            object.__setattr__(self, "cy", (self.height - 1) / 2.0)
+
+    @property
+    def K(self) -> np.ndarray:
+        """Intrinsic matrix (3, 3)."""
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+    @property
+    def dist(self) -> np.ndarray:
+        """Distortion coefficients (5,) in OpenCV order ``k1, k2, p1, p2, k3``."""
+        return np.array([self.k1, self.k2, self.p1, self.p2, self.k3])
+
+    @property
+    def R_wc(self) -> np.ndarray:
+        """Rotation (3, 3) taking camera-frame vectors to the world frame."""
+        down = np.diag([1.0, -1.0, -1.0])           # camera x = world x, y = -world y, z = -world z
+        tilt_axis = np.array([np.cos(np.deg2rad(self.tilt_axis)), np.sin(np.deg2rad(self.tilt_axis)), 0.0])
+        return _rot(tilt_axis, self.tilt) @ down @ _rot(np.array([0.0, 0.0, 1.0]), self.yaw)
+
+    @property
+    def centre(self) -> np.ndarray:
+        """Camera centre (3,) in world mm."""
+        return -self.distance * self.R_wc[:, 2]
+
+    def distort(self, xn: np.ndarray) -> np.ndarray:
+        """Distorted normalised coordinates (N, 2) of ideal ones ``xn`` (N, 2)."""
+        x, y = xn[:, 0], xn[:, 1]
+        r2 = x * x + y * y
+        rad = 1 + r2 * (self.k1 + r2 * (self.k2 + r2 * self.k3))
+        xd = x * rad + 2 * self.p1 * x * y + self.p2 * (r2 + 2 * x * x)
+        yd = y * rad + self.p1 * (r2 + 2 * y * y) + 2 * self.p2 * x * y
+        return np.column_stack([xd, yd])
+
+    def undistort(self, xd: np.ndarray, tol: float = 1e-15, max_iter: int = 50) -> np.ndarray:
+        """Ideal normalised coordinates (N, 2) whose distortion is ``xd`` (N, 2).
+
+        Newton's method with the analytic 2x2 Jacobian of :meth:`distort`,
+        vectorised over the points, started from ``xd``; stops when every
+        point's step is below ``tol``.
+        """
+        k1, k2, k3, p1, p2 = self.k1, self.k2, self.k3, self.p1, self.p2
+        xn = xd.copy()
+        for _ in range(max_iter):
+            x, y = xn[:, 0], xn[:, 1]
+            r2 = x * x + y * y
+            rad = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+            drad = k1 + r2 * (2 * k2 + 3 * k3 * r2)          # d rad / d r2
+            f = self.distort(xn) - xd
+            j11 = rad + 2 * x * x * drad + 2 * p1 * y + 6 * p2 * x
+            j12 = 2 * x * y * drad + 2 * p1 * x + 2 * p2 * y
+            j21 = 2 * x * y * drad + 2 * p1 * x + 2 * p2 * y
+            j22 = rad + 2 * y * y * drad + 6 * p1 * y + 2 * p2 * x
+            det = j11 * j22 - j12 * j21
+            dx = (j22 * f[:, 0] - j12 * f[:, 1]) / det
+            dy = (-j21 * f[:, 0] + j11 * f[:, 1]) / det
+            xn = xn - np.column_stack([dx, dy])
+            if np.max(np.abs(dx) + np.abs(dy), initial=0.0) < tol:
+                break
+        return xn
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+@dataclass(frozen=True)
+class Cell:
+    """A camera and a robot base frame, with default calibration settings.
+
+    Parameters
+    ----------
+    camera : Camera
+    mirrored : bool
+        True (usual): robot ``z`` up, robot ``x, y`` of the opposite handedness
+        to the image ``u, v``.  False: robot turned 180 deg about its ``x`` axis
+        (``z`` down), same handedness as the image.  See the module docstring.
+    robot_rotation : float
+        Rotation in degrees of the robot frame about world ``z``.
+    robot_offset : (2,) tuple of float
+        World position (mm) of the robot origin's projection on the main plane
+        (world x, y); the robot origin's world height follows from ``heights[0]``.
+    units : {"mm", "m"}
+        Robot length unit; robot coordinates, heights and robot noise are in it.
+    heights : tuple of float
+        Robot ``z`` of the work plane(s) where calibration points lie, in
+        ``units``.  The first one is the main plane (through the world origin).
+    check_z : float, optional
+        Robot ``z`` of the check points (default ``heights[0]``).
+    grid : (2,) tuple of int
+        Default calibration grid (rows, columns) per height.
+    n : int, optional
+        Default number of random calibration points per height (used instead of
+        ``grid`` when set).
+    coverage : float
+        Fraction of the image width and height (centred) that the calibration
+        and check points cover.
+    pixel_noise : float
+        Default detection noise, px (standard deviation per coordinate).
+    robot_noise : float
+        Default robot repeatability noise, in ``units`` (std per coordinate).
+    n_outliers : int
+        Default number of planted gross pixel errors.
+    name : str
+    """
+
+    camera: Camera = field(default_factory=Camera)
+    mirrored: bool = True
+    robot_rotation: float = 0.0
+    robot_offset: tuple[float, float] = (0.0, 0.0)
+    units: str = "mm"
+    heights: tuple[float, ...] = (0.0,)
+    check_z: float | None = None
+    grid: tuple[int, int] = (5, 5)
+    n: int | None = None
+    coverage: float = 0.8
+    pixel_noise: float = 0.1
+    robot_noise: float = 0.01
+    n_outliers: int = 0
+    name: str = "custom"
+
+    def __post_init__(self) -> None:
+        if self.units not in _UNIT_MM:
+            raise InputError(f"cell units must be 'mm' or 'm'; got {self.units!r}")
+        if len(self.heights) < 1:
+            raise InputError("a cell needs at least one work-plane height")
+        object.__setattr__(self, "heights", tuple(float(h) for h in self.heights))
+        if self.check_z is None:
+            object.__setattr__(self, "check_z", self.heights[0])
+
+    # ------------------------------------------------------------ frames
+    @property
+    def scale(self) -> float:
+        """Millimetres per robot unit."""
+        return _UNIT_MM[self.units]
+
+    @property
+    def R_wr(self) -> np.ndarray:
+        """Rotation (3, 3) taking robot-frame vectors to the world frame."""
+        flip = np.eye(3) if self.mirrored else np.diag([1.0, -1.0, -1.0])
+        return _rot(np.array([0.0, 0.0, 1.0]), self.robot_rotation) @ flip
+
+    @property
+    def t_wr(self) -> np.ndarray:
+        """World position (3,) of the robot origin, mm (main plane at world z = 0)."""
+        up = self.R_wr[2, 2]
+        return np.array([self.robot_offset[0], self.robot_offset[1], -up * self.heights[0] * self.scale])
+
+    def robot_to_world(self, xyz: np.ndarray) -> np.ndarray:
+        """World mm (N, 3) of robot points ``xyz`` (N, 3) in ``units``."""
+        return (np.asarray(xyz, float) * self.scale) @ self.R_wr.T + self.t_wr
+
+    def world_to_robot(self, w: np.ndarray) -> np.ndarray:
+        """Robot points (N, 3) in ``units`` of world points ``w`` (N, 3) in mm."""
+        return ((np.asarray(w, float) - self.t_wr) @ self.R_wr) / self.scale
+
+    @property
+    def handedness(self) -> int:
+        """Sign of ``det d(x, y)/d(u, v)``: -1 when ``mirrored``, +1 otherwise."""
+        uv = np.array([[self.camera.cx, self.camera.cy], [self.camera.cx + 10, self.camera.cy],
+                       [self.camera.cx, self.camera.cy + 10]])
+        xy = self.backproject(uv, self.heights[0])[:, :2]
+        return int(np.sign(np.linalg.det(np.stack([xy[1] - xy[0], xy[2] - xy[0]]))))
+
+    # ------------------------------------------------------------ geometry
+    def project(self, xyz: Any) -> np.ndarray:
+        """Pixels (N, 2) of robot points ``xyz`` (N, 3), through the distorted pinhole.
+
+        Equal to ``cv2.projectPoints`` with :meth:`rvec_tvec`, ``camera.K`` and
+        ``camera.dist`` (tested).
+        """
+        xyz = np.atleast_2d(np.asarray(xyz, dtype=float))
+        cam = self.camera
+        pc = (self.robot_to_world(xyz) - cam.centre) @ cam.R_wc      # camera frame
+        xn = pc[:, :2] / pc[:, 2:3]
+        xd = cam.distort(xn)
+        return np.column_stack([cam.fx * xd[:, 0] + cam.cx, cam.fy * xd[:, 1] + cam.cy])
+
+    def rvec_tvec(self) -> tuple[np.ndarray, np.ndarray]:
+        """OpenCV ``rvec`` (3,), ``tvec`` (3,) of the robot frame in the camera frame
+        (robot points in mm: multiply robot coordinates by :attr:`scale` first)."""
+        import cv2
+        cam = self.camera
+        R_cr = cam.R_wc.T @ self.R_wr
+        t_cr = cam.R_wc.T @ (self.t_wr - cam.centre)
+        rvec, _ = cv2.Rodrigues(R_cr)
+        return rvec.ravel(), t_cr
+
+    def backproject(self, uv: Any, z: Any) -> np.ndarray:
+        """Exact robot points (N, 3) seen at pixels ``uv`` (N, 2) on the plane robot-z = ``z``.
+
+        Parameters
+        ----------
+        uv : (N, 2) array_like
+        z : float or (N,) array_like
+            Robot z of the plane(s), in ``units``.
+
+        Returns
+        -------
+        (N, 3) ndarray
+            Robot coordinates; column 2 equals ``z``.
+        """
+        uv = np.atleast_2d(np.asarray(uv, dtype=float))
+        zz = np.broadcast_to(np.asarray(z, dtype=float), (len(uv),))
+        cam = self.camera
+        xd = np.column_stack([(uv[:, 0] - cam.cx) / cam.fx, (uv[:, 1] - cam.cy) / cam.fy])
+        xn = cam.undistort(xd)
+        ray_r = np.column_stack([xn, np.ones(len(xn))]) @ (cam.R_wc.T @ self.R_wr)   # ray in robot axes
+        c_r = self.world_to_robot(cam.centre[None, :])[0]                           # camera centre, robot units
+        t = (zz - c_r[2]) / ray_r[:, 2]
+        out = c_r + t[:, None] * ray_r
+        out[:, 2] = zz
+        return out
+
+    def oracle_map(self, uv: Any, z: Any) -> np.ndarray:
+        """What an oracle knowing camera, lens and pose exactly maps ``uv`` (N, 2) to
+        at robot height ``z``: the exact back-projection (N, 3)."""
+        return self.backproject(uv, z)
+
+    # ------------------------------------------------------------ point sets
+    def _pixels(self, rng: np.random.Generator, n: int | None, grid: tuple[int, int]) -> np.ndarray:
+        cam = self.camera
+        f = self.coverage
+        lo = np.array([cam.cx - f * (cam.width - 1) / 2, cam.cy - f * (cam.height - 1) / 2])
+        hi = np.array([cam.cx + f * (cam.width - 1) / 2, cam.cy + f * (cam.height - 1) / 2])
+        if n is not None:
+            return lo + (hi - lo) * rng.random((int(n), 2))
+        rows, cols = int(grid[0]), int(grid[1])
+        if rows < 1 or cols < 1:
+            raise InputError(f"grid must be at least 1x1; got {rows}x{cols}")
+        vv, uu = np.meshgrid(np.linspace(lo[1], hi[1], rows), np.linspace(lo[0], hi[0], cols), indexing="ij")
+        return np.column_stack([uu.ravel(), vv.ravel()])
+
+    def calibration_pairs(self, n: int | None = None, grid: tuple[int, int] | None = None,
+                          z: float | None = None, heights: Any = None,
+                          pixel_noise: float | None = None, robot_noise: float | None = None,
+                          n_outliers: int | None = None, outlier_px: tuple[float, float] = (5.0, 30.0),
+                          seed: int | None = 0) -> tuple[PointPairs, dict[str, Any]]:
+        """Noisy calibration pairs, as a robot and a detector would record them.
+
+        The robot is commanded to the positions seen at a pixel grid (or at
+        random pixels) on each work plane; it actually stops at the commanded
+        position plus repeatability noise; the camera sees that actual
+        position, and the detector adds pixel noise.  A pair records the
+        detected pixel and the *commanded* robot position, so its robot ``z``
+        is exactly the plane height.
+
+        Parameters
+        ----------
+        n : int, optional
+            Random pixels per height instead of a grid (default: the cell's).
+        grid : (rows, cols), optional
+            Pixel grid per height (default: the cell's ``grid``).
+        z : float, optional
+            One height (robot units); shorthand for ``heights=[z]``.
+        heights : sequence of float, optional
+            Heights of the work planes (default: the cell's ``heights``).
+        pixel_noise : float, optional
+            Std of the detection noise per coordinate, px.
+        robot_noise : float, optional
+            Std of the repeatability noise per coordinate, robot units.
+        n_outliers : int, optional
+            Number of pairs given a gross pixel error (a mis-detection).
+        outlier_px : (lo, hi)
+            Range of the gross error's length, px (uniform, random direction).
+        seed : int, optional
+            Seed; the same seed gives bit-identical pairs.
+
+        Returns
+        -------
+        pairs : PointPairs
+            ``N = (points per height) * (number of heights)`` pairs, ids
+            ``"0"``, ``"1"``, ...
+        info : dict
+            ``outlier_ids`` (sorted list of str), ``outlier_index`` (N_out,)
+            int array, ``pixel_noise`` (N, 2) and ``robot_noise`` (N, 3)
+            arrays of the injected noise (outlier errors are not included in
+            ``pixel_noise``), ``outlier_error`` (N_out, 2), ``uv_true`` (N, 2)
+            (where the actual robot position projects), ``xyz_actual`` (N, 3),
+            and the settings used.
+        """
+        if n is None and grid is None:
+            n, grid = self.n, self.grid
+        grid = grid if grid is not None else self.grid
+        if z is not None and heights is not None:
+            raise InputError("give either `z` or `heights`, not both")
+        hs = [float(z)] if z is not None else [float(h) for h in (heights if heights is not None else self.heights)]
+        sp = self.pixel_noise if pixel_noise is None else float(pixel_noise)
+        sr = self.robot_noise if robot_noise is None else float(robot_noise)
+        k = self.n_outliers if n_outliers is None else int(n_outliers)
+        if sp < 0 or sr < 0:
+            raise InputError("noise levels must be >= 0")
+        rng = np.random.default_rng(seed)
+        xyz_cmd = []
+        for h in hs:
+            px = self._pixels(rng, n, grid)
+            xyz_cmd.append(self.backproject(px, h))
+        xyz_cmd = np.concatenate(xyz_cmd)
+        N = len(xyz_cmd)
+        if not 0 <= k <= N:
+            raise InputError(f"n_outliers must be between 0 and {N}; got {k}")
+        rnoise = rng.normal(0.0, sr, (N, 3)) if sr > 0 else np.zeros((N, 3))
+        pnoise = rng.normal(0.0, sp, (N, 2)) if sp > 0 else np.zeros((N, 2))
+        xyz_act = xyz_cmd + rnoise
+        uv_true = self.project(xyz_act)
+        uv = uv_true + pnoise
+        out_idx = np.sort(rng.choice(N, size=k, replace=False)) if k else np.zeros(0, dtype=int)
+        length = rng.uniform(outlier_px[0], outlier_px[1], k)
+        ang = rng.uniform(0.0, 2 * np.pi, k)
+        err = np.column_stack([length * np.cos(ang), length * np.sin(ang)])
+        uv[out_idx] += err
+        ids = [str(i) for i in range(N)]
+        pairs = pairs_from_arrays(uv, xyz_cmd, ids=ids, units=self.units, source=f"simulated cell {self.name!r}")
+        info = {
+            "outlier_ids": [ids[i] for i in out_idx],
+            "outlier_index": out_idx,
+            "outlier_error": err,
+            "pixel_noise": pnoise,
+            "robot_noise": rnoise,
+            "uv_true": uv_true,
+            "xyz_actual": xyz_act,
+            "settings": {"n": n, "grid": list(grid) if n is None else None, "heights": hs,
+                         "pixel_noise": sp, "robot_noise": sr, "n_outliers": k,
+                         "outlier_px": list(outlier_px), "seed": seed},
+        }
+        return pairs, info
+
+    def check_pairs(self, n: int = 100, z: float | None = None, seed: int | None = 1) -> PointPairs:
+        """Noise-free check pairs: ``n`` random pixels in the covered area and
+        their exact robot points at height ``z`` (default ``check_z``)."""
+        rng = np.random.default_rng(seed)
+        zz = self.check_z if z is None else float(z)
+        uv = self._pixels(rng, int(n), self.grid)
+        xyz = self.backproject(uv, zz)
+        return pairs_from_arrays(uv, xyz, ids=[f"c{i}" for i in range(len(uv))], units=self.units,
+                                 source=f"check points of cell {self.name!r}")
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-able description (camera, frames, defaults, and derived handedness)."""
+        d = {k: v for k, v in asdict(self).items() if k != "camera"}
+        d["heights"] = list(self.heights)
+        d["grid"] = list(self.grid)
+        d["robot_offset"] = list(self.robot_offset)
+        d["handedness"] = self.handedness
+        rvec, tvec = self.rvec_tvec()
+        d["rvec"] = rvec.tolist()
+        d["tvec_mm"] = tvec.tolist()
+        return {"camera": self.camera.to_dict(), "cell": d}
+
+    def with_(self, **changes: Any) -> "Cell":
+        """A copy with some fields changed."""
+        return replace(self, **changes)
+
+
+# ---------------------------------------------------------------- presets
+
+def _paper_like() -> Cell:
+    # about 0.075 mm/px at 1200 mm with f = 16000 px: near-orthographic; 1280x1500 like the paper's
+    cam = Camera(width=1280, height=1500, fx=16000.0, fy=16000.0, k1=0.2, distance=1200.0,
+                 tilt=1.5, tilt_axis=30.0, yaw=-35.0)
+    return Cell(cam, mirrored=True, robot_rotation=0.0, robot_offset=(-35.0, -610.0), heights=(167.4166,),
+                grid=(4, 4), coverage=0.7, pixel_noise=0.1, robot_noise=0.01, name="paper-like")
+
+
+def _tilt() -> Cell:
+    cam = Camera(width=1280, height=1024, fx=1800.0, fy=1800.0, k1=-0.05, distance=600.0,
+                 tilt=25.0, tilt_axis=20.0, yaw=10.0)
+    return Cell(cam, mirrored=False, robot_rotation=30.0, robot_offset=(-400.0, 150.0), heights=(50.0,),
+                name="tilt")
+
+
+def _wide_angle() -> Cell:
+    cam = Camera(width=1280, height=1024, fx=1400.0, fy=1400.0, k1=-0.3, k2=0.1, p1=0.001, p2=-0.0005,
+                 distance=500.0, tilt=5.0, tilt_axis=60.0, yaw=-20.0)
+    return Cell(cam, mirrored=False, robot_rotation=-50.0, robot_offset=(300.0, -200.0), heights=(0.0,),
+                coverage=0.85, name="wide-angle")
+
+
+def _mirrored() -> Cell:
+    cam = Camera(width=1280, height=1024, fx=2400.0, fy=2400.0, k1=-0.08, distance=800.0,
+                 tilt=8.0, tilt_axis=-40.0, yaw=70.0)
+    return Cell(cam, mirrored=True, robot_rotation=120.0, robot_offset=(250.0, 350.0), heights=(20.0,),
+                name="mirrored")
+
+
+def _outliers() -> Cell:
+    cam = Camera(width=1280, height=1024, fx=2200.0, fy=2200.0, k1=-0.1, distance=700.0,
+                 tilt=6.0, tilt_axis=10.0, yaw=5.0)
+    return Cell(cam, mirrored=True, robot_rotation=15.0, robot_offset=(-100.0, -500.0), heights=(10.0,),
+                n_outliers=3, name="outliers")
+
+
+def _nine_points() -> Cell:
+    cam = Camera(width=1280, height=1024, fx=2200.0, fy=2200.0, k1=-0.05, distance=700.0,
+                 tilt=4.0, tilt_axis=80.0, yaw=-15.0)
+    return Cell(cam, mirrored=True, robot_rotation=-10.0, robot_offset=(50.0, 400.0), heights=(0.0,),
+                grid=(3, 3), name="nine-points")
+
+
+def _metres() -> Cell:
+    cam = Camera(width=1280, height=1024, fx=2000.0, fy=2000.0, k1=-0.1, k2=0.02, distance=650.0,
+                 tilt=10.0, tilt_axis=45.0, yaw=30.0)
+    return Cell(cam, mirrored=True, robot_rotation=60.0, robot_offset=(400.0, 100.0), units="m",
+                heights=(0.2,), robot_noise=1e-5, name="metres")
+
+
+def _two_heights() -> Cell:
+    cam = Camera(width=1280, height=1024, fx=2000.0, fy=2000.0, k1=-0.08, distance=700.0,
+                 tilt=12.0, tilt_axis=-30.0, yaw=20.0)
+    return Cell(cam, mirrored=True, robot_rotation=25.0, robot_offset=(-200.0, 300.0), heights=(0.0, 80.0),
+                check_z=40.0, grid=(4, 4), name="two-heights")
+
+
+#: name -> factory of a preset cell (call it: ``CELLS["tilt"]()``)
+CELLS: dict[str, Callable[[], Cell]] = {
+    "paper-like": _paper_like,
+    "tilt": _tilt,
+    "wide-angle": _wide_angle,
+    "mirrored": _mirrored,
+    "outliers": _outliers,
+    "nine-points": _nine_points,
+    "metres": _metres,
+    "two-heights": _two_heights,
+}
+
+
+def get_cell(name: str) -> Cell:
+    """The preset cell ``name`` (InputError naming the choices if unknown)."""
+    try:
+        return CELLS[name]()
+    except KeyError:
+        raise InputError(f"unknown cell {name!r}; choose one of {', '.join(CELLS)}") from None
