@@ -1,0 +1,357 @@
+"""Automatic model choice by cross-validation on the calibration pairs alone.
+
+:func:`choose_model` is what ``calibrate(model="auto")`` and
+``eyetohand calibrate --model auto`` use.
+
+Procedure
+---------
+1. Candidates: every registered model that can be fitted from these pairs:
+   multi-height models when the pairs lie at two or more heights, single-height
+   models when they lie at one; models needing more pairs than a training fold
+   holds are skipped (and listed with the reason).  ``"paper"`` is left out of
+   the automatic candidates: at one height its 12 parameters span the same
+   family of maps as ``"affine"`` (an affine map of the image onto the plane),
+   so it would only duplicate that row; it stays available by name.
+2. Folds: leave-one-out for ``n <= 40`` pairs, else 10-fold with a seeded
+   permutation.  In every fold the candidate is fitted on the training pairs
+   with :meth:`Model.fit` and refined with the ``lsq`` optimizer when it is
+   registered and ``optimizer`` is not ``"none"`` (the particle swarm is never
+   used inside the cross-validation: it is slow, and least squares reaches the
+   same minimum for these models); the held-out pairs are then mapped at their
+   own heights.
+3. Score: the CV rms of the held-out errors (2-norm in robot units), and its
+   standard error by the delta method on the mean squared error,
+   ``se(rms) = sd(e_i^2) / (sqrt(n) * 2 * rms)`` over the held-out pairs.
+4. Rule: the simplest model (fewest parameters) whose CV rms is within one
+   standard error of the best (``cv_rms <= best + se(best)``), so that nine
+   points do not get a cubic.
+
+With ``outliers`` other than ``"none"`` (and :func:`eyetohand.robust.find_outliers`
+available), every candidate rejects outliers once on all pairs
+(``n_outliers`` in its row) and is trained on its own inliers.  To compare
+candidates on the same data, the errors are scored on the pairs that at least
+half of the candidates keep: a model that calls good points outliers is still
+scored on them, and one that absorbs a mis-detection is not rewarded for it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, Sequence
+
+import numpy as np
+
+from .errors import DegenerateError, EyetohandError, InputError
+from .models import MODELS, Model, get_model
+from .pairs import PointPairs
+
+#: pair count up to which leave-one-out is used
+LOO_MAX = 40
+#: folds of the k-fold cross-validation for more pairs
+K_FOLDS = 10
+#: registered models never chosen automatically (see the module docstring)
+EXCLUDED = ("paper",)
+
+
+@dataclass
+class CandidateRow:
+    """One line of the candidates table (robot units)."""
+
+    model: str
+    n_params: int
+    cv_rms: float = math.nan
+    cv_se: float = math.nan
+    train_rms: float = math.nan
+    max: float = math.nan          #: largest held-out error
+    n_outliers: int = 0
+    note: str = ""                 #: why it was skipped, if it was
+
+    @property
+    def ok(self) -> bool:
+        return math.isfinite(self.cv_rms)
+
+    def to_dict(self) -> dict[str, Any]:
+        def num(v: float) -> float | None:
+            return float(v) if math.isfinite(v) else None
+        return {"model": self.model, "n_params": self.n_params, "cv_rms": num(self.cv_rms),
+                "cv_se": num(self.cv_se), "train_rms": num(self.train_rms), "max": num(self.max),
+                "n_outliers": self.n_outliers, "note": self.note}
+
+
+@dataclass
+class Selection:
+    """Result of :func:`choose_model`.
+
+    Attributes
+    ----------
+    kind : str
+        The chosen model.
+    reason : str
+        One sentence: why this one.
+    rows : list of CandidateRow
+        Every candidate considered, in registry order (skipped ones with a note).
+    scheme : str
+        ``"leave-one-out"`` or ``"10-fold"``.
+    refine : str
+        Refinement used in the folds (``"lsq"`` or ``"none"``).
+    n_pairs : int
+        Pairs given.
+    n_scored : int
+        Pairs the CV errors are scored on (all of them without outlier rejection).
+    units : str
+    """
+
+    kind: str
+    reason: str
+    rows: list[CandidateRow]
+    scheme: str
+    refine: str
+    n_pairs: int
+    n_scored: int
+    units: str = "mm"
+    excluded_ids: list[str] = field(default_factory=list)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"chosen": self.kind, "reason": self.reason, "scheme": self.scheme, "refine": self.refine,
+                "n_pairs": self.n_pairs, "n_scored": self.n_scored, "units": self.units,
+                "rule": "fewest parameters with cv_rms <= best cv_rms + its standard error",
+                "excluded_ids": list(self.excluded_ids),
+                "candidates": [r.to_dict() for r in self.rows]}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "Selection":
+        def f(v: Any) -> float:
+            return math.nan if v is None else float(v)
+        rows = [CandidateRow(r["model"], int(r["n_params"]), f(r.get("cv_rms")), f(r.get("cv_se")),
+                             f(r.get("train_rms")), f(r.get("max")), int(r.get("n_outliers", 0)),
+                             str(r.get("note", ""))) for r in d.get("candidates", [])]
+        return cls(str(d.get("chosen")), str(d.get("reason", "")), rows, str(d.get("scheme", "")),
+                   str(d.get("refine", "")), int(d.get("n_pairs", 0)), int(d.get("n_scored", 0)),
+                   str(d.get("units", "mm")), list(d.get("excluded_ids", [])))
+
+    def format_table(self) -> str:
+        """The candidates table as aligned text, with the choice marked ``*``."""
+        return format_rows([r.to_dict() for r in self.rows], self.kind, self.units, self.scheme, self.reason)
+
+
+def format_rows(rows: Sequence[dict[str, Any]], chosen: str, units: str, scheme: str = "", reason: str = "") -> str:
+    """Text table of candidate rows (dicts as in :meth:`Selection.to_dict`)."""
+    def fmt(v: Any) -> str:
+        return "-" if v is None else f"{v:.4g}"
+    head = f"  {'model':<12} {'params':>6} {'cv rms':>9} {'cv se':>9} {'train rms':>9} {'cv max':>9} {'outliers':>8}"
+    lines = [f"model choice by {scheme} cross-validation (errors in {units}):" if scheme else f"errors in {units}:", head]
+    for r in rows:
+        mark = "*" if r["model"] == chosen else " "
+        if r.get("cv_rms") is None:
+            lines.append(f"{mark} {r['model']:<12} {r['n_params']:>6}  skipped: {r.get('note', '')}")
+            continue
+        lines.append(f"{mark} {r['model']:<12} {r['n_params']:>6} {fmt(r['cv_rms']):>9} {fmt(r['cv_se']):>9} "
+                     f"{fmt(r['train_rms']):>9} {fmt(r['max']):>9} {r['n_outliers']:>8}")
+    if reason:
+        lines.append(f"chose {chosen}: {reason}")
+    return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------- helpers
+
+def folds_for(n: int, seed: int | None) -> tuple[list[np.ndarray], str]:
+    """Held-out index sets: leave-one-out for ``n <= LOO_MAX``, else seeded 10-fold."""
+    if n <= LOO_MAX:
+        return [np.array([i]) for i in range(n)], "leave-one-out"
+    perm = np.random.default_rng(seed).permutation(n)
+    return [np.sort(f) for f in np.array_split(perm, K_FOLDS)], f"{K_FOLDS}-fold"
+
+
+def refine_name(optimizer: str) -> str:
+    """The refinement used inside cross-validation for a requested ``optimizer``."""
+    from .optimize import OPTIMIZERS
+    if optimizer == "none" or "lsq" not in OPTIMIZERS:
+        return "none"
+    return "lsq"
+
+
+def fit_refined(cls: type[Model], pairs: PointPairs, refine: str, seed: int | None = 0) -> Model:
+    """``cls.fit(pairs)``, then the ``refine`` optimizer (``"lsq"`` or ``"none"``)."""
+    from .optimize import OPTIMIZERS
+    model = cls.fit(pairs)
+    if refine == "none":
+        return model
+    res = OPTIMIZERS[refine](model, pairs, seed=seed, settings=None, progress=None)
+    return model.with_params(res.params)
+
+
+def _n_params(cls: type[Model], pairs: PointPairs) -> int:
+    names = getattr(cls, "param_names", None)
+    if names is not None:
+        return len(names)
+    try:
+        return cls.fit(pairs).n_params
+    except EyetohandError:
+        return -1
+
+
+def candidate_classes(pairs: PointPairs, candidates: Sequence[str | type[Model]] | None = None) -> list[type[Model]]:
+    """Model classes considered for ``pairs`` (see the module docstring)."""
+    if candidates is None:
+        multi = len(pairs.heights()) >= 2
+        return [c for k, c in MODELS.items() if k not in EXCLUDED and bool(c.multi_height) == multi]
+    out = []
+    for c in candidates:
+        out.append(get_model(c) if isinstance(c, str) else c)
+    return out
+
+
+def _held_out_errors(cls: type[Model], pairs: PointPairs, train_mask: np.ndarray,
+                     folds: list[np.ndarray], refine: str, seed: int | None) -> np.ndarray:
+    """(N,) held-out error of every pair in a fold (NaN for pairs never held out)."""
+    n = len(pairs)
+    err = np.full(n, np.nan)
+    for f in folds:
+        keep = train_mask.copy()
+        keep[f] = False
+        model = fit_refined(cls, pairs.subset(np.nonzero(keep)[0]), refine, seed)
+        with np.errstate(all="ignore"):
+            pred = model.forward(model.params, pairs.uv[f], pairs.z[f])
+        e = np.linalg.norm(pred - pairs.xyz[f], axis=1)
+        err[f] = np.where(np.isfinite(e), e, np.inf)
+    return err
+
+
+def cv_score(err: np.ndarray) -> tuple[float, float, float]:
+    """(rms, standard error of the rms, max) of held-out errors ``err`` (n,).
+
+    The standard error is the delta method on the mean squared error:
+    ``se(mse) = sd(e^2) / sqrt(n)``, ``se(rms) = se(mse) / (2 rms)``.
+    """
+    e2 = err ** 2
+    n = e2.size
+    mse = float(np.mean(e2))
+    rms = math.sqrt(mse)
+    se_mse = float(np.std(e2, ddof=1)) / math.sqrt(n) if n > 1 else math.inf
+    se = se_mse / (2 * rms) if rms > 0 else 0.0
+    return rms, se, float(np.max(err))
+
+
+# --------------------------------------------------------------------------- main
+
+def choose_model(pairs: PointPairs, optimizer: str = "lsq", seed: int | None = 0, outliers: str = "none",
+                 candidates: Sequence[str | type[Model]] | None = None) -> Selection:
+    """Choose a model for ``pairs`` by cross-validation (see the module docstring).
+
+    Parameters
+    ----------
+    pairs : PointPairs
+        The calibration pairs (nothing else is used).
+    optimizer : str
+        The optimizer the final fit will use; inside the folds ``"none"`` keeps
+        the linear fits and anything else uses ``lsq`` (when registered).
+    seed : int, optional
+        Seed of the k-fold permutation and of the outlier search.
+    outliers : str
+        ``"none"``, or a mode of :func:`eyetohand.robust.find_outliers`.
+    candidates : sequence of str or Model classes, optional
+        Restrict (or extend) the candidates; default: the registry as described.
+
+    Returns
+    -------
+    Selection
+
+    Raises
+    ------
+    DegenerateError
+        When no candidate can be fitted (with each candidate's reason).
+    """
+    if not isinstance(pairs, PointPairs):
+        raise InputError("`pairs` must be PointPairs (use eyetohand.load_pairs or pairs_from_arrays)")
+    n = len(pairs)
+    classes = candidate_classes(pairs, candidates)
+    if not classes:
+        raise DegenerateError(f"no registered model can be chosen automatically for pairs at "
+                              f"{len(pairs.heights())} height(s); give a model by name")
+    refine = refine_name(optimizer)
+    find_outliers = None
+    if outliers != "none":
+        try:
+            from .robust import find_outliers
+        except ImportError:
+            find_outliers = None
+
+    rows: list[CandidateRow] = []
+    masks: dict[str, np.ndarray] = {}
+    usable: list[type[Model]] = []
+    for cls in classes:
+        row = CandidateRow(cls.kind, _n_params(cls, pairs))
+        rows.append(row)
+        mask = np.ones(n, dtype=bool)
+        if find_outliers is not None:
+            try:
+                rep = find_outliers(pairs, cls.kind, mode=outliers, seed=seed)
+                mask = np.zeros(n, dtype=bool)
+                mask[np.asarray(rep.inliers)] = True
+            except EyetohandError as exc:
+                row.note = f"outlier search failed: {exc}"
+                continue
+            row.n_outliers = int(n - mask.sum())
+        n_in = int(mask.sum())
+        folds, _ = folds_for(n_in, seed)
+        n_train = n_in - max(len(f) for f in folds)
+        if cls.min_pairs() > n_train:
+            row.note = f"needs {cls.min_pairs()} pairs, a training fold has {n_train}"
+            continue
+        try:
+            full = fit_refined(cls, pairs.subset(np.nonzero(mask)[0]), refine, seed)
+        except EyetohandError as exc:
+            row.note = str(exc)
+            continue
+        row.n_params = full.n_params
+        row.train_rms = float(np.sqrt(np.mean(np.sum(full.residuals(pairs.subset(np.nonzero(mask)[0])) ** 2, axis=1))))
+        masks[cls.kind] = mask
+        usable.append(cls)
+
+    if not usable:
+        notes = "; ".join(f"{r.model}: {r.note}" for r in rows)
+        raise DegenerateError(f"no candidate model can be fitted from these {n} pairs ({notes})")
+
+    # the pairs scored: those that at least half of the usable candidates keep
+    votes = np.sum([masks[c.kind] for c in usable], axis=0)
+    scored = votes * 2 >= len(usable)
+    if not scored.any():
+        scored = np.ones(n, dtype=bool)
+    scheme = "leave-one-out" if n <= LOO_MAX else f"{K_FOLDS}-fold"
+    for cls in usable:
+        row = next(r for r in rows if r.model == cls.kind)
+        mask = masks[cls.kind]
+        folds, scheme_c = folds_for(int(mask.sum()), seed)
+        idx_in = np.nonzero(mask)[0]
+        folds = [idx_in[f] for f in folds]
+        # pairs this candidate rejected but that are scored: predict them from all its inliers
+        extra = np.nonzero(scored & ~mask)[0]
+        if extra.size:
+            folds.append(extra)
+        try:
+            err = _held_out_errors(cls, pairs, mask, folds, refine, seed)
+        except EyetohandError as exc:
+            row.note = f"a training fold cannot be fitted: {exc}"
+            continue
+        e = err[scored]
+        if not np.all(np.isfinite(e)):
+            row.note = "a training fold gives an undefined mapping"
+            continue
+        row.cv_rms, row.cv_se, row.max = cv_score(e)
+
+    ok = [r for r in rows if r.ok]
+    if not ok:
+        notes = "; ".join(f"{r.model}: {r.note}" for r in rows)
+        raise DegenerateError(f"no candidate model survives cross-validation on these {n} pairs ({notes})")
+    best = min(ok, key=lambda r: r.cv_rms)
+    limit = best.cv_rms + best.cv_se
+    within = [r for r in ok if r.cv_rms <= limit]
+    chosen = min(within, key=lambda r: (r.n_params, r.cv_rms))
+    if chosen is best:
+        reason = f"lowest CV rms ({best.cv_rms:.4g} {pairs.units})"
+    else:
+        reason = (f"fewest parameters with CV rms {chosen.cv_rms:.4g} within one standard error of the best "
+                  f"({best.model}: {best.cv_rms:.4g} + {best.cv_se:.2g} {pairs.units})")
+    excluded = [pairs.ids[i] for i in np.nonzero(~scored)[0]]
+    return Selection(chosen.model, reason, rows, scheme, refine, n, int(scored.sum()), pairs.units, excluded)

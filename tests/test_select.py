@@ -1,0 +1,212 @@
+"""Automatic model choice: cross-validation values, the one-standard-error rule,
+candidate filtering and outlier-aware scoring.
+
+The models here are small local polynomial maps (not registered), so the tests
+check the selection logic against hand-computed values independently of the
+registry; one test runs the registry as it stands.
+"""
+
+import math
+import sys
+import types
+
+import numpy as np
+import pytest
+
+import eyetohand as eh
+from eyetohand.errors import DegenerateError
+from eyetohand.models.base import Model, planar_state
+from eyetohand.select import (Selection, choose_model, cv_score, folds_for)
+from eyetohand.simulate import CELLS, Camera, Cell
+
+
+def _features(uv, deg, ns):
+    u = (uv[:, 0] - ns[0]) / ns[2]
+    v = (uv[:, 1] - ns[1]) / ns[2]
+    return np.stack([u ** i * v ** (d - i) for d in range(deg + 1) for i in range(d + 1)], axis=-1)
+
+
+def poly_model(deg):
+    nf = (deg + 1) * (deg + 2) // 2
+
+    class Poly(Model):
+        kind = f"tpoly{deg}"
+        param_names = [f"c{i}" for i in range(2 * nf)]
+
+        @classmethod
+        def min_pairs(cls):
+            return nf
+
+        @classmethod
+        def _fit(cls, pairs):
+            c = pairs.uv.mean(0)
+            ns = [float(c[0]), float(c[1]), float(np.sqrt(np.mean(np.sum((pairs.uv - c) ** 2, 1))))]
+            F = _features(pairs.uv, deg, ns)
+            coef, *_ = np.linalg.lstsq(F, pairs.xyz[:, :2], rcond=None)
+            st = planar_state(pairs)
+            st["ns"] = ns
+            return cls(coef.T.ravel(), st)
+
+        def forward(self, params, uv, z):
+            F = _features(uv, deg, self.state["ns"])                       # (N, nf)
+            C = params.reshape(params.shape[:-1] + (2, nf))
+            xy = np.einsum("nf,...kf->...nk", F, C)
+            zz = np.full(xy.shape[:-1] + (1,), self.state["z0"])
+            return np.concatenate([xy, zz], axis=-1)
+
+    return Poly
+
+
+P1, P2, P3 = poly_model(1), poly_model(2), poly_model(3)
+CANDS = [P1, P2, P3]
+
+
+def test_cv_rms_equals_hand_computed_leave_one_out():
+    pairs, _ = CELLS["tilt"]().calibration_pairs(seed=2)
+    sel = choose_model(pairs, optimizer="none", candidates=CANDS)
+    assert sel.scheme == "leave-one-out" and sel.n_scored == len(pairs)
+    e = []
+    for i in range(len(pairs)):
+        keep = np.delete(np.arange(len(pairs)), i)
+        A = np.column_stack([pairs.uv[keep], np.ones(len(keep))])
+        coef, *_ = np.linalg.lstsq(A, pairs.xyz[keep, :2], rcond=None)
+        e.append(np.linalg.norm(np.r_[pairs.uv[i], 1.0] @ coef - pairs.xyz[i, :2]))
+    e = np.array(e)
+    row = next(r for r in sel.rows if r.model == "tpoly1")
+    assert row.cv_rms == pytest.approx(np.sqrt(np.mean(e ** 2)), rel=1e-9)
+    assert row.max == pytest.approx(e.max(), rel=1e-9)
+    se = np.std(e ** 2, ddof=1) / np.sqrt(len(e)) / (2 * row.cv_rms)
+    assert row.cv_se == pytest.approx(se, rel=1e-9)
+    A = np.column_stack([pairs.uv, np.ones(len(pairs))])
+    coef, *_ = np.linalg.lstsq(A, pairs.xyz[:, :2], rcond=None)
+    train = np.sqrt(np.mean(np.sum((A @ coef - pairs.xyz[:, :2]) ** 2, 1)))
+    assert row.train_rms == pytest.approx(train, rel=1e-9)
+
+
+def test_cv_score_delta_method():
+    e = np.array([1.0, 2.0, 2.0, 3.0])
+    rms, se, mx = cv_score(e)
+    assert rms == pytest.approx(math.sqrt(4.5))
+    assert se == pytest.approx(np.std(e ** 2, ddof=1) / 2 / (2 * math.sqrt(4.5)))
+    assert mx == 3.0
+
+
+def _affine_cell():
+    # far camera, long lens, no distortion: the map is affine to about 1e-4 of the noise
+    cam = Camera(fx=2e5, fy=2e5, distance=60000.0)
+    return Cell(cam, grid=(3, 3), pixel_noise=0.3, robot_noise=0.0)
+
+
+def test_nine_points_do_not_get_a_cubic():
+    cell = _affine_cell()
+    chosen = []
+    for seed in range(10):
+        pairs, _ = cell.calibration_pairs(seed=seed)
+        sel = choose_model(pairs, optimizer="none", candidates=CANDS)
+        row3 = next(r for r in sel.rows if r.model == "tpoly3")
+        assert not row3.ok and "needs 10 pairs" in row3.note       # cubic cannot even be cross-validated
+        chosen.append(sel.kind)
+    # the truth is affine: the quadratic is never clearly better, so the simplest model wins
+    assert chosen.count("tpoly1") >= 9, chosen
+
+
+def test_strong_distortion_gets_the_flexible_model():
+    cell = CELLS["wide-angle"]().with_(grid=(7, 7))
+    for seed in range(3):
+        pairs, _ = cell.calibration_pairs(seed=seed)
+        sel = choose_model(pairs, optimizer="none", candidates=CANDS)
+        assert sel.kind == "tpoly3"
+        r = {row.model: row for row in sel.rows}
+        assert r["tpoly3"].cv_rms < 0.3 * r["tpoly1"].cv_rms
+
+
+def test_one_standard_error_rule():
+    cell = _affine_cell().with_(grid=(6, 6))
+    pairs, _ = cell.calibration_pairs(seed=0)
+    sel = choose_model(pairs, optimizer="none", candidates=CANDS)
+    ok = [r for r in sel.rows if r.ok]
+    best = min(ok, key=lambda r: r.cv_rms)
+    limit = best.cv_rms + best.cv_se
+    within = [r for r in ok if r.cv_rms <= limit]
+    assert sel.kind == min(within, key=lambda r: r.n_params).model
+    chosen = next(r for r in sel.rows if r.model == sel.kind)
+    assert chosen.n_params == min(r.n_params for r in within)
+
+
+def test_kfold_above_forty_pairs_is_seeded():
+    pairs, _ = CELLS["tilt"]().calibration_pairs(grid=(7, 7), seed=0)
+    a = choose_model(pairs, optimizer="none", seed=3, candidates=CANDS)
+    b = choose_model(pairs, optimizer="none", seed=3, candidates=CANDS)
+    c = choose_model(pairs, optimizer="none", seed=4, candidates=CANDS)
+    assert a.scheme == "10-fold"
+    assert [r.cv_rms for r in a.rows] == [r.cv_rms for r in b.rows]
+    assert [r.cv_rms for r in a.rows] != [r.cv_rms for r in c.rows]
+    folds, scheme = folds_for(49, 3)
+    assert scheme == "10-fold" and sorted(np.concatenate(folds).tolist()) == list(range(49))
+    assert max(len(f) for f in folds) == 5
+
+
+def test_to_dict_round_trip_and_table():
+    pairs, _ = CELLS["tilt"]().calibration_pairs(seed=0)
+    sel = choose_model(pairs, optimizer="none", candidates=CANDS)
+    d = sel.to_dict()
+    assert d["chosen"] == sel.kind and len(d["candidates"]) == 3
+    back = Selection.from_dict(d)
+    assert back.kind == sel.kind and [r.cv_rms for r in back.rows] == [r.cv_rms for r in sel.rows]
+    text = sel.format_table()
+    assert f"* {sel.kind}" in text and "leave-one-out" in text
+    for r in sel.rows:
+        assert r.model in text
+
+
+def test_no_candidate_for_two_heights_raises_or_picks_multi_height():
+    pairs, _ = CELLS["two-heights"]().calibration_pairs(seed=0)
+    multi = [k for k, c in eh.MODELS.items() if c.multi_height]
+    if not multi:
+        with pytest.raises(DegenerateError, match="height"):
+            choose_model(pairs)
+    else:
+        sel = choose_model(pairs)
+        assert all(eh.MODELS[r.model].multi_height for r in sel.rows)
+
+
+def test_registry_candidates_exclude_paper():
+    pairs, _ = CELLS["tilt"]().calibration_pairs(seed=0)
+    single = [k for k, c in eh.MODELS.items() if not c.multi_height and k != "paper"]
+    if not single:
+        pytest.skip("no single-height model registered besides 'paper'")
+    sel = choose_model(pairs, optimizer="none")
+    assert [r.model for r in sel.rows] == single
+
+
+def test_outlier_scoring_uses_consensus(monkeypatch):
+    """With a stand-in outlier finder that flags the planted ids for good models
+    and extra good points for the affine one, the scored set excludes exactly
+    the planted outliers, and the affine model is still scored on the points
+    it rejected."""
+    cell = CELLS["outliers"]()
+    pairs, info = cell.calibration_pairs(seed=1)
+    planted = set(info["outlier_index"].tolist())
+
+    class Report:
+        def __init__(self, inliers):
+            self.inliers = inliers
+
+    def find_outliers(p, kind, mode="auto", seed=0):
+        bad = set(planted)
+        if kind == "tpoly1":
+            bad |= {0, 4, 20, 24}                       # corners: wrongly rejected
+        return Report(np.array([i for i in range(len(p)) if i not in bad]))
+
+    monkeypatch.setitem(sys.modules, "eyetohand.robust", types.SimpleNamespace(find_outliers=find_outliers))
+    sel = choose_model(pairs, optimizer="none", outliers="auto", candidates=CANDS)
+    r = {row.model: row for row in sel.rows}
+    assert r["tpoly1"].n_outliers == 7 and r["tpoly2"].n_outliers == 3
+    assert sel.n_scored == 22
+    assert set(sel.excluded_ids) == set(info["outlier_ids"])
+    # scored on the same 22 pairs: the affine row's max includes a corner it rejected
+    clean = pairs.subset(np.array(sorted(set(range(25)) - planted)))
+    ref = choose_model(clean, optimizer="none", candidates=[P2])
+    assert r["tpoly2"].cv_rms == pytest.approx(ref.rows[0].cv_rms, rel=1e-12)
+    without = choose_model(pairs, optimizer="none", candidates=CANDS)
+    assert min(x.cv_rms for x in sel.rows if x.ok) < 0.2 * min(x.cv_rms for x in without.rows if x.ok)
