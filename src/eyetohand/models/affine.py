@@ -1,0 +1,191 @@
+"""Affine model: pixel -> robot (x, y) at one working height, 6 parameters.
+
+``[xn, yn] = A [un, vn, 1]`` in Hartley-normalised coordinates (pixels and
+robot points each centred on their centroid and scaled to rms radius sqrt(2);
+the two normalisations are kept in ``state``), solved by linear least squares
+in (normalised) robot space.  Because both normalisations are similarities,
+least squares in normalised robot space is least squares in robot units.
+
+This module also holds the helpers the other planar models share: the
+normalisations, the fast chunked forward and the single-height check.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from ..errors import DegenerateError
+from ..pairs import PointPairs, check_geometry
+from .base import Model, normalisation, planar_state, register_model
+
+#: points per chunk in the single-parameter-vector forward: temporaries stay in cache
+CHUNK = 1 << 14
+
+
+# --------------------------------------------------------------------------- shared helpers
+
+def norm_state(pts: np.ndarray) -> list[float]:
+    """Hartley normalisation of ``pts`` (N, 2) as ``[s, cx, cy]``: ``pn = s * (p - c)``."""
+    T = normalisation(pts)
+    s = float(T[0, 0])
+    return [s, float(-T[0, 2] / s), float(-T[1, 2] / s)]
+
+
+def apply_norm(ns: list[float], pts: np.ndarray) -> np.ndarray:
+    """``s * (pts - c)`` for ``ns = [s, cx, cy]``, (N, 2)."""
+    return ns[0] * (np.asarray(pts, dtype=float)[:, :2] - np.asarray(ns[1:3]))
+
+
+def norm_matrix(ns: list[float]) -> np.ndarray:
+    """The 3x3 matrix of ``pn = s * (p - c)``."""
+    s, cx, cy = ns
+    return np.array([[s, 0.0, -s * cx], [0.0, s, -s * cy], [0.0, 0.0, 1.0]])
+
+
+def denorm_matrix(ns: list[float]) -> np.ndarray:
+    """The 3x3 matrix of ``p = pn / s + c`` (inverse of :func:`norm_matrix`)."""
+    s, cx, cy = ns
+    return np.array([[1.0 / s, 0.0, cx], [0.0, 1.0 / s, cy], [0.0, 0.0, 1.0]])
+
+
+def height_groups(pairs: PointPairs) -> np.ndarray:
+    """Distinct working heights of ``pairs``; z values closer than 1e-3 of the
+    robot x-y span are one height (robot repeatability noise is not a height)."""
+    span = float(np.ptp(pairs.xyz[:, :2], axis=0).max())
+    return pairs.heights(tol=max(1e-3 * span, 1e-6 * max(span, 1.0)))
+
+
+def check_single_height(pairs: PointPairs, kind: str) -> None:
+    """DegenerateError when the pairs are at two or more working heights."""
+    hs = height_groups(pairs)
+    if len(hs) > 1:
+        shown = ", ".join(f"{h:g}" for h in hs[:4]) + (", ..." if len(hs) > 4 else "")
+        raise DegenerateError(
+            f"model {kind!r} maps one working height, but the pairs are at {len(hs)} heights "
+            f"(z = {shown}); use model 'multiheight' or calibrate with pairs at one height")
+
+
+def check_rank(design: np.ndarray, kind: str, what: str, hint: str) -> float:
+    """Condition number of ``design``; DegenerateError naming the rank when it is singular."""
+    sv = np.linalg.svd(design, compute_uv=False)
+    d = design.shape[1]
+    rank = int(np.sum(sv > 1e-10 * sv[0])) if sv[0] > 0 else 0
+    if rank < d:
+        raise DegenerateError(
+            f"model {kind!r} cannot be determined from these pairs: its {d} {what} are linearly "
+            f"dependent on them (rank {rank} of {d}); {hint}")
+    return float(sv[0] / sv[-1])
+
+
+def lstsq_cond(D: np.ndarray, rhs: np.ndarray) -> tuple[np.ndarray, float]:
+    """Least-squares solution of ``D @ c = rhs`` and the condition number of ``D``."""
+    coef, _, _, sv = np.linalg.lstsq(D, rhs, rcond=None)
+    return coef, float(sv[0] / sv[-1]) if sv[-1] > 0 else float("inf")
+
+
+class PlanarFastForward(Model):
+    """Forward shared by the planar models: ``_xy(params, u, v) -> (x, y)``
+    vectorised over a leading batch; the single-vector case runs over the
+    points in cache-sized chunks, writing straight into the output."""
+
+    def forward(self, params: np.ndarray, uv: np.ndarray, z: np.ndarray) -> np.ndarray:
+        params = np.asarray(params, dtype=float)
+        uv = np.asarray(uv, dtype=float)
+        n = uv.shape[0]
+        coefs = self._coefs(params)
+        out = np.empty(params.shape[:-1] + (n, 3))
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            self._fill(coefs, uv, out)
+        return out
+
+    def _fill(self, coefs: Any, uv: np.ndarray, out: np.ndarray) -> None:
+        n = uv.shape[0]
+        z0 = float(self.state.get("z0", 0.0))
+        if out.ndim == 2:
+            for s in range(0, n, CHUNK):
+                e = min(s + CHUNK, n)
+                u = np.ascontiguousarray(uv[s:e, 0])
+                v = np.ascontiguousarray(uv[s:e, 1])
+                x, y = self._xy(coefs, u, v)
+                out[s:e, 0] = x
+                out[s:e, 1] = y
+            out[:, 2] = z0
+        else:
+            x, y = self._xy(coefs, uv[:, 0], uv[:, 1])
+            out[..., 0] = x
+            out[..., 1] = y
+            out[..., 2] = z0
+
+    def _coefs(self, params: np.ndarray) -> Any:
+        """Per-vector quantities computed once (shapes ``batch + (1,)``, or scalars)."""
+        return params
+
+    def _xy(self, coefs: Any, u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        raise NotImplementedError
+
+
+def raw_matrix(Hn: np.ndarray, uv_ns: list[float], xy_ns: list[float]) -> np.ndarray:
+    """Pixel-to-robot 3x3 matrices ``Tr^-1 Hn Tu`` for a batch ``Hn`` (..., 3, 3)."""
+    return denorm_matrix(xy_ns) @ Hn @ norm_matrix(uv_ns)
+
+
+def projective_coefs(H: np.ndarray) -> tuple:
+    """Entries of a batch of 3x3 matrices as ``batch + (1,)`` arrays (scalars for one)."""
+    if H.ndim == 2:
+        return tuple(float(H[i, j]) for i in range(3) for j in range(3))
+    return tuple(H[..., i, j, None] for i in range(3) for j in range(3))
+
+
+# --------------------------------------------------------------------------- the model
+
+@register_model
+class AffineModel(PlanarFastForward):
+    """Affine map pixel -> robot (x, y) at one working height (6 parameters)."""
+
+    kind = "affine"
+    summary = "affine pixel -> robot x, y at one height (6 parameters, linear least squares)"
+    param_names = ["a11", "a12", "a13", "a21", "a22", "a23"]
+
+    @classmethod
+    def min_pairs(cls) -> int:
+        return 3
+
+    @classmethod
+    def check(cls, pairs: PointPairs) -> None:
+        check_geometry(pairs, cls.kind, cls.min_pairs())
+        check_single_height(pairs, cls.kind)
+
+    @classmethod
+    def _fit(cls, pairs: PointPairs, **options: Any) -> "AffineModel":
+        if options:
+            raise TypeError(f"model 'affine' takes no options; got {', '.join(options)}")
+        uvn_s, xyn_s = norm_state(pairs.uv), norm_state(pairs.xyz[:, :2])
+        un, xn = apply_norm(uvn_s, pairs.uv), apply_norm(xyn_s, pairs.xyz)
+        D = np.column_stack([un, np.ones(len(un))])
+        coef, cond = lstsq_cond(D, xn)                                  # (3, 2)
+        state = planar_state(pairs)
+        state.update({"uv_norm": uvn_s, "xy_norm": xyn_s, "condition_number": cond,
+                      "solve": "linear least squares in normalised robot space"})
+        return cls(coef.T.ravel(), state)
+
+    def matrix(self, params: np.ndarray | None = None) -> np.ndarray:
+        """Pixel-to-robot 3x3 matrices (..., 3, 3) (last row 0, 0, 1)."""
+        p = self.params if params is None else np.asarray(params, dtype=float)
+        Hn = np.zeros(p.shape[:-1] + (3, 3))
+        Hn[..., :2, :] = p.reshape(p.shape[:-1] + (2, 3))
+        Hn[..., 2, 2] = 1.0
+        return raw_matrix(Hn, self.state["uv_norm"], self.state["xy_norm"])
+
+    def _coefs(self, params: np.ndarray) -> Any:
+        return projective_coefs(self.matrix(params))
+
+    def _xy(self, c: Any, u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        x = c[0] * u
+        x += c[1] * v
+        x += c[2]
+        y = c[3] * u
+        y += c[4] * v
+        y += c[5]
+        return x, y

@@ -1,0 +1,109 @@
+"""Homography model: pixel -> robot plane, 8 parameters (normalised DLT).
+
+``[xn, yn, 1] ~ Hn [un, vn, 1]`` with ``Hn[2, 2] = 1`` in Hartley-normalised
+coordinates (pixels and robot points each centred and scaled to rms radius
+sqrt(2), kept in ``state``).  Fixing ``Hn[2, 2] = 1`` is safe: it is the
+projective denominator at the pixel centroid, which maps to a finite robot
+point for any valid calibration.  The linear start is the normalised DLT
+(Hartley & Zisserman, alg. 4.2) solved by SVD; it minimises an algebraic
+error, and the ``lsq`` optimizer then minimises the error in robot units.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from ..errors import DegenerateError
+from ..pairs import PointPairs, check_geometry
+from .affine import (PlanarFastForward, apply_norm, check_single_height, norm_state, projective_coefs,
+                     raw_matrix)
+from .base import planar_state, register_model
+
+NAMES = ["h11", "h12", "h13", "h21", "h22", "h23", "h31", "h32"]
+
+
+def dlt_matrix(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
+    """The (2N, 9) DLT system of ``dst ~ H src`` for (N, 2) point sets."""
+    n = len(src)
+    G = np.zeros((2 * n, 9))
+    s1 = np.column_stack([src, np.ones(n)])
+    G[0::2, 0:3] = s1
+    G[0::2, 6:9] = -dst[:, :1] * s1
+    G[1::2, 3:6] = s1
+    G[1::2, 6:9] = -dst[:, 1:2] * s1
+    return G
+
+
+def solve_dlt(src: np.ndarray, dst: np.ndarray, kind: str) -> tuple[np.ndarray, float]:
+    """Normalised-space homography ``Hn`` (3, 3) with ``Hn[2,2] = 1`` and the condition number
+    (ratio of the largest to the second-smallest singular value of the DLT system)."""
+    G = dlt_matrix(src, dst)
+    _, sv, vt = np.linalg.svd(G)
+    if len(sv) < 9 or sv[-2] <= 1e-9 * sv[0]:
+        raise DegenerateError(
+            f"model {kind!r} cannot be determined from these pairs: the DLT system has more than one "
+            "solution (at least 4 pairs with no 3 of them on one line are needed)")
+    h = vt[-1]
+    if abs(h[8]) < 1e-12 * np.abs(h).max():
+        raise DegenerateError(f"model {kind!r}: the pixel centroid maps to infinity; the pairs do not "
+                              "come from a view of the robot plane")
+    return (h / h[8]).reshape(3, 3), float(sv[0] / sv[-2])
+
+
+@register_model
+class HomographyModel(PlanarFastForward):
+    """Plane-to-plane homography pixel -> robot x, y at one working height (8 parameters)."""
+
+    kind = "homography"
+    summary = "homography pixel -> robot plane (8 parameters, normalised DLT)"
+    param_names = NAMES
+
+    @classmethod
+    def min_pairs(cls) -> int:
+        return 4
+
+    @classmethod
+    def check(cls, pairs: PointPairs) -> None:
+        check_geometry(pairs, cls.kind, cls.min_pairs())
+        check_single_height(pairs, cls.kind)
+        un = apply_norm(norm_state(pairs.uv), pairs.uv)
+        xn = apply_norm(norm_state(pairs.xyz[:, :2]), pairs.xyz)
+        solve_dlt(un, xn, cls.kind)
+
+    @classmethod
+    def _fit(cls, pairs: PointPairs, **options: Any) -> "HomographyModel":
+        if options:
+            raise TypeError(f"model 'homography' takes no options; got {', '.join(options)}")
+        uvn_s, xyn_s = norm_state(pairs.uv), norm_state(pairs.xyz[:, :2])
+        un, xn = apply_norm(uvn_s, pairs.uv), apply_norm(xyn_s, pairs.xyz)
+        Hn, cond = solve_dlt(un, xn, cls.kind)
+        state = planar_state(pairs)
+        state.update({"uv_norm": uvn_s, "xy_norm": xyn_s, "condition_number": cond,
+                      "solve": "normalised DLT (SVD), Hn[2,2] = 1"})
+        return cls(Hn.ravel()[:8], state)
+
+    def matrix(self, params: np.ndarray | None = None) -> np.ndarray:
+        """Pixel-to-robot 3x3 matrices (..., 3, 3)."""
+        p = self.params if params is None else np.asarray(params, dtype=float)
+        Hn = np.concatenate([p, np.ones(p.shape[:-1] + (1,))], axis=-1).reshape(p.shape[:-1] + (3, 3))
+        return raw_matrix(Hn, self.state["uv_norm"], self.state["xy_norm"])
+
+    def _coefs(self, params: np.ndarray) -> Any:
+        return projective_coefs(self.matrix(params))
+
+    def _xy(self, c: Any, u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        w = c[6] * u
+        w += c[7] * v
+        w += c[8]
+        np.divide(1.0, w, out=w)
+        x = c[0] * u
+        x += c[1] * v
+        x += c[2]
+        x *= w
+        y = c[3] * u
+        y += c[4] * v
+        y += c[5]
+        y *= w
+        return x, y

@@ -1,0 +1,166 @@
+"""Lens model: homography plus radial (k1, k2) and tangential (p1, p2) distortion.
+
+Pixels are first normalised about a distortion centre ``c`` with a scale
+``f`` (``pd = (uv - c) / f``; by default the centre of the pixels' bounding
+box and half its diagonal, or given as options ``centre=(cu, cv)``,
+``scale=f``).  The distortion is Brown-Conrady, as in OpenCV, acting on the
+*undistorted* normalised point ``p = (x, y)``, ``r2 = x^2 + y^2``::
+
+    xd = x (1 + k1 r2 + k2 r2^2) + 2 p1 x y + p2 (r2 + 2 x^2)
+    yd = y (1 + k1 r2 + k2 r2^2) + p1 (r2 + 2 y^2) + 2 p2 x y
+
+Mapping a pixel inverts it (Newton's method, vectorised, a few steps from
+``p = pd - D(pd)``), then applies the homography ``Hn`` (``Hn[2,2] = 1``) from
+``p`` to Hartley-normalised robot coordinates.  With the distortion centre at
+the principal point and square pixels, this represents a pinhole camera with
+OpenCV's (k1, k2, p1, p2) looking at a plane exactly; a centre that is off
+only changes how well the four coefficients absorb it.
+
+Parameters: ``h11 .. h32`` (8) then ``k1, k2, p1, p2``.  The linear start is
+the normalised DLT with zero distortion; :meth:`LensModel.fit` then refines
+all 12 in robot units (``scipy.optimize.least_squares``), so the fitted model
+is the least-squares estimate.  It needs at least 8 pairs: 12 unknowns and
+some redundancy to tell distortion from noise.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from ..errors import DegenerateError
+from ..pairs import PointPairs, check_geometry
+from .affine import CHUNK, apply_norm, check_single_height, norm_state
+from .base import Model, planar_state, register_model
+from .homography import NAMES as H_NAMES, solve_dlt
+
+DIST_NAMES = ["k1", "k2", "p1", "p2"]
+#: Newton steps of the undistortion (it stops earlier once every step is below NEWTON_TOL)
+NEWTON_MAX = 12
+NEWTON_TOL = 1e-14
+
+
+def distortion_state(uv: np.ndarray, centre: Any = None, scale: Any = None) -> list[float]:
+    """``[f, cu, cv]`` with ``pd = (uv - c) / f``: bounding-box centre and half diagonal by default."""
+    lo, hi = uv.min(axis=0), uv.max(axis=0)
+    c = (lo + hi) / 2 if centre is None else np.asarray(centre, dtype=float).reshape(2)
+    f = float(np.hypot(*(hi - lo)) / 2) if scale is None else float(scale)
+    if not np.isfinite(c).all() or not np.isfinite(f) or f <= 0:
+        raise ValueError("the distortion centre must be finite and the scale positive")
+    return [f, float(c[0]), float(c[1])]
+
+
+def distort(x: np.ndarray, y: np.ndarray, k1, k2, p1, p2) -> tuple[np.ndarray, np.ndarray]:
+    """Brown-Conrady distortion of normalised points (any broadcastable shapes)."""
+    r2 = x * x + y * y
+    rad = 1 + r2 * (k1 + k2 * r2)
+    xy2 = 2 * x * y
+    return x * rad + p1 * xy2 + p2 * (r2 + 2 * x * x), y * rad + p1 * (r2 + 2 * y * y) + p2 * xy2
+
+
+def undistort(xd: np.ndarray, yd: np.ndarray, k1, k2, p1, p2) -> tuple[np.ndarray, np.ndarray]:
+    """Invert :func:`distort` by Newton's method (vectorised over points and parameter vectors)."""
+    fx, fy = distort(xd, yd, k1, k2, p1, p2)
+    x = 2 * xd - fx                                   # p0 = pd - D(pd), D(p) = distort(p) - p
+    y = 2 * yd - fy
+    for _ in range(NEWTON_MAX):
+        r2 = x * x + y * y
+        rad = 1 + r2 * (k1 + k2 * r2)
+        g = 2 * k1 + 4 * k2 * r2                      # d rad / d(r2) times 2
+        ex = x * rad + 2 * p1 * x * y + p2 * (r2 + 2 * x * x) - xd
+        ey = y * rad + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y - yd
+        gxy = g * x * y + 2 * p1 * x + 2 * p2 * y
+        a = rad + g * x * x + 2 * p1 * y + 6 * p2 * x
+        d = rad + g * y * y + 6 * p1 * y + 2 * p2 * x
+        det = a * d - gxy * gxy
+        dx = (d * ex - gxy * ey) / det
+        dy = (a * ey - gxy * ex) / det
+        x = x - dx
+        y = y - dy
+        # NaN (a parameter vector whose lens folds over) must not stop the others
+        step = np.nanmax(np.abs(dx), initial=0.0) + np.nanmax(np.abs(dy), initial=0.0)
+        if step <= NEWTON_TOL:
+            break
+    return x, y
+
+
+def homography_xy(Hn, x, y, xy_norm):
+    """Robot x, y from undistorted normalised pixels through normalised ``Hn`` entries."""
+    h11, h12, h13, h21, h22, h23, h31, h32 = Hn
+    sr, cx, cy = xy_norm
+    w = h31 * x + h32 * y + 1.0
+    w = 1.0 / (sr * w)
+    return (h11 * x + h12 * y + h13) * w + cx, (h21 * x + h22 * y + h23) * w + cy
+
+
+def split_params(params: np.ndarray, n_first: int) -> tuple[list, list]:
+    """Entries as scalars (one vector) or ``batch + (1,)`` arrays."""
+    if params.ndim == 1:
+        vals = [float(v) for v in params]
+    else:
+        vals = [params[..., k, None] for k in range(params.shape[-1])]
+    return vals[:n_first], vals[n_first:]
+
+
+@register_model
+class LensModel(Model):
+    """Homography with radial (k1, k2) and tangential (p1, p2) distortion (12 parameters)."""
+
+    kind = "lens"
+    summary = "homography plus lens distortion k1, k2, p1, p2 (12 parameters, refined in robot units)"
+    param_names = H_NAMES + DIST_NAMES
+
+    @classmethod
+    def min_pairs(cls) -> int:
+        return 8
+
+    @classmethod
+    def check(cls, pairs: PointPairs) -> None:
+        n = len(pairs)
+        if n < cls.min_pairs():
+            raise DegenerateError(
+                f"model 'lens' needs at least {cls.min_pairs()} pairs (12 parameters: a homography and "
+                f"four distortion coefficients, with redundancy to tell distortion from noise); got {n}")
+        check_geometry(pairs, cls.kind, cls.min_pairs())
+        check_single_height(pairs, cls.kind)
+
+    @classmethod
+    def _fit(cls, pairs: PointPairs, centre: Any = None, scale: Any = None, refine: bool = True,
+             **options: Any) -> "LensModel":
+        """Zero-distortion DLT, then least squares in robot units (``refine=False`` keeps the start)."""
+        if options:
+            raise TypeError(f"model 'lens' takes the options centre, scale, refine; got {', '.join(options)}")
+        ds = distortion_state(pairs.uv, centre, scale)
+        xyn_s = norm_state(pairs.xyz[:, :2])
+        pd = (pairs.uv - ds[1:]) / ds[0]
+        Hn, cond = solve_dlt(pd, apply_norm(xyn_s, pairs.xyz), cls.kind)
+        state = planar_state(pairs)
+        state.update({"distortion_norm": ds, "xy_norm": xyn_s, "condition_number": cond,
+                      "solve": "normalised DLT with zero distortion, then least squares in robot units"})
+        model = cls(np.concatenate([Hn.ravel()[:8], np.zeros(4)]), state)
+        if refine:
+            from ..optimize.lsq import refine as _refine
+            model = model.with_params(_refine(model, pairs).params)
+        return model
+
+    def forward(self, params: np.ndarray, uv: np.ndarray, z: np.ndarray) -> np.ndarray:
+        params = np.asarray(params, dtype=float)
+        uv = np.asarray(uv, dtype=float)
+        n = uv.shape[0]
+        f, cu, cv = self.state["distortion_norm"]
+        H, dist = split_params(params, 8)
+        out = np.empty(params.shape[:-1] + (n, 3))
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            if params.ndim == 1:
+                for s in range(0, n, CHUNK):
+                    e = min(s + CHUNK, n)
+                    xd = (uv[s:e, 0] - cu) / f
+                    yd = (uv[s:e, 1] - cv) / f
+                    x, y = undistort(xd, yd, *dist)
+                    out[s:e, 0], out[s:e, 1] = homography_xy(H, x, y, self.state["xy_norm"])
+            else:
+                x, y = undistort((uv[:, 0] - cu) / f, (uv[:, 1] - cv) / f, *dist)
+                out[..., 0], out[..., 1] = homography_xy(H, x, y, self.state["xy_norm"])
+        out[..., 2] = float(self.state.get("z0", 0.0))
+        return out

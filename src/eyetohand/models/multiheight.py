@@ -1,0 +1,167 @@
+"""Multi-height models: a full 3x4 projection, mapping pixels at any height z.
+
+``multiheight`` (11 parameters) and ``multiheight-lens`` (15: the same plus
+Brown-Conrady k1, k2, p1, p2 as in :mod:`eyetohand.models.lens`).
+
+The camera is ``pn ~ Pn [Xn, 1]`` between normalised pixels ``pn`` (pixels
+about the bounding-box centre divided by half its diagonal, then undistorted
+for ``multiheight-lens``) and Hartley-normalised robot points ``Xn = s (X -
+c)`` (centroid 0, rms radius sqrt(3)); ``Pn[2, 3] = 1`` (the depth of the
+robot centroid, never zero for a point in view).  Mapping pixel ``uv`` at
+height ``z`` intersects its back-projected ray with the plane robot-z = z:
+two linear equations in x, y, solved in closed form for every point and
+parameter vector at once.
+
+Estimation: normalised DLT on the 3-D robot points (at least 6 pairs, with
+at least 2 of them at a second height), then least squares in robot units
+(x, y residuals; z is the given height).  Mapping outside the calibrated
+heights (more than 5 % of their range beyond either end) is a MappingError.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from ..errors import DegenerateError
+from ..pairs import PointPairs, check_geometry
+from .affine import CHUNK, height_groups
+from .base import Model, register_model
+from .lens import DIST_NAMES, distortion_state, split_params, undistort
+
+P_NAMES = [f"p{r}{c}" for r in (1, 2, 3) for c in (1, 2, 3, 4)][:11]
+
+
+def norm3_state(xyz: np.ndarray) -> list[float]:
+    """``[s, cx, cy, cz]`` with ``Xn = s (X - c)``, centroid 0 and rms radius sqrt(3)."""
+    c = xyz.mean(axis=0)
+    r = np.sqrt(np.mean(np.sum((xyz - c) ** 2, axis=1)))
+    return [float(np.sqrt(3.0) / r) if r > 0 else 1.0, *map(float, c)]
+
+
+def solve_dlt3(pn: np.ndarray, Xn: np.ndarray, kind: str, pairs: PointPairs) -> tuple[np.ndarray, float]:
+    """Normalised 3x4 projection (``Pn[2,3] = 1``) by SVD of the DLT system, and its condition number."""
+    n = len(pn)
+    Xh = np.column_stack([Xn, np.ones(n)])
+    G = np.zeros((2 * n, 12))
+    G[0::2, 0:4] = Xh
+    G[0::2, 8:12] = -pn[:, :1] * Xh
+    G[1::2, 4:8] = Xh
+    G[1::2, 8:12] = -pn[:, 1:2] * Xh
+    _, sv, vt = np.linalg.svd(G)
+    if len(sv) < 12 or sv[-2] <= 1e-9 * sv[0]:
+        hs = height_groups(pairs)
+        counts = np.bincount(np.abs(pairs.z[:, None] - hs[None, :]).argmin(axis=1), minlength=len(hs))
+        raise DegenerateError(
+            f"model {kind!r} cannot be determined from these pairs: the 3x4 projection has more than one "
+            f"solution (pairs per height: {', '.join(f'z = {h:g}: {c}' for h, c in zip(hs, counts))}); "
+            "it needs at least 4 pairs not on one line at one height and 2 more at another")
+    p = vt[-1]
+    if abs(p[11]) < 1e-12 * np.abs(p).max():
+        raise DegenerateError(f"model {kind!r}: the robot centroid projects to infinity; "
+                              "the pairs do not come from one camera")
+    return p / p[11], float(sv[0] / sv[-2])
+
+
+class _MultiHeight(Model):
+    multi_height = True
+    with_lens: bool = False
+
+    @classmethod
+    def min_pairs(cls) -> int:
+        return 8 if cls.with_lens else 6
+
+    @classmethod
+    def check(cls, pairs: PointPairs) -> None:
+        n = len(pairs)
+        if n < cls.min_pairs():
+            what = "15 parameters: a 3x4 projection and four distortion coefficients" if cls.with_lens else \
+                "11 parameters of a 3x4 projection, 2 equations per pair"
+            raise DegenerateError(f"model {cls.kind!r} needs at least {cls.min_pairs()} pairs ({what}); got {n}")
+        hs = height_groups(pairs)
+        if len(hs) < 2:
+            raise DegenerateError(
+                f"{cls.kind} needs pairs at two or more heights; all pairs are at z = {hs[0]:g}")
+        check_geometry(pairs, cls.kind, cls.min_pairs())
+        ds = distortion_state(pairs.uv)
+        pn = (pairs.uv - ds[1:]) / ds[0]
+        n3 = norm3_state(pairs.xyz)
+        solve_dlt3(pn, n3[0] * (pairs.xyz - n3[1:]), cls.kind, pairs)
+
+    @classmethod
+    def _fit(cls, pairs: PointPairs, centre: Any = None, scale: Any = None, refine: bool = True,
+             **options: Any) -> "_MultiHeight":
+        """Normalised DLT, then least squares in robot units (``refine=False`` keeps the DLT)."""
+        if options:
+            raise TypeError(f"model {cls.kind!r} takes the options centre, scale, refine; got {', '.join(options)}")
+        ds = distortion_state(pairs.uv, centre, scale)
+        n3 = norm3_state(pairs.xyz)
+        pn = (pairs.uv - ds[1:]) / ds[0]
+        P, cond = solve_dlt3(pn, n3[0] * (pairs.xyz - n3[1:]), cls.kind, pairs)
+        zlo, zhi = float(pairs.z.min()), float(pairs.z.max())
+        state = {"distortion_norm": ds, "xyz_norm": n3, "z_range": [zlo, zhi],
+                 "z_tol": 0.05 * (zhi - zlo), "condition_number": cond,
+                 "heights": [float(h) for h in height_groups(pairs)],
+                 "solve": "normalised DLT on 3-D robot points, then least squares in robot units"}
+        params = P[:11] if not cls.with_lens else np.concatenate([P[:11], np.zeros(4)])
+        model = cls(params, state)
+        if refine:
+            from ..optimize.lsq import refine as _refine
+            model = model.with_params(_refine(model, pairs).params)
+        return model
+
+    def forward(self, params: np.ndarray, uv: np.ndarray, z: np.ndarray) -> np.ndarray:
+        params = np.asarray(params, dtype=float)
+        uv = np.asarray(uv, dtype=float)
+        z = np.broadcast_to(np.asarray(z, dtype=float), (uv.shape[0],))
+        n = uv.shape[0]
+        out = np.empty(params.shape[:-1] + (n, 3))
+        P, dist = split_params(params, 11)
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            if params.ndim == 1:
+                for s in range(0, n, CHUNK):
+                    e = min(s + CHUNK, n)
+                    out[s:e, 0], out[s:e, 1] = self._xy(P, dist, uv[s:e], z[s:e])
+            else:
+                out[..., 0], out[..., 1] = self._xy(P, dist, uv, z)
+        out[..., 2] = z
+        return out
+
+    def _xy(self, P, dist, uv, z):
+        f, cu, cv = self.state["distortion_norm"]
+        s3, cx, cy, cz = self.state["xyz_norm"]
+        pu = (uv[:, 0] - cu) / f
+        pv = (uv[:, 1] - cv) / f
+        if self.with_lens:
+            pu, pv = undistort(pu, pv, *dist)
+        zn = s3 * (z - cz)
+        p11, p12, p13, p14, p21, p22, p23, p24, p31, p32, p33 = P
+        # (row1 - pu row3) . X = 0 and (row2 - pv row3) . X = 0, unknowns xn, yn
+        a11 = p11 - pu * p31
+        a12 = p12 - pu * p32
+        b1 = (pu * p33 - p13) * zn + (pu - p14)
+        a21 = p21 - pv * p31
+        a22 = p22 - pv * p32
+        b2 = (pv * p33 - p23) * zn + (pv - p24)
+        k = 1.0 / (s3 * (a11 * a22 - a12 * a21))
+        return (b1 * a22 - a12 * b2) * k + cx, (a11 * b2 - a21 * b1) * k + cy
+
+
+@register_model
+class MultiHeightModel(_MultiHeight):
+    """3x4 projection from pairs at two or more heights (11 parameters)."""
+
+    kind = "multiheight"
+    summary = "3x4 projection from pairs at two or more heights; maps at any calibrated z (11 parameters)"
+    param_names = P_NAMES
+
+
+@register_model
+class MultiHeightLensModel(_MultiHeight):
+    """3x4 projection with lens distortion k1, k2, p1, p2 (15 parameters)."""
+
+    kind = "multiheight-lens"
+    summary = "3x4 projection plus lens distortion, pairs at two or more heights (15 parameters)"
+    param_names = P_NAMES + DIST_NAMES
+    with_lens = True

@@ -1,0 +1,126 @@
+"""Bivariate polynomial models ``poly2`` and ``poly3``: pixel -> robot x, y.
+
+``xn = sum c_ij un^i vn^j`` and the same for ``yn``, over every term with
+``i + j <= degree`` (6 terms for degree 2, 10 for degree 3), in
+Hartley-normalised pixels and robot coordinates (kept in ``state``).  The
+polynomial is linear in its coefficients, so the linear least-squares solve
+in normalised robot space is already the exact least-squares fit in robot
+units.  A polynomial absorbs mild perspective and lens distortion but
+extrapolates badly: keep mapped points inside the calibrated area.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from ..pairs import PointPairs, check_geometry
+from .affine import PlanarFastForward, apply_norm, check_rank, check_single_height, lstsq_cond, norm_state
+from .base import planar_state, register_model
+
+
+def terms(degree: int) -> list[tuple[int, int]]:
+    """Exponents ``(i, j)`` of ``u^i v^j``, by total degree."""
+    return [(d - j, j) for d in range(degree + 1) for j in range(d + 1)]
+
+
+def design(un: np.ndarray, degree: int) -> np.ndarray:
+    """(N, T) monomials of normalised pixels ``un`` (N, 2)."""
+    return np.column_stack([un[:, 0] ** i * un[:, 1] ** j for i, j in terms(degree)])
+
+
+def _name(i: int, j: int) -> str:
+    return ("u" * i + "v" * j) or "1"
+
+
+class _PolyModel(PlanarFastForward):
+    degree: int = 2
+
+    @classmethod
+    def n_terms(cls) -> int:
+        return len(terms(cls.degree))
+
+    @classmethod
+    def min_pairs(cls) -> int:
+        return cls.n_terms()
+
+    @classmethod
+    def check(cls, pairs: PointPairs) -> None:
+        check_geometry(pairs, cls.kind, cls.min_pairs())
+        check_single_height(pairs, cls.kind)
+        un = apply_norm(norm_state(pairs.uv), pairs.uv)
+        check_rank(design(un, cls.degree), cls.kind, "polynomial terms",
+                   f"the pixels lie on too few distinct rows or columns, or on one curve of degree "
+                   f"{cls.degree}; spread the pairs over the image or use a lower degree")
+
+    @classmethod
+    def _fit(cls, pairs: PointPairs, **options: Any) -> "_PolyModel":
+        if options:
+            raise TypeError(f"model {cls.kind!r} takes no options; got {', '.join(options)}")
+        uvn_s, xyn_s = norm_state(pairs.uv), norm_state(pairs.xyz[:, :2])
+        un, xn = apply_norm(uvn_s, pairs.uv), apply_norm(xyn_s, pairs.xyz)
+        coef, cond = lstsq_cond(design(un, cls.degree), xn)          # (T, 2)
+        state = planar_state(pairs)
+        state.update({"uv_norm": uvn_s, "xy_norm": xyn_s, "condition_number": cond,
+                      "solve": "linear least squares in normalised coordinates"})
+        return cls(coef.T.ravel(), state)
+
+    def _coefs(self, params: np.ndarray) -> Any:
+        T = self.n_terms()
+        sr, cx, cy = self.state["xy_norm"]
+        p = params.reshape(params.shape[:-1] + (2, T)) / sr           # robot units per monomial
+        cxs = [p[..., 0, k] for k in range(T)]
+        cys = [p[..., 1, k] for k in range(T)]
+        cxs[0] = cxs[0] + cx
+        cys[0] = cys[0] + cy
+        if params.ndim > 1:
+            cxs = [c[..., None] for c in cxs]
+            cys = [c[..., None] for c in cys]
+        else:
+            cxs = [float(c) for c in cxs]
+            cys = [float(c) for c in cys]
+        return cxs, cys
+
+    def _xy(self, c: Any, u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        cxs, cys = c
+        s, cu, cv = self.state["uv_norm"]
+        un = u - cu
+        un *= s
+        vn = v - cv
+        vn *= s
+        # monomials by total degree, each from one product of a lower one
+        mons = [None, un, vn]
+        prev = [un, vn]
+        for _ in range(2, self.degree + 1):
+            cur = [prev[0] * un] + [m * vn for m in prev]
+            mons.extend(cur)
+            prev = cur
+        x = np.full(np.broadcast_shapes(np.shape(cxs[0]), u.shape), 0.0)
+        y = np.full_like(x, 0.0)
+        x += cxs[0]
+        y += cys[0]
+        for k in range(1, len(mons)):
+            x += cxs[k] * mons[k]
+            y += cys[k] * mons[k]
+        return x, y
+
+
+@register_model
+class Poly2Model(_PolyModel):
+    """Full bivariate polynomial of degree 2 (12 parameters)."""
+
+    kind = "poly2"
+    summary = "bivariate polynomial of degree 2 pixel -> robot x, y (12 parameters, linear least squares)"
+    degree = 2
+    param_names = [f"{c}_{_name(i, j)}" for c in "xy" for i, j in terms(2)]
+
+
+@register_model
+class Poly3Model(_PolyModel):
+    """Full bivariate polynomial of degree 3 (20 parameters)."""
+
+    kind = "poly3"
+    summary = "bivariate polynomial of degree 3 pixel -> robot x, y (20 parameters, linear least squares)"
+    degree = 3
+    param_names = [f"{c}_{_name(i, j)}" for c in "xy" for i, j in terms(3)]
