@@ -1,0 +1,633 @@
+"""The eyetohand web service: a JSON API over the library and the operator's web page.
+
+A thin shell: every request is parsed and validated here, handed to the
+library (:func:`eyetohand.pairs_from_records`, :func:`eyetohand.calibrate`,
+:meth:`Calibration.map`, ...), and its answer formatted.  No calibration
+logic lives in this module.
+
+Make the application with :func:`create_app`; ``eyetohand serve`` runs it on
+uvicorn.  The API is described by its OpenAPI schema at ``/openapi.json``
+(browsable at ``/docs``); ``docs/service.md`` is the guide.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import importlib
+import importlib.util
+import json
+import math
+import re
+import sys
+import tempfile
+import threading
+from contextlib import asynccontextmanager
+from importlib import resources
+from pathlib import Path
+from typing import Annotated, Any, Optional, Union
+
+import numpy as np
+from fastapi import FastAPI, File, Form, Path as PathParam, Query, Request, UploadFile
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import FileResponse, JSONResponse, Response, StreamingResponse
+from fastapi.staticfiles import StaticFiles
+from pydantic import BaseModel, ConfigDict, Field
+
+from .. import __version__
+from ..calibration import Calibration, calibrate
+from ..errors import EyetohandError, InputError
+from ..models import MODELS, get_model
+from ..optimize import OPTIMIZER_SUMMARIES, OPTIMIZERS, get_optimizer
+from ..pairs import PointPairs, load_pairs, pairs_from_records
+from .jobs import Job, JobManager, TooManyJobs
+from .security import Guard
+from .storage import CalibrationStore, UnknownCalibration, default_data_dir
+
+DEFAULT_MAX_BODY = 32 * 1024 * 1024
+MAX_POINTS = 100_000
+
+# --------------------------------------------------------------------------- request / response models
+
+Finite = Annotated[float, Field(strict=True, allow_inf_nan=False)]
+CID = Annotated[str, PathParam(description="calibration id", max_length=64)]
+
+
+class PairIn(BaseModel):
+    """One calibration pair: a pixel and the robot position seen there."""
+
+    model_config = ConfigDict(extra="ignore")
+    u: Finite = Field(description="pixel column (px), origin at the centre of the top-left pixel, u to the right")
+    v: Finite = Field(description="pixel row (px), v downwards")
+    x: Finite = Field(description="robot x in the robot base frame, in `units`")
+    y: Finite = Field(description="robot y, in `units`")
+    z: Finite = Field(description="robot z (the working height), in `units`")
+    id: Optional[Union[str, int]] = Field(None, description="name of the pair (default: its index)")
+
+
+class CalibrationRequest(BaseModel):
+    """Pairs to fit and how to fit them (the same choices as ``eyetohand calibrate``)."""
+
+    model_config = ConfigDict(extra="forbid")
+    pairs: list[PairIn] = Field(description="the calibration pairs, at least as many as the model needs")
+    units: Optional[str] = Field(None, description="robot length unit of x, y, z (default mm)")
+    model: str = Field("paper", description="a model kind from GET /api/models (or 'auto' where offered)")
+    optimizer: str = Field("none", description="an optimizer from GET /api/optimizers")
+    seed: Optional[int] = Field(0, description="seed of every random choice; the same seed gives the same result")
+    settings: Optional[dict[str, Any]] = Field(None, description="optimizer settings, e.g. {\"preset\": \"paper\"}")
+    outliers: str = Field("none", description="outlier rejection mode ('none' keeps every pair)")
+
+
+class PointIn(BaseModel):
+    """A pixel to map."""
+
+    model_config = ConfigDict(extra="ignore")
+    u: Finite = Field(description="pixel column (px)")
+    v: Finite = Field(description="pixel row (px)")
+    z: Optional[Finite] = Field(None, description="robot height to map at (default: the calibration's working height)")
+
+
+class MapRequest(BaseModel):
+    """Pixels to map with a stored calibration."""
+
+    model_config = ConfigDict(extra="forbid")
+    points: list[PointIn] = Field(min_length=1, max_length=MAX_POINTS,
+                                  description=f"1 to {MAX_POINTS} pixels; give z for every point or for none")
+
+
+class PointOut(BaseModel):
+    x: float = Field(description="robot x, in the calibration's units")
+    y: float = Field(description="robot y")
+    z: float = Field(description="robot z")
+
+
+class MapResponse(BaseModel):
+    points: list[PointOut] = Field(description="robot positions, in the order of the request")
+
+
+class Residual(BaseModel):
+    id: str = Field(description="pair id")
+    u: float = Field(description="pixel column of the pair")
+    v: float = Field(description="pixel row of the pair")
+    dx: float = Field(description="mapped minus actual robot x")
+    dy: float = Field(description="mapped minus actual robot y")
+    dz: float = Field(description="mapped minus actual robot z")
+    norm: float = Field(description="2-norm of (dx, dy, dz)")
+    du: Optional[float] = Field(description="the residual as a pixel shift (for drawing), u component")
+    dv: Optional[float] = Field(description="the residual as a pixel shift, v component")
+    outlier: bool = Field(description="true when the pair was rejected as an outlier and not used in the fit")
+
+
+class CalibrationResult(BaseModel):
+    id: str = Field(description="id of the stored calibration")
+    created: str
+    units: str
+    model: str = Field(description="model kind")
+    n_params: int
+    optimizer: dict[str, Any] = Field(description="optimizer name, seed, settings, fitness before/after, nfev")
+    metrics: dict[str, Any] = Field(description="rms, mean, max of the per-pair error (robot units), n")
+    diagnostics: dict[str, Any] = Field(description="condition number, model selection, outliers, ... (as present)")
+    history: list[float] = Field(description="best fitness after each optimizer generation")
+    residuals: list[Residual] = Field(description="one per pair, in input order")
+
+
+class CalibrationSummary(BaseModel):
+    id: str
+    created: Optional[str]
+    model: Optional[str]
+    optimizer: Optional[str]
+    units: Optional[str]
+    n: Optional[int]
+    rms: Optional[float]
+    max: Optional[float]
+    error: Optional[str] = None
+
+
+class JobOut(BaseModel):
+    id: str
+    state: str = Field(description="queued, running, done, failed or cancelled")
+    generation: int = Field(description="last generation reported by the optimizer")
+    n_generations: int = Field(description="generations planned (0 until the first report)")
+    best: Optional[float] = Field(description="best fitness so far")
+    history_from: int = Field(description="index of the first entry of `history`")
+    history: list[float] = Field(description="best fitness per generation, from `history_from` on")
+    result: Optional[str] = Field(description="calibration id when done")
+    error: Optional[str] = Field(description="why it failed")
+    created: str
+    model: Optional[str]
+    optimizer: Optional[str]
+
+
+class ParseRequest(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    text: str = Field(description="contents of a pair file: CSV with header u,v,x,y,z (any order, optional id), or JSON")
+    name: str = Field("pasted.csv", description="file name, for messages and to tell CSV from JSON (.json)")
+    units: Optional[str] = Field(None, description="robot unit (default mm, or the JSON file's)")
+
+
+class PairsOut(BaseModel):
+    source: str
+    units: str
+    pairs: list[dict[str, Any]] = Field(description="records {id, u, v, x, y, z}, ready for POST /api/calibrations")
+
+
+class Problem(BaseModel):
+    detail: str = Field(description="what is wrong, naming the field")
+
+
+ERRORS: dict[int | str, dict[str, Any]] = {
+    400: {"model": Problem, "description": "malformed request"},
+    404: {"model": Problem, "description": "unknown id"},
+    413: {"model": Problem, "description": "body over the size limit"},
+    422: {"model": Problem, "description": "invalid field; the message names it"},
+}
+
+
+# --------------------------------------------------------------------------- helpers
+
+def _loc(loc: tuple[Any, ...]) -> str:
+    """``("body", "pairs", 3, "x")`` -> ``pairs[3].x``."""
+    out = ""
+    for part in loc[1:] if loc and loc[0] in ("body", "query", "path") else loc:
+        if isinstance(part, int):
+            out += f"[{part}]"
+        else:
+            out += ("." if out else "") + str(part)
+    return out
+
+
+def _validation_message(exc: RequestValidationError) -> tuple[int, str]:
+    errs = exc.errors()
+    if not errs:
+        return 422, "invalid request"
+    e = errs[0]
+    if e.get("type") == "json_invalid":
+        ctx = e.get("ctx", {}) or {}
+        return 400, f"malformed JSON in the request body ({ctx.get('error', e.get('msg'))}, at character {e['loc'][-1]})"
+    where = _loc(tuple(e.get("loc", ())))
+    typ = e.get("type", "")
+    if typ == "missing":
+        msg = "the request body is missing; send JSON (Content-Type: application/json)" if not where \
+            else f"{where}: missing field"
+    elif typ == "finite_number":
+        msg = f"{where} is {e.get('input')!r}; every value must be a finite number"
+    elif typ in ("float_type", "float_parsing", "int_type", "int_parsing", "int_from_float"):
+        msg = f"{where} is not a number ({e.get('input')!r})"
+    elif typ == "extra_forbidden":
+        msg = f"{where}: unknown field"
+    elif typ in ("model_attributes_type", "dict_type") and not where:
+        msg = ("the request body must be JSON (Content-Type: application/json)"
+               if isinstance(e.get("input"), (bytes, str)) else "the request body must be a JSON object")
+    elif typ == "too_short":
+        msg = f"{where} is empty; give at least {(e.get('ctx') or {}).get('min_length', 1)}"
+    elif typ == "too_long":
+        msg = f"{where} has too many entries (at most {(e.get('ctx') or {}).get('max_length')})"
+    else:
+        msg = f"{where}: {e.get('msg')}" if where else str(e.get("msg"))
+    more = len(errs) - 1
+    return 422, msg + (f" (and {more} more problem{'s' if more > 1 else ''})" if more else "")
+
+
+def _check_finite(obj: Any, where: str) -> None:
+    """Reject NaN/Infinity anywhere in a free-form JSON value (Python's json accepts them)."""
+    if isinstance(obj, float) and not math.isfinite(obj):
+        raise InputError(f"{where} is {obj}; every value must be a finite number")
+    if isinstance(obj, dict):
+        for k, v in obj.items():
+            _check_finite(v, f"{where}.{k}")
+    elif isinstance(obj, list):
+        for i, v in enumerate(obj):
+            _check_finite(v, f"{where}[{i}]")
+
+
+def _pairs(req: CalibrationRequest) -> PointPairs:
+    records = [p.model_dump(exclude_none=True) for p in req.pairs]
+    return pairs_from_records({"units": req.units or "mm", "pairs": records}, source="request")
+
+
+def _optional(module: str) -> Any | None:
+    """The library module ``module`` if it exists (others add them over time)."""
+    try:
+        return importlib.import_module(module)
+    except ModuleNotFoundError as exc:
+        if exc.name == module:
+            return None
+        raise
+
+
+def _has(module: str) -> bool:
+    try:
+        return importlib.util.find_spec(module) is not None
+    except ModuleNotFoundError:
+        return False
+
+
+def residual_rows(cal: Calibration) -> list[dict[str, Any]]:
+    """Per-pair residual records: :meth:`Calibration.residuals` formatted for the page.
+
+    ``du, dv`` express the residual in pixels, for drawing it over the image:
+    the pixel shift whose image under the calibration's own mapping (its local
+    derivative, by one-pixel differences of :meth:`Calibration.map`) is
+    closest to the residual.
+    """
+    res = cal.residuals()
+    rejected = {str(r.get("id")) for r in (cal.diagnostics.get("outliers") or {}).get("rejected", [])
+                if isinstance(r, dict)}
+    norms = np.linalg.norm(res, axis=1)
+    uv = cal.pairs.uv
+    try:
+        z = cal.pairs.z if cal.model.multi_height else None
+        base = cal.map(uv, z)
+        jac = np.stack([cal.map(uv + [1.0, 0.0], z) - base, cal.map(uv + [0.0, 1.0], z) - base], axis=-1)  # (N, 3, 2)
+        duv = np.einsum("nij,nj->ni", np.linalg.pinv(jac), res)
+        duv = np.where(np.isfinite(duv), duv, np.nan)
+    except (EyetohandError, np.linalg.LinAlgError):
+        duv = np.full((len(uv), 2), np.nan)
+    out = []
+    for pid, p, d, n, q in zip(cal.pairs.ids, uv.tolist(), res.tolist(), norms.tolist(), duv.tolist()):
+        out.append({"id": pid, "u": p[0], "v": p[1], "dx": d[0], "dy": d[1], "dz": d[2], "norm": n,
+                    "du": q[0] if math.isfinite(q[0]) else None, "dv": q[1] if math.isfinite(q[1]) else None,
+                    "outlier": pid in rejected})
+    return out
+
+
+def calibration_view(cid: str, cal: Calibration) -> dict[str, Any]:
+    return {"id": cid, "created": cal.created, "units": cal.units, "model": cal.model.kind,
+            "n_params": cal.model.n_params, "optimizer": cal.optimizer, "metrics": cal.metrics,
+            "diagnostics": cal.diagnostics, "history": cal.history, "residuals": residual_rows(cal)}
+
+
+def _static_dir() -> Path:
+    return Path(str(resources.files(__package__).joinpath("static")))
+
+
+# --------------------------------------------------------------------------- the application
+
+def create_app(data_dir: str | Path | None = None, *, token: str | None = None,
+               allowed_hosts: tuple[str, ...] | list[str] = (), max_body: int = DEFAULT_MAX_BODY,
+               max_jobs: int = 2) -> FastAPI:
+    """The service as an ASGI application.
+
+    Parameters
+    ----------
+    data_dir : str or Path, optional
+        Folder of the calibration files (default
+        ``platformdirs.user_data_dir("eyetohand")/calibrations``).
+    token : str, optional
+        When given, every request must carry it (``Authorization: Bearer``,
+        ``X-Eyetohand-Token``, or the cookie set by ``/?token=``).
+    allowed_hosts : sequence of str
+        Host names accepted besides the loopback names (the bound address).
+    max_body : int
+        Largest request body in bytes (413 above).
+    max_jobs : int
+        Calibration jobs running at once.
+    """
+    store = CalibrationStore(data_dir if data_dir is not None else default_data_dir())
+    jobs = JobManager(max_workers=max_jobs)
+    compare_cache: dict[tuple[int, str], dict[str, Any]] = {}
+    compare_lock = threading.Lock()
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI):
+        yield
+        jobs.shutdown()
+
+    app = FastAPI(
+        title="eyetohand",
+        version=__version__,
+        summary="Eye-to-hand calibration service: fit calibrations, map pixels to robot coordinates.",
+        description=("JSON API of `eyetohand serve`. Errors are `{\"detail\": message}` with a message that names "
+                     "the field. Lengths are in the calibration's `units` (mm by default); pixels follow "
+                     "docs/conventions.md."),
+        lifespan=lifespan,
+    )
+    app.state.store = store
+    app.state.jobs = jobs
+    app.add_middleware(Guard, token=token, allowed_hosts=tuple(allowed_hosts), max_body=max_body)
+
+    # ----------------------------------------------------------------- errors
+    @app.exception_handler(RequestValidationError)
+    async def _invalid(request: Request, exc: RequestValidationError) -> JSONResponse:
+        status, msg = _validation_message(exc)
+        return JSONResponse({"detail": msg}, status_code=status)
+
+    @app.exception_handler(EyetohandError)
+    async def _library(request: Request, exc: EyetohandError) -> JSONResponse:
+        return JSONResponse({"detail": str(exc)}, status_code=422)
+
+    @app.exception_handler(UnknownCalibration)
+    async def _unknown(request: Request, exc: UnknownCalibration) -> JSONResponse:
+        return JSONResponse({"detail": str(exc)}, status_code=404)
+
+    @app.exception_handler(TooManyJobs)
+    async def _busy(request: Request, exc: TooManyJobs) -> JSONResponse:
+        return JSONResponse({"detail": str(exc)}, status_code=429)
+
+    # ----------------------------------------------------------------- registries
+    @app.get("/api/health", tags=["service"])
+    async def health() -> dict[str, Any]:
+        """Liveness: version and number of stored calibrations."""
+        return {"status": "ok", "version": __version__, "calibrations": len(store)}
+
+    @app.get("/api/models", tags=["registries"])
+    async def models() -> list[dict[str, Any]]:
+        """The model registry (for the model menu): kind, summary, whether it maps at several heights."""
+        out = [{"kind": k, "summary": cls.summary, "multi_height": bool(cls.multi_height),
+                "min_pairs": int(cls.min_pairs())} for k, cls in MODELS.items()]
+        if _has("eyetohand.select") and "auto" not in MODELS:
+            out.append({"kind": "auto", "summary": "choose the model by cross-validation",
+                        "multi_height": False, "min_pairs": 0})
+        return out
+
+    @app.get("/api/optimizers", tags=["registries"])
+    async def optimizers() -> list[dict[str, Any]]:
+        """The optimizer registry (for the optimizer menu): name, summary and presets where defined."""
+        out = []
+        for name, fn in OPTIMIZERS.items():
+            mod = sys.modules.get(getattr(fn, "__module__", ""), None)
+            presets = getattr(mod, "PRESETS", None) if mod is not None and mod.__name__ != "eyetohand.optimize" else None
+            out.append({"name": name, "summary": OPTIMIZER_SUMMARIES.get(name, ""),
+                        "presets": sorted(presets) if isinstance(presets, dict) else []})
+        return out
+
+    @app.get("/api/features", tags=["registries"])
+    async def features() -> dict[str, Any]:
+        """Optional parts of the library present in this installation (the page shows what exists)."""
+        robust = _optional("eyetohand.robust") if _has("eyetohand.robust") else None
+        modes = None
+        for attr in ("MODES", "OUTLIER_MODES"):
+            if robust is not None and isinstance(getattr(robust, attr, None), (dict, list, tuple)):
+                modes = ["none"] + [m for m in getattr(robust, attr) if m != "none"]
+        return {"auto": _has("eyetohand.select"), "outliers": modes or (["none"] if robust is None else ["none"]),
+                "detect": _has("eyetohand.detect") and _has("eyetohand.workflow"),
+                "paper_compare": _has("eyetohand.paper_repro")}
+
+    # ----------------------------------------------------------------- pairs
+    @app.get("/api/datasets/paper", tags=["pairs"], response_model=PairsOut)
+    def paper_dataset() -> dict[str, Any]:
+        """The paper's Table 1 (16 calibration pairs), bundled with the package."""
+        from ..datasets import paper
+        d = paper()
+        return {"source": "paper Table 1", "units": d.calibration.units, "pairs": d.calibration.to_records()}
+
+    @app.post("/api/pairs/parse", tags=["pairs"], response_model=PairsOut, responses=ERRORS)
+    def parse_pairs(req: ParseRequest) -> dict[str, Any]:
+        """Parse a pair file (CSV or JSON text) with the library's loader; errors name the line and column."""
+        name = Path(req.name.replace("\\", "/")).name or "pasted.csv"
+        name = re.sub(r"[^A-Za-z0-9._ -]", "_", name)[:100] or "pasted.csv"
+        if not name.lower().endswith((".csv", ".json", ".txt")):
+            name += ".csv"
+        with tempfile.TemporaryDirectory(prefix="eyetohand-parse-") as tmp:
+            path = Path(tmp) / name
+            path.write_text(req.text, encoding="utf-8")
+            pairs = load_pairs(path, units=req.units)
+        return {"source": name, "units": pairs.units, "pairs": pairs.to_records()}
+
+    @app.post("/api/detect", tags=["pairs"], responses=ERRORS)
+    def detect_pairs(images: Annotated[list[UploadFile], File(description="target images")],
+                     robot: Annotated[UploadFile, File(description="robot log CSV (columns image,x,y,z)")],
+                     units: Annotated[Optional[str], Form(description="robot unit (default mm)")] = None
+                     ) -> dict[str, Any]:
+        """Detect the target in each image and pair the detections with the robot log (when the
+        installed eyetohand has detection)."""
+        if not (_has("eyetohand.detect") and _has("eyetohand.workflow")):
+            return JSONResponse({"detail": "this eyetohand has no target detection yet"}, status_code=501)
+        pairs = _pairs_from_uploads(images, robot, units)
+        return {"source": "images", "units": pairs.units, "pairs": pairs.to_records()}
+
+    # ----------------------------------------------------------------- calibrations
+    def _validated(req: CalibrationRequest) -> tuple[PointPairs, dict[str, Any]]:
+        if req.settings is not None:
+            _check_finite(req.settings, "settings")
+        pairs = _pairs(req)
+        get_optimizer(req.optimizer)
+        if req.model != "auto" or not _has("eyetohand.select"):
+            get_model(req.model).check(pairs)
+        kw = {"model": req.model, "optimizer": req.optimizer, "seed": req.seed, "settings": req.settings}
+        if req.outliers != "none":
+            kw["outliers"] = req.outliers
+        return pairs, kw
+
+    @app.post("/api/calibrations", tags=["calibrations"], status_code=201, response_model=CalibrationResult,
+              responses=ERRORS)
+    def create_calibration(req: CalibrationRequest) -> dict[str, Any]:
+        """Fit a calibration, store it, and return its id, metrics and per-pair residuals.
+        For long optimizer runs use POST /api/jobs to follow the progress."""
+        pairs, kw = _validated(req)
+        cal = calibrate(pairs, **kw)
+        cid = store.add(cal)
+        return calibration_view(cid, cal)
+
+    @app.get("/api/calibrations", tags=["calibrations"], response_model=list[CalibrationSummary])
+    def list_calibrations() -> list[dict[str, Any]]:
+        """Stored calibrations, newest first."""
+        return store.list()
+
+    @app.get("/api/calibrations/{cid}", tags=["calibrations"], responses={
+        200: {"description": "the calibration file (JSON, schema eyetohand.calibration)",
+              "content": {"application/json": {}}}, 404: ERRORS[404]})
+    def get_calibration(cid: CID, download: Annotated[bool, Query(description="as an attachment")] = False
+                        ) -> Response:
+        """The calibration file, byte for byte as stored (``eyetohand map`` reads it)."""
+        text = store.text(cid)
+        headers = {"content-disposition": f'attachment; filename="{cid}.json"'} if download else None
+        return Response(text, media_type="application/json", headers=headers)
+
+    @app.get("/api/calibrations/{cid}/result", tags=["calibrations"], response_model=CalibrationResult,
+             responses=ERRORS)
+    def get_result(cid: CID) -> dict[str, Any]:
+        """The same view as POST /api/calibrations returns (metrics, residuals, ...)."""
+        return calibration_view(cid, store.get(cid))
+
+    @app.delete("/api/calibrations/{cid}", tags=["calibrations"], status_code=204, responses=ERRORS)
+    def delete_calibration(cid: CID) -> Response:
+        """Delete the calibration file."""
+        store.delete(cid)
+        return Response(status_code=204)
+
+    @app.post("/api/calibrations/{cid}/map", tags=["mapping"], response_model=MapResponse, responses=ERRORS)
+    async def map_points(cid: CID, req: MapRequest) -> Response:
+        """Map pixels to robot coordinates, in order.  The hot path of the service: the
+        calibration is cached in memory and the answer is written directly."""
+        cal = store.get(cid)
+        pts = req.points
+        zs = [p.z for p in pts]
+        given = [z is not None for z in zs]
+        if any(given) and not all(given):
+            i = given.index(not given[0])
+            raise InputError(f"points[{i}].z: give z for every point or for none")
+        xyz = cal.map([(p.u, p.v) for p in pts], zs if given[0] else None).tolist()
+        body = json.dumps({"points": [{"x": a, "y": b, "z": c} for a, b, c in xyz]}, allow_nan=False)
+        return Response(body, media_type="application/json")
+
+    # ----------------------------------------------------------------- jobs
+    def _job_work(pairs: PointPairs, kw: dict[str, Any]):
+        def work(job: Job, progress) -> str:
+            cal = calibrate(pairs, progress=progress, **kw)
+            return store.add(cal)
+        return work
+
+    @app.post("/api/jobs", tags=["jobs"], status_code=202, response_model=JobOut, responses={
+        **ERRORS, 429: {"model": Problem, "description": "too many jobs queued"}})
+    def create_job(req: CalibrationRequest) -> dict[str, Any]:
+        """Queue a calibration (same body as POST /api/calibrations) and return the job; follow it with
+        GET /api/jobs/{id} or the event stream GET /api/jobs/{id}/events."""
+        pairs, kw = _validated(req)
+        job = jobs.submit(req.model_dump(exclude={"pairs"}), _job_work(pairs, kw))
+        return job.snapshot()
+
+    @app.get("/api/jobs", tags=["jobs"], response_model=list[JobOut])
+    def list_jobs() -> list[dict[str, Any]]:
+        """Jobs known to this process (without their histories), newest first."""
+        return [j.snapshot(since=len(j.history)) for j in jobs.list()]
+
+    def _job(jid: str) -> Job:
+        job = jobs.get(jid)
+        if job is None:
+            raise _NotFound(f"no job with id {jid!r}")
+        return job
+
+    @app.exception_handler(_NotFound)
+    async def _nf(request: Request, exc: _NotFound) -> JSONResponse:
+        return JSONResponse({"detail": str(exc)}, status_code=404)
+
+    @app.get("/api/jobs/{jid}", tags=["jobs"], response_model=JobOut, responses=ERRORS)
+    def get_job(jid: str, since: Annotated[int, Query(ge=0, description="send history from this index")] = 0
+                ) -> dict[str, Any]:
+        """State of a job: generation, fitness history, the calibration id when done."""
+        return _job(jid).snapshot(since)
+
+    @app.delete("/api/jobs/{jid}", tags=["jobs"], response_model=JobOut, responses=ERRORS)
+    def cancel_job(jid: str) -> dict[str, Any]:
+        """Cancel a queued or running job (it stops at the next generation)."""
+        _job(jid)
+        return jobs.cancel(jid).snapshot()
+
+    @app.get("/api/jobs/{jid}/events", tags=["jobs"], responses={
+        200: {"description": "text/event-stream: `progress` events (JobOut with the new history entries) "
+                             "and one final `end` event (the whole JobOut)",
+              "content": {"text/event-stream": {}}}, 404: ERRORS[404]})
+    async def job_events(jid: str, request: Request) -> StreamingResponse:
+        """Server-sent events of a job's progress, until it ends."""
+        job = _job(jid)
+
+        async def stream():
+            seen, sent = -1, 0
+            idle = 0.0
+            while True:
+                if job.version != seen:
+                    seen = job.version
+                    snap = job.snapshot(sent)
+                    sent += len(snap["history"])
+                    if job.finished:
+                        yield f"event: end\ndata: {json.dumps(job.snapshot())}\n\n"
+                        return
+                    yield f"event: progress\ndata: {json.dumps(snap)}\n\n"
+                    idle = 0.0
+                elif idle > 15:
+                    yield ": keep-alive\n\n"
+                    idle = 0.0
+                if await request.is_disconnected():
+                    return
+                await asyncio.sleep(0.1)
+                idle += 0.1
+
+        return StreamingResponse(stream(), media_type="text/event-stream",
+                                 headers={"cache-control": "no-cache", "x-accel-buffering": "no"})
+
+    # ----------------------------------------------------------------- paper comparison
+    @app.get("/api/paper/compare", tags=["paper"], responses={**ERRORS, 501: {"model": Problem}})
+    def paper_compare(seed: Annotated[int, Query(description="seed of the PSO")] = 0,
+                      preset: Annotated[str, Query(max_length=32, description="PSO preset")] = "paper"
+                      ) -> Any:
+        """The paper-style comparison of methods on the paper's check points
+        (eyetohand.paper_repro.reproduce), when the installed eyetohand has it."""
+        repro = _optional("eyetohand.paper_repro")
+        if repro is None or not hasattr(repro, "reproduce"):
+            return JSONResponse({"detail": "this eyetohand has no paper reproduction yet"}, status_code=501)
+        key = (seed, preset)
+        with compare_lock:
+            if key not in compare_cache:
+                compare_cache[key] = _jsonable(repro.reproduce(seed=seed, preset=preset).to_dict())
+            return compare_cache[key]
+
+    # ----------------------------------------------------------------- the page
+    static = _static_dir()
+    page_headers = {
+        "cache-control": "no-cache",
+        "x-content-type-options": "nosniff",
+        "referrer-policy": "no-referrer",
+        "content-security-policy": ("default-src 'self'; script-src 'self'; style-src 'self' 'unsafe-inline'; "
+                                    "img-src 'self' data: blob:; connect-src 'self'; frame-ancestors 'none'"),
+    }
+
+    @app.get("/", include_in_schema=False)
+    async def index() -> FileResponse:
+        return FileResponse(static / "index.html", headers=page_headers)
+
+    app.mount("/static", StaticFiles(directory=static), name="static")
+    return app
+
+
+class _NotFound(Exception):
+    pass
+
+
+def _jsonable(obj: Any) -> Any:
+    """numpy values to plain JSON values; non-finite floats to null."""
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _jsonable(obj.tolist())
+    if isinstance(obj, (np.floating, np.integer, np.bool_)):
+        obj = obj.item()
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
+def _pairs_from_uploads(images: list[UploadFile], robot: UploadFile, units: str | None) -> PointPairs:
+    """Save the uploads in a temporary folder and hand them to the library's image workflow."""
+    raise InputError("target detection is not wired into the service yet")

@@ -1,0 +1,638 @@
+// eyetohand operator page: plain JavaScript over the JSON API (no libraries).
+// Every number shown comes from the service; this file only fetches, formats and draws.
+"use strict";
+
+const $ = (sel) => document.querySelector(sel);
+const SVGNS = "http://www.w3.org/2000/svg";
+
+const state = {
+  pairs: null,          // {source, units, pairs: [...]}
+  features: {},
+  optimizers: [],
+  models: [],
+  result: null,         // calibration view of the shown calibration
+  job: null,            // {id, history, events}
+};
+
+// ------------------------------------------------------------------ API
+
+async function api(method, path, body) {
+  const opts = { method, headers: {} };
+  if (body !== undefined) {
+    opts.headers["content-type"] = "application/json";
+    opts.body = JSON.stringify(body);
+  }
+  const r = await fetch(path, opts);
+  const text = await r.text();
+  let data = null;
+  try { data = text ? JSON.parse(text) : null; } catch (e) { data = { detail: text }; }
+  if (!r.ok) {
+    const msg = data && data.detail ? data.detail : `${r.status} ${r.statusText}`;
+    const err = new Error(typeof msg === "string" ? msg : JSON.stringify(msg));
+    err.status = r.status;
+    throw err;
+  }
+  return data;
+}
+
+function setStatus(el, text, kind) {
+  el.textContent = text || "";
+  el.classList.remove("error", "ok");
+  if (kind) el.classList.add(kind);
+}
+
+// ------------------------------------------------------------------ formatting
+
+function fmt(x, digits = 4) {
+  if (x === null || x === undefined || Number.isNaN(x)) return "–";
+  if (typeof x !== "number") return String(x);
+  const a = Math.abs(x);
+  if (a !== 0 && (a < 1e-3 || a >= 1e6)) return x.toExponential(digits - 1);
+  return x.toFixed(digits);
+}
+
+function el(tag, attrs = {}, ...children) {
+  const e = document.createElement(tag);
+  for (const [k, v] of Object.entries(attrs)) {
+    if (k === "class") e.className = v; else if (k === "text") e.textContent = v; else e.setAttribute(k, v);
+  }
+  for (const c of children) e.append(c);
+  return e;
+}
+
+function svg(tag, attrs = {}) {
+  const e = document.createElementNS(SVGNS, tag);
+  for (const [k, v] of Object.entries(attrs)) e.setAttribute(k, v);
+  return e;
+}
+
+function niceTicks(lo, hi, n = 5) {
+  const span = hi - lo || Math.abs(hi) || 1;
+  const step0 = span / n;
+  const mag = Math.pow(10, Math.floor(Math.log10(step0)));
+  const step = [1, 2, 5, 10].map((m) => m * mag).find((s) => span / s <= n) || 10 * mag;
+  const out = [];
+  for (let t = Math.ceil(lo / step) * step; t <= hi + step * 1e-9; t += step) out.push(+t.toPrecision(12));
+  out.step = step;
+  return out;
+}
+
+function tickLabel(t, step) {
+  // enough decimals to tell neighbouring ticks apart
+  const d = Math.max(0, Math.min(12, -Math.floor(Math.log10(step) + 1e-9)));
+  const a = Math.abs(t);
+  return a !== 0 && (a >= 1e6 || a < 1e-4) ? t.toExponential(Math.max(1, d + Math.floor(Math.log10(a)) )) : t.toFixed(d);
+}
+
+function tableFrom(rows, columns, opts = {}) {
+  const t = el("table", { class: "data" });
+  const head = el("tr");
+  for (const c of columns) head.append(el("th", { text: c.label || c.key }));
+  t.append(el("thead", {}, head));
+  const body = el("tbody");
+  for (const r of rows) {
+    const tr = el("tr");
+    if (opts.rowClass) { const c = opts.rowClass(r); if (c) tr.className = c; }
+    for (const c of columns) {
+      const v = r[c.key];
+      tr.append(el("td", { text: c.format ? c.format(v, r) : (typeof v === "number" ? fmt(v) : (v ?? "")) }));
+    }
+    body.append(tr);
+  }
+  t.append(body);
+  return t;
+}
+
+// ------------------------------------------------------------------ start-up
+
+async function init() {
+  try {
+    const [health, models, optimizers, features] = await Promise.all([
+      api("GET", "/api/health"), api("GET", "/api/models"), api("GET", "/api/optimizers"),
+      api("GET", "/api/features")]);
+    $("#health").textContent = `service ${health.version} · ${health.calibrations} stored`;
+    state.models = models; state.optimizers = optimizers; state.features = features;
+    fillSelect($("#model"), models.map((m) => [m.kind, m.kind]), "paper");
+    fillSelect($("#optimizer"), optimizers.map((o) => [o.name, o.name]), optimizers.some((o) => o.name === "pso") ? "pso" : "none");
+    const modes = features.outliers || ["none"];
+    fillSelect($("#outliers"), modes.map((m) => [m, m]), "none");
+    $("#outliers-row").hidden = $("#outliers-label").hidden = modes.length < 2;
+    $("#detect-box").hidden = !features.detect;
+    $("#compare-card").hidden = !features.paper_compare;
+    onModel(); onOptimizer();
+  } catch (e) {
+    $("#health").textContent = `service unreachable: ${e.message}`;
+  }
+  refreshStored();
+}
+
+function fillSelect(sel, items, preferred) {
+  sel.replaceChildren(...items.map(([v, label]) => el("option", { value: v, text: label })));
+  if (items.some(([v]) => v === preferred)) sel.value = preferred;
+}
+
+function onModel() {
+  const m = state.models.find((x) => x.kind === $("#model").value);
+  $("#model-help").textContent = m ? m.summary : "";
+}
+
+function onOptimizer() {
+  const o = state.optimizers.find((x) => x.name === $("#optimizer").value);
+  $("#optimizer-help").textContent = o ? o.summary : "";
+  const presets = (o && o.presets) || [];
+  fillSelect($("#preset"), presets.map((p) => [p, p]), presets.includes("paper") ? "paper" : presets[0]);
+  $("#preset-row").hidden = $("#preset-label").hidden = presets.length === 0;
+}
+
+// ------------------------------------------------------------------ pairs
+
+function usePairs(data) {
+  state.pairs = data;
+  const n = data.pairs.length;
+  setStatus($("#pairs-status"), `${n} pairs loaded from ${data.source} (robot units ${data.units}).`, "ok");
+  $("#run").disabled = n === 0;
+}
+
+async function loadPaper() {
+  try { usePairs(await api("GET", "/api/datasets/paper")); }
+  catch (e) { setStatus($("#pairs-status"), e.message, "error"); }
+}
+
+async function parseText(text, name) {
+  try { usePairs(await api("POST", "/api/pairs/parse", { text, name })); }
+  catch (e) { setStatus($("#pairs-status"), e.message, "error"); }
+}
+
+async function uploadCsv(ev) {
+  const f = ev.target.files[0];
+  if (!f) return;
+  parseText(await f.text(), f.name);
+  ev.target.value = "";
+}
+
+async function detectImages(ev) {
+  ev.preventDefault();
+  const images = $("#det-images").files, robot = $("#det-robot").files[0];
+  if (!images.length || !robot) { setStatus($("#pairs-status"), "choose the images and the robot log first", "error"); return; }
+  const form = new FormData();
+  for (const f of images) form.append("images", f, f.name);
+  form.append("robot", robot, robot.name);
+  setStatus($("#pairs-status"), `detecting the target in ${images.length} images…`);
+  try {
+    const r = await fetch("/api/detect", { method: "POST", body: form });
+    const data = await r.json();
+    if (!r.ok) throw new Error(data.detail || r.statusText);
+    usePairs(data);
+  } catch (e) { setStatus($("#pairs-status"), e.message, "error"); }
+}
+
+// ------------------------------------------------------------------ calibrate
+
+function requestBody() {
+  const body = {
+    pairs: state.pairs.pairs, units: state.pairs.units, model: $("#model").value,
+    optimizer: $("#optimizer").value, seed: parseInt($("#seed").value || "0", 10),
+  };
+  let settings = {};
+  const raw = $("#settings").value.trim();
+  if (raw) {
+    try { settings = JSON.parse(raw); } catch (e) { throw new Error(`settings: not valid JSON (${e.message})`); }
+    if (typeof settings !== "object" || Array.isArray(settings) || settings === null) throw new Error("settings: must be a JSON object");
+  }
+  if (!$("#preset-row").hidden && $("#preset").value && !("preset" in settings)) settings.preset = $("#preset").value;
+  if (Object.keys(settings).length) body.settings = settings;
+  if (!$("#outliers-row").hidden && $("#outliers").value !== "none") body.outliers = $("#outliers").value;
+  return body;
+}
+
+async function run() {
+  if (!state.pairs) return;
+  let body;
+  try { body = requestBody(); } catch (e) { setStatus($("#run-status"), e.message, "error"); return; }
+  $("#run").disabled = true;
+  setStatus($("#run-status"), "queued…");
+  state.job = { id: null, history: [], n: 0 };
+  try {
+    const job = await api("POST", "/api/jobs", body);
+    state.job.id = job.id;
+    $("#cancel").hidden = false;
+    $("#fitness-box").hidden = body.optimizer === "none";
+    drawFitness([], 0);
+    follow(job.id);
+  } catch (e) {
+    setStatus($("#run-status"), e.message, "error");
+    $("#run").disabled = false;
+  }
+}
+
+function onJob(snap) {
+  const j = state.job;
+  if (!j || j.id !== snap.id) return;
+  j.history = j.history.slice(0, snap.history_from).concat(snap.history);
+  j.n = snap.n_generations;
+  drawFitness(j.history, j.n);
+  if (snap.state === "running" || snap.state === "queued") {
+    const g = snap.n_generations ? `generation ${snap.generation} / ${snap.n_generations}` : snap.state;
+    setStatus($("#run-status"), `${g}${snap.best != null ? ` · best fitness ${fmt(snap.best, 5)}` : ""}`);
+  }
+}
+
+async function finishJob(snap) {
+  $("#cancel").hidden = true;
+  $("#run").disabled = false;
+  if (snap.state === "done") {
+    setStatus($("#run-status"), `done${snap.history.length ? ` after ${snap.history.length} generations` : ""}.`, "ok");
+    await showCalibration(snap.result);
+    refreshStored();
+  } else if (snap.state === "cancelled") {
+    setStatus($("#run-status"), "cancelled.", "error");
+  } else {
+    setStatus($("#run-status"), snap.error || "failed", "error");
+  }
+}
+
+function follow(id) {
+  // live progress by server-sent events; polling if the stream is not available
+  if (window.EventSource) {
+    const es = new EventSource(`/api/jobs/${id}/events`);
+    let ended = false;
+    es.addEventListener("progress", (ev) => onJob(JSON.parse(ev.data)));
+    es.addEventListener("end", (ev) => {
+      ended = true; es.close();
+      const snap = JSON.parse(ev.data);
+      state.job.history = [];
+      onJob(snap); finishJob(snap);
+    });
+    es.onerror = () => { if (!ended) { es.close(); poll(id); } };
+  } else {
+    poll(id);
+  }
+}
+
+async function poll(id) {
+  try {
+    const since = state.job ? state.job.history.length : 0;
+    const snap = await api("GET", `/api/jobs/${id}?since=${since}`);
+    onJob(snap);
+    if (["done", "failed", "cancelled"].includes(snap.state)) {
+      finishJob(await api("GET", `/api/jobs/${id}`));
+    } else {
+      setTimeout(() => poll(id), 250);
+    }
+  } catch (e) { setStatus($("#run-status"), e.message, "error"); $("#run").disabled = false; }
+}
+
+async function cancelJob() {
+  if (state.job && state.job.id) {
+    try { await api("DELETE", `/api/jobs/${state.job.id}`); } catch (e) { /* already over */ }
+  }
+}
+
+// ------------------------------------------------------------------ plots
+
+function drawFitness(history, nGen) {
+  const W = 640, H = 240, L = 62, R = 14, T = 12, B = 36;
+  const s = svg("svg", { viewBox: `0 0 ${W} ${H}`, role: "img", "aria-label": "fitness per generation" });
+  const n = Math.max(nGen || 0, history.length, 1);
+  const vals = history.filter((v) => v > 0);
+  let lo = vals.length ? Math.min(...vals) : 0.1, hi = vals.length ? Math.max(...vals) : 1;
+  const logy = vals.length > 1 && hi / lo > 20;
+  const f = logy ? Math.log10 : (v) => v;
+  let ylo = f(lo), yhi = f(hi);
+  if (yhi - ylo < 1e-12) { const d = Math.abs(yhi) * 0.05 || 0.05; ylo -= d; yhi += d; }
+  const pad = (yhi - ylo) * 0.08; ylo -= pad; yhi += pad;
+  const X = (g) => L + (W - L - R) * (g / n), Y = (v) => T + (H - T - B) * (1 - (f(v) - ylo) / (yhi - ylo));
+  axes(s, W, H, L, R, T, B);
+  for (const t of niceTicks(0, n)) {
+    s.append(svg("line", { x1: X(t), x2: X(t), y1: H - B, y2: H - B + 4, stroke: "#5f6b7a" }));
+    s.append(text(X(t), H - B + 16, String(t), "middle"));
+  }
+  const yt = logy ? niceTicks(Math.ceil(ylo), Math.floor(yhi)).filter(Number.isInteger).map((e) => Math.pow(10, e))
+                  : niceTicks(ylo, yhi);
+  for (const t of yt) {
+    const y = Y(t);
+    if (y < T - 1 || y > H - B + 1) continue;
+    s.append(svg("line", { x1: L, x2: W - R, y1: y, y2: y, stroke: "#e6e9ee" }));
+    s.append(text(L - 6, y + 4, logy ? t.toExponential(0) : tickLabel(t, yt.step), "end"));
+  }
+  s.append(text(L + (W - L - R) / 2, H - 4, "generation", "middle"));
+  s.append(text(14, T + (H - T - B) / 2, logy ? "fitness (log)" : "fitness", "middle", "rotate(-90 14 " + (T + (H - T - B) / 2) + ")"));
+  if (history.length) {
+    const pts = history.map((v, i) => `${X(i + 1).toFixed(1)},${Y(Math.max(v, lo)).toFixed(1)}`).join(" ");
+    s.append(svg("polyline", { points: pts, fill: "none", stroke: "#1f6feb", "stroke-width": 2, class: "fitness-line" }));
+  }
+  $("#fitness-plot").replaceChildren(s);
+}
+
+function axes(s, W, H, L, R, T, B) {
+  s.append(svg("rect", { x: L, y: T, width: W - L - R, height: H - T - B, fill: "#fff", stroke: "#c3cad3" }));
+}
+
+function text(x, y, str, anchor = "start", transform) {
+  const t = svg("text", { x, y, "font-size": 11, fill: "#5f6b7a", "text-anchor": anchor });
+  if (transform) t.setAttribute("transform", transform);
+  t.textContent = str;
+  return t;
+}
+
+function convexHull(points) {
+  // Andrew's monotone chain on [u, v] (drawing only)
+  const p = points.map((q) => [q[0], q[1]]).sort((a, b) => a[0] - b[0] || a[1] - b[1]);
+  if (p.length < 3) return p;
+  const cross = (o, a, b) => (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0]);
+  const lower = [], upper = [];
+  for (const q of p) { while (lower.length >= 2 && cross(lower[lower.length - 2], lower[lower.length - 1], q) <= 0) lower.pop(); lower.push(q); }
+  for (const q of p.slice().reverse()) { while (upper.length >= 2 && cross(upper[upper.length - 2], upper[upper.length - 1], q) <= 0) upper.pop(); upper.push(q); }
+  return lower.slice(0, -1).concat(upper.slice(0, -1));
+}
+
+function drawResiduals(view) {
+  const rows = view.residuals;
+  const W = 640, H = 480, M = 44;
+  let umin = Math.min(...rows.map((r) => r.u)), umax = Math.max(...rows.map((r) => r.u));
+  let vmin = Math.min(...rows.map((r) => r.v)), vmax = Math.max(...rows.map((r) => r.v));
+  const span = Math.max(umax - umin, vmax - vmin, 1);
+  umin -= 0.08 * span; umax += 0.08 * span; vmin -= 0.08 * span; vmax += 0.08 * span;
+  const k = Math.min((W - 2 * M) / (umax - umin), (H - 2 * M) / (vmax - vmin));
+  const ox = M + ((W - 2 * M) - k * (umax - umin)) / 2, oy = M + ((H - 2 * M) - k * (vmax - vmin)) / 2;
+  const X = (u) => ox + k * (u - umin), Y = (v) => oy + k * (v - vmin);   // v down, as in the image
+  const s = svg("svg", { viewBox: `0 0 ${W} ${H}`, role: "img", "aria-label": "residual vectors over the image", id: "residual-svg" });
+  const defs = svg("defs");
+  for (const [id, color] of [["arrow", "#c62828"], ["arrow-out", "#8e24aa"]]) {
+    const m = svg("marker", { id, viewBox: "0 0 10 10", refX: 9, refY: 5, markerWidth: 6, markerHeight: 6, orient: "auto-start-reverse" });
+    m.append(svg("path", { d: "M0,0 L10,5 L0,10 z", fill: color }));
+    defs.append(m);
+  }
+  s.append(defs);
+  s.append(svg("rect", { x: X(umin), y: Y(vmin), width: k * (umax - umin), height: k * (vmax - vmin), fill: "#fff", stroke: "#c3cad3" }));
+  for (const t of niceTicks(umin, umax, 6)) {
+    s.append(svg("line", { x1: X(t), x2: X(t), y1: Y(vmin), y2: Y(vmax), stroke: "#eef1f4" }));
+    s.append(text(X(t), Y(vmin) - 5, String(t), "middle"));
+  }
+  for (const t of niceTicks(vmin, vmax, 5)) {
+    s.append(svg("line", { x1: X(umin), x2: X(umax), y1: Y(t), y2: Y(t), stroke: "#eef1f4" }));
+    s.append(text(X(umin) - 5, Y(t) + 4, String(t), "end"));
+  }
+  s.append(text(X(umax), Y(vmin) - 18, "u (px) →", "end"));
+  s.append(text(X(umin) - 5, Y(vmax) + 16, "v ↓", "end"));
+  const hull = convexHull(rows.filter((r) => !r.outlier).map((r) => [r.u, r.v]));
+  if (hull.length >= 3) {
+    s.append(svg("polygon", { points: hull.map(([u, v]) => `${X(u)},${Y(v)}`).join(" "), fill: "rgba(31,111,235,0.07)",
+                              stroke: "#1f6feb", "stroke-dasharray": "5 4", class: "hull" }));
+  }
+  // arrows: the residual shown as the pixel shift it corresponds to (du, dv), scaled
+  const lens = rows.map((r) => Math.hypot(r.du, r.dv)).filter(Number.isFinite);
+  const maxLen = Math.max(...lens, 1e-300);
+  const scale = 0.09 * Math.max(W, H) / k / maxLen;   // pixels of the image per pixel of residual
+  for (const r of rows) {
+    const x = X(r.u), y = Y(r.v);
+    const g = svg("g", { class: r.outlier ? "pt outlier" : "pt" });
+    const title = svg("title"); title.textContent = `${r.id}: |e| = ${fmt(r.norm)} ${view.units}${r.outlier ? " (outlier)" : ""}`;
+    g.append(title);
+    if (Number.isFinite(r.du) && Math.hypot(r.du, r.dv) > 0) {
+      g.append(svg("line", { x1: x, y1: y, x2: X(r.u + scale * r.du), y2: Y(r.v + scale * r.dv),
+                             stroke: r.outlier ? "#8e24aa" : "#c62828", "stroke-width": 1.8,
+                             "marker-end": `url(#${r.outlier ? "arrow-out" : "arrow"})` }));
+    }
+    g.append(svg("circle", { cx: x, cy: y, r: r.outlier ? 5 : 3.5, fill: r.outlier ? "#fff" : "#17202c",
+                             stroke: r.outlier ? "#8e24aa" : "none", "stroke-width": 2 }));
+    s.append(g);
+  }
+  $("#residual-plot").replaceChildren(s);
+  const worst = rows.reduce((a, b) => (b.norm > a.norm ? b : a), rows[0]);
+  $("#plot-legend").textContent =
+    `Dots: calibration pixels; dashed: their convex hull (the calibrated area). Arrows: each pair's residual ` +
+    `as the pixel shift it corresponds to, magnified ${fmt(scale, 3)}×; the longest (pair ${worst.id}) is ` +
+    `${fmt(worst.norm)} ${view.units}.` + (rows.some((r) => r.outlier) ? " Purple: rejected outliers." : "");
+}
+
+// ------------------------------------------------------------------ results
+
+async function showCalibration(id) {
+  const view = await api("GET", `/api/calibrations/${encodeURIComponent(id)}/result`);
+  state.result = view;
+  $("#results-card").hidden = false;
+  $("#map-card").hidden = false;
+  $("#result-id").textContent = view.id;
+  $("#map-units").textContent = `(${view.units})`;
+  const m = view.metrics, u = view.units, o = view.optimizer || {}, d = view.diagnostics || {};
+  const rows = [
+    ["model", `${view.model} (${view.n_params} parameters)`],
+    ["optimizer", `${o.name || "none"}${o.settings && o.settings.preset ? ` (preset ${o.settings.preset})` : ""}, seed ${o.seed}`],
+    ["pairs", String(m.n)],
+    ["rms error", [`${fmt(m.rms)} ${u}`, "rms"]],
+    ["mean error", `${fmt(m.mean)} ${u}`],
+    ["max error", [`${fmt(m.max)} ${u}`, "max"]],
+  ];
+  if (o.fitness_start !== undefined && o.name && o.name !== "none")
+    rows.push(["fitness (eq. 16)", `${fmt(o.fitness_start, 5)} → ${fmt(o.fitness, 5)} (${o.nfev} evaluations)`]);
+  const sel = d.selection;
+  if (sel && Array.isArray(sel.candidates)) {
+    const chosen = sel.candidates.find((c) => c.model === sel.chosen);
+    if (chosen && chosen.cv_rms != null)
+      rows.push(["CV estimate", [`${fmt(chosen.cv_rms)} ± ${fmt(chosen.cv_se)} ${u} (${sel.scheme})`, "cv"]]);
+  }
+  for (const key of ["cv_rms", "cv"]) if (typeof d[key] === "number") rows.push(["CV estimate", [`${fmt(d[key])} ${u}`, "cv"]]);
+  if (typeof d.condition_number === "number") rows.push(["condition number", fmt(d.condition_number, 3)]);
+  const rejected = (d.outliers && d.outliers.rejected) || [];
+  rows.push(["outliers", rejected.length ? `${rejected.length} rejected` : "none rejected"]);
+  for (const [k, v] of Object.entries(d)) {
+    if (["selection", "outliers", "condition_number", "cv", "cv_rms"].includes(k)) continue;
+    if (typeof v === "number" || typeof v === "string") rows.push([k.replace(/_/g, " "), typeof v === "number" ? fmt(v) : v]);
+  }
+  const tb = $("#summary tbody");
+  tb.replaceChildren(...rows.map(([k, v]) => {
+    const td = el("td");
+    if (Array.isArray(v)) { td.id = `sum-${v[1]}`; td.textContent = v[0]; if (v[1] === "rms") td.className = "big"; }
+    else td.textContent = v;
+    return el("tr", {}, el("td", { text: k }), td);
+  }));
+  // model selection table
+  $("#selection-box").hidden = !(sel && Array.isArray(sel.candidates));
+  if (sel && Array.isArray(sel.candidates)) {
+    const t = tableFrom(sel.candidates, [
+      { key: "model" }, { key: "n_params", label: "params", format: (v) => String(v) },
+      { key: "cv_rms", label: `CV rms (${u})` }, { key: "cv_se", label: "± se" },
+      { key: "train_rms", label: "train rms" }, { key: "max", label: "max" },
+      { key: "note", label: "note", format: (v) => v || "" }],
+      { rowClass: (r) => (r.model === sel.chosen ? "current" : "") });
+    $("#selection").replaceChildren(el("p", { class: "muted small", text: sel.reason || "" }), t);
+  }
+  $("#outlier-box").hidden = rejected.length === 0;
+  $("#outlier-list").replaceChildren(...rejected.map((r) =>
+    el("div", { class: "flag", text: `${r.id}${r.residual != null ? `: residual ${fmt(r.residual)} ${u}` : ""}` })));
+  // per-pair table
+  const worst = Math.max(...view.residuals.map((r) => r.norm));
+  $("#results-table tbody").replaceChildren(...view.residuals.map((r) => {
+    const tr = el("tr", { "data-id": r.id });
+    if (r.outlier) tr.className = "outlier"; else if (r.norm === worst) tr.className = "worst";
+    for (const v of [r.id, fmt(r.u, 2), fmt(r.v, 2), fmt(r.dx), fmt(r.dy), fmt(r.dz), fmt(r.norm)]) tr.append(el("td", { text: v }));
+    tr.append(el("td", { text: r.outlier ? "yes" : "" }));
+    return tr;
+  }));
+  $("#results-table thead tr").children[6].textContent = `|e| (${u})`;
+  drawResiduals(view);
+  if (view.history && view.history.length && (!state.job || !state.job.history.length)) {
+    $("#fitness-box").hidden = false;
+    drawFitness(view.history, view.history.length);
+  }
+  markStored();
+}
+
+async function download() {
+  if (!state.result) return;
+  const id = state.result.id;
+  const r = await fetch(`/api/calibrations/${encodeURIComponent(id)}`);
+  if (!r.ok) { setStatus($("#run-status"), `download failed: ${r.status}`, "error"); return; }
+  const url = URL.createObjectURL(new Blob([await r.text()], { type: "application/json" }));
+  const a = el("a", { href: url, download: `eyetohand-${id}.json` });
+  document.body.append(a); a.click(); a.remove();
+  setTimeout(() => URL.revokeObjectURL(url), 5000);
+}
+
+// ------------------------------------------------------------------ map a point
+
+async function mapPoint(ev) {
+  ev.preventDefault();
+  if (!state.result) return;
+  const u = parseFloat($("#map-u").value), v = parseFloat($("#map-v").value), zs = $("#map-z").value.trim();
+  const p = { u, v };
+  if (zs !== "") p.z = parseFloat(zs);
+  try {
+    const r = await api("POST", `/api/calibrations/${encodeURIComponent(state.result.id)}/map`, { points: [p] });
+    const q = r.points[0];
+    $("#map-x").textContent = q.x.toFixed(4);
+    $("#map-y").textContent = q.y.toFixed(4);
+    $("#map-zout").textContent = q.z.toFixed(4);
+    $("#map-x").dataset.value = q.x; $("#map-y").dataset.value = q.y; $("#map-zout").dataset.value = q.z;
+    setStatus($("#map-status"), "");
+  } catch (e) {
+    for (const id of ["#map-x", "#map-y", "#map-zout"]) $(id).textContent = "–";
+    setStatus($("#map-status"), e.message, "error");
+  }
+}
+
+// ------------------------------------------------------------------ stored calibrations
+
+async function refreshStored() {
+  try {
+    const list = await api("GET", "/api/calibrations");
+    const tb = $("#stored tbody");
+    tb.replaceChildren(...list.map((c) => {
+      const open = el("button", { type: "button", class: "secondary small", text: "open" });
+      open.addEventListener("click", () => { state.job = null; showCalibration(c.id).catch((e) => setStatus($("#stored-status"), e.message, "error")); });
+      const del = el("button", { type: "button", class: "secondary small", text: "delete" });
+      del.addEventListener("click", async () => {
+        if (!confirm(`Delete calibration ${c.id}?`)) return;
+        try { await api("DELETE", `/api/calibrations/${encodeURIComponent(c.id)}`); } catch (e) { /* gone */ }
+        refreshStored();
+      });
+      const tr = el("tr", { "data-id": c.id }, el("td", { class: "mono", text: c.id }), el("td", { text: (c.created || "").replace("T", " ").replace("+00:00", " UTC") }),
+        el("td", { text: c.model || "?" }), el("td", { text: c.optimizer || "" }), el("td", { text: c.n ?? "" }),
+        el("td", { text: c.rms != null ? `${fmt(c.rms)} ${c.units}` : (c.error || "") }), el("td", {}, open, " ", del));
+      return tr;
+    }));
+    $("#stored-status").textContent = list.length ? "" : "none yet";
+    $("#health").textContent = $("#health").textContent.replace(/\d+ stored/, `${list.length} stored`);
+    markStored();
+  } catch (e) { $("#stored-status").textContent = e.message; }
+}
+
+function markStored() {
+  for (const tr of document.querySelectorAll("#stored tbody tr"))
+    tr.classList.toggle("current", !!state.result && tr.dataset.id === state.result.id);
+}
+
+// ------------------------------------------------------------------ paper comparison
+
+// Find the per-check-point errors of each method in the comparison: {method: [e1, e2, ...]}.
+function findErrorTable(obj) {
+  if (!obj || typeof obj !== "object") return null;
+  const isNums = (a) => Array.isArray(a) && a.length > 0 && a.every((x) => typeof x === "number" || x === null);
+  const entries = Object.entries(obj).filter(([, v]) => isNums(v));
+  if (entries.length >= 2 && entries.every(([, v]) => v.length === entries[0][1].length)) return Object.fromEntries(entries);
+  // {method: {errors: [...]}} or a list of {name, errors}
+  for (const key of ["errors", "norm", "norms", "error", "check_errors", "e"]) {
+    const m = {};
+    const items = Array.isArray(obj) ? obj.map((r) => [r.method || r.name || r.label, r]) : Object.entries(obj);
+    for (const [name, v] of items) if (v && typeof v === "object" && isNums(v[key])) m[name] = v[key];
+    if (Object.keys(m).length >= 2) return m;
+  }
+  for (const v of Object.values(obj)) {
+    if (v && typeof v === "object") { const t = findErrorTable(v); if (t) return t; }
+  }
+  return null;
+}
+
+async function runCompare() {
+  setStatus($("#compare-status"), "running the paper's methods on the check points…");
+  $("#compare-run").disabled = true;
+  try {
+    const res = await api("GET", `/api/paper/compare?seed=${parseInt($("#seed").value || "0", 10)}&preset=${encodeURIComponent($("#preset").value || "paper")}`);
+    drawCompare(res);
+    setStatus($("#compare-status"), "");
+  } catch (e) { setStatus($("#compare-status"), e.message, "error"); }
+  $("#compare-run").disabled = false;
+}
+
+function drawCompare(res) {
+  const out = $("#compare-out");
+  const table = findErrorTable(res);
+  if (!table) { out.replaceChildren(el("pre", { text: JSON.stringify(res, null, 2) })); return; }
+  const methods = Object.keys(table), n = table[methods[0]].length;
+  const ids = (res.check_ids || res.ids || Array.from({ length: n }, (_, i) => String(i + 1))).map(String);
+  const rows = ids.map((id, i) => Object.fromEntries([["point", id], ...methods.map((m) => [m, table[m][i]])]));
+  const rms = (a) => Math.sqrt(a.reduce((s, x) => s + x * x, 0) / a.length);
+  rows.push(Object.fromEntries([["point", "rms"], ...methods.map((m) => [m, rms(table[m].filter((x) => x != null))])]));
+  rows.push(Object.fromEntries([["point", "max"], ...methods.map((m) => [m, Math.max(...table[m].filter((x) => x != null))])]));
+  const t = tableFrom(rows, [{ key: "point", label: "check point" }, ...methods.map((m) => ({ key: m, label: m }))]);
+  t.id = "compare-table";
+  // grouped bar chart
+  const W = 720, H = 260, L = 56, R = 10, T = 14, B = 54;
+  const s = svg("svg", { viewBox: `0 0 ${W} ${H}`, role: "img", "aria-label": "2-norm error per check point and method" });
+  const ymax = Math.max(...methods.flatMap((m) => table[m].filter((x) => x != null)), 1e-12) * 1.1;
+  axes(s, W, H, L, R, T, B);
+  const Y = (v) => T + (H - T - B) * (1 - v / ymax);
+  const yts = niceTicks(0, ymax);
+  for (const tk of yts) {
+    s.append(svg("line", { x1: L, x2: W - R, y1: Y(tk), y2: Y(tk), stroke: "#e6e9ee" }));
+    s.append(text(L - 6, Y(tk) + 4, tickLabel(tk, yts.step), "end"));
+  }
+  const colors = ["#9aa5b1", "#f0a030", "#1f6feb", "#2e7d32", "#8e24aa", "#c62828"];
+  const gw = (W - L - R) / n, bw = gw * 0.8 / methods.length;
+  for (let i = 0; i < n; i++) {
+    methods.forEach((m, j) => {
+      const v = table[m][i];
+      if (v == null) return;
+      const r = svg("rect", { x: L + gw * i + gw * 0.1 + bw * j, y: Y(v), width: bw - 1, height: Y(0) - Y(v), fill: colors[j % colors.length] });
+      const tt = svg("title"); tt.textContent = `${m}, point ${ids[i]}: ${fmt(v)}`; r.append(tt);
+      s.append(r);
+    });
+    s.append(text(L + gw * (i + 0.5), H - B + 14, ids[i], "middle"));
+  }
+  methods.forEach((m, j) => {
+    const x = L + j * 170;
+    s.append(svg("rect", { x, y: H - 22, width: 12, height: 12, fill: colors[j % colors.length] }));
+    s.append(text(x + 16, H - 12, m));
+  });
+  s.append(text(14, T + (H - T - B) / 2, "2-norm error", "middle", `rotate(-90 14 ${T + (H - T - B) / 2})`));
+  out.replaceChildren(el("div", { class: "plot" }, s), el("div", { class: "scroll" }, t));
+}
+
+// ------------------------------------------------------------------ wiring
+
+document.addEventListener("DOMContentLoaded", () => {
+  $("#load-paper").addEventListener("click", loadPaper);
+  $("#csv-file").addEventListener("change", uploadCsv);
+  $("#toggle-paste").addEventListener("click", () => { $("#paste-box").hidden = !$("#paste-box").hidden; });
+  $("#parse-paste").addEventListener("click", () => parseText($("#paste-text").value, "pasted.csv"));
+  $("#detect-box").addEventListener("submit", detectImages);
+  $("#model").addEventListener("change", onModel);
+  $("#optimizer").addEventListener("change", onOptimizer);
+  $("#run").addEventListener("click", run);
+  $("#cancel").addEventListener("click", cancelJob);
+  $("#download").addEventListener("click", download);
+  $("#map-form").addEventListener("submit", mapPoint);
+  $("#compare-run").addEventListener("click", runCompare);
+  init();
+});
