@@ -14,8 +14,10 @@ Procedure
    so it would only duplicate that row; it stays available by name.
 2. Folds: leave-one-out for ``n <= 40`` pairs, else 10-fold with a seeded
    permutation.  In every fold the candidate is fitted on the training pairs
-   with :meth:`Model.fit` and refined with the ``lsq`` optimizer when it is
-   registered and ``optimizer`` is not ``"none"`` (the particle swarm is never
+   and refined with the ``lsq`` optimizer when it is registered and
+   ``optimizer`` is not ``"none"``, starting from the candidate's fit to all
+   pairs (the fold's own least-squares minimum, reached in a few iterations);
+   with ``"none"`` every fold gets its own :meth:`Model.fit` (the particle swarm is never
    used inside the cross-validation: it is slow, and least squares reaches the
    same minimum for these models); the held-out pairs are then mapped at their
    own heights.
@@ -50,6 +52,8 @@ from .pairs import PointPairs
 LOO_MAX = 40
 #: folds of the k-fold cross-validation for more pairs
 K_FOLDS = 10
+#: lsq settings inside the folds: CV needs the error to 1e-4, not the parameters to 1e-12
+CV_LSQ_SETTINGS = {"ftol": 1e-8, "xtol": 1e-8, "gtol": 1e-8}
 #: registered models never chosen automatically (see the module docstring)
 EXCLUDED = ("paper",)
 
@@ -139,14 +143,14 @@ def format_rows(rows: Sequence[dict[str, Any]], chosen: str, units: str, scheme:
     """Text table of candidate rows (dicts as in :meth:`Selection.to_dict`)."""
     def fmt(v: Any) -> str:
         return "-" if v is None else f"{v:.4g}"
-    head = f"  {'model':<12} {'params':>6} {'cv rms':>9} {'cv se':>9} {'train rms':>9} {'cv max':>9} {'outliers':>8}"
+    head = f"  {'model':<16} {'params':>6} {'cv rms':>9} {'cv se':>9} {'train rms':>9} {'cv max':>9} {'outliers':>8}"
     lines = [f"model choice by {scheme} cross-validation (errors in {units}):" if scheme else f"errors in {units}:", head]
     for r in rows:
         mark = "*" if r["model"] == chosen else " "
         if r.get("cv_rms") is None:
-            lines.append(f"{mark} {r['model']:<12} {r['n_params']:>6}  skipped: {r.get('note', '')}")
+            lines.append(f"{mark} {r['model']:<16} {r['n_params']:>6}  skipped: {r.get('note', '')}")
             continue
-        lines.append(f"{mark} {r['model']:<12} {r['n_params']:>6} {fmt(r['cv_rms']):>9} {fmt(r['cv_se']):>9} "
+        lines.append(f"{mark} {r['model']:<16} {r['n_params']:>6} {fmt(r['cv_rms']):>9} {fmt(r['cv_se']):>9} "
                      f"{fmt(r['train_rms']):>9} {fmt(r['max']):>9} {r['n_outliers']:>8}")
     if reason:
         lines.append(f"chose {chosen}: {reason}")
@@ -203,14 +207,29 @@ def candidate_classes(pairs: PointPairs, candidates: Sequence[str | type[Model]]
 
 
 def _held_out_errors(cls: type[Model], pairs: PointPairs, train_mask: np.ndarray,
-                     folds: list[np.ndarray], refine: str, seed: int | None) -> np.ndarray:
-    """(N,) held-out error of every pair in a fold (NaN for pairs never held out)."""
+                     folds: list[np.ndarray], refine: str, seed: int | None,
+                     start: Model | None = None) -> np.ndarray:
+    """(N,) held-out error of every pair in a fold (NaN for pairs never held out).
+
+    With ``refine`` not ``"none"`` and a ``start`` (the model refined on all
+    training-eligible pairs), each fold's least squares starts from it instead
+    of from the fold's own linear fit: the same minimum of the fold's
+    objective, reached in a few iterations.  The fold is checked with
+    :meth:`Model.check` either way.
+    """
+    from .optimize import OPTIMIZERS
     n = len(pairs)
     err = np.full(n, np.nan)
     for f in folds:
         keep = train_mask.copy()
         keep[f] = False
-        model = fit_refined(cls, pairs.subset(np.nonzero(keep)[0]), refine, seed)
+        train = pairs.subset(np.nonzero(keep)[0])
+        if refine != "none" and start is not None:
+            cls.check(train)
+            res = OPTIMIZERS[refine](start, train, seed=seed, settings=dict(CV_LSQ_SETTINGS), progress=None)
+            model = start.with_params(res.params)
+        else:
+            model = fit_refined(cls, train, refine, seed)
         with np.errstate(all="ignore"):
             pred = model.forward(model.params, pairs.uv[f], pairs.z[f])
         e = np.linalg.norm(pred - pairs.xyz[f], axis=1)
@@ -279,6 +298,8 @@ def choose_model(pairs: PointPairs, optimizer: str = "lsq", seed: int | None = 0
 
     rows: list[CandidateRow] = []
     masks: dict[str, np.ndarray] = {}
+    fulls: dict[str, Model] = {}
+    refines: dict[str, str] = {}
     usable: list[type[Model]] = []
     for cls in classes:
         row = CandidateRow(cls.kind, _n_params(cls, pairs))
@@ -300,13 +321,23 @@ def choose_model(pairs: PointPairs, optimizer: str = "lsq", seed: int | None = 0
             row.note = f"needs {cls.min_pairs()} pairs, a training fold has {n_train}"
             continue
         try:
-            full = fit_refined(cls, pairs.subset(np.nonzero(mask)[0]), refine, seed)
+            inl = pairs.subset(np.nonzero(mask)[0])
+            lin = cls.fit(inl)
+            full = fit_refined(cls, inl, refine, seed) if refine != "none" else lin
         except EyetohandError as exc:
             row.note = str(exc)
             continue
         row.n_params = full.n_params
         row.train_rms = float(np.sqrt(np.mean(np.sum(full.residuals(pairs.subset(np.nonzero(mask)[0])) ** 2, axis=1))))
         masks[cls.kind] = mask
+        fulls[cls.kind] = full
+        # a linear fit that least squares cannot improve is already the least-squares
+        # solution (affine, polynomials, similarity): its folds need no refinement
+        refines[cls.kind] = refine
+        if refine != "none":
+            f_lin, f_ref = (float(np.sum(m.residuals(inl)[:, :2] ** 2)) for m in (lin, full))
+            if f_lin <= f_ref * (1 + 1e-9) + 1e-300:
+                refines[cls.kind] = "none"
         usable.append(cls)
 
     if not usable:
@@ -330,7 +361,7 @@ def choose_model(pairs: PointPairs, optimizer: str = "lsq", seed: int | None = 0
         if extra.size:
             folds.append(extra)
         try:
-            err = _held_out_errors(cls, pairs, mask, folds, refine, seed)
+            err = _held_out_errors(cls, pairs, mask, folds, refines[cls.kind], seed, start=fulls[cls.kind])
         except EyetohandError as exc:
             row.note = f"a training fold cannot be fitted: {exc}"
             continue
