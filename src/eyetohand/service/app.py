@@ -440,7 +440,11 @@ def create_app(data_dir: str | Path | None = None, *, token: str | None = None,
         if req.settings is not None:
             _check_finite(req.settings, "settings")
         pairs = _pairs(req)
-        get_optimizer(req.optimizer)
+        run = get_optimizer(req.optimizer)
+        # optimizer settings are checked now (400 at once), not in the job's worker thread
+        resolve = getattr(sys.modules.get(getattr(run, "__module__", "")), "resolve_settings", None)
+        if callable(resolve) and req.settings is not None:
+            resolve(req.settings)
         if req.model != "auto" or not _has("eyetohand.select"):
             get_model(req.model).check(pairs)
         kw = {"model": req.model, "optimizer": req.optimizer, "seed": req.seed, "settings": req.settings}

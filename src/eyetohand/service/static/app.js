@@ -81,7 +81,7 @@ function tickLabel(t, step) {
   // enough decimals to tell neighbouring ticks apart
   const d = Math.max(0, Math.min(12, -Math.floor(Math.log10(step) + 1e-9)));
   const a = Math.abs(t);
-  return a !== 0 && (a >= 1e6 || a < 1e-4) ? t.toExponential(Math.max(1, d + Math.floor(Math.log10(a)) )) : t.toFixed(d);
+  return a !== 0 && (a >= 1e6 || a < 1e-4) ? t.toExponential(2) : t.toFixed(d);
 }
 
 function tableFrom(rows, columns, opts = {}) {

@@ -1,0 +1,498 @@
+"""The web service's JSON API: every endpoint, every bad request, persistence, Host check, token, 413, jobs.
+
+Ground truth: pairs made from a known affine map (exact, so the fit must
+recover it to 1e-6 mm), and the library called directly with the same
+inputs (the service must return its numbers unchanged).
+"""
+
+from __future__ import annotations
+
+import http.client
+import json
+import socket
+import threading
+import time
+
+import numpy as np
+import pytest
+from fastapi.testclient import TestClient
+
+import eyetohand
+from eyetohand import Calibration, calibrate, pairs_from_records
+from eyetohand.cli import main as cli_main
+from eyetohand.service import create_app
+
+pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
+
+BASE = "http://127.0.0.1:8000"
+A = np.array([[0.21, -0.03], [0.02, -0.19]])     # mm per px
+B = np.array([35.0, 710.0])
+Z0 = 120.5
+
+
+def truth(uv: np.ndarray) -> np.ndarray:
+    xy = uv @ A.T + B
+    return np.column_stack([xy, np.full(len(uv), Z0)])
+
+
+def synthetic_records(n: int = 12, seed: int = 3) -> list[dict]:
+    rng = np.random.default_rng(seed)
+    uv = rng.uniform([50, 40], [1230, 980], size=(n, 2))
+    xyz = truth(uv)
+    return [{"id": f"p{i}", "u": float(a), "v": float(b), "x": float(c), "y": float(d), "z": float(e)}
+            for i, ((a, b), (c, d, e)) in enumerate(zip(uv, xyz))]
+
+
+@pytest.fixture()
+def data_dir(tmp_path):
+    return tmp_path / "calibrations"
+
+
+@pytest.fixture()
+def client(data_dir):
+    with TestClient(create_app(data_dir), base_url=BASE) as c:
+        yield c
+
+
+@pytest.fixture()
+def paper_records():
+    return eyetohand.datasets.paper().calibration.to_records()
+
+
+def post_cal(client, records, **kw):
+    body = {"pairs": records, "model": "paper", "optimizer": "none", "seed": 0, **kw}
+    r = client.post("/api/calibrations", json=body)
+    assert r.status_code == 201, r.text
+    return r.json()
+
+
+def raw(client, method, path, body: bytes, ctype="application/json"):
+    return client.request(method, path, content=body, headers={"content-type": ctype})
+
+
+# --------------------------------------------------------------------------- registries, health, page
+
+def test_health_models_optimizers_features(client):
+    h = client.get("/api/health").json()
+    assert h["status"] == "ok" and h["version"] == eyetohand.__version__ and h["calibrations"] == 0
+    kinds = [m["kind"] for m in client.get("/api/models").json()]
+    assert set(eyetohand.MODELS) <= set(kinds)
+    for m in client.get("/api/models").json():
+        if m["kind"] in eyetohand.MODELS:
+            assert m["summary"] == eyetohand.MODELS[m["kind"]].summary
+    opts = client.get("/api/optimizers").json()
+    assert [o["name"] for o in opts] == list(eyetohand.OPTIMIZERS)
+    from eyetohand.optimize import OPTIMIZER_SUMMARIES
+    assert all(o["summary"] == OPTIMIZER_SUMMARIES[o["name"]] for o in opts)
+    f = client.get("/api/features").json()
+    assert set(f) == {"auto", "outliers", "detect", "paper_compare"} and "none" in f["outliers"]
+
+
+def test_page_and_static_files(client):
+    r = client.get("/")
+    assert r.status_code == 200 and "text/html" in r.headers["content-type"]
+    assert "script-src 'self'" in r.headers["content-security-policy"]
+    assert 'id="load-paper"' in r.text
+    for name in ("app.js", "style.css"):
+        assert client.get(f"/static/{name}").status_code == 200
+
+
+def test_openapi_documents_every_endpoint_with_field_descriptions(client):
+    spec = client.get("/openapi.json").json()
+    paths = spec["paths"]
+    for p, methods in {"/api/health": ["get"], "/api/models": ["get"], "/api/optimizers": ["get"],
+                       "/api/calibrations": ["get", "post"], "/api/calibrations/{cid}": ["get", "delete"],
+                       "/api/calibrations/{cid}/map": ["post"], "/api/jobs": ["post", "get"],
+                       "/api/jobs/{jid}": ["get", "delete"], "/api/jobs/{jid}/events": ["get"],
+                       "/api/pairs/parse": ["post"], "/api/datasets/paper": ["get"]}.items():
+        assert set(methods) <= set(paths[p]), p
+    pair = spec["components"]["schemas"]["PairIn"]["properties"]
+    assert all(pair[k].get("description") for k in "uvxyz")
+    assert spec["components"]["schemas"]["MapRequest"]["properties"]["points"]["description"]
+
+
+# --------------------------------------------------------------------------- pairs
+
+def test_paper_dataset(client):
+    d = client.get("/api/datasets/paper").json()
+    assert d["units"] == "mm" and len(d["pairs"]) == 16
+    assert d["pairs"] == eyetohand.datasets.paper().calibration.to_records()
+
+
+def test_parse_csv_and_its_errors(client):
+    recs = synthetic_records(5)
+    text = "id,u,v,x,y,z\n" + "\n".join(f"{r['id']},{r['u']!r},{r['v']!r},{r['x']!r},{r['y']!r},{r['z']!r}" for r in recs)
+    r = client.post("/api/pairs/parse", json={"text": text, "name": "cell.csv"})
+    assert r.status_code == 200, r.text
+    assert r.json()["pairs"] == recs and r.json()["source"] == "cell.csv"
+    bad = "u,v,x,y,z\n1,2,3,4,5\n6,7,8,abc,9\n"
+    r = client.post("/api/pairs/parse", json={"text": bad, "name": "cell.csv"})
+    assert r.status_code == 422 and r.json()["detail"] == "cell.csv line 3: column 'y' is not a number ('abc')"
+    r = client.post("/api/pairs/parse", json={"text": "u,v,x,y\n1,2,3,4\n"})
+    assert r.status_code == 422 and "missing column 'z'" in r.json()["detail"]
+    r = client.post("/api/pairs/parse", json={"text": "u,v,x,y,z\n1,2,3,4,5\n", "name": "../../etc/evil"})
+    assert r.status_code == 200 and r.json()["source"] == "evil.csv"
+
+
+# --------------------------------------------------------------------------- calibrations
+
+def test_create_recovers_a_known_map_and_matches_the_library(client):
+    recs = synthetic_records(12)
+    view = post_cal(client, recs, model="paper")
+    assert view["metrics"]["n"] == 12 and view["metrics"]["rms"] < 1e-6       # exact data: mm
+    assert [r["id"] for r in view["residuals"]] == [r["id"] for r in recs]
+    direct = calibrate(pairs_from_records({"pairs": recs}), model="paper", optimizer="none", seed=0)
+    assert view["metrics"]["rms"] == pytest.approx(direct.metrics["rms"], rel=1e-12, abs=1e-15)
+    for row, d in zip(view["residuals"], direct.residuals()):
+        assert (row["dx"], row["dy"], row["dz"]) == pytest.approx(tuple(d), abs=1e-12)
+        assert row["norm"] == pytest.approx(float(np.linalg.norm(d)), abs=1e-12)
+        assert row["outlier"] is False
+    # map: the known truth, in order
+    uv = np.array([[100.0, 900.0], [640.0, 512.0], [1200.0, 60.0]])
+    r = client.post(f"/api/calibrations/{view['id']}/map", json={"points": [{"u": a, "v": b} for a, b in uv]})
+    assert r.status_code == 200
+    got = np.array([[p["x"], p["y"], p["z"]] for p in r.json()["points"]])
+    np.testing.assert_allclose(got, truth(uv), atol=1e-6)
+    # z equal to the working height is accepted
+    r = client.post(f"/api/calibrations/{view['id']}/map", json={"points": [{"u": 1.0, "v": 2.0, "z": Z0}]})
+    assert r.status_code == 200 and r.json()["points"][0]["z"] == pytest.approx(Z0)
+
+
+def test_residual_pixel_shift_maps_back_to_the_residual(client, paper_records):
+    view = post_cal(client, paper_records)
+    cal = Calibration.from_dict(client.get(f"/api/calibrations/{view['id']}").json())
+    for row in view["residuals"]:
+        uv = np.array([[row["u"], row["v"]]])
+        moved = cal.map(uv + [row["du"], row["dv"]]) - cal.map(uv)       # affine model: exact
+        assert moved[0, :2] == pytest.approx([row["dx"], row["dy"]], abs=1e-9)
+
+
+def test_list_get_delete(client, data_dir, paper_records):
+    v1 = post_cal(client, paper_records)
+    v2 = post_cal(client, synthetic_records(8))
+    listed = client.get("/api/calibrations").json()
+    assert {c["id"] for c in listed} == {v1["id"], v2["id"]}
+    one = next(c for c in listed if c["id"] == v1["id"])
+    assert one["rms"] == v1["metrics"]["rms"] and one["model"] == "paper" and one["n"] == 16
+    r = client.get(f"/api/calibrations/{v1['id']}")
+    assert r.status_code == 200
+    assert r.text == (data_dir / f"{v1['id']}.json").read_text()           # the calibration file, as stored
+    cal = Calibration.from_dict(r.json())
+    assert cal.metrics["rms"] == v1["metrics"]["rms"]
+    assert client.get(f"/api/calibrations/{v1['id']}?download=true").headers["content-disposition"].startswith("attachment")
+    assert client.get(f"/api/calibrations/{v1['id']}/result").json() == v1
+    assert client.delete(f"/api/calibrations/{v1['id']}").status_code == 204
+    assert not (data_dir / f"{v1['id']}.json").exists()
+    assert client.get(f"/api/calibrations/{v1['id']}").status_code == 404
+    assert [c["id"] for c in client.get("/api/calibrations").json()] == [v2["id"]]
+
+
+def test_persistence_across_a_new_app_on_the_same_folder(data_dir, paper_records):
+    uv = [{"u": 700.0, "v": 600.0}, {"u": 400.0, "v": 1000.0}]
+    with TestClient(create_app(data_dir), base_url=BASE) as c1:
+        view = post_cal(c1, paper_records)
+        before = c1.post(f"/api/calibrations/{view['id']}/map", json={"points": uv}).json()
+    with TestClient(create_app(data_dir), base_url=BASE) as c2:      # a restart
+        assert [c["id"] for c in c2.get("/api/calibrations").json()] == [view["id"]]
+        assert c2.post(f"/api/calibrations/{view['id']}/map", json={"points": uv}).json() == before
+        assert c2.get(f"/api/calibrations/{view['id']}/result").json() == view
+        assert c2.get("/api/health").json()["calibrations"] == 1
+    cal = Calibration.load(data_dir / f"{view['id']}.json")
+    assert cal.map([[700.0, 600.0]])[0].tolist() == pytest.approx(list(before["points"][0].values()), abs=1e-12)
+
+
+def test_a_damaged_file_is_reported_not_served(client, data_dir, paper_records):
+    view = post_cal(client, paper_records)
+    path = data_dir / f"{view['id']}.json"
+    data = json.loads(path.read_text())
+    data["model"]["params"][0] *= 1.01
+    path.write_text(json.dumps(data))
+    with TestClient(create_app(data_dir), base_url=BASE) as c2:
+        r = c2.post(f"/api/calibrations/{view['id']}/map", json={"points": [{"u": 1, "v": 2}]})
+        assert r.status_code == 422 and "edited or damaged" in r.json()["detail"]
+        assert c2.get("/api/health").status_code == 200
+
+
+# --------------------------------------------------------------------------- bad requests
+
+@pytest.fixture()
+def cid(client, paper_records):
+    return post_cal(client, paper_records)["id"]
+
+
+@pytest.mark.parametrize("body, status, message", [
+    (b'{"pairs": [{"u": 1, "v": ', 400, "malformed JSON"),
+    (b'not json at all', 400, "malformed JSON"),
+    (b'[1, 2, 3]', 422, "must be a JSON object"),
+    (b'{"pairs": [{"u": 1, "v": 2, "x": 3, "y": 4}]}', 422, "pairs[0].z: missing field"),
+    (b'{"pairs": [{"u": 1, "v": 2, "x": "3", "y": 4, "z": 5}]}', 422, "pairs[0].x is not a number ('3')"),
+    (b'{"pairs": [{"u": 1, "v": 2, "x": true, "y": 4, "z": 5}]}', 422, "pairs[0].x is not a number (True)"),
+    (b'{"pairs": [{"u": NaN, "v": 2, "x": 3, "y": 4, "z": 5}]}', 422, "pairs[0].u is nan; every value must be a finite number"),
+    (b'{"pairs": [{"u": 1, "v": 2, "x": 3, "y": -Infinity, "z": 5}]}', 422, "pairs[0].y is -inf"),
+    (b'{"pairs": [{"u": 1, "v": 2, "x": 3, "y": 1e999, "z": 5}]}', 422, "pairs[0].y is inf"),
+    (b'{"pairs": [], "model": "paper"}', 422, "'pairs' is empty"),
+    (b'{"pairs": [{"u": 1, "v": 2, "x": 3, "y": 4, "z": 5}, {"u": 9, "v": 2, "x": 7, "y": 4, "z": 5}]}', 422,
+     "needs at least 3 pairs; got 2"),
+    (b'{"pairs": [{"u": 1, "v": 2, "x": 3, "y": 4, "z": 5}], "colour": "red"}', 422, "colour: unknown field"),
+    (b'', 422, "request body is missing"),
+])
+def test_bad_calibration_requests(client, body, status, message):
+    r = raw(client, "POST", "/api/calibrations", body)
+    assert r.status_code == status, r.text
+    assert message in r.json()["detail"]
+    assert client.get("/api/health").status_code == 200           # still serving
+
+
+def test_bad_choices_and_geometry(client, paper_records):
+    def err(**kw):
+        r = client.post("/api/calibrations", json={"pairs": paper_records, **kw})
+        assert r.status_code == 422, r.text
+        return r.json()["detail"]
+    assert err(model="nonesuch").startswith("unknown model 'nonesuch'; choose one of")
+    assert err(optimizer="gradient-magic").startswith("unknown optimizer 'gradient-magic'")
+    # NaN inside free-form settings (httpx will not send NaN, so the body is written by hand)
+    r = raw(client, "POST", "/api/calibrations",
+            json.dumps({"pairs": paper_records, "settings": {"w": 1}}).replace('"w": 1', '"w": NaN').encode())
+    assert r.status_code == 422 and r.json()["detail"] == "settings.w is nan; every value must be a finite number"
+    if "pso" in eyetohand.OPTIMIZERS:
+        assert "unknown pso setting 'bogus'" in err(optimizer="pso", settings={"bogus": 1})
+    line = [{"u": float(i), "v": 2.0 * i, "x": float(i), "y": 3.0 * i, "z": 5.0} for i in range(6)]
+    assert "collinear" in err(pairs=line)
+    dup = paper_records[:4] + [dict(paper_records[0], id="again")]
+    assert "duplicates the pair" in err(pairs=dup)
+    assert err(seed="zero") == "seed is not a number ('zero')"
+
+
+@pytest.mark.parametrize("body, status, message", [
+    (b'{"points": [{"u": 1, "v": ', 400, "malformed JSON"),
+    (b'{"points": []}', 422, "points is empty"),
+    (b'{"points": [{"u": 1}]}', 422, "points[0].v: missing field"),
+    (b'{"points": [{"u": 1, "v": "2"}]}', 422, "points[0].v is not a number ('2')"),
+    (b'{"points": [{"u": 1, "v": 2}, {"u": NaN, "v": 2}]}', 422, "points[1].u is nan"),
+    (b'{"points": [{"u": 1, "v": 2}, {"u": 1, "v": 2, "z": Infinity}]}', 422, "points[1].z is inf"),
+    (b'{"points": [{"u": 1, "v": 2}, {"u": 1, "v": 2, "z": 167.4166}]}', 422,
+     "points[1].z: give z for every point or for none"),
+    (b'{"points": [{"u": 1, "v": 2, "z": 20}]}', 422, "working height"),
+    (b'{"pts": [{"u": 1, "v": 2}]}', 422, "points: missing field"),
+])
+def test_bad_map_requests(client, cid, body, status, message):
+    r = raw(client, "POST", f"/api/calibrations/{cid}/map", body)
+    assert r.status_code == status, r.text
+    assert message in r.json()["detail"]
+    ok = client.post(f"/api/calibrations/{cid}/map", json={"points": [{"u": 1, "v": 2}]})
+    assert ok.status_code == 200
+
+
+def test_not_json_content_type(client, cid):
+    r = raw(client, "POST", f"/api/calibrations/{cid}/map", b'{"points": [{"u": 1, "v": 2}]}', ctype="text/plain")
+    assert r.status_code == 422 and "Content-Type: application/json" in r.json()["detail"]
+
+
+def test_unknown_ids_are_404(client):
+    for method, path, body in [("GET", "/api/calibrations/nope", None), ("GET", "/api/calibrations/nope/result", None),
+                               ("DELETE", "/api/calibrations/nope", None),
+                               ("POST", "/api/calibrations/nope/map", {"points": [{"u": 1, "v": 2}]}),
+                               ("GET", "/api/jobs/nope", None), ("DELETE", "/api/jobs/nope", None),
+                               ("GET", "/api/jobs/nope/events", None)]:
+        r = client.request(method, path, json=body)
+        assert r.status_code == 404, (method, path, r.text)
+        assert "no " in r.json()["detail"] and "id" in r.json()["detail"]
+    # an id that tries to leave the data folder is just unknown
+    for cid in ("..%2F..%2Fetc%2Fpasswd", "..", ".hidden", "a" * 65):
+        assert client.get(f"/api/calibrations/{cid}").status_code in (404, 422)
+
+
+# --------------------------------------------------------------------------- size limit
+
+def test_413_on_content_length_and_on_a_streamed_body(data_dir, paper_records):
+    with TestClient(create_app(data_dir, max_body=4096), base_url=BASE) as c:
+        big = json.dumps({"pairs": paper_records * 4}).encode()
+        assert len(big) > 4096
+        r = raw(c, "POST", "/api/calibrations", big)
+        assert r.status_code == 413 and "over the limit of 4096 bytes" in r.json()["detail"]
+
+        def chunks():
+            for i in range(0, len(big), 1000):
+                yield big[i:i + 1000]
+        r = c.post("/api/calibrations", content=chunks(), headers={"content-type": "application/json"})
+        assert r.status_code == 413
+        assert r.request.headers.get("transfer-encoding") == "chunked"
+        small = post_cal(c, paper_records[:6])                 # under the limit: served
+        assert small["metrics"]["n"] == 6
+
+
+@pytest.fixture(scope="module")
+def live_server(tmp_path_factory):
+    """The app on real uvicorn (loopback, free port), for what only a socket shows."""
+    import uvicorn
+    app = create_app(tmp_path_factory.mktemp("live"), max_body=4096)
+    sock = socket.socket()
+    sock.bind(("127.0.0.1", 0))
+    port = sock.getsockname()[1]
+    sock.close()
+    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
+    th = threading.Thread(target=server.run, daemon=True)
+    th.start()
+    t0 = time.monotonic()
+    while not server.started:
+        assert time.monotonic() - t0 < 10, "uvicorn did not start"
+        time.sleep(0.02)
+    yield port
+    server.should_exit = True
+    th.join(5)
+
+
+def test_413_for_chunked_body_on_a_real_socket_and_server_keeps_serving(live_server):
+    conn = http.client.HTTPConnection("127.0.0.1", live_server, timeout=5)
+    conn.putrequest("POST", "/api/calibrations")
+    conn.putheader("Content-Type", "application/json")
+    conn.putheader("Transfer-Encoding", "chunked")
+    conn.endheaders()
+    try:
+        for _ in range(10):
+            chunk = b"[" + b" " * 998 + b"]"
+            conn.send(b"%x\r\n%s\r\n" % (len(chunk), chunk))
+        conn.send(b"0\r\n\r\n")
+    except (BrokenPipeError, ConnectionResetError):
+        pass                                       # the server may cut us off once it has answered
+    r = conn.getresponse()
+    assert r.status == 413 and "over the limit" in json.loads(r.read())["detail"]
+    conn.close()
+    c2 = http.client.HTTPConnection("127.0.0.1", live_server, timeout=5)
+    c2.request("GET", "/api/health")
+    r = c2.getresponse()
+    assert r.status == 200 and json.loads(r.read())["status"] == "ok"
+    c2.request("GET", "/api/health", headers={"Host": "attacker.example:80"})
+    r = c2.getresponse()
+    assert r.status == 400 and "not allowed" in json.loads(r.read())["detail"]
+
+
+# --------------------------------------------------------------------------- Host check and token
+
+@pytest.mark.parametrize("host, ok", [
+    ("localhost", True), ("localhost:8000", True), ("127.0.0.1", True), ("127.0.0.1:1", True),
+    ("127.45.6.7:8000", True), ("[::1]:8000", True), ("[::1]", True),
+    ("evil.example", False), ("evil.example:8000", False), ("127.0.0.1.evil.example", False),
+    ("localhost.evil.example", False), ("192.168.1.10:8000", False), ("0.0.0.0:8000", False),
+    ("[::ffff:7f00:1]:80", False), ("", False),
+])
+def test_host_header_check(client, host, ok):
+    r = client.get("/api/health", headers={"host": host})
+    assert (r.status_code == 200) is ok, (host, r.status_code)
+    if not ok:
+        assert r.status_code == 400 and "DNS-rebinding" in r.json()["detail"]
+
+
+def test_token_mode(data_dir):
+    token = "s3cret-token-0123456789"
+    app = create_app(data_dir, token=token, allowed_hosts=("192.168.1.10",))
+    with TestClient(app, base_url="http://192.168.1.10:8000") as c:
+        assert c.get("/api/health").status_code == 401
+        assert c.get("/").status_code == 401
+        assert c.get("/api/health", headers={"authorization": "Bearer wrong"}).status_code == 401
+        assert c.get("/api/health", headers={"x-eyetohand-token": token[:-1]}).status_code == 401
+        assert c.get("/api/health", headers={"authorization": f"Bearer {token}"}).status_code == 200
+        assert c.get("/api/health", headers={"x-eyetohand-token": token}).status_code == 200
+        # the bound address is accepted with the token; other names are not, token or not
+        assert c.get("/api/health", headers={"x-eyetohand-token": token, "host": "localhost"}).status_code == 200
+        assert c.get("/api/health", headers={"x-eyetohand-token": token, "host": "evil.example"}).status_code == 400
+        # a browser: /?token= once, then the cookie
+        r = c.get(f"/?token={token}", follow_redirects=False)
+        assert r.status_code == 303 and r.headers["location"] == "/"
+        assert "HttpOnly" in r.headers["set-cookie"] and "SameSite=Strict" in r.headers["set-cookie"]
+        assert c.get("/api/health").status_code == 200             # cookie kept by the client
+        c.cookies.clear()
+        assert c.get("/?token=wrong", follow_redirects=False).status_code == 401
+        assert c.get("/api/health").status_code == 401
+
+
+def test_serve_refuses_a_public_address_without_token(capsys, tmp_path):
+    assert cli_main(["serve", "--host", "0.0.0.0", "--data-dir", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "--token" in err and "Traceback" not in err
+    assert cli_main(["serve", "--host", "192.168.1.10", "--token", "short", "--data-dir", str(tmp_path)]) == 2
+    assert "at least 16 characters" in capsys.readouterr().err
+    assert cli_main(["serve", "--port", "70000", "--data-dir", str(tmp_path)]) == 2
+
+
+# --------------------------------------------------------------------------- jobs
+
+def wait_job(client, jid, timeout=25.0):
+    seen = []
+    t0 = time.monotonic()
+    while True:
+        j = client.get(f"/api/jobs/{jid}").json()
+        seen.append(j["generation"])
+        if j["state"] in ("done", "failed", "cancelled"):
+            return j, seen
+        assert time.monotonic() - t0 < timeout, "job did not finish"
+        time.sleep(0.02)
+
+
+needs_pso = pytest.mark.skipif("pso" not in eyetohand.OPTIMIZERS, reason="pso optimizer not in this tree")
+
+
+@needs_pso
+def test_job_progress_until_done_matches_the_library(client, paper_records):
+    settings = {"preset": "scaled", "n_particles": 40, "n_generations": 60, "patience": 60}
+    body = {"pairs": paper_records, "model": "paper", "optimizer": "pso", "seed": 7, "settings": settings}
+    r = client.post("/api/jobs", json=body)
+    assert r.status_code == 202 and r.json()["state"] in ("queued", "running", "done")
+    j, seen = wait_job(client, r.json()["id"])
+    assert j["state"] == "done", j
+    assert seen == sorted(seen)                                   # generations only go up
+    assert j["n_generations"] == 60 and j["generation"] == len(j["history"]) <= 60
+    assert all(b <= a + 1e-15 for a, b in zip(j["history"], j["history"][1:]))   # best-so-far never rises
+    view = client.get(f"/api/calibrations/{j['result']}/result").json()
+    direct = calibrate(pairs_from_records({"pairs": paper_records}), model="paper", optimizer="pso", seed=7,
+                       settings=settings)
+    assert view["metrics"]["rms"] == direct.metrics["rms"]       # same seed: bit-identical
+    assert view["history"] == pytest.approx(direct.history, rel=0, abs=0)
+    assert j["history"] == view["history"]
+    assert client.get(f"/api/jobs/{j['id']}?since=10").json()["history"] == view["history"][10:]
+    assert any(x["id"] == j["id"] for x in client.get("/api/jobs").json())
+
+
+@needs_pso
+def test_job_event_stream(client, paper_records):
+    body = {"pairs": paper_records, "optimizer": "pso", "seed": 1,
+            "settings": {"preset": "scaled", "n_particles": 30, "n_generations": 40, "patience": 40}}
+    jid = client.post("/api/jobs", json=body).json()["id"]
+    events = []
+    with client.stream("GET", f"/api/jobs/{jid}/events") as s:
+        assert s.headers["content-type"].startswith("text/event-stream")
+        name = None
+        for line in s.iter_lines():
+            if line.startswith("event: "):
+                name = line[7:]
+            elif line.startswith("data: "):
+                events.append((name, json.loads(line[6:])))
+                if name == "end":
+                    break
+    assert events[-1][0] == "end" and events[-1][1]["state"] == "done"
+    final = events[-1][1]
+    # the progress events' history pieces join up to the final history
+    pieces: list[float] = []
+    for name, snap in events[:-1]:
+        assert name == "progress" and snap["history_from"] == len(pieces)
+        pieces += snap["history"]
+    assert pieces == final["history"][:len(pieces)]
+    assert client.get(f"/api/calibrations/{final['result']}").status_code == 200
+
+
+@needs_pso
+def test_job_cancel_and_validation_up_front(client, paper_records):
+    r = client.post("/api/jobs", json={"pairs": paper_records[:2], "optimizer": "pso"})
+    assert r.status_code == 422 and "at least 3 pairs" in r.json()["detail"]
+    r = client.post("/api/jobs", json={"pairs": paper_records, "optimizer": "pso", "settings": {"n_particles": 0}})
+    assert r.status_code == 422 and "n_particles" in r.json()["detail"]
+    body = {"pairs": paper_records, "optimizer": "pso", "settings": {"n_generations": 100000, "patience": 100000}}
+    jid = client.post("/api/jobs", json=body).json()["id"]
+    t0 = time.monotonic()
+    while client.get(f"/api/jobs/{jid}").json()["generation"] < 2:
+        assert time.monotonic() - t0 < 20
+        time.sleep(0.02)
+    assert client.delete(f"/api/jobs/{jid}").status_code == 200
+    j, _ = wait_job(client, jid)
+    assert j["state"] == "cancelled" and j["result"] is None
+    assert client.get("/api/health").status_code == 200
