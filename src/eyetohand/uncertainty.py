@@ -1,0 +1,260 @@
+"""How accurate is a fitted calibration: noise level, parameter covariance, predicted error.
+
+What this covers
+----------------
+The random error of the *fitted mapping* caused by measurement noise in the
+calibration pairs (pixel detection noise and robot repeatability during
+calibration), propagated through the least-squares fit to first order:
+
+* the noise level from the residuals with the degrees-of-freedom correction,
+  ``sigma^2 = SSR / (m - p)``, with ``m`` the residual components that carry
+  information (x and y of every pair for the planar models: components that
+  no parameter moves are left out) and ``p`` the number of identifiable
+  parameters (the rank of the Jacobian; the paper model has redundant ones);
+* the parameter covariance ``C = sigma^2 (J^T J)^+`` with ``J`` (m, D) the
+  Jacobian of the robot-space residuals (numeric, central differences,
+  evaluated for all perturbed parameter vectors in one batched
+  :meth:`Model.forward` call);
+* the predicted 1-sigma error of the mapped point at any pixel,
+  ``sqrt(trace(J_pix C J_pix^T))`` (radial: the rms length of the error
+  vector), in robot units, and a map of it over the image.
+
+What it does not cover
+----------------------
+* model bias: a model too simple for the lens or the perspective has a
+  systematic error that the residuals show but the covariance does not (the
+  cross-validation estimate of :mod:`eyetohand.select` does include it);
+* the robot's repeatability when it later moves to a mapped point;
+* the detection error of the new point itself (a pixel measured with noise
+  ``s`` px adds about ``s`` times the local scale in robot units);
+* outliers left in the data, and errors in the stated height ``z``.
+
+The noise is assumed independent, zero-mean and of one size in x and y;
+sigma is per coordinate (the rms length of a 2-D error vector is
+``sqrt(2) * sigma``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from .models.base import Model
+from .pairs import PointPairs
+
+
+def _steps(model: Model, pairs: PointPairs) -> np.ndarray:
+    """Finite-difference step (D,) per parameter: moves the mapped points by
+    about 1e-6 of their spread (from the model's own parameter scale)."""
+    spread = float(np.sqrt(np.mean(np.sum((pairs.xyz[:, :2] - pairs.xyz[:, :2].mean(0)) ** 2, axis=1))))
+    spread = spread if spread > 0 else 1.0
+    scale = model.param_scale(pairs)
+    h = 1e-6 * spread * scale
+    bad = ~np.isfinite(h) | (h <= 0)
+    h[bad] = 1e-8 * np.maximum(np.abs(model.params[bad]), 1.0)
+    return h
+
+
+def jacobian(model: Model, uv: np.ndarray, z: np.ndarray, h: np.ndarray) -> np.ndarray:
+    """Central-difference Jacobian of the mapped points w.r.t. the parameters.
+
+    Parameters
+    ----------
+    model : Model
+    uv : (N, 2) ndarray
+    z : (N,) ndarray
+    h : (D,) ndarray
+        Step per parameter.
+
+    Returns
+    -------
+    (N, 3, D) ndarray
+        ``d forward(params, uv, z)[n, k] / d params[d]``.
+    """
+    p = model.params
+    E = np.diag(h)
+    both = np.concatenate([p + E, p - E])                    # (2D, D): one batched forward call
+    with np.errstate(all="ignore"):
+        f = model.forward(both, uv, z)                       # (2D, N, 3)
+    D = p.size
+    d = (f[:D] - f[D:]) / (2 * h[:, None, None])             # (D, N, 3)
+    return np.moveaxis(d, 0, -1)
+
+
+@dataclass
+class FitUncertainty:
+    """Noise level and parameter covariance of a fitted model.
+
+    Attributes
+    ----------
+    sigma : float
+        Noise per robot coordinate, robot units, ``sqrt(SSR / dof)``.
+    dof : int
+        ``m - p``.
+    m : int
+        Residual components that carry information.
+    p : int
+        Identifiable parameters (rank of the Jacobian).
+    ssr : float
+        Sum of squared residuals over those components.
+    cov : (D, D) ndarray
+        Parameter covariance ``sigma^2 (J^T J)^+`` (symmetric).
+    components : (3,) bool ndarray
+        Which of x, y, z are used (x and y).
+    steps : (D,) ndarray
+        Finite-difference steps used.
+    """
+
+    model: Model
+    sigma: float
+    dof: int
+    m: int
+    p: int
+    ssr: float
+    cov: np.ndarray
+    components: np.ndarray
+    steps: np.ndarray
+
+    def predicted_error(self, uv: Any, z: Any = None) -> np.ndarray:
+        """Predicted 1-sigma radial error (N,) of the mapped point at pixels ``uv`` (N, 2).
+
+        ``sqrt(trace(J_pix C J_pix^T))`` over the informative components, in
+        robot units: the rms length of the error vector that the calibration
+        noise puts on the mapped point (see the module docstring for what it
+        leaves out).  ``z`` as for :meth:`Model.__call__`.
+        """
+        uv = np.atleast_2d(np.asarray(uv, dtype=float))
+        zz = self.model.heights_for(z, len(uv))
+        out = np.empty(len(uv))
+        for s in range(0, len(uv), 4096):                    # bounded memory for big grids
+            J = jacobian(self.model, uv[s:s + 4096], zz[s:s + 4096], self.steps)[:, self.components, :]
+            # trace(J C J^T) per point = sum_k sum_ij J_ki C_ij J_kj
+            out[s:s + 4096] = np.sqrt(np.maximum(np.einsum("nki,ij,nkj->n", J, self.cov, J), 0.0))
+        return out
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"noise_sigma": float(self.sigma), "dof": int(self.dof), "n_residuals": int(self.m),
+                "n_params_identifiable": int(self.p), "ssr": float(self.ssr)}
+
+
+def fit_uncertainty(model: Model, pairs: PointPairs) -> FitUncertainty:
+    """Noise level (degrees-of-freedom corrected) and parameter covariance of
+    ``model`` fitted to ``pairs`` (see the module docstring).
+
+    Parameters
+    ----------
+    model : Model
+        A fitted model (at its least-squares solution for the covariance to mean
+        what it says).
+    pairs : PointPairs
+        The pairs it was fitted to (inliers only).
+
+    Returns
+    -------
+    FitUncertainty
+        ``sigma`` is NaN when there are no degrees of freedom left.
+    """
+    h = _steps(model, pairs)
+    J = jacobian(model, pairs.uv, pairs.z, h)                # (N, 3, D)
+    # x and y carry the information: z is the given height (multi-height models) or the
+    # constant working height, which a single-height model's z output (the paper model's)
+    # reproduces without telling anything about the noise
+    comp = np.array([True, True, False])
+    r = model.residuals(pairs)[:, comp]                      # (N, k)
+    Jm = J[:, comp, :].reshape(-1, J.shape[-1])               # (m, D)
+    m = Jm.shape[0]
+    # rank-revealing pseudo-inverse: redundant parameters (the paper model's) get no variance
+    U, s, Vt = np.linalg.svd(Jm, full_matrices=False)
+    keep = s > 1e-9 * s[0] if s.size and s[0] > 0 else np.zeros_like(s, dtype=bool)
+    p = int(keep.sum())
+    ssr = float(np.sum(r * r))
+    dof = m - p
+    sigma = float(np.sqrt(ssr / dof)) if dof > 0 else float("nan")
+    Vk = Vt[keep]
+    cov = (Vk.T / s[keep] ** 2) @ Vk * (sigma ** 2 if dof > 0 else np.nan)
+    cov = 0.5 * (cov + cov.T)
+    return FitUncertainty(model, sigma, dof, m, p, ssr, cov, comp, h)
+
+
+def image_grid(pairs: PointPairs, shape: tuple[int, int] = (60, 80), margin: float = 0.15,
+               size: tuple[int, int] | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Pixel grid ``(U, V)``, each (rows, cols), over the image area.
+
+    The area is ``[0, width-1] x [0, height-1]`` when ``size = (width, height)``
+    is known, else the bounding box of the calibration pixels grown by
+    ``margin`` of its size on each side (and not below 0).
+    """
+    if size is not None:
+        lo = np.array([0.0, 0.0])
+        hi = np.array([size[0] - 1.0, size[1] - 1.0])
+    else:
+        lo, hi = pairs.uv.min(0), pairs.uv.max(0)
+        pad = margin * (hi - lo)
+        lo, hi = np.maximum(lo - pad, 0.0), hi + pad
+    u = np.linspace(lo[0], hi[0], shape[1])
+    v = np.linspace(lo[1], hi[1], shape[0])
+    return np.meshgrid(u, v)
+
+
+def error_map(unc: FitUncertainty, pairs: PointPairs, shape: tuple[int, int] = (60, 80),
+              z: float | None = None, margin: float = 0.15,
+              size: tuple[int, int] | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Predicted 1-sigma error on a pixel grid (:func:`image_grid`).
+
+    Returns
+    -------
+    U, V, E : (rows, cols) ndarrays
+        Pixel coordinates and the predicted error there, robot units.
+    """
+    U, V = image_grid(pairs, shape, margin, size)
+    zz = z
+    if unc.model.multi_height and z is None:
+        zz = float(np.mean(pairs.z))           # a multi-height model needs a height: the mean one
+    E = unc.predicted_error(np.column_stack([U.ravel(), V.ravel()]), zz).reshape(U.shape)
+    return U, V, E
+
+
+def cv_estimate(model: Model, pairs: PointPairs, refine: str | None = None, seed: int | None = 0) -> dict[str, Any]:
+    """Cross-validation estimate of the error on new points for ``model``'s kind
+    (the scheme of :mod:`eyetohand.select`; ``refine`` defaults to ``lsq``
+    when registered)."""
+    from .select import _held_out_errors, cv_score, folds_for, refine_name
+    refine = refine if refine is not None else refine_name("lsq")
+    n = len(pairs)
+    folds, scheme = folds_for(n, seed)
+    n_train = n - max(len(f) for f in folds)
+    cls = type(model)
+    if cls.min_pairs() > n_train:
+        return {"scheme": scheme, "rms": None, "note": f"needs {cls.min_pairs()} pairs, a fold has {n_train}"}
+    try:
+        err = _held_out_errors(cls, pairs, np.ones(n, dtype=bool), folds, refine, seed)
+    except Exception as exc:  # a fold that cannot be fitted: report, do not fail the calibration
+        return {"scheme": scheme, "rms": None, "note": str(exc)}
+    if not np.all(np.isfinite(err)):
+        return {"scheme": scheme, "rms": None, "note": "a fold gives an undefined mapping"}
+    rms, se, mx = cv_score(err)
+    return {"scheme": scheme, "refine": refine, "rms": rms, "se": se, "max": mx}
+
+
+def describe(model: Model, pairs: PointPairs, cv: bool = True) -> dict[str, Any]:
+    """The uncertainty diagnostics stored in a calibration file (JSON-able)."""
+    out: dict[str, Any] = {}
+    try:
+        unc = fit_uncertainty(model, pairs)
+    except Exception as exc:  # never fail a calibration over its error report
+        return {"uncertainty_note": f"not computed: {exc}"}
+    d = unc.to_dict()
+    if np.isfinite(unc.sigma):
+        pe = unc.predicted_error(pairs.uv, pairs.z if model.multi_height else None)
+        d["predicted_error_rms_at_pairs"] = float(np.sqrt(np.mean(pe ** 2)))
+        d["predicted_error_max_at_pairs"] = float(pe.max())
+    else:
+        d["noise_sigma"] = None
+    out["uncertainty"] = d
+    out["noise_sigma"] = d["noise_sigma"]
+    out["dof"] = d["dof"]
+    if cv:
+        out["cv"] = cv_estimate(model, pairs)
+    return out
