@@ -210,3 +210,25 @@ def test_outlier_scoring_uses_consensus(monkeypatch):
     assert r["tpoly2"].cv_rms == pytest.approx(ref.rows[0].cv_rms, rel=1e-12)
     without = choose_model(pairs, optimizer="none", candidates=CANDS)
     assert min(x.cv_rms for x in sel.rows if x.ok) < 0.2 * min(x.cv_rms for x in without.rows if x.ok)
+
+
+def test_calibrate_auto_is_default_and_stores_selection(tmp_path, capsys):
+    single = [k for k, c in eh.MODELS.items() if not c.multi_height and k != "paper"]
+    if not single:
+        pytest.skip("no single-height model registered besides 'paper'")
+    pairs, _ = CELLS["nine-points"]().calibration_pairs(seed=0)
+    cal = eh.calibrate(pairs)
+    sel = cal.diagnostics["selection"]
+    assert cal.model.kind == sel["chosen"]
+    assert sel["chosen"] != "poly3"
+    row = next(r for r in sel["candidates"] if r["model"] == sel["chosen"])
+    assert cal.diagnostics["cv"]["rms"] == row["cv_rms"]
+    assert cal.diagnostics["dof"] == 2 * len(pairs) - cal.model.n_params
+    # the command prints the table and the choice
+    from eyetohand.cli import main
+    src = tmp_path / "p.csv"
+    pairs.to_csv(src)
+    assert main(["calibrate", str(src), "-o", str(tmp_path / "c.json"), "--quiet"]) == 0
+    out = capsys.readouterr().out
+    assert "leave-one-out" in out and f"* {sel['chosen']}" in out and f"chose {sel['chosen']}" in out
+    assert eh.Calibration.load(tmp_path / "c.json").model.kind == sel["chosen"]

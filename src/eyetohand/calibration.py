@@ -161,7 +161,7 @@ class Calibration:
                 f"{m['n']} pairs: rms {m['rms']:.4f} {u}, max {m['max']:.4f} {u}")
 
 
-def calibrate(pairs: PointPairs, model: str = "paper", optimizer: str = "none", seed: int | None = 0,
+def calibrate(pairs: PointPairs, model: str = "auto", optimizer: str = "none", seed: int | None = 0,
               settings: dict[str, Any] | None = None, progress: Progress | None = None,
               outliers: str = "none") -> Calibration:
     """Fit ``model`` to ``pairs`` and refine it with ``optimizer``.
@@ -171,8 +171,8 @@ def calibrate(pairs: PointPairs, model: str = "paper", optimizer: str = "none", 
     pairs : PointPairs
         From :func:`eyetohand.load_pairs` or :func:`eyetohand.pairs_from_arrays`.
     model : str
-        A key of :data:`eyetohand.models.MODELS`, or ``"auto"`` to choose one
-        by cross-validation (:mod:`eyetohand.select`).
+        A key of :data:`eyetohand.models.MODELS`, or ``"auto"`` (the default)
+        to choose one by cross-validation (:mod:`eyetohand.select`).
     optimizer : str
         A key of :data:`eyetohand.optimize.OPTIMIZERS` (``none``, ``pso``, ...).
     seed : int, optional
@@ -208,7 +208,7 @@ def calibrate(pairs: PointPairs, model: str = "paper", optimizer: str = "none", 
     fitted = cls.fit(fit_pairs)
     res: OptimResult = run(fitted, fit_pairs, seed=seed, settings=settings, progress=progress)
     final = fitted.with_params(res.params)
-    diagnostics.update(describe_fit(final, fit_pairs))
+    diagnostics.update(describe_fit(final, fit_pairs, selection=diagnostics.get("selection")))
     return Calibration(
         model=final, pairs=pairs,
         optimizer={"name": optimizer, "seed": seed, "settings": res.settings,
@@ -220,10 +220,11 @@ def calibrate(pairs: PointPairs, model: str = "paper", optimizer: str = "none", 
     )
 
 
-def describe_fit(model: Model, pairs: PointPairs) -> dict[str, Any]:
+def describe_fit(model: Model, pairs: PointPairs, selection: dict[str, Any] | None = None) -> dict[str, Any]:
     """Diagnostics stored with every calibration: conditioning, calibrated area,
     noise and uncertainty (JSON-serialisable)."""
-    out: dict[str, Any] = {}
+    from .uncertainty import describe as describe_uncertainty
+    out: dict[str, Any] = describe_uncertainty(model, pairs, selection=selection)  # noise_sigma, dof, cv
     cond = model.state.get("condition_number")
     if cond is not None:
         out["condition_number"] = float(cond)

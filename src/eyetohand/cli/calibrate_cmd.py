@@ -17,7 +17,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--images", help="folder of target images: detect, then pair with --robot")
     p.add_argument("--robot", help="robot log CSV with columns image,x,y,z")
     p.add_argument("-o", "--output", required=True, help="calibration file to write (JSON)")
-    p.add_argument("--model", default="paper", choices=list(MODELS), help="model (default: %(default)s)")
+    p.add_argument("--model", default="auto", choices=["auto"] + list(MODELS),
+                   help="model, or auto: chosen by cross-validation (default: %(default)s)")
     p.add_argument("--optimizer", default="none", choices=list(OPTIMIZERS), help="refinement (default: %(default)s)")
     p.add_argument("--preset", default=None, help="optimizer preset (pso: paper or scaled)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default: %(default)s)")
@@ -44,6 +45,9 @@ def run(args: argparse.Namespace) -> int:
         cal = calibrate(pairs, model=args.model, optimizer=args.optimizer, seed=args.seed,
                         settings=settings, progress=prog)
     cal.save(args.output)
+    if "selection" in cal.diagnostics:
+        from ..select import Selection
+        print(Selection.from_dict(cal.diagnostics["selection"]).format_table())
     print(cal.summary())
     print(f"wrote {args.output}")
     return 0
