@@ -145,6 +145,8 @@ class AffineModel(PlanarFastForward):
     """Affine map pixel -> robot (x, y) at one working height (6 parameters)."""
 
     kind = "affine"
+    #: the fit is already the least-squares estimate in robot units
+    fit_is_least_squares = True
     summary = "affine pixel -> robot x, y at one height (6 parameters, linear least squares)"
     param_names = ["a11", "a12", "a13", "a21", "a22", "a23"]
 

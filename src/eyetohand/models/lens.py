@@ -108,6 +108,8 @@ class LensModel(Model):
     """Homography with radial (k1, k2) and tangential (p1, p2) distortion (12 parameters)."""
 
     kind = "lens"
+    #: the fit is already the least-squares estimate in robot units
+    fit_is_least_squares = True
     summary = "homography plus lens distortion k1, k2, p1, p2 (12 parameters, refined in robot units)"
     param_names = H_NAMES + DIST_NAMES
 

@@ -66,6 +66,8 @@ def solve_dlt3(pn: np.ndarray, Xn: np.ndarray, kind: str, pairs: PointPairs) -> 
 
 class _MultiHeight(Model):
     multi_height = True
+    #: the fit is already the least-squares estimate in robot units
+    fit_is_least_squares = True
     with_lens: bool = False
 
     @classmethod

@@ -35,6 +35,8 @@ def _name(i: int, j: int) -> str:
 
 
 class _PolyModel(PlanarFastForward):
+    #: the fit is already the least-squares estimate in robot units
+    fit_is_least_squares = True
     degree: int = 2
 
     @classmethod

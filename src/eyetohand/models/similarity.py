@@ -37,6 +37,8 @@ class SimilarityModel(PlanarFastForward):
     """Rotation + uniform scale + translation (+ reflection) pixel -> robot x, y (4 parameters)."""
 
     kind = "similarity"
+    #: the fit is already the least-squares estimate in robot units
+    fit_is_least_squares = True
     summary = "rotation, uniform scale, translation, mirrored when the frames are (4 parameters)"
     param_names = ["a", "b", "tx", "ty"]
 

@@ -148,9 +148,13 @@ def refine(model: Model, pairs: PointPairs, settings: dict[str, Any] | None = No
     if not np.all(np.isfinite(r0)):
         return OptimResult(p0.copy(), float(fitness(model, p0, pairs)), float(fitness(model, p0, pairs)),
                            prob.history, prob.n_single, "the start maps some pair to no finite point; kept", used)
-    res = least_squares(prob.fun, p0, jac=prob.jac, method="trf", loss=s["loss"],
+    # Levenberg-Marquardt (MINPACK) copes with the exactly rank-deficient Jacobians of models with a
+    # gauge freedom (the paper's B); the trust-region method is needed for robust losses
+    method = "lm" if s["loss"] == "linear" and r0.size >= D else "trf"
+    res = least_squares(prob.fun, p0, jac=prob.jac, method=method, loss=s["loss"],
                         f_scale=1.0 if f_scale is None else f_scale, x_scale=x_scale,
                         ftol=s["ftol"], xtol=s["xtol"], gtol=s["gtol"], max_nfev=max_nfev)
+    used["method"] = method
     f_start = float(fitness(model, p0, pairs))
 
     def cost(p: np.ndarray) -> float:
