@@ -86,14 +86,18 @@ class PaperModel(Model):
 
     def forward(self, params: np.ndarray, uv: np.ndarray, z: np.ndarray) -> np.ndarray:
         B = params.reshape(params.shape[:-1] + (3, 4))
+        # eq. (11)-(13): R = M^-1 P with P = (u - b14, v - b24, 1 - b34) = w - b4, w = (u, v, 1),
+        # so R = L w with L = M^-1 except its last column M^-1 (e3 - b4).  One matrix product
+        # (3K, 3) @ (3, N) then maps every point under every parameter vector at once
+        # (about 2x faster than a batched einsum; same values to ~1e-13 of the coordinates).
         Minv = _inv3(B[..., :, :3])                                 # (..., 3, 3)
-        P = np.empty(B.shape[:-2] + (uv.shape[0], 3))               # (..., N, 3)
-        P[..., :2] = uv
-        P[..., 2] = 1.0
-        P -= B[..., None, :, 3]                                      # (u - b14, v - b24, 1 - b34), eq. (11)
-        # eq. (13): R = M^-1 P, for every parameter vector and every point at once
-        # (a batched matmul: about 3x faster than the einsum it replaced, same sums)
-        return P @ np.swapaxes(Minv, -1, -2)
+        L = Minv.copy()
+        L[..., :, 2] -= (Minv @ B[..., :, 3:])[..., 0]
+        W = np.empty((3, uv.shape[0]))
+        W[:2] = uv.T
+        W[2] = 1.0
+        R = (L.reshape(-1, 3) @ W).reshape(B.shape[:-2] + (3, uv.shape[0]))   # (..., 3, N)
+        return np.swapaxes(R, -1, -2)                                # (..., N, 3), a view
 
 
 def _inv3(M: np.ndarray) -> np.ndarray:

@@ -106,8 +106,8 @@ class PSOSettings:
     mutation_spread: float = 2.0 ** 0.25
     crossover: bool = True
     mutation: bool = True
-    tol: float = 1e-9
-    patience: int = 150
+    tol: float = 0.0
+    patience: int = 50
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -117,7 +117,7 @@ class PSOSettings:
 PRESETS: dict[str, PSOSettings] = {
     "paper": PSOSettings(),
     "scaled": PSOSettings(preset="scaled", spread_mode="scaled", init_spread=0.05, mutation_spread=0.01,
-                          patience=40),
+                          tol=1e-9, patience=30),
 }
 
 _INT_KEYS = {"n_particles": 2, "n_generations": 1, "patience": 1}       # key -> minimum
@@ -209,10 +209,11 @@ def segment_mask(n: int, d: int, rng: np.random.Generator) -> np.ndarray:
     -------
     (n, d) bool ndarray
     """
-    i = rng.integers(0, d, size=n)
-    j = rng.integers(i + 1, d + 1)
+    r = rng.random((2, n, 1))
+    i = np.floor(r[0] * d)                      # 0 .. d-1
+    j = i + 1.0 + np.floor(r[1] * (d - i))      # i+1 .. d
     k = np.arange(d)
-    return (k >= i[:, None]) & (k < j[:, None])
+    return (k >= i) & (k < j)
 
 
 def crossover(X: np.ndarray, best: np.ndarray, rng: np.random.Generator) -> np.ndarray:
@@ -353,7 +354,7 @@ def run(model: Model, pairs: PointPairs, *, seed: int | None = 0, settings: dict
             C = crossover(X, gbest, rng)                                  # IV.B.3, with gbest
             X, f = keep_better(X, f, C, evaluate(C))
             nfev += 2 * K
-        if s.mutation and s.mutation_spread > 0:
+        if s.mutation:
             C = mutate(X, mut_sd, rng)                                    # IV.B.4
             X, f = keep_better(X, f, C, evaluate(C))
             nfev += K
