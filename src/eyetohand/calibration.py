@@ -68,6 +68,14 @@ class Calibration:
         """Mapped minus actual robot position of every calibration pair (N, 3)."""
         return self.model.residuals(self.pairs)
 
+    def inside(self, uv: Any) -> np.ndarray:
+        """(N,) bool: pixel ``uv`` (N, 2) is inside or on the convex hull of the
+        calibration pixels (``diagnostics["hull"]``, else computed from the pairs)."""
+        from .robust import calibrated_hull, inside_hull
+        hull = self.diagnostics.get("hull")
+        hull = np.asarray(hull, dtype=float) if hull else calibrated_hull(self.pairs.uv)
+        return inside_hull(hull, uv)
+
     # ------------------------------------------------------------------ files
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -228,4 +236,7 @@ def describe_fit(model: Model, pairs: PointPairs, selection: dict[str, Any] | No
     cond = model.state.get("condition_number")
     if cond is not None:
         out["condition_number"] = float(cond)
+    from .robust import calibrated_hull, conditioning_warnings
+    out["hull"] = calibrated_hull(pairs.uv).tolist()
+    out.setdefault("warnings", []).extend(conditioning_warnings(model, pairs))
     return out

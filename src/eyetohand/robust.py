@@ -409,3 +409,68 @@ def _report(model: Model, pairs: PointPairs, inl: np.ndarray, thr: float, sigma:
     rejected = [{"id": pairs.ids[i], "residual": float(r[i])} for i in np.flatnonzero(~inl)]
     return OutlierReport(inliers=inl.copy(), rejected=rejected, threshold=float(thr), sigma=float(sigma),
                          mode=mode, model=kind, note=note, alpha=alpha, iterations=it)
+
+
+# --------------------------------------------------------------------------- calibrated area, conditioning
+
+#: a linear solve losing more than this many digits gets a warning
+COND_WARN = 1e6
+#: spread across / spread along the main axis below this (but not degenerate) gets a warning
+COLLINEAR_WARN = 0.05
+
+
+def calibrated_hull(uv: np.ndarray) -> np.ndarray:
+    """Convex hull (M, 2) of calibration pixels ``uv`` (N, 2), counter-clockwise in (u, v).
+
+    ``cv2.convexHull`` gives the vertex indices (it works in float32); the
+    vertices are the original float64 pixels.
+    """
+    import cv2
+    uv = np.asarray(uv, dtype=float)
+    idx = cv2.convexHull(uv.astype(np.float32), clockwise=False, returnPoints=False).ravel()
+    hull = uv[idx]
+    if len(hull) >= 3:
+        a = hull - hull.mean(axis=0)
+        area2 = np.sum(a[:, 0] * np.roll(a[:, 1], -1) - np.roll(a[:, 0], -1) * a[:, 1])
+        if area2 < 0:
+            hull = hull[::-1]
+    return hull
+
+
+def inside_hull(hull: np.ndarray, uv: Any, tol_px: float = 1e-6) -> np.ndarray:
+    """(N,) bool: pixels ``uv`` (N, 2) inside or on the convex polygon ``hull`` (M, 2, counter-clockwise).
+
+    A point is inside when it is on the inner side of every edge, within
+    ``tol_px`` pixels (so the calibration pixels themselves are inside).
+    """
+    uv = np.atleast_2d(np.asarray(uv, dtype=float))
+    hull = np.asarray(hull, dtype=float)
+    if len(hull) < 3:
+        return np.zeros(len(uv), bool)
+    a = hull
+    e = np.roll(hull, -1, axis=0) - a                                  # (M, 2) edges
+    length = np.maximum(np.hypot(e[:, 0], e[:, 1]), 1e-300)
+    out = np.ones(len(uv), bool)
+    for s in range(0, len(uv), 1 << 16):                               # bounded (chunk, M) temporaries
+        p = uv[s:s + (1 << 16)]
+        cross = (e[:, 0] * (p[:, 1, None] - a[:, 1]) - e[:, 1] * (p[:, 0, None] - a[:, 0])) / length
+        out[s:s + len(p)] = np.all(cross >= -tol_px, axis=1)
+    return out
+
+
+def conditioning_warnings(model: Model, pairs: PointPairs) -> list[str]:
+    """Warnings about a fit that is determined but poorly: nearly collinear
+    pixels or robot points, a badly conditioned linear solve."""
+    from .pairs import collinearity
+    out = []
+    for name, pts in (("pixels", pairs.uv), ("robot points", pairs.xyz[:, :2])):
+        c = collinearity(pts)
+        if c < COLLINEAR_WARN:
+            out.append(f"the calibration {name} are nearly on one line (spread across it {c:.2g} of the "
+                       "spread along it): the mapping across that line is poorly determined; add pairs "
+                       "away from the line")
+    cond = model.state.get("condition_number")
+    if cond is not None and (not np.isfinite(cond) or cond > COND_WARN):
+        out.append(f"the linear solve of model {model.kind!r} is badly conditioned (condition number "
+                   f"{cond:.3g} after normalisation): the parameters are poorly determined by these pairs")
+    return out

@@ -21,6 +21,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="model, or auto: chosen by cross-validation (default: %(default)s)")
     p.add_argument("--optimizer", default="none", choices=list(OPTIMIZERS), help="refinement (default: %(default)s)")
     p.add_argument("--preset", default=None, help="optimizer preset (pso: paper or scaled)")
+    p.add_argument("--outliers", default="none", choices=["none", "auto", "ransac"],
+                   help="reject mis-detected pairs before the fit and list them (default: %(default)s)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default: %(default)s)")
     p.add_argument("--units", default=None, help="robot unit of the pairs (default: mm, or the JSON file's)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -43,11 +45,21 @@ def run(args: argparse.Namespace) -> int:
     settings = {"preset": args.preset} if args.preset else None
     with progress_bar(enabled=not args.quiet and args.optimizer != "none", desc=args.optimizer) as prog:
         cal = calibrate(pairs, model=args.model, optimizer=args.optimizer, seed=args.seed,
-                        settings=settings, progress=prog)
+                        settings=settings, progress=prog, outliers=args.outliers)
     cal.save(args.output)
     if "selection" in cal.diagnostics:
         from ..select import Selection
         print(Selection.from_dict(cal.diagnostics["selection"]).format_table())
     print(cal.summary())
+    rep = cal.diagnostics.get("outliers")
+    if rep:
+        rej = rep.get("rejected", [])
+        print(f"outliers: {len(rej)} of {rep.get('n_pairs', len(cal.pairs))} pairs rejected"
+              + (f" (residual above about {rep['threshold']:.4g} {cal.units})" if rep.get("threshold") else "")
+              + (f"; {rep['note']}" if rep.get("note") else ""))
+        for r in rej:
+            print(f"  rejected pair {r['id']}: residual {r['residual']:.4g} {cal.units}")
+    for w in cal.diagnostics.get("warnings", []):
+        print(f"warning: {w}")
     print(f"wrote {args.output}")
     return 0

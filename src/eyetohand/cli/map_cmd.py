@@ -41,12 +41,17 @@ def run(args: argparse.Namespace) -> int:
     cal = Calibration.load(args.calibration)
     ids, uv, z = read_points(args.points)
     xyz = cal.map(uv, z)
+    inside = cal.inside(uv)
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
-    w.writerow((["id"] if ids is not None else []) + ["u", "v", "x", "y", "z"])
+    w.writerow((["id"] if ids is not None else []) + ["u", "v", "x", "y", "z", "inside"])
     for i in range(len(uv)):
         w.writerow(([ids[i]] if ids is not None else []) + [f"{uv[i, 0]:.6g}", f"{uv[i, 1]:.6g}"]
-                   + [f"{c:.6f}" for c in xyz[i]])
+                   + [f"{c:.6f}" for c in xyz[i]] + [int(inside[i])])
+    n_out = int(np.sum(~inside))
+    if n_out:
+        print(f"warning: {n_out} of {len(uv)} points are outside the calibrated area (the convex hull of "
+              "the calibration pixels); their mapping is an extrapolation (column inside = 0)", file=sys.stderr)
     if args.output == "-":
         sys.stdout.write(buf.getvalue())
     else:
