@@ -1,0 +1,35 @@
+"""``eyetohand report CALIB.json -o DIR``: error report from a calibration file."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("report", help="write an error report of a calibration",
+                       description="Write residuals.csv, residuals.png, predicted_error.png, cv.csv and "
+                                   "report.md for a calibration file (everything from the file alone).")
+    p.add_argument("calibration", help="calibration file from 'eyetohand calibrate'")
+    p.add_argument("-o", "--output", required=True, help="folder to write")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..calibration import Calibration
+    from ..errors import InputError
+    from ..report import make_report
+    from pathlib import Path
+
+    cal = Calibration.load(args.calibration)          # a bad file stops here: nothing written
+    out = Path(args.output)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"{out}: exists and is not a folder")
+    info = make_report(cal, out)
+    u = cal.units
+    cv = info["cv"]
+    cvs = f", CV rms {cv['rms']:.4g} {u}" if cv and cv.get("rms") is not None else ""
+    sig = f", noise sigma {info['noise_sigma']:.4g} {u}" if info["noise_sigma"] is not None else ""
+    print(f"model {cal.model.kind}: rms {info['rms']:.4g} {u}, max {info['max']:.4g} {u}{cvs}{sig}, "
+          f"{len(info['outliers'])} outliers")
+    print(f"wrote {out}/report.md and {len(info['files']) - 1} more files")
+    return 0

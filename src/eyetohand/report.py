@@ -1,0 +1,350 @@
+"""An error report of a calibration, from the calibration file alone.
+
+:func:`make_report` writes into a folder:
+
+``residuals.csv``
+    Every pair: id, u, v, robot x, y, z, mapped x, y, z, residual dx, dy, dz,
+    its length ``error``, the predicted 1-sigma error of the mapping there,
+    and whether the fit rejected it as an outlier.
+``residuals.png``
+    The residual of every pair drawn at its pixel, as the pixel displacement
+    that the residual corresponds to (the robot-space residual through the
+    inverse of the local pixel-to-robot Jacobian of the model), scaled up,
+    with a key arrow in robot units.
+``predicted_error.png``
+    The predicted 1-sigma error (:mod:`eyetohand.uncertainty`) over the image
+    area as a colour map with contours, the calibration pixels and their
+    convex hull.
+``cv.csv``
+    The candidates table of the model choice (from the file when the model was
+    chosen with ``auto``, else recomputed from the stored pairs).
+``report.md``
+    rms, max, the cross-validation estimate, the noise sigma, outliers, the
+    condition number, the CV table and the figures.
+
+The image area is the bounding box of the calibration pixels grown by 15 %
+on each side (the file does not hold the image size).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .calibration import Calibration, residual_metrics
+from .io import atomic_write_bytes, atomic_write_text
+from .select import Selection, choose_model, format_rows
+from .uncertainty import error_map, fit_uncertainty, image_grid
+
+FILES = ("residuals.csv", "residuals.png", "predicted_error.png", "cv.csv", "report.md")
+
+
+def _outlier_ids(cal: Calibration) -> list[str]:
+    rep = cal.diagnostics.get("outliers") or {}
+    return [str(r["id"]) for r in rep.get("rejected", []) if isinstance(r, dict) and "id" in r]
+
+
+def _fit_pairs(cal: Calibration):
+    out = set(_outlier_ids(cal))
+    keep = np.array([i not in out for i in cal.pairs.ids])
+    return cal.pairs.subset(np.nonzero(keep)[0]) if out else cal.pairs
+
+
+def _z(cal: Calibration, z: np.ndarray | None = None) -> Any:
+    return z if cal.model.multi_height else None
+
+
+def local_jacobian(cal: Calibration, uv: np.ndarray, z: np.ndarray, step: float = 0.5) -> np.ndarray:
+    """d(x, y)/d(u, v) (N, 2, 2) of the mapping at pixels ``uv`` (N, 2), central differences."""
+    m = cal.model
+    J = np.empty((len(uv), 2, 2))
+    for k in range(2):
+        d = np.zeros(2)
+        d[k] = step
+        a = m.forward(m.params, uv + d, z)[:, :2]
+        b = m.forward(m.params, uv - d, z)[:, :2]
+        J[:, :, k] = (a - b) / (2 * step)
+    return J
+
+
+def residual_table(cal: Calibration) -> dict[str, np.ndarray | list[str]]:
+    """Per-pair residuals of ``cal`` on its stored pairs, with the predicted error."""
+    p = cal.pairs
+    mapped = cal.model.forward(cal.model.params, p.uv, p.z)
+    res = mapped - p.xyz
+    err = np.linalg.norm(res, axis=1)
+    pred = np.full(len(p), np.nan)
+    try:
+        unc = fit_uncertainty(cal.model, _fit_pairs(cal))
+        if math.isfinite(unc.sigma):
+            pred = unc.predicted_error(p.uv, _z(cal, p.z))
+    except Exception:  # a report without the predicted column rather than none
+        pass
+    out = set(_outlier_ids(cal))
+    return {"ids": list(p.ids), "uv": p.uv, "xyz": p.xyz, "mapped": mapped, "residual": res, "error": err,
+            "predicted": pred, "outlier": np.array([i in out for i in p.ids])}
+
+
+def _csv_residuals(t: dict[str, Any]) -> str:
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(["id", "u", "v", "x", "y", "z", "x_mapped", "y_mapped", "z_mapped", "dx", "dy", "dz",
+                "error", "predicted_1sigma", "outlier"])
+    for i, pid in enumerate(t["ids"]):
+        row = [pid, *(repr(float(v)) for v in t["uv"][i]), *(repr(float(v)) for v in t["xyz"][i]),
+               *(repr(float(v)) for v in t["mapped"][i]), *(repr(float(v)) for v in t["residual"][i]),
+               repr(float(t["error"][i])),
+               "" if not np.isfinite(t["predicted"][i]) else repr(float(t["predicted"][i])),
+               "yes" if t["outlier"][i] else "no"]
+        w.writerow(row)
+    return buf.getvalue()
+
+
+def _nice(x: float) -> float:
+    """A round number (1, 2 or 5 times a power of ten) close to ``x``."""
+    if not x > 0:
+        return 1.0
+    e = math.floor(math.log10(x))
+    f = x / 10 ** e
+    return (1 if f < 1.5 else 2 if f < 3.5 else 5 if f < 7.5 else 10) * 10 ** e
+
+
+def _png(fig) -> bytes:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    return buf.getvalue()
+
+
+def _axes_image(ax, U: np.ndarray, V: np.ndarray) -> None:
+    ax.set_xlim(U.min(), U.max())
+    ax.set_ylim(V.max(), V.min())          # v down, as in the image
+    ax.set_aspect("equal")
+    ax.set_xlabel("u (px)")
+    ax.set_ylabel("v (px)")
+
+
+def plot_residuals(cal: Calibration, t: dict[str, Any]) -> bytes:
+    """PNG of the residual vectors drawn over the image area."""
+    import matplotlib
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    p = cal.pairs
+    U, V = image_grid(p, shape=(2, 2))
+    J = local_jacobian(cal, p.uv, p.z)
+    with np.errstate(all="ignore"):
+        duv = np.linalg.solve(J, t["residual"][:, :2, None])[:, :, 0]      # pixel-equivalent residual
+    dets = np.abs(np.linalg.det(J))
+    robot_per_px = float(np.sqrt(np.median(dets))) if np.all(np.isfinite(dets)) else 1.0
+    span = float(max(U.max() - U.min(), V.max() - V.min()))
+    inl = ~t["outlier"]
+    big = float(np.max(np.linalg.norm(duv[inl], axis=1))) if inl.any() else float(np.max(np.linalg.norm(duv, axis=1)))
+    scale = 0.08 * span / big if big > 0 else 1.0           # longest inlier arrow: 8 % of the area
+    key_robot = _nice(big * robot_per_px * 0.5) if big > 0 else 1.0
+    key_px = key_robot / robot_per_px
+
+    fig, ax = plt.subplots(figsize=(7.5, 6.5))
+    ax.scatter(p.uv[:, 0], p.uv[:, 1], s=10, c="k", zorder=3)
+    if inl.any():
+        ax.quiver(p.uv[inl, 0], p.uv[inl, 1], duv[inl, 0] * scale, duv[inl, 1] * scale, angles="xy",
+                  scale_units="xy", scale=1, color="tab:blue", width=0.004, zorder=4)
+    if (~inl).any():
+        # outliers would leave the picture at the inliers' magnification: direction only, labelled
+        d = duv[~inl]
+        length = np.linalg.norm(d, axis=1, keepdims=True)
+        d = d / np.where(length > 0, length, 1.0) * 0.12 * span
+        ax.quiver(p.uv[~inl, 0], p.uv[~inl, 1], d[:, 0], d[:, 1], angles="xy", scale_units="xy", scale=1,
+                  color="tab:red", width=0.004, zorder=4, label="rejected as outlier (direction only)")
+        for (uu, vv), e in zip(p.uv[~inl], t["error"][~inl]):
+            ax.text(uu, vv, f" {e:.3g} {cal.units}", color="tab:red", fontsize=8, zorder=5)
+        ax.legend(loc="lower right", fontsize=8)
+    # key arrow in robot units
+    u0, v0 = U.min() + 0.05 * (U.max() - U.min()), V.min() + 0.06 * (V.max() - V.min())
+    ax.annotate("", xy=(u0 + key_px * scale, v0), xytext=(u0, v0),
+                arrowprops=dict(arrowstyle="->", color="tab:blue", lw=1.5))
+    ax.text(u0, v0 + 0.03 * (V.max() - V.min()), f"key: {key_robot:g} {cal.units} (arrows magnified {scale:.3g}x)", fontsize=9)
+    _axes_image(ax, U, V)
+    m = cal.metrics
+    ax.set_title(f"residuals, model {cal.model.kind}: rms {m['rms']:.4g} {cal.units}, max {m['max']:.4g} {cal.units}\n"
+                 "drawn as the equivalent pixel displacement, magnified", fontsize=10)
+    fig.tight_layout()
+    data = _png(fig)
+    plt.close(fig)
+    return data
+
+
+def plot_predicted_error(cal: Calibration) -> tuple[bytes, dict[str, float]]:
+    """PNG of the predicted 1-sigma error map with the pixels and their convex hull."""
+    import matplotlib
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+    from scipy.spatial import ConvexHull
+
+    fp = _fit_pairs(cal)
+    unc = fit_uncertainty(cal.model, fp)
+    fig, ax = plt.subplots(figsize=(7.5, 6.5))
+    stats: dict[str, float] = {}
+    if math.isfinite(unc.sigma):
+        U, V, E = error_map(unc, cal.pairs, shape=(90, 120))
+        from matplotlib.colors import LogNorm
+        # geometric levels: the error grows fast outside the calibrated area, and the
+        # interesting variation is inside it
+        lo, hi = float(E.min()), float(E.max())
+        levels = np.geomspace(lo, hi * (1 + 1e-9), 15) if hi > lo > 0 else 14
+        cf = ax.contourf(U, V, E, levels=levels, cmap="viridis",
+                         norm=LogNorm(lo, hi) if hi > lo > 0 else None)
+        cs = ax.contour(U, V, E, levels=cf.levels[1::3], colors="w", linewidths=0.6)
+        ax.clabel(cs, fmt=lambda x: f"{x:.2g}", fontsize=7, inline_spacing=2)
+        cb = fig.colorbar(cf, ax=ax, label=f"predicted 1-sigma error ({cal.units})")
+        cb.set_ticks(cf.levels[::2])
+        cb.set_ticklabels([f"{x:.2g}" for x in cf.levels[::2]])
+        stats = {"min": float(E.min()), "max": float(E.max())}
+        title = f"predicted error, model {cal.model.kind} (noise sigma {unc.sigma:.3g} {cal.units})"
+    else:
+        U, V = image_grid(cal.pairs, shape=(2, 2))
+        title = "predicted error: not available (no degrees of freedom left)"
+    ax.scatter(cal.pairs.uv[:, 0], cal.pairs.uv[:, 1], s=12, c="w", edgecolors="k", zorder=3,
+               label="calibration pixels")
+    try:
+        hull = ConvexHull(cal.pairs.uv)
+        h = np.r_[hull.vertices, hull.vertices[:1]]
+        ax.plot(cal.pairs.uv[h, 0], cal.pairs.uv[h, 1], "r--", lw=1.2, label="convex hull")
+    except Exception:  # collinear pixels have no hull
+        pass
+    ax.legend(loc="lower right", fontsize=8)
+    _axes_image(ax, U, V)
+    ax.set_title(title + "\ncovers calibration noise only (not model bias)", fontsize=10)
+    fig.tight_layout()
+    data = _png(fig)
+    plt.close(fig)
+    return data, stats
+
+
+def selection_for(cal: Calibration) -> tuple[Selection, str]:
+    """The model-choice table: from the file, or recomputed from its pairs."""
+    sel = cal.diagnostics.get("selection")
+    if isinstance(sel, dict) and sel.get("candidates"):
+        return Selection.from_dict(sel), "stored in the calibration file"
+    opt = str(cal.optimizer.get("name", "none"))
+    outl = (cal.diagnostics.get("outliers") or {}).get("mode", "none")
+    s = choose_model(cal.pairs, optimizer=opt, seed=cal.optimizer.get("seed", 0) or 0, outliers=outl)
+    return s, "recomputed from the stored pairs (the model was chosen by name)"
+
+
+def _csv_cv(sel: Selection) -> str:
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(["model", "n_params", "cv_rms", "cv_se", "train_rms", "cv_max", "n_outliers", "chosen", "note"])
+    for r in sel.rows:
+        d = r.to_dict()
+        w.writerow([d["model"], d["n_params"]] + ["" if d[k] is None else repr(d[k]) for k in
+                                                   ("cv_rms", "cv_se", "train_rms", "max")]
+                   + [d["n_outliers"], "yes" if r.model == sel.kind else "no", d["note"]])
+    return buf.getvalue()
+
+
+def _md_table(sel: Selection, units: str, fitted: str) -> str:
+    lines = [f"| model | parameters | CV rms ({units}) | CV se | train rms | CV max | outliers |",
+             "| --- | ---: | ---: | ---: | ---: | ---: | ---: |"]
+    for r in sel.rows:
+        name = f"**{r.model}**" if r.model == sel.kind else r.model
+        if not r.ok:
+            lines.append(f"| {name} | {r.n_params} | skipped: {r.note} | | | | |")
+            continue
+        lines.append(f"| {name} | {r.n_params} | {r.cv_rms:.4g} | {r.cv_se:.2g} | {r.train_rms:.4g} | "
+                     f"{r.max:.4g} | {r.n_outliers} |")
+    return "\n".join(lines)
+
+
+def make_report(cal: Calibration | str | Path, out_dir: str | Path) -> dict[str, Any]:
+    """Write the report files (:data:`FILES`) for ``cal`` into ``out_dir``.
+
+    Parameters
+    ----------
+    cal : Calibration or path
+        A calibration, or the path of a calibration file (loaded and checked
+        first: nothing is written when it is bad).
+    out_dir : str or Path
+        Folder to write (created if needed; the files in it are replaced
+        atomically one by one).
+
+    Returns
+    -------
+    dict
+        The numbers in ``report.md``: ``rms``, ``max``, ``n``, ``cv``,
+        ``noise_sigma``, ``dof``, ``condition_number``, ``outliers``,
+        ``predicted_error`` (min/max over the map), ``files``.
+    """
+    if not isinstance(cal, Calibration):
+        cal = Calibration.load(cal)
+    out = Path(out_dir)
+    t = residual_table(cal)
+    inl = ~t["outlier"]
+    metrics_all = residual_metrics(t["residual"])
+    metrics_in = residual_metrics(t["residual"][inl]) if inl.any() else metrics_all
+    fp = _fit_pairs(cal)
+    try:
+        unc = fit_uncertainty(cal.model, fp)
+        sigma = unc.sigma if math.isfinite(unc.sigma) else None
+        dof = unc.dof
+    except Exception:
+        sigma, dof = None, None
+    sel, sel_source = selection_for(cal)
+    row = next((r for r in sel.rows if r.model == cal.model.kind and r.ok), None)
+    cv = cal.diagnostics.get("cv")
+    if not (isinstance(cv, dict) and cv.get("rms") is not None) and row is not None:
+        cv = {"scheme": sel.scheme, "rms": row.cv_rms, "se": row.cv_se, "max": row.max}
+    cond = cal.diagnostics.get("condition_number", cal.model.state.get("condition_number"))
+    res_png = plot_residuals(cal, t)
+    err_png, err_stats = plot_predicted_error(cal)
+    u = cal.units
+    rejected = [(i, float(e)) for i, e, o in zip(t["ids"], t["error"], t["outlier"]) if o]
+
+    md = [f"# Calibration report: model {cal.model.kind}", "",
+          f"{len(cal.pairs)} pairs, robot units {u}, optimizer {cal.optimizer.get('name', 'none')}, "
+          f"eyetohand {cal.eyetohand_version}.", "",
+          "| quantity | value |", "| --- | ---: |",
+          f"| rms residual, all pairs | {metrics_all['rms']:.4g} {u} |",
+          f"| max residual, all pairs | {metrics_all['max']:.4g} {u} |"]
+    if rejected:
+        md += [f"| rms residual, inliers ({int(inl.sum())}) | {metrics_in['rms']:.4g} {u} |",
+               f"| max residual, inliers | {metrics_in['max']:.4g} {u} |"]
+    if cv and cv.get("rms") is not None:
+        md.append(f"| cross-validation rms ({cv.get('scheme', '')}), error on new points | "
+                  f"{cv['rms']:.4g} {u} (se {cv.get('se', float('nan')):.2g}) |")
+    md.append(f"| noise sigma per coordinate (SSR / (m - p)) | "
+              + (f"{sigma:.4g} {u}, {dof} degrees of freedom |" if sigma is not None else "not available |"))
+    if err_stats:
+        md.append(f"| predicted 1-sigma error over the map | {err_stats['min']:.3g} to {err_stats['max']:.3g} {u} |")
+    md.append(f"| condition number | {cond:.3g} |" if isinstance(cond, (int, float)) else "| condition number | not stored |")
+    md.append(f"| outliers rejected | {len(rejected)} |")
+    md.append("")
+    if rejected:
+        md += ["## Rejected pairs", "", "| id | residual |", "| --- | ---: |"]
+        md += [f"| {i} | {e:.4g} {u} |" for i, e in rejected]
+        md.append("")
+    md += ["## Model choice", "", f"Cross-validation table ({sel.scheme}), {sel_source}; "
+           f"chosen: {sel.kind} ({sel.reason}).", "", _md_table(sel, u, cal.model.kind), "",
+           "## Residuals", "", "![residuals](residuals.png)", "",
+           "Per pair: `residuals.csv`. Arrows: each pair's residual as the pixel displacement it "
+           "corresponds to, magnified; the key arrow is in robot units.", "",
+           "## Predicted error", "", "![predicted error](predicted_error.png)", "",
+           "Measurement noise of the calibration pairs propagated through the fit (1 sigma, radial). "
+           "It does not include model bias, the robot's repeatability at run time or the detection "
+           "error of new points (see docs/errors.md). Outside the convex hull it grows quickly.", ""]
+
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(out / "residuals.csv", _csv_residuals(t))
+    atomic_write_bytes(out / "residuals.png", res_png)
+    atomic_write_bytes(out / "predicted_error.png", err_png)
+    atomic_write_text(out / "cv.csv", _csv_cv(sel))
+    atomic_write_text(out / "report.md", "\n".join(md))
+    return {"rms": metrics_all["rms"], "max": metrics_all["max"], "n": metrics_all["n"],
+            "rms_inliers": metrics_in["rms"], "cv": cv, "noise_sigma": sigma, "dof": dof,
+            "condition_number": cond, "outliers": [i for i, _ in rejected], "predicted_error": err_stats,
+            "chosen": sel.kind, "files": [str(out / f) for f in FILES]}
