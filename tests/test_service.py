@@ -231,8 +231,10 @@ def cid(client, paper_records):
     (b'{"pairs": [{"u": 1, "v": 2, "x": 3, "y": -Infinity, "z": 5}]}', 422, "pairs[0].y is -inf"),
     (b'{"pairs": [{"u": 1, "v": 2, "x": 3, "y": 1e999, "z": 5}]}', 422, "pairs[0].y is inf"),
     (b'{"pairs": [], "model": "paper"}', 422, "'pairs' is empty"),
+    (b'{"pairs": [{"u": 1, "v": 2, "x": 3, "y": 4, "z": 5}, {"u": 9, "v": 2, "x": 7, "y": 4, "z": 5}], '
+     b'"model": "paper"}', 422, "model 'paper' needs at least 3 pairs; got 2"),
     (b'{"pairs": [{"u": 1, "v": 2, "x": 3, "y": 4, "z": 5}, {"u": 9, "v": 2, "x": 7, "y": 4, "z": 5}]}', 422,
-     "needs at least 3 pairs; got 2"),
+     "pairs; got 2"),
     (b'{"pairs": [{"u": 1, "v": 2, "x": 3, "y": 4, "z": 5}], "colour": "red"}', 422, "colour: unknown field"),
     (b'', 422, "request body is missing"),
 ])
@@ -381,6 +383,18 @@ def test_host_header_check(client, host, ok):
     assert (r.status_code == 200) is ok, (host, r.status_code)
     if not ok:
         assert r.status_code == 400 and "DNS-rebinding" in r.json()["detail"]
+
+
+@pytest.mark.parametrize("origin, ok", [
+    (None, True), ("http://127.0.0.1:8000", True), ("http://localhost:5000", True), ("http://[::1]:8000", True),
+    ("https://evil.example", False), ("http://127.0.0.1.evil.example", False), ("null", False),
+])
+def test_origin_check_blocks_other_sites(client, cid, origin, ok):
+    headers = {"origin": origin} if origin else {}
+    r = client.post(f"/api/calibrations/{cid}/map", json={"points": [{"u": 1, "v": 2}]}, headers=headers)
+    assert r.status_code == (200 if ok else 403), (origin, r.text)
+    if not ok:
+        assert "cross-origin request" in r.json()["detail"]
 
 
 def test_token_mode(data_dir):

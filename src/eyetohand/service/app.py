@@ -31,11 +31,12 @@ from fastapi import FastAPI, File, Form, Path as PathParam, Query, Request, Uplo
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse, JSONResponse, Response, StreamingResponse
 from fastapi.staticfiles import StaticFiles
-from pydantic import BaseModel, ConfigDict, Field
+from starlette.routing import Route
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from .. import __version__
 from ..calibration import Calibration, calibrate
-from ..errors import EyetohandError, InputError
+from ..errors import DegenerateError, EyetohandError, InputError
 from ..models import MODELS, get_model
 from ..optimize import OPTIMIZER_SUMMARIES, OPTIMIZERS, get_optimizer
 from ..pairs import PointPairs, load_pairs, pairs_from_records
@@ -70,7 +71,8 @@ class CalibrationRequest(BaseModel):
     model_config = ConfigDict(extra="forbid")
     pairs: list[PairIn] = Field(description="the calibration pairs, at least as many as the model needs")
     units: Optional[str] = Field(None, description="robot length unit of x, y, z (default mm)")
-    model: str = Field("paper", description="a model kind from GET /api/models (or 'auto' where offered)")
+    model: Optional[str] = Field(None, description="a model kind from GET /api/models, or 'auto' where offered "
+                                                   "(default: the library's default of eyetohand.calibrate)")
     optimizer: str = Field("none", description="an optimizer from GET /api/optimizers")
     seed: Optional[int] = Field(0, description="seed of every random choice; the same seed gives the same result")
     settings: Optional[dict[str, Any]] = Field(None, description="optimizer settings, e.g. {\"preset\": \"paper\"}")
@@ -202,7 +204,9 @@ def _validation_message(exc: RequestValidationError) -> tuple[int, str]:
     e = errs[0]
     if e.get("type") == "json_invalid":
         ctx = e.get("ctx", {}) or {}
-        return 400, f"malformed JSON in the request body ({ctx.get('error', e.get('msg'))}, at character {e['loc'][-1]})"
+        at = e["loc"][-1] if e.get("loc") else None
+        where_txt = f", at character {at}" if isinstance(at, int) else ""
+        return 400, f"malformed JSON in the request body ({ctx.get('error', e.get('msg'))}{where_txt})"
     where = _loc(tuple(e.get("loc", ())))
     typ = e.get("type", "")
     if typ == "missing":
@@ -214,7 +218,7 @@ def _validation_message(exc: RequestValidationError) -> tuple[int, str]:
         msg = f"{where} is not a number ({e.get('input')!r})"
     elif typ == "extra_forbidden":
         msg = f"{where}: unknown field"
-    elif typ in ("model_attributes_type", "dict_type") and not where:
+    elif typ in ("model_attributes_type", "dict_type", "model_type") and not where:
         msg = ("the request body must be JSON (Content-Type: application/json)"
                if isinstance(e.get("input"), (bytes, str)) else "the request body must be a JSON object")
     elif typ == "too_short":
@@ -363,6 +367,60 @@ def create_app(data_dir: str | Path | None = None, *, token: str | None = None,
     async def _busy(request: Request, exc: TooManyJobs) -> JSONResponse:
         return JSONResponse({"detail": str(exc)}, status_code=429)
 
+    # ----------------------------------------------------------------- the hot path (first route: matched first)
+    @app.post("/api/calibrations/{cid}/map", tags=["mapping"], response_model=MapResponse, responses=ERRORS,
+              openapi_extra={"requestBody": {"required": True, "content": {
+                  "application/json": {"schema": {"$ref": "#/components/schemas/MapRequest"}}}}})
+    async def map_points(cid: CID, request: Request) -> Response:
+        """Map pixels to robot coordinates, in order (body: MapRequest).  The hot path of the
+        service: the calibration is cached in memory, the body is validated by pydantic's JSON
+        parser in one call, and the answer is written directly."""
+        return map_body(cid, await request.body())
+
+    def map_body(cid: str, body: bytes) -> Response:
+        if not body:
+            raise RequestValidationError([{"type": "missing", "loc": ("body",), "msg": "Field required"}])
+        try:
+            req = MapRequest.model_validate_json(body)
+        except ValidationError as exc:
+            raise RequestValidationError([{**e, "loc": ("body", *e["loc"])} for e in exc.errors()]) from None
+        cal = store.get(cid)
+        pts = req.points
+        zs = [p.z for p in pts]
+        given = [z is not None for z in zs]
+        if any(given) and not all(given):
+            i = given.index(not given[0])
+            raise InputError(f"points[{i}].z: give z for every point or for none")
+        xyz = cal.map([(p.u, p.v) for p in pts], zs if given[0] else None).tolist()
+        out = json.dumps({"points": [{"x": a, "y": b, "z": c} for a, b, c in xyz]}, allow_nan=False)
+        return Response(out, media_type="application/json")
+
+    async def map_fast(request: Request) -> Response:
+        ctype = request.headers.get("content-type", "application/json")
+        if "json" not in ctype:
+            raise RequestValidationError([{"type": "model_attributes_type", "loc": ("body",), "msg": "",
+                                           "input": b""}])
+        return map_body(request.path_params["cid"], await request.body())
+
+    # The documented route above is shadowed by this plain Starlette route on the same path, placed
+    # first: it skips FastAPI's dependency solving (about a third of the per-request cost of a
+    # one-point map) and runs the same code, with the same error handlers.
+    app.router.routes.insert(0, Route("/api/calibrations/{cid}/map", map_fast, methods=["POST"]))
+
+    base_openapi = app.openapi
+
+    def openapi() -> dict[str, Any]:
+        # the map route reads its body itself (for speed); put its schema in the document
+        if app.openapi_schema is None:
+            spec = base_openapi()
+            schema = MapRequest.model_json_schema(ref_template="#/components/schemas/{model}")
+            comps = spec.setdefault("components", {}).setdefault("schemas", {})
+            comps.update(schema.pop("$defs", {}))
+            comps["MapRequest"] = schema
+        return app.openapi_schema
+
+    app.openapi = openapi
+
     # ----------------------------------------------------------------- registries
     @app.get("/api/health", tags=["service"])
     async def health() -> dict[str, Any]:
@@ -445,9 +503,15 @@ def create_app(data_dir: str | Path | None = None, *, token: str | None = None,
         resolve = getattr(sys.modules.get(getattr(run, "__module__", "")), "resolve_settings", None)
         if callable(resolve) and req.settings is not None:
             resolve(req.settings)
-        if req.model != "auto" or not _has("eyetohand.select"):
+        if req.model is not None and (req.model != "auto" or not _has("eyetohand.select")):
             get_model(req.model).check(pairs)
-        kw = {"model": req.model, "optimizer": req.optimizer, "seed": req.seed, "settings": req.settings}
+        else:  # automatic choice: the library says which candidates fit; refuse the hopeless case now
+            fewest = min(cls.min_pairs() for cls in MODELS.values())
+            if len(pairs) < fewest:
+                raise DegenerateError(f"every model needs at least {fewest} pairs; got {len(pairs)}")
+        kw = {"optimizer": req.optimizer, "seed": req.seed, "settings": req.settings}
+        if req.model is not None:
+            kw["model"] = req.model
         if req.outliers != "none":
             kw["outliers"] = req.outliers
         return pairs, kw
@@ -488,21 +552,6 @@ def create_app(data_dir: str | Path | None = None, *, token: str | None = None,
         """Delete the calibration file."""
         store.delete(cid)
         return Response(status_code=204)
-
-    @app.post("/api/calibrations/{cid}/map", tags=["mapping"], response_model=MapResponse, responses=ERRORS)
-    async def map_points(cid: CID, req: MapRequest) -> Response:
-        """Map pixels to robot coordinates, in order.  The hot path of the service: the
-        calibration is cached in memory and the answer is written directly."""
-        cal = store.get(cid)
-        pts = req.points
-        zs = [p.z for p in pts]
-        given = [z is not None for z in zs]
-        if any(given) and not all(given):
-            i = given.index(not given[0])
-            raise InputError(f"points[{i}].z: give z for every point or for none")
-        xyz = cal.map([(p.u, p.v) for p in pts], zs if given[0] else None).tolist()
-        body = json.dumps({"points": [{"x": a, "y": b, "z": c} for a, b, c in xyz]}, allow_nan=False)
-        return Response(body, media_type="application/json")
 
     # ----------------------------------------------------------------- jobs
     def _job_work(pairs: PointPairs, kw: dict[str, Any]):

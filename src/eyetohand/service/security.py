@@ -15,6 +15,12 @@ every request, so that the checks cost a few microseconds on the hot
   ``X-Eyetohand-Token: TOKEN``, or the ``eyetohand_token`` cookie that
   ``GET /?token=TOKEN`` sets for a browser (HttpOnly, SameSite=Strict, so
   other sites cannot make the browser send it).  Otherwise 401.
+* **Origin check** (cross-site requests).  A page on another site can also
+  send simple requests to ``http://127.0.0.1:PORT`` directly (then the Host
+  header is a loopback name); browsers mark those with an ``Origin`` header.
+  A request whose ``Origin`` is not a loopback or allowed name gets 403, so
+  only the service's own page can use the API from a browser.  Programs
+  (curl, the robot program) send no ``Origin`` and are not affected.
 * **Body size.**  A ``Content-Length`` over the limit gets 413 at once; a
   streamed (chunked) body is counted as it arrives and cut off with 413 as
   soon as it passes the limit.  The body is buffered (it is at most the
@@ -111,6 +117,7 @@ class Guard:
         auth = b""
         xtoken = b""
         cookie = b""
+        origin = None
         for k, v in headers:
             if k == b"host":
                 host = v
@@ -122,11 +129,17 @@ class Guard:
                 xtoken = v
             elif k == b"cookie":
                 cookie = v
+            elif k == b"origin":
+                origin = v
         name = split_host(host.decode("latin-1"))
         if not (is_loopback_name(name) or name in self.allowed or (self.any_host and name)):
             await _reply(send, 400, f"Host header {host.decode('latin-1')!r} is not allowed: this server "
                          "answers to loopback names (localhost, 127.0.0.1, [::1]) and the address it is bound to "
                          "(DNS-rebinding protection)")
+            return
+        if origin is not None and not self._same_site(origin.decode("latin-1")):
+            await _reply(send, 403, f"cross-origin request from {origin.decode('latin-1')!r} refused: the API "
+                         "serves its own page only")
             return
         if self.token is not None:
             ok, set_cookie = self._authorised(scope, auth, xtoken, cookie)
@@ -181,6 +194,14 @@ class Guard:
             return await receive()
 
         await self.app(scope, replay, send)
+
+    def _same_site(self, origin: str) -> bool:
+        """True when a browser's ``Origin`` names this server (a loopback or allowed name)."""
+        scheme, sep, rest = origin.partition("://")
+        if not sep or scheme not in ("http", "https"):
+            return False            # "null" (sandboxed frames, file://) and anything odd
+        name = split_host(rest.split("/", 1)[0])
+        return is_loopback_name(name) or name in self.allowed or (self.any_host and bool(name))
 
     def _authorised(self, scope: Scope, auth: bytes, xtoken: bytes, cookie: bytes) -> tuple[bool, bool]:
         """(token accepted, came from ``/?token=`` and should become a cookie)."""
