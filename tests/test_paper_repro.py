@@ -1,0 +1,137 @@
+"""Section V reproduction from the bundled data (``eyetohand paper``)."""
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from eyetohand import InputError, datasets
+from eyetohand.cli import main
+from eyetohand.optimize import OPTIMIZERS
+from eyetohand.paper_repro import reproduce
+
+
+@pytest.fixture(scope="module")
+def rep(tmp_path_factory):
+    out = tmp_path_factory.mktemp("paper")
+    return reproduce(seed=0, preset="paper", out_dir=out), out
+
+
+def test_linear_check_errors_against_independent_fit(rep):
+    r, _ = rep
+    d = datasets.paper()
+    # ground truth: the linear solution is the least-squares affine map (x, y) -> (u, v) of Table 1, inverted
+    c, k = d.calibration, d.check
+    coef, *_ = np.linalg.lstsq(np.column_stack([c.xyz[:, :2], np.ones(len(c))]), c.uv, rcond=None)
+    H = np.vstack([coef.T, [0, 0, 1]])                                  # pixel = H (x, y, 1)
+    xy = (np.linalg.solve(H, np.column_stack([k.uv, np.ones(len(k))]).T).T)[:, :2]
+    lin = r.method("linear")
+    assert np.abs(lin.predicted[:, :2] - xy).max() < 1e-9             # mm
+    assert np.abs(lin.predicted[:, 2] - k.z).max() < 1e-9
+    # what the code gives (the paper's Table 3 prints 0.1953 mm rms; not reproducible, see the report)
+    s = lin.summary
+    assert s["rms"] == pytest.approx(0.03243, abs=5e-5)
+    assert s["mean"] == pytest.approx(0.02344, abs=5e-5)
+    assert s["max"] == pytest.approx(0.08236, abs=5e-5)
+
+
+def test_hybrid_pso_seed0(rep):
+    r, _ = rep
+    pso, lin = r.method("hybrid_pso"), r.method("linear")
+    info = pso.info
+    assert info["optimizer"] == "pso" and info["settings"]["preset"] == "paper"
+    assert info["fitness"] <= info["fitness_start"] == lin.info["fitness"]
+    assert info["fitness_start"] == pytest.approx(0.1058335, abs=1e-7)
+    assert info["fitness_start"] - info["fitness"] > 1e-8          # it did improve, if very little
+    assert len(pso.history) == 150 and pso.history[-1] == info["fitness"]
+    assert pso.summary["rms"] == pytest.approx(0.03244, abs=1e-4)
+    if "lsq" in OPTIMIZERS:
+        assert r.method("lsq").info["fitness"] <= info["fitness"] + 1e-12
+    # seeded: the same call gives the same numbers
+    again = reproduce(seed=0, preset="paper")
+    assert again.method("hybrid_pso").history == pso.history
+
+
+@pytest.mark.skipif("lsq" not in OPTIMIZERS, reason="optimizer 'lsq' not registered")
+def test_least_squares_is_closed_form_optimum(rep):
+    # for the paper model at one height the mapping is affine in (u, v): the optimum of eq. (16) is
+    # the linear regression of (x, y, z) on (u, v, 1)
+    r, _ = rep
+    c = datasets.paper().calibration
+    A = np.column_stack([c.uv, np.ones(len(c))])
+    coef, *_ = np.linalg.lstsq(A, c.xyz, rcond=None)
+    f_opt = float(np.sqrt(np.sum((A @ coef - c.xyz) ** 2)))
+    assert r.method("lsq").info["fitness"] == pytest.approx(f_opt, abs=1e-9)
+
+
+def test_printed_tables_match_the_papers_error_columns(rep):
+    # errors of the printed predictions against the actual coordinates = the paper's printed ε columns
+    r, _ = rep
+    t2, t3, t4 = (r.method(k) for k in ("paper_table2_reference19", "paper_table3_linear",
+                                        "paper_table4_hybrid_pso"))
+    assert all(m.source == "printed" and "printed" in m.label for m in (t2, t3, t4))
+    assert np.allclose(t2.error[0], [-0.0202, -0.6498], atol=1e-4)
+    assert np.allclose(t3.error[0], [0.2395, -0.2758], atol=1e-4)
+    assert np.allclose(t3.error[5], [-0.1990, 0.1446], atol=1e-4)
+    assert np.allclose(t4.error[8], [-0.0443, -0.0097], atol=1e-4)
+    # Table 4's text: "the error ... does not exceed 0.0898"
+    assert t4.norm.max() < 0.0898
+    assert t3.summary["rms"] == pytest.approx(0.1953, abs=1e-4)
+    assert t4.summary["rms"] == pytest.approx(0.0330, abs=1e-4)
+
+
+def test_report_files(rep):
+    r, out = rep
+    names = {"report.md", "summary.csv", "results.json", "fig4_fitness.png", "fig5_errors.png",
+             "check_linear.csv", "check_hybrid_pso.csv", "check_paper_table3_linear.csv",
+             "check_paper_table4_hybrid_pso.csv", "check_paper_table2_reference19.csv"}
+    assert names <= {p.name for p in out.iterdir()}
+    for png in ("fig4_fitness.png", "fig5_errors.png"):
+        assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    md = (out / "report.md").read_text()
+    assert "| method | source | rms | mean | max |" in md
+    assert md.count("| id | image (u, v) | actual (x, y, z) |") == len(r.methods)
+    assert "Table 3" in md and "does not reproduce" in md
+    lin = r.method("linear")
+    assert f"| {lin.label} | computed | {lin.summary['rms']:.4f} |" in md
+    with open(out / "check_linear.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == 9 and {"u", "v", "x", "y", "z", "x_calc", "ex", "norm"} <= set(rows[0])
+    assert float(rows[0]["norm"]) == pytest.approx(lin.norm[0], abs=1e-6)
+    with open(out / "summary.csv", newline="") as fh:
+        summary = list(csv.DictReader(fh))
+    assert [s["key"] for s in summary] == [m.key for m in r.methods]
+    data = json.loads((out / "results.json").read_text())
+    assert data == json.loads(json.dumps(r.to_dict()))
+
+
+def test_to_dict_keys(rep):
+    r, _ = rep
+    d = r.to_dict()
+    assert {"schema", "schema_version", "seed", "preset", "units", "check", "methods", "summary",
+            "implied_by_printed", "as_written", "files"} <= set(d)
+    m = d["methods"][0]
+    assert {"key", "label", "source", "predicted", "error", "norm", "summary", "info", "history"} <= set(m)
+    json.dumps(reproduce(seed=1, preset="scaled").to_dict(), allow_nan=False)     # JSON-able, no files
+
+
+def test_bad_arguments_write_nothing(tmp_path):
+    with pytest.raises(InputError, match="`preset` must be one of"):
+        reproduce(preset="fast", out_dir=tmp_path / "x")
+    with pytest.raises(InputError, match="`seed` must be a non-negative integer"):
+        reproduce(seed=-1, out_dir=tmp_path / "x")
+    assert not (tmp_path / "x").exists()
+
+
+def test_cli(tmp_path, capsys):
+    out = tmp_path / "res"
+    assert main(["paper", "--out", str(out), "--seed", "0"]) == 0
+    text = capsys.readouterr().out
+    assert "linear (computed)" in text and "paper's Table 4 (hybrid PSO), printed" in text
+    assert (out / "report.md").is_file()
+    assert main(["paper", "--out", str(tmp_path / "bad"), "--seed", "-2"]) == 2
+    assert "seed" in capsys.readouterr().err
+    assert not (tmp_path / "bad").exists()
+    with pytest.raises(SystemExit):
+        main(["paper", "--preset", "fast"])

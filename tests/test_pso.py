@@ -1,0 +1,185 @@
+"""The hybrid PSO of section IV: determinism, elitism, convergence against ground truth, settings."""
+
+import numpy as np
+import pytest
+from scipy.optimize import least_squares
+
+from eyetohand import InputError, datasets, pairs_from_arrays
+from eyetohand.errors import DegenerateError
+from eyetohand.models import MODELS
+from eyetohand.models.paper import PaperModel
+from eyetohand.optimize import OPTIMIZERS
+from eyetohand.optimize.objective import fitness
+from eyetohand.optimize.pso import PRESETS, crossover, keep_better, resolve_settings, segment_mask
+
+run = OPTIMIZERS["pso"]
+SMALL = {"n_particles": 40, "n_generations": 30}
+
+
+@pytest.fixture(scope="module")
+def paper():
+    pairs = datasets.paper().calibration
+    return PaperModel.fit(pairs), pairs
+
+
+@pytest.fixture(scope="module")
+def lsq_optimum(paper):
+    """Minimum of eq. (16) on Table 1 by scipy's least squares on the same model and pairs."""
+    model, pairs = paper
+    res = least_squares(lambda p: (model.forward(p, pairs.uv, pairs.z) - pairs.xyz).ravel(), model.params,
+                        x_scale=model.param_scale(pairs), xtol=1e-15, ftol=1e-15, gtol=1e-15)
+    return float(np.sqrt(2 * res.cost))
+
+
+def perturbed(model, pairs, size, seed):
+    """``model`` moved by ``size`` times its parameter scale in a random direction (a bad start)."""
+    step = size * model.param_scale(pairs) * np.random.default_rng(seed).standard_normal(model.n_params)
+    return model.with_params(model.params + step)
+
+
+@pytest.mark.parametrize("preset", ["paper", "scaled"])
+def test_same_seed_bit_identical(paper, preset):
+    model, pairs = paper
+    a = run(model, pairs, seed=3, settings={"preset": preset, **SMALL})
+    b = run(model, pairs, seed=3, settings={"preset": preset, **SMALL})
+    assert np.array_equal(a.params, b.params)
+    assert a.history == b.history and a.fitness == b.fitness and a.nfev == b.nfev
+    start = perturbed(model, pairs, 1.0, 0)
+    c = run(start, pairs, seed=3, settings={"preset": preset, **SMALL})
+    d = run(start, pairs, seed=4, settings={"preset": preset, **SMALL})
+    assert c.history != d.history                 # the seed matters
+
+
+@pytest.mark.parametrize("preset", ["paper", "scaled"])
+@pytest.mark.parametrize("bad", [0.0, 3.0, 1e4])
+def test_never_worse_than_start(paper, preset, bad):
+    model, pairs = paper
+    start = perturbed(model, pairs, bad, 1) if bad else model
+    f0 = float(fitness(start, start.params, pairs))
+    for seed in range(3):
+        r = run(start, pairs, seed=seed, settings={"preset": preset, **SMALL})
+        assert r.fitness_start == f0
+        assert r.fitness <= f0
+        assert float(fitness(start, r.params, pairs)) == r.fitness      # the reported fitness is the params'
+        h = np.array(r.history)
+        assert np.all(np.diff(h) <= 0)                                   # best-so-far never increases
+        assert h[0] <= f0 and h[-1] == r.fitness
+        assert len(h) <= SMALL["n_generations"]
+
+
+def test_reaches_least_squares_optimum_from_linear_start(paper, lsq_optimum):
+    # the linear solution is 6e-8 mm above the optimum of eq. (16); the scaled preset closes that gap
+    model, pairs = paper
+    r = run(model, pairs, seed=0, settings={"preset": "scaled"})
+    assert r.fitness_start - lsq_optimum > 5e-8
+    assert r.fitness - lsq_optimum < 1e-9
+    assert r.fitness >= lsq_optimum - 1e-12
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_reaches_least_squares_optimum_from_bad_start(paper, lsq_optimum, seed):
+    # from about 15 mm of fitness to the optimum (0.1058 mm) within 1e-5 relative; seen: <= 5e-7
+    model, pairs = paper
+    start = perturbed(model, pairs, 1.0, 100 + seed)
+    r = run(start, pairs, seed=seed, settings={"preset": "scaled", "n_generations": 300})
+    assert r.fitness_start > 10
+    assert (r.fitness - lsq_optimum) / lsq_optimum < 1e-5
+
+
+def test_converges_on_noiseless_affine_mapping():
+    rng = np.random.default_rng(7)
+    uv = np.column_stack([rng.uniform(100, 1200, 20), rng.uniform(100, 1000, 20)])
+    A = np.array([[0.05, -0.07], [0.07, 0.05]])
+    xyz = np.column_stack([uv @ A.T + [40.0, 600.0], np.full(20, 150.0)])
+    pairs = pairs_from_arrays(uv, xyz)
+    truth = PaperModel.fit(pairs)
+    assert np.abs(truth(uv) - xyz).max() < 1e-9                      # linear fit is exact here
+    start = perturbed(truth, pairs, 1.0, 1)
+    r = run(start, pairs, seed=1, settings={"preset": "scaled", "n_generations": 300})
+    assert r.fitness_start > 5
+    assert r.fitness < 1e-3                                           # seen: 5e-6
+    assert np.abs(start.with_params(r.params)(uv) - xyz).max() < 5e-4  # mm; seen: 1.4e-6
+
+
+def test_stall_termination(paper):
+    model, pairs = paper
+    start = perturbed(model, pairs, 1.0, 2)
+    # no generation can improve by 1000x the best: stops once `patience` generations have passed
+    r = run(start, pairs, seed=0, settings={"preset": "scaled", "tol": 1000.0, "patience": 4, "n_generations": 50})
+    assert len(r.history) == 4 and r.message.startswith("stalled")
+    assert r.nfev == 200 + 4 * 4 * 200          # initial population, then 4 evaluations per generation
+    r = run(model, pairs, seed=0, settings={"preset": "paper", "n_generations": 7, "patience": 100})
+    assert len(r.history) == 7 and r.message == "reached 7 generations"
+
+
+def test_progress_called_every_generation(paper):
+    model, pairs = paper
+    seen = []
+    r = run(model, pairs, seed=0, settings=SMALL, progress=lambda g, n, best: seen.append((g, n, best)))
+    assert [s[0] for s in seen] == list(range(1, len(r.history) + 1))
+    assert all(s[1] == SMALL["n_generations"] for s in seen)
+    assert [s[2] for s in seen] == r.history
+
+
+def test_settings_reported_and_presets(paper):
+    model, pairs = paper
+    r = run(model, pairs, seed=0, settings={"preset": "paper", "n_generations": 2})
+    assert r.settings["preset"] == "paper" and r.settings["n_generations"] == 2
+    assert r.settings["n_particles"] == 200 and r.settings["c1"] == r.settings["c2"] == 1.4801
+    assert r.settings["w"] == 0.7153 and r.settings["init_spread"] == 2 ** 0.25
+    assert resolve_settings(None) == PRESETS["paper"]
+    assert resolve_settings({"preset": "scaled"}).spread_mode == "scaled"
+
+
+@pytest.mark.parametrize("settings, words", [
+    ({"n_particle": 10}, "unknown pso setting 'n_particle'"),
+    ({"preset": "fast"}, "'preset' must be one of paper, scaled; got 'fast'"),
+    ({"n_particles": 1}, "'n_particles' must be an integer >= 2; got 1"),
+    ({"n_particles": 10.5}, "'n_particles' must be an integer >= 2"),
+    ({"n_generations": 0}, "'n_generations' must be an integer >= 1; got 0"),
+    ({"patience": True}, "'patience' must be an integer >= 1"),
+    ({"w": -0.1}, "'w' must be a finite number >= 0; got -0.1"),
+    ({"c1": float("nan")}, "'c1' must be a finite number >= 0"),
+    ({"c2": "1.4"}, "'c2' must be a finite number >= 0; got '1.4'"),
+    ({"tol": float("inf")}, "'tol' must be a finite number >= 0"),
+    ({"crossover": "yes"}, "'crossover' must be true or false"),
+    ({"spread_mode": "relative"}, "'spread_mode' must be one of absolute, scaled"),
+    ({"init_spread": 0}, "'init_spread' must be > 0"),
+    ([("w", 1)], "pso settings must be a dict"),
+])
+def test_bad_settings(paper, settings, words):
+    model, pairs = paper
+    with pytest.raises(InputError) as exc:
+        run(model, pairs, seed=0, settings=settings)
+    assert words in str(exc.value)
+
+
+def test_operators():
+    rng = np.random.default_rng(0)
+    m = segment_mask(5000, 12, rng)
+    assert m.any(axis=1).all()
+    # one contiguous run of True per row
+    assert np.all(np.sum(np.diff(m.astype(int), axis=1, prepend=0, append=0) == 1, axis=1) == 1)
+    assert m[:, 0].any() and m[:, -1].any()                       # both ends reachable
+    X, best = np.zeros((6, 12)), np.ones(12)
+    C = crossover(X, best, np.random.default_rng(1))
+    assert set(np.unique(C)) <= {0.0, 1.0} and (C.sum(axis=1) >= 1).all()
+    Xk, fk = keep_better(X, np.array([1., 1, 1, 1, 1, 1]), C, np.array([0., 2, 1, 0.5, 3, 1]))
+    assert np.array_equal(fk, [0, 1, 1, 0.5, 1, 1])
+    assert np.array_equal(Xk[[0, 3]], C[[0, 3]]) and np.array_equal(Xk[[1, 2, 4, 5]], X[[1, 2, 4, 5]])
+
+
+@pytest.mark.parametrize("kind", sorted(MODELS))
+def test_generic_over_models(paper, kind):
+    # every registered model that can be fitted to Table 1: seeded, never worse than its linear start
+    _, pairs = paper
+    try:
+        model = MODELS[kind].fit(pairs)
+    except DegenerateError:
+        pytest.skip(f"model {kind!r} cannot be fitted to one-height pairs")
+    s = {"preset": "scaled", "n_particles": 20, "n_generations": 10}
+    a = run(model, pairs, seed=5, settings=s)
+    b = run(model, pairs, seed=5, settings=s)
+    assert np.array_equal(a.params, b.params)
+    assert a.fitness <= a.fitness_start
+    assert a.params.shape == model.params.shape
