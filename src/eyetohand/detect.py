@@ -1,0 +1,642 @@
+"""Find the calibration target in a camera image: the solid circle on the strip.
+
+The paper's target (section V) is a long bright metal strip carrying one
+solid dark circle; each image of it gives one pixel ``(u, v)``, the circle's
+centre.  :func:`detect_target` returns that centre with sub-pixel accuracy,
+or says why there is no usable target instead of guessing.
+
+Pipeline (all image filtering is OpenCV's):
+
+1. **Candidates** on an image shrunk by an integer factor (``cv2.resize``,
+   area averaging) so that the smallest circle keeps a radius of >= 2.5 px:
+   a morphological black-hat (``cv2.morphologyEx``, a square larger than the
+   largest circle) turns every dark spot smaller than the square into a
+   bright one, whatever the lighting around it; the spots above a contrast
+   threshold are labelled (``cv2.connectedComponentsWithStats``).
+2. **The strip**: the black-hat's closing (the image with its small dark
+   spots filled) shrunk once more and compared with its local mean
+   (``cv2.blur``): pixels brighter than ``strip_ratio`` times their
+   surroundings, in a component larger than a few circle areas, are strip.
+   A candidate counts only if the ring around it lies on the strip.
+3. **Shape** at full resolution in a small window: the candidate is
+   thresholded half-way between its own level and the strip's, and its
+   contour gives circularity ``4 pi A / P^2``, convexity (area over hull
+   area) and the axis ratio of its second moments.  Sixteen sectors of the
+   surrounding ring must all be strip-bright (a blob beside the circle, or
+   the strip's edge too close, fails).
+4. **Sub-pixel centre**: a least-squares fit (``scipy.optimize.least_squares``,
+   Levenberg-Marquardt, analytic Jacobian) of a blurred-disc model to the
+   pixels of an annulus around the edge::
+
+       I(x, y) = (a0 + a1 dx + a2 dy) * (1 - k * erfc((r - R) / (sqrt(2) s)) / 2)
+
+   with ``r`` the distance to the centre ``(u, v)``.  The plane ``a0 + a1 dx
+   + a2 dy`` is the locally lit strip, so a lighting gradient or vignetting
+   (multiplicative) shifts neither the edge nor the centre; ``s`` absorbs the
+   optical blur and the pixel area.  The model is radially symmetric, so its
+   remaining shape error (an erf edge is not exactly a blurred circle's edge)
+   biases ``R`` a little but not the centre.  A fit whose residuals are much
+   larger than the image noise means a disturbed edge: "circle partly hidden".
+
+Reasons for no target (``Detection.status``), in the order they are decided:
+"unreadable image", "two candidate circles", "circle cut by the image border",
+"circle partly hidden", "no circle on the strip", "no target".
+
+Coordinates follow ``docs/conventions.md``: ``(0, 0)`` is the centre of the
+top-left pixel, ``u`` right, ``v`` down.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+from scipy.optimize import least_squares
+from scipy.special import erfc
+
+from .errors import InputError
+
+OK = "ok"
+NO_TARGET = "no target"
+NO_CIRCLE = "no circle on the strip"
+CUT = "circle cut by the image border"
+HIDDEN = "circle partly hidden"
+TWO = "two candidate circles"
+UNREADABLE = "unreadable image"
+
+#: every status a detection can have
+STATUSES = (OK, NO_TARGET, NO_CIRCLE, CUT, HIDDEN, TWO, UNREADABLE)
+
+#: file name extensions read as images (lower case)
+IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
+
+
+@dataclass
+class Detection:
+    """The target found in one image, or why there is none.
+
+    Attributes
+    ----------
+    u, v : float
+        Circle centre in pixels (NaN when ``status`` is not ``"ok"``).
+    radius : float
+        Circle radius in pixels (edge of the fitted blurred disc).
+    contrast : float
+        Strip level minus circle level at the circle, in grey levels.
+    circularity : float
+        ``4 pi area / perimeter^2`` of the thresholded circle (1 for a disc;
+        a digitised disc of radius 7 px scores about 0.9).
+    status : str
+        ``"ok"`` or the reason there is no target (one of :data:`STATUSES`).
+    message : str
+        Details for people: what was measured and which test failed.
+    """
+
+    u: float = math.nan
+    v: float = math.nan
+    radius: float = math.nan
+    contrast: float = math.nan
+    circularity: float = math.nan
+    status: str = OK
+    message: str = ""
+
+    @property
+    def ok(self) -> bool:
+        return self.status == OK
+
+    @property
+    def uv(self) -> np.ndarray:
+        return np.array([self.u, self.v])
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def _fail(status: str, message: str, **known: float) -> Detection:
+    return Detection(status=status, message=message, **known)
+
+
+# --------------------------------------------------------------------------- input
+
+def to_gray(image: Any) -> np.ndarray:
+    """Grayscale float32 image on the 0-255 scale from a grayscale or BGR(A) array.
+
+    ``uint8`` is taken as is, ``uint16`` scaled by 255/65535, floats with a
+    maximum <= 1 scaled by 255.
+    """
+    if not isinstance(image, np.ndarray):
+        raise InputError(f"`image` must be a numpy array; got {type(image).__name__}")
+    if image.ndim == 3 and image.shape[2] == 1:
+        image = image[:, :, 0]
+    if image.ndim == 3 and image.shape[2] in (3, 4):
+        code = cv2.COLOR_BGR2GRAY if image.shape[2] == 3 else cv2.COLOR_BGRA2GRAY
+        if image.dtype not in (np.uint8, np.uint16, np.float32):
+            image = image.astype(np.float32)
+        image = cv2.cvtColor(image, code)
+    if image.ndim != 2:
+        raise InputError(f"`image` must be (H, W) grayscale or (H, W, 3) BGR; got shape {image.shape}")
+    if image.shape[0] < 16 or image.shape[1] < 16:
+        raise InputError(f"`image` is {image.shape[1]}x{image.shape[0]} px; at least 16x16 is needed")
+    if image.dtype == np.uint8:
+        return image.astype(np.float32)
+    if image.dtype == np.uint16:
+        return image.astype(np.float32) * np.float32(255.0 / 65535.0)
+    if image.dtype.kind in "fiu":
+        g = image.astype(np.float32)
+        if not np.isfinite(g).all():
+            raise InputError("`image` contains NaN or infinite values")
+        return g * np.float32(255.0) if g.max() <= 1.0 else g
+    raise InputError(f"`image` has unsupported dtype {image.dtype}")
+
+
+def read_image(path: str | Path) -> np.ndarray | None:
+    """The image at ``path`` as read by OpenCV (any depth, grayscale or colour), or None."""
+    try:
+        data = np.fromfile(str(path), dtype=np.uint8)
+    except OSError:
+        return None
+    if data.size == 0:
+        return None
+    return cv2.imdecode(data, cv2.IMREAD_ANYDEPTH | cv2.IMREAD_ANYCOLOR)
+
+
+def detect_file(path: str | Path, **options: Any) -> Detection:
+    """:func:`detect_target` on the image file ``path`` (PNG, JPEG, BMP, TIFF, ...).
+
+    A file that does not exist or cannot be decoded gives status
+    ``"unreadable image"``, not an exception.
+    """
+    img = read_image(path)
+    if img is None:
+        return _fail(UNREADABLE, f"{Path(path).name}: cannot be read as an image")
+    try:
+        return detect_target(img, **options)
+    except InputError as exc:
+        if "`image`" in str(exc):
+            return _fail(UNREADABLE, f"{Path(path).name}: {exc}")
+        raise
+
+
+# --------------------------------------------------------------------------- helpers
+
+def _noise_sigma(img: np.ndarray) -> float:
+    """Robust noise sigma of a float image (median of the absolute Laplacian)."""
+    lap = cv2.Laplacian(img, cv2.CV_32F, ksize=1)
+    # the 5-point Laplacian multiplies white-noise variance by 20
+    return float(np.median(np.abs(lap)) / 0.6745 / math.sqrt(20.0))
+
+
+def _shape_measures(mask: np.ndarray) -> dict[str, float] | None:
+    """Area, circularity, convexity, axis ratio and centroid of the largest contour in ``mask``."""
+    contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    if not contours:
+        return None
+    c = max(contours, key=cv2.contourArea)
+    area = float(cv2.contourArea(c))
+    if area < 3:
+        return None
+    per = float(cv2.arcLength(c, True))
+    hull = float(cv2.contourArea(cv2.convexHull(c)))
+    m = cv2.moments(mask, binaryImage=True)
+    mu20, mu02, mu11 = m["mu20"], m["mu02"], m["mu11"]
+    common = math.sqrt(max((mu20 - mu02) ** 2 + 4 * mu11 ** 2, 0.0))
+    l1, l2 = (mu20 + mu02 + common) / 2, (mu20 + mu02 - common) / 2
+    # the outer pixel contour runs through boundary pixel centres: add half a pixel
+    r_eq = math.sqrt(area / math.pi) + 0.5
+    area_c = math.pi * r_eq ** 2
+    per_c = per + math.pi
+    return {"area": float(m["m00"]), "circularity": min(4 * math.pi * area_c / per_c ** 2, 1.0),
+            "convexity": area / hull if hull > 0 else 0.0,
+            "axis_ratio": math.sqrt(l2 / l1) if l1 > 0 else 0.0,
+            "u": m["m10"] / m["m00"], "v": m["m01"] / m["m00"], "radius": math.sqrt(m["m00"] / math.pi)}
+
+
+def _disc_model(p: np.ndarray, x: np.ndarray, y: np.ndarray, dx: np.ndarray, dy: np.ndarray,
+                jac: bool) -> tuple[np.ndarray, np.ndarray | None]:
+    u, v, R, s, a0, a1, a2, k = p
+    ex, ey = x - u, y - v
+    r = np.sqrt(ex * ex + ey * ey)
+    r = np.maximum(r, 1e-9)
+    s = max(abs(s), 0.05)
+    t = (r - R) / (math.sqrt(2.0) * s)
+    E = 0.5 * erfc(t)
+    P = a0 + a1 * dx + a2 * dy
+    g = 1.0 - k * E
+    f = P * g
+    if not jac:
+        return f, None
+    dE_dt = -np.exp(-t * t) / math.sqrt(math.pi)
+    c = -P * k * dE_dt / (math.sqrt(2.0) * s)        # d f / d r, times -1/... below
+    J = np.empty((x.size, 8))
+    J[:, 0] = c * (-ex / r)
+    J[:, 1] = c * (-ey / r)
+    J[:, 2] = -c
+    J[:, 3] = -P * k * dE_dt * (-t / s)
+    J[:, 4] = g
+    J[:, 5] = dx * g
+    J[:, 6] = dy * g
+    J[:, 7] = -P * E
+    return f, J
+
+
+def _fit_disc(roi: np.ndarray, u0: float, v0: float, r0: float, strip: float, disc: float,
+              width: float) -> tuple[np.ndarray, float, int]:
+    """Fit the blurred-disc model to the annulus ``|r - r0| <= width`` of ``roi``.
+
+    Returns ``(params, rms residual, n pixels)``; coordinates are the ROI's.
+    """
+    h, w = roi.shape
+    yy, xx = np.mgrid[0:h, 0:w]
+    rr = np.hypot(xx - u0, yy - v0)
+    sel = (rr <= r0 + width) & (rr >= max(r0 - width, 0.0))
+    x = xx[sel].astype(float)
+    y = yy[sel].astype(float)
+    z = roi[sel].astype(float)
+    scale = r0 + width
+    dx, dy = (x - u0) / scale, (y - v0) / scale
+    k0 = 1.0 - disc / strip if strip > 0 else 0.8
+    p0 = np.array([u0, v0, r0, 1.0, strip, 0.0, 0.0, k0])
+
+    def fun(p: np.ndarray) -> np.ndarray:
+        return _disc_model(p, x, y, dx, dy, False)[0] - z
+
+    def jac(p: np.ndarray) -> np.ndarray:
+        return _disc_model(p, x, y, dx, dy, True)[1]
+
+    res = least_squares(fun, p0, jac=jac, method="lm", x_scale="jac", max_nfev=60)
+    p = res.x.copy()
+    p[3] = abs(p[3])
+    rms = float(np.sqrt(np.mean(res.fun ** 2)))
+    return p, rms, int(z.size)
+
+
+# --------------------------------------------------------------------------- detection
+
+@dataclass
+class _Candidate:
+    u: float            # full-resolution centroid
+    v: float
+    radius: float       # equivalent radius of the black-hat spot, full resolution
+    on_strip: float     # fraction of the ring around it that is strip
+    border: bool        # touches the image border
+    box: tuple[int, int, int, int]   # full-resolution bounding box x0, y0, x1, y1
+
+
+def detect_target(image: Any, polarity: str = "dark", min_radius: float = 5.0,
+                  max_radius: float | None = None, min_contrast: float = 20.0,
+                  strip_ratio: float = 1.4, max_residual: float = 2.5) -> Detection:
+    """Find the one solid circle on the strip and its sub-pixel centre.
+
+    Parameters
+    ----------
+    image : (H, W) or (H, W, 3) ndarray
+        Grayscale or BGR image (uint8, uint16 or float).
+    polarity : {"dark", "bright"}
+        ``"dark"``: dark circle on a bright strip (the paper's target);
+        ``"bright"``: bright circle on a dark strip.
+    min_radius, max_radius : float
+        Radius range of the circle in pixels (default maximum: 50, or a
+        quarter of the smaller image side if less).
+    min_contrast : float
+        Smallest strip-minus-circle difference, in grey levels, taken for a circle.
+    strip_ratio : float
+        How much brighter than its surroundings the strip is (at least).
+    max_residual : float
+        A fit whose rms residual exceeds this many times the image noise (or
+        8 % of the contrast, whichever is larger) is a disturbed circle.
+
+    Returns
+    -------
+    Detection
+        ``status == "ok"`` with ``u, v, radius, contrast, circularity``, or
+        the reason there is no target.
+    """
+    if polarity not in ("dark", "bright"):
+        raise InputError(f"`polarity` must be 'dark' or 'bright'; got {polarity!r}")
+    gray = to_gray(image)
+    h, w = gray.shape
+    if max_radius is None:
+        max_radius = min(50.0, min(h, w) / 4)
+    if not (0 < min_radius <= max_radius):
+        raise InputError(f"need 0 < `min_radius` <= `max_radius`; got {min_radius} and {max_radius}")
+    work = gray if polarity == "dark" else np.float32(255.0) - gray
+
+    # 1. shrink: the smallest circle keeps a radius of >= 2.5 px ----------------------------
+    f = max(1, int(min_radius // 2.5))
+    hs, ws = h // f, w // f
+    small = cv2.resize(work[:hs * f, :ws * f], (ws, hs), interpolation=cv2.INTER_AREA)
+    sigma_small = _noise_sigma(small)
+    small8 = np.clip(small, 0, 255).astype(np.uint8)
+
+    # 2. the strip ------------------------------------------------------------------------
+    g = max(1, min(hs, ws) // 200)
+    hq, wq = hs // g, ws // g
+    quarter = cv2.resize(small8[:hq * g, :wq * g], (wq, hq), interpolation=cv2.INTER_AREA)
+    strip = (_relative_log(quarter) > math.log(strip_ratio)).astype(np.uint8)
+    op = max(1, int(round(min_radius / (f * g))))
+    strip = cv2.morphologyEx(strip, cv2.MORPH_OPEN,
+                             cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * op + 1, 2 * op + 1)))
+    ns, slab, sstats, _ = cv2.connectedComponentsWithStats(strip, connectivity=8)
+    min_strip_area = 6 * math.pi * (min_radius / (f * g)) ** 2
+    good_strip = np.zeros(ns, bool)
+    good_strip[1:] = sstats[1:, cv2.CC_STAT_AREA] >= min_strip_area
+    strip = good_strip[slab].astype(np.uint8)
+    strip_present = bool(strip.any())
+    if not strip_present:
+        return _fail(NO_TARGET, "no bright strip found (nothing brighter than "
+                                f"{strip_ratio:g} x its surroundings and larger than a few circles)")
+    # where a circle may be: inside the strip's outline (holes filled), or for a circle cut by
+    # the border, in a notch of the strip at the border (a closing fills those)
+    holes = np.zeros_like(strip)
+    outlines, _ = cv2.findContours(cv2.dilate(strip, np.ones((3, 3), np.uint8)), cv2.RETR_EXTERNAL,
+                                   cv2.CHAIN_APPROX_SIMPLE)
+    cv2.drawContours(holes, outlines, -1, 1, thickness=cv2.FILLED)
+    # undo the dilation and keep clear of the strip's blurred edge (about 4 px)
+    e = 1 + max(1, int(round(4.0 / (f * g))))
+    holes = cv2.erode(holes, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * e + 1, 2 * e + 1)))
+    fill = 2 * int(math.ceil(1.3 * max_radius / (f * g))) + 1
+    notch = cv2.morphologyEx(strip, cv2.MORPH_CLOSE, cv2.getStructuringElement(cv2.MORPH_RECT, (fill, fill)))
+    holes, notch = (_upsample(m, g, hs, ws) for m in (holes, notch))
+
+    # 3. candidates: dark spots smaller than the square, on the strip -----------------------
+    smooth = cv2.GaussianBlur(small8, (0, 0), 0.8)
+    ksz = 2 * int(math.ceil(1.2 * max_radius / f)) + 3
+    bh = cv2.morphologyEx(smooth, cv2.MORPH_BLACKHAT, cv2.getStructuringElement(cv2.MORPH_RECT, (ksz, ksz)))
+    # a Gaussian of 0.8 px leaves about 0.3 of white noise; the closing adds a few sigma
+    thr = max(0.5 * min_contrast, 2.5 * sigma_small)
+    dark = bh > thr
+    cands = _spots(dark & (holes > 0), bh, strip, f, g, min_radius, max_radius, min_contrast, border=False)
+    cands += _spots(dark & (notch > 0), bh, strip, f, g, min_radius, max_radius, min_contrast, border=True)
+
+    # 3./4. shape and fit at full resolution -----------------------------------------------
+    good: list[Detection] = []
+    hidden: list[str] = []
+    cut: list[str] = []
+    for c in cands:
+        if c.border:
+            msg = _border_circle(work, c, min_radius, max_radius, min_contrast)
+            if msg:
+                cut.append(msg)
+            continue
+        det = _examine(work, c, min_radius, max_radius, min_contrast, max_residual)
+        if det.ok:
+            good.append(det)
+        elif det.status == HIDDEN:
+            hidden.append(det.message)
+        elif det.status == CUT:
+            cut.append(det.message)
+    if len(good) >= 2:
+        where = ", ".join(f"({d.u:.1f}, {d.v:.1f})" for d in good[:4])
+        return _fail(TWO, f"{len(good)} circles on the strip, at {where}")
+    if len(good) == 1:
+        return good[0]
+    if cut:
+        return _fail(CUT, cut[0])
+    if hidden:
+        return _fail(HIDDEN, hidden[0])
+    return _fail(NO_CIRCLE, "a strip is visible but no round dark spot on it of radius "
+                            f"{min_radius:g}-{max_radius:g} px and contrast >= {min_contrast:g}")
+
+
+def _relative_log(img: np.ndarray) -> np.ndarray:
+    """``log(img)`` minus a smooth fit of the conveyor's log level (quadratic in u, v).
+
+    Light falls off smoothly (a gradient, vignetting), so the conveyor's log
+    level is close to a quadratic surface; the strip is the bright minority
+    that the trimmed fit leaves out (pixels more than 0.15 above the fit are
+    dropped, twice).
+    """
+    hq, wq = img.shape
+    step = max(1, min(hq, wq) // 60)
+    sub = img[::step, ::step].astype(np.float32)
+    lg = np.log(sub + 4.0).ravel()
+    yy, xx = np.mgrid[0:sub.shape[0], 0:sub.shape[1]]
+    x = (xx.ravel() * step - wq / 2) / wq
+    y = (yy.ravel() * step - hq / 2) / hq
+    A = np.column_stack([np.ones_like(x), x, y, x * x, x * y, y * y])
+    keep = np.ones(lg.size, bool)
+    for _ in range(3):
+        coef, *_ = np.linalg.lstsq(A[keep], lg[keep], rcond=None)
+        res = lg - A @ coef
+        keep = res < min(0.15, float(np.percentile(res, 70)) + 0.05) if _ == 0 else res < 0.15
+        if keep.sum() < 12:
+            break
+    Y, X = np.mgrid[0:hq, 0:wq].astype(np.float32)
+    X, Y = (X - wq / 2) / wq, (Y - hq / 2) / hq
+    surf = coef[0] + coef[1] * X + coef[2] * Y + coef[3] * X * X + coef[4] * X * Y + coef[5] * Y * Y
+    return np.log(img.astype(np.float32) + 4.0) - surf
+
+
+def _upsample(mask: np.ndarray, g: int, hs: int, ws: int) -> np.ndarray:
+    """``mask`` of the strip image (1/g) at the size ``(hs, ws)`` of the candidate image."""
+    if g > 1:
+        mask = cv2.resize(mask, (mask.shape[1] * g, mask.shape[0] * g), interpolation=cv2.INTER_NEAREST)
+    if mask.shape != (hs, ws):
+        mask = cv2.copyMakeBorder(mask, 0, hs - mask.shape[0], 0, ws - mask.shape[1], cv2.BORDER_REPLICATE)
+    return mask
+
+
+def _spots(mask: np.ndarray, bh: np.ndarray, strip: np.ndarray, f: int, g: int, min_radius: float,
+           max_radius: float, min_contrast: float, border: bool) -> list[_Candidate]:
+    """Candidate spots of ``mask`` (candidate image) of a plausible size and contrast whose
+    surrounding ring lies on the ``strip`` (strip image): those touching the image border
+    when ``border``, the others otherwise."""
+    hs, ws = mask.shape
+    hq, wq = strip.shape
+    n_lab, labels, stats, cents = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
+    amin = (0.15 if border else 0.5) * math.pi * (min_radius / f) ** 2
+    amax = 3.0 * math.pi * (1.3 * max_radius / f) ** 2
+    areas = stats[1:, cv2.CC_STAT_AREA]
+    idx = np.nonzero((areas >= amin) & (areas <= amax))[0] + 1
+    if not idx.size:
+        return []
+    x0, y0 = stats[idx, cv2.CC_STAT_LEFT], stats[idx, cv2.CC_STAT_TOP]
+    bw, bhh = stats[idx, cv2.CC_STAT_WIDTH], stats[idx, cv2.CC_STAT_HEIGHT]
+    touch = (x0 == 0) | (y0 == 0) | (x0 + bw >= ws) | (y0 + bhh >= hs)
+    keep = touch == border
+    strong = np.bincount(labels[bh >= min_contrast], minlength=n_lab) > 0
+    keep &= strong[idx]
+    idx, x0, y0, bw, bhh = idx[keep], x0[keep], y0[keep], bw[keep], bhh[keep]
+    if not idx.size:
+        return []
+    req = np.sqrt(stats[idx, cv2.CC_STAT_AREA] / math.pi)                     # candidate-image px
+    rad_ring = (req + np.maximum(2.0, 0.3 * req))[:, None]
+    ang = np.linspace(0, 2 * np.pi, 24, endpoint=False)[None, :]
+    # ring points around the spot, in the strip image's pixels
+    ru = (cents[idx, 0][:, None] + rad_ring * np.cos(ang) + 0.5) / g - 0.5
+    rv = (cents[idx, 1][:, None] + rad_ring * np.sin(ang) + 0.5) / g - 0.5
+    inside = (ru > -0.5) & (rv > -0.5) & (ru < wq - 0.5) & (rv < hq - 0.5)
+    ri = np.clip(np.rint(rv), 0, hq - 1).astype(int)
+    ci = np.clip(np.rint(ru), 0, wq - 1).astype(int)
+    on = (strip[ri, ci] > 0) & inside
+    frac = on.sum(1) / np.maximum(inside.sum(1), 1)
+    out = []
+    for j, lab in enumerate(idx):
+        if frac[j] < 0.5:
+            continue
+        box = (f * int(x0[j]), f * int(y0[j]), f * int(x0[j] + bw[j]), f * int(y0[j] + bhh[j]))
+        out.append(_Candidate(u=f * cents[lab, 0] + (f - 1) / 2, v=f * cents[lab, 1] + (f - 1) / 2,
+                              radius=f * float(req[j]), on_strip=float(frac[j]), border=border, box=box))
+    return out
+
+
+def _border_circle(work: np.ndarray, c: _Candidate, min_radius: float, max_radius: float,
+                   min_contrast: float) -> str:
+    """A message if the border-touching spot ``c`` is a circle cut by the border, else "".
+
+    The spot's edge away from the border must lie on a circle (algebraic
+    least-squares fit) of an allowed radius that reaches beyond the image.
+    """
+    h, w = work.shape
+    pad = 8
+    x0, y0 = max(c.box[0] - pad, 0), max(c.box[1] - pad, 0)
+    x1, y1 = min(c.box[2] + pad, w), min(c.box[3] + pad, h)
+    roi = work[y0:y1, x0:x1]
+    if roi.size < 16:
+        return ""
+    smooth = cv2.GaussianBlur(roi, (0, 0), 1.0)
+    dark = float(np.percentile(smooth, 2))
+    bright = float(np.percentile(smooth, 90))
+    if bright - dark < min_contrast:
+        return ""
+    mask = (smooth < (dark + bright) / 2).astype(np.uint8)
+    n, lab, st, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    if n < 2:
+        return ""
+    k = 1 + int(np.argmax(st[1:, cv2.CC_STAT_AREA]))
+    contours, _ = cv2.findContours((lab == k).astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    pts = max(contours, key=len)[:, 0, :].astype(float) + (x0, y0)
+    keep = (pts[:, 0] > 1) & (pts[:, 1] > 1) & (pts[:, 0] < w - 2) & (pts[:, 1] < h - 2)
+    pts = pts[keep]
+    if len(pts) < 8:
+        return ""
+    A = np.column_stack([2 * pts, np.ones(len(pts))])
+    sol, *_ = np.linalg.lstsq(A, (pts ** 2).sum(1), rcond=None)
+    cu, cv_ = sol[0], sol[1]
+    R = math.sqrt(max(sol[2] + cu * cu + cv_ * cv_, 0.0)) + 0.5
+    res = np.hypot(pts[:, 0] - cu, pts[:, 1] - cv_) - (R - 0.5)
+    rms = float(np.sqrt(np.mean(res ** 2)))
+    beyond = min(cu + 0.5, cv_ + 0.5, w - 0.5 - cu, h - 0.5 - cv_) < R
+    if 0.7 * min_radius <= R <= 1.1 * max_radius and rms <= max(0.8, 0.03 * R) and beyond:
+        return f"a circle of radius {R:.1f} px at ({cu:.1f}, {cv_:.1f}) runs over the image border"
+    return ""
+
+
+def _examine(work: np.ndarray, c: _Candidate, min_radius: float, max_radius: float,
+             min_contrast: float, max_residual: float) -> Detection:
+    """Shape tests and the sub-pixel fit of one candidate (full-resolution ``work`` image)."""
+    h, w = work.shape
+    half = int(math.ceil(1.5 * c.radius + 12))
+    x0, x1 = int(round(c.u)) - half, int(round(c.u)) + half + 1
+    y0, y1 = int(round(c.v)) - half, int(round(c.v)) + half + 1
+    if x0 < 0 or y0 < 0 or x1 > w or y1 > h:
+        # the window around the spot leaves the image: the ring cannot be checked
+        if (c.u - c.radius - 2 < 0 or c.v - c.radius - 2 < 0 or c.u + c.radius + 2 > w - 1
+                or c.v + c.radius + 2 > h - 1):
+            return _fail(CUT, f"circle at ({c.u:.0f}, {c.v:.0f}) reaches the image border")
+        x0, y0 = max(x0, 0), max(y0, 0)
+        x1, y1 = min(x1, w), min(y1, h)
+    roi = work[y0:y1, x0:x1]
+    hh, ww = roi.shape
+    yy, xx = np.mgrid[0:hh, 0:ww]
+    cu, cv_ = c.u - x0, c.v - y0
+    rr = np.hypot(xx - cu, yy - cv_)
+    # levels: strip from a ring outside the spot, circle from its darkest core
+    ring = (rr >= c.radius + 2) & (rr <= c.radius + 2 + max(3.0, 0.4 * c.radius))
+    strip_level = float(np.median(roi[ring]))
+    core = rr <= max(1.5, 0.4 * c.radius)
+    disc_level = float(np.median(roi[core]))
+    contrast = strip_level - disc_level
+    where = f"spot at ({c.u:.0f}, {c.v:.0f})"
+    if contrast < min_contrast:
+        return _fail(NO_CIRCLE, f"{where}: contrast {contrast:.0f} < {min_contrast:g}")
+    smooth = cv2.GaussianBlur(roi, (0, 0), 1.0)
+    mask = (smooth < (strip_level + disc_level) / 2).astype(np.uint8)
+    n, lab, st, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    ic, jc = int(round(cv_)), int(round(cu))
+    k = lab[ic, jc] if 0 <= ic < hh and 0 <= jc < ww else 0
+    if k == 0:
+        return _fail(HIDDEN, f"{where}: no dark core at the spot centre")
+    comp = (lab == k).astype(np.uint8)
+    x, y, bw, bh_, _ = st[k]
+    if x == 0 or y == 0 or x + bw >= ww or y + bh_ >= hh:
+        return _fail(HIDDEN, f"{where}: the dark region runs on beyond the circle (a blob beside it?)")
+    sm = _shape_measures(comp)
+    if sm is None:
+        return _fail(NO_CIRCLE, f"{where}: too small")
+    radius = sm["radius"]
+    if radius < 0.8 * min_radius or radius > 1.2 * max_radius:
+        return _fail(NO_CIRCLE, f"{where}: radius {radius:.1f} px outside {min_radius:g}-{max_radius:g}")
+    shape_bad = []
+    if sm["circularity"] < 0.80:
+        shape_bad.append(f"circularity {sm['circularity']:.2f} < 0.80")
+    if sm["convexity"] < 0.90:
+        shape_bad.append(f"convexity {sm['convexity']:.2f} < 0.90")
+    if sm["axis_ratio"] < 0.80:
+        shape_bad.append(f"axis ratio {sm['axis_ratio']:.2f} < 0.80")
+    # sixteen sectors of the ring just outside the edge: all must be strip
+    u1, v1 = sm["u"], sm["v"]
+    rr = np.hypot(xx - u1, yy - v1)
+    ring = (rr >= radius + 3) & (rr <= radius + 3 + max(3.0, 0.3 * radius))
+    sect = ((np.arctan2(yy - v1, xx - u1)[ring] + np.pi) / (2 * np.pi) * 16).astype(int) % 16
+    sums = np.bincount(sect, weights=roi[ring], minlength=16)
+    cnt = np.bincount(sect, minlength=16)
+    if (cnt == 0).any():
+        return _fail(CUT, f"{where}: the ring around the circle leaves the window")
+    means = sums / cnt
+    # the light may vary across the ring: compare with a plane through the sector means
+    a = (np.arange(16) + 0.5) / 16 * 2 * np.pi - np.pi
+    A = np.column_stack([np.ones(16), np.cos(a), np.sin(a)])
+    coef, *_ = np.linalg.lstsq(A, means, rcond=None)
+    dev = means - A @ coef
+    if dev.min() < -0.15 * contrast:
+        shape_bad.append(f"the ring around it is darker on one side ({-dev.min():.0f} grey levels)")
+    if shape_bad:
+        return _fail(HIDDEN, f"{where}: " + "; ".join(shape_bad))
+    # sub-pixel fit in the annulus around the edge
+    width = 7.0
+    p, rms, npx = _fit_disc(roi, u1, v1, radius, strip_level, disc_level, width)
+    if p[3] > 2.2:  # strong blur: widen the annulus and fit again
+        p, rms, npx = _fit_disc(roi, p[0], p[1], p[2], strip_level, disc_level, 3.2 * p[3] + 1)
+    u, v, R, s, a0, _, _, kk = p
+    fitted_contrast = float(a0 * kk)
+    if not (np.isfinite(p).all() and math.hypot(u - u1, v - v1) < 0.5 * radius + 1 and 0.5 * radius < R < 1.5 * radius):
+        return _fail(HIDDEN, f"{where}: the disc model does not fit (centre or radius moved too far)")
+    sigma = _noise_sigma(roi)
+    limit = max(max_residual * sigma, 0.08 * max(fitted_contrast, 1.0))
+    if rms > limit:
+        return _fail(HIDDEN, f"{where}: edge not circular (fit residual {rms:.1f} > {limit:.1f} grey levels)")
+    return Detection(u=float(u + x0), v=float(v + y0), radius=float(R), contrast=fitted_contrast,
+                     circularity=float(sm["circularity"]), status=OK,
+                     message=f"fit of {npx} px, rms residual {rms:.2f}, blur {s:.2f} px")
+
+
+# --------------------------------------------------------------------------- overlay
+
+def draw_detection(image: Any, det: Detection, label: str | None = None) -> np.ndarray:
+    """A BGR copy of ``image`` with the detection drawn: circle, centre cross, status text."""
+    gray = to_gray(image)
+    img = cv2.cvtColor(np.clip(gray, 0, 255).astype(np.uint8), cv2.COLOR_GRAY2BGR)
+    h, w = gray.shape
+    th = max(1, int(round(max(h, w) / 800)))
+    colour = (0, 200, 0) if det.ok else (0, 0, 255)
+    if det.ok:
+        sh = 4  # fixed-point drawing: 1/16 px, and pixel centres at integer coordinates
+        c = (int(round(det.u * 16)), int(round(det.v * 16)))
+        cv2.circle(img, c, int(round(det.radius * 16)), colour, th, cv2.LINE_AA, sh)
+        arm = int(round(max(det.radius * 0.6, 4) * 16))
+        cv2.line(img, (c[0] - arm, c[1]), (c[0] + arm, c[1]), colour, th, cv2.LINE_AA, sh)
+        cv2.line(img, (c[0], c[1] - arm), (c[0], c[1] + arm), colour, th, cv2.LINE_AA, sh)
+        text = f"ok  u={det.u:.2f} v={det.v:.2f} r={det.radius:.1f}"
+    else:
+        text = det.status
+    if label:
+        text = f"{label}: {text}"
+    scale = 0.5 * th
+    cv2.putText(img, text, (8, int(22 * th)), cv2.FONT_HERSHEY_SIMPLEX, scale, (0, 0, 0), 3 * th, cv2.LINE_AA)
+    cv2.putText(img, text, (8, int(22 * th)), cv2.FONT_HERSHEY_SIMPLEX, scale, colour, th, cv2.LINE_AA)
+    return img

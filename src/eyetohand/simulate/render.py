@@ -1,0 +1,411 @@
+"""Rendered images of the paper's calibration target, with known truth.
+
+The target (paper, section V) is a long bright metal strip carrying one solid
+dark circle.  :func:`render_target` draws it at a given pose on a plain or
+textured conveyor, then applies what a real cell does to an image: uneven
+lighting (a linear gradient and vignetting), optical blur and sensor noise.
+It returns the image and a ``truth`` dict with the exact centre.
+
+Pixel convention (``docs/conventions.md``): ``(0, 0)`` is the centre of the
+top-left pixel, ``u`` right, ``v`` down; pixel ``[row, col]`` spans
+``u = col - 0.5 .. col + 0.5``.
+
+Why the centre is exact
+-----------------------
+The disc is anti-aliased by supersampling every pixel with an ``n x n`` grid
+of sub-samples placed symmetrically about the pixel centre.  The rendered
+value of a pixel is then a sample, at the pixel centre, of the disc convolved
+with a point-symmetric comb; lighting is applied before the blur (as optics
+do) and the Gaussian blur is symmetric too, so the noise-free image of the
+disc is a sampling of a function that is point-symmetric about exactly the
+given ``(u, v)``.  No rounding or half-pixel shift enters.
+
+The strip and the occluder use a one-pixel linear ramp of the signed
+distance (exact area coverage for axis-aligned edges, within a few percent
+otherwise); their edges carry no truth.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import cv2
+import numpy as np
+
+from ..errors import InputError
+
+#: background kinds understood by :func:`render_target`
+BACKGROUNDS = ("plain", "noise", "belt")
+
+
+@dataclass
+class Scene:
+    """Everything :func:`render_target` draws (all lengths in pixels, levels in grey values 0-255).
+
+    Attributes
+    ----------
+    shape : (int, int)
+        Image ``(height, width)``.
+    center : (float, float)
+        Circle centre ``(u, v)``; ``None`` draws no circle.
+    radius : float
+        Circle radius.
+    strip_center : (float, float), optional
+        Strip centre ``(u, v)``; default: the circle centre.  ``strip=False``
+        draws no strip.
+    strip_angle : float
+        Direction of the strip's long axis, degrees from ``+u`` towards ``+v``.
+    strip_length, strip_width : float, optional
+        Default: ``12 * radius`` and ``2 * radius + 2 * max(radius, 10)``.
+    strip_level, circle_level, background_level : float
+        Grey levels under full light.
+    polarity : {"dark", "bright"}
+        ``"bright"`` swaps the default levels: a bright circle on a dark strip.
+    background : {"plain", "noise", "belt"}
+        Conveyor texture: uniform, seeded low-pass noise, or belt stripes with noise.
+    texture : float
+        Standard deviation (grey levels) of the texture.
+    gradient : float
+        Fraction by which the light falls off across the image along
+        ``gradient_angle`` (0.4: the far side gets 60 % of the light).
+    vignetting : float
+        Fraction of light lost in the image corners (quadratic in radius).
+    blur : float
+        Gaussian blur sigma in pixels (0: none).
+    noise : float
+        Sensor noise sigma in grey levels.
+    occluder : dict, optional
+        ``{"center": (u, v), "radius": r, "level": g}``: a disc drawn over everything.
+    second_center : (float, float), optional
+        Centre of a second circle of the same radius.
+    supersample : int
+        Sub-samples per pixel side for the circle(s).
+    """
+
+    shape: tuple[int, int] = (480, 640)
+    center: tuple[float, float] | None = (320.0, 240.0)
+    radius: float = 10.0
+    strip: bool = True
+    strip_center: tuple[float, float] | None = None
+    strip_angle: float = 0.0
+    strip_length: float | None = None
+    strip_width: float | None = None
+    strip_level: float | None = None
+    circle_level: float | None = None
+    background_level: float | None = None
+    polarity: str = "dark"
+    background: str = "plain"
+    texture: float = 0.0
+    texture_scale: float = 3.0
+    belt_period: float = 24.0
+    belt_angle: float = 90.0
+    gradient: float = 0.0
+    gradient_angle: float = 0.0
+    vignetting: float = 0.0
+    blur: float = 0.0
+    noise: float = 0.0
+    occluder: dict[str, Any] | None = None
+    second_center: tuple[float, float] | None = None
+    supersample: int = 8
+
+    def levels(self) -> tuple[float, float, float]:
+        """(strip, circle, background) grey levels under full light."""
+        if self.polarity == "dark":
+            s, c, b = 210.0, 35.0, 80.0
+        else:
+            s, c, b = 55.0, 225.0, 120.0
+        return (s if self.strip_level is None else float(self.strip_level),
+                c if self.circle_level is None else float(self.circle_level),
+                b if self.background_level is None else float(self.background_level))
+
+
+def _check(scene: Scene) -> None:
+    h, w = scene.shape
+    if int(h) < 16 or int(w) < 16:
+        raise InputError(f"`shape` must be at least (16, 16); got {scene.shape}")
+    if scene.polarity not in ("dark", "bright"):
+        raise InputError(f"`polarity` must be 'dark' or 'bright'; got {scene.polarity!r}")
+    if scene.background not in BACKGROUNDS:
+        raise InputError(f"`background` must be one of {', '.join(BACKGROUNDS)}; got {scene.background!r}")
+    if not scene.radius > 0:
+        raise InputError(f"`radius` must be positive; got {scene.radius}")
+    if scene.supersample < 1:
+        raise InputError(f"`supersample` must be at least 1; got {scene.supersample}")
+    for name in ("blur", "noise", "texture", "gradient", "vignetting"):
+        val = getattr(scene, name)
+        if not (np.isfinite(val) and val >= 0):
+            raise InputError(f"`{name}` must be a non-negative number; got {val}")
+    if scene.gradient >= 1 or scene.vignetting >= 1:
+        raise InputError("`gradient` and `vignetting` must be below 1 (fractions of the light)")
+
+
+def _texture(scene: Scene, rng: np.random.Generator, level: float) -> np.ndarray:
+    h, w = scene.shape
+    img = np.full((h, w), level, np.float32)
+    if scene.background == "plain" or scene.texture == 0:
+        return img
+    noise = rng.standard_normal((h, w)).astype(np.float32)
+    s = max(float(scene.texture_scale), 0.3)
+    noise = cv2.GaussianBlur(noise, (0, 0), s, borderType=cv2.BORDER_REFLECT)
+    noise *= 1.0 / max(float(noise.std()), 1e-6)
+    if scene.background == "noise":
+        return img + scene.texture * noise
+    # belt: stripes across the belt plus a weaker noise weave
+    v, u = np.mgrid[0:h, 0:w].astype(np.float32)
+    a = np.deg2rad(scene.belt_angle)
+    phase = (u * np.cos(a) + v * np.sin(a)) * (2 * np.pi / scene.belt_period)
+    stripes = np.sign(np.sin(phase)) * 0.8 + 0.2 * np.sin(3 * phase)
+    return img + scene.texture * (0.8 * stripes + 0.5 * noise).astype(np.float32)
+
+
+def _ramp(sd: np.ndarray) -> np.ndarray:
+    """Coverage from a signed distance (negative inside), one-pixel linear ramp."""
+    return np.clip(0.5 - sd, 0.0, 1.0).astype(np.float32)
+
+
+def _rect_sd(u: np.ndarray, v: np.ndarray, c: tuple[float, float], angle: float, length: float,
+             width: float) -> np.ndarray:
+    a = np.deg2rad(angle)
+    du, dv = u - c[0], v - c[1]
+    qx = np.abs(du * np.cos(a) + dv * np.sin(a)) - length / 2
+    qy = np.abs(-du * np.sin(a) + dv * np.cos(a)) - width / 2
+    outside = np.hypot(np.maximum(qx, 0), np.maximum(qy, 0))
+    return outside + np.minimum(np.maximum(qx, qy), 0)
+
+
+def disc_coverage(shape: tuple[int, int], center: tuple[float, float], radius: float,
+                  supersample: int = 8) -> np.ndarray:
+    """Fraction of every pixel covered by a disc, by symmetric supersampling.
+
+    Parameters
+    ----------
+    shape : (int, int)
+        ``(height, width)``.
+    center : (float, float)
+        Disc centre ``(u, v)`` in the pixel-centre convention.
+    radius : float
+    supersample : int
+        ``n``: each pixel is sampled on an ``n x n`` grid at offsets
+        ``(k + 0.5) / n - 0.5``, symmetric about the pixel centre.
+
+    Returns
+    -------
+    (H, W) ndarray of float32 in [0, 1]
+    """
+    h, w = shape
+    out = np.zeros((h, w), np.float32)
+    cu, cv_ = center
+    r = float(radius)
+    c0, c1 = max(int(np.floor(cu - r - 1)), 0), min(int(np.ceil(cu + r + 1)) + 1, w)
+    r0, r1 = max(int(np.floor(cv_ - r - 1)), 0), min(int(np.ceil(cv_ + r + 1)) + 1, h)
+    if c0 >= c1 or r0 >= r1:
+        return out
+    n = int(supersample)
+    off = (np.arange(n) + 0.5) / n - 0.5
+    du = (np.arange(c0, c1)[:, None] + off[None, :]).ravel() - cu      # (cols*n,)
+    dv = (np.arange(r0, r1)[:, None] + off[None, :]).ravel() - cv_     # (rows*n,)
+    inside = (dv[:, None] ** 2 + du[None, :] ** 2) <= r * r
+    cov = inside.reshape(r1 - r0, n, c1 - c0, n).mean(axis=(1, 3))
+    out[r0:r1, c0:c1] = cov
+    return out
+
+
+def _light(scene: Scene) -> np.ndarray:
+    h, w = scene.shape
+    v, u = np.mgrid[0:h, 0:w].astype(np.float32)
+    a = np.deg2rad(scene.gradient_angle)
+    t = u * np.cos(a) + v * np.sin(a)
+    t = (t - t.min()) / max(float(t.max() - t.min()), 1.0)
+    gain = 1.0 - scene.gradient * t
+    if scene.vignetting:
+        rho2 = ((u - (w - 1) / 2) ** 2 + (v - (h - 1) / 2) ** 2) / (((w - 1) / 2) ** 2 + ((h - 1) / 2) ** 2)
+        gain = gain * (1.0 - scene.vignetting * rho2)
+    return gain.astype(np.float32)
+
+
+def render_target(scene: Scene | None = None, seed: int | np.random.Generator | None = 0,
+                  color: bool = False, **changes: Any) -> tuple[np.ndarray, dict[str, Any]]:
+    """Render the calibration target.
+
+    Parameters
+    ----------
+    scene : Scene, optional
+        What to draw; keyword ``changes`` override its fields
+        (``render_target(center=(100.5, 80.25), radius=9, blur=1.5)``).
+    seed : int or numpy.random.Generator, optional
+        Seed of the texture and the noise.
+    color : bool
+        Return a BGR image (a slightly tinted grey scene) instead of grayscale.
+
+    Returns
+    -------
+    image : (H, W) or (H, W, 3) ndarray of uint8
+    truth : dict
+        ``u, v, radius`` (exact), ``shape``, ``polarity``, ``flags`` (``circle``,
+        ``on_image`` (the whole disc inside the image), ``cut_by_border``,
+        ``occluded``, ``second_circle``, ``strip``) and ``expected``: the status
+        a correct detector reports (``"ok"`` or its reason).
+    """
+    scene = Scene() if scene is None else scene
+    if changes:
+        scene = Scene(**{**scene.__dict__, **changes})
+    _check(scene)
+    rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
+    h, w = scene.shape
+    s_level, c_level, b_level = scene.levels()
+    img = _texture(scene, rng, b_level)
+    v, u = np.mgrid[0:h, 0:w].astype(np.float32)
+    r = float(scene.radius)
+    if scene.strip:
+        sc = scene.strip_center or scene.center or ((w - 1) / 2, (h - 1) / 2)
+        length = scene.strip_length if scene.strip_length is not None else 12 * r
+        width = scene.strip_width if scene.strip_width is not None else 2 * r + 2 * max(r, 10.0)
+        a = _ramp(_rect_sd(u, v, sc, scene.strip_angle, length, width))
+        img = img * (1 - a) + s_level * a
+    centers = [c for c in (scene.center, scene.second_center) if c is not None]
+    for c in centers:
+        cov = disc_coverage(scene.shape, c, r, scene.supersample)
+        img = img * (1 - cov) + c_level * cov
+    if scene.occluder:
+        oc = scene.occluder
+        a = _ramp(np.hypot(u - oc["center"][0], v - oc["center"][1]) - float(oc["radius"]))
+        img = img * (1 - a) + float(oc.get("level", 20.0)) * a
+    if scene.gradient or scene.vignetting:
+        img = img * _light(scene)
+    if scene.blur > 0:
+        img = cv2.GaussianBlur(img, (0, 0), float(scene.blur), borderType=cv2.BORDER_REFLECT)
+    if scene.noise > 0:
+        img = img + rng.standard_normal(img.shape).astype(np.float32) * np.float32(scene.noise)
+    out = np.clip(np.rint(img), 0, 255).astype(np.uint8)
+    if color:
+        out = cv2.cvtColor(out, cv2.COLOR_GRAY2BGR)
+        tint = np.array([0.97, 1.0, 1.03], np.float32)
+        out = np.clip(np.rint(out * tint), 0, 255).astype(np.uint8)
+    return out, _truth(scene)
+
+
+def _truth(scene: Scene) -> dict[str, Any]:
+    h, w = scene.shape
+    r = float(scene.radius)
+    flags: dict[str, Any] = {"circle": scene.center is not None, "strip": bool(scene.strip),
+                             "occluded": False, "second_circle": scene.second_center is not None}
+    truth: dict[str, Any] = {"shape": [int(h), int(w)], "radius": r, "polarity": scene.polarity,
+                             "blur": scene.blur, "noise": scene.noise, "flags": flags}
+    if scene.center is not None:
+        cu, cv_ = map(float, scene.center)
+        truth["u"], truth["v"] = cu, cv_
+        # the image covers u, v in [-0.5, w - 0.5] x [-0.5, h - 0.5]
+        flags["on_image"] = bool(cu - r >= -0.5 and cv_ - r >= -0.5 and cu + r <= w - 0.5 and cv_ + r <= h - 0.5)
+        flags["cut_by_border"] = not flags["on_image"]
+        if scene.occluder:
+            oc = scene.occluder
+            d = float(np.hypot(oc["center"][0] - cu, oc["center"][1] - cv_))
+            flags["occluded"] = bool(d < r + float(oc["radius"]))
+    if scene.center is None:
+        expected = "no circle on the strip" if scene.strip else "no target"
+    elif flags["second_circle"]:
+        expected = "two candidate circles"
+    elif flags["cut_by_border"]:
+        expected = "circle cut by the image border"
+    elif flags["occluded"]:
+        expected = "circle partly hidden"
+    else:
+        expected = "ok"
+    truth["expected"] = expected
+    return truth
+
+
+# --------------------------------------------------------------------------- random sets
+
+#: condition sets used by tests and benchmarks: name -> ranges (lo, hi) drawn uniformly
+CONDITIONS: dict[str, dict[str, Any]] = {
+    "clean": {"radius": (7.0, 30.0), "blur": (0.6, 1.0), "noise": (0.0, 2.0), "gradient": (0.0, 0.1),
+              "vignetting": (0.0, 0.0), "texture": (0.0, 0.0), "backgrounds": ("plain",)},
+    "hard": {"radius": (7.0, 14.0), "blur": (1.2, 2.0), "noise": (5.0, 9.0), "gradient": (0.3, 0.6),
+             "vignetting": (0.0, 0.3), "texture": (10.0, 25.0), "backgrounds": ("noise", "belt", "plain")},
+}
+
+
+def random_scene(rng: np.random.Generator, condition: str = "clean", shape: tuple[int, int] = (480, 640),
+                 **fixed: Any) -> Scene:
+    """A random target scene from a condition set of :data:`CONDITIONS`.
+
+    The circle centre is uniform in the image (sub-pixel, whole disc and a
+    margin inside), the strip at a random angle; ``fixed`` fields override
+    the draw (``radius=10``).
+    """
+    if condition not in CONDITIONS:
+        raise InputError(f"unknown condition {condition!r}; use one of {', '.join(CONDITIONS)}")
+    c = CONDITIONS[condition]
+    h, w = shape
+
+    def draw(key: str) -> float:
+        lo, hi = c[key]
+        return float(rng.uniform(lo, hi)) if hi > lo else float(lo)
+
+    radius = float(fixed.pop("radius", draw("radius")))
+    margin = radius + 4 * c["blur"][1] + 6
+    sc = Scene(
+        shape=(h, w), radius=radius,
+        center=(float(rng.uniform(margin, w - 1 - margin)), float(rng.uniform(margin, h - 1 - margin))),
+        strip_angle=float(rng.uniform(0, 180)),
+        blur=draw("blur"), noise=draw("noise"), gradient=draw("gradient"),
+        gradient_angle=float(rng.uniform(0, 360)), vignetting=draw("vignetting"),
+        background=str(rng.choice(c["backgrounds"])), texture=draw("texture"),
+        belt_angle=float(rng.uniform(0, 180)), belt_period=float(rng.uniform(12, 40)),
+    )
+    for k, val in fixed.items():
+        setattr(sc, k, val)
+    return sc
+
+
+def negative_scene(reason: str, rng: np.random.Generator, condition: str = "clean",
+                   shape: tuple[int, int] = (480, 640), **fixed: Any) -> Scene:
+    """A scene a detector must reject with ``reason`` (one of the detector's reasons)."""
+    sc = random_scene(rng, condition, shape, **fixed)
+    r = sc.radius
+    h, w = shape
+    if reason == "no target":
+        sc.center, sc.strip = None, False
+    elif reason == "no circle on the strip":
+        sc.strip_center, sc.center = sc.center, None
+    elif reason == "circle cut by the image border":
+        side = int(rng.integers(4))
+        f = float(rng.uniform(-0.5, 0.5))        # centre from half outside to half inside
+        cu, cv_ = sc.center
+        if side == 0:
+            cu = -0.5 + f * r
+        elif side == 1:
+            cu = w - 0.5 - f * r
+        elif side == 2:
+            cv_ = -0.5 + f * r
+        else:
+            cv_ = h - 0.5 - f * r
+        sc.center = (cu, cv_)
+        sc.strip_angle = 0.0 if side < 2 else 90.0   # the strip leaves the image there too
+    elif reason == "circle partly hidden":
+        ang = float(rng.uniform(0, 2 * np.pi))
+        orad = float(rng.uniform(0.5, 0.9)) * r
+        d = r + orad * float(rng.uniform(-0.3, 0.3))    # hides 20 to 50 % of the edge region
+        dark = bool(rng.integers(2))
+        s_level, c_level, _ = sc.levels()
+        sc.occluder = {"center": (sc.center[0] + d * np.cos(ang), sc.center[1] + d * np.sin(ang)),
+                       "radius": orad, "level": 15.0 if dark else min(s_level + 20, 250.0)}
+        if sc.polarity == "bright":
+            sc.occluder["level"] = 240.0 if dark else 30.0
+    elif reason == "two candidate circles":
+        a = np.deg2rad(sc.strip_angle)
+        half = 1.75 * r * np.array([np.cos(a), np.sin(a)])
+        m = r + 10
+        # keep both circles inside: move the pair's midpoint into the allowed box
+        lo = np.abs(half) + m
+        hi = np.array([w - 1, h - 1]) - np.abs(half) - m
+        mid = np.clip(np.asarray(sc.center), lo, np.maximum(lo, hi))
+        sc.strip_center = (float(mid[0]), float(mid[1]))
+        sc.strip_length = 14 * r
+        sc.center = (float(mid[0] - half[0]), float(mid[1] - half[1]))
+        sc.second_center = (float(mid[0] + half[0]), float(mid[1] + half[1]))
+    else:
+        raise InputError(f"unknown negative case {reason!r}")
+    return sc
