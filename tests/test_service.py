@@ -510,3 +510,35 @@ def test_job_cancel_and_validation_up_front(client, paper_records):
     j, _ = wait_job(client, jid)
     assert j["state"] == "cancelled" and j["result"] is None
     assert client.get("/api/health").status_code == 200
+
+
+# --------------------------------------------------------------------------- later library parts, when present
+
+@pytest.mark.skipif(not hasattr(eyetohand, "MODELS") or "affine" not in eyetohand.MODELS,
+                    reason="robust fitting needs the affine model")
+def test_outlier_flags_are_the_planted_ones(client):
+    pytest.importorskip("eyetohand.robust")
+    recs = synthetic_records(20, seed=5)
+    rng = np.random.default_rng(11)
+    for r in recs:                                   # 0.01 mm of seeded noise on every pair
+        r["x"] += float(rng.normal(0, 0.01))
+        r["y"] += float(rng.normal(0, 0.01))
+    planted = {"p3", "p11"}
+    for r in recs:
+        if r["id"] in planted:
+            r["x"] += 4.0                            # a mis-detection: 4 mm off
+    view = post_cal(client, recs, model="affine", outliers="auto")
+    assert {r["id"] for r in view["residuals"] if r["outlier"]} == planted
+    assert {r["id"] for r in view["diagnostics"]["outliers"]["rejected"]} == planted
+    assert client.get("/api/features").json()["outliers"][0] == "none"
+
+
+def test_auto_model_reports_its_selection(client, paper_records):
+    pytest.importorskip("eyetohand.select")
+    r = client.post("/api/calibrations", json={"pairs": paper_records})      # the library's default model
+    assert r.status_code == 201, r.text
+    view = r.json()
+    sel = view["diagnostics"]["selection"]
+    assert view["model"] == sel["chosen"] and sel["candidates"]
+    direct = calibrate(pairs_from_records({"pairs": paper_records}))
+    assert view["model"] == direct.model.kind and view["metrics"]["rms"] == direct.metrics["rms"]

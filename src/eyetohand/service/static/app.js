@@ -46,6 +46,7 @@ function setStatus(el, text, kind) {
 function fmt(x, digits = 4) {
   if (x === null || x === undefined || Number.isNaN(x)) return "–";
   if (typeof x !== "number") return String(x);
+  if (Number.isInteger(x) && Math.abs(x) < 1e9) return String(x);
   const a = Math.abs(x);
   if (a !== 0 && (a < 1e-3 || a >= 1e6)) return x.toExponential(digits - 1);
   return x.toFixed(digits);
@@ -291,35 +292,38 @@ async function cancelJob() {
 // ------------------------------------------------------------------ plots
 
 function drawFitness(history, nGen) {
-  const W = 640, H = 240, L = 62, R = 14, T = 12, B = 36;
-  const s = svg("svg", { viewBox: `0 0 ${W} ${H}`, role: "img", "aria-label": "fitness per generation" });
+  const W = 1000, H = 260, R = 16, T = 26, B = 40;
   const n = Math.max(nGen || 0, history.length, 1);
   const vals = history.filter((v) => v > 0);
   let lo = vals.length ? Math.min(...vals) : 0.1, hi = vals.length ? Math.max(...vals) : 1;
   const logy = vals.length > 1 && hi / lo > 20;
   const f = logy ? Math.log10 : (v) => v;
   let ylo = f(lo), yhi = f(hi);
-  if (yhi - ylo < 1e-12) { const d = Math.abs(yhi) * 0.05 || 0.05; ylo -= d; yhi += d; }
+  if (yhi - ylo < 1e-12 * Math.max(1, Math.abs(yhi))) { const d = Math.abs(yhi) * 1e-6 || 0.05; ylo -= d; yhi += d; }
   const pad = (yhi - ylo) * 0.08; ylo -= pad; yhi += pad;
+  const yt = logy ? niceTicks(Math.ceil(ylo), Math.floor(yhi)).filter(Number.isInteger).map((e) => Math.pow(10, e))
+                  : niceTicks(ylo, yhi, 4);
+  const labels = yt.map((t) => (logy ? t.toExponential(0) : tickLabel(t, yt.step)));
+  const L = 16 + 7 * Math.max(4, ...labels.map((x) => x.length));
+  const s = svg("svg", { viewBox: `0 0 ${W} ${H}`, role: "img", "aria-label": "fitness per generation" });
   const X = (g) => L + (W - L - R) * (g / n), Y = (v) => T + (H - T - B) * (1 - (f(v) - ylo) / (yhi - ylo));
   axes(s, W, H, L, R, T, B);
   for (const t of niceTicks(0, n)) {
     s.append(svg("line", { x1: X(t), x2: X(t), y1: H - B, y2: H - B + 4, stroke: "#5f6b7a" }));
-    s.append(text(X(t), H - B + 16, String(t), "middle"));
+    s.append(text(X(t), H - B + 17, String(t), "middle", undefined, 13));
   }
-  const yt = logy ? niceTicks(Math.ceil(ylo), Math.floor(yhi)).filter(Number.isInteger).map((e) => Math.pow(10, e))
-                  : niceTicks(ylo, yhi);
-  for (const t of yt) {
+  yt.forEach((t, i) => {
     const y = Y(t);
-    if (y < T - 1 || y > H - B + 1) continue;
+    if (y < T - 1 || y > H - B + 1) return;
     s.append(svg("line", { x1: L, x2: W - R, y1: y, y2: y, stroke: "#e6e9ee" }));
-    s.append(text(L - 6, y + 4, logy ? t.toExponential(0) : tickLabel(t, yt.step), "end"));
-  }
-  s.append(text(L + (W - L - R) / 2, H - 4, "generation", "middle"));
-  s.append(text(14, T + (H - T - B) / 2, logy ? "fitness (log)" : "fitness", "middle", "rotate(-90 14 " + (T + (H - T - B) / 2) + ")"));
+    s.append(text(L - 6, y + 4, labels[i], "end", undefined, 13));
+  });
+  s.append(text(W - R, H - 4, "generation", "end", undefined, 13));
+  s.append(text(L, T - 9, `best fitness${logy ? " (log scale)" : ""}` +
+    (history.length ? ` · now ${fmt(history[history.length - 1], 7)}` : ""), "start", undefined, 13));
   if (history.length) {
     const pts = history.map((v, i) => `${X(i + 1).toFixed(1)},${Y(Math.max(v, lo)).toFixed(1)}`).join(" ");
-    s.append(svg("polyline", { points: pts, fill: "none", stroke: "#1f6feb", "stroke-width": 2, class: "fitness-line" }));
+    s.append(svg("polyline", { points: pts, fill: "none", stroke: "#1f6feb", "stroke-width": 2.2, class: "fitness-line" }));
   }
   $("#fitness-plot").replaceChildren(s);
 }
@@ -328,8 +332,8 @@ function axes(s, W, H, L, R, T, B) {
   s.append(svg("rect", { x: L, y: T, width: W - L - R, height: H - T - B, fill: "#fff", stroke: "#c3cad3" }));
 }
 
-function text(x, y, str, anchor = "start", transform) {
-  const t = svg("text", { x, y, "font-size": 11, fill: "#5f6b7a", "text-anchor": anchor });
+function text(x, y, str, anchor = "start", transform, size = 11) {
+  const t = svg("text", { x, y, "font-size": size, fill: "#5f6b7a", "text-anchor": anchor });
   if (transform) t.setAttribute("transform", transform);
   t.textContent = str;
   return t;
@@ -375,7 +379,8 @@ function drawResiduals(view) {
   }
   s.append(text(X(umax), Y(vmin) - 18, "u (px) →", "end"));
   s.append(text(X(umin) - 5, Y(vmax) + 16, "v ↓", "end"));
-  const hull = convexHull(rows.filter((r) => !r.outlier).map((r) => [r.u, r.v]));
+  const dh = view.diagnostics && view.diagnostics.hull;
+  const hull = Array.isArray(dh) && dh.length >= 3 ? dh : convexHull(rows.filter((r) => !r.outlier).map((r) => [r.u, r.v]));
   if (hull.length >= 3) {
     s.append(svg("polygon", { points: hull.map(([u, v]) => `${X(u)},${Y(v)}`).join(" "), fill: "rgba(31,111,235,0.07)",
                               stroke: "#1f6feb", "stroke-dasharray": "5 4", class: "hull" }));
@@ -427,23 +432,36 @@ async function showCalibration(id) {
   if (o.fitness_start !== undefined && o.name && o.name !== "none")
     rows.push(["fitness (eq. 16)", `${fmt(o.fitness_start, 5)} → ${fmt(o.fitness, 5)} (${o.nfev} evaluations)`]);
   const sel = d.selection;
-  if (sel && Array.isArray(sel.candidates)) {
+  if (d.cv && typeof d.cv.rms === "number") {
+    rows.push(["CV estimate", [`${fmt(d.cv.rms)}${d.cv.se != null ? ` ± ${fmt(d.cv.se)}` : ""} ${u} (${d.cv.scheme || "cross-validation"})`, "cv"]]);
+  } else if (sel && Array.isArray(sel.candidates)) {
     const chosen = sel.candidates.find((c) => c.model === sel.chosen);
     if (chosen && chosen.cv_rms != null)
       rows.push(["CV estimate", [`${fmt(chosen.cv_rms)} ± ${fmt(chosen.cv_se)} ${u} (${sel.scheme})`, "cv"]]);
   }
-  for (const key of ["cv_rms", "cv"]) if (typeof d[key] === "number") rows.push(["CV estimate", [`${fmt(d[key])} ${u}`, "cv"]]);
+  const unc = d.uncertainty || {};
+  if (typeof d.noise_sigma === "number") rows.push(["noise sigma", `${fmt(d.noise_sigma)} ${u}${d.dof != null ? ` (${d.dof} dof)` : ""}`]);
+  if (typeof unc.predicted_error_rms_at_pairs === "number")
+    rows.push(["predicted 1σ error", `${fmt(unc.predicted_error_rms_at_pairs)} ${u} rms at the pairs, max ${fmt(unc.predicted_error_max_at_pairs)}`]);
   if (typeof d.condition_number === "number") rows.push(["condition number", fmt(d.condition_number, 3)]);
   const rejected = (d.outliers && d.outliers.rejected) || [];
-  rows.push(["outliers", rejected.length ? `${rejected.length} rejected` : "none rejected"]);
+  rows.push(["outliers", rejected.length ? `${rejected.length} rejected` : (d.outliers ? "none rejected" : "not checked")]);
+  const skip = ["selection", "outliers", "condition_number", "cv", "noise_sigma", "dof", "uncertainty", "hull", "warnings"];
   for (const [k, v] of Object.entries(d)) {
-    if (["selection", "outliers", "condition_number", "cv", "cv_rms"].includes(k)) continue;
+    if (skip.includes(k)) continue;
     if (typeof v === "number" || typeof v === "string") rows.push([k.replace(/_/g, " "), typeof v === "number" ? fmt(v) : v]);
   }
+  const warns = Array.isArray(d.warnings) ? d.warnings : [];
+  for (const w of warns) rows.push(["warning", [typeof w === "string" ? w : JSON.stringify(w), "warning"]]);
   const tb = $("#summary tbody");
   tb.replaceChildren(...rows.map(([k, v]) => {
     const td = el("td");
-    if (Array.isArray(v)) { td.id = `sum-${v[1]}`; td.textContent = v[0]; if (v[1] === "rms") td.className = "big"; }
+    if (Array.isArray(v)) {
+      if (v[1] !== "warning") td.id = `sum-${v[1]}`;
+      td.textContent = v[0];
+      if (v[1] === "rms") td.className = "big";
+      if (v[1] === "warning") td.className = "flag";
+    }
     else td.textContent = v;
     return el("tr", {}, el("td", { text: k }), td);
   }));
@@ -575,22 +593,41 @@ async function runCompare() {
   $("#compare-run").disabled = false;
 }
 
+function compareTable(res) {
+  // eyetohand.paper_repro: {check: {ids}, methods: [{key, label, source, norm: [...], summary}], units}
+  if (Array.isArray(res.methods) && res.methods.length && res.methods.every((m) => Array.isArray(m.norm))) {
+    return { ids: (res.check && res.check.ids) || res.methods[0].norm.map((_, i) => String(i + 1)),
+             methods: res.methods.map((m) => ({ key: m.key, label: m.label || m.key, source: m.source, norm: m.norm, summary: m.summary })) };
+  }
+  const t = findErrorTable(res);   // any other shape: {method: [errors]} somewhere in it
+  if (!t) return null;
+  const names = Object.keys(t);
+  return { ids: res.check_ids || t[names[0]].map((_, i) => String(i + 1)),
+           methods: names.map((k) => ({ key: k, label: k, source: "", norm: t[k], summary: null })) };
+}
+
 function drawCompare(res) {
   const out = $("#compare-out");
-  const table = findErrorTable(res);
-  if (!table) { out.replaceChildren(el("pre", { text: JSON.stringify(res, null, 2) })); return; }
-  const methods = Object.keys(table), n = table[methods[0]].length;
-  const ids = (res.check_ids || res.ids || Array.from({ length: n }, (_, i) => String(i + 1))).map(String);
-  const rows = ids.map((id, i) => Object.fromEntries([["point", id], ...methods.map((m) => [m, table[m][i]])]));
+  const cmp = compareTable(res);
+  if (!cmp) { out.replaceChildren(el("pre", { text: JSON.stringify(res, null, 2) })); return; }
+  const u = res.units || "mm", ids = cmp.ids.map(String), methods = cmp.methods, n = ids.length;
   const rms = (a) => Math.sqrt(a.reduce((s, x) => s + x * x, 0) / a.length);
-  rows.push(Object.fromEntries([["point", "rms"], ...methods.map((m) => [m, rms(table[m].filter((x) => x != null))])]));
-  rows.push(Object.fromEntries([["point", "max"], ...methods.map((m) => [m, Math.max(...table[m].filter((x) => x != null))])]));
-  const t = tableFrom(rows, [{ key: "point", label: "check point" }, ...methods.map((m) => ({ key: m, label: m }))]);
+  // summary: one row per method
+  const sumRows = methods.map((m) => ({ method: m.label, source: m.source,
+    rms: m.summary ? m.summary.rms : rms(m.norm), mean: m.summary ? m.summary.mean : m.norm.reduce((a, b) => a + b, 0) / m.norm.length,
+    max: m.summary ? m.summary.max : Math.max(...m.norm) }));
+  const summary = tableFrom(sumRows, [{ key: "method" }, { key: "source" }, { key: "rms", label: `rms (${u})` },
+                                      { key: "mean", label: "mean" }, { key: "max", label: "max" }]);
+  summary.id = "compare-summary";
+  // per check point
+  const rows = ids.map((id, i) => Object.fromEntries([["point", id], ...methods.map((m, j) => [`m${j}`, m.norm[i]])]));
+  const t = tableFrom(rows, [{ key: "point", label: "check point" }, ...methods.map((m, j) => ({ key: `m${j}`, label: m.label }))]);
   t.id = "compare-table";
-  // grouped bar chart
-  const W = 720, H = 260, L = 56, R = 10, T = 14, B = 54;
-  const s = svg("svg", { viewBox: `0 0 ${W} ${H}`, role: "img", "aria-label": "2-norm error per check point and method" });
-  const ymax = Math.max(...methods.flatMap((m) => table[m].filter((x) => x != null)), 1e-12) * 1.1;
+  // grouped bar chart of the 2-norm error, Fig. 5 style
+  const W = 760, H = 300, L = 56, R = 10, T = 14, B = 40 + 16 * Math.ceil(methods.length / 2);
+  const s = svg("svg", { viewBox: `0 0 ${W} ${H}`, role: "img", "aria-label": "2-norm error per check point and method", id: "compare-svg" });
+  const all = methods.flatMap((m) => m.norm.filter((x) => x != null));
+  const ymax = Math.max(...all, 1e-12) * 1.1;
   axes(s, W, H, L, R, T, B);
   const Y = (v) => T + (H - T - B) * (1 - v / ymax);
   const yts = niceTicks(0, ymax);
@@ -598,25 +635,28 @@ function drawCompare(res) {
     s.append(svg("line", { x1: L, x2: W - R, y1: Y(tk), y2: Y(tk), stroke: "#e6e9ee" }));
     s.append(text(L - 6, Y(tk) + 4, tickLabel(tk, yts.step), "end"));
   }
-  const colors = ["#9aa5b1", "#f0a030", "#1f6feb", "#2e7d32", "#8e24aa", "#c62828"];
-  const gw = (W - L - R) / n, bw = gw * 0.8 / methods.length;
+  const colors = ["#1f6feb", "#2e7d32", "#f0a030", "#8e24aa", "#9aa5b1", "#c62828", "#00838f"];
+  const gw = (W - L - R) / n, bw = gw * 0.84 / methods.length;
   for (let i = 0; i < n; i++) {
     methods.forEach((m, j) => {
-      const v = table[m][i];
+      const v = m.norm[i];
       if (v == null) return;
-      const r = svg("rect", { x: L + gw * i + gw * 0.1 + bw * j, y: Y(v), width: bw - 1, height: Y(0) - Y(v), fill: colors[j % colors.length] });
-      const tt = svg("title"); tt.textContent = `${m}, point ${ids[i]}: ${fmt(v)}`; r.append(tt);
+      const r = svg("rect", { x: L + gw * i + gw * 0.08 + bw * j, y: Y(v), width: Math.max(bw - 1, 1), height: Y(0) - Y(v),
+                              fill: colors[j % colors.length], "fill-opacity": m.source === "printed" ? 0.45 : 1 });
+      const tt = svg("title"); tt.textContent = `${m.label}, point ${ids[i]}: ${fmt(v)} ${u}`; r.append(tt);
       s.append(r);
     });
     s.append(text(L + gw * (i + 0.5), H - B + 14, ids[i], "middle"));
   }
   methods.forEach((m, j) => {
-    const x = L + j * 170;
-    s.append(svg("rect", { x, y: H - 22, width: 12, height: 12, fill: colors[j % colors.length] }));
-    s.append(text(x + 16, H - 12, m));
+    const x = L + (j % 2) * 360, y = H - B + 30 + 16 * Math.floor(j / 2);
+    s.append(svg("rect", { x, y: y - 10, width: 12, height: 12, fill: colors[j % colors.length], "fill-opacity": m.source === "printed" ? 0.45 : 1 }));
+    s.append(text(x + 16, y, m.label));
   });
-  s.append(text(14, T + (H - T - B) / 2, "2-norm error", "middle", `rotate(-90 14 ${T + (H - T - B) / 2})`));
-  out.replaceChildren(el("div", { class: "plot" }, s), el("div", { class: "scroll" }, t));
+  s.append(text(14, T + (H - T - B) / 2, `2-norm error (${u})`, "middle", `rotate(-90 14 ${T + (H - T - B) / 2})`));
+  out.replaceChildren(el("div", { class: "plot" }, s), el("h3", { text: "Summary over the check points" }), summary,
+    el("h3", { text: `2-norm error per check point (${u})` }), el("div", { class: "scroll" }, t),
+    el("p", { class: "muted small", text: "Computed: fitted here on Table 1. Printed (pale bars): the paper's own predictions, compared with the same actual coordinates." }));
 }
 
 // ------------------------------------------------------------------ wiring

@@ -1,0 +1,177 @@
+"""End to end in real headless Chromium (Debian's /usr/bin/chromium driven by Playwright).
+
+The service runs on uvicorn in a thread (loopback, free port, temporary data
+folder).  The browser loads the bundled paper data, runs a calibration,
+and the page must show what the API and the library say: 16 table rows, the
+rms the API reports, the residual plot, a mapped point equal to
+``Calibration.map`` within 1e-4 mm, and a download that loads with
+``Calibration.load``.
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+import threading
+import time
+from pathlib import Path
+
+import httpx
+import numpy as np
+import pytest
+
+from eyetohand import Calibration
+from eyetohand.service import create_app
+
+CHROMIUM = "/usr/bin/chromium"
+ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+        "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory):
+    import uvicorn
+    data = tmp_path_factory.mktemp("browser-data")
+    sock = socket.socket()
+    sock.bind(("127.0.0.1", 0))
+    port = sock.getsockname()[1]
+    sock.close()
+    srv = uvicorn.Server(uvicorn.Config(create_app(data), host="127.0.0.1", port=port, log_level="warning"))
+    th = threading.Thread(target=srv.run, daemon=True)
+    th.start()
+    t0 = time.monotonic()
+    while not srv.started:
+        assert time.monotonic() - t0 < 15, "uvicorn did not start"
+        time.sleep(0.02)
+    yield f"http://127.0.0.1:{port}", data
+    srv.should_exit = True
+    th.join(5)
+
+
+@pytest.fixture(scope="module")
+def browser():
+    if not os.path.exists(CHROMIUM):
+        pytest.fail(f"{CHROMIUM} is missing: install Debian's chromium (apt-get install -y chromium; .ci/run does)")
+    from playwright.sync_api import sync_playwright
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+        yield b
+        b.close()
+
+
+@pytest.fixture()
+def page(browser):
+    ctx = browser.new_context(viewport={"width": 1280, "height": 900}, accept_downloads=True)
+    pg = ctx.new_page()
+    pg.set_default_timeout(20_000)
+    errors: list[str] = []
+    pg.on("pageerror", lambda e: errors.append(str(e)))
+    pg.errors = errors
+    yield pg
+    ctx.close()
+
+
+def test_calibrate_plot_map_download(server, page, tmp_path):
+    base, data_dir = server
+    page.goto(base + "/")
+    page.wait_for_function("() => document.querySelector('#model').options.length > 0")
+    page.click("#load-paper")
+    page.wait_for_selector("#pairs-status.ok")
+    assert page.text_content("#pairs-status").startswith("16 pairs loaded")
+    page.select_option("#model", "paper")
+    page.select_option("#optimizer", "pso")
+    page.click("#run")
+    page.wait_for_selector("#results-card:not([hidden])")
+    page.wait_for_function("() => document.querySelectorAll('#results-table tbody tr').length === 16")
+    assert page.locator("#results-table tbody tr").count() == 16
+    assert page.text_content("#run-status").startswith("done")
+
+    cid = page.text_content("#result-id").strip()
+    api = httpx.get(f"{base}/api/calibrations/{cid}/result").json()
+    rms = api["metrics"]["rms"]
+    assert page.text_content("#sum-rms").strip() == f"{rms:.4f} mm"
+    # the table holds the API's residuals, row by row
+    cells = page.eval_on_selector_all("#results-table tbody tr", "rows => rows.map(r => [...r.cells].map(c => c.textContent))")
+    for row, res in zip(cells, api["residuals"]):
+        assert row[0] == res["id"]
+        assert float(row[6]) == pytest.approx(res["norm"], abs=5e-5)
+
+    # the plots: 16 calibration pixels with arrows and the convex hull; the fitness curve of the PSO
+    assert page.locator("#residual-svg g.pt").count() == 16
+    assert page.locator("#residual-svg g.pt line").count() == 16
+    assert page.locator("#residual-svg polygon.hull").count() == 1
+    assert page.locator("#fitness-plot polyline.fitness-line").count() == 1
+    n_gen = len(api["history"])
+    assert n_gen > 0
+    pts = page.get_attribute("#fitness-plot polyline.fitness-line", "points").split()
+    assert len(pts) == n_gen
+
+    # map a point by typing it
+    cal = Calibration.from_dict(httpx.get(f"{base}/api/calibrations/{cid}").json())
+    uv = (812.5, 903.25)
+    page.fill("#map-u", str(uv[0]))
+    page.fill("#map-v", str(uv[1]))
+    page.click("#map-btn")
+    page.wait_for_function("() => document.querySelector('#map-x').textContent !== '–'")
+    want = cal.map(np.array([uv]))[0]
+    assert float(page.text_content("#map-x")) == pytest.approx(want[0], abs=1e-4)
+    assert float(page.text_content("#map-y")) == pytest.approx(want[1], abs=1e-4)
+    assert float(page.text_content("#map-zout")) == pytest.approx(want[2], abs=1e-4)
+
+    # a height the calibration does not cover: the library's message, shown
+    page.fill("#map-z", "10")
+    page.click("#map-btn")
+    page.wait_for_selector("#map-status.error")
+    assert "working height" in page.text_content("#map-status")
+
+    # download the calibration file
+    with page.expect_download() as dl:
+        page.click("#download")
+    path = tmp_path / dl.value.suggested_filename
+    dl.value.save_as(path)
+    loaded = Calibration.load(path)
+    assert loaded.metrics["rms"] == rms
+    assert path.read_text() == (data_dir / f"{cid}.json").read_text()
+    np.testing.assert_allclose(loaded.map(np.array([uv])), cal.map(np.array([uv])), atol=1e-12)
+
+    # the stored list shows it
+    assert page.locator(f"#stored tbody tr[data-id='{cid}']").count() == 1
+
+    shot = os.environ.get("EYETOHAND_SCREENSHOT") or str(tmp_path / "page.png")
+    page.screenshot(path=shot, full_page=True)
+    assert Path(shot).stat().st_size > 10_000
+    assert page.errors == []
+
+
+def test_bad_csv_is_reported_with_its_line(server, page):
+    base, _ = server
+    page.goto(base + "/")
+    page.click("#toggle-paste")
+    page.fill("#paste-text", "u,v,x,y,z\n1,2,3,4,5\n6,7,8,12;5,9\n")
+    page.click("#parse-paste")
+    page.wait_for_selector("#pairs-status.error")
+    assert page.text_content("#pairs-status") == "pasted.csv line 3: column 'y' is not a number ('12;5')"
+    assert page.is_disabled("#run")
+    assert page.errors == []
+
+
+def test_paper_comparison(server, page):
+    base, _ = server
+    feats = httpx.get(f"{base}/api/features").json()
+    page.goto(base + "/")
+    page.wait_for_function("() => document.querySelector('#model').options.length > 0")
+    if not feats["paper_compare"]:
+        assert page.is_hidden("#compare-card")
+        return
+    page.click("#compare-run")
+    page.wait_for_selector("#compare-table")
+    res = httpx.get(f"{base}/api/paper/compare?seed=0&preset=paper", timeout=60).json()
+    n_check = len(res["check"]["ids"])
+    assert page.locator("#compare-table tbody tr").count() == n_check
+    assert page.locator("#compare-svg rect[fill-opacity]").count() == sum(
+        sum(v is not None for v in m["norm"]) for m in res["methods"]) + len(res["methods"])
+    shown = page.eval_on_selector_all("#compare-summary tbody tr", "rows => rows.map(r => [...r.cells].map(c => c.textContent))")
+    assert [r[0] for r in shown] == [m["label"] for m in res["methods"]]
+    for r, m in zip(shown, res["methods"]):
+        assert float(r[2]) == pytest.approx(m["summary"]["rms"], abs=5e-5)
+    assert page.errors == []
