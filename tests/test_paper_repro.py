@@ -41,7 +41,8 @@ def test_hybrid_pso_seed0(rep):
     pso, lin = r.method("hybrid_pso"), r.method("linear")
     info = pso.info
     assert info["optimizer"] == "pso" and info["settings"]["preset"] == "paper"
-    assert info["fitness"] <= info["fitness_start"] == lin.info["fitness"]
+    assert info["fitness"] <= info["fitness_start"]
+    assert info["fitness_start"] == pytest.approx(lin.info["fitness"], rel=1e-14)
     assert info["fitness_start"] == pytest.approx(0.1058335, abs=1e-7)
     assert info["fitness_start"] - info["fitness"] > 1e-8          # it did improve, if very little
     assert len(pso.history) == 150 and pso.history[-1] == info["fitness"]

@@ -58,12 +58,13 @@ def test_never_worse_than_start(paper, preset, bad):
     f0 = float(fitness(start, start.params, pairs))
     for seed in range(3):
         r = run(start, pairs, seed=seed, settings={"preset": preset, **SMALL})
-        assert r.fitness_start == f0
-        assert r.fitness <= f0
-        assert float(fitness(start, r.params, pairs)) == r.fitness      # the reported fitness is the params'
+        # (a fitness may differ in the last bit with the batch it is computed in)
+        assert r.fitness_start == pytest.approx(f0, rel=1e-14)
+        assert r.fitness <= r.fitness_start
+        assert float(fitness(start, r.params, pairs)) == pytest.approx(r.fitness, rel=1e-14)
         h = np.array(r.history)
         assert np.all(np.diff(h) <= 0)                                   # best-so-far never increases
-        assert h[0] <= f0 and h[-1] == r.fitness
+        assert h[0] <= r.fitness_start and h[-1] == r.fitness
         assert len(h) <= SMALL["n_generations"]
 
 

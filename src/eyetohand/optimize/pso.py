@@ -319,7 +319,6 @@ def run(model: Model, pairs: PointPairs, *, seed: int | None = 0, settings: dict
         with np.errstate(all="ignore"):
             return fitness(model, P, pairs)
 
-    f_start = float(evaluate(p0[None, :])[0])
     if s.spread_mode == "scaled":
         scale = np.asarray(model.param_scale(pairs), dtype=float)
         scale = np.where(np.isfinite(scale) & (scale > 0), scale, np.maximum(np.abs(p0), 1.0))
@@ -334,6 +333,9 @@ def run(model: Model, pairs: PointPairs, *, seed: int | None = 0, settings: dict
     V = np.zeros_like(X)
     f = evaluate(X)
     nfev = K
+    # the start's fitness from the same population call as its rivals: a vector's fitness can
+    # differ in the last bit with the batch it is evaluated in, and the comparison must be exact
+    f_start = float(f[0])
     pbest, pbest_f = X.copy(), f.copy()
     g = int(np.argmin(f))
     gbest, gbest_f = X[g].copy(), float(f[g])
