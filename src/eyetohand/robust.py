@@ -206,8 +206,9 @@ def _samples(n: int, k: int, rng: np.random.Generator) -> np.ndarray:
     return np.argsort(rng.random((MAX_HYPOTHESES, n)), axis=1)[:, :k]
 
 
-def _lmeds(pairs: PointPairs, kind: str, rng: np.random.Generator, floor: float) -> tuple[np.ndarray, float] | None:
-    """First consensus set (N,) bool and the robust scale sigma0, or None when sampling is impossible."""
+def _lmeds(pairs: PointPairs, kind: str, rng: np.random.Generator, floor: float) -> tuple | None:
+    """First consensus set (N,) bool, the robust scale sigma0, the residuals (K, N) of every
+    hypothesis and the sample size; None when sampling is impossible."""
     s = _Sampler(pairs, kind)
     n = len(pairs)
     if n < s.k + 3:
@@ -226,7 +227,7 @@ def _lmeds(pairs: PointPairs, kind: str, rng: np.random.Generator, floor: float)
     p = min(h / n, 0.999)
     sigma0 = float(score[best]) / math.sqrt(-2.0 * math.log1p(-p)) * (1.0 + 5.0 / max(n - s.k, 1))
     sigma0 = max(sigma0, floor)
-    return rb <= math.sqrt(stats.chi2.ppf(0.99, 2)) * sigma0, sigma0
+    return rb <= math.sqrt(stats.chi2.ppf(0.99, 2)) * sigma0, sigma0, r, s.k
 
 
 # --------------------------------------------------------------------------- target model
@@ -335,7 +336,36 @@ def find_outliers(pairs: PointPairs, model_kind: str, mode: str = "auto", seed: 
     if not inl.all():
         model = _fit_target(cls, pairs.subset(inl))
         _, thr, sigma = _decide(model, pairs, inl, floor, alpha, q)
+    if first is not None:
+        _check_minority(pairs, first[2], first[3], sigma, floor, model_kind)
     return _report(model, pairs, inl, thr, sigma, mode, model_kind, "", alpha, it)
+
+
+def _check_minority(pairs: PointPairs, r: np.ndarray, k: int, sigma: float, floor: float, kind: str) -> None:
+    """Refuse when a minority of the pairs agrees far more tightly than the noise estimate allows.
+
+    More than half of the pairs being wrong defeats least median of squares:
+    the noise estimate then absorbs the garbage.  The tell is a hypothesis
+    that at least ``k + 2`` pairs (its sample and two more) fit within a
+    thousandth of that noise estimate (at least 1e-4 px) while they are at
+    most half of the pairs.  On clean Gaussian data a pair that close to a
+    minimal-sample fit has a probability of about 5e-7, two of them about
+    1e-10 per hypothesis.  It catches gross mispairing when the good pairs
+    are at least about a thousand times more precise than the garbage.
+    """
+    n = len(pairs)
+    if not np.isfinite(sigma):
+        return
+    tight = r < max(sigma / 1000.0, floor / 100.0)
+    support = tight.sum(axis=1)
+    best = int(np.argmax(support))
+    m = int(support[best])
+    if k + 2 <= m <= n // 2:
+        bad = [pairs.ids[i] for i in np.flatnonzero(~tight[best])]
+        shown = ", ".join(bad[:10]) + (", ..." if len(bad) > 10 else "")
+        raise DegenerateError(
+            f"too many outliers for model {kind!r}: only {m} of {n} pairs agree closely with one another; "
+            f"the other {n - m} (ids {shown}) disagree - check the pairing of pixels and robot positions")
 
 
 def _determines(cls: type[Model], pairs: PointPairs) -> bool:

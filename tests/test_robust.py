@@ -1,0 +1,224 @@
+"""Outlier rejection, calibrated area and conditioning warnings, against planted ground truth.
+
+Measured false-alarm rate on clean data (default alpha = 0.001): 0 of 100
+seeds for homography, 0 of 40 for lens (asserted: at most 2 of 100 and 1 of
+40, well above what the Bonferroni bound of 0.1 % predicts).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from eyetohand import Calibration, calibrate
+from eyetohand.errors import DegenerateError, InputError
+from eyetohand.models import MODELS
+from eyetohand.pairs import pairs_from_arrays
+from eyetohand.robust import calibrated_hull, conditioning_warnings, find_outliers, inside_hull
+from eyetohand.simulate import CELLS
+
+
+def _flat(name="outliers"):
+    """Preset cell with the lens distortion removed: a homography represents it exactly."""
+    cell = CELLS[name]()
+    return cell.with_(camera=dataclasses.replace(cell.camera, k1=0.0, k2=0.0, p1=0.0, p2=0.0))
+
+
+@pytest.mark.parametrize("kind, cell_fn, seeds", [
+    ("homography", _flat, range(12)),
+    ("lens", lambda: CELLS["outliers"](), range(8)),
+    ("poly3", lambda: CELLS["outliers"](), range(6)),
+    ("multiheight-lens", lambda: CELLS["two-heights"](), range(4)),
+])
+def test_planted_outliers_found_exactly(kind, cell_fn, seeds):
+    cell = cell_fn()
+    for seed in seeds:
+        pairs, info = cell.calibration_pairs(seed=seed, n_outliers=3)
+        rep = find_outliers(pairs, kind, seed=seed)
+        assert sorted(r["id"] for r in rep.rejected) == sorted(info["outlier_ids"]), seed
+        assert rep.n_inliers == len(pairs) - 3
+        # residuals reported for the rejected pairs are the gross ones
+        assert min(r["residual"] for r in rep.rejected) > rep.threshold
+
+
+def test_affine_outliers_on_an_affine_truth():
+    rng = np.random.default_rng(0)
+    uv = rng.uniform(0, 1000, (20, 2))
+    A = np.array([[0.11, 0.02, 30.0], [0.015, -0.1, 80.0]])
+    for seed in range(10):
+        r = np.random.default_rng(seed)
+        xy = uv @ A[:, :2].T + A[:, 2] + r.normal(0, 0.01, (20, 2))
+        bad = r.choice(20, 2, replace=False)
+        xy[bad] += r.uniform(1, 3, (2, 2)) * r.choice([-1, 1], (2, 2))
+        pairs = pairs_from_arrays(uv, np.column_stack([xy, np.zeros(20)]))
+        rep = find_outliers(pairs, "affine", seed=seed)
+        assert sorted(int(x["id"]) for x in rep.rejected) == sorted(bad.tolist())
+
+
+@pytest.mark.parametrize("kind, cell_fn, n_seeds, allowed", [
+    ("homography", _flat, 100, 2),
+    ("lens", lambda: CELLS["outliers"](), 40, 1),
+])
+def test_no_rejection_on_clean_data(kind, cell_fn, n_seeds, allowed):
+    cell = cell_fn()
+    flagged = 0
+    for seed in range(n_seeds):
+        pairs, _ = cell.calibration_pairs(seed=1000 + seed, n_outliers=0)
+        flagged += len(find_outliers(pairs, kind, seed=seed).rejected) > 0
+    assert flagged <= allowed
+
+
+def test_noiseless_data_reject_nothing():
+    pairs, _ = _flat().calibration_pairs(seed=0, n_outliers=0, pixel_noise=0.0, robot_noise=0.0)
+    rep = find_outliers(pairs, "homography")
+    assert rep.rejected == [] and rep.n_inliers == len(pairs)
+
+
+def test_robust_fit_beats_plain_fit():
+    cell = CELLS["outliers"]()
+    chk = cell.check_pairs(300, seed=2)
+    for seed in range(3):
+        pairs, info = cell.calibration_pairs(seed=seed)
+        plain = calibrate(pairs, model="lens", optimizer="lsq", outliers="none")
+        robust = calibrate(pairs, model="lens", optimizer="lsq", outliers="auto")
+        e_plain = np.sqrt(np.mean(np.sum((plain.map(chk.uv) - chk.xyz) ** 2, axis=1)))
+        e_rob = np.sqrt(np.mean(np.sum((robust.map(chk.uv) - chk.xyz) ** 2, axis=1)))
+        assert e_rob < 0.2 * e_plain
+        assert e_rob < 0.05                                    # mm: at the noise level
+        rej = robust.diagnostics["outliers"]["rejected"]
+        assert sorted(r["id"] for r in rej) == sorted(info["outlier_ids"])
+
+
+def test_report_is_json_and_deterministic():
+    pairs, _ = CELLS["outliers"]().calibration_pairs(seed=5)
+    a = find_outliers(pairs, "poly2", seed=3)
+    b = find_outliers(pairs, "poly2", seed=3)
+    d = json.loads(json.dumps(a.to_dict()))
+    assert set(d) >= {"mode", "threshold", "sigma", "rejected", "n_inliers"}
+    assert d == b.to_dict()
+    assert all(set(r) == {"id", "residual"} for r in d["rejected"])
+
+
+def test_sigma_estimates_the_noise():
+    """The inlier noise estimate (dof-corrected) matches robot-space noise (mean of 30 seeds, 10 %)."""
+    rng = np.random.default_rng(0)
+    uv = rng.uniform(0, 1000, (30, 2))
+    sig = []
+    for seed in range(30):
+        r = np.random.default_rng(seed)
+        xy = 0.1 * uv + r.normal(0, 0.02, (30, 2))
+        rep = find_outliers(pairs_from_arrays(uv, np.column_stack([xy, np.zeros(30)])), "affine")
+        sig.append(rep.sigma ** 2)
+    assert np.sqrt(np.mean(sig)) == pytest.approx(0.02, rel=0.1)
+
+
+def test_too_many_outliers_refused():
+    rng = np.random.default_rng(1)
+    uv = rng.uniform(0, 1000, (12, 2))
+    xy = 0.1 * uv
+    xy[:7] = rng.uniform(0, 100, (7, 2))                      # 7 of 12 pairs are garbage
+    pairs = pairs_from_arrays(uv, np.column_stack([xy, np.zeros(12)]))
+    with pytest.raises(DegenerateError, match="too many outliers"):
+        find_outliers(pairs, "affine")
+
+
+def test_too_few_pairs_to_test():
+    pairs, _ = CELLS["nine-points"]().calibration_pairs(seed=0)
+    rep = find_outliers(pairs.subset(np.arange(5)), "homography")
+    assert rep.n_inliers == 5 and "too few pairs" in rep.note
+    with pytest.raises(DegenerateError, match="too few pairs to detect outliers"):
+        find_outliers(pairs.subset(np.arange(5)), "homography", mode="ransac")
+
+
+def test_nine_points_one_outlier():
+    cell = CELLS["nine-points"]()
+    hits = 0
+    for seed in range(10):
+        pairs, info = cell.calibration_pairs(seed=seed, n_outliers=1, outlier_px=(15.0, 30.0))
+        rep = find_outliers(pairs, "homography", seed=seed)
+        got = [r["id"] for r in rep.rejected]
+        assert len(got) <= 1                                   # conservative with 9 pairs
+        hits += got == info["outlier_ids"]
+    assert hits >= 8
+
+
+def test_bad_mode():
+    pairs, _ = CELLS["outliers"]().calibration_pairs(seed=0)
+    with pytest.raises(InputError, match="outlier mode"):
+        find_outliers(pairs, "affine", mode="always")
+
+
+# --------------------------------------------------------------------------- calibrated area, warnings
+
+def test_hull_and_inside():
+    rng = np.random.default_rng(0)
+    uv = rng.uniform(100, 900, (40, 2))
+    hull = calibrated_hull(uv)
+    assert inside_hull(hull, uv).all()                         # every calibration pixel is inside or on it
+    probe = rng.uniform(0, 1000, (5000, 2))
+    from matplotlib.path import Path
+    ref = Path(hull).contains_points(probe)
+    got = inside_hull(hull, probe)
+    # away from the boundary both agree
+    edge = np.min(np.abs(probe[:, None, :] - hull[None]).sum(-1), axis=1) < 1e-3
+    assert np.array_equal(got[~edge], ref[~edge])
+    assert not inside_hull(hull, [[0.0, 0.0], [1000.0, 1000.0]]).any()
+
+
+def test_calibration_inside_and_hull_in_file(tmp_path):
+    pairs, _ = CELLS["outliers"]().calibration_pairs(seed=1)
+    cal = calibrate(pairs, model="homography", optimizer="lsq", outliers="auto")
+    hull = np.asarray(cal.diagnostics["hull"])
+    assert hull.shape[1] == 2 and len(hull) >= 3
+    cal.save(tmp_path / "c.json")
+    back = Calibration.load(tmp_path / "c.json")
+    uv = np.array([[640.0, 512.0], [5.0, 5.0], [3000.0, 10.0]])
+    assert back.inside(uv).tolist() == [True, False, False]
+    # the hull is of the inlier pixels: a rejected outlier pixel does not enlarge it
+    assert np.array_equal(back.inside(pairs.uv), cal.inside(pairs.uv))
+
+
+def test_nearly_collinear_warning():
+    t = np.linspace(0, 1, 10)
+    uv = np.column_stack([100 + 800 * t, 100 + 600 * t + 8 * np.sin(7 * t)])
+    xyz = np.column_stack([0.1 * uv, np.zeros(10)])
+    pairs = pairs_from_arrays(uv, xyz)
+    warns = conditioning_warnings(MODELS["affine"].fit(pairs), pairs)
+    assert any("pixels are nearly on one line" in w for w in warns)
+    cal = calibrate(pairs, model="affine", optimizer="lsq", outliers="none")
+    assert any("nearly on one line" in w for w in cal.diagnostics["warnings"])
+    good, _ = CELLS["outliers"]().calibration_pairs(seed=0)
+    assert conditioning_warnings(MODELS["affine"].fit(good), good) == []
+
+
+def test_bad_conditioning_warning():
+    pairs, _ = CELLS["outliers"]().calibration_pairs(seed=0)
+    m = MODELS["affine"].fit(pairs)
+    m.state["condition_number"] = 1e9
+    assert any("badly conditioned" in w for w in conditioning_warnings(m, pairs))
+
+
+def _cli(*args, cwd):
+    return subprocess.run([sys.executable, "-m", "eyetohand.cli", *args], capture_output=True, text=True, cwd=cwd)
+
+
+def test_cli_outliers_and_map_inside(tmp_path):
+    cell = CELLS["outliers"]()
+    pairs, info = cell.calibration_pairs(seed=3)
+    pairs.to_csv(tmp_path / "pairs.csv")
+    r = _cli("calibrate", "pairs.csv", "-o", "cal.json", "--model", "lens", "--optimizer", "lsq",
+             "--outliers", "auto", "--quiet", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    for i in info["outlier_ids"]:
+        assert f"rejected pair {i}: residual" in r.stdout
+    (tmp_path / "pts.csv").write_text("u,v\n640,512\n1,1\n")
+    r = _cli("map", "cal.json", "pts.csv", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    lines = r.stdout.strip().splitlines()
+    assert lines[0].endswith(",inside") and lines[1].endswith(",1") and lines[2].endswith(",0")
+    assert "1 of 2 points are outside the calibrated area" in r.stderr
