@@ -169,9 +169,9 @@ class Calibration:
                 f"{m['n']} pairs: rms {m['rms']:.4f} {u}, max {m['max']:.4f} {u}")
 
 
-def calibrate(pairs: PointPairs, model: str = "auto", optimizer: str = "none", seed: int | None = 0,
+def calibrate(pairs: PointPairs, model: str = "auto", optimizer: str = "lsq", seed: int | None = 0,
               settings: dict[str, Any] | None = None, progress: Progress | None = None,
-              outliers: str = "none") -> Calibration:
+              outliers: str = "auto") -> Calibration:
     """Fit ``model`` to ``pairs`` and refine it with ``optimizer``.
 
     Parameters
@@ -182,7 +182,8 @@ def calibrate(pairs: PointPairs, model: str = "auto", optimizer: str = "none", s
         A key of :data:`eyetohand.models.MODELS`, or ``"auto"`` (the default)
         to choose one by cross-validation (:mod:`eyetohand.select`).
     optimizer : str
-        A key of :data:`eyetohand.optimize.OPTIMIZERS` (``none``, ``pso``, ...).
+        A key of :data:`eyetohand.optimize.OPTIMIZERS` (default ``lsq``: exact
+        least squares in robot units; ``none``, ``pso``, ...).
     seed : int, optional
         Seed of every random choice; the same seed gives the same calibration.
     settings : dict, optional
@@ -190,8 +191,9 @@ def calibrate(pairs: PointPairs, model: str = "auto", optimizer: str = "none", s
     progress : callable, optional
         ``progress(generation, n_generations, best_fitness)``.
     outliers : str
-        ``"none"`` keeps every pair; other modes (:mod:`eyetohand.robust`)
-        reject mis-detected pairs before the fit and report them by id.
+        ``"none"`` keeps every pair; ``"auto"`` (the default) and ``"ransac"``
+        (:mod:`eyetohand.robust`) reject mis-detected pairs before the fit and
+        report them by id in ``diagnostics["outliers"]``.
 
     Returns
     -------

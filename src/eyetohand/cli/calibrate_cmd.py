@@ -19,9 +19,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("-o", "--output", required=True, help="calibration file to write (JSON)")
     p.add_argument("--model", default="auto", choices=["auto"] + list(MODELS),
                    help="model, or auto: chosen by cross-validation (default: %(default)s)")
-    p.add_argument("--optimizer", default="none", choices=list(OPTIMIZERS), help="refinement (default: %(default)s)")
+    p.add_argument("--optimizer", default="lsq" if "lsq" in OPTIMIZERS else "none", choices=list(OPTIMIZERS),
+                   help="refinement (default: %(default)s)")
     p.add_argument("--preset", default=None, help="optimizer preset (pso: paper or scaled)")
-    p.add_argument("--outliers", default="none", choices=["none", "auto", "ransac"],
+    p.add_argument("--outliers", default="auto", choices=["none", "auto", "ransac"],
                    help="reject mis-detected pairs before the fit and list them (default: %(default)s)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default: %(default)s)")
     p.add_argument("--units", default=None, help="robot unit of the pairs (default: mm, or the JSON file's)")
