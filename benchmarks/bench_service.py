@@ -137,6 +137,11 @@ def run_load(port: int, cid: str, points: list[dict], expect: np.ndarray, client
     }
 
 
+def _parser() -> str:
+    import importlib.util
+    return "httptools" if importlib.util.find_spec("httptools") else "h11"
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="bench_service", description=__doc__.split("\n")[0])
     ap.add_argument("--clients", type=int, default=8)
@@ -150,6 +155,7 @@ def main(argv: list[str] | None = None) -> int:
     import eyetohand
     from eyetohand import Calibration
 
+    load_before = os.getloadavg()
     with tempfile.TemporaryDirectory(prefix="eyetohand-bench-") as data_dir:
         proc, port = start_server(data_dir)
         try:
@@ -195,10 +201,13 @@ def main(argv: list[str] | None = None) -> int:
             except subprocess.TimeoutExpired:
                 proc.kill()
 
+    load_after = os.getloadavg()
     goal = rows[1]
     result = {
         "benchmark": "service", "command": "python -m benchmarks service -- " + " ".join(argv or []),
-        "machine": {"python": platform.python_version(), "cpus": os.cpu_count(), "platform": platform.platform()},
+        "machine": {"python": platform.python_version(), "cpus": os.cpu_count(), "platform": platform.platform(),
+                    "loadavg_1min_before": load_before[0], "loadavg_1min_after": load_after[0],
+                    "http_parser": _parser()},
         "library_map_one_point_ms_median": lib_ms, "scenarios": rows,
         "goal": {"p99_ms_below": 10.0, "scenario": goal["scenario"], "p99_ms": goal["p99_ms"],
                  "met": bool(goal["p99_ms"] is not None and goal["p99_ms"] < 10.0 and goal["errors"] == 0)},
@@ -212,7 +221,9 @@ def main(argv: list[str] | None = None) -> int:
         f"{platform.python_version()}. Server: `eyetohand serve` (uvicorn, one process) on 127.0.0.1; clients: "
         "threads in one process, one keep-alive connection each, requests back to back for "
         f"{args.duration:g} s per scenario. Latency measured by the client, request written to response read. "
-        "Every response is checked against `Calibration.map`.", "",
+        "Every response is checked against `Calibration.map`. "
+        f"uvicorn HTTP parser: {_parser()}. Machine load (1-min average) {load_before[0]:.2f} before, "
+        f"{load_after[0]:.2f} after: other processes share the 2 CPUs, and the tail latency follows that load.", "",
         "| scenario | requests | req/s | p50 ms | p90 ms | p99 ms | max ms | errors |",
         "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
     ]

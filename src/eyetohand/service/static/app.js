@@ -442,7 +442,7 @@ async function showCalibration(id) {
   const unc = d.uncertainty || {};
   if (typeof d.noise_sigma === "number") rows.push(["noise sigma", `${fmt(d.noise_sigma)} ${u}${d.dof != null ? ` (${d.dof} dof)` : ""}`]);
   if (typeof unc.predicted_error_rms_at_pairs === "number")
-    rows.push(["predicted 1σ error", `${fmt(unc.predicted_error_rms_at_pairs)} ${u} rms at the pairs, max ${fmt(unc.predicted_error_max_at_pairs)}`]);
+    rows.push(["predicted 1σ error", `${fmt(unc.predicted_error_rms_at_pairs)} ${u} rms at the pairs, max ${fmt(unc.predicted_error_max_at_pairs)} ${u}`]);
   if (typeof d.condition_number === "number") rows.push(["condition number", fmt(d.condition_number, 3)]);
   const rejected = (d.outliers && d.outliers.rejected) || [];
   rows.push(["outliers", rejected.length ? `${rejected.length} rejected` : (d.outliers ? "none rejected" : "not checked")]);
