@@ -232,3 +232,20 @@ def test_calibrate_auto_is_default_and_stores_selection(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "leave-one-out" in out and f"* {sel['chosen']}" in out and f"chose {sel['chosen']}" in out
     assert eh.Calibration.load(tmp_path / "c.json").model.kind == sel["chosen"]
+
+
+def test_batched_gauss_newton_folds_equal_per_fold_least_squares(monkeypatch):
+    import eyetohand.select as S
+    if "lsq" not in eh.OPTIMIZERS or "lens" not in eh.MODELS:
+        pytest.skip("needs the lsq optimizer and the lens model")
+    for name in ("tilt", "wide-angle"):
+        pairs, _ = CELLS[name]().calibration_pairs(seed=3)
+        fast = choose_model(pairs, optimizer="lsq")
+        monkeypatch.setattr(S, "FAST_FOLDS", False)
+        slow = choose_model(pairs, optimizer="lsq")
+        monkeypatch.setattr(S, "FAST_FOLDS", True)
+        assert fast.kind == slow.kind
+        for a, b in zip(fast.rows, slow.rows):
+            if a.ok:
+                # the same fold minima: CV rms to 1e-5 (the per-fold optimizer stops at 1e-8 tolerances)
+                assert a.cv_rms == pytest.approx(b.cv_rms, rel=1e-5)

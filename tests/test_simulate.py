@@ -145,3 +145,14 @@ def test_cli_metres_and_bad_grid(tmp_path, capsys):
     with pytest.raises(SystemExit):
         main(["simulate", "--grid", "3", "-o", str(tmp_path / "x")])
     assert not (tmp_path / "x").exists()
+
+
+def test_two_heights_noise_free_pixels_distinct():
+    cell = CELLS["two-heights"]()
+    pairs, _ = cell.calibration_pairs(pixel_noise=0, robot_noise=0, seed=0)   # loads: no shared pixel
+    a, b = pairs.uv[pairs.z == 0.0], pairs.uv[pairs.z == 80.0]
+    assert len(a) == len(b) == 16
+    d = np.linalg.norm(a[:, None] - b[None], axis=2)
+    assert d.min() > 10
+    w, h = cell.camera.width, cell.camera.height
+    assert pairs.uv.min() >= 0 and pairs.uv[:, 0].max() <= w - 1 and pairs.uv[:, 1].max() <= h - 1

@@ -14,10 +14,14 @@ Procedure
    so it would only duplicate that row; it stays available by name.
 2. Folds: leave-one-out for ``n <= 40`` pairs, else 10-fold with a seeded
    permutation.  In every fold the candidate is fitted on the training pairs
-   and refined with the ``lsq`` optimizer when it is registered and
-   ``optimizer`` is not ``"none"``, starting from the candidate's fit to all
-   pairs (the fold's own least-squares minimum, reached in a few iterations);
-   with ``"none"`` every fold gets its own :meth:`Model.fit` (the particle swarm is never
+   by least squares in robot units when ``optimizer`` is not ``"none"`` (or
+   when the model's own fit is least squares, ``fit_is_least_squares``):
+   every fold starts from the candidate's least-squares fit to all pairs and
+   takes Gauss-Newton steps on its own training pairs, all folds in one
+   batched evaluation (exact in one step for models linear in their
+   parameters; falls back to the ``lsq`` optimizer per fold if a step does
+   not descend).  Otherwise (``"none"`` with a non-least-squares linear fit,
+   e.g. the homography's DLT) every fold gets its own :meth:`Model.fit` (the particle swarm is never
    used inside the cross-validation: it is slow, and least squares reaches the
    same minimum for these models); the held-out pairs are then mapped at their
    own heights.
@@ -54,6 +58,9 @@ LOO_MAX = 40
 K_FOLDS = 10
 #: lsq settings inside the folds: CV needs the error to 1e-4, not the parameters to 1e-12
 CV_LSQ_SETTINGS = {"ftol": 1e-8, "xtol": 1e-8, "gtol": 1e-8}
+#: refit the folds by batched Gauss-Newton steps from the all-pairs fit (else one optimizer run per fold)
+FAST_FOLDS = True
+GN_STEPS = 3
 #: registered models never chosen automatically (see the module docstring)
 EXCLUDED = ("paper",)
 
@@ -211,29 +218,94 @@ def _held_out_errors(cls: type[Model], pairs: PointPairs, train_mask: np.ndarray
                      start: Model | None = None) -> np.ndarray:
     """(N,) held-out error of every pair in a fold (NaN for pairs never held out).
 
-    With ``refine`` not ``"none"`` and a ``start`` (the model refined on all
-    training-eligible pairs), each fold's least squares starts from it instead
-    of from the fold's own linear fit: the same minimum of the fold's
-    objective, reached in a few iterations.  The fold is checked with
-    :meth:`Model.check` either way.
+    With ``refine`` not ``"none"`` and a ``start`` (the least-squares fit on
+    all training-eligible pairs), every fold is refitted by least squares from
+    that start: by :func:`_gauss_newton_folds` (all folds at once), or, when a
+    step fails to descend, by the ``refine`` optimizer fold by fold.  Either
+    way the result is the fold's own least-squares minimum.  Otherwise each
+    fold gets :func:`fit_refined`.  Every training fold passes
+    :meth:`Model.check` first.
     """
     from .optimize import OPTIMIZERS
     n = len(pairs)
     err = np.full(n, np.nan)
+    if refine != "none" and start is not None and FAST_FOLDS:
+        for f in folds:
+            keep = train_mask.copy()
+            keep[f] = False
+            cls.check(pairs.subset(np.nonzero(keep)[0]))
+        fast = _gauss_newton_folds(start, pairs, train_mask, folds)
+        if fast is not None:
+            return fast
     for f in folds:
         keep = train_mask.copy()
         keep[f] = False
         train = pairs.subset(np.nonzero(keep)[0])
-        if refine != "none" and start is not None:
+        if refine != "none" and start is not None and refine in OPTIMIZERS:
             cls.check(train)
             res = OPTIMIZERS[refine](start, train, seed=seed, settings=dict(CV_LSQ_SETTINGS), progress=None)
             model = start.with_params(res.params)
+        elif refine != "none" and start is not None:
+            model = cls.fit(train)
         else:
             model = fit_refined(cls, train, refine, seed)
         with np.errstate(all="ignore"):
             pred = model.forward(model.params, pairs.uv[f], pairs.z[f])
         e = np.linalg.norm(pred - pairs.xyz[f], axis=1)
         err[f] = np.where(np.isfinite(e), e, np.inf)
+    return err
+
+
+def _gauss_newton_folds(start: Model, pairs: PointPairs, train_mask: np.ndarray,
+                        folds: list[np.ndarray], steps: int = GN_STEPS) -> np.ndarray | None:
+    """Held-out errors with every fold refitted by batched Gauss-Newton steps.
+
+    All folds start from ``start`` (the least-squares fit on all training
+    pairs) and take ``steps`` Gauss-Newton steps on their own training pairs,
+    in x and y, every fold at once: one batched :meth:`Model.forward` gives
+    the residuals and the central-difference Jacobians of all folds.  For
+    models linear in their parameters the first step is the exact fold
+    solution; for the others it converges quadratically from a start one
+    pair away.  Returns None (the caller then runs the optimizer per fold)
+    when a step does not lower a fold's sum of squares.
+    """
+    n, F = len(pairs), len(folds)
+    p0 = start.params
+    D = p0.size
+    W = np.repeat(train_mask[None, :], F, axis=0).astype(float)      # (F, N) training weights
+    for i, f in enumerate(folds):
+        W[i, f] = 0.0
+    spread = float(np.sqrt(np.mean(np.sum((pairs.xyz[:, :2] - pairs.xyz[:, :2].mean(0)) ** 2, axis=1)))) or 1.0
+    h = 1e-6 * spread * start.param_scale(pairs)
+    h = np.where(np.isfinite(h) & (h > 0), h, 1e-8 * np.maximum(np.abs(p0), 1.0))
+    theta = np.repeat(p0[None, :], F, axis=0)                          # (F, D)
+    E = np.diag(h)
+    uv, z, xy = pairs.uv, pairs.z, pairs.xyz[:, :2]
+
+    def ssr(th: np.ndarray) -> np.ndarray:
+        r = start.forward(th, uv, z)[..., :2] - xy                       # (F, N, 2)
+        return np.einsum("fn,fnk->f", W, r * r)
+
+    with np.errstate(all="ignore"):
+        s_prev = ssr(theta)
+        for _ in range(steps):
+            P = np.concatenate([theta[:, None, :] + E, theta[:, None, :] - E, theta[:, None, :]], axis=1)
+            out = start.forward(P, uv, z)[..., :2]                       # (F, 2D+1, N, 2)
+            J = (out[:, :D] - out[:, D:2 * D]) / (2 * h[None, :, None, None])   # (F, D, N, 2)
+            r = out[:, 2 * D] - xy                                       # (F, N, 2)
+            A = np.einsum("fdnk,fn,fenk->fde", J, W, J)
+            g = np.einsum("fdnk,fn,fnk->fd", J, W, r)
+            delta = -np.einsum("fde,fe->fd", np.linalg.pinv(A, rcond=1e-13), g)
+            new = theta + delta
+            s_new = ssr(new)
+            if not np.all(np.isfinite(s_new)) or np.any(s_new > s_prev * (1 + 1e-6) + 1e-300):
+                return None
+            theta, s_prev = new, s_new
+        err = np.full(n, np.nan)
+        for i, f in enumerate(folds):
+            pred = start.forward(theta[i], uv[f], z[f])
+            e = np.linalg.norm(pred - pairs.xyz[f], axis=1)
+            err[f] = np.where(np.isfinite(e), e, np.inf)
     return err
 
 
@@ -323,7 +395,10 @@ def choose_model(pairs: PointPairs, optimizer: str = "lsq", seed: int | None = 0
         try:
             inl = pairs.subset(np.nonzero(mask)[0])
             lin = cls.fit(inl)
-            full = fit_refined(cls, inl, refine, seed) if refine != "none" else lin
+            full = lin
+            if refine != "none":
+                from .optimize import OPTIMIZERS
+                full = lin.with_params(OPTIMIZERS[refine](lin, inl, seed=seed, settings=None, progress=None).params)
         except EyetohandError as exc:
             row.note = str(exc)
             continue
@@ -331,13 +406,10 @@ def choose_model(pairs: PointPairs, optimizer: str = "lsq", seed: int | None = 0
         row.train_rms = float(np.sqrt(np.mean(np.sum(full.residuals(pairs.subset(np.nonzero(mask)[0])) ** 2, axis=1))))
         masks[cls.kind] = mask
         fulls[cls.kind] = full
-        # a linear fit that least squares cannot improve is already the least-squares
-        # solution (affine, polynomials, similarity): its folds need no refinement
-        refines[cls.kind] = refine
-        if refine != "none":
-            f_lin, f_ref = (float(np.sum(m.residuals(inl)[:, :2] ** 2)) for m in (lin, full))
-            if f_lin <= f_ref * (1 + 1e-9) + 1e-300:
-                refines[cls.kind] = "none"
+        # folds: Gauss-Newton from the all-pairs least-squares fit when the final fit is least
+        # squares (refinement asked for, or a model whose own fit is least squares); else
+        # each fold gets the model's own linear fit
+        refines[cls.kind] = "lsq" if (refine != "none" or getattr(cls, "fit_is_least_squares", False)) else "none"
         usable.append(cls)
 
     if not usable:

@@ -314,7 +314,10 @@ class Cell:
         return self.backproject(uv, z)
 
     # ------------------------------------------------------------ point sets
-    def _pixels(self, rng: np.random.Generator, n: int | None, grid: tuple[int, int]) -> np.ndarray:
+    def _pixels(self, rng: np.random.Generator, n: int | None, grid: tuple[int, int], k: int = 0) -> np.ndarray:
+        """Random pixels or a grid in the covered area; the grid of the ``k``-th
+        height is shifted by a quarter of its spacing (alternately), so that
+        two heights never share a pixel."""
         cam = self.camera
         f = self.coverage
         lo = np.array([cam.cx - f * (cam.width - 1) / 2, cam.cy - f * (cam.height - 1) / 2])
@@ -324,6 +327,11 @@ class Cell:
         rows, cols = int(grid[0]), int(grid[1])
         if rows < 1 or cols < 1:
             raise InputError(f"grid must be at least 1x1; got {rows}x{cols}")
+        if k:
+            spacing = (hi - lo) / np.maximum(np.array([cols, rows]) - 1, 1)
+            margin = np.minimum(lo, np.array([cam.width - 1.0, cam.height - 1.0]) - hi)
+            shift = (1 if k % 2 else -1) * np.minimum(0.25 * spacing, np.maximum(margin, 0.0))
+            lo, hi = lo + shift, hi + shift
         vv, uu = np.meshgrid(np.linspace(lo[1], hi[1], rows), np.linspace(lo[0], hi[0], cols), indexing="ij")
         return np.column_stack([uu.ravel(), vv.ravel()])
 
@@ -388,8 +396,8 @@ class Cell:
             raise InputError("noise levels must be >= 0")
         rng = np.random.default_rng(seed)
         xyz_cmd = []
-        for h in hs:
-            px = self._pixels(rng, n, grid)
+        for j, h in enumerate(hs):
+            px = self._pixels(rng, n, grid, j)
             xyz_cmd.append(self.backproject(px, h))
         xyz_cmd = np.concatenate(xyz_cmd)
         N = len(xyz_cmd)
