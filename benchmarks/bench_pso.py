@@ -83,9 +83,9 @@ def main(argv: list[str] | None = None) -> int:
     model = PaperModel.fit(pairs)
     s = PRESETS["paper"]
     variants = {   # label -> settings of eyetohand's pso
-        "hybrid, 150 generations": {"preset": "paper", "patience": 10 * s.n_generations},
-        "hybrid, preset paper": {"preset": "paper"},
-        "hybrid, paper + stall stop (tol 1e-6, patience 10)": {"preset": "paper", "tol": 1e-6, "patience": 10},
+        "hybrid, preset paper (150 generations)": {"preset": "paper"},
+        "hybrid, preset paper + stall stop (tol 1e-9, patience 30)": {"preset": "paper", "tol": 1e-9, "patience": 30},
+        "hybrid, preset scaled (own initial spread, stall stop)": {"preset": "scaled"},
     }
 
     # warm-up (imports, caches) of both
@@ -178,8 +178,10 @@ def main(argv: list[str] | None = None) -> int:
         f"{t_call * 1e6:.1f} us, {t_call / s.n_particles * 1e9:.0f} ns per particle evaluation.",
         "",
         "The hybrid evaluates the population four times per generation (PSO move, crossover with the",
-        "personal bests, crossover with the global best, mutation); pyswarms once. \"preset paper\" stops",
-        "early only when the global best has not improved at all in 50 generations.",
+        "personal bests, crossover with the global best, mutation); pyswarms once. The paper preset runs",
+        "its 150 generations like the paper; with a stall stop it ends when the global best has not",
+        "improved by more than 1e-9 (relative) in 30 generations. The scaled preset starts from another",
+        "population (spread per parameter) and is shown for its run time only.",
         "",
         "Per seed (ms):",
         "",

@@ -10,7 +10,8 @@ from eyetohand.models import MODELS
 from eyetohand.models.paper import PaperModel
 from eyetohand.optimize import OPTIMIZERS
 from eyetohand.optimize.objective import fitness
-from eyetohand.optimize.pso import PRESETS, crossover, keep_better, resolve_settings, segment_mask
+from eyetohand.optimize.pso import (PRESETS, crossover, keep_better, mutate, resolve_settings, segment_mask,
+                                   segment_masks, velocity_update)
 
 run = OPTIMIZERS["pso"]
 SMALL = {"n_particles": 40, "n_generations": 30}
@@ -162,10 +163,24 @@ def test_operators():
     # one contiguous run of True per row
     assert np.all(np.sum(np.diff(m.astype(int), axis=1, prepend=0, append=0) == 1, axis=1) == 1)
     assert m[:, 0].any() and m[:, -1].any()                       # both ends reachable
+    starts = np.argmax(m, axis=1)
+    assert np.all(np.abs(np.bincount(starts, minlength=12) / 5000 - 1 / 12) < 0.02)   # i uniform
+    assert segment_masks(np.array([0.0, 0.9999]), 4).tolist() == [[True, False, False, False],
+                                                                 [False, False, False, True]]
+    # P(i, j) = 1/d * 1/(d - i): segments starting at 0 end anywhere with probability 1/(d*d)
+    ends0 = 12 - np.argmax(m[starts == 0][:, ::-1], axis=1)
+    assert np.all(np.abs(np.bincount(ends0, minlength=13)[1:] / len(ends0) - 1 / 12) < 0.05)
     X, best = np.zeros((6, 12)), np.ones(12)
-    C = crossover(X, best, np.random.default_rng(1))
-    assert set(np.unique(C)) <= {0.0, 1.0} and (C.sum(axis=1) >= 1).all()
-    Xk, fk = keep_better(X, np.array([1., 1, 1, 1, 1, 1]), C, np.array([0., 2, 1, 0.5, 3, 1]))
+    mask = segment_mask(6, 12, np.random.default_rng(1))
+    C = crossover(X, best, mask)
+    assert np.array_equal(C, mask.astype(float))
+    M = mutate(X, np.full((6, 12), 2.0), mask)
+    assert np.array_equal(M, 2.0 * mask)
+    V = velocity_update(np.ones((6, 12)), X, best + 1, best, 0.5, 1.0, 2.0, np.full((6, 12), 0.25),
+                        np.full((6, 12), 0.5))
+    assert np.allclose(V, 0.5 + 1.0 * 0.25 * 2 + 2.0 * 0.5 * 1)       # eq. (14) by hand
+    f = np.ones(6)
+    Xk, fk = keep_better(X.copy(), f.copy(), C, np.array([0., 2, 1, 0.5, 3, 1]))
     assert np.array_equal(fk, [0, 1, 1, 0.5, 1, 1])
     assert np.array_equal(Xk[[0, 3]], C[[0, 3]]) and np.array_equal(Xk[[1, 2, 4, 5]], X[[1, 2, 4, 5]])
 

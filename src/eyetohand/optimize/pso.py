@@ -107,7 +107,7 @@ class PSOSettings:
     crossover: bool = True
     mutation: bool = True
     tol: float = 0.0
-    patience: int = 50
+    patience: int = 150
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -175,10 +175,11 @@ def resolve_settings(settings: dict[str, Any] | None) -> PSOSettings:
 
 
 # --------------------------------------------------------------------------- operators
-# Pure functions over whole populations, (K, D) in and out.
+# Pure functions over whole populations, (K, D) in and out; the random numbers are drawn by
+# the caller, a few calls per generation.
 
 def velocity_update(V: np.ndarray, X: np.ndarray, pbest: np.ndarray, gbest: np.ndarray,
-                    w: float, c1: float, c2: float, rng: np.random.Generator) -> np.ndarray:
+                    w: float, c1: float, c2: float, r1: np.ndarray, r2: np.ndarray) -> np.ndarray:
     """Eq. (14): ``V <- w V + c1 r1 (pbest - X) + c2 r2 (gbest - X)``.
 
     Parameters
@@ -187,68 +188,99 @@ def velocity_update(V: np.ndarray, X: np.ndarray, pbest: np.ndarray, gbest: np.n
         Velocities, positions and personal bests.
     gbest : (D,) ndarray
         Global best.
-    rng : Generator
-        Draws ``r1`` and ``r2``, uniform on [0, 1), one per particle and dimension.
+    w, c1, c2 : float
+        Inertia weight and acceleration factors.
+    r1, r2 : (K, D) ndarray
+        Uniform random numbers on [0, 1), one per particle and dimension.
 
     Returns
     -------
-    (K, D) ndarray
+    (K, D) ndarray, the new velocities (``V`` is not modified).
     """
-    r1 = rng.random(X.shape)
-    r2 = rng.random(X.shape)
-    return w * V + c1 * r1 * (pbest - X) + c2 * r2 * (gbest - X)
+    out = pbest - X
+    out *= r1
+    out *= c1
+    t = gbest - X
+    t *= r2
+    t *= c2
+    out += t
+    out += w * V
+    return out
+
+
+def segment_masks(u: np.ndarray, d: int) -> np.ndarray:
+    """Random segments ``[i, j)`` of a ``d``-element encoding from uniform numbers.
+
+    ``i`` is uniform on ``0 .. d-1`` and, given ``i``, ``j`` is uniform on
+    ``i+1 .. d``, so every segment holds at least one coordinate.
+
+    Parameters
+    ----------
+    u : (...) ndarray
+        Uniform numbers on [0, 1), one per segment wanted.
+    d : int
+
+    Returns
+    -------
+    (..., d) bool ndarray, True inside each segment.
+    """
+    table, cdf = _segments(d)
+    return table[np.searchsorted(cdf, u, side="right")]
+
+
+def _segments(d: int, _cache: dict = {}) -> tuple[np.ndarray, np.ndarray]:
+    # every segment [i, j) of 0 .. d-1 as a (S, d) bool table, with the cumulative probability
+    # of drawing it: P(i, j) = 1/d * 1/(d - i)
+    if d not in _cache:
+        ij = [(i, j) for i in range(d) for j in range(i + 1, d + 1)]
+        k = np.arange(d)
+        table = np.array([(k >= i) & (k < j) for i, j in ij])
+        prob = np.array([1.0 / (d * (d - i)) for i, _ in ij])
+        cdf = np.cumsum(prob)
+        cdf[-1] = 1.0
+        _cache[d] = (table, cdf[:-1])          # searchsorted(cdf[:-1], u) in 0 .. S-1
+    return _cache[d]
 
 
 def segment_mask(n: int, d: int, rng: np.random.Generator) -> np.ndarray:
-    """A random segment ``[i, j)`` of the encoding for each of ``n`` particles.
-
-    ``i`` is uniform on ``0 .. d-1`` and ``j`` uniform on ``i+1 .. d``, so
-    every segment holds at least one coordinate.
-
-    Returns
-    -------
-    (n, d) bool ndarray
-    """
-    r = rng.random((2, n, 1))
-    i = np.floor(r[0] * d)                      # 0 .. d-1
-    j = i + 1.0 + np.floor(r[1] * (d - i))      # i+1 .. d
-    k = np.arange(d)
-    return (k >= i) & (k < j)
+    """(n, d) bool: one random segment per particle (see :func:`segment_masks`)."""
+    return segment_masks(rng.random(n), d)
 
 
-def crossover(X: np.ndarray, best: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """Section IV.B.3: each particle takes a random segment of its encoding from ``best``.
+def crossover(X: np.ndarray, best: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """Section IV.B.3: each particle takes the segment ``mask`` of its encoding from ``best``.
 
     Parameters
     ----------
     X : (K, D) ndarray
     best : (K, D) or (D,) ndarray
         Personal bests, or the global best.
+    mask : (K, D) bool ndarray
+        The segment of each particle (:func:`segment_masks`).
 
     Returns
     -------
     (K, D) ndarray, new individuals.
     """
-    mask = segment_mask(X.shape[0], X.shape[1], rng)
     return np.where(mask, best, X)
 
 
-def mutate(X: np.ndarray, spread: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """Section IV.B.4: normally distributed perturbation of a random segment.
+def mutate(X: np.ndarray, noise: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """Section IV.B.4: normally distributed perturbation of a segment of each particle.
 
     Parameters
     ----------
     X : (K, D) ndarray
-    spread : (D,) ndarray
-        Standard deviation of the noise for each parameter.
+    noise : (K, D) ndarray
+        Normal noise already scaled by each parameter's mutation spread.
+    mask : (K, D) bool ndarray
+        Which coordinates change.
 
     Returns
     -------
     (K, D) ndarray, new individuals.
     """
-    mask = segment_mask(X.shape[0], X.shape[1], rng)
-    noise = rng.standard_normal(X.shape) * spread
-    return X + np.where(mask, noise, 0.0)
+    return X + noise * mask
 
 
 def keep_better(X: np.ndarray, f: np.ndarray, C: np.ndarray, fc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -259,23 +291,24 @@ def keep_better(X: np.ndarray, f: np.ndarray, C: np.ndarray, fc: np.ndarray) -> 
     X, C : (K, D) ndarray
         Parents and children.
     f, fc : (K,) ndarray
-        Their fitness (eq. (16)).
+        Their fitness (eq. (16)); never NaN (the objective returns inf instead).
 
     Returns
     -------
-    X, f : the retained population and its fitness.
+    X, f : the retained population and its fitness (``X`` and ``f`` are updated in place).
     """
-    better = fc < f
-    return np.where(better[:, None], C, X), np.where(better, fc, f)
+    np.copyto(X, C, where=(fc < f)[:, None])
+    np.minimum(f, fc, out=f)
+    return X, f
 
 
 def update_bests(X: np.ndarray, f: np.ndarray, pbest: np.ndarray, pbest_f: np.ndarray,
                  gbest: np.ndarray, gbest_f: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
     """Personal bests (K, D), their fitness (K,), global best (D,) and its fitness after
-    seeing population ``X`` (K, D) with fitness ``f`` (K,)."""
-    better = f < pbest_f
-    pbest = np.where(better[:, None], X, pbest)
-    pbest_f = np.where(better, f, pbest_f)
+    seeing population ``X`` (K, D) with fitness ``f`` (K,); ``pbest`` and ``pbest_f`` are
+    updated in place."""
+    np.copyto(pbest, X, where=(f < pbest_f)[:, None])
+    np.minimum(pbest_f, f, out=pbest_f)
     k = int(np.argmin(pbest_f))
     if pbest_f[k] < gbest_f:
         gbest, gbest_f = pbest[k].copy(), float(pbest_f[k])
@@ -344,27 +377,32 @@ def run(model: Model, pairs: PointPairs, *, seed: int | None = 0, settings: dict
     history: list[float] = []
     message = f"reached {s.n_generations} generations"
     for gen in range(1, s.n_generations + 1):
-        V = velocity_update(V, X, pbest, gbest, s.w, s.c1, s.c2, rng)   # eq. (14)
-        X = X + V                                                         # eq. (15)
-        f = evaluate(X)                                                   # eq. (16)
+        # this generation's random numbers, in three calls
+        r = rng.random((2, K, D))                     # r1, r2 of eq. (14)
+        masks = segment_masks(rng.random((3, K)), D)   # crossover with pbest, with gbest, mutation
+        noise = rng.standard_normal((K, D))
+        noise *= mut_sd
+        V = velocity_update(V, X, pbest, gbest, s.w, s.c1, s.c2, r[0], r[1])   # eq. (14)
+        X = X + V                                                                # eq. (15)
+        f = evaluate(X)                                                          # eq. (16)
         nfev += K
         pbest, pbest_f, gbest, gbest_f = update_bests(X, f, pbest, pbest_f, gbest, gbest_f)
         if s.crossover:
-            C = crossover(X, pbest, rng)                                  # IV.B.3, with pbest
+            C = crossover(X, pbest, masks[0])                                    # IV.B.3, with pbest
             X, f = keep_better(X, f, C, evaluate(C))
             pbest, pbest_f, gbest, gbest_f = update_bests(X, f, pbest, pbest_f, gbest, gbest_f)
-            C = crossover(X, gbest, rng)                                  # IV.B.3, with gbest
+            C = crossover(X, gbest, masks[1])                                    # IV.B.3, with gbest
             X, f = keep_better(X, f, C, evaluate(C))
             nfev += 2 * K
         if s.mutation:
-            C = mutate(X, mut_sd, rng)                                    # IV.B.4
+            C = mutate(X, noise, masks[2])                                       # IV.B.4
             X, f = keep_better(X, f, C, evaluate(C))
             nfev += K
         pbest, pbest_f, gbest, gbest_f = update_bests(X, f, pbest, pbest_f, gbest, gbest_f)
         history.append(gbest_f)
         if progress is not None:
             progress(gen, s.n_generations, gbest_f)
-        if gen >= s.patience:
+        if s.patience <= gen < s.n_generations:
             ref = history[gen - 1 - s.patience] if gen > s.patience else f_init
             if not (ref - gbest_f > s.tol * abs(ref)):
                 message = (f"stalled: no relative improvement above {s.tol:g} in {s.patience} generations "
@@ -378,4 +416,4 @@ def run(model: Model, pairs: PointPairs, *, seed: int | None = 0, settings: dict
 
 
 __all__ = ["PRESETS", "PSOSettings", "crossover", "keep_better", "mutate", "resolve_settings", "run",
-           "segment_mask", "update_bests", "velocity_update"]
+           "segment_mask", "segment_masks", "update_bests", "velocity_update"]
