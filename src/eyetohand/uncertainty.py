@@ -229,22 +229,39 @@ def cv_estimate(model: Model, pairs: PointPairs, refine: str | None = None, seed
     if cls.min_pairs() > n_train:
         return {"scheme": scheme, "rms": None, "note": f"needs {cls.min_pairs()} pairs, a fold has {n_train}"}
     try:
-        err = _held_out_errors(cls, pairs, np.ones(n, dtype=bool), folds, refine, seed)
+        err = _held_out_errors(cls, pairs, np.ones(n, dtype=bool), folds, refine, seed,
+                               start=model if refine != "none" else None)
     except Exception as exc:  # a fold that cannot be fitted: report, do not fail the calibration
         return {"scheme": scheme, "rms": None, "note": str(exc)}
     if not np.all(np.isfinite(err)):
         return {"scheme": scheme, "rms": None, "note": "a fold gives an undefined mapping"}
     rms, se, mx = cv_score(err)
-    return {"scheme": scheme, "refine": refine, "rms": rms, "se": se, "max": mx}
+    return {"scheme": scheme, "refine": refine, "rms": rms, "se": se, "max": mx, "n": n}
 
 
-def describe(model: Model, pairs: PointPairs, cv: bool = True) -> dict[str, Any]:
-    """The uncertainty diagnostics stored in a calibration file (JSON-able)."""
+def describe(model: Model, pairs: PointPairs, cv: bool = True,
+             selection: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The uncertainty diagnostics stored in a calibration file (JSON-able).
+
+    ``noise_sigma`` and ``dof`` (:func:`fit_uncertainty`), ``uncertainty``
+    (those plus the predicted error at the calibration pixels), and ``cv``:
+    the cross-validation estimate of the error on new points, taken from
+    ``selection`` (a :meth:`Selection.to_dict`) when the model was chosen
+    automatically, else computed (:func:`cv_estimate`) when ``cv``.
+    """
     out: dict[str, Any] = {}
+    if selection is not None:
+        row = next((r for r in selection.get("candidates", []) if r.get("model") == selection.get("chosen")), None)
+        if row is not None and row.get("cv_rms") is not None and row.get("model") == model.kind:
+            out["cv"] = {"scheme": selection.get("scheme"), "refine": selection.get("refine"),
+                         "rms": row["cv_rms"], "se": row["cv_se"], "max": row["max"],
+                         "n": selection.get("n_scored"), "source": "model selection"}
+            cv = False
     try:
         unc = fit_uncertainty(model, pairs)
     except Exception as exc:  # never fail a calibration over its error report
-        return {"uncertainty_note": f"not computed: {exc}"}
+        out["uncertainty_note"] = f"not computed: {exc}"
+        return out
     d = unc.to_dict()
     if np.isfinite(unc.sigma):
         pe = unc.predicted_error(pairs.uv, pairs.z if model.multi_height else None)
