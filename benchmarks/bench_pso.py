@@ -29,8 +29,8 @@ import numpy as np  # noqa: E402
 RESULTS = Path(__file__).resolve().parent / "results"
 
 
-def _pyswarms_run(model, pairs, X0: np.ndarray, s, seed: int) -> tuple[float, float, int]:
-    """One pyswarms GlobalBestPSO run; returns (seconds, best fitness, population calls)."""
+def _pyswarms_run(model, pairs, X0: np.ndarray, s, seed: int) -> tuple[float, float, int, np.ndarray]:
+    """One pyswarms GlobalBestPSO run; returns (seconds, best fitness, population calls, best position)."""
     import pyswarms as ps
     from eyetohand.optimize.objective import fitness
 
@@ -47,8 +47,8 @@ def _pyswarms_run(model, pairs, X0: np.ndarray, s, seed: int) -> tuple[float, fl
     opt = ps.single.GlobalBestPSO(n_particles=s.n_particles, dimensions=X0.shape[1],
                                   options={"c1": s.c1, "c2": s.c2, "w": s.w}, init_pos=X0.copy())
     opt.swarm.velocity = np.zeros_like(X0)             # as ours; pyswarms would draw U[0, 1)
-    best, _ = opt.optimize(cost, iters=s.n_generations, verbose=False)
-    return time.perf_counter() - t0, float(best), calls
+    best, pos = opt.optimize(cost, iters=s.n_generations, verbose=False)
+    return time.perf_counter() - t0, float(best), calls, np.asarray(pos)
 
 
 def _ours_run(model, pairs, settings: dict, seed: int):
@@ -64,6 +64,59 @@ def _initial_positions(model, pairs, s, seed: int) -> np.ndarray:
     X = model.params + rng.standard_normal((s.n_particles, model.n_params)) * s.init_spread
     X[0] = model.params
     return X
+
+
+def preset_behaviour(model, pairs, check, seeds: int) -> list[dict]:
+    """Paper vs scaled preset on the paper's data: from the linear solution and from a bad start
+    (every parameter moved by one param_scale in a seeded random direction, about 15 mm of fitness)."""
+    from eyetohand.optimize import OPTIMIZERS
+    from eyetohand.optimize.objective import fitness
+    run = OPTIMIZERS["pso"]
+    rng = np.random.default_rng(100)
+    bad = model.with_params(model.params + model.param_scale(pairs) * rng.standard_normal(model.n_params))
+    out = []
+    for start_name, start in (("linear solution", model), ("bad start", bad)):
+        for preset, extra in (("paper", {}), ("scaled", {}), ("scaled", {"n_generations": 300})):
+            for seed in range(seeds):
+                t0 = time.perf_counter()
+                res = run(start, pairs, seed=seed, settings={"preset": preset, **extra})
+                dt = time.perf_counter() - t0
+                e = np.linalg.norm(model.forward(res.params, check.uv, check.z) - check.xyz, axis=1)
+                out.append({"start": start_name, "preset": preset, "n_generations": res.settings["n_generations"],
+                            "seed": seed, "fitness_start": res.fitness_start, "fitness": res.fitness,
+                            "generations": len(res.history), "check_rms": float(np.sqrt(np.mean(e ** 2))),
+                            "s": dt})
+        from eyetohand.optimize.pso import PRESETS
+        ps = PRESETS["paper"]
+        for seed in range(seeds):
+            t, f, _, pos = _pyswarms_run(start, pairs, _initial_positions(start, pairs, ps, seed), ps, seed)
+            e = np.linalg.norm(model.forward(pos, check.uv, check.z) - check.xyz, axis=1)
+            out.append({"start": start_name, "preset": "pyswarms GlobalBestPSO (paper's coefficients and spread)",
+                        "n_generations": ps.n_generations, "seed": seed,
+                        "fitness_start": float(fitness(start, start.params, pairs)), "fitness": f,
+                        "generations": ps.n_generations, "check_rms": float(np.sqrt(np.mean(e ** 2))), "s": t})
+    return out
+
+
+def time_to_match(start, pairs, seeds: int) -> list[dict]:
+    """From ``start``: pyswarms' fitness after its 150 iterations, and the wall time the hybrid
+    (preset paper, same initial positions) needs to reach that fitness (progress callback times)."""
+    from eyetohand.optimize import OPTIMIZERS
+    from eyetohand.optimize.pso import PRESETS
+    s = PRESETS["paper"]
+    out = []
+    for seed in range(seeds):
+        t_ps, f_ps, _, _ = _pyswarms_run(start, pairs, _initial_positions(start, pairs, s, seed), s, seed)
+        stamps: list[tuple[float, float]] = []
+        t0 = time.perf_counter()
+        res = OPTIMIZERS["pso"](start, pairs, seed=seed, settings={"preset": "paper"},
+                                progress=lambda g, n, best: stamps.append((time.perf_counter() - t0, best)))
+        t_all = time.perf_counter() - t0
+        reach = next(((g + 1, t) for g, (t, best) in enumerate(stamps) if best <= f_ps), (None, None))
+        out.append({"seed": seed, "pyswarms_s": t_ps, "pyswarms_fitness": f_ps, "hybrid_s": t_all,
+                    "hybrid_fitness": res.fitness, "hybrid_generations_to_match": reach[0],
+                    "hybrid_s_to_match": reach[1]})
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -101,7 +154,7 @@ def main(argv: list[str] | None = None) -> int:
             order.reverse()
         for label in order:
             if label == "pyswarms":
-                t, f, calls = _pyswarms_run(model, pairs, X0, s, seed)
+                t, f, calls, _ = _pyswarms_run(model, pairs, X0, s, seed)
                 row["pyswarms"] = {"s": t, "fitness": f, "particle_evals": calls * s.n_particles,
                                    "generations": s.n_generations}
             else:
@@ -149,8 +202,14 @@ def main(argv: list[str] | None = None) -> int:
                         "pyswarms": pyswarms.__version__, "machine": platform.machine(),
                         "OPENBLAS_NUM_THREADS": os.environ.get("OPENBLAS_NUM_THREADS")},
     }
+    behaviour = preset_behaviour(model, pairs, datasets.paper().check, args.seeds)
+    out["presets"] = behaviour
+    rng = np.random.default_rng(100)            # the same bad start as preset_behaviour
+    bad = model.with_params(model.params + model.param_scale(pairs) * rng.standard_normal(model.n_params))
+    match = time_to_match(bad, pairs, args.seeds)
+    out["time_to_match_bad_start"] = match
     RESULTS.mkdir(parents=True, exist_ok=True)
-    (RESULTS / "pso.json").write_text(json.dumps(out, indent=2) + "\n")
+    (RESULTS / "pso.json").write_text(json.dumps(out, indent=2, allow_nan=False) + "\n")
 
     lines = [
         "# Hybrid PSO vs pyswarms GlobalBestPSO",
@@ -190,6 +249,34 @@ def main(argv: list[str] | None = None) -> int:
     ]
     for r in rows:
         lines.append(f"| {r['seed']} | " + " | ".join(f"{r[lab]['s'] * 1e3:.1f}" for lab in labels) + " |")
+    ok = [m for m in match if m["hybrid_s_to_match"] is not None]
+    lines += ["", "## From a bad start: time to reach pyswarms' result", "",
+              "Start: every parameter moved by one `param_scale` in a seeded random direction (fitness "
+              f"{float(fitness(bad, bad.params, pairs)):.2f} mm); both with the paper's coefficients, population "
+              "and initial spread, the same initial positions. Time for the hybrid (preset paper) to reach the "
+              "fitness pyswarms has after its 150 iterations (wall time at the end of that generation).", "",
+              "| seed | pyswarms: 150 iterations | pyswarms fitness | hybrid: generations to match | hybrid: time to match "
+              "| hybrid: 150 generations | hybrid fitness |",
+              "| --- | --- | --- | --- | --- | --- | --- |"]
+    for m in match:
+        g, t = m["hybrid_generations_to_match"], m["hybrid_s_to_match"]
+        lines.append(f"| {m['seed']} | {m['pyswarms_s'] * 1e3:.1f} ms | {m['pyswarms_fitness']:.4f} "
+                     f"| {g if g is not None else 'not reached'} | {t * 1e3 if t is not None else float('nan'):.1f} ms "
+                     f"| {m['hybrid_s'] * 1e3:.1f} ms | {m['hybrid_fitness']:.4f} |")
+    if ok:
+        lines += ["", f"Median: pyswarms {statistics.median(m['pyswarms_s'] for m in match) * 1e3:.1f} ms; the hybrid "
+                  f"matches its result after {statistics.median(m['hybrid_s_to_match'] for m in ok) * 1e3:.1f} ms "
+                  f"(ratio {statistics.median(m['hybrid_s_to_match'] / m['pyswarms_s'] for m in ok):.2f}, "
+                  f"{len(ok)} of {len(match)} seeds reached it)."]
+    lines += ["", "## Presets on the paper's data", "",
+              "Fitness eq. (16) on Table 1 (mm) and rms 2-norm error on Table 2's 9 check points (mm), per seed; "
+              "\"bad start\": every parameter moved by one `param_scale` in a seeded random direction.", "",
+              "| start | preset | max generations | seed | fitness at start | fitness | generations run "
+              "| check rms | time |",
+              "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for b in behaviour:
+        lines.append(f"| {b['start']} | {b['preset']} | {b['n_generations']} | {b['seed']} | {b['fitness_start']:.10f} "
+                     f"| {b['fitness']:.10f} | {b['generations']} | {b['check_rms']:.5f} | {b['s'] * 1e3:.0f} ms |")
     lines += ["", f"Python {platform.python_version()}, numpy {np.__version__}, pyswarms {pyswarms.__version__}, "
               f"OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS')}.", ""]
     (RESULTS / "pso.md").write_text("\n".join(lines))
