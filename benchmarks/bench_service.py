@@ -204,7 +204,7 @@ def main(argv: list[str] | None = None) -> int:
     load_after = os.getloadavg()
     goal = rows[1]
     result = {
-        "benchmark": "service", "command": "python -m benchmarks service -- " + " ".join(argv or []),
+        "benchmark": "service", "command": "python -m benchmarks service" + (" -- " + " ".join(argv) if argv else ""),
         "machine": {"python": platform.python_version(), "cpus": os.cpu_count(), "platform": platform.platform(),
                     "loadavg_1min_before": load_before[0], "loadavg_1min_after": load_after[0],
                     "http_parser": _parser()},

@@ -286,8 +286,11 @@ def test_bad_map_requests(client, cid, body, status, message):
 
 
 def test_not_json_content_type(client, cid):
-    r = raw(client, "POST", f"/api/calibrations/{cid}/map", b'{"points": [{"u": 1, "v": 2}]}', ctype="text/plain")
-    assert r.status_code == 422 and "Content-Type: application/json" in r.json()["detail"]
+    for ctype in ("text/plain", "application/x-www-form-urlencoded", None):
+        headers = {"content-type": ctype} if ctype else {}
+        for path in (f"/api/calibrations/{cid}/map", "/api/calibrations"):
+            r = client.post(path, content=b'{"points": [{"u": 1, "v": 2}]}', headers=headers)
+            assert r.status_code == 422 and "Content-Type: application/json" in r.json()["detail"], (ctype, path)
 
 
 def test_unknown_ids_are_404(client):

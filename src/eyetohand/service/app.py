@@ -396,7 +396,7 @@ def create_app(data_dir: str | Path | None = None, *, token: str | None = None,
         return Response(out, media_type="application/json")
 
     async def map_fast(request: Request) -> Response:
-        ctype = request.headers.get("content-type", "application/json")
+        ctype = request.headers.get("content-type", "")
         if "json" not in ctype:
             raise RequestValidationError([{"type": "model_attributes_type", "loc": ("body",), "msg": "",
                                            "input": b""}])
