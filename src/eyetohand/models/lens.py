@@ -31,14 +31,16 @@ import numpy as np
 
 from ..errors import DegenerateError
 from ..pairs import PointPairs, check_geometry
-from .affine import CHUNK, apply_norm, check_single_height, norm_state
+from .affine import apply_norm, check_single_height, norm_state
 from .base import Model, planar_state, register_model
 from .homography import NAMES as H_NAMES, solve_dlt
 
 DIST_NAMES = ["k1", "k2", "p1", "p2"]
-#: Newton steps of the undistortion (it stops earlier once every step is below NEWTON_TOL)
+#: Newton steps of the undistortion (it stops after the first step below NEWTON_TOL)
 NEWTON_MAX = 12
-NEWTON_TOL = 1e-14
+NEWTON_TOL = 1e-8
+#: points per chunk of the single-vector forward (about 30 temporaries stay in cache)
+LENS_CHUNK = 1 << 14
 
 
 def distortion_state(uv: np.ndarray, centre: Any = None, scale: Any = None) -> list[float]:
@@ -60,27 +62,78 @@ def distort(x: np.ndarray, y: np.ndarray, k1, k2, p1, p2) -> tuple[np.ndarray, n
 
 
 def undistort(xd: np.ndarray, yd: np.ndarray, k1, k2, p1, p2) -> tuple[np.ndarray, np.ndarray]:
-    """Invert :func:`distort` by Newton's method (vectorised over points and parameter vectors)."""
-    fx, fy = distort(xd, yd, k1, k2, p1, p2)
-    x = 2 * xd - fx                                   # p0 = pd - D(pd), D(p) = distort(p) - p
-    y = 2 * yd - fy
+    """Invert :func:`distort` by Newton's method (vectorised over points and parameter vectors).
+
+    The start is the series inverse of the radial part (Drap & Lefevre 2016,
+    to r^8) minus the tangential shift at the distorted point, so that two or
+    three Newton steps reach machine precision even for a wide-angle lens.
+    Newton converges quadratically, so it stops after the first step below
+    1e-8 (normalised units): what is left is about the square of that step.
+    """
+    P1, P2 = 2.0 * p1, 2.0 * p2
+    b1, b2 = -k1, 3.0 * k1 * k1 - k2
+    b3 = -12.0 * k1 ** 3 + 8.0 * k1 * k2
+    b4 = 55.0 * k1 ** 4 - 55.0 * k1 * k1 * k2 + 5.0 * k2 * k2
+    x2, y2, xy = xd * xd, yd * yd, xd * yd
+    r2 = x2 + y2
+    s = r2 * b4
+    s += b3
+    s *= r2
+    s += b2
+    s *= r2
+    s += b1
+    s *= r2
+    s += 1.0
+    x = xd * s
+    x -= P1 * xy
+    x -= p2 * r2
+    x -= P2 * x2
+    y = yd * s
+    y -= p1 * r2
+    y -= P1 * y2
+    y -= P2 * xy
     for _ in range(NEWTON_MAX):
-        r2 = x * x + y * y
-        rad = 1 + r2 * (k1 + k2 * r2)
-        g = 2 * k1 + 4 * k2 * r2                      # d rad / d(r2) times 2
-        ex = x * rad + 2 * p1 * x * y + p2 * (r2 + 2 * x * x) - xd
-        ey = y * rad + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y - yd
-        gxy = g * x * y + 2 * p1 * x + 2 * p2 * y
-        a = rad + g * x * x + 2 * p1 * y + 6 * p2 * x
-        d = rad + g * y * y + 6 * p1 * y + 2 * p2 * x
-        det = a * d - gxy * gxy
-        dx = (d * ex - gxy * ey) / det
-        dy = (a * ey - gxy * ex) / det
-        x = x - dx
-        y = y - dy
-        # NaN (a parameter vector whose lens folds over) must not stop the others
-        step = np.nanmax(np.abs(dx), initial=0.0) + np.nanmax(np.abs(dy), initial=0.0)
-        if step <= NEWTON_TOL:
+        x2, y2, xy = x * x, y * y, x * y
+        r2 = x2 + y2
+        rad = k2 * r2
+        rad += k1
+        rad *= r2
+        rad += 1.0
+        g = r2 * (4.0 * k2)                           # d rad / d(r2), times 2
+        g += 2.0 * k1
+        ex = x * rad                                  # distorted minus target, x and y
+        ex += P1 * xy
+        ex += p2 * r2
+        ex += P2 * x2
+        ex -= xd
+        ey = y * rad
+        ey += p1 * r2
+        ey += P1 * y2
+        ey += P2 * xy
+        ey -= yd
+        b = g * xy                                    # Jacobian [[a, b], [b, d]]
+        b += P1 * x
+        b += P2 * y
+        a = g * x2
+        a += rad
+        a += P1 * y
+        a += (3.0 * P2) * x
+        d = g * y2
+        d += rad
+        d += (3.0 * P1) * y
+        d += P2 * x
+        det = a * d
+        det -= b * b
+        dx = d * ex
+        dx -= b * ey
+        dx /= det
+        dy = a * ey
+        dy -= b * ex
+        dy /= det
+        x -= dx
+        y -= dy
+        # NaN (a parameter vector whose lens folds over) keeps iterating to NEWTON_MAX, harmlessly
+        if max(np.abs(dx, out=dx).max(initial=0.0), np.abs(dy, out=dy).max(initial=0.0)) <= NEWTON_TOL:
             break
     return x, y
 
@@ -155,8 +208,8 @@ class LensModel(Model):
         out = np.empty(params.shape[:-1] + (n, 3))
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
             if params.ndim == 1:
-                for s in range(0, n, CHUNK):
-                    e = min(s + CHUNK, n)
+                for s in range(0, n, LENS_CHUNK):
+                    e = min(s + LENS_CHUNK, n)
                     xd = (uv[s:e, 0] - cu) / f
                     yd = (uv[s:e, 1] - cv) / f
                     x, y = undistort(xd, yd, *dist)

@@ -28,7 +28,7 @@ from ..errors import DegenerateError
 from ..pairs import PointPairs, check_geometry
 from .affine import CHUNK, height_groups
 from .base import Model, register_model
-from .lens import DIST_NAMES, distortion_state, split_params, undistort
+from .lens import DIST_NAMES, LENS_CHUNK, distortion_state, split_params, undistort
 
 P_NAMES = [f"p{r}{c}" for r in (1, 2, 3) for c in (1, 2, 3, 4)][:11]
 
@@ -122,8 +122,9 @@ class _MultiHeight(Model):
         P, dist = split_params(params, 11)
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
             if params.ndim == 1:
-                for s in range(0, n, CHUNK):
-                    e = min(s + CHUNK, n)
+                chunk = LENS_CHUNK if self.with_lens else CHUNK
+                for s in range(0, n, chunk):
+                    e = min(s + chunk, n)
                     out[s:e, 0], out[s:e, 1] = self._xy(P, dist, uv[s:e], z[s:e])
             else:
                 out[..., 0], out[..., 1] = self._xy(P, dist, uv, z)
