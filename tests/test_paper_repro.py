@@ -94,7 +94,7 @@ def test_report_files(rep):
     assert md.count("| id | image (u, v) | actual (x, y, z) |") == len(r.methods)
     assert "Table 3" in md and "does not reproduce" in md
     lin = r.method("linear")
-    assert f"| {lin.label} | computed | {lin.summary['rms']:.4f} |" in md
+    assert f"| {lin.label} | computed | {lin.summary['rms']:.5f} |" in md
     with open(out / "check_linear.csv", newline="") as fh:
         rows = list(csv.DictReader(fh))
     assert len(rows) == 9 and {"u", "v", "x", "y", "z", "x_calc", "ex", "norm"} <= set(rows[0])

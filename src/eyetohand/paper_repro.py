@@ -153,10 +153,10 @@ class PaperReproduction:
         u = self.check.units
         rows = self.summary_rows()
         w = max(len(r["label"]) for r in rows)
-        head = f"{'method':<{w}}  {'rms':>8}  {'mean':>8}  {'max':>8}   (2-norm error on the 9 check points, {u})"
+        head = f"{'method':<{w}}  {'rms':>8}  {'mean':>8}  {'max':>8}   (2-norm error on the {len(self.check)} check points, {u})"
         lines = [head]
         for r in rows:
-            lines.append(f"{r['label']:<{w}}  {r['rms']:8.4f}  {r['mean']:8.4f}  {r['max']:8.4f}")
+            lines.append(f"{r['label']:<{w}}  {r['rms']:8.5f}  {r['mean']:8.5f}  {r['max']:8.5f}")
         return "\n".join(lines)
 
     def to_dict(self) -> dict[str, Any]:
@@ -444,7 +444,7 @@ def report_markdown(rep: PaperReproduction) -> str:
         "| --- | --- | --- | --- | --- |",
     ]
     for r in rep.summary_rows():
-        L.append(f"| {r['label']} | {r['source']} | {r['rms']:.4f} | {r['mean']:.4f} | {r['max']:.4f} |")
+        L.append(f"| {r['label']} | {r['source']} | {r['rms']:.5f} | {r['mean']:.5f} | {r['max']:.5f} |")
     L += ["", "Fit on Table 1 (computed methods):", "",
           f"| method | fitness eq. (16) at start | fitness eq. (16) | rms on Table 1 ({u}) | stop |",
           "| --- | --- | --- | --- | --- |"]

@@ -24,21 +24,30 @@ Where this departs from or reads into the paper
 * Initial population: normal around the starting (linear) solution, eq. (8).
   The paper's "variance sqrt(2)" is read literally as variance, i.e.
   standard deviation ``2 ** 0.25 = 1.189`` for every raw parameter ``b_ij``
-  (preset ``paper``).  As the ``b_ij`` differ by orders of magnitude
-  (``b34`` ~ 1e-3, ``b14`` ~ 1e3) this spread is enormous for some entries and
-  tiny for others; preset ``scaled`` instead spreads each parameter by a
-  factor times :meth:`~eyetohand.models.base.Model.param_scale`.
+  (preset ``paper``).  The ``b_ij`` differ by orders of magnitude in size and
+  sensitivity: on the paper's data one unit of ``b14`` moves the mapped points
+  by about 0.08 mm rms, one unit of ``b32`` by about 1e5 mm, so this spread is
+  negligible for some entries and enormous for others, and nearly every
+  random particle is far worse than the start.  Preset ``scaled`` instead
+  spreads each parameter by a factor times
+  :meth:`~eyetohand.models.base.Model.param_scale` (the step that moves the
+  mapped points by one robot unit rms).
 * The starting solution itself is particle 0 of the initial population, so
   the result is never worse than it (elitism from generation 0).
 * Initial velocities are zero (the paper does not say); no velocity clamp.
 * Crossover copies the segment from the best (the paper: "the intermediate
   individual coding is crossed with the individual extremes and the
-  population extremes"); mutation adds ``N(0, mutation_spread**2)`` to every
-  coordinate of a random segment (the paper: "randomly generating particles
-  by normal distribution").  The paper gives no mutation spread; both
-  presets use the same rule as for the initial spread.
+  population extremes"); the segment start ``i`` is uniform on ``0 .. D-1``
+  and its end ``j`` uniform on ``i+1 .. D``.  Mutation adds normal noise to
+  every coordinate of such a segment (the paper: "randomly generating
+  particles by normal distribution").  The paper gives no mutation spread:
+  preset ``paper`` uses its initial spread, preset ``scaled`` 0.01 x
+  ``param_scale``.
 * Accepted crossover/mutation children move the particle but keep its
   velocity.
+* Termination: preset ``paper`` runs its 150 generations (the paper chose 150
+  from Fig. 4); preset ``scaled`` also stops when the global best has not
+  improved by more than 1e-9 (relative) in 30 generations.
 """
 
 from __future__ import annotations
