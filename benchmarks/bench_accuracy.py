@@ -1,0 +1,370 @@
+"""Accuracy of the automatic model choice: paper data, simulated cells, timing.
+
+``OPENBLAS_NUM_THREADS=1 .venv/bin/python -m benchmarks accuracy [-- --seeds N --quick]``
+
+(a) The paper's data: the model chosen by ``auto`` from Table 1 alone, its
+    rms on the 9 check points of Table 2, beside the paper's method (model
+    ``paper``, linear; and with the hybrid PSO) and every single model refined
+    by least squares.
+(b) Every preset cell of :mod:`eyetohand.simulate`: error of the fitted map on
+    200 noise-free check points (rms and max, robot units; median over seeds)
+    for ``auto`` (``calibrate(model="auto", optimizer="lsq", outliers="auto")``),
+    for ``auto`` without outlier rejection, for the oracle, and for the paper's
+    method (linear and hybrid PSO).
+
+    The oracle knows the camera's intrinsics and lens distortion exactly and
+    which pairs are planted outliers.  It undistorts the calibration pixels
+    with the true lens, fits the projective map from the undistorted
+    normalised coordinates to the robot (a homography at one height, a 3x4
+    projection at several), by DLT and then least squares in robot units, on
+    the true inliers, and maps the check pixels the same way.  It is the
+    best one can do with the noisy calibration pairs when only the pose is
+    unknown and the fit is least squares in robot units.
+(c) Timing: ``choose_model`` and the whole ``calibrate(model="auto")`` on 25
+    pairs, median of repeated runs.
+
+Writes ``benchmarks/results/accuracy.md`` and ``accuracy.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+from scipy.optimize import least_squares
+
+import eyetohand as eh
+from eyetohand.models.base import normalisation
+from eyetohand.select import choose_model, fit_refined
+from eyetohand.simulate import CELLS, Cell
+
+RESULTS = Path(__file__).resolve().parent / "results"
+
+
+# --------------------------------------------------------------------------- oracle
+
+def _undistorted(cell: Cell, uv: np.ndarray) -> np.ndarray:
+    cam = cell.camera
+    xd = np.column_stack([(uv[:, 0] - cam.cx) / cam.fx, (uv[:, 1] - cam.cy) / cam.fy])
+    return cam.undistort(xd)
+
+
+def _h_apply(h: np.ndarray, xn: np.ndarray) -> np.ndarray:
+    H = np.append(h, 1.0).reshape(3, 3)
+    q = np.column_stack([xn, np.ones(len(xn))]) @ H.T
+    return q[:, :2] / q[:, 2:]
+
+
+def _p_backproject(p: np.ndarray, xn: np.ndarray, z: np.ndarray) -> np.ndarray:
+    P = np.append(p, 1.0).reshape(3, 4)
+    # rows of  xn * (P3 . X) = P1,2 . X  solved for x, y at the given z
+    a = P[:2, None, :] - xn.T[:, :, None] * P[2][None, None, :]       # (2, N, 4)
+    A = np.moveaxis(a[:, :, :2], 1, 0)                                 # (N, 2, 2)
+    b = -(a[:, :, 2] * z + a[:, :, 3]).T                               # (N, 2)
+    return np.linalg.solve(A, b[..., None])[..., 0]
+
+
+class Oracle:
+    """True-lens undistortion + projective map fitted by least squares in robot units."""
+
+    def __init__(self, cell: Cell, pairs: eh.PointPairs):
+        self.cell = cell
+        xn = _undistorted(cell, pairs.uv)
+        xy, z = pairs.xyz[:, :2], pairs.z
+        self.multi = len(pairs.heights()) >= 2
+        if not self.multi:
+            T, S = normalisation(xn), normalisation(xy)
+            a = (T[:2, :2] @ xn.T).T + T[:2, 2]
+            b = (S[:2, :2] @ xy.T).T + S[:2, 2]
+            n = len(a)
+            G = np.zeros((2 * n, 9))
+            G[0::2, 0:2], G[0::2, 2] = a, 1
+            G[0::2, 6:8], G[0::2, 8] = -b[:, :1] * a, -b[:, 0]
+            G[1::2, 3:5], G[1::2, 5] = a, 1
+            G[1::2, 6:8], G[1::2, 8] = -b[:, 1:] * a, -b[:, 1]
+            Hn = np.linalg.svd(G)[2][-1].reshape(3, 3)
+            H = np.linalg.inv(S) @ Hn @ T
+            h0 = (H / H[2, 2]).ravel()[:8]
+            res = least_squares(lambda h: (_h_apply(h, xn) - xy).ravel(), h0, method="lm", xtol=1e-14, ftol=1e-14)
+            self.h = res.x
+        else:
+            X = np.column_stack([pairs.xyz, np.ones(len(pairs))])
+            n = len(X)
+            G = np.zeros((2 * n, 12))
+            G[0::2, 0:4], G[0::2, 8:12] = X, -xn[:, :1] * X
+            G[1::2, 4:8], G[1::2, 8:12] = X, -xn[:, 1:] * X
+            P = np.linalg.svd(G)[2][-1].reshape(3, 4)
+            p0 = (P / P[2, 3]).ravel()[:11]
+            res = least_squares(lambda p: (_p_backproject(p, xn, z) - xy).ravel(), p0, method="lm",
+                                xtol=1e-14, ftol=1e-14)
+            self.p = res.x
+
+    def map(self, uv: np.ndarray, z: np.ndarray) -> np.ndarray:
+        xn = _undistorted(self.cell, uv)
+        return _p_backproject(self.p, xn, z) if self.multi else _h_apply(self.h, xn)
+
+
+# --------------------------------------------------------------------------- experiment
+
+def _k1_model():
+    """An experimental candidate, not registered: the lens model with k2 = p1 = p2 = 0
+    (homography plus one radial coefficient, 9 parameters)."""
+    from eyetohand.models.lens import LensModel
+    from eyetohand.optimize.lsq import refine
+
+    class LensK1(LensModel):
+        kind = "lens-k1 (experimental)"
+        param_names = LensModel.param_names[:9]
+
+        @classmethod
+        def min_pairs(cls) -> int:
+            return 6
+
+        @classmethod
+        def _fit(cls, pairs, **options):
+            start = LensModel._fit(pairs, refine=False)
+            m = cls(start.params[:9], start.state)
+            return m.with_params(refine(m, pairs).params)
+
+        def forward(self, params, uv, z):
+            params = np.asarray(params, dtype=float)
+            full = np.concatenate([params, np.zeros(params.shape[:-1] + (3,))], axis=-1)
+            return LensModel.forward(self, full, uv, z)
+
+    return LensK1
+
+
+def experiment_k1(seeds: int) -> dict:
+    """Auto with the registry plus the experimental 9-parameter lens candidate, single-height cells."""
+    if "lens" not in eh.MODELS:
+        return {}
+    K1 = _k1_model()
+    out = {}
+    d = eh.datasets.paper()
+    cands = [c for k, c in eh.MODELS.items() if k != "paper" and not c.multi_height] + [K1]
+    sel = choose_model(d.calibration, optimizer="lsq", candidates=cands)
+    m = fit_refined(next(c for c in cands if c.kind == sel.kind), d.calibration, "lsq")
+    k1 = fit_refined(K1, d.calibration, "lsq")
+    out["paper data (Table 2 check)"] = {"rms": _err(m(d.check.uv), d.check)[0], "oracle": None, "ratio": None,
+                                         "chosen": [sel.kind], "k1_rms": _err(k1(d.check.uv), d.check)[0],
+                                         "table": sel.format_table()}
+    for name, make in CELLS.items():
+        cell = make()
+        if len(cell.heights) > 1:
+            continue
+        ratios, chosen, a_rms, o_rms = [], [], [], []
+        for seed in range(seeds):
+            pairs, info = cell.calibration_pairs(seed=seed)
+            chk = cell.check_pairs(200, seed=10_000 + seed)
+            inl = pairs.subset(np.setdiff1d(np.arange(len(pairs)), info["outlier_index"]))
+            cands = [c for k, c in eh.MODELS.items() if k != "paper" and not c.multi_height] + [K1]
+            # outliers are given to both (this experiment is about the model family, not rejection)
+            sel = choose_model(inl, optimizer="lsq", candidates=cands)
+            cls = next(c for c in cands if c.kind == sel.kind)
+            m = fit_refined(cls, inl, "lsq")
+            a_rms.append(_err(m(chk.uv), chk)[0])
+            o_rms.append(_err(Oracle(cell, inl).map(chk.uv, chk.z), chk)[0])
+            chosen.append(sel.kind)
+        out[name] = {"rms": _median(a_rms), "oracle": _median(o_rms), "ratio": _median(a_rms) / _median(o_rms),
+                     "chosen": chosen}
+    return out
+
+
+# --------------------------------------------------------------------------- helpers
+
+def _err(xy_pred: np.ndarray, chk: eh.PointPairs) -> tuple[float, float]:
+    e = np.linalg.norm(xy_pred[:, :2] - chk.xyz[:, :2], axis=1)
+    return float(np.sqrt(np.mean(e ** 2))), float(e.max())
+
+
+def _cal_err(cal: eh.Calibration, chk: eh.PointPairs) -> tuple[float, float]:
+    z = chk.z if cal.model.multi_height else None
+    if not cal.model.multi_height and not cal.pairs.is_coplanar():
+        z = chk.z
+    return _err(cal.map(chk.uv, z), chk)
+
+
+def _median(xs: list[float]) -> float:
+    return float(np.median(np.asarray(xs, dtype=float)))
+
+
+def paper_data(quick: bool) -> dict:
+    d = eh.datasets.paper()
+    out: dict = {"rows": []}
+    cal = eh.calibrate(d.calibration, model="auto", optimizer="lsq", outliers="auto")
+    rms, mx = _cal_err(cal, d.check)
+    out["auto"] = {"model": cal.model.kind, "rms": rms, "max": mx,
+                   "outliers": [r["id"] for r in cal.diagnostics.get("outliers", {}).get("rejected", [])],
+                   "table": cal.diagnostics["selection"]}
+    out["rows"].append({"method": f"auto (chose {cal.model.kind})", "rms": rms, "max": mx})
+    lin = eh.calibrate(d.calibration, model="paper", optimizer="none")
+    out["rows"].append({"method": "paper's method, linear (paper, none)", **dict(zip(("rms", "max"), _cal_err(lin, d.check)))})
+    if "pso" in eh.OPTIMIZERS:
+        pso = [eh.calibrate(d.calibration, model="paper", optimizer="pso", seed=s) for s in range(1 if quick else 5)]
+        e = [_cal_err(c, d.check) for c in pso]
+        out["rows"].append({"method": f"paper's method, hybrid PSO (median of {len(e)} seeds)",
+                            "rms": _median([a for a, _ in e]), "max": _median([b for _, b in e])})
+    for kind, cls in eh.MODELS.items():
+        if cls.multi_height:
+            continue
+        try:
+            m = fit_refined(cls, d.calibration, "lsq" if "lsq" in eh.OPTIMIZERS else "none")
+        except eh.EyetohandError as exc:
+            out["rows"].append({"method": f"{kind} + lsq", "rms": None, "max": None, "note": str(exc)})
+            continue
+        out["rows"].append({"method": f"{kind} + lsq", **dict(zip(("rms", "max"), _err(m(d.check.uv), d.check)))})
+    return out
+
+
+def cells(seeds: int, quick: bool) -> dict:
+    out = {}
+    for name, make in CELLS.items():
+        cell = make()
+        rec: dict[str, list] = {k: [] for k in ("auto", "auto_no_outliers", "oracle", "paper_linear", "paper_pso")}
+        chosen = []
+        for seed in range(seeds):
+            pairs, info = cell.calibration_pairs(seed=seed)
+            chk = cell.check_pairs(200, seed=10_000 + seed)
+            cal = eh.calibrate(pairs, model="auto", optimizer="lsq", outliers="auto", seed=seed)
+            rec["auto"].append(_cal_err(cal, chk))
+            chosen.append(cal.model.kind)
+            try:
+                cal2 = eh.calibrate(pairs, model="auto", optimizer="lsq", seed=seed)
+                rec["auto_no_outliers"].append(_cal_err(cal2, chk))
+            except eh.EyetohandError:
+                rec["auto_no_outliers"].append((np.nan, np.nan))
+            inl = np.setdiff1d(np.arange(len(pairs)), info["outlier_index"])
+            orc = Oracle(cell, pairs.subset(inl))
+            rec["oracle"].append(_err(orc.map(chk.uv, chk.z), chk))
+            lin = eh.calibrate(pairs, model="paper", optimizer="none")
+            rec["paper_linear"].append(_cal_err(lin, chk))
+            if "pso" in eh.OPTIMIZERS and (not quick or seed == 0):
+                pso = eh.calibrate(pairs, model="paper", optimizer="pso", seed=seed)
+                rec["paper_pso"].append(_cal_err(pso, chk))
+        summary = {k: {"rms": _median([a for a, _ in v]), "max": _median([b for _, b in v]),
+                       "per_seed_rms": [a for a, _ in v]} for k, v in rec.items() if v}
+        summary["chosen"] = chosen
+        summary["units"] = cell.units
+        summary["n_pairs"] = len(pairs)
+        summary["ratio_auto_oracle"] = summary["auto"]["rms"] / summary["oracle"]["rms"]
+        out[name] = summary
+        print(f"  {name:12s} auto {summary['auto']['rms']:.4g} oracle {summary['oracle']['rms']:.4g} "
+              f"ratio {summary['ratio_auto_oracle']:.2f} chosen {chosen}", flush=True)
+    return out
+
+
+def timing(repeats: int) -> dict:
+    out = {}
+    for name in ("tilt", "wide-angle", "outliers"):
+        pairs, _ = CELLS[name]().calibration_pairs(seed=0)
+        t_sel, t_cal, t_cal_out = [], [], []
+        for _ in range(repeats):
+            t = time.perf_counter()
+            choose_model(pairs, optimizer="lsq")
+            t_sel.append(time.perf_counter() - t)
+            t = time.perf_counter()
+            eh.calibrate(pairs, model="auto", optimizer="lsq")
+            t_cal.append(time.perf_counter() - t)
+            t = time.perf_counter()
+            eh.calibrate(pairs, model="auto", optimizer="lsq", outliers="auto")
+            t_cal_out.append(time.perf_counter() - t)
+        out[name] = {"n_pairs": len(pairs), "choose_model_s": _median(t_sel), "calibrate_auto_s": _median(t_cal),
+                     "calibrate_auto_outliers_s": _median(t_cal_out), "repeats": repeats}
+    return out
+
+
+def _f(v, digits: int = 4) -> str:
+    return "-" if v is None or (isinstance(v, float) and not np.isfinite(v)) else f"{v:.{digits}g}"
+
+
+def write(res: dict, argv: list[str]) -> str:
+    cmd = "OPENBLAS_NUM_THREADS=1 .venv/bin/python -m benchmarks accuracy" + (" -- " + " ".join(argv) if argv else "")
+    L = ["# Accuracy of the automatic model choice", "",
+         f"Command: `{cmd}`", "",
+         f"eyetohand {eh.__version__}, registered models: {', '.join(eh.MODELS)}; optimizers: {', '.join(eh.OPTIMIZERS)}. "
+         f"Machine: {platform.machine()}, Python {platform.python_version()}, 1 BLAS thread, shared CPU.", "",
+         "## (a) Paper data: fit on Table 1 (16 pairs), error on the 9 check points of Table 2 (mm)", "",
+         "| method | check rms | check max |", "| --- | ---: | ---: |"]
+    for r in res["paper"]["rows"]:
+        L.append(f"| {r['method']} | {_f(r['rms'])} | {_f(r['max'])} |")
+    a = res["paper"]["auto"]
+    L += ["", f"`auto` chose **{a['model']}** from Table 1 alone (outliers rejected: {a['outliers'] or 'none'}); "
+          f"check rms {a['rms']:.4g} mm (target <= 0.020 mm, goal 0.015 mm).", "",
+          "Candidates table of that choice (leave-one-out on Table 1):", "", "```",
+          eh.select.Selection.from_dict(a["table"]).format_table(), "```", "",
+          f"## (b) Simulated cells: error on 200 noise-free check points, median over {res['seeds']} seeds", "",
+          "Errors are 2-norms of the x, y error in the cell's robot units (mm, except `metres`). "
+          "`auto` = `calibrate(model=\"auto\", optimizer=\"lsq\", outliers=\"auto\")`; the oracle is described "
+          "in the module docstring of `benchmarks/bench_accuracy.py` and in docs/accuracy.md.", "",
+          "| cell | pairs | auto chose | auto rms | auto max | oracle rms | oracle max | auto / oracle | auto, no outlier rejection | paper linear rms | paper hybrid PSO rms |",
+          "| --- | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
+    for name, s in res["cells"].items():
+        ch = {k: s["chosen"].count(k) for k in dict.fromkeys(s["chosen"])}
+        chs = ", ".join(f"{k} x{v}" for k, v in ch.items())
+        pso = s.get("paper_pso", {}).get("rms")
+        L.append(f"| {name} ({s['units']}) | {s['n_pairs']} | {chs} | {_f(s['auto']['rms'])} | {_f(s['auto']['max'])} | "
+                 f"{_f(s['oracle']['rms'])} | {_f(s['oracle']['max'])} | **{s['ratio_auto_oracle']:.2f}** | "
+                 f"{_f(s['auto_no_outliers']['rms'])} | {_f(s['paper_linear']['rms'])} | {_f(pso)} |")
+    worst = max(res["cells"].items(), key=lambda kv: kv[1]["ratio_auto_oracle"])
+    L += ["", f"Worst ratio auto / oracle: {worst[1]['ratio_auto_oracle']:.2f} ({worst[0]}); goal <= 1.5 in every cell.", "",
+          "## (c) Time of the automatic choice on 25 pairs (median)", "",
+          "| cell | choose_model | calibrate(model=\"auto\", optimizer=\"lsq\") | same with outliers=\"auto\" |",
+          "| --- | ---: | ---: | ---: |"]
+    for name, t in res["timing"].items():
+        L.append(f"| {name} | {t['choose_model_s'] * 1e3:.0f} ms | {t['calibrate_auto_s'] * 1e3:.0f} ms | "
+                 f"{t['calibrate_auto_outliers_s'] * 1e3:.0f} ms |")
+    if res.get("experiment_k1"):
+        L += ["", "## (d) Experiment: one more, simpler lens candidate", "",
+              "Not part of the package: `auto` with the registry plus a local 9-parameter candidate, the `lens` "
+              "model with k2 = p1 = p2 = 0 (`_k1_model` in this file), fitted on the true inliers; same seeds "
+              "and check points as (b).", "",
+              "| cell | chose | rms | oracle rms | ratio |", "| --- | --- | ---: | ---: | ---: |"]
+        for name, e in res["experiment_k1"].items():
+            ch = {k: e["chosen"].count(k) for k in dict.fromkeys(e["chosen"])}
+            L.append(f"| {name} | {', '.join(f'{k} x{v}' for k, v in ch.items())} | {_f(e['rms'])} | "
+                     f"{_f(e['oracle'])} | {_f(e['ratio'], 3)} |")
+        pe = res["experiment_k1"].get("paper data (Table 2 check)")
+        if pe:
+            L += ["", f"On the paper data the experimental candidate alone gives check rms {pe['k1_rms']:.4g} mm; "
+                  "the choice with it:", "", "```", pe["table"], "```"]
+    L.append("")
+    return "\n".join(L)
+
+
+def main(argv: list[str]) -> int:
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    ap = argparse.ArgumentParser(prog="bench_accuracy")
+    ap.add_argument("--seeds", type=int, default=5)
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--quick", action="store_true", help="fewer PSO runs")
+    args = ap.parse_args(argv)
+    warnings.simplefilter("ignore")
+    t0 = time.perf_counter()
+    res = {"seeds": args.seeds}
+    print("(a) paper data", flush=True)
+    res["paper"] = paper_data(args.quick)
+    print("(b) cells", flush=True)
+    res["cells"] = cells(args.seeds, args.quick)
+    print("(c) timing", flush=True)
+    res["timing"] = timing(args.repeats)
+    print("(d) experiment", flush=True)
+    res["experiment_k1"] = experiment_k1(args.seeds)
+    res["seconds"] = time.perf_counter() - t0
+    RESULTS.mkdir(exist_ok=True)
+    md = write(res, argv)
+    (RESULTS / "accuracy.md").write_text(md)
+    (RESULTS / "accuracy.json").write_text(json.dumps(res, indent=2, default=float) + "\n")
+    print(md)
+    print(f"({res['seconds']:.0f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    import sys
+    sys.exit(main(sys.argv[1:]))
