@@ -80,6 +80,8 @@ def test_calibrate_plot_map_download(server, page, tmp_path):
     assert page.text_content("#pairs-status").startswith("16 pairs loaded")
     page.select_option("#model", "paper")
     page.select_option("#optimizer", "pso")
+    if page.is_visible("#outliers"):
+        page.select_option("#outliers", "none")
     page.click("#run")
     page.wait_for_selector("#results-card:not([hidden])")
     page.wait_for_function("() => document.querySelectorAll('#results-table tbody tr').length === 16")

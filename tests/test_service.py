@@ -85,7 +85,10 @@ def test_health_models_optimizers_features(client):
     from eyetohand.optimize import OPTIMIZER_SUMMARIES
     assert all(o["summary"] == OPTIMIZER_SUMMARIES[o["name"]] for o in opts)
     f = client.get("/api/features").json()
-    assert set(f) == {"auto", "outliers", "detect", "paper_compare"} and "none" in f["outliers"]
+    assert set(f) == {"defaults", "auto", "outliers", "detect", "paper_compare"} and "none" in f["outliers"]
+    import inspect
+    sig = inspect.signature(calibrate).parameters
+    assert f["defaults"] == {k: sig[k].default for k in ("model", "optimizer", "seed", "outliers")}
 
 
 def test_page_and_static_files(client):

@@ -15,6 +15,7 @@ from __future__ import annotations
 import asyncio
 import importlib
 import importlib.util
+import inspect
 import json
 import math
 import re
@@ -36,7 +37,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from .. import __version__
 from ..calibration import Calibration, calibrate
-from ..errors import DegenerateError, EyetohandError, InputError
+from ..errors import DegenerateError, EyetohandError, InputError, MappingError
 from ..models import MODELS, get_model
 from ..optimize import OPTIMIZER_SUMMARIES, OPTIMIZERS, get_optimizer
 from ..pairs import PointPairs, load_pairs, pairs_from_records
@@ -72,11 +73,14 @@ class CalibrationRequest(BaseModel):
     pairs: list[PairIn] = Field(description="the calibration pairs, at least as many as the model needs")
     units: Optional[str] = Field(None, description="robot length unit of x, y, z (default mm)")
     model: Optional[str] = Field(None, description="a model kind from GET /api/models, or 'auto' where offered "
-                                                   "(default: the library's default of eyetohand.calibrate)")
-    optimizer: str = Field("none", description="an optimizer from GET /api/optimizers")
-    seed: Optional[int] = Field(0, description="seed of every random choice; the same seed gives the same result")
+                                                   "(omitted: eyetohand.calibrate's default)")
+    optimizer: Optional[str] = Field(None, description="an optimizer from GET /api/optimizers "
+                                                       "(omitted: eyetohand.calibrate's default)")
+    seed: Optional[int] = Field(0, description="seed of every random choice; the same seed gives the same result "
+                                               "(omitted: eyetohand.calibrate's default)")
     settings: Optional[dict[str, Any]] = Field(None, description="optimizer settings, e.g. {\"preset\": \"paper\"}")
-    outliers: str = Field("none", description="outlier rejection mode ('none' keeps every pair)")
+    outliers: Optional[str] = Field(None, description="outlier rejection mode from GET /api/features; 'none' keeps "
+                                                      "every pair (omitted: eyetohand.calibrate's default)")
 
 
 class PointIn(BaseModel):
@@ -300,6 +304,14 @@ def calibration_view(cid: str, cal: Calibration) -> dict[str, Any]:
             "diagnostics": cal.diagnostics, "history": cal.history, "residuals": residual_rows(cal)}
 
 
+def library_defaults() -> dict[str, Any]:
+    """The defaults of :func:`eyetohand.calibrate` (model, optimizer, seed, outliers), read from
+    its signature so that the service and the page follow the library."""
+    sig = inspect.signature(calibrate)
+    return {k: p.default for k, p in sig.parameters.items()
+            if k in ("model", "optimizer", "seed", "outliers") and p.default is not inspect.Parameter.empty}
+
+
 def _static_dir() -> Path:
     return Path(str(resources.files(__package__).joinpath("static")))
 
@@ -391,7 +403,12 @@ def create_app(data_dir: str | Path | None = None, *, token: str | None = None,
         if any(given) and not all(given):
             i = given.index(not given[0])
             raise InputError(f"points[{i}].z: give z for every point or for none")
-        xyz = cal.map([(p.u, p.v) for p in pts], zs if given[0] else None).tolist()
+        arr = cal.map([(p.u, p.v) for p in pts], zs if given[0] else None)
+        if not np.isfinite(arr).all():
+            i = int(np.argwhere(~np.isfinite(arr))[0, 0])
+            raise MappingError(f"points[{i}] maps to a position that is not finite (the calibration is "
+                               "singular there); it cannot be mapped")
+        xyz = arr.tolist()
         out = json.dumps({"points": [{"x": a, "y": b, "z": c} for a, b, c in xyz]}, allow_nan=False)
         return Response(out, media_type="application/json")
 
@@ -403,7 +420,7 @@ def create_app(data_dir: str | Path | None = None, *, token: str | None = None,
         return map_body(request.path_params["cid"], await request.body())
 
     # The documented route above is shadowed by this plain Starlette route on the same path, placed
-    # first: it skips FastAPI's dependency solving (about a third of the per-request cost of a
+    # first: it skips FastAPI's dependency solving (roughly half of the in-process cost of a
     # one-point map) and runs the same code, with the same error handlers.
     app.router.routes.insert(0, Route("/api/calibrations/{cid}/map", map_fast, methods=["POST"]))
 
@@ -456,7 +473,8 @@ def create_app(data_dir: str | Path | None = None, *, token: str | None = None,
         for attr in ("MODES", "OUTLIER_MODES"):
             if robust is not None and isinstance(getattr(robust, attr, None), (dict, list, tuple)):
                 modes = ["none"] + [m for m in getattr(robust, attr) if m != "none"]
-        return {"auto": _has("eyetohand.select"), "outliers": modes or (["none"] if robust is None else ["none"]),
+        return {"defaults": library_defaults(),
+                "auto": _has("eyetohand.select"), "outliers": modes or ["none"],
                 "detect": _has("eyetohand.detect") and _has("eyetohand.workflow"),
                 "paper_compare": _has("eyetohand.paper_repro")}
 
@@ -495,25 +513,25 @@ def create_app(data_dir: str | Path | None = None, *, token: str | None = None,
 
     # ----------------------------------------------------------------- calibrations
     def _validated(req: CalibrationRequest) -> tuple[PointPairs, dict[str, Any]]:
+        # only the fields the client gave are passed on: the others take calibrate()'s own defaults
+        given = req.model_fields_set & {"model", "optimizer", "seed", "settings", "outliers"}
+        kw = {k: getattr(req, k) for k in given if getattr(req, k) is not None or k == "seed"}
+        lib = library_defaults()
         if req.settings is not None:
             _check_finite(req.settings, "settings")
         pairs = _pairs(req)
-        run = get_optimizer(req.optimizer)
-        # optimizer settings are checked now (400 at once), not in the job's worker thread
+        run = get_optimizer(kw.get("optimizer", lib.get("optimizer", "none")))
+        # optimizer settings are checked now (422 at once), not in the job's worker thread
         resolve = getattr(sys.modules.get(getattr(run, "__module__", "")), "resolve_settings", None)
         if callable(resolve) and req.settings is not None:
             resolve(req.settings)
-        if req.model is not None and (req.model != "auto" or not _has("eyetohand.select")):
-            get_model(req.model).check(pairs)
+        model = kw.get("model", lib.get("model", "paper"))
+        if model != "auto" or not _has("eyetohand.select"):
+            get_model(model).check(pairs)
         else:  # automatic choice: the library says which candidates fit; refuse the hopeless case now
             fewest = min(cls.min_pairs() for cls in MODELS.values())
             if len(pairs) < fewest:
                 raise DegenerateError(f"every model needs at least {fewest} pairs; got {len(pairs)}")
-        kw = {"optimizer": req.optimizer, "seed": req.seed, "settings": req.settings}
-        if req.model is not None:
-            kw["model"] = req.model
-        if req.outliers != "none":
-            kw["outliers"] = req.outliers
         return pairs, kw
 
     @app.post("/api/calibrations", tags=["calibrations"], status_code=201, response_model=CalibrationResult,
@@ -566,7 +584,8 @@ def create_app(data_dir: str | Path | None = None, *, token: str | None = None,
         """Queue a calibration (same body as POST /api/calibrations) and return the job; follow it with
         GET /api/jobs/{id} or the event stream GET /api/jobs/{id}/events."""
         pairs, kw = _validated(req)
-        job = jobs.submit(req.model_dump(exclude={"pairs"}), _job_work(pairs, kw))
+        shown = {**library_defaults(), **{k: v for k, v in kw.items() if k != "settings"}}
+        job = jobs.submit(shown, _job_work(pairs, kw))
         return job.snapshot()
 
     @app.get("/api/jobs", tags=["jobs"], response_model=list[JobOut])

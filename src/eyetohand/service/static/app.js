@@ -113,10 +113,11 @@ async function init() {
       api("GET", "/api/features")]);
     $("#health").textContent = `service ${health.version} · ${health.calibrations} stored`;
     state.models = models; state.optimizers = optimizers; state.features = features;
-    fillSelect($("#model"), models.map((m) => [m.kind, m.kind]), "paper");
-    fillSelect($("#optimizer"), optimizers.map((o) => [o.name, o.name]), optimizers.some((o) => o.name === "pso") ? "pso" : "none");
+    const dflt = features.defaults || {};
+    fillSelect($("#model"), models.map((m) => [m.kind, m.kind]), dflt.model || "paper");
+    fillSelect($("#optimizer"), optimizers.map((o) => [o.name, o.name]), dflt.optimizer || "none");
     const modes = features.outliers || ["none"];
-    fillSelect($("#outliers"), modes.map((m) => [m, m]), "none");
+    fillSelect($("#outliers"), modes.map((m) => [m, m]), modes.includes(dflt.outliers) ? dflt.outliers : "none");
     $("#outliers-row").hidden = $("#outliers-label").hidden = modes.length < 2;
     $("#detect-box").hidden = !features.detect;
     $("#compare-card").hidden = !features.paper_compare;
@@ -202,7 +203,7 @@ function requestBody() {
   }
   if (!$("#preset-row").hidden && $("#preset").value && !("preset" in settings)) settings.preset = $("#preset").value;
   if (Object.keys(settings).length) body.settings = settings;
-  if (!$("#outliers-row").hidden && $("#outliers").value !== "none") body.outliers = $("#outliers").value;
+  if (!$("#outliers-row").hidden) body.outliers = $("#outliers").value;
   return body;
 }
 
