@@ -176,6 +176,40 @@ def experiment_k1(seeds: int) -> dict:
     return out
 
 
+def uncertainty_check(replicates: int) -> dict:
+    """Predicted 1-sigma error and noise sigma against replicates of each cell's calibration."""
+    from eyetohand.uncertainty import fit_uncertainty
+    out = {}
+    for name in ("paper-like", "tilt", "wide-angle", "nine-points", "two-heights"):
+        cell = CELLS[name]()
+        p0, _ = cell.calibration_pairs(seed=0)
+        kind = choose_model(p0, optimizer="lsq").kind
+        chk = cell.check_pairs(100, seed=777)
+        zc = chk.z if eh.MODELS[kind].multi_height else None
+        err, pred, sig = [], [], []
+        for seed in range(replicates):
+            pairs, _ = cell.calibration_pairs(seed=seed)
+            m = fit_refined(eh.MODELS[kind], pairs, "lsq")
+            u = fit_uncertainty(m, pairs)
+            err.append(np.linalg.norm(m(chk.uv, zc)[:, :2] - chk.xyz[:, :2], axis=1))
+            pred.append(u.predicted_error(chk.uv, zc))
+            sig.append(u.sigma)
+        err, pred = np.array(err), np.array(pred)
+        # effective noise per coordinate: robot noise plus pixel noise times the local scale
+        J = np.linalg.norm(np.diff(cell.backproject(np.array([[cell.camera.cx, cell.camera.cy],
+                                                               [cell.camera.cx + 1, cell.camera.cy]]),
+                                                    cell.heights[0]), axis=0)[0, :2])
+        eff = float(np.hypot(cell.robot_noise, cell.pixel_noise * J))
+        ratio = np.sqrt(np.mean(err ** 2, 0)) / np.sqrt(np.mean(pred ** 2, 0))
+        out[name] = {"model": kind, "replicates": replicates, "actual_rms": float(np.sqrt(np.mean(err ** 2))),
+                     "predicted_rms": float(np.sqrt(np.mean(pred ** 2))),
+                     "ratio_median": float(np.median(ratio)), "ratio_min": float(ratio.min()),
+                     "ratio_max": float(ratio.max()), "sigma_mean": float(np.mean(sig)),
+                     "sigma_rms": float(np.sqrt(np.mean(np.square(sig)))), "noise_effective": eff}
+        print(f"  {name}: {out[name]}", flush=True)
+    return out
+
+
 # --------------------------------------------------------------------------- helpers
 
 def _err(xy_pred: np.ndarray, chk: eh.PointPairs) -> tuple[float, float]:
@@ -319,6 +353,20 @@ def write(res: dict, argv: list[str]) -> str:
     for name, t in res["timing"].items():
         L.append(f"| {name} | {t['choose_model_s'] * 1e3:.0f} ms | {t['calibrate_auto_s'] * 1e3:.0f} ms | "
                  f"{t['calibrate_auto_outliers_s'] * 1e3:.0f} ms |")
+    if res.get("uncertainty"):
+        L += ["", f"## (e) Predicted error against replicates", "",
+              "Each cell's default calibration repeated with new noise (seeds 0 .. R-1), the model `auto` picks "
+              "for seed 0 refitted by least squares each time; on 100 fixed check pixels: the actual error of "
+              "the fitted map (rms over replicates and points) beside the predicted 1-sigma error "
+              "(`eyetohand.uncertainty`), the per-point ratio actual / predicted, and the noise sigma estimate "
+              "beside the effective injected noise per coordinate (robot noise and pixel noise times the "
+              "mm/px scale at the image centre, combined).", "",
+              "| cell | model | replicates | actual rms | predicted rms | ratio median (min..max) | noise sigma (rms over replicates) | injected, effective |",
+              "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: |"]
+        for name, e in res["uncertainty"].items():
+            L.append(f"| {name} | {e['model']} | {e['replicates']} | {_f(e['actual_rms'])} | {_f(e['predicted_rms'])} | "
+                     f"{e['ratio_median']:.2f} ({e['ratio_min']:.2f}..{e['ratio_max']:.2f}) | {_f(e['sigma_rms'])} | "
+                     f"{_f(e['noise_effective'])} |")
     if res.get("experiment_k1"):
         L += ["", "## (d) Experiment: one more, simpler lens candidate", "",
               "Not part of the package: `auto` with the registry plus a local 9-parameter candidate, the `lens` "
@@ -342,6 +390,7 @@ def main(argv: list[str]) -> int:
     ap = argparse.ArgumentParser(prog="bench_accuracy")
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--replicates", type=int, default=100, help="replicates of the uncertainty check")
     ap.add_argument("--quick", action="store_true", help="fewer PSO runs")
     args = ap.parse_args(argv)
     warnings.simplefilter("ignore")
@@ -353,6 +402,8 @@ def main(argv: list[str]) -> int:
     res["cells"] = cells(args.seeds, args.quick)
     print("(c) timing", flush=True)
     res["timing"] = timing(args.repeats)
+    print("(e) uncertainty", flush=True)
+    res["uncertainty"] = uncertainty_check(args.replicates)
     print("(d) experiment", flush=True)
     res["experiment_k1"] = experiment_k1(args.seeds)
     res["seconds"] = time.perf_counter() - t0
