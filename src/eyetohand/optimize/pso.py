@@ -153,7 +153,7 @@ def resolve_settings(settings: dict[str, Any] | None) -> PSOSettings:
     unknown = sorted(str(k) for k in settings if k not in fields)
     if unknown:
         raise InputError(f"unknown pso setting {unknown[0]!r}; known: {', '.join(sorted(fields))}")
-    preset = settings.get("preset", "paper")
+    preset = settings.get("preset") or "paper"
     if preset not in PRESETS:
         raise InputError(f"pso setting 'preset' must be one of {', '.join(PRESETS)}; got {preset!r}")
     values: dict[str, Any] = {}
