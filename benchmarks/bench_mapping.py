@@ -100,11 +100,42 @@ def _opencv_peers(model, uv: np.ndarray, repeats: int) -> list[dict]:
     return rows
 
 
+def representation_table(seed: int = 0) -> tuple[list[str], list[dict]]:
+    """What each model can represent: check rms of every model on every preset cell
+    (``calibrate(model=kind, optimizer="lsq", outliers="auto")`` on the cell's default
+    calibration pairs, 500 noise-free check points)."""
+    from eyetohand import calibrate
+    from eyetohand.errors import EyetohandError
+    from eyetohand.models import MODELS
+    from eyetohand.simulate import CELLS
+    kinds = list(MODELS)
+    rows = []
+    for name, make in CELLS.items():
+        cell = make()
+        pairs, info = cell.calibration_pairs(seed=seed)
+        chk = cell.check_pairs(500, seed=seed + 1)
+        row = {"cell": name, "units": cell.units, "n_pairs": len(pairs), "planted_outliers": info["outlier_ids"]}
+        for kind in kinds:
+            try:
+                cal = calibrate(pairs, model=kind, optimizer="lsq", outliers="auto", seed=seed)
+            except EyetohandError as exc:
+                row[kind] = None
+                row[kind + "_why"] = str(exc)
+                continue
+            z = chk.z if cal.model.multi_height else None
+            e = np.linalg.norm((cal.map(chk.uv, z) - chk.xyz)[:, :2], axis=1)
+            row[kind] = float(np.sqrt(np.mean(e ** 2)))
+            row[kind + "_rejected"] = [r["id"] for r in cal.diagnostics["outliers"]["rejected"]]
+        rows.append(row)
+    return kinds, rows
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m benchmarks mapping")
     ap.add_argument("--sizes", type=float, nargs="+", default=[1e6, 1e7])
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--out", default=str(RESULTS))
+    ap.add_argument("--no-models-table", action="store_true", help="skip the check-rms table of every model")
     args = ap.parse_args(argv or [])
     import cv2
     from eyetohand import __version__
@@ -154,8 +185,10 @@ def main(argv: list[str] | None = None) -> int:
                        + (f" -- {' '.join(argv)}" if argv else "")}
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    kinds, rep_rows = representation_table() if not args.no_models_table else ([], [])
     (out / "mapping.json").write_text(json.dumps({"meta": meta, "target_points_per_s": TARGET,
-                                                  "results": results}, indent=2) + "\n")
+                                                  "results": results, "check_rms_by_cell": rep_rows},
+                                                 indent=2) + "\n")
     lines = ["# Mapping throughput", "",
              f"`{meta['command']}` — Python {meta['python']}, numpy {meta['numpy']}, OpenCV {meta['opencv']}, "
              f"{meta['cpus']} CPUs (shared), one thread. `model(uv, z)` on N random pixels (median of "
@@ -175,6 +208,15 @@ def main(argv: list[str] | None = None) -> int:
     lines += ["", "check rms: error of the mapping against the simulator's exact back-projection on the first "
               "2000 points (models that cannot represent the wide-angle lens show their misfit). "
               "max deviation: largest |OpenCV - ours| in robot units on all N points."]
+    if rep_rows:
+        lines += ["", "## What each model represents: check rms on every preset cell", "",
+                  "`calibrate(pairs, model=kind, optimizer=\"lsq\", outliers=\"auto\", seed=0)` on the cell's "
+                  "default calibration pairs (seed 0); rms of the x, y error on 500 noise-free check points "
+                  "(seed 1), in the cell's robot unit; - where the model refuses the pairs.", "",
+                  "| cell | " + " | ".join(kinds) + " |", "| --- |" + " ---: |" * len(kinds)]
+        for r in rep_rows:
+            cells = [("-" if r[k] is None else f"{r[k]:.4g}") for k in kinds]
+            lines.append(f"| {r['cell']} ({r['units']}, {r['n_pairs']} pairs) | " + " | ".join(cells) + " |")
     (out / "mapping.md").write_text("\n".join(lines) + "\n")
     print(f"wrote {out / 'mapping.md'}")
     return 0
