@@ -548,3 +548,14 @@ def test_auto_model_reports_its_selection(client, paper_records):
     assert view["model"] == sel["chosen"] and sel["candidates"]
     direct = calibrate(pairs_from_records({"pairs": paper_records}))
     assert view["model"] == direct.model.kind and view["metrics"]["rms"] == direct.metrics["rms"]
+
+
+def test_detect_endpoint_needs_the_image_workflow(client):
+    import importlib.util
+    files = [("images", ("a.png", b"\x89PNG not really", "image/png")), ("robot", ("robot.csv", b"image,x,y,z\n", "text/csv"))]
+    r = client.post("/api/detect", files=files)
+    if importlib.util.find_spec("eyetohand.workflow") is None:
+        assert r.status_code == 501 and "no target detection" in r.json()["detail"]
+        assert client.get("/api/features").json()["detect"] is False
+    else:
+        assert r.status_code == 422 and "/tmp" not in r.json()["detail"]

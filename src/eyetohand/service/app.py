@@ -12,6 +12,7 @@ uvicorn.  The API is described by its OpenAPI schema at ``/openapi.json``
 
 from __future__ import annotations
 
+import argparse
 import asyncio
 import importlib
 import importlib.util
@@ -700,6 +701,30 @@ def _jsonable(obj: Any) -> Any:
     return obj
 
 
+def _safe_name(name: str | None) -> str:
+    base = Path((name or "").replace("\\", "/")).name
+    return re.sub(r"[^A-Za-z0-9._ -]", "_", base)[:120].lstrip(".")
+
+
 def _pairs_from_uploads(images: list[UploadFile], robot: UploadFile, units: str | None) -> PointPairs:
-    """Save the uploads in a temporary folder and hand them to the library's image workflow."""
-    raise InputError("target detection is not wired into the service yet")
+    """Save the uploads in a temporary folder and hand them to the library's image workflow
+    (the same call as ``eyetohand calibrate --images DIR --robot LOG``)."""
+    from ..workflow import pairs_for_cli
+    with tempfile.TemporaryDirectory(prefix="eyetohand-detect-") as tmp:
+        folder = Path(tmp) / "images"
+        folder.mkdir()
+        for i, f in enumerate(images):
+            name = _safe_name(f.filename)
+            if not name:
+                raise InputError(f"images[{i}]: the upload has no file name")
+            if (folder / name).exists():
+                raise InputError(f"images[{i}]: {name!r} is uploaded twice")
+            (folder / name).write_bytes(f.file.read())
+        log = Path(tmp) / (_safe_name(robot.filename) or "robot.csv")
+        log.write_bytes(robot.file.read())
+        args = argparse.Namespace(pairs=None, detections=None, images=str(folder), robot=str(log), units=units,
+                                  model=None, optimizer=None, seed=0, preset=None, quiet=True)
+        try:
+            return pairs_for_cli(args)
+        except EyetohandError as exc:  # the message names files by the uploaded names, not the temp folder
+            raise type(exc)(str(exc).replace(str(folder) + "/", "").replace(str(Path(tmp)) + "/", "")) from None
