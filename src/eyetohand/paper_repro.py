@@ -464,8 +464,8 @@ def report_markdown(rep: PaperReproduction) -> str:
         "",
         f"* **Hybrid PSO (Table 4).** The paper prints check rms {t4.summary['rms']:.4f} {u} "
         f"(max {t4.summary['max']:.4f}); the hybrid PSO here gives {pso.summary['rms']:.4f} {u} "
-        f"(max {pso.summary['max']:.4f}). The accuracy the paper reports for its optimised "
-        "parameters is reproduced.",
+        f"(max {pso.summary['max']:.4f}): the rms accuracy the paper reports for its optimised "
+        "parameters is reproduced, with a different spread over the points (Fig. 5).",
         f"* **Linear solution (Table 3) does not reproduce.** The paper prints check rms "
         f"{t3.summary['rms']:.4f} {u}; the linear least-squares solution of Table 1 gives "
         f"{lin.summary['rms']:.4f} {u}, already as good as the paper's optimised result. No ordinary "
