@@ -177,3 +177,38 @@ def test_paper_comparison(server, page):
     for r, m in zip(shown, res["methods"]):
         assert float(r[2]) == pytest.approx(m["summary"]["rms"], abs=5e-5)
     assert page.errors == []
+
+
+def test_token_mode_page_works_after_opening_the_token_link(browser, tmp_path):
+    import uvicorn
+    token = "browser-token-0123456789"
+    sock = socket.socket()
+    sock.bind(("127.0.0.1", 0))
+    port = sock.getsockname()[1]
+    sock.close()
+    srv = uvicorn.Server(uvicorn.Config(create_app(tmp_path, token=token), host="127.0.0.1", port=port,
+                                        log_level="warning"))
+    th = threading.Thread(target=srv.run, daemon=True)
+    th.start()
+    t0 = time.monotonic()
+    while not srv.started:
+        assert time.monotonic() - t0 < 15
+        time.sleep(0.02)
+    try:
+        ctx = browser.new_context()
+        pg = ctx.new_page()
+        pg.set_default_timeout(20_000)
+        assert pg.goto(f"http://127.0.0.1:{port}/").status == 401
+        pg.goto(f"http://127.0.0.1:{port}/?token={token}")
+        assert pg.url == f"http://127.0.0.1:{port}/"                 # the token left the address bar
+        pg.wait_for_function("() => document.querySelector('#health').textContent.startsWith('service')")
+        pg.click("#load-paper")
+        pg.wait_for_selector("#pairs-status.ok")
+        pg.select_option("#model", "paper")
+        pg.select_option("#optimizer", "none")
+        pg.click("#run")
+        pg.wait_for_function("() => document.querySelectorAll('#results-table tbody tr').length === 16")
+        ctx.close()
+    finally:
+        srv.should_exit = True
+        th.join(5)
