@@ -210,6 +210,39 @@ def uncertainty_check(replicates: int) -> dict:
     return out
 
 
+def fold_state(seeds: int) -> dict:
+    """The choice with folds sharing the all-pairs model state (default) against every fold
+    fitting its own (``eyetohand.select.OWN_FOLD_FITS``)."""
+    import eyetohand.select as S
+    out = {}
+    sets = [("paper data", eh.datasets.paper().calibration)]
+    for name, make in CELLS.items():
+        for seed in range(seeds):
+            sets.append((f"{name} seed {seed}", make().calibration_pairs(seed=seed)[0]))
+    same = 0
+    rows = []
+    for label, pairs in sets:
+        r = {}
+        for own in (False, True):
+            S.OWN_FOLD_FITS = own
+            try:
+                t = time.perf_counter()
+                sel = choose_model(pairs, optimizer="lsq")
+                r[own] = (sel.kind, next(x.cv_rms for x in sel.rows if x.model == sel.kind), time.perf_counter() - t,
+                          {x.model: x.cv_rms for x in sel.rows if x.ok})
+            finally:
+                S.OWN_FOLD_FITS = False
+        same += r[False][0] == r[True][0]
+        rows.append({"set": label, "shared": r[False][:3], "own": r[True][:3],
+                     "lens_cv": (r[False][3].get("lens"), r[True][3].get("lens"))})
+    out["rows"] = rows
+    out["same_choice"] = same
+    out["n"] = len(sets)
+    out["time_shared"] = _median([x["shared"][2] for x in rows])
+    out["time_own"] = _median([x["own"][2] for x in rows])
+    return out
+
+
 # --------------------------------------------------------------------------- helpers
 
 def _err(xy_pred: np.ndarray, chk: eh.PointPairs) -> tuple[float, float]:
@@ -367,6 +400,17 @@ def write(res: dict, argv: list[str]) -> str:
             L.append(f"| {name} | {e['model']} | {e['replicates']} | {_f(e['actual_rms'])} | {_f(e['predicted_rms'])} | "
                      f"{e['ratio_median']:.2f} ({e['ratio_min']:.2f}..{e['ratio_max']:.2f}) | {_f(e['sigma_rms'])} | "
                      f"{_f(e['noise_effective'])} |")
+    if res.get("fold_state"):
+        fs = res["fold_state"]
+        pd = fs["rows"][0]
+        L += ["", "## (f) Folds sharing the all-pairs model state, or each fitting its own", "",
+              f"Same choice in {fs['same_choice']} of {fs['n']} pair sets (the paper data and 3 seeds of every cell); "
+              f"median time of `choose_model` {fs['time_shared'] * 1e3:.0f} ms shared, {fs['time_own'] * 1e3:.0f} ms own. "
+              f"Paper data: shared chose {pd['shared'][0]}, own chose {pd['own'][0]}; lens CV rms "
+              f"{_f(pd['lens_cv'][0])} mm shared, {_f(pd['lens_cv'][1])} mm own.", "",
+              "| pair set | shared: chose, CV rms | own: chose, CV rms |", "| --- | --- | --- |"]
+        for x in fs["rows"]:
+            L.append(f"| {x['set']} | {x['shared'][0]}, {_f(x['shared'][1])} | {x['own'][0]}, {_f(x['own'][1])} |")
     if res.get("experiment_k1"):
         L += ["", "## (d) Experiment: one more, simpler lens candidate", "",
               "Not part of the package: `auto` with the registry plus a local 9-parameter candidate, the `lens` "
@@ -404,6 +448,8 @@ def main(argv: list[str]) -> int:
     res["timing"] = timing(args.repeats)
     print("(e) uncertainty", flush=True)
     res["uncertainty"] = uncertainty_check(args.replicates)
+    print("(f) fold state", flush=True)
+    res["fold_state"] = fold_state(3)
     print("(d) experiment", flush=True)
     res["experiment_k1"] = experiment_k1(args.seeds)
     res["seconds"] = time.perf_counter() - t0

@@ -210,10 +210,14 @@ def plot_predicted_error(cal: Calibration) -> tuple[bytes, dict[str, float]]:
         title = "predicted error: not available (no degrees of freedom left)"
     ax.scatter(cal.pairs.uv[:, 0], cal.pairs.uv[:, 1], s=12, c="w", edgecolors="k", zorder=3,
                label="calibration pixels")
+    stored = cal.diagnostics.get("hull")
     try:
-        hull = ConvexHull(cal.pairs.uv)
-        h = np.r_[hull.vertices, hull.vertices[:1]]
-        ax.plot(cal.pairs.uv[h, 0], cal.pairs.uv[h, 1], "r--", lw=1.2, label="convex hull")
+        if stored:      # the calibrated area kept in the file (hull of the pixels fitted)
+            hv = np.asarray(stored, dtype=float).reshape(-1, 2)
+        else:
+            hv = cal.pairs.uv[ConvexHull(cal.pairs.uv).vertices]
+        hv = np.vstack([hv, hv[:1]])
+        ax.plot(hv[:, 0], hv[:, 1], "r--", lw=1.2, label="convex hull (calibrated area)")
     except Exception:  # collinear pixels have no hull
         pass
     ax.legend(loc="lower right", fontsize=8)
@@ -324,6 +328,9 @@ def make_report(cal: Calibration | str | Path, out_dir: str | Path) -> dict[str,
     md.append(f"| condition number | {cond:.3g} |" if isinstance(cond, (int, float)) else "| condition number | not stored |")
     md.append(f"| outliers rejected | {len(rejected)} |")
     md.append("")
+    warns = [str(w) for w in cal.diagnostics.get("warnings", []) or []]
+    if warns:
+        md += ["## Warnings", ""] + [f"- {w}" for w in warns] + [""]
     if rejected:
         md += ["## Rejected pairs", "", "| id | residual |", "| --- | ---: |"]
         md += [f"| {i} | {e:.4g} {u} |" for i, e in rejected]

@@ -58,6 +58,9 @@ LOO_MAX = 40
 K_FOLDS = 10
 #: lsq settings inside the folds: CV needs the error to 1e-4, not the parameters to 1e-12
 CV_LSQ_SETTINGS = {"ftol": 1e-8, "xtol": 1e-8, "gtol": 1e-8}
+#: every fold its own Model.fit (its own normalisation and state) then refinement: the textbook
+#: procedure, 4-6x slower; the default shares the all-pairs fit's state (see docs/errors.md)
+OWN_FOLD_FITS = False
 #: refit the folds by batched Gauss-Newton steps from the all-pairs fit (else one optimizer run per fold)
 FAST_FOLDS = True
 GN_STEPS = 3
@@ -229,6 +232,8 @@ def _held_out_errors(cls: type[Model], pairs: PointPairs, train_mask: np.ndarray
     from .optimize import OPTIMIZERS
     n = len(pairs)
     err = np.full(n, np.nan)
+    if OWN_FOLD_FITS:
+        start = None
     if refine != "none" and start is not None and FAST_FOLDS:
         for f in folds:
             keep = train_mask.copy()
