@@ -559,3 +559,8 @@ def test_detect_endpoint_needs_the_image_workflow(client):
         assert client.get("/api/features").json()["detect"] is False
     else:
         assert r.status_code == 422 and "/tmp" not in r.json()["detail"]
+
+
+def test_no_cdn_documentation_pages(client):
+    assert client.get("/docs").status_code == 404 and client.get("/redoc").status_code == 404
+    assert client.get("/openapi.json").status_code == 200

@@ -11,7 +11,7 @@ from ..errors import InputError
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "serve", help="run the web interface and the mapping service",
-        description="Serve the calibration web page at / and the JSON API at /api (OpenAPI at /docs). "
+        description="Serve the calibration web page at / and the JSON API at /api (OpenAPI schema at /openapi.json). "
                     "Binds to loopback only unless --host says otherwise, which then requires --token.")
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default: %(default)s, this machine only)")
     p.add_argument("--port", type=int, default=8000, help="port (default: %(default)s)")

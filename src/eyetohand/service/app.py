@@ -6,8 +6,8 @@ library (:func:`eyetohand.pairs_from_records`, :func:`eyetohand.calibrate`,
 logic lives in this module.
 
 Make the application with :func:`create_app`; ``eyetohand serve`` runs it on
-uvicorn.  The API is described by its OpenAPI schema at ``/openapi.json``
-(browsable at ``/docs``); ``docs/service.md`` is the guide.
+uvicorn.  The API is described by its OpenAPI schema at ``/openapi.json``;
+``docs/service.md`` is the guide.
 """
 
 from __future__ import annotations
@@ -357,6 +357,9 @@ def create_app(data_dir: str | Path | None = None, *, token: str | None = None,
                      "the field. Lengths are in the calibration's `units` (mm by default); pixels follow "
                      "docs/conventions.md."),
         lifespan=lifespan,
+        # no Swagger/ReDoc pages: they load their JavaScript from a CDN into this origin, which holds
+        # the API; the schema itself is at /openapi.json
+        docs_url=None, redoc_url=None,
     )
     app.state.store = store
     app.state.jobs = jobs
