@@ -87,31 +87,37 @@ class PaperModel(Model):
     def forward(self, params: np.ndarray, uv: np.ndarray, z: np.ndarray) -> np.ndarray:
         # eq. (11)-(13): R = M^-1 P with P = (u - b14, v - b24, 1 - b34) = w - b4, w = (u, v, 1),
         # so R = L w where L is M^-1 with its last column replaced by M^-1 (e3 - b4).  M^-1 is
-        # the adjugate over the determinant, computed for all K parameter vectors at once on
-        # contiguous (K,) rows; one matrix product (N, 3) @ (3, 3K) then maps every point under
-        # every vector.  The (K, N, 3) result is a view with K innermost, which keeps the
-        # population's residual sums fast.  (About 2x faster than the batched einsum this
-        # replaced, and the same values to ~1e-16 relative.)
+        # the adjugate over the determinant, all nine cofactors of all K parameter vectors in a
+        # few operations on (9, K) arrays; one matrix product (N, 3) @ (3, 3K) then maps every
+        # point under every vector.  The (K, N, 3) result is a view with K innermost, which
+        # keeps the population's residual sums fast.  (About 2.5x faster than the batched
+        # einsum this replaced, and the same values to ~1e-16 relative.)
         lead = params.shape[:-1]
-        p = params.reshape(-1, 12).T.copy()                         # (12, K)
-        a, b, c, t1, d, e, f, t2, g, h, i, t3 = p                   # b11 .. b34
-        A, B_, C = e * i - f * h, f * g - d * i, d * h - e * g      # first column of adj(M)
-        m01, m02 = c * h - b * i, b * f - c * e
-        m11, m12 = a * i - c * g, c * d - a * f
-        m21, m22 = b * g - a * h, a * e - b * d
-        w3 = 1.0 - t3
-        Lt = np.stack([A, B_, C, m01, m11, m21,                     # (9, K): L[k, r, j] at row 3 j + r
-                       m02 * w3 - A * t1 - m01 * t2,
-                       m12 * w3 - B_ * t1 - m11 * t2,
-                       m22 * w3 - C * t1 - m21 * t2])
+        p = params.reshape(-1, 12).T.copy()                         # (12, K): b11 .. b34
+        cof = p[_C1] * p[_C2] - p[_C3] * p[_C4]                     # (9, K): cofactor C[r, c] at 3 r + c
+        det = p[0] * cof[0] + p[1] * cof[1] + p[2] * cof[2]
+        # M^-1[r, j] = C[j, r] / det, so row 3 j + r of L^T (column j of L) is cof[3 j + r];
+        # the last column becomes M^-1[:, 2] (1 - b34) - M^-1[:, 0] b14 - M^-1[:, 1] b24
+        Lt = cof
+        Lt[6:] = cof[6:] * (1.0 - p[11]) - cof[0:3] * p[3] - cof[3:6] * p[7]
         with np.errstate(divide="ignore", invalid="ignore"):       # singular M: inf/NaN, fitness inf
-            Lt /= a * A + b * B_ + c * C
+            Lt /= det
         n = uv.shape[0]
         W = np.empty((n, 3))
         W[:, :2] = uv
         W[:, 2] = 1.0
         R = (W @ Lt.reshape(3, -1)).reshape(n, 3, -1).transpose(2, 0, 1)   # (K, N, 3)
         return R.reshape(lead + (n, 3))
+
+
+def _cofactor_index(dr: int, dc: int) -> np.ndarray:
+    # index into the flat B (12,) of M[r + dr, c + dc] (mod 3) for the nine (r, c) of M
+    return np.array([4 * ((r + dr) % 3) + (c + dc) % 3 for r in range(3) for c in range(3)])
+
+
+# cofactor C[r, c] = M[r+1, c+1] M[r+2, c+2] - M[r+1, c+2] M[r+2, c+1]  (indices mod 3)
+_C1, _C2, _C3, _C4 = (_cofactor_index(1, 1), _cofactor_index(2, 2),
+                      _cofactor_index(1, 2), _cofactor_index(2, 1))
 
 
 def _fit_coplanar(pairs: PointPairs) -> tuple[np.ndarray, float]:
