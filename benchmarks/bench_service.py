@@ -12,7 +12,7 @@ every response is checked against :meth:`Calibration.map`).
 Scenarios, all in one run so they share the machine's load:
 
 * ``1 point, 1 client``   - the latency floor of one request
-* ``1 point, N clients``  - the goal: p99 < 10 ms
+* ``1 point, N clients``  - the goal: p99 < 10 ms (run ``--repeats`` times; the median is reported)
 * ``100 points, N clients`` - a batch per request
 
 ``python -m benchmarks service [-- --duration 4 --clients 8]``
@@ -146,10 +146,11 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="bench_service", description=__doc__.split("\n")[0])
     ap.add_argument("--clients", type=int, default=8)
     ap.add_argument("--duration", type=float, default=4.0, help="seconds per scenario")
+    ap.add_argument("--repeats", type=int, default=3, help="runs of the goal scenario (median reported)")
     ap.add_argument("--out", default=str(RESULTS), help="folder for service.md and service.json")
     args = ap.parse_args(argv or [])
-    if args.clients < 1 or args.duration <= 0:
-        print("--clients must be >= 1 and --duration > 0", file=sys.stderr)
+    if args.clients < 1 or args.duration <= 0 or args.repeats < 1:
+        print("--clients and --repeats must be >= 1 and --duration > 0", file=sys.stderr)
         return 2
 
     import eyetohand
@@ -175,17 +176,17 @@ def main(argv: list[str] | None = None) -> int:
             pts = lambda uv: [{"u": float(a), "v": float(b)} for a, b in uv]   # noqa: E731
             # a short warm-up so that the first requests' import and cache costs are not measured
             run_load(port, cid, pts(uv1), cal.map(uv1), 2, 0.5)
-            scenarios = [
-                ("1 point, 1 client", pts(uv1), cal.map(uv1), 1),
-                (f"1 point, {args.clients} clients", pts(uv1), cal.map(uv1), args.clients),
-                (f"100 points, {args.clients} clients", pts(uv100), cal.map(uv100), args.clients),
-            ]
+            goal_name = f"1 point, {args.clients} clients"
+            scenarios = [("1 point, 1 client", pts(uv1), cal.map(uv1), 1)]
+            scenarios += [(f"{goal_name} (run {k + 1})", pts(uv1), cal.map(uv1), args.clients)
+                          for k in range(args.repeats)]
+            scenarios += [(f"100 points, {args.clients} clients", pts(uv100), cal.map(uv100), args.clients)]
             rows = []
             for name, p, expect, k in scenarios:
                 r = run_load(port, cid, p, expect, k, args.duration)
                 r["scenario"] = name
                 rows.append(r)
-                print(f"{name:24s} {r['requests_per_s']:8.0f} req/s  p50 {r['p50_ms']:.2f} ms  "
+                print(f"{name:32s} {r['requests_per_s']:8.0f} req/s  p50 {r['p50_ms']:.2f} ms  "
                       f"p99 {r['p99_ms']:.2f} ms  max {r['max_ms']:.1f} ms  errors {r['errors']}", flush=True)
             # the library's own cost of one mapping, for the ratio
             t = []
@@ -202,15 +203,19 @@ def main(argv: list[str] | None = None) -> int:
                 proc.kill()
 
     load_after = os.getloadavg()
-    goal = rows[1]
+    runs = [r for r in rows if r["scenario"].startswith(goal_name)]
+    goal = {"scenario": goal_name, "p99_ms": float(np.median([r["p99_ms"] for r in runs])),
+            "p50_ms": float(np.median([r["p50_ms"] for r in runs])),
+            "requests_per_s": float(np.median([r["requests_per_s"] for r in runs])),
+            "errors": int(sum(r["errors"] for r in runs)), "runs": len(runs)}
     result = {
         "benchmark": "service", "command": "python -m benchmarks service" + (" -- " + " ".join(argv) if argv else ""),
         "machine": {"python": platform.python_version(), "cpus": os.cpu_count(), "platform": platform.platform(),
                     "loadavg_1min_before": load_before[0], "loadavg_1min_after": load_after[0],
                     "http_parser": _parser()},
         "library_map_one_point_ms_median": lib_ms, "scenarios": rows,
-        "goal": {"p99_ms_below": 10.0, "scenario": goal["scenario"], "p99_ms": goal["p99_ms"],
-                 "met": bool(goal["p99_ms"] is not None and goal["p99_ms"] < 10.0 and goal["errors"] == 0)},
+        "goal": {"p99_ms_below": 10.0, **goal, "median_of": "the repeated runs",
+                 "met": bool(goal["p99_ms"] < 10.0 and goal["errors"] == 0)},
     }
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -230,11 +235,13 @@ def main(argv: list[str] | None = None) -> int:
     for r in rows:
         lines.append(f"| {r['scenario']} | {r['requests']} | {r['requests_per_s']:.0f} | {r['p50_ms']:.2f} | "
                      f"{r['p90_ms']:.2f} | {r['p99_ms']:.2f} | {r['max_ms']:.1f} | {r['errors']} |")
-    lines += ["", f"Library alone (`Calibration.map` of one point, median of 2000): {lib_ms * 1e3:.1f} µs, "
-              f"{goal['p50_ms'] / lib_ms:.0f}x less than the service's p50 with {args.clients} clients "
-              "(the rest is HTTP, JSON and validation).", "",
+    lines += ["", f"Library alone (`Calibration.map` of one point, in this process, median of 2000): "
+              f"{lib_ms * 1e3:.1f} µs; the service's p50 with 1 client is {rows[0]['p50_ms'] / lib_ms:.0f} times "
+              f"that (HTTP on loopback, JSON, validation), with {args.clients} clients "
+              f"{goal['p50_ms'] / lib_ms:.0f} times (each request also waits for the ones ahead of it).", "",
               f"Goal p99 < 10 ms for a one-point request with {args.clients} clients: "
-              f"**{'met' if result['goal']['met'] else 'not met'}** (p99 {goal['p99_ms']:.2f} ms, "
+              f"**{'met' if result['goal']['met'] else 'not met'}** (median over {goal['runs']} runs: "
+              f"p99 {goal['p99_ms']:.2f} ms, p50 {goal['p50_ms']:.2f} ms, {goal['requests_per_s']:.0f} req/s; "
               f"{goal['errors']} errors).", ""]
     (out / "service.md").write_text("\n".join(lines))
     print(f"wrote {out / 'service.md'} and service.json")
