@@ -38,7 +38,7 @@ from .homography import NAMES as H_NAMES, solve_dlt
 DIST_NAMES = ["k1", "k2", "p1", "p2"]
 #: Newton steps of the undistortion (it stops after the first step below NEWTON_TOL)
 NEWTON_MAX = 12
-NEWTON_TOL = 1e-8
+NEWTON_TOL = 1e-6
 #: points per chunk of the single-vector forward (about 30 temporaries stay in cache)
 LENS_CHUNK = 1 << 14
 
@@ -68,7 +68,8 @@ def undistort(xd: np.ndarray, yd: np.ndarray, k1, k2, p1, p2) -> tuple[np.ndarra
     to r^8) minus the tangential shift at the distorted point, so that two or
     three Newton steps reach machine precision even for a wide-angle lens.
     Newton converges quadratically, so it stops after the first step below
-    1e-8 (normalised units): what is left is about the square of that step.
+    1e-6 (normalised units): what is left is about the square of that step,
+    1e-12 or less (below 1e-9 px for any focal length under 1000 px).
     """
     P1, P2 = 2.0 * p1, 2.0 * p2
     b1, b2 = -k1, 3.0 * k1 * k1 - k2
