@@ -145,7 +145,7 @@ def test_calibrate_plot_map_download(server, page, tmp_path):
     assert page.errors == []
 
 
-def test_bad_csv_is_reported_with_its_line(server, page):
+def test_bad_csv_is_reported_with_its_line(server, page, tmp_path):
     base, _ = server
     page.goto(base + "/")
     page.click("#toggle-paste")
@@ -154,6 +154,14 @@ def test_bad_csv_is_reported_with_its_line(server, page):
     page.wait_for_selector("#pairs-status.error")
     assert page.text_content("#pairs-status") == "pasted.csv line 3: column 'y' is not a number ('12;5')"
     assert page.is_disabled("#run")
+    # a good file, uploaded
+    import eyetohand
+    csv = tmp_path / "cell.csv"
+    eyetohand.datasets.paper().calibration.subset(range(10)).to_csv(csv)
+    page.set_input_files("#csv-file", str(csv))
+    page.wait_for_selector("#pairs-status.ok")
+    assert page.text_content("#pairs-status").startswith("10 pairs loaded from cell.csv")
+    assert page.is_enabled("#run")
     assert page.errors == []
 
 
