@@ -145,7 +145,7 @@ def refine(model: Model, pairs: PointPairs, settings: dict[str, Any] | None = No
     used = {k: v for k, v in s.items()}
     used["f_scale"] = f_scale
     used["max_nfev"] = max_nfev
-    if not np.all(np.isfinite(r0)):
+    if not np.all(np.isfinite(model.forward(p0, pairs.uv, pairs.z))):
         return OptimResult(p0.copy(), float(fitness(model, p0, pairs)), float(fitness(model, p0, pairs)),
                            prob.history, prob.n_single, "the start maps some pair to no finite point; kept", used)
     # Levenberg-Marquardt (MINPACK) copes with the exactly rank-deficient Jacobians of models with a
