@@ -199,3 +199,14 @@ def test_generic_over_models(paper, kind):
     assert np.array_equal(a.params, b.params)
     assert a.fitness <= a.fitness_start
     assert a.params.shape == model.params.shape
+
+
+def test_singular_start(paper):
+    # a start whose matrix M is singular maps nothing (fitness inf); the swarm still finds a mapping
+    model, pairs = paper
+    p = model.params.copy()
+    p[[0, 1, 2]] = 0.0                         # first row of M zero: det 0
+    start = model.with_params(p)
+    r = run(start, pairs, seed=0, settings={"preset": "scaled", "n_generations": 40})
+    assert r.fitness_start == np.inf
+    assert np.isfinite(r.fitness) and len(r.history) == 40

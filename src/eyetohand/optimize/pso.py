@@ -413,7 +413,8 @@ def run(model: Model, pairs: PointPairs, *, seed: int | None = 0, settings: dict
             progress(gen, s.n_generations, gbest_f)
         if s.patience <= gen < s.n_generations:
             ref = history[gen - 1 - s.patience] if gen > s.patience else f_init
-            if not (ref - gbest_f > s.tol * abs(ref)):
+            progressed = (ref - gbest_f > s.tol * abs(ref)) if math.isfinite(ref) else math.isfinite(gbest_f)
+            if not progressed:
                 message = (f"stalled: no relative improvement above {s.tol:g} in {s.patience} generations "
                            f"(stopped after {gen})")
                 break
