@@ -220,3 +220,27 @@ def test_token_mode_page_works_after_opening_the_token_link(browser, tmp_path):
     finally:
         srv.should_exit = True
         th.join(5)
+
+
+def test_live_fitness_curve_and_cancel(server, page):
+    base, _ = server
+    page.goto(base + "/")
+    page.wait_for_function("() => document.querySelector('#model').options.length > 0")
+    page.click("#load-paper")
+    page.wait_for_selector("#pairs-status.ok")
+    page.select_option("#model", "paper")
+    page.select_option("#optimizer", "pso")
+    page.fill("#settings", '{"n_generations": 20000, "patience": 20000, "n_particles": 40}')
+    page.click("#run")
+    # while it runs: the status counts generations and the curve grows
+    page.wait_for_function("() => /generation \\d+ \\/ 20000/.test(document.querySelector('#run-status').textContent)")
+    page.wait_for_function("() => { const p = document.querySelector('#fitness-plot polyline');"
+                           " return p && p.getAttribute('points').split(' ').length >= 5; }")
+    n1 = len(page.get_attribute("#fitness-plot polyline", "points").split())
+    page.wait_for_function(f"() => document.querySelector('#fitness-plot polyline').getAttribute('points').split(' ').length > {n1}")
+    page.click("#cancel")
+    page.wait_for_function("() => document.querySelector('#run-status').textContent === 'cancelled.'")
+    assert page.is_enabled("#run")
+    jobs = httpx.get(f"{base}/api/jobs").json()
+    assert jobs[0]["state"] == "cancelled" and 0 < jobs[0]["generation"] < 20000
+    assert page.errors == []

@@ -93,7 +93,7 @@ class JobManager:
         return self._jobs.get(jid)
 
     def list(self) -> list[Job]:
-        return sorted(self._jobs.values(), key=lambda j: j.created, reverse=True)
+        return list(reversed(list(self._jobs.values())))      # newest first (insertion order)
 
     def cancel(self, jid: str) -> Job | None:
         job = self._jobs.get(jid)
