@@ -433,6 +433,9 @@ def test_serve_refuses_a_public_address_without_token(capsys, tmp_path):
     assert cli_main(["serve", "--host", "192.168.1.10", "--token", "short", "--data-dir", str(tmp_path)]) == 2
     assert "at least 16 characters" in capsys.readouterr().err
     assert cli_main(["serve", "--port", "70000", "--data-dir", str(tmp_path)]) == 2
+    assert cli_main(["serve", "--host", "192.168.1.10", "--token", "has space; and=semicolon1234",
+                     "--data-dir", str(tmp_path)]) == 2
+    assert "letters, digits" in capsys.readouterr().err
 
 
 # --------------------------------------------------------------------------- jobs

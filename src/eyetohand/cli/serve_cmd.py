@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
 
 from ..errors import InputError
 
@@ -39,6 +40,8 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"--max-body must be at least 1024 bytes; got {max_body}")
     if args.jobs < 1:
         raise InputError(f"--jobs must be at least 1; got {args.jobs}")
+    if token is not None and not re.fullmatch(r"[A-Za-z0-9._~+/=-]+", token):
+        raise InputError("--token may hold letters, digits and . _ ~ + / = - only (it travels in a header and a cookie)")
     allowed: set[str] = set()
     if not is_loopback_bind(args.host):
         if not token:

@@ -151,7 +151,8 @@ class Guard:
             if set_cookie:
                 # the browser's first visit: keep the token in a cookie and drop it from the URL
                 await send({"type": "http.response.start", "status": 303, "headers": [
-                    (b"location", b"/"), (b"content-length", b"0"),
+                    (b"location", b"/"), (b"content-length", b"0"), (b"cache-control", b"no-store"),
+                    (b"referrer-policy", b"no-referrer"),
                     (b"set-cookie", f"{TOKEN_COOKIE}={self.token.decode()}; HttpOnly; SameSite=Strict; "
                                     f"Path=/".encode())]})
                 await send({"type": "http.response.body", "body": b""})
