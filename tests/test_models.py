@@ -282,3 +282,20 @@ def test_lens_default_centre_close_to_oracle():
     hom = np.linalg.norm(MODELS["homography"].fit(pairs)(chk.uv) - chk.xyz, axis=1)
     assert np.sqrt(np.mean(err ** 2)) < 0.1 * np.sqrt(np.mean(hom ** 2))
     assert np.sqrt(np.mean(err ** 2)) < 0.05                  # mm; noise 0.1 px at about 0.35 mm/px
+
+
+@pytest.mark.parametrize("coefs", [(-0.075, 0.0064, 5e-4, -4e-4), (-0.3, 0.1, 2e-3, -1e-3), (0.05, 0.0, 0.0, 0.0),
+                                   (0.2, 0.05, 3e-3, 3e-3)])
+def test_undistort_inverts_distort(coefs):
+    """Newton inversion of Brown-Conrady: the distortion equations hold to 1e-12 (normalised units),
+    and the result equals OpenCV's undistortPoints iterated to convergence."""
+    import cv2
+    from eyetohand.models.lens import distort, undistort
+    rng = np.random.default_rng(0)
+    xd, yd = rng.uniform(-0.8, 0.8, 20000), rng.uniform(-0.7, 0.7, 20000)
+    x, y = undistort(xd, yd, *coefs)
+    fx, fy = distort(x, y, *coefs)
+    assert max(np.abs(fx - xd).max(), np.abs(fy - yd).max()) < 1e-12
+    cv = cv2.undistortPoints(np.column_stack([xd, yd]).reshape(-1, 1, 2), np.eye(3), np.array(coefs), None, None,
+                             None, (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-16)).reshape(-1, 2)
+    assert np.abs(cv - np.column_stack([x, y])).max() < 1e-9
