@@ -302,7 +302,7 @@ def cells(seeds: int, quick: bool) -> dict:
             rec["auto"].append(_cal_err(cal, chk))
             chosen.append(cal.model.kind)
             try:
-                cal2 = eh.calibrate(pairs, model="auto", optimizer="lsq", seed=seed)
+                cal2 = eh.calibrate(pairs, model="auto", optimizer="lsq", outliers="none", seed=seed)
                 rec["auto_no_outliers"].append(_cal_err(cal2, chk))
             except eh.EyetohandError:
                 rec["auto_no_outliers"].append((np.nan, np.nan))
@@ -336,7 +336,7 @@ def timing(repeats: int) -> dict:
             choose_model(pairs, optimizer="lsq")
             t_sel.append(time.perf_counter() - t)
             t = time.perf_counter()
-            eh.calibrate(pairs, model="auto", optimizer="lsq")
+            eh.calibrate(pairs, model="auto", optimizer="lsq", outliers="none")
             t_cal.append(time.perf_counter() - t)
             t = time.perf_counter()
             eh.calibrate(pairs, model="auto", optimizer="lsq", outliers="auto")
@@ -381,7 +381,7 @@ def write(res: dict, argv: list[str]) -> str:
     worst = max(res["cells"].items(), key=lambda kv: kv[1]["ratio_auto_oracle"])
     L += ["", f"Worst ratio auto / oracle: {worst[1]['ratio_auto_oracle']:.2f} ({worst[0]}); goal <= 1.5 in every cell.", "",
           "## (c) Time of the automatic choice on 25 pairs (median)", "",
-          "| cell | choose_model | calibrate(model=\"auto\", optimizer=\"lsq\") | same with outliers=\"auto\" |",
+          "| cell | choose_model | calibrate(model=\"auto\", optimizer=\"lsq\", outliers=\"none\") | same with outliers=\"auto\" |",
           "| --- | ---: | ---: | ---: |"]
     for name, t in res["timing"].items():
         L.append(f"| {name} | {t['choose_model_s'] * 1e3:.0f} ms | {t['calibrate_auto_s'] * 1e3:.0f} ms | "
