@@ -222,3 +222,20 @@ def test_cli_outliers_and_map_inside(tmp_path):
     lines = r.stdout.strip().splitlines()
     assert lines[0].endswith(",inside") and lines[1].endswith(",1") and lines[2].endswith(",0")
     assert "1 of 2 points are outside the calibrated area" in r.stderr
+
+
+def test_model_misfit_is_not_called_outliers():
+    """An affine map under strong lens distortion misfits the corners; the reference model
+    (lens) fits them, so they are kept and the note says so - while planted errors are still found
+    by a homography whose misfit is smaller than they are."""
+    cell = CELLS["wide-angle"]()
+    notes = 0
+    for seed in range(4):
+        pairs, _ = cell.calibration_pairs(seed=seed, n_outliers=0)
+        rep = find_outliers(pairs, "affine", seed=seed)
+        assert rep.rejected == []
+        notes += "kept as model misfit" in rep.note
+    assert notes >= 1
+    pairs, info = CELLS["metres"]().calibration_pairs(seed=0, n_outliers=3)
+    rep = find_outliers(pairs, "homography", seed=0)
+    assert sorted(r["id"] for r in rep.rejected) == sorted(info["outlier_ids"])

@@ -35,7 +35,11 @@ Method
    in robot units (the robot-per-pixel scale of the pairs), so that noiseless
    data do not turn rounding into outliers.  Refit, re-decide, until the set
    stops changing.
-3. **Limits.**  A pair with leverage above 0.999 (it alone fixes some
+3. **Confirmation.**  Every rejection is re-checked with a flexible
+   reference model (``lens``, else ``poly3``; ``multiheight-lens`` for
+   several heights), verified as in step 2 from the same inlier set; pairs
+   it keeps are model misfit, not outliers, and are kept (``note`` says so).
+4. **Limits.**  A pair with leverage above 0.999 (it alone fixes some
    parameter) cannot be tested and is kept.  At most half of the pairs may be
    rejected, and the inliers must still determine the model with at least
    one spare pair; otherwise :class:`DegenerateError` says how many pairs
@@ -319,26 +323,75 @@ def find_outliers(pairs: PointPairs, model_kind: str, mode: str = "auto", seed: 
         if cand.sum() >= cls.min_pairs() + 1 and _determines(cls, pairs.subset(cand)):
             inl = cand
 
-    seen: set[bytes] = set()
-    model, thr, sigma, it = full, np.nan, np.nan, 0
-    for it in range(1, 31):
-        sub = pairs.subset(inl)
-        model = _fit_target(cls, sub) if not inl.all() else full
-        new, thr, sigma = _decide(model, pairs, inl, floor, alpha, q)
-        key = new.tobytes()
-        if np.array_equal(new, inl) or key in seen:
-            inl = new if np.array_equal(new, inl) else inl
-            break
-        seen.add(inl.tobytes())
-        _guard(cls, pairs, new, model_kind)
-        inl = new
-    _guard(cls, pairs, inl, model_kind)
+    inl, model, thr, sigma, it = _verify(cls, pairs, inl, full, floor, alpha, q, model_kind)
+    note = ""
     if not inl.all():
-        model = _fit_target(cls, pairs.subset(inl))
+        inl, note = _confirm_with_reference(cls, pairs, inl, floor, alpha, q, model_kind)
+        model = _fit_target(cls, pairs.subset(inl)) if not inl.all() else full
         _, thr, sigma = _decide(model, pairs, inl, floor, alpha, q)
     if first is not None:
         _check_minority(pairs, first[2], first[3], sigma, floor, model_kind)
-    return _report(model, pairs, inl, thr, sigma, mode, model_kind, "", alpha, it)
+    return _report(model, pairs, inl, thr, sigma, mode, model_kind, note, alpha, it)
+
+
+def _verify(cls: type[Model], pairs: PointPairs, inl: np.ndarray, full: Model, floor: float, alpha: float,
+            q: int, kind: str) -> tuple[np.ndarray, Model, float, float, int]:
+    """Refit ``cls`` on the inliers and re-decide every pair until the set is stable."""
+    seen: set[bytes] = set()
+    model, thr, sigma, it = full, np.nan, np.nan, 0
+    for it in range(1, 31):
+        model = _fit_target(cls, pairs.subset(inl)) if not inl.all() else full
+        new, thr, sigma = _decide(model, pairs, inl, floor, alpha, q)
+        if np.array_equal(new, inl) or new.tobytes() in seen:
+            break
+        seen.add(inl.tobytes())
+        _guard(cls, pairs, new, kind)
+        inl = new
+    _guard(cls, pairs, inl, kind)
+    if not inl.all():
+        model = _fit_target(cls, pairs.subset(inl))
+        _, thr, sigma = _decide(model, pairs, inl, floor, alpha, q)
+    return inl, model, thr, sigma, it
+
+
+#: flexible models that confirm a rejection (the first one that can test the pairs is used)
+REFERENCES = {"planar": ("lens", "poly3"), "multi": ("multiheight-lens",)}
+
+
+def _confirm_with_reference(cls: type[Model], pairs: PointPairs, inl: np.ndarray, floor: float, alpha: float,
+                            q: int, kind: str) -> tuple[np.ndarray, str]:
+    """Keep only the rejections that a flexible reference model confirms.
+
+    A model that cannot represent the data (an affine map under lens
+    distortion) has its largest residuals where its misfit is largest; the
+    reference (``lens``, else ``poly3``; ``multiheight-lens`` for several
+    heights) fits those pairs and does not reject them, while it rejects
+    gross errors as the target does.  Without a reference that can test the
+    pairs (too few of them), the target's decision stands.
+    """
+    refs = REFERENCES["multi" if cls.multi_height else "planar"]
+    for ref in refs:
+        if ref == kind:
+            return inl, ""
+        rcls = get_model(ref)
+        if not _determines(rcls, pairs) or len(pairs) < rcls.min_pairs() + 2:
+            continue
+        try:
+            full = _fit_target(rcls, pairs)
+            J, _ = _jacobian(full, pairs)
+            d_eff = int(np.linalg.matrix_rank(J.reshape(-1, J.shape[-1])))
+            if q * len(pairs) - d_eff < 3 + q or not _determines(rcls, pairs.subset(inl)):
+                continue
+            rin, *_ = _verify(rcls, pairs, inl, full, floor, alpha, q, ref)
+        except EyetohandError:
+            continue
+        kept = ~inl & rin
+        if kept.any():
+            ids = ", ".join(pairs.ids[i] for i in np.flatnonzero(kept))
+            return inl | kept, (f"{int(kept.sum())} pair(s) (ids {ids}) with large residuals under {kind!r} fit "
+                                f"the reference model {ref!r}: kept as model misfit, not outliers")
+        return inl, ""
+    return inl, ""
 
 
 def _check_minority(pairs: PointPairs, r: np.ndarray, k: int, sigma: float, floor: float, kind: str) -> None:
