@@ -249,3 +249,19 @@ def test_batched_gauss_newton_folds_equal_per_fold_least_squares(monkeypatch):
             if a.ok:
                 # the same fold minima: CV rms to 1e-5 (the per-fold optimizer stops at 1e-8 tolerances)
                 assert a.cv_rms == pytest.approx(b.cv_rms, rel=1e-5)
+
+
+def test_degenerate_pairs_name_every_candidate():
+    # all pixels on one line: no candidate can be fitted, and the message says why for each
+    uv = np.column_stack([np.linspace(0, 100, 6), np.linspace(0, 50, 6)])
+    xyz = np.column_stack([np.linspace(0, 10, 6), np.linspace(3, 8, 6), np.zeros(6)])
+    pairs = eh.pairs_from_arrays(uv, xyz)
+    with pytest.raises(DegenerateError) as exc:
+        choose_model(pairs, optimizer="none", candidates=CANDS)
+    msg = str(exc.value)
+    assert "tpoly1" in msg and "tpoly2" in msg and "tpoly3" in msg and "collinear" in msg
+    # too few pairs for any fold of the cubic: skipped with its reason, the others still compared
+    few, _ = CELLS["tilt"]().calibration_pairs(grid=(3, 3), seed=0)
+    sel = choose_model(few, optimizer="none", candidates=CANDS)
+    assert sel.kind in ("tpoly1", "tpoly2")
+    assert "needs 10 pairs, a training fold has 8" in next(r.note for r in sel.rows if r.model == "tpoly3")

@@ -404,7 +404,7 @@ def choose_model(pairs: PointPairs, optimizer: str = "lsq", seed: int | None = 0
             if refine != "none":
                 from .optimize import OPTIMIZERS
                 full = lin.with_params(OPTIMIZERS[refine](lin, inl, seed=seed, settings=None, progress=None).params)
-        except EyetohandError as exc:
+        except (EyetohandError, np.linalg.LinAlgError) as exc:
             row.note = str(exc)
             continue
         row.n_params = full.n_params
@@ -439,7 +439,7 @@ def choose_model(pairs: PointPairs, optimizer: str = "lsq", seed: int | None = 0
             folds.append(extra)
         try:
             err = _held_out_errors(cls, pairs, mask, folds, refines[cls.kind], seed, start=fulls[cls.kind])
-        except EyetohandError as exc:
+        except (EyetohandError, np.linalg.LinAlgError) as exc:
             row.note = f"a training fold cannot be fitted: {exc}"
             continue
         e = err[scored]
