@@ -185,9 +185,11 @@ def detect_file(path: str | Path, **options: Any) -> Detection:
 
 def _noise_sigma(img: np.ndarray) -> float:
     """Robust noise sigma of a float image (median of the absolute Laplacian)."""
-    lap = cv2.Laplacian(img, cv2.CV_32F, ksize=1)
+    lap = np.abs(cv2.Laplacian(img, cv2.CV_32F, ksize=1)).ravel()
+    if lap.size > 40000:  # the median of a regular sample is as good and much faster
+        lap = lap[:: lap.size // 40000]
     # the 5-point Laplacian multiplies white-noise variance by 20
-    return float(np.median(np.abs(lap)) / 0.6745 / math.sqrt(20.0))
+    return float(np.median(lap) / 0.6745 / math.sqrt(20.0))
 
 
 def _shape_measures(mask: np.ndarray) -> dict[str, float] | None:
@@ -276,6 +278,13 @@ def _fit_disc(roi: np.ndarray, u0: float, v0: float, r0: float, strip: float, di
 
 # --------------------------------------------------------------------------- detection
 
+#: a round, whole circle has at least these shape measures (a digitised disc of radius 7 px
+#: under blur 2 px and noise 9 grey levels scores about 0.89 / 0.97 / 0.95)
+SHAPE_LIMITS = {"circularity": 0.86, "convexity": 0.95, "axis_ratio": 0.90}
+
+_TRACE: dict[str, Any] | None = None   # set to a dict to keep the intermediate images (debugging)
+
+
 @dataclass
 class _Candidate:
     u: float            # full-resolution centroid
@@ -288,7 +297,7 @@ class _Candidate:
 
 def detect_target(image: Any, polarity: str = "dark", min_radius: float = 5.0,
                   max_radius: float | None = None, min_contrast: float = 20.0,
-                  strip_ratio: float = 1.4, max_residual: float = 2.5) -> Detection:
+                  strip_ratio: float = 1.6, max_residual: float = 1.3) -> Detection:
     """Find the one solid circle on the strip and its sub-pixel centre.
 
     Parameters
@@ -306,8 +315,9 @@ def detect_target(image: Any, polarity: str = "dark", min_radius: float = 5.0,
     strip_ratio : float
         How much brighter than its surroundings the strip is (at least).
     max_residual : float
-        A fit whose rms residual exceeds this many times the image noise (or
-        8 % of the contrast, whichever is larger) is a disturbed circle.
+        A fit whose rms residual exceeds this many times the image noise
+        (added in quadrature to 3 % of the contrast, for the model's own
+        shape error) is a disturbed circle: "circle partly hidden".
 
     Returns
     -------
@@ -333,15 +343,14 @@ def detect_target(image: Any, polarity: str = "dark", min_radius: float = 5.0,
     small8 = np.clip(small, 0, 255).astype(np.uint8)
 
     # 2. the strip ------------------------------------------------------------------------
-    g = max(1, min(hs, ws) // 200)
+    g = 1  # the strip image is the candidate image: its margin beside the circle can be 10 px
     hq, wq = hs // g, ws // g
     quarter = cv2.resize(small8[:hq * g, :wq * g], (wq, hq), interpolation=cv2.INTER_AREA)
-    strip = (_relative_log(quarter) > math.log(strip_ratio)).astype(np.uint8)
-    op = max(1, int(round(min_radius / (f * g))))
-    strip = cv2.morphologyEx(strip, cv2.MORPH_OPEN,
-                             cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * op + 1, 2 * op + 1)))
+    strip = (quarter > _strip_threshold(quarter, strip_ratio)).astype(np.uint8)
+    # a small opening drops texture specks but keeps the strip's margin beside the circle
+    strip = cv2.morphologyEx(strip, cv2.MORPH_OPEN, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3)))
     ns, slab, sstats, _ = cv2.connectedComponentsWithStats(strip, connectivity=8)
-    min_strip_area = 6 * math.pi * (min_radius / (f * g)) ** 2
+    min_strip_area = 12 * math.pi * (min_radius / (f * g)) ** 2
     good_strip = np.zeros(ns, bool)
     good_strip[1:] = sstats[1:, cv2.CC_STAT_AREA] >= min_strip_area
     strip = good_strip[slab].astype(np.uint8)
@@ -349,18 +358,30 @@ def detect_target(image: Any, polarity: str = "dark", min_radius: float = 5.0,
     if not strip_present:
         return _fail(NO_TARGET, "no bright strip found (nothing brighter than "
                                 f"{strip_ratio:g} x its surroundings and larger than a few circles)")
-    # where a circle may be: inside the strip's outline (holes filled), or for a circle cut by
-    # the border, in a notch of the strip at the border (a closing fills those)
-    holes = np.zeros_like(strip)
-    outlines, _ = cv2.findContours(cv2.dilate(strip, np.ones((3, 3), np.uint8)), cv2.RETR_EXTERNAL,
+    # where a circle may be: inside the strip's outline with its holes filled, and for a
+    # circle cut by the image border, in a notch of the strip at the border (the border
+    # closes every gap of up to two circle diameters between strip pixels on it)
+    gap = 2 * int(math.ceil(1.2 * max_radius / (f * g))) + 3
+    frame = np.pad(strip, 1)
+
+    def closed(row: np.ndarray) -> np.ndarray:
+        out = row.copy()
+        on = np.flatnonzero(row)
+        for a, b in zip(on[:-1], on[1:]):
+            if 1 < b - a <= gap:
+                out[a:b] = 1
+        return out
+
+    frame[0, 1:-1], frame[-1, 1:-1] = closed(strip[0]), closed(strip[-1])
+    frame[1:-1, 0], frame[1:-1, -1] = closed(strip[:, 0]), closed(strip[:, -1])
+    outlines, _ = cv2.findContours(cv2.dilate(frame, np.ones((3, 3), np.uint8)), cv2.RETR_EXTERNAL,
                                    cv2.CHAIN_APPROX_SIMPLE)
+    holes = np.zeros_like(frame)
     cv2.drawContours(holes, outlines, -1, 1, thickness=cv2.FILLED)
     # undo the dilation and keep clear of the strip's blurred edge (about 4 px)
     e = 1 + max(1, int(round(4.0 / (f * g))))
-    holes = cv2.erode(holes, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * e + 1, 2 * e + 1)))
-    fill = 2 * int(math.ceil(1.3 * max_radius / (f * g))) + 1
-    notch = cv2.morphologyEx(strip, cv2.MORPH_CLOSE, cv2.getStructuringElement(cv2.MORPH_RECT, (fill, fill)))
-    holes, notch = (_upsample(m, g, hs, ws) for m in (holes, notch))
+    holes = cv2.erode(holes, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * e + 1, 2 * e + 1)))[1:-1, 1:-1]
+    holes = _upsample(holes, g, hs, ws)
 
     # 3. candidates: dark spots smaller than the square, on the strip -----------------------
     smooth = cv2.GaussianBlur(small8, (0, 0), 0.8)
@@ -369,8 +390,11 @@ def detect_target(image: Any, polarity: str = "dark", min_radius: float = 5.0,
     # a Gaussian of 0.8 px leaves about 0.3 of white noise; the closing adds a few sigma
     thr = max(0.5 * min_contrast, 2.5 * sigma_small)
     dark = bh > thr
-    cands = _spots(dark & (holes > 0), bh, strip, f, g, min_radius, max_radius, min_contrast, border=False)
-    cands += _spots(dark & (notch > 0), bh, strip, f, g, min_radius, max_radius, min_contrast, border=True)
+    if _TRACE is not None:
+        _TRACE.update(strip=strip, frame=frame, holes=holes, bh=bh, dark=dark, small=small8)
+    # an opening cuts the one-pixel bridges that the strip's blurred edge can make
+    spots = cv2.morphologyEx((dark & (holes > 0)).astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+    cands = _spots(spots, bh, strip, f, g, min_radius, max_radius, min_contrast)
 
     # 3./4. shape and fit at full resolution -----------------------------------------------
     good: list[Detection] = []
@@ -402,33 +426,38 @@ def detect_target(image: Any, polarity: str = "dark", min_radius: float = 5.0,
                             f"{min_radius:g}-{max_radius:g} px and contrast >= {min_contrast:g}")
 
 
-def _relative_log(img: np.ndarray) -> np.ndarray:
-    """``log(img)`` minus a smooth fit of the conveyor's log level (quadratic in u, v).
+def _strip_threshold(img: np.ndarray, ratio: float) -> np.ndarray:
+    """Grey level above which a pixel of ``img`` is strip: ``ratio`` times the conveyor's level.
 
     Light falls off smoothly (a gradient, vignetting), so the conveyor's log
-    level is close to a quadratic surface; the strip is the bright minority
-    that the trimmed fit leaves out (pixels more than 0.15 above the fit are
-    dropped, twice).
+    level is close to a quadratic surface in ``u, v``.  It is fitted to a
+    coarse grid of pixels, trimmed: pixels more than 2.5 robust sigmas above
+    the fit (the strip, a bright minority) are dropped and the fit repeated,
+    up to four times.
     """
     hq, wq = img.shape
     step = max(1, min(hq, wq) // 60)
-    sub = img[::step, ::step].astype(np.float32)
+    sub = img[step // 2::step, step // 2::step].astype(np.float32)
     lg = np.log(sub + 4.0).ravel()
     yy, xx = np.mgrid[0:sub.shape[0], 0:sub.shape[1]]
-    x = (xx.ravel() * step - wq / 2) / wq
-    y = (yy.ravel() * step - hq / 2) / hq
+    x = (xx.ravel() - sub.shape[1] / 2) / sub.shape[1]
+    y = (yy.ravel() - sub.shape[0] / 2) / sub.shape[0]
     A = np.column_stack([np.ones_like(x), x, y, x * x, x * y, y * y])
     keep = np.ones(lg.size, bool)
-    for _ in range(3):
-        coef, *_ = np.linalg.lstsq(A[keep], lg[keep], rcond=None)
+    med = 0.0
+    for _ in range(4):
+        Ak = A[keep]
+        coef = np.linalg.solve(Ak.T @ Ak + 1e-9 * np.eye(6), Ak.T @ lg[keep])
         res = lg - A @ coef
-        keep = res < min(0.15, float(np.percentile(res, 70)) + 0.05) if _ == 0 else res < 0.15
-        if keep.sum() < 12:
+        med = float(np.median(res[keep]))
+        mad = 1.4826 * float(np.median(np.abs(res[keep] - med)))
+        new = res < med + max(2.5 * mad, 0.05)
+        if new.sum() < 12 or (new == keep).all():
             break
-    Y, X = np.mgrid[0:hq, 0:wq].astype(np.float32)
-    X, Y = (X - wq / 2) / wq, (Y - hq / 2) / hq
-    surf = coef[0] + coef[1] * X + coef[2] * Y + coef[3] * X * X + coef[4] * X * Y + coef[5] * Y * Y
-    return np.log(img.astype(np.float32) + 4.0) - surf
+        keep = new
+    surf = (A @ coef).reshape(sub.shape) + med
+    thr = np.exp(surf + math.log(ratio)).astype(np.float32) - np.float32(4.0)
+    return cv2.resize(thr, (wq, hq), interpolation=cv2.INTER_LINEAR)
 
 
 def _upsample(mask: np.ndarray, g: int, hs: int, ws: int) -> np.ndarray:
@@ -441,14 +470,13 @@ def _upsample(mask: np.ndarray, g: int, hs: int, ws: int) -> np.ndarray:
 
 
 def _spots(mask: np.ndarray, bh: np.ndarray, strip: np.ndarray, f: int, g: int, min_radius: float,
-           max_radius: float, min_contrast: float, border: bool) -> list[_Candidate]:
+           max_radius: float, min_contrast: float) -> list[_Candidate]:
     """Candidate spots of ``mask`` (candidate image) of a plausible size and contrast whose
-    surrounding ring lies on the ``strip`` (strip image): those touching the image border
-    when ``border``, the others otherwise."""
+    surrounding ring lies on the ``strip`` (strip image)."""
     hs, ws = mask.shape
     hq, wq = strip.shape
     n_lab, labels, stats, cents = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
-    amin = (0.15 if border else 0.5) * math.pi * (min_radius / f) ** 2
+    amin = 0.15 * math.pi * (min_radius / f) ** 2
     amax = 3.0 * math.pi * (1.3 * max_radius / f) ** 2
     areas = stats[1:, cv2.CC_STAT_AREA]
     idx = np.nonzero((areas >= amin) & (areas <= amax))[0] + 1
@@ -457,10 +485,10 @@ def _spots(mask: np.ndarray, bh: np.ndarray, strip: np.ndarray, f: int, g: int, 
     x0, y0 = stats[idx, cv2.CC_STAT_LEFT], stats[idx, cv2.CC_STAT_TOP]
     bw, bhh = stats[idx, cv2.CC_STAT_WIDTH], stats[idx, cv2.CC_STAT_HEIGHT]
     touch = (x0 == 0) | (y0 == 0) | (x0 + bw >= ws) | (y0 + bhh >= hs)
-    keep = touch == border
+    keep = touch | (areas[idx - 1] >= 0.5 * math.pi * (min_radius / f) ** 2)
     strong = np.bincount(labels[bh >= min_contrast], minlength=n_lab) > 0
     keep &= strong[idx]
-    idx, x0, y0, bw, bhh = idx[keep], x0[keep], y0[keep], bw[keep], bhh[keep]
+    idx, x0, y0, bw, bhh, touch = idx[keep], x0[keep], y0[keep], bw[keep], bhh[keep], touch[keep]
     if not idx.size:
         return []
     req = np.sqrt(stats[idx, cv2.CC_STAT_AREA] / math.pi)                     # candidate-image px
@@ -480,7 +508,8 @@ def _spots(mask: np.ndarray, bh: np.ndarray, strip: np.ndarray, f: int, g: int, 
             continue
         box = (f * int(x0[j]), f * int(y0[j]), f * int(x0[j] + bw[j]), f * int(y0[j] + bhh[j]))
         out.append(_Candidate(u=f * cents[lab, 0] + (f - 1) / 2, v=f * cents[lab, 1] + (f - 1) / 2,
-                              radius=f * float(req[j]), on_strip=float(frac[j]), border=border, box=box))
+                              radius=f * float(req[j]), on_strip=float(frac[j]), border=bool(touch[j]),
+                              box=box))
     return out
 
 
@@ -572,12 +601,9 @@ def _examine(work: np.ndarray, c: _Candidate, min_radius: float, max_radius: flo
     if radius < 0.8 * min_radius or radius > 1.2 * max_radius:
         return _fail(NO_CIRCLE, f"{where}: radius {radius:.1f} px outside {min_radius:g}-{max_radius:g}")
     shape_bad = []
-    if sm["circularity"] < 0.80:
-        shape_bad.append(f"circularity {sm['circularity']:.2f} < 0.80")
-    if sm["convexity"] < 0.90:
-        shape_bad.append(f"convexity {sm['convexity']:.2f} < 0.90")
-    if sm["axis_ratio"] < 0.80:
-        shape_bad.append(f"axis ratio {sm['axis_ratio']:.2f} < 0.80")
+    for key, low in SHAPE_LIMITS.items():
+        if sm[key] < low:
+            shape_bad.append(f"{key.replace('_', ' ')} {sm[key]:.2f} < {low:g}")
     # sixteen sectors of the ring just outside the edge: all must be strip
     u1, v1 = sm["u"], sm["v"]
     rr = np.hypot(xx - u1, yy - v1)
@@ -607,12 +633,14 @@ def _examine(work: np.ndarray, c: _Candidate, min_radius: float, max_radius: flo
     if not (np.isfinite(p).all() and math.hypot(u - u1, v - v1) < 0.5 * radius + 1 and 0.5 * radius < R < 1.5 * radius):
         return _fail(HIDDEN, f"{where}: the disc model does not fit (centre or radius moved too far)")
     sigma = _noise_sigma(roi)
-    limit = max(max_residual * sigma, 0.08 * max(fitted_contrast, 1.0))
+    limit = math.hypot(max_residual * sigma, 0.03 * fitted_contrast)
     if rms > limit:
         return _fail(HIDDEN, f"{where}: edge not circular (fit residual {rms:.1f} > {limit:.1f} grey levels)")
     return Detection(u=float(u + x0), v=float(v + y0), radius=float(R), contrast=fitted_contrast,
                      circularity=float(sm["circularity"]), status=OK,
-                     message=f"fit of {npx} px, rms residual {rms:.2f}, blur {s:.2f} px")
+                     message=(f"fit of {npx} px: rms residual {rms:.2f} (noise {sigma:.2f}), blur {s:.2f} px; "
+                              f"circularity {sm['circularity']:.3f}, convexity {sm['convexity']:.3f}, "
+                              f"axis ratio {sm['axis_ratio']:.3f}"))
 
 
 # --------------------------------------------------------------------------- overlay

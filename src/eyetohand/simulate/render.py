@@ -114,7 +114,7 @@ class Scene:
         if self.polarity == "dark":
             s, c, b = 210.0, 35.0, 80.0
         else:
-            s, c, b = 55.0, 225.0, 120.0
+            s, c, b = 55.0, 225.0, 150.0
         return (s if self.strip_level is None else float(self.strip_level),
                 c if self.circle_level is None else float(self.circle_level),
                 b if self.background_level is None else float(self.background_level))
