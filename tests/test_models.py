@@ -299,3 +299,17 @@ def test_undistort_inverts_distort(coefs):
     cv = cv2.undistortPoints(np.column_stack([xd, yd]).reshape(-1, 1, 2), np.eye(3), np.array(coefs), None, None,
                              None, (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-16)).reshape(-1, 2)
     assert np.abs(cv - np.column_stack([x, y])).max() < 1e-9
+
+
+def test_bad_model_options():
+    from eyetohand.errors import InputError
+    pairs, _, _, _ = ground_truth("lens")
+    with pytest.raises(InputError, match="`scale` must be a positive"):
+        MODELS["lens"].fit(pairs, scale=-3.0)
+    with pytest.raises(InputError, match="`centre` must be two numbers"):
+        MODELS["lens"].fit(pairs, centre=(1.0, 2.0, 3.0))
+    pairs, _, _, _ = ground_truth("similarity")
+    with pytest.raises(InputError, match="`reflect` must be None"):
+        MODELS["similarity"].fit(pairs, reflect="yes")
+    with pytest.raises(TypeError, match="takes no options"):
+        MODELS["affine"].fit(pairs, degree=2)

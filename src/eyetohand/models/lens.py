@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import DegenerateError
+from ..errors import DegenerateError, InputError
 from ..pairs import PointPairs, check_geometry
 from .affine import apply_norm, check_single_height, norm_state
 from .base import Model, planar_state, register_model
@@ -46,10 +46,15 @@ LENS_CHUNK = 1 << 14
 def distortion_state(uv: np.ndarray, centre: Any = None, scale: Any = None) -> list[float]:
     """``[f, cu, cv]`` with ``pd = (uv - c) / f``: bounding-box centre and half diagonal by default."""
     lo, hi = uv.min(axis=0), uv.max(axis=0)
-    c = (lo + hi) / 2 if centre is None else np.asarray(centre, dtype=float).reshape(2)
-    f = float(np.hypot(*(hi - lo)) / 2) if scale is None else float(scale)
-    if not np.isfinite(c).all() or not np.isfinite(f) or f <= 0:
-        raise ValueError("the distortion centre must be finite and the scale positive")
+    try:
+        c = (lo + hi) / 2 if centre is None else np.asarray(centre, dtype=float).reshape(2)
+        f = float(np.hypot(*(hi - lo)) / 2) if scale is None else float(scale)
+    except (TypeError, ValueError):
+        raise InputError(f"`centre` must be two numbers (u, v) and `scale` a number; got {centre!r}, {scale!r}") from None
+    if not np.isfinite(c).all():
+        raise InputError(f"the distortion `centre` must be finite; got {centre!r}")
+    if not np.isfinite(f) or f <= 0:
+        raise InputError(f"the distortion `scale` must be a positive number of pixels; got {scale!r}")
     return [f, float(c[0]), float(c[1])]
 
 

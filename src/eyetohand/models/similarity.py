@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import DegenerateError
+from ..errors import DegenerateError, InputError
 from ..pairs import PointPairs, check_geometry
 from .affine import (PlanarFastForward, apply_norm, check_single_height, norm_state, projective_coefs,
                      raw_matrix)
@@ -57,6 +57,8 @@ class SimilarityModel(PlanarFastForward):
         """Least-squares similarity; ``reflect=None`` decides the handedness from the data."""
         if options:
             raise TypeError(f"model 'similarity' takes only the option 'reflect'; got {', '.join(options)}")
+        if reflect not in (None, True, False):
+            raise InputError(f"`reflect` must be None (decide from the data), True or False; got {reflect!r}")
         uvn_s, xyn_s = norm_state(pairs.uv), norm_state(pairs.xyz[:, :2])
         un, xn = apply_norm(uvn_s, pairs.uv), apply_norm(xyn_s, pairs.xyz)
         # handedness: determinant of the affine least-squares fit
