@@ -23,7 +23,8 @@
     condition number, the CV table and the figures.
 
 The image area is the bounding box of the calibration pixels grown by 15 %
-on each side (the file does not hold the image size).
+on each side (the file does not hold the image size).  For a multi-height
+model the map is drawn at the mean height of the pairs.
 """
 
 from __future__ import annotations
@@ -204,7 +205,8 @@ def plot_predicted_error(cal: Calibration) -> tuple[bytes, dict[str, float]]:
         cb.set_ticks(cf.levels[::2])
         cb.set_ticklabels([f"{x:.2g}" for x in cf.levels[::2]])
         stats = {"min": float(E.min()), "max": float(E.max())}
-        title = f"predicted error, model {cal.model.kind} (noise sigma {unc.sigma:.3g} {cal.units})"
+        at = f" at z = {float(np.mean(cal.pairs.z)):.4g}" if cal.model.multi_height else ""
+        title = f"predicted error{at}, model {cal.model.kind} (noise sigma {unc.sigma:.3g} {cal.units})"
     else:
         U, V = image_grid(cal.pairs, shape=(2, 2))
         title = "predicted error: not available (no degrees of freedom left)"
