@@ -567,3 +567,24 @@ def test_detect_endpoint_needs_the_image_workflow(client):
 def test_no_cdn_documentation_pages(client):
     assert client.get("/docs").status_code == 404 and client.get("/redoc").status_code == 404
     assert client.get("/openapi.json").status_code == 200
+
+
+@needs_pso
+def test_too_many_jobs_is_429(data_dir, paper_records):
+    with TestClient(create_app(data_dir, max_jobs=1), base_url=BASE) as c:
+        body = {"pairs": paper_records, "model": "paper", "optimizer": "pso",
+                "settings": {"n_generations": 100000, "patience": 100000, "n_particles": 20}}
+        ids = []
+        for _ in range(8):
+            r = c.post("/api/jobs", json=body)
+            assert r.status_code == 202
+            ids.append(r.json()["id"])
+        r = c.post("/api/jobs", json=body)
+        assert r.status_code == 429 and "8 jobs are queued or running" in r.json()["detail"]
+        states = {c.get(f"/api/jobs/{j}").json()["state"] for j in ids}
+        assert states <= {"queued", "running"} and "queued" in states      # one worker: the rest wait
+        for j in ids:
+            c.delete(f"/api/jobs/{j}")
+        for j in ids:
+            assert wait_job(c, j)[0]["state"] == "cancelled"
+        assert c.post("/api/jobs", json={**body, "settings": {"n_generations": 3}}).status_code == 202
