@@ -151,8 +151,7 @@ def plot_residuals(cal: Calibration, t: dict[str, Any]) -> bytes:
 
     fig, ax = plt.subplots(figsize=(7.5, 6.5))
     ax.scatter(p.uv[:, 0], p.uv[:, 1], s=10, c="k", zorder=3)
-    if inl.any():
-        ax.quiver(p.uv[inl, 0], p.uv[inl, 1], duv[inl, 0] * scale, duv[inl, 1] * scale, angles="xy",
+    q = ax.quiver(p.uv[inl, 0], p.uv[inl, 1], duv[inl, 0] * scale, duv[inl, 1] * scale, angles="xy",
                   scale_units="xy", scale=1, color="tab:blue", width=0.004, zorder=4)
     if (~inl).any():
         # outliers would leave the picture at the inliers' magnification: direction only, labelled
@@ -164,15 +163,14 @@ def plot_residuals(cal: Calibration, t: dict[str, Any]) -> bytes:
         for (uu, vv), e in zip(p.uv[~inl], t["error"][~inl]):
             ax.text(uu, vv, f" {e:.3g} {cal.units}", color="tab:red", fontsize=8, zorder=5)
         ax.legend(loc="lower right", fontsize=8)
-    # key arrow in robot units
-    u0, v0 = U.min() + 0.05 * (U.max() - U.min()), V.min() + 0.06 * (V.max() - V.min())
-    ax.annotate("", xy=(u0 + key_px * scale, v0), xytext=(u0, v0),
-                arrowprops=dict(arrowstyle="->", color="tab:blue", lw=1.5))
-    ax.text(u0, v0 + 0.03 * (V.max() - V.min()), f"key: {key_robot:g} {cal.units} (arrows magnified {scale:.3g}x)", fontsize=9)
+    # key arrow in robot units, above the plot on the right
+    ax.quiverkey(q, X=0.72, Y=1.025, U=key_px * scale, coordinates="axes", labelpos="E",
+                 label=f"{key_robot:g} {cal.units} (magnified {scale:.3g}x)", fontproperties={"size": 9})
     _axes_image(ax, U, V)
-    m = cal.metrics
-    ax.set_title(f"residuals, model {cal.model.kind}: rms {m['rms']:.4g} {cal.units}, max {m['max']:.4g} {cal.units}\n"
-                 "drawn as the equivalent pixel displacement, magnified", fontsize=10)
+    m = residual_metrics(t["residual"][inl]) if inl.any() else cal.metrics
+    which = f" of {int(inl.sum())} inliers ({int((~inl).sum())} rejected)" if (~inl).any() else ""
+    ax.set_title(f"residuals{which}, model {cal.model.kind}: rms {m['rms']:.4g} {cal.units}, max {m['max']:.4g} {cal.units}\n"
+                 "drawn as the equivalent pixel displacement", fontsize=10, loc="left", pad=14)
     fig.tight_layout()
     data = _png(fig)
     plt.close(fig)
