@@ -253,6 +253,16 @@ def _jacobian(model: Model, pairs: PointPairs) -> tuple[np.ndarray, list[int]]:
     return J[:, comps, :], comps
 
 
+#: singular values below this fraction of the largest are a gauge freedom (finite differences leave ~1e-10)
+RANK_RTOL = 1e-8
+
+
+def _rank(J: np.ndarray) -> int:
+    """Number of parameters the pairs determine, from the (N, q, D) Jacobian."""
+    sv = np.linalg.svd(J.reshape(-1, J.shape[-1]), compute_uv=False)
+    return int(np.sum(sv > RANK_RTOL * sv[0])) if sv[0] > 0 else 0
+
+
 def _scale_floor(pairs: PointPairs) -> float:
     """FLOOR_PX pixels in robot units (rms radius of the robot x, y over that of the pixels)."""
     def rms(p: np.ndarray) -> float:
@@ -304,7 +314,7 @@ def find_outliers(pairs: PointPairs, model_kind: str, mode: str = "auto", seed: 
     # degrees of freedom of the full fit decide whether anything can be tested
     full = _fit_target(cls, pairs)
     J, _ = _jacobian(full, pairs)
-    d_eff = int(np.linalg.matrix_rank(J.reshape(-1, J.shape[-1])))
+    d_eff = _rank(J)
     if q * n - d_eff < 3 + q or n < cls.min_pairs() + 2:
         msg = (f"too few pairs to detect outliers: {n} pairs for model {model_kind!r} with {d_eff} "
                f"effective parameters leave {q * n - d_eff} degrees of freedom")
@@ -379,7 +389,7 @@ def _confirm_with_reference(cls: type[Model], pairs: PointPairs, inl: np.ndarray
         try:
             full = _fit_target(rcls, pairs)
             J, _ = _jacobian(full, pairs)
-            d_eff = int(np.linalg.matrix_rank(J.reshape(-1, J.shape[-1])))
+            d_eff = _rank(J)
             if q * len(pairs) - d_eff < 3 + q or not _determines(rcls, pairs.subset(inl)):
                 continue
             rin, *_ = _verify(rcls, pairs, inl, full, floor, alpha, q, ref)
@@ -457,7 +467,7 @@ def _decide(model: Model, pairs: PointPairs, inl: np.ndarray, floor: float, alph
     J, _ = _jacobian(model, pairs)                                    # (n, q, D)
     JS = J[inl].reshape(-1, J.shape[-1])
     u, sv, vt = np.linalg.svd(JS, full_matrices=False)
-    keep = sv > 1e-10 * sv[0]
+    keep = sv > RANK_RTOL * sv[0]
     d_eff = int(keep.sum())
     # leverage: trace(J_i (JS^T JS)^+ J_i^T) / q, via the right singular vectors
     W = vt[keep].T / sv[keep]                                         # (D, d_eff)
