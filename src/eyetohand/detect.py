@@ -665,6 +665,6 @@ def draw_detection(image: Any, det: Detection, label: str | None = None) -> np.n
     if label:
         text = f"{label}: {text}"
     scale = 0.5 * th
-    cv2.putText(img, text, (8, int(22 * th)), cv2.FONT_HERSHEY_SIMPLEX, scale, (0, 0, 0), 3 * th, cv2.LINE_AA)
+    cv2.putText(img, text, (8, int(22 * th)), cv2.FONT_HERSHEY_SIMPLEX, scale, (0, 0, 0), th + 2, cv2.LINE_AA)
     cv2.putText(img, text, (8, int(22 * th)), cv2.FONT_HERSHEY_SIMPLEX, scale, colour, th, cv2.LINE_AA)
     return img

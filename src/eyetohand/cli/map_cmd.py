@@ -14,7 +14,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("map", help="map pixels to robot coordinates with a calibration",
                        description="Map pixels (CSV with u,v and optional z and id) to robot x,y,z.")
     p.add_argument("calibration", help="calibration file from 'eyetohand calibrate'")
-    p.add_argument("points", help="CSV with columns u,v (optional z, id)")
+    p.add_argument("points", help="CSV with columns u,v (optional z, id), or an image of the target")
     p.add_argument("-o", "--output", default="-", help="output CSV (default: print to stdout)")
     p.set_defaults(func=run)
 
@@ -39,6 +39,10 @@ def run(args: argparse.Namespace) -> int:
     from ..io import atomic_write_text
 
     cal = Calibration.load(args.calibration)
+    from ..detect import IMAGE_EXTENSIONS
+    from pathlib import Path
+    if Path(args.points).suffix.lower() in IMAGE_EXTENSIONS:
+        return map_image(cal, args)
     ids, uv, z = read_points(args.points)
     xyz = cal.map(uv, z)
     inside = cal.inside(uv)
@@ -57,4 +61,24 @@ def run(args: argparse.Namespace) -> int:
     else:
         atomic_write_text(args.output, buf.getvalue())
         print(f"mapped {len(uv)} points ({cal.units}); wrote {args.output}")
+    return 0
+
+
+def map_image(cal, args: argparse.Namespace) -> int:
+    """``eyetohand map CALIB.json IMAGE``: detect the target and print its robot coordinates."""
+    from pathlib import Path
+    from ..detect import detect_file
+    from ..errors import DetectionError
+    from ..io import atomic_write_text
+
+    det = detect_file(args.points)
+    name = Path(args.points).name
+    if not det.ok:
+        raise DetectionError(f"{name}: {det.status}" + (f" ({det.message})" if det.message else ""))
+    xyz = cal.map(np.array([[det.u, det.v]]))[0]
+    print(f"{det.u:.3f} {det.v:.3f} -> {xyz[0]:.4f} {xyz[1]:.4f} {xyz[2]:.4f} {cal.units} (status {det.status})")
+    if args.output != "-":
+        atomic_write_text(args.output, "image,u,v,x,y,z\n" + f"{name},{det.u:.4f},{det.v:.4f},"
+                          + ",".join(f"{c:.6f}" for c in xyz) + "\n")
+        print(f"wrote {args.output}")
     return 0

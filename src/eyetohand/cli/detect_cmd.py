@@ -1,0 +1,46 @@
+"""``eyetohand detect IMAGE... -o DETECTIONS.csv [--overlay DIR]``"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("detect", help="find the target's circle in images",
+                       description="Find the solid circle on the calibration strip in each image and write "
+                                   "one row per image: image,u,v,radius,status (u, v empty when there is "
+                                   "no target; status says why).")
+    p.add_argument("images", nargs="+", metavar="IMAGE",
+                   help="image files (PNG, JPEG, BMP, TIFF) or folders of them")
+    p.add_argument("-o", "--output", required=True, help="detections CSV to write")
+    p.add_argument("--overlay", metavar="DIR", help="write a PNG per image with the detection drawn")
+    p.add_argument("--polarity", choices=("dark", "bright"), default="dark",
+                   help="dark circle on a bright strip (default) or bright on dark")
+    p.add_argument("--min-radius", type=float, default=5.0, help="smallest circle radius in px (default: %(default)s)")
+    p.add_argument("--max-radius", type=float, default=None, help="largest circle radius in px (default: 50)")
+    p.add_argument("--allow-missing", action="store_true",
+                   help="exit 0 even if some images have no target")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..workflow import detect_images, list_images, write_detections, write_overlays
+
+    paths = list_images(args.images)
+    results = detect_images(paths, progress=not args.quiet, polarity=args.polarity,
+                            min_radius=args.min_radius, max_radius=args.max_radius)
+    write_detections(args.output, results)
+    missing = [(p, d) for p, d in results if not d.ok]
+    print(f"{len(results) - len(missing)} of {len(results)} images with a target; wrote {args.output}")
+    if args.overlay:
+        written = write_overlays(args.overlay, results)
+        print(f"wrote {len(written)} overlays to {args.overlay}")
+    for p, d in missing:
+        print(f"{p}: {d.status}", file=sys.stderr)
+    if missing and not args.allow_missing:
+        print(f"eyetohand detect: {len(missing)} image(s) without a target (use --allow-missing to accept)",
+              file=sys.stderr)
+        return 2
+    return 0
