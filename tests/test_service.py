@@ -561,7 +561,49 @@ def test_detect_endpoint_needs_the_image_workflow(client):
         assert r.status_code == 501 and "no target detection" in r.json()["detail"]
         assert client.get("/api/features").json()["detect"] is False
     else:
-        assert r.status_code == 422 and "/tmp" not in r.json()["detail"]
+        assert r.status_code == 422 and "/tmp" not in r.json()["detail"], r.text
+
+
+def test_detect_pairs_rendered_images_with_the_robot_log(client):
+    """Rendered targets with exact centres; the pairs must hold those centres (0.1 px) and the
+    logged robot positions, and the image without a target must be reported, not paired."""
+    pytest.importorskip("eyetohand.workflow")
+    render = pytest.importorskip("eyetohand.simulate.render")
+    import cv2
+    rng = np.random.default_rng(21)
+    centres = rng.uniform([90, 90], [550, 390], size=(6, 2))
+    files, log = [], ["image,x,y,z"]
+    for i, (u, v) in enumerate(centres):
+        img, truth = render.render_target(center=(float(u), float(v)), radius=12.0, blur=0.8, noise=1.0, seed=i)
+        assert truth["u"] == pytest.approx(u)
+        ok, png = cv2.imencode(".png", img)
+        files.append(("images", (f"pos_{i:02d}.png", png.tobytes(), "image/png")))
+        x, y, z = truth_to_robot(u, v)
+        log.append(f"pos_{i:02d}.png,{x!r},{y!r},{z!r}")
+    empty, _ = render.render_target(center=None, seed=99)
+    files.append(("images", ("pos_99.png", cv2.imencode(".png", empty)[1].tobytes(), "image/png")))
+    log.append("pos_99.png,1.0,2.0,120.5")
+    files.append(("robot", ("robot.csv", ("\n".join(log) + "\n").encode(), "text/csv")))
+    r = client.post("/api/detect", files=files)
+    assert r.status_code == 200, r.text
+    out = r.json()
+    got = {p["id"]: p for p in out["pairs"]}
+    assert sorted(got) == [f"pos_{i:02d}.png" for i in range(6)]
+    for i, (u, v) in enumerate(centres):
+        p = got[f"pos_{i:02d}.png"]
+        assert (p["u"], p["v"]) == pytest.approx((u, v), abs=0.1)
+        assert (p["x"], p["y"], p["z"]) == pytest.approx(truth_to_robot(u, v), abs=1e-12)
+    skipped = {s["image"]: s["reason"] for s in out["report"]["skipped"]}
+    assert list(skipped) == ["pos_99.png"] and skipped["pos_99.png"] != "ok"
+    assert {d["image"]: d["status"] for d in out["detections"]}["pos_99.png"] == skipped["pos_99.png"]
+    # and they calibrate
+    view = post_cal(client, out["pairs"], model="affine" if "affine" in eyetohand.MODELS else "paper")
+    assert view["metrics"]["n"] == 6
+
+
+def truth_to_robot(u: float, v: float) -> tuple[float, float, float]:
+    x, y, z = truth(np.array([[u, v]]))[0]
+    return float(x), float(y), float(z)
 
 
 def test_no_cdn_documentation_pages(client):

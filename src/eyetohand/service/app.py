@@ -177,6 +177,12 @@ class PairsOut(BaseModel):
     pairs: list[dict[str, Any]] = Field(description="records {id, u, v, x, y, z}, ready for POST /api/calibrations")
 
 
+class DetectOut(PairsOut):
+    report: Optional[dict[str, Any]] = Field(None, description="images used and left out, with the reason")
+    detections: Optional[list[dict[str, Any]]] = Field(
+        None, description="one per image: image, status ('ok' or why there is no target), u, v, radius, message")
+
+
 class Problem(BaseModel):
     detail: str = Field(description="what is wrong, naming the field")
 
@@ -503,7 +509,7 @@ def create_app(data_dir: str | Path | None = None, *, token: str | None = None,
             pairs = load_pairs(path, units=req.units)
         return {"source": name, "units": pairs.units, "pairs": pairs.to_records()}
 
-    @app.post("/api/detect", tags=["pairs"], responses=ERRORS)
+    @app.post("/api/detect", tags=["pairs"], response_model=DetectOut, responses={**ERRORS, 501: {"model": Problem}})
     def detect_pairs(images: Annotated[list[UploadFile], File(description="target images")],
                      robot: Annotated[UploadFile, File(description="robot log CSV (columns image,x,y,z)")],
                      units: Annotated[Optional[str], Form(description="robot unit (default mm)")] = None
@@ -512,8 +518,7 @@ def create_app(data_dir: str | Path | None = None, *, token: str | None = None,
         installed eyetohand has detection)."""
         if not (_has("eyetohand.detect") and _has("eyetohand.workflow")):
             return JSONResponse({"detail": "this eyetohand has no target detection yet"}, status_code=501)
-        pairs = _pairs_from_uploads(images, robot, units)
-        return {"source": "images", "units": pairs.units, "pairs": pairs.to_records()}
+        return _jsonable(_pairs_from_uploads(images, robot, units))
 
     # ----------------------------------------------------------------- calibrations
     def _validated(req: CalibrationRequest) -> tuple[PointPairs, dict[str, Any]]:
@@ -709,10 +714,11 @@ def _safe_name(name: str | None) -> str:
     return re.sub(r"[^A-Za-z0-9._ -]", "_", base)[:120].lstrip(".")
 
 
-def _pairs_from_uploads(images: list[UploadFile], robot: UploadFile, units: str | None) -> PointPairs:
+def _pairs_from_uploads(images: list[UploadFile], robot: UploadFile, units: str | None) -> dict[str, Any]:
     """Save the uploads in a temporary folder and hand them to the library's image workflow
-    (the same call as ``eyetohand calibrate --images DIR --robot LOG``)."""
-    from ..workflow import pairs_for_cli
+    (:func:`eyetohand.workflow.pairs_from_images`, what ``eyetohand calibrate --images DIR
+    --robot LOG`` does).  Returns the pairs with the pairing report and every detection."""
+    workflow = importlib.import_module("eyetohand.workflow")
     with tempfile.TemporaryDirectory(prefix="eyetohand-detect-") as tmp:
         folder = Path(tmp) / "images"
         folder.mkdir()
@@ -725,9 +731,18 @@ def _pairs_from_uploads(images: list[UploadFile], robot: UploadFile, units: str 
             (folder / name).write_bytes(f.file.read())
         log = Path(tmp) / (_safe_name(robot.filename) or "robot.csv")
         log.write_bytes(robot.file.read())
-        args = argparse.Namespace(pairs=None, detections=None, images=str(folder), robot=str(log), units=units,
-                                  model=None, optimizer=None, seed=0, preset=None, quiet=True)
         try:
-            return pairs_for_cli(args)
-        except EyetohandError as exc:  # the message names files by the uploaded names, not the temp folder
+            if hasattr(workflow, "pairs_from_images"):
+                pairs, report, results = workflow.pairs_from_images([folder], log, units=units or "mm")
+                detections = [{"image": p.name, "status": d.status, "u": d.u if d.ok else None,
+                               "v": d.v if d.ok else None, "radius": d.radius if d.ok else None,
+                               "message": d.message} for p, d in results]
+                report = report.to_dict()
+            else:
+                args = argparse.Namespace(pairs=None, detections=None, images=str(folder), robot=str(log),
+                                          units=units, quiet=True)
+                pairs, report, detections = workflow.pairs_for_cli(args), None, None
+        except EyetohandError as exc:  # name files by the uploaded names, not the temporary folder
             raise type(exc)(str(exc).replace(str(folder) + "/", "").replace(str(Path(tmp)) + "/", "")) from None
+    return {"source": f"{len(images)} images and {log.name}", "units": pairs.units, "pairs": pairs.to_records(),
+            "report": report, "detections": detections}

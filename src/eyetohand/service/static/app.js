@@ -151,7 +151,12 @@ function onOptimizer() {
 function usePairs(data) {
   state.pairs = data;
   const n = data.pairs.length;
-  setStatus($("#pairs-status"), `${n} pairs loaded from ${data.source} (robot units ${data.units}).`, "ok");
+  const range = (k) => { const v = data.pairs.map((p) => p[k]); return [Math.min(...v), Math.max(...v)]; };
+  const r = (k, d) => { const [a, b] = range(k); return a === b ? fmt(a, d) : `${fmt(a, d)} to ${fmt(b, d)}`; };
+  setStatus($("#pairs-status"), `${n} pairs loaded from ${data.source} (robot units ${data.units}): ` +
+    `u ${r("u", 1)} px, v ${r("v", 1)} px; x ${r("x", 2)}, y ${r("y", 2)}, z ${r("z", 4)} ${data.units}.` +
+    (data.report && data.report.skipped && data.report.skipped.length
+      ? ` Left out: ${data.report.skipped.map((s) => `${s.image} (${s.reason})`).join(", ")}.` : ""), "ok");
   $("#run").disabled = n === 0;
 }
 
@@ -400,6 +405,9 @@ function drawResiduals(view) {
                              stroke: r.outlier ? "#8e24aa" : "#c62828", "stroke-width": 1.8,
                              "marker-end": `url(#${r.outlier ? "arrow-out" : "arrow"})` }));
     }
+    const label = svg("text", { x: x + 6, y: y - 5, "font-size": 10, fill: "#8a94a3", class: "pt-id" });
+    label.textContent = r.id;
+    g.append(label);
     g.append(svg("circle", { cx: x, cy: y, r: r.outlier ? 5 : 3.5, fill: r.outlier ? "#fff" : "#17202c",
                              stroke: r.outlier ? "#8e24aa" : "none", "stroke-width": 2 }));
     s.append(g);
