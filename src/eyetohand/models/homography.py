@@ -40,7 +40,9 @@ def solve_dlt(src: np.ndarray, dst: np.ndarray, kind: str) -> tuple[np.ndarray, 
     """Normalised-space homography ``Hn`` (3, 3) with ``Hn[2,2] = 1`` and the condition number
     (ratio of the largest to the second-smallest singular value of the DLT system)."""
     G = dlt_matrix(src, dst)
-    _, sv, vt = np.linalg.svd(G)
+    if G.shape[0] < 9:                                 # keep the null space in the reduced SVD
+        G = np.vstack([G, np.zeros((9 - G.shape[0], 9))])
+    _, sv, vt = np.linalg.svd(G, full_matrices=False)     # (2N, 9) -> V only: no 2N x 2N U
     if len(sv) < 9 or sv[-2] <= 1e-9 * sv[0]:
         raise DegenerateError(
             f"model {kind!r} cannot be determined from these pairs: the DLT system has more than one "

@@ -49,7 +49,9 @@ def solve_dlt3(pn: np.ndarray, Xn: np.ndarray, kind: str, pairs: PointPairs) -> 
     G[0::2, 8:12] = -pn[:, :1] * Xh
     G[1::2, 4:8] = Xh
     G[1::2, 8:12] = -pn[:, 1:2] * Xh
-    _, sv, vt = np.linalg.svd(G)
+    if G.shape[0] < 12:                                 # keep the null space in the reduced SVD
+        G = np.vstack([G, np.zeros((12 - G.shape[0], 12))])
+    _, sv, vt = np.linalg.svd(G, full_matrices=False)     # (2N, 12) -> V only: no 2N x 2N U
     if len(sv) < 12 or sv[-2] <= 1e-9 * sv[0]:
         hs = height_groups(pairs)
         counts = np.bincount(np.abs(pairs.z[:, None] - hs[None, :]).argmin(axis=1), minlength=len(hs))
