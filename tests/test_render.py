@@ -1,0 +1,114 @@
+"""Rendered target images: the truth they carry is exact (pixel convention, symmetry, seeds)."""
+
+import numpy as np
+import pytest
+
+from eyetohand.errors import InputError
+from eyetohand.simulate.render import (CONDITIONS, Scene, disc_coverage, negative_scene, random_scene,
+                                       render_target)
+
+
+def _centroid(img):
+    vv, uu = np.mgrid[0:img.shape[0], 0:img.shape[1]]
+    w = img.astype(float)
+    return (w * uu).sum() / w.sum(), (w * vv).sum() / w.sum()
+
+
+@pytest.mark.parametrize("radius, tol", [(3.3, 0.01), (7.0, 0.004), (14.2, 0.004)])
+def test_disc_coverage_area_and_centre(radius, tol):
+    c = (20.37, 19.81)
+    cov = disc_coverage((44, 44), c, radius, supersample=16)
+    assert cov.sum() == pytest.approx(np.pi * radius ** 2, rel=2e-3)
+    # sampling a disc on the pixel grid moves its centroid by a few thousandths of a pixel
+    u, v = _centroid(cov)
+    assert abs(u - c[0]) < tol and abs(v - c[1]) < tol
+
+
+def test_integer_shift_shifts_the_image_exactly():
+    """Pixel (row, col) has centre (u, v) = (col, row): moving the scene by one pixel moves the image."""
+    base = dict(shape=(80, 100), radius=8.0, strip=False, blur=1.3)
+    a, _ = render_target(center=(40.3, 37.6), **base)
+    b, _ = render_target(center=(41.3, 39.6), **base)
+    assert np.array_equal(a[5:-7, 5:-6], b[7:-5, 6:-5])
+
+
+def test_mirror_maps_u_to_w_minus_1_minus_u():
+    """Flipping the image left-right maps the centre u to (W - 1) - u: (0, 0) is a pixel centre."""
+    w = 90
+    base = dict(shape=(70, w), radius=9.5, blur=1.1, strip_length=60.0, strip_width=40.0)
+    a, ta = render_target(center=(30.27, 33.4), strip_angle=20.0, **base)
+    b, tb = render_target(center=(w - 1 - 30.27, 33.4), strip_angle=160.0, **base)
+    assert np.abs(a[:, ::-1].astype(int) - b.astype(int)).max() <= 1   # rounding of float32 sums
+    ua, va = _centroid(255 - a.astype(float) - (255 - a.max()))
+    ub, _ = _centroid(255 - b.astype(float) - (255 - b.max()))
+    assert ua + ub == pytest.approx(w - 1, abs=1e-3)
+
+
+def test_truth_and_flags():
+    img, t = render_target(center=(100.25, 60.5), radius=10, shape=(120, 160))
+    assert (t["u"], t["v"], t["radius"]) == (100.25, 60.5, 10.0)
+    assert t["expected"] == "ok" and t["flags"]["on_image"] and img.dtype == np.uint8 and img.shape == (120, 160)
+    _, t = render_target(center=(5.0, 60.5), radius=10, shape=(120, 160))
+    assert t["flags"]["cut_by_border"] and t["expected"] == "circle cut by the image border"
+    _, t = render_target(center=None, shape=(120, 160))
+    assert t["expected"] == "no circle on the strip"
+    _, t = render_target(center=None, strip=False, shape=(120, 160))
+    assert t["expected"] == "no target"
+    _, t = render_target(center=(80, 60), radius=10, occluder={"center": (90, 60), "radius": 5, "level": 10})
+    assert t["flags"]["occluded"] and t["expected"] == "circle partly hidden"
+    img, t = render_target(center=(80, 60), second_center=(120, 60), color=True)
+    assert t["expected"] == "two candidate circles" and img.shape == (480, 640, 3)
+
+
+def test_levels_lighting_and_noise():
+    img, _ = render_target(center=None, strip=False, shape=(40, 200), background_level=200.0)
+    assert np.all(img == 200)
+    img, _ = render_target(center=None, strip=False, shape=(40, 200), background_level=200.0, gradient=0.4)
+    assert img[:, 0].mean() == pytest.approx(200, abs=0.6) and img[:, -1].mean() == pytest.approx(120, abs=0.6)
+    img, _ = render_target(center=None, strip=False, shape=(200, 200), background_level=100.0, noise=5.0, seed=3)
+    assert img.std() == pytest.approx(5.0, rel=0.05)
+    img, _ = render_target(center=(100, 100), radius=12, shape=(200, 200), polarity="bright", strip_width=60)
+    assert img[100, 100] > 200 and img[100, 130] < 80
+
+
+def test_seeded():
+    sc = random_scene(np.random.default_rng(5), "hard")
+    a, _ = render_target(sc, seed=11)
+    b, _ = render_target(sc, seed=11)
+    c, _ = render_target(sc, seed=12)
+    assert np.array_equal(a, b) and not np.array_equal(a, c)
+    s1 = random_scene(np.random.default_rng(5), "hard")
+    assert s1 == sc
+
+
+@pytest.mark.parametrize("condition", sorted(CONDITIONS))
+def test_random_scenes_within_ranges(condition):
+    rng = np.random.default_rng(0)
+    c = CONDITIONS[condition]
+    for _ in range(20):
+        sc = random_scene(rng, condition)
+        for key in ("radius", "blur", "noise", "gradient"):
+            lo, hi = c[key]
+            assert lo <= getattr(sc, key) <= hi
+        _, t = render_target(sc)
+        assert t["expected"] == "ok"
+
+
+@pytest.mark.parametrize("reason", ["no target", "no circle on the strip", "circle cut by the image border",
+                                    "circle partly hidden", "two candidate circles"])
+def test_negative_scenes_have_their_reason(reason):
+    rng = np.random.default_rng(1)
+    for _ in range(10):
+        _, t = render_target(negative_scene(reason, rng, "hard"))
+        assert t["expected"] == reason
+
+
+def test_bad_scene():
+    with pytest.raises(InputError, match="polarity"):
+        render_target(polarity="grey")
+    with pytest.raises(InputError, match="background"):
+        render_target(background="carpet")
+    with pytest.raises(InputError, match="gradient"):
+        render_target(gradient=1.5)
+    with pytest.raises(InputError, match="radius"):
+        render_target(Scene(radius=0))
