@@ -244,3 +244,38 @@ def test_live_fitness_curve_and_cancel(server, page):
     jobs = httpx.get(f"{base}/api/jobs").json()
     assert jobs[0]["state"] == "cancelled" and 0 < jobs[0]["generation"] < 20000
     assert page.errors == []
+
+
+def test_images_and_robot_log_to_pairs(server, page, tmp_path):
+    pytest.importorskip("eyetohand.workflow")
+    render = pytest.importorskip("eyetohand.simulate.render")
+    import cv2
+    base, _ = server
+    rng = np.random.default_rng(4)
+    centres = rng.uniform([90, 90], [550, 390], size=(5, 2))
+    paths, log = [], ["image,x,y,z"]
+    for i, (u, v) in enumerate(centres):
+        img, _ = render.render_target(center=(float(u), float(v)), radius=12.0, blur=0.8, noise=1.0, seed=i)
+        p = tmp_path / f"shot_{i}.png"
+        cv2.imwrite(str(p), img)
+        paths.append(str(p))
+        log.append(f"shot_{i}.png,{0.2 * u + 10:.4f},{-0.2 * v + 600:.4f},150.0")
+    blank, _ = render.render_target(center=None, seed=7)
+    cv2.imwrite(str(tmp_path / "shot_blank.png"), blank)
+    paths.append(str(tmp_path / "shot_blank.png"))
+    log.append("shot_blank.png,1,2,150.0")
+    (tmp_path / "robot.csv").write_text("\n".join(log) + "\n")
+    page.goto(base + "/")
+    page.wait_for_selector("#detect-box:not([hidden])")
+    page.set_input_files("#det-images", paths)
+    page.set_input_files("#det-robot", str(tmp_path / "robot.csv"))
+    page.click("#det-run")
+    page.wait_for_selector("#pairs-status.ok")
+    status = page.text_content("#pairs-status")
+    assert status.startswith("5 pairs loaded from 6 images and robot.csv") and "Left out: shot_blank.png" in status
+    page.select_option("#optimizer", "none")
+    page.click("#run")
+    page.wait_for_function("() => document.querySelectorAll('#results-table tbody tr').length === 5")
+    ids = page.eval_on_selector_all("#results-table tbody tr", "rows => rows.map(r => r.cells[0].textContent)")
+    assert sorted(ids) == [f"shot_{i}.png" for i in range(5)]
+    assert page.errors == []
