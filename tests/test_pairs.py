@@ -125,6 +125,13 @@ def test_geometry_checks():
         check_geometry(pairs2, "affine", 3)
 
 
+def test_same_pixel_at_two_heights_is_allowed():
+    p = eh.pairs_from_arrays([[1, 2], [1, 2], [5, 6]], [[0, 0, 10], [1, 1, 20], [3, 4, 10]])
+    assert len(p) == 3
+    with pytest.raises(InputError, match="pair 2 \\(id .2.\\): pixel \\(1, 2\\) is also at pair 0 with a different robot position at the same height"):
+        eh.pairs_from_arrays([[1, 2], [1, 2.5], [1, 2]], [[0, 0, 10], [1, 1, 20], [3, 4, 10]])
+
+
 def test_heights_and_subset():
     xyz = np.array([[0, 0, 10], [1, 0, 10.0], [0, 1, 20], [1, 1, 20]])
     p = eh.pairs_from_arrays(np.array([[0, 0], [5, 0], [0, 5], [5, 5.0]]), xyz, ids=list("abcd"))

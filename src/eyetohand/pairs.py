@@ -307,9 +307,11 @@ def _check_duplicates(p: PointPairs) -> None:
         if s in seen_id:
             raise InputError(f"{p.where(i)}: id {s!r} is used twice (also at {_short(p, seen_id[s])})")
         seen_id[s] = i
-    # exact duplicates of the pixel: the same pair twice, or one pixel claimed by two robot positions
-    order = np.lexsort((p.uv[:, 1], p.uv[:, 0]))
-    same = np.all(p.uv[order[1:]] == p.uv[order[:-1]], axis=1)
+    # exact duplicates of (u, v, z): the same pair twice, or one pixel claimed by two robot
+    # positions at the same height (the same pixel at two heights is a ray, and legitimate)
+    key = np.column_stack([p.uv, p.xyz[:, 2]])
+    order = np.lexsort(key.T[::-1])
+    same = np.all(key[order[1:]] == key[order[:-1]], axis=1)
     if same.any():
         k = int(np.argmax(same))
         a, b = sorted((int(order[k]), int(order[k + 1])))
@@ -317,7 +319,7 @@ def _check_duplicates(p: PointPairs) -> None:
             raise InputError(f"{p.where(b)}: duplicates the pair at {_short(p, a)}; remove one of them")
         raise InputError(
             f"{p.where(b)}: pixel ({p.uv[b, 0]:g}, {p.uv[b, 1]:g}) is also at {_short(p, a)} "
-            f"with a different robot position; one pixel cannot see two positions at one height")
+            f"with a different robot position at the same height; one pixel cannot see two positions at one height")
 
 
 def _short(p: PointPairs, i: int) -> str:

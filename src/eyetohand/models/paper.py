@@ -80,7 +80,6 @@ class PaperModel(Model):
         else:
             b, cond = _fit_dlt(pairs)
             state["solve"] = "eq. (5)-(6) by least squares (normalised), B = A / mean(Zc)"
-            state["z_tol"] = state["z_tol"]
         state["condition_number"] = cond
         return cls(b.ravel(), state)
 
@@ -157,7 +156,7 @@ def _fit_dlt(pairs: PointPairs) -> tuple[np.ndarray, float]:
     G[0::2, 8:12] = -un[:, :1] * Xn
     G[1::2, 4:8] = Xn
     G[1::2, 8:12] = -un[:, 1:] * Xn
-    _, sv, vt = np.linalg.svd(G)
+    _, sv, vt = np.linalg.svd(G, full_matrices=False)
     An = vt[-1].reshape(3, 4)
     A = np.linalg.inv(S) @ An @ T3
     A = A / A[2, 3]                                                 # a34 = 1, as in eq. (5)
