@@ -400,6 +400,7 @@ def detect_target(image: Any, polarity: str = "dark", min_radius: float = 5.0,
     good: list[Detection] = []
     hidden: list[str] = []
     cut: list[str] = []
+    rejected: list[str] = []
     for c in cands:
         if c.border:
             msg = _border_circle(work, c, min_radius, max_radius, min_contrast)
@@ -413,6 +414,8 @@ def detect_target(image: Any, polarity: str = "dark", min_radius: float = 5.0,
             hidden.append(det.message)
         elif det.status == CUT:
             cut.append(det.message)
+        else:
+            rejected.append(det.message)
     if len(good) >= 2:
         where = ", ".join(f"({d.u:.1f}, {d.v:.1f})" for d in good[:4])
         return _fail(TWO, f"{len(good)} circles on the strip, at {where}")
@@ -422,6 +425,12 @@ def detect_target(image: Any, polarity: str = "dark", min_radius: float = 5.0,
         return _fail(CUT, cut[0])
     if hidden:
         return _fail(HIDDEN, hidden[0])
+    bite = _deepest_bite(strip, f)
+    if bite[0] >= max(8.0, 1.5 * min_radius):
+        return _fail(HIDDEN, f"something dark cuts {bite[0]:.0f} px deep into the strip at "
+                             f"({bite[1]:.0f}, {bite[2]:.0f}), and no whole circle is visible")
+    if rejected:
+        return _fail(NO_CIRCLE, f"no round dark spot on the strip; {rejected[0]}")
     return _fail(NO_CIRCLE, "a strip is visible but no round dark spot on it of radius "
                             f"{min_radius:g}-{max_radius:g} px and contrast >= {min_contrast:g}")
 
@@ -458,6 +467,40 @@ def _strip_threshold(img: np.ndarray, ratio: float) -> np.ndarray:
     surf = (A @ coef).reshape(sub.shape) + med
     thr = np.exp(surf + math.log(ratio)).astype(np.float32) - np.float32(4.0)
     return cv2.resize(thr, (wq, hq), interpolation=cv2.INTER_LINEAR)
+
+
+def _deepest_bite(strip: np.ndarray, f: int) -> tuple[float, float, float]:
+    """Deepest concavity of the strip outline (full-resolution px) and where it is.
+
+    The strip is a rectangle, convex; something dark lying across its edge
+    (over the circle, say) bites into its outline.  The image border does
+    not count: the outline is taken with the border rows padded as strip.
+    """
+    contours, _ = cv2.findContours(strip.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    best = (0.0, math.nan, math.nan)
+    h, w = strip.shape
+    for c in contours:
+        if len(c) < 8:
+            continue
+        hull = cv2.convexHull(c, returnPoints=False)
+        if len(hull) < 3:
+            continue
+        try:
+            defects = cv2.convexityDefects(c, np.sort(hull, axis=0))
+        except cv2.error:
+            continue
+        if defects is None:
+            continue
+        for s_, e_, far, depth in defects.reshape(-1, 4):
+            p0, p1, pf = c[s_, 0], c[e_, 0], c[far, 0]
+            # a concavity whose mouth runs along the image border is the border's doing
+            on_border = [(p[0] <= 1 or p[1] <= 1 or p[0] >= w - 2 or p[1] >= h - 2) for p in (p0, p1)]
+            if all(on_border):
+                continue
+            d = depth / 256.0 * f
+            if d > best[0]:
+                best = (float(d), float(f * pf[0] + (f - 1) / 2), float(f * pf[1] + (f - 1) / 2))
+    return best
 
 
 def _upsample(mask: np.ndarray, g: int, hs: int, ws: int) -> np.ndarray:

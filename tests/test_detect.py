@@ -1,0 +1,145 @@
+"""Target detection against rendered truth: sub-pixel accuracy, and every negative with its reason."""
+
+import cv2
+import numpy as np
+import pytest
+
+from eyetohand.detect import (CUT, HIDDEN, NO_CIRCLE, NO_TARGET, OK, TWO, UNREADABLE, detect_file,
+                              detect_target, draw_detection)
+from eyetohand.errors import InputError
+from eyetohand.simulate.render import negative_scene, random_scene, render_target
+
+SHAPE = (480, 640)
+
+
+def _errors(condition, radius, n, seed, shape=SHAPE, **fixed):
+    rng = np.random.default_rng(seed)
+    err, statuses = [], []
+    for i in range(n):
+        sc = random_scene(rng, condition, shape, radius=radius, **fixed)
+        img, t = render_target(sc, seed=1000 * seed + i)
+        d = detect_target(img)
+        statuses.append(d.status)
+        if d.ok:
+            err.append(np.hypot(d.u - t["u"], d.v - t["v"]))
+    return np.array(err), statuses
+
+
+@pytest.mark.parametrize("radius", [7.0, 10.0, 14.0, 30.0])
+def test_clean_accuracy(radius):
+    """Clean images (blur 0.6-1 px, noise <= 2 grey levels): centre rms <= 0.03 px over 20 images."""
+    err, statuses = _errors("clean", radius, 20, seed=int(radius))
+    assert statuses == [OK] * 20
+    assert np.sqrt(np.mean(err ** 2)) <= 0.03
+    assert err.max() <= 0.06
+
+
+@pytest.mark.parametrize("radius", [7.0, 10.0, 14.0])
+def test_hard_accuracy(radius):
+    """Blur 1.2-2 px, noise 5-9 grey levels, 30-60 % light gradient, vignetting, textured conveyor:
+    centre rms <= 0.08 px over 20 images."""
+    err, statuses = _errors("hard", radius, 20, seed=100 + int(radius))
+    assert statuses.count(OK) >= 19          # at most one whole circle turned down, never a wrong centre
+    assert np.sqrt(np.mean(err ** 2)) <= 0.08
+    assert err.max() <= 0.25
+
+
+@pytest.mark.parametrize("blur, noise", [(0.0, 0.0), (1.0, 3.0), (2.0, 9.0)])
+def test_accuracy_by_blur_and_noise(blur, noise):
+    rng = np.random.default_rng(int(10 * blur + noise))
+    err = []
+    for i in range(10):
+        c = (rng.uniform(150, 490), rng.uniform(120, 360))
+        img, t = render_target(center=c, radius=10.0, blur=blur, noise=noise, strip_angle=rng.uniform(0, 180),
+                               seed=i)
+        d = detect_target(img)
+        assert d.ok, d.message
+        err.append(np.hypot(d.u - c[0], d.v - c[1]))
+        assert d.radius == pytest.approx(10.0, abs=0.3)
+        assert d.contrast == pytest.approx(210 - 35, rel=0.1)
+    assert np.sqrt(np.mean(np.square(err))) <= (0.03 if noise <= 3 else 0.08)
+
+
+def test_full_size_image():
+    err, statuses = _errors("hard", 9.0, 2, seed=7, shape=(1200, 1600))
+    assert statuses == [OK, OK] and err.max() <= 0.2
+
+
+REASONS = [NO_TARGET, NO_CIRCLE, CUT, HIDDEN, TWO]
+
+
+@pytest.mark.parametrize("reason", REASONS)
+@pytest.mark.parametrize("condition", ["clean", "hard"])
+def test_negative_has_its_reason(reason, condition):
+    rng = np.random.default_rng(10 * REASONS.index(reason) + (condition == "hard"))
+    for i in range(6):
+        img, t = render_target(negative_scene(reason, rng, condition), seed=i)
+        assert t["expected"] == reason
+        d = detect_target(img)
+        assert d.status == reason, d.message
+        assert np.isnan(d.u) and np.isnan(d.v)
+
+
+def test_bright_polarity_and_input_types():
+    c = (301.37, 222.81)
+    img, _ = render_target(center=c, radius=11, blur=1.0, noise=2, polarity="bright", seed=1)
+    d = detect_target(img, polarity="bright")
+    assert d.ok and np.hypot(d.u - c[0], d.v - c[1]) < 0.05
+    # the dark-circle detector does not find a dark circle there
+    assert detect_target(img, polarity="dark").status != OK
+    img, _ = render_target(center=c, radius=11, blur=1.0, noise=2, seed=2, color=True)
+    ref = detect_target(img)
+    assert ref.ok and np.hypot(ref.u - c[0], ref.v - c[1]) < 0.05
+    gray = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+    for variant in (gray.astype(np.uint16) * 257, gray.astype(np.float32) / 255.0, gray[:, :, None]):
+        d = detect_target(variant)
+        assert d.ok and np.hypot(d.u - ref.u, d.v - ref.v) < 0.01
+
+
+def test_radius_limits():
+    img, _ = render_target(center=(320, 240), radius=20, blur=1.0, seed=0)
+    assert detect_target(img).ok
+    assert detect_target(img, max_radius=12).status == NO_CIRCLE
+    # a strip sized for a circle below min_radius is not taken for the target's strip either
+    assert detect_target(img, min_radius=25).status in (NO_CIRCLE, NO_TARGET)
+
+
+def test_files(tmp_path):
+    c = (200.6, 150.2)
+    img, _ = render_target(center=c, radius=9, blur=1.0, noise=2, seed=4)
+    for ext in ("png", "bmp", "tif", "jpg"):
+        p = tmp_path / f"t.{ext}"
+        cv2.imwrite(str(p), img)
+        d = detect_file(p)
+        assert d.ok and np.hypot(d.u - c[0], d.v - c[1]) < (0.1 if ext == "jpg" else 0.03)
+    bad = tmp_path / "bad.png"
+    bad.write_bytes(b"not an image")
+    assert detect_file(bad).status == UNREADABLE
+    assert detect_file(tmp_path / "missing.png").status == UNREADABLE
+    tiny = tmp_path / "tiny.png"
+    cv2.imwrite(str(tiny), np.zeros((5, 5), np.uint8))
+    assert detect_file(tiny).status == UNREADABLE
+
+
+def test_draw_detection():
+    img, _ = render_target(center=(120.0, 100.0), radius=12, shape=(200, 260), seed=0)
+    d = detect_target(img)
+    out = draw_detection(img, d, label="x.png")
+    assert out.shape == (200, 260, 3)
+    # the circle is drawn in green on the edge, the centre cross through the centre
+    assert out[100, 120, 1] > 150 and out[100, 120, 2] < 100
+    assert out[100, 132, 1] > 150
+    miss = draw_detection(img, detect_target(render_target(center=None, shape=(200, 260))[0]))
+    assert (miss[..., 2] > 200).sum() > 20     # red status text
+
+
+def test_bad_arguments():
+    img, _ = render_target(shape=(100, 100), center=(50, 50), radius=8)
+    with pytest.raises(InputError, match="polarity"):
+        detect_target(img, polarity="red")
+    with pytest.raises(InputError, match="min_radius"):
+        detect_target(img, min_radius=20, max_radius=10)
+    with pytest.raises(InputError, match="shape"):
+        detect_target(np.zeros((10, 10, 2), np.uint8))
+    with pytest.raises(InputError, match="numpy array"):
+        detect_target([[1, 2], [3, 4]])
