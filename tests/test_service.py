@@ -156,6 +156,11 @@ def test_create_recovers_a_known_map_and_matches_the_library(client):
     assert r.status_code == 200
     got = np.array([[p["x"], p["y"], p["z"]] for p in r.json()["points"]])
     np.testing.assert_allclose(got, truth(uv), atol=1e-6)
+    if hasattr(Calibration, "inside"):
+        cal = Calibration.from_dict(client.get(f"/api/calibrations/{view['id']}").json())
+        assert [p["inside"] for p in r.json()["points"]] == cal.inside(uv).tolist()
+        far = client.post(f"/api/calibrations/{view['id']}/map", json={"points": [{"u": -5000.0, "v": -5000.0}]})
+        assert far.json()["points"][0]["inside"] is False
     # z equal to the working height is accepted
     r = client.post(f"/api/calibrations/{view['id']}/map", json={"points": [{"u": 1.0, "v": 2.0, "z": Z0}]})
     assert r.status_code == 200 and r.json()["points"][0]["z"] == pytest.approx(Z0)
@@ -201,7 +206,8 @@ def test_persistence_across_a_new_app_on_the_same_folder(data_dir, paper_records
         assert c2.get(f"/api/calibrations/{view['id']}/result").json() == view
         assert c2.get("/api/health").json()["calibrations"] == 1
     cal = Calibration.load(data_dir / f"{view['id']}.json")
-    assert cal.map([[700.0, 600.0]])[0].tolist() == pytest.approx(list(before["points"][0].values()), abs=1e-12)
+    first = before["points"][0]
+    assert cal.map([[700.0, 600.0]])[0].tolist() == pytest.approx([first["x"], first["y"], first["z"]], abs=1e-12)
 
 
 def test_a_damaged_file_is_reported_not_served(client, data_dir, paper_records):

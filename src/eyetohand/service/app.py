@@ -105,6 +105,8 @@ class PointOut(BaseModel):
     x: float = Field(description="robot x, in the calibration's units")
     y: float = Field(description="robot y")
     z: float = Field(description="robot z")
+    inside: Optional[bool] = Field(None, description="the pixel is inside the calibrated area (the convex hull of "
+                                                     "the calibration pixels); false: the mapping extrapolates")
 
 
 class MapResponse(BaseModel):
@@ -419,7 +421,13 @@ def create_app(data_dir: str | Path | None = None, *, token: str | None = None,
             raise MappingError(f"points[{i}] maps to a position that is not finite (the calibration is "
                                "singular there); it cannot be mapped")
         xyz = arr.tolist()
-        out = json.dumps({"points": [{"x": a, "y": b, "z": c} for a, b, c in xyz]}, allow_nan=False)
+        inside = getattr(cal, "inside", None)
+        if inside is None:
+            out = json.dumps({"points": [{"x": a, "y": b, "z": c} for a, b, c in xyz]}, allow_nan=False)
+        else:   # whether each pixel is inside the calibrated area (else the mapping extrapolates)
+            flags = inside(np.array([(p.u, p.v) for p in pts])).tolist()
+            out = json.dumps({"points": [{"x": a, "y": b, "z": c, "inside": f} for (a, b, c), f in zip(xyz, flags)]},
+                             allow_nan=False)
         return Response(out, media_type="application/json")
 
     async def map_fast(request: Request) -> Response:

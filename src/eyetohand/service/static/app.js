@@ -532,7 +532,8 @@ async function mapPoint(ev) {
     $("#map-y").textContent = q.y.toFixed(4);
     $("#map-zout").textContent = q.z.toFixed(4);
     $("#map-x").dataset.value = q.x; $("#map-y").dataset.value = q.y; $("#map-zout").dataset.value = q.z;
-    setStatus($("#map-status"), "");
+    if (q.inside === false) setStatus($("#map-status"), "outside the calibrated area: the mapping extrapolates there", "error");
+    else setStatus($("#map-status"), q.inside ? "inside the calibrated area" : "", q.inside ? "ok" : undefined);
   } catch (e) {
     for (const id of ["#map-x", "#map-y", "#map-zout"]) $(id).textContent = "–";
     setStatus($("#map-status"), e.message, "error");
