@@ -80,7 +80,7 @@ def test_reaches_least_squares_optimum_from_linear_start(paper, lsq_optimum):
 
 @pytest.mark.parametrize("seed", [0, 1])
 def test_reaches_least_squares_optimum_from_bad_start(paper, lsq_optimum, seed):
-    # from about 15 mm of fitness to the optimum (0.1058 mm) within 1e-5 relative; seen: <= 5e-7
+    # from about 15 mm of fitness to the optimum (0.1058 mm) within 1e-5 relative; seen: 1.2e-8, 1.7e-7
     model, pairs = paper
     start = perturbed(model, pairs, 1.0, 100 + seed)
     r = run(start, pairs, seed=seed, settings={"preset": "scaled", "n_generations": 300})
@@ -99,8 +99,8 @@ def test_converges_on_noiseless_affine_mapping():
     start = perturbed(truth, pairs, 1.0, 1)
     r = run(start, pairs, seed=1, settings={"preset": "scaled", "n_generations": 300})
     assert r.fitness_start > 5
-    assert r.fitness < 1e-3                                           # seen: 5e-6
-    assert np.abs(start.with_params(r.params)(uv) - xyz).max() < 5e-4  # mm; seen: 1.4e-6
+    assert r.fitness < 1e-3                                           # seen: 2.8e-5
+    assert np.abs(start.with_params(r.params)(uv) - xyz).max() < 5e-4  # mm; seen: 8.9e-6
 
 
 def test_stall_termination(paper):
