@@ -89,8 +89,9 @@ class PaperModel(Model):
         # the adjugate over the determinant, all nine cofactors of all K parameter vectors in a
         # few operations on (9, K) arrays; one matrix product (N, 3) @ (3, 3K) then maps every
         # point under every vector.  The (K, N, 3) result is a view with K innermost, which
-        # keeps the population's residual sums fast.  (About 2.5x faster than the batched
-        # einsum this replaced, and the same values to ~1e-16 relative.)
+        # keeps the population's residual sums fast.  (The fitness of 200 parameter vectors
+        # is about 6x faster than with the batched einsum this replaced; same values to ~1e-16
+        # relative; see docs/optimizer.md.)
         lead = params.shape[:-1]
         p = params.reshape(-1, 12).T.copy()                         # (12, K): b11 .. b34
         cof = p[_C1] * p[_C2] - p[_C3] * p[_C4]                     # (9, K): cofactor C[r, c] at 3 r + c
