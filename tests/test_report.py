@@ -45,7 +45,7 @@ def test_report_values_from_file(outlier_calibration, tmp_path):
     e = np.linalg.norm(res, axis=1)
     assert rep["rms"] == pytest.approx(np.sqrt(np.mean(e ** 2)), rel=1e-12)
     assert rep["max"] == pytest.approx(e.max(), rel=1e-12)
-    assert rep["rms"] == pytest.approx(cal.metrics["rms"], rel=1e-12)
+    assert rep["rms_inliers"] == pytest.approx(cal.metrics["rms"], rel=1e-12)  # metrics: the pairs fitted
     # outliers: the rejected ids, flagged in the table, are the planted ones here
     rejected = [r["id"] for r in cal.diagnostics["outliers"]["rejected"]]
     assert rep["outliers"] == rejected

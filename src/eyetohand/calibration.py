@@ -65,8 +65,15 @@ class Calibration:
         return self.model(uv, z)
 
     def residuals(self) -> np.ndarray:
-        """Mapped minus actual robot position of every calibration pair (N, 3)."""
+        """Mapped minus actual robot position of every calibration pair (N, 3),
+        rejected outliers included."""
         return self.model.residuals(self.pairs)
+
+    @property
+    def inliers(self) -> np.ndarray:
+        """(N,) bool: the pairs the model was fitted to (all but rejected outliers)."""
+        rejected = {r["id"] for r in (self.diagnostics.get("outliers") or {}).get("rejected", [])}
+        return np.array([i not in rejected for i in self.pairs.ids], dtype=bool)
 
     def inside(self, uv: Any) -> np.ndarray:
         """(N,) bool: pixel ``uv`` (N, 2) is inside or on the convex hull of the
@@ -139,7 +146,7 @@ class Calibration:
         stored = data["metrics"].get("rms")
         if isinstance(stored, (int, float)):
             with np.errstate(all="ignore"):
-                now = residual_metrics(cal.residuals())["rms"] if cal.metrics.get("n") == len(pairs) else stored
+                now = residual_metrics(cal.residuals()[cal.inliers])["rms"]
             if not np.isfinite(now) or abs(now - stored) > 1e-6 * max(1.0, abs(stored)) + 1e-9:
                 raise bad(f"the parameters give rms {now:.6g} on the stored pairs but the file says {stored:.6g}; "
                           "the file was edited or damaged")
@@ -165,8 +172,10 @@ class Calibration:
         m = self.metrics
         opt = self.optimizer.get("name", "none")
         u = self.units
+        rejected = len(self.pairs) - m["n"]
+        fitted = f"{m['n']} pairs" + (f" ({rejected} outlier{'s' if rejected > 1 else ''} left out)" if rejected else "")
         return (f"model {self.model.kind} ({self.model.n_params} parameters), optimizer {opt}, "
-                f"{m['n']} pairs: rms {m['rms']:.4f} {u}, max {m['max']:.4f} {u}")
+                f"{fitted}: rms {m['rms']:.4f} {u}, max {m['max']:.4f} {u}")
 
 
 def calibrate(pairs: PointPairs, model: str = "auto", optimizer: str = "lsq", seed: int | None = 0,
@@ -224,7 +233,7 @@ def calibrate(pairs: PointPairs, model: str = "auto", optimizer: str = "lsq", se
         optimizer={"name": optimizer, "seed": seed, "settings": res.settings,
                    "fitness_start": res.fitness_start, "fitness": res.fitness,
                    "nfev": res.nfev, "message": res.message},
-        metrics=residual_metrics(final.residuals(pairs)),
+        metrics=residual_metrics(final.residuals(fit_pairs)),  # on the pairs fitted; outliers listed apart
         history=list(res.history),
         diagnostics=diagnostics,
     )
