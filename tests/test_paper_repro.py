@@ -135,3 +135,17 @@ def test_cli(tmp_path, capsys):
     assert not (tmp_path / "bad").exists()
     with pytest.raises(SystemExit):
         main(["paper", "--preset", "fast"])
+
+
+def test_eyetohand_default_beside_the_paper(rep):
+    # the package's defaults on the same split: the same calibration as eyetohand.calibrate gives
+    import eyetohand as eh
+    rep, _ = rep
+    own = rep.method("eyetohand_default")
+    d = eh.datasets.paper()
+    cal = eh.calibrate(d.calibration, seed=rep.seed)
+    np.testing.assert_allclose(own.predicted, cal.map(d.check.uv), rtol=0, atol=1e-12)
+    e = np.linalg.norm(cal.map(d.check.uv) - d.check.xyz, axis=1)
+    assert own.summary["rms"] == pytest.approx(np.sqrt(np.mean(e ** 2)), rel=1e-12)
+    # what the code gives today (docs/accuracy.md): below the paper model's 0.0324 mm
+    assert own.summary["rms"] < rep.method("linear").summary["rms"]

@@ -309,6 +309,7 @@ def reproduce(seed: int = 0, preset: str = "paper", out_dir: str | Path | None =
                 "params": [float(p) for p in model.params], "param_names": model.names}
         methods.append(MethodResult(key, label, "computed", pred, err, np.linalg.norm(err, axis=1), info,
                                     list(res.history)))
+    methods.append(_eyetohand_default(cal_pairs, check, seed))
     for name, pred in d.printed.items():
         key, label = PRINTED[name]
         err = pred - check.xyz[:, :2]
@@ -319,6 +320,27 @@ def reproduce(seed: int = 0, preset: str = "paper", out_dir: str | Path | None =
     if out_dir is not None:
         rep.files = write_outputs(rep, Path(out_dir))
     return rep
+
+
+def _eyetohand_default(cal_pairs: PointPairs, check: PointPairs, seed: int) -> "MethodResult":
+    """Beyond the paper: :func:`eyetohand.calibrate` with its defaults (model chosen by
+    cross-validation on Table 1 alone, exact least squares, outlier check) on the same data."""
+    from .calibration import calibrate
+    t = time.perf_counter()
+    cal = calibrate(cal_pairs, seed=seed)
+    dt = time.perf_counter() - t
+    pred = cal.map(check.uv)
+    err = pred - check.xyz
+    o = cal.optimizer
+    info = {"model": cal.model.kind, "optimizer": o["name"], "seed": seed, "settings": o["settings"],
+            "fitness": float(o["fitness"]), "fitness_start": float(o["fitness_start"]),
+            "calibration": error_summary(np.linalg.norm(cal.residuals()[cal.inliers], axis=1)),
+            "message": o["message"], "nfev": int(o["nfev"]), "seconds": dt,
+            "params": [float(p) for p in cal.model.params], "param_names": cal.model.names,
+            "outliers": [r["id"] for r in (cal.diagnostics.get("outliers") or {}).get("rejected", [])]}
+    label = f"eyetohand default: {cal.model.kind} chosen by CV, least squares (computed)"
+    return MethodResult("eyetohand_default", label, "computed", pred, err, np.linalg.norm(err, axis=1), info,
+                        list(cal.history))
 
 
 # --------------------------------------------------------------------------- outputs
@@ -495,6 +517,19 @@ def report_markdown(rep: PaperReproduction) -> str:
         f"{imp['paper_table4_hybrid_pso']['calibration_rms_xy']:.3f} {u}), against "
         f"{pso.info['fitness']:.3f} here: the paper's optimised parameters are not the optimum of "
         "eq. (16) on Table 1 either, though they predict the check points about as well.",
+        "",
+    ]
+    own = next((m for m in rep.methods if m.key == "eyetohand_default"), None)
+    if own is not None:
+        L += [
+            f"* **Beyond the paper.** `eyetohand calibrate` with its defaults chooses the model by "
+            f"cross-validation on Table 1 alone (here `{own.info['model']}`) and refines it by exact least "
+            f"squares: check rms {own.summary['rms']:.4f} {u} (max {own.summary['max']:.4f}), against "
+            f"{lin.summary['rms']:.4f} {u} for the paper's model. The paper's model is affine in the pixel "
+            "coordinates at one height, so no optimiser can take it much below the linear solution; "
+            "see docs/accuracy.md for every model on these data.",
+        ]
+    L += [
         "",
         "## Per-point tables",
         "",
