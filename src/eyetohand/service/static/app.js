@@ -499,9 +499,10 @@ async function showCalibration(id) {
   }));
   $("#results-table thead tr").children[6].textContent = `|e| (${u})`;
   drawResiduals(view);
-  if (view.history && view.history.length && (!state.job || !state.job.history.length)) {
-    $("#fitness-box").hidden = false;
-    drawFitness(view.history, view.history.length);
+  if (!state.job || !state.job.history.length) {     // opened from the list: its own history, if any
+    const h = view.history || [];
+    $("#fitness-box").hidden = h.length === 0;
+    if (h.length) drawFitness(h, h.length);
   }
   markStored();
 }
