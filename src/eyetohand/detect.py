@@ -401,32 +401,45 @@ def detect_target(image: Any, polarity: str = "dark", min_radius: float = 5.0,
     hidden: list[str] = []
     cut: list[str] = []
     rejected: list[str] = []
+    good_cands: list[_Candidate] = []
+    others: list[_Candidate] = []
     for c in cands:
         if c.border:
             msg = _border_circle(work, c, min_radius, max_radius, min_contrast)
             if msg:
                 cut.append(msg)
+                others.append(c)
             continue
         det = _examine(work, c, min_radius, max_radius, min_contrast, max_residual)
         if det.ok:
             good.append(det)
+            good_cands.append(c)
         elif det.status == HIDDEN:
             hidden.append(det.message)
+            others.append(c)
         elif det.status == CUT:
             cut.append(det.message)
+            others.append(c)
         else:
             rejected.append(det.message)
     if len(good) >= 2:
         where = ", ".join(f"({d.u:.1f}, {d.v:.1f})" for d in good[:4])
         return _fail(TWO, f"{len(good)} circles on the strip, at {where}")
     if len(good) == 1:
+        # another circle-sized dark spot on the strip (partly hidden or cut) makes it ambiguous
+        r0 = good_cands[0].radius
+        other = [c for c in others if 0.7 * r0 <= c.radius <= 1.4 * r0]
+        if other:
+            c = other[0]
+            return _fail(TWO, f"a circle at ({good[0].u:.1f}, {good[0].v:.1f}) and another circle-sized dark "
+                              f"spot on the strip at ({c.u:.0f}, {c.v:.0f})")
         return good[0]
     if cut:
         return _fail(CUT, cut[0])
     if hidden:
         return _fail(HIDDEN, hidden[0])
     bite = _deepest_bite(strip, f)
-    if bite[0] >= max(8.0, 1.5 * min_radius):
+    if bite[0] >= max(10.0, 2.0 * min_radius):
         return _fail(HIDDEN, f"something dark cuts {bite[0]:.0f} px deep into the strip at "
                              f"({bite[1]:.0f}, {bite[2]:.0f}), and no whole circle is visible")
     if rejected:
@@ -626,14 +639,17 @@ def _examine(work: np.ndarray, c: _Candidate, min_radius: float, max_radius: flo
     where = f"spot at ({c.u:.0f}, {c.v:.0f})"
     if contrast < min_contrast:
         return _fail(NO_CIRCLE, f"{where}: contrast {contrast:.0f} < {min_contrast:g}")
-    smooth = cv2.GaussianBlur(roi, (0, 0), 1.0)
+    # smoothing first keeps sensor noise out of the contour (it would lower the circularity)
+    smooth = cv2.GaussianBlur(roi, (0, 0), 1.5)
     mask = (smooth < (strip_level + disc_level) / 2).astype(np.uint8)
     n, lab, st, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
     ic, jc = int(round(cv_)), int(round(cu))
     k = lab[ic, jc] if 0 <= ic < hh and 0 <= jc < ww else 0
     if k == 0:
         return _fail(HIDDEN, f"{where}: no dark core at the spot centre")
-    comp = (lab == k).astype(np.uint8)
+    # a one-pixel opening drops the spurs of pixels that sit right at the threshold
+    comp = cv2.morphologyEx((lab == k).astype(np.uint8), cv2.MORPH_OPEN,
+                            cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3)))
     x, y, bw, bh_, _ = st[k]
     if x == 0 or y == 0 or x + bw >= ww or y + bh_ >= hh:
         return _fail(HIDDEN, f"{where}: the dark region runs on beyond the circle (a blob beside it?)")
