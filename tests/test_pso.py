@@ -9,7 +9,7 @@ from eyetohand.errors import DegenerateError
 from eyetohand.models import MODELS
 from eyetohand.models.paper import PaperModel
 from eyetohand.optimize import OPTIMIZERS
-from eyetohand.optimize.objective import fitness
+from eyetohand.optimize.objective import LinearFormFitness, fitness, make_fitness
 from eyetohand.optimize.pso import (PRESETS, crossover, keep_better, mutate, resolve_settings, segment_mask,
                                    segment_masks, velocity_update)
 
@@ -120,7 +120,8 @@ def test_progress_called_every_generation(paper):
     r = run(model, pairs, seed=0, settings=SMALL, progress=lambda g, n, best: seen.append((g, n, best)))
     assert [s[0] for s in seen] == list(range(1, len(r.history) + 1))
     assert all(s[1] == SMALL["n_generations"] for s in seen)
-    assert [s[2] for s in seen] == r.history
+    # progress sees the running (fast) objective's values, the history the exact ones
+    assert np.allclose([s[2] for s in seen], r.history, rtol=1e-9, atol=0)
 
 
 def test_settings_reported_and_presets(paper):
@@ -210,3 +211,72 @@ def test_singular_start(paper):
     r = run(start, pairs, seed=0, settings={"preset": "scaled", "n_generations": 40})
     assert r.fitness_start == np.inf
     assert np.isfinite(r.fitness) and len(r.history) == 40
+
+
+LINEAR_FORM = ["paper", "affine", "poly2", "poly3"]
+
+
+@pytest.mark.parametrize("kind", LINEAR_FORM)
+def test_fast_objective_equals_direct(paper, kind):
+    # the quadratic form of objective.make_fitness against model.forward, on populations around
+    # the linear solution, around the least-squares optimum (fitness ~0.106 for paper / affine),
+    # exactly at it, far off, and with the paper preset's absolute spread
+    _, pairs = paper
+    model = MODELS[kind].fit(pairs)
+    fast = make_fitness(model, pairs)
+    assert isinstance(fast, LinearFormFitness)
+    opt = least_squares(lambda p: (model.forward(p, pairs.uv, pairs.z) - pairs.xyz).ravel(), model.params,
+                        x_scale=model.param_scale(pairs), xtol=1e-15, ftol=1e-15, gtol=1e-15).x
+    rng = np.random.default_rng(11)
+    scale = model.param_scale(pairs)
+    D = model.n_params
+    pops = [model.params + 1e-3 * scale * rng.standard_normal((100, D)),
+            opt + 1e-6 * scale * rng.standard_normal((100, D)),
+            np.vstack([opt, model.params]),
+            model.params + 10 * scale * rng.standard_normal((100, D)),
+            model.params + 2 ** 0.25 * rng.standard_normal((100, D))]
+    for P in pops:
+        with np.errstate(all="ignore"):
+            a, b = fast(P), fitness(model, P, pairs)
+        assert a.shape == b.shape == (len(P),)
+        assert np.array_equal(np.isfinite(a), np.isfinite(b))
+        ok = np.isfinite(b)
+        assert np.all(np.abs(a[ok] - b[ok]) <= 1e-9 * b[ok])
+    # one vector and a batch of batches
+    assert float(fast(model.params)) == pytest.approx(float(fitness(model, model.params, pairs)), rel=1e-9)
+    P3 = pops[0][:12].reshape(3, 4, D)
+    assert np.allclose(fast(P3), fitness(model, P3, pairs), rtol=1e-9, atol=0)
+
+
+def test_fast_objective_singular_and_fallback(paper):
+    model, pairs = paper
+    p = model.params.copy()
+    p[[0, 1, 2]] = 0.0                                  # M singular: no mapping, fitness inf
+    with np.errstate(all="ignore"):
+        assert make_fitness(model, pairs)(np.vstack([p, model.params]))[0] == np.inf
+    # without the linear form (or fast=False) make_fitness is the direct path, identical values
+    P = model.params + 1e-3 * model.param_scale(pairs) * np.random.default_rng(0).standard_normal((20, 12))
+    assert np.array_equal(make_fitness(model, pairs, fast=False)(P), fitness(model, P, pairs))
+    if "homography" in MODELS:
+        hom = MODELS["homography"].fit(pairs)
+        assert hom.linear_features(pairs.uv, pairs.z) is None
+        Q = hom.params + 1e-3 * hom.param_scale(pairs) * np.random.default_rng(0).standard_normal((20, hom.n_params))
+        assert np.array_equal(make_fitness(hom, pairs)(Q), fitness(hom, Q, pairs))
+
+
+def test_direct_and_fast_objective_runs(paper):
+    # both objectives: seeded, never worse than the start, exact reported fitness; same optimum
+    model, pairs = paper
+    start = perturbed(model, pairs, 3.0, 2)
+    out = {}
+    for fast in (True, False):
+        s = {"preset": "scaled", "n_particles": 40, "n_generations": 40, "fast_objective": fast}
+        a = run(start, pairs, seed=7, settings=s)
+        b = run(start, pairs, seed=7, settings=s)
+        assert np.array_equal(a.params, b.params) and a.history == b.history
+        assert a.fitness <= a.fitness_start
+        assert float(fitness(start, a.params, pairs)) == pytest.approx(a.fitness, rel=1e-14)
+        assert a.settings["fast_objective"] is fast
+        out[fast] = a
+    # the two objectives differ in the last bits only, so the runs end at nearly the same fitness
+    assert out[True].fitness == pytest.approx(out[False].fitness, rel=1e-3)

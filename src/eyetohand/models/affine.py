@@ -183,6 +183,18 @@ class AffineModel(PlanarFastForward):
     def _coefs(self, params: np.ndarray) -> Any:
         return projective_coefs(self.matrix(params))
 
+    def linear_features(self, uv: np.ndarray, z: np.ndarray) -> np.ndarray:
+        """``(u, v, 1)`` for every point, (N, 3)."""
+        return np.column_stack([uv[:, 0], uv[:, 1], np.ones(len(uv))])
+
+    def feature_coefs(self, params: np.ndarray) -> np.ndarray:
+        """(..., 3, 3): columns x and y are rows 1-2 of :meth:`matrix`, column z is ``(0, 0, z0)``."""
+        H = self.matrix(params)
+        A = np.zeros(H.shape)
+        A[..., :, :2] = np.swapaxes(H[..., :2, :], -1, -2)
+        A[..., 2, 2] = float(self.state.get("z0", 0.0))
+        return A
+
     def _xy(self, c: Any, u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         x = c[0] * u
         x += c[1] * v

@@ -148,6 +148,24 @@ class Model(ABC):
         """Mapped minus actual robot position for every pair, (N, 3)."""
         return self.forward(self.params, pairs.uv, pairs.z) - pairs.xyz
 
+    # ----------------------------------------------------------------- optional linear form
+    def linear_features(self, uv: np.ndarray, z: np.ndarray) -> np.ndarray | None:
+        """Optional: fixed features ``W`` (N, F) of the points in which the mapping is linear.
+
+        A model whose mapping is ``forward(params, uv, z) == W @ feature_coefs(params)``
+        for every parameter vector, with ``W`` depending on the points and ``state``
+        only, returns ``W`` here; the optimizers then evaluate the fitness of a
+        population from a few precomputed statistics of ``W`` (see
+        :func:`eyetohand.optimize.objective.make_fitness`).  ``None`` (the default):
+        the mapping is not of that form.
+        """
+        return None
+
+    def feature_coefs(self, params: np.ndarray) -> np.ndarray:
+        """Coefficients ``(..., F, 3)`` of the linear form (only when
+        :meth:`linear_features` is not ``None``): ``forward = W @ feature_coefs``."""
+        raise NotImplementedError(f"model {self.kind!r} has no linear form")
+
     # ----------------------------------------------------------------- params
     @property
     def n_params(self) -> int:

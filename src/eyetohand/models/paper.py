@@ -93,21 +93,45 @@ class PaperModel(Model):
         # is about 6x faster than with the batched einsum this replaced; same values to ~1e-16
         # relative; see docs/optimizer.md.)
         lead = params.shape[:-1]
-        p = params.reshape(-1, 12).T.copy()                         # (12, K): b11 .. b34
-        cof = p[_C1] * p[_C2] - p[_C3] * p[_C4]                     # (9, K): cofactor C[r, c] at 3 r + c
-        det = p[0] * cof[0] + p[1] * cof[1] + p[2] * cof[2]
-        # M^-1[r, j] = C[j, r] / det, so row 3 j + r of L^T (column j of L) is cof[3 j + r];
-        # the last column becomes M^-1[:, 2] (1 - b34) - M^-1[:, 0] b14 - M^-1[:, 1] b24
-        Lt = cof
-        Lt[6:] = cof[6:] * (1.0 - p[11]) - cof[0:3] * p[3] - cof[3:6] * p[7]
         with np.errstate(divide="ignore", invalid="ignore"):       # singular M: inf/NaN, fitness inf
-            Lt /= det
+            Lt = _lt(params)
+        n = uv.shape[0]
+        R = (self.linear_features(uv, z) @ Lt.reshape(3, -1)).reshape(n, 3, -1).transpose(2, 0, 1)   # (K, N, 3)
+        return R.reshape(lead + (n, 3))
+
+    def linear_features(self, uv: np.ndarray, z: np.ndarray) -> np.ndarray:
+        """``w = (u, v, 1)`` for every point, (N, 3): ``R = L w`` (see :meth:`forward`)."""
         n = uv.shape[0]
         W = np.empty((n, 3))
         W[:, :2] = uv
         W[:, 2] = 1.0
-        R = (W @ Lt.reshape(3, -1)).reshape(n, 3, -1).transpose(2, 0, 1)   # (K, N, 3)
-        return R.reshape(lead + (n, 3))
+        return W
+
+    def feature_coefs(self, params: np.ndarray) -> np.ndarray:
+        """``L^T`` (..., 3, 3) of every parameter vector (a view with the batch innermost in
+        memory); inf/NaN where ``M`` is singular (floating-point warnings are the caller's)."""
+        params = np.asarray(params, dtype=float)
+        return _lt(params).reshape(3, 3, -1).transpose(2, 0, 1).reshape(params.shape[:-1] + (3, 3))
+
+
+def _lt(params: np.ndarray) -> np.ndarray:
+    # (9, K): row 3 j + r is L[r, j] for the K = prod(batch) parameter vectors (see forward), in
+    # few operations on whole (., K) arrays: one gather of every factor, then products and sums
+    P = params.reshape(-1, 12)
+    K = P.shape[0]
+    g = P.T.take(_GATHER, axis=0)                                   # (39, K)
+    c = g[:36].reshape(4, 9, K)
+    cof = c[0] * c[1]                                               # (9, K): cofactor C[r, c] at 3 r + c
+    cof -= c[2] * c[3]
+    det = (g[36:39] * cof[0:3]).sum(axis=0)                         # b11 C11 + b12 C12 + b13 C13
+    # M^-1[r, j] = C[j, r] / det, so row 3 j + r of L^T (column j of L) is cof[3 j + r];
+    # the last column becomes M^-1 (e3 - b4) = sum_j M^-1[:, j] q_j with q = (-b14, -b24, 1 - b34)
+    q = g[39:42]
+    q *= _QSIGN
+    q[2] += 1.0
+    np.sum(cof.reshape(3, 3, K) * q[:, None, :], axis=0, out=cof[6:])
+    cof /= det
+    return cof
 
 
 def _cofactor_index(dr: int, dc: int) -> np.ndarray:
@@ -118,6 +142,9 @@ def _cofactor_index(dr: int, dc: int) -> np.ndarray:
 # cofactor C[r, c] = M[r+1, c+1] M[r+2, c+2] - M[r+1, c+2] M[r+2, c+1]  (indices mod 3)
 _C1, _C2, _C3, _C4 = (_cofactor_index(1, 1), _cofactor_index(2, 2),
                       _cofactor_index(1, 2), _cofactor_index(2, 1))
+# rows gathered by _lt: the four cofactor factors, b11 b12 b13, b14 b24 b34
+_GATHER = np.concatenate([_C1, _C2, _C3, _C4, [0, 1, 2], [3, 7, 11]])
+_QSIGN = np.array([-1.0, -1.0, -1.0])[:, None]
 
 
 def _fit_coplanar(pairs: PointPairs) -> tuple[np.ndarray, float]:

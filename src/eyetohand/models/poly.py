@@ -84,6 +84,22 @@ class _PolyModel(PlanarFastForward):
             cys = [float(c) for c in cys]
         return cxs, cys
 
+    def linear_features(self, uv: np.ndarray, z: np.ndarray) -> np.ndarray:
+        """The monomials of the normalised pixels, (N, T) (:func:`design`)."""
+        return design(apply_norm(self.state["uv_norm"], uv), self.degree)
+
+    def feature_coefs(self, params: np.ndarray) -> np.ndarray:
+        """(..., T, 3): the x and y coefficients in robot units per monomial; column z is ``(z0, 0, ..)``."""
+        params = np.asarray(params, dtype=float)
+        T = self.n_terms()
+        sr, cx, cy = self.state["xy_norm"]
+        A = np.zeros(params.shape[:-1] + (T, 3))
+        A[..., :, :2] = np.swapaxes(params.reshape(params.shape[:-1] + (2, T)), -1, -2) / sr
+        A[..., 0, 0] += cx
+        A[..., 0, 1] += cy
+        A[..., 0, 2] = float(self.state.get("z0", 0.0))
+        return A
+
     def _xy(self, c: Any, u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         cxs, cys = c
         s, cu, cv = self.state["uv_norm"]

@@ -63,7 +63,7 @@ from ..errors import InputError
 from ..models.base import Model
 from ..pairs import PointPairs
 from . import OptimResult, Progress, register_optimizer
-from .objective import fitness
+from .objective import fitness, make_fitness
 
 SPREAD_MODES = ("absolute", "scaled")
 
@@ -102,6 +102,11 @@ class PSOSettings:
     patience : int
         Stop when the global best improved by no more than ``tol`` (relative)
         over this many generations.
+    fast_objective : bool
+        Evaluate populations with the precomputed quadratic form of eq. (16)
+        when the model has a linear form
+        (:func:`eyetohand.optimize.objective.make_fitness`); ``False``: with
+        ``model.forward``.  The reported fitness is recomputed directly either way.
     """
 
     preset: str = "paper"
@@ -117,6 +122,7 @@ class PSOSettings:
     mutation: bool = True
     tol: float = 0.0
     patience: int = 150
+    fast_objective: bool = True
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -131,7 +137,7 @@ PRESETS: dict[str, PSOSettings] = {
 
 _INT_KEYS = {"n_particles": 2, "n_generations": 1, "patience": 1}       # key -> minimum
 _FLOAT_KEYS = ("w", "c1", "c2", "init_spread", "mutation_spread", "tol")
-_BOOL_KEYS = ("crossover", "mutation")
+_BOOL_KEYS = ("crossover", "mutation", "fast_objective")
 
 
 def resolve_settings(settings: dict[str, Any] | None) -> PSOSettings:
@@ -355,17 +361,38 @@ def run(model: Model, pairs: PointPairs, *, seed: int | None = 0, settings: dict
     s = resolve_settings(settings)
     rng = np.random.default_rng(seed)
     p0 = np.asarray(model.params, dtype=float)
-    D, K = p0.size, s.n_particles
-
-    def evaluate(P: np.ndarray) -> np.ndarray:          # eq. (16), whole population at once
-        with np.errstate(all="ignore"):
-            return fitness(model, P, pairs)
-
+    D = p0.size
     if s.spread_mode == "scaled":
         scale = np.asarray(model.param_scale(pairs), dtype=float)
         scale = np.where(np.isfinite(scale) & (scale > 0), scale, np.maximum(np.abs(p0), 1.0))
     else:
         scale = np.ones(D)
+    # eq. (16) for a whole population per call: the precomputed quadratic form of models with a
+    # linear form (``fast_objective``), else model.forward (objective.make_fitness)
+    evaluate = make_fitness(model, pairs, fast=s.fast_objective)
+    with np.errstate(all="ignore"):                  # singular mappings have fitness inf, silently
+        bests, best_of_gen, nfev, message = _evolve(s, rng, p0, scale, evaluate, progress)
+        # The reported numbers are exact: the start and every global best the run had, by one
+        # direct eq. (16) call (model.forward).  The history is the best of these so far after
+        # each generation; the result is the best of them (the last global best, unless the fast
+        # objective ranked two within its ~1e-12 relative error the other way round).
+        exact = fitness(model, np.vstack([p0[None]] + bests), pairs)
+    best_so_far = np.minimum.accumulate(exact)
+    f_start = float(exact[0])
+    history = [float(best_so_far[i + 1]) for i in best_of_gen]
+    k = int(np.argmin(exact))       # p0 is a candidate: never worse than the start
+    params = p0.copy() if k == 0 else bests[k - 1]
+    return OptimResult(params=params, fitness=float(exact[k]), fitness_start=f_start, history=history,
+                       nfev=nfev, message=message, settings=s.to_dict())
+
+
+def _evolve(s: PSOSettings, rng: np.random.Generator, p0: np.ndarray, scale: np.ndarray, evaluate,
+            progress: Progress | None) -> tuple[list[np.ndarray], list[int], int, str]:
+    # The generations of section IV.B on preallocated (K, D) buffers, updated in place: the same
+    # steps as velocity_update, crossover, mutate, keep_better and update_bests, with fewer
+    # temporaries.  Returns every global best the run had (in order), the index into them of the
+    # global best after each generation, nfev and the stop message.
+    D, K = p0.size, s.n_particles
     init_sd = s.init_spread * scale
     mut_sd = s.mutation_spread * scale
 
@@ -375,40 +402,64 @@ def run(model: Model, pairs: PointPairs, *, seed: int | None = 0, settings: dict
     V = np.zeros_like(X)
     f = evaluate(X)
     nfev = K
-    # the start's fitness from the same population call as its rivals: a vector's fitness can
-    # differ in the last bit with the batch it is evaluated in, and the comparison must be exact
-    f_start = float(f[0])
-    pbest, pbest_f = X.copy(), f.copy()
+    B = np.empty((2, K, D))          # B[0]: personal bests; B[1]: the global best, in every row
+    pbest, grow = B[0], B[1]
+    pbest[...] = X
+    pbest_f = f.copy()
     g = int(np.argmin(f))
-    gbest, gbest_f = X[g].copy(), float(f[g])
+    grow[...] = X[g]
+    gbest_f = float(f[g])
+    bests = [X[g].copy()]
+    best_of_gen: list[int] = []
+
+    coef = np.array([s.c1, s.c2])[:, None, None]
+    U = np.empty(2 * K * D + 3 * K)                 # one generation's uniform numbers
+    R12 = U[:2 * K * D].reshape(2, K, D)            # r1, r2 of eq. (14)
+    Useg = U[2 * K * D:].reshape(3, K)              # segments: crossover with pbest, with gbest, mutation
+    T = np.empty((2, K, D))
+    C = np.empty((K, D))
+    noise = np.zeros((K, D))
+    sd = np.empty((K, D))
+    table, cdf = _segments(D)
 
     f_init = gbest_f
     history: list[float] = []
     message = f"reached {s.n_generations} generations"
     for gen in range(1, s.n_generations + 1):
-        # this generation's random numbers, in three calls
-        r = rng.random((2, K, D))                     # r1, r2 of eq. (14)
-        masks = segment_masks(rng.random((3, K)), D)   # crossover with pbest, with gbest, mutation
-        noise = rng.standard_normal((K, D))
-        noise *= mut_sd
-        V = velocity_update(V, X, pbest, gbest, s.w, s.c1, s.c2, r[0], r[1])   # eq. (14)
-        X = X + V                                                                # eq. (15)
+        rng.random(out=U)
+        masks = table.take(np.searchsorted(cdf, Useg, side="right"), axis=0)      # (3, K, D)
+        # eq. (14): V <- w V + c1 r1 (pbest - X) + c2 r2 (gbest - X); eq. (15): X <- X + V
+        R12 *= coef
+        np.subtract(B, X, out=T)
+        T *= R12
+        V *= s.w
+        V += T[0]
+        V += T[1]
+        X += V
         f = evaluate(X)                                                          # eq. (16)
         nfev += K
-        pbest, pbest_f, gbest, gbest_f = update_bests(X, f, pbest, pbest_f, gbest, gbest_f)
+        gbest_f = _update_bests(X, f, pbest, pbest_f, grow, gbest_f, bests)
         if s.crossover:
-            C = crossover(X, pbest, masks[0])                                    # IV.B.3, with pbest
-            X, f = keep_better(X, f, C, evaluate(C))
-            pbest, pbest_f, gbest, gbest_f = update_bests(X, f, pbest, pbest_f, gbest, gbest_f)
-            C = crossover(X, gbest, masks[1])                                    # IV.B.3, with gbest
-            X, f = keep_better(X, f, C, evaluate(C))
+            np.copyto(C, X)                                                      # IV.B.3, with pbest
+            np.copyto(C, pbest, where=masks[0])
+            _keep_better(X, f, C, evaluate(C))
+            gbest_f = _update_bests(X, f, pbest, pbest_f, grow, gbest_f, bests)
+            np.copyto(C, X)                                                      # IV.B.3, with gbest
+            np.copyto(C, grow, where=masks[1])
+            _keep_better(X, f, C, evaluate(C))
             nfev += 2 * K
-        if s.mutation:
-            C = mutate(X, noise, masks[2])                                       # IV.B.4
-            X, f = keep_better(X, f, C, evaluate(C))
+        if s.mutation:                                                           # IV.B.4
+            # normal numbers for the coordinates inside the segments only (the others get none)
+            m = masks[2]
+            np.place(noise, m, rng.standard_normal(int(np.count_nonzero(m))))
+            np.multiply(m, mut_sd, out=sd)                                       # spread inside, 0 outside
+            noise *= sd
+            np.add(X, noise, out=C)
+            _keep_better(X, f, C, evaluate(C))
             nfev += K
-        pbest, pbest_f, gbest, gbest_f = update_bests(X, f, pbest, pbest_f, gbest, gbest_f)
+        gbest_f = _update_bests(X, f, pbest, pbest_f, grow, gbest_f, bests)
         history.append(gbest_f)
+        best_of_gen.append(len(bests) - 1)
         if progress is not None:
             progress(gen, s.n_generations, gbest_f)
         if s.patience <= gen < s.n_generations:
@@ -418,11 +469,28 @@ def run(model: Model, pairs: PointPairs, *, seed: int | None = 0, settings: dict
                 message = (f"stalled: no relative improvement above {s.tol:g} in {s.patience} generations "
                            f"(stopped after {gen})")
                 break
+    return bests, best_of_gen, nfev, message
 
-    if not gbest_f <= f_start:          # cannot happen (p0 is in the population); kept as a guarantee
-        gbest, gbest_f = p0.copy(), f_start
-    return OptimResult(params=gbest, fitness=gbest_f, fitness_start=f_start, history=history,
-                       nfev=nfev, message=message, settings=s.to_dict())
+
+def _keep_better(X: np.ndarray, f: np.ndarray, C: np.ndarray, fc: np.ndarray) -> None:
+    # keep_better, in place
+    np.copyto(X, C, where=(fc < f)[:, None])
+    np.minimum(f, fc, out=f)
+
+
+def _update_bests(X: np.ndarray, f: np.ndarray, pbest: np.ndarray, pbest_f: np.ndarray, grow: np.ndarray,
+                  gbest_f: float, bests: list[np.ndarray]) -> float:
+    # update_bests, in place; the global best (every row of ``grow``) can only change to a member
+    # of X, since every earlier personal best is >= gbest_f: one argmin over f.  A new global
+    # best is appended to ``bests``.
+    np.copyto(pbest, X, where=(f < pbest_f)[:, None])
+    np.minimum(pbest_f, f, out=pbest_f)
+    k = int(f.argmin())
+    if f[k] < gbest_f:
+        grow[...] = X[k]
+        gbest_f = float(f[k])
+        bests.append(X[k].copy())
+    return gbest_f
 
 
 __all__ = ["PRESETS", "PSOSettings", "crossover", "keep_better", "mutate", "resolve_settings", "run",
