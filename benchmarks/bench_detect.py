@@ -15,7 +15,8 @@ reason.  For every image both detectors run on the same pixels:
   a keypoint lies within 2 px of it.  On a negative image any keypoint
   means it would have reported a target.
 
-Writes ``benchmarks/results/detect.md`` and ``detect.json``.
+Writes ``benchmarks/results/detect.md`` and ``detect.json`` (other seeds or
+sizes: ``detect-seed<S>-<W>x<H>.md/json``).
 """
 
 from __future__ import annotations
@@ -122,9 +123,11 @@ def main(argv: list[str] | None = None) -> int:
         res["negative"][cond] = run_negative(cond, args.negatives, shape, args.seed + k, sbd)
     res["wall_s"] = time.perf_counter() - t0
     RESULTS.mkdir(exist_ok=True)
-    (RESULTS / "detect.json").write_text(json.dumps(res, indent=2) + "\n")
+    # the default run is benchmarks/results/detect.*; other seeds or sizes get their own files
+    name = "detect" if (args.seed, shape) == (0, (1200, 1600)) else f"detect-seed{args.seed}-{w}x{h}"
+    (RESULTS / f"{name}.json").write_text(json.dumps(res, indent=2) + "\n")
     md = report(res, argv or [])
-    (RESULTS / "detect.md").write_text(md)
+    (RESULTS / f"{name}.md").write_text(md)
     print(md)
     return 0
 

@@ -7,24 +7,34 @@ or says why there is no usable target instead of guessing.
 
 Pipeline (all image filtering is OpenCV's):
 
-1. **Candidates** on an image shrunk by an integer factor (``cv2.resize``,
-   area averaging) so that the smallest circle keeps a radius of >= 2.5 px:
-   a morphological black-hat (``cv2.morphologyEx``, a square larger than the
-   largest circle) turns every dark spot smaller than the square into a
-   bright one, whatever the lighting around it; the spots above a contrast
-   threshold are labelled (``cv2.connectedComponentsWithStats``).
-2. **The strip**: the black-hat's closing (the image with its small dark
-   spots filled) shrunk once more and compared with its local mean
-   (``cv2.blur``): pixels brighter than ``strip_ratio`` times their
-   surroundings, in a component larger than a few circle areas, are strip.
-   A candidate counts only if the ring around it lies on the strip.
-3. **Shape** at full resolution in a small window: the candidate is
-   thresholded half-way between its own level and the strip's, and its
-   contour gives circularity ``4 pi A / P^2``, convexity (area over hull
-   area) and the axis ratio of its second moments.  Sixteen sectors of the
-   surrounding ring must all be strip-bright (a blob beside the circle, or
-   the strip's edge too close, fails).
-4. **Sub-pixel centre**: a least-squares fit (``scipy.optimize.least_squares``,
+1. **Shrink** by an integer factor (``cv2.resize``, area averaging) so that
+   the smallest circle keeps a radius of >= 2.5 px (factor 2 by default).
+2. **The strip**: the conveyor's log grey level is fitted by a quadratic
+   surface in ``u, v`` (a smooth light fall-off: gradient, vignetting),
+   trimmed of the bright minority; pixels brighter than ``strip_ratio``
+   times that level, in components larger than a dozen smallest circles,
+   are strip.  No strip: "no target".  The strip's outline is filled
+   (``cv2.findContours``/``cv2.drawContours``), with gaps of up to two circle
+   diameters along the image border closed first, so a circle inside the
+   strip or in a notch of it at the border lies inside the filled outline.
+3. **Candidates**: a morphological black-hat (``cv2.morphologyEx``, a square
+   larger than the largest circle) turns every dark spot smaller than the
+   square into a bright one, whatever the lighting around it; its pixels
+   above a contrast threshold, inside the filled strip outline and opened by
+   3x3 (to cut bridges along the strip's blurred edge), are labelled
+   (``cv2.connectedComponentsWithStats``).  A spot counts if its size fits,
+   its peak contrast is at least ``min_contrast`` and the ring around it is
+   mostly strip.  A spot touching the image border must have an edge on a
+   circle (algebraic least-squares fit) that runs over the border: "circle
+   cut by the image border".
+4. **Shape** at full resolution in a small window: the spot is thresholded
+   half-way between its own level and the strip's (after a Gaussian of
+   1.5 px, and a one-pixel opening), and its contour gives circularity
+   ``4 pi A / P^2``, convexity (area over hull area) and the axis ratio of
+   its second moments (limits in :data:`SHAPE_LIMITS`); sixteen sectors of
+   the ring just outside must all be strip-bright.  Failing any of these:
+   "circle partly hidden".
+5. **Sub-pixel centre**: a least-squares fit (``scipy.optimize.least_squares``,
    Levenberg-Marquardt, analytic Jacobian) of a blurred-disc model to the
    pixels of an annulus around the edge::
 
@@ -38,9 +48,13 @@ Pipeline (all image filtering is OpenCV's):
    biases ``R`` a little but not the centre.  A fit whose residuals are much
    larger than the image noise means a disturbed edge: "circle partly hidden".
 
-Reasons for no target (``Detection.status``), in the order they are decided:
-"unreadable image", "two candidate circles", "circle cut by the image border",
-"circle partly hidden", "no circle on the strip", "no target".
+Reasons for no target (``Detection.status``): "unreadable image" (from
+:func:`detect_file`), "no target" (no strip), then, in this order, "two
+candidate circles" (two whole circles, or a whole one and another
+circle-sized spot on the strip), "circle cut by the image border",
+"circle partly hidden" (a spot on the strip failing the shape or fit tests,
+or something dark biting at least ``max(10, 2 min_radius)`` px into the
+strip's outline), "no circle on the strip".
 
 Coordinates follow ``docs/conventions.md``: ``(0, 0)`` is the centre of the
 top-left pixel, ``u`` right, ``v`` down.
@@ -343,10 +357,10 @@ def detect_target(image: Any, polarity: str = "dark", min_radius: float = 5.0,
     small8 = np.clip(small, 0, 255).astype(np.uint8)
 
     # 2. the strip ------------------------------------------------------------------------
-    g = 1  # the strip image is the candidate image: its margin beside the circle can be 10 px
-    hq, wq = hs // g, ws // g
-    quarter = cv2.resize(small8[:hq * g, :wq * g], (wq, hq), interpolation=cv2.INTER_AREA)
-    strip = (quarter > _strip_threshold(quarter, strip_ratio)).astype(np.uint8)
+    # found in the candidate image itself (g = 1): the strip's margin beside a circle may be
+    # only 10 px, which a coarser image would lose
+    g = 1
+    strip = (small8 > _strip_threshold(small8, strip_ratio)).astype(np.uint8)
     # a small opening drops texture specks but keeps the strip's margin beside the circle
     strip = cv2.morphologyEx(strip, cv2.MORPH_OPEN, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3)))
     ns, slab, sstats, _ = cv2.connectedComponentsWithStats(strip, connectivity=8)
@@ -357,7 +371,7 @@ def detect_target(image: Any, polarity: str = "dark", min_radius: float = 5.0,
     strip_present = bool(strip.any())
     if not strip_present:
         return _fail(NO_TARGET, "no bright strip found (nothing brighter than "
-                                f"{strip_ratio:g} x its surroundings and larger than a few circles)")
+                                f"{strip_ratio:g} x the conveyor and larger than a dozen circles)")
     # where a circle may be: inside the strip's outline with its holes filled, and for a
     # circle cut by the image border, in a notch of the strip at the border (the border
     # closes every gap of up to two circle diameters between strip pixels on it)
