@@ -303,9 +303,14 @@ def pairs_from_images(paths: Sequence[str | Path], robot_csv: str | Path, units:
 
     Returns the pairs, the report and the detections.
     """
-    results = detect_images(list_images(paths), progress=progress, **options)
-    rows = [_Row(image_key(p.name), i + 2, det=d) for i, (p, d) in enumerate(results)]
-    _no_duplicates(rows, "the images", "detection")
+    images = list_images(paths)
+    seen: dict[str, Path] = {}
+    for p in images:
+        if p.name in seen:
+            raise InputError(f"{p} and {seen[p.name]} have the same file name; the robot log could not tell them apart")
+        seen[p.name] = p
+    results = detect_images(images, progress=progress, **options)
+    rows = [_Row(image_key(p.name), i + 1, det=d) for i, (p, d) in enumerate(results)]
     rob = read_robot_log(robot_csv)
     pairs, report = pair_rows(rows, rob, units=units, source="images")
     return pairs, report, results
