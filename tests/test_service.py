@@ -479,7 +479,7 @@ def test_job_progress_until_done_matches_the_library(client, paper_records):
     assert view["history"] == pytest.approx(direct.history, rel=0, abs=0)
     # the progress callback reports the swarm's objective, the stored history its exact re-evaluation
     assert j["history"] == pytest.approx(view["history"], rel=1e-9)
-    assert client.get(f"/api/jobs/{j['id']}?since=10").json()["history"] == view["history"][10:]
+    assert client.get(f"/api/jobs/{j['id']}?since=10").json()["history"] == j["history"][10:]
     assert any(x["id"] == j["id"] for x in client.get("/api/jobs").json())
 
 
