@@ -166,6 +166,14 @@ class Model(ABC):
         :meth:`linear_features` is not ``None``): ``forward = W @ feature_coefs``."""
         raise NotImplementedError(f"model {self.kind!r} has no linear form")
 
+    def linear_form_fitness(self, params: np.ndarray, R: np.ndarray, Y: np.ndarray,
+                            sse_perp: float) -> np.ndarray | None:
+        """Optional fused evaluation of ``sqrt(||R A(params) - Y||^2 + sse_perp)`` for
+        ``params`` (K, D), ``A = feature_coefs(params)``, ``inf`` where undefined (see
+        :class:`eyetohand.optimize.objective.LinearFormFitness`); ``None`` (the default):
+        the generic evaluation is used."""
+        return None
+
     # ----------------------------------------------------------------- params
     @property
     def n_params(self) -> int:

@@ -34,6 +34,7 @@ The paper derives B from the 3x4 projection A of eq. (2)-(7) by DLT with
 
 from __future__ import annotations
 
+import os
 from typing import Any
 
 import numpy as np
@@ -107,29 +108,42 @@ class PaperModel(Model):
         W[:, 2] = 1.0
         return W
 
+    def linear_form_fitness(self, params: np.ndarray, R: np.ndarray, Y: np.ndarray,
+                            sse_perp: float) -> np.ndarray | None:
+        """Fused quadratic-form fitness (compiled kernel when numba is installed, else ``None``)."""
+        if not _JIT or params.ndim != 2 or R.shape[0] != 3:
+            return None
+        return _fitness_kernel(params, R, Y, sse_perp)
+
     def feature_coefs(self, params: np.ndarray) -> np.ndarray:
         """``L^T`` (..., 3, 3) of every parameter vector (a view with the batch innermost in
         memory); inf/NaN where ``M`` is singular (floating-point warnings are the caller's)."""
         params = np.asarray(params, dtype=float)
+        if _JIT:                                            # (K, 9) from the kernel: already [k, j, r]
+            return _lt_kernel(params.reshape(-1, 12), _C1, _C2, _C3, _C4).reshape(params.shape[:-1] + (3, 3))
         return _lt(params).reshape(3, 3, -1).transpose(2, 0, 1).reshape(params.shape[:-1] + (3, 3))
 
 
 def _lt(params: np.ndarray) -> np.ndarray:
     # (9, K): row 3 j + r is L[r, j] for the K = prod(batch) parameter vectors (see forward), in
     # few operations on whole (., K) arrays: one gather of every factor, then products and sums
+    # (the same arithmetic, in the same order, as the per-row form it replaced)
     P = params.reshape(-1, 12)
+    if _JIT:
+        return _lt_kernel(P, _C1, _C2, _C3, _C4).T
     K = P.shape[0]
-    g = P.T.take(_GATHER, axis=0)                                   # (39, K)
+    g = P.T.take(_GATHER, axis=0)                                   # (42, K)
     c = g[:36].reshape(4, 9, K)
+    b = g[36:]                                                      # b11 b12 b13 b14 b24 b34
     cof = c[0] * c[1]                                               # (9, K): cofactor C[r, c] at 3 r + c
     cof -= c[2] * c[3]
-    det = (g[36:39] * cof[0:3]).sum(axis=0)                         # b11 C11 + b12 C12 + b13 C13
+    det = (b[0:3] * cof[0:3]).sum(axis=0)                           # b11 C11 + b12 C12 + b13 C13
     # M^-1[r, j] = C[j, r] / det, so row 3 j + r of L^T (column j of L) is cof[3 j + r];
-    # the last column becomes M^-1 (e3 - b4) = sum_j M^-1[:, j] q_j with q = (-b14, -b24, 1 - b34)
-    q = g[39:42]
-    q *= _QSIGN
-    q[2] += 1.0
-    np.sum(cof.reshape(3, 3, K) * q[:, None, :], axis=0, out=cof[6:])
+    # the last column becomes M^-1[:, 2] (1 - b34) - M^-1[:, 0] b14 - M^-1[:, 1] b24
+    last = cof[6:] * (1.0 - b[5])
+    last -= cof[0:3] * b[3]
+    last -= cof[3:6] * b[4]
+    cof[6:] = last
     cof /= det
     return cof
 
@@ -144,7 +158,87 @@ _C1, _C2, _C3, _C4 = (_cofactor_index(1, 1), _cofactor_index(2, 2),
                       _cofactor_index(1, 2), _cofactor_index(2, 1))
 # rows gathered by _lt: the four cofactor factors, b11 b12 b13, b14 b24 b34
 _GATHER = np.concatenate([_C1, _C2, _C3, _C4, [0, 1, 2], [3, 7, 11]])
-_QSIGN = np.array([-1.0, -1.0, -1.0])[:, None]
+
+# Optional compiled _lt (numba installed, EYETOHAND_NO_JIT unset): the same arithmetic in the same
+# order, one loop over the K vectors instead of ~15 small array operations (same numbers).
+try:
+    from numba import njit as _njit
+except ImportError:                                   # pragma: no cover - numba is optional
+    _njit = None
+_JIT = _njit is not None and not os.environ.get("EYETOHAND_NO_JIT")
+
+if _JIT:
+    @_njit(cache=True, error_model="numpy")
+    def _lt_kernel(P, C1, C2, C3, C4):                                  # pragma: no cover - compiled
+        # (K, 9): the transpose of _lt's (9, K), i.e. L^T of every vector, row-major; the
+        # cofactors C[r, c] = M[r+1, c+1] M[r+2, c+2] - M[r+1, c+2] M[r+2, c+1] written out
+        # (C1 .. C4 index the same factors; kept for the signature)
+        K = P.shape[0]
+        out = np.empty((K, 9))
+        for k in range(K):
+            m00, m01, m02 = P[k, 0], P[k, 1], P[k, 2]
+            m10, m11, m12 = P[k, 4], P[k, 5], P[k, 6]
+            m20, m21, m22 = P[k, 8], P[k, 9], P[k, 10]
+            c00 = m11 * m22 - m12 * m21
+            c01 = m12 * m20 - m10 * m22
+            c02 = m10 * m21 - m11 * m20
+            c10 = m21 * m02 - m22 * m01
+            c11 = m22 * m00 - m20 * m02
+            c12 = m20 * m01 - m21 * m00
+            c20 = m01 * m12 - m02 * m11
+            c21 = m02 * m10 - m00 * m12
+            c22 = m00 * m11 - m01 * m10
+            det = m00 * c00 + m01 * c01
+            det = det + m02 * c02
+            a, b, c = 1.0 - P[k, 11], P[k, 3], P[k, 7]
+            l0 = c20 * a - c00 * b - c10 * c
+            l1 = c21 * a - c01 * b - c11 * c
+            l2 = c22 * a - c02 * b - c12 * c
+            out[k, 0] = c00 / det
+            out[k, 1] = c01 / det
+            out[k, 2] = c02 / det
+            out[k, 3] = c10 / det
+            out[k, 4] = c11 / det
+            out[k, 5] = c12 / det
+            out[k, 6] = l0 / det
+            out[k, 7] = l1 / det
+            out[k, 8] = l2 / det
+        return out
+
+    @_njit(cache=True, error_model="numpy")
+    def _fitness_kernel(P, R, Y, sse_perp):                             # pragma: no cover - compiled
+        # sqrt(||R L^T - Y||^2 + sse_perp) per vector with L^T = adj / det as in _lt_kernel, the
+        # division by det done once on the products (eq. (16) by the quadratic form)
+        K = P.shape[0]
+        out = np.empty(K)
+        for k in range(K):
+            m00, m01, m02 = P[k, 0], P[k, 1], P[k, 2]
+            m10, m11, m12 = P[k, 4], P[k, 5], P[k, 6]
+            m20, m21, m22 = P[k, 8], P[k, 9], P[k, 10]
+            c00 = m11 * m22 - m12 * m21
+            c01 = m12 * m20 - m10 * m22
+            c02 = m10 * m21 - m11 * m20
+            c10 = m21 * m02 - m22 * m01
+            c11 = m22 * m00 - m20 * m02
+            c12 = m20 * m01 - m21 * m00
+            c20 = m01 * m12 - m02 * m11
+            c21 = m02 * m10 - m00 * m12
+            c22 = m00 * m11 - m01 * m10
+            inv = 1.0 / (m00 * c00 + m01 * c01 + m02 * c02)
+            a, b, c = 1.0 - P[k, 11], P[k, 3], P[k, 7]
+            l0 = c20 * a - c00 * b - c10 * c
+            l1 = c21 * a - c01 * b - c11 * c
+            l2 = c22 * a - c02 * b - c12 * c
+            s = 0.0
+            for i in range(3):
+                r0, r1, r2 = R[i, 0], R[i, 1], R[i, 2]
+                d0 = (r0 * c00 + r1 * c10 + r2 * l0) * inv - Y[i, 0]
+                d1 = (r0 * c01 + r1 * c11 + r2 * l1) * inv - Y[i, 1]
+                d2 = (r0 * c02 + r1 * c12 + r2 * l2) * inv - Y[i, 2]
+                s += d0 * d0 + d1 * d1 + d2 * d2
+            f = np.sqrt(s + sse_perp)
+            out[k] = f if f < np.inf else np.inf                        # NaN (det 0) -> inf
+        return out
 
 
 def _fit_coplanar(pairs: PointPairs) -> tuple[np.ndarray, float]:

@@ -33,6 +33,7 @@ Two ways to compute the same number:
 
 from __future__ import annotations
 
+import os
 from typing import Callable
 
 import numpy as np
@@ -94,14 +95,25 @@ class LinearFormFitness:
         self.Y = Q.T @ X
         self.sse_perp = float(np.sum((X - Q @ self.Y) ** 2))
         self._Yk = np.ascontiguousarray(self.Y)[:, :, None]          # (F', 3, 1): broadcast over K
+        # a model's own fused evaluation, if it has one (Model.linear_form_fitness)
+        self._fused = (model.linear_form_fitness
+                       if type(model).linear_form_fitness is not Model.linear_form_fitness else None)
 
     def __call__(self, params: np.ndarray) -> np.ndarray:
         """Fitness (K,) of parameter vectors ``params`` (K, D) (a float-like 0-d array for (D,))."""
         params = np.asarray(params, dtype=float)
+        if self._fused is not None and params.ndim == 2:     # the optimizers' case, shortest path
+            f = self._fused(params, self.R, self.Y, self.sse_perp)
+            if f is not None:
+                return f
+        if JIT and params.ndim == 2:
+            return _sse_kernel(self.R, self.Y, self.model.feature_coefs(params), self.sse_perp)
         lead = params.shape[:-1]
         if params.ndim != 2:
             params = params.reshape(-1, params.shape[-1])
         A = self.model.feature_coefs(params)                 # (K, F, 3)
+        if JIT:
+            return _sse_kernel(self.R, self.Y, A, self.sse_perp).reshape(lead)
         K, F = A.shape[0], A.shape[1]
         # (F, 3K): free for coefficients stored with K innermost (model paper), else one copy
         E = self.R @ A.transpose(1, 2, 0).reshape(F, 3 * K)
@@ -113,6 +125,35 @@ class LinearFormFitness:
         np.sqrt(sse, out=sse)
         # inf where the mapping is undefined (fmin drops NaN in favour of inf)
         return np.fmin(sse, np.inf, out=sse).reshape(lead)
+
+
+# Optional compiled form of LinearFormFitness.__call__ (numba installed, EYETOHAND_NO_JIT unset):
+# one loop over the K vectors instead of ~10 small array operations.
+try:
+    from numba import njit as _njit
+except ImportError:                                   # pragma: no cover - numba is optional
+    _njit = None
+
+#: True when the compiled kernel is used
+JIT = _njit is not None and not os.environ.get("EYETOHAND_NO_JIT")
+
+if JIT:
+    @_njit(cache=True, error_model="numpy")
+    def _sse_kernel(R, Y, A, sse_perp):                                 # pragma: no cover - compiled
+        K, F = A.shape[0], A.shape[1]
+        out = np.empty(K)
+        for k in range(K):
+            s = 0.0
+            for i in range(R.shape[0]):
+                for r in range(3):
+                    acc = 0.0
+                    for j in range(i, F):                # R is upper triangular
+                        acc += R[i, j] * A[k, j, r]
+                    d = acc - Y[i, r]
+                    s += d * d
+            f = np.sqrt(s + sse_perp)
+            out[k] = f if f < np.inf else np.inf         # NaN (undefined mapping) -> inf
+        return out
 
 
 def make_fitness(model: Model, pairs: PointPairs, *, fast: bool = True) -> Callable[[np.ndarray], np.ndarray]:
