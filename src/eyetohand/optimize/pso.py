@@ -423,6 +423,7 @@ def _evolve(s: PSOSettings, rng: np.random.Generator, p0: np.ndarray, scale: np.
 
     if JIT:     # compiled kernels: the same arithmetic, in the same order, in 4-5 calls per generation
         lo, hi = _segment_bounds(D)
+        lo_block = np.searchsorted(lo, np.arange(D)).astype(np.intp)      # first segment starting at i
         seg = np.empty((3, K), dtype=np.intp)
         gbest = grow[0].copy()
         gbest2 = gbest[None, :]
@@ -430,7 +431,7 @@ def _evolve(s: PSOSettings, rng: np.random.Generator, p0: np.ndarray, scale: np.
 
         def generation(gbest_f: float) -> float:
             rng.random(out=U)
-            n_mut = _stage_move(Useg, cdf, lo, hi, seg, X, V, pbest, gbest, R12, w, c1, c2)   # eq. (14)-(15)
+            n_mut = _stage_move(Useg, cdf, lo_block, lo, hi, seg, X, V, pbest, gbest, R12, w, c1, c2)  # (14)-(15)
             f = evaluate(X)                                                                   # eq. (16)
             # bests; then the child of IV.B.3 with pbest
             g = _stage_bests(X, f, C, f, False, pbest, pbest_f, gbest, gbest_f, pbest, True, seg, 0, lo, hi,
@@ -539,20 +540,22 @@ if JIT:
     _kernel = _njit(cache=True, error_model="numpy")
 
     @_kernel
-    def _stage_move(useg, cdf, lo, hi, seg, X, V, pbest, gbest, R12, w, c1, c2):   # pragma: no cover
+    def _stage_move(useg, cdf, lo_block, lo, hi, seg, X, V, pbest, gbest, R12, w, c1, c2):  # pragma: no cover
         # the segments seg[s, k] = searchsorted(cdf, useg[s, k], side="right") (returns the number
         # of mutated coordinates); then eq. (14)-(15) in the order of the numpy path
+        # (start from the first segment of block i = floor(u d), where the cdf is close to u,
+        # and step to the exact position: cdf[a - 1] <= u < cdf[a])
         n = 0
+        d = X.shape[1]
+        nc = cdf.shape[0]
         for s in range(useg.shape[0]):
             for k in range(useg.shape[1]):
                 u = useg[s, k]
-                a, b = 0, cdf.shape[0]
-                while a < b:
-                    m = (a + b) // 2
-                    if u < cdf[m]:
-                        b = m
-                    else:
-                        a = m + 1
+                a = lo_block[min(int(u * d), d - 1)]
+                while a > 0 and u < cdf[a - 1]:
+                    a -= 1
+                while a < nc and u >= cdf[a]:
+                    a += 1
                 seg[s, k] = a
         for k in range(useg.shape[1]):
             n += hi[seg[2, k]] - lo[seg[2, k]]
