@@ -15,7 +15,22 @@ One generation, in the order of the paper's step list (section IV.B):
    more than ``tol`` (relative) over the last ``patience`` generations.
 
 The optimizer is generic: it moves ``model.params`` (any registered model)
-and evaluates populations with :func:`eyetohand.optimize.objective.fitness`.
+and evaluates populations with :func:`eyetohand.optimize.objective.make_fitness`:
+for models whose mapping is linear in fixed pixel features (``paper``,
+``affine``, ``poly2``, ``poly3``) a precomputed quadratic form of eq. (16)
+(equal to the direct :func:`~eyetohand.optimize.objective.fitness` to ~1e-12
+relative), else the direct path (setting ``fast_objective``).  The reported
+numbers are exact: the start and every global best the run had are evaluated
+again, in one direct call, at the end; the history is the best of those so far
+after each generation, and the result the best of them.  (``progress`` and the
+stall rule see the running objective's values.)
+
+Speed: one generation runs as a handful of calls on preallocated buffers; with
+numba installed the generation steps run as compiled loops (and the paper
+model's objective as one fused kernel), doing the same arithmetic in the same
+order as the numpy path, so a seed gives the same result either way on the
+direct objective (``EYETOHAND_NO_JIT=1`` switches the kernels off).  See
+docs/optimizer.md for the measured times against pyswarms.
 
 Where this departs from or reads into the paper
 -----------------------------------------------
@@ -356,8 +371,9 @@ def run(model: Model, pairs: PointPairs, *, seed: int | None = 0, settings: dict
     Returns
     -------
     OptimResult
-        ``history[g]`` is the global best fitness after generation ``g + 1``;
-        ``nfev`` counts particle evaluations.
+        ``history[g]`` is the global best fitness after generation ``g + 1``
+        (by the direct eq. (16), like ``fitness`` and ``fitness_start``);
+        ``nfev`` counts particle evaluations of the run (not the final re-evaluation).
     """
     s = resolve_settings(settings)
     rng = np.random.default_rng(seed)
