@@ -7,8 +7,11 @@ Both optimizers get exactly the same objective callable, once with the direct
 eq. (16) (``model.forward``, ``make_fitness(..., fast=False)``) and once with
 the precomputed quadratic form (``make_fitness(...)``, the hybrid's default);
 each hybrid run is compared with the pyswarms run on the same objective.
-Also measured: the cost of one population call of each objective, and each
-optimizer's own per-generation work (the run with a constant objective).
+Every comparison is made twice: with eyetohand's compiled kernels (numba) and
+with them switched off ("numpy only"; pyswarms' own loop is numpy either way,
+only its objective callable changes).  Also measured: the cost of one
+population call of each objective, and each optimizer's own per-generation
+work (whole runs with a constant objective).
 Writes ``benchmarks/results/pso.md`` and ``pso.json``.
 
     OPENBLAS_NUM_THREADS=1 .venv/bin/python -m benchmarks pso [-- --seeds 7]
