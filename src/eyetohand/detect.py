@@ -283,18 +283,29 @@ def _fit_disc(roi: np.ndarray, u0: float, v0: float, r0: float, strip: float, di
     def jac(p: np.ndarray) -> np.ndarray:
         return _disc_model(p, x, y, dx, dy, True)[1]
 
-    res = least_squares(fun, p0, jac=jac, method="lm", x_scale="jac", max_nfev=60)
+    with np.errstate(all="ignore"):   # a hidden circle can send the fit far off; it is caught after
+        res = least_squares(fun, p0, jac=jac, method="lm", x_scale="jac", max_nfev=60)
     p = res.x.copy()
     p[3] = abs(p[3])
     rms = float(np.sqrt(np.mean(res.fun ** 2)))
-    return p, rms, int(z.size)
+    # signed mean residual in 16 sectors of the edge band (|r - R| < 2 s + 1): an occluder
+    # leaves a systematic residual where it covers the edge
+    ex, ey = x - p[0], y - p[1]
+    band = np.abs(np.hypot(ex, ey) - p[2]) < 2 * p[3] + 1
+    sect = ((np.arctan2(ey[band], ex[band]) + np.pi) / (2 * np.pi) * 16).astype(int) % 16
+    cnt = np.bincount(sect, minlength=16)
+    mean = np.bincount(sect, weights=res.fun[band], minlength=16) / np.maximum(cnt, 1)
+    # in units of each sector mean's noise (sigma / sqrt(n), sigma from the residuals)
+    z_sect = mean * np.sqrt(np.maximum(cnt, 1)) / max(rms, 1e-6)
+    return p, rms, int(z.size), float(np.abs(z_sect).max()), float(np.abs(mean).max())
 
 
 # --------------------------------------------------------------------------- detection
 
-#: a round, whole circle has at least these shape measures (a digitised disc of radius 7 px
-#: under blur 2 px and noise 9 grey levels scores about 0.89 / 0.97 / 0.95)
-SHAPE_LIMITS = {"circularity": 0.86, "convexity": 0.95, "axis_ratio": 0.90}
+#: a round, whole circle has at least these shape measures (whole discs of radius 7-14 px under
+#: blur 1.2-2 px and noise 5-9 grey levels scored >= 0.85 / 0.95 / 0.96 in 60 rendered images);
+#: the sector test of the fit is the finer check for a partly hidden edge
+SHAPE_LIMITS = {"circularity": 0.80, "convexity": 0.92, "axis_ratio": 0.85}
 
 _TRACE: dict[str, Any] | None = None   # set to a dict to keep the intermediate images (debugging)
 
@@ -400,9 +411,17 @@ def detect_target(image: Any, polarity: str = "dark", min_radius: float = 5.0,
     # 3. candidates: dark spots smaller than the square, on the strip -----------------------
     smooth = cv2.GaussianBlur(small8, (0, 0), 0.8)
     ksz = 2 * int(math.ceil(1.2 * max_radius / f)) + 3
-    bh = cv2.morphologyEx(smooth, cv2.MORPH_BLACKHAT, cv2.getStructuringElement(cv2.MORPH_RECT, (ksz, ksz)))
-    # a Gaussian of 0.8 px leaves about 0.3 of white noise; the closing adds a few sigma
-    thr = max(0.5 * min_contrast, 2.5 * sigma_small)
+    # mirrored borders: with OpenCV's default (the outside ignored) a bright spot near a border
+    # survives the closing as a plateau and shows up as a dark "spot" around it
+    bh = cv2.morphologyEx(smooth, cv2.MORPH_BLACKHAT, cv2.getStructuringElement(cv2.MORPH_RECT, (ksz, ksz)),
+                          borderType=cv2.BORDER_REFLECT_101)
+    # the closing lifts noise and lighting ripples on the strip itself; the threshold sits well
+    # above what the black-hat gives on the strip (a Gaussian of 0.8 px leaves ~0.3 of the noise)
+    on_strip = bh[strip > 0]
+    if on_strip.size > 40000:
+        on_strip = on_strip[:: on_strip.size // 40000]
+    med = float(np.median(on_strip)) if on_strip.size else 0.0
+    thr = max(0.5 * min_contrast, 2.5 * sigma_small, med + 0.5 * min_contrast)
     dark = bh > thr
     if _TRACE is not None:
         _TRACE.update(strip=strip, frame=frame, holes=holes, bh=bh, dark=dark, small=small8)
@@ -423,6 +442,10 @@ def detect_target(image: Any, polarity: str = "dark", min_radius: float = 5.0,
             if msg:
                 cut.append(msg)
                 others.append(c)
+            elif c.radius >= min_radius:
+                # a circle-sized dark region on the strip at the border that is no cut circle
+                hidden.append(f"dark region at ({c.u:.0f}, {c.v:.0f}) on the strip at the image border, "
+                              "not a circle")
             continue
         det = _examine(work, c, min_radius, max_radius, min_contrast, max_residual)
         if det.ok:
@@ -645,7 +668,7 @@ def _examine(work: np.ndarray, c: _Candidate, min_radius: float, max_radius: flo
     cu, cv_ = c.u - x0, c.v - y0
     rr = np.hypot(xx - cu, yy - cv_)
     # levels: strip from a ring outside the spot, circle from its darkest core
-    ring = (rr >= c.radius + 2) & (rr <= c.radius + 2 + max(3.0, 0.4 * c.radius))
+    ring = (rr >= c.radius + 4) & (rr <= c.radius + 4 + max(3.0, 0.4 * c.radius))
     strip_level = float(np.median(roi[ring]))
     core = rr <= max(1.5, 0.4 * c.radius)
     disc_level = float(np.median(roi[core]))
@@ -698,9 +721,9 @@ def _examine(work: np.ndarray, c: _Candidate, min_radius: float, max_radius: flo
         return _fail(HIDDEN, f"{where}: " + "; ".join(shape_bad))
     # sub-pixel fit in the annulus around the edge
     width = 7.0
-    p, rms, npx = _fit_disc(roi, u1, v1, radius, strip_level, disc_level, width)
+    p, rms, npx, zmax, dmax = _fit_disc(roi, u1, v1, radius, strip_level, disc_level, width)
     if p[3] > 2.2:  # strong blur: widen the annulus and fit again
-        p, rms, npx = _fit_disc(roi, p[0], p[1], p[2], strip_level, disc_level, 3.2 * p[3] + 1)
+        p, rms, npx, zmax, dmax = _fit_disc(roi, p[0], p[1], p[2], strip_level, disc_level, 3.2 * p[3] + 1)
     u, v, R, s, a0, _, _, kk = p
     fitted_contrast = float(a0 * kk)
     if not (np.isfinite(p).all() and math.hypot(u - u1, v - v1) < 0.5 * radius + 1 and 0.5 * radius < R < 1.5 * radius):
@@ -709,9 +732,13 @@ def _examine(work: np.ndarray, c: _Candidate, min_radius: float, max_radius: flo
     limit = math.hypot(max_residual * sigma, 0.03 * fitted_contrast)
     if rms > limit:
         return _fail(HIDDEN, f"{where}: edge not circular (fit residual {rms:.1f} > {limit:.1f} grey levels)")
+    if zmax > 5.0 and dmax > 0.05 * fitted_contrast:
+        return _fail(HIDDEN, f"{where}: the edge departs from the circle on one side (mean residual "
+                             f"{dmax:.1f} grey levels in a sector, {zmax:.1f} times its noise)")
     return Detection(u=float(u + x0), v=float(v + y0), radius=float(R), contrast=fitted_contrast,
                      circularity=float(sm["circularity"]), status=OK,
-                     message=(f"fit of {npx} px: rms residual {rms:.2f} (noise {sigma:.2f}), blur {s:.2f} px; "
+                     message=(f"fit of {npx} px: rms residual {rms:.2f} (noise {sigma:.2f}), blur {s:.2f} px, "
+                              f"worst edge sector {dmax:.1f} grey levels ({zmax:.1f} sigma); "
                               f"circularity {sm['circularity']:.3f}, convexity {sm['convexity']:.3f}, "
                               f"axis ratio {sm['axis_ratio']:.3f}"))
 
