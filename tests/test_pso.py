@@ -188,12 +188,13 @@ def test_operators():
 
 @pytest.mark.parametrize("kind", sorted(MODELS))
 def test_generic_over_models(paper, kind):
-    # every registered model that can be fitted to Table 1: seeded, never worse than its linear start
+    # every registered model, on Table 1 (one height) or, for multi-height models, on a simulated
+    # two-height cell: seeded, never worse than its linear start
     _, pairs = paper
-    try:
-        model = MODELS[kind].fit(pairs)
-    except DegenerateError:
-        pytest.skip(f"model {kind!r} cannot be fitted to one-height pairs")
+    if MODELS[kind].multi_height:
+        from eyetohand.simulate import CELLS
+        pairs, _ = CELLS["two-heights"]().calibration_pairs(seed=2)
+    model = MODELS[kind].fit(pairs)
     s = {"preset": "scaled", "n_particles": 20, "n_generations": 10}
     a = run(model, pairs, seed=5, settings=s)
     b = run(model, pairs, seed=5, settings=s)
