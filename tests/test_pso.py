@@ -5,7 +5,6 @@ import pytest
 from scipy.optimize import least_squares
 
 from eyetohand import InputError, datasets, pairs_from_arrays
-from eyetohand.errors import DegenerateError
 from eyetohand.models import MODELS
 from eyetohand.models.paper import PaperModel
 from eyetohand.optimize import OPTIMIZERS
