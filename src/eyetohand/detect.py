@@ -20,13 +20,15 @@ Pipeline (all image filtering is OpenCV's):
 3. **Candidates**: a morphological black-hat (``cv2.morphologyEx``, a square
    larger than the largest circle) turns every dark spot smaller than the
    square into a bright one, whatever the lighting around it; its pixels
-   above a contrast threshold, inside the filled strip outline and opened by
+   above a threshold (``min_contrast / 2`` above the black-hat's median on
+   the strip, and at least 2.5 noise sigmas), inside the filled strip outline and opened by
    3x3 (to cut bridges along the strip's blurred edge), are labelled
    (``cv2.connectedComponentsWithStats``).  A spot counts if its size fits,
    its peak contrast is at least ``min_contrast`` and the ring around it is
    mostly strip.  A spot touching the image border must have an edge on a
    circle (algebraic least-squares fit) that runs over the border: "circle
-   cut by the image border".
+   cut by the image border"; a circle-sized one that is not: "circle partly
+   hidden".
 4. **Shape** at full resolution in a small window: the spot is thresholded
    half-way between its own level and the strip's (after a Gaussian of
    1.5 px, and a one-pixel opening), and its contour gives circularity
@@ -46,7 +48,10 @@ Pipeline (all image filtering is OpenCV's):
    optical blur and the pixel area.  The model is radially symmetric, so its
    remaining shape error (an erf edge is not exactly a blurred circle's edge)
    biases ``R`` a little but not the centre.  A fit whose residuals are much
-   larger than the image noise means a disturbed edge: "circle partly hidden".
+   larger than the image noise means a disturbed edge: "circle partly hidden";
+   so does a systematic residual on one side: the signed mean residual in
+   16 sectors of the edge band, over 5 times its own noise and over 5 % of
+   the contrast, is what an occluder over part of the edge leaves.
 
 Reasons for no target (``Detection.status``): "unreadable image" (from
 :func:`detect_file`), "no target" (no strip), then, in this order, "two
