@@ -188,3 +188,40 @@ def test_list_images(tmp_path):
         (tmp_path / name).write_bytes(b"")
     assert [p.name for p in list_images([tmp_path])] == ["a.jpg", "b.PNG", "d.tiff"]
     assert image_key("C:\\shots\\a.png") == "a.png" and image_key(" x/y/b.png ") == "b.png"
+
+
+def test_virtual_cell_images_to_calibration(tmp_path, capsys):
+    """Images rendered where eyetohand.simulate's paper-like cell projects the robot positions:
+    the calibration from the detected centres maps check points as well as the detection noise allows."""
+    from eyetohand.simulate import CELLS
+    from eyetohand.calibration import calibrate
+
+    cell = CELLS["paper-like"]()
+    exact, info = cell.calibration_pairs(pixel_noise=0.0, robot_noise=0.0, seed=0)
+    shape = (cell.camera.height, cell.camera.width)
+    img_dir = tmp_path / "shots"
+    img_dir.mkdir()
+    rows = ["image,x,y,z"]
+    for k, (uv, xyz) in enumerate(zip(info["uv_true"], exact.xyz)):
+        img, t = render_target(shape=shape, center=tuple(uv), radius=10.0, blur=1.5, noise=6.0, gradient=0.4,
+                               gradient_angle=120.0, vignetting=0.2, background="belt", texture=15.0,
+                               strip_angle=float(30 + 7 * k), seed=k)
+        assert t["expected"] == "ok"
+        cv2.imwrite(str(img_dir / f"p{k:02d}.png"), img)
+        rows.append(f"p{k:02d}.png," + ",".join(repr(float(c)) for c in xyz))
+    (tmp_path / "robot.csv").write_text("\n".join(rows) + "\n")
+    out = tmp_path / "calib.json"
+    assert main(["calibrate", "--images", str(img_dir), "--robot", str(tmp_path / "robot.csv"), "-o", str(out),
+                 "--model", "lens", "--quiet"]) == 0
+    assert f"{len(exact)} image pairs used, 0 left out" in capsys.readouterr().err
+    cal = Calibration.load(out)
+    detected = np.array([cal.pairs.uv[cal.pairs.ids.index(f"p{k:02d}.png")] for k in range(len(exact))])
+    px_err = np.linalg.norm(detected - info["uv_true"], axis=1)
+    assert np.sqrt(np.mean(px_err ** 2)) < 0.08          # the hard-image goal of the detector
+    check = cell.check_pairs(100)
+    e = np.linalg.norm(cal.map(check.uv, check.z) - check.xyz, axis=1)
+    e_exact = np.linalg.norm(calibrate(exact, model="lens").map(check.uv, check.z) - check.xyz, axis=1)
+    mm_per_px = float(np.mean(np.ptp(exact.xyz[:, :2], axis=0) / np.ptp(exact.uv, axis=0)))
+    # the pixel error of the detections, carried through the 12-parameter fit (a factor of 2 allowed)
+    allowed = 2.0 * np.sqrt(np.mean(px_err ** 2)) * mm_per_px
+    assert np.sqrt(np.mean(e ** 2)) <= np.sqrt(np.mean(e_exact ** 2)) + allowed
