@@ -18,7 +18,7 @@ def _errors(condition, radius, n, seed, shape=SHAPE, **fixed):
     for i in range(n):
         sc = random_scene(rng, condition, shape, radius=radius, **fixed)
         img, t = render_target(sc, seed=1000 * seed + i)
-        d = detect_target(img)
+        d = detect_target(img, polarity=sc.polarity)
         statuses.append(d.status)
         if d.ok:
             err.append(np.hypot(d.u - t["u"], d.v - t["v"]))
@@ -94,6 +94,17 @@ def test_bright_polarity_and_input_types():
     for variant in (gray.astype(np.uint16) * 257, gray.astype(np.float32) / 255.0, gray[:, :, None]):
         d = detect_target(variant)
         assert d.ok and np.hypot(d.u - ref.u, d.v - ref.v) < 0.01
+
+
+@pytest.mark.parametrize("condition, limit", [("clean", 0.03), ("hard", 0.08)])
+def test_bright_polarity_sets(condition, limit):
+    """A bright circle on a dark strip under the same conditions (the light multiplies the levels)."""
+    err, statuses = _errors(condition, 9.0, 10, seed=300, polarity="bright")
+    assert statuses.count(OK) == 10 and np.sqrt(np.mean(err ** 2)) <= limit
+    rng = np.random.default_rng(301)
+    for reason in REASONS:
+        img, _ = render_target(negative_scene(reason, rng, condition, polarity="bright"), seed=1)
+        assert detect_target(img, polarity="bright").status == reason
 
 
 def test_radius_limits():

@@ -343,7 +343,8 @@ def detect_target(image: Any, polarity: str = "dark", min_radius: float = 5.0,
     min_contrast : float
         Smallest strip-minus-circle difference, in grey levels, taken for a circle.
     strip_ratio : float
-        How much brighter than its surroundings the strip is (at least).
+        How much brighter than the conveyor the strip is, at least (for
+        ``polarity="bright"``: how much darker).
     max_residual : float
         A fit whose rms residual exceeds this many times the image noise
         (added in quadrature to 3 % of the contrast, for the model's own
@@ -376,7 +377,12 @@ def detect_target(image: Any, polarity: str = "dark", min_radius: float = 5.0,
     # found in the candidate image itself (g = 1): the strip's margin beside a circle may be
     # only 10 px, which a coarser image would lose
     g = 1
-    strip = (small8 > _strip_threshold(small8, strip_ratio)).astype(np.uint8)
+    if polarity == "dark":
+        strip = (small8 > _strip_threshold(small8, strip_ratio)).astype(np.uint8)
+    else:
+        # a dark strip: found in the image as taken, where the light multiplies the levels
+        orig8 = 255 - small8
+        strip = (orig8 < _strip_threshold(orig8, 1.0 / strip_ratio, darker=True)).astype(np.uint8)
     # a small opening drops texture specks but keeps the strip's margin beside the circle
     strip = cv2.morphologyEx(strip, cv2.MORPH_OPEN, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3)))
     ns, slab, sstats, _ = cv2.connectedComponentsWithStats(strip, connectivity=8)
@@ -490,8 +496,11 @@ def detect_target(image: Any, polarity: str = "dark", min_radius: float = 5.0,
                             f"{min_radius:g}-{max_radius:g} px and contrast >= {min_contrast:g}")
 
 
-def _strip_threshold(img: np.ndarray, ratio: float) -> np.ndarray:
-    """Grey level above which a pixel of ``img`` is strip: ``ratio`` times the conveyor's level.
+def _strip_threshold(img: np.ndarray, ratio: float, darker: bool = False) -> np.ndarray:
+    """Grey level beyond which a pixel of ``img`` is strip: ``ratio`` times the conveyor's level.
+
+    ``darker``: the strip is darker than the conveyor (bright-circle targets); the
+    trimming then drops the dark minority instead.
 
     Light falls off smoothly (a gradient, vignetting), so the conveyor's log
     level is close to a quadratic surface in ``u, v``.  It is fitted to a
@@ -515,7 +524,7 @@ def _strip_threshold(img: np.ndarray, ratio: float) -> np.ndarray:
         res = lg - A @ coef
         med = float(np.median(res[keep]))
         mad = 1.4826 * float(np.median(np.abs(res[keep] - med)))
-        new = res < med + max(2.5 * mad, 0.05)
+        new = (res > med - max(2.5 * mad, 0.05)) if darker else (res < med + max(2.5 * mad, 0.05))
         if new.sum() < 12 or (new == keep).all():
             break
         keep = new
