@@ -312,9 +312,6 @@ def _fit_disc(roi: np.ndarray, u0: float, v0: float, r0: float, strip: float, di
 #: the sector test of the fit is the finer check for a partly hidden edge
 SHAPE_LIMITS = {"circularity": 0.80, "convexity": 0.92, "axis_ratio": 0.85}
 
-_TRACE: dict[str, Any] | None = None   # set to a dict to keep the intermediate images (debugging)
-
-
 @dataclass
 class _Candidate:
     u: float            # full-resolution centroid
@@ -434,8 +431,6 @@ def detect_target(image: Any, polarity: str = "dark", min_radius: float = 5.0,
     med = float(np.median(on_strip)) if on_strip.size else 0.0
     thr = max(0.5 * min_contrast, 2.5 * sigma_small, med + 0.5 * min_contrast)
     dark = bh > thr
-    if _TRACE is not None:
-        _TRACE.update(strip=strip, frame=frame, holes=holes, bh=bh, dark=dark, small=small8)
     # an opening cuts the one-pixel bridges that the strip's blurred edge can make
     spots = cv2.morphologyEx((dark & (holes > 0)).astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
     cands = _spots(spots, bh, strip, f, g, min_radius, max_radius, min_contrast)
