@@ -34,11 +34,11 @@ The paper derives B from the 3x4 projection A of eq. (2)-(7) by DLT with
 
 from __future__ import annotations
 
-import os
 from typing import Any
 
 import numpy as np
 
+from .. import _jit
 from ..errors import DegenerateError
 from ..pairs import PointPairs
 from .base import Model, normalisation, planar_state, register_model
@@ -159,41 +159,44 @@ _C1, _C2, _C3, _C4 = (_cofactor_index(1, 1), _cofactor_index(2, 2),
 # rows gathered by _lt: the four cofactor factors, b11 b12 b13, b14 b24 b34
 _GATHER = np.concatenate([_C1, _C2, _C3, _C4, [0, 1, 2], [3, 7, 11]])
 
-# Optional compiled _lt (numba installed, EYETOHAND_NO_JIT unset): the same arithmetic in the same
-# order, one loop over the K vectors instead of ~15 small array operations (same numbers).
-try:
-    from numba import njit as _njit
-except ImportError:                                   # pragma: no cover - numba is optional
-    _njit = None
-_JIT = _njit is not None and not os.environ.get("EYETOHAND_NO_JIT")
+# Optional compiled _lt (eyetohand._jit): the same arithmetic in the same order, one loop over
+# the K vectors instead of ~15 small array operations (same numbers).
+_JIT = _jit.ENABLED
 
 if _JIT:
-    @_njit(cache=True, error_model="numpy")
+    @_jit.kernel
+    def _adjugate(P, k):                                                # pragma: no cover - compiled
+        # for parameter vector k: the cofactors C[r, c] = M[r+1, c+1] M[r+2, c+2] - M[r+1, c+2]
+        # M[r+2, c+1] (indices mod 3) of rows 0 and 1, the last column l of det * L (see _lt),
+        # and det M, written out
+        m00, m01, m02 = P[k, 0], P[k, 1], P[k, 2]
+        m10, m11, m12 = P[k, 4], P[k, 5], P[k, 6]
+        m20, m21, m22 = P[k, 8], P[k, 9], P[k, 10]
+        c00 = m11 * m22 - m12 * m21
+        c01 = m12 * m20 - m10 * m22
+        c02 = m10 * m21 - m11 * m20
+        c10 = m21 * m02 - m22 * m01
+        c11 = m22 * m00 - m20 * m02
+        c12 = m20 * m01 - m21 * m00
+        c20 = m01 * m12 - m02 * m11
+        c21 = m02 * m10 - m00 * m12
+        c22 = m00 * m11 - m01 * m10
+        det = m00 * c00 + m01 * c01
+        det = det + m02 * c02
+        a, b, c = 1.0 - P[k, 11], P[k, 3], P[k, 7]
+        l0 = c20 * a - c00 * b - c10 * c
+        l1 = c21 * a - c01 * b - c11 * c
+        l2 = c22 * a - c02 * b - c12 * c
+        return c00, c01, c02, c10, c11, c12, l0, l1, l2, det
+
+    @_jit.kernel
     def _lt_kernel(P, C1, C2, C3, C4):                                  # pragma: no cover - compiled
-        # (K, 9): the transpose of _lt's (9, K), i.e. L^T of every vector, row-major; the
-        # cofactors C[r, c] = M[r+1, c+1] M[r+2, c+2] - M[r+1, c+2] M[r+2, c+1] written out
-        # (C1 .. C4 index the same factors; kept for the signature)
+        # (K, 9): the transpose of _lt's (9, K), i.e. L^T of every vector, row-major
+        # (C1 .. C4 index the same factors as _adjugate; kept for the signature)
         K = P.shape[0]
         out = np.empty((K, 9))
         for k in range(K):
-            m00, m01, m02 = P[k, 0], P[k, 1], P[k, 2]
-            m10, m11, m12 = P[k, 4], P[k, 5], P[k, 6]
-            m20, m21, m22 = P[k, 8], P[k, 9], P[k, 10]
-            c00 = m11 * m22 - m12 * m21
-            c01 = m12 * m20 - m10 * m22
-            c02 = m10 * m21 - m11 * m20
-            c10 = m21 * m02 - m22 * m01
-            c11 = m22 * m00 - m20 * m02
-            c12 = m20 * m01 - m21 * m00
-            c20 = m01 * m12 - m02 * m11
-            c21 = m02 * m10 - m00 * m12
-            c22 = m00 * m11 - m01 * m10
-            det = m00 * c00 + m01 * c01
-            det = det + m02 * c02
-            a, b, c = 1.0 - P[k, 11], P[k, 3], P[k, 7]
-            l0 = c20 * a - c00 * b - c10 * c
-            l1 = c21 * a - c01 * b - c11 * c
-            l2 = c22 * a - c02 * b - c12 * c
+            c00, c01, c02, c10, c11, c12, l0, l1, l2, det = _adjugate(P, k)
             out[k, 0] = c00 / det
             out[k, 1] = c01 / det
             out[k, 2] = c02 / det
@@ -205,30 +208,15 @@ if _JIT:
             out[k, 8] = l2 / det
         return out
 
-    @_njit(cache=True, error_model="numpy")
+    @_jit.kernel
     def _fitness_kernel(P, R, Y, sse_perp):                             # pragma: no cover - compiled
         # sqrt(||R L^T - Y||^2 + sse_perp) per vector with L^T = adj / det as in _lt_kernel, the
         # division by det done once on the products (eq. (16) by the quadratic form)
         K = P.shape[0]
         out = np.empty(K)
         for k in range(K):
-            m00, m01, m02 = P[k, 0], P[k, 1], P[k, 2]
-            m10, m11, m12 = P[k, 4], P[k, 5], P[k, 6]
-            m20, m21, m22 = P[k, 8], P[k, 9], P[k, 10]
-            c00 = m11 * m22 - m12 * m21
-            c01 = m12 * m20 - m10 * m22
-            c02 = m10 * m21 - m11 * m20
-            c10 = m21 * m02 - m22 * m01
-            c11 = m22 * m00 - m20 * m02
-            c12 = m20 * m01 - m21 * m00
-            c20 = m01 * m12 - m02 * m11
-            c21 = m02 * m10 - m00 * m12
-            c22 = m00 * m11 - m01 * m10
-            inv = 1.0 / (m00 * c00 + m01 * c01 + m02 * c02)
-            a, b, c = 1.0 - P[k, 11], P[k, 3], P[k, 7]
-            l0 = c20 * a - c00 * b - c10 * c
-            l1 = c21 * a - c01 * b - c11 * c
-            l2 = c22 * a - c02 * b - c12 * c
+            c00, c01, c02, c10, c11, c12, l0, l1, l2, det = _adjugate(P, k)
+            inv = 1.0 / det
             s = 0.0
             for i in range(3):
                 r0, r1, r2 = R[i, 0], R[i, 1], R[i, 2]

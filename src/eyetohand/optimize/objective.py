@@ -33,11 +33,11 @@ Two ways to compute the same number:
 
 from __future__ import annotations
 
-import os
 from typing import Callable
 
 import numpy as np
 
+from .. import _jit
 from ..models.base import Model
 from ..pairs import PointPairs
 
@@ -127,18 +127,13 @@ class LinearFormFitness:
         return np.fmin(sse, np.inf, out=sse).reshape(lead)
 
 
-# Optional compiled form of LinearFormFitness.__call__ (numba installed, EYETOHAND_NO_JIT unset):
-# one loop over the K vectors instead of ~10 small array operations.
-try:
-    from numba import njit as _njit
-except ImportError:                                   # pragma: no cover - numba is optional
-    _njit = None
-
+# Optional compiled form of LinearFormFitness.__call__ (eyetohand._jit): one loop over the K
+# vectors instead of ~10 small array operations.
 #: True when the compiled kernel is used
-JIT = _njit is not None and not os.environ.get("EYETOHAND_NO_JIT")
+JIT = _jit.ENABLED
 
 if JIT:
-    @_njit(cache=True, error_model="numpy")
+    @_jit.kernel
     def _sse_kernel(R, Y, A, sse_perp):                                 # pragma: no cover - compiled
         K, F = A.shape[0], A.shape[1]
         out = np.empty(K)

@@ -69,12 +69,12 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import os
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
+from .. import _jit
 from ..errors import InputError
 from ..models.base import Model
 from ..pairs import PointPairs
@@ -544,16 +544,11 @@ def _segment_bounds(d: int) -> tuple[np.ndarray, np.ndarray]:
 # Optional (numba installed, EYETOHAND_NO_JIT unset): the per-generation steps as loops over the
 # particles, each the same arithmetic in the same order as the numpy path above (so both give the
 # same numbers), without the per-call overhead of ~40 small numpy operations per generation.
-try:
-    from numba import njit as _njit
-except ImportError:                                   # pragma: no cover - numba is optional
-    _njit = None
-
 #: True when the compiled kernels are used
-JIT = _njit is not None and not os.environ.get("EYETOHAND_NO_JIT")
+JIT = _jit.ENABLED
 
 if JIT:
-    _kernel = _njit(cache=True, error_model="numpy")
+    _kernel = _jit.kernel
 
     @_kernel
     def _stage_move(useg, cdf, lo_block, lo, hi, seg, X, V, pbest, gbest, R12, w, c1, c2):  # pragma: no cover
