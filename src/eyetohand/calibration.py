@@ -19,7 +19,7 @@ import numpy as np
 from . import __version__
 from .errors import CalibrationFileError, InputError
 from .io import atomic_write_text
-from .models import MODELS, Model, get_model
+from .models import Model, get_model
 from .optimize import OptimResult, Progress, get_optimizer
 from .pairs import PointPairs, pairs_from_records
 from .units import check_units

@@ -63,7 +63,8 @@ from scipy import stats
 
 from .errors import DegenerateError, EyetohandError, InputError
 from .models import get_model
-from .models.affine import AffineModel, apply_norm, height_groups, norm_state
+from .models.affine import AffineModel, apply_norm, norm_state
+from .models.base import height_groups
 from .models.base import Model
 from .models.homography import HomographyModel
 from .models.lens import distortion_state

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import sys
 
 from ..models import MODELS
 from ..optimize import OPTIMIZERS

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import DegenerateError
-from ..pairs import PointPairs, check_geometry
+from ..pairs import PointPairs
 from .base import Model, normalisation, planar_state, register_model
 
 #: points per chunk in the single-parameter-vector forward: temporaries stay in cache
@@ -48,23 +48,6 @@ def denorm_matrix(ns: list[float]) -> np.ndarray:
     """The 3x3 matrix of ``p = pn / s + c`` (inverse of :func:`norm_matrix`)."""
     s, cx, cy = ns
     return np.array([[1.0 / s, 0.0, cx], [0.0, 1.0 / s, cy], [0.0, 0.0, 1.0]])
-
-
-def height_groups(pairs: PointPairs) -> np.ndarray:
-    """Distinct working heights of ``pairs``; z values closer than 1e-3 of the
-    robot x-y span are one height (robot repeatability noise is not a height)."""
-    span = float(np.ptp(pairs.xyz[:, :2], axis=0).max())
-    return pairs.heights(tol=max(1e-3 * span, 1e-6 * max(span, 1.0)))
-
-
-def check_single_height(pairs: PointPairs, kind: str) -> None:
-    """DegenerateError when the pairs are at two or more working heights."""
-    hs = height_groups(pairs)
-    if len(hs) > 1:
-        shown = ", ".join(f"{h:g}" for h in hs[:4]) + (", ..." if len(hs) > 4 else "")
-        raise DegenerateError(
-            f"model {kind!r} maps one working height, but the pairs are at {len(hs)} heights "
-            f"(z = {shown}); use model 'multiheight' or calibrate with pairs at one height")
 
 
 def check_rank(design: np.ndarray, kind: str, what: str, hint: str) -> float:
@@ -149,15 +132,6 @@ class AffineModel(PlanarFastForward):
     fit_is_least_squares = True
     summary = "affine pixel -> robot x, y at one height (6 parameters, linear least squares)"
     param_names = ["a11", "a12", "a13", "a21", "a22", "a23"]
-
-    @classmethod
-    def min_pairs(cls) -> int:
-        return 3
-
-    @classmethod
-    def check(cls, pairs: PointPairs) -> None:
-        check_geometry(pairs, cls.kind, cls.min_pairs())
-        check_single_height(pairs, cls.kind)
 
     @classmethod
     def _fit(cls, pairs: PointPairs, **options: Any) -> "AffineModel":

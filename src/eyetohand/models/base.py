@@ -16,7 +16,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from ..errors import CalibrationFileError, InputError, MappingError
+from ..errors import CalibrationFileError, DegenerateError, InputError, MappingError
 from ..pairs import PointPairs, check_geometry
 
 #: name -> model class; filled by :func:`register_model`
@@ -59,6 +59,8 @@ class Model(ABC):
     summary: ClassVar[str] = ""
     #: True when the model maps at any height z inside its calibrated range
     multi_height: ClassVar[bool] = False
+    #: True when the model refuses pairs at two or more heights
+    single_height: ClassVar[bool] = True
 
     def __init__(self, params: Any, state: dict[str, Any] | None = None):
         self.params = np.asarray(params, dtype=float).copy()
@@ -74,6 +76,8 @@ class Model(ABC):
     def check(cls, pairs: PointPairs) -> None:
         """Raise DegenerateError when ``pairs`` cannot determine the model."""
         check_geometry(pairs, cls.kind, cls.min_pairs())
+        if cls.single_height:
+            check_single_height(pairs, cls.kind)
 
     @classmethod
     def fit(cls, pairs: PointPairs, **options: Any) -> "Model":
@@ -261,6 +265,23 @@ def _jsonable(obj: Any) -> Any:
     if isinstance(obj, (np.floating, np.integer)):
         return obj.item()
     return obj
+
+
+def height_groups(pairs: PointPairs) -> np.ndarray:
+    """Distinct working heights of ``pairs``; z values closer than 1e-3 of the
+    robot x-y span are one height (robot repeatability noise is not a height)."""
+    span = float(np.ptp(pairs.xyz[:, :2], axis=0).max())
+    return pairs.heights(tol=max(1e-3 * span, 1e-6 * max(span, 1.0)))
+
+
+def check_single_height(pairs: PointPairs, kind: str) -> None:
+    """DegenerateError when the pairs are at two or more working heights."""
+    hs = height_groups(pairs)
+    if len(hs) > 1:
+        shown = ", ".join(f"{h:g}" for h in hs[:4]) + (", ..." if len(hs) > 4 else "")
+        raise DegenerateError(
+            f"model {kind!r} maps one working height, but the pairs are at {len(hs)} heights "
+            f"(z = {shown}); use model 'multiheight' or calibrate with pairs at one height")
 
 
 def planar_state(pairs: PointPairs) -> dict[str, Any]:

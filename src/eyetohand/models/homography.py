@@ -16,8 +16,8 @@ from typing import Any
 import numpy as np
 
 from ..errors import DegenerateError
-from ..pairs import PointPairs, check_geometry
-from .affine import (PlanarFastForward, apply_norm, check_single_height, norm_state, projective_coefs,
+from ..pairs import PointPairs
+from .affine import (PlanarFastForward, apply_norm, norm_state, projective_coefs,
                      raw_matrix)
 from .base import planar_state, register_model
 
@@ -68,8 +68,7 @@ class HomographyModel(PlanarFastForward):
 
     @classmethod
     def check(cls, pairs: PointPairs) -> None:
-        check_geometry(pairs, cls.kind, cls.min_pairs())
-        check_single_height(pairs, cls.kind)
+        super().check(pairs)
         un = apply_norm(norm_state(pairs.uv), pairs.uv)
         xn = apply_norm(norm_state(pairs.xyz[:, :2]), pairs.xyz)
         solve_dlt(un, xn, cls.kind)

@@ -30,8 +30,8 @@ from typing import Any
 import numpy as np
 
 from ..errors import DegenerateError, InputError
-from ..pairs import PointPairs, check_geometry
-from .affine import apply_norm, check_single_height, norm_state
+from ..pairs import PointPairs
+from .affine import apply_norm, norm_state
 from .base import Model, planar_state, register_model
 from .homography import NAMES as H_NAMES, solve_dlt
 
@@ -183,8 +183,7 @@ class LensModel(Model):
             raise DegenerateError(
                 f"model 'lens' needs at least {cls.min_pairs()} pairs (12 parameters: a homography and "
                 f"four distortion coefficients, with redundancy to tell distortion from noise); got {n}")
-        check_geometry(pairs, cls.kind, cls.min_pairs())
-        check_single_height(pairs, cls.kind)
+        super().check(pairs)
 
     @classmethod
     def _fit(cls, pairs: PointPairs, centre: Any = None, scale: Any = None, refine: bool = True,

@@ -26,8 +26,8 @@ import numpy as np
 
 from ..errors import DegenerateError
 from ..pairs import PointPairs, check_geometry
-from .affine import CHUNK, height_groups
-from .base import Model, register_model
+from .affine import CHUNK
+from .base import Model, height_groups, register_model
 from .lens import DIST_NAMES, LENS_CHUNK, distortion_state, split_params, undistort
 
 P_NAMES = [f"p{r}{c}" for r in (1, 2, 3) for c in (1, 2, 3, 4)][:11]
@@ -71,6 +71,8 @@ class _MultiHeight(Model):
     #: the fit is already the least-squares estimate in robot units
     fit_is_least_squares = True
     with_lens: bool = False
+
+    single_height = False
 
     @classmethod
     def min_pairs(cls) -> int:

@@ -53,10 +53,7 @@ class PaperModel(Model):
     kind = "paper"
     summary = "the paper's 3x4 matrix B, eq. (8)-(13): affine at one working height"
     param_names = NAMES
-
-    @classmethod
-    def min_pairs(cls) -> int:
-        return 3
+    single_height = False          # several heights: eq. (5)-(6) by DLT
 
     @classmethod
     def check(cls, pairs: PointPairs) -> None:

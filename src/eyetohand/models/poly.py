@@ -15,8 +15,8 @@ from typing import Any
 
 import numpy as np
 
-from ..pairs import PointPairs, check_geometry
-from .affine import PlanarFastForward, apply_norm, check_rank, check_single_height, lstsq_cond, norm_state
+from ..pairs import PointPairs
+from .affine import PlanarFastForward, apply_norm, check_rank, lstsq_cond, norm_state
 from .base import planar_state, register_model
 
 
@@ -49,8 +49,7 @@ class _PolyModel(PlanarFastForward):
 
     @classmethod
     def check(cls, pairs: PointPairs) -> None:
-        check_geometry(pairs, cls.kind, cls.min_pairs())
-        check_single_height(pairs, cls.kind)
+        super().check(pairs)
         un = apply_norm(norm_state(pairs.uv), pairs.uv)
         check_rank(design(un, cls.degree), cls.kind, "polynomial terms",
                    f"the pixels lie on too few distinct rows or columns, or on one curve of degree "

@@ -26,8 +26,8 @@ from typing import Any
 import numpy as np
 
 from ..errors import DegenerateError, InputError
-from ..pairs import PointPairs, check_geometry
-from .affine import (PlanarFastForward, apply_norm, check_single_height, norm_state, projective_coefs,
+from ..pairs import PointPairs
+from .affine import (PlanarFastForward, apply_norm, norm_state, projective_coefs,
                      raw_matrix)
 from .base import planar_state, register_model
 
@@ -42,15 +42,8 @@ class SimilarityModel(PlanarFastForward):
     summary = "rotation, uniform scale, translation, mirrored when the frames are (4 parameters)"
     param_names = ["a", "b", "tx", "ty"]
 
-    @classmethod
-    def min_pairs(cls) -> int:
-        # two pairs fix a similarity; the third (not on their line) tells the handedness
-        return 3
-
-    @classmethod
-    def check(cls, pairs: PointPairs) -> None:
-        check_geometry(pairs, cls.kind, cls.min_pairs())
-        check_single_height(pairs, cls.kind)
+    # min_pairs: the base's 3 (two pairs fix a similarity; the third, not on their line, tells
+    # the handedness)
 
     @classmethod
     def _fit(cls, pairs: PointPairs, reflect: bool | None = None, **options: Any) -> "SimilarityModel":
