@@ -153,6 +153,11 @@ def homography_xy(Hn, x, y, xy_norm):
     return (h11 * x + h12 * y + h13) * w + cx, (h21 * x + h22 * y + h23) * w + cy
 
 
+def full_distortion(dist: list) -> list:
+    """``dist`` padded with zeros to the four coefficients (k1, k2, p1, p2) of :func:`undistort`."""
+    return list(dist) + [0.0] * (4 - len(dist))
+
+
 def split_params(params: np.ndarray, n_first: int) -> tuple[list, list]:
     """Entries as scalars (one vector) or ``batch + (1,)`` arrays."""
     if params.ndim == 1:
@@ -171,6 +176,8 @@ class LensModel(Model):
     fit_is_least_squares = True
     summary = "homography plus lens distortion k1, k2, p1, p2 (12 parameters, refined in robot units)"
     param_names = H_NAMES + DIST_NAMES
+    #: distortion coefficients estimated (the first n of k1, k2, p1, p2; the rest are zero)
+    n_dist = 4
 
     @classmethod
     def min_pairs(cls) -> int:
@@ -180,9 +187,10 @@ class LensModel(Model):
     def check(cls, pairs: PointPairs) -> None:
         n = len(pairs)
         if n < cls.min_pairs():
+            what = "four distortion coefficients" if cls.n_dist == 4 else "one radial coefficient"
             raise DegenerateError(
-                f"model 'lens' needs at least {cls.min_pairs()} pairs (12 parameters: a homography and "
-                f"four distortion coefficients, with redundancy to tell distortion from noise); got {n}")
+                f"model {cls.kind!r} needs at least {cls.min_pairs()} pairs ({len(cls.param_names)} parameters: "
+                f"a homography and {what}, with redundancy to tell distortion from noise); got {n}")
         super().check(pairs)
 
     @classmethod
@@ -190,7 +198,7 @@ class LensModel(Model):
              **options: Any) -> "LensModel":
         """Zero-distortion DLT, then least squares in robot units (``refine=False`` keeps the start)."""
         if options:
-            raise TypeError(f"model 'lens' takes the options centre, scale, refine; got {', '.join(options)}")
+            raise TypeError(f"model {cls.kind!r} takes the options centre, scale, refine; got {', '.join(options)}")
         ds = distortion_state(pairs.uv, centre, scale)
         xyn_s = norm_state(pairs.xyz[:, :2])
         pd = (pairs.uv - ds[1:]) / ds[0]
@@ -198,7 +206,7 @@ class LensModel(Model):
         state = planar_state(pairs)
         state.update({"distortion_norm": ds, "xy_norm": xyn_s, "condition_number": cond,
                       "solve": "normalised DLT with zero distortion, then least squares in robot units"})
-        model = cls(np.concatenate([Hn.ravel()[:8], np.zeros(4)]), state)
+        model = cls(np.concatenate([Hn.ravel()[:8], np.zeros(cls.n_dist)]), state)
         if refine:
             from ..optimize.lsq import refine as _refine
             model = model.with_params(_refine(model, pairs).params)
@@ -210,6 +218,7 @@ class LensModel(Model):
         n = uv.shape[0]
         f, cu, cv = self.state["distortion_norm"]
         H, dist = split_params(params, 8)
+        dist = full_distortion(dist)
         out = np.empty(params.shape[:-1] + (n, 3))
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
             if params.ndim == 1:
@@ -224,3 +233,22 @@ class LensModel(Model):
                 out[..., 0], out[..., 1] = homography_xy(H, x, y, self.state["xy_norm"])
         out[..., 2] = float(self.state.get("z0", 0.0))
         return out
+
+
+@register_model
+class RadialLensModel(LensModel):
+    """Homography with one radial distortion coefficient k1 (9 parameters).
+
+    The lens model with ``k2 = p1 = p2 = 0``: most industrial lenses are well
+    described by k1 alone over the area a robot works in, and three fewer
+    parameters mean less variance, which matters with few pairs.
+    """
+
+    kind = "lens-k1"
+    summary = "homography plus radial distortion k1 (9 parameters, refined in robot units)"
+    param_names = H_NAMES + DIST_NAMES[:1]
+    n_dist = 1
+
+    @classmethod
+    def min_pairs(cls) -> int:
+        return 6

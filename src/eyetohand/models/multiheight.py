@@ -1,11 +1,12 @@
 """Multi-height models: a full 3x4 projection, mapping pixels at any height z.
 
-``multiheight`` (11 parameters) and ``multiheight-lens`` (15: the same plus
-Brown-Conrady k1, k2, p1, p2 as in :mod:`eyetohand.models.lens`).
+``multiheight`` (11 parameters), ``multiheight-k1`` (12: the same plus one
+radial distortion coefficient) and ``multiheight-lens`` (15: Brown-Conrady
+k1, k2, p1, p2 as in :mod:`eyetohand.models.lens`).
 
 The camera is ``pn ~ Pn [Xn, 1]`` between normalised pixels ``pn`` (pixels
 about the bounding-box centre divided by half its diagonal, then undistorted
-for ``multiheight-lens``) and Hartley-normalised robot points ``Xn = s (X -
+for the models with distortion) and Hartley-normalised robot points ``Xn = s (X -
 c)`` (centroid 0, rms radius sqrt(3)); ``Pn[2, 3] = 1`` (the depth of the
 robot centroid, never zero for a point in view).  Mapping pixel ``uv`` at
 height ``z`` intersects its back-projected ray with the plane robot-z = z:
@@ -28,7 +29,7 @@ from ..errors import DegenerateError
 from ..pairs import PointPairs, check_geometry
 from .affine import CHUNK
 from .base import Model, height_groups, register_model
-from .lens import DIST_NAMES, LENS_CHUNK, distortion_state, split_params, undistort
+from .lens import DIST_NAMES, LENS_CHUNK, distortion_state, full_distortion, split_params, undistort
 
 P_NAMES = [f"p{r}{c}" for r in (1, 2, 3) for c in (1, 2, 3, 4)][:11]
 
@@ -70,20 +71,22 @@ class _MultiHeight(Model):
     multi_height = True
     #: the fit is already the least-squares estimate in robot units
     fit_is_least_squares = True
-    with_lens: bool = False
+    #: distortion coefficients estimated (the first n of k1, k2, p1, p2; the rest are zero)
+    n_dist: int = 0
 
     single_height = False
 
     @classmethod
     def min_pairs(cls) -> int:
-        return 8 if cls.with_lens else 6
+        return {0: 6, 1: 7, 4: 8}[cls.n_dist]
 
     @classmethod
     def check(cls, pairs: PointPairs) -> None:
         n = len(pairs)
         if n < cls.min_pairs():
-            what = "15 parameters: a 3x4 projection and four distortion coefficients" if cls.with_lens else \
-                "11 parameters of a 3x4 projection, 2 equations per pair"
+            what = {0: "11 parameters of a 3x4 projection, 2 equations per pair",
+                    1: "12 parameters: a 3x4 projection and one radial distortion coefficient",
+                    4: "15 parameters: a 3x4 projection and four distortion coefficients"}[cls.n_dist]
             raise DegenerateError(f"model {cls.kind!r} needs at least {cls.min_pairs()} pairs ({what}); got {n}")
         hs = height_groups(pairs)
         if len(hs) < 2:
@@ -110,7 +113,7 @@ class _MultiHeight(Model):
                  "z_tol": 0.05 * (zhi - zlo), "condition_number": cond,
                  "heights": [float(h) for h in height_groups(pairs)],
                  "solve": "normalised DLT on 3-D robot points, then least squares in robot units"}
-        params = P[:11] if not cls.with_lens else np.concatenate([P[:11], np.zeros(4)])
+        params = np.concatenate([P[:11], np.zeros(cls.n_dist)])
         model = cls(params, state)
         if refine:
             from ..optimize.lsq import refine as _refine
@@ -126,7 +129,7 @@ class _MultiHeight(Model):
         P, dist = split_params(params, 11)
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
             if params.ndim == 1:
-                chunk = LENS_CHUNK if self.with_lens else CHUNK
+                chunk = LENS_CHUNK if self.n_dist else CHUNK
                 for s in range(0, n, chunk):
                     e = min(s + chunk, n)
                     out[s:e, 0], out[s:e, 1] = self._xy(P, dist, uv[s:e], z[s:e])
@@ -140,8 +143,8 @@ class _MultiHeight(Model):
         s3, cx, cy, cz = self.state["xyz_norm"]
         pu = (uv[:, 0] - cu) / f
         pv = (uv[:, 1] - cv) / f
-        if self.with_lens:
-            pu, pv = undistort(pu, pv, *dist)
+        if self.n_dist:
+            pu, pv = undistort(pu, pv, *full_distortion(dist))
         zn = s3 * (z - cz)
         p11, p12, p13, p14, p21, p22, p23, p24, p31, p32, p33 = P
         # (row1 - pu row3) . X = 0 and (row2 - pv row3) . X = 0, unknowns xn, yn
@@ -171,4 +174,14 @@ class MultiHeightLensModel(_MultiHeight):
     kind = "multiheight-lens"
     summary = "3x4 projection plus lens distortion, pairs at two or more heights (15 parameters)"
     param_names = P_NAMES + DIST_NAMES
-    with_lens = True
+    n_dist = 4
+
+
+@register_model
+class MultiHeightRadialModel(_MultiHeight):
+    """3x4 projection with one radial distortion coefficient k1 (12 parameters)."""
+
+    kind = "multiheight-k1"
+    summary = "3x4 projection plus radial distortion k1, pairs at two or more heights (12 parameters)"
+    param_names = P_NAMES + DIST_NAMES[:1]
+    n_dist = 1
