@@ -112,70 +112,6 @@ class Oracle:
 
 # --------------------------------------------------------------------------- experiment
 
-def _k1_model():
-    """An experimental candidate, not registered: the lens model with k2 = p1 = p2 = 0
-    (homography plus one radial coefficient, 9 parameters)."""
-    from eyetohand.models.lens import LensModel
-    from eyetohand.optimize.lsq import refine
-
-    class LensK1(LensModel):
-        kind = "lens-k1 (experimental)"
-        param_names = LensModel.param_names[:9]
-
-        @classmethod
-        def min_pairs(cls) -> int:
-            return 6
-
-        @classmethod
-        def _fit(cls, pairs, **options):
-            start = LensModel._fit(pairs, refine=False)
-            m = cls(start.params[:9], start.state)
-            return m.with_params(refine(m, pairs).params)
-
-        def forward(self, params, uv, z):
-            params = np.asarray(params, dtype=float)
-            full = np.concatenate([params, np.zeros(params.shape[:-1] + (3,))], axis=-1)
-            return LensModel.forward(self, full, uv, z)
-
-    return LensK1
-
-
-def experiment_k1(seeds: int) -> dict:
-    """Auto with the registry plus the experimental 9-parameter lens candidate, single-height cells."""
-    if "lens" not in eh.MODELS:
-        return {}
-    K1 = _k1_model()
-    out = {}
-    d = eh.datasets.paper()
-    cands = [c for k, c in eh.MODELS.items() if k != "paper" and not c.multi_height] + [K1]
-    sel = choose_model(d.calibration, optimizer="lsq", candidates=cands)
-    m = fit_refined(next(c for c in cands if c.kind == sel.kind), d.calibration, "lsq")
-    k1 = fit_refined(K1, d.calibration, "lsq")
-    out["paper data (Table 2 check)"] = {"rms": _err(m(d.check.uv), d.check)[0], "oracle": None, "ratio": None,
-                                         "chosen": [sel.kind], "k1_rms": _err(k1(d.check.uv), d.check)[0],
-                                         "table": sel.format_table()}
-    for name, make in CELLS.items():
-        cell = make()
-        if len(cell.heights) > 1:
-            continue
-        ratios, chosen, a_rms, o_rms = [], [], [], []
-        for seed in range(seeds):
-            pairs, info = cell.calibration_pairs(seed=seed)
-            chk = cell.check_pairs(200, seed=10_000 + seed)
-            inl = pairs.subset(np.setdiff1d(np.arange(len(pairs)), info["outlier_index"]))
-            cands = [c for k, c in eh.MODELS.items() if k != "paper" and not c.multi_height] + [K1]
-            # outliers are given to both (this experiment is about the model family, not rejection)
-            sel = choose_model(inl, optimizer="lsq", candidates=cands)
-            cls = next(c for c in cands if c.kind == sel.kind)
-            m = fit_refined(cls, inl, "lsq")
-            a_rms.append(_err(m(chk.uv), chk)[0])
-            o_rms.append(_err(Oracle(cell, inl).map(chk.uv, chk.z), chk)[0])
-            chosen.append(sel.kind)
-        out[name] = {"rms": _median(a_rms), "oracle": _median(o_rms), "ratio": _median(a_rms) / _median(o_rms),
-                     "chosen": chosen}
-    return out
-
-
 def uncertainty_check(replicates: int) -> dict:
     """Predicted 1-sigma error and noise sigma against replicates of each cell's calibration."""
     from eyetohand.uncertainty import fit_uncertainty
@@ -387,7 +323,7 @@ def write(res: dict, argv: list[str]) -> str:
         L.append(f"| {name} | {t['choose_model_s'] * 1e3:.0f} ms | {t['calibrate_auto_s'] * 1e3:.0f} ms | "
                  f"{t['calibrate_auto_outliers_s'] * 1e3:.0f} ms |")
     if res.get("uncertainty"):
-        L += ["", f"## (e) Predicted error against replicates", "",
+        L += ["", "## (d) Predicted error against replicates", "",
               "Each cell's default calibration repeated with new noise (seeds 0 .. R-1), the model `auto` picks "
               "for seed 0 refitted by least squares each time; on 100 fixed check pixels: the actual error of "
               "the fitted map (rms over replicates and points) beside the predicted 1-sigma error "
@@ -403,7 +339,7 @@ def write(res: dict, argv: list[str]) -> str:
     if res.get("fold_state"):
         fs = res["fold_state"]
         pd = fs["rows"][0]
-        L += ["", "## (f) Folds sharing the all-pairs model state, or each fitting its own", "",
+        L += ["", "## (e) Folds sharing the all-pairs model state, or each fitting its own", "",
               f"Same choice in {fs['same_choice']} of {fs['n']} pair sets (the paper data and 3 seeds of every cell); "
               f"median time of `choose_model` {fs['time_shared'] * 1e3:.0f} ms shared, {fs['time_own'] * 1e3:.0f} ms own. "
               f"Paper data: shared chose {pd['shared'][0]}, own chose {pd['own'][0]}; lens CV rms "
@@ -411,20 +347,6 @@ def write(res: dict, argv: list[str]) -> str:
               "| pair set | shared: chose, CV rms | own: chose, CV rms |", "| --- | --- | --- |"]
         for x in fs["rows"]:
             L.append(f"| {x['set']} | {x['shared'][0]}, {_f(x['shared'][1])} | {x['own'][0]}, {_f(x['own'][1])} |")
-    if res.get("experiment_k1"):
-        L += ["", "## (d) Experiment: one more, simpler lens candidate", "",
-              "Not part of the package: `auto` with the registry plus a local 9-parameter candidate, the `lens` "
-              "model with k2 = p1 = p2 = 0 (`_k1_model` in this file), fitted on the true inliers; same seeds "
-              "and check points as (b).", "",
-              "| cell | chose | rms | oracle rms | ratio |", "| --- | --- | ---: | ---: | ---: |"]
-        for name, e in res["experiment_k1"].items():
-            ch = {k: e["chosen"].count(k) for k in dict.fromkeys(e["chosen"])}
-            L.append(f"| {name} | {', '.join(f'{k} x{v}' for k, v in ch.items())} | {_f(e['rms'])} | "
-                     f"{_f(e['oracle'])} | {_f(e['ratio'], 3)} |")
-        pe = res["experiment_k1"].get("paper data (Table 2 check)")
-        if pe:
-            L += ["", f"On the paper data the experimental candidate alone gives check rms {pe['k1_rms']:.4g} mm; "
-                  "the choice with it:", "", "```", pe["table"], "```"]
     L.append("")
     return "\n".join(L)
 
@@ -446,12 +368,10 @@ def main(argv: list[str]) -> int:
     res["cells"] = cells(args.seeds, args.quick)
     print("(c) timing", flush=True)
     res["timing"] = timing(args.repeats)
-    print("(e) uncertainty", flush=True)
+    print("(d) uncertainty", flush=True)
     res["uncertainty"] = uncertainty_check(args.replicates)
-    print("(f) fold state", flush=True)
+    print("(e) fold state", flush=True)
     res["fold_state"] = fold_state(3)
-    print("(d) experiment", flush=True)
-    res["experiment_k1"] = experiment_k1(args.seeds)
     res["seconds"] = time.perf_counter() - t0
     RESULTS.mkdir(exist_ok=True)
     md = write(res, argv)
