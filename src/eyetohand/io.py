@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+import math
 import os
 import tempfile
 from pathlib import Path
+from typing import Any
+
+import numpy as np
 
 
 def atomic_write_bytes(path: str | Path, data: bytes) -> None:
@@ -38,3 +42,20 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> None:
 
 def atomic_write_text(path: str | Path, text: str) -> None:
     atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def jsonable(obj: Any, nonfinite_as_null: bool = False) -> Any:
+    """``obj`` with numpy arrays and scalars turned into plain JSON values (lists,
+    floats, ints, bools), recursively through dicts, lists and tuples.  With
+    ``nonfinite_as_null``, NaN and infinities become ``None`` (JSON ``null``)."""
+    if isinstance(obj, dict):
+        return {str(k): jsonable(v, nonfinite_as_null) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [jsonable(v, nonfinite_as_null) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return jsonable(obj.tolist(), nonfinite_as_null)
+    if isinstance(obj, (np.floating, np.integer, np.bool_)):
+        obj = obj.item()
+    if nonfinite_as_null and isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj

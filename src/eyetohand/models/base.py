@@ -17,6 +17,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from ..errors import CalibrationFileError, DegenerateError, InputError, MappingError
+from ..io import jsonable
 from ..pairs import PointPairs, check_geometry
 
 #: name -> model class; filled by :func:`register_model`
@@ -216,7 +217,7 @@ class Model(ABC):
             "kind": self.kind,
             "params": [float(v) for v in self.params.ravel()],
             "param_names": self.names,
-            "state": _jsonable(self.state),
+            "state": jsonable(self.state),
         }
 
     @classmethod
@@ -253,18 +254,6 @@ class Model(ABC):
 
     def __repr__(self) -> str:
         return f"<{type(self).__name__} {self.kind} with {self.n_params} parameters>"
-
-
-def _jsonable(obj: Any) -> Any:
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return _jsonable(obj.tolist())
-    if isinstance(obj, (np.floating, np.integer)):
-        return obj.item()
-    return obj
 
 
 def height_groups(pairs: PointPairs) -> np.ndarray:

@@ -39,6 +39,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from .. import __version__
 from ..calibration import Calibration, calibrate
 from ..errors import DegenerateError, EyetohandError, InputError, MappingError
+from ..io import jsonable
 from ..models import MODELS, get_model
 from ..optimize import OPTIMIZER_SUMMARIES, OPTIMIZERS, get_optimizer
 from ..pairs import PointPairs, load_pairs, pairs_from_records
@@ -526,7 +527,7 @@ def create_app(data_dir: str | Path | None = None, *, token: str | None = None,
         installed eyetohand has detection)."""
         if not (_has("eyetohand.detect") and _has("eyetohand.workflow")):
             return JSONResponse({"detail": "this eyetohand has no target detection yet"}, status_code=501)
-        return _jsonable(_pairs_from_uploads(images, robot, units))
+        return jsonable(_pairs_from_uploads(images, robot, units), nonfinite_as_null=True)
 
     # ----------------------------------------------------------------- calibrations
     def _validated(req: CalibrationRequest) -> tuple[PointPairs, dict[str, Any]]:
@@ -677,7 +678,7 @@ def create_app(data_dir: str | Path | None = None, *, token: str | None = None,
         key = (seed, preset)
         with compare_lock:
             if key not in compare_cache:
-                compare_cache[key] = _jsonable(repro.reproduce(seed=seed, preset=preset).to_dict())
+                compare_cache[key] = jsonable(repro.reproduce(seed=seed, preset=preset).to_dict(), nonfinite_as_null=True)
             return compare_cache[key]
 
     # ----------------------------------------------------------------- the page
@@ -700,21 +701,6 @@ def create_app(data_dir: str | Path | None = None, *, token: str | None = None,
 
 class _NotFound(Exception):
     pass
-
-
-def _jsonable(obj: Any) -> Any:
-    """numpy values to plain JSON values; non-finite floats to null."""
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return _jsonable(obj.tolist())
-    if isinstance(obj, (np.floating, np.integer, np.bool_)):
-        obj = obj.item()
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    return obj
 
 
 def _safe_name(name: str | None) -> str:
