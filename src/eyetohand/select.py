@@ -36,8 +36,16 @@ With ``outliers`` other than ``"none"`` (and :func:`eyetohand.robust.find_outlie
 available), every candidate rejects outliers once on all pairs
 (``n_outliers`` in its row) and is trained on its own inliers.  To compare
 candidates on the same data, the errors are scored on the pairs that at least
-half of the candidates keep: a model that calls good points outliers is still
-scored on them, and one that absorbs a mis-detection is not rewarded for it.
+half of the *sharpest* candidates keep: a model that calls good points outliers
+is still scored on them, and one that absorbs a mis-detection is not rewarded
+for it.  The sharpest candidates are those whose robust noise estimate
+(``OutlierReport.sigma``) is within :data:`SHARP_FACTOR` of the smallest one: a
+model that misfits the data (an affine map of a tilted, distorted image) has a
+noise estimate many times larger, cannot tell a mis-detection from its own
+error, and so has no vote.  With nine pairs and one mis-detection of 5-30 px
+the affine, similarity and quadratic candidates keep it while the radial lens
+model rejects it; a plain majority would score every candidate on the
+mis-detection and hand the choice to the simplest model.
 """
 
 from __future__ import annotations
@@ -52,6 +60,8 @@ from .errors import DegenerateError, EyetohandError, InputError
 from .models import MODELS, Model, get_model
 from .pairs import PointPairs
 
+#: candidates whose robust noise estimate is within this factor of the smallest vote on the scored pairs
+SHARP_FACTOR = 2.0
 #: pair count up to which leave-one-out is used
 LOO_MAX = 40
 #: folds of the k-fold cross-validation for more pairs
@@ -375,6 +385,7 @@ def choose_model(pairs: PointPairs, optimizer: str = "lsq", seed: int | None = 0
 
     rows: list[CandidateRow] = []
     masks: dict[str, np.ndarray] = {}
+    sigmas: dict[str, float] = {}
     fulls: dict[str, Model] = {}
     refines: dict[str, str] = {}
     usable: list[type[Model]] = []
@@ -387,6 +398,7 @@ def choose_model(pairs: PointPairs, optimizer: str = "lsq", seed: int | None = 0
                 rep = find_outliers(pairs, cls.kind, mode=outliers, seed=seed)
                 mask = np.zeros(n, dtype=bool)
                 mask[np.asarray(rep.inliers)] = True
+                sigmas[cls.kind] = float(getattr(rep, "sigma", math.nan))
             except EyetohandError as exc:
                 row.note = f"outlier search failed: {exc}"
                 continue
@@ -421,9 +433,13 @@ def choose_model(pairs: PointPairs, optimizer: str = "lsq", seed: int | None = 0
         notes = "; ".join(f"{r.model}: {r.note}" for r in rows)
         raise DegenerateError(f"no candidate model can be fitted from these {n} pairs ({notes})")
 
-    # the pairs scored: those that at least half of the usable candidates keep
-    votes = np.sum([masks[c.kind] for c in usable], axis=0)
-    scored = votes * 2 >= len(usable)
+    # the pairs scored: those that at least half of the sharpest candidates keep
+    sig = np.array([sigmas.get(c.kind, math.nan) for c in usable])
+    voters = usable
+    if np.isfinite(sig).any():
+        voters = [c for c, sg in zip(usable, sig) if np.isfinite(sg) and sg <= SHARP_FACTOR * np.nanmin(sig)]
+    votes = np.sum([masks[c.kind] for c in voters], axis=0)
+    scored = votes * 2 >= len(voters)
     if not scored.any():
         scored = np.ones(n, dtype=bool)
     scheme = "leave-one-out" if n <= LOO_MAX else f"{K_FOLDS}-fold"
