@@ -265,3 +265,19 @@ def test_degenerate_pairs_name_every_candidate():
     sel = choose_model(few, optimizer="none", candidates=CANDS)
     assert sel.kind in ("tpoly1", "tpoly2")
     assert "needs 10 pairs, a training fold has 8" in next(r.note for r in sel.rows if r.model == "tpoly3")
+
+
+@pytest.mark.parametrize("cell_name, seed", [("nine-points", 0), ("nine-points", 1), ("tilt", 0), ("outliers", 1)])
+def test_nine_pairs_with_one_misdetection(cell_name, seed):
+    # 3x3 grid, one planted 5-30 px mis-detection: the candidates that misfit the distorted image
+    # (affine, similarity, poly2) cannot see it; only the sharpest candidates decide what is scored,
+    # so the default calibration rejects exactly the planted pair and stays at the noise level
+    cell = CELLS[cell_name]()
+    pairs, info = cell.calibration_pairs(grid=(3, 3), n_outliers=1, seed=seed)
+    cal = eh.calibrate(pairs, seed=seed)
+    rejected = [r["id"] for r in cal.diagnostics["outliers"]["rejected"]]
+    assert rejected == list(info["outlier_ids"])
+    chk = cell.check_pairs(100, seed=99)
+    e = np.linalg.norm(cal.map(chk.uv)[:, :2] - chk.xyz[:, :2], axis=1)
+    # measured 0.026-0.066 mm rms; the mis-detection left in gives 0.9-2.3 mm
+    assert np.sqrt(np.mean(e ** 2)) < 0.1
