@@ -149,6 +149,11 @@ class Model(ABC):
                     f"z = {zz[bad][0]:g} is outside the calibrated heights [{lo:g}, {hi:g}]")
         return zz
 
+    def refined(self, pairs: PointPairs) -> "Model":
+        """A copy refined by least squares in robot units (the ``lsq`` optimizer, default settings)."""
+        from ..optimize.lsq import refine
+        return self.with_params(refine(self, pairs).params)
+
     def residuals(self, pairs: PointPairs) -> np.ndarray:
         """Mapped minus actual robot position for every pair, (N, 3)."""
         return self.forward(self.params, pairs.uv, pairs.z) - pairs.xyz

@@ -207,10 +207,7 @@ class LensModel(Model):
         state.update({"distortion_norm": ds, "xy_norm": xyn_s, "condition_number": cond,
                       "solve": "normalised DLT with zero distortion, then least squares in robot units"})
         model = cls(np.concatenate([Hn.ravel()[:8], np.zeros(cls.n_dist)]), state)
-        if refine:
-            from ..optimize.lsq import refine as _refine
-            model = model.with_params(_refine(model, pairs).params)
-        return model
+        return model.refined(pairs) if refine else model
 
     def forward(self, params: np.ndarray, uv: np.ndarray, z: np.ndarray) -> np.ndarray:
         params = np.asarray(params, dtype=float)

@@ -115,10 +115,7 @@ class _MultiHeight(Model):
                  "solve": "normalised DLT on 3-D robot points, then least squares in robot units"}
         params = np.concatenate([P[:11], np.zeros(cls.n_dist)])
         model = cls(params, state)
-        if refine:
-            from ..optimize.lsq import refine as _refine
-            model = model.with_params(_refine(model, pairs).params)
-        return model
+        return model.refined(pairs) if refine else model
 
     def forward(self, params: np.ndarray, uv: np.ndarray, z: np.ndarray) -> np.ndarray:
         params = np.asarray(params, dtype=float)

@@ -27,7 +27,7 @@ import numpy as np
 
 from ..errors import DegenerateError, InputError
 from ..pairs import PointPairs
-from .affine import (PlanarFastForward, apply_norm, norm_state, projective_coefs,
+from .affine import (AffineModel, PlanarFastForward, apply_norm, norm_state, projective_coefs,
                      raw_matrix)
 from .base import planar_state, register_model
 
@@ -103,11 +103,5 @@ class SimilarityModel(PlanarFastForward):
     def _coefs(self, params: np.ndarray) -> Any:
         return projective_coefs(self.matrix(params))
 
-    def _xy(self, c: Any, u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        x = c[0] * u
-        x += c[1] * v
-        x += c[2]
-        y = c[3] * u
-        y += c[4] * v
-        y += c[5]
-        return x, y
+    # a similarity maps like any affine map of its matrix
+    _xy = AffineModel._xy
