@@ -17,7 +17,7 @@ import pytest
 from eyetohand.errors import DegenerateError, MappingError
 from eyetohand.models import MODELS, Model
 from eyetohand.optimize.lsq import refine
-from eyetohand.pairs import PointPairs, pairs_from_arrays
+from eyetohand.pairs import pairs_from_arrays
 from eyetohand.simulate import CELLS
 
 KINDS = list(MODELS)

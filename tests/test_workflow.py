@@ -1,7 +1,6 @@
 """From a folder of rendered images and a robot log to a calibration; pairing rules; the CLI."""
 
 import csv
-import json
 
 import cv2
 import numpy as np

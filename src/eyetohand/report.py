@@ -39,7 +39,7 @@ import numpy as np
 
 from .calibration import Calibration, residual_metrics
 from .io import atomic_write_bytes, atomic_write_text
-from .select import Selection, choose_model, format_rows
+from .select import Selection, choose_model
 from .uncertainty import error_map, fit_uncertainty, image_grid
 
 FILES = ("residuals.csv", "residuals.png", "predicted_error.png", "cv.csv", "report.md")
@@ -321,7 +321,7 @@ def make_report(cal: Calibration | str | Path, out_dir: str | Path) -> dict[str,
     if cv and cv.get("rms") is not None:
         md.append(f"| cross-validation rms ({cv.get('scheme', '')}), error on new points | "
                   f"{cv['rms']:.4g} {u} (se {cv.get('se', float('nan')):.2g}) |")
-    md.append(f"| noise sigma per coordinate (SSR / (m - p)) | "
+    md.append("| noise sigma per coordinate (SSR / (m - p)) | "
               + (f"{sigma:.4g} {u}, {dof} degrees of freedom |" if sigma is not None else "not available |"))
     if err_stats:
         md.append(f"| predicted 1-sigma error over the map | {err_stats['min']:.3g} to {err_stats['max']:.3g} {u} |")
