@@ -154,3 +154,24 @@ def test_bad_arguments():
         detect_target(np.zeros((10, 10, 2), np.uint8))
     with pytest.raises(InputError, match="numpy array"):
         detect_target([[1, 2], [3, 4]])
+
+
+@pytest.mark.parametrize("bg, fg, radius, noise", [(220, 30, 20.0, 2.0), (200, 100, 8.0, 5.0), (180, 40, 40.0, 2.0)])
+def test_plain_disc_without_strip(bg, fg, radius, noise):
+    # a dark disc on a surface that fills the view (no strip stands out): searched on the whole
+    # image; exact centre from 4x supersampled area coverage, pixel centres at integers
+    h, w, s = 480, 640, 4
+    cu, cv_ = 321.3, 204.7
+    ys, xs = np.mgrid[0:h * s, 0:w * s].astype(float)
+    img = np.full((h * s, w * s), float(bg))
+    img[((xs + 0.5) / s - 0.5 - cu) ** 2 + ((ys + 0.5) / s - 0.5 - cv_) ** 2 <= radius ** 2] = fg
+    img = img.reshape(h, s, w, s).mean(axis=(1, 3))
+    img = np.clip(img + np.random.default_rng(1).normal(0, noise, img.shape), 0, 255).astype(np.uint8)
+    d = detect_target(img)
+    assert d.status == "ok", d.message
+    # measured 0.007-0.02 px
+    assert np.hypot(d.u - cu, d.v - cv_) < 0.05
+    assert d.radius == pytest.approx(radius, abs=0.2)
+    # the same surface without the disc is no target
+    blank = np.clip(np.full((h, w), float(bg)) + np.random.default_rng(2).normal(0, noise, (h, w)), 0, 255)
+    assert detect_target(blank.astype(np.uint8)).status == "no target"

@@ -13,7 +13,9 @@ Pipeline (all image filtering is OpenCV's):
    surface in ``u, v`` (a smooth light fall-off: gradient, vignetting),
    trimmed of the bright minority; pixels brighter than ``strip_ratio``
    times that level, in components larger than a dozen smallest circles,
-   are strip.  No strip: "no target".  The strip's outline is filled
+   are strip.  No strip that stands out (the surface the circle sits on
+   fills the view): the whole image is searched, and anything but one whole
+   circle is "no target".  The strip's outline is filled
    (``cv2.findContours``/``cv2.drawContours``), with gaps of up to two circle
    diameters along the image border closed first, so a circle inside the
    strip or in a notch of it at the border lies inside the filled outline.
@@ -81,6 +83,8 @@ from .errors import InputError
 
 OK = "ok"
 NO_TARGET = "no target"
+#: with no strip in view, the least contrast of the circle, in units of the image's noise sigma
+WHOLE_VIEW_CONTRAST = 10.0
 NO_CIRCLE = "no circle on the strip"
 CUT = "circle cut by the image border"
 HIDDEN = "circle partly hidden"
@@ -387,10 +391,12 @@ def detect_target(image: Any, polarity: str = "dark", min_radius: float = 5.0,
     good_strip = np.zeros(ns, bool)
     good_strip[1:] = sstats[1:, cv2.CC_STAT_AREA] >= min_strip_area
     strip = good_strip[slab].astype(np.uint8)
-    strip_present = bool(strip.any())
-    if not strip_present:
-        return _fail(NO_TARGET, "no bright strip found (nothing brighter than "
-                                f"{strip_ratio:g} x the conveyor and larger than a dozen circles)")
+    # No strip stands out from its surroundings: the circle may sit on a surface that fills the
+    # view (a close-up of the strip, a plain target sheet). Search the whole image then; any
+    # outcome but a whole, single circle is "no target".
+    whole_view = not strip.any()
+    if whole_view:
+        strip = np.ones_like(strip)
     # where a circle may be: inside the strip's outline with its holes filled, and for a
     # circle cut by the image border, in a notch of the strip at the border (the border
     # closes every gap of up to two circle diameters between strip pixels on it)
@@ -465,6 +471,17 @@ def detect_target(image: Any, polarity: str = "dark", min_radius: float = 5.0,
             others.append(c)
         else:
             rejected.append(det.message)
+    if whole_view:
+        # without a strip nothing vouches for the surface around the spot: a textured conveyor
+        # can make a round dark blob, so one that is small or faint against the image noise
+        # is no target (measured: texture blobs of radius < 5 px, contrast 4-6x the noise)
+        noise = _noise_sigma(work)
+        good = [d for d in good if d.radius >= min_radius and d.contrast >= WHOLE_VIEW_CONTRAST * noise]
+    if whole_view and len(good) != 1:
+        return _fail(NO_TARGET, "no bright strip found (nothing brighter than "
+                                f"{strip_ratio:g} x the conveyor and larger than a dozen circles), "
+                                + ("and no single round dark spot on the whole image" if not good else
+                                   f"and {len(good)} round dark spots on the whole image"))
     if len(good) >= 2:
         where = ", ".join(f"({d.u:.1f}, {d.v:.1f})" for d in good[:4])
         return _fail(TWO, f"{len(good)} circles on the strip, at {where}")
@@ -472,7 +489,7 @@ def detect_target(image: Any, polarity: str = "dark", min_radius: float = 5.0,
         # another circle-sized dark spot on the strip (partly hidden or cut) makes it ambiguous
         r0 = good_cands[0].radius
         other = [c for c in others if 0.7 * r0 <= c.radius <= 1.4 * r0]
-        if other:
+        if other and not whole_view:
             c = other[0]
             return _fail(TWO, f"a circle at ({good[0].u:.1f}, {good[0].v:.1f}) and another circle-sized dark "
                               f"spot on the strip at ({c.u:.0f}, {c.v:.0f})")
