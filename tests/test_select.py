@@ -281,3 +281,18 @@ def test_nine_pairs_with_one_misdetection(cell_name, seed):
     e = np.linalg.norm(cal.map(chk.uv)[:, :2] - chk.xyz[:, :2], axis=1)
     # measured 0.026-0.066 mm rms; the mis-detection left in gives 0.9-2.3 mm
     assert np.sqrt(np.mean(e ** 2)) < 0.1
+
+
+def test_robot_z_noise_is_not_a_second_height():
+    # a robot that reports z with 0.01-0.05 mm of noise (1e-3 of the x-y span is the limit) has not
+    # moved to another height: the same choice and map as with the exact z
+    d = eh.datasets.paper()
+    ref = eh.calibrate(d.calibration)
+    for sd in (0.01, 0.05):
+        xyz = d.calibration.xyz.copy()
+        xyz[:, 2] += np.random.default_rng(0).normal(0, sd, len(xyz))
+        pairs = eh.pairs_from_arrays(d.calibration.uv, xyz)
+        assert len(pairs.heights()) == 1 and pairs.is_coplanar()
+        cal = eh.calibrate(pairs)
+        assert cal.model.kind == ref.model.kind
+        np.testing.assert_allclose(cal.map(d.check.uv)[:, :2], ref.map(d.check.uv)[:, :2], atol=1e-9)

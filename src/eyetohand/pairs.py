@@ -88,8 +88,8 @@ class PointPairs:
         return pairs_from_records(data, source=source)
 
     def is_coplanar(self, tol: float | None = None) -> bool:
-        """True when every robot z is the same (within ``tol``)."""
-        return bool(np.ptp(self.z) <= _plane_tol(self.xyz, tol))
+        """True when every robot z is the same (within ``tol``; default 1e-3 of the x-y span)."""
+        return len(self.heights(tol)) == 1
 
     def heights(self, tol: float | None = None) -> np.ndarray:
         """Distinct working heights, sorted (z values closer than ``tol`` merged)."""
@@ -103,10 +103,12 @@ class PointPairs:
 
 
 def _plane_tol(xyz: np.ndarray, tol: float | None) -> float:
+    # z values closer than 1e-3 of the robot's x-y span are one working height: a robot that
+    # reports its z with repeatability noise has not moved to another height
     if tol is not None:
         return tol
     span = float(np.ptp(xyz[:, :2], axis=0).max()) if len(xyz) else 0.0
-    return 1e-6 * max(span, 1.0)
+    return max(1e-3 * span, 1e-6 * max(span, 1.0))
 
 
 # --------------------------------------------------------------------------- parsing

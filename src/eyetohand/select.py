@@ -25,7 +25,8 @@ Procedure
    used inside the cross-validation: it is slow, and least squares reaches the
    same minimum for these models); the held-out pairs are then mapped at their
    own heights.
-3. Score: the CV rms of the held-out errors (2-norm in robot units), and its
+3. Score: the CV rms of the held-out errors (2-norm of the x, y error in robot units;
+   z is given to multi-height models and fixed for the others, so its error is no model's), and its
    standard error by the delta method on the mean squared error,
    ``se(rms) = sd(e_i^2) / (sqrt(n) * 2 * rms)`` over the held-out pairs.
 4. Rule: the simplest model (fewest parameters) whose CV rms is within one
@@ -266,7 +267,7 @@ def _held_out_errors(cls: type[Model], pairs: PointPairs, train_mask: np.ndarray
             model = fit_refined(cls, train, refine, seed)
         with np.errstate(all="ignore"):
             pred = model.forward(model.params, pairs.uv[f], pairs.z[f])
-        e = np.linalg.norm(pred - pairs.xyz[f], axis=1)
+        e = np.linalg.norm(pred[:, :2] - pairs.xyz[f, :2], axis=1)   # x, y: z is given or fixed
         err[f] = np.where(np.isfinite(e), e, np.inf)
     return err
 
@@ -319,7 +320,7 @@ def _gauss_newton_folds(start: Model, pairs: PointPairs, train_mask: np.ndarray,
         err = np.full(n, np.nan)
         for i, f in enumerate(folds):
             pred = start.forward(theta[i], uv[f], z[f])
-            e = np.linalg.norm(pred - pairs.xyz[f], axis=1)
+            e = np.linalg.norm(pred[:, :2] - pairs.xyz[f, :2], axis=1)   # x, y: z is given or fixed
             err[f] = np.where(np.isfinite(e), e, np.inf)
     return err
 
@@ -420,7 +421,8 @@ def choose_model(pairs: PointPairs, optimizer: str = "lsq", seed: int | None = 0
             row.note = str(exc)
             continue
         row.n_params = full.n_params
-        row.train_rms = float(np.sqrt(np.mean(np.sum(full.residuals(pairs.subset(np.nonzero(mask)[0])) ** 2, axis=1))))
+        row.train_rms = float(np.sqrt(np.mean(np.sum(full.residuals(pairs.subset(np.nonzero(mask)[0]))[:, :2] ** 2,
+                                                      axis=1))))
         masks[cls.kind] = mask
         fulls[cls.kind] = full
         # folds: Gauss-Newton from the all-pairs least-squares fit when the final fit is least

@@ -262,10 +262,9 @@ class Model(ABC):
 
 
 def height_groups(pairs: PointPairs) -> np.ndarray:
-    """Distinct working heights of ``pairs``; z values closer than 1e-3 of the
-    robot x-y span are one height (robot repeatability noise is not a height)."""
-    span = float(np.ptp(pairs.xyz[:, :2], axis=0).max())
-    return pairs.heights(tol=max(1e-3 * span, 1e-6 * max(span, 1.0)))
+    """Distinct working heights of ``pairs`` (:meth:`PointPairs.heights`: z values closer than
+    1e-3 of the robot x-y span are one height; robot repeatability noise is not a height)."""
+    return pairs.heights()
 
 
 def check_single_height(pairs: PointPairs, kind: str) -> None:
