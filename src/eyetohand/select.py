@@ -33,8 +33,8 @@ Procedure
    standard error of the best (``cv_rms <= best + se(best)``), so that nine
    points do not get a cubic.
 
-With ``outliers`` other than ``"none"`` (and :func:`eyetohand.robust.find_outliers`
-available), every candidate rejects outliers once on all pairs
+With ``outliers`` other than ``"none"`` (:func:`eyetohand.robust.find_outliers`
+with the same mode), every candidate rejects outliers once on all pairs
 (``n_outliers`` in its row) and is trained on its own inliers.  To compare
 candidates on the same data, the errors are scored on the pairs that at least
 half of the *sharpest* candidates keep: a model that calls good points outliers
@@ -379,10 +379,7 @@ def choose_model(pairs: PointPairs, optimizer: str = "lsq", seed: int | None = 0
     refine = refine_name(optimizer)
     find_outliers = None
     if outliers != "none":
-        try:
-            from .robust import find_outliers
-        except ImportError:
-            find_outliers = None
+        from .robust import find_outliers
 
     rows: list[CandidateRow] = []
     masks: dict[str, np.ndarray] = {}

@@ -83,17 +83,7 @@ def run_none(model: Model, pairs: PointPairs, *, seed: int | None = None,
     return OptimResult(model.params.copy(), f, f, [], 1, "linear solution kept", {})
 
 
-def _register_others() -> None:
-    # imported for their registration side effect; each module owns one optimizer
-    import importlib
-    for mod in ("pso", "lsq"):
-        try:
-            importlib.import_module(f"{__name__}.{mod}")
-        except ModuleNotFoundError as exc:  # a module not written yet
-            if exc.name != f"{__name__}.{mod}":
-                raise
-
-
-_register_others()
+# the other optimizers register themselves on import, one module each
+from . import lsq, pso  # noqa: E402,F401
 
 __all__ = ["OPTIMIZERS", "OptimResult", "fitness", "get_optimizer", "register_optimizer"]
