@@ -247,26 +247,18 @@ def _fit_coplanar(pairs: PointPairs) -> tuple[np.ndarray, float]:
 
 
 def _fit_dlt(pairs: PointPairs) -> tuple[np.ndarray, float]:
+    # eq. (5): the homogeneous form of the 2n equations (4), solved by SVD in normalised
+    # coordinates (the multi-height models' 3-D DLT), then denormalised
+    from .multiheight import norm3_state, solve_dlt3     # here: keeps the registry's order
     xyz, uv = pairs.xyz, pairs.uv
-    c = xyz.mean(axis=0)
-    r = np.sqrt(np.mean(np.sum((xyz - c) ** 2, axis=1)))
-    s3 = np.sqrt(3.0) / r
+    s3, *c = norm3_state(xyz)
     T3 = np.diag([s3, s3, s3, 1.0])
-    T3[:3, 3] = -s3 * c
+    T3[:3, 3] = -s3 * np.asarray(c)
     S = normalisation(uv)
-    Xn = (T3 @ np.column_stack([xyz, np.ones(len(xyz))]).T).T       # (N, 4)
     un = (S[:2, :2] @ uv.T).T + S[:2, 2]
-    n = len(xyz)
-    # eq. (5): homogeneous form of the 2n equations (4), solved by SVD in normalised coordinates
-    G = np.zeros((2 * n, 12))
-    G[0::2, 0:4] = Xn
-    G[0::2, 8:12] = -un[:, :1] * Xn
-    G[1::2, 4:8] = Xn
-    G[1::2, 8:12] = -un[:, 1:] * Xn
-    _, sv, vt = np.linalg.svd(G, full_matrices=False)
-    An = vt[-1].reshape(3, 4)
-    A = np.linalg.inv(S) @ An @ T3
+    pn, cond = solve_dlt3(un, s3 * (xyz - np.asarray(c)), "paper", pairs)
+    A = np.linalg.inv(S) @ pn.reshape(3, 4) @ T3
     A = A / A[2, 3]                                                 # a34 = 1, as in eq. (5)
-    Zc = np.column_stack([xyz, np.ones(n)]) @ A[2]
+    Zc = np.column_stack([xyz, np.ones(len(xyz))]) @ A[2]
     B = A / float(np.mean(Zc))                                      # b_ij = a_ij / Zc, eq. (8)
-    return B, float(sv[0] / sv[-2]) if sv[-2] > 0 else float("inf")
+    return B, cond
