@@ -41,7 +41,8 @@ from scipy.optimize import least_squares
 
 import eyetohand as eh
 from eyetohand.models.base import normalisation
-from eyetohand.select import choose_model, fit_refined
+from eyetohand.fit import fit_model
+from eyetohand.select import choose_model
 from eyetohand.simulate import CELLS, Cell
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -125,7 +126,7 @@ def uncertainty_check(replicates: int) -> dict:
         err, pred, sig = [], [], []
         for seed in range(replicates):
             pairs, _ = cell.calibration_pairs(seed=seed)
-            m = fit_refined(eh.MODELS[kind], pairs, "lsq")
+            m = fit_model(kind, pairs, "lsq").model
             u = fit_uncertainty(m, pairs)
             err.append(np.linalg.norm(m(chk.uv, zc)[:, :2] - chk.xyz[:, :2], axis=1))
             pred.append(u.predicted_error(chk.uv, zc))
@@ -203,8 +204,8 @@ def paper_data(quick: bool) -> dict:
     cal = eh.calibrate(d.calibration, model="auto", optimizer="lsq", outliers="auto")
     rms, mx = _cal_err(cal, d.check)
     out["auto"] = {"model": cal.model.kind, "rms": rms, "max": mx,
-                   "outliers": [r["id"] for r in cal.diagnostics.get("outliers", {}).get("rejected", [])],
-                   "table": cal.diagnostics["selection"]}
+                   "outliers": cal.rejected_ids,
+                   "table": cal.selection.to_dict()}
     out["rows"].append({"method": f"auto (chose {cal.model.kind})", "rms": rms, "max": mx})
     lin = eh.calibrate(d.calibration, model="paper", optimizer="none")
     out["rows"].append({"method": "paper's method, linear (paper, none)", **dict(zip(("rms", "max"), _cal_err(lin, d.check)))})
@@ -217,7 +218,7 @@ def paper_data(quick: bool) -> dict:
         if cls.multi_height:
             continue
         try:
-            m = fit_refined(cls, d.calibration, "lsq" if "lsq" in eh.OPTIMIZERS else "none")
+            m = fit_model(cls, d.calibration, "lsq").model
         except eh.EyetohandError as exc:
             out["rows"].append({"method": f"{kind} + lsq", "rms": None, "max": None, "note": str(exc)})
             continue

@@ -45,7 +45,7 @@ def run_one(name: str, grid: tuple[int, int], n_out: int, seed: int) -> dict:
     dt = time.perf_counter() - t
     z = chk.z if cal.model.multi_height else None
     e = np.linalg.norm(cal.map(chk.uv, z)[:, :2] - chk.xyz[:, :2], axis=1)
-    rejected = sorted(r["id"] for r in (cal.diagnostics.get("outliers") or {}).get("rejected", []))
+    rejected = sorted(cal.rejected_ids)
     return {"cell": name, "units": cell.units, "grid": list(grid), "n_outliers": n_out, "seed": seed,
             "model": cal.model.kind, "check_rms": float(np.sqrt(np.mean(e ** 2))),
             "rejected": rejected, "planted": sorted(info["outlier_ids"]),

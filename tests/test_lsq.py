@@ -20,8 +20,7 @@ def _noisy(kind="outliers", seed=0, **kw):
 
 
 def test_registered_with_summary():
-    from eyetohand.optimize import OPTIMIZER_SUMMARIES
-    assert "lsq" in OPTIMIZERS and "least-squares" in OPTIMIZER_SUMMARIES["lsq"]
+    assert "lsq" in OPTIMIZERS and "least-squares" in OPTIMIZERS["lsq"].summary
 
 
 def test_affine_matches_direct_linear_least_squares():
@@ -45,8 +44,8 @@ def test_gradient_vanishes_at_the_result(kind):
     m = MODELS[kind].fit(pairs)
     res = refine(m, pairs)
     fitted = m.with_params(res.params)
-    from eyetohand.optimize.lsq import _Problem
-    prob = _Problem(fitted, pairs, None, 1)
+    from eyetohand.optimize.lsq import Problem
+    prob = Problem(fitted, pairs, None, 1)
     r = prob.fun(res.params)
     J = prob.jac(res.params)
     g = J.T @ r
@@ -112,7 +111,7 @@ def test_bad_settings_name_the_key(settings, key):
 
 def test_x_scale_jac_and_max_nfev():
     _, pairs, _ = _noisy(n_outliers=0)
-    m = MODELS["lens"].fit(pairs, refine=False)
+    m = MODELS["lens"].fit(pairs)
     a = refine(m, pairs, {"x_scale": "jac"})
     b = refine(m, pairs)
     assert a.fitness == pytest.approx(b.fitness, rel=1e-6)
@@ -122,7 +121,7 @@ def test_x_scale_jac_and_max_nfev():
 
 def test_progress_and_history():
     _, pairs, _ = _noisy(n_outliers=0)
-    m = MODELS["lens"].fit(pairs, refine=False)
+    m = MODELS["lens"].fit(pairs)
     calls = []
     res = refine(m, pairs, progress=lambda k, n, f: calls.append((k, n, f)))
     assert calls and all(b <= a for a, b in zip(res.history, res.history[1:]))
@@ -134,4 +133,4 @@ def test_calibrate_with_lsq_is_deterministic():
     a = calibrate(pairs, model="homography", optimizer="lsq", outliers="none")
     b = calibrate(pairs, model="homography", optimizer="lsq", outliers="none")
     assert np.array_equal(a.model.params, b.model.params)
-    assert a.optimizer["fitness"] <= a.optimizer["fitness_start"]
+    assert a.optimizer.fitness <= a.optimizer.fitness_start

@@ -47,7 +47,7 @@ def test_report_values_from_file(outlier_calibration, tmp_path):
     assert rep["max"] == pytest.approx(e.max(), rel=1e-12)
     assert rep["rms_inliers"] == pytest.approx(cal.metrics["rms"], rel=1e-12)  # metrics: the pairs fitted
     # outliers: the rejected ids, flagged in the table, are the planted ones here
-    rejected = [r["id"] for r in cal.diagnostics["outliers"]["rejected"]]
+    rejected = cal.rejected_ids
     assert rep["outliers"] == rejected
     assert sorted(rejected) == sorted(info["outlier_ids"])
     assert {r["id"] for r in rows if r["outlier"] == "yes"} == set(rejected)
@@ -61,7 +61,7 @@ def test_report_values_from_file(outlier_calibration, tmp_path):
     assert rep["dof"] == 2 * int(inl.sum()) - cal.model.n_params
     # CV table and report.md carry the stored numbers
     cv_rows = _rows(out / "cv.csv")
-    sel = cal.diagnostics["selection"]
+    sel = cal.selection.to_dict()
     assert [r["model"] for r in cv_rows] == [c["model"] for c in sel["candidates"]]
     chosen = next(r for r in cv_rows if r["chosen"] == "yes")
     assert chosen["model"] == cal.model.kind == sel["chosen"]

@@ -40,10 +40,10 @@ def test_planted_outliers_found_exactly(kind, cell_fn, seeds):
     for seed in seeds:
         pairs, info = cell.calibration_pairs(seed=seed, n_outliers=3)
         rep = find_outliers(pairs, kind, seed=seed)
-        assert sorted(r["id"] for r in rep.rejected) == sorted(info["outlier_ids"]), seed
+        assert sorted(r.id for r in rep.rejected) == sorted(info["outlier_ids"]), seed
         assert rep.n_inliers == len(pairs) - 3
         # residuals reported for the rejected pairs are the gross ones
-        assert min(r["residual"] for r in rep.rejected) > rep.threshold
+        assert min(r.residual for r in rep.rejected) > rep.threshold
 
 
 def test_affine_outliers_on_an_affine_truth():
@@ -57,7 +57,7 @@ def test_affine_outliers_on_an_affine_truth():
         xy[bad] += r.uniform(1, 3, (2, 2)) * r.choice([-1, 1], (2, 2))
         pairs = pairs_from_arrays(uv, np.column_stack([xy, np.zeros(20)]))
         rep = find_outliers(pairs, "affine", seed=seed)
-        assert sorted(int(x["id"]) for x in rep.rejected) == sorted(bad.tolist())
+        assert sorted(int(x.id) for x in rep.rejected) == sorted(bad.tolist())
 
 
 @pytest.mark.parametrize("kind, cell_fn, n_seeds, allowed", [
@@ -90,8 +90,8 @@ def test_robust_fit_beats_plain_fit():
         e_rob = np.sqrt(np.mean(np.sum((robust.map(chk.uv) - chk.xyz) ** 2, axis=1)))
         assert e_rob < 0.2 * e_plain
         assert e_rob < 0.05                                    # mm: at the noise level
-        rej = robust.diagnostics["outliers"]["rejected"]
-        assert sorted(r["id"] for r in rej) == sorted(info["outlier_ids"])
+        rej = robust.outliers.rejected
+        assert sorted(r.id for r in rej) == sorted(info["outlier_ids"])
 
 
 def test_report_is_json_and_deterministic():
@@ -141,7 +141,7 @@ def test_nine_points_one_outlier():
     for seed in range(10):
         pairs, info = cell.calibration_pairs(seed=seed, n_outliers=1, outlier_px=(15.0, 30.0))
         rep = find_outliers(pairs, "homography", seed=seed)
-        got = [r["id"] for r in rep.rejected]
+        got = [r.id for r in rep.rejected]
         assert len(got) <= 1                                   # conservative with 9 pairs
         hits += got == info["outlier_ids"]
     assert hits >= 8
@@ -238,4 +238,4 @@ def test_model_misfit_is_not_called_outliers():
     assert notes >= 1
     pairs, info = CELLS["metres"]().calibration_pairs(seed=0, n_outliers=3)
     rep = find_outliers(pairs, "homography", seed=0)
-    assert sorted(r["id"] for r in rep.rejected) == sorted(info["outlier_ids"])
+    assert sorted(r.id for r in rep.rejected) == sorted(info["outlier_ids"])

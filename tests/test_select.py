@@ -192,7 +192,7 @@ def test_outlier_scoring_uses_consensus(monkeypatch):
         def __init__(self, inliers):
             self.inliers = inliers
 
-    def find_outliers(p, kind, mode="auto", seed=0):
+    def find_outliers(p, kind, mode="auto", seed=0, cache=None):
         bad = set(planted)
         if kind == "tpoly1":
             bad |= {0, 4, 20, 24}                       # corners: wrongly rejected
@@ -218,7 +218,7 @@ def test_calibrate_auto_is_default_and_stores_selection(tmp_path, capsys):
         pytest.skip("no single-height model registered besides 'paper'")
     pairs, _ = CELLS["nine-points"]().calibration_pairs(seed=0)
     cal = eh.calibrate(pairs)
-    sel = cal.diagnostics["selection"]
+    sel = cal.selection.to_dict()
     assert cal.model.kind == sel["chosen"]
     assert sel["chosen"] != "poly3"
     row = next(r for r in sel["candidates"] if r["model"] == sel["chosen"])
@@ -275,7 +275,7 @@ def test_nine_pairs_with_one_misdetection(cell_name, seed):
     cell = CELLS[cell_name]()
     pairs, info = cell.calibration_pairs(grid=(3, 3), n_outliers=1, seed=seed)
     cal = eh.calibrate(pairs, seed=seed)
-    rejected = [r["id"] for r in cal.diagnostics["outliers"]["rejected"]]
+    rejected = cal.rejected_ids
     assert rejected == list(info["outlier_ids"])
     chk = cell.check_pairs(100, seed=99)
     e = np.linalg.norm(cal.map(chk.uv)[:, :2] - chk.xyz[:, :2], axis=1)

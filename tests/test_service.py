@@ -82,8 +82,8 @@ def test_health_models_optimizers_features(client):
             assert m["summary"] == eyetohand.MODELS[m["kind"]].summary
     opts = client.get("/api/optimizers").json()
     assert [o["name"] for o in opts] == list(eyetohand.OPTIMIZERS)
-    from eyetohand.optimize import OPTIMIZER_SUMMARIES
-    assert all(o["summary"] == OPTIMIZER_SUMMARIES[o["name"]] for o in opts)
+    from eyetohand.optimize import OPTIMIZERS
+    assert all(o["summary"] == OPTIMIZERS[o["name"]].summary for o in opts)
     f = client.get("/api/features").json()
     assert set(f) == {"defaults", "auto", "outliers", "detect", "paper_compare"} and "none" in f["outliers"]
     import inspect

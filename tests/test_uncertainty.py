@@ -83,11 +83,11 @@ def test_predicted_error_matches_replicates_linear_model():
 def test_predicted_error_matches_replicates_registered(kind, cell_name):
     if kind not in eh.MODELS:
         pytest.skip(f"model {kind!r} not registered")
-    from eyetohand.select import fit_refined
+    from eyetohand.fit import fit_model
     cell = CELLS[cell_name]()
     if kind == "homography":  # a homography is exact only without lens distortion
         cell = cell.with_(camera=dataclasses.replace(cell.camera, k1=0.0))
-    err, pred = _replicates(cell, lambda p: fit_refined(eh.MODELS[kind], p, "lsq"), n_rep=100)
+    err, pred = _replicates(cell, lambda p: fit_model(kind, p, "lsq").model, n_rep=100)
     ratio = np.sqrt(np.mean(err ** 2, 0)) / np.sqrt(np.mean(pred ** 2, 0))
     # nonlinear models, first-order propagation: stated factor 1.5
     assert np.all((ratio > 0.67) & (ratio < 1.5)), ratio

@@ -18,14 +18,21 @@ import numpy as np
 
 from . import __version__
 from .errors import CalibrationFileError, InputError
+from .fit import FitCache, fit_model
 from .io import atomic_write_text
-from .models import Model, get_model
+from .models import Model, get_model, model_from_dict
 from .optimize import OptimResult, Progress, get_optimizer
 from .pairs import PointPairs, pairs_from_records
+from .robust import OUTLIER_MODES, OutlierReport
+from .select import Selection
 from .units import check_units
 
 SCHEMA = "eyetohand.calibration"
-SCHEMA_VERSION = 1
+#: most pairs :func:`calibrate` takes (memory and time stay linear in the number of pairs below it)
+MAX_PAIRS = 100_000
+#: 2: the outlier report and the model selection at the top level, the optimizer's status;
+#: files of version 1 (both inside ``diagnostics``, no status) still load
+SCHEMA_VERSION = 2
 
 
 def residual_metrics(residuals: np.ndarray) -> dict[str, float]:
@@ -44,13 +51,30 @@ class Calibration:
     """A fitted model and its provenance.
 
     Use :func:`calibrate` to make one and :meth:`load` to read one.
+
+    Attributes
+    ----------
+    model : Model
+    pairs : PointPairs
+        Every pair given, rejected outliers included.
+    optimizer : OptimResult
+        The run that produced ``model.params``: name, seed, settings, fitness, status.
+    metrics : dict
+        rms, mean, max and n of the residual norms on the pairs fitted.
+    outliers : OutlierReport or None
+        The outlier search (None when it was not asked for).
+    selection : Selection or None
+        The automatic model choice (None when the model was named).
+    diagnostics : dict
+        Conditioning, calibrated area (``hull``), warnings, noise and uncertainty, CV estimate.
     """
 
     model: Model
     pairs: PointPairs
-    optimizer: dict[str, Any]
+    optimizer: OptimResult
     metrics: dict[str, Any]
-    history: list[float] = field(default_factory=list)
+    outliers: OutlierReport | None = None
+    selection: Selection | None = None
     diagnostics: dict[str, Any] = field(default_factory=dict)
     created: str = field(default_factory=lambda: _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"))
     eyetohand_version: str = __version__
@@ -58,6 +82,11 @@ class Calibration:
     @property
     def units(self) -> str:
         return self.pairs.units
+
+    @property
+    def history(self) -> list[float]:
+        """Best fitness after each generation or iteration of the optimizer."""
+        return self.optimizer.history
 
     def map(self, uv: Any, z: Any = None) -> np.ndarray:
         """Robot coordinates (N, 3) of pixels ``uv`` (N, 2) at height ``z``
@@ -69,11 +98,36 @@ class Calibration:
         rejected outliers included."""
         return self.model.residuals(self.pairs)
 
+    def pixel_residuals(self) -> np.ndarray:
+        """Every pair's residual as a pixel shift (N, 2): the shift ``d`` of its pixel with
+        ``J d = (dx, dy)``, ``J`` the local d(x, y)/d(u, v) of the mapping there (for drawing
+        residuals over the image).  NaN where the mapping is singular."""
+        p = self.pairs
+        J = self.model.pixel_jacobian(p.uv, p.z)[:, :2, :]                  # (N, 2, 2)
+        res = self.residuals()[:, :2]
+        det = J[:, 0, 0] * J[:, 1, 1] - J[:, 0, 1] * J[:, 1, 0]
+        with np.errstate(all="ignore"):
+            du = (J[:, 1, 1] * res[:, 0] - J[:, 0, 1] * res[:, 1]) / det
+            dv = (J[:, 0, 0] * res[:, 1] - J[:, 1, 0] * res[:, 0]) / det
+        out = np.column_stack([du, dv])
+        return np.where(np.isfinite(out), out, np.nan)
+
     @property
     def inliers(self) -> np.ndarray:
         """(N,) bool: the pairs the model was fitted to (all but rejected outliers)."""
-        rejected = {r["id"] for r in (self.diagnostics.get("outliers") or {}).get("rejected", [])}
-        return np.array([i not in rejected for i in self.pairs.ids], dtype=bool)
+        if self.outliers is None:
+            return np.ones(len(self.pairs), dtype=bool)
+        return self.outliers.inliers.copy()
+
+    @property
+    def rejected_ids(self) -> list[str]:
+        """Ids of the pairs rejected as outliers."""
+        return [] if self.outliers is None else self.outliers.rejected_ids
+
+    def fitted_pairs(self) -> PointPairs:
+        """The pairs the model was fitted to."""
+        inl = self.inliers
+        return self.pairs if inl.all() else self.pairs.subset(np.flatnonzero(inl))
 
     def inside(self, uv: Any) -> np.ndarray:
         """(N,) bool: pixel ``uv`` (N, 2) is inside or on the convex hull of the
@@ -92,9 +146,11 @@ class Calibration:
             "created": self.created,
             "units": self.units,
             "model": self.model.to_dict(),
-            "optimizer": self.optimizer,
+            "optimizer": self.optimizer.to_dict(),
             "history": [float(f) for f in self.history],
             "metrics": self.metrics,
+            "outliers": None if self.outliers is None else self.outliers.to_dict(),
+            "selection": None if self.selection is None else self.selection.to_dict(),
             "diagnostics": self.diagnostics,
             "pairs": self.pairs.to_records(),
         }
@@ -133,23 +189,42 @@ class Calibration:
         except InputError as exc:
             raise bad(str(exc)) from None
         try:
-            model = Model.from_dict(data["model"])
+            model = model_from_dict(data["model"])
         except CalibrationFileError as exc:
             raise bad(str(exc)) from None
         hist = data.get("history", [])
-        if not isinstance(hist, list) or not all(isinstance(f, (int, float)) for f in hist):
+        if not isinstance(hist, list) or not all(isinstance(f, (int, float)) and not isinstance(f, bool)
+                                                 for f in hist):
             raise bad("'history' must be a list of numbers")
-        cal = cls(model=model, pairs=pairs, optimizer=data["optimizer"], metrics=data["metrics"],
-                  history=[float(f) for f in hist], diagnostics=data.get("diagnostics", {}) or {},
+        diagnostics = data.get("diagnostics", {})
+        if diagnostics is None:
+            diagnostics = {}
+        if not isinstance(diagnostics, dict):
+            raise bad("'diagnostics' must be an object")
+        diagnostics = dict(diagnostics)
+        # schema 1 kept the outlier report and the selection inside the diagnostics
+        outl = data.get("outliers", diagnostics.pop("outliers", None)) if ver >= 2 else diagnostics.pop("outliers", None)
+        sel = data.get("selection", diagnostics.pop("selection", None)) if ver >= 2 else diagnostics.pop("selection", None)
+        diagnostics.pop("outliers", None)
+        diagnostics.pop("selection", None)
+        try:
+            optim = OptimResult.from_dict(data["optimizer"], model.params, [float(f) for f in hist])
+            report = None if outl is None else OutlierReport.from_dict(outl, pairs.ids)
+            selection = None if sel is None else Selection.from_dict(sel)
+        except (ValueError, TypeError, KeyError) as exc:
+            raise bad(str(exc) if isinstance(exc, ValueError) else f"a malformed record ({exc!r})") from None
+        cal = cls(model=model, pairs=pairs, optimizer=optim, metrics=data["metrics"], outliers=report,
+                  selection=selection, diagnostics=diagnostics,
                   created=str(data.get("created", "")), eyetohand_version=str(data.get("eyetohand_version", "?")))
         # the parameters must reproduce the stored fit: catches edited or truncated files
         stored = data["metrics"].get("rms")
-        if isinstance(stored, (int, float)):
-            with np.errstate(all="ignore"):
-                now = residual_metrics(cal.residuals()[cal.inliers])["rms"]
-            if not np.isfinite(now) or abs(now - stored) > 1e-6 * max(1.0, abs(stored)) + 1e-9:
-                raise bad(f"the parameters give rms {now:.6g} on the stored pairs but the file says {stored:.6g}; "
-                          "the file was edited or damaged")
+        if isinstance(stored, bool) or not isinstance(stored, (int, float)) or not np.isfinite(stored):
+            raise bad("'metrics.rms' must be a finite number (the rms the parameters give on the pairs fitted)")
+        with np.errstate(all="ignore"):
+            now = residual_metrics(cal.residuals()[cal.inliers])["rms"]
+        if not np.isfinite(now) or abs(now - stored) > 1e-6 * max(1.0, abs(stored)) + 1e-9:
+            raise bad(f"the parameters give rms {now:.6g} on the stored pairs but the file says {stored:.6g}; "
+                      "the file was edited or damaged")
         return cal
 
     @classmethod
@@ -170,7 +245,7 @@ class Calibration:
 
     def summary(self) -> str:
         m = self.metrics
-        opt = self.optimizer.get("name", "none")
+        opt = self.optimizer.name or "none"
         u = self.units
         rejected = len(self.pairs) - m["n"]
         fitted = f"{m['n']} pairs" + (f" ({rejected} outlier{'s' if rejected > 1 else ''} left out)" if rejected else "")
@@ -202,7 +277,7 @@ def calibrate(pairs: PointPairs, model: str = "auto", optimizer: str = "lsq", se
     outliers : str
         ``"none"`` keeps every pair; ``"auto"`` (the default) and ``"ransac"``
         (:mod:`eyetohand.robust`) reject mis-detected pairs before the fit and
-        report them by id in ``diagnostics["outliers"]``.
+        report them by id in :attr:`Calibration.outliers`.
 
     Returns
     -------
@@ -210,36 +285,41 @@ def calibrate(pairs: PointPairs, model: str = "auto", optimizer: str = "lsq", se
     """
     if not isinstance(pairs, PointPairs):
         raise InputError("`pairs` must be PointPairs (use eyetohand.load_pairs or pairs_from_arrays)")
-    run = get_optimizer(optimizer)
-    diagnostics: dict[str, Any] = {}
+    if len(pairs) > MAX_PAIRS:
+        raise InputError(f"calibrate takes at most {MAX_PAIRS} pairs; got {len(pairs)} (tens to a few thousand "
+                         "pairs spread over the image determine any model: use a subset)")
+    if outliers not in OUTLIER_MODES:
+        raise InputError(f"outlier mode must be one of {', '.join(OUTLIER_MODES)}; got {outliers!r}")
+    if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0):
+        raise InputError(f"`seed` must be a non-negative integer or None; got {seed!r}")
+    spec = get_optimizer(optimizer)
+    checked = spec.settings(settings)                 # bad settings fail before any work
+    cache = FitCache(pairs)
+    selection = None
     if model == "auto":
         from .select import choose_model
-        selection = choose_model(pairs, optimizer=optimizer, seed=seed, outliers=outliers)
+        selection = choose_model(pairs, optimizer=optimizer, seed=seed, outliers=outliers, cache=cache)
         model = selection.kind
-        diagnostics["selection"] = selection.to_dict()
     cls = get_model(model)
-    fit_pairs = pairs
+    report = None
+    fit_pairs, mask = pairs, None
     if outliers != "none":
         from .robust import find_outliers
-        report = find_outliers(pairs, model, mode=outliers, seed=seed)
-        diagnostics["outliers"] = report.to_dict()
-        fit_pairs = pairs.subset(report.inliers)
-    fitted = cls.fit(fit_pairs)
-    res: OptimResult = run(fitted, fit_pairs, seed=seed, settings=settings, progress=progress)
-    final = fitted.with_params(res.params)
-    diagnostics.update(describe_fit(final, fit_pairs, selection=diagnostics.get("selection")))
-    return Calibration(
-        model=final, pairs=pairs,
-        optimizer={"name": optimizer, "seed": seed, "settings": res.settings,
-                   "fitness_start": res.fitness_start, "fitness": res.fitness,
-                   "nfev": res.nfev, "message": res.message},
-        metrics=residual_metrics(final.residuals(fit_pairs)),  # on the pairs fitted; outliers listed apart
-        history=list(res.history),
-        diagnostics=diagnostics,
-    )
+        report = find_outliers(pairs, cls.kind, mode=outliers, seed=seed, cache=cache)
+        mask = report.inliers
+        fit_pairs = cache.subset(mask)
+    if settings is None and progress is None:          # the same fit as the model choice's, once
+        fit = cache.fit_result(cls, mask, optimizer, seed)
+    else:
+        fit = fit_model(cls, fit_pairs, optimizer, settings=checked, seed=seed, progress=progress)
+    final = fit.model
+    diagnostics = describe_fit(final, fit_pairs, selection=selection)
+    return Calibration(model=final, pairs=pairs, optimizer=fit.result,
+                       metrics=residual_metrics(final.residuals(fit_pairs)),  # on the pairs fitted
+                       outliers=report, selection=selection, diagnostics=diagnostics)
 
 
-def describe_fit(model: Model, pairs: PointPairs, selection: dict[str, Any] | None = None) -> dict[str, Any]:
+def describe_fit(model: Model, pairs: PointPairs, selection: Selection | None = None) -> dict[str, Any]:
     """Diagnostics stored with every calibration: conditioning, calibrated area,
     noise and uncertainty (JSON-serialisable)."""
     from .uncertainty import describe as describe_uncertainty

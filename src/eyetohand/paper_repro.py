@@ -37,7 +37,8 @@ from .datasets import paper as paper_data
 from .errors import InputError
 from .io import atomic_write_bytes, atomic_write_text
 from .models.paper import PaperModel
-from .optimize import OPTIMIZERS
+from .fit import fit_model
+from .numerics import dlt_system
 from .pairs import PointPairs
 
 SCHEMA = "eyetohand.paper_reproduction"
@@ -227,16 +228,10 @@ def solve_as_written(data=None) -> dict[str, dict[str, float]]:
     """
     d = data or paper_data()
     c, ck = d.calibration, d.check
-    x, y, z = c.xyz.T
-    u, v = c.uv.T
     n = len(c)
-    G = np.zeros((2 * n, 11))
-    G[0::2, 0:4] = np.column_stack([x, y, z, np.ones(n)])
-    G[0::2, 8:11] = -u[:, None] * c.xyz
-    G[1::2, 4:8] = np.column_stack([x, y, z, np.ones(n)])
-    G[1::2, 8:11] = -v[:, None] * c.xyz
-    U = np.empty(2 * n)
-    U[0::2], U[1::2] = u, v
+    # eq. (5): the DLT system of uv ~ A [xyz, 1] with a34 = 1 moved to the right-hand side
+    G = dlt_system(c.xyz, c.uv)
+    G, U = G[:, :11], -G[:, 11]
     routes = {
         "normal equations, inverse": lambda: np.linalg.inv(G.T @ G) @ G.T @ U,
         "normal equations, solve": lambda: np.linalg.solve(G.T @ G, G.T @ U),
@@ -289,16 +284,14 @@ def reproduce(seed: int = 0, preset: str = "paper", out_dir: str | Path | None =
     d = paper_data()
     cal_pairs, check = d.calibration, d.check
     runs = [("linear", "linear (computed)", "none", None),
-            ("hybrid_pso", f"hybrid PSO, preset {preset} (computed)", "pso", {"preset": preset})]
-    if "lsq" in OPTIMIZERS:
-        runs.append(("lsq", "least squares, eq. (16) (computed)", "lsq", None))
+            ("hybrid_pso", f"hybrid PSO, preset {preset} (computed)", "pso", {"preset": preset}),
+            ("lsq", "least squares, eq. (16) (computed)", "lsq", None)]
     methods: list[MethodResult] = []
     for key, label, opt, settings in runs:
         t = time.perf_counter()
-        # the steps of eyetohand.calibrate (fit, then refine), without its file-level diagnostics
-        start = PaperModel.fit(cal_pairs)
-        res = OPTIMIZERS[opt](start, cal_pairs, seed=seed, settings=settings)
-        model = start.with_params(res.params)
+        # the fit pipeline of eyetohand.calibrate, without its file-level diagnostics
+        fit = fit_model(PaperModel, cal_pairs, opt, settings=settings, seed=seed)
+        model, res = fit.model, fit.result
         dt = time.perf_counter() - t
         pred = model.forward(model.params, check.uv, check.z)
         err = pred - check.xyz
@@ -332,12 +325,12 @@ def _eyetohand_default(cal_pairs: PointPairs, check: PointPairs, seed: int) -> "
     pred = cal.map(check.uv)
     err = pred - check.xyz
     o = cal.optimizer
-    info = {"model": cal.model.kind, "optimizer": o["name"], "seed": seed, "settings": o["settings"],
-            "fitness": float(o["fitness"]), "fitness_start": float(o["fitness_start"]),
+    info = {"model": cal.model.kind, "optimizer": o.name, "seed": seed, "settings": o.settings,
+            "fitness": float(o.fitness), "fitness_start": float(o.fitness_start),
             "calibration": error_summary(np.linalg.norm(cal.residuals()[cal.inliers], axis=1)),
-            "message": o["message"], "nfev": int(o["nfev"]), "seconds": dt,
+            "message": o.message, "nfev": int(o.nfev), "seconds": dt,
             "params": [float(p) for p in cal.model.params], "param_names": cal.model.names,
-            "outliers": [r["id"] for r in (cal.diagnostics.get("outliers") or {}).get("rejected", [])]}
+            "outliers": cal.rejected_ids}
     label = f"eyetohand default: {cal.model.kind} chosen by CV, least squares (computed)"
     return MethodResult("eyetohand_default", label, "computed", pred, err, np.linalg.norm(err, axis=1), info,
                         list(cal.history))

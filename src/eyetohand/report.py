@@ -45,32 +45,8 @@ from .uncertainty import error_map, fit_uncertainty, image_grid
 FILES = ("residuals.csv", "residuals.png", "predicted_error.png", "cv.csv", "report.md")
 
 
-def _outlier_ids(cal: Calibration) -> list[str]:
-    rep = cal.diagnostics.get("outliers") or {}
-    return [str(r["id"]) for r in rep.get("rejected", []) if isinstance(r, dict) and "id" in r]
-
-
-def _fit_pairs(cal: Calibration):
-    out = set(_outlier_ids(cal))
-    keep = np.array([i not in out for i in cal.pairs.ids])
-    return cal.pairs.subset(np.nonzero(keep)[0]) if out else cal.pairs
-
-
 def _z(cal: Calibration, z: np.ndarray | None = None) -> Any:
     return z if cal.model.multi_height else None
-
-
-def local_jacobian(cal: Calibration, uv: np.ndarray, z: np.ndarray, step: float = 0.5) -> np.ndarray:
-    """d(x, y)/d(u, v) (N, 2, 2) of the mapping at pixels ``uv`` (N, 2), central differences."""
-    m = cal.model
-    J = np.empty((len(uv), 2, 2))
-    for k in range(2):
-        d = np.zeros(2)
-        d[k] = step
-        a = m.forward(m.params, uv + d, z)[:, :2]
-        b = m.forward(m.params, uv - d, z)[:, :2]
-        J[:, :, k] = (a - b) / (2 * step)
-    return J
 
 
 def residual_table(cal: Calibration) -> dict[str, np.ndarray | list[str]]:
@@ -81,14 +57,13 @@ def residual_table(cal: Calibration) -> dict[str, np.ndarray | list[str]]:
     err = np.linalg.norm(res, axis=1)
     pred = np.full(len(p), np.nan)
     try:
-        unc = fit_uncertainty(cal.model, _fit_pairs(cal))
+        unc = fit_uncertainty(cal.model, cal.fitted_pairs())
         if math.isfinite(unc.sigma):
             pred = unc.predicted_error(p.uv, _z(cal, p.z))
     except Exception:  # a report without the predicted column rather than none
         pass
-    out = set(_outlier_ids(cal))
     return {"ids": list(p.ids), "uv": p.uv, "xyz": p.xyz, "mapped": mapped, "residual": res, "error": err,
-            "predicted": pred, "outlier": np.array([i in out for i in p.ids])}
+            "predicted": pred, "outlier": ~cal.inliers}
 
 
 def _csv_residuals(t: dict[str, Any]) -> str:
@@ -137,9 +112,8 @@ def plot_residuals(cal: Calibration, t: dict[str, Any]) -> bytes:
 
     p = cal.pairs
     U, V = image_grid(p, shape=(2, 2))
-    J = local_jacobian(cal, p.uv, p.z)
-    with np.errstate(all="ignore"):
-        duv = np.linalg.solve(J, t["residual"][:, :2, None])[:, :, 0]      # pixel-equivalent residual
+    J = cal.model.pixel_jacobian(p.uv, p.z)[:, :2, :]
+    duv = cal.pixel_residuals()                                         # pixel-equivalent residual
     dets = np.abs(np.linalg.det(J))
     robot_per_px = float(np.sqrt(np.median(dets))) if np.all(np.isfinite(dets)) else 1.0
     span = float(max(U.max() - U.min(), V.max() - V.min()))
@@ -184,7 +158,7 @@ def plot_predicted_error(cal: Calibration) -> tuple[bytes, dict[str, float]]:
     import matplotlib.pyplot as plt
     from scipy.spatial import ConvexHull
 
-    fp = _fit_pairs(cal)
+    fp = cal.fitted_pairs()
     unc = fit_uncertainty(cal.model, fp)
     fig, ax = plt.subplots(figsize=(7.5, 6.5))
     stats: dict[str, float] = {}
@@ -231,12 +205,10 @@ def plot_predicted_error(cal: Calibration) -> tuple[bytes, dict[str, float]]:
 
 def selection_for(cal: Calibration) -> tuple[Selection, str]:
     """The model-choice table: from the file, or recomputed from its pairs."""
-    sel = cal.diagnostics.get("selection")
-    if isinstance(sel, dict) and sel.get("candidates"):
-        return Selection.from_dict(sel), "stored in the calibration file"
-    opt = str(cal.optimizer.get("name", "none"))
-    outl = (cal.diagnostics.get("outliers") or {}).get("mode", "none")
-    s = choose_model(cal.pairs, optimizer=opt, seed=cal.optimizer.get("seed", 0) or 0, outliers=outl)
+    if cal.selection is not None and cal.selection.rows:
+        return cal.selection, "stored in the calibration file"
+    outl = cal.outliers.mode if cal.outliers is not None else "none"
+    s = choose_model(cal.pairs, optimizer=cal.optimizer.name or "none", seed=cal.optimizer.seed or 0, outliers=outl)
     return s, "recomputed from the stored pairs (the model was chosen by name)"
 
 
@@ -291,7 +263,7 @@ def make_report(cal: Calibration | str | Path, out_dir: str | Path) -> dict[str,
     inl = ~t["outlier"]
     metrics_all = residual_metrics(t["residual"])
     metrics_in = residual_metrics(t["residual"][inl]) if inl.any() else metrics_all
-    fp = _fit_pairs(cal)
+    fp = cal.fitted_pairs()
     try:
         unc = fit_uncertainty(cal.model, fp)
         sigma = unc.sigma if math.isfinite(unc.sigma) else None
@@ -310,7 +282,7 @@ def make_report(cal: Calibration | str | Path, out_dir: str | Path) -> dict[str,
     rejected = [(i, float(e)) for i, e, o in zip(t["ids"], t["error"], t["outlier"]) if o]
 
     md = [f"# Calibration report: model {cal.model.kind}", "",
-          f"{len(cal.pairs)} pairs, robot units {u}, optimizer {cal.optimizer.get('name', 'none')}, "
+          f"{len(cal.pairs)} pairs, robot units {u}, optimizer {cal.optimizer.name or 'none'}, "
           f"eyetohand {cal.eyetohand_version}.", "",
           "| quantity | value |", "| --- | ---: |",
           f"| rms residual, all pairs | {metrics_all['rms']:.4g} {u} |",

@@ -55,23 +55,29 @@ from __future__ import annotations
 
 import itertools
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy import stats
 
+from . import numerics
 from .errors import DegenerateError, EyetohandError, InputError
+from .fit import FitCache
 from .models import get_model
 from .models.affine import AffineModel, apply_norm, norm_state
-from .models.base import height_groups
-from .models.base import Model
+from .models.base import Model, height_groups
 from .models.homography import HomographyModel
 from .models.lens import distortion_state
 from .models.multiheight import MultiHeightModel, norm3_state
 from .pairs import PointPairs
 
+#: outlier modes of :func:`find_outliers`, and ``"none"`` (keep every pair) for
+#: :func:`eyetohand.calibrate`; the CLI and the service read this
 MODES = ("auto", "ransac")
+OUTLIER_MODES = ("none",) + MODES
+#: hypotheses are scored on at most this many pairs (a seeded random subset beyond it): the
+#: h-th smallest residual of a few thousand pairs ranks hypotheses as well as that of all of them
+SCORE_MAX = 2000
 #: at most this many hypotheses; every combination when there are no more
 MAX_HYPOTHESES = 1000
 ALL_COMBINATIONS = 2000
@@ -79,16 +85,24 @@ ALL_COMBINATIONS = 2000
 FLOOR_PX = 0.01
 
 
+@dataclass(frozen=True)
+class Rejection:
+    """One rejected pair: its id and the 2-norm of its residual (robot units) under the model
+    fitted on the inliers."""
+
+    id: str
+    residual: float
+
+
 @dataclass
 class OutlierReport:
-    """Which pairs were kept.
+    """Which pairs were kept; saved in and loaded from the calibration file.
 
     Attributes
     ----------
     inliers : (N,) ndarray of bool
-    rejected : list of dict
-        ``{"id": str, "residual": float}`` for every rejected pair: 2-norm
-        of its residual (robot units) under the model fitted on the inliers.
+    rejected : list of Rejection
+        Every rejected pair, in pair order.
     threshold : float
         Rejection residual for a pair of zero leverage, robot units.
     sigma : float
@@ -100,7 +114,7 @@ class OutlierReport:
     """
 
     inliers: np.ndarray
-    rejected: list[dict[str, Any]]
+    rejected: list[Rejection]
     threshold: float
     sigma: float
     mode: str = "auto"
@@ -108,18 +122,56 @@ class OutlierReport:
     note: str = ""
     alpha: float = 0.001
     iterations: int = 0
-    extra: dict[str, Any] = field(default_factory=dict)
 
     @property
     def n_inliers(self) -> int:
         return int(np.sum(self.inliers))
 
+    @property
+    def rejected_ids(self) -> list[str]:
+        return [r.id for r in self.rejected]
+
     def to_dict(self) -> dict[str, Any]:
         return {"mode": self.mode, "model": self.model, "threshold": _f(self.threshold),
                 "sigma": _f(self.sigma), "alpha": self.alpha,
-                "rejected": [{"id": str(r["id"]), "residual": float(r["residual"])} for r in self.rejected],
+                "rejected": [{"id": str(r.id), "residual": float(r.residual)} for r in self.rejected],
                 "n_inliers": self.n_inliers, "n_pairs": int(self.inliers.size),
                 "iterations": self.iterations, "note": self.note}
+
+    @classmethod
+    def from_dict(cls, d: Any, ids: list[str]) -> "OutlierReport":
+        """The report of :meth:`to_dict` for pairs with ``ids`` (ValueError naming what is wrong)."""
+        if not isinstance(d, dict):
+            raise ValueError("'outliers' must be an object")
+        rej = d.get("rejected", [])
+        if not isinstance(rej, list) or not all(isinstance(r, dict) and isinstance(r.get("id"), str)
+                                                and isinstance(r.get("residual"), (int, float))
+                                                and not isinstance(r.get("residual"), bool) for r in rej):
+            raise ValueError("'outliers.rejected' must be a list of {id, residual} objects")
+        known = set(ids)
+        missing = [r["id"] for r in rej if r["id"] not in known]
+        if missing:
+            raise ValueError(f"'outliers.rejected' names pair {missing[0]!r}, which is not among the pairs")
+        out = {r["id"] for r in rej}
+        if len(out) > len(ids) // 2:
+            raise ValueError("'outliers.rejected' holds more than half of the pairs")
+
+        def num(key: str, default: float = math.nan) -> float:
+            v = d.get(key, default)
+            if v is None:
+                return math.nan
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                raise ValueError(f"'outliers.{key}' must be a number or null")
+            return float(v)
+        for key in ("mode", "model", "note"):
+            if not isinstance(d.get(key, ""), str):
+                raise ValueError(f"'outliers.{key}' must be a string")
+        it = d.get("iterations", 0)
+        if isinstance(it, bool) or not isinstance(it, int):
+            raise ValueError("'outliers.iterations' must be an integer")
+        return cls(np.array([i not in out for i in ids], dtype=bool),
+                   [Rejection(r["id"], float(r["residual"])) for r in rej], num("threshold"), num("sigma"),
+                   d.get("mode", "auto"), d.get("model", ""), d.get("note", ""), num("alpha", 0.001), it)
 
 
 def _f(x: float) -> float | None:
@@ -164,35 +216,23 @@ class _Sampler:
                 sol = np.linalg.solve(A, dst[..., :2])                # (K, 3, 2)
                 P = np.swapaxes(sol, 1, 2).reshape(K, 6)
             elif self.kind == "homography":
-                G = np.zeros((K, 8, 9))
-                sh = np.concatenate([src, np.ones((K, 4, 1))], axis=2)
-                G[:, 0::2, 0:3] = sh
-                G[:, 0::2, 6:9] = -dst[..., :1] * sh
-                G[:, 1::2, 3:6] = sh
-                G[:, 1::2, 6:9] = -dst[..., 1:2] * sh
-                _, sv, vt = np.linalg.svd(G)
-                h = vt[:, -1, :]
-                ok = sv[:, -1] > 1e-9 * sv[:, 0]                       # 8 equations: rank 8 wanted
-                P = h[:, :8] / h[:, 8:9]
+                h, ok, _ = numerics.dlt_solve(numerics.dlt_system(src, dst[..., :2]))      # (K, 9)
+                P = h[:, :8]
             else:
-                G = np.zeros((K, 2 * self.k, 12))
-                Xh = np.concatenate([dst, np.ones((K, self.k, 1))], axis=2)
-                G[:, 0::2, 0:4] = Xh
-                G[:, 0::2, 8:12] = -src[..., :1] * Xh
-                G[:, 1::2, 4:8] = Xh
-                G[:, 1::2, 8:12] = -src[..., 1:2] * Xh
-                _, sv, vt = np.linalg.svd(G)
-                p = vt[:, -1, :]
-                ok = sv[:, -2] > 1e-9 * sv[:, 0]
-                P = p[:, :11] / p[:, 11:12]
+                p, ok, _ = numerics.dlt_solve(numerics.dlt_system(dst, src))              # (K, 12)
+                P = p[:, :11]
         P[~ok | ~np.isfinite(P).all(axis=1)] = np.nan
         return P
 
-    def residuals(self, P: np.ndarray) -> np.ndarray:
-        """(K, n) residual norms (x, y) of every hypothesis on every pair (inf where undefined)."""
+    def residuals(self, P: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
+        """(K, n) residual norms (x, y) of every hypothesis on the pairs ``rows`` (default all;
+        inf where undefined)."""
+        uv, z, xyz = self.pairs.uv, self.pairs.z, self.pairs.xyz
+        if rows is not None:
+            uv, z, xyz = uv[rows], z[rows], xyz[rows]
         with np.errstate(all="ignore"):
-            out = self.model.forward(P, self.pairs.uv, self.pairs.z)
-            r = np.hypot(out[..., 0] - self.pairs.xyz[:, 0], out[..., 1] - self.pairs.xyz[:, 1])
+            out = self.model.forward(P, uv, z)
+            r = np.hypot(out[..., 0] - xyz[:, 0], out[..., 1] - xyz[:, 1])
         return np.where(np.isfinite(r), r, np.inf)
 
 
@@ -206,14 +246,23 @@ def sampler_for(kind: str, pairs: PointPairs) -> str:
 
 
 def _samples(n: int, k: int, rng: np.random.Generator) -> np.ndarray:
+    """(K, k) index sets of ``k`` distinct pairs: every combination when there are at most
+    ALL_COMBINATIONS, else MAX_HYPOTHESES seeded random ones (memory O(K k), whatever ``n``)."""
     if math.comb(n, k) <= ALL_COMBINATIONS:
         return np.array(list(itertools.combinations(range(n), k)), dtype=int)
-    return np.argsort(rng.random((MAX_HYPOTHESES, n)), axis=1)[:, :k]
+    idx = rng.integers(0, n, size=(MAX_HYPOTHESES, k))
+    while True:                                    # redraw the rows that repeat a pair
+        srt = np.sort(idx, axis=1)
+        dup = np.any(srt[:, 1:] == srt[:, :-1], axis=1)
+        if not dup.any():
+            return idx
+        idx[dup] = rng.integers(0, n, size=(int(dup.sum()), k))
 
 
 def _lmeds(pairs: PointPairs, kind: str, rng: np.random.Generator, floor: float) -> tuple | None:
-    """First consensus set (N,) bool, the robust scale sigma0, the residuals (K, N) of every
-    hypothesis and the sample size; None when sampling is impossible."""
+    """First consensus set (N,) bool, the robust scale sigma0, the residuals (K, M) of every
+    hypothesis on the M scored pairs, the sample size and the scored pairs (M,) (all of them up to
+    :data:`SCORE_MAX`); None when sampling is impossible."""
     s = _Sampler(pairs, kind)
     n = len(pairs)
     if n < s.k + 3:
@@ -223,58 +272,38 @@ def _lmeds(pairs: PointPairs, kind: str, rng: np.random.Generator, floor: float)
     good = np.isfinite(P).all(axis=1)
     if not good.any():
         return None
-    r = s.residuals(P[good])                                         # (K, n)
-    h = (n + s.k + 1) // 2
+    P = P[good]
+    scored = np.arange(n) if n <= SCORE_MAX else np.sort(rng.choice(n, SCORE_MAX, replace=False))
+    m = scored.size
+    r = s.residuals(P, scored)                                       # (K, m)
+    h = (m + s.k + 1) // 2
     score = np.partition(r, h - 1, axis=1)[:, h - 1]
     best = int(np.argmin(score))
-    rb = r[best]
+    rb = s.residuals(P[best:best + 1])[0] if m < n else r[best]     # (n,)
+    n = m
     # h-th smallest of n Rayleigh(sigma) residuals: quantile p = h / n
     p = min(h / n, 0.999)
     sigma0 = float(score[best]) / math.sqrt(-2.0 * math.log1p(-p)) * (1.0 + 5.0 / max(n - s.k, 1))
     sigma0 = max(sigma0, floor)
-    return rb <= math.sqrt(stats.chi2.ppf(0.99, 2)) * sigma0, sigma0, r, s.k
+    # 99 % point of the 2-D normal's radius (chi-square with 2 degrees of freedom: -2 ln(1 - p))
+    return rb <= math.sqrt(-2.0 * math.log(0.01)) * sigma0, sigma0, r, s.k, scored
 
 
 # --------------------------------------------------------------------------- target model
 
-def _fit_target(cls: type[Model], pairs: PointPairs) -> Model:
-    model = cls.fit(pairs)
-    if not getattr(cls, "fit_is_least_squares", False):
-        from .optimize.lsq import refine
-        model = model.with_params(refine(model, pairs).params)
-    return model
-
-
-def _jacobian(model: Model, pairs: PointPairs) -> tuple[np.ndarray, list[int]]:
-    """(N, q, D) Jacobian of the informative residual components, and which components."""
-    from .optimize.lsq import _Problem
-    prob = _Problem(model, pairs, None, 1)
-    J = prob._jac3(model.params)
-    comps = [c for c in prob.comps if c < 2] or [0, 1]
-    return J[:, comps, :], comps
-
-
-#: singular values below this fraction of the largest are a gauge freedom (finite differences leave ~1e-10)
-RANK_RTOL = 1e-8
-
-
-def _rank(J: np.ndarray) -> int:
-    """Number of parameters the pairs determine, from the (N, q, D) Jacobian."""
-    sv = np.linalg.svd(J.reshape(-1, J.shape[-1]), compute_uv=False)
-    return int(np.sum(sv > RANK_RTOL * sv[0])) if sv[0] > 0 else 0
+def _jacobian(model: Model, pairs: PointPairs) -> np.ndarray:
+    """(N, 2, D) Jacobian of the x, y residuals (the components the test uses)."""
+    return model.jacobian(pairs)[:, :2, :]
 
 
 def _scale_floor(pairs: PointPairs) -> float:
     """FLOOR_PX pixels in robot units (rms radius of the robot x, y over that of the pixels)."""
-    def rms(p: np.ndarray) -> float:
-        c = p - p.mean(axis=0)
-        return float(np.sqrt(np.mean(np.sum(c * c, axis=1))))
-    ru = rms(pairs.uv)
-    return FLOOR_PX * rms(pairs.xyz[:, :2]) / ru if ru > 0 else 1e-12
+    ru = numerics.rms_radius(pairs.uv)
+    return FLOOR_PX * numerics.rms_radius(pairs.xyz[:, :2]) / ru if ru > 0 else 1e-12
 
 
 def find_outliers(pairs: PointPairs, model_kind: str, mode: str = "auto", seed: int | None = 0,
-                  alpha: float = 0.001) -> OutlierReport:
+                  alpha: float = 0.001, cache: FitCache | None = None) -> OutlierReport:
     """Find the pairs that disagree with ``model_kind`` (see the module docstring).
 
     Parameters
@@ -290,6 +319,9 @@ def find_outliers(pairs: PointPairs, model_kind: str, mode: str = "auto", seed: 
         combinations); the same seed gives the same report.
     alpha : float
         Family-wise false-alarm rate of the test on clean data.
+    cache : FitCache, optional
+        Fits and samplings of these pairs shared with other searches (the model choice passes
+        one to all its candidates); the report itself is kept in it too.
 
     Returns
     -------
@@ -302,20 +334,27 @@ def find_outliers(pairs: PointPairs, model_kind: str, mode: str = "auto", seed: 
         determine the model, disagree.
     """
     if mode not in MODES:
-        raise InputError(f"outlier mode must be one of none, {', '.join(MODES)}; got {mode!r}")
+        raise InputError(f"outlier mode must be one of {', '.join(OUTLIER_MODES)}; got {mode!r}")
     if not 0 < alpha < 1:
         raise InputError(f"`alpha` must be in (0, 1); got {alpha!r}")
     cls = get_model(model_kind)
+    if cache is None or cache.pairs is not pairs:
+        cache = FitCache(pairs)
+    return cache.get(("outliers", cls.kind, mode, seed, alpha),
+                     lambda: _find_outliers(cls, pairs, mode, seed, alpha, cache))
+
+
+def _find_outliers(cls: type[Model], pairs: PointPairs, mode: str, seed: int | None, alpha: float,
+                   cache: FitCache) -> OutlierReport:
+    model_kind = cls.kind
     cls.check(pairs)
     n = len(pairs)
     q = 2
     floor = _scale_floor(pairs)
-    rng = np.random.default_rng(seed)
 
     # degrees of freedom of the full fit decide whether anything can be tested
-    full = _fit_target(cls, pairs)
-    J, _ = _jacobian(full, pairs)
-    d_eff = _rank(J)
+    full = cache.fit(cls)
+    d_eff = numerics.rank(_jacobian(full, pairs).reshape(-1, full.n_params))
     if q * n - d_eff < 3 + q or n < cls.min_pairs() + 2:
         msg = (f"too few pairs to detect outliers: {n} pairs for model {model_kind!r} with {d_eff} "
                f"effective parameters leave {q * n - d_eff} degrees of freedom")
@@ -325,33 +364,35 @@ def find_outliers(pairs: PointPairs, model_kind: str, mode: str = "auto", seed: 
                        alpha, 0)
 
     inl = np.ones(n, bool)
-    first = _lmeds(pairs, sampler_for(model_kind, pairs), rng, floor)
+    sampler = sampler_for(model_kind, pairs)
+    # the same seed gives the same samples: one sampling per sampling model, whichever target asks
+    first = cache.get(("lmeds", sampler, seed), lambda: _lmeds(pairs, sampler, np.random.default_rng(seed), floor))
     if first is None:
         if mode == "ransac":
             raise DegenerateError(f"too few pairs ({n}) to sample hypotheses for model {model_kind!r}")
     else:
         cand = first[0]
-        if cand.sum() >= cls.min_pairs() + 1 and _determines(cls, pairs.subset(cand)):
+        if cand.sum() >= cls.min_pairs() + 1 and _determines(cls, pairs.subset(np.flatnonzero(cand))):
             inl = cand
 
-    inl, model, thr, sigma, it = _verify(cls, pairs, inl, full, floor, alpha, q, model_kind)
+    inl, model, thr, sigma, it = _verify(cls, pairs, inl, floor, alpha, q, model_kind, cache)
     note = ""
     if not inl.all():
-        inl, note = _confirm_with_reference(cls, pairs, inl, floor, alpha, q, model_kind)
-        model = _fit_target(cls, pairs.subset(inl)) if not inl.all() else full
+        inl, note = _confirm_with_reference(cls, pairs, inl, floor, alpha, q, model_kind, cache)
+        model = cache.fit(cls, inl)
         _, thr, sigma = _decide(model, pairs, inl, floor, alpha, q)
     if first is not None:
-        _check_minority(pairs, first[2], first[3], sigma, floor, model_kind)
+        _check_minority(pairs, first[2], first[4], first[3], sigma, floor, model_kind)
     return _report(model, pairs, inl, thr, sigma, mode, model_kind, note, alpha, it)
 
 
-def _verify(cls: type[Model], pairs: PointPairs, inl: np.ndarray, full: Model, floor: float, alpha: float,
-            q: int, kind: str) -> tuple[np.ndarray, Model, float, float, int]:
+def _verify(cls: type[Model], pairs: PointPairs, inl: np.ndarray, floor: float, alpha: float,
+            q: int, kind: str, cache: FitCache) -> tuple[np.ndarray, Model, float, float, int]:
     """Refit ``cls`` on the inliers and re-decide every pair until the set is stable."""
     seen: set[bytes] = set()
-    model, thr, sigma, it = full, np.nan, np.nan, 0
+    model, thr, sigma, it = cache.fit(cls), np.nan, np.nan, 0
     for it in range(1, 31):
-        model = _fit_target(cls, pairs.subset(inl)) if not inl.all() else full
+        model = cache.fit(cls, inl)
         new, thr, sigma = _decide(model, pairs, inl, floor, alpha, q)
         if np.array_equal(new, inl) or new.tobytes() in seen:
             break
@@ -360,7 +401,7 @@ def _verify(cls: type[Model], pairs: PointPairs, inl: np.ndarray, full: Model, f
         inl = new
     _guard(cls, pairs, inl, kind)
     if not inl.all():
-        model = _fit_target(cls, pairs.subset(inl))
+        model = cache.fit(cls, inl)
         _, thr, sigma = _decide(model, pairs, inl, floor, alpha, q)
     return inl, model, thr, sigma, it
 
@@ -370,7 +411,7 @@ REFERENCES = {"planar": ("lens", "poly3"), "multi": ("multiheight-lens",)}
 
 
 def _confirm_with_reference(cls: type[Model], pairs: PointPairs, inl: np.ndarray, floor: float, alpha: float,
-                            q: int, kind: str) -> tuple[np.ndarray, str]:
+                            q: int, kind: str, cache: FitCache) -> tuple[np.ndarray, str]:
     """Keep only the rejections that a flexible reference model confirms.
 
     A model that cannot represent the data (an affine map under lens
@@ -388,12 +429,12 @@ def _confirm_with_reference(cls: type[Model], pairs: PointPairs, inl: np.ndarray
         if not _determines(rcls, pairs) or len(pairs) < rcls.min_pairs() + 2:
             continue
         try:
-            full = _fit_target(rcls, pairs)
-            J, _ = _jacobian(full, pairs)
-            d_eff = _rank(J)
-            if q * len(pairs) - d_eff < 3 + q or not _determines(rcls, pairs.subset(inl)):
+            full = cache.fit(rcls)
+            d_eff = numerics.rank(_jacobian(full, pairs).reshape(-1, full.n_params))
+            if q * len(pairs) - d_eff < 3 + q or not _determines(rcls, pairs.subset(np.flatnonzero(inl))):
                 continue
-            rin, *_ = _verify(rcls, pairs, inl, full, floor, alpha, q, ref)
+            rin = cache.get(("verify", ref, inl.tobytes(), alpha),
+                            lambda: _verify(rcls, pairs, inl, floor, alpha, q, ref, cache)[0])
         except EyetohandError:
             continue
         kept = ~inl & rin
@@ -405,7 +446,8 @@ def _confirm_with_reference(cls: type[Model], pairs: PointPairs, inl: np.ndarray
     return inl, ""
 
 
-def _check_minority(pairs: PointPairs, r: np.ndarray, k: int, sigma: float, floor: float, kind: str) -> None:
+def _check_minority(pairs: PointPairs, r: np.ndarray, cols: np.ndarray, k: int, sigma: float, floor: float,
+                    kind: str) -> None:
     """Refuse when a minority of the pairs agrees far more tightly than the noise estimate allows.
 
     More than half of the pairs being wrong defeats least median of squares:
@@ -416,8 +458,9 @@ def _check_minority(pairs: PointPairs, r: np.ndarray, k: int, sigma: float, floo
     minimal-sample fit has a probability of about 5e-7, two of them about
     1e-10 per hypothesis.  It catches gross mispairing when the good pairs
     are at least about a thousand times more precise than the garbage.
+    ``r`` (K, M) holds the residuals of the scored pairs ``cols`` (M,).
     """
-    n = len(pairs)
+    n = len(cols)
     if not np.isfinite(sigma):
         return
     tight = r < max(sigma / 1000.0, floor / 100.0)
@@ -425,7 +468,7 @@ def _check_minority(pairs: PointPairs, r: np.ndarray, k: int, sigma: float, floo
     best = int(np.argmax(support))
     m = int(support[best])
     if k + 2 <= m <= n // 2:
-        bad = [pairs.ids[i] for i in np.flatnonzero(~tight[best])]
+        bad = [pairs.ids[cols[i]] for i in np.flatnonzero(~tight[best])]
         shown = ", ".join(bad[:10]) + (", ..." if len(bad) > 10 else "")
         raise DegenerateError(
             f"too many outliers for model {kind!r}: only {m} of {n} pairs agree closely with one another; "
@@ -459,21 +502,21 @@ def _guard(cls: type[Model], pairs: PointPairs, inl: np.ndarray, kind: str) -> N
         raise DegenerateError(f"after rejecting {k} outliers (ids {shown}) the rest is degenerate: {exc}") from None
 
 
+def f_quantile(p: float, d2: float) -> float:
+    """Quantile ``p`` of the F distribution with (2, ``d2``) degrees of freedom, in closed form:
+    its distribution function is ``1 - (1 + 2 x / d2) ** (-d2 / 2)``."""
+    return d2 / 2.0 * ((1.0 - p) ** (-2.0 / d2) - 1.0)
+
+
 def _decide(model: Model, pairs: PointPairs, inl: np.ndarray, floor: float, alpha: float,
             q: int) -> tuple[np.ndarray, float, float]:
     """New inlier mask from studentized residuals under ``model`` fitted on ``inl``."""
     n = len(pairs)
     res = model.residuals(pairs)[:, :2]
     r2 = np.sum(res * res, axis=1)
-    J, _ = _jacobian(model, pairs)                                    # (n, q, D)
-    JS = J[inl].reshape(-1, J.shape[-1])
-    u, sv, vt = np.linalg.svd(JS, full_matrices=False)
-    keep = sv > RANK_RTOL * sv[0]
-    d_eff = int(keep.sum())
-    # leverage: trace(J_i (JS^T JS)^+ J_i^T) / q, via the right singular vectors
-    W = vt[keep].T / sv[keep]                                         # (D, d_eff)
-    Z = J @ W                                                          # (n, q, d_eff)
-    h = np.sum(Z * Z, axis=(1, 2)) / q
+    blocks, d_eff = numerics.hat_blocks(_jacobian(model, pairs), inl)   # (n, q, q)
+    # leverage: trace(J_i (JS^T JS)^+ J_i^T) / q over the fitted pairs' Jacobian JS
+    h = np.trace(blocks, axis1=1, axis2=2) / q
     nu = q * int(inl.sum()) - d_eff
     sse = float(np.sum(r2[inl]))
     s2 = max(sse / nu, floor ** 2)
@@ -488,19 +531,19 @@ def _decide(model: Model, pairs: PointPairs, inl: np.ndarray, floor: float, alph
         one_h = np.maximum(one_h, 1e-3)
         s2i = np.maximum((sse - r2[ins] / one_h) / (nu - q), floor ** 2) if nu > q else np.full(len(ins), s2)
         t2[ins] = r2[ins] / (one_h * s2i)
-        crit[ins] = q * stats.f.ppf(1 - alpha / n, q, max(nu - q, 1))
+        crit[ins] = q * f_quantile(1 - alpha / n, max(nu - q, 1))
     if len(out):
         t2[out] = r2[out] / ((1.0 + h[out]) * s2)
-        crit[out] = q * stats.f.ppf(1 - alpha / n, q, nu)
+        crit[out] = q * f_quantile(1 - alpha / n, nu)
     new = (t2 <= crit) | ~testable
-    thr = math.sqrt(q * stats.f.ppf(1 - alpha / n, q, nu)) * math.sqrt(s2)
+    thr = math.sqrt(q * f_quantile(1 - alpha / n, nu)) * math.sqrt(s2)
     return new, thr, math.sqrt(s2)
 
 
 def _report(model: Model, pairs: PointPairs, inl: np.ndarray, thr: float, sigma: float, mode: str,
             kind: str, note: str, alpha: float, it: int) -> OutlierReport:
     r = np.linalg.norm(model.residuals(pairs), axis=1)
-    rejected = [{"id": pairs.ids[i], "residual": float(r[i])} for i in np.flatnonzero(~inl)]
+    rejected = [Rejection(pairs.ids[i], float(r[i])) for i in np.flatnonzero(~inl)]
     return OutlierReport(inliers=inl.copy(), rejected=rejected, threshold=float(thr), sigma=float(sigma),
                          mode=mode, model=kind, note=note, alpha=alpha, iterations=it)
 

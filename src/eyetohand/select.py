@@ -57,8 +57,11 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from . import numerics
 from .errors import DegenerateError, EyetohandError, InputError
+from .fit import FitCache, fit_model
 from .models import MODELS, Model, get_model
+from .optimize.lsq import LSQSettings, refine as lsq_refine
 from .pairs import PointPairs
 
 #: candidates whose robust noise estimate is within this factor of the smallest vote on the scored pairs
@@ -68,13 +71,15 @@ LOO_MAX = 40
 #: folds of the k-fold cross-validation for more pairs
 K_FOLDS = 10
 #: lsq settings inside the folds: CV needs the error to 1e-4, not the parameters to 1e-12
-CV_LSQ_SETTINGS = {"ftol": 1e-8, "xtol": 1e-8, "gtol": 1e-8}
+CV_LSQ_SETTINGS = LSQSettings(ftol=1e-8, xtol=1e-8, gtol=1e-8)
 #: every fold its own Model.fit (its own normalisation and state) then refinement: the textbook
 #: procedure, 4-6x slower; the default shares the all-pairs fit's state (see docs/errors.md)
 OWN_FOLD_FITS = False
 #: refit the folds by batched Gauss-Newton steps from the all-pairs fit (else one optimizer run per fold)
 FAST_FOLDS = True
 GN_STEPS = 3
+#: most numbers in one batched forward call of the fold refits (folds are taken in groups below it)
+GN_BUDGET = 4_000_000
 #: registered models never chosen automatically (see the module docstring)
 EXCLUDED = ("paper",)
 
@@ -136,6 +141,8 @@ class Selection:
     n_scored: int
     units: str = "mm"
     excluded_ids: list[str] = field(default_factory=list)
+    #: each candidate's outlier report (not saved: the chosen one is the calibration's own)
+    reports: dict[str, Any] = field(default_factory=dict, repr=False, compare=False)
 
     def to_dict(self) -> dict[str, Any]:
         return {"chosen": self.kind, "reason": self.reason, "scheme": self.scheme, "refine": self.refine,
@@ -154,6 +161,10 @@ class Selection:
         return cls(str(d.get("chosen")), str(d.get("reason", "")), rows, str(d.get("scheme", "")),
                    str(d.get("refine", "")), int(d.get("n_pairs", 0)), int(d.get("n_scored", 0)),
                    str(d.get("units", "mm")), list(d.get("excluded_ids", [])))
+
+    def chosen_row(self) -> CandidateRow | None:
+        """The candidates-table row of the chosen model."""
+        return next((r for r in self.rows if r.model == self.kind), None)
 
     def format_table(self) -> str:
         """The candidates table as aligned text, with the choice marked ``*``."""
@@ -189,21 +200,9 @@ def folds_for(n: int, seed: int | None) -> tuple[list[np.ndarray], str]:
 
 
 def refine_name(optimizer: str) -> str:
-    """The refinement used inside cross-validation for a requested ``optimizer``."""
-    from .optimize import OPTIMIZERS
-    if optimizer == "none" or "lsq" not in OPTIMIZERS:
-        return "none"
-    return "lsq"
-
-
-def fit_refined(cls: type[Model], pairs: PointPairs, refine: str, seed: int | None = 0) -> Model:
-    """``cls.fit(pairs)``, then the ``refine`` optimizer (``"lsq"`` or ``"none"``)."""
-    from .optimize import OPTIMIZERS
-    model = cls.fit(pairs)
-    if refine == "none":
-        return model
-    res = OPTIMIZERS[refine](model, pairs, seed=seed, settings=None, progress=None)
-    return model.with_params(res.params)
+    """The refinement used inside cross-validation for a requested ``optimizer``:
+    ``"none"`` keeps the linear fits, anything else uses ``lsq``."""
+    return "none" if optimizer == "none" else "lsq"
 
 
 def _n_params(cls: type[Model], pairs: PointPairs) -> int:
@@ -227,48 +226,90 @@ def candidate_classes(pairs: PointPairs, candidates: Sequence[str | type[Model]]
     return out
 
 
-def _held_out_errors(cls: type[Model], pairs: PointPairs, train_mask: np.ndarray,
+def held_out_errors(cls: type[Model], pairs: PointPairs, train_mask: np.ndarray,
                      folds: list[np.ndarray], refine: str, seed: int | None,
                      start: Model | None = None) -> np.ndarray:
     """(N,) held-out error of every pair in a fold (NaN for pairs never held out).
 
     With ``refine`` not ``"none"`` and a ``start`` (the least-squares fit on
-    all training-eligible pairs), every fold is refitted by least squares from
-    that start: by :func:`_gauss_newton_folds` (all folds at once), or, when a
-    step fails to descend, by the ``refine`` optimizer fold by fold.  Either
-    way the result is the fold's own least-squares minimum.  Otherwise each
-    fold gets :func:`fit_refined`.  Every training fold passes
-    :meth:`Model.check` first.
+    all training-eligible pairs ``train_mask``), every fold is the fold's own
+    least-squares minimum, reached from that start:
+
+    * models whose maps form a linear space (``linear_family``) by the hat
+      matrix, exactly and without a refit
+      (:func:`eyetohand.numerics.held_out_residuals`);
+    * the others by :func:`_gauss_newton_folds` (all folds at once), or, when
+      a step fails to descend, by ``lsq`` fold by fold.
+
+    A fold made of pairs outside ``train_mask`` (rejected as outliers) is
+    predicted by ``start`` itself.  Otherwise (``refine == "none"``) each fold
+    gets its own :func:`eyetohand.fit.fit_model` with ``"none"``.
     """
-    from .optimize import OPTIMIZERS
     n = len(pairs)
     err = np.full(n, np.nan)
     if OWN_FOLD_FITS:
         start = None
-    if refine != "none" and start is not None and FAST_FOLDS:
-        for f in folds:
+    if refine != "none" and start is not None:
+        inner = [f for f in folds if train_mask[f].all()]
+        outer = [f for f in folds if not train_mask[f].any()]
+        for f in outer:                                  # rejected pairs: predicted by the fit to all inliers
+            err[f] = _xy_error(start, pairs, f, start.params)
+        if getattr(start, "linear_family", False):
+            return _hat_folds(start, pairs, train_mask, inner, err)
+        if FAST_FOLDS:
+            fast = _gauss_newton_folds(start, pairs, train_mask, inner)
+            if fast is not None:
+                return np.where(np.isnan(err), fast, err)
+        for f in inner:
             keep = train_mask.copy()
             keep[f] = False
-            cls.check(pairs.subset(np.nonzero(keep)[0]))
-        fast = _gauss_newton_folds(start, pairs, train_mask, folds)
-        if fast is not None:
-            return fast
+            train = pairs.subset(np.nonzero(keep)[0])
+            cls.check(train)
+            res = lsq_refine(start, train, CV_LSQ_SETTINGS)
+            err[f] = _xy_error(start, pairs, f, res.params)
+        return err
     for f in folds:
         keep = train_mask.copy()
         keep[f] = False
-        train = pairs.subset(np.nonzero(keep)[0])
-        if refine != "none" and start is not None and refine in OPTIMIZERS:
-            cls.check(train)
-            res = OPTIMIZERS[refine](start, train, seed=seed, settings=dict(CV_LSQ_SETTINGS), progress=None)
-            model = start.with_params(res.params)
-        elif refine != "none" and start is not None:
-            model = cls.fit(train)
-        else:
-            model = fit_refined(cls, train, refine, seed)
-        with np.errstate(all="ignore"):
-            pred = model.forward(model.params, pairs.uv[f], pairs.z[f])
-        e = np.linalg.norm(pred[:, :2] - pairs.xyz[f, :2], axis=1)   # x, y: z is given or fixed
-        err[f] = np.where(np.isfinite(e), e, np.inf)
+        model = fit_model(cls, pairs.subset(np.nonzero(keep)[0]), "none", seed=seed).model
+        err[f] = _xy_error(model, pairs, f, model.params)
+    return err
+
+
+def _xy_error(model: Model, pairs: PointPairs, idx: np.ndarray, params: np.ndarray) -> np.ndarray:
+    """x, y error (len(idx),) of pairs ``idx`` under ``params`` (inf where undefined; z is given or fixed)."""
+    with np.errstate(all="ignore"):
+        pred = model.forward(params, pairs.uv[idx], pairs.z[idx])
+        e = np.linalg.norm(pred[:, :2] - pairs.xyz[idx, :2], axis=1)
+    return np.where(np.isfinite(e), e, np.inf)
+
+
+#: a held-out pair whose leverage block is this close to singular cannot be predicted by the others
+LEVERAGE_MAX = 1 - 1e-9
+
+
+def _hat_folds(start: Model, pairs: PointPairs, train_mask: np.ndarray, folds: list[np.ndarray],
+               err: np.ndarray) -> np.ndarray:
+    """Held-out errors of a linear-family model by the hat matrix of its fit to the training pairs.
+
+    A pair that alone fixes some parameter (its leverage block has an eigenvalue of 1) gets an
+    infinite error: the other pairs cannot predict it.
+    """
+    idx = np.flatnonzero(train_mask)
+    pos = np.full(len(pairs), -1)
+    pos[idx] = np.arange(idx.size)
+    sub = pairs.subset(idx)
+    J = start.jacobian(sub)[:, :2, :]                                  # (M, 2, D)
+    r = start.residuals(sub)[:, :2]                                    # (M, 2)
+    local = [pos[f] for f in folds]
+    with np.errstate(all="ignore"):
+        held = numerics.held_out_residuals(J, r, local)               # (M, 2)
+        blocks, _ = numerics.hat_blocks(J)
+        lev = np.linalg.eigvalsh(blocks).max(axis=1)                   # (M,)
+    for f, lf in zip(folds, local):
+        e = np.linalg.norm(held[lf], axis=1)
+        e = np.where(np.isfinite(e) & (lev[lf] < LEVERAGE_MAX), e, np.inf)
+        err[f] = e
     return err
 
 
@@ -278,51 +319,72 @@ def _gauss_newton_folds(start: Model, pairs: PointPairs, train_mask: np.ndarray,
 
     All folds start from ``start`` (the least-squares fit on all training
     pairs) and take ``steps`` Gauss-Newton steps on their own training pairs,
-    in x and y, every fold at once: one batched :meth:`Model.forward` gives
-    the residuals and the central-difference Jacobians of all folds.  For
-    models linear in their parameters the first step is the exact fold
-    solution; for the others it converges quadratically from a start one
-    pair away.  Returns None (the caller then runs the optimizer per fold)
-    when a step does not lower a fold's sum of squares.
+    in x and y, the folds in groups: one batched :meth:`Model.forward` gives
+    the residuals and the central-difference Jacobians
+    (:func:`eyetohand.numerics.central_jacobian`) of a group at once, and
+    the groups keep that call below :data:`GN_BUDGET` numbers.  From a start
+    one pair away the steps converge quadratically; they stop once no fold's
+    sum of squares falls by more than 1e-12 (relative).  Returns None (the
+    caller then refines each fold by ``lsq``) when a step does not lower a
+    fold's sum of squares.  Raises DegenerateError when a training fold does
+    not determine the model: its Gauss-Newton matrix has a lower rank
+    (:data:`eyetohand.numerics.RTOL`) than that of all the training pairs.
     """
-    n, F = len(pairs), len(folds)
+    n = len(pairs)
     p0 = start.params
     D = p0.size
-    W = np.repeat(train_mask[None, :], F, axis=0).astype(float)      # (F, N) training weights
-    for i, f in enumerate(folds):
-        W[i, f] = 0.0
-    spread = float(np.sqrt(np.mean(np.sum((pairs.xyz[:, :2] - pairs.xyz[:, :2].mean(0)) ** 2, axis=1)))) or 1.0
-    h = 1e-6 * spread * start.param_scale(pairs)
-    h = np.where(np.isfinite(h) & (h > 0), h, 1e-8 * np.maximum(np.abs(p0), 1.0))
-    theta = np.repeat(p0[None, :], F, axis=0)                          # (F, D)
-    E = np.diag(h)
+    h = start.fd_steps(pairs)
     uv, z, xy = pairs.uv, pairs.z, pairs.xyz[:, :2]
+    f = start.bound(uv, z)
+    err = np.full(n, np.nan)
+    group = max(1, GN_BUDGET // max(1, (2 * D + 1) * n * 3))
+    for g0 in range(0, len(folds), group):
+        chunk = folds[g0:g0 + group]
+        F = len(chunk)
+        W = np.repeat(train_mask[None, :], F, axis=0).astype(float)      # (F, N) training weights
+        for i, fo in enumerate(chunk):
+            W[i, fo] = 0.0
+        theta = np.repeat(p0[None, :], F, axis=0)                          # (F, D)
 
-    def ssr(th: np.ndarray) -> np.ndarray:
-        r = start.forward(th, uv, z)[..., :2] - xy                       # (F, N, 2)
-        return np.einsum("fn,fnk->f", W, r * r)
+        def ssr(th: np.ndarray) -> np.ndarray:
+            r = f(th)[..., :2] - xy                                        # (F, N, 2)
+            return np.einsum("fn,fnk->f", W, r * r)
 
-    with np.errstate(all="ignore"):
-        s_prev = ssr(theta)
-        for _ in range(steps):
-            P = np.concatenate([theta[:, None, :] + E, theta[:, None, :] - E, theta[:, None, :]], axis=1)
-            out = start.forward(P, uv, z)[..., :2]                       # (F, 2D+1, N, 2)
-            J = (out[:, :D] - out[:, D:2 * D]) / (2 * h[None, :, None, None])   # (F, D, N, 2)
-            r = out[:, 2 * D] - xy                                       # (F, N, 2)
-            A = np.einsum("fdnk,fn,fenk->fde", J, W, J)
-            g = np.einsum("fdnk,fn,fnk->fd", J, W, r)
-            delta = -np.einsum("fde,fe->fd", np.linalg.pinv(A, rcond=1e-13), g)
-            new = theta + delta
-            s_new = ssr(new)
-            if not np.all(np.isfinite(s_new)) or np.any(s_new > s_prev * (1 + 1e-6) + 1e-300):
-                return None
-            theta, s_prev = new, s_new
-        err = np.full(n, np.nan)
-        for i, f in enumerate(folds):
-            pred = start.forward(theta[i], uv[f], z[f])
-            e = np.linalg.norm(pred[:, :2] - pairs.xyz[f, :2], axis=1)   # x, y: z is given or fixed
-            err[f] = np.where(np.isfinite(e), e, np.inf)
+        with np.errstate(all="ignore"):
+            s_prev = ssr(theta)
+            for step in range(steps):
+                J = numerics.central_jacobian(f, theta, h)[..., :2, :]     # (F, N, 2, D)
+                r = f(theta)[..., :2] - xy                                 # (F, N, 2)
+                A = np.einsum("fnkd,fn,fnke->fde", J, W, J)
+                g = np.einsum("fnkd,fn,fnk->fd", J, W, r)
+                if step == 0:
+                    _check_fold_ranks(start, pairs, train_mask, chunk, J[0], A)
+                new = theta - np.einsum("fde,fe->fd", numerics.pinv(A), g)
+                s_new = ssr(new)
+                if not np.all(np.isfinite(s_new)) or np.any(s_new > s_prev * (1 + 1e-6) + 1e-300):
+                    return None
+                done = np.all(s_prev - s_new <= 1e-12 * s_prev)
+                theta, s_prev = new, s_new
+                if done:
+                    break
+            for i, fo in enumerate(chunk):
+                err[fo] = _xy_error(start, pairs, fo, theta[i])
     return err
+
+
+def _check_fold_ranks(start: Model, pairs: PointPairs, train_mask: np.ndarray, folds: list[np.ndarray],
+                      J: np.ndarray, A: np.ndarray) -> None:
+    """DegenerateError when a training fold determines fewer parameters than all training pairs
+    (``A`` (F, D, D): the folds' Gauss-Newton matrices; ``J`` (N, 2, D): the Jacobian at the start)."""
+    full = numerics.rank(J[train_mask].reshape(-1, J.shape[-1]))
+    with np.errstate(all="ignore"):
+        ev = np.sqrt(np.maximum(np.linalg.eigvalsh(A), 0.0))            # singular values of each fold's J
+    ranks = np.sum(ev > numerics.RTOL * ev.max(axis=1, keepdims=True), axis=1)
+    low = np.flatnonzero(ranks < full)
+    if low.size:
+        ids = ", ".join(pairs.ids[i] for i in folds[low[0]][:5])
+        raise DegenerateError(f"model {start.kind!r} cannot be determined from the pairs left when "
+                              f"holding out {ids}")
 
 
 def cv_score(err: np.ndarray) -> tuple[float, float, float]:
@@ -343,7 +405,7 @@ def cv_score(err: np.ndarray) -> tuple[float, float, float]:
 # --------------------------------------------------------------------------- main
 
 def choose_model(pairs: PointPairs, optimizer: str = "lsq", seed: int | None = 0, outliers: str = "none",
-                 candidates: Sequence[str | type[Model]] | None = None) -> Selection:
+                 candidates: Sequence[str | type[Model]] | None = None, cache: FitCache | None = None) -> Selection:
     """Choose a model for ``pairs`` by cross-validation (see the module docstring).
 
     Parameters
@@ -359,6 +421,9 @@ def choose_model(pairs: PointPairs, optimizer: str = "lsq", seed: int | None = 0
         ``"none"``, or a mode of :func:`eyetohand.robust.find_outliers`.
     candidates : sequence of str or Model classes, optional
         Restrict (or extend) the candidates; default: the registry as described.
+    cache : FitCache, optional
+        Fits and outlier searches of these pairs to share with the caller (``calibrate`` reuses
+        the chosen candidate's outlier report and fit from it).
 
     Returns
     -------
@@ -377,6 +442,8 @@ def choose_model(pairs: PointPairs, optimizer: str = "lsq", seed: int | None = 0
         raise DegenerateError(f"no registered model can be chosen automatically for pairs at "
                               f"{len(pairs.heights())} height(s); give a model by name")
     refine = refine_name(optimizer)
+    if cache is None or cache.pairs is not pairs:
+        cache = FitCache(pairs)
     find_outliers = None
     if outliers != "none":
         from .robust import find_outliers
@@ -387,13 +454,15 @@ def choose_model(pairs: PointPairs, optimizer: str = "lsq", seed: int | None = 0
     fulls: dict[str, Model] = {}
     refines: dict[str, str] = {}
     usable: list[type[Model]] = []
+    reports: dict[str, Any] = {}
     for cls in classes:
         row = CandidateRow(cls.kind, _n_params(cls, pairs))
         rows.append(row)
         mask = np.ones(n, dtype=bool)
         if find_outliers is not None:
             try:
-                rep = find_outliers(pairs, cls.kind, mode=outliers, seed=seed)
+                rep = find_outliers(pairs, cls.kind, mode=outliers, seed=seed, cache=cache)
+                reports[cls.kind] = rep
                 mask = np.zeros(n, dtype=bool)
                 mask[np.asarray(rep.inliers)] = True
                 sigmas[cls.kind] = float(getattr(rep, "sigma", math.nan))
@@ -408,18 +477,12 @@ def choose_model(pairs: PointPairs, optimizer: str = "lsq", seed: int | None = 0
             row.note = f"needs {cls.min_pairs()} pairs, a training fold has {n_train}"
             continue
         try:
-            inl = pairs.subset(np.nonzero(mask)[0])
-            lin = cls.fit(inl)
-            full = lin
-            if refine != "none":
-                from .optimize import OPTIMIZERS
-                full = lin.with_params(OPTIMIZERS[refine](lin, inl, seed=seed, settings=None, progress=None).params)
+            full = cache.fit(cls, mask, refine)
         except (EyetohandError, np.linalg.LinAlgError) as exc:
             row.note = str(exc)
             continue
         row.n_params = full.n_params
-        row.train_rms = float(np.sqrt(np.mean(np.sum(full.residuals(pairs.subset(np.nonzero(mask)[0]))[:, :2] ** 2,
-                                                      axis=1))))
+        row.train_rms = float(np.sqrt(np.mean(np.sum(full.residuals(cache.subset(mask))[:, :2] ** 2, axis=1))))
         masks[cls.kind] = mask
         fulls[cls.kind] = full
         # folds: Gauss-Newton from the all-pairs least-squares fit when the final fit is least
@@ -453,7 +516,7 @@ def choose_model(pairs: PointPairs, optimizer: str = "lsq", seed: int | None = 0
         if extra.size:
             folds.append(extra)
         try:
-            err = _held_out_errors(cls, pairs, mask, folds, refines[cls.kind], seed, start=fulls[cls.kind])
+            err = held_out_errors(cls, pairs, mask, folds, refines[cls.kind], seed, start=fulls[cls.kind])
         except (EyetohandError, np.linalg.LinAlgError) as exc:
             row.note = f"a training fold cannot be fitted: {exc}"
             continue
@@ -477,4 +540,5 @@ def choose_model(pairs: PointPairs, optimizer: str = "lsq", seed: int | None = 0
         reason = (f"fewest parameters with CV rms {chosen.cv_rms:.4g} within one standard error of the best "
                   f"({best.model}: {best.cv_rms:.4g} + {best.cv_se:.2g} {pairs.units})")
     excluded = [pairs.ids[i] for i in np.nonzero(~scored)[0]]
-    return Selection(chosen.model, reason, rows, scheme, refine, n, int(scored.sum()), pairs.units, excluded)
+    return Selection(chosen.model, reason, rows, scheme, refine, n, int(scored.sum()), pairs.units, excluded,
+                     reports=reports)

@@ -41,46 +41,15 @@ from typing import Any
 
 import numpy as np
 
+from . import numerics
 from .models.base import Model
 from .pairs import PointPairs
 
 
-def _steps(model: Model, pairs: PointPairs) -> np.ndarray:
-    """Finite-difference step (D,) per parameter: moves the mapped points by
-    about 1e-6 of their spread (from the model's own parameter scale)."""
-    spread = float(np.sqrt(np.mean(np.sum((pairs.xyz[:, :2] - pairs.xyz[:, :2].mean(0)) ** 2, axis=1))))
-    spread = spread if spread > 0 else 1.0
-    scale = model.param_scale(pairs)
-    h = 1e-6 * spread * scale
-    bad = ~np.isfinite(h) | (h <= 0)
-    h[bad] = 1e-8 * np.maximum(np.abs(model.params[bad]), 1.0)
-    return h
-
-
 def jacobian(model: Model, uv: np.ndarray, z: np.ndarray, h: np.ndarray) -> np.ndarray:
-    """Central-difference Jacobian of the mapped points w.r.t. the parameters.
-
-    Parameters
-    ----------
-    model : Model
-    uv : (N, 2) ndarray
-    z : (N,) ndarray
-    h : (D,) ndarray
-        Step per parameter.
-
-    Returns
-    -------
-    (N, 3, D) ndarray
-        ``d forward(params, uv, z)[n, k] / d params[d]``.
-    """
-    p = model.params
-    E = np.diag(h)
-    both = np.concatenate([p + E, p - E])                    # (2D, D): one batched forward call
-    with np.errstate(all="ignore"):
-        f = model.forward(both, uv, z)                       # (2D, N, 3)
-    D = p.size
-    d = (f[:D] - f[D:]) / (2 * h[:, None, None])             # (D, N, 3)
-    return np.moveaxis(d, 0, -1)
+    """Central-difference Jacobian (N, 3, D) of the mapped points ``uv`` (N, 2) at heights ``z``
+    (N,) w.r.t. the parameters, steps ``h`` (D,) (:func:`eyetohand.numerics.central_jacobian`)."""
+    return numerics.central_jacobian(model.bound(uv, z), model.params, h)
 
 
 @dataclass
@@ -156,7 +125,7 @@ def fit_uncertainty(model: Model, pairs: PointPairs) -> FitUncertainty:
     FitUncertainty
         ``sigma`` is NaN when there are no degrees of freedom left.
     """
-    h = _steps(model, pairs)
+    h = model.fd_steps(pairs)
     J = jacobian(model, pairs.uv, pairs.z, h)                # (N, 3, D)
     # x and y carry the information: z is the given height (multi-height models) or the
     # constant working height, which a single-height model's z output (the paper model's)
@@ -166,14 +135,12 @@ def fit_uncertainty(model: Model, pairs: PointPairs) -> FitUncertainty:
     Jm = J[:, comp, :].reshape(-1, J.shape[-1])               # (m, D)
     m = Jm.shape[0]
     # rank-revealing pseudo-inverse: redundant parameters (the paper model's) get no variance
-    U, s, Vt = np.linalg.svd(Jm, full_matrices=False)
-    keep = s > 1e-9 * s[0] if s.size and s[0] > 0 else np.zeros_like(s, dtype=bool)
-    p = int(keep.sum())
+    _, sk, Vk = numerics.rank_basis(Jm)
+    p = int(sk.size)
     ssr = float(np.sum(r * r))
     dof = m - p
     sigma = float(np.sqrt(ssr / dof)) if dof > 0 else float("nan")
-    Vk = Vt[keep]
-    cov = (Vk.T / s[keep] ** 2) @ Vk * (sigma ** 2 if dof > 0 else np.nan)
+    cov = (Vk.T / sk ** 2) @ Vk * (sigma ** 2 if dof > 0 else np.nan)
     cov = 0.5 * (cov + cov.T)
     return FitUncertainty(model, sigma, dof, m, p, ssr, cov, comp, h)
 
@@ -220,8 +187,8 @@ def cv_estimate(model: Model, pairs: PointPairs, refine: str | None = None, seed
     """Cross-validation estimate of the error on new points for ``model``'s kind
     (the scheme of :mod:`eyetohand.select`; ``refine`` defaults to ``lsq``
     when registered)."""
-    from .select import _held_out_errors, cv_score, folds_for, refine_name
-    refine = refine if refine is not None else refine_name("lsq")
+    from .select import cv_score, folds_for, held_out_errors
+    refine = refine if refine is not None else "lsq"
     n = len(pairs)
     folds, scheme = folds_for(n, seed)
     n_train = n - max(len(f) for f in folds)
@@ -229,7 +196,7 @@ def cv_estimate(model: Model, pairs: PointPairs, refine: str | None = None, seed
     if cls.min_pairs() > n_train:
         return {"scheme": scheme, "rms": None, "note": f"needs {cls.min_pairs()} pairs, a fold has {n_train}"}
     try:
-        err = _held_out_errors(cls, pairs, np.ones(n, dtype=bool), folds, refine, seed,
+        err = held_out_errors(cls, pairs, np.ones(n, dtype=bool), folds, refine, seed,
                                start=model if refine != "none" else None)
     except Exception as exc:  # a fold that cannot be fitted: report, do not fail the calibration
         return {"scheme": scheme, "rms": None, "note": str(exc)}
@@ -239,23 +206,21 @@ def cv_estimate(model: Model, pairs: PointPairs, refine: str | None = None, seed
     return {"scheme": scheme, "refine": refine, "rms": rms, "se": se, "max": mx, "n": n}
 
 
-def describe(model: Model, pairs: PointPairs, cv: bool = True,
-             selection: dict[str, Any] | None = None) -> dict[str, Any]:
+def describe(model: Model, pairs: PointPairs, cv: bool = True, selection: Any = None) -> dict[str, Any]:
     """The uncertainty diagnostics stored in a calibration file (JSON-able).
 
     ``noise_sigma`` and ``dof`` (:func:`fit_uncertainty`), ``uncertainty``
     (those plus the predicted error at the calibration pixels), and ``cv``:
     the cross-validation estimate of the error on new points, taken from
-    ``selection`` (a :meth:`Selection.to_dict`) when the model was chosen
-    automatically, else computed (:func:`cv_estimate`) when ``cv``.
+    ``selection`` (a :class:`~eyetohand.select.Selection`) when the model was
+    chosen automatically, else computed (:func:`cv_estimate`) when ``cv``.
     """
     out: dict[str, Any] = {}
     if selection is not None:
-        row = next((r for r in selection.get("candidates", []) if r.get("model") == selection.get("chosen")), None)
-        if row is not None and row.get("cv_rms") is not None and row.get("model") == model.kind:
-            out["cv"] = {"scheme": selection.get("scheme"), "refine": selection.get("refine"),
-                         "rms": row["cv_rms"], "se": row["cv_se"], "max": row["max"],
-                         "n": selection.get("n_scored"), "source": "model selection"}
+        row = selection.chosen_row()
+        if row is not None and row.ok and row.model == model.kind:
+            out["cv"] = {"scheme": selection.scheme, "refine": selection.refine, "rms": row.cv_rms,
+                         "se": row.cv_se, "max": row.max, "n": selection.n_scored, "source": "model selection"}
             cv = False
     try:
         unc = fit_uncertainty(model, pairs)

@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import math
 
 from ..models import MODELS
 from ..optimize import OPTIMIZERS
+from ..robust import OUTLIER_MODES
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -18,10 +20,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("-o", "--output", required=True, help="calibration file to write (JSON)")
     p.add_argument("--model", default="auto", choices=["auto"] + list(MODELS),
                    help="model, or auto: chosen by cross-validation (default: %(default)s)")
-    p.add_argument("--optimizer", default="lsq" if "lsq" in OPTIMIZERS else "none", choices=list(OPTIMIZERS),
+    p.add_argument("--optimizer", default="lsq", choices=list(OPTIMIZERS),
                    help="refinement (default: %(default)s)")
     p.add_argument("--preset", default=None, help="optimizer preset (pso: paper or scaled)")
-    p.add_argument("--outliers", default="auto", choices=["none", "auto", "ransac"],
+    p.add_argument("--outliers", default="auto", choices=list(OUTLIER_MODES),
                    help="reject mis-detected pairs before the fit and list them (default: %(default)s)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default: %(default)s)")
     p.add_argument("--units", default=None, help="robot unit of the pairs (default: mm, or the JSON file's)")
@@ -47,18 +49,17 @@ def run(args: argparse.Namespace) -> int:
         cal = calibrate(pairs, model=args.model, optimizer=args.optimizer, seed=args.seed,
                         settings=settings, progress=prog, outliers=args.outliers)
     cal.save(args.output)
-    if "selection" in cal.diagnostics:
-        from ..select import Selection
-        print(Selection.from_dict(cal.diagnostics["selection"]).format_table())
+    if cal.selection is not None:
+        print(cal.selection.format_table())
     print(cal.summary())
-    rep = cal.diagnostics.get("outliers")
-    if rep:
-        rej = rep.get("rejected", [])
-        print(f"outliers: {len(rej)} of {rep.get('n_pairs', len(cal.pairs))} pairs rejected"
-              + (f" (residual above about {rep['threshold']:.4g} {cal.units})" if rep.get("threshold") else "")
-              + (f"; {rep['note']}" if rep.get("note") else ""))
+    rep = cal.outliers
+    if rep is not None:
+        rej = rep.rejected
+        print(f"outliers: {len(rej)} of {len(cal.pairs)} pairs rejected"
+              + (f" (residual above about {rep.threshold:.4g} {cal.units})" if math.isfinite(rep.threshold) else "")
+              + (f"; {rep.note}" if rep.note else ""))
         for r in rej:
-            print(f"  rejected pair {r['id']}: residual {r['residual']:.4g} {cal.units}")
+            print(f"  rejected pair {r.id}: residual {r.residual:.4g} {cal.units}")
     for w in cal.diagnostics.get("warnings", []):
         print(f"warning: {w}")
     print(f"wrote {args.output}")

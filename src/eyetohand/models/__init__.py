@@ -1,7 +1,73 @@
-"""Calibration models, one interface (:class:`Model`) and one registry (:data:`MODELS`)."""
+"""Calibration models: one interface (:class:`Model`) and one registry (:data:`MODELS`).
 
-from .base import MODELS, Model, get_model, register_model
-from . import paper  # noqa: F401  (registers)
-from . import affine, similarity, homography, poly, lens, multiheight  # noqa: F401,E402  (register)
+:data:`MODELS` is a literal mapping, in the order the CLI, the web page and the
+candidates table list the models; nothing registers itself on import.
+"""
 
-__all__ = ["MODELS", "Model", "get_model", "register_model"]
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from ..errors import CalibrationFileError, InputError
+from .affine import AffineModel
+from .base import Model
+from .homography import HomographyModel
+from .lens import LensModel, RadialLensModel
+from .multiheight import MultiHeightLensModel, MultiHeightModel, MultiHeightRadialModel
+from .paper import PaperModel
+from .poly import Poly2Model, Poly3Model
+from .similarity import SimilarityModel
+
+#: model kind -> class
+MODELS: dict[str, type[Model]] = {
+    "paper": PaperModel,
+    "affine": AffineModel,
+    "similarity": SimilarityModel,
+    "homography": HomographyModel,
+    "poly2": Poly2Model,
+    "poly3": Poly3Model,
+    "lens": LensModel,
+    "lens-k1": RadialLensModel,
+    "multiheight": MultiHeightModel,
+    "multiheight-lens": MultiHeightLensModel,
+    "multiheight-k1": MultiHeightRadialModel,
+}
+assert all(k == c.kind for k, c in MODELS.items())
+
+
+def get_model(kind: Any) -> type[Model]:
+    """The model class named ``kind`` (InputError naming the choices if none)."""
+    if isinstance(kind, type) and issubclass(kind, Model):
+        return kind
+    try:
+        return MODELS[kind]
+    except (KeyError, TypeError):
+        raise InputError(f"unknown model {kind!r}; choose one of {', '.join(MODELS)}") from None
+
+
+def model_from_dict(data: Any) -> Model:
+    """Model from :meth:`Model.to_dict` output, checked (CalibrationFileError says what is wrong)."""
+    if not isinstance(data, dict):
+        raise CalibrationFileError("'model' must be an object")
+    kind = data.get("kind")
+    if not isinstance(kind, str) or kind not in MODELS:
+        raise CalibrationFileError(f"'model.kind' is {kind!r}; known kinds: {', '.join(MODELS)}")
+    cls = MODELS[kind]
+    params = data.get("params")
+    if not isinstance(params, list) or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in params):
+        raise CalibrationFileError("'model.params' must be a list of numbers")
+    arr = np.asarray(params, dtype=float)
+    if not np.isfinite(arr).all():
+        raise CalibrationFileError("'model.params' holds a value that is not finite")
+    state = data.get("state", {})
+    if not isinstance(state, dict):
+        raise CalibrationFileError("'model.state' must be an object")
+    expected = len(cls.param_names) if getattr(cls, "param_names", None) is not None else None
+    if expected is not None and arr.size != expected:
+        raise CalibrationFileError(f"model {kind!r} has {expected} parameters; the file has {arr.size}")
+    return cls.from_state(arr, state)
+
+
+__all__ = ["MODELS", "Model", "get_model", "model_from_dict"]

@@ -16,9 +16,10 @@ from typing import Any
 
 import numpy as np
 
+from .. import numerics
 from ..errors import DegenerateError
 from ..pairs import PointPairs
-from .base import Model, normalisation, planar_state, register_model
+from .base import Model, planar_state
 
 #: points per chunk in the single-parameter-vector forward: temporaries stay in cache
 CHUNK = 1 << 14
@@ -28,9 +29,7 @@ CHUNK = 1 << 14
 
 def norm_state(pts: np.ndarray) -> list[float]:
     """Hartley normalisation of ``pts`` (N, 2) as ``[s, cx, cy]``: ``pn = s * (p - c)``."""
-    T = normalisation(pts)
-    s = float(T[0, 0])
-    return [s, float(-T[0, 2] / s), float(-T[1, 2] / s)]
+    return numerics.hartley(np.asarray(pts, dtype=float)[:, :2])
 
 
 def apply_norm(ns: list[float], pts: np.ndarray) -> np.ndarray:
@@ -52,14 +51,13 @@ def denorm_matrix(ns: list[float]) -> np.ndarray:
 
 def check_rank(design: np.ndarray, kind: str, what: str, hint: str) -> float:
     """Condition number of ``design``; DegenerateError naming the rank when it is singular."""
-    sv = np.linalg.svd(design, compute_uv=False)
     d = design.shape[1]
-    rank = int(np.sum(sv > 1e-10 * sv[0])) if sv[0] > 0 else 0
+    rank = numerics.rank(design)
     if rank < d:
         raise DegenerateError(
             f"model {kind!r} cannot be determined from these pairs: its {d} {what} are linearly "
             f"dependent on them (rank {rank} of {d}); {hint}")
-    return float(sv[0] / sv[-1])
+    return numerics.condition(design)
 
 
 def lstsq_cond(D: np.ndarray, rhs: np.ndarray) -> tuple[np.ndarray, float]:
@@ -123,13 +121,14 @@ def projective_coefs(H: np.ndarray) -> tuple:
 
 # --------------------------------------------------------------------------- the model
 
-@register_model
 class AffineModel(PlanarFastForward):
     """Affine map pixel -> robot (x, y) at one working height (6 parameters)."""
 
     kind = "affine"
     #: the fit is already the least-squares estimate in robot units
     fit_is_least_squares = True
+    #: x and y are linear in the parameters: cross-validation by the hat matrix is exact
+    linear_family = True
     summary = "affine pixel -> robot x, y at one height (6 parameters, linear least squares)"
     param_names = ["a11", "a12", "a13", "a21", "a22", "a23"]
 

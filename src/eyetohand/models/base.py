@@ -16,29 +16,10 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from ..errors import CalibrationFileError, DegenerateError, InputError, MappingError
+from .. import numerics
+from ..errors import DegenerateError, InputError, MappingError
 from ..io import jsonable
 from ..pairs import PointPairs, check_geometry
-
-#: name -> model class; filled by :func:`register_model`
-MODELS: dict[str, type["Model"]] = {}
-
-
-def register_model(cls: type["Model"]) -> type["Model"]:
-    """Class decorator: add ``cls`` to :data:`MODELS` under ``cls.kind``."""
-    if cls.kind in MODELS:
-        raise RuntimeError(f"model kind {cls.kind!r} registered twice")
-    MODELS[cls.kind] = cls
-    return cls
-
-
-def get_model(kind: str) -> type["Model"]:
-    """The model class registered as ``kind`` (InputError naming the choices if none)."""
-    try:
-        return MODELS[kind]
-    except KeyError:
-        raise InputError(f"unknown model {kind!r}; choose one of {', '.join(MODELS)}") from None
-
 
 class Model(ABC):
     """Base class of every model.
@@ -62,6 +43,17 @@ class Model(ABC):
     multi_height: ClassVar[bool] = False
     #: True when the model refuses pairs at two or more heights
     single_height: ClassVar[bool] = True
+    #: True when the linear fit is only a start (lens distortion set to zero, an algebraic DLT of a
+    #: model with distortion): the fit pipeline (:func:`eyetohand.fit.fit_model`) then always
+    #: refines it by least squares in robot units, whatever optimizer is asked for
+    needs_refinement: ClassVar[bool] = False
+    #: True when the linear fit, with the refinement the class declares, is already the
+    #: least-squares estimate in robot units (so ``lsq`` with its default loss changes nothing)
+    fit_is_least_squares: ClassVar[bool] = False
+    #: True when the maps the model can represent (x and y) form a linear space, so that a
+    #: least-squares fit to a subset of the pairs follows from the hat matrix of the fit to all
+    #: of them exactly (cross-validation without refits, :func:`eyetohand.numerics.held_out_residuals`)
+    linear_family: ClassVar[bool] = False
 
     def __init__(self, params: Any, state: dict[str, Any] | None = None):
         self.params = np.asarray(params, dtype=float).copy()
@@ -149,11 +141,6 @@ class Model(ABC):
                     f"z = {zz[bad][0]:g} is outside the calibrated heights [{lo:g}, {hi:g}]")
         return zz
 
-    def refined(self, pairs: PointPairs) -> "Model":
-        """A copy refined by least squares in robot units (the ``lsq`` optimizer, default settings)."""
-        from ..optimize.lsq import refine
-        return self.with_params(refine(self, pairs).params)
-
     def residuals(self, pairs: PointPairs) -> np.ndarray:
         """Mapped minus actual robot position for every pair, (N, 3)."""
         return self.forward(self.params, pairs.uv, pairs.z) - pairs.xyz
@@ -205,16 +192,40 @@ class Model(ABC):
         return type(self)(params, self.state)
 
     def param_scale(self, pairs: PointPairs) -> np.ndarray:
-        """Typical size of a meaningful change of each parameter: the step that
-        moves the mapped points by about one robot unit rms (from a numeric
-        Jacobian).  Used for optimizer spreads and finite differences."""
-        p = self.params
-        h = 1e-6 * np.maximum(np.abs(p), 1e-6)
-        P = p + np.diag(h)                                  # (D, D): one perturbed copy per parameter
-        base = self.forward(p, pairs.uv, pairs.z)
-        d = (self.forward(P, pairs.uv, pairs.z) - base) / h[:, None, None]
-        sens = np.sqrt(np.mean(np.sum(d * d, axis=-1), axis=-1))   # robot units per unit parameter
-        return 1.0 / np.maximum(sens, 1e-300)
+        """Typical size of a meaningful change of each parameter (D,): the step that moves
+        the mapped points by about one robot unit rms (:func:`eyetohand.numerics.param_scale`).
+        Used for optimizer spreads and finite-difference steps."""
+        return numerics.param_scale(self.bound(pairs.uv, pairs.z), self.params)
+
+    def bound(self, uv: np.ndarray, z: np.ndarray):
+        """``P -> forward(P, uv, z)``: the mapping of these points as a function of a batch of
+        parameter vectors (what :mod:`eyetohand.numerics` differentiates)."""
+        return lambda P: self.forward(P, uv, z)
+
+    def jacobian(self, pairs: PointPairs, steps: np.ndarray | None = None) -> np.ndarray:
+        """Central-difference Jacobian (N, 3, D) of the mapped pairs w.r.t. the parameters, at
+        ``params``, with :func:`eyetohand.numerics.fd_steps` unless ``steps`` (D,) are given."""
+        f = self.bound(pairs.uv, pairs.z)
+        h = self.fd_steps(pairs) if steps is None else steps
+        return numerics.central_jacobian(f, self.params, h)
+
+    def fd_steps(self, pairs: PointPairs, scale: np.ndarray | None = None) -> np.ndarray:
+        """Finite-difference steps (D,) for these pairs (:func:`eyetohand.numerics.fd_steps`;
+        ``scale``: :meth:`param_scale` if already known)."""
+        return numerics.fd_steps(self.bound(pairs.uv, pairs.z), self.params,
+                                 numerics.rms_radius(pairs.xyz[:, :2]), scale)
+
+    def pixel_jacobian(self, uv: np.ndarray, z: np.ndarray, step: float = 0.5) -> np.ndarray:
+        """d(x, y, z)/d(u, v) (N, 3, 2) of the mapping at pixels ``uv`` (N, 2), by central
+        differences of ``step`` pixels (the local scale and orientation of the map)."""
+        uv = np.asarray(uv, dtype=float)
+        J = np.empty((len(uv), 3, 2))
+        with np.errstate(all="ignore"):
+            for k in range(2):
+                d = np.zeros(2)
+                d[k] = step
+                J[:, :, k] = (self.forward(self.params, uv + d, z) - self.forward(self.params, uv - d, z)) / (2 * step)
+        return J
 
     # ----------------------------------------------------------------- files
     def to_dict(self) -> dict[str, Any]:
@@ -226,36 +237,9 @@ class Model(ABC):
         }
 
     @classmethod
-    def from_dict(cls, data: Any) -> "Model":
-        """Model from :meth:`to_dict` output, checked (CalibrationFileError)."""
-        if not isinstance(data, dict):
-            raise CalibrationFileError("'model' must be an object")
-        kind = data.get("kind")
-        if kind not in MODELS:
-            raise CalibrationFileError(f"'model.kind' is {kind!r}; known kinds: {', '.join(MODELS)}")
-        sub = MODELS[kind]
-        params = data.get("params")
-        if not isinstance(params, list) or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in params):
-            raise CalibrationFileError("'model.params' must be a list of numbers")
-        arr = np.asarray(params, dtype=float)
-        if not np.isfinite(arr).all():
-            raise CalibrationFileError("'model.params' holds a value that is not finite")
-        state = data.get("state", {})
-        if not isinstance(state, dict):
-            raise CalibrationFileError("'model.state' must be an object")
-        model = sub._from_state(arr, state)
-        expected = model.expected_n_params()
-        if expected is not None and arr.size != expected:
-            raise CalibrationFileError(f"model {kind!r} has {expected} parameters; the file has {arr.size}")
-        return model
-
-    @classmethod
-    def _from_state(cls, params: np.ndarray, state: dict[str, Any]) -> "Model":
+    def from_state(cls, params: np.ndarray, state: dict[str, Any]) -> "Model":
+        """The model with parameter vector ``params`` and ``state`` as stored in a file."""
         return cls(params, state)
-
-    def expected_n_params(self) -> int | None:
-        names = getattr(self, "param_names", None)
-        return len(names) if names is not None else None
 
     def __repr__(self) -> str:
         return f"<{type(self).__name__} {self.kind} with {self.n_params} parameters>"
@@ -286,7 +270,5 @@ def planar_state(pairs: PointPairs) -> dict[str, Any]:
 
 def normalisation(pts: np.ndarray) -> np.ndarray:
     """Hartley similarity T (3, 3) moving ``pts`` (N, 2) to centroid 0, rms radius sqrt(2)."""
-    c = pts.mean(axis=0)
-    r = np.sqrt(np.mean(np.sum((pts - c) ** 2, axis=1)))
-    s = np.sqrt(2.0) / r if r > 0 else 1.0
-    return np.array([[s, 0, -s * c[0]], [0, s, -s * c[1]], [0, 0, 1.0]])
+    s, cx, cy = numerics.hartley(pts)
+    return np.array([[s, 0, -s * cx], [0, s, -s * cy], [0, 0, 1.0]])

@@ -15,46 +15,31 @@ from typing import Any
 
 import numpy as np
 
+from .. import numerics
 from ..errors import DegenerateError
 from ..pairs import PointPairs
 from .affine import (PlanarFastForward, apply_norm, norm_state, projective_coefs,
                      raw_matrix)
-from .base import planar_state, register_model
+from .base import planar_state
 
 NAMES = ["h11", "h12", "h13", "h21", "h22", "h23", "h31", "h32"]
 
 
-def dlt_matrix(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
-    """The (2N, 9) DLT system of ``dst ~ H src`` for (N, 2) point sets."""
-    n = len(src)
-    G = np.zeros((2 * n, 9))
-    s1 = np.column_stack([src, np.ones(n)])
-    G[0::2, 0:3] = s1
-    G[0::2, 6:9] = -dst[:, :1] * s1
-    G[1::2, 3:6] = s1
-    G[1::2, 6:9] = -dst[:, 1:2] * s1
-    return G
-
-
 def solve_dlt(src: np.ndarray, dst: np.ndarray, kind: str) -> tuple[np.ndarray, float]:
-    """Normalised-space homography ``Hn`` (3, 3) with ``Hn[2,2] = 1`` and the condition number
-    (ratio of the largest to the second-smallest singular value of the DLT system)."""
-    G = dlt_matrix(src, dst)
-    if G.shape[0] < 9:                                 # keep the null space in the reduced SVD
-        G = np.vstack([G, np.zeros((9 - G.shape[0], 9))])
-    _, sv, vt = np.linalg.svd(G, full_matrices=False)     # (2N, 9) -> V only: no 2N x 2N U
-    if len(sv) < 9 or sv[-2] <= 1e-9 * sv[0]:
+    """Normalised-space homography ``Hn`` (3, 3) of ``dst ~ Hn src`` with ``Hn[2,2] = 1`` and the
+    condition number (largest over second-smallest singular value of the DLT system), by
+    :func:`eyetohand.numerics.dlt_solve`; DegenerateError when the pairs do not determine it."""
+    h, ok, cond = numerics.dlt_solve(numerics.dlt_system(src, dst))
+    if not ok:
         raise DegenerateError(
             f"model {kind!r} cannot be determined from these pairs: the DLT system has more than one "
             "solution (at least 4 pairs with no 3 of them on one line are needed)")
-    h = vt[-1]
-    if abs(h[8]) < 1e-12 * np.abs(h).max():
+    if not np.isfinite(h).all():
         raise DegenerateError(f"model {kind!r}: the pixel centroid maps to infinity; the pairs do not "
                               "come from a view of the robot plane")
-    return (h / h[8]).reshape(3, 3), float(sv[0] / sv[-2])
+    return h.reshape(3, 3), float(cond)
 
 
-@register_model
 class HomographyModel(PlanarFastForward):
     """Plane-to-plane homography pixel -> robot x, y at one working height (8 parameters)."""
 

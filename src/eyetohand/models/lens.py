@@ -17,8 +17,8 @@ OpenCV's (k1, k2, p1, p2) looking at a plane exactly; a centre that is off
 only changes how well the four coefficients absorb it.
 
 Parameters: ``h11 .. h32`` (8) then ``k1, k2, p1, p2``.  The linear start is
-the normalised DLT with zero distortion; :meth:`LensModel.fit` then refines
-all 12 in robot units (``scipy.optimize.least_squares``), so the fitted model
+the normalised DLT with zero distortion; the fit pipeline
+(:func:`eyetohand.fit.fit_model`, ``needs_refinement``) then refines all of them in robot units (``scipy.optimize.least_squares``), so the fitted model
 is the least-squares estimate.  It needs at least 8 pairs: 12 unknowns and
 some redundancy to tell distortion from noise.
 """
@@ -32,7 +32,7 @@ import numpy as np
 from ..errors import DegenerateError, InputError
 from ..pairs import PointPairs
 from .affine import apply_norm, norm_state
-from .base import Model, planar_state, register_model
+from .base import Model, planar_state
 from .homography import NAMES as H_NAMES, solve_dlt
 
 DIST_NAMES = ["k1", "k2", "p1", "p2"]
@@ -167,12 +167,12 @@ def split_params(params: np.ndarray, n_first: int) -> tuple[list, list]:
     return vals[:n_first], vals[n_first:]
 
 
-@register_model
 class LensModel(Model):
     """Homography with radial (k1, k2) and tangential (p1, p2) distortion (12 parameters)."""
 
     kind = "lens"
-    #: the fit is already the least-squares estimate in robot units
+    #: the linear fit sets the distortion to zero: the fit pipeline refines all parameters
+    needs_refinement = True
     fit_is_least_squares = True
     summary = "homography plus lens distortion k1, k2, p1, p2 (12 parameters, refined in robot units)"
     param_names = H_NAMES + DIST_NAMES
@@ -194,11 +194,11 @@ class LensModel(Model):
         super().check(pairs)
 
     @classmethod
-    def _fit(cls, pairs: PointPairs, centre: Any = None, scale: Any = None, refine: bool = True,
-             **options: Any) -> "LensModel":
-        """Zero-distortion DLT, then least squares in robot units (``refine=False`` keeps the start)."""
+    def _fit(cls, pairs: PointPairs, centre: Any = None, scale: Any = None, **options: Any) -> "LensModel":
+        """The linear start: the normalised DLT with zero distortion (the fit pipeline,
+        :func:`eyetohand.fit.fit_model`, refines it by least squares in robot units)."""
         if options:
-            raise TypeError(f"model {cls.kind!r} takes the options centre, scale, refine; got {', '.join(options)}")
+            raise TypeError(f"model {cls.kind!r} takes the options centre, scale; got {', '.join(options)}")
         ds = distortion_state(pairs.uv, centre, scale)
         xyn_s = norm_state(pairs.xyz[:, :2])
         pd = (pairs.uv - ds[1:]) / ds[0]
@@ -206,8 +206,7 @@ class LensModel(Model):
         state = planar_state(pairs)
         state.update({"distortion_norm": ds, "xy_norm": xyn_s, "condition_number": cond,
                       "solve": "normalised DLT with zero distortion, then least squares in robot units"})
-        model = cls(np.concatenate([Hn.ravel()[:8], np.zeros(cls.n_dist)]), state)
-        return model.refined(pairs) if refine else model
+        return cls(np.concatenate([Hn.ravel()[:8], np.zeros(cls.n_dist)]), state)
 
     def forward(self, params: np.ndarray, uv: np.ndarray, z: np.ndarray) -> np.ndarray:
         params = np.asarray(params, dtype=float)
@@ -232,7 +231,6 @@ class LensModel(Model):
         return out
 
 
-@register_model
 class RadialLensModel(LensModel):
     """Homography with one radial distortion coefficient k1 (9 parameters).
 

@@ -25,10 +25,11 @@ from typing import Any
 
 import numpy as np
 
+from .. import numerics
 from ..errors import DegenerateError
 from ..pairs import PointPairs, check_geometry
 from .affine import CHUNK
-from .base import Model, height_groups, register_model
+from .base import Model, height_groups
 from .lens import DIST_NAMES, LENS_CHUNK, distortion_state, full_distortion, split_params, undistort
 
 P_NAMES = [f"p{r}{c}" for r in (1, 2, 3) for c in (1, 2, 3, 4)][:11]
@@ -36,40 +37,30 @@ P_NAMES = [f"p{r}{c}" for r in (1, 2, 3) for c in (1, 2, 3, 4)][:11]
 
 def norm3_state(xyz: np.ndarray) -> list[float]:
     """``[s, cx, cy, cz]`` with ``Xn = s (X - c)``, centroid 0 and rms radius sqrt(3)."""
-    c = xyz.mean(axis=0)
-    r = np.sqrt(np.mean(np.sum((xyz - c) ** 2, axis=1)))
-    return [float(np.sqrt(3.0) / r) if r > 0 else 1.0, *map(float, c)]
+    return numerics.hartley(xyz)
 
 
 def solve_dlt3(pn: np.ndarray, Xn: np.ndarray, kind: str, pairs: PointPairs) -> tuple[np.ndarray, float]:
-    """Normalised 3x4 projection (``Pn[2,3] = 1``) by SVD of the DLT system, and its condition number."""
-    n = len(pn)
-    Xh = np.column_stack([Xn, np.ones(n)])
-    G = np.zeros((2 * n, 12))
-    G[0::2, 0:4] = Xh
-    G[0::2, 8:12] = -pn[:, :1] * Xh
-    G[1::2, 4:8] = Xh
-    G[1::2, 8:12] = -pn[:, 1:2] * Xh
-    if G.shape[0] < 12:                                 # keep the null space in the reduced SVD
-        G = np.vstack([G, np.zeros((12 - G.shape[0], 12))])
-    _, sv, vt = np.linalg.svd(G, full_matrices=False)     # (2N, 12) -> V only: no 2N x 2N U
-    if len(sv) < 12 or sv[-2] <= 1e-9 * sv[0]:
+    """Normalised 3x4 projection (``Pn[2,3] = 1``) of ``pn ~ Pn [Xn, 1]`` and its condition number,
+    by :func:`eyetohand.numerics.dlt_solve`; DegenerateError when the pairs do not determine it."""
+    p, ok, cond = numerics.dlt_solve(numerics.dlt_system(Xn, pn))
+    if not ok:
         hs = height_groups(pairs)
         counts = np.bincount(np.abs(pairs.z[:, None] - hs[None, :]).argmin(axis=1), minlength=len(hs))
         raise DegenerateError(
             f"model {kind!r} cannot be determined from these pairs: the 3x4 projection has more than one "
             f"solution (pairs per height: {', '.join(f'z = {h:g}: {c}' for h, c in zip(hs, counts))}); "
             "it needs at least 4 pairs not on one line at one height and 2 more at another")
-    p = vt[-1]
-    if abs(p[11]) < 1e-12 * np.abs(p).max():
+    if not np.isfinite(p).all():
         raise DegenerateError(f"model {kind!r}: the robot centroid projects to infinity; "
                               "the pairs do not come from one camera")
-    return p / p[11], float(sv[0] / sv[-2])
+    return p, float(cond)
 
 
 class _MultiHeight(Model):
     multi_height = True
-    #: the fit is already the least-squares estimate in robot units
+    #: the DLT is algebraic (and sets any distortion to zero): the fit pipeline refines it
+    needs_refinement = True
     fit_is_least_squares = True
     #: distortion coefficients estimated (the first n of k1, k2, p1, p2; the rest are zero)
     n_dist: int = 0
@@ -99,11 +90,11 @@ class _MultiHeight(Model):
         solve_dlt3(pn, n3[0] * (pairs.xyz - n3[1:]), cls.kind, pairs)
 
     @classmethod
-    def _fit(cls, pairs: PointPairs, centre: Any = None, scale: Any = None, refine: bool = True,
-             **options: Any) -> "_MultiHeight":
-        """Normalised DLT, then least squares in robot units (``refine=False`` keeps the DLT)."""
+    def _fit(cls, pairs: PointPairs, centre: Any = None, scale: Any = None, **options: Any) -> "_MultiHeight":
+        """The linear start: the normalised DLT on the 3-D robot points (the fit pipeline,
+        :func:`eyetohand.fit.fit_model`, refines it by least squares in robot units)."""
         if options:
-            raise TypeError(f"model {cls.kind!r} takes the options centre, scale, refine; got {', '.join(options)}")
+            raise TypeError(f"model {cls.kind!r} takes the options centre, scale; got {', '.join(options)}")
         ds = distortion_state(pairs.uv, centre, scale)
         n3 = norm3_state(pairs.xyz)
         pn = (pairs.uv - ds[1:]) / ds[0]
@@ -114,8 +105,7 @@ class _MultiHeight(Model):
                  "heights": [float(h) for h in height_groups(pairs)],
                  "solve": "normalised DLT on 3-D robot points, then least squares in robot units"}
         params = np.concatenate([P[:11], np.zeros(cls.n_dist)])
-        model = cls(params, state)
-        return model.refined(pairs) if refine else model
+        return cls(params, state)
 
     def forward(self, params: np.ndarray, uv: np.ndarray, z: np.ndarray) -> np.ndarray:
         params = np.asarray(params, dtype=float)
@@ -155,7 +145,6 @@ class _MultiHeight(Model):
         return (b1 * a22 - a12 * b2) * k + cx, (a11 * b2 - a21 * b1) * k + cy
 
 
-@register_model
 class MultiHeightModel(_MultiHeight):
     """3x4 projection from pairs at two or more heights (11 parameters)."""
 
@@ -164,7 +153,6 @@ class MultiHeightModel(_MultiHeight):
     param_names = P_NAMES
 
 
-@register_model
 class MultiHeightLensModel(_MultiHeight):
     """3x4 projection with lens distortion k1, k2, p1, p2 (15 parameters)."""
 
@@ -174,7 +162,6 @@ class MultiHeightLensModel(_MultiHeight):
     n_dist = 4
 
 
-@register_model
 class MultiHeightRadialModel(_MultiHeight):
     """3x4 projection with one radial distortion coefficient k1 (12 parameters)."""
 

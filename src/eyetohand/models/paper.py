@@ -41,12 +41,12 @@ import numpy as np
 from .. import _jit
 from ..errors import DegenerateError
 from ..pairs import PointPairs
-from .base import Model, normalisation, planar_state, register_model
+from .base import Model, normalisation, planar_state
+from .multiheight import norm3_state, solve_dlt3
 
 NAMES = [f"b{r}{c}" for r in (1, 2, 3) for c in (1, 2, 3, 4)]
 
 
-@register_model
 class PaperModel(Model):
     """The paper's matrix B (12 parameters), eq. (8)-(13)."""
 
@@ -54,6 +54,12 @@ class PaperModel(Model):
     summary = "the paper's 3x4 matrix B, eq. (8)-(13): affine at one working height"
     param_names = NAMES
     single_height = False          # several heights: eq. (5)-(6) by DLT
+
+    def __init__(self, params: Any, state: dict[str, Any] | None = None):
+        super().__init__(params, state)
+        # at one height the maps of eq. (10)-(13) are every affine map of the image onto the plane,
+        # a linear space (cross-validation by the hat matrix is exact); at several, 3x4 projections
+        self.linear_family = str(self.state.get("solve", "")).startswith("coplanar")
 
     @classmethod
     def check(cls, pairs: PointPairs) -> None:
@@ -249,7 +255,6 @@ def _fit_coplanar(pairs: PointPairs) -> tuple[np.ndarray, float]:
 def _fit_dlt(pairs: PointPairs) -> tuple[np.ndarray, float]:
     # eq. (5): the homogeneous form of the 2n equations (4), solved by SVD in normalised
     # coordinates (the multi-height models' 3-D DLT), then denormalised
-    from .multiheight import norm3_state, solve_dlt3     # here: keeps the registry's order
     xyz, uv = pairs.xyz, pairs.uv
     s3, *c = norm3_state(xyz)
     T3 = np.diag([s3, s3, s3, 1.0])

@@ -17,7 +17,7 @@ import numpy as np
 
 from ..pairs import PointPairs
 from .affine import PlanarFastForward, apply_norm, check_rank, lstsq_cond, norm_state
-from .base import planar_state, register_model
+from .base import planar_state
 
 
 def terms(degree: int) -> list[tuple[int, int]]:
@@ -37,6 +37,8 @@ def _name(i: int, j: int) -> str:
 class _PolyModel(PlanarFastForward):
     #: the fit is already the least-squares estimate in robot units
     fit_is_least_squares = True
+    #: x and y are linear in the parameters: cross-validation by the hat matrix is exact
+    linear_family = True
     degree: int = 2
 
     @classmethod
@@ -123,7 +125,6 @@ class _PolyModel(PlanarFastForward):
         return x, y
 
 
-@register_model
 class Poly2Model(_PolyModel):
     """Full bivariate polynomial of degree 2 (12 parameters)."""
 
@@ -133,7 +134,6 @@ class Poly2Model(_PolyModel):
     param_names = [f"{c}_{_name(i, j)}" for c in "xy" for i, j in terms(2)]
 
 
-@register_model
 class Poly3Model(_PolyModel):
     """Full bivariate polynomial of degree 3 (20 parameters)."""
 

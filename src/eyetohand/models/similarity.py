@@ -29,16 +29,17 @@ from ..errors import DegenerateError, InputError
 from ..pairs import PointPairs
 from .affine import (AffineModel, PlanarFastForward, apply_norm, norm_state, projective_coefs,
                      raw_matrix)
-from .base import planar_state, register_model
+from .base import planar_state
 
 
-@register_model
 class SimilarityModel(PlanarFastForward):
     """Rotation + uniform scale + translation (+ reflection) pixel -> robot x, y (4 parameters)."""
 
     kind = "similarity"
     #: the fit is already the least-squares estimate in robot units
     fit_is_least_squares = True
+    #: x and y are linear in the parameters: cross-validation by the hat matrix is exact
+    linear_family = True
     summary = "rotation, uniform scale, translation, mirrored when the frames are (4 parameters)"
     param_names = ["a", "b", "tx", "ty"]
 

@@ -1,89 +1,60 @@
-"""Optimizers that refine a model's parameter vector, and their registry.
+"""Optimizers that refine a model's parameter vector: one result type, one spec, one registry.
 
-Every optimizer is a function ``run(model, pairs, *, seed, settings,
-progress) -> OptimResult``; :data:`OPTIMIZERS` names them.  ``none`` keeps
-the linear solution.
+Every optimizer is an :class:`OptimizerSpec`: a name, a one-line summary, a
+``run(model, pairs, *, seed, settings, progress) -> OptimResult`` function, a
+frozen settings dataclass and its named presets.  :data:`OPTIMIZERS` is the
+literal registry the CLI, the web page and the tests read.  Settings are
+checked by one validator (:func:`check_settings`) for the library, the CLI and
+the service: each field of the settings dataclass declares its type and range
+in its ``metadata``.  Every run returns an :class:`OptimResult` with a status
+code and a success flag, its message taken from :data:`STATUS_MESSAGES` (as
+scipy's ``OptimizeResult``).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-from typing import Any, Callable, Protocol
-
-import numpy as np
+import dataclasses
+from typing import Any
 
 from ..errors import InputError
 from ..models.base import Model
 from ..pairs import PointPairs
+from . import lsq, pso
+from .base import (STATUS_MESSAGES, NoSettings, OptimizerSpec, OptimResult, Progress,  # noqa: F401
+                   setting)
 from .objective import fitness
 
-#: progress callback: (generation, n_generations, best fitness so far)
-Progress = Callable[[int, int, float], None]
+def check_settings(optimizer: str, settings: Any) -> dict[str, Any]:
+    """The one settings validator: ``settings`` for ``optimizer`` checked and completed
+    (JSON-able dict), or InputError naming the key."""
+    return dataclasses.asdict(get_optimizer(optimizer).settings(settings))
 
 
-@dataclass
-class OptimResult:
-    """What every optimizer returns.
-
-    Attributes
-    ----------
-    params : (D,) ndarray
-        Best parameter vector found (never worse than the start).
-    fitness : float
-        Eq. (16) at ``params``.
-    fitness_start : float
-        Eq. (16) at the starting (linear) solution.
-    history : list of float
-        Best fitness after each generation or iteration (empty for ``none``).
-    nfev : int
-        Number of single-vector objective evaluations.
-    message : str
-        Why it stopped.
-    settings : dict
-        The settings actually used (JSON-serialisable).
-    """
-
-    params: np.ndarray
-    fitness: float
-    fitness_start: float
-    history: list[float] = field(default_factory=list)
-    nfev: int = 0
-    message: str = ""
-    settings: dict[str, Any] = field(default_factory=dict)
+def _run_none(model: Model, pairs: PointPairs, *, seed: int | None = None, settings: Any = None,
+              progress: Progress | None = None) -> OptimResult:
+    f = float(fitness(model, model.params, pairs))
+    return OptimResult(model.params.copy(), f, f, [], 1, STATUS_MESSAGES[0], {}, status=0)
 
 
-class Optimizer(Protocol):
-    def __call__(self, model: Model, pairs: PointPairs, *, seed: int | None = None,
-                 settings: dict[str, Any] | None = None, progress: Progress | None = None) -> OptimResult: ...
+#: optimizer name -> spec, in the order the menus list them
+OPTIMIZERS: dict[str, OptimizerSpec] = {
+    "none": OptimizerSpec("none", "keep the linear least-squares solution", _run_none, NoSettings,
+                          {"default": NoSettings()}),
+    "lsq": OptimizerSpec("lsq", "exact least-squares refinement in robot units (scipy least_squares)",
+                         lsq.run, lsq.LSQSettings, {"default": lsq.LSQSettings()}),
+    "pso": OptimizerSpec("pso", "hybrid particle swarm with GA crossover and mutation, section IV "
+                         "(presets paper, scaled)", pso.run, pso.PSOSettings, pso.PRESETS,
+                         deterministic=False),
+}
 
 
-OPTIMIZERS: dict[str, Optimizer] = {}
-OPTIMIZER_SUMMARIES: dict[str, str] = {}
-
-
-def register_optimizer(name: str, summary: str) -> Callable[[Optimizer], Optimizer]:
-    def deco(fn: Optimizer) -> Optimizer:
-        OPTIMIZERS[name] = fn
-        OPTIMIZER_SUMMARIES[name] = summary
-        return fn
-    return deco
-
-
-def get_optimizer(name: str) -> Optimizer:
+def get_optimizer(name: Any) -> OptimizerSpec:
+    """The optimizer named ``name`` (InputError naming the choices if none)."""
     try:
         return OPTIMIZERS[name]
-    except KeyError:
+    except (KeyError, TypeError):
         raise InputError(f"unknown optimizer {name!r}; choose one of {', '.join(OPTIMIZERS)}") from None
 
 
-@register_optimizer("none", "keep the linear least-squares solution")
-def run_none(model: Model, pairs: PointPairs, *, seed: int | None = None,
-             settings: dict[str, Any] | None = None, progress: Progress | None = None) -> OptimResult:
-    f = float(fitness(model, model.params, pairs))
-    return OptimResult(model.params.copy(), f, f, [], 1, "linear solution kept", {})
-
-
-# the other optimizers register themselves on import, one module each
-from . import lsq, pso  # noqa: E402,F401
-
-__all__ = ["OPTIMIZERS", "OptimResult", "fitness", "get_optimizer", "register_optimizer"]
+__all__ = ["OPTIMIZERS", "OptimResult", "OptimizerSpec", "STATUS_MESSAGES", "check_settings", "fitness",
+           "get_optimizer", "setting"]

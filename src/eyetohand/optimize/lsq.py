@@ -10,94 +10,74 @@ components).  A robust loss (``soft_l1``, ``huber``, ``cauchy``,
 ``f_scale`` is 1.4826 times the median absolute residual component of the
 start (a robust noise estimate), with a floor of 1e-9 of the coordinate span.
 
-The Jacobian is by central differences, all 2D perturbed parameter vectors
-evaluated in one batched :meth:`Model.forward` call, each step moving the
-mapped points by about 1e-5 of the robot coordinates' rms radius.  The result
+The Jacobian is by central differences (:func:`eyetohand.numerics.central_jacobian`),
+all 2D perturbed parameter vectors evaluated in one batched
+:meth:`Model.forward` call, each step moving the mapped points by about 1e-6
+of the robot coordinates' rms radius (:func:`eyetohand.numerics.fd_steps`).  The result
 is never worse than the start in the objective minimised (for the linear
 loss: eq. (16)).
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy.optimize import least_squares
 
-from ..errors import InputError
+from .. import numerics
 from ..models.base import Model
 from ..pairs import PointPairs
-from . import OptimResult, Progress, register_optimizer
+from .base import STATUS_MESSAGES, OptimResult, Progress, make_settings, setting
 from .objective import fitness
 
 LOSSES = ("linear", "soft_l1", "huber", "cauchy", "arctan")
-DEFAULTS: dict[str, Any] = {"loss": "linear", "f_scale": None, "x_scale": "param", "max_nfev": None,
-                            "ftol": 1e-12, "xtol": 1e-12, "gtol": 1e-12}
 
 
-def check_settings(settings: dict[str, Any] | None) -> dict[str, Any]:
-    """Settings merged over :data:`DEFAULTS`; InputError naming the key when one is bad."""
-    if settings is None:
-        settings = {}
-    if not isinstance(settings, dict):
-        raise InputError("lsq settings must be a dict")
-    out = dict(DEFAULTS)
-    for key, val in settings.items():
-        if key == "preset":
-            if val not in (None, "default"):
-                raise InputError(f"optimizer 'lsq' has no preset {val!r} (presets belong to 'pso')")
-            continue
-        if key not in DEFAULTS:
-            raise InputError(f"unknown lsq setting {key!r}; known settings: {', '.join(DEFAULTS)}")
-        if key == "loss":
-            if val not in LOSSES:
-                raise InputError(f"lsq setting 'loss' must be one of {', '.join(LOSSES)}; got {val!r}")
-        elif key == "f_scale":
-            if val is not None and (isinstance(val, bool) or not isinstance(val, (int, float))
-                                    or not np.isfinite(val) or val <= 0):
-                raise InputError(f"lsq setting 'f_scale' must be a positive number (robot units); got {val!r}")
-        elif key == "x_scale":
-            if val not in ("param", "jac"):
-                raise InputError(f"lsq setting 'x_scale' must be 'param' or 'jac'; got {val!r}")
-        elif key == "max_nfev":
-            if val is not None and (isinstance(val, bool) or not isinstance(val, int) or val < 1):
-                raise InputError(f"lsq setting 'max_nfev' must be a positive integer; got {val!r}")
-        else:  # tolerances
-            if isinstance(val, bool) or not isinstance(val, (int, float)) or not 1e-15 <= val < 1:
-                raise InputError(f"lsq setting {key!r} must be a number in [1e-15, 1); got {val!r}")
-        out[key] = val
-    return out
+@dataclass(frozen=True)
+class LSQSettings:
+    """Settings of the least-squares refinement (``scipy.optimize.least_squares``)."""
+
+    preset: str = setting("default", "the only preset", choices=("default",))
+    loss: str = setting("linear", "residual loss; the robust ones down-weight residuals beyond f_scale",
+                        choices=LOSSES)
+    f_scale: float | None = setting(None, "robust loss scale, robot units (default: 1.4826 x the median "
+                                    "absolute residual of the start)", minimum=1e-300, optional=True)
+    x_scale: str = setting("param", "'param': the model's parameter scale; 'jac': scipy's Jacobian scaling",
+                           choices=("param", "jac"))
+    max_nfev: int | None = setting(None, "most residual evaluations (default 100 x parameters)", minimum=1,
+                                   optional=True)
+    ftol: float = setting(1e-12, "relative tolerance on the cost", minimum=1e-15, below=1.0)
+    xtol: float = setting(1e-12, "relative tolerance on the parameters", minimum=1e-15, below=1.0)
+    gtol: float = setting(1e-12, "tolerance on the gradient", minimum=1e-15, below=1.0)
 
 
-def _coordinate_scale(pairs: PointPairs) -> float:
-    c = pairs.xyz - pairs.xyz.mean(axis=0)
-    return float(max(np.sqrt(np.mean(np.sum(c * c, axis=1))), 1e-12))
+class Problem:
+    """Residuals and batched central-difference Jacobian of one model on one set of pairs.
 
+    ``comps`` are the residual components that some parameter moves (x and y;
+    z too for models whose z output moves, like ``paper``).
+    """
 
-class _Problem:
-    """Residuals and batched central-difference Jacobian of one model on one set of pairs."""
-
-    def __init__(self, model: Model, pairs: PointPairs, progress: Progress | None, max_nfev: int):
+    def __init__(self, model: Model, pairs: PointPairs, progress: Progress | None = None, max_nfev: int = 1,
+                 scale: np.ndarray | None = None):
         self.model, self.pairs = model, pairs
         self.uv, self.z, self.xyz = pairs.uv, pairs.z, pairs.xyz
         self.progress, self.max_nfev = progress, max_nfev
         self.best = np.inf
         self.history: list[float] = []
         self.n_single = 0
-        self.scale = _coordinate_scale(pairs)
-        p0 = model.params
-        self.h = 1e-5 * self.scale * model.param_scale(pairs)
-        self.h = np.where(np.isfinite(self.h) & (self.h > 0), self.h, 1e-8 * np.maximum(np.abs(p0), 1.0))
+        self.scale = max(numerics.rms_radius(pairs.xyz), 1e-12)
+        self.f = model.bound(self.uv, self.z)
+        self.h = model.fd_steps(pairs, scale)
         # components whose value depends on the parameters (z of a single-height planar model does not)
-        J = self._jac3(p0)                                               # (N, 3, D)
+        J = self.jac3(model.params)                                      # (N, 3, D)
         self.comps = [c for c in range(3) if np.any(np.abs(J[:, c, :]) > 0)] or [0, 1]
 
-    def _jac3(self, p: np.ndarray) -> np.ndarray:
-        D = p.size
-        P = np.concatenate([p + np.diag(self.h), p - np.diag(self.h)])  # (2D, D)
-        out = self.model.forward(P, self.uv, self.z)                     # (2D, N, 3)
-        self.n_single += 2 * D
-        return np.moveaxis((out[:D] - out[D:]) / (2 * self.h[:, None, None]), 0, -1)
+    def jac3(self, p: np.ndarray) -> np.ndarray:
+        """(N, 3, D) Jacobian of the mapped points at ``p``."""
+        self.n_single += 2 * p.size
+        return numerics.central_jacobian(self.f, p, self.h)
 
     def fun(self, p: np.ndarray) -> np.ndarray:
         r3 = self.model.forward(p, self.uv, self.z) - self.xyz          # (N, 3)
@@ -112,13 +92,13 @@ class _Problem:
         return np.where(np.isfinite(r), r, 1e150)
 
     def jac(self, p: np.ndarray) -> np.ndarray:
-        J = self._jac3(p)[:, self.comps, :]
+        J = self.jac3(p)[:, self.comps, :]
         return J.reshape(-1, p.size)
 
 
-def refine(model: Model, pairs: PointPairs, settings: dict[str, Any] | None = None,
+def refine(model: Model, pairs: PointPairs, settings: LSQSettings | None = None,
            progress: Progress | None = None) -> OptimResult:
-    """Least-squares refinement of ``model.params`` on ``pairs`` (settings as :func:`check_settings`).
+    """Least-squares refinement of ``model.params`` on ``pairs``.
 
     Returns
     -------
@@ -126,13 +106,19 @@ def refine(model: Model, pairs: PointPairs, settings: dict[str, Any] | None = No
         ``params`` (D,), eq. (16) ``fitness`` there and at the start, the
         best eq. (16) after each residual evaluation as ``history``, the
         number of single-vector model evaluations (residuals and Jacobian
-        columns) as ``nfev``, scipy's termination message.
+        columns) as ``nfev``, a status (:data:`~eyetohand.optimize.base.STATUS_MESSAGES`)
+        and scipy's termination message.
     """
-    s = check_settings(settings)
+    from scipy.optimize import least_squares          # here: keeps `import eyetohand` light
+
+    if not isinstance(settings, LSQSettings):
+        settings = make_settings("lsq", LSQSettings, {"default": LSQSettings()}, settings)
+    s = dict(settings.__dict__)
     p0 = np.asarray(model.params, dtype=float)
     D = p0.size
     max_nfev = s["max_nfev"] or 100 * D
-    prob = _Problem(model, pairs, progress, max_nfev)
+    ps = model.param_scale(pairs)
+    prob = Problem(model, pairs, progress, max_nfev, ps)
     r0 = prob.fun(p0)
     f_scale = s["f_scale"]
     if s["loss"] != "linear" and f_scale is None:
@@ -140,14 +126,13 @@ def refine(model: Model, pairs: PointPairs, settings: dict[str, Any] | None = No
     if s["x_scale"] == "jac":
         x_scale: Any = "jac"
     else:
-        ps = model.param_scale(pairs)
         x_scale = np.where(np.isfinite(ps) & (ps > 0), ps, 1.0)
     used = {k: v for k, v in s.items()}
     used["f_scale"] = f_scale
     used["max_nfev"] = max_nfev
     if not np.all(np.isfinite(model.forward(p0, pairs.uv, pairs.z))):
-        return OptimResult(p0.copy(), float(fitness(model, p0, pairs)), float(fitness(model, p0, pairs)),
-                           prob.history, prob.n_single, "the start maps some pair to no finite point; kept", used)
+        f0 = float(fitness(model, p0, pairs))
+        return OptimResult(p0.copy(), f0, f0, prob.history, prob.n_single, STATUS_MESSAGES[-2], used, status=-2)
     # Levenberg-Marquardt (MINPACK) copes with the exactly rank-deficient Jacobians of models with a
     # gauge freedom (the paper's B); the trust-region method is needed for robust losses
     method = "lm" if s["loss"] == "linear" and r0.size >= D else "trf"
@@ -169,15 +154,16 @@ def refine(model: Model, pairs: PointPairs, settings: dict[str, Any] | None = No
                "cauchy": np.log1p, "arctan": np.arctan}[s["loss"]](z)
         return 0.5 * f_scale ** 2 * float(np.sum(rho))
 
-    params, msg = res.x, f"{res.message} (scipy status {res.status})"
+    params = res.x
+    status = 1 if res.status > 0 else -1
     if not cost(params) <= cost(p0):
-        params, msg = p0.copy(), msg + "; no improvement on the start, start kept"
+        params, status = p0.copy(), 5
+    msg = f"{STATUS_MESSAGES[status]} ({res.message}, scipy status {res.status})"
     return OptimResult(np.asarray(params, dtype=float), float(fitness(model, params, pairs)), f_start,
-                       prob.history, prob.n_single, msg, used)
+                       prob.history, prob.n_single, msg, used, status=status)
 
 
-@register_optimizer("lsq", "exact least-squares refinement in robot units (scipy least_squares)")
-def run_lsq(model: Model, pairs: PointPairs, *, seed: int | None = None,
-            settings: dict[str, Any] | None = None, progress: Progress | None = None) -> OptimResult:
+def run(model: Model, pairs: PointPairs, *, seed: int | None = None, settings: LSQSettings | None = None,
+        progress: Progress | None = None) -> OptimResult:
     """Optimizer ``lsq``: :func:`refine` (deterministic; ``seed`` is unused)."""
     return refine(model, pairs, settings, progress)

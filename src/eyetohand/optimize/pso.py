@@ -78,7 +78,7 @@ from .. import _jit
 from ..errors import InputError
 from ..models.base import Model
 from ..pairs import PointPairs
-from . import OptimResult, Progress, register_optimizer
+from .base import OptimResult, Progress, make_settings, setting
 from .objective import fitness, make_fitness
 
 SPREAD_MODES = ("absolute", "scaled")
@@ -125,20 +125,27 @@ class PSOSettings:
         ``model.forward``.  The reported fitness is recomputed directly either way.
     """
 
-    preset: str = "paper"
-    n_particles: int = 200
-    n_generations: int = 150
-    w: float = 0.7153
-    c1: float = 1.4801
-    c2: float = 1.4801
-    spread_mode: str = "absolute"
-    init_spread: float = 2.0 ** 0.25       # "variance sqrt(2)": std = 2**(1/4)
-    mutation_spread: float = 2.0 ** 0.25
-    crossover: bool = True
-    mutation: bool = True
-    tol: float = 0.0
-    patience: int = 150
-    fast_objective: bool = True
+    preset: str = setting("paper", "where the defaults came from", choices=("paper", "scaled"))
+    n_particles: int = setting(200, "population size (paper: 200)", minimum=2)
+    n_generations: int = setting(150, "most generations (paper: 150)", minimum=1)
+    w: float = setting(0.7153, "inertia weight of eq. (14)", minimum=0)
+    c1: float = setting(1.4801, "acceleration towards the personal best, eq. (14)", minimum=0)
+    c2: float = setting(1.4801, "acceleration towards the global best, eq. (14)", minimum=0)
+    spread_mode: str = setting("absolute", "spreads in raw parameter units, or times param_scale",
+                               choices=SPREAD_MODES)
+    init_spread: float = setting(2.0 ** 0.25, "spread of the initial population "
+                                 "(\"variance sqrt(2)\": std = 2**(1/4))", minimum=0)
+    mutation_spread: float = setting(2.0 ** 0.25, "spread of the mutation noise", minimum=0)
+    crossover: bool = setting(True, "apply the two crossover steps of IV.B.3")
+    mutation: bool = setting(True, "apply the mutation step of IV.B.4")
+    tol: float = setting(0.0, "relative improvement that counts as progress", minimum=0)
+    patience: int = setting(150, "stop after this many generations without progress", minimum=1)
+    fast_objective: bool = setting(True, "evaluate populations by the quadratic form of eq. (16)")
+
+    def check(self) -> None:
+        """Checks across fields (run by the settings validator)."""
+        if self.init_spread == 0:
+            raise InputError("pso setting 'init_spread' must be > 0")
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -151,13 +158,12 @@ PRESETS: dict[str, PSOSettings] = {
                           tol=1e-9, patience=30),
 }
 
-_INT_KEYS = {"n_particles": 2, "n_generations": 1, "patience": 1}       # key -> minimum
-_FLOAT_KEYS = ("w", "c1", "c2", "init_spread", "mutation_spread", "tol")
-_BOOL_KEYS = ("crossover", "mutation", "fast_objective")
 
 
-def resolve_settings(settings: dict[str, Any] | None) -> PSOSettings:
-    """Validated :class:`PSOSettings` from a settings dict (InputError naming the key).
+def resolve_settings(settings: dict[str, Any] | PSOSettings | None) -> PSOSettings:
+    """Validated :class:`PSOSettings` from a settings dict (InputError naming the key): the
+    package's one settings validator (:func:`eyetohand.optimize.base.make_settings`) with this
+    optimizer's presets.
 
     Parameters
     ----------
@@ -165,44 +171,9 @@ def resolve_settings(settings: dict[str, Any] | None) -> PSOSettings:
         ``{"preset": "paper" | "scaled", <field>: value, ...}``; ``None`` is the
         paper preset.
     """
-    if settings is None:
-        settings = {}
     if isinstance(settings, PSOSettings):
-        settings = settings.to_dict()
-    if not isinstance(settings, dict):
-        raise InputError(f"pso settings must be a dict; got {type(settings).__name__}")
-    fields = {f.name for f in dataclasses.fields(PSOSettings)}
-    unknown = sorted(str(k) for k in settings if k not in fields)
-    if unknown:
-        raise InputError(f"unknown pso setting {unknown[0]!r}; known: {', '.join(sorted(fields))}")
-    preset = settings.get("preset") or "paper"
-    if preset not in PRESETS:
-        raise InputError(f"pso setting 'preset' must be one of {', '.join(PRESETS)}; got {preset!r}")
-    values: dict[str, Any] = {}
-    for key, val in settings.items():
-        if key == "preset":
-            continue
-        if key in _INT_KEYS:
-            if isinstance(val, bool) or not isinstance(val, (int, np.integer)) or val < _INT_KEYS[key]:
-                raise InputError(f"pso setting {key!r} must be an integer >= {_INT_KEYS[key]}; got {val!r}")
-            val = int(val)
-        elif key in _FLOAT_KEYS:
-            if isinstance(val, bool) or not isinstance(val, (int, float, np.integer, np.floating)) \
-                    or not math.isfinite(val) or val < 0:
-                raise InputError(f"pso setting {key!r} must be a finite number >= 0; got {val!r}")
-            val = float(val)
-        elif key in _BOOL_KEYS:
-            if not isinstance(val, (bool, np.bool_)):
-                raise InputError(f"pso setting {key!r} must be true or false; got {val!r}")
-            val = bool(val)
-        elif key == "spread_mode":
-            if val not in SPREAD_MODES:
-                raise InputError(f"pso setting 'spread_mode' must be one of {', '.join(SPREAD_MODES)}; got {val!r}")
-        values[key] = val
-    out = dataclasses.replace(PRESETS[preset], **values)
-    if out.init_spread == 0:
-        raise InputError("pso setting 'init_spread' must be > 0")
-    return out
+        return settings
+    return make_settings("pso", PSOSettings, PRESETS, settings)
 
 
 # --------------------------------------------------------------------------- operators
@@ -348,7 +319,6 @@ def update_bests(X: np.ndarray, f: np.ndarray, pbest: np.ndarray, pbest_f: np.nd
 
 # --------------------------------------------------------------------------- driver
 
-@register_optimizer("pso", "hybrid particle swarm with GA crossover and mutation, section IV (presets paper, scaled)")
 def run(model: Model, pairs: PointPairs, *, seed: int | None = 0, settings: dict[str, Any] | None = None,
         progress: Progress | None = None) -> OptimResult:
     """Refine ``model.params`` by the hybrid PSO of section IV.

@@ -15,12 +15,10 @@ from __future__ import annotations
 import argparse
 import asyncio
 import importlib
-import importlib.util
 import inspect
 import json
 import math
 import re
-import sys
 import tempfile
 import threading
 from contextlib import asynccontextmanager
@@ -41,7 +39,8 @@ from ..calibration import Calibration, calibrate
 from ..errors import DegenerateError, EyetohandError, InputError, MappingError
 from ..io import jsonable
 from ..models import MODELS, get_model
-from ..optimize import OPTIMIZER_SUMMARIES, OPTIMIZERS, get_optimizer
+from ..optimize import OPTIMIZERS, check_settings
+from ..robust import OUTLIER_MODES
 from ..pairs import PointPairs, load_pairs, pairs_from_records
 from .jobs import Job, JobManager, TooManyJobs
 from .security import Guard
@@ -262,56 +261,39 @@ def _pairs(req: CalibrationRequest) -> PointPairs:
     return pairs_from_records({"units": req.units or "mm", "pairs": records}, source="request")
 
 
-def _optional(module: str) -> Any | None:
-    """The library module ``module`` if it exists (others add them over time)."""
-    try:
-        return importlib.import_module(module)
-    except ModuleNotFoundError as exc:
-        if exc.name == module:
-            return None
-        raise
-
-
-def _has(module: str) -> bool:
-    try:
-        return importlib.util.find_spec(module) is not None
-    except ModuleNotFoundError:
-        return False
-
-
 def residual_rows(cal: Calibration) -> list[dict[str, Any]]:
     """Per-pair residual records: :meth:`Calibration.residuals` formatted for the page.
 
-    ``du, dv`` express the residual in pixels, for drawing it over the image:
-    the pixel shift whose image under the calibration's own mapping (its local
-    derivative, by one-pixel differences of :meth:`Calibration.map`) is
-    closest to the residual.
+    ``du, dv`` express the residual in pixels, for drawing it over the image
+    (:meth:`Calibration.pixel_residuals`).
     """
     res = cal.residuals()
-    rejected = {str(r.get("id")) for r in (cal.diagnostics.get("outliers") or {}).get("rejected", [])
-                if isinstance(r, dict)}
+    outlier = ~cal.inliers
     norms = np.linalg.norm(res, axis=1)
     uv = cal.pairs.uv
-    try:
-        z = cal.pairs.z if cal.model.multi_height else None
-        base = cal.map(uv, z)
-        jac = np.stack([cal.map(uv + [1.0, 0.0], z) - base, cal.map(uv + [0.0, 1.0], z) - base], axis=-1)  # (N, 3, 2)
-        duv = np.einsum("nij,nj->ni", np.linalg.pinv(jac), res)
-        duv = np.where(np.isfinite(duv), duv, np.nan)
-    except (EyetohandError, np.linalg.LinAlgError):
-        duv = np.full((len(uv), 2), np.nan)
+    duv = cal.pixel_residuals()
     out = []
-    for pid, p, d, n, q in zip(cal.pairs.ids, uv.tolist(), res.tolist(), norms.tolist(), duv.tolist()):
+    for pid, p, d, n, q, o in zip(cal.pairs.ids, uv.tolist(), res.tolist(), norms.tolist(), duv.tolist(), outlier):
         out.append({"id": pid, "u": p[0], "v": p[1], "dx": d[0], "dy": d[1], "dz": d[2], "norm": n,
                     "du": q[0] if math.isfinite(q[0]) else None, "dv": q[1] if math.isfinite(q[1]) else None,
-                    "outlier": pid in rejected})
+                    "outlier": bool(o)})
     return out
 
 
 def calibration_view(cid: str, cal: Calibration) -> dict[str, Any]:
     return {"id": cid, "created": cal.created, "units": cal.units, "model": cal.model.kind,
-            "n_params": cal.model.n_params, "optimizer": cal.optimizer, "metrics": cal.metrics,
-            "diagnostics": cal.diagnostics, "history": cal.history, "residuals": residual_rows(cal)}
+            "n_params": cal.model.n_params, "optimizer": cal.optimizer.to_dict(), "metrics": cal.metrics,
+            "diagnostics": diagnostics_view(cal), "history": cal.history, "residuals": residual_rows(cal)}
+
+
+def diagnostics_view(cal: Calibration) -> dict[str, Any]:
+    """The calibration's diagnostics for the page, with its outlier report and model selection."""
+    out = dict(cal.diagnostics)
+    if cal.selection is not None:
+        out["selection"] = cal.selection.to_dict()
+    if cal.outliers is not None:
+        out["outliers"] = cal.outliers.to_dict()
+    return out
 
 
 def library_defaults() -> dict[str, Any]:
@@ -468,34 +450,22 @@ def create_app(data_dir: str | Path | None = None, *, token: str | None = None,
         """The model registry (for the model menu): kind, summary, whether it maps at several heights."""
         out = [{"kind": k, "summary": cls.summary, "multi_height": bool(cls.multi_height),
                 "min_pairs": int(cls.min_pairs())} for k, cls in MODELS.items()]
-        if _has("eyetohand.select") and "auto" not in MODELS:
-            out.append({"kind": "auto", "summary": "choose the model by cross-validation",
-                        "multi_height": False, "min_pairs": 0})
+        out.append({"kind": "auto", "summary": "choose the model by cross-validation",
+                    "multi_height": False, "min_pairs": 0})
         return out
 
     @app.get("/api/optimizers", tags=["registries"])
     async def optimizers() -> list[dict[str, Any]]:
         """The optimizer registry (for the optimizer menu): name, summary and presets where defined."""
-        out = []
-        for name, fn in OPTIMIZERS.items():
-            mod = sys.modules.get(getattr(fn, "__module__", ""), None)
-            presets = getattr(mod, "PRESETS", None) if mod is not None and mod.__name__ != "eyetohand.optimize" else None
-            out.append({"name": name, "summary": OPTIMIZER_SUMMARIES.get(name, ""),
-                        "presets": sorted(presets) if isinstance(presets, dict) else []})
-        return out
+        return [{"name": name, "summary": spec.summary, "presets": sorted(spec.presets) if len(spec.presets) > 1 else []}
+                for name, spec in OPTIMIZERS.items()]
 
     @app.get("/api/features", tags=["registries"])
     async def features() -> dict[str, Any]:
-        """Optional parts of the library present in this installation (the page shows what exists)."""
-        robust = _optional("eyetohand.robust") if _has("eyetohand.robust") else None
-        modes = None
-        for attr in ("MODES", "OUTLIER_MODES"):
-            if robust is not None and isinstance(getattr(robust, attr, None), (dict, list, tuple)):
-                modes = ["none"] + [m for m in getattr(robust, attr) if m != "none"]
-        return {"defaults": library_defaults(),
-                "auto": _has("eyetohand.select"), "outliers": modes or ["none"],
-                "detect": _has("eyetohand.detect") and _has("eyetohand.workflow"),
-                "paper_compare": _has("eyetohand.paper_repro")}
+        """What the page offers: the library's defaults, the outlier modes, automatic model choice,
+        detection and the paper comparison."""
+        return {"defaults": library_defaults(), "auto": True, "outliers": list(OUTLIER_MODES),
+                "detect": True, "paper_compare": True}
 
     # ----------------------------------------------------------------- pairs
     @app.get("/api/datasets/paper", tags=["pairs"], response_model=PairsOut)
@@ -523,10 +493,7 @@ def create_app(data_dir: str | Path | None = None, *, token: str | None = None,
                      robot: Annotated[UploadFile, File(description="robot log CSV (columns image,x,y,z)")],
                      units: Annotated[Optional[str], Form(description="robot unit (default mm)")] = None
                      ) -> dict[str, Any]:
-        """Detect the target in each image and pair the detections with the robot log (when the
-        installed eyetohand has detection)."""
-        if not (_has("eyetohand.detect") and _has("eyetohand.workflow")):
-            return JSONResponse({"detail": "this eyetohand has no target detection yet"}, status_code=501)
+        """Detect the target in each image and pair the detections with the robot log."""
         return jsonable(_pairs_from_uploads(images, robot, units), nonfinite_as_null=True)
 
     # ----------------------------------------------------------------- calibrations
@@ -538,13 +505,12 @@ def create_app(data_dir: str | Path | None = None, *, token: str | None = None,
         if req.settings is not None:
             _check_finite(req.settings, "settings")
         pairs = _pairs(req)
-        run = get_optimizer(kw.get("optimizer", lib.get("optimizer", "none")))
         # optimizer settings are checked now (422 at once), not in the job's worker thread
-        resolve = getattr(sys.modules.get(getattr(run, "__module__", "")), "resolve_settings", None)
-        if callable(resolve) and req.settings is not None:
-            resolve(req.settings)
-        model = kw.get("model", lib.get("model", "paper"))
-        if model != "auto" or not _has("eyetohand.select"):
+        check_settings(kw.get("optimizer", lib.get("optimizer", "lsq")), req.settings)
+        if kw.get("outliers", lib.get("outliers")) not in OUTLIER_MODES:
+            raise InputError(f"outlier mode must be one of {', '.join(OUTLIER_MODES)}; got {kw.get('outliers')!r}")
+        model = kw.get("model", lib.get("model", "auto"))
+        if model != "auto":
             get_model(model).check(pairs)
         else:  # automatic choice: the library says which candidates fit; refuse the hopeless case now
             fewest = min(cls.min_pairs() for cls in MODELS.values())
@@ -671,10 +637,8 @@ def create_app(data_dir: str | Path | None = None, *, token: str | None = None,
                       preset: Annotated[str, Query(max_length=32, description="PSO preset")] = "paper"
                       ) -> Any:
         """The paper-style comparison of methods on the paper's check points
-        (eyetohand.paper_repro.reproduce), when the installed eyetohand has it."""
-        repro = _optional("eyetohand.paper_repro")
-        if repro is None or not hasattr(repro, "reproduce"):
-            return JSONResponse({"detail": "this eyetohand has no paper reproduction yet"}, status_code=501)
+        (eyetohand.paper_repro.reproduce)."""
+        from .. import paper_repro as repro
         key = (seed, preset)
         with compare_lock:
             if key not in compare_cache:
