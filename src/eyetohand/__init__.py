@@ -8,8 +8,7 @@ The main entry points::
     xyz = eyetohand.Calibration.load("calib.json").map(uv)
 """
 
-__version__ = "0.1.0"
-
+from .version import __version__
 from .errors import (CalibrationFileError, DegenerateError, DetectionError,  # noqa: E402
                      EyetohandError, InputError, MappingError)
 from .pairs import PointPairs, load_pairs, pairs_from_arrays, pairs_from_records  # noqa: E402

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from . import __version__
+from .version import __version__
 from .errors import CalibrationFileError, InputError
 from .fit import FitCache, fit_model
 from .io import atomic_write_text

@@ -113,7 +113,7 @@ def _plane_tol(xyz: np.ndarray, tol: float | None) -> float:
 
 # --------------------------------------------------------------------------- parsing
 
-def _number(text: str, where: str, col: str) -> float:
+def parse_number(text: str, where: str, col: str) -> float:
     s = text.strip()
     if s == "":
         raise InputError(f"{where}: column {col!r} is empty")
@@ -224,7 +224,7 @@ def load_pairs(path: str | Path, units: str | None = None) -> PointPairs:
     vals = np.empty((n, 5))
     for j, c in enumerate(REQUIRED):
         for i in range(n):
-            vals[i, j] = _number(cols[c][i], f"{name} line {lines[i]}", c)
+            vals[i, j] = parse_number(cols[c][i], f"{name} line {lines[i]}", c)
     ids = [s.strip() for s in cols["id"]] if "id" in cols else [str(i) for i in range(n)]
     for i, s in enumerate(ids):
         if s == "":

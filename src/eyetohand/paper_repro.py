@@ -32,7 +32,7 @@ from typing import Any
 
 import numpy as np
 
-from . import __version__
+from .version import __version__
 from .datasets import paper as paper_data
 from .errors import InputError
 from .io import atomic_write_bytes, atomic_write_text

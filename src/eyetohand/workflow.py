@@ -42,7 +42,7 @@ import numpy as np
 from .detect import IMAGE_EXTENSIONS, OK, Detection, detect_file, draw_detection
 from .errors import InputError
 from .io import atomic_write_bytes, atomic_write_text
-from .pairs import PointPairs, _number, pairs_from_arrays, read_table
+from .pairs import PointPairs, parse_number, pairs_from_arrays, read_table
 
 DETECTION_COLUMNS = ("image", "u", "v", "radius", "status")
 
@@ -193,10 +193,10 @@ def read_detections(path: str | Path) -> list[_Row]:
             for c in ("u", "v"):
                 if c not in cols:
                     raise InputError(f"{name}: missing column {c!r}; a row with status 'ok' needs u and v")
-            u = _number(cols["u"][i], where, "u")
-            v = _number(cols["v"][i], where, "v")
+            u = parse_number(cols["u"][i], where, "u")
+            v = parse_number(cols["v"][i], where, "v")
             r = cols.get("radius", [""] * len(lines))[i].strip()
-            radius = _number(r, where, "radius") if r else math.nan
+            radius = parse_number(r, where, "radius") if r else math.nan
             det = Detection(u=u, v=v, radius=radius, status=OK)
         else:
             det = Detection(status=status)
@@ -215,7 +215,7 @@ def read_robot_log(path: str | Path) -> list[_Row]:
         image = cols["image"][i].strip()
         if not image:
             raise InputError(f"{where}: column 'image' is empty")
-        xyz = np.array([_number(cols[c][i], where, c) for c in ("x", "y", "z")])
+        xyz = np.array([parse_number(cols[c][i], where, c) for c in ("x", "y", "z")])
         rows.append(_Row(image_key(image), line, xyz=xyz))
     _no_duplicates(rows, name, "robot position")
     return rows

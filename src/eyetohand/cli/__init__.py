@@ -20,7 +20,7 @@ COMMANDS = ["calibrate", "map", "paper", "simulate", "detect", "report", "serve"
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from .. import __version__
+    from ..version import __version__
     parser = argparse.ArgumentParser(
         prog="eyetohand",
         description="Eye-to-hand robot calibration: pixels to robot coordinates.")

@@ -21,15 +21,15 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def read_points(path: str) -> tuple[list[str] | None, np.ndarray, np.ndarray | None]:
     """(ids or None, uv (N, 2), z (N,) or None) from a CSV with u,v[,z][,id]."""
-    from ..pairs import _number, read_table
+    from ..pairs import parse_number, read_table
     from pathlib import Path
     cols, lines, _ = read_table(path, ("u", "v"), ("z", "id"))
     name = Path(path).name
-    uv = np.array([[_number(cols[c][i], f"{name} line {lines[i]}", c) for c in ("u", "v")]
+    uv = np.array([[parse_number(cols[c][i], f"{name} line {lines[i]}", c) for c in ("u", "v")]
                    for i in range(len(lines))])
     z = None
     if "z" in cols:
-        z = np.array([_number(cols["z"][i], f"{name} line {lines[i]}", "z") for i in range(len(lines))])
+        z = np.array([parse_number(cols["z"][i], f"{name} line {lines[i]}", "z") for i in range(len(lines))])
     ids = [s.strip() for s in cols["id"]] if "id" in cols else None
     return ids, uv, z
 

@@ -34,7 +34,7 @@ from fastapi.staticfiles import StaticFiles
 from starlette.routing import Route
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from .. import __version__
+from ..version import __version__
 from ..calibration import Calibration, calibrate
 from ..errors import DegenerateError, EyetohandError, InputError, MappingError
 from ..io import jsonable
