@@ -80,6 +80,9 @@ FAST_FOLDS = True
 GN_STEPS = 3
 #: most numbers in one batched forward call of the fold refits (folds are taken in groups below it)
 GN_BUDGET = 4_000_000
+#: the fold refits stop once no fold's sum of squares falls by more than this (relative): the
+#: ``ftol`` of :data:`CV_LSQ_SETTINGS`
+GN_FTOL = 1e-8
 #: registered models never chosen automatically (see the module docstring)
 EXCLUDED = ("paper",)
 
@@ -324,7 +327,8 @@ def _gauss_newton_folds(start: Model, pairs: PointPairs, train_mask: np.ndarray,
     (:func:`eyetohand.numerics.central_jacobian`) of a group at once, and
     the groups keep that call below :data:`GN_BUDGET` numbers.  From a start
     one pair away the steps converge quadratically; they stop once no fold's
-    sum of squares falls by more than 1e-12 (relative).  Returns None (the
+    sum of squares falls by more than :data:`GN_FTOL` (relative).  All folds
+    start at ``start``, so the first step's Jacobian is computed once for all.  Returns None (the
     caller then refines each fold by ``lsq``) when a step does not lower a
     fold's sum of squares.  Raises DegenerateError when a training fold does
     not determine the model: its Gauss-Newton matrix has a lower rank
@@ -352,18 +356,21 @@ def _gauss_newton_folds(start: Model, pairs: PointPairs, train_mask: np.ndarray,
 
         with np.errstate(all="ignore"):
             s_prev = ssr(theta)
+            J0 = numerics.central_jacobian(f, p0, h)[None, :, :2, :]          # every fold starts at p0
             for step in range(steps):
-                J = numerics.central_jacobian(f, theta, h)[..., :2, :]     # (F, N, 2, D)
+                # (F, N, 2, D): at the start one Jacobian serves every fold
+                J = J0 if step == 0 else numerics.central_jacobian(f, theta, h)[..., :2, :]
                 r = f(theta)[..., :2] - xy                                 # (F, N, 2)
-                A = np.einsum("fnkd,fn,fnke->fde", J, W, J)
-                g = np.einsum("fnkd,fn,fnk->fd", J, W, r)
+                Jb = np.broadcast_to(J, (F,) + J.shape[1:])
+                A = np.einsum("fnkd,fn,fnke->fde", Jb, W, Jb)
+                g = np.einsum("fnkd,fn,fnk->fd", Jb, W, r)
                 if step == 0:
                     _check_fold_ranks(start, pairs, train_mask, chunk, J[0], A)
                 new = theta - np.einsum("fde,fe->fd", numerics.pinv(A), g)
                 s_new = ssr(new)
                 if not np.all(np.isfinite(s_new)) or np.any(s_new > s_prev * (1 + 1e-6) + 1e-300):
                     return None
-                done = np.all(s_prev - s_new <= 1e-12 * s_prev)
+                done = np.all(s_prev - s_new <= GN_FTOL * s_prev)
                 theta, s_prev = new, s_new
                 if done:
                     break
