@@ -29,7 +29,7 @@ from .units import check_units
 
 SCHEMA = "eyetohand.calibration"
 #: most pairs :func:`calibrate` takes (memory and time stay linear in the number of pairs below it)
-MAX_PAIRS = 100_000
+MAX_PAIRS = 10_000
 #: 2: the outlier report and the model selection at the top level, the optimizer's status;
 #: files of version 1 (both inside ``diagnostics``, no status) still load
 SCHEMA_VERSION = 2
