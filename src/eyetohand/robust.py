@@ -348,6 +348,9 @@ def _find_outliers(cls: type[Model], pairs: PointPairs, mode: str, seed: int | N
                    cache: FitCache) -> OutlierReport:
     model_kind = cls.kind
     cls.check(pairs)
+    # a model with the same maps on these pairs gives the same residuals and leverages at the
+    # least-squares fit, so the same decisions (the paper model at one height: the affine model)
+    cls = cls.same_family(pairs) or cls
     n = len(pairs)
     q = 2
     floor = _scale_floor(pairs)

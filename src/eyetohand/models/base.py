@@ -83,6 +83,14 @@ class Model(ABC):
     def _fit(cls, pairs: PointPairs, **options: Any) -> "Model":
         ...
 
+    @classmethod
+    def same_family(cls, pairs: PointPairs) -> type["Model"] | None:
+        """Optional: a model class that represents exactly the same maps (x, y) on these pairs and
+        is cheaper to fit by least squares; the outlier search tests the pairs with it, which
+        gives the same decisions (same residuals and leverages at the least-squares fit).
+        ``None`` (the default): none."""
+        return None
+
     # ----------------------------------------------------------------- mapping
     @abstractmethod
     def forward(self, params: np.ndarray, uv: np.ndarray, z: np.ndarray) -> np.ndarray:

@@ -41,6 +41,7 @@ import numpy as np
 from .. import _jit
 from ..errors import DegenerateError
 from ..pairs import PointPairs
+from .affine import AffineModel
 from .base import Model, normalisation, planar_state
 from .multiheight import norm3_state, solve_dlt3
 
@@ -69,6 +70,14 @@ class PaperModel(Model):
             raise DegenerateError(
                 f"model 'paper' with points at several heights solves eq. (5)-(6) for 11 unknowns and "
                 f"needs 2n > 11, at least 6 pairs; got {len(pairs)}")
+
+    @classmethod
+    def same_family(cls, pairs: PointPairs) -> type[Model] | None:
+        """At one height the maps of eq. (10)-(13) are the affine maps of the image onto the plane:
+        the affine model (closed-form least squares) represents the same x, y maps."""
+        if pairs.is_coplanar():
+            return AffineModel
+        return None
 
     @property
     def B(self) -> np.ndarray:
