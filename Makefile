@@ -25,6 +25,7 @@ demo: $(VENV)/.installed
 	$(BIN)/eyetohand paper --out paper-results
 
 test: $(VENV)/.installed-dev
+	bash scripts/ensure-chromium.sh
 	$(BIN)/python -m pytest
 
 bench: $(VENV)/.installed-dev
