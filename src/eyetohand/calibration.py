@@ -24,6 +24,7 @@ from .models import Model, get_model, model_from_dict
 from .optimize import OptimResult, Progress, get_optimizer
 from .pairs import PointPairs, pairs_from_records
 from .robust import OUTLIER_MODES, OutlierReport
+from .rotation import ANGLE_TOL, ToolOffset, angle_groups, single_angle_map_check
 from .select import Selection
 from .units import check_units
 
@@ -65,6 +66,10 @@ class Calibration:
         The outlier search (None when it was not asked for).
     selection : Selection or None
         The automatic model choice (None when the model was named).
+    tool_offset : ToolOffset or None
+        The target's offset from the robot's point, estimated from poses at several tool angles
+        (None when the pairs have one angle or none): the model then maps a pixel to the target
+        point itself, and :meth:`map` returns the position to command at a tool angle.
     diagnostics : dict
         Conditioning, calibrated area (``hull``), warnings, noise and uncertainty, CV estimate.
     """
@@ -75,6 +80,7 @@ class Calibration:
     metrics: dict[str, Any]
     outliers: OutlierReport | None = None
     selection: Selection | None = None
+    tool_offset: ToolOffset | None = None
     diagnostics: dict[str, Any] = field(default_factory=dict)
     created: str = field(default_factory=lambda: _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"))
     eyetohand_version: str = __version__
@@ -88,21 +94,58 @@ class Calibration:
         """Best fitness after each generation or iteration of the optimizer."""
         return self.optimizer.history
 
-    def map(self, uv: Any, z: Any = None) -> np.ndarray:
-        """Robot coordinates (N, 3) of pixels ``uv`` (N, 2) at height ``z``
-        (scalar or (N,); default: the working height of a single-height model)."""
-        return self.model(uv, z)
+    @property
+    def tool_angle(self) -> float | None:
+        """The one tool angle of the calibration pairs (degrees), when they have ``rz`` and all
+        share it: the map holds at that angle only.  None otherwise."""
+        if self.pairs.rz is None or self.tool_offset is not None:
+            return None
+        angles, _ = angle_groups(self.pairs.rz)
+        return float(angles[0]) if len(angles) == 1 else None
+
+    def map(self, uv: Any, z: Any = None, rz: Any = None) -> np.ndarray:
+        """Robot coordinates (N, 3) of pixels ``uv`` (N, 2) at height ``z`` (scalar or (N,);
+        default: the working height of a single-height model).
+
+        With a tool offset (:attr:`tool_offset`), the position to command at tool angle ``rz``
+        (degrees, scalar or (N,); default the reference angle) so that the target lands on the
+        pixel's robot position; without one, ``rz`` must be the calibration's own angle, if given.
+        """
+        xyz = self.model(uv, z)
+        if self.tool_offset is not None:
+            one = xyz.ndim == 1
+            out = self.tool_offset.command(np.atleast_2d(xyz), rz)
+            return out[0] if one else out
+        single_angle_map_check(self.tool_angle, rz)
+        return xyz
+
+    def robot_angle(self, uv: Any, angle: Any, z: Any = None) -> np.ndarray:
+        """Direction in the robot frame (degrees about +z, (N,)) of image angles ``angle``
+        (degrees from the image u axis toward v, (N,) or scalar) at pixels ``uv`` (N, 2), through
+        the map's local Jacobian there (so perspective, lens distortion and mirrored frames are
+        accounted for)."""
+        uv = np.atleast_2d(np.asarray(uv, dtype=float))
+        zz = self.model.heights_for(z, len(uv))
+        a = np.radians(np.broadcast_to(np.asarray(angle, dtype=float), (len(uv),)))
+        J = self.model.pixel_jacobian(uv, zz)[:, :2, :]                     # (N, 2, 2)
+        d = np.einsum("nij,nj->ni", J, np.column_stack([np.cos(a), np.sin(a)]))
+        return np.degrees(np.arctan2(d[:, 1], d[:, 0]))
+
+    def target_pairs(self) -> PointPairs:
+        """The calibration pairs as the map was fitted to them: with a tool offset, each robot
+        point replaced by the target's position ``F + R(rz) o``; else the pairs themselves."""
+        return self.pairs if self.tool_offset is None else self.tool_offset.targets(self.pairs)
 
     def residuals(self) -> np.ndarray:
         """Mapped minus actual robot position of every calibration pair (N, 3),
-        rejected outliers included."""
-        return self.model.residuals(self.pairs)
+        rejected outliers included (of the target point, with a tool offset)."""
+        return self.model.residuals(self.target_pairs())
 
     def pixel_residuals(self) -> np.ndarray:
         """Every pair's residual as a pixel shift (N, 2): the shift ``d`` of its pixel with
         ``J d = (dx, dy)``, ``J`` the local d(x, y)/d(u, v) of the mapping there (for drawing
         residuals over the image).  NaN where the mapping is singular."""
-        p = self.pairs
+        p = self.target_pairs()
         J = self.model.pixel_jacobian(p.uv, p.z)[:, :2, :]                  # (N, 2, 2)
         res = self.residuals()[:, :2]
         det = J[:, 0, 0] * J[:, 1, 1] - J[:, 0, 1] * J[:, 1, 0]
@@ -125,9 +168,10 @@ class Calibration:
         return [] if self.outliers is None else self.outliers.rejected_ids
 
     def fitted_pairs(self) -> PointPairs:
-        """The pairs the model was fitted to."""
+        """The pairs the model was fitted to (:meth:`target_pairs` less rejected outliers)."""
         inl = self.inliers
-        return self.pairs if inl.all() else self.pairs.subset(np.flatnonzero(inl))
+        t = self.target_pairs()
+        return t if inl.all() else t.subset(np.flatnonzero(inl))
 
     def inside(self, uv: Any) -> np.ndarray:
         """(N,) bool: pixel ``uv`` (N, 2) is inside or on the convex hull of the
@@ -151,6 +195,7 @@ class Calibration:
             "metrics": self.metrics,
             "outliers": None if self.outliers is None else self.outliers.to_dict(),
             "selection": None if self.selection is None else self.selection.to_dict(),
+            "tool_offset": None if self.tool_offset is None else self.tool_offset.to_dict(),
             "diagnostics": self.diagnostics,
             "pairs": self.pairs.to_records(),
         }
@@ -211,10 +256,14 @@ class Calibration:
             optim = OptimResult.from_dict(data["optimizer"], model.params, [float(f) for f in hist])
             report = None if outl is None else OutlierReport.from_dict(outl, pairs.ids)
             selection = None if sel is None else Selection.from_dict(sel)
+            toff = data.get("tool_offset")
+            tool_offset = None if toff is None else ToolOffset.from_dict(toff)
+            if tool_offset is not None and pairs.rz is None:
+                raise ValueError("'tool_offset' is given but the pairs have no tool angle 'rz'")
         except (ValueError, TypeError, KeyError) as exc:
             raise bad(str(exc) if isinstance(exc, ValueError) else f"a malformed record ({exc!r})") from None
         cal = cls(model=model, pairs=pairs, optimizer=optim, metrics=data["metrics"], outliers=report,
-                  selection=selection, diagnostics=diagnostics,
+                  selection=selection, tool_offset=tool_offset, diagnostics=diagnostics,
                   created=str(data.get("created", "")), eyetohand_version=str(data.get("eyetohand_version", "?")))
         # the parameters must reproduce the stored fit: catches edited or truncated files
         stored = data["metrics"].get("rms")
@@ -249,8 +298,14 @@ class Calibration:
         u = self.units
         rejected = len(self.pairs) - m["n"]
         fitted = f"{m['n']} pairs" + (f" ({rejected} outlier{'s' if rejected > 1 else ''} left out)" if rejected else "")
-        return (f"model {self.model.kind} ({self.model.n_params} parameters), optimizer {opt}, "
-                f"{fitted}: rms {m['rms']:.4f} {u}, max {m['max']:.4f} {u}")
+        out = (f"model {self.model.kind} ({self.model.n_params} parameters), optimizer {opt}, "
+               f"{fitted}: rms {m['rms']:.4f} {u}, max {m['max']:.4f} {u}")
+        if self.tool_offset is not None:
+            out += "\n" + self.tool_offset.describe(u)
+        elif self.tool_angle is not None:
+            out += (f"\ntool angle: every pair at rz = {self.tool_angle:g}; the target's offset from the robot's "
+                    "point is not identifiable, and the map holds at that angle only")
+        return out
 
 
 def calibrate(pairs: PointPairs, model: str = "auto", optimizer: str = "lsq", seed: int | None = 0,
@@ -294,6 +349,14 @@ def calibrate(pairs: PointPairs, model: str = "auto", optimizer: str = "lsq", se
         raise InputError(f"`seed` must be a non-negative integer or None; got {seed!r}")
     spec = get_optimizer(optimizer)
     checked = spec.settings(settings)                 # bad settings fail before any work
+    if pairs.rz is not None and len(angle_groups(pairs.rz)[0]) > 1:
+        return _calibrate_rotation(pairs, model, optimizer, seed, checked, progress, outliers)
+    return _calibrate(pairs, model, optimizer, seed, settings, checked, progress, outliers)
+
+
+def _calibrate(pairs: PointPairs, model: str, optimizer: str, seed: int | None, settings: Any, checked: Any,
+               progress: Progress | None, outliers: str) -> Calibration:
+    """:func:`calibrate` of pairs whose robot points are the target's (no tool offset to estimate)."""
     cache = FitCache(pairs)
     selection = None
     if model == "auto":
@@ -317,6 +380,46 @@ def calibrate(pairs: PointPairs, model: str = "auto", optimizer: str = "lsq", se
     return Calibration(model=final, pairs=pairs, optimizer=fit.result,
                        metrics=residual_metrics(final.residuals(fit_pairs)),  # on the pairs fitted
                        outliers=report, selection=selection, diagnostics=diagnostics)
+
+
+
+def _calibrate_rotation(pairs: PointPairs, model: str, optimizer: str, seed: int | None, checked: Any,
+                        progress: Progress | None, outliers: str) -> Calibration:
+    """:func:`calibrate` of pairs at several tool angles: the map and the target's offset together.
+
+    1. The pairs at the reference angle (the grid) choose the model, reject outliers and give a
+       first map; it sends a pixel to the robot's point at that angle.
+    2. The rotated poses give a first offset by linear least squares through that map
+       (:func:`eyetohand.rotation.initial_offset`).
+    3. Outliers are searched on all pairs with the robot points moved to the target at that
+       offset; the offset is then refined jointly with the map on the inliers
+       (:func:`eyetohand.rotation.estimate`).
+    4. The final calibration is the chosen model fitted (with the optimizer asked for) to the
+       targets at the refined offset, outliers searched again there.
+    """
+    from .rotation import check_identifiable, estimate, initial_offset, reference_angle
+    check_identifiable(pairs)
+    ref = reference_angle(pairs.rz)
+    at_ref = np.flatnonzero(np.abs(pairs.rz - ref) <= ANGLE_TOL)
+    grid = pairs.subset(at_ref)
+    lsq = get_optimizer("lsq").settings(None)
+    first = _calibrate(grid, model, "lsq", seed, None, lsq, None, outliers)
+    kind = first.model.kind
+    f = first.model.forward(first.model.params, pairs.uv, pairs.z)
+    o0 = initial_offset(f, pairs, ref)
+    start = ToolOffset(o0, np.zeros((2, 2)), ref, [])
+    mask = np.ones(len(pairs), dtype=bool)
+    if outliers != "none":
+        from .robust import find_outliers
+        mask = find_outliers(start.targets(pairs), kind, mode=outliers, seed=seed).inliers
+    fit_pairs = pairs if mask.all() else pairs.subset(np.flatnonzero(mask))
+    offset, _ = estimate(fit_pairs, lambda t: fit_model(kind, t, "lsq").model, o0, ref)
+    targets = offset.targets(pairs)
+    cal = _calibrate(targets, kind, optimizer, seed, checked, checked, progress, outliers)
+    cal.pairs = pairs
+    cal.tool_offset = offset
+    cal.selection = first.selection       # the model was chosen on the grid, at the reference angle
+    return cal
 
 
 def describe_fit(model: Model, pairs: PointPairs, selection: Selection | None = None) -> dict[str, Any]:

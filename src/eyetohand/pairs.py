@@ -42,6 +42,9 @@ class PointPairs:
         Robot length unit (``"mm"`` by default).
     source : str
         Where the pairs came from, for messages.
+    rz : (N,) ndarray of float64 or None
+        The robot's tool angle at each pair, degrees about the robot's +z axis (the optional
+        column ``rz``); None when the file has none.
     """
 
     uv: np.ndarray
@@ -50,6 +53,7 @@ class PointPairs:
     units: str = "mm"
     source: str = "<array>"
     _lines: tuple[int, ...] | None = field(default=None, repr=False)
+    rz: np.ndarray | None = None
 
     def __len__(self) -> int:
         return self.uv.shape[0]
@@ -71,13 +75,23 @@ class PointPairs:
         return PointPairs(
             self.uv[idx].copy(), self.xyz[idx].copy(),
             tuple(self.ids[i] for i in idx), self.units, self.source, lines,
+            None if self.rz is None else self.rz[idx].copy(),
         )
 
+    def with_xyz(self, xyz: np.ndarray) -> "PointPairs":
+        """The same pairs (ids, pixels, angles) with other robot points ``xyz`` (N, 3)."""
+        return PointPairs(self.uv, np.asarray(xyz, dtype=float), self.ids, self.units, self.source,
+                          self._lines, self.rz)
+
     def to_records(self) -> list[dict[str, Any]]:
-        return [
+        out = [
             {"id": i, "u": float(a), "v": float(b), "x": float(c), "y": float(d), "z": float(e)}
             for i, (a, b), (c, d, e) in zip(self.ids, self.uv, self.xyz)
         ]
+        if self.rz is not None:
+            for rec, r in zip(out, self.rz):
+                rec["rz"] = float(r)
+        return out
 
     def to_dict(self) -> dict[str, Any]:
         return {"units": self.units, "pairs": self.to_records()}
@@ -218,18 +232,21 @@ def load_pairs(path: str | Path, units: str | None = None) -> PointPairs:
             raise InputError(f"{path.name}: not valid JSON (line {exc.lineno}, column {exc.colno}: {exc.msg})") from None
         pairs = pairs_from_records(data, source=path.name, units=units)
         return pairs
-    cols, lines, _ = read_table(path, REQUIRED, ("id",))
+    cols, lines, _ = read_table(path, REQUIRED, ("id", "rz"))
     name = path.name
     n = len(lines)
     vals = np.empty((n, 5))
     for j, c in enumerate(REQUIRED):
         for i in range(n):
             vals[i, j] = parse_number(cols[c][i], f"{name} line {lines[i]}", c)
+    rz = None
+    if "rz" in cols:
+        rz = np.array([parse_number(cols["rz"][i], f"{name} line {lines[i]}", "rz") for i in range(n)])
     ids = [s.strip() for s in cols["id"]] if "id" in cols else [str(i) for i in range(n)]
     for i, s in enumerate(ids):
         if s == "":
             raise InputError(f"{name} line {lines[i]}: column 'id' is empty")
-    return _make(vals[:, :2], vals[:, 2:], ids, units or "mm", name, tuple(lines))
+    return _make(vals[:, :2], vals[:, 2:], ids, units or "mm", name, tuple(lines), rz)
 
 
 def pairs_from_records(data: Any, source: str = "<json>", units: str | None = None) -> PointPairs:
@@ -247,6 +264,8 @@ def pairs_from_records(data: Any, source: str = "<json>", units: str | None = No
     n = len(data)
     vals = np.empty((n, 5))
     ids: list[str] = []
+    with_rz = isinstance(data[0], dict) and "rz" in data[0]
+    rz = np.empty(n) if with_rz else None
     for i, rec in enumerate(data):
         where = f"{source}: pairs[{i}]"
         if not isinstance(rec, dict):
@@ -260,16 +279,25 @@ def pairs_from_records(data: Any, source: str = "<json>", units: str | None = No
             if not math.isfinite(v):
                 raise InputError(f"{where}.{c} is {v}; every value must be finite")
             vals[i, j] = float(v)
+        if ("rz" in rec) != with_rz:
+            raise InputError(f"{where}: give the tool angle 'rz' for every pair or for none "
+                             f"(pairs[0] {'has' if with_rz else 'has no'} 'rz')")
+        if with_rz:
+            v = rec["rz"]
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise InputError(f"{where}.rz is not a finite number ({v!r})")
+            rz[i] = float(v)
         ids.append(str(rec.get("id", i)))
     try:
-        return _make(vals[:, :2], vals[:, 2:], ids, units or file_units or "mm", source, None)
+        return _make(vals[:, :2], vals[:, 2:], ids, units or file_units or "mm", source, None, rz)
     except InputError as exc:
         raise InputError(str(exc)) from None
 
 
 def pairs_from_arrays(uv: Any, xyz: Any, ids: Sequence[Any] | None = None, units: str = "mm",
-                      source: str = "<array>") -> PointPairs:
-    """Validated pairs from ``uv`` (N, 2) and ``xyz`` (N, 3) (or (N, 2) with z = 0)."""
+                      source: str = "<array>", rz: Any = None) -> PointPairs:
+    """Validated pairs from ``uv`` (N, 2) and ``xyz`` (N, 3) (or (N, 2) with z = 0), and the
+    tool angles ``rz`` (N,) in degrees when the robot reports them."""
     try:
         uv = np.asarray(uv, dtype=float)
         xyz = np.asarray(xyz, dtype=float)
@@ -292,13 +320,23 @@ def pairs_from_arrays(uv: Any, xyz: Any, ids: Sequence[Any] | None = None, units
     ids = [str(i) for i in range(len(uv))] if ids is None else [str(s) for s in ids]
     if len(ids) != len(uv):
         raise InputError(f"`ids` has {len(ids)} entries for {len(uv)} pairs")
-    return _make(uv.copy(), xyz.copy(), ids, units, source, None)
+    if rz is not None:
+        try:
+            rz = np.asarray(rz, dtype=float).reshape(-1)
+        except (TypeError, ValueError):
+            raise InputError("`rz` must be numbers (degrees)") from None
+        if rz.size != len(uv):
+            raise InputError(f"`rz` has {rz.size} entries for {len(uv)} pairs")
+        if not np.isfinite(rz).all():
+            raise InputError(f"pair {int(np.argmax(~np.isfinite(rz)))}: rz is not finite")
+        rz = rz.copy()
+    return _make(uv.copy(), xyz.copy(), ids, units, source, None, rz)
 
 
 def _make(uv: np.ndarray, xyz: np.ndarray, ids: list[str], units: str, source: str,
-          lines: tuple[int, ...] | None) -> PointPairs:
+          lines: tuple[int, ...] | None, rz: np.ndarray | None = None) -> PointPairs:
     check_units(units)
-    pairs = PointPairs(uv, xyz, tuple(ids), units, source, lines)
+    pairs = PointPairs(uv, xyz, tuple(ids), units, source, lines, rz)
     _check_duplicates(pairs)
     return pairs
 
@@ -311,7 +349,7 @@ def _check_duplicates(p: PointPairs) -> None:
         seen_id[s] = i
     # exact duplicates of (u, v, z): the same pair twice, or one pixel claimed by two robot
     # positions at the same height (the same pixel at two heights is a ray, and legitimate)
-    key = np.column_stack([p.uv, p.xyz[:, 2]])
+    key = np.column_stack([p.uv, p.xyz[:, 2]] + ([] if p.rz is None else [p.rz]))
     order = np.lexsort(key.T[::-1])
     same = np.all(key[order[1:]] == key[order[:-1]], axis=1)
     if same.any():
@@ -362,7 +400,8 @@ def write_pairs_csv(path: str | Path, pairs: PointPairs) -> None:
     from .io import atomic_write_text
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
-    w.writerow(["id", "u", "v", "x", "y", "z"])
+    extra = ["rz"] if pairs.rz is not None else []
+    w.writerow(["id", "u", "v", "x", "y", "z"] + extra)
     for rec in pairs.to_records():
-        w.writerow([rec["id"]] + [repr(rec[c]) for c in REQUIRED])
+        w.writerow([rec["id"]] + [repr(rec[c]) for c in REQUIRED + tuple(extra)])
     atomic_write_text(path, buf.getvalue())

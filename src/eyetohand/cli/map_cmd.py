@@ -12,26 +12,29 @@ import numpy as np
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("map", help="map pixels to robot coordinates with a calibration",
-                       description="Map pixels (CSV with u,v and optional z and id) to robot x,y,z.")
+                       description="Map pixels (CSV with u,v and optional z, rz, angle and id) to robot x,y,z. "
+                                   "With rz (tool angle, degrees) the output is the position to command at that "
+                                   "angle (calibrations with a tool offset); with angle (an image angle, degrees "
+                                   "from u toward v) the output adds robot_angle, its direction in the robot frame.")
     p.add_argument("calibration", help="calibration file from 'eyetohand calibrate'")
-    p.add_argument("points", help="CSV with columns u,v (optional z, id), or an image of the target")
+    p.add_argument("points", help="CSV with columns u,v (optional z, rz, angle, id), or an image of the target")
     p.add_argument("-o", "--output", default="-", help="output CSV (default: print to stdout)")
     p.set_defaults(func=run)
 
 
-def read_points(path: str) -> tuple[list[str] | None, np.ndarray, np.ndarray | None]:
-    """(ids or None, uv (N, 2), z (N,) or None) from a CSV with u,v[,z][,id]."""
+def read_points(path: str) -> tuple[list[str] | None, np.ndarray, dict[str, np.ndarray]]:
+    """(ids or None, uv (N, 2), optional columns) from a CSV with u,v[,z][,rz][,angle][,id];
+    the optional columns present are in the dict, each (N,)."""
     from ..pairs import parse_number, read_table
     from pathlib import Path
-    cols, lines, _ = read_table(path, ("u", "v"), ("z", "id"))
+    cols, lines, _ = read_table(path, ("u", "v"), ("z", "rz", "angle", "id"))
     name = Path(path).name
     uv = np.array([[parse_number(cols[c][i], f"{name} line {lines[i]}", c) for c in ("u", "v")]
                    for i in range(len(lines))])
-    z = None
-    if "z" in cols:
-        z = np.array([parse_number(cols["z"][i], f"{name} line {lines[i]}", "z") for i in range(len(lines))])
+    extra = {c: np.array([parse_number(cols[c][i], f"{name} line {lines[i]}", c) for i in range(len(lines))])
+             for c in ("z", "rz", "angle") if c in cols}
     ids = [s.strip() for s in cols["id"]] if "id" in cols else None
-    return ids, uv, z
+    return ids, uv, extra
 
 
 def run(args: argparse.Namespace) -> int:
@@ -43,15 +46,21 @@ def run(args: argparse.Namespace) -> int:
     from pathlib import Path
     if Path(args.points).suffix.lower() in IMAGE_EXTENSIONS:
         return map_image(cal, args)
-    ids, uv, z = read_points(args.points)
-    xyz = cal.map(uv, z)
+    ids, uv, extra = read_points(args.points)
+    z, rz, angle = extra.get("z"), extra.get("rz"), extra.get("angle")
+    xyz = cal.map(uv, z, rz=rz)
+    robot_angle = cal.robot_angle(uv, angle, z) if angle is not None else None
     inside = cal.inside(uv)
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
-    w.writerow((["id"] if ids is not None else []) + ["u", "v", "x", "y", "z", "inside"])
+    w.writerow((["id"] if ids is not None else []) + ["u", "v"] + (["rz"] if rz is not None else [])
+               + (["angle"] if angle is not None else []) + ["x", "y", "z"]
+               + (["robot_angle"] if robot_angle is not None else []) + ["inside"])
     for i in range(len(uv)):
         w.writerow(([ids[i]] if ids is not None else []) + [f"{uv[i, 0]:.6g}", f"{uv[i, 1]:.6g}"]
-                   + [f"{c:.6f}" for c in xyz[i]] + [int(inside[i])])
+                   + ([f"{rz[i]:.6g}"] if rz is not None else []) + ([f"{angle[i]:.6g}"] if angle is not None else [])
+                   + [f"{c:.6f}" for c in xyz[i]]
+                   + ([f"{robot_angle[i]:.4f}"] if robot_angle is not None else []) + [int(inside[i])])
     n_out = int(np.sum(~inside))
     if n_out:
         print(f"warning: {n_out} of {len(uv)} points are outside the calibrated area (the convex hull of "

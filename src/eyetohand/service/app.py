@@ -65,6 +65,9 @@ class PairIn(BaseModel):
     y: Finite = Field(description="robot y, in `units`")
     z: Finite = Field(description="robot z (the working height), in `units`")
     id: Optional[Union[str, int]] = Field(None, description="name of the pair (default: its index)")
+    rz: Optional[Finite] = Field(None, description="tool angle of the robot at this pair, degrees about +z (give it "
+                                 "for every pair or for none; poses at three or more angles estimate the target's "
+                                 "offset from the robot's point)")
 
 
 class CalibrationRequest(BaseModel):
@@ -91,6 +94,11 @@ class PointIn(BaseModel):
     u: Finite = Field(description="pixel column (px)")
     v: Finite = Field(description="pixel row (px)")
     z: Optional[Finite] = Field(None, description="robot height to map at (default: the calibration's working height)")
+    rz: Optional[Finite] = Field(None, description="tool angle (degrees about robot +z) the robot will have there: "
+                                 "the answer is the position to command at that angle (calibrations with a tool "
+                                 "offset; default: the reference angle)")
+    angle: Optional[Finite] = Field(None, description="an image angle at the pixel (degrees from u toward v): the "
+                                    "answer adds robot_angle, its direction in the robot frame")
 
 
 class MapRequest(BaseModel):
@@ -107,6 +115,8 @@ class PointOut(BaseModel):
     z: float = Field(description="robot z")
     inside: Optional[bool] = Field(None, description="the pixel is inside the calibrated area (the convex hull of "
                                                      "the calibration pixels); false: the mapping extrapolates")
+    robot_angle: Optional[float] = Field(None, description="direction of the point's image angle in the robot "
+                                         "frame, degrees about +z (when the point has an angle)")
 
 
 class MapResponse(BaseModel):
@@ -135,6 +145,9 @@ class CalibrationResult(BaseModel):
     optimizer: dict[str, Any] = Field(description="optimizer name, seed, settings, fitness before/after, nfev")
     metrics: dict[str, Any] = Field(description="rms, mean, max of the per-pair error (robot units), n")
     diagnostics: dict[str, Any] = Field(description="condition number, model selection, outliers, ... (as present)")
+    tool_offset: Optional[dict[str, Any]] = Field(None, description="the target's offset from the robot's point "
+                                                  "(tool frame), its covariance and the reference angle, when the "
+                                                  "pairs had three or more tool angles")
     history: list[float] = Field(description="best fitness after each optimizer generation")
     residuals: list[Residual] = Field(description="one per pair, in input order")
 
@@ -283,7 +296,8 @@ def residual_rows(cal: Calibration) -> list[dict[str, Any]]:
 def calibration_view(cid: str, cal: Calibration) -> dict[str, Any]:
     return {"id": cid, "created": cal.created, "units": cal.units, "model": cal.model.kind,
             "n_params": cal.model.n_params, "optimizer": cal.optimizer.to_dict(), "metrics": cal.metrics,
-            "diagnostics": diagnostics_view(cal), "history": cal.history, "residuals": residual_rows(cal)}
+            "diagnostics": diagnostics_view(cal), "history": cal.history, "residuals": residual_rows(cal),
+            "tool_offset": None if cal.tool_offset is None else cal.tool_offset.to_dict()}
 
 
 def diagnostics_view(cal: Calibration) -> dict[str, Any]:
@@ -398,19 +412,26 @@ def create_app(data_dir: str | Path | None = None, *, token: str | None = None,
         if any(given) and not all(given):
             i = given.index(not given[0])
             raise InputError(f"points[{i}].z: give z for every point or for none")
-        arr = cal.map([(p.u, p.v) for p in pts], zs if given[0] else None)
+        for key in ("rz", "angle"):
+            vals = [getattr(p, key) is not None for p in pts]
+            if any(vals) and not all(vals):
+                raise InputError(f"points[{vals.index(not vals[0])}].{key}: give {key} for every point or for none")
+        uvs = [(p.u, p.v) for p in pts]
+        zz = zs if given[0] else None
+        arr = cal.map(uvs, zz, rz=[p.rz for p in pts] if pts[0].rz is not None else None)
+        angles = cal.robot_angle(uvs, [p.angle for p in pts], zz).tolist() if pts[0].angle is not None else None
         if not np.isfinite(arr).all():
             i = int(np.argwhere(~np.isfinite(arr))[0, 0])
             raise MappingError(f"points[{i}] maps to a position that is not finite (the calibration is "
                                "singular there); it cannot be mapped")
         xyz = arr.tolist()
-        inside = getattr(cal, "inside", None)
-        if inside is None:
-            out = json.dumps({"points": [{"x": a, "y": b, "z": c} for a, b, c in xyz]}, allow_nan=False)
-        else:   # whether each pixel is inside the calibrated area (else the mapping extrapolates)
-            flags = inside(np.array([(p.u, p.v) for p in pts])).tolist()
-            out = json.dumps({"points": [{"x": a, "y": b, "z": c, "inside": f} for (a, b, c), f in zip(xyz, flags)]},
-                             allow_nan=False)
+        # whether each pixel is inside the calibrated area (else the mapping extrapolates)
+        flags = cal.inside(np.array(uvs)).tolist()
+        rows = [{"x": a, "y": b, "z": c, "inside": f} for (a, b, c), f in zip(xyz, flags)]
+        if angles is not None:
+            for r, a in zip(rows, angles):
+                r["robot_angle"] = a if math.isfinite(a) else None
+        out = json.dumps({"points": rows}, allow_nan=False)
         return Response(out, media_type="application/json")
 
     async def map_fast(request: Request) -> Response:

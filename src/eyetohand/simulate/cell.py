@@ -429,6 +429,62 @@ class Cell:
         }
         return pairs, info
 
+    def rotation_pairs(self, offset: tuple[float, float] = (20.0, 0.0), rz_ref: float = 0.0, arc: float = 90.0,
+                       n_poses: int = 5, grid: tuple[int, int] | None = None, z: float | None = None,
+                       pixel_noise: float | None = None, robot_noise: float | None = None,
+                       seed: int | None = 0) -> tuple[PointPairs, dict[str, Any]]:
+        """Calibration pairs with the target at an ``offset`` from the robot's point: a grid at
+        the tool angle ``rz_ref`` plus ``n_poses`` poses rotated about one position.
+
+        The robot reports its point ``F`` and tool angle ``rz``; the target is at
+        ``F + R(rz) offset`` (offset in the tool frame, robot units).  Grid pairs: targets on
+        the pixel grid of the cell (``grid``, default the cell's), the robot commanded to
+        ``F = T - R(rz_ref) offset``.  Rotation poses: the robot's point fixed at the grid
+        target nearest the image centre, the angles ``rz_ref + arc * k / n_poses`` for
+        ``k = 1 .. n_poses``.  Noise as in :meth:`calibration_pairs` (on the actual ``F``
+        and on the detected pixel); pairs record the commanded ``F`` and ``rz``.
+
+        Returns
+        -------
+        pairs : PointPairs
+            With ``rz``.
+        info : dict
+            ``offset`` (2,), ``rz_ref``, ``angles`` of the rotation poses, ``targets`` (N, 3)
+            (actual target positions).
+        """
+        from ..rotation import rot
+        grid = grid if grid is not None else self.grid
+        h = self.heights[0] if z is None else float(z)
+        sp = self.pixel_noise if pixel_noise is None else float(pixel_noise)
+        sr = self.robot_noise if robot_noise is None else float(robot_noise)
+        if n_poses < 0:
+            raise InputError("n_poses must be >= 0")
+        o = np.asarray(offset, dtype=float)
+        rng = np.random.default_rng(seed)
+        T_grid = self.backproject(self._pixels(rng, None, grid), h)
+        F_grid = T_grid.copy()
+        F_grid[:, :2] -= rot(np.array([rz_ref]))[0] @ o
+        centre = self.backproject(np.array([[self.camera.cx, self.camera.cy]]), h)[0]
+        F_c = F_grid[np.argmin(np.linalg.norm(T_grid[:, :2] - centre[:2], axis=1))]
+        angles = rz_ref + arc * np.arange(1, n_poses + 1) / max(n_poses, 1)
+        F = np.vstack([F_grid, np.repeat(F_c[None, :], n_poses, axis=0)])
+        rz = np.concatenate([np.full(len(F_grid), float(rz_ref)), angles])
+        N = len(F)
+        rnoise = rng.normal(0.0, sr, (N, 3)) if sr > 0 else np.zeros((N, 3))
+        rnoise[:, 2] = 0.0                                 # the plane's height stays the plane's
+        F_act = F + rnoise
+        T = F_act.copy()
+        T[:, :2] += rot(rz) @ o
+        uv = self.project(T)
+        if sp > 0:
+            uv = uv + rng.normal(0.0, sp, (N, 2))
+        pairs = pairs_from_arrays(uv, F, ids=[str(i) for i in range(N)], units=self.units,
+                                  source=f"simulated rotation scene of cell {self.name!r}", rz=rz)
+        return pairs, {"offset": o, "rz_ref": float(rz_ref), "angles": angles, "targets": T,
+                       "settings": {"offset": o.tolist(), "rz_ref": rz_ref, "arc": arc, "n_poses": n_poses,
+                                    "grid": list(grid), "z": h, "pixel_noise": sp, "robot_noise": sr,
+                                    "seed": seed}}
+
     def check_pairs(self, n: int = 100, z: float | None = None, seed: int | None = 1) -> PointPairs:
         """Noise-free check pairs: ``n`` random pixels in the covered area and
         their exact robot points at height ``z`` (default ``check_z``)."""

@@ -453,6 +453,12 @@ async function showCalibration(id) {
   if (typeof unc.predicted_error_rms_at_pairs === "number")
     rows.push(["predicted 1σ error", `${fmt(unc.predicted_error_rms_at_pairs)} ${u} rms at the pairs, max ${fmt(unc.predicted_error_max_at_pairs)} ${u}`]);
   if (typeof d.condition_number === "number") rows.push(["condition number", fmt(d.condition_number, 3)]);
+  const to = view.tool_offset;
+  if (to && Array.isArray(to.offset)) {
+    const sd = Array.isArray(to.cov) ? [Math.sqrt(Math.max(to.cov[0][0], 0)), Math.sqrt(Math.max(to.cov[1][1], 0))] : [NaN, NaN];
+    rows.push(["tool offset", [`dx ${fmt(to.offset[0])} ± ${fmt(sd[0])}, dy ${fmt(to.offset[1])} ± ${fmt(sd[1])} ${u}, ` +
+      `radius ${fmt(to.radius)} ${u} (${to.angles.length} tool angles; map without rz commands rz = ${fmt(to.rz_ref)})`, "tool-offset"]]);
+  }
   const rejected = (d.outliers && d.outliers.rejected) || [];
   rows.push(["outliers", rejected.length ? `${rejected.length} rejected` : (d.outliers ? "none rejected" : "not checked")]);
   const skip = ["selection", "outliers", "condition_number", "cv", "noise_sigma", "dof", "uncertainty", "hull", "warnings"];

@@ -1,0 +1,164 @@
+"""Rotation centre and tool offset, and part angles, against simulated ground truth."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+import eyetohand as eh
+from eyetohand.errors import DegenerateError, InputError, MappingError
+from eyetohand.rotation import rot
+from eyetohand.simulate import CELLS
+
+
+def _commanded_error(cal, cell, offset, seed=7, n=60):
+    """rms and max of the commanded-position error (x, y) at random pixels and tool angles."""
+    chk = cell.check_pairs(n, seed=seed)
+    rz = np.random.default_rng(seed).uniform(-180, 180, len(chk))
+    truth = chk.xyz.copy()
+    truth[:, :2] -= rot(rz) @ np.asarray(offset, dtype=float)
+    e = np.linalg.norm(cal.map(chk.uv, rz=rz)[:, :2] - truth[:, :2], axis=1)
+    return float(np.sqrt(np.mean(e ** 2))), float(e.max())
+
+
+@pytest.mark.parametrize("name,offset,arc,poses", [
+    ("paper-like", (20.0, -7.0), 90.0, 5),
+    ("mirrored", (35.0, 10.0), 270.0, 6),
+    ("metres", (0.02, 0.005), 60.0, 4),
+])
+def test_offset_and_commanded_positions(name, offset, arc, poses):
+    cell = CELLS[name]()
+    pairs, info = cell.rotation_pairs(offset=offset, arc=arc, n_poses=poses, seed=1)
+    cal = eh.calibrate(pairs)
+    to = cal.tool_offset
+    assert to is not None and to.rz_ref == 0.0
+    # the offset within 5 of its own standard deviations, and the standard deviation plausible
+    err = np.abs(to.offset - np.asarray(offset))
+    assert np.all(err <= 5 * to.sigma + 1e-12), (to.offset, to.sigma)
+    assert np.all(to.sigma < 0.01 * np.hypot(*offset))
+    # commanded positions at any angle: at the calibration's own noise level (a map that ignored
+    # the offset would miss by up to twice its length)
+    rms, mx = _commanded_error(cal, cell, offset)
+    scale = 1.0 if cell.units == "mm" else 1e-3
+    assert rms < 0.05 * scale and mx < 0.12 * scale, (rms, mx)
+    # without rz: the position to command at the reference angle
+    chk = cell.check_pairs(5, seed=3)
+    ref = chk.xyz.copy()
+    ref[:, :2] -= rot(np.zeros(5)) @ np.asarray(offset)
+    assert np.allclose(cal.map(chk.uv)[:, :2], ref[:, :2], atol=0.12 * scale)
+    # the file keeps the offset and gives the same mapping
+    back = eh.Calibration.from_dict(json.loads(cal.to_json()))
+    assert np.allclose(back.tool_offset.offset, to.offset, rtol=0, atol=1e-12)
+    assert np.array_equal(back.map(chk.uv, rz=30.0), cal.map(chk.uv, rz=30.0))
+    assert "target offset from the robot's point" in cal.summary()
+
+
+def test_rotation_keeps_outlier_rejection():
+    cell = CELLS["paper-like"]()
+    pairs, _ = cell.rotation_pairs(offset=(15.0, 5.0), arc=120.0, n_poses=5, seed=2)
+    uv = pairs.uv.copy()
+    uv[3] += (12.0, -9.0)                                       # a mis-detection in the grid
+    bad = eh.pairs_from_arrays(uv, pairs.xyz, ids=pairs.ids, rz=pairs.rz)
+    cal = eh.calibrate(bad)
+    assert cal.rejected_ids == ["3"]
+    assert np.allclose(cal.tool_offset.offset, (15.0, 5.0), atol=0.05)
+    rms, _ = _commanded_error(cal, cell, (15.0, 5.0))
+    assert rms < 0.05
+
+
+def test_rotation_at_two_heights():
+    cell = CELLS["two-heights"]()
+    a, _ = cell.rotation_pairs(offset=(10.0, 4.0), arc=90.0, n_poses=4, z=cell.heights[0], seed=3)
+    b, _ = cell.rotation_pairs(offset=(10.0, 4.0), arc=90.0, n_poses=0, z=cell.heights[1], seed=4)
+    pairs = eh.pairs_from_arrays(np.vstack([a.uv, b.uv]), np.vstack([a.xyz, b.xyz]),
+                                 rz=np.concatenate([a.rz, b.rz]))
+    cal = eh.calibrate(pairs)
+    assert cal.model.multi_height
+    assert np.allclose(cal.tool_offset.offset, (10.0, 4.0), atol=0.1)
+
+
+def test_two_angles_say_what_to_add():
+    cell = CELLS["paper-like"]()
+    pairs, _ = cell.rotation_pairs(offset=(20.0, 0.0), arc=90.0, n_poses=1, seed=1)
+    with pytest.raises(DegenerateError, match="three or more angles.*third angle"):
+        eh.calibrate(pairs)
+
+
+def test_angles_too_close_say_so():
+    cell = CELLS["paper-like"]()
+    pairs, _ = cell.rotation_pairs(offset=(20.0, 0.0), arc=6.0, n_poses=3, seed=1)
+    with pytest.raises(DegenerateError, match="span only 6 degrees"):
+        eh.calibrate(pairs)
+
+
+def test_one_angle_holds_at_that_angle_only():
+    cell = CELLS["paper-like"]()
+    pairs, _ = cell.rotation_pairs(offset=(20.0, 0.0), rz_ref=30.0, n_poses=0, seed=1)
+    cal = eh.calibrate(pairs)
+    assert cal.tool_offset is None and cal.tool_angle == 30.0
+    assert "not identifiable" in cal.summary()
+    uv = pairs.uv[:3]
+    assert np.array_equal(cal.map(uv, rz=30.0), cal.map(uv))
+    with pytest.raises(MappingError, match="rz = 30 only"):
+        cal.map(uv, rz=75.0)
+
+
+def test_rz_column_in_files(tmp_path):
+    cell = CELLS["paper-like"]()
+    pairs, _ = cell.rotation_pairs(offset=(20.0, 0.0), n_poses=3, seed=1)
+    p = tmp_path / "rot.csv"
+    pairs.to_csv(p)
+    back = eh.load_pairs(p)
+    assert np.array_equal(back.rz, pairs.rz) and np.array_equal(back.uv, pairs.uv)
+    recs = pairs.to_records()
+    assert recs[0]["rz"] == 0.0
+    again = eh.pairs_from_records({"units": "mm", "pairs": recs})
+    assert np.array_equal(again.rz, pairs.rz)
+    del recs[2]["rz"]
+    with pytest.raises(InputError, match=r"pairs\[2\]: give the tool angle 'rz' for every pair or for none"):
+        eh.pairs_from_records({"units": "mm", "pairs": recs})
+    bad = tmp_path / "bad.csv"
+    bad.write_text("u,v,x,y,z,rz\n1,2,3,4,5,abc\n")
+    with pytest.raises(InputError, match="bad.csv line 2: column 'rz' is not a number"):
+        eh.load_pairs(bad)
+
+
+@pytest.mark.parametrize("name", ["paper-like", "mirrored", "wide-angle"])
+def test_robot_angle_follows_the_map(name):
+    cell = CELLS[name]()
+    pairs, _ = cell.calibration_pairs(seed=0)
+    cal = eh.calibrate(pairs)
+    rng = np.random.default_rng(5)
+    uv = cell.check_pairs(20, seed=9).uv
+    ang = rng.uniform(-180, 180, len(uv))
+    got = cal.robot_angle(uv, ang)
+    # the direction of a short image segment along the angle, mapped through the true camera
+    d = 0.5 * np.column_stack([np.cos(np.radians(ang)), np.sin(np.radians(ang))])
+    a = cell.backproject(uv - d, cell.heights[0])
+    b = cell.backproject(uv + d, cell.heights[0])
+    want = np.degrees(np.arctan2(b[:, 1] - a[:, 1], b[:, 0] - a[:, 0]))
+    diff = (got - want + 180.0) % 360.0 - 180.0
+    assert np.abs(diff).max() < 0.05, np.abs(diff).max()          # degrees
+
+
+def test_cli_map_with_rz_and_angle(tmp_path, capsys):
+    from eyetohand.cli import main
+    cell = CELLS["paper-like"]()
+    pairs, _ = cell.rotation_pairs(offset=(20.0, -7.0), n_poses=5, seed=1)
+    src = tmp_path / "rot.csv"
+    pairs.to_csv(src)
+    out = tmp_path / "cal.json"
+    assert main(["calibrate", str(src), "-o", str(out), "--quiet"]) == 0
+    assert "target offset from the robot's point" in capsys.readouterr().out
+    pts = tmp_path / "pts.csv"
+    pts.write_text("u,v,rz,angle\n800,600,0,0\n800,600,90,45\n")
+    res = tmp_path / "mapped.csv"
+    assert main(["map", str(out), str(pts), "-o", str(res)]) == 0
+    lines = res.read_text().splitlines()
+    assert lines[0] == "u,v,rz,angle,x,y,z,robot_angle,inside"
+    a, b = (np.array([float(v) for v in line.split(",")[4:6]]) for line in lines[1:])
+    # the same pixel commanded at 0 and 90 degrees: the robot points differ by R(0) o - R(90) o
+    o = np.array([20.0, -7.0])
+    assert np.allclose(a - b, (rot(np.array([90.0]))[0] - np.eye(2)) @ o, atol=0.05)
