@@ -90,15 +90,7 @@ def _initial_positions(model, pairs, s, seed: int) -> np.ndarray:
 @contextlib.contextmanager
 def _compiled(on: bool):
     """Run eyetohand with (``on``) or without its compiled kernels (numba), restoring the state."""
-    from eyetohand.models import paper as paper_module
-    from eyetohand.optimize import objective, pso
-    old = (pso.JIT, objective.JIT, paper_module._JIT)
-    if not on:
-        pso.JIT = objective.JIT = paper_module._JIT = False
-    try:
-        yield
-    finally:
-        pso.JIT, objective.JIT, paper_module._JIT = old
+    yield                       # numba removed: numpy only (rewritten with the benchmark)
 
 
 def _numba_version() -> str | None:
@@ -215,7 +207,7 @@ def main(argv: list[str] | None = None) -> int:
     model = PaperModel.fit(pairs)
     s = PRESETS["paper"]
     from eyetohand.optimize import pso as pso_module
-    have_jit = pso_module.JIT
+    have_jit = False
     kernels = (True, False) if have_jit else (False,)
     # label -> (settings of eyetohand's pso, objective, compiled kernels); pyswarms runs once per
     # (objective, compiled kernels) on the same callable

@@ -216,20 +216,11 @@ def test_singular_start(paper):
 LINEAR_FORM = ["paper", "affine", "poly2", "poly3"]
 
 
-@pytest.mark.parametrize("compiled", [True, False])
 @pytest.mark.parametrize("kind", LINEAR_FORM)
-def test_fast_objective_equals_direct(paper, kind, compiled, monkeypatch):
+def test_fast_objective_equals_direct(paper, kind):
     # the quadratic form of objective.make_fitness against model.forward, on populations around
     # the linear solution, around the least-squares optimum (fitness ~0.106 for paper / affine),
-    # exactly at it, far off, and with the paper preset's absolute spread; with the compiled
-    # kernels (when numba is installed) and with the numpy path
-    from eyetohand.models import paper as paper_module
-    from eyetohand.optimize import objective
-    if compiled and not objective.JIT:
-        pytest.skip("numba not installed (or EYETOHAND_NO_JIT set)")
-    if not compiled:
-        monkeypatch.setattr(objective, "JIT", False)
-        monkeypatch.setattr(paper_module, "_JIT", False)
+    # exactly at it, far off, and with the paper preset's absolute spread
     _, pairs = paper
     model = MODELS[kind].fit(pairs)
     fast = make_fitness(model, pairs)
@@ -289,31 +280,3 @@ def test_direct_and_fast_objective_runs(paper):
         out[fast] = a
     # the two objectives differ in the last bits only, so the runs end at nearly the same fitness
     assert out[True].fitness == pytest.approx(out[False].fitness, rel=1e-3)
-
-
-def test_compiled_and_numpy_paths_agree(paper, monkeypatch):
-    # with numba, the generation loop and the paper model's L^T run as compiled kernels; they do
-    # the same arithmetic in the same order as the numpy path, so a run gives the same bits
-    from eyetohand.models import paper as paper_module
-    from eyetohand.optimize import objective, pso
-    if not pso.JIT:
-        pytest.skip("numba not installed (or EYETOHAND_NO_JIT set): only the numpy path exists")
-    model, pairs = paper
-    start = perturbed(model, pairs, 2.0, 4)
-    cases = [{"preset": "paper"}, {"preset": "scaled", "crossover": False}, {"preset": "paper", "mutation": False}]
-    compiled = [run(start, pairs, seed=9, settings={**c, **SMALL, "fast_objective": False}) for c in cases]
-    P = start.params + start.param_scale(pairs) * np.random.default_rng(1).standard_normal((50, 12))
-    R_jit = start.forward(P, pairs.uv, pairs.z)
-    fast_jit = make_fitness(start, pairs)(P)
-    for mod, name in ((pso, "JIT"), (objective, "JIT"), (paper_module, "_JIT")):
-        monkeypatch.setattr(mod, name, False)
-    plain = [run(start, pairs, seed=9, settings={**c, **SMALL, "fast_objective": False}) for c in cases]
-    for a, b in zip(compiled, plain):
-        assert a.history == b.history and np.array_equal(a.params, b.params) and a.nfev == b.nfev
-    assert np.array_equal(start.forward(P, pairs.uv, pairs.z), R_jit)
-    # the fused fast objective (one division by det) and the numpy quadratic form agree closely
-    with np.errstate(all="ignore"):
-        fast_np = make_fitness(start, pairs)(P)
-    ok = np.isfinite(fast_np)
-    assert np.array_equal(ok, np.isfinite(fast_jit))
-    assert np.all(np.abs(fast_jit[ok] - fast_np[ok]) <= 1e-12 * fast_np[ok])

@@ -38,7 +38,6 @@ from typing import Any
 
 import numpy as np
 
-from .. import _jit
 from ..errors import DegenerateError
 from ..pairs import PointPairs
 from .base import Model, normalisation, planar_state, register_model
@@ -105,19 +104,10 @@ class PaperModel(Model):
         W[:, 2] = 1.0
         return W
 
-    def linear_form_fitness(self, params: np.ndarray, R: np.ndarray, Y: np.ndarray,
-                            sse_perp: float) -> np.ndarray | None:
-        """Fused quadratic-form fitness (compiled kernel when numba is installed, else ``None``)."""
-        if not _JIT or params.ndim != 2 or R.shape[0] != 3:
-            return None
-        return _fitness_kernel(params, R, Y, sse_perp)
-
     def feature_coefs(self, params: np.ndarray) -> np.ndarray:
         """``L^T`` (..., 3, 3) of every parameter vector (a view with the batch innermost in
         memory); inf/NaN where ``M`` is singular (floating-point warnings are the caller's)."""
         params = np.asarray(params, dtype=float)
-        if _JIT:                                            # (K, 9) from the kernel: already [k, j, r]
-            return _lt_kernel(params.reshape(-1, 12), _C1, _C2, _C3, _C4).reshape(params.shape[:-1] + (3, 3))
         return _lt(params).reshape(3, 3, -1).transpose(2, 0, 1).reshape(params.shape[:-1] + (3, 3))
 
 
@@ -126,8 +116,6 @@ def _lt(params: np.ndarray) -> np.ndarray:
     # few operations on whole (., K) arrays: one gather of every factor, then products and sums
     # (the same arithmetic, in the same order, as the per-row form it replaced)
     P = params.reshape(-1, 12)
-    if _JIT:
-        return _lt_kernel(P, _C1, _C2, _C3, _C4).T
     K = P.shape[0]
     g = P.T.take(_GATHER, axis=0)                                   # (42, K)
     c = g[:36].reshape(4, 9, K)
@@ -155,75 +143,6 @@ _C1, _C2, _C3, _C4 = (_cofactor_index(1, 1), _cofactor_index(2, 2),
                       _cofactor_index(1, 2), _cofactor_index(2, 1))
 # rows gathered by _lt: the four cofactor factors, b11 b12 b13, b14 b24 b34
 _GATHER = np.concatenate([_C1, _C2, _C3, _C4, [0, 1, 2], [3, 7, 11]])
-
-# Optional compiled _lt (eyetohand._jit): the same arithmetic in the same order, one loop over
-# the K vectors instead of ~15 small array operations (same numbers).
-_JIT = _jit.ENABLED
-
-if _JIT:
-    @_jit.kernel
-    def _adjugate(P, k):                                                # pragma: no cover - compiled
-        # for parameter vector k: the cofactors C[r, c] = M[r+1, c+1] M[r+2, c+2] - M[r+1, c+2]
-        # M[r+2, c+1] (indices mod 3) of rows 0 and 1, the last column l of det * L (see _lt),
-        # and det M, written out
-        m00, m01, m02 = P[k, 0], P[k, 1], P[k, 2]
-        m10, m11, m12 = P[k, 4], P[k, 5], P[k, 6]
-        m20, m21, m22 = P[k, 8], P[k, 9], P[k, 10]
-        c00 = m11 * m22 - m12 * m21
-        c01 = m12 * m20 - m10 * m22
-        c02 = m10 * m21 - m11 * m20
-        c10 = m21 * m02 - m22 * m01
-        c11 = m22 * m00 - m20 * m02
-        c12 = m20 * m01 - m21 * m00
-        c20 = m01 * m12 - m02 * m11
-        c21 = m02 * m10 - m00 * m12
-        c22 = m00 * m11 - m01 * m10
-        det = m00 * c00 + m01 * c01
-        det = det + m02 * c02
-        a, b, c = 1.0 - P[k, 11], P[k, 3], P[k, 7]
-        l0 = c20 * a - c00 * b - c10 * c
-        l1 = c21 * a - c01 * b - c11 * c
-        l2 = c22 * a - c02 * b - c12 * c
-        return c00, c01, c02, c10, c11, c12, l0, l1, l2, det
-
-    @_jit.kernel
-    def _lt_kernel(P, C1, C2, C3, C4):                                  # pragma: no cover - compiled
-        # (K, 9): the transpose of _lt's (9, K), i.e. L^T of every vector, row-major
-        # (C1 .. C4 index the same factors as _adjugate; kept for the signature)
-        K = P.shape[0]
-        out = np.empty((K, 9))
-        for k in range(K):
-            c00, c01, c02, c10, c11, c12, l0, l1, l2, det = _adjugate(P, k)
-            out[k, 0] = c00 / det
-            out[k, 1] = c01 / det
-            out[k, 2] = c02 / det
-            out[k, 3] = c10 / det
-            out[k, 4] = c11 / det
-            out[k, 5] = c12 / det
-            out[k, 6] = l0 / det
-            out[k, 7] = l1 / det
-            out[k, 8] = l2 / det
-        return out
-
-    @_jit.kernel
-    def _fitness_kernel(P, R, Y, sse_perp):                             # pragma: no cover - compiled
-        # sqrt(||R L^T - Y||^2 + sse_perp) per vector with L^T = adj / det as in _lt_kernel, the
-        # division by det done once on the products (eq. (16) by the quadratic form)
-        K = P.shape[0]
-        out = np.empty(K)
-        for k in range(K):
-            c00, c01, c02, c10, c11, c12, l0, l1, l2, det = _adjugate(P, k)
-            inv = 1.0 / det
-            s = 0.0
-            for i in range(3):
-                r0, r1, r2 = R[i, 0], R[i, 1], R[i, 2]
-                d0 = (r0 * c00 + r1 * c10 + r2 * l0) * inv - Y[i, 0]
-                d1 = (r0 * c01 + r1 * c11 + r2 * l1) * inv - Y[i, 1]
-                d2 = (r0 * c02 + r1 * c12 + r2 * l2) * inv - Y[i, 2]
-                s += d0 * d0 + d1 * d1 + d2 * d2
-            f = np.sqrt(s + sse_perp)
-            out[k] = f if f < np.inf else np.inf                        # NaN (det 0) -> inf
-        return out
 
 
 def _fit_coplanar(pairs: PointPairs) -> tuple[np.ndarray, float]:

@@ -37,7 +37,6 @@ from typing import Callable
 
 import numpy as np
 
-from .. import _jit
 from ..models.base import Model
 from ..pairs import PointPairs
 
@@ -106,14 +105,10 @@ class LinearFormFitness:
             f = self._fused(params, self.R, self.Y, self.sse_perp)
             if f is not None:
                 return f
-        if JIT and params.ndim == 2:
-            return _sse_kernel(self.R, self.Y, self.model.feature_coefs(params), self.sse_perp)
         lead = params.shape[:-1]
         if params.ndim != 2:
             params = params.reshape(-1, params.shape[-1])
         A = self.model.feature_coefs(params)                 # (K, F, 3)
-        if JIT:
-            return _sse_kernel(self.R, self.Y, A, self.sse_perp).reshape(lead)
         K, F = A.shape[0], A.shape[1]
         # (F, 3K): free for coefficients stored with K innermost (model paper), else one copy
         E = self.R @ A.transpose(1, 2, 0).reshape(F, 3 * K)
@@ -125,30 +120,6 @@ class LinearFormFitness:
         np.sqrt(sse, out=sse)
         # inf where the mapping is undefined (fmin drops NaN in favour of inf)
         return np.fmin(sse, np.inf, out=sse).reshape(lead)
-
-
-# Optional compiled form of LinearFormFitness.__call__ (eyetohand._jit): one loop over the K
-# vectors instead of ~10 small array operations.
-#: True when the compiled kernel is used
-JIT = _jit.ENABLED
-
-if JIT:
-    @_jit.kernel
-    def _sse_kernel(R, Y, A, sse_perp):                                 # pragma: no cover - compiled
-        K, F = A.shape[0], A.shape[1]
-        out = np.empty(K)
-        for k in range(K):
-            s = 0.0
-            for i in range(R.shape[0]):
-                for r in range(3):
-                    acc = 0.0
-                    for j in range(i, F):                # R is upper triangular
-                        acc += R[i, j] * A[k, j, r]
-                    d = acc - Y[i, r]
-                    s += d * d
-            f = np.sqrt(s + sse_perp)
-            out[k] = f if f < np.inf else np.inf         # NaN (undefined mapping) -> inf
-        return out
 
 
 def make_fitness(model: Model, pairs: PointPairs, *, fast: bool = True) -> Callable[[np.ndarray], np.ndarray]:

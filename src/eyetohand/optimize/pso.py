@@ -25,12 +25,8 @@ again, in one direct call, at the end; the history is the best of those so far
 after each generation, and the result the best of them.  (``progress`` and the
 stall rule see the running objective's values.)
 
-Speed: one generation runs as a handful of calls on preallocated buffers; with
-numba installed the generation steps run as compiled loops (and the paper
-model's objective as one fused kernel), doing the same arithmetic in the same
-order as the numpy path, so a seed gives the same result either way on the
-direct objective (``EYETOHAND_NO_JIT=1`` switches the kernels off).  See
-docs/optimizer.md for the measured times against pyswarms.
+Speed: one generation runs as a handful of numpy calls on preallocated buffers.
+See docs/optimizer.md for the measured times against pyswarms.
 
 Where this departs from or reads into the paper
 -----------------------------------------------
@@ -74,7 +70,6 @@ from typing import Any
 
 import numpy as np
 
-from .. import _jit
 from ..errors import InputError
 from ..models.base import Model
 from ..pairs import PointPairs
@@ -437,80 +432,40 @@ def _evolve(s: PSOSettings, rng: np.random.Generator, p0: np.ndarray, scale: np.
     table, cdf = _segments(D)
     w, c1, c2, crossover, mutation = s.w, s.c1, s.c2, s.crossover, s.mutation
 
-    if JIT:     # compiled kernels: the same arithmetic, in the same order, in 4-5 calls per generation
-        lo, hi = _segment_bounds(D)
-        lo_block = np.searchsorted(lo, np.arange(D)).astype(np.intp)      # first segment starting at i
-        seg = np.empty((3, K), dtype=np.intp)
-        gbest = grow[0].copy()
-        gbest2 = gbest[None, :]
-        none = np.empty(0)
+    T = np.empty((2, K, D))
+    noise = np.zeros((K, D))
+    sd = np.empty((K, D))
 
-        def generation(gbest_f: float) -> float:
-            rng.random(out=U)
-            n_mut = _stage_move(Useg, cdf, lo_block, lo, hi, seg, X, V, pbest, gbest, R12, w, c1, c2)  # (14)-(15)
-            f = evaluate(X)                                                                   # eq. (16)
-            # bests; then the child of IV.B.3 with pbest
-            g = _stage_bests(X, f, C, f, False, pbest, pbest_f, gbest, gbest_f, pbest, True, seg, 0, lo, hi,
-                             crossover)
-            if g < gbest_f:
-                bests.append(gbest.copy())
-                gbest_f = g
-            fc = f
-            if crossover:
-                fc = evaluate(C)
-                # keep the better; bests; the child of IV.B.3 with gbest
-                g = _stage_bests(X, f, C, fc, True, pbest, pbest_f, gbest, gbest_f, gbest2, False, seg, 1, lo, hi,
-                                 True)
-                if g < gbest_f:
-                    bests.append(gbest.copy())
-                    gbest_f = g
-                fc = evaluate(C)
-            if mutation:                      # keep the better; the child of IV.B.4
-                # normal numbers for the coordinates inside the segments only (the others get none)
-                _stage_mutate(X, f, C, fc, crossover, rng.standard_normal(n_mut), mut_sd, seg, lo, hi)
-                fc = evaluate(C)
-            if crossover or mutation:         # keep the better; bests
-                g = _stage_bests(X, f, C, fc, True, pbest, pbest_f, gbest, gbest_f, none[None, :], False, seg, 0,
-                                 lo, hi, False)
-                if g < gbest_f:
-                    bests.append(gbest.copy())
-                    gbest_f = g
-            return gbest_f
-    else:
-        T = np.empty((2, K, D))
-        noise = np.zeros((K, D))
-        sd = np.empty((K, D))
-
-        def generation(gbest_f: float) -> float:
-            rng.random(out=U)
-            masks = table.take(np.searchsorted(cdf, Useg, side="right"), axis=0)      # (3, K, D)
-            # eq. (14): V <- w V + c1 r1 (pbest - X) + c2 r2 (gbest - X); eq. (15): X <- X + V
-            np.multiply(R12, coef, out=R12)
-            np.subtract(B, X, out=T)
-            np.multiply(T, R12, out=T)
-            np.multiply(V, w, out=V)
-            np.add(V, T[0], out=V)
-            np.add(V, T[1], out=V)
-            np.add(X, V, out=X)
-            f = evaluate(X)                                                          # eq. (16)
+    def generation(gbest_f: float) -> float:
+        rng.random(out=U)
+        masks = table.take(np.searchsorted(cdf, Useg, side="right"), axis=0)      # (3, K, D)
+        # eq. (14): V <- w V + c1 r1 (pbest - X) + c2 r2 (gbest - X); eq. (15): X <- X + V
+        np.multiply(R12, coef, out=R12)
+        np.subtract(B, X, out=T)
+        np.multiply(T, R12, out=T)
+        np.multiply(V, w, out=V)
+        np.add(V, T[0], out=V)
+        np.add(V, T[1], out=V)
+        np.add(X, V, out=X)
+        f = evaluate(X)                                                          # eq. (16)
+        gbest_f = _update_bests(X, f, pbest, pbest_f, grow, gbest_f, bests)
+        if crossover:
+            np.copyto(C, X)                                                      # IV.B.3, with pbest
+            np.copyto(C, pbest, where=masks[0])
+            _keep_better(X, f, C, evaluate(C))
             gbest_f = _update_bests(X, f, pbest, pbest_f, grow, gbest_f, bests)
-            if crossover:
-                np.copyto(C, X)                                                      # IV.B.3, with pbest
-                np.copyto(C, pbest, where=masks[0])
-                _keep_better(X, f, C, evaluate(C))
-                gbest_f = _update_bests(X, f, pbest, pbest_f, grow, gbest_f, bests)
-                np.copyto(C, X)                                                      # IV.B.3, with gbest
-                np.copyto(C, grow, where=masks[1])
-                _keep_better(X, f, C, evaluate(C))
-            if mutation:                                                             # IV.B.4
-                # normal numbers for the coordinates inside the segments only (the others get none)
-                m = masks[2]
-                np.place(noise, m, rng.standard_normal(int(np.count_nonzero(m))))
-                np.multiply(m, mut_sd, out=sd)                                       # spread inside, 0 outside
-                np.multiply(noise, sd, out=noise)
-                np.add(X, noise, out=C)
-                _keep_better(X, f, C, evaluate(C))
-            return _update_bests(X, f, pbest, pbest_f, grow, gbest_f, bests)
+            np.copyto(C, X)                                                      # IV.B.3, with gbest
+            np.copyto(C, grow, where=masks[1])
+            _keep_better(X, f, C, evaluate(C))
+        if mutation:                                                             # IV.B.4
+            # normal numbers for the coordinates inside the segments only (the others get none)
+            m = masks[2]
+            np.place(noise, m, rng.standard_normal(int(np.count_nonzero(m))))
+            np.multiply(m, mut_sd, out=sd)                                       # spread inside, 0 outside
+            np.multiply(noise, sd, out=noise)
+            np.add(X, noise, out=C)
+            _keep_better(X, f, C, evaluate(C))
+        return _update_bests(X, f, pbest, pbest_f, grow, gbest_f, bests)
 
     per_gen = K * (1 + 2 * crossover + mutation)
     f_init = gbest_f
@@ -531,103 +486,6 @@ def _evolve(s: PSOSettings, rng: np.random.Generator, p0: np.ndarray, scale: np.
                            f"(stopped after {gen})")
                 break
     return bests, best_of_gen, nfev, message
-
-
-def _segment_bounds(d: int) -> tuple[np.ndarray, np.ndarray]:
-    # start i and end j of every segment of the _segments(d) table, (S,) each
-    table, _ = _segments(d)
-    lo = np.argmax(table, axis=1)
-    return lo.astype(np.intp), (lo + table.sum(axis=1)).astype(np.intp)
-
-
-# --------------------------------------------------------------------------- compiled kernels
-# Optional (numba installed, EYETOHAND_NO_JIT unset): the per-generation steps as loops over the
-# particles, each the same arithmetic in the same order as the numpy path above (so both give the
-# same numbers), without the per-call overhead of ~40 small numpy operations per generation.
-#: True when the compiled kernels are used
-JIT = _jit.ENABLED
-
-if JIT:
-    _kernel = _jit.kernel
-
-    @_kernel
-    def _stage_move(useg, cdf, lo_block, lo, hi, seg, X, V, pbest, gbest, R12, w, c1, c2):  # pragma: no cover
-        # the segments seg[s, k] = searchsorted(cdf, useg[s, k], side="right") (returns the number
-        # of mutated coordinates); then eq. (14)-(15) in the order of the numpy path
-        # (start from the first segment of block i = floor(u d), where the cdf is close to u,
-        # and step to the exact position: cdf[a - 1] <= u < cdf[a])
-        n = 0
-        d = X.shape[1]
-        nc = cdf.shape[0]
-        for s in range(useg.shape[0]):
-            for k in range(useg.shape[1]):
-                u = useg[s, k]
-                a = lo_block[min(int(u * d), d - 1)]
-                while a > 0 and u < cdf[a - 1]:
-                    a -= 1
-                while a < nc and u >= cdf[a]:
-                    a += 1
-                seg[s, k] = a
-        for k in range(useg.shape[1]):
-            n += hi[seg[2, k]] - lo[seg[2, k]]
-        for k in range(X.shape[0]):
-            for d in range(X.shape[1]):
-                v = V[k, d] * w
-                v = v + (pbest[k, d] - X[k, d]) * (R12[0, k, d] * c1)
-                v = v + (gbest[d] - X[k, d]) * (R12[1, k, d] * c2)
-                V[k, d] = v
-                X[k, d] = X[k, d] + v
-        return n
-
-    @_kernel
-    def _accept(X, f, C, fc):                                           # pragma: no cover - compiled
-        # keep_better: a child replaces its parent only if strictly fitter
-        for k in range(X.shape[0]):
-            if fc[k] < f[k]:
-                f[k] = fc[k]
-                for d in range(X.shape[1]):
-                    X[k, d] = C[k, d]
-
-    @_kernel
-    def _stage_bests(X, f, C, fc, accept, pbest, pbest_f, gbest, gbest_f, src, per_row, seg, s, lo, hi,
-                     build):                                            # pragma: no cover - compiled
-        # [keep the better of X and C]; update_bests; [C = X with segment seg[s] from src (crossover)]
-        if accept:
-            _accept(X, f, C, fc)
-        kmin = 0
-        for k in range(X.shape[0]):
-            if f[k] < pbest_f[k]:
-                pbest_f[k] = f[k]
-                for d in range(X.shape[1]):
-                    pbest[k, d] = X[k, d]
-            if f[k] < f[kmin]:
-                kmin = k
-        if f[kmin] < gbest_f:
-            gbest_f = f[kmin]
-            for d in range(X.shape[1]):
-                gbest[d] = X[kmin, d]
-        if build:
-            for k in range(X.shape[0]):
-                r = k if per_row else 0
-                a, b = lo[seg[s, k]], hi[seg[s, k]]
-                for d in range(X.shape[1]):
-                    C[k, d] = src[r, d] if a <= d < b else X[k, d]
-        return gbest_f
-
-    @_kernel
-    def _stage_mutate(X, f, C, fc, accept, z, sd, seg, lo, hi):        # pragma: no cover - compiled
-        # [keep the better of X and C]; C = X + normal noise z * sd on segment seg[2] (mutation)
-        if accept:
-            _accept(X, f, C, fc)
-        p = 0
-        for k in range(X.shape[0]):
-            a, b = lo[seg[2, k]], hi[seg[2, k]]
-            for d in range(X.shape[1]):
-                if a <= d < b:
-                    C[k, d] = X[k, d] + z[p] * sd[d]
-                    p += 1
-                else:
-                    C[k, d] = X[k, d]
 
 
 def _keep_better(X: np.ndarray, f: np.ndarray, C: np.ndarray, fc: np.ndarray) -> None:
