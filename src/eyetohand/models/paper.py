@@ -110,6 +110,16 @@ class PaperModel(Model):
         params = np.asarray(params, dtype=float)
         return _lt(params).reshape(3, 3, -1).transpose(2, 0, 1).reshape(params.shape[:-1] + (3, 3))
 
+    def linear_form_fitness(self, params: np.ndarray, R: np.ndarray, Y: np.ndarray,
+                            sse_perp: float) -> np.ndarray | None:
+        """Eq. (16) by the quadratic form, ``sqrt(||R L^T - Y||^2 + sse_perp)``, for ``params``
+        (K, 12) without forming ``L^T``: a few operations on (., K) arrays and one matrix product
+        (see :func:`_linear_form_fitness`); ``inf`` where ``M`` is singular (floating-point
+        warnings are the caller's).  ``None`` (the generic path) unless ``R`` is (3, 3)."""
+        if params.ndim != 2 or R.shape != (3, 3) or Y.shape != (3, 3):
+            return None
+        return _linear_form_fitness(params, _fitness_weights(R, Y), sse_perp)
+
 
 def _lt(params: np.ndarray) -> np.ndarray:
     # (9, K): row 3 j + r is L[r, j] for the K = prod(batch) parameter vectors (see forward), in
@@ -143,6 +153,84 @@ _C1, _C2, _C3, _C4 = (_cofactor_index(1, 1), _cofactor_index(2, 2),
                       _cofactor_index(1, 2), _cofactor_index(2, 1))
 # rows gathered by _lt: the four cofactor factors, b11 b12 b13, b14 b24 b34
 _GATHER = np.concatenate([_C1, _C2, _C3, _C4, [0, 1, 2], [3, 7, 11]])
+
+
+# --------------------------------------------------------------------------- fast fitness
+# The quadratic form of eq. (16) (optimize.objective.LinearFormFitness) for this model, without
+# the inverse.  With C[j, r] the cofactors of M (adj(M)[r, j] = C[j, r]), det = det M and
+# T = [[1, 0, -b14], [0, 1, -b24], [0, 0, 1 - b34]] (so that P of eq. (11)-(13) is T w):
+#
+#     L = M^-1 T = N / det,   N = adj(M) T:  N[r, 0] = C[0, r],  N[r, 1] = C[1, r],
+#                                            N[r, 2] = C[2, r] - sum_j C[j, r] b_j4,
+#     R L^T - Y = E / det,    E[i, r] = sum_m R[i, m] N[r, m] - det Y[i, r],
+#     det = sum_j C[j, 0] b_j1                                   (expansion along column 0).
+#
+# E and det are linear in the 12 cofactors C4[j, q] (q = 0 .. 3; q = 3 repeats C[j, 0]) and the
+# 12 products Z[j, q] = C4[j, q] F[j, q] with F[j, q] = b_j4 (q < 3), b_j1 (q = 3): one matrix
+# product W (10, 24) @ [C4; Z] (24, K), W built once from R and Y.  Same values as
+# LinearFormFitness's generic path (R @ feature_coefs - Y) to ~1e-12 relative (tests/test_pso.py).
+
+def _cofactor_factors(j: int, r: int) -> tuple[int, int, int, int]:
+    # C[j, r] = M[j+1, r+1] M[j+2, r+2] - M[j+1, r+2] M[j+2, r+1] (mod 3) as a b - c d: flat indices
+    j1, j2, r1, r2 = (j + 1) % 3, (j + 2) % 3, (r + 1) % 3, (r + 2) % 3
+    return 4 * j1 + r1, 4 * j2 + r2, 4 * j1 + r2, 4 * j2 + r1
+
+
+_JQ = [(j, q) for j in range(3) for q in range(4)]                 # row 4 j + q of C4 and of Z
+_ABCD = np.array([_cofactor_factors(j, q % 3) for j, q in _JQ])     # (12, 4); q = 3 -> r = 0
+# gathered rows: a, c | b, d (so that [a b; c d] is one product) | F
+_FIT_GATHER = np.concatenate([_ABCD[:, 0], _ABCD[:, 2], _ABCD[:, 1], _ABCD[:, 3],
+                              [4 * j + (3 if q < 3 else 0) for j, q in _JQ]])
+
+
+def _linear_form_fitness(params: np.ndarray, W: np.ndarray, sse_perp: float) -> np.ndarray:
+    # params (K, 12), W (10, 24) from _fitness_weights: (K,) fitness, inf where M is singular
+    PT = params.T                                                  # (12, K); contiguous for F-ordered params
+    g = PT.take(_FIT_GATHER, axis=0)                               # (60, K): a, c, b, d, F
+    ab_cd = g[:24] * g[24:48]                                      # a b (12 rows), c d (12 rows)
+    V = np.empty((24, PT.shape[1]))
+    np.subtract(ab_cd[:12], ab_cd[12:], out=V[:12])                # C4
+    np.multiply(V[:12], g[48:], out=V[12:])                        # Z = C4 F
+    E = W @ V                                                      # (10, K): E (9 rows), det
+    det = E[9]
+    sq = E[:9]
+    sq *= sq
+    sse = sq.sum(axis=0)                                           # ||E||^2
+    det *= det
+    sse /= det                                                     # ||R L^T - Y||^2
+    sse += sse_perp
+    np.sqrt(sse, out=sse)                                          # eq. (16)
+    return np.fmin(sse, np.inf, out=sse)                           # NaN (0/0) -> inf
+
+
+def _weights(R: np.ndarray, Y: np.ndarray) -> np.ndarray:
+    # W (10, 24) of _linear_form_fitness: rows 3 i + r are E[i, r], row 9 is det
+    W = np.zeros((10, 24))
+    for i in range(3):
+        for r in range(3):
+            row = W[3 * i + r]
+            row[[r, 4 + r, 8 + r]] = R[i]                          # R[i, m] N[r, m], cofactor terms
+            row[[12 + r, 16 + r, 20 + r]] = -R[i, 2]               # - R[i, 2] sum_j C[j, r] b_j4
+            row[[15, 19, 23]] = -Y[i, r]                           # - det Y[i, r]
+    W[9, [15, 19, 23]] = 1.0                                       # det = sum_j C[j, 0] b_j1
+    return W
+
+
+_WEIGHTS: dict[tuple[int, int], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+
+
+def _fitness_weights(R: np.ndarray, Y: np.ndarray) -> np.ndarray:
+    # _weights(R, Y), kept for the few (R, Y) of the fitness callables in use (each calls with
+    # the same two arrays every time; they are held here, so an id is not reused while cached)
+    key = (id(R), id(Y))
+    hit = _WEIGHTS.get(key)
+    if hit is not None and hit[0] is R and hit[1] is Y:
+        return hit[2]
+    W = _weights(R, Y)
+    if len(_WEIGHTS) >= 8:
+        _WEIGHTS.pop(next(iter(_WEIGHTS)), None)
+    _WEIGHTS[key] = (R, Y, W)
+    return W
 
 
 def _fit_coplanar(pairs: PointPairs) -> tuple[np.ndarray, float]:

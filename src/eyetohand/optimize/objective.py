@@ -101,13 +101,13 @@ class LinearFormFitness:
     def __call__(self, params: np.ndarray) -> np.ndarray:
         """Fitness (K,) of parameter vectors ``params`` (K, D) (a float-like 0-d array for (D,))."""
         params = np.asarray(params, dtype=float)
-        if self._fused is not None and params.ndim == 2:     # the optimizers' case, shortest path
-            f = self._fused(params, self.R, self.Y, self.sse_perp)
-            if f is not None:
-                return f
         lead = params.shape[:-1]
         if params.ndim != 2:
             params = params.reshape(-1, params.shape[-1])
+        if self._fused is not None:                          # the model's own evaluation (paper)
+            f = self._fused(params, self.R, self.Y, self.sse_perp)
+            if f is not None:
+                return f.reshape(lead)
         A = self.model.feature_coefs(params)                 # (K, F, 3)
         K, F = A.shape[0], A.shape[1]
         # (F, 3K): free for coefficients stored with K innermost (model paper), else one copy
