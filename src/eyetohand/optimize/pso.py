@@ -25,8 +25,13 @@ again, in one direct call, at the end; the history is the best of those so far
 after each generation, and the result the best of them.  (``progress`` and the
 stall rule see the running objective's values.)
 
-Speed: one generation runs as a handful of numpy calls on preallocated buffers.
-See docs/optimizer.md for the measured times against pyswarms.
+Implementation: numpy only.  A generation calls the public operators below
+(:func:`velocity_update`, :func:`segment_masks`, :func:`crossover`,
+:func:`mutate`, :func:`keep_better`, :func:`update_bests`) with ``out=``
+buffers allocated once per run, and draws its random numbers in two calls:
+all uniform numbers (``r1``, ``r2`` and one per segment), then normal numbers
+for the coordinates inside the mutation segments only.  See docs/optimizer.md
+for the measured times against pyswarms.
 
 Where this departs from or reads into the paper
 -----------------------------------------------
@@ -201,70 +206,89 @@ def resolve_settings(settings: dict[str, Any] | None) -> PSOSettings:
 
 
 # --------------------------------------------------------------------------- operators
-# Pure functions over whole populations, (K, D) in and out; the random numbers are drawn by
-# the caller, a few calls per generation.
+# Functions over whole populations, (K, D) in and out, vectorised (no loop over particles);
+# ``out=`` (numpy style) writes the result into a given buffer, and the random numbers are drawn
+# by the caller.  They are the only implementation of the generation's steps: _evolve calls them
+# on buffers allocated once per run.
 
 def velocity_update(V: np.ndarray, X: np.ndarray, pbest: np.ndarray, gbest: np.ndarray,
-                    w: float, c1: float, c2: float, r1: np.ndarray, r2: np.ndarray) -> np.ndarray:
-    """Eq. (14): ``V <- w V + c1 r1 (pbest - X) + c2 r2 (gbest - X)``.
+                    w: float, c1: float, c2: float, r1: np.ndarray, r2: np.ndarray, *,
+                    out: np.ndarray | None = None) -> np.ndarray:
+    """Eq. (14): ``w V + c1 r1 (pbest - X) + c2 r2 (gbest - X)``.
 
     Parameters
     ----------
     V, X, pbest : (K, D) ndarray
         Velocities, positions and personal bests.
-    gbest : (D,) ndarray
-        Global best.
+    gbest : (D,) or (K, D) ndarray
+        Global best (or it in every row).
     w, c1, c2 : float
         Inertia weight and acceleration factors.
     r1, r2 : (K, D) ndarray
         Uniform random numbers on [0, 1), one per particle and dimension.
+    out : (K, D) ndarray, optional
+        Where to write the new velocities; may be ``V`` (in place).
 
     Returns
     -------
-    (K, D) ndarray, the new velocities (``V`` is not modified).
+    (K, D) ndarray, the new velocities (``out`` if given).
     """
-    out = pbest - X
-    out *= r1
-    out *= c1
-    t = gbest - X
-    t *= r2
-    t *= c2
+    t = np.subtract(pbest, X)
+    t *= r1
+    u = np.subtract(gbest, X)
+    u *= r2
+    if c1 == c2:                                  # c (r1 (pbest - X) + r2 (gbest - X))
+        t += u
+        t *= c1
+    else:
+        t *= c1
+        u *= c2
+        t += u
+    out = np.multiply(V, w, out=out)
     out += t
-    out += w * V
     return out
 
 
-def segment_masks(u: np.ndarray, d: int) -> np.ndarray:
+def segment_masks(u: np.ndarray, d: int, *, out: np.ndarray | None = None) -> np.ndarray:
     """Random segments ``[i, j)`` of a ``d``-element encoding from uniform numbers.
 
     ``i`` is uniform on ``0 .. d-1`` and, given ``i``, ``j`` is uniform on
-    ``i+1 .. d``, so every segment holds at least one coordinate.
+    ``i+1 .. d``, so every segment holds at least one coordinate: ``i = floor(u d)``,
+    and the fractional part of ``u d`` (uniform on [0, 1) given ``i``) picks ``j``.
 
     Parameters
     ----------
     u : (...) ndarray
         Uniform numbers on [0, 1), one per segment wanted.
     d : int
+    out : (..., d) bool ndarray, optional
+        Where to write the masks.
 
     Returns
     -------
-    (..., d) bool ndarray, True inside each segment.
+    (..., d) bool ndarray, True inside each segment (``out`` if given).
     """
-    table, cdf = _segments(d)
-    return table[np.searchsorted(cdf, u, side="right")]
+    table, first = _segments(d)
+    # arithmetic, not a search: no data-dependent branches (a binary search over the cumulative
+    # probabilities takes about 3x as long on fresh random numbers, mostly in mispredictions)
+    t = np.multiply(u, d)
+    i = t.astype(np.intp)
+    t -= i                                      # uniform on [0, 1) given i
+    t *= np.subtract(d, i)                      # d - i segments start at i: j - i - 1 = floor(t)
+    k = t.astype(np.intp)
+    k += first.take(i, mode="clip")             # row of [i, i + 1 + k) in the table
+    # (mode "clip": u d rounded up to d is the last segment [d - 1, d))
+    return np.take(table, k, axis=0, out=out, mode="clip")
 
 
 def _segments(d: int, _cache: dict = {}) -> tuple[np.ndarray, np.ndarray]:
-    # every segment [i, j) of 0 .. d-1 as a (S, d) bool table, with the cumulative probability
-    # of drawing it: P(i, j) = 1/d * 1/(d - i)
+    # every segment [i, j) of 0 .. d-1 as a (S, d) bool table, ordered by (i, j), and the row of
+    # the first segment starting at each i (d,)
     if d not in _cache:
-        ij = [(i, j) for i in range(d) for j in range(i + 1, d + 1)]
         k = np.arange(d)
-        table = np.array([(k >= i) & (k < j) for i, j in ij])
-        prob = np.array([1.0 / (d * (d - i)) for i, _ in ij])
-        cdf = np.cumsum(prob)
-        cdf[-1] = 1.0
-        _cache[d] = (table, cdf[:-1])          # searchsorted(cdf[:-1], u) in 0 .. S-1
+        table = np.array([(k >= i) & (k < j) for i in range(d) for j in range(i + 1, d + 1)])
+        first = np.concatenate([[0], np.cumsum(d - k)[:-1]]).astype(np.intp)
+        _cache[d] = (table, first)
     return _cache[d]
 
 
@@ -273,7 +297,8 @@ def segment_mask(n: int, d: int, rng: np.random.Generator) -> np.ndarray:
     return segment_masks(rng.random(n), d)
 
 
-def crossover(X: np.ndarray, best: np.ndarray, mask: np.ndarray) -> np.ndarray:
+def crossover(X: np.ndarray, best: np.ndarray, mask: np.ndarray, *,
+              out: np.ndarray | None = None) -> np.ndarray:
     """Section IV.B.3: each particle takes the segment ``mask`` of its encoding from ``best``.
 
     Parameters
@@ -283,30 +308,40 @@ def crossover(X: np.ndarray, best: np.ndarray, mask: np.ndarray) -> np.ndarray:
         Personal bests, or the global best.
     mask : (K, D) bool ndarray
         The segment of each particle (:func:`segment_masks`).
+    out : (K, D) ndarray, optional
+        Where to write the children (not ``best``; may be ``X``).
 
     Returns
     -------
-    (K, D) ndarray, new individuals.
+    (K, D) ndarray, new individuals (``out`` if given).
     """
-    return np.where(mask, best, X)
+    child = np.where(mask, best, X)
+    if out is None:
+        return child
+    np.copyto(out, child)
+    return out
 
 
-def mutate(X: np.ndarray, noise: np.ndarray, mask: np.ndarray) -> np.ndarray:
+def mutate(X: np.ndarray, noise: np.ndarray, mask: np.ndarray, *,
+           out: np.ndarray | None = None) -> np.ndarray:
     """Section IV.B.4: normally distributed perturbation of a segment of each particle.
 
     Parameters
     ----------
     X : (K, D) ndarray
     noise : (K, D) ndarray
-        Normal noise already scaled by each parameter's mutation spread.
+        Normal noise already scaled by each parameter's mutation spread (only its
+        entries inside ``mask`` are used).
     mask : (K, D) bool ndarray
         Which coordinates change.
+    out : (K, D) ndarray, optional
+        Where to write the children (may be ``X``).
 
     Returns
     -------
-    (K, D) ndarray, new individuals.
+    (K, D) ndarray, new individuals ``X + noise * mask`` (``out`` if given).
     """
-    return X + noise * mask
+    return np.add(X, np.multiply(noise, mask), out=out)
 
 
 def keep_better(X: np.ndarray, f: np.ndarray, C: np.ndarray, fc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -330,15 +365,34 @@ def keep_better(X: np.ndarray, f: np.ndarray, C: np.ndarray, fc: np.ndarray) -> 
 
 def update_bests(X: np.ndarray, f: np.ndarray, pbest: np.ndarray, pbest_f: np.ndarray,
                  gbest: np.ndarray, gbest_f: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
-    """Personal bests (K, D), their fitness (K,), global best (D,) and its fitness after
-    seeing population ``X`` (K, D) with fitness ``f`` (K,); ``pbest`` and ``pbest_f`` are
-    updated in place."""
+    """Personal and global bests after seeing population ``X`` with fitness ``f``.
+
+    Parameters
+    ----------
+    X, pbest : (K, D) ndarray
+        Population and personal bests (``pbest`` is updated in place).
+    f, pbest_f : (K,) ndarray
+        Their fitness (``pbest_f`` is updated in place).
+    gbest : (D,) ndarray
+        Global best, with fitness ``gbest_f`` (float).
+
+    Returns
+    -------
+    pbest, pbest_f, gbest, gbest_f
+        ``gbest`` is a new (D,) array when ``X`` holds a better particle, else the one given.
+    """
     np.copyto(pbest, X, where=(f < pbest_f)[:, None])
     np.minimum(pbest_f, f, out=pbest_f)
-    k = int(np.argmin(pbest_f))
-    if pbest_f[k] < gbest_f:
-        gbest, gbest_f = pbest[k].copy(), float(pbest_f[k])
-    return pbest, pbest_f, gbest, gbest_f
+    return (pbest, pbest_f) + _global_best(pbest, pbest_f, gbest, gbest_f)
+
+
+def _global_best(X: np.ndarray, f: np.ndarray, gbest: np.ndarray, gbest_f: float) -> tuple[np.ndarray, float]:
+    # the global best after seeing X (K, D) with fitness f (K,): a copy of the fittest row of X
+    # if it beats gbest_f, else gbest
+    k = int(f.argmin())
+    if f[k] < gbest_f:
+        return X[k].copy(), float(f[k])
+    return gbest, gbest_f
 
 
 # --------------------------------------------------------------------------- driver
@@ -400,74 +454,73 @@ def run(model: Model, pairs: PointPairs, *, seed: int | None = 0, settings: dict
 
 def _evolve(s: PSOSettings, rng: np.random.Generator, p0: np.ndarray, scale: np.ndarray, evaluate,
             progress: Progress | None) -> tuple[list[np.ndarray], list[int], int, str]:
-    # The generations of section IV.B on preallocated (K, D) buffers, updated in place: the same
-    # steps as velocity_update, crossover, mutate, keep_better and update_bests, with fewer
-    # temporaries.  Returns every global best the run had (in order), the index into them of the
-    # global best after each generation, nfev and the stop message.
+    # The generations of section IV.B: the operators above, on buffers allocated once.  Returns
+    # every global best the run had (in order), the index into them of the global best after
+    # each generation, nfev and the stop message.
     D, K = p0.size, s.n_particles
-    init_sd = s.init_spread * scale
     mut_sd = s.mutation_spread * scale
 
     # initial population: normal around the linear solution, which is particle 0
-    X = p0 + rng.standard_normal((K, D)) * init_sd
+    X = p0 + rng.standard_normal((K, D)) * (s.init_spread * scale)
     X[0] = p0
-    V = np.zeros_like(X)
+    V = np.zeros((K, D))
     f = evaluate(X)
     nfev = K
-    B = np.empty((2, K, D))          # B[0]: personal bests; B[1]: the global best, in every row
-    pbest, grow = B[0], B[1]
+    B = np.empty((2, K, D))
+    pbest, G = B                                    # personal bests; the global best in every row
     pbest[...] = X
     pbest_f = f.copy()
-    g = int(np.argmin(f))
-    grow[...] = X[g]
-    gbest_f = float(f[g])
-    bests = [X[g].copy()]
+    g = int(f.argmin())
+    gbest, gbest_f = X[g].copy(), float(f[g])
+    G[...] = gbest
+    bests = [gbest]
     best_of_gen: list[int] = []
 
-    coef = np.array([s.c1, s.c2])[:, None, None]
     U = np.empty(2 * K * D + 3 * K)                 # one generation's uniform numbers
-    R12 = U[:2 * K * D].reshape(2, K, D)            # r1, r2 of eq. (14)
-    Useg = U[2 * K * D:].reshape(3, K)              # segments: crossover with pbest, with gbest, mutation
-    C = np.empty((K, D))
-    table, cdf = _segments(D)
-    w, c1, c2, crossover, mutation = s.w, s.c1, s.c2, s.crossover, s.mutation
-
-    T = np.empty((2, K, D))
+    r1, r2 = U[:2 * K * D].reshape(2, K, D)         # eq. (14)
+    useg = U[2 * K * D:].reshape(3, K)              # segments: IV.B.3 with pbest, with gbest; IV.B.4
+    masks = np.empty((3, K, D), dtype=bool)
+    C = np.empty((K, D))                            # children
     noise = np.zeros((K, D))
-    sd = np.empty((K, D))
+    sd0 = float(mut_sd[0])
+    scaled = None if np.all(mut_sd == sd0) else np.empty((K, D))     # one spread, or one per parameter
+
+    def new_best(g: np.ndarray, g_f: float) -> float:
+        # keep a new global best: in every row of G, and in the list of the run's global bests
+        nonlocal gbest
+        if g is not gbest:
+            gbest = g
+            G[...] = g
+            bests.append(g)
+        return g_f
 
     def generation(gbest_f: float) -> float:
         rng.random(out=U)
-        masks = table.take(np.searchsorted(cdf, Useg, side="right"), axis=0)      # (3, K, D)
-        # eq. (14): V <- w V + c1 r1 (pbest - X) + c2 r2 (gbest - X); eq. (15): X <- X + V
-        np.multiply(R12, coef, out=R12)
-        np.subtract(B, X, out=T)
-        np.multiply(T, R12, out=T)
-        np.multiply(V, w, out=V)
-        np.add(V, T[0], out=V)
-        np.add(V, T[1], out=V)
-        np.add(X, V, out=X)
-        f = evaluate(X)                                                          # eq. (16)
-        gbest_f = _update_bests(X, f, pbest, pbest_f, grow, gbest_f, bests)
-        if crossover:
-            np.copyto(C, X)                                                      # IV.B.3, with pbest
-            np.copyto(C, pbest, where=masks[0])
-            _keep_better(X, f, C, evaluate(C))
-            gbest_f = _update_bests(X, f, pbest, pbest_f, grow, gbest_f, bests)
-            np.copyto(C, X)                                                      # IV.B.3, with gbest
-            np.copyto(C, grow, where=masks[1])
-            _keep_better(X, f, C, evaluate(C))
-        if mutation:                                                             # IV.B.4
-            # normal numbers for the coordinates inside the segments only (the others get none)
-            m = masks[2]
-            np.place(noise, m, rng.standard_normal(int(np.count_nonzero(m))))
-            np.multiply(m, mut_sd, out=sd)                                       # spread inside, 0 outside
-            np.multiply(noise, sd, out=noise)
-            np.add(X, noise, out=C)
-            _keep_better(X, f, C, evaluate(C))
-        return _update_bests(X, f, pbest, pbest_f, grow, gbest_f, bests)
+        segment_masks(useg, D, out=masks)
+        velocity_update(V, X, pbest, G, s.w, s.c1, s.c2, r1, r2, out=V)     # eq. (14)
+        np.add(X, V, out=X)                                                  # eq. (15)
+        f = evaluate(X)                                                      # eq. (16)
+        gbest_f = new_best(*update_bests(X, f, pbest, pbest_f, gbest, gbest_f)[2:])
+        if s.crossover:                                                      # IV.B.3
+            keep_better(X, f, C, evaluate(crossover(X, pbest, masks[0], out=C)))
+            # (the personal bests can wait for the end of the generation: X only improves from here)
+            gbest_f = new_best(*_global_best(X, f, gbest, gbest_f))
+            keep_better(X, f, C, evaluate(crossover(X, G, masks[1], out=C)))
+        if s.mutation:                                                       # IV.B.4
+            # normal numbers for the coordinates inside the segments only (the others keep stale
+            # values, which mutate masks out)
+            z = rng.standard_normal(int(np.count_nonzero(masks[2])))
+            if scaled is None:
+                z *= sd0
+                np.place(noise, masks[2], z)
+                step = noise
+            else:
+                np.place(noise, masks[2], z)
+                step = np.multiply(noise, mut_sd, out=scaled)
+            keep_better(X, f, C, evaluate(mutate(X, step, masks[2], out=C)))
+        return new_best(*update_bests(X, f, pbest, pbest_f, gbest, gbest_f)[2:])
 
-    per_gen = K * (1 + 2 * crossover + mutation)
+    per_gen = K * (1 + 2 * s.crossover + s.mutation)
     f_init = gbest_f
     history: list[float] = []
     message = f"reached {s.n_generations} generations"
@@ -486,27 +539,6 @@ def _evolve(s: PSOSettings, rng: np.random.Generator, p0: np.ndarray, scale: np.
                            f"(stopped after {gen})")
                 break
     return bests, best_of_gen, nfev, message
-
-
-def _keep_better(X: np.ndarray, f: np.ndarray, C: np.ndarray, fc: np.ndarray) -> None:
-    # keep_better, in place
-    np.copyto(X, C, where=(fc < f)[:, None])
-    np.minimum(f, fc, out=f)
-
-
-def _update_bests(X: np.ndarray, f: np.ndarray, pbest: np.ndarray, pbest_f: np.ndarray, grow: np.ndarray,
-                  gbest_f: float, bests: list[np.ndarray]) -> float:
-    # update_bests, in place; the global best (every row of ``grow``) can only change to a member
-    # of X, since every earlier personal best is >= gbest_f: one argmin over f.  A new global
-    # best is appended to ``bests``.
-    np.copyto(pbest, X, where=(f < pbest_f)[:, None])
-    np.minimum(pbest_f, f, out=pbest_f)
-    k = int(f.argmin())
-    if f[k] < gbest_f:
-        grow[...] = X[k]
-        gbest_f = float(f[k])
-        bests.append(X[k].copy())
-    return gbest_f
 
 
 __all__ = ["PRESETS", "PSOSettings", "crossover", "keep_better", "mutate", "resolve_settings", "run",
