@@ -1,20 +1,26 @@
-"""Hybrid PSO (preset ``paper``) against pyswarms' plain ``GlobalBestPSO``.
+"""Hybrid PSO (preset ``paper``) against pyswarms' plain ``GlobalBestPSO``, numpy only.
 
-Same data (the paper's Table 1), same model (``paper``), same population,
-iterations, ``c1``, ``c2``, ``w``, same initial positions (pyswarms'
-``init_pos``) and zero initial velocities, in one process; median over seeds.
-Both optimizers get exactly the same objective callable, once with the direct
-eq. (16) (``model.forward``, ``make_fitness(..., fast=False)``) and once with
-the precomputed quadratic form (``make_fitness(...)``, the hybrid's default);
-each hybrid run is compared with the pyswarms run on the same objective.
-Every comparison is made twice: with eyetohand's compiled kernels (numba) and
-with them switched off ("numpy only"; pyswarms' own loop is numpy either way,
-only its objective callable changes).  Also measured: the cost of one
-population call of each objective, and each optimizer's own per-generation
-work (whole runs with a constant objective).
-Writes ``benchmarks/results/pso.md`` and ``pso.json``.
+Same data (the paper's Table 1), same model (``paper``), same population (200),
+iterations (150), ``c1``, ``c2``, ``w``, same initial positions (pyswarms'
+``init_pos``) and zero initial velocities, exactly the same objective callable
+(``make_fitness(model, pairs)``, the quadratic form the hybrid uses), in one
+process; median over seeds, the order of the runs alternating between seeds.
+Compared with pyswarms' whole run, per seed:
 
-    OPENBLAS_NUM_THREADS=1 .venv/bin/python -m benchmarks pso [-- --seeds 7]
+* the optimizer alone: ``eyetohand.optimize.OPTIMIZERS["pso"](model, pairs,
+  seed=seed, settings={"preset": "paper"})`` (it builds its own objective and
+  re-evaluates its bests exactly at the end, both inside the timed part);
+* the whole ``eyetohand.calibrate(pairs, model="paper", optimizer="pso",
+  seed=seed, settings={"preset": "paper"})`` (fit, outlier check, optimizer,
+  diagnostics).
+
+Also measured, to explain the ratios: the cost of one population call of the
+objective, and how each run splits into objective calls and everything else
+(runs of the same seeds with a timing wrapper around the objective).  Then the
+presets' behaviour on the paper's data and the time to reach pyswarms' result
+from a bad start.  Writes ``benchmarks/results/pso.md`` and ``pso.json``.
+
+    OPENBLAS_NUM_THREADS=1 .venv/bin/python -m benchmarks pso [-- --seeds 9]
 """
 
 from __future__ import annotations
@@ -24,7 +30,6 @@ import os
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import argparse  # noqa: E402
-import contextlib  # noqa: E402
 import json  # noqa: E402
 import logging  # noqa: E402
 import platform  # noqa: E402
@@ -35,24 +40,19 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results"
-OBJECTIVES = ("direct", "fast")
+SETTINGS = {"preset": "paper"}
+#: the issue's targets, as ratios to pyswarms' whole run (measured here, never asserted in tests)
+TARGETS = {"calibrate": 1.0, "calibrate_goal": 0.5, "optimizer": 0.6}
 
 
-def _objective(model, pairs, kind: str):
-    from eyetohand.optimize.objective import make_fitness
-    return make_fitness(model, pairs, fast=(kind == "fast"))
-
-
-def _pyswarms_run(model, pairs, X0: np.ndarray, s, seed: int, objective: str = "fast",
-                  cost=None) -> tuple[float, float, int, np.ndarray]:
-    """One pyswarms GlobalBestPSO run on the objective callable the hybrid uses (``objective``:
-    "direct" or "fast"; or ``cost``); returns (seconds, exact best fitness, population calls,
-    best position).  The objective is built outside the timed part, as the hybrid's is not
-    (building the fast one costs one QR of a 16 x 3 matrix)."""
+def _pyswarms_run(model, pairs, X0: np.ndarray, s, seed: int, cost=None) -> tuple[float, float, int, np.ndarray]:
+    """One pyswarms GlobalBestPSO run on ``cost`` (default: the fast objective the hybrid uses);
+    returns (seconds, exact best fitness, population calls, best position).  The objective is
+    built outside the timed part (building it costs one QR of a 16 x 3 matrix)."""
     import pyswarms as ps
-    from eyetohand.optimize.objective import fitness
+    from eyetohand.optimize.objective import fitness, make_fitness
 
-    f = cost if cost is not None else _objective(model, pairs, objective)
+    f = cost if cost is not None else make_fitness(model, pairs)
     calls = 0
 
     def counted(P: np.ndarray) -> np.ndarray:          # (n_particles, D) -> (n_particles,)
@@ -72,33 +72,12 @@ def _pyswarms_run(model, pairs, X0: np.ndarray, s, seed: int, objective: str = "
     return dt, float(fitness(model, pos, pairs)), calls, pos
 
 
-def _ours_run(model, pairs, settings: dict, seed: int):
-    from eyetohand.optimize import OPTIMIZERS
-    t0 = time.perf_counter()
-    res = OPTIMIZERS["pso"](model, pairs, seed=seed, settings=settings)
-    return time.perf_counter() - t0, res
-
-
-def _initial_positions(model, pairs, s, seed: int) -> np.ndarray:
+def _initial_positions(model, s, seed: int) -> np.ndarray:
     # the same draw as eyetohand's pso: its rng's first call
     rng = np.random.default_rng(seed)
     X = model.params + rng.standard_normal((s.n_particles, model.n_params)) * s.init_spread
     X[0] = model.params
     return X
-
-
-@contextlib.contextmanager
-def _compiled(on: bool):
-    """Run eyetohand with (``on``) or without its compiled kernels (numba), restoring the state."""
-    yield                       # numba removed: numpy only (rewritten with the benchmark)
-
-
-def _numba_version() -> str | None:
-    try:
-        import numba
-    except ImportError:
-        return None
-    return numba.__version__
 
 
 def _per_call(f, P: np.ndarray, n: int) -> float:
@@ -113,28 +92,44 @@ def _per_call(f, P: np.ndarray, n: int) -> float:
     return statistics.median(times)
 
 
-def own_work(model, pairs, seeds: int) -> dict:
-    """Each optimizer's own per-generation work: whole runs (paper preset, 150 generations) with a
-    constant objective (one cheap array operation per population call), median over seeds."""
+def split(model, pairs, seeds: int) -> dict:
+    """How a run splits into objective calls and the rest, for the hybrid (its generation loop,
+    ``pso._evolve``, preset paper) and pyswarms, median over seeds: the objective is wrapped in a
+    timer (the timer's own cost, about 0.1 us a call, counts as objective time)."""
     from eyetohand.optimize import pso
+    from eyetohand.optimize.objective import make_fitness
     s = pso.PRESETS["paper"]
+    f = make_fitness(model, pairs)
+    spent = [0.0, 0]
 
-    def const(P: np.ndarray) -> np.ndarray:
-        return np.zeros(P.shape[0])
-
-    const_call = _per_call(const, model.params + np.zeros((s.n_particles, model.n_params)), 5000)
-    ours, theirs = [], []
-    for seed in range(seeds):
+    def timed(P: np.ndarray) -> np.ndarray:
         t0 = time.perf_counter()
-        with np.errstate(all="ignore"):
-            pso._evolve(s, np.random.default_rng(seed), model.params, np.ones(model.n_params), const, None)
-        ours.append(time.perf_counter() - t0)
-        theirs.append(_pyswarms_run(model, pairs, _initial_positions(model, pairs, s, seed), s, seed, cost=const)[0])
+        out = f(P)
+        spent[0] += time.perf_counter() - t0
+        spent[1] += 1
+        return out
+
+    out = {"hybrid": [], "pyswarms": []}
+    for seed in range(seeds):
+        for who in (("hybrid", "pyswarms") if seed % 2 == 0 else ("pyswarms", "hybrid")):
+            spent[0], spent[1] = 0.0, 0
+            if who == "hybrid":
+                t0 = time.perf_counter()
+                with np.errstate(all="ignore"):
+                    pso._evolve(s, np.random.default_rng(seed), model.params, np.ones(model.n_params), timed, None)
+                total = time.perf_counter() - t0
+            else:
+                total = _pyswarms_run(model, pairs, _initial_positions(model, s, seed), s, seed, cost=timed)[0]
+            out[who].append((total, spent[0], spent[1]))
     g = s.n_generations
-    return {"hybrid_s": statistics.median(ours), "pyswarms_s": statistics.median(theirs),
-            "hybrid_per_generation_s": (statistics.median(ours) - (4 * g + 1) * const_call) / g,
-            "pyswarms_per_generation_s": (statistics.median(theirs) - (g + 1) * const_call) / g,
-            "constant_objective_call_s": const_call}
+    res = {}
+    for who, runs in out.items():
+        total = statistics.median(r[0] for r in runs)
+        obj = statistics.median(r[1] for r in runs)
+        calls = runs[0][2]
+        res[who] = {"s": total, "objective_s": obj, "rest_s": total - obj, "population_calls": calls,
+                    "objective_per_call_s": obj / calls, "rest_per_generation_s": (total - obj) / g}
+    return res
 
 
 def preset_behaviour(model, pairs, check, seeds: int) -> list[dict]:
@@ -142,6 +137,7 @@ def preset_behaviour(model, pairs, check, seeds: int) -> list[dict]:
     (every parameter moved by one param_scale in a seeded random direction, about 15 mm of fitness)."""
     from eyetohand.optimize import OPTIMIZERS
     from eyetohand.optimize.objective import fitness
+    from eyetohand.optimize.pso import PRESETS
     run = OPTIMIZERS["pso"]
     rng = np.random.default_rng(100)
     bad = model.with_params(model.params + model.param_scale(pairs) * rng.standard_normal(model.n_params))
@@ -157,10 +153,9 @@ def preset_behaviour(model, pairs, check, seeds: int) -> list[dict]:
                             "seed": seed, "fitness_start": res.fitness_start, "fitness": res.fitness,
                             "generations": len(res.history), "check_rms": float(np.sqrt(np.mean(e ** 2))),
                             "s": dt})
-        from eyetohand.optimize.pso import PRESETS
         ps = PRESETS["paper"]
         for seed in range(seeds):
-            t, f, _, pos = _pyswarms_run(start, pairs, _initial_positions(start, pairs, ps, seed), ps, seed)
+            t, f, _, pos = _pyswarms_run(start, pairs, _initial_positions(start, ps, seed), ps, seed)
             e = np.linalg.norm(model.forward(pos, check.uv, check.z) - check.xyz, axis=1)
             out.append({"start": start_name, "preset": "pyswarms GlobalBestPSO (paper's coefficients and spread)",
                         "n_generations": ps.n_generations, "seed": seed,
@@ -177,7 +172,7 @@ def time_to_match(start, pairs, seeds: int) -> list[dict]:
     s = PRESETS["paper"]
     out = []
     for seed in range(seeds):
-        t_ps, f_ps, _, _ = _pyswarms_run(start, pairs, _initial_positions(start, pairs, s, seed), s, seed)
+        t_ps, f_ps, _, _ = _pyswarms_run(start, pairs, _initial_positions(start, s, seed), s, seed)
         stamps: list[tuple[float, float]] = []
         t0 = time.perf_counter()
         res = OPTIMIZERS["pso"](start, pairs, seed=seed, settings={"preset": "paper"},
@@ -192,120 +187,98 @@ def time_to_match(start, pairs, seeds: int) -> list[dict]:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m benchmarks pso")
-    ap.add_argument("--seeds", type=int, default=7, help="number of seeds (median over them; default 7)")
-    ap.add_argument("--repeat-eval", type=int, default=4500, help="population calls timed for the per-evaluation cost")
+    ap.add_argument("--seeds", type=int, default=9, help="number of seeds (median over them; default 9)")
+    ap.add_argument("--repeat-eval", type=int, default=4500, help="population calls timed for the per-call cost")
     args = ap.parse_args(argv or [])
     logging.getLogger("pyswarms").setLevel(logging.WARNING)
 
     import pyswarms
+    import eyetohand
     from eyetohand import datasets
     from eyetohand.models.paper import PaperModel
-    from eyetohand.optimize.objective import fitness
+    from eyetohand.optimize import OPTIMIZERS
+    from eyetohand.optimize.objective import fitness, make_fitness
     from eyetohand.optimize.pso import PRESETS
 
     pairs = datasets.paper().calibration
     model = PaperModel.fit(pairs)
     s = PRESETS["paper"]
-    from eyetohand.optimize import pso as pso_module
-    have_jit = False
-    kernels = (True, False) if have_jit else (False,)
-    # label -> (settings of eyetohand's pso, objective, compiled kernels); pyswarms runs once per
-    # (objective, compiled kernels) on the same callable
-    variants = {
-        "hybrid, preset paper (150 generations), fast objective": ({"preset": "paper"}, "fast", True),
-        "hybrid, preset paper (150 generations), direct objective":
-            ({"preset": "paper", "fast_objective": False}, "direct", True),
-        "hybrid, preset paper + stall stop (tol 1e-9, patience 30)":
-            ({"preset": "paper", "tol": 1e-9, "patience": 30}, "fast", True),
-        "hybrid, preset scaled (own initial spread, stall stop)": ({"preset": "scaled"}, "fast", True),
-        "hybrid, preset paper, fast objective, numpy only": ({"preset": "paper"}, "fast", False),
-        "hybrid, preset paper, direct objective, numpy only":
-            ({"preset": "paper", "fast_objective": False}, "direct", False),
-    }
-    if not have_jit:                  # without numba every run is numpy only: keep those labels
-        variants = {k: v for k, v in variants.items() if not v[2]} | {
-            k: (v[0], v[1], False) for k, v in variants.items() if "stall" in k or "scaled" in k}
-    ps_label = {(o, c): f"pyswarms GlobalBestPSO, {o} objective" + ("" if c else ", numpy only")
-                for o in OBJECTIVES for c in kernels}
-    goal_label = ("hybrid, preset paper (150 generations), fast objective" if have_jit
-                  else "hybrid, preset paper, fast objective, numpy only")
+    run = OPTIMIZERS["pso"]
 
-    # warm-up (imports, caches, compilation) of both
-    for c in kernels:
-        with _compiled(c):
-            for obj in OBJECTIVES:
-                _ours_run(model, pairs, {"preset": "paper", "n_generations": 5, "fast_objective": obj == "fast"}, 0)
-                _pyswarms_run(model, pairs, _initial_positions(model, pairs, s, 0), type(s)(n_generations=5), 0, obj)
+    def ours(seed: int, settings: dict) -> tuple[float, dict]:
+        t0 = time.perf_counter()
+        res = run(model, pairs, seed=seed, settings=settings)
+        dt = time.perf_counter() - t0
+        return dt, {"fitness": res.fitness, "generations": len(res.history), "particle_evals": res.nfev}
+
+    def calibrate(seed: int) -> tuple[float, dict]:
+        t0 = time.perf_counter()
+        cal = eyetohand.calibrate(pairs, model="paper", optimizer="pso", seed=seed, settings=SETTINGS)
+        dt = time.perf_counter() - t0
+        return dt, {"fitness": float(fitness(cal.model, cal.model.params, pairs))}
+
+    def theirs(seed: int) -> tuple[float, dict]:
+        t, f, calls, _ = _pyswarms_run(model, pairs, _initial_positions(model, s, seed), s, seed)
+        return t, {"fitness": f, "generations": s.n_generations, "particle_evals": calls * s.n_particles}
+
+    # label -> what runs; "ratio" rows are divided by pyswarms' time in the same seed
+    runs = {
+        "pyswarms GlobalBestPSO (whole run)": theirs,
+        "hybrid optimizer alone, preset paper (150 generations)": lambda seed: ours(seed, SETTINGS),
+        "eyetohand.calibrate(model=paper, optimizer=pso, preset paper), whole call": calibrate,
+        "hybrid optimizer alone, preset paper + stall stop (tol 1e-9, patience 30)":
+            lambda seed: ours(seed, {"preset": "paper", "tol": 1e-9, "patience": 30}),
+        "hybrid optimizer alone, preset scaled (own initial spread, stall stop)":
+            lambda seed: ours(seed, {"preset": "scaled"}),
+    }
+    ref, opt_label, cal_label = list(runs)[:3]
+    for fn in runs.values():                           # warm-up: imports, caches
+        fn(0)
 
     rows = []
     for seed in range(args.seeds):
-        X0 = _initial_positions(model, pairs, s, seed)
+        order = list(runs) if seed % 2 == 0 else list(runs)[::-1]
         row: dict = {"seed": seed}
-        order = list(ps_label.values()) + list(variants)
-        if seed % 2:                  # alternate the order so no side always runs on a warmer machine
-            order.reverse()
         for label in order:
-            if label in ps_label.values():
-                obj, c = next(k for k, lab in ps_label.items() if lab == label)
-                with _compiled(c):
-                    t, f, calls, _ = _pyswarms_run(model, pairs, X0, s, seed, obj)
-                row[label] = {"s": t, "fitness": f, "particle_evals": calls * s.n_particles,
-                              "generations": s.n_generations}
-            else:
-                with _compiled(variants[label][2]):
-                    t, res = _ours_run(model, pairs, variants[label][0], seed)
-                row[label] = {"s": t, "fitness": res.fitness, "particle_evals": res.nfev,
-                              "generations": len(res.history)}
-        for label, (_, obj, c) in variants.items():
-            row[label]["ratio"] = row[label]["s"] / row[ps_label[obj, c]]["s"]
+            t, info = runs[label](seed)
+            row[label] = {"s": t, **info}
+        for label in runs:
+            row[label]["ratio"] = row[label]["s"] / row[ref]["s"]
         rows.append(row)
-        print(f"seed {seed}: " + ", ".join(f"{k} {v['s'] * 1e3:.1f} ms" for k, v in row.items() if k != "seed"),
-              flush=True)
-
-    # cost of one population call of each objective (K = 200 particles, 16 pairs), interleaved
-    rng = np.random.default_rng(0)
-    P = model.params + rng.standard_normal((s.n_particles, model.n_params)) * 1e-3 * model.param_scale(pairs)
-    calls = {(o, c): [] for o in OBJECTIVES for c in kernels}
-    for _ in range(3):
-        for (o, c) in calls:
-            with _compiled(c):
-                calls[o, c].append(_per_call(_objective(model, pairs, o), P, args.repeat_eval // 3))
-    t_call = {k: statistics.median(v) for k, v in calls.items()}
-    work = {}
-    for c in kernels:
-        with _compiled(c):
-            work[c] = own_work(model, pairs, args.seeds)
+        print(f"seed {seed}: pyswarms {row[ref]['s'] * 1e3:.1f} ms, optimizer {row[opt_label]['s'] * 1e3:.1f} ms "
+              f"({row[opt_label]['ratio']:.2f}x), calibrate {row[cal_label]['s'] * 1e3:.1f} ms "
+              f"({row[cal_label]['ratio']:.2f}x)", flush=True)
 
     def med(label: str, key: str) -> float:
         return float(statistics.median(r[label][key] for r in rows))
 
-    labels = list(ps_label.values()) + list(variants)
-    summary = {lab: {k: med(lab, k) for k in ("s", "fitness", "particle_evals", "generations")} for lab in labels}
-    for lab, (_, obj, c) in variants.items():
-        summary[lab].update(ratio=med(lab, "ratio"), objective=obj, compiled=c)
-    for (obj, c), lab in ps_label.items():
-        summary[lab].update(objective=obj, compiled=c)
-    for lab in labels:
-        summary[lab]["s_per_particle_eval"] = summary[lab]["s"] / summary[lab]["particle_evals"]
-    goal = summary[goal_label]["ratio"]
+    summary = {lab: {k: med(lab, k) for k in rows[0][lab]} for lab in runs}
+    ratio_opt, ratio_cal = summary[opt_label]["ratio"], summary[cal_label]["ratio"]
+
+    # one population call of the objective (K = 200 particles, 16 pairs), and the split of the runs
+    rng = np.random.default_rng(0)
+    P = model.params + rng.standard_normal((s.n_particles, model.n_params)) * 1e-3 * model.param_scale(pairs)
+    t_call = _per_call(make_fitness(model, pairs), P, args.repeat_eval)
+    parts = split(model, pairs, args.seeds)
+
     out = {
         "benchmark": "pso",
         "problem": "paper model (12 parameters), Table 1 (16 pairs), fitness eq. (16)",
         "settings": {"n_particles": s.n_particles, "n_generations": s.n_generations,
                      "c1": s.c1, "c2": s.c2, "w": s.w, "init_spread": s.init_spread},
-        "variants": {k: {"settings": v[0], "objective": v[1], "compiled": v[2]} for k, v in variants.items()},
         "seeds": args.seeds,
+        "targets": TARGETS,
         "median": summary,
-        "goal_run": goal_label,
-        "goal_ratio": goal,
-        "goal_met": bool(goal <= 1.0),
-        "objective_population_call_s": {f"{o}{'' if c else ', numpy only'}": t for (o, c), t in t_call.items()},
+        "ratio_optimizer": ratio_opt,
+        "ratio_calibrate": ratio_cal,
+        "optimizer_target_met": bool(ratio_opt <= TARGETS["optimizer"]),
+        "calibrate_target_met": bool(ratio_cal <= TARGETS["calibrate"]),
+        "objective_population_call_s": t_call,
         "population_size": s.n_particles,
-        "own_work": {("compiled" if c else "numpy only"): w for c, w in work.items()},
+        "split": parts,
         "runs": rows,
         "environment": {"python": platform.python_version(), "numpy": np.__version__,
                         "pyswarms": pyswarms.__version__, "machine": platform.machine(),
-                        "numba": _numba_version(),
                         "OPENBLAS_NUM_THREADS": os.environ.get("OPENBLAS_NUM_THREADS")},
     }
     behaviour = preset_behaviour(model, pairs, datasets.paper().check, args.seeds)
@@ -317,76 +290,77 @@ def main(argv: list[str] | None = None) -> int:
     RESULTS.mkdir(parents=True, exist_ok=True)
     (RESULTS / "pso.json").write_text(json.dumps(out, indent=2, allow_nan=False) + "\n")
 
+    def verdict(ratio: float, target: float) -> str:
+        if ratio <= target:
+            return f"met ({ratio:.2f}x <= {target:g}x)"
+        return f"not met: {ratio:.2f}x, {ratio / target:.2f} times the target {target:g}x"
+
+    g = s.n_generations
+    h, p = parts["hybrid"], parts["pyswarms"]
     lines = [
         "# Hybrid PSO vs pyswarms GlobalBestPSO",
         "",
         "Command: `OPENBLAS_NUM_THREADS=1 .venv/bin/python -m benchmarks pso`",
         "",
-        f"Problem: {out['problem']}. Both: {s.n_particles} particles, at most {s.n_generations} iterations, "
+        f"Problem: {out['problem']}. Both: {s.n_particles} particles, {s.n_generations} iterations, "
         f"c1 = c2 = {s.c1}, w = {s.w}, the same initial positions (normal around the linear solution, "
-        f"std {s.init_spread:.4f}, linear solution as particle 0), zero initial velocities, "
-        f"the same objective callable (direct or fast, see below), one process. Median of {args.seeds} seeds; "
-        "each ratio is the median over seeds of the hybrid's time over pyswarms' time on the same objective "
-        "in the same seed.",
+        f"std {s.init_spread:.4f}, linear solution as particle 0), zero initial velocities, exactly the same "
+        "objective callable (`make_fitness(model, pairs)`, the quadratic form of eq. (16)), numpy only, one "
+        f"process. Median of {args.seeds} seeds; each ratio is the median over seeds of a time over pyswarms' "
+        "time in the same seed (the order of the runs alternates between seeds).",
         "",
-        f"**Goal of the issue (the hybrid's whole run, preset paper, 150 generations, no slower than pyswarms' "
-        f"on the same objective): {'met' if goal <= 1.0 else 'not met'}** - ratio {goal:.2f} "
-        f"(\"{goal_label}\" over pyswarms on the same callable).",
+        f"* **Optimizer alone** (`OPTIMIZERS[\"pso\"](model, pairs, seed=..., settings={{\"preset\": \"paper\"}})`) "
+        f"against pyswarms' whole run: **{ratio_opt:.2f}x** - aim <= {TARGETS['optimizer']:g}x: "
+        f"{verdict(ratio_opt, TARGETS['optimizer'])}.",
+        f"* **Whole `eyetohand.calibrate(pairs, model=\"paper\", optimizer=\"pso\", settings={{\"preset\": "
+        f"\"paper\"}})`** against pyswarms' whole run: **{ratio_cal:.2f}x** - target <= {TARGETS['calibrate']:g}x "
+        f"(goal {TARGETS['calibrate_goal']:g}x): {verdict(ratio_cal, TARGETS['calibrate'])}.",
         "",
-        "| run | objective | compiled kernels | whole run | ratio to pyswarms (same objective, same kernels) "
-        "| generations | particle evaluations | per particle evaluation | final fitness (exact) |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| run | median time | ratio to pyswarms | generations | particle evaluations | final fitness (exact) |",
+        "| --- | --- | --- | --- | --- | --- |",
     ]
-    for lab in labels:
+    for lab in runs:
         m = summary[lab]
-        ratio = f"{m['ratio']:.2f}" if "ratio" in m else "1"
-        lines.append(f"| {lab} | {m['objective']} | {'yes' if m['compiled'] else 'no'} | {m['s'] * 1e3:.1f} ms "
-                     f"| {ratio} | {m['generations']:.0f} | {m['particle_evals']:.0f} "
-                     f"| {m['s_per_particle_eval'] * 1e6:.2f} us | {m['fitness']:.10f} |")
-    g = s.n_generations
-    lines += ["", f"Objective alone, one population call ({s.n_particles} particles x 16 pairs, median of "
-              f"{args.repeat_eval} calls):", "",
-              "| objective | compiled kernels | population call | per particle evaluation |",
-              "| --- | --- | --- | --- |"]
-    for (o, c), t in t_call.items():
-        lines.append(f"| {o} | {'yes' if c else 'no'} | {t * 1e6:.1f} us | {t / s.n_particles * 1e9:.0f} ns |")
-    lines += ["", f"Own work of each optimizer: whole {g}-generation runs with a constant objective (its calls, "
-              f"{work[kernels[0]]['constant_objective_call_s'] * 1e6:.1f} us each, subtracted), median of "
-              f"{args.seeds} seeds. A run costs about {g} x (own work + population calls x call cost); the hybrid "
-              "makes 4 population calls per generation, pyswarms 1:", "",
-              "| compiled kernels | hybrid own work per generation | pyswarms own work per iteration "
-              "| estimate with the fast objective: hybrid | pyswarms |",
-              "| --- | --- | --- | --- | --- |"]
-    for c, w in work.items():
-        tf = t_call["fast", c]
-        lines.append(f"| {'yes' if c else 'no'} | {w['hybrid_per_generation_s'] * 1e6:.0f} us "
-                     f"| {w['pyswarms_per_generation_s'] * 1e6:.0f} us "
-                     f"| {g} x ({w['hybrid_per_generation_s'] * 1e6:.0f} + 4 x {tf * 1e6:.1f}) us = "
-                     f"{g * (w['hybrid_per_generation_s'] + 4 * tf) * 1e3:.1f} ms "
-                     f"| {g} x ({w['pyswarms_per_generation_s'] * 1e6:.0f} + {tf * 1e6:.1f}) us = "
-                     f"{g * (w['pyswarms_per_generation_s'] + tf) * 1e3:.1f} ms |")
+        gens = f"{m['generations']:.0f}" if "generations" in m else "-"
+        evals = f"{m['particle_evals']:.0f}" if "particle_evals" in m else "-"
+        lines.append(f"| {lab} | {m['s'] * 1e3:.1f} ms | {m['ratio']:.2f} | {gens} | {evals} | {m['fitness']:.10f} |")
     lines += [
         "",
-        "\"Compiled kernels\": with numba installed, eyetohand runs the hybrid's generation steps and the paper "
-        "model's fused quadratic-form fitness (and its `forward`'s L^T) as compiled loops; \"numpy only\" rows are "
-        "the same runs with them switched off (as without numba, or with `EYETOHAND_NO_JIT=1`). pyswarms' own "
-        "loop is numpy either way; only the objective callable it is given changes.",
+        f"Where the time goes (same seeds, the objective wrapped in a timer; the hybrid's generation loop "
+        f"`pso._evolve` without the final exact re-evaluation). One population call of the objective on a "
+        f"fixed population ({s.n_particles} particles x 16 pairs, median of {args.repeat_eval} calls): "
+        f"{t_call * 1e6:.1f} us.",
         "",
-        "The hybrid evaluates the population four times per generation (PSO move, crossover with the",
-        "personal bests, crossover with the global best, mutation); pyswarms once. The paper preset runs",
-        "its 150 generations like the paper; with a stall stop it ends when the global best has not",
-        "improved by more than 1e-9 (relative) in 30 generations. The scaled preset starts from another",
-        "population (spread per parameter) and is shown for its run time only. The hybrid's times include",
-        "its final exact (direct) re-evaluation of the start and of every global best it had; the final",
-        "fitness of pyswarms is its best position's exact (direct) fitness.",
+        "| | whole run | objective calls | per call (in the run) | rest | rest per generation |",
+        "| --- | --- | --- | --- | --- | --- |",
+        f"| hybrid, preset paper | {h['s'] * 1e3:.1f} ms | {h['population_calls']} calls, "
+        f"{h['objective_s'] * 1e3:.1f} ms | {h['objective_per_call_s'] * 1e6:.1f} us | {h['rest_s'] * 1e3:.1f} ms "
+        f"| {h['rest_per_generation_s'] * 1e6:.0f} us |",
+        f"| pyswarms GlobalBestPSO | {p['s'] * 1e3:.1f} ms | {p['population_calls']} calls, "
+        f"{p['objective_s'] * 1e3:.1f} ms | {p['objective_per_call_s'] * 1e6:.1f} us | {p['rest_s'] * 1e3:.1f} ms "
+        f"| {p['rest_per_generation_s'] * 1e6:.0f} us |",
+        "",
+        f"The hybrid evaluates the population four times per generation (PSO move, crossover with the personal "
+        f"bests, crossover with the global best, mutation), pyswarms once: with the objective alone the hybrid's "
+        f"{g} generations cost {h['objective_s'] * 1e3:.1f} ms, "
+        f"{h['objective_s'] / p['s']:.2f}x pyswarms' whole run. \"Rest\" is everything else: the random numbers "
+        "(pyswarms: two `np.random.uniform` draws per iteration; the hybrid: 5400 uniform and about 750 normal "
+        "numbers per generation), the steps of eq. (14)-(15) and IV.B on (200, 12) arrays, bookkeeping (pyswarms: "
+        "its reporter and history).",
+        "",
+        "The paper preset runs its 150 generations like the paper; with a stall stop it ends when the global "
+        "best has not improved by more than 1e-9 (relative) in 30 generations. The scaled preset starts from "
+        "another population (spread per parameter) and is shown for its run time only. The optimizer's times "
+        "include building its objective and its final exact (direct) re-evaluation of the start and of every "
+        "global best it had; the final fitness of pyswarms is its best position's exact (direct) fitness.",
         "",
         "Per seed (ms):",
         "",
-        "| seed | " + " | ".join(labels) + " |",
-        "| --- |" + " --- |" * len(labels),
+        "| seed | " + " | ".join(runs) + " |",
+        "| --- |" + " --- |" * len(runs),
     ]
     for r in rows:
-        lines.append(f"| {r['seed']} | " + " | ".join(f"{r[lab]['s'] * 1e3:.1f}" for lab in labels) + " |")
+        lines.append(f"| {r['seed']} | " + " | ".join(f"{r[lab]['s'] * 1e3:.1f}" for lab in runs) + " |")
     ok = [m for m in match if m["hybrid_s_to_match"] is not None]
     lines += ["", "## From a bad start: time to reach pyswarms' result", "",
               "Start: every parameter moved by one `param_scale` in a seeded random direction (fitness "
@@ -397,9 +371,9 @@ def main(argv: list[str] | None = None) -> int:
               "| hybrid: 150 generations | hybrid fitness |",
               "| --- | --- | --- | --- | --- | --- | --- |"]
     for m in match:
-        g, t = m["hybrid_generations_to_match"], m["hybrid_s_to_match"]
+        gm, t = m["hybrid_generations_to_match"], m["hybrid_s_to_match"]
         lines.append(f"| {m['seed']} | {m['pyswarms_s'] * 1e3:.1f} ms | {m['pyswarms_fitness']:.4f} "
-                     f"| {g if g is not None else 'not reached'} | {t * 1e3 if t is not None else float('nan'):.1f} ms "
+                     f"| {gm if gm is not None else 'not reached'} | {t * 1e3 if t is not None else float('nan'):.1f} ms "
                      f"| {m['hybrid_s'] * 1e3:.1f} ms | {m['hybrid_fitness']:.4f} |")
     if ok:
         lines += ["", f"Median: pyswarms {statistics.median(m['pyswarms_s'] for m in match) * 1e3:.1f} ms; the hybrid "
@@ -416,10 +390,11 @@ def main(argv: list[str] | None = None) -> int:
         lines.append(f"| {b['start']} | {b['preset']} | {b['n_generations']} | {b['seed']} | {b['fitness_start']:.10f} "
                      f"| {b['fitness']:.10f} | {b['generations']} | {b['check_rms']:.5f} | {b['s'] * 1e3:.0f} ms |")
     lines += ["", f"Python {platform.python_version()}, numpy {np.__version__}, pyswarms {pyswarms.__version__}, "
-              f"OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS')}.", ""]
+              f"OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS')}, numba not used.", ""]
     (RESULTS / "pso.md").write_text("\n".join(lines))
-    print("median: " + ", ".join(f"{lab} {summary[lab]['s'] * 1e3:.1f} ms" for lab in labels)
-          + f"; wrote {RESULTS / 'pso.md'}")
+    print(f"median: optimizer {summary[opt_label]['s'] * 1e3:.1f} ms ({ratio_opt:.2f}x), calibrate "
+          f"{summary[cal_label]['s'] * 1e3:.1f} ms ({ratio_cal:.2f}x), pyswarms {summary[ref]['s'] * 1e3:.1f} ms; "
+          f"wrote {RESULTS / 'pso.md'}")
     return 0
 
 

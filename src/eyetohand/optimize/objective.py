@@ -101,6 +101,10 @@ class LinearFormFitness:
     def __call__(self, params: np.ndarray) -> np.ndarray:
         """Fitness (K,) of parameter vectors ``params`` (K, D) (a float-like 0-d array for (D,))."""
         params = np.asarray(params, dtype=float)
+        if self._fused is not None and params.ndim == 2:     # the optimizers' case, shortest path
+            f = self._fused(params, self.R, self.Y, self.sse_perp)
+            if f is not None:
+                return f
         lead = params.shape[:-1]
         if params.ndim != 2:
             params = params.reshape(-1, params.shape[-1])
