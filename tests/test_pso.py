@@ -185,6 +185,30 @@ def test_operators():
     assert np.array_equal(Xk[[0, 3]], C[[0, 3]]) and np.array_equal(Xk[[1, 2, 4, 5]], X[[1, 2, 4, 5]])
 
 
+def test_operators_out_buffers():
+    # out= (numpy style) writes the same values into the given buffer and returns it
+    rng = np.random.default_rng(2)
+    X, P, V = rng.standard_normal((3, 7, 12))
+    g = rng.standard_normal(12)
+    r1, r2 = rng.random((2, 7, 12))
+    u = rng.random((3, 7))
+    masks = np.empty((3, 7, 12), dtype=bool)
+    assert segment_masks(u, 12, out=masks) is masks and np.array_equal(masks, segment_masks(u, 12))
+    for args in ((V, X, P, g, 0.7, 1.5, 1.5, r1, r2), (V, X, P, g, 0.7, 1.2, 2.0, r1, r2)):
+        buf = np.empty((7, 12))
+        assert velocity_update(*args, out=buf) is buf
+        assert np.allclose(buf, 0.7 * V + args[5] * r1 * (P - X) + args[6] * r2 * (g - X), rtol=1e-14, atol=1e-14)
+    Vin = V.copy()
+    velocity_update(Vin, X, P, g, 0.7, 1.5, 1.5, r1, r2, out=Vin)        # in place
+    assert np.array_equal(Vin, velocity_update(V, X, P, g, 0.7, 1.5, 1.5, r1, r2))
+    buf = np.empty((7, 12))
+    assert crossover(X, g, masks[0], out=buf) is buf and np.array_equal(buf, np.where(masks[0], g, X))
+    assert mutate(X, P, masks[2], out=buf) is buf and np.array_equal(buf, X + P * masks[2])
+    Xin = X.copy()
+    mutate(Xin, P, masks[2], out=Xin)                                   # in place
+    assert np.array_equal(Xin, X + P * masks[2])
+
+
 @pytest.mark.parametrize("kind", sorted(MODELS))
 def test_generic_over_models(paper, kind):
     # every registered model, on Table 1 (one height) or, for multi-height models, on a simulated

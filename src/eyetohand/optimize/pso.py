@@ -309,7 +309,7 @@ def crossover(X: np.ndarray, best: np.ndarray, mask: np.ndarray, *,
     mask : (K, D) bool ndarray
         The segment of each particle (:func:`segment_masks`).
     out : (K, D) ndarray, optional
-        Where to write the children (not ``best``; may be ``X``).
+        Where to write the children (may be ``X``).
 
     Returns
     -------
