@@ -185,6 +185,30 @@ def test_operators():
     assert np.array_equal(Xk[[0, 3]], C[[0, 3]]) and np.array_equal(Xk[[1, 2, 4, 5]], X[[1, 2, 4, 5]])
 
 
+def test_operators_out_buffers():
+    # out= (numpy style) writes the same values into the given buffer and returns it
+    rng = np.random.default_rng(2)
+    X, P, V = rng.standard_normal((3, 7, 12))
+    g = rng.standard_normal(12)
+    r1, r2 = rng.random((2, 7, 12))
+    u = rng.random((3, 7))
+    masks = np.empty((3, 7, 12), dtype=bool)
+    assert segment_masks(u, 12, out=masks) is masks and np.array_equal(masks, segment_masks(u, 12))
+    for args in ((V, X, P, g, 0.7, 1.5, 1.5, r1, r2), (V, X, P, g, 0.7, 1.2, 2.0, r1, r2)):
+        buf = np.empty((7, 12))
+        assert velocity_update(*args, out=buf) is buf
+        assert np.allclose(buf, 0.7 * V + args[5] * r1 * (P - X) + args[6] * r2 * (g - X), rtol=1e-14, atol=1e-14)
+    Vin = V.copy()
+    velocity_update(Vin, X, P, g, 0.7, 1.5, 1.5, r1, r2, out=Vin)        # in place
+    assert np.array_equal(Vin, velocity_update(V, X, P, g, 0.7, 1.5, 1.5, r1, r2))
+    buf = np.empty((7, 12))
+    assert crossover(X, g, masks[0], out=buf) is buf and np.array_equal(buf, np.where(masks[0], g, X))
+    assert mutate(X, P, masks[2], out=buf) is buf and np.array_equal(buf, X + P * masks[2])
+    Xin = X.copy()
+    mutate(Xin, P, masks[2], out=Xin)                                   # in place
+    assert np.array_equal(Xin, X + P * masks[2])
+
+
 @pytest.mark.parametrize("kind", sorted(MODELS))
 def test_generic_over_models(paper, kind):
     # every registered model, on Table 1 (one height) or, for multi-height models, on a simulated
@@ -216,20 +240,11 @@ def test_singular_start(paper):
 LINEAR_FORM = ["paper", "affine", "poly2", "poly3"]
 
 
-@pytest.mark.parametrize("compiled", [True, False])
 @pytest.mark.parametrize("kind", LINEAR_FORM)
-def test_fast_objective_equals_direct(paper, kind, compiled, monkeypatch):
+def test_fast_objective_equals_direct(paper, kind):
     # the quadratic form of objective.make_fitness against model.forward, on populations around
     # the linear solution, around the least-squares optimum (fitness ~0.106 for paper / affine),
-    # exactly at it, far off, and with the paper preset's absolute spread; with the compiled
-    # kernels (when numba is installed) and with the numpy path
-    from eyetohand.models import paper as paper_module
-    from eyetohand.optimize import objective
-    if compiled and not objective.JIT:
-        pytest.skip("numba not installed (or EYETOHAND_NO_JIT set)")
-    if not compiled:
-        monkeypatch.setattr(objective, "JIT", False)
-        monkeypatch.setattr(paper_module, "_JIT", False)
+    # exactly at it, far off, and with the paper preset's absolute spread
     _, pairs = paper
     model = MODELS[kind].fit(pairs)
     fast = make_fitness(model, pairs)
@@ -289,31 +304,3 @@ def test_direct_and_fast_objective_runs(paper):
         out[fast] = a
     # the two objectives differ in the last bits only, so the runs end at nearly the same fitness
     assert out[True].fitness == pytest.approx(out[False].fitness, rel=1e-3)
-
-
-def test_compiled_and_numpy_paths_agree(paper, monkeypatch):
-    # with numba, the generation loop and the paper model's L^T run as compiled kernels; they do
-    # the same arithmetic in the same order as the numpy path, so a run gives the same bits
-    from eyetohand.models import paper as paper_module
-    from eyetohand.optimize import objective, pso
-    if not pso.JIT:
-        pytest.skip("numba not installed (or EYETOHAND_NO_JIT set): only the numpy path exists")
-    model, pairs = paper
-    start = perturbed(model, pairs, 2.0, 4)
-    cases = [{"preset": "paper"}, {"preset": "scaled", "crossover": False}, {"preset": "paper", "mutation": False}]
-    compiled = [run(start, pairs, seed=9, settings={**c, **SMALL, "fast_objective": False}) for c in cases]
-    P = start.params + start.param_scale(pairs) * np.random.default_rng(1).standard_normal((50, 12))
-    R_jit = start.forward(P, pairs.uv, pairs.z)
-    fast_jit = make_fitness(start, pairs)(P)
-    for mod, name in ((pso, "JIT"), (objective, "JIT"), (paper_module, "_JIT")):
-        monkeypatch.setattr(mod, name, False)
-    plain = [run(start, pairs, seed=9, settings={**c, **SMALL, "fast_objective": False}) for c in cases]
-    for a, b in zip(compiled, plain):
-        assert a.history == b.history and np.array_equal(a.params, b.params) and a.nfev == b.nfev
-    assert np.array_equal(start.forward(P, pairs.uv, pairs.z), R_jit)
-    # the fused fast objective (one division by det) and the numpy quadratic form agree closely
-    with np.errstate(all="ignore"):
-        fast_np = make_fitness(start, pairs)(P)
-    ok = np.isfinite(fast_np)
-    assert np.array_equal(ok, np.isfinite(fast_jit))
-    assert np.all(np.abs(fast_jit[ok] - fast_np[ok]) <= 1e-12 * fast_np[ok])

@@ -38,7 +38,6 @@ from typing import Any
 
 import numpy as np
 
-from .. import _jit
 from ..errors import DegenerateError
 from ..pairs import PointPairs
 from .affine import AffineModel
@@ -120,20 +119,21 @@ class PaperModel(Model):
         W[:, 2] = 1.0
         return W
 
-    def linear_form_fitness(self, params: np.ndarray, R: np.ndarray, Y: np.ndarray,
-                            sse_perp: float) -> np.ndarray | None:
-        """Fused quadratic-form fitness (compiled kernel when numba is installed, else ``None``)."""
-        if not _JIT or params.ndim != 2 or R.shape[0] != 3:
-            return None
-        return _fitness_kernel(params, R, Y, sse_perp)
-
     def feature_coefs(self, params: np.ndarray) -> np.ndarray:
         """``L^T`` (..., 3, 3) of every parameter vector (a view with the batch innermost in
         memory); inf/NaN where ``M`` is singular (floating-point warnings are the caller's)."""
         params = np.asarray(params, dtype=float)
-        if _JIT:                                            # (K, 9) from the kernel: already [k, j, r]
-            return _lt_kernel(params.reshape(-1, 12), _C1, _C2, _C3, _C4).reshape(params.shape[:-1] + (3, 3))
         return _lt(params).reshape(3, 3, -1).transpose(2, 0, 1).reshape(params.shape[:-1] + (3, 3))
+
+    def linear_form_fitness(self, params: np.ndarray, R: np.ndarray, Y: np.ndarray,
+                            sse_perp: float) -> np.ndarray | None:
+        """Eq. (16) by the quadratic form, ``sqrt(||R L^T - Y||^2 + sse_perp)``, for ``params``
+        (K, 12) without forming ``L^T``: a few operations on (., K) arrays and one matrix product
+        (see :func:`_linear_form_fitness`); ``inf`` where ``M`` is singular (floating-point
+        warnings are the caller's).  ``None`` (the generic path) unless ``R`` is (3, 3)."""
+        if params.ndim != 2 or R.shape != (3, 3) or Y.shape != (3, 3):
+            return None
+        return _linear_form_fitness(params, _fitness_weights(R, Y), sse_perp)
 
 
 def _lt(params: np.ndarray) -> np.ndarray:
@@ -141,8 +141,6 @@ def _lt(params: np.ndarray) -> np.ndarray:
     # few operations on whole (., K) arrays: one gather of every factor, then products and sums
     # (the same arithmetic, in the same order, as the per-row form it replaced)
     P = params.reshape(-1, 12)
-    if _JIT:
-        return _lt_kernel(P, _C1, _C2, _C3, _C4).T
     K = P.shape[0]
     g = P.T.take(_GATHER, axis=0)                                   # (42, K)
     c = g[:36].reshape(4, 9, K)
@@ -171,74 +169,83 @@ _C1, _C2, _C3, _C4 = (_cofactor_index(1, 1), _cofactor_index(2, 2),
 # rows gathered by _lt: the four cofactor factors, b11 b12 b13, b14 b24 b34
 _GATHER = np.concatenate([_C1, _C2, _C3, _C4, [0, 1, 2], [3, 7, 11]])
 
-# Optional compiled _lt (eyetohand._jit): the same arithmetic in the same order, one loop over
-# the K vectors instead of ~15 small array operations (same numbers).
-_JIT = _jit.ENABLED
 
-if _JIT:
-    @_jit.kernel
-    def _adjugate(P, k):                                                # pragma: no cover - compiled
-        # for parameter vector k: the cofactors C[r, c] = M[r+1, c+1] M[r+2, c+2] - M[r+1, c+2]
-        # M[r+2, c+1] (indices mod 3) of rows 0 and 1, the last column l of det * L (see _lt),
-        # and det M, written out
-        m00, m01, m02 = P[k, 0], P[k, 1], P[k, 2]
-        m10, m11, m12 = P[k, 4], P[k, 5], P[k, 6]
-        m20, m21, m22 = P[k, 8], P[k, 9], P[k, 10]
-        c00 = m11 * m22 - m12 * m21
-        c01 = m12 * m20 - m10 * m22
-        c02 = m10 * m21 - m11 * m20
-        c10 = m21 * m02 - m22 * m01
-        c11 = m22 * m00 - m20 * m02
-        c12 = m20 * m01 - m21 * m00
-        c20 = m01 * m12 - m02 * m11
-        c21 = m02 * m10 - m00 * m12
-        c22 = m00 * m11 - m01 * m10
-        det = m00 * c00 + m01 * c01
-        det = det + m02 * c02
-        a, b, c = 1.0 - P[k, 11], P[k, 3], P[k, 7]
-        l0 = c20 * a - c00 * b - c10 * c
-        l1 = c21 * a - c01 * b - c11 * c
-        l2 = c22 * a - c02 * b - c12 * c
-        return c00, c01, c02, c10, c11, c12, l0, l1, l2, det
+# --------------------------------------------------------------------------- fast fitness
+# The quadratic form of eq. (16) (optimize.objective.LinearFormFitness) for this model, without
+# the inverse.  With C[j, r] the cofactors of M (adj(M)[r, j] = C[j, r]), det = det M and
+# T = [[1, 0, -b14], [0, 1, -b24], [0, 0, 1 - b34]] (so that P of eq. (11)-(13) is T w):
+#
+#     L = M^-1 T = N / det,   N = adj(M) T:  N[r, 0] = C[0, r],  N[r, 1] = C[1, r],
+#                                            N[r, 2] = C[2, r] - sum_j C[j, r] b_j4,
+#     R L^T - Y = E / det,    E[i, r] = sum_m R[i, m] N[r, m] - det Y[i, r],
+#     det = sum_j C[j, 0] b_j1                                   (expansion along column 0).
+#
+# E and det are linear in the 12 cofactors C4[j, q] (q = 0 .. 3; q = 3 repeats C[j, 0]) and the
+# 12 products Z[j, q] = C4[j, q] F[j, q] with F[j, q] = b_j4 (q < 3), b_j1 (q = 3): one matrix
+# product W (10, 24) @ [C4; Z] (24, K), W built once from R and Y.  Same values as
+# LinearFormFitness's generic path (R @ feature_coefs - Y) to ~1e-12 relative (tests/test_pso.py).
 
-    @_jit.kernel
-    def _lt_kernel(P, C1, C2, C3, C4):                                  # pragma: no cover - compiled
-        # (K, 9): the transpose of _lt's (9, K), i.e. L^T of every vector, row-major
-        # (C1 .. C4 index the same factors as _adjugate; kept for the signature)
-        K = P.shape[0]
-        out = np.empty((K, 9))
-        for k in range(K):
-            c00, c01, c02, c10, c11, c12, l0, l1, l2, det = _adjugate(P, k)
-            out[k, 0] = c00 / det
-            out[k, 1] = c01 / det
-            out[k, 2] = c02 / det
-            out[k, 3] = c10 / det
-            out[k, 4] = c11 / det
-            out[k, 5] = c12 / det
-            out[k, 6] = l0 / det
-            out[k, 7] = l1 / det
-            out[k, 8] = l2 / det
-        return out
+def _cofactor_factors(j: int, r: int) -> tuple[int, int, int, int]:
+    # C[j, r] = M[j+1, r+1] M[j+2, r+2] - M[j+1, r+2] M[j+2, r+1] (mod 3) as a b - c d: flat indices
+    j1, j2, r1, r2 = (j + 1) % 3, (j + 2) % 3, (r + 1) % 3, (r + 2) % 3
+    return 4 * j1 + r1, 4 * j2 + r2, 4 * j1 + r2, 4 * j2 + r1
 
-    @_jit.kernel
-    def _fitness_kernel(P, R, Y, sse_perp):                             # pragma: no cover - compiled
-        # sqrt(||R L^T - Y||^2 + sse_perp) per vector with L^T = adj / det as in _lt_kernel, the
-        # division by det done once on the products (eq. (16) by the quadratic form)
-        K = P.shape[0]
-        out = np.empty(K)
-        for k in range(K):
-            c00, c01, c02, c10, c11, c12, l0, l1, l2, det = _adjugate(P, k)
-            inv = 1.0 / det
-            s = 0.0
-            for i in range(3):
-                r0, r1, r2 = R[i, 0], R[i, 1], R[i, 2]
-                d0 = (r0 * c00 + r1 * c10 + r2 * l0) * inv - Y[i, 0]
-                d1 = (r0 * c01 + r1 * c11 + r2 * l1) * inv - Y[i, 1]
-                d2 = (r0 * c02 + r1 * c12 + r2 * l2) * inv - Y[i, 2]
-                s += d0 * d0 + d1 * d1 + d2 * d2
-            f = np.sqrt(s + sse_perp)
-            out[k] = f if f < np.inf else np.inf                        # NaN (det 0) -> inf
-        return out
+
+_JQ = [(j, q) for j in range(3) for q in range(4)]                 # row 4 j + q of C4 and of Z
+_ABCD = np.array([_cofactor_factors(j, q % 3) for j, q in _JQ])     # (12, 4); q = 3 -> r = 0
+# gathered rows: a, c | b, d (so that [a b; c d] is one product) | F
+_FIT_GATHER = np.concatenate([_ABCD[:, 0], _ABCD[:, 2], _ABCD[:, 1], _ABCD[:, 3],
+                              [4 * j + (3 if q < 3 else 0) for j, q in _JQ]])
+
+
+def _linear_form_fitness(params: np.ndarray, W: np.ndarray, sse_perp: float) -> np.ndarray:
+    # params (K, 12), W (10, 24) from _fitness_weights: (K,) fitness, inf where M is singular
+    PT = params.T                                                  # (12, K); contiguous for F-ordered params
+    g = PT.take(_FIT_GATHER, axis=0)                               # (60, K): a, c, b, d, F
+    ab_cd = g[:24] * g[24:48]                                      # a b (12 rows), c d (12 rows)
+    V = np.empty((24, PT.shape[1]))
+    np.subtract(ab_cd[:12], ab_cd[12:], out=V[:12])                # C4
+    np.multiply(V[:12], g[48:], out=V[12:])                        # Z = C4 F
+    E = W @ V                                                      # (10, K): E (9 rows), det
+    det = E[9]
+    sq = E[:9]
+    sq *= sq
+    sse = sq.sum(axis=0)                                           # ||E||^2
+    det *= det
+    sse /= det                                                     # ||R L^T - Y||^2
+    sse += sse_perp
+    np.sqrt(sse, out=sse)                                          # eq. (16)
+    return np.fmin(sse, np.inf, out=sse)                           # NaN (0/0) -> inf
+
+
+def _weights(R: np.ndarray, Y: np.ndarray) -> np.ndarray:
+    # W (10, 24) of _linear_form_fitness: rows 3 i + r are E[i, r], row 9 is det
+    W = np.zeros((10, 24))
+    for i in range(3):
+        for r in range(3):
+            row = W[3 * i + r]
+            row[[r, 4 + r, 8 + r]] = R[i]                          # R[i, m] N[r, m], cofactor terms
+            row[[12 + r, 16 + r, 20 + r]] = -R[i, 2]               # - R[i, 2] sum_j C[j, r] b_j4
+            row[[15, 19, 23]] = -Y[i, r]                           # - det Y[i, r]
+    W[9, [15, 19, 23]] = 1.0                                       # det = sum_j C[j, 0] b_j1
+    return W
+
+
+_WEIGHTS: dict[tuple[int, int], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+
+
+def _fitness_weights(R: np.ndarray, Y: np.ndarray) -> np.ndarray:
+    # _weights(R, Y), kept for the few (R, Y) of the fitness callables in use (each calls with
+    # the same two arrays every time; they are held here, so an id is not reused while cached)
+    key = (id(R), id(Y))
+    hit = _WEIGHTS.get(key)
+    if hit is not None and hit[0] is R and hit[1] is Y:
+        return hit[2]
+    W = _weights(R, Y)
+    if len(_WEIGHTS) >= 8:
+        _WEIGHTS.pop(next(iter(_WEIGHTS)), None)
+    _WEIGHTS[key] = (R, Y, W)
+    return W
 
 
 def _fit_coplanar(pairs: PointPairs) -> tuple[np.ndarray, float]:
