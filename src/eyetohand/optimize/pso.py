@@ -419,7 +419,8 @@ def run(model: Model, pairs: PointPairs, *, seed: int | None = 0, settings: dict
     k = int(np.argmin(exact))       # p0 is a candidate: never worse than the start
     params = p0.copy() if k == 0 else bests[k - 1]
     return OptimResult(params=params, fitness=float(exact[k]), fitness_start=f_start, history=history,
-                       nfev=nfev, message=message, settings=s.to_dict())
+                       nfev=nfev, message=message, settings=s.to_dict(),
+                       status=3 if message.startswith("stalled") else 2)
 
 
 def _evolve(s: PSOSettings, rng: np.random.Generator, p0: np.ndarray, scale: np.ndarray, evaluate,
