@@ -16,7 +16,7 @@ import sys
 from ..errors import EyetohandError
 
 #: subcommand modules, in the order ``--help`` lists them
-COMMANDS = ["calibrate", "map", "export", "paper", "simulate", "detect", "report", "serve"]
+COMMANDS = ["calibrate", "map", "plan", "export", "paper", "simulate", "detect", "report", "serve"]
 
 
 def build_parser() -> argparse.ArgumentParser:
