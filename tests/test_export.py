@@ -323,8 +323,8 @@ def test_lut_interpolation_error_is_stated_and_holds(tmp_path, cals, kind, step,
     got, head, data = bilinear_from_csv(path, np.zeros((0, 2)))
     assert float(head["interpolation_error_max"]) == pytest.approx(stated, rel=1e-3)
     assert head["model"] == cal.model.kind and head["units"] == cal.units
-    # nodes: the model itself (as written, 12 significant digits)
-    np.testing.assert_allclose(data[:, 2:4], cal.map(data[:, :2])[:, :2], rtol=1e-11, atol=1e-9)
+    # nodes: the model itself, written to the last digit
+    np.testing.assert_array_equal(data[:, 2:5], cal.map(data[:, :2]))
     # random pixels inside the table: the stated maximum holds (to 2 %: it is measured at the
     # cell centres and edge midpoints, exactly the maximum for a locally quadratic map)
     nu, nv = int(head["nu"]), int(head["nv"])
@@ -398,7 +398,8 @@ def test_cli_export_refusals_exit_2_and_keep_files(tmp_path, cals, capsys):
     out.write_text("precious")
     assert main(["export", str(calfile), "--format", "opencv", "-o", str(out)]) == 2
     err = capsys.readouterr().err
-    assert err.startswith("eyetohand export: error: format 'opencv' cannot express model 'poly2'") and "Traceback" not in err
+    assert err.startswith("eyetohand export: error: format 'opencv' cannot express model 'poly2'")
+    assert "Traceback" not in err
     assert out.read_text() == "precious"
     assert main(["export", str(calfile), "--format", "json", "-o", str(calfile)]) == 2
     assert "is the calibration file itself" in capsys.readouterr().err

@@ -40,7 +40,6 @@ Files are written atomically; nothing is written when the export is refused.
 
 from __future__ import annotations
 
-import io
 import json
 import math
 from dataclasses import dataclass, field
@@ -141,9 +140,9 @@ def _cv_planar(model: Any, z: float | None) -> dict[str, Any]:
     M = model.matrix()
     if model.kind == "homography":
         return {"pixel_to_robot": M,
-                "note": "homography: [x, y] = cv2.perspectiveTransform([[u, v]], pixel_to_robot); z = z"}
+                "note": "homography: [x, y] = cv2.perspectiveTransform([[u, v]], pixel_to_robot); z is the node z"}
     return {"pixel_to_robot": M[:2].copy(),
-            "note": f"{model.kind} (2x3): [x, y] = cv2.transform([[u, v]], pixel_to_robot); z = z"}
+            "note": f"{model.kind} (2x3): [x, y] = cv2.transform([[u, v]], pixel_to_robot); z is the node z"}
 
 
 def _cv_lens(model: Any, z: float | None) -> dict[str, Any]:
@@ -152,8 +151,8 @@ def _cv_lens(model: Any, z: float | None) -> dict[str, Any]:
     return {"camera_matrix": K, "distortion_coefficients": dist[None, :], "plane_homography": H,
             "note": ("p = cv2.undistortPoints([[u, v]], camera_matrix, distortion_coefficients, criteria="
                      f"{UNDISTORT_CRITERIA}) (undistorted normalised point; the default 5 iterations are not "
-                     "converged), then [x, y] = cv2.perspectiveTransform(p, plane_homography); z = z. "
-                     "camera_matrix is the model's pixel normalisation (distortion centre, scale), not a "
+                     "converged), then [x, y] = cv2.perspectiveTransform(p, plane_homography); z is the node z. "
+                     "camera_matrix is the pixel normalisation of the model (distortion centre, scale), not a "
                      "calibrated focal length")}
 
 
@@ -171,13 +170,14 @@ def _cv_multiheight(model: Any, z: float | None) -> dict[str, Any]:
     return {"camera_matrix": K, "distortion_coefficients": dist[None, :], "plane_homography": H,
             "note": (f"at the plane z = {z:g} only: p = cv2.undistortPoints([[u, v]], camera_matrix, "
                      f"distortion_coefficients, criteria={UNDISTORT_CRITERIA}), then [x, y] = "
-                     "cv2.perspectiveTransform(p, plane_homography). camera_matrix is the model's pixel "
-                     "normalisation, not a calibrated focal length")}
+                     "cv2.perspectiveTransform(p, plane_homography). camera_matrix is the pixel normalisation "
+                     "of the model, not a calibrated focal length")}
 
 
 def _cv_paper(model: Any, z: float | None) -> dict[str, Any]:
     return {"B": model.B.copy(),
-            "note": ("the paper's matrix B (Huang & Liu, eq. 9): [u, v, 1] = B [x, y, z, 1] at the working height; "
+            "note": ("the matrix B of the paper (Huang & Liu, eq. 9): [u, v, 1] = B [x, y, z, 1] at the working "
+                     "height; "
                      "a pixel maps by eq. (10)-(13): [x, y, z] = inv(B[:, 0:3]) ([u, v, 1] - B[:, 3]). "
                      "B is not an OpenCV camera matrix")}
 
@@ -250,7 +250,7 @@ def _json_lens(model: Any) -> dict[str, Any]:
     _check_names(model, _expected(model))
     K, dist, H = _lens_parts(model)
     params = dict(zip(model.names, (float(v) for v in model.params)))
-    for k, name in enumerate(("k1", "k2", "p1", "p2")):
+    for name in ("k1", "k2", "p1", "p2"):
         params.setdefault(name, 0.0)
     return {"params": params,
             "distortion_norm": [float(v) for v in model.state["distortion_norm"]],
@@ -413,14 +413,11 @@ def _lut(cal: Any, step: Any = 10.0, size: Any = None, z: Any = None) -> tuple[s
         raise MappingError(f"the model does not map every node of the table over {area} (the map is undefined "
                            "beyond the calibrated area there); use the calibrated area or a smaller image")
     inside = cal.inside(uv)
-    buf = io.StringIO()
-    for i in range(len(uv)):
-        buf.write(f"{uv[i, 0]:.10g},{uv[i, 1]:.10g},{xyz[i, 0]:.12g},{xyz[i, 1]:.12g},{xyz[i, 2]:.12g},"
-                  f"{int(inside[i])}\n")
-    rows = buf.getvalue()
-    # the error of the table as written: its values parsed back, interpolated, against the model
-    written = np.array([[float(a) for a in line.split(",")[2:4]] for line in rows.splitlines()])
-    table = LookupTable(u0, v0, step, written[:, 0].reshape(nv, nu), written[:, 1].reshape(nv, nu), zz,
+    # shortest round-trip decimals: the table read back holds exactly the values its error is measured on
+    rows = "".join([f"{a!r},{b!r},{x!r},{y!r},{z!r},{i:d}\n" for a, b, x, y, z, i in
+                    zip(uv[:, 0].tolist(), uv[:, 1].tolist(), xyz[:, 0].tolist(), xyz[:, 1].tolist(),
+                        xyz[:, 2].tolist(), inside.astype(int).tolist())])
+    table = LookupTable(u0, v0, step, xyz[:, 0].reshape(nv, nu).copy(), xyz[:, 1].reshape(nv, nu).copy(), zz,
                         cal.units, cal.model.kind)
     probes, cell_inside = _probes(us, vs, step, cal)
     ref = cal.map(probes, np.full(len(probes), zz) if cal.model.multi_height else None)[:, :2]
@@ -560,7 +557,8 @@ def read_lut(path: str | Path) -> LookupTable:
         nu, nv = int(header["nu"]), int(header["nv"])
         z = float(header["z"])
     except (KeyError, ValueError):
-        raise InputError(f"{path.name}: not an eyetohand lookup table (the header lacks u0, v0, step, nu, nv or z)") from None
+        raise InputError(f"{path.name}: not an eyetohand lookup table "
+                         "(the header lacks u0, v0, step, nu, nv or z)") from None
     d = np.array(data)
     if d.shape != (nu * nv, 5):
         raise InputError(f"{path.name}: {len(d)} rows for a grid of {nu} x {nv} nodes")

@@ -388,11 +388,10 @@ def evaluate(positions: Any, model: str, corners: Any, cell: Any = None, units: 
         raise InputError(f"position {int(np.argwhere(~np.isfinite(xyz))[0, 0]) + 1} is not finite")
     if isinstance(trials, bool) or not isinstance(trials, (int, np.integer)) or trials < 1:
         raise InputError(f"`trials` must be a positive integer; got {trials!r}")
-    if heights is None:
+    if heights is None:                  # the package's one rule for what counts as one height
         from .pairs import PointPairs
         heights = PointPairs(np.zeros((len(xyz), 2)), xyz, tuple(map(str, range(len(xyz))))).heights()
     heights = [float(h) for h in heights]
-    scale = UNIT_TO_MM[units]
     if cell is None:
         c4z = c4.copy()
         c4z[:, 2] = heights[0]
@@ -527,8 +526,8 @@ class Plan:
         lines = [f"area: {self.shape} {ls:.4g} x {lt:.4g} {u} at {at}"
                  + ("; fourth corner completed at " + ", ".join(f"{v:g}" for v in self.corners[3])
                     if self.shape == "parallelogram" else "")]
-        what = f"{n_grid} grid positions ({self.grid[0]} x {self.grid[1]}" + (
-            f" at each of {len(self.heights)} heights" if len(self.heights) > 1 else "") + f", margin {self.margin:.4g} {u})"
+        per = f" at each of {len(self.heights)} heights" if len(self.heights) > 1 else ""
+        what = f"{n_grid} grid positions ({self.grid[0]} x {self.grid[1]}{per}, margin {self.margin:.4g} {u})"
         if n_edge:
             what += f" + {n_edge} edge positions"
         if n_rot:
@@ -538,9 +537,10 @@ class Plan:
         p = self.prediction
         lines.append(p.line())
         cam = p.cell.camera
+        robot = p.cell.robot_noise * UNIT_TO_MM[p.cell.units] / UNIT_TO_MM[u]
         lines.append(f"simulated camera: {cam.width} x {cam.height} px, {p.robot_per_px:.4g} {u}/px, "
                      f"k1 = {cam.k1:g}; noise per coordinate {p.cell.pixel_noise:g} px and "
-                     f"{p.cell.robot_noise * UNIT_TO_MM[p.cell.units] / UNIT_TO_MM[u]:g} {u} (robot), {p.noise_sigma:.3g} {u} together")
+                     f"{robot:g} {u} (robot), {p.noise_sigma:.3g} {u} together")
         return lines
 
 
