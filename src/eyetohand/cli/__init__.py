@@ -16,7 +16,7 @@ import sys
 from ..errors import EyetohandError
 
 #: subcommand modules, in the order ``--help`` lists them
-COMMANDS = ["calibrate", "map", "paper", "simulate", "detect", "report", "serve"]
+COMMANDS = ["calibrate", "map", "verify", "history", "paper", "simulate", "detect", "report", "serve"]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -28,6 +28,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0, help="random seed (default: %(default)s)")
     p.add_argument("--units", default=None, help="robot unit of the pairs (default: mm, or the JSON file's)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--update", metavar="CALIB.json",
+                   help="refit CALIB.json with its own pairs and these new ones (its model, optimizer, settings, "
+                        "seed and outlier mode) and say how much the map moved; CALIB.json is rewritten only "
+                        "if -o names it")
     p.set_defaults(func=run)
 
 
@@ -44,6 +48,9 @@ def run(args: argparse.Namespace) -> int:
         pairs = load_pairs(args.pairs, units=args.units)
     else:
         raise InputError("give a point-pair file, or --detections/--images with --robot")
+    if args.update:
+        from .verify_cmd import run_update
+        return run_update(args, pairs)
     settings = {"preset": args.preset} if args.preset else None
     with progress_bar(enabled=not args.quiet and args.optimizer != "none", desc=args.optimizer) as prog:
         cal = calibrate(pairs, model=args.model, optimizer=args.optimizer, seed=args.seed,
