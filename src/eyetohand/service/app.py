@@ -185,6 +185,64 @@ class DetectOut(PairsOut):
         None, description="one per image: image, status ('ok' or why there is no target), u, v, radius, message")
 
 
+class VerifyRequest(BaseModel):
+    """Fresh pairs to check a stored calibration on (``eyetohand verify``); the calibration is not changed."""
+
+    model_config = ConfigDict(extra="forbid")
+    pairs: list[PairIn] = Field(min_length=1, max_length=MAX_POINTS,
+                                description="fresh pairs, not used in the fit, at the calibration's working height "
+                                            "(same records as POST /api/calibrations)")
+    units: Optional[str] = Field(None, description="robot length unit of x, y, z (default: the calibration's)")
+    tolerance: Optional[Finite] = Field(None, description="rms error allowed, robot units (default: 2 x the rms "
+                                                          "error the calibration expects on these pairs)")
+
+
+class VerifyPoint(BaseModel):
+    id: str
+    u: float
+    v: float
+    x: float = Field(description="actual robot x")
+    y: float
+    z: float
+    dx: float = Field(description="mapped minus actual robot x")
+    dy: float
+    dz: float
+    error: float = Field(description="2-norm of (dx, dy, dz)")
+    du: Optional[float] = Field(description="the residual as a pixel shift (for drawing), u component")
+    dv: Optional[float] = Field(description="v component")
+    predicted: Optional[float] = Field(description="the calibration's predicted 1-sigma map error at the pixel")
+    expected: Optional[float] = Field(description="expected error of a fresh pair there, sqrt(2 sigma^2 + predicted^2)")
+    inside: bool = Field(description="the pixel is inside the calibrated area")
+
+
+class VerificationOut(BaseModel):
+    """eyetohand.verify.Verification.to_dict(): the record ``eyetohand verify --history`` keeps."""
+
+    model_config = ConfigDict(populate_by_name=True)
+    schema_: str = Field(alias="schema", description="eyetohand.verification")
+    schema_version: int
+    calibration: dict[str, Any] = Field(description="key (identity of the calibration), created, model, file, hull")
+    verified: str = Field(description="UTC time of the verification")
+    source: str
+    units: str
+    n: int
+    rms: float
+    mean: float
+    max: float
+    worst_id: str
+    noise_sigma: Optional[float] = Field(description="the calibration's noise per coordinate")
+    dof: Optional[int]
+    expected_rms: Optional[float] = Field(description="rms error the calibration expects on these pairs")
+    tolerance: float = Field(description="rms error allowed")
+    tolerance_rule: str = Field(description="where the tolerance came from")
+    passed: bool = Field(description="rms <= tolerance")
+    verdict: str = Field(description="pass or fail")
+    pattern: dict[str, Any] = Field(description="diagnosis: kind (shift, rotation, scale, radial, scatter, none), "
+                                                "findings, text, fitted terms with their tests, scatter, suspects")
+    warnings: list[str]
+    points: list[VerifyPoint]
+
+
 class Problem(BaseModel):
     detail: str = Field(description="what is wrong, naming the field")
 
@@ -548,6 +606,18 @@ def create_app(data_dir: str | Path | None = None, *, token: str | None = None,
     def get_result(cid: CID) -> dict[str, Any]:
         """The same view as POST /api/calibrations returns (metrics, residuals, ...)."""
         return calibration_view(cid, store.get(cid))
+
+    @app.post("/api/calibrations/{cid}/verify", tags=["calibrations"], response_model=VerificationOut,
+              response_model_by_alias=True, responses=ERRORS)
+    def verify_calibration(cid: CID, req: VerifyRequest) -> dict[str, Any]:
+        """Check a stored calibration on fresh pairs (eyetohand.verify.verify): errors, the error it
+        expects there, verdict against the tolerance and the pattern's diagnosis.  Nothing is stored
+        and the calibration is not changed."""
+        from ..verify import verify
+        cal = store.get(cid)
+        records = [p.model_dump(exclude_none=True) for p in req.pairs]
+        pairs = pairs_from_records({"units": req.units or cal.units, "pairs": records}, source="request")
+        return verify(cal, pairs, tolerance=req.tolerance, calibration_file=f"{cid}.json").to_dict()
 
     @app.delete("/api/calibrations/{cid}", tags=["calibrations"], status_code=204, responses=ERRORS)
     def delete_calibration(cid: CID) -> Response:

@@ -427,6 +427,7 @@ async function showCalibration(id) {
   state.result = view;
   $("#results-card").hidden = false;
   $("#map-card").hidden = false;
+  showVerifyCard(view);
   $("#result-id").textContent = view.id;
   $("#map-units").textContent = `(${view.units})`;
   const m = view.metrics, u = view.units, o = view.optimizer || {}, d = view.diagnostics || {};
@@ -539,6 +540,85 @@ async function mapPoint(ev) {
     for (const id of ["#map-x", "#map-y", "#map-zout"]) $(id).textContent = "–";
     setStatus($("#map-status"), e.message, "error");
   }
+}
+
+// ------------------------------------------------------------------ verify on fresh pairs
+
+const verifyState = { cid: null, pairs: null };   // pairs: {source, units, pairs} from /api/pairs/parse
+
+function showVerifyCard(view) {
+  $("#verify-card").hidden = false;
+  $("#verify-units").textContent = `(${view.units})`;
+  if (verifyState.cid !== view.id) {       // another calibration: its own verification
+    verifyState.cid = view.id;
+    $("#verify-out").hidden = true;
+    setStatus($("#verify-status"), verifyState.pairs ? `${verifyState.pairs.pairs.length} fresh pairs from ${verifyState.pairs.source}` : "");
+  }
+}
+
+async function verifyParse(text, name) {
+  try {
+    verifyState.pairs = await api("POST", "/api/pairs/parse", { text, name });
+    setStatus($("#verify-status"), `${verifyState.pairs.pairs.length} fresh pairs from ${verifyState.pairs.source}`, "ok");
+    return true;
+  } catch (e) { verifyState.pairs = null; setStatus($("#verify-status"), e.message, "error"); return false; }
+}
+
+async function verifyUpload(ev) {
+  const f = ev.target.files[0];
+  if (!f) return;
+  $("#verify-text").value = "";
+  await verifyParse(await f.text(), f.name);
+  ev.target.value = "";
+}
+
+async function runVerify() {
+  if (!state.result) return;
+  const pasted = $("#verify-text").value.trim();
+  if (pasted && !(await verifyParse(pasted, "pasted.csv"))) return;
+  if (!verifyState.pairs) { setStatus($("#verify-status"), "upload or paste the fresh pairs first", "error"); return; }
+  const body = { pairs: verifyState.pairs.pairs };
+  const tol = $("#verify-tol").value.trim();
+  if (tol !== "") body.tolerance = parseFloat(tol);
+  $("#verify-run").disabled = true;
+  setStatus($("#verify-status"), "verifying…");
+  try {
+    const v = await api("POST", `/api/calibrations/${encodeURIComponent(state.result.id)}/verify`, body);
+    drawVerification(v);
+    setStatus($("#verify-status"), `${v.n} fresh pairs from ${verifyState.pairs.source}`);
+  } catch (e) { setStatus($("#verify-status"), e.message, "error"); $("#verify-out").hidden = true; }
+  $("#verify-run").disabled = false;
+}
+
+function drawVerification(v) {
+  const u = v.units, pt = v.pattern || {};
+  $("#verify-out").hidden = false;
+  const verdict = $("#verify-verdict");
+  verdict.textContent = `${v.verdict.toUpperCase()}: rms ${fmt(v.rms)} ${u} ${v.passed ? "≤" : ">"} tolerance ${fmt(v.tolerance)} ${u}`;
+  verdict.className = `verdict ${v.passed ? "pass" : "fail"}`;
+  const rows = [
+    ["rms error", [`${fmt(v.rms)} ${u}`, "rms"]],
+    ["max error", [`${fmt(v.max)} ${u} (pair ${v.worst_id})`, "max"]],
+    ["expected rms", [v.expected_rms != null ? `${fmt(v.expected_rms)} ${u} (noise sigma ${fmt(v.noise_sigma)} ${u}, predicted map error)` : "not available (no noise estimate)", "expected"]],
+    ["tolerance", [`${fmt(v.tolerance)} ${u} on the rms (${v.tolerance_rule})`, "tolerance"]],
+    ["diagnosis", [pt.text || "", "diagnosis"]],
+  ];
+  for (const w of v.warnings || []) rows.push(["warning", [w, "warning"]]);
+  $("#verify-summary tbody").replaceChildren(...rows.map(([k, [text, id]]) => {
+    const td = el("td", { text });
+    if (id === "warning") td.className = "flag"; else td.id = `verify-${id}`;
+    return el("tr", {}, el("td", { text: k }), td);
+  }));
+  const suspects = new Set(pt.suspects || []);
+  $("#verify-table tbody").replaceChildren(...v.points.map((p) => {
+    const tr = el("tr", { "data-id": p.id });
+    if (suspects.has(p.id)) tr.className = "suspect";
+    const flag = (suspects.has(p.id) ? "far off " : "") + (p.inside ? "" : "outside");
+    for (const x of [p.id, fmt(p.u, 2), fmt(p.v, 2), fmt(p.dx), fmt(p.dy), fmt(p.dz), fmt(p.error), fmt(p.expected), flag.trim()])
+      tr.append(el("td", { text: x }));
+    return tr;
+  }));
+  $("#verify-table thead tr").children[6].textContent = `|e| (${u})`;
 }
 
 // ------------------------------------------------------------------ stored calibrations
@@ -685,5 +765,8 @@ document.addEventListener("DOMContentLoaded", () => {
   $("#download").addEventListener("click", download);
   $("#map-form").addEventListener("submit", mapPoint);
   $("#compare-run").addEventListener("click", runCompare);
+  $("#verify-file").addEventListener("change", verifyUpload);
+  $("#verify-toggle-paste").addEventListener("click", () => { $("#verify-paste-box").hidden = !$("#verify-paste-box").hidden; });
+  $("#verify-run").addEventListener("click", runVerify);
   init();
 });
