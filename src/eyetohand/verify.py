@@ -181,8 +181,9 @@ class Term:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> "Term":
-        return cls(str(d["name"]), [float(v) for v in d["value"]], float(d["edge"]), float(d["rms"]),
-                   float(d["stat"]), float(d["p"]), bool(d["significant"]))
+        f = lambda v: float("nan") if v is None else float(v)          # noqa: E731  (JSON null: not tested)
+        return cls(str(d["name"]), [float(v) for v in d["value"]], f(d["edge"]), f(d["rms"]),
+                   f(d["stat"]), f(d["p"]), bool(d["significant"]))
 
 
 @dataclass
@@ -531,6 +532,12 @@ def verify(cal: Calibration, pairs: PointPairs, tolerance: float | None = None,
         tolerance = max(DEFAULT_FACTOR * expected_rms, floor)
         rule = (f"default: {DEFAULT_FACTOR:g} x the expected rms {expected_rms:.3g} {cal.units}"
                 if tolerance > floor else f"default: the floor {FLOOR_FRACTION:g} of the calibrated span")
+        if len(pairs) < 4:
+            from scipy import stats
+            p_false = float(stats.chi2.sf(2 * len(pairs) * DEFAULT_FACTOR ** 2, 2 * len(pairs)))
+            warnings.append(f"only {len(pairs)} fresh pair{'s' if len(pairs) > 1 else ''}: a calibration that still "
+                            f"holds fails the default tolerance with probability {p_false:.1g}, and the pattern "
+                            "cannot be told apart; use 4 or more pairs spread over the area")
     else:
         rule = "given"
 
