@@ -472,3 +472,68 @@ def test_service_verify_errors(client, cell):
         r = client.post(f"/api/calibrations/{cid}/verify", json=body)
         assert r.status_code == 422, (body, r.text)
         assert msg in r.json()["detail"]
+
+
+# --------------------------------------------------------------------------- the page (headless Chromium)
+
+def test_page_verify_panel(tmp_path, cell):
+    """Open a stored calibration, upload fresh pairs in the Verify panel: the page shows the API's
+    verdict, rms, diagnosis and one row per pair."""
+    import os
+    import socket
+    import threading
+    import time
+    import httpx
+    import uvicorn
+    from eyetohand.service import create_app
+
+    chromium = "/usr/bin/chromium"
+    if not os.path.exists(chromium):
+        pytest.fail(f"{chromium} is missing: install Debian's chromium (apt-get install -y chromium)")
+    sock = socket.socket()
+    sock.bind(("127.0.0.1", 0))
+    port = sock.getsockname()[1]
+    sock.close()
+    srv = uvicorn.Server(uvicorn.Config(create_app(tmp_path / "data"), host="127.0.0.1", port=port,
+                                        log_level="warning"))
+    th = threading.Thread(target=srv.run, daemon=True)
+    th.start()
+    t0 = time.monotonic()
+    while not srv.started:
+        assert time.monotonic() - t0 < 15, "uvicorn did not start"
+        time.sleep(0.02)
+    base = f"http://127.0.0.1:{port}"
+    try:
+        cid = httpx.post(f"{base}/api/calibrations",
+                         json={"pairs": cell.calibration_pairs(seed=0)[0].to_records()}).json()["id"]
+        fp = fresh(physical(cell, "shift"), n=12, seed=12)
+        fp.to_csv(tmp_path / "bumped.csv")
+        want = httpx.post(f"{base}/api/calibrations/{cid}/verify", json={"pairs": fp.to_records()}).json()
+        from playwright.sync_api import sync_playwright
+        with sync_playwright() as p:
+            b = p.chromium.launch(executable_path=chromium, args=["--headless", "--no-sandbox", "--disable-gpu"])
+            page = b.new_page(viewport={"width": 1280, "height": 900})
+            page.set_default_timeout(20_000)
+            errors: list[str] = []
+            page.on("pageerror", lambda e: errors.append(str(e)))
+            page.goto(base + "/")
+            page.click(f"#stored tbody tr[data-id='{cid}'] button:text('open')")
+            page.wait_for_selector("#verify-card:not([hidden])")
+            page.set_input_files("#verify-file", str(tmp_path / "bumped.csv"))
+            page.wait_for_selector("#verify-status.ok")
+            page.click("#verify-run")
+            page.wait_for_selector("#verify-out:not([hidden])")
+            assert page.text_content("#verify-verdict").startswith("FAIL: rms")
+            assert "fail" in page.get_attribute("#verify-verdict", "class")
+            assert page.text_content("#verify-rms").strip() == f"{want['rms']:.4f} mm"
+            assert page.text_content("#verify-diagnosis").startswith("uniform shift: the camera or the robot moved")
+            assert page.locator("#verify-table tbody tr").count() == 12
+            page.fill("#verify-tol", "1")
+            page.click("#verify-run")
+            page.wait_for_function("() => document.querySelector('#verify-verdict').textContent.startsWith('PASS')")
+            page.screenshot(path=str(tmp_path / "verify.png"), full_page=True)
+            assert not errors, errors
+            b.close()
+    finally:
+        srv.should_exit = True
+        th.join(5)

@@ -599,7 +599,7 @@ function drawVerification(v) {
   const rows = [
     ["rms error", [`${fmt(v.rms)} ${u}`, "rms"]],
     ["max error", [`${fmt(v.max)} ${u} (pair ${v.worst_id})`, "max"]],
-    ["expected rms", [v.expected_rms != null ? `${fmt(v.expected_rms)} ${u} (noise sigma ${fmt(v.noise_sigma)} ${u}, predicted map error)` : "not available (no noise estimate)", "expected"]],
+    ["expected rms", [v.expected_rms != null ? `${fmt(v.expected_rms)} ${u} = √(2σ² + predicted²), noise σ ${fmt(v.noise_sigma)} ${u} per coordinate` : "not available (no noise estimate)", "expected"]],
     ["tolerance", [`${fmt(v.tolerance)} ${u} on the rms (${v.tolerance_rule})`, "tolerance"]],
     ["diagnosis", [pt.text || "", "diagnosis"]],
   ];
