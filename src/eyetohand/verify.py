@@ -968,7 +968,7 @@ def plot_verification(v: Verification) -> bytes:
     bx.set_xticklabels(v.ids, rotation=90 if v.n > 12 else 0, fontsize=7 if v.n > 12 else 9)
     bx.set_xlabel("fresh pair")
     bx.set_ylabel(f"error ({u})")
-    bx.legend(fontsize=8, loc="upper left")
+    bx.legend(fontsize=8, loc="best")
     bx.set_title(f"{v.verdict.upper()} (rms against the tolerance: {v.tolerance_rule})", fontsize=9, loc="left")
     fig.tight_layout()
     buf = _io.BytesIO()

@@ -107,7 +107,7 @@ def run(args: argparse.Namespace) -> int:
     figure = plot_verification(v) if args.plot else None
     rows = point_table(v)
     print(f"verification of {Path(args.calibration).name} (model {cal.model.kind}, {len(cal.fitted_pairs())} pairs, "
-          f"created {cal.created}) on {v.n} fresh pairs from {pairs.source}")
+          f"created {cal.created}) on {v.n} fresh pairs from {args.pairs}")
     print(_format(rows))
     print("  (flag: ! far off the pattern, o outside the calibrated area; ratio = error / expected)")
     for line in report_lines(v, Path(args.calibration).name):
@@ -141,6 +141,13 @@ def advice(v: Any, calibration: str, pairs: str) -> list[str]:
         out.append("check the detections of the fresh pairs" + (f" ({', '.join(v.pattern.suspects[:8])})"
                                                                  if v.pattern.suspects else "")
                    + " before recalibrating")
+    elif kind == "none" and v.expected_rms is not None:
+        u = v.units
+        pred = math.sqrt(max(v.expected_rms ** 2 - 2 * v.noise_sigma ** 2, 0.0))
+        out.append(f"the errors are what the calibration expects ({v.expected_rms:.3g} {u} rms): the tolerance is "
+                   f"tighter than it can hold; more pairs (eyetohand calibrate --update {calibration} {pairs} "
+                   f"-o NEW.json) lower only the map's part ({pred:.3g} {u}), not the noise of each pair "
+                   f"({math.sqrt(2) * v.noise_sigma:.3g} {u})")
     else:
         out.append(f"to refit with the old and these pairs: eyetohand calibrate --update {calibration} {pairs} "
                    "-o NEW.json")
