@@ -88,6 +88,7 @@ processes appending at the same instant can lose one record.
 
 from __future__ import annotations
 
+import dataclasses
 import datetime as _dt
 import hashlib
 import json
@@ -900,7 +901,6 @@ def update_calibration(cal: Calibration, new_pairs: PointPairs, seed: int | None
                              "or calibrate anew at several heights (model 'multiheight')")
     merged, renamed = merged_pairs(cal.pairs, new_pairs)
     opt = cal.optimizer
-    import dataclasses
     from .optimize import get_optimizer
     # the settings as run, without what the optimizer derived (lsq records its `method`)
     known = {f.name for f in dataclasses.fields(get_optimizer(opt.name or "none").settings_cls)}

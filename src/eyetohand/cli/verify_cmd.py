@@ -71,7 +71,7 @@ def _format(rows: list[list[str]]) -> str:
     return "\n".join(out)
 
 
-def report_lines(v: Any, name: str) -> list[str]:
+def report_lines(v: Any) -> list[str]:
     """What ``eyetohand verify`` prints after the table."""
     u = v.units
     m = v.metrics
@@ -110,7 +110,7 @@ def run(args: argparse.Namespace) -> int:
           f"created {cal.created}) on {v.n} fresh pairs from {args.pairs}")
     print(_format(rows))
     print("  (flag: ! far off the pattern, o outside the calibrated area; ratio = error / expected)")
-    for line in report_lines(v, Path(args.calibration).name):
+    for line in report_lines(v):
         print(line)
     if args.csv:
         buf = io.StringIO()
