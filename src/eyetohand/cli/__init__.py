@@ -16,7 +16,8 @@ import sys
 from ..errors import EyetohandError
 
 #: subcommand modules, in the order ``--help`` lists them
-COMMANDS = ["calibrate", "map", "plan", "export", "paper", "simulate", "detect", "report", "serve"]
+COMMANDS = ["calibrate", "map", "verify", "history", "plan", "export", "paper", "simulate", "detect", "report",
+            "serve"]
 
 
 def build_parser() -> argparse.ArgumentParser:
