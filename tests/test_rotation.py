@@ -162,3 +162,15 @@ def test_cli_map_with_rz_and_angle(tmp_path, capsys):
     # the same pixel commanded at 0 and 90 degrees: the robot points differ by R(0) o - R(90) o
     o = np.array([20.0, -7.0])
     assert np.allclose(a - b, (rot(np.array([90.0]))[0] - np.eye(2)) @ o, atol=0.05)
+
+
+def test_verify_with_rotation_poses():
+    from eyetohand.verify import verify
+    cell = CELLS["paper-like"]()
+    pairs, _ = cell.rotation_pairs(offset=(20.0, -7.0), n_poses=5, seed=1)
+    cal = eh.calibrate(pairs)
+    fresh, _ = cell.rotation_pairs(offset=(20.0, -7.0), grid=(3, 3), n_poses=4, arc=180.0, seed=11)
+    assert verify(cal, fresh).passed
+    # the target moved on the tool by 0.5 mm: the commanded positions no longer match
+    moved, _ = cell.rotation_pairs(offset=(20.5, -7.0), grid=(3, 3), n_poses=4, arc=180.0, seed=11)
+    assert not verify(cal, moved).passed

@@ -491,8 +491,10 @@ def verify(cal: Calibration, pairs: PointPairs, tolerance: float | None = None,
 
     z = _heights(cal, pairs)
     uv = pairs.uv
+    # fresh pairs at their own tool angles: compare the position the calibration would command at
+    # that angle (with a tool offset) with the robot's point; a one-angle calibration refuses others
     with np.errstate(all="ignore"):
-        mapped = cal.map(uv, z)
+        mapped = cal.map(uv, z, rz=pairs.rz)
     if not np.isfinite(mapped).all():
         i = int(np.argwhere(~np.isfinite(mapped))[0, 0])
         raise MappingError(f"{pairs.where(i)}: the pixel maps to a position that is not finite "
