@@ -146,14 +146,7 @@ class Calibration:
         ``J d = (dx, dy)``, ``J`` the local d(x, y)/d(u, v) of the mapping there (for drawing
         residuals over the image).  NaN where the mapping is singular."""
         p = self.target_pairs()
-        J = self.model.pixel_jacobian(p.uv, p.z)[:, :2, :]                  # (N, 2, 2)
-        res = self.residuals()[:, :2]
-        det = J[:, 0, 0] * J[:, 1, 1] - J[:, 0, 1] * J[:, 1, 0]
-        with np.errstate(all="ignore"):
-            du = (J[:, 1, 1] * res[:, 0] - J[:, 0, 1] * res[:, 1]) / det
-            dv = (J[:, 0, 0] * res[:, 1] - J[:, 1, 0] * res[:, 0]) / det
-        out = np.column_stack([du, dv])
-        return np.where(np.isfinite(out), out, np.nan)
+        return self.model.pixel_shifts(p.uv, p.z, self.residuals())
 
     @property
     def inliers(self) -> np.ndarray:

@@ -81,7 +81,7 @@ def _csv_residuals(t: dict[str, Any]) -> str:
     return buf.getvalue()
 
 
-def _nice(x: float) -> float:
+def nice_number(x: float) -> float:
     """A round number (1, 2 or 5 times a power of ten) close to ``x``."""
     if not x > 0:
         return 1.0
@@ -120,7 +120,7 @@ def plot_residuals(cal: Calibration, t: dict[str, Any]) -> bytes:
     inl = ~t["outlier"]
     big = float(np.max(np.linalg.norm(duv[inl], axis=1))) if inl.any() else float(np.max(np.linalg.norm(duv, axis=1)))
     scale = 0.08 * span / big if big > 0 else 1.0           # longest inlier arrow: 8 % of the area
-    key_robot = _nice(big * robot_per_px * 0.5) if big > 0 else 1.0
+    key_robot = nice_number(big * robot_per_px * 0.5) if big > 0 else 1.0
     key_px = key_robot / robot_per_px
 
     fig, ax = plt.subplots(figsize=(7.5, 6.5))

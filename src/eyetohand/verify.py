@@ -103,6 +103,7 @@ from .calibration import Calibration, calibrate, residual_metrics
 from .errors import InputError, MappingError
 from .io import atomic_write_text, jsonable
 from .pairs import PointPairs, pairs_from_arrays
+from .report import nice_number
 
 #: default tolerance = DEFAULT_FACTOR x the expected rms error of the fresh pairs
 DEFAULT_FACTOR = 2.0
@@ -561,15 +562,8 @@ def verify(cal: Calibration, pairs: PointPairs, tolerance: float | None = None,
 
 
 def _pixel_shifts(cal: Calibration, uv: np.ndarray, z: np.ndarray, res: np.ndarray) -> np.ndarray:
-    """Residuals (N, 3) as pixel shifts (N, 2): ``J d = (dx, dy)`` with the local pixel Jacobian
-    (as :meth:`Calibration.pixel_residuals`, at fresh pixels); NaN where the map is singular."""
-    J = cal.model.pixel_jacobian(uv, z)[:, :2, :]
-    det = J[:, 0, 0] * J[:, 1, 1] - J[:, 0, 1] * J[:, 1, 0]
-    with np.errstate(all="ignore"):
-        du = (J[:, 1, 1] * res[:, 0] - J[:, 0, 1] * res[:, 1]) / det
-        dv = (J[:, 0, 0] * res[:, 1] - J[:, 1, 0] * res[:, 0]) / det
-    out = np.column_stack([du, dv])
-    return np.where(np.isfinite(out), out, np.nan)
+    """Residuals (N, 3) at fresh pixels as pixel shifts (N, 2) (:meth:`Model.pixel_shifts`)."""
+    return cal.model.pixel_shifts(uv, z, res)
 
 
 # --------------------------------------------------------------------------- pattern
@@ -937,7 +931,7 @@ def plot_verification(v: Verification) -> bytes:
                   scale=1, color=list(colours[ok]), width=0.004, zorder=4)
     if big > 0:
         err_per_px = float(np.median(v.errors[ok] / np.maximum(np.linalg.norm(d[ok], axis=1), 1e-300)))
-        key = _nice(0.5 * big * err_per_px)
+        key = nice_number(0.5 * big * err_per_px)
         ax.quiverkey(q, X=0.70, Y=1.03, U=key / err_per_px * scale, coordinates="axes", labelpos="E",
                      label=f"{key:g} {u} (magnified {scale:.3g}x)", fontproperties={"size": 9})
     ax.plot(*v.pattern.centre_uv, "+", color="tab:gray", ms=12, zorder=2)
@@ -1023,14 +1017,6 @@ def plot_history(records: list[Verification]) -> bytes:
     fig.savefig(buf, format="png", dpi=110)
     plt.close(fig)
     return buf.getvalue()
-
-
-def _nice(x: float) -> float:
-    if not x > 0:
-        return 1.0
-    e = math.floor(math.log10(x))
-    f = x / 10 ** e
-    return (1 if f < 1.5 else 2 if f < 3.5 else 5 if f < 7.5 else 10) * 10 ** e
 
 
 def _wrap(text: str, width: int) -> str:

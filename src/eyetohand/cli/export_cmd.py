@@ -4,13 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from .argtypes import int_pair
 
-def _size(text: str) -> tuple[int, int]:
-    try:
-        w, h = (int(s) for s in text.lower().split("x"))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"size must look like 1280x1024; got {text!r}") from None
-    return w, h
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -24,7 +19,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("-o", "--output", required=True, help="file to write")
     p.add_argument("--z", type=float, default=None, help="height to export a multi-height model at (opencv, lut)")
     p.add_argument("--step", type=float, default=None, help="lookup table: node spacing, px (default: 10)")
-    p.add_argument("--image-size", type=_size, default=None,
+    p.add_argument("--image-size", type=int_pair("size", "1280x1024"), default=None,
                    help="lookup table: cover the whole image, WxH px (default: the calibrated area)")
     p.set_defaults(func=run)
 

@@ -4,23 +4,11 @@ from __future__ import annotations
 
 import argparse
 
+from .argtypes import int_pair
+
 from ..models import MODELS
 
 
-def _size(text: str) -> tuple[int, int]:
-    try:
-        w, h = (int(s) for s in text.lower().split("x"))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"size must look like 1280x1024; got {text!r}") from None
-    return w, h
-
-
-def _grid(text: str) -> tuple[int, int]:
-    try:
-        r, c = (int(s) for s in text.lower().split("x"))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"grid must look like 5x4 (rows x columns); got {text!r}") from None
-    return r, c
 
 
 def _floats(text: str) -> list[float]:
@@ -41,7 +29,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "separated by ';' (e.g. \"100,-200,50;500,-200,50;500,100,50\")")
     p.add_argument("--model", default="auto", choices=["auto"] + list(MODELS),
                    help="model to plan for (default: %(default)s, planned as lens)")
-    p.add_argument("--grid", type=_grid, default=None,
+    p.add_argument("--grid", type=int_pair("grid", "5x4 (rows x columns)"), default=None,
                    help="rows x columns (rows along corners 1-4, columns along 1-2; default: from the model)")
     p.add_argument("--margin", type=float, default=None,
                    help="inset of the grid from the area's sides, robot units (default: 5%% of the shorter side)")
@@ -55,7 +43,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--heights", type=_floats, default=None,
                    help="heights of the grid for a multi-height model, e.g. 0,80")
     p.add_argument("--units", default="mm", help="robot unit of the corners (default: %(default)s)")
-    p.add_argument("--image-size", type=_size, default=None,
+    p.add_argument("--image-size", type=int_pair("size", "1280x1024"), default=None,
                    help="simulated camera image, WxH px (default: 1280x1024)")
     p.add_argument("--pixel-noise", type=float, default=None, help="simulated detection noise, px (default: 0.1)")
     p.add_argument("--robot-noise", type=float, default=None,

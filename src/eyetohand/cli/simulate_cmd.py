@@ -3,20 +3,13 @@
 from __future__ import annotations
 
 import argparse
+
+from .argtypes import int_pair
 import json
 from pathlib import Path
 
 from ..simulate.cell import CELLS
 
-
-def _grid(text: str) -> tuple[int, int]:
-    try:
-        r, c = (int(s) for s in text.lower().split("x"))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"grid must look like 5x5; got {text!r}") from None
-    if r < 1 or c < 1:
-        raise argparse.ArgumentTypeError(f"grid must be at least 1x1; got {text!r}")
-    return r, c
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -26,7 +19,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--cell", default="paper-like", choices=list(CELLS), help="preset cell (default: %(default)s)")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--n", type=int, default=None, help="random calibration points per height")
-    g.add_argument("--grid", type=_grid, default=None, help="calibration grid per height, RxC (default: the cell's)")
+    g.add_argument("--grid", type=int_pair("grid", "5x5"), default=None, help="calibration grid per height, RxC (default: the cell's)")
     p.add_argument("--pixel-noise", type=float, default=None, help="detection noise std, px (default: the cell's)")
     p.add_argument("--robot-noise", type=float, default=None,
                    help="robot repeatability std, robot units (default: the cell's)")

@@ -223,6 +223,18 @@ class Model(ABC):
         return numerics.fd_steps(self.bound(pairs.uv, pairs.z), self.params,
                                  numerics.rms_radius(pairs.xyz[:, :2]), scale)
 
+    def pixel_shifts(self, uv: np.ndarray, z: np.ndarray, res: np.ndarray) -> np.ndarray:
+        """Robot-space vectors ``res`` (N, 2 or 3) at pixels ``uv`` (N, 2) as pixel shifts (N, 2):
+        the ``d`` with ``J d = (dx, dy)``, ``J`` the local d(x, y)/d(u, v) of the map there (for
+        drawing residuals over the image); NaN where the map is singular."""
+        J = self.pixel_jacobian(uv, z)[:, :2, :]                            # (N, 2, 2)
+        det = J[:, 0, 0] * J[:, 1, 1] - J[:, 0, 1] * J[:, 1, 0]
+        with np.errstate(all="ignore"):
+            du = (J[:, 1, 1] * res[:, 0] - J[:, 0, 1] * res[:, 1]) / det
+            dv = (J[:, 0, 0] * res[:, 1] - J[:, 1, 0] * res[:, 0]) / det
+        out = np.column_stack([du, dv])
+        return np.where(np.isfinite(out), out, np.nan)
+
     def pixel_jacobian(self, uv: np.ndarray, z: np.ndarray, step: float = 0.5) -> np.ndarray:
         """d(x, y, z)/d(u, v) (N, 3, 2) of the mapping at pixels ``uv`` (N, 2), by central
         differences of ``step`` pixels (the local scale and orientation of the map)."""
