@@ -110,43 +110,93 @@ class Model(ABC):
         """
 
     def __call__(self, uv: Any, z: Any = None) -> np.ndarray:
-        """Map pixels ``uv`` (N, 2) (or one (2,) pixel) to robot ``xyz`` (N, 3)."""
+        """Map pixels ``uv`` (N, 2) (or one (2,) pixel) to robot ``xyz`` (N, 3).
+
+        Parameters
+        ----------
+        uv : (N, 2) or (2,) array_like
+            Pixels; every entry must be finite.
+        z : float or (N,) array_like, optional
+            Height of each point (see :meth:`heights_for`).
+
+        Returns
+        -------
+        (N, 3) or (3,) ndarray
+
+        The checks cost no memory in proportion to N: finiteness is one sum
+        over ``uv`` (NaN or inf whenever an entry is not finite), and the rows
+        are searched, a block at a time, only when it is not finite.
+        """
         uv = np.asarray(uv, dtype=float)
         single = uv.ndim == 1
         uv = np.atleast_2d(uv)
         if uv.ndim != 2 or uv.shape[1] != 2:
             raise InputError(f"`uv` must have shape (N, 2); got {np.shape(uv)}")
-        if not np.isfinite(uv).all():
-            raise InputError(f"`uv` row {int(np.argwhere(~np.isfinite(uv))[0, 0])} is not finite")
+        if not np.isfinite(np.sum(uv)):
+            # NaN/inf somewhere, or finite entries whose sum overflows: find the first bad row
+            for s in range(0, len(uv), 1 << 16):
+                ok = np.isfinite(uv[s:s + (1 << 16)]).all(axis=1)
+                if not ok.all():
+                    raise InputError(f"`uv` row {s + int(np.argmin(ok))} is not finite")
         zz = self.heights_for(z, len(uv))
         out = self.forward(self.params, uv, zz)
         return out[0] if single else out
 
     def heights_for(self, z: Any, n: int) -> np.ndarray:
-        """Validated (n,) heights for mapping; single-height models refuse other heights."""
+        """Validated (n,) heights for mapping; single-height models refuse other heights.
+
+        Parameters
+        ----------
+        z : None, float or (n,) array_like
+            ``None``: the working height (single-height models only).
+        n : int
+            Number of points.
+
+        Returns
+        -------
+        (n,) ndarray
+            Read-only: a broadcast view of the working height or of ``z`` (no
+            copy of N heights; a scalar ``z`` is checked once).
+        """
         z0 = float(self.state.get("z0", 0.0))
         if z is None:
             if self.multi_height:
                 raise MappingError(f"model {self.kind!r} was calibrated at several heights; give the height z of each point")
-            return np.full(n, z0)
-        zz = np.broadcast_to(np.asarray(z, dtype=float), (n,)).astype(float)
-        if not np.isfinite(zz).all():
+            return np.broadcast_to(np.float64(z0), (n,))
+        zz = np.broadcast_to(np.asarray(z, dtype=float), (n,))
+        if n == 0:
+            return zz
+        # min and max decide every check below (NaN propagates through both; |z - z0| and the
+        # range test are monotone in z), so no (n,) temporaries; the offending point is searched
+        # for only when there is one
+        vals = zz[:1] if zz.strides == (0,) else zz
+        lo, hi = float(vals.min()), float(vals.max())
+        if not (np.isfinite(lo) and np.isfinite(hi)):
             raise InputError("every z must be finite")
+
+        def first(bad_in) -> int:
+            # index of the first point where bad_in(block) is True, a block at a time
+            for s in range(0, n, 1 << 16):
+                bad = bad_in(zz[s:s + (1 << 16)])
+                if bad.any():
+                    return s + int(np.argmax(bad))
+            raise AssertionError("no offending point")            # pragma: no cover - min/max said so
+
         if not self.multi_height:
             tol = float(self.state.get("z_tol", 1e-6))
-            bad = np.abs(zz - z0) > tol
-            if bad.any():
+            if hi - z0 > tol or z0 - lo > tol:
+                i = first(lambda b: np.abs(b - z0) > tol)
                 raise MappingError(
                     f"this calibration holds for the working height z = {z0:g} only "
-                    f"(point {int(np.argmax(bad))} asks for z = {zz[bad][0]:g}); calibrate with "
+                    f"(point {i} asks for z = {zz[i]:g}); calibrate with "
                     "pairs at two or more heights (model 'multiheight') to map at other heights")
         else:
-            lo, hi = self.state.get("z_range", (-np.inf, np.inf))
+            zlo, zhi = self.state.get("z_range", (-np.inf, np.inf))
             margin = float(self.state.get("z_tol", 0.0))
-            bad = (zz < lo - margin) | (zz > hi + margin)
-            if bad.any():
+            if lo < zlo - margin or hi > zhi + margin:
+                i = first(lambda b: (b < zlo - margin) | (b > zhi + margin))
                 raise MappingError(
-                    f"z = {zz[bad][0]:g} is outside the calibrated heights [{lo:g}, {hi:g}]")
+                    f"z = {zz[i]:g} is outside the calibrated heights [{zlo:g}, {zhi:g}]")
         return zz
 
     def refined(self, pairs: PointPairs) -> "Model":

@@ -90,11 +90,28 @@ class PaperModel(Model):
         # keeps the population's residual sums fast.  (The fitness of 200 parameter vectors
         # is about 6x faster than with the batched einsum this replaced; same values to ~1e-16
         # relative; see docs/optimizer.md.)
+        # One vector (mapping many points): the same product a cache-sized chunk at a time, W's
+        # chunk in a (chunk, 3) buffer whose column of ones is written once and whose (u, v) is
+        # one strided copy (a complex number per point), the product written straight into the
+        # output: no (N, 3) W.
         lead = params.shape[:-1]
         with np.errstate(divide="ignore", invalid="ignore"):       # singular M: inf/NaN, fitness inf
             Lt = _lt(params)
         n = uv.shape[0]
-        R = (self.linear_features(uv, z) @ Lt.reshape(3, -1)).reshape(n, 3, -1).transpose(2, 0, 1)   # (K, N, 3)
+        if params.ndim == 1:
+            L = Lt.reshape(3, 3)
+            out = np.empty((n, 3))
+            chunk = min(n, 1 << 14) or 1
+            W = np.empty((chunk, 3))
+            W[:, 2] = 1.0
+            W_uv = np.ndarray((chunk,), dtype=np.complex128, buffer=W, strides=(W.strides[0],))
+            for s in range(0, n, chunk):
+                e = min(s + chunk, n)
+                W_uv[:e - s] = np.ascontiguousarray(uv[s:e], dtype=float).view(np.complex128)[:, 0]
+                np.matmul(W[:e - s], L, out=out[s:e])
+            return out
+        k = Lt.shape[-1]
+        R = (self.linear_features(uv, z) @ Lt.reshape(3, -1)).reshape(n, 3, k).transpose(2, 0, 1)   # (K, N, 3)
         return R.reshape(lead + (n, 3))
 
     def linear_features(self, uv: np.ndarray, z: np.ndarray) -> np.ndarray:
