@@ -90,7 +90,7 @@ class PaperModel(Model):
         # keeps the population's residual sums fast.  (The fitness of 200 parameter vectors
         # is about 6x faster than with the batched einsum this replaced; same values to ~1e-16
         # relative; see docs/optimizer.md.)
-        # One vector (mapping many points): the same product a cache-sized chunk at a time, W's
+        # One vector and many points: the same product a cache-sized chunk at a time, W's
         # chunk in a (chunk, 3) buffer whose column of ones is written once and whose (u, v) is
         # one strided copy (a complex number per point), the product written straight into the
         # output: no (N, 3) W.
@@ -98,10 +98,10 @@ class PaperModel(Model):
         with np.errstate(divide="ignore", invalid="ignore"):       # singular M: inf/NaN, fitness inf
             Lt = _lt(params)
         n = uv.shape[0]
-        if params.ndim == 1:
+        if params.ndim == 1 and n > 1 << 14:
             L = Lt.reshape(3, 3)
             out = np.empty((n, 3))
-            chunk = min(n, 1 << 14) or 1
+            chunk = 1 << 14
             W = np.empty((chunk, 3))
             W[:, 2] = 1.0
             W_uv = np.ndarray((chunk,), dtype=np.complex128, buffer=W, strides=(W.strides[0],))
