@@ -1,4 +1,4 @@
-"""The input checks at the edge of mapping (``Model.__call__``, ``Model.heights_for``).
+"""The fast single-vector mapping paths against the batched path, and the input checks at the edge.
 
 For every registered model: ``model(uv)`` / ``model.forward(params, uv, z)`` (one parameter
 vector: chunked, OpenCV or compiled kernels) equals ``model.forward(params[None], uv, z)[0]``
@@ -19,10 +19,26 @@ import numpy as np
 import pytest
 
 from eyetohand.errors import InputError, MappingError
-from eyetohand.models import MODELS
+from eyetohand.models import MODELS, affine
 from eyetohand.simulate import CELLS
 
 KINDS = list(MODELS)
+#: modules with a compiled single-vector path (flag ``JIT``)
+COMPILED = (affine,)
+N = 100_003                       # not a multiple of any chunk size: a partial last chunk
+
+
+@pytest.fixture(params=["compiled", "numpy"])
+def path(request, monkeypatch):
+    """Each single-vector path: the compiled kernels (numba installed), and the numpy/OpenCV
+    paths that run without numba."""
+    from eyetohand import _jit
+    if request.param == "compiled" and not _jit.ENABLED:
+        pytest.skip("numba not installed (or EYETOHAND_NO_JIT set)")
+    if request.param == "numpy":
+        for mod in COMPILED:
+            monkeypatch.setattr(mod, "JIT", False)
+    return request.param
 
 
 @pytest.fixture(scope="module")
@@ -30,6 +46,104 @@ def fitted():
     planar, _ = CELLS["wide-angle"]().calibration_pairs(seed=0)
     multi, _ = CELLS["two-heights"]().calibration_pairs(seed=0)
     return {k: cls.fit(multi if cls.multi_height else planar) for k, cls in MODELS.items()}
+
+
+def _points(model, n=N, seed=0):
+    rng = np.random.default_rng(seed)
+    uv = rng.uniform([0.0, 0.0], [1280.0, 1024.0], (n, 2))
+    corners = np.array([[0.0, 0.0], [1280.0, 0.0], [0.0, 1024.0], [1280.0, 1024.0]])
+    uv[:4] = corners[:min(n, 4)]                                             # image corners
+    if model.multi_height:
+        lo, hi = model.state["z_range"]
+        return uv, rng.uniform(lo, hi, n)
+    return uv, np.full(n, model.state["z0"])
+
+
+def _tol(kind):
+    return dict(rtol=1e-9, atol=1e-9) if "lens" in kind or kind.endswith("-k1") else dict(rtol=1e-12, atol=1e-12)
+
+
+# --------------------------------------------------------------------------- fast path == batched path
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_single_vector_equals_batched(fitted, kind, path):
+    m = fitted[kind]
+    uv, z = _points(m)
+    batched = m.forward(m.params[None], uv, z)[0]
+    single = m.forward(m.params, uv, z)
+    assert single.shape == (N, 3) and single.flags.c_contiguous
+    np.testing.assert_allclose(single, batched, **_tol(kind))
+    # the public call: same values, and the working height exactly for single-height models
+    called = m(uv, z if m.multi_height else None)
+    np.testing.assert_array_equal(called, single)
+    if not m.multi_height and kind != "paper":
+        assert (called[:, 2] == m.state["z0"]).all()
+    if m.multi_height:
+        assert np.array_equal(called[:, 2], z)
+
+
+@pytest.mark.parametrize("kind", KINDS)
+@pytest.mark.parametrize("n", [0, 1, 2, 7, 4095, 4096, 4097, 16383, 16384, 16385, 32769])
+def test_chunk_boundaries(fitted, kind, n, path):
+    m = fitted[kind]
+    uv, z = _points(m, n, seed=n)
+    single = m.forward(m.params, uv, z)
+    assert single.shape == (n, 3)
+    np.testing.assert_allclose(single, m.forward(m.params[None], uv, z)[0], **_tol(kind))
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_non_contiguous_input(fitted, kind, path):
+    """A column slice or a Fortran-ordered array maps like its contiguous copy."""
+    m = fitted[kind]
+    uv, z = _points(m, 20_001, seed=3)
+    wide = np.zeros((len(uv), 5))
+    wide[:, 1:3] = uv
+    ref = m.forward(m.params, np.ascontiguousarray(uv), z)
+    np.testing.assert_array_equal(m.forward(m.params, wide[:, 1:3], z), ref)
+    np.testing.assert_array_equal(m.forward(m.params, np.asfortranarray(uv), z), ref)
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_single_vector_nan_propagates(fitted, kind, path):
+    """``forward`` called directly (no checks) gives NaN for a NaN pixel, like the batched path,
+    and the other points are unaffected."""
+    m = fitted[kind]
+    uv, z = _points(m, 5000, seed=4)
+    uv[[17, 4000]] = [[np.nan, 3.0], [np.inf, 5.0]]
+    with np.errstate(all="ignore"):
+        single = m.forward(m.params, uv, z)
+        batched = m.forward(m.params[None], uv, z)[0]
+    assert not np.isfinite(single[17, :2]).any() and not np.isfinite(single[4000, :2]).any()
+    ok = np.ones(len(uv), bool)
+    ok[[17, 4000]] = False
+    np.testing.assert_allclose(single[ok], batched[ok], **_tol(kind))
+
+
+def test_homography_near_the_horizon(path):
+    """Pixels whose projective denominator is tiny (near the plane's horizon) map like numpy, not
+    to the (0, 0) that cv2.perspectiveTransform writes when |w| <= FLT_EPSILON."""
+    m = MODELS["homography"](np.array([1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.25, 0.0]),
+                             {"uv_norm": [1.0, 0.0, 0.0], "xy_norm": [1.0, 0.0, 0.0], "z0": 0.0})
+    u = np.array([-4.0, -4.0 + 1e-9, -4.0 - 1e-9, 0.0, -3.0])            # w = 1 + u / 4
+    uv = np.column_stack([u, np.ones_like(u)])
+    with np.errstate(all="ignore"):
+        single = m.forward(m.params, uv, np.zeros(len(u)))
+        batched = m.forward(m.params[None], uv, np.zeros(len(u)))[0]
+    np.testing.assert_allclose(single, batched, rtol=1e-15)
+    assert np.abs(single[1, 0]) > 1e9 and not np.isfinite(single[0, 0])
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_compiled_and_numpy_paths_agree(fitted, kind, monkeypatch):
+    """The compiled single-vector path (when numba is installed) equals the numpy/OpenCV one."""
+    m = fitted[kind]
+    uv, z = _points(m, 30_000, seed=5)
+    a = m.forward(m.params, uv, z)
+    for mod in COMPILED:
+        monkeypatch.setattr(mod, "JIT", False)
+    b = m.forward(m.params, uv, z)
+    np.testing.assert_allclose(a, b, **_tol(kind))
 
 
 # --------------------------------------------------------------------------- the checks at the edge
@@ -109,7 +223,7 @@ def _cases(model, rng):
 
 
 @pytest.mark.parametrize("kind", KINDS)
-def test_checks_unchanged(fitted, kind):
+def test_checks_unchanged(fitted, kind, path):
     m = fitted[kind]
     rng = np.random.default_rng(11)
     for uv, z in _cases(m, rng):
@@ -137,7 +251,7 @@ def test_heights_for_returns_the_heights(fitted, kind):
         assert zz.shape == (10**7,) and zz.strides == (0,) and (zz[:3] == m.state["z0"]).all()
 
 
-def test_checks_allocate_no_full_size_temporaries(fitted):
+def test_checks_allocate_no_full_size_temporaries(fitted, path):
     """``model(uv)`` on 1e6 points allocates little beyond the (N, 3) output (numpy reports its
     allocations to tracemalloc)."""
     import tracemalloc

@@ -68,9 +68,111 @@ def lstsq_cond(D: np.ndarray, rhs: np.ndarray) -> tuple[np.ndarray, float]:
     return coef, float(sv[0] / sv[-1]) if sv[-1] > 0 else float("inf")
 
 
+def single_matrix(coefs: Any) -> np.ndarray | None:
+    """The 3x3 pixel-to-robot matrix when ``coefs`` are the nine scalar entries of one projective
+    map (what :func:`projective_coefs` returns for one parameter vector), else ``None``."""
+    if isinstance(coefs, tuple) and len(coefs) == 9 and all(isinstance(c, float) for c in coefs):
+        return np.array(coefs).reshape(3, 3)
+    return None
+
+
+def projective_fill(H: np.ndarray, uv: np.ndarray, out: np.ndarray, z0: float, xy: Any) -> None:
+    """Fill ``out`` (N, 3) with ``(x, y) ~ H (u, v, 1)`` and ``z = z0`` by ``cv2.perspectiveTransform``.
+
+    Parameters
+    ----------
+    H : (3, 3) ndarray
+        Pixel-to-robot matrix.
+    uv : (N, 2) ndarray
+    out : (N, 3) ndarray, C-contiguous
+    z0 : float
+    xy : callable
+        ``xy(u, v) -> (x, y)``, the numpy evaluation of the same map, for the points where
+        OpenCV's result is not numpy's (below).
+
+    OpenCV maps a cache-sized chunk at a time into a (chunk, 1, 2) buffer, which is then
+    copied into the x, y columns of ``out`` as one complex number per point (one strided copy
+    instead of two), and z is written while the chunk is still in cache.  OpenCV writes
+    (0, 0) where the projective denominator is NaN or ``|w| <= FLT_EPSILON`` (a NaN pixel, or
+    a point near the horizon of the plane); those points, found by one comparison per chunk,
+    get numpy's values, so the result is numpy's (same arithmetic, to rounding) everywhere.
+    """
+    import cv2                      # here, not at import time: only mapping many points needs it
+
+    n = uv.shape[0]
+    if n == 0:
+        return
+    c = min(n, CHUNK)
+    buf = np.empty((c, 1, 2))
+    buf_c = buf.reshape(c, 2).view(np.complex128)[:, 0]
+    out_c = np.ndarray((n,), dtype=np.complex128, buffer=out, strides=(out.strides[0],))
+    zero = np.empty(2 * c, dtype=bool)
+    for s in range(0, n, c):
+        e = min(s + c, n)
+        m = e - s
+        b = buf[:m]
+        got = cv2.perspectiveTransform(np.ascontiguousarray(uv[s:e]).reshape(m, 1, 2), H, dst=b)
+        if got is not b:                                      # pragma: no cover - OpenCV reallocated
+            b[...] = got
+        if np.equal(b.reshape(-1), 0.0, out=zero[:2 * m]).any():
+            rows = np.flatnonzero(zero[0:2 * m:2] & zero[1:2 * m:2])
+            if rows.size:
+                x, y = xy(uv[s + rows, 0], uv[s + rows, 1])
+                b[rows, 0, 0] = x
+                b[rows, 0, 1] = y
+        out_c[s:e] = buf_c[:m]
+        out[s:e, 2] = z0
+
+
+# Optional compiled single-vector path (eyetohand._jit): one loop over the points that reads
+# each pixel once and writes its (x, y, z) row once, vectorised by the compiler; the numpy
+# arithmetic of the homography's ``_xy``, in the same order.  Without numba (or with
+# EYETOHAND_NO_JIT set) :func:`projective_fill` runs instead.
+from .. import _jit  # noqa: E402  (here, beside the kernels it compiles)
+
+#: compiled single-vector mapping (tests and benchmarks switch it off to compare the paths)
+JIT = _jit.ENABLED
+
+if JIT:
+    @_jit.kernel
+    def _projective_kernel(uv, out, h, z0):                            # pragma: no cover - compiled
+        # uv (2N,) and out (3N,): flat C-contiguous (N, 2) and (N, 3); h (9,): H row-major
+        h0, h1, h2, h3, h4, h5, h6, h7, h8 = h[0], h[1], h[2], h[3], h[4], h[5], h[6], h[7], h[8]
+        for i in range(uv.shape[0] // 2):
+            u = uv[2 * i]
+            v = uv[2 * i + 1]
+            w = 1.0 / (h6 * u + h7 * v + h8)
+            out[3 * i] = (h0 * u + h1 * v + h2) * w
+            out[3 * i + 1] = (h3 * u + h4 * v + h5) * w
+            out[3 * i + 2] = z0
+
+
+def kernel_rows(n: int, *arrays: np.ndarray):
+    """``(s, e, flat...)``: row ranges of ``arrays`` (each (n, ...)) as flat C-contiguous views
+    for a compiled kernel: one range when every array is C-contiguous, else chunks of
+    :data:`CHUNK` rows, each copied (so a strided input costs O(chunk) memory)."""
+    if all(a.flags.c_contiguous for a in arrays):
+        yield (0, n, *(a.reshape(-1) for a in arrays))
+        return
+    for s in range(0, n, CHUNK):
+        e = min(s + CHUNK, n)
+        yield (s, e, *(np.ascontiguousarray(a[s:e]).reshape(-1) for a in arrays))
+
+
+def projective_kernel_fill(H: np.ndarray, uv: np.ndarray, out: np.ndarray, z0: float) -> None:
+    """Compiled twin of :func:`projective_fill` (only when :data:`JIT`)."""
+    h = np.ascontiguousarray(H, dtype=float).reshape(9)
+    flat = out.reshape(-1)
+    for s, e, uvf in kernel_rows(uv.shape[0], uv):
+        _projective_kernel(uvf, flat[3 * s:3 * e], h, z0)
+
+
 class PlanarFastForward(Model):
     """Forward shared by the planar models: ``_xy(params, u, v) -> (x, y)``
-    vectorised over a leading batch; the single-vector case runs over the
+    vectorised over a leading batch.  One parameter vector: a projective map
+    (affine, similarity, homography) on more than :data:`CHUNK` points goes
+    through the compiled kernel when numba is there (:data:`JIT`), else
+    :func:`projective_fill` (OpenCV); anything else runs ``_xy`` over the
     points in cache-sized chunks, writing straight into the output."""
 
     def forward(self, params: np.ndarray, uv: np.ndarray, z: np.ndarray) -> np.ndarray:
@@ -87,14 +189,20 @@ class PlanarFastForward(Model):
         n = uv.shape[0]
         z0 = float(self.state.get("z0", 0.0))
         if out.ndim == 2:
+            # up to one chunk (the fits' pairs), the numpy code: the values the fits always had
+            H = single_matrix(coefs) if n > CHUNK else None
+            if H is not None and JIT:
+                projective_kernel_fill(H, uv, out, z0)
+                return
+            if H is not None:
+                projective_fill(H, uv, out, z0, lambda u, v: self._xy(coefs, u, v))
+                return
             for s in range(0, n, CHUNK):
                 e = min(s + CHUNK, n)
-                u = np.ascontiguousarray(uv[s:e, 0])
-                v = np.ascontiguousarray(uv[s:e, 1])
-                x, y = self._xy(coefs, u, v)
+                x, y = self._xy(coefs, np.ascontiguousarray(uv[s:e, 0]), np.ascontiguousarray(uv[s:e, 1]))
                 out[s:e, 0] = x
                 out[s:e, 1] = y
-            out[:, 2] = z0
+                out[s:e, 2] = z0                                # while the chunk is in cache
         else:
             x, y = self._xy(coefs, uv[:, 0], uv[:, 1])
             out[..., 0] = x
