@@ -19,12 +19,12 @@ import numpy as np
 import pytest
 
 from eyetohand.errors import InputError, MappingError
-from eyetohand.models import MODELS, affine
+from eyetohand.models import MODELS, affine, lens
 from eyetohand.simulate import CELLS
 
 KINDS = list(MODELS)
 #: modules with a compiled single-vector path (flag ``JIT``)
-COMPILED = (affine,)
+COMPILED = (affine, lens)
 N = 100_003                       # not a multiple of any chunk size: a partial last chunk
 
 
@@ -144,6 +144,20 @@ def test_compiled_and_numpy_paths_agree(fitted, kind, monkeypatch):
         monkeypatch.setattr(mod, "JIT", False)
     b = m.forward(m.params, uv, z)
     np.testing.assert_allclose(a, b, **_tol(kind))
+
+
+@pytest.mark.parametrize("coefs", [(-0.075, 0.0064), (-0.3, 0.1), (0.05, 0.0), (0.2, 0.05), (-0.065, 0.0)])
+def test_radial_undistort_inverts_distort(coefs):
+    """The radial-lens Newton (one unknown per point) meets the tolerance of the 2-D one
+    (tests/test_models.py::test_undistort_inverts_distort) and agrees with it."""
+    from eyetohand.models.lens import distort, radial_undistort, undistort
+    rng = np.random.default_rng(0)
+    xd, yd = rng.uniform(-0.8, 0.8, 20000), rng.uniform(-0.7, 0.7, 20000)
+    x, y = radial_undistort(xd, yd, *coefs)
+    fx, fy = distort(x, y, *coefs, 0.0, 0.0)
+    assert max(np.abs(fx - xd).max(), np.abs(fy - yd).max()) < 1e-12
+    x2, y2 = undistort(xd, yd, *coefs, 0.0, 0.0)
+    assert max(np.abs(x - x2).max(), np.abs(y - y2).max()) < 1e-13
 
 
 # --------------------------------------------------------------------------- the checks at the edge

@@ -153,6 +153,139 @@ def homography_xy(Hn, x, y, xy_norm):
     return (h11 * x + h12 * y + h13) * w + cx, (h21 * x + h22 * y + h23) * w + cy
 
 
+def radial_undistort(xd: np.ndarray, yd: np.ndarray, k1: float, k2: float) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`undistort` for a radial lens (``p1 = p2 = 0``, scalar coefficients): Newton on one
+    unknown per point instead of two.
+
+    Parameters
+    ----------
+    xd, yd : (N,) ndarray
+        Distorted normalised points.
+    k1, k2 : float
+
+    Returns
+    -------
+    x, y : (N,) ndarray
+
+    The undistorted point is ``s (xd, yd)`` with ``s rad(s^2 rd2) = 1``,
+    ``rd2 = xd^2 + yd^2``; Newton on ``s`` from :func:`undistort`'s series start
+    (the same start) takes the same steps as the 2-D Newton there (a radial
+    error is corrected radially) for about a quarter of the operations.  It
+    stops after the first step whose length ``|ds| rd`` is below NEWTON_TOL,
+    so both coordinates moved less than that, as in :func:`undistort`.
+    """
+    mul = np.multiply
+    b1, b2 = -k1, 3.0 * k1 * k1 - k2
+    b3 = -12.0 * k1 ** 3 + 8.0 * k1 * k2
+    b4 = 55.0 * k1 ** 4 - 55.0 * k1 * k1 * k2 + 5.0 * k2 * k2
+    rd2 = xd * xd
+    rd2 += mul(yd, yd)
+    s = rd2 * b4
+    s += b3
+    s *= rd2
+    s += b2
+    s *= rd2
+    s += b1
+    s *= rd2
+    s += 1.0
+    rd = np.sqrt(rd2)
+    t, f, fp = np.empty_like(s), np.empty_like(s), np.empty_like(s)
+    for _ in range(NEWTON_MAX):
+        mul(s, s, out=t)
+        t *= rd2                                      # r2 of the undistorted point
+        mul(t, k2, out=f)
+        f += k1
+        f *= t
+        f += 1.0                                      # rad(r2)
+        f *= s
+        f -= 1.0                                      # s rad - 1
+        mul(t, 5.0 * k2, out=fp)
+        fp += 3.0 * k1
+        fp *= t
+        fp += 1.0                                     # d(s rad) / ds
+        f /= fp
+        s -= f
+        f = np.abs(f, out=f)
+        f *= rd
+        if f.max(initial=0.0) <= NEWTON_TOL:          # NaN: on to NEWTON_MAX, harmlessly
+            break
+    return mul(xd, s), mul(yd, s)
+
+
+# Optional compiled single-vector path (eyetohand._jit): the arithmetic of undistort and
+# homography_xy in the same order, with the same stopping rule (a chunk of LENS_CHUNK points
+# stops after the first Newton step below NEWTON_TOL for all of them), so the same numbers;
+# but each Newton step is one loop over the chunk, vectorised by the compiler, instead of
+# ~40 numpy passes.  Without numba (or with EYETOHAND_NO_JIT set) the numpy code runs.
+from .. import _jit  # noqa: E402  (here, beside the kernels it compiles)
+from .affine import kernel_rows  # noqa: E402
+
+#: compiled single-vector mapping (tests and benchmarks switch it off to compare the paths)
+JIT = _jit.ENABLED
+
+
+def newton_coefs(k1: float, k2: float, p1: float, p2: float) -> np.ndarray:
+    """``[b1, b2, b3, b4, k1, k2, p1, p2, 2 p1, 2 p2]``: the coefficients of the compiled
+    undistortion, computed as :func:`undistort` computes them (same rounding)."""
+    return np.array([-k1, 3.0 * k1 * k1 - k2, -12.0 * k1 ** 3 + 8.0 * k1 * k2,
+                     55.0 * k1 ** 4 - 55.0 * k1 * k1 * k2 + 5.0 * k2 * k2,
+                     k1, k2, p1, p2, 2.0 * p1, 2.0 * p2], dtype=float)
+
+
+if JIT:
+    @_jit.kernel
+    def _undistort_chunk(uv, s, m, f, cu, cv, c, xd, yd, x, y):       # pragma: no cover - compiled
+        # undistort() of the normalised pixels s .. s + m - 1 of uv (flat (2N,)) into x[:m], y[:m]
+        b1, b2, b3, b4, k1, k2, p1, p2, P1, P2 = c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7], c[8], c[9]
+        for j in range(m):
+            u = (uv[2 * (s + j)] - cu) / f
+            v = (uv[2 * (s + j) + 1] - cv) / f
+            x2, y2, xy = u * u, v * v, u * v
+            r2 = x2 + y2
+            q = (((r2 * b4 + b3) * r2 + b2) * r2 + b1) * r2 + 1.0
+            xd[j] = u
+            yd[j] = v
+            x[j] = u * q - P1 * xy - p2 * r2 - P2 * x2
+            y[j] = v * q - p1 * r2 - P1 * y2 - P2 * xy
+        for _ in range(NEWTON_MAX):
+            bad = 0
+            for j in range(m):
+                xj, yj = x[j], y[j]
+                x2, y2, xy = xj * xj, yj * yj, xj * yj
+                r2 = x2 + y2
+                rad = (k2 * r2 + k1) * r2 + 1.0
+                g = r2 * (4.0 * k2) + 2.0 * k1
+                ex = xj * rad + P1 * xy + p2 * r2 + P2 * x2 - xd[j]
+                ey = yj * rad + p1 * r2 + P1 * y2 + P2 * xy - yd[j]
+                b = g * xy + P1 * xj + P2 * yj
+                a = g * x2 + rad + P1 * yj + (3.0 * P2) * xj
+                d = g * y2 + rad + (3.0 * P1) * yj + P2 * xj
+                det = a * d - b * b
+                dx = (d * ex - b * ey) / det
+                dy = (a * ey - b * ex) / det
+                x[j] = xj - dx
+                y[j] = yj - dy
+                bad += not (abs(dx) <= NEWTON_TOL and abs(dy) <= NEWTON_TOL)     # NaN counts
+            if bad == 0:
+                break
+
+    @_jit.kernel
+    def _lens_kernel(uv, out, f, cu, cv, c, H, sr, cx, cy, z0):       # pragma: no cover - compiled
+        # uv (2N,), out (3N,): flat (N, 2) and (N, 3); H: h11 .. h32; homography_xy per point
+        h11, h12, h13, h21, h22, h23, h31, h32 = H[0], H[1], H[2], H[3], H[4], H[5], H[6], H[7]
+        n = uv.shape[0] // 2
+        xd, yd, x, y = np.empty(LENS_CHUNK), np.empty(LENS_CHUNK), np.empty(LENS_CHUNK), np.empty(LENS_CHUNK)
+        for s in range(0, n, LENS_CHUNK):
+            m = min(LENS_CHUNK, n - s)
+            _undistort_chunk(uv, s, m, f, cu, cv, c, xd, yd, x, y)
+            for j in range(m):
+                w = h31 * x[j] + h32 * y[j] + 1.0
+                w = 1.0 / (sr * w)
+                out[3 * (s + j)] = (h11 * x[j] + h12 * y[j] + h13) * w + cx
+                out[3 * (s + j) + 1] = (h21 * x[j] + h22 * y[j] + h23) * w + cy
+                out[3 * (s + j) + 2] = z0
+
+
 def full_distortion(dist: list) -> list:
     """``dist`` padded with zeros to the four coefficients (k1, k2, p1, p2) of :func:`undistort`."""
     return list(dist) + [0.0] * (4 - len(dist))
@@ -210,25 +343,37 @@ class LensModel(Model):
         return model.refined(pairs) if refine else model
 
     def forward(self, params: np.ndarray, uv: np.ndarray, z: np.ndarray) -> np.ndarray:
+        # one vector and more than one chunk of points: the compiled kernel (numba), else numpy
+        # chunks (Newton on one unknown per point when the lens is radial); up to one chunk (the
+        # fits) the plain numpy code, so fitted values do not depend on numba
         params = np.asarray(params, dtype=float)
         uv = np.asarray(uv, dtype=float)
         n = uv.shape[0]
         f, cu, cv = self.state["distortion_norm"]
         H, dist = split_params(params, 8)
         dist = full_distortion(dist)
+        z0 = float(self.state.get("z0", 0.0))
         out = np.empty(params.shape[:-1] + (n, 3))
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-            if params.ndim == 1:
+            if params.ndim == 1 and n > LENS_CHUNK and JIT:
+                c, h = newton_coefs(*dist), np.asarray(H, dtype=float)
+                sr, cx, cy = (float(v) for v in self.state["xy_norm"])
+                flat = out.reshape(-1)
+                for s, e, uvf in kernel_rows(n, uv):
+                    _lens_kernel(uvf, flat[3 * s:3 * e], f, cu, cv, c, h, sr, cx, cy, z0)
+            elif params.ndim == 1:
+                radial = n > LENS_CHUNK and dist[2] == 0.0 and dist[3] == 0.0
                 for s in range(0, n, LENS_CHUNK):
                     e = min(s + LENS_CHUNK, n)
                     xd = (uv[s:e, 0] - cu) / f
                     yd = (uv[s:e, 1] - cv) / f
-                    x, y = undistort(xd, yd, *dist)
+                    x, y = radial_undistort(xd, yd, *dist[:2]) if radial else undistort(xd, yd, *dist)
                     out[s:e, 0], out[s:e, 1] = homography_xy(H, x, y, self.state["xy_norm"])
+                    out[s:e, 2] = z0                          # while the chunk is in cache
             else:
                 x, y = undistort((uv[:, 0] - cu) / f, (uv[:, 1] - cv) / f, *dist)
                 out[..., 0], out[..., 1] = homography_xy(H, x, y, self.state["xy_norm"])
-        out[..., 2] = float(self.state.get("z0", 0.0))
+                out[..., 2] = z0
         return out
 
 
