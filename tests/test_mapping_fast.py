@@ -19,12 +19,12 @@ import numpy as np
 import pytest
 
 from eyetohand.errors import InputError, MappingError
-from eyetohand.models import MODELS, affine, lens
+from eyetohand.models import MODELS, affine, lens, multiheight
 from eyetohand.simulate import CELLS
 
 KINDS = list(MODELS)
 #: modules with a compiled single-vector path (flag ``JIT``)
-COMPILED = (affine, lens)
+COMPILED = (affine, lens, multiheight)
 N = 100_003                       # not a multiple of any chunk size: a partial last chunk
 
 

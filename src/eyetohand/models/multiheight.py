@@ -67,6 +67,46 @@ def solve_dlt3(pn: np.ndarray, Xn: np.ndarray, kind: str, pairs: PointPairs) -> 
     return p / p[11], float(sv[0] / sv[-2])
 
 
+# Optional compiled single-vector path (eyetohand._jit): the arithmetic of _xy in the same
+# order (the undistortion by the lens model's kernel, same numbers as undistort), one loop
+# over a chunk of points instead of ~25 numpy passes (~150 with distortion).
+from .. import _jit  # noqa: E402  (here, beside the kernels it compiles)
+from .lens import newton_coefs, radial_undistort  # noqa: E402
+
+#: compiled single-vector mapping (tests and benchmarks switch it off to compare the paths)
+JIT = _jit.ENABLED
+
+if JIT:
+    from .lens import _undistort_chunk
+
+    @_jit.kernel
+    def _multiheight_kernel(uv, z, out, f, cu, cv, c, distorted, P, s3, cx, cy, cz,
+                            xd, yd, x, y):                            # pragma: no cover - compiled
+        # uv (2m,), z (m,), out (3m,): one chunk, flat; x, y (and xd, yd): scratch of >= m
+        m = z.shape[0]
+        if distorted:
+            _undistort_chunk(uv, 0, m, f, cu, cv, c, xd, yd, x, y)
+        else:
+            for j in range(m):
+                x[j] = (uv[2 * j] - cu) / f
+                y[j] = (uv[2 * j + 1] - cv) / f
+        p11, p12, p13, p14, p21, p22, p23, p24, p31, p32, p33 = (P[0], P[1], P[2], P[3], P[4], P[5],
+                                                                 P[6], P[7], P[8], P[9], P[10])
+        for j in range(m):
+            pu, pv, zj = x[j], y[j], z[j]
+            zn = s3 * (zj - cz)
+            a11 = p11 - pu * p31
+            a12 = p12 - pu * p32
+            b1 = (pu * p33 - p13) * zn + (pu - p14)
+            a21 = p21 - pv * p31
+            a22 = p22 - pv * p32
+            b2 = (pv * p33 - p23) * zn + (pv - p24)
+            k = 1.0 / (s3 * (a11 * a22 - a12 * a21))
+            out[3 * j] = (b1 * a22 - a12 * b2) * k + cx
+            out[3 * j + 1] = (a11 * b2 - a21 * b1) * k + cy
+            out[3 * j + 2] = zj
+
+
 class _MultiHeight(Model):
     multi_height = True
     #: the fit is already the least-squares estimate in robot units
@@ -118,6 +158,9 @@ class _MultiHeight(Model):
         return model.refined(pairs) if refine else model
 
     def forward(self, params: np.ndarray, uv: np.ndarray, z: np.ndarray) -> np.ndarray:
+        # one vector and more than one chunk of points: the compiled kernel (numba), else numpy
+        # chunks (Newton on one unknown per point when the lens is radial); up to one chunk (the
+        # fits) the plain numpy code, so fitted values do not depend on numba
         params = np.asarray(params, dtype=float)
         uv = np.asarray(uv, dtype=float)
         z = np.broadcast_to(np.asarray(z, dtype=float), (uv.shape[0],))
@@ -125,22 +168,31 @@ class _MultiHeight(Model):
         out = np.empty(params.shape[:-1] + (n, 3))
         P, dist = split_params(params, 11)
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-            if params.ndim == 1:
+            if params.ndim == 1 and n > CHUNK and JIT:
+                self._kernel_fill(P, full_distortion(dist), uv, z, out)
+            elif params.ndim == 1:
+                radial = n > CHUNK and self.n_dist == 1
                 chunk = LENS_CHUNK if self.n_dist else CHUNK
                 for s in range(0, n, chunk):
                     e = min(s + chunk, n)
-                    out[s:e, 0], out[s:e, 1] = self._xy(P, dist, uv[s:e], z[s:e])
+                    out[s:e, 0], out[s:e, 1] = self._xy(P, dist, uv[s:e], z[s:e], radial)
+                    out[s:e, 2] = z[s:e]                      # while the chunk is in cache
             else:
                 out[..., 0], out[..., 1] = self._xy(P, dist, uv, z)
-        out[..., 2] = z
+                out[..., 2] = z
         return out
 
-    def _xy(self, P, dist, uv, z):
+    def _xy(self, P, dist, uv, z, radial=False):
+        """Robot x, y (each ``batch + (N,)``) of pixels ``uv`` (N, 2) at heights ``z`` (N,);
+        ``radial``: one scalar vector whose lens is radial (k1 only), undistorted by
+        :func:`radial_undistort`."""
         f, cu, cv = self.state["distortion_norm"]
         s3, cx, cy, cz = self.state["xyz_norm"]
         pu = (uv[:, 0] - cu) / f
         pv = (uv[:, 1] - cv) / f
-        if self.n_dist:
+        if radial:
+            pu, pv = radial_undistort(pu, pv, dist[0], 0.0)
+        elif self.n_dist:
             pu, pv = undistort(pu, pv, *full_distortion(dist))
         zn = s3 * (z - cz)
         p11, p12, p13, p14, p21, p22, p23, p24, p31, p32, p33 = P
@@ -153,6 +205,23 @@ class _MultiHeight(Model):
         b2 = (pv * p33 - p23) * zn + (pv - p24)
         k = 1.0 / (s3 * (a11 * a22 - a12 * a21))
         return (b1 * a22 - a12 * b2) * k + cx, (a11 * b2 - a21 * b1) * k + cy
+
+    def _kernel_fill(self, P, dist, uv, z, out):
+        """:meth:`forward` of one vector by the compiled kernel, a chunk at a time (a constant
+        height from one chunk-sized buffer, a strided input copied a chunk at a time)."""
+        f, cu, cv = (float(v) for v in self.state["distortion_norm"])
+        s3, cx, cy, cz = (float(v) for v in self.state["xyz_norm"])
+        n = uv.shape[0]
+        c, p = newton_coefs(*dist), np.asarray(P, dtype=float)
+        scratch = [np.empty(CHUNK) for _ in range(4)]
+        zconst = np.full(CHUNK, z[0]) if z.strides == (0,) else None
+        flat = out.reshape(-1)
+        for s in range(0, n, CHUNK):
+            e = min(s + CHUNK, n)
+            uvc = np.ascontiguousarray(uv[s:e]).reshape(-1)
+            zc = zconst[:e - s] if zconst is not None else np.ascontiguousarray(z[s:e])
+            _multiheight_kernel(uvc, zc, flat[3 * s:3 * e], f, cu, cv, c, bool(self.n_dist), p,
+                                s3, cx, cy, cz, *scratch)
 
 
 @register_model
