@@ -153,7 +153,8 @@ def homography_xy(Hn, x, y, xy_norm):
     return (h11 * x + h12 * y + h13) * w + cx, (h21 * x + h22 * y + h23) * w + cy
 
 
-def radial_undistort(xd: np.ndarray, yd: np.ndarray, k1: float, k2: float) -> tuple[np.ndarray, np.ndarray]:
+def radial_undistort(xd: np.ndarray, yd: np.ndarray, k1: float, k2: float,
+                     out: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """:func:`undistort` for a radial lens (``p1 = p2 = 0``, scalar coefficients): Newton on one
     unknown per point instead of two.
 
@@ -162,6 +163,8 @@ def radial_undistort(xd: np.ndarray, yd: np.ndarray, k1: float, k2: float) -> tu
     xd, yd : (N,) ndarray
         Distorted normalised points.
     k1, k2 : float
+    out : (N, 2) ndarray, optional
+        Written with ``x, y`` (and its columns returned).
 
     Returns
     -------
@@ -170,9 +173,10 @@ def radial_undistort(xd: np.ndarray, yd: np.ndarray, k1: float, k2: float) -> tu
     The undistorted point is ``s (xd, yd)`` with ``s rad(s^2 rd2) = 1``,
     ``rd2 = xd^2 + yd^2``; Newton on ``s`` from :func:`undistort`'s series start
     (the same start) takes the same steps as the 2-D Newton there (a radial
-    error is corrected radially) for about a quarter of the operations.  It
-    stops after the first step whose length ``|ds| rd`` is below NEWTON_TOL,
-    so both coordinates moved less than that, as in :func:`undistort`.
+    error is corrected radially) for about a fifth of the operations.  It
+    stops after the first step with ``max |ds| * max rd`` below NEWTON_TOL:
+    every point then moved less than that in each coordinate, as in
+    :func:`undistort` (the bound, two reductions, is cheaper than the lengths).
     """
     mul = np.multiply
     b1, b2 = -k1, 3.0 * k1 * k1 - k2
@@ -188,28 +192,35 @@ def radial_undistort(xd: np.ndarray, yd: np.ndarray, k1: float, k2: float) -> tu
     s += b1
     s *= rd2
     s += 1.0
-    rd = np.sqrt(rd2)
+    rd_max = float(np.sqrt(rd2.max(initial=0.0)))
     t, f, fp = np.empty_like(s), np.empty_like(s), np.empty_like(s)
     for _ in range(NEWTON_MAX):
         mul(s, s, out=t)
         t *= rd2                                      # r2 of the undistorted point
-        mul(t, k2, out=f)
-        f += k1
-        f *= t
+        if k2:
+            mul(t, k2, out=f)
+            f += k1
+            f *= t
+        else:                                         # k1 only (lens-k1): two operations fewer
+            mul(t, k1, out=f)
         f += 1.0                                      # rad(r2)
         f *= s
         f -= 1.0                                      # s rad - 1
-        mul(t, 5.0 * k2, out=fp)
-        fp += 3.0 * k1
-        fp *= t
+        if k2:
+            mul(t, 5.0 * k2, out=fp)
+            fp += 3.0 * k1
+            fp *= t
+        else:
+            mul(t, 3.0 * k1, out=fp)
         fp += 1.0                                     # d(s rad) / ds
         f /= fp
         s -= f
-        f = np.abs(f, out=f)
-        f *= rd
-        if f.max(initial=0.0) <= NEWTON_TOL:          # NaN: on to NEWTON_MAX, harmlessly
+        # NaN: on to NEWTON_MAX, harmlessly
+        if max(f.max(initial=0.0), -f.min(initial=0.0)) * rd_max <= NEWTON_TOL:
             break
-    return mul(xd, s), mul(yd, s)
+    if out is None:
+        return mul(xd, s), mul(yd, s)
+    return mul(xd, s, out=out[:, 0]), mul(yd, s, out=out[:, 1])
 
 
 # Optional compiled single-vector path (eyetohand._jit): the arithmetic of undistort and
@@ -218,7 +229,7 @@ def radial_undistort(xd: np.ndarray, yd: np.ndarray, k1: float, k2: float) -> tu
 # but each Newton step is one loop over the chunk, vectorised by the compiler, instead of
 # ~40 numpy passes.  Without numba (or with EYETOHAND_NO_JIT set) the numpy code runs.
 from .. import _jit  # noqa: E402  (here, beside the kernels it compiles)
-from .affine import kernel_rows  # noqa: E402
+from .affine import denorm_matrix, kernel_rows, projective_fill  # noqa: E402
 
 #: compiled single-vector mapping (tests and benchmarks switch it off to compare the paths)
 JIT = _jit.ENABLED
@@ -344,8 +355,9 @@ class LensModel(Model):
 
     def forward(self, params: np.ndarray, uv: np.ndarray, z: np.ndarray) -> np.ndarray:
         # one vector and more than one chunk of points: the compiled kernel (numba), else numpy
-        # chunks (Newton on one unknown per point when the lens is radial); up to one chunk (the
-        # fits) the plain numpy code, so fitted values do not depend on numba
+        # chunks (Newton on one unknown per point when the lens is radial) and OpenCV for the
+        # homography; up to one chunk (the fits) the plain numpy code, so fitted values do not
+        # depend on numba
         params = np.asarray(params, dtype=float)
         uv = np.asarray(uv, dtype=float)
         n = uv.shape[0]
@@ -361,13 +373,28 @@ class LensModel(Model):
                 flat = out.reshape(-1)
                 for s, e, uvf in kernel_rows(n, uv):
                     _lens_kernel(uvf, flat[3 * s:3 * e], f, cu, cv, c, h, sr, cx, cy, z0)
-            elif params.ndim == 1:
-                radial = n > LENS_CHUNK and dist[2] == 0.0 and dist[3] == 0.0
+            elif params.ndim == 1 and n > LENS_CHUNK:
+                # numpy chunks; the homography by cv2.perspectiveTransform (projective_fill) of
+                # the undistorted points, written interleaved for it
+                G = denorm_matrix(self.state["xy_norm"]) @ np.append(H, 1.0).reshape(3, 3)
+                radial = dist[2] == 0.0 and dist[3] == 0.0
+                p = np.empty((LENS_CHUNK, 2))
                 for s in range(0, n, LENS_CHUNK):
                     e = min(s + LENS_CHUNK, n)
                     xd = (uv[s:e, 0] - cu) / f
                     yd = (uv[s:e, 1] - cv) / f
-                    x, y = radial_undistort(xd, yd, *dist[:2]) if radial else undistort(xd, yd, *dist)
+                    if radial:
+                        radial_undistort(xd, yd, *dist[:2], out=p[:e - s])
+                    else:
+                        p[:e - s, 0], p[:e - s, 1] = undistort(xd, yd, *dist)
+                    projective_fill(G, p[:e - s], out[s:e], z0,
+                                    lambda x, y: homography_xy(H, x, y, self.state["xy_norm"]))
+            elif params.ndim == 1:
+                for s in range(0, n, LENS_CHUNK):
+                    e = min(s + LENS_CHUNK, n)
+                    xd = (uv[s:e, 0] - cu) / f
+                    yd = (uv[s:e, 1] - cv) / f
+                    x, y = undistort(xd, yd, *dist)
                     out[s:e, 0], out[s:e, 1] = homography_xy(H, x, y, self.state["xy_norm"])
                     out[s:e, 2] = z0                          # while the chunk is in cache
             else:
