@@ -90,12 +90,13 @@ def projective_fill(H: np.ndarray, uv: np.ndarray, out: np.ndarray, z0: float, x
         ``xy(u, v) -> (x, y)``, the numpy evaluation of the same map, for the points where
         OpenCV's result is not numpy's (below).
 
-    OpenCV maps a cache-sized chunk at a time into a (chunk, 1, 2) buffer, which is then
-    copied into the x, y columns of ``out`` as one complex number per point (one strided copy
-    instead of two), and z is written while the chunk is still in cache.  OpenCV writes
-    (0, 0) where the projective denominator is NaN or ``|w| <= FLT_EPSILON`` (a NaN pixel, or
-    a point near the horizon of the plane); those points, found by one comparison per chunk,
-    get numpy's values, so the result is numpy's (same arithmetic, to rounding) everywhere.
+    OpenCV maps a cache-sized chunk at a time into a (chunk, 1, 2) buffer, which is copied
+    (one complex number per point: one strided copy, not two) into the x, y columns of a
+    (chunk, 3) buffer whose z column holds ``z0`` from the start; that buffer is then one
+    contiguous copy into ``out``.  OpenCV writes (0, 0) where the projective denominator is
+    NaN or ``|w| <= FLT_EPSILON`` (a NaN pixel, or a point near the horizon of the plane);
+    those points, found by one comparison per chunk, get numpy's values, so the result is
+    numpy's (the same arithmetic, to rounding) everywhere.
     """
     import cv2                      # here, not at import time: only mapping many points needs it
 
@@ -105,7 +106,9 @@ def projective_fill(H: np.ndarray, uv: np.ndarray, out: np.ndarray, z0: float, x
     c = min(n, CHUNK)
     buf = np.empty((c, 1, 2))
     buf_c = buf.reshape(c, 2).view(np.complex128)[:, 0]
-    out_c = np.ndarray((n,), dtype=np.complex128, buffer=out, strides=(out.strides[0],))
+    rows = np.empty((c, 3))
+    rows[:, 2] = z0
+    rows_c = np.ndarray((c,), dtype=np.complex128, buffer=rows, strides=(rows.strides[0],))
     zero = np.empty(2 * c, dtype=bool)
     for s in range(0, n, c):
         e = min(s + c, n)
@@ -115,13 +118,13 @@ def projective_fill(H: np.ndarray, uv: np.ndarray, out: np.ndarray, z0: float, x
         if got is not b:                                      # pragma: no cover - OpenCV reallocated
             b[...] = got
         if np.equal(b.reshape(-1), 0.0, out=zero[:2 * m]).any():
-            rows = np.flatnonzero(zero[0:2 * m:2] & zero[1:2 * m:2])
-            if rows.size:
-                x, y = xy(uv[s + rows, 0], uv[s + rows, 1])
-                b[rows, 0, 0] = x
-                b[rows, 0, 1] = y
-        out_c[s:e] = buf_c[:m]
-        out[s:e, 2] = z0
+            bad = np.flatnonzero(zero[0:2 * m:2] & zero[1:2 * m:2])
+            if bad.size:
+                x, y = xy(uv[s + bad, 0], uv[s + bad, 1])
+                b[bad, 0, 0] = x
+                b[bad, 0, 1] = y
+        rows_c[:m] = buf_c[:m]
+        out[s:e] = rows[:m]
 
 
 # Optional compiled single-vector path (eyetohand._jit): one loop over the points that reads
