@@ -60,8 +60,23 @@ class Calibration:
         return self.pairs.units
 
     def map(self, uv: Any, z: Any = None) -> np.ndarray:
-        """Robot coordinates (N, 3) of pixels ``uv`` (N, 2) at height ``z``
-        (scalar or (N,); default: the working height of a single-height model)."""
+        """Robot coordinates of pixels ``uv`` at height ``z``.
+
+        Parameters
+        ----------
+        uv : (N, 2) or (2,) array_like
+            Pixels, finite.
+        z : float or (N,) array_like, optional
+            Height of each point; default: the working height of a single-height model.
+
+        Returns
+        -------
+        (N, 3) or (3,) ndarray
+
+        ``self.model(uv, z)`` (:meth:`eyetohand.models.Model.__call__`): the checks cost
+        O(1) memory and the mapping O(chunk) beyond the output; speed per model in
+        ``docs/models.md`` (mapping speed).
+        """
         return self.model(uv, z)
 
     def residuals(self) -> np.ndarray:
