@@ -1,17 +1,23 @@
-"""Mapping throughput (points/s) of every registered model, beside OpenCV.
+"""Mapping throughput and memory of every registered model, beside OpenCV, in one run.
 
-Each model is fitted on a simulated cell (single-height models on
-``wide-angle``: strong radial and tangential distortion; multi-height models
-on ``two-heights``), then maps N random pixels of the image with
-``model(uv, z)`` - the public call, with its input checks - timed as the
-median of repeats.  In the same run: ``cv2.perspectiveTransform`` with the
-homography's pixel-to-robot matrix, and ``cv2.undistortPoints`` (default 5
-fixed-point iterations, and with criteria for up to 20 iterations)
-followed by ``cv2.perspectiveTransform`` for the lens model, each with its
-largest deviation from our mapping.  Writes ``benchmarks/results/mapping.md``
-and ``mapping.json``.
+Each model is fitted on a simulated cell (single-height models on ``wide-angle``: strong
+radial and tangential distortion; multi-height models on ``two-heights``) and wrapped in a
+:class:`eyetohand.Calibration`; ``Calibration.map(uv, z)`` - the public call, with its input
+checks - then maps N random pixels of the image (multi-height models: at N random heights).
+For every model and size, in the same loop (alternating, so that load from other jobs hits
+both alike): our call and ``cv2.perspectiveTransform`` of the same pixels with the
+homography's pixel-to-robot matrix; medians of the repeats, wall-clock and CPU time; the
+ratio of the two throughputs; and the extra peak memory of one call (tracemalloc, which
+numpy reports its allocations to), beyond the (N, 3) output.
 
-    OPENBLAS_NUM_THREADS=1 .venv/bin/python -m benchmarks mapping [-- --sizes 1e6 1e7 --repeats 5]
+Both single-vector paths are measured: ``compiled`` (numba kernels, when installed) and
+``numpy`` (``JIT`` flags off: numpy, and OpenCV for the projective maps), unless
+``--paths`` says otherwise.  For the lens model also ``cv2.undistortPoints`` (default 5
+fixed-point iterations, and up to 20) followed by ``cv2.perspectiveTransform``, with its
+largest deviation from our mapping.  Writes ``benchmarks/results/mapping.md`` and
+``mapping.json``.
+
+    OPENBLAS_NUM_THREADS=1 .venv/bin/python -m benchmarks mapping [-- --sizes 1e6 1e7 --repeats 15]
 """
 
 from __future__ import annotations
@@ -25,23 +31,21 @@ import json  # noqa: E402
 import platform  # noqa: E402
 import statistics  # noqa: E402
 import time  # noqa: E402
+import tracemalloc  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results"
+#: every model (the issue's older target)
 TARGET = 1e7
-
-
-def _median_time(fn, repeats: int) -> float:
-    """Median wall-clock seconds of ``fn()`` over ``repeats`` (after one warm-up call)."""
-    return _median_times(fn, repeats)[0]
+#: the issue's targets: homography points/s and share of OpenCV's throughput; lens points/s
+TARGET_HOMOGRAPHY, TARGET_RATIO, TARGET_LENS = 1e8, 0.5, 3e7
 
 
 def _median_times(fn, repeats: int) -> tuple[float, float]:
-    """Median wall-clock and median CPU (process) seconds of ``fn()``; CPU time is the steadier
-    number on a machine shared with other jobs."""
-    fn()                                                   # warm up (allocation, caches)
+    """Median wall-clock and median CPU (process) seconds of ``fn()`` (after one warm-up call)."""
+    fn()
     wall, cpu = [], []
     for _ in range(repeats):
         t0, c0 = time.perf_counter(), time.process_time()
@@ -51,7 +55,42 @@ def _median_times(fn, repeats: int) -> tuple[float, float]:
     return statistics.median(wall), statistics.median(cpu)
 
 
-def _fitted_models():
+def _paired_times(ours, peer, repeats: int) -> dict[str, float]:
+    """Median (and best) wall and CPU seconds of ``ours()`` and ``peer()``, timed alternately
+    (one warm-up each)."""
+    ours(), peer()
+    t = {"ours": [], "peer": [], "ours_cpu": [], "peer_cpu": []}
+    for _ in range(repeats):
+        for key, fn in (("ours", ours), ("peer", peer)):
+            t0, c0 = time.perf_counter(), time.process_time()
+            fn()
+            t[key].append(time.perf_counter() - t0)
+            t[key + "_cpu"].append(time.process_time() - c0)
+    return {**{k: statistics.median(v) for k, v in t.items()}, **{k + "_best": min(v) for k, v in t.items()}}
+
+
+def _extra_peak(fn) -> int:
+    """Peak bytes traced during ``fn()`` beyond the array it returns."""
+    tracemalloc.start()
+    try:
+        out = fn()
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    return int(peak - out.nbytes)
+
+
+def _set_path(path: str) -> None:
+    """Switch the single-vector mapping path: ``compiled`` (numba) or ``numpy``."""
+    from eyetohand import _jit
+    from eyetohand.models import affine, lens, multiheight
+    for mod in (affine, lens, multiheight):
+        if hasattr(mod, "JIT"):
+            mod.JIT = _jit.ENABLED and path == "compiled"
+
+
+def _fitted_calibrations():
+    from eyetohand import Calibration
     from eyetohand.models import MODELS
     from eyetohand.simulate import CELLS
     planar_cell, multi_cell = CELLS["wide-angle"](), CELLS["two-heights"]()
@@ -60,43 +99,36 @@ def _fitted_models():
     out = {}
     for kind, cls in MODELS.items():
         cell, pairs = (multi_cell, multi) if cls.multi_height else (planar_cell, planar)
-        out[kind] = (cls.fit(pairs), cell, pairs)
+        cal = Calibration(model=cls.fit(pairs), pairs=pairs, optimizer={"name": "none"}, metrics={})
+        out[kind] = (cal, cell, pairs)
     return out
 
 
-def _opencv_peers(model, uv: np.ndarray, repeats: int) -> list[dict]:
+def _lens_peers(model, uv: np.ndarray, repeats: int) -> list[dict]:
+    """cv2.undistortPoints + cv2.perspectiveTransform for the lens model, with deviations."""
     import cv2
-    kind = model.kind
-    rows = []
-    if kind not in ("homography", "lens"):
-        return rows
+    from eyetohand.models.affine import denorm_matrix
     ours = model(uv)[:, :2]
     src = np.ascontiguousarray(uv.reshape(-1, 1, 2))
-    if kind == "homography":
-        H = model.matrix()
-        t = _median_time(lambda: cv2.perspectiveTransform(src, H), repeats)
-        dev = float(np.abs(cv2.perspectiveTransform(src, H).reshape(-1, 2) - ours).max())
-        rows.append({"peer": "cv2.perspectiveTransform", "seconds": t, "max_deviation": dev})
-    if kind == "lens":
-        from eyetohand.models.affine import denorm_matrix
-        f, cu, cv = model.state["distortion_norm"]
-        K = np.array([[f, 0.0, cu], [0.0, f, cv], [0.0, 0.0, 1.0]])
-        dist = np.asarray(model.params[8:12], dtype=float)
-        H = denorm_matrix(model.state["xy_norm"]) @ np.append(model.params[:8], 1.0).reshape(3, 3)
+    f, cu, cv = model.state["distortion_norm"]
+    K = np.array([[f, 0.0, cu], [0.0, f, cv], [0.0, 0.0, 1.0]])
+    dist = np.asarray(model.params[8:12], dtype=float)
+    H = denorm_matrix(model.state["xy_norm"]) @ np.append(model.params[:8], 1.0).reshape(3, 3)
 
-        def opencv(iters=None):
-            if iters is None:
-                p = cv2.undistortPoints(src, K, dist)
-            else:
-                p = cv2.undistortPoints(src, K, dist, None, None, None,
-                                        (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, iters, 1e-15))
-            return cv2.perspectiveTransform(p, H)
+    def opencv(iters=None):
+        if iters is None:
+            p = cv2.undistortPoints(src, K, dist)
+        else:
+            p = cv2.undistortPoints(src, K, dist, None, None, None,
+                                    (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, iters, 1e-15))
+        return cv2.perspectiveTransform(p, H)
 
-        for label, it in (("cv2.undistortPoints (5 iterations) + perspectiveTransform", None),
-                          ("cv2.undistortPoints (up to 20 iterations) + perspectiveTransform", 20)):
-            t = _median_time(lambda: opencv(it), repeats)
-            dev = float(np.abs(opencv(it).reshape(-1, 2) - ours).max())
-            rows.append({"peer": label, "seconds": t, "max_deviation": dev})
+    rows = []
+    for label, it in (("cv2.undistortPoints (5 iterations) + perspectiveTransform", None),
+                      ("cv2.undistortPoints (up to 20 iterations) + perspectiveTransform", 20)):
+        t, _ = _median_times(lambda: opencv(it), repeats)
+        dev = float(np.abs(opencv(it).reshape(-1, 2) - ours).max())
+        rows.append({"peer": label, "seconds": t, "points_per_s": len(uv) / t, "max_deviation": dev})
     return rows
 
 
@@ -130,84 +162,144 @@ def representation_table(seed: int = 0) -> tuple[list[str], list[dict]]:
     return kinds, rows
 
 
+def _targets(r: dict) -> str:
+    """Which of the issue's targets a result row meets (wall-clock)."""
+    if r["model"] == "homography":
+        ok = r["points_per_s"] >= TARGET_HOMOGRAPHY and r["ratio_to_opencv"] >= TARGET_RATIO
+        return f"{'yes' if ok else 'NO'} (>= 1e8/s and >= 0.5x OpenCV)"
+    if r["model"] in ("lens", "lens-k1"):
+        return f"{'yes' if r['points_per_s'] >= TARGET_LENS else 'NO'} (>= 3e7/s)"
+    return f"{'yes' if r['points_per_s'] >= TARGET else 'NO'} (>= 1e7/s)"
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m benchmarks mapping")
     ap.add_argument("--sizes", type=float, nargs="+", default=[1e6, 1e7])
-    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--repeats", type=int, default=15, help="repeats at 2e6 points and below (a third above, at least 5)")
+    ap.add_argument("--paths", nargs="+", default=["compiled", "numpy"], choices=["compiled", "numpy"])
     ap.add_argument("--out", default=str(RESULTS))
     ap.add_argument("--no-models-table", action="store_true", help="skip the check-rms table of every model")
+    ap.add_argument("--no-peers", action="store_true", help="skip cv2.undistortPoints for the lens model")
     args = ap.parse_args(argv or [])
     import cv2
-    from eyetohand import __version__
+    import eyetohand
+    from eyetohand import _jit
 
-    models = _fitted_models()
-    rng = np.random.default_rng(0)
+    cals = _fitted_calibrations()
+    H = cals["homography"][0].model.matrix()
+    paths = [p for p in args.paths if p == "numpy" or _jit.ENABLED]
     results = []
     for size in args.sizes:
         n = int(size)
-        for kind, (model, cell, pairs) in models.items():
+        reps = args.repeats if n <= 2_000_000 else max(5, args.repeats // 3)
+        rng = np.random.default_rng(0)
+        for kind, (cal, cell, pairs) in cals.items():
             cam = cell.camera
             uv = rng.uniform([0.1 * cam.width, 0.1 * cam.height], [0.9 * cam.width, 0.9 * cam.height], (n, 2))
-            z = None
-            if model.multi_height:
-                lo, hi = model.state["z_range"]
-                z = rng.uniform(lo, hi, n)
-                call = (lambda m=model, uv=uv, z=z: m(uv, z))
-            else:
-                call = (lambda m=model, uv=uv: m(uv))
-            reps = args.repeats if n <= 2_000_000 else max(1, args.repeats // 2)
-            t, tc = _median_times(call, reps)
-            row = {"model": kind, "n_points": n, "seconds": t, "points_per_s": n / t,
-                   "cpu_seconds": tc, "points_per_cpu_s": n / tc,
-                   "meets_target": n / t >= TARGET, "meets_target_cpu": n / tc >= TARGET,
-                   "repeats": reps, "peers": []}
-            if model.multi_height:
-                xyz = model(uv[:2000], z[:2000])
-                truth = cell.backproject(uv[:2000], z[:2000])
-            else:
-                xyz = model(uv[:2000])
-                truth = cell.backproject(uv[:2000], pairs.z[0])
-            row["check_rms_first_2000"] = float(np.sqrt(np.mean(np.sum((xyz - truth) ** 2, axis=1))))
-            for peer in _opencv_peers(model, uv, reps):
-                peer["points_per_s"] = n / peer["seconds"]
-                peer["ours_over_peer_speed"] = (n / t) / peer["points_per_s"]
-                row["peers"].append(peer)
-            results.append(row)
-            print(f"{kind:<17} N={n:>9,d}  {n / t / 1e6:8.1f} M points/s ({n / tc / 1e6:.1f} per CPU s)"
-                  + "".join(f" | {p['peer'].split(' ')[0]} {p['points_per_s'] / 1e6:.1f} M/s" for p in row["peers"]),
-                  flush=True)
-            del uv, z
+            z = rng.uniform(*cal.model.state["z_range"], n) if cal.model.multi_height else None
+            src = uv.reshape(-1, 1, 2)                       # a view: uv is C-contiguous
+
+            def ours(cal=cal, uv=uv, z=z):
+                return cal.map(uv, z)
+
+            def peer(src=src):
+                return cv2.perspectiveTransform(src, H)
+
+            for path in paths:
+                _set_path(path)
+                t = _paired_times(ours, peer, reps)
+                row = {"model": kind, "path": path, "n_points": n, "repeats": reps,
+                       "seconds": t["ours"], "points_per_s": n / t["ours"],
+                       "cpu_seconds": t["ours_cpu"], "points_per_cpu_s": n / t["ours_cpu"],
+                       "opencv_seconds": t["peer"], "opencv_points_per_s": n / t["peer"],
+                       "ratio_to_opencv": t["peer"] / t["ours"],
+                       "ratio_to_opencv_cpu": t["peer_cpu"] / t["ours_cpu"],
+                       "best_points_per_s": n / t["ours_best"], "best_opencv_points_per_s": n / t["peer_best"],
+                       "ratio_to_opencv_best": t["peer_best"] / t["ours_best"],
+                       "loadavg_1min": os.getloadavg()[0],
+                       "extra_peak_bytes": _extra_peak(ours)}
+                xyz = cal.map(uv[:2000], None if z is None else z[:2000])
+                truth = cell.backproject(uv[:2000], z[:2000] if z is not None else pairs.z[0])
+                row["check_rms_first_2000"] = float(np.sqrt(np.mean(np.sum((xyz - truth) ** 2, axis=1))))
+                if kind == "homography":
+                    row["max_deviation_from_opencv"] = float(np.abs(peer().reshape(-1, 2) - ours()[:, :2]).max())
+                row["targets"] = _targets(row)
+                if kind == "lens" and path == paths[0] and not args.no_peers:
+                    row["lens_peers"] = _lens_peers(cal.model, uv, reps)
+                results.append(row)
+                print(f"{kind:<17} {path:<8} N={n:>10,d} {n / t['ours'] / 1e6:8.1f} M points/s "
+                      f"(OpenCV {n / t['peer'] / 1e6:6.1f}, ratio {row['ratio_to_opencv']:.2f}), "
+                      f"extra peak {row['extra_peak_bytes'] / 1e6:.2f} MB", flush=True)
+            _set_path("compiled")
+            del uv, z, src
 
     meta = {"python": platform.python_version(), "numpy": np.__version__, "opencv": cv2.__version__,
-            "eyetohand": __version__, "machine": platform.machine(), "cpus": os.cpu_count(),
+            "numba": _numba_version(), "eyetohand": eyetohand.__version__,
+            "eyetohand_source": os.path.relpath(Path(eyetohand.__file__).resolve().parent, RESULTS.parent.parent),
+            "machine": platform.machine(), "cpus": os.cpu_count(), "loadavg_at_end": list(os.getloadavg()),
             "OPENBLAS_NUM_THREADS": os.environ.get("OPENBLAS_NUM_THREADS"),
             "command": "OPENBLAS_NUM_THREADS=1 .venv/bin/python -m benchmarks mapping"
                        + (f" -- {' '.join(argv)}" if argv else "")}
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     kinds, rep_rows = representation_table() if not args.no_models_table else ([], [])
-    (out / "mapping.json").write_text(json.dumps({"meta": meta, "target_points_per_s": TARGET,
-                                                  "results": results, "check_rms_by_cell": rep_rows},
-                                                 indent=2) + "\n")
-    lines = ["# Mapping throughput", "",
+    (out / "mapping.json").write_text(json.dumps({
+        "meta": meta, "targets": {"all_points_per_s": TARGET, "homography_points_per_s": TARGET_HOMOGRAPHY,
+                                  "homography_ratio_to_opencv": TARGET_RATIO, "lens_points_per_s": TARGET_LENS},
+        "results": results, "check_rms_by_cell": rep_rows}, indent=2) + "\n")
+    (out / "mapping.md").write_text(report(meta, results, kinds, rep_rows))
+    print(f"wrote {out / 'mapping.md'}")
+    return 0
+
+
+def _numba_version() -> str | None:
+    try:
+        import numba
+    except ImportError:
+        return None
+    return numba.__version__
+
+
+def report(meta: dict, results: list[dict], kinds: list[str], rep_rows: list[dict]) -> str:
+    """mapping.md from the results."""
+    lines = ["# Mapping throughput and memory", "",
              f"`{meta['command']}` — Python {meta['python']}, numpy {meta['numpy']}, OpenCV {meta['opencv']}, "
-             f"{meta['cpus']} CPUs (shared), one thread. `model(uv, z)` on N random pixels (median of "
-             "repeats; input checks included). Target: 1e7 points/s.", "",
-             "| model | N | M points/s (wall) | M points/CPU s | >= 1e7/s (wall, CPU) | check rms (robot units) "
-             "| OpenCV peer | peer M points/s (wall) | ours / peer | max deviation |",
-             "| --- | ---: | ---: | ---: | --- | ---: | --- | ---: | ---: | ---: |"]
+             f"numba {meta['numba']}, {meta['cpus']} CPUs (shared with other jobs; load average "
+             f"{meta['loadavg_at_end'][0]:.1f} at the end), one thread.", "",
+             "`Calibration.map(uv, z)` on N random pixels (input checks included), and in the same loop, "
+             "alternating, `cv2.perspectiveTransform` of the same pixels with the homography's matrix; "
+             "medians of the repeats (and the ratio of the best times, the least disturbed by other jobs). "
+             "*compiled*: numba kernels; *numpy*: without numba (numpy, and "
+             "OpenCV for affine, similarity, homography and the lens models' homography). Extra peak: "
+             "tracemalloc peak of one call "
+             "beyond the (N, 3) output.", "",
+             "| model | path | N | M points/s (wall) | M points/CPU s | OpenCV M points/s | ours / OpenCV "
+             "| (best of repeats) | extra peak MB | target | check rms |",
+             "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- | ---: |"]
     for r in results:
-        base = (f"| {r['model']} | {r['n_points']:,} | {r['points_per_s'] / 1e6:.1f} | "
-                f"{r['points_per_cpu_s'] / 1e6:.1f} | {'yes' if r['meets_target'] else 'NO'}, "
-                f"{'yes' if r['meets_target_cpu'] else 'NO'} | {r['check_rms_first_2000']:.4f} |")
-        if not r["peers"]:
-            lines.append(base + " | | | |")
-        for i, p in enumerate(r["peers"]):
-            lines.append((base if i == 0 else "| | | | | | |") + f" {p['peer']} | {p['points_per_s'] / 1e6:.1f} | "
-                         f"{p['ours_over_peer_speed']:.2f} | {p['max_deviation']:.2e} |")
-    lines += ["", "check rms: error of the mapping against the simulator's exact back-projection on the first "
-              "2000 points (models that cannot represent the wide-angle lens show their misfit). "
-              "max deviation: largest |OpenCV - ours| in robot units on all N points."]
+        lines.append(f"| {r['model']} | {r['path']} | {r['n_points']:,} | {r['points_per_s'] / 1e6:.1f} | "
+                     f"{r['points_per_cpu_s'] / 1e6:.1f} | {r['opencv_points_per_s'] / 1e6:.1f} | "
+                     f"{r['ratio_to_opencv']:.2f} | {r['ratio_to_opencv_best']:.2f} | "
+                     f"{r['extra_peak_bytes'] / 1e6:.2f} | {r['targets']} | "
+                     f"{r['check_rms_first_2000']:.4f} |")
+    lines += ["", "check rms: error of the mapping against the simulator's exact back-projection on the "
+              "first 2000 points, robot units (models that cannot represent the wide-angle lens show their "
+              "misfit)."]
+    dev = [r for r in results if "max_deviation_from_opencv" in r]
+    if dev:
+        lines += ["", "Largest |OpenCV - ours| of the homography on all N points: "
+                  + ", ".join(f"{r['path']} N={r['n_points']:,}: {r['max_deviation_from_opencv']:.2e}" for r in dev)
+                  + " (robot units, mm)."]
+    peers = [r for r in results if r.get("lens_peers")]
+    if peers:
+        lines += ["", "## Lens model beside OpenCV's undistortion", "",
+                  "| N | ours (path, M points/s) | peer | peer M points/s | ours / peer | max deviation (mm) |",
+                  "| ---: | --- | --- | ---: | ---: | ---: |"]
+        for r in peers:
+            for p in r["lens_peers"]:
+                lines.append(f"| {r['n_points']:,} | {r['path']}, {r['points_per_s'] / 1e6:.1f} | {p['peer']} | "
+                             f"{p['points_per_s'] / 1e6:.1f} | {r['points_per_s'] / p['points_per_s']:.2f} | "
+                             f"{p['max_deviation']:.2e} |")
     if rep_rows:
         lines += ["", "## What each model represents: check rms on every preset cell", "",
                   "`calibrate(pairs, model=kind, optimizer=\"lsq\", outliers=\"auto\", seed=0)` on the cell's "
@@ -217,9 +309,7 @@ def main(argv: list[str] | None = None) -> int:
         for r in rep_rows:
             cells = [("-" if r[k] is None else f"{r[k]:.4g}") for k in kinds]
             lines.append(f"| {r['cell']} ({r['units']}, {r['n_pairs']} pairs) | " + " | ".join(cells) + " |")
-    (out / "mapping.md").write_text("\n".join(lines) + "\n")
-    print(f"wrote {out / 'mapping.md'}")
-    return 0
+    return "\n".join(lines) + "\n"
 
 
 if __name__ == "__main__":
