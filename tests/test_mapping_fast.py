@@ -6,11 +6,13 @@ vector: chunked, OpenCV or compiled kernels) equals ``model.forward(params[None]
 inside; and the errors for a non-finite row, a wrong shape or a wrong height are those of the
 reference checks below (the code before the checks were made to cost O(1) memory).
 
-Tolerances: planar models without distortion agree to 1e-12 relative (OpenCV and numpy do
-the same arithmetic, at most in another order); the models that undistort agree to 1e-9
-robot units (both Newton inversions stop within 1e-12 normalised units of the exact point,
-one per chunk and the other per point; 1e-12 normalised is about 1e-9 px, times at most
-~1 robot unit per px on these cells).  No timings here: see ``benchmarks/bench_mapping.py``.
+Tolerances: models without an iteration agree exactly on the compiled path (the kernels do
+the numpy code's arithmetic in the same order) and to 1e-12 relative on the OpenCV path
+(measured: 4e-16).  The models that undistort stop their Newton iteration per chunk on the
+single-vector paths and once for all points on the batched one, so a chunk may stop one step
+earlier: within 1e-12 normalised units of the same point (the square of the last step below
+1e-6), about 1e-9 robot units on these cells (measured: 8e-11 mm at the image corners).  No
+timings here: see ``benchmarks/bench_mapping.py``.
 """
 
 from __future__ import annotations
@@ -59,8 +61,20 @@ def _points(model, n=N, seed=0):
     return uv, np.full(n, model.state["z0"])
 
 
-def _tol(kind):
-    return dict(rtol=1e-9, atol=1e-9) if "lens" in kind or kind.endswith("-k1") else dict(rtol=1e-12, atol=1e-12)
+TOL = dict(rtol=1e-12, atol=1e-12)
+NEWTON_TOL = dict(rtol=1e-12, atol=1e-9)
+#: the models that undistort (Newton)
+UNDISTORT = {k for k, cls in MODELS.items() if getattr(cls, "n_dist", 0)}
+
+
+def _same(path, kind, actual, desired):
+    """A single-vector result against the batched one (see the module docstring)."""
+    if kind in UNDISTORT:
+        np.testing.assert_allclose(actual, desired, **NEWTON_TOL)
+    elif path == "compiled":
+        np.testing.assert_array_equal(actual, desired)
+    else:
+        np.testing.assert_allclose(actual, desired, **TOL)
 
 
 # --------------------------------------------------------------------------- fast path == batched path
@@ -72,7 +86,7 @@ def test_single_vector_equals_batched(fitted, kind, path):
     batched = m.forward(m.params[None], uv, z)[0]
     single = m.forward(m.params, uv, z)
     assert single.shape == (N, 3) and single.flags.c_contiguous
-    np.testing.assert_allclose(single, batched, **_tol(kind))
+    _same(path, kind, single, batched)
     # the public call: same values, and the working height exactly for single-height models
     called = m(uv, z if m.multi_height else None)
     np.testing.assert_array_equal(called, single)
@@ -89,7 +103,7 @@ def test_chunk_boundaries(fitted, kind, n, path):
     uv, z = _points(m, n, seed=n)
     single = m.forward(m.params, uv, z)
     assert single.shape == (n, 3)
-    np.testing.assert_allclose(single, m.forward(m.params[None], uv, z)[0], **_tol(kind))
+    _same(path, kind, single, m.forward(m.params[None], uv, z)[0])
 
 
 @pytest.mark.parametrize("kind", KINDS)
@@ -117,7 +131,7 @@ def test_single_vector_nan_propagates(fitted, kind, path):
     assert not np.isfinite(single[17, :2]).any() and not np.isfinite(single[4000, :2]).any()
     ok = np.ones(len(uv), bool)
     ok[[17, 4000]] = False
-    np.testing.assert_allclose(single[ok], batched[ok], **_tol(kind))
+    _same(path, kind, single[ok], batched[ok])
 
 
 def test_homography_near_the_horizon(path):
@@ -143,7 +157,7 @@ def test_compiled_and_numpy_paths_agree(fitted, kind, monkeypatch):
     for mod in COMPILED:
         monkeypatch.setattr(mod, "JIT", False)
     b = m.forward(m.params, uv, z)
-    np.testing.assert_allclose(a, b, **_tol(kind))
+    np.testing.assert_allclose(a, b, **(NEWTON_TOL if kind in UNDISTORT else TOL))
 
 
 @pytest.mark.parametrize("coefs", [(-0.075, 0.0064), (-0.3, 0.1), (0.05, 0.0), (0.2, 0.05), (-0.065, 0.0)])
