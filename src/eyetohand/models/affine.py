@@ -68,6 +68,56 @@ def lstsq_cond(D: np.ndarray, rhs: np.ndarray) -> tuple[np.ndarray, float]:
     return coef, float(sv[0] / sv[-1]) if sv[-1] > 0 else float("inf")
 
 
+class PlanarFastForward(Model):
+    """Forward shared by the planar models: ``_xy(params, u, v) -> (x, y)``
+    vectorised over a leading batch.  One parameter vector: a projective map
+    (affine, similarity, homography) on more than :data:`CHUNK` points goes
+    through the compiled kernel when numba is there (:data:`JIT`), else
+    :func:`projective_fill` (OpenCV); anything else runs ``_xy`` over the
+    points in cache-sized chunks, writing straight into the output."""
+
+    def forward(self, params: np.ndarray, uv: np.ndarray, z: np.ndarray) -> np.ndarray:
+        params = np.asarray(params, dtype=float)
+        uv = np.asarray(uv, dtype=float)
+        n = uv.shape[0]
+        coefs = self._coefs(params)
+        out = np.empty(params.shape[:-1] + (n, 3))
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            self._fill(coefs, uv, out)
+        return out
+
+    def _fill(self, coefs: Any, uv: np.ndarray, out: np.ndarray) -> None:
+        n = uv.shape[0]
+        z0 = float(self.state.get("z0", 0.0))
+        if out.ndim == 2:
+            # up to one chunk (the fits' pairs), the numpy code: the values the fits always had
+            H = single_matrix(coefs) if n > CHUNK else None
+            if H is not None and JIT:
+                projective_kernel_fill(H, uv, out, z0)
+                return
+            if H is not None:
+                projective_fill(H, uv, out, z0, lambda u, v: self._xy(coefs, u, v))
+                return
+            for s in range(0, n, CHUNK):
+                e = min(s + CHUNK, n)
+                x, y = self._xy(coefs, np.ascontiguousarray(uv[s:e, 0]), np.ascontiguousarray(uv[s:e, 1]))
+                out[s:e, 0] = x
+                out[s:e, 1] = y
+                out[s:e, 2] = z0                                # while the chunk is in cache
+        else:
+            x, y = self._xy(coefs, uv[:, 0], uv[:, 1])
+            out[..., 0] = x
+            out[..., 1] = y
+            out[..., 2] = z0
+
+    def _coefs(self, params: np.ndarray) -> Any:
+        """Per-vector quantities computed once (shapes ``batch + (1,)``, or scalars)."""
+        return params
+
+    def _xy(self, coefs: Any, u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        raise NotImplementedError
+
+
 def single_matrix(coefs: Any) -> np.ndarray | None:
     """The 3x3 pixel-to-robot matrix when ``coefs`` are the nine scalar entries of one projective
     map (what :func:`projective_coefs` returns for one parameter vector), else ``None``."""
@@ -168,56 +218,6 @@ def projective_kernel_fill(H: np.ndarray, uv: np.ndarray, out: np.ndarray, z0: f
     flat = out.reshape(-1)
     for s, e, uvf in kernel_rows(uv.shape[0], uv):
         _projective_kernel(uvf, flat[3 * s:3 * e], h, z0)
-
-
-class PlanarFastForward(Model):
-    """Forward shared by the planar models: ``_xy(params, u, v) -> (x, y)``
-    vectorised over a leading batch.  One parameter vector: a projective map
-    (affine, similarity, homography) on more than :data:`CHUNK` points goes
-    through the compiled kernel when numba is there (:data:`JIT`), else
-    :func:`projective_fill` (OpenCV); anything else runs ``_xy`` over the
-    points in cache-sized chunks, writing straight into the output."""
-
-    def forward(self, params: np.ndarray, uv: np.ndarray, z: np.ndarray) -> np.ndarray:
-        params = np.asarray(params, dtype=float)
-        uv = np.asarray(uv, dtype=float)
-        n = uv.shape[0]
-        coefs = self._coefs(params)
-        out = np.empty(params.shape[:-1] + (n, 3))
-        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-            self._fill(coefs, uv, out)
-        return out
-
-    def _fill(self, coefs: Any, uv: np.ndarray, out: np.ndarray) -> None:
-        n = uv.shape[0]
-        z0 = float(self.state.get("z0", 0.0))
-        if out.ndim == 2:
-            # up to one chunk (the fits' pairs), the numpy code: the values the fits always had
-            H = single_matrix(coefs) if n > CHUNK else None
-            if H is not None and JIT:
-                projective_kernel_fill(H, uv, out, z0)
-                return
-            if H is not None:
-                projective_fill(H, uv, out, z0, lambda u, v: self._xy(coefs, u, v))
-                return
-            for s in range(0, n, CHUNK):
-                e = min(s + CHUNK, n)
-                x, y = self._xy(coefs, np.ascontiguousarray(uv[s:e, 0]), np.ascontiguousarray(uv[s:e, 1]))
-                out[s:e, 0] = x
-                out[s:e, 1] = y
-                out[s:e, 2] = z0                                # while the chunk is in cache
-        else:
-            x, y = self._xy(coefs, uv[:, 0], uv[:, 1])
-            out[..., 0] = x
-            out[..., 1] = y
-            out[..., 2] = z0
-
-    def _coefs(self, params: np.ndarray) -> Any:
-        """Per-vector quantities computed once (shapes ``batch + (1,)``, or scalars)."""
-        return params
-
-    def _xy(self, coefs: Any, u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        raise NotImplementedError
 
 
 def raw_matrix(Hn: np.ndarray, uv_ns: list[float], xy_ns: list[float]) -> np.ndarray:

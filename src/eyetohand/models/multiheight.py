@@ -67,46 +67,6 @@ def solve_dlt3(pn: np.ndarray, Xn: np.ndarray, kind: str, pairs: PointPairs) -> 
     return p / p[11], float(sv[0] / sv[-2])
 
 
-# Optional compiled single-vector path (eyetohand._jit): the arithmetic of _xy in the same
-# order (the undistortion by the lens model's kernel, same numbers as undistort), one loop
-# over a chunk of points instead of ~25 numpy passes (~150 with distortion).
-from .. import _jit  # noqa: E402  (here, beside the kernels it compiles)
-from .lens import newton_coefs, radial_undistort  # noqa: E402
-
-#: compiled single-vector mapping (tests and benchmarks switch it off to compare the paths)
-JIT = _jit.ENABLED
-
-if JIT:
-    from .lens import _undistort_chunk
-
-    @_jit.kernel
-    def _multiheight_kernel(uv, z, out, f, cu, cv, c, distorted, P, s3, cx, cy, cz,
-                            xd, yd, x, y):                            # pragma: no cover - compiled
-        # uv (2m,), z (m,), out (3m,): one chunk, flat; x, y (and xd, yd): scratch of >= m
-        m = z.shape[0]
-        if distorted:
-            _undistort_chunk(uv, 0, m, f, cu, cv, c, xd, yd, x, y)
-        else:
-            for j in range(m):
-                x[j] = (uv[2 * j] - cu) / f
-                y[j] = (uv[2 * j + 1] - cv) / f
-        p11, p12, p13, p14, p21, p22, p23, p24, p31, p32, p33 = (P[0], P[1], P[2], P[3], P[4], P[5],
-                                                                 P[6], P[7], P[8], P[9], P[10])
-        for j in range(m):
-            pu, pv, zj = x[j], y[j], z[j]
-            zn = s3 * (zj - cz)
-            a11 = p11 - pu * p31
-            a12 = p12 - pu * p32
-            b1 = (pu * p33 - p13) * zn + (pu - p14)
-            a21 = p21 - pv * p31
-            a22 = p22 - pv * p32
-            b2 = (pv * p33 - p23) * zn + (pv - p24)
-            k = 1.0 / (s3 * (a11 * a22 - a12 * a21))
-            out[3 * j] = (b1 * a22 - a12 * b2) * k + cx
-            out[3 * j + 1] = (a11 * b2 - a21 * b1) * k + cy
-            out[3 * j + 2] = zj
-
-
 class _MultiHeight(Model):
     multi_height = True
     #: the fit is already the least-squares estimate in robot units
@@ -222,6 +182,46 @@ class _MultiHeight(Model):
             zc = zconst[:e - s] if zconst is not None else np.ascontiguousarray(z[s:e])
             _multiheight_kernel(uvc, zc, flat[3 * s:3 * e], f, cu, cv, c, bool(self.n_dist), p,
                                 s3, cx, cy, cz, *scratch)
+
+
+# Optional compiled single-vector path (eyetohand._jit): the arithmetic of _xy in the same
+# order (the undistortion by the lens model's kernel, same numbers as undistort), one loop
+# over a chunk of points instead of ~25 numpy passes (~150 with distortion).
+from .. import _jit  # noqa: E402  (here, beside the kernels it compiles)
+from .lens import newton_coefs, radial_undistort  # noqa: E402
+
+#: compiled single-vector mapping (tests and benchmarks switch it off to compare the paths)
+JIT = _jit.ENABLED
+
+if JIT:
+    from .lens import _undistort_chunk
+
+    @_jit.kernel
+    def _multiheight_kernel(uv, z, out, f, cu, cv, c, distorted, P, s3, cx, cy, cz,
+                            xd, yd, x, y):                            # pragma: no cover - compiled
+        # uv (2m,), z (m,), out (3m,): one chunk, flat; x, y (and xd, yd): scratch of >= m
+        m = z.shape[0]
+        if distorted:
+            _undistort_chunk(uv, 0, m, f, cu, cv, c, xd, yd, x, y)
+        else:
+            for j in range(m):
+                x[j] = (uv[2 * j] - cu) / f
+                y[j] = (uv[2 * j + 1] - cv) / f
+        p11, p12, p13, p14, p21, p22, p23, p24, p31, p32, p33 = (P[0], P[1], P[2], P[3], P[4], P[5],
+                                                                 P[6], P[7], P[8], P[9], P[10])
+        for j in range(m):
+            pu, pv, zj = x[j], y[j], z[j]
+            zn = s3 * (zj - cz)
+            a11 = p11 - pu * p31
+            a12 = p12 - pu * p32
+            b1 = (pu * p33 - p13) * zn + (pu - p14)
+            a21 = p21 - pv * p31
+            a22 = p22 - pv * p32
+            b2 = (pv * p33 - p23) * zn + (pv - p24)
+            k = 1.0 / (s3 * (a11 * a22 - a12 * a21))
+            out[3 * j] = (b1 * a22 - a12 * b2) * k + cx
+            out[3 * j + 1] = (a11 * b2 - a21 * b1) * k + cy
+            out[3 * j + 2] = zj
 
 
 @register_model
