@@ -104,12 +104,27 @@ class Calibration:
         return float(angles[0]) if len(angles) == 1 else None
 
     def map(self, uv: Any, z: Any = None, rz: Any = None) -> np.ndarray:
-        """Robot coordinates (N, 3) of pixels ``uv`` (N, 2) at height ``z`` (scalar or (N,);
-        default: the working height of a single-height model).
+        """Robot coordinates of pixels ``uv`` at height ``z``.
 
-        With a tool offset (:attr:`tool_offset`), the position to command at tool angle ``rz``
-        (degrees, scalar or (N,); default the reference angle) so that the target lands on the
-        pixel's robot position; without one, ``rz`` must be the calibration's own angle, if given.
+        Parameters
+        ----------
+        uv : (N, 2) or (2,) array_like
+            Pixels, finite.
+        z : float or (N,) array_like, optional
+            Height of each point; default: the working height of a single-height model.
+        rz : float or (N,) array_like, optional
+            Tool angle (degrees about +z) at which the robot will go there.  With a tool offset
+            (:attr:`tool_offset`) the result is the position to command at that angle so that the
+            target lands on the pixel's robot position (default: the reference angle); without
+            one, ``rz`` must be the calibration's own angle, if given.
+
+        Returns
+        -------
+        (N, 3) or (3,) ndarray
+
+        ``self.model(uv, z)`` (:meth:`eyetohand.models.Model.__call__`): the checks cost O(1)
+        memory and the mapping O(chunk) beyond the output; speed per model in ``docs/models.md``
+        (mapping speed).
         """
         xyz = self.model(uv, z)
         if self.tool_offset is not None:

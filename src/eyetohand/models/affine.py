@@ -68,7 +68,9 @@ def lstsq_cond(D: np.ndarray, rhs: np.ndarray) -> tuple[np.ndarray, float]:
 
 class PlanarFastForward(Model):
     """Forward shared by the planar models: ``_xy(params, u, v) -> (x, y)``
-    vectorised over a leading batch; the single-vector case runs over the
+    vectorised over a leading batch.  One parameter vector: a projective map
+    (affine, similarity, homography) on more than :data:`CHUNK` points goes
+    through :func:`projective_fill` (OpenCV); anything else runs ``_xy`` over the
     points in cache-sized chunks, writing straight into the output."""
 
     def forward(self, params: np.ndarray, uv: np.ndarray, z: np.ndarray) -> np.ndarray:
@@ -85,14 +87,17 @@ class PlanarFastForward(Model):
         n = uv.shape[0]
         z0 = float(self.state.get("z0", 0.0))
         if out.ndim == 2:
+            # up to one chunk (the fits' pairs), the numpy code: the values the fits always had
+            H = single_matrix(coefs) if n > CHUNK else None
+            if H is not None:
+                projective_fill(H, uv, out, z0, lambda u, v: self._xy(coefs, u, v))
+                return
             for s in range(0, n, CHUNK):
                 e = min(s + CHUNK, n)
-                u = np.ascontiguousarray(uv[s:e, 0])
-                v = np.ascontiguousarray(uv[s:e, 1])
-                x, y = self._xy(coefs, u, v)
+                x, y = self._xy(coefs, np.ascontiguousarray(uv[s:e, 0]), np.ascontiguousarray(uv[s:e, 1]))
                 out[s:e, 0] = x
                 out[s:e, 1] = y
-            out[:, 2] = z0
+                out[s:e, 2] = z0                                # while the chunk is in cache
         else:
             x, y = self._xy(coefs, uv[:, 0], uv[:, 1])
             out[..., 0] = x
@@ -105,6 +110,65 @@ class PlanarFastForward(Model):
 
     def _xy(self, coefs: Any, u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         raise NotImplementedError
+
+
+def single_matrix(coefs: Any) -> np.ndarray | None:
+    """The 3x3 pixel-to-robot matrix when ``coefs`` are the nine scalar entries of one projective
+    map (what :func:`projective_coefs` returns for one parameter vector), else ``None``."""
+    if isinstance(coefs, tuple) and len(coefs) == 9 and all(isinstance(c, float) for c in coefs):
+        return np.array(coefs).reshape(3, 3)
+    return None
+
+
+def projective_fill(H: np.ndarray, uv: np.ndarray, out: np.ndarray, z0: float, xy: Any) -> None:
+    """Fill ``out`` (N, 3) with ``(x, y) ~ H (u, v, 1)`` and ``z = z0`` by ``cv2.perspectiveTransform``.
+
+    Parameters
+    ----------
+    H : (3, 3) ndarray
+        Pixel-to-robot matrix.
+    uv : (N, 2) ndarray
+    out : (N, 3) ndarray, C-contiguous
+    z0 : float
+    xy : callable
+        ``xy(u, v) -> (x, y)``, the numpy evaluation of the same map, for the points where
+        OpenCV's result is not numpy's (below).
+
+    OpenCV maps a cache-sized chunk at a time into a (chunk, 1, 2) buffer, which is copied
+    (one complex number per point: one strided copy, not two) into the x, y columns of a
+    (chunk, 3) buffer whose z column holds ``z0`` from the start; that buffer is then one
+    contiguous copy into ``out``.  OpenCV writes (0, 0) where the projective denominator is
+    NaN or ``|w| <= FLT_EPSILON`` (a NaN pixel, or a point near the horizon of the plane);
+    those points, found by one comparison per chunk, get numpy's values, so the result is
+    numpy's (the same arithmetic, to rounding) everywhere.
+    """
+    import cv2                      # here, not at import time: only mapping many points needs it
+
+    n = uv.shape[0]
+    if n == 0:
+        return
+    c = min(n, CHUNK)
+    buf = np.empty((c, 1, 2))
+    buf_c = buf.reshape(c, 2).view(np.complex128)[:, 0]
+    rows = np.empty((c, 3))
+    rows[:, 2] = z0
+    rows_c = np.ndarray((c,), dtype=np.complex128, buffer=rows, strides=(rows.strides[0],))
+    zero = np.empty(2 * c, dtype=bool)
+    for s in range(0, n, c):
+        e = min(s + c, n)
+        m = e - s
+        b = buf[:m]
+        got = cv2.perspectiveTransform(np.ascontiguousarray(uv[s:e]).reshape(m, 1, 2), H, dst=b)
+        if got is not b:                                      # pragma: no cover - OpenCV reallocated
+            b[...] = got
+        if np.equal(b.reshape(-1), 0.0, out=zero[:2 * m]).any():
+            bad = np.flatnonzero(zero[0:2 * m:2] & zero[1:2 * m:2])
+            if bad.size:
+                x, y = xy(uv[s + bad, 0], uv[s + bad, 1])
+                b[bad, 0, 0] = x
+                b[bad, 0, 1] = y
+        rows_c[:m] = buf_c[:m]
+        out[s:e] = rows[:m]
 
 
 def raw_matrix(Hn: np.ndarray, uv_ns: list[float], xy_ns: list[float]) -> np.ndarray:

@@ -31,7 +31,7 @@ import numpy as np
 
 from ..errors import DegenerateError, InputError
 from ..pairs import PointPairs
-from .affine import apply_norm, norm_state
+from .affine import apply_norm, denorm_matrix, norm_state, projective_fill
 from .base import Model, planar_state
 from .homography import NAMES as H_NAMES, solve_dlt
 
@@ -153,6 +153,76 @@ def homography_xy(Hn, x, y, xy_norm):
     return (h11 * x + h12 * y + h13) * w + cx, (h21 * x + h22 * y + h23) * w + cy
 
 
+def radial_undistort(xd: np.ndarray, yd: np.ndarray, k1: float, k2: float,
+                     out: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`undistort` for a radial lens (``p1 = p2 = 0``, scalar coefficients): Newton on one
+    unknown per point instead of two.
+
+    Parameters
+    ----------
+    xd, yd : (N,) ndarray
+        Distorted normalised points.
+    k1, k2 : float
+    out : (N, 2) ndarray, optional
+        Written with ``x, y`` (and its columns returned).
+
+    Returns
+    -------
+    x, y : (N,) ndarray
+
+    The undistorted point is ``s (xd, yd)`` with ``s rad(s^2 rd2) = 1``,
+    ``rd2 = xd^2 + yd^2``; Newton on ``s`` from :func:`undistort`'s series start
+    (the same start) takes the same steps as the 2-D Newton there (a radial
+    error is corrected radially) for about a fifth of the operations.  It
+    stops after the first step with ``max |ds| * max rd`` below NEWTON_TOL:
+    every point then moved less than that in each coordinate, as in
+    :func:`undistort` (the bound, two reductions, is cheaper than the lengths).
+    """
+    mul = np.multiply
+    b1, b2 = -k1, 3.0 * k1 * k1 - k2
+    b3 = -12.0 * k1 ** 3 + 8.0 * k1 * k2
+    b4 = 55.0 * k1 ** 4 - 55.0 * k1 * k1 * k2 + 5.0 * k2 * k2
+    rd2 = xd * xd
+    rd2 += mul(yd, yd)
+    s = rd2 * b4
+    s += b3
+    s *= rd2
+    s += b2
+    s *= rd2
+    s += b1
+    s *= rd2
+    s += 1.0
+    rd_max = float(np.sqrt(rd2.max(initial=0.0)))
+    t, f, fp = np.empty_like(s), np.empty_like(s), np.empty_like(s)
+    for _ in range(NEWTON_MAX):
+        mul(s, s, out=t)
+        t *= rd2                                      # r2 of the undistorted point
+        if k2:
+            mul(t, k2, out=f)
+            f += k1
+            f *= t
+        else:                                         # k1 only (lens-k1): two operations fewer
+            mul(t, k1, out=f)
+        f += 1.0                                      # rad(r2)
+        f *= s
+        f -= 1.0                                      # s rad - 1
+        if k2:
+            mul(t, 5.0 * k2, out=fp)
+            fp += 3.0 * k1
+            fp *= t
+        else:
+            mul(t, 3.0 * k1, out=fp)
+        fp += 1.0                                     # d(s rad) / ds
+        f /= fp
+        s -= f
+        # NaN: on to NEWTON_MAX, harmlessly
+        if max(f.max(initial=0.0), -f.min(initial=0.0)) * rd_max <= NEWTON_TOL:
+            break
+    if out is None:
+        return mul(xd, s), mul(yd, s)
+    return mul(xd, s, out=out[:, 0]), mul(yd, s, out=out[:, 1])
+
+
 def full_distortion(dist: list) -> list:
     """``dist`` padded with zeros to the four coefficients (k1, k2, p1, p2) of :func:`undistort`."""
     return list(dist) + [0.0] * (4 - len(dist))
@@ -209,25 +279,46 @@ class LensModel(Model):
         return cls(np.concatenate([Hn.ravel()[:8], np.zeros(cls.n_dist)]), state)
 
     def forward(self, params: np.ndarray, uv: np.ndarray, z: np.ndarray) -> np.ndarray:
+        # one vector and more than one chunk of points: numpy chunks (Newton on one unknown per
+        # point when the lens is radial) and OpenCV for the homography; up to one chunk (the fits)
+        # the plain numpy code, so fitted values do not depend on the path
         params = np.asarray(params, dtype=float)
         uv = np.asarray(uv, dtype=float)
         n = uv.shape[0]
         f, cu, cv = self.state["distortion_norm"]
         H, dist = split_params(params, 8)
         dist = full_distortion(dist)
+        z0 = float(self.state.get("z0", 0.0))
         out = np.empty(params.shape[:-1] + (n, 3))
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-            if params.ndim == 1:
+            if params.ndim == 1 and n > LENS_CHUNK:
+                # numpy chunks; the homography by cv2.perspectiveTransform (projective_fill) of
+                # the undistorted points, written interleaved for it
+                G = denorm_matrix(self.state["xy_norm"]) @ np.append(H, 1.0).reshape(3, 3)
+                radial = dist[2] == 0.0 and dist[3] == 0.0
+                p = np.empty((LENS_CHUNK, 2))
+                for s in range(0, n, LENS_CHUNK):
+                    e = min(s + LENS_CHUNK, n)
+                    xd = (uv[s:e, 0] - cu) / f
+                    yd = (uv[s:e, 1] - cv) / f
+                    if radial:
+                        radial_undistort(xd, yd, *dist[:2], out=p[:e - s])
+                    else:
+                        p[:e - s, 0], p[:e - s, 1] = undistort(xd, yd, *dist)
+                    projective_fill(G, p[:e - s], out[s:e], z0,
+                                    lambda x, y: homography_xy(H, x, y, self.state["xy_norm"]))
+            elif params.ndim == 1:
                 for s in range(0, n, LENS_CHUNK):
                     e = min(s + LENS_CHUNK, n)
                     xd = (uv[s:e, 0] - cu) / f
                     yd = (uv[s:e, 1] - cv) / f
                     x, y = undistort(xd, yd, *dist)
                     out[s:e, 0], out[s:e, 1] = homography_xy(H, x, y, self.state["xy_norm"])
+                    out[s:e, 2] = z0                          # while the chunk is in cache
             else:
                 x, y = undistort((uv[:, 0] - cu) / f, (uv[:, 1] - cv) / f, *dist)
                 out[..., 0], out[..., 1] = homography_xy(H, x, y, self.state["xy_norm"])
-        out[..., 2] = float(self.state.get("z0", 0.0))
+                out[..., 2] = z0
         return out
 
 

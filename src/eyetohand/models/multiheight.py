@@ -30,7 +30,8 @@ from ..errors import DegenerateError
 from ..pairs import PointPairs, check_geometry
 from .affine import CHUNK
 from .base import Model, height_groups
-from .lens import DIST_NAMES, LENS_CHUNK, distortion_state, full_distortion, split_params, undistort
+from .lens import (DIST_NAMES, LENS_CHUNK, distortion_state, full_distortion, radial_undistort, split_params,
+                   undistort)
 
 P_NAMES = [f"p{r}{c}" for r in (1, 2, 3) for c in (1, 2, 3, 4)][:11]
 
@@ -108,6 +109,9 @@ class _MultiHeight(Model):
         return cls(params, state)
 
     def forward(self, params: np.ndarray, uv: np.ndarray, z: np.ndarray) -> np.ndarray:
+        # one vector and more than one chunk of points: numpy
+        # chunks (Newton on one unknown per point when the lens is radial); up to one chunk (the
+        # fits) the plain numpy code, so fitted values do not depend on the path
         params = np.asarray(params, dtype=float)
         uv = np.asarray(uv, dtype=float)
         z = np.broadcast_to(np.asarray(z, dtype=float), (uv.shape[0],))
@@ -116,21 +120,28 @@ class _MultiHeight(Model):
         P, dist = split_params(params, 11)
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
             if params.ndim == 1:
+                radial = n > CHUNK and self.n_dist == 1
                 chunk = LENS_CHUNK if self.n_dist else CHUNK
                 for s in range(0, n, chunk):
                     e = min(s + chunk, n)
-                    out[s:e, 0], out[s:e, 1] = self._xy(P, dist, uv[s:e], z[s:e])
+                    out[s:e, 0], out[s:e, 1] = self._xy(P, dist, uv[s:e], z[s:e], radial)
+                    out[s:e, 2] = z[s:e]                      # while the chunk is in cache
             else:
                 out[..., 0], out[..., 1] = self._xy(P, dist, uv, z)
-        out[..., 2] = z
+                out[..., 2] = z
         return out
 
-    def _xy(self, P, dist, uv, z):
+    def _xy(self, P, dist, uv, z, radial=False):
+        """Robot x, y (each ``batch + (N,)``) of pixels ``uv`` (N, 2) at heights ``z`` (N,);
+        ``radial``: one scalar vector whose lens is radial (k1 only), undistorted by
+        :func:`radial_undistort`."""
         f, cu, cv = self.state["distortion_norm"]
         s3, cx, cy, cz = self.state["xyz_norm"]
         pu = (uv[:, 0] - cu) / f
         pv = (uv[:, 1] - cv) / f
-        if self.n_dist:
+        if radial:
+            pu, pv = radial_undistort(pu, pv, dist[0], 0.0)
+        elif self.n_dist:
             pu, pv = undistort(pu, pv, *full_distortion(dist))
         zn = s3 * (z - cz)
         p11, p12, p13, p14, p21, p22, p23, p24, p31, p32, p33 = P
@@ -143,6 +154,7 @@ class _MultiHeight(Model):
         b2 = (pv * p33 - p23) * zn + (pv - p24)
         k = 1.0 / (s3 * (a11 * a22 - a12 * a21))
         return (b1 * a22 - a12 * b2) * k + cx, (a11 * b2 - a21 * b1) * k + cy
+
 
 
 class MultiHeightModel(_MultiHeight):
