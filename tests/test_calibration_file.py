@@ -91,3 +91,59 @@ def test_load_not_json(tmp_path):
         eh.Calibration.load(p)
     with pytest.raises(CalibrationFileError, match="no such file"):
         eh.Calibration.load(tmp_path / "missing.json")
+
+
+def test_schema_1_files_still_load():
+    """A file of schema version 1 (outliers and selection inside diagnostics, no optimizer status)
+    loads into the same typed records and the same mapping."""
+    import copy
+    import json as _json
+    import eyetohand as eh
+    from eyetohand.simulate import CELLS
+    pairs, _ = CELLS["outliers"]().calibration_pairs(seed=1)
+    cal = eh.calibrate(pairs)
+    d = _json.loads(cal.to_json())
+    v1 = copy.deepcopy(d)
+    v1["schema_version"] = 1
+    v1["diagnostics"]["outliers"] = v1.pop("outliers")
+    v1["diagnostics"]["selection"] = v1.pop("selection")
+    v1.pop("tool_offset")
+    for key in ("status", "success"):
+        v1["optimizer"].pop(key)
+    old = eh.Calibration.from_dict(v1)
+    assert old.rejected_ids == cal.rejected_ids and old.rejected_ids
+    assert old.selection.kind == cal.selection.kind
+    assert [r.cv_rms for r in old.selection.rows] == [r.cv_rms for r in cal.selection.rows]
+    assert old.optimizer.status == 1 and old.optimizer.success
+    assert "outliers" not in old.diagnostics and "selection" not in old.diagnostics
+    uv = pairs.uv[:5]
+    assert np.array_equal(old.map(uv), cal.map(uv))
+    # and it is written back as schema 2
+    assert _json.loads(old.to_json())["schema_version"] == 2
+
+
+def test_typed_records_refuse_malformed_fields():
+    import json as _json
+    import eyetohand as eh
+    from eyetohand.errors import CalibrationFileError
+    from eyetohand.simulate import CELLS
+    pairs, _ = CELLS["outliers"]().calibration_pairs(seed=1)
+    d = _json.loads(eh.calibrate(pairs).to_json())
+    cases = [
+        (("outliers",), "x", "'outliers' must be an object"),
+        (("outliers", "rejected"), [{"id": "nope", "residual": 1.0}], "names pair 'nope'"),
+        (("optimizer", "status"), 99, "'optimizer.status' must be one of"),
+        (("optimizer", "nfev"), "many", "'optimizer.nfev' must be an integer"),
+        (("metrics", "rms"), None, "'metrics.rms' must be a finite number"),
+        (("tool_offset",), {"offset": [1, 2]}, "'tool_offset.rz_ref' must be a finite number"),
+        (("tool_offset",), {"offset": [1, 2], "cov": [[1, 0], [0, 1]], "rz_ref": 0, "angles": [0, 90, 180]},
+         "'tool_offset' is given but the pairs have no tool angle"),
+    ]
+    for path, value, msg in cases:
+        bad = _json.loads(_json.dumps(d))
+        node = bad
+        for k in path[:-1]:
+            node = node[k]
+        node[path[-1]] = value
+        with pytest.raises(CalibrationFileError, match=msg):
+            eh.Calibration.from_dict(bad)
