@@ -54,6 +54,8 @@ def run(args: argparse.Namespace) -> int:
             allowed.add("*")  # every address of the machine; the token guards it
         else:
             allowed |= host_names(args.host)
+    if args.data_dir is not None and os.path.exists(args.data_dir) and not os.path.isdir(args.data_dir):
+        raise InputError(f"--data-dir {args.data_dir}: exists and is not a folder")
     import uvicorn
     data_dir = args.data_dir or default_data_dir()
     app = create_app(data_dir, token=token, allowed_hosts=tuple(allowed), max_body=max_body, max_jobs=args.jobs)

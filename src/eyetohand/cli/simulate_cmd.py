@@ -49,6 +49,8 @@ def run(args: argparse.Namespace) -> int:
     from ..io import atomic_write_text
     from ..simulate.cell import get_cell
 
+    if args.seed < 0:
+        raise InputError(f"--seed must be a non-negative integer; got {args.seed}")
     if args.n is not None and args.n < 1:
         raise InputError(f"--n must be at least 1; got {args.n}")
     out = Path(args.output)
