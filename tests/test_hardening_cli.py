@@ -122,3 +122,162 @@ def test_broken_pipe_exits_quietly(tmp_path, table1):
     assert r.returncode == 2
     assert "Traceback" not in r.stderr and "BrokenPipe" not in r.stderr
     assert r.stderr.strip() == ""
+
+
+# --------------------------------------------------------------------------- 2, 3, 4. safe output writes
+
+def test_calibrate_output_over_its_input(tmp_path, table1, capsys):
+    refused(capsys, ["calibrate", table1, "-o", table1], "is also an input file", tmp_path)
+    # the same file under another spelling, or a hard link to it
+    refused(capsys, ["calibrate", table1, "-o", tmp_path / "." / "t1.csv"], "is also an input file", tmp_path)
+    os.link(table1, tmp_path / "link.csv")
+    refused(capsys, ["calibrate", table1, "-o", tmp_path / "link.csv"], "is also an input file", tmp_path)
+
+
+def test_map_output_over_its_inputs(tmp_path, calfile, points, capsys):
+    refused(capsys, ["map", calfile, points, "-o", calfile], "is also an input file", tmp_path)
+    refused(capsys, ["map", calfile, points, "-o", points], "is also an input file", tmp_path)
+    assert eh.Calibration.load(calfile).model.kind == "homography"
+
+
+def _special(tmp_path, kind):
+    p = tmp_path / f"out-{kind}"
+    if kind == "fifo":
+        os.mkfifo(p)
+    elif kind == "symlink":
+        (tmp_path / "target.json").write_text("precious")
+        p.symlink_to(tmp_path / "target.json")
+    elif kind == "folder":
+        p.mkdir()
+    elif kind == "device":
+        try:
+            os.mknod(p, stat.S_IFCHR | 0o666, os.makedev(1, 3))      # a copy of /dev/null
+        except (PermissionError, OSError):
+            pytest.skip("cannot create a device node here")
+    return p
+
+
+@pytest.mark.parametrize("kind, fragment", [("fifo", "a FIFO"), ("symlink", "a symbolic link"),
+                                            ("folder", "a folder"), ("device", "a device")])
+def test_output_that_is_not_a_regular_file_is_refused(tmp_path, table1, calfile, points, capsys, kind, fragment):
+    out = _special(tmp_path, kind)
+    refused(capsys, ["calibrate", table1, "-o", out, "--model", "homography", "--optimizer", "none"],
+            fragment, tmp_path)
+    refused(capsys, ["map", calfile, points, "-o", out], fragment, tmp_path)
+
+
+def test_dev_null_as_output_is_never_replaced(tmp_path, table1, capsys):
+    before = os.lstat("/dev/null")
+    refused(capsys, ["calibrate", table1, "-o", "/dev/null", "--model", "homography", "--optimizer", "none"],
+            "a device", tmp_path)
+    after = os.lstat("/dev/null")
+    assert stat.S_ISCHR(after.st_mode) and after.st_ino == before.st_ino
+
+
+def test_output_under_a_file(tmp_path, table1, capsys):
+    (tmp_path / "existing.csv").write_text("a,b\n")
+    refused(capsys, ["calibrate", table1, "-o", tmp_path / "existing.csv" / "x.json"], "is not a folder", tmp_path)
+
+
+def test_output_to_a_read_only_filesystem(tmp_path, table1, capsys):
+    refused(capsys, ["calibrate", table1, "-o", "/proc/x.json", "--model", "homography", "--optimizer", "none"],
+            "/proc/x.json: cannot create a file in /proc", tmp_path)
+
+
+@pytest.fixture()
+def full_fs(tmp_path):
+    """A 64 KiB tmpfs, nearly full."""
+    mnt = tmp_path / "small"
+    mnt.mkdir()
+    r = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=64k", "tmpfs", str(mnt)], capture_output=True)
+    if r.returncode != 0:
+        pytest.skip("cannot mount a tmpfs here")
+    try:
+        (mnt / "c.json").write_text("precious")
+        with open(mnt / "filler", "wb") as fh:
+            try:
+                fh.write(b"x" * (64 * 1024 - 4096 - 2048))
+                fh.flush()
+            except OSError:
+                pass
+        yield mnt
+    finally:
+        subprocess.run(["umount", str(mnt)], capture_output=True)
+
+
+def test_output_to_a_full_filesystem(tmp_path, table1, full_fs, capsys):
+    out = full_fs / "c.json"
+    before = snapshot(full_fs)
+    msg = refused(capsys, ["calibrate", table1, "-o", out, "--model", "homography", "--optimizer", "none"],
+                  "No space left on device")
+    assert str(out) in msg and "left as it was" in msg
+    assert snapshot(full_fs) == before                    # no temporary file left behind either
+
+
+def test_existing_file_keeps_its_mode_and_new_files_follow_the_umask(tmp_path, table1, capsys):
+    out = tmp_path / "c.json"
+    out.write_text("old")
+    out.chmod(0o644)
+    assert main(["calibrate", str(table1), "-o", str(out), "--model", "homography", "--optimizer", "none"]) == 0
+    assert stat.S_IMODE(out.stat().st_mode) == 0o644
+    out.chmod(0o640)
+    assert main(["calibrate", str(table1), "-o", str(out), "--model", "homography", "--optimizer", "none"]) == 0
+    assert stat.S_IMODE(out.stat().st_mode) == 0o640
+    old = os.umask(0o027)
+    try:
+        new = tmp_path / "new.json"
+        assert main(["calibrate", str(table1), "-o", str(new), "--model", "homography", "--optimizer", "none"]) == 0
+        assert stat.S_IMODE(new.stat().st_mode) == 0o640
+        os.umask(0o022)
+        new2 = tmp_path / "new2.csv"
+        assert main(["map", str(new), str(table1), "-o", str(new2)]) == 0
+        assert stat.S_IMODE(new2.stat().st_mode) == 0o644
+    finally:
+        os.umask(old)
+    capsys.readouterr()
+
+
+def _age(p, seconds):
+    t = p.stat().st_mtime - seconds
+    os.utime(p, (t, t))
+
+
+def test_stale_temporary_files_are_removed(tmp_path):
+    from eyetohand.io import STALE_DEAD_SECONDS, STALE_SECONDS, atomic_write_text
+    out = tmp_path / "c.json"
+    dead = 2 ** 22 + 12345                                   # above Linux's largest pid: never running
+    stale_dead = tmp_path / f".c.json.{dead}.0a1b2c3d.tmp"
+    fresh_dead = tmp_path / f".c.json.{dead}.ffffffff.tmp"
+    live = tmp_path / f".c.json.{os.getppid()}.01234567.tmp"
+    old_style = tmp_path / ".c.json.k3j4h5g6.tmp"            # mkstemp's name, from earlier versions
+    other = tmp_path / f".other.json.{dead}.0a1b2c3d.tmp"
+    for p in (stale_dead, fresh_dead, live, old_style, other):
+        p.write_text("partial")
+    _age(stale_dead, STALE_DEAD_SECONDS + 5)
+    _age(other, STALE_SECONDS + 5)
+    _age(live, STALE_DEAD_SECONDS + 5)
+    _age(old_style, STALE_SECONDS + 5)
+    atomic_write_text(out, "new")
+    assert out.read_text() == "new"
+    assert not stale_dead.exists() and not old_style.exists()
+    assert fresh_dead.exists()                 # its writer may be in another pid namespace: wait
+    assert live.exists()                       # a running writer's file is never touched
+    assert other.exists()                      # another target's: not ours to judge
+
+
+def test_a_killed_write_leaves_a_file_the_next_write_removes(tmp_path):
+    out = tmp_path / "c.json"
+    out.write_text("old")
+    code = ("import os, signal\n"
+            "import eyetohand.io as io\n"
+            "io.os.replace = lambda a, b: os.kill(os.getpid(), signal.SIGKILL)\n"
+            f"io.atomic_write_text({str(out)!r}, 'new')\n")
+    r = subprocess.run([sys.executable, "-c", code], env={**os.environ, "PYTHONPATH": SRC}, timeout=60)
+    assert r.returncode == -9
+    left = [p for p in tmp_path.iterdir() if p.name.startswith(".c.json.")]
+    assert len(left) == 1 and out.read_text() == "old"
+    from eyetohand.io import STALE_DEAD_SECONDS, atomic_write_text
+    _age(left[0], STALE_DEAD_SECONDS + 5)
+    atomic_write_text(out, "newer")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["c.json"]
+    assert out.read_text() == "newer"

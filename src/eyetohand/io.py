@@ -1,34 +1,184 @@
-"""Atomic file writing: a crash never leaves a half-written calibration."""
+"""Safe file writing: a crash never leaves a half-written file, and a write never
+replaces what is not a regular file.
+
+Every file the tools write goes through :func:`atomic_write_bytes`:
+
+- the target must be a regular file or not exist: a folder, a device node
+  (``/dev/null``), a FIFO, a socket or a symbolic link is refused, never replaced;
+- the data go to a temporary file ``.NAME.PID.RANDOM.tmp`` in the target's folder,
+  are flushed and fsynced, then renamed over the target (``os.replace``), and the
+  folder is fsynced;
+- a new file gets the mode the umask gives (``0666 & ~umask``, as ``open`` does); a
+  replaced file keeps its mode;
+- a process killed between creating its temporary file and renaming it leaves the
+  temporary file behind.  Each write removes the leftovers of earlier writes to the
+  same target: those whose writer (the ``PID`` in the name) is no longer running and
+  that are older than :data:`STALE_DEAD_SECONDS`, and any older than
+  :data:`STALE_SECONDS` (a writer in another PID namespace, or a name without a PID).
+
+:func:`check_output` checks an output path before any work is done: not one of the
+inputs, a regular file or nothing, in a folder.
+"""
 
 from __future__ import annotations
 
 import math
 import os
-import tempfile
+import secrets
+import stat
+import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterable
 
 import numpy as np
 
+from .errors import InputError
 
-def atomic_write_bytes(path: str | Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` atomically: temp file in the same folder,
-    fsync, then ``os.replace``.  An existing file is replaced only on success."""
+#: a leftover temporary file whose writer has exited is removed once it is this old (s)
+STALE_DEAD_SECONDS = 60.0
+#: any leftover temporary file of a target is removed once it is this old (s)
+STALE_SECONDS = 3600.0
+
+
+def _kind(mode: int) -> str:
+    if stat.S_ISDIR(mode):
+        return "a folder"
+    if stat.S_ISLNK(mode):
+        return "a symbolic link"
+    if stat.S_ISFIFO(mode):
+        return "a FIFO (named pipe)"
+    if stat.S_ISSOCK(mode):
+        return "a socket"
+    if stat.S_ISCHR(mode) or stat.S_ISBLK(mode):
+        return "a device"
+    return "not a regular file"
+
+
+def check_output(path: str | Path, inputs: Iterable[str | Path | None] = ()) -> Path:
+    """Check that ``path`` can be written as an output file, before any work is done.
+
+    Raises :class:`InputError` when ``path`` is one of ``inputs`` (the same file, by
+    device and inode, whatever the spelling), exists and is not a regular file, or
+    sits under something that is not a folder.  Returns ``path`` as a Path.
+    """
     path = Path(path)
+    try:
+        st = os.lstat(path)
+    except FileNotFoundError:
+        st = None
+    except NotADirectoryError:
+        st = None
+    if st is not None and not stat.S_ISREG(st.st_mode):
+        raise InputError(f"{path}: exists and is {_kind(st.st_mode)}; the output must be a regular file "
+                         "(give a new file name)")
+    folder = path.parent
+    for up in (folder, *folder.parents):          # the nearest existing ancestor must be a folder
+        try:
+            ust = os.stat(up)
+        except (FileNotFoundError, NotADirectoryError):
+            continue
+        if not stat.S_ISDIR(ust.st_mode):
+            raise InputError(f"{path}: {up} is not a folder")
+        break
+    if st is not None:
+        for inp in inputs:
+            if inp is None:
+                continue
+            try:
+                ist = os.stat(inp)
+            except OSError:
+                continue
+            if (ist.st_dev, ist.st_ino) == (st.st_dev, st.st_ino):
+                raise InputError(f"{path}: is also an input file ({inp}); choose another output file")
+    return path
+
+
+def _remove_stale(folder: Path, name: str, now: float) -> None:
+    """Remove leftover temporary files of earlier writes to ``folder/name`` (see the module doc)."""
+    prefix, suffix = f".{name}.", ".tmp"
+    try:
+        entries = list(os.scandir(folder))
+    except OSError:
+        return
+    for e in entries:
+        n = e.name
+        if not (n.startswith(prefix) and n.endswith(suffix)) or len(n) <= len(prefix) + len(suffix):
+            continue
+        try:
+            st = e.stat(follow_symlinks=False)
+        except OSError:
+            continue
+        if not stat.S_ISREG(st.st_mode):
+            continue
+        age = now - st.st_mtime
+        stamp = n[len(prefix):-len(suffix)].split(".")
+        dead = False
+        if len(stamp) == 2 and stamp[0].isdigit():
+            pid = int(stamp[0])
+            if pid != os.getpid():
+                try:
+                    os.kill(pid, 0)
+                except ProcessLookupError:
+                    dead = True
+                except (PermissionError, OverflowError, OSError):
+                    pass
+        if (dead and age > STALE_DEAD_SECONDS) or age > STALE_SECONDS:
+            try:
+                os.unlink(os.path.join(folder, n))
+            except OSError:
+                pass
+
+
+def atomic_write_bytes(path: str | Path, data: bytes, mode: int | None = None) -> None:
+    """Write ``data`` to ``path`` atomically: temp file in the same folder,
+    fsync, then ``os.replace``.  An existing file is replaced only on success.
+
+    Parameters
+    ----------
+    path : str or Path
+        A regular file or a new name (anything else is refused with InputError).
+    data : bytes
+    mode : int, optional
+        Permission bits of the file written.  Default: those of the file replaced,
+        or ``0666 & ~umask`` for a new file.
+    """
+    path = check_output(path)
     folder = path.parent if str(path.parent) else Path(".")
     folder.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
+    try:
+        keep = stat.S_IMODE(os.stat(path).st_mode)
+    except FileNotFoundError:
+        keep = None
+    _remove_stale(folder, path.name, time.time())
+    for _ in range(100):
+        tmp = folder / f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp"
+        try:
+            # O_EXCL: never follow or reuse a name; 0o666 so that the umask applies as for open()
+            fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_CLOEXEC", 0), 0o666)
+            break
+        except FileExistsError:
+            continue
+        except OSError as exc:
+            raise OSError(exc.errno, f"cannot create a file in {folder} ({exc.strerror})", str(path)) from None
+    else:  # pragma: no cover
+        raise FileExistsError(f"{folder}: cannot create a temporary file")
     try:
         with os.fdopen(fd, "wb") as fh:
+            want = mode if mode is not None else keep
+            if want is not None:
+                os.fchmod(fh.fileno(), want)
             fh.write(data)
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as exc:
         try:
             os.unlink(tmp)
         except FileNotFoundError:
             pass
+        if isinstance(exc, OSError) and exc.errno is not None:
+            raise OSError(exc.errno, f"cannot write ({exc.strerror}); an existing file was left as it was",
+                          str(path)) from None
         raise
     try:  # make the rename itself durable
         dfd = os.open(folder, os.O_RDONLY)

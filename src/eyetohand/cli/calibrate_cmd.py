@@ -35,8 +35,11 @@ def run(args: argparse.Namespace) -> int:
     from ..calibration import calibrate
     from ..pairs import load_pairs
     from ..errors import InputError
+    from ..io import check_output
     from .progress import progress_bar
 
+    # before any work: the output is a regular file or new, and none of the inputs
+    check_output(args.output, (args.pairs, args.detections, args.robot))
     if args.detections or args.images:
         from ..workflow import pairs_for_cli
         pairs = pairs_for_cli(args)

@@ -41,9 +41,11 @@ def run(args: argparse.Namespace) -> int:
         if k not in OPTIONS[args.format]:
             raise InputError(f"{flag[k]} does not apply to --format {args.format}")
     from pathlib import Path
+    from ..io import check_output
     out, src = Path(args.output), Path(args.calibration)
     if out.exists() and src.exists() and out.resolve() == src.resolve():
         raise InputError(f"{out}: is the calibration file itself; choose another output file")
+    check_output(args.output, (args.calibration,))
     cal = Calibration.load(args.calibration)
     res = export(cal, args.format, args.output, **options)
     for line in res.lines:

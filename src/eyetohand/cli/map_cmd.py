@@ -39,8 +39,10 @@ def read_points(path: str) -> tuple[list[str] | None, np.ndarray, dict[str, np.n
 
 def run(args: argparse.Namespace) -> int:
     from ..calibration import Calibration
-    from ..io import atomic_write_text
+    from ..io import atomic_write_text, check_output
 
+    if args.output != "-":
+        check_output(args.output, (args.calibration, args.points))
     cal = Calibration.load(args.calibration)
     from ..detect import IMAGE_EXTENSIONS
     from pathlib import Path

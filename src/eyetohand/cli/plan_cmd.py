@@ -72,9 +72,15 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from ..errors import DegenerateError
-    from ..io import atomic_write_bytes
+    from ..errors import DegenerateError, InputError
+    from ..io import atomic_write_bytes, check_output
     from ..plan import error_map_png, evaluate, parse_corners, plan, read_positions
+
+    if args.seed < 0:
+        raise InputError(f"--seed must be a non-negative integer; got {args.seed}")
+    check_output(args.output, (args.compare,))
+    if args.error_map:
+        check_output(args.error_map, (args.compare, args.output))
 
     camera = {k: v for k, v in (("image_size", args.image_size), ("pixel_noise", args.pixel_noise),
                                 ("robot_noise", args.robot_noise)) if v is not None}
