@@ -281,3 +281,132 @@ def test_a_killed_write_leaves_a_file_the_next_write_removes(tmp_path):
     atomic_write_text(out, "newer")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["c.json"]
     assert out.read_text() == "newer"
+
+
+# --------------------------------------------------------------------------- 1, 6, 8. reading inputs
+
+def test_pair_file_nested_too_deep(tmp_path, capsys):
+    p = tmp_path / "p.json"
+    p.write_text("[" * 100_000)
+    refused(capsys, ["calibrate", p, "-o", tmp_path / "c.json"], "p.json: JSON nested 100000 levels deep", tmp_path)
+
+
+def test_calibration_file_nested_too_deep(tmp_path, points, capsys):
+    p = tmp_path / "c.json"
+    p.write_text('{"a": ' + "[" * 100_000)
+    refused(capsys, ["map", p, points], "c.json: JSON nested", tmp_path)
+    refused(capsys, ["report", p, "-o", tmp_path / "rep"], "c.json: JSON nested", tmp_path)
+
+
+@pytest.mark.parametrize("name", ["p.json", "p.csv"])
+def test_pair_file_not_utf8(tmp_path, capsys, name):
+    p = tmp_path / name
+    p.write_bytes(b"u,v,x,y,z\n1,2,3,4,5\n\xff\xfe,1,2,3,4\n")
+    refused(capsys, ["calibrate", p, "-o", tmp_path / "c.json"], f"{name}: not a text file (line 3", tmp_path)
+
+
+def test_calibration_not_utf8(tmp_path, points, capsys):
+    p = tmp_path / "c.json"
+    p.write_bytes(b'{"schema": "\xff"}')
+    refused(capsys, ["map", p, points], "not a calibration file (not a text file)", tmp_path)
+
+
+def test_folder_as_input(tmp_path, calfile, points, capsys):
+    (tmp_path / "x.json").mkdir()
+    refused(capsys, ["calibrate", tmp_path / "x.json", "-o", tmp_path / "c.json"], "x.json: is a folder", tmp_path)
+    refused(capsys, ["map", tmp_path / "x.json", points], "x.json: is a folder", tmp_path)
+    refused(capsys, ["map", calfile, tmp_path / "x.json"], "x.json: is a folder", tmp_path)
+
+
+def test_csv_field_too_long(tmp_path, capsys):
+    p = tmp_path / "p.csv"
+    p.write_text("u,v,x,y,z\n1,2,3,4,5\n1," + '"' + "9" * 200_000 + '"' + ",3,4,5\n")
+    refused(capsys, ["calibrate", p, "-o", tmp_path / "c.json"], "p.csv line 3: a field is longer than 131072",
+            tmp_path)
+
+
+@pytest.mark.parametrize("argv", [
+    ["calibrate", "/dev/zero", "-o", "{t}/c.json"],
+    ["calibrate", "{t}/p.json", "-o", "{t}/c.json"],          # a symlink to /dev/zero with a .json name
+    ["map", "/dev/zero", "{cal}"],
+    ["map", "{cal}", "/dev/zero"],
+    ["report", "/dev/zero", "-o", "{t}/rep"],
+    ["detect", "/dev/zero", "-o", "{t}/d.csv"],
+])
+def test_dev_zero_as_input(tmp_path, calfile, argv):
+    (tmp_path / "p.json").symlink_to("/dev/zero")
+    before = snapshot(tmp_path)
+    r = run_cli([a.format(t=tmp_path, cal=calfile) for a in argv], timeout=60)
+    assert r.returncode == 2, r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr
+    assert "is a device" in r.stderr or "is not a regular file" in r.stderr
+    assert snapshot(tmp_path) == before
+
+
+def test_fifo_without_writer_does_not_hang(tmp_path, calfile):
+    fifo = tmp_path / "p.csv"
+    os.mkfifo(fifo)
+    before = snapshot(tmp_path)
+    for argv in (["calibrate", fifo, "-o", tmp_path / "c.json"], ["map", calfile, fifo], ["map", fifo, fifo]):
+        r = run_cli(argv, timeout=60)
+        assert r.returncode == 2 and "a FIFO (named pipe)" in r.stderr and "Traceback" not in r.stderr
+        assert len(r.stderr.strip().splitlines()) == 1
+    assert snapshot(tmp_path) == before
+
+
+def test_underscore_in_a_number(tmp_path, table1, calfile, capsys):
+    lines = table1.read_text().splitlines()
+    cells = lines[2].split(",")
+    cells[1] = cells[1][:1] + "_" + cells[1][1:]
+    lines[2] = ",".join(cells)
+    table1.write_text("\n".join(lines) + "\n")
+    msg = refused(capsys, ["calibrate", table1, "-o", tmp_path / "c.json"], "t1.csv line 3: column", tmp_path)
+    assert "is not a number" in msg and "no '_'" in msg
+    pts = tmp_path / "pts.csv"
+    pts.write_text("u,v\n1_92.03,1000\n")
+    msg = refused(capsys, ["map", calfile, pts], "pts.csv line 2: column 'u' is not a number ('1_92.03')", tmp_path)
+    assert "no '_'" in msg
+
+
+@pytest.mark.parametrize("text", ["١٢٣", "1 2", "0x10", "1e", "--1", "+-1"])
+def test_other_things_float_accepts_or_not(text):
+    from eyetohand.errors import InputError
+    from eyetohand.pairs import parse_number
+    with pytest.raises(InputError, match="is not a number"):
+        parse_number(text, "f line 2", "u")
+
+
+def test_numbers_still_read():
+    from eyetohand.pairs import parse_number
+    for text, val in [("1", 1.0), ("-1.5", -1.5), ("+.5", 0.5), ("3.", 3.0), ("1e3", 1000.0), ("2.5E-2", 0.025)]:
+        assert parse_number(f" {text} ", "f", "u") == val
+
+
+def test_detect_dev_null_is_not_no_such_file(tmp_path, capsys):
+    msg = refused(capsys, ["detect", "/dev/null", "-o", tmp_path / "d.csv"], "/dev/null: is not a regular file",
+                  tmp_path)
+    assert "no such" not in msg
+
+
+def test_map_a_table_as_the_calibration(tmp_path, capsys):
+    t2 = tmp_path / "table2.csv"
+    t2.write_bytes(paper_csv("check").read_bytes())
+    refused(capsys, ["map", t2, t2], "table2.csv: not a calibration file", tmp_path)
+
+
+def test_million_row_pair_file_refused_early(tmp_path, capsys):
+    from eyetohand.pairs import MAX_ROWS
+    p = tmp_path / "big.csv"
+    p.write_text("u,v,x,y,z\n" + "1,2,3,4,5\n" * 1_000_000)
+    refused(capsys, ["calibrate", p, "-o", tmp_path / "c.json"], f"big.csv: has more than {MAX_ROWS} rows", tmp_path)
+    q = tmp_path / "big.json"
+    q.write_text(json.dumps([{"u": i, "v": 0, "x": 0, "y": 0, "z": 0} for i in range(MAX_ROWS + 1)]))
+    refused(capsys, ["calibrate", q, "-o", tmp_path / "c.json"], f"holds {MAX_ROWS + 1} records", tmp_path)
+
+
+def test_input_file_size_limit(tmp_path, monkeypatch, capsys):
+    import eyetohand.io as eio
+    monkeypatch.setattr(eio, "MAX_INPUT_BYTES", 1000)
+    p = tmp_path / "p.csv"
+    p.write_text("u,v,x,y,z\n" + "1,2,3,4,5\n" * 200)
+    refused(capsys, ["calibrate", p, "-o", tmp_path / "c.json"], "a file may hold at most", tmp_path)

@@ -279,17 +279,19 @@ class Calibration:
     @classmethod
     def load(cls, path: str | Path) -> "Calibration":
         """Read and validate a calibration file (CalibrationFileError says what is wrong)."""
+        from .io import read_input_text
+        from .pairs import load_json
         path = Path(path)
         try:
-            text = path.read_text(encoding="utf-8")
-        except FileNotFoundError:
-            raise CalibrationFileError(f"{path}: no such file") from None
-        except (IsADirectoryError, UnicodeDecodeError):
-            raise CalibrationFileError(f"{path}: not a calibration file") from None
-        try:
-            data = json.loads(text)
-        except json.JSONDecodeError as exc:
-            raise CalibrationFileError(f"{path.name}: not valid JSON (line {exc.lineno}: {exc.msg})") from None
+            text = read_input_text(path, CalibrationFileError, what="calibration file")
+        except CalibrationFileError as exc:
+            if "not a text file" in str(exc):
+                raise CalibrationFileError(f"{path}: not a calibration file (not a text file)") from None
+            raise
+        if not text.lstrip().startswith("{"):          # a CSV, a YAML file, ...: not JSON at all
+            raise CalibrationFileError(f"{path.name}: not a calibration file (a calibration file is a JSON "
+                                       "object written by 'eyetohand calibrate')")
+        data = load_json(text, path.name, CalibrationFileError)
         return cls.from_dict(data, source=path.name)
 
     def summary(self) -> str:

@@ -93,6 +93,64 @@ def check_output(path: str | Path, inputs: Iterable[str | Path | None] = ()) -> 
     return path
 
 
+#: largest input file the tools read (pair files, point lists, robot logs, calibration files), bytes
+MAX_INPUT_BYTES = 64 * 1024 * 1024
+
+
+def read_input_bytes(path: str | Path, error: type[Exception] = InputError, what: str = "file",
+                     max_bytes: int | None = None) -> bytes:
+    """The bytes of the regular file ``path``, at most ``max_bytes`` (default
+    :data:`MAX_INPUT_BYTES`), else ``error`` with a one-line message.
+
+    The file type is checked before reading: a folder, a FIFO (which would block until a
+    writer comes), a device (``/dev/zero`` never ends) or a socket is refused.  The file is
+    opened non-blocking and checked again on the open descriptor, so a name swapped between
+    the two checks is caught too.
+    """
+    path = Path(path)
+    limit = MAX_INPUT_BYTES if max_bytes is None else max_bytes
+    try:
+        st = os.stat(path)
+    except (FileNotFoundError, NotADirectoryError):
+        raise error(f"{path}: no such file") from None
+    if stat.S_ISDIR(st.st_mode):
+        raise error(f"{path}: is a folder, not a {what}")
+    if not stat.S_ISREG(st.st_mode):
+        raise error(f"{path}: is {_kind(st.st_mode)}, not a {what} (only regular files are read)")
+    fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_CLOEXEC", 0))
+    try:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode):
+            raise error(f"{path}: is {_kind(st.st_mode)}, not a {what} (only regular files are read)")
+        if st.st_size > limit:
+            raise error(f"{path}: is {st.st_size / 2**20:.1f} MiB; a {what} may hold at most "
+                        f"{limit / 2**20:.0f} MiB")
+        chunks, total = [], 0
+        while True:
+            b = os.read(fd, min(1 << 20, limit + 1 - total))
+            if not b:
+                break
+            chunks.append(b)
+            total += len(b)
+            if total > limit:
+                raise error(f"{path}: holds more than {limit / 2**20:.0f} MiB; a {what} may hold at most that")
+    finally:
+        os.close(fd)
+    return b"".join(chunks)
+
+
+def read_input_text(path: str | Path, error: type[Exception] = InputError, what: str = "file",
+                    max_bytes: int | None = None) -> str:
+    """:func:`read_input_bytes` decoded as UTF-8 (a byte-order mark is dropped); ``error``
+    when the bytes are not UTF-8."""
+    data = read_input_bytes(path, error, what, max_bytes)
+    try:
+        return data.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        line = data.count(b"\n", 0, exc.start) + 1
+        raise error(f"{path}: not a text file (line {line} cannot be read as UTF-8)") from None
+
+
 def _remove_stale(folder: Path, name: str, now: float) -> None:
     """Remove leftover temporary files of earlier writes to ``folder/name`` (see the module doc)."""
     prefix, suffix = f".{name}.", ".tmp"

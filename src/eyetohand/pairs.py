@@ -13,6 +13,7 @@ import csv
 import io
 import json
 import math
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable, Sequence
@@ -24,6 +25,15 @@ from .units import check_units
 
 REQUIRED = ("u", "v", "x", "y", "z")
 POINT_COLUMNS = ("u", "v")
+#: most rows (CSV lines after the header, or JSON records) a pair file, point list, detections
+#: file or robot log may hold; a longer file is refused before it is parsed (``calibrate``
+#: itself takes at most :data:`eyetohand.calibration.MAX_PAIRS` pairs)
+MAX_ROWS = 100_000
+#: longest CSV field, characters (the csv module's default limit, which the reader keeps)
+MAX_FIELD = 131_072
+#: a number as written in a file: ASCII digits, '.', an exponent; no '_' (which Python's float()
+#: would accept: '1_92.03' is 192.03), no other digits, no spaces inside
+_NUMBER = re.compile(r"[+-]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?")
 
 
 @dataclass(frozen=True, eq=False)
@@ -131,13 +141,19 @@ def parse_number(text: str, where: str, col: str) -> float:
     s = text.strip()
     if s == "":
         raise InputError(f"{where}: column {col!r} is empty")
-    try:
-        val = float(s)
-    except ValueError:
-        hint = " (use '.' as the decimal mark)" if "," in s else ""
-        raise InputError(f"{where}: column {col!r} is not a number ({s!r}){hint}") from None
+    if _NUMBER.fullmatch(s) is None:
+        try:
+            val = float(s)
+        except ValueError:
+            val = None
+        if val is not None and not math.isfinite(val):
+            raise InputError(f"{where}: column {col!r} is {s!r}; every value must be finite")
+        hint = (" (use '.' as the decimal mark)" if "," in s else
+                " (digits, '.' and an exponent only; no '_')" if "_" in s else "")
+        raise InputError(f"{where}: column {col!r} is not a number ({s[:40]!r}){hint}") from None
+    val = float(s)
     if not math.isfinite(val):
-        raise InputError(f"{where}: column {col!r} is {s!r}; every value must be finite")
+        raise InputError(f"{where}: column {col!r} is {s[:40]!r}; every value must be finite")
     return val
 
 
@@ -155,16 +171,13 @@ def read_table(path: str | Path, required: Iterable[str], optional: Iterable[str
     and present optional column (lower-cased) to its cells and ``lines`` the
     file line of each row.  Blank lines are skipped; other columns ignored.
     """
+    from .io import read_input_text
     path = Path(path)
     name = path.name
-    try:
-        text = path.read_text(encoding="utf-8-sig")
-    except FileNotFoundError:
-        raise InputError(f"{path}: no such file") from None
-    except IsADirectoryError:
-        raise InputError(f"{path}: is a folder, not a file") from None
-    except UnicodeDecodeError:
-        raise InputError(f"{path}: not a text file (cannot be read as UTF-8)") from None
+    text = read_input_text(path, what="file")
+    if text.count("\n") > MAX_ROWS + 1:           # before any parsing: a bounded amount of work
+        raise InputError(f"{name}: has more than {MAX_ROWS} rows; a table may hold at most {MAX_ROWS} "
+                         "(split it, or use a subset)")
     lines_txt = text.splitlines()
     first = next((i for i, l in enumerate(lines_txt) if l.strip()), None)
     if first is None:
@@ -172,14 +185,23 @@ def read_table(path: str | Path, required: Iterable[str], optional: Iterable[str
     reader = csv.reader(io.StringIO(text), delimiter=_sniff_delimiter(lines_txt[first]))
     header: list[str] | None = None
     rows: list[tuple[int, list[str]]] = []
-    for row in reader:
-        lineno = reader.line_num
-        if not any(c.strip() for c in row):
-            continue
-        if header is None:
-            header = [c.strip().lower() for c in row]
-            continue
-        rows.append((lineno, row))
+    try:                                       # the csv module refuses fields over MAX_FIELD
+        for row in reader:
+            lineno = reader.line_num
+            if not any(c.strip() for c in row):
+                continue
+            if header is None:
+                header = [c.strip().lower() for c in row]
+                continue
+            rows.append((lineno, row))
+    except csv.Error as exc:
+        where = reader.line_num or 1              # the line being read when the error came
+        msg = (f"a field is longer than {MAX_FIELD} characters" if "field larger" in str(exc)
+               else f"not a readable CSV ({exc})")
+        raise InputError(f"{name} line {where}: {msg}") from None
+    if len(rows) > MAX_ROWS:
+        raise InputError(f"{name}: has {len(rows)} rows; a table may hold at most {MAX_ROWS} "
+                         "(split it, or use a subset)")
     assert header is not None
     required = list(required)
     missing = [c for c in required if c not in header]
@@ -224,12 +246,8 @@ def load_pairs(path: str | Path, units: str | None = None) -> PointPairs:
     """
     path = Path(path)
     if path.suffix.lower() == ".json":
-        try:
-            data = json.loads(path.read_text(encoding="utf-8-sig"))
-        except FileNotFoundError:
-            raise InputError(f"{path}: no such file") from None
-        except json.JSONDecodeError as exc:
-            raise InputError(f"{path.name}: not valid JSON (line {exc.lineno}, column {exc.colno}: {exc.msg})") from None
+        from .io import read_input_text
+        data = load_json(read_input_text(path, what="pair file"), path.name, InputError)
         pairs = pairs_from_records(data, source=path.name, units=units)
         return pairs
     cols, lines, _ = read_table(path, REQUIRED, ("id", "rz"))
@@ -249,6 +267,37 @@ def load_pairs(path: str | Path, units: str | None = None) -> PointPairs:
     return _make(vals[:, :2], vals[:, 2:], ids, units or "mm", name, tuple(lines), rz)
 
 
+#: deepest nesting of arrays and objects read from a JSON file (a calibration file needs 4)
+MAX_JSON_DEPTH = 32
+
+
+def load_json(text: str, name: str, error: type[Exception] = InputError) -> Any:
+    """``json.loads(text)``, with ``error`` naming ``name`` when the text is not JSON or is
+    nested deeper than :data:`MAX_JSON_DEPTH` (checked before parsing: Python's parser
+    recurses once per level)."""
+    depth = _json_depth(text)
+    if depth > MAX_JSON_DEPTH:
+        raise error(f"{name}: JSON nested {depth if depth < 10**6 else 'too'} levels deep; "
+                    f"at most {MAX_JSON_DEPTH} are read")
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise error(f"{name}: not valid JSON (line {exc.lineno}, column {exc.colno}: {exc.msg})") from None
+    except RecursionError:  # pragma: no cover - the depth check comes first
+        raise error(f"{name}: JSON nested too deeply") from None
+
+
+def _json_depth(text: str) -> int:
+    """Deepest nesting of '[' and '{' outside strings in ``text`` (a JSON document)."""
+    # strings removed first (they may hold brackets), then the running depth of the brackets
+    bare = re.sub(r'"[^"\\]*(?:\\.[^"\\]*)*"', '""', text)
+    ch = np.frombuffer(bare.encode("utf-8", "surrogatepass"), dtype=np.uint8)
+    step = np.zeros(ch.shape, dtype=np.int64)
+    step[(ch == ord("[")) | (ch == ord("{"))] = 1
+    step[(ch == ord("]")) | (ch == ord("}"))] = -1
+    return int(np.cumsum(step).max(initial=0))
+
+
 def pairs_from_records(data: Any, source: str = "<json>", units: str | None = None) -> PointPairs:
     """Pairs from JSON-like records; messages name ``pairs[i].field``."""
     file_units = None
@@ -261,6 +310,8 @@ def pairs_from_records(data: Any, source: str = "<json>", units: str | None = No
         raise InputError(f"{source}: 'pairs' must be a list of objects with u, v, x, y, z")
     if not data:
         raise InputError(f"{source}: 'pairs' is empty; expected one object per pair")
+    if len(data) > MAX_ROWS:
+        raise InputError(f"{source}: 'pairs' holds {len(data)} records; at most {MAX_ROWS} are read")
     n = len(data)
     vals = np.empty((n, 5))
     ids: list[str] = []
@@ -275,7 +326,9 @@ def pairs_from_records(data: Any, source: str = "<json>", units: str | None = No
                 raise InputError(f"{where}: missing field {c!r}")
             v = rec[c]
             if isinstance(v, bool) or not isinstance(v, (int, float)):
-                raise InputError(f"{where}.{c} is not a number ({v!r})")
+                raise InputError(f"{where}.{c} is not a number ({_short_repr(v)})")
+            if isinstance(v, int) and abs(v) > 1e300:
+                raise InputError(f"{where}.{c} is too large a number")
             if not math.isfinite(v):
                 raise InputError(f"{where}.{c} is {v}; every value must be finite")
             vals[i, j] = float(v)
@@ -284,14 +337,23 @@ def pairs_from_records(data: Any, source: str = "<json>", units: str | None = No
                              f"(pairs[0] {'has' if with_rz else 'has no'} 'rz')")
         if with_rz:
             v = rec["rz"]
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-                raise InputError(f"{where}.rz is not a finite number ({v!r})")
+            if (isinstance(v, bool) or not isinstance(v, (int, float)) or (isinstance(v, int) and abs(v) > 1e300)
+                    or not math.isfinite(v)):
+                raise InputError(f"{where}.rz is not a finite number ({_short_repr(v)})")
             rz[i] = float(v)
-        ids.append(str(rec.get("id", i)))
+        rid = rec.get("id", i)
+        if isinstance(rid, (dict, list)):
+            raise InputError(f"{where}.id must be a string or a number; got {type(rid).__name__}")
+        ids.append(str(rid))
     try:
         return _make(vals[:, :2], vals[:, 2:], ids, units or file_units or "mm", source, None, rz)
     except InputError as exc:
         raise InputError(str(exc)) from None
+
+
+def _short_repr(v: Any) -> str:
+    r = repr(v)
+    return r if len(r) <= 40 else r[:37] + "..."
 
 
 def pairs_from_arrays(uv: Any, xyz: Any, ids: Sequence[Any] | None = None, units: str = "mm",

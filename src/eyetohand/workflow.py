@@ -87,8 +87,16 @@ def list_images(paths: Iterable[str | Path]) -> list[Path]:
     InputError
         A path that does not exist, or a folder with no images.
     """
+    import stat as _stat
     out: list[Path] = []
     for p in map(Path, paths):
+        try:
+            mode = p.stat().st_mode
+        except (FileNotFoundError, NotADirectoryError):
+            raise InputError(f"{p}: no such file or folder") from None
+        if not (_stat.S_ISDIR(mode) or _stat.S_ISREG(mode)):
+            raise InputError(f"{p}: is not a regular file or a folder (a device, a FIFO or a socket); "
+                             "give image files")
         if p.is_dir():
             found = sorted((q for q in p.iterdir() if q.is_file() and q.suffix.lower() in IMAGE_EXTENSIONS),
                            key=lambda q: q.name)
