@@ -410,3 +410,118 @@ def test_input_file_size_limit(tmp_path, monkeypatch, capsys):
     p = tmp_path / "p.csv"
     p.write_text("u,v,x,y,z\n" + "1,2,3,4,5\n" * 200)
     refused(capsys, ["calibrate", p, "-o", tmp_path / "c.json"], "a file may hold at most", tmp_path)
+
+
+# --------------------------------------------------------------------------- 1, 5. calibration files checked
+
+def _edited(tmp_path, cal_dict, change):
+    d = json.loads(json.dumps(cal_dict))
+    change(d)
+    p = tmp_path / "edited.json"
+    p.write_text(json.dumps(d))
+    return p
+
+
+def _set(path, value=None, delete=False):
+    def change(d):
+        for k in path[:-1]:
+            d = d[k]
+        if delete:
+            del d[path[-1]]
+        else:
+            d[path[-1]] = value
+    return change
+
+
+def _scaled_param_and(rms_change):
+    def change(d):
+        d["model"]["params"][0] *= 1.5              # moves x by millimetres
+        rms_change(d)
+    return change
+
+
+@pytest.mark.parametrize("change, fragment", [
+    (_set(["model", "kind"], ["homography"]), "'model.kind' is ['homography']"),
+    (_set(["model", "state", "uv_norm"], delete=True), "'model.state.uv_norm' of model 'homography' is missing"),
+    (_set(["model", "state", "uv_norm"], "abc"), "'model.state.uv_norm' of model 'homography' must be a list of 3"),
+    (_set(["model", "state", "uv_norm"], [1.0, 2.0]), "must be a list of 3 finite numbers"),
+    (_set(["model", "state", "z0"], "167"), "'model.state.z0' of model 'homography' must be a finite number"),
+    (_set(["diagnostics", "outliers"], "x"), "'diagnostics.outliers' must be an object or null"),
+    (_set(["outliers"], "x"), "'outliers' must be an object or null"),
+    (_set(["selection"], "x"), "'selection' must be an object or null"),
+    (_scaled_param_and(_set(["metrics", "rms"], delete=True)), "'metrics.rms' must be a finite number"),
+    (_scaled_param_and(_set(["metrics", "rms"], None)), "'metrics.rms' must be a finite number"),
+    (_scaled_param_and(_set(["metrics", "rms"], "0.02")), "'metrics.rms' must be a finite number"),
+    (_scaled_param_and(_set(["metrics", "rms"], float("nan"))), "'metrics.rms' must be a finite number"),
+    (_scaled_param_and(lambda d: None), "the file was edited or damaged"),
+    (_set(["metrics", "max"], delete=True), "'metrics.max' must be a finite number"),
+    (_set(["metrics", "n"], 3), "'metrics.n' must be the number of pairs fitted (16)"),
+    (_set(["schema_version"], True), "'schema_version' must be a positive integer"),
+    (_set(["diagnostics", "hull"], [[0, 0]]), "'diagnostics.hull' must be a list of at least 3 points"),
+    (_set(["diagnostics", "hull"], [[0, 0], [1, 0], [0, "1"]]), "'diagnostics.hull' must be a list"),
+    (_set(["diagnostics", "warnings"], "look"), "'diagnostics.warnings' must be a list of strings"),
+    (_set(["diagnostics", "condition_number"], "big"), "'diagnostics.condition_number' must be a finite number"),
+    (_set(["diagnostics", "cv"], "x"), "'diagnostics.cv' must be an object or null"),
+    (_set(["created"], [2026]), "'created' must be a string"),
+    (_set(["model", "params", 0], 10 ** 400), "'model.params' holds a value that is not finite"),
+    (_set(["history"], [1, 10 ** 400]), "'history' must be a list of finite numbers"),
+])
+def test_edited_calibration_refused_by_map_and_report(tmp_path, cal_dict, points, capsys, change, fragment):
+    p = _edited(tmp_path, cal_dict, change)
+    refused(capsys, ["map", p, points, "-o", tmp_path / "out.csv"], fragment, tmp_path)
+    refused(capsys, ["report", p, "-o", tmp_path / "rep"], fragment, tmp_path)
+
+
+def test_unedited_calibration_still_loads(tmp_path, calfile, points, capsys):
+    assert main(["map", str(calfile), str(points)]) == 0
+    hull_free = _edited(tmp_path, json.loads(calfile.read_text()), _set(["diagnostics", "hull"], delete=True))
+    assert main(["map", str(hull_free), str(points)]) == 0
+    capsys.readouterr()
+
+
+def _fitted_states():
+    from eyetohand.fit import fit_model
+    from eyetohand.models import MODELS
+    from eyetohand.simulate.cell import get_cell
+    one, _ = get_cell("paper-like").calibration_pairs(seed=0)
+    two, _ = get_cell("two-heights").calibration_pairs(seed=0)
+    out = {}
+    for kind, cls in MODELS.items():
+        out[kind] = fit_model(cls, two if kind.startswith("multiheight") else one, "none").model.to_dict()
+    return out
+
+
+REQUIRED_STATE = {"affine": ["uv_norm", "xy_norm"], "similarity": ["uv_norm", "xy_norm"],
+                  "homography": ["uv_norm", "xy_norm"], "poly2": ["uv_norm", "xy_norm"],
+                  "poly3": ["uv_norm", "xy_norm"], "lens": ["distortion_norm", "xy_norm"],
+                  "lens-k1": ["distortion_norm", "xy_norm"], "multiheight": ["distortion_norm", "xyz_norm", "z_range"],
+                  "multiheight-lens": ["distortion_norm", "xyz_norm", "z_range"],
+                  "multiheight-k1": ["distortion_norm", "xyz_norm", "z_range"], "paper": []}
+
+
+def test_every_model_checks_its_state():
+    from eyetohand.errors import CalibrationFileError
+    from eyetohand.models import MODELS, model_from_dict
+    states = _fitted_states()
+    assert set(REQUIRED_STATE) == set(MODELS)
+    for kind, d in states.items():
+        model_from_dict(d)                                         # as saved: loads
+        for key in REQUIRED_STATE[kind]:
+            for bad in (None, "x", [1.0], [float("nan")] * len(d["state"][key])):
+                e = json.loads(json.dumps(d))
+                if bad is None:
+                    del e["state"][key]
+                else:
+                    e["state"][key] = bad
+                with pytest.raises(CalibrationFileError, match=rf"'model.state.{key}' of model '{kind}'"):
+                    model_from_dict(e)
+        for key, bad in (("z_tol", "x"), ("z_tol", -1.0), ("solve", 3), ("condition_number", "x")):
+            if key in d["state"]:
+                e = json.loads(json.dumps(d))
+                e["state"][key] = bad
+                with pytest.raises(CalibrationFileError, match=rf"'model.state.{key}'"):
+                    model_from_dict(e)
+    e = json.loads(json.dumps(states["similarity"]))
+    e["state"]["reflect"] = "no"
+    with pytest.raises(CalibrationFileError, match="'model.state.reflect' of model 'similarity' must be true or false"):
+        model_from_dict(e)

@@ -219,7 +219,7 @@ class Calibration:
         if data.get("schema") != SCHEMA:
             raise bad(f"not an eyetohand calibration ('schema' is {data.get('schema')!r}, expected {SCHEMA!r})")
         ver = data.get("schema_version")
-        if not isinstance(ver, int) or ver < 1:
+        if not isinstance(ver, int) or isinstance(ver, bool) or ver < 1:
             raise bad("'schema_version' must be a positive integer")
         if ver > SCHEMA_VERSION:
             raise bad(f"written by a newer eyetohand (schema version {ver}); this one reads up to {SCHEMA_VERSION}")
@@ -238,15 +238,22 @@ class Calibration:
         except CalibrationFileError as exc:
             raise bad(str(exc)) from None
         hist = data.get("history", [])
-        if not isinstance(hist, list) or not all(isinstance(f, (int, float)) and not isinstance(f, bool)
-                                                 for f in hist):
-            raise bad("'history' must be a list of numbers")
+        if not isinstance(hist, list) or not all(_finite(f) for f in hist):
+            raise bad("'history' must be a list of finite numbers")
+        for key in ("created", "eyetohand_version"):
+            if not isinstance(data.get(key, ""), str):
+                raise bad(f"{key!r} must be a string")
         diagnostics = data.get("diagnostics", {})
         if diagnostics is None:
             diagnostics = {}
         if not isinstance(diagnostics, dict):
             raise bad("'diagnostics' must be an object")
         diagnostics = dict(diagnostics)
+        _check_diagnostics(diagnostics, bad)
+        for key in ("outliers", "selection", "tool_offset"):
+            for where, rec in ((key, data.get(key)), (f"diagnostics.{key}", diagnostics.get(key))):
+                if rec is not None and not isinstance(rec, dict):
+                    raise bad(f"{where!r} must be an object or null")
         # schema 1 kept the outlier report and the selection inside the diagnostics
         outl = data.get("outliers", diagnostics.pop("outliers", None)) if ver >= 2 else diagnostics.pop("outliers", None)
         sel = data.get("selection", diagnostics.pop("selection", None)) if ver >= 2 else diagnostics.pop("selection", None)
@@ -260,15 +267,22 @@ class Calibration:
             tool_offset = None if toff is None else ToolOffset.from_dict(toff)
             if tool_offset is not None and pairs.rz is None:
                 raise ValueError("'tool_offset' is given but the pairs have no tool angle 'rz'")
-        except (ValueError, TypeError, KeyError) as exc:
+        except (ValueError, TypeError, KeyError, AttributeError) as exc:
             raise bad(str(exc) if isinstance(exc, ValueError) else f"a malformed record ({exc!r})") from None
         cal = cls(model=model, pairs=pairs, optimizer=optim, metrics=data["metrics"], outliers=report,
                   selection=selection, tool_offset=tool_offset, diagnostics=diagnostics,
                   created=str(data.get("created", "")), eyetohand_version=str(data.get("eyetohand_version", "?")))
         # the parameters must reproduce the stored fit: catches edited or truncated files
         stored = data["metrics"].get("rms")
-        if isinstance(stored, bool) or not isinstance(stored, (int, float)) or not np.isfinite(stored):
+        if not _finite(stored):
             raise bad("'metrics.rms' must be a finite number (the rms the parameters give on the pairs fitted)")
+        for key in ("mean", "max"):
+            if not _finite(data["metrics"].get(key)):
+                raise bad(f"'metrics.{key}' must be a finite number")
+        n = data["metrics"].get("n")
+        n_fit = int(cal.inliers.sum())
+        if not isinstance(n, int) or isinstance(n, bool) or n != n_fit:
+            raise bad(f"'metrics.n' must be the number of pairs fitted ({n_fit}); the file says {n!r}")
         with np.errstate(all="ignore"):
             now = residual_metrics(cal.residuals()[cal.inliers])["rms"]
         if not np.isfinite(now) or abs(now - stored) > 1e-6 * max(1.0, abs(stored)) + 1e-9:
@@ -308,6 +322,42 @@ class Calibration:
             out += (f"\ntool angle: every pair at rz = {self.tool_angle:g}; the target's offset from the robot's "
                     "point is not identifiable, and the map holds at that angle only")
         return out
+
+
+def _finite(v: Any) -> bool:
+    """``v`` is a finite JSON number (not a bool, not an integer too large for a float)."""
+    return (isinstance(v, (int, float)) and not isinstance(v, bool) and abs(v) < 1e308
+            and bool(np.isfinite(float(v))))
+
+
+def _check_diagnostics(d: dict[str, Any], bad: Any) -> None:
+    """The diagnostics fields the tools read, checked (``bad(message)`` makes the error)."""
+    hull = d.get("hull")
+    if hull is not None:
+        ok = (isinstance(hull, list) and len(hull) >= 3
+              and all(isinstance(p, list) and len(p) == 2 and all(_finite(c) for c in p) for p in hull))
+        if not ok:
+            raise bad("'diagnostics.hull' must be a list of at least 3 points [u, v] of finite numbers, or absent")
+    warns = d.get("warnings")
+    if warns is not None and not (isinstance(warns, list) and all(isinstance(w, str) for w in warns)):
+        raise bad("'diagnostics.warnings' must be a list of strings")
+    for key in ("condition_number", "noise_sigma"):
+        v = d.get(key)
+        if v is not None and not _finite(v):
+            raise bad(f"'diagnostics.{key}' must be a finite number or null")
+    dof = d.get("dof")
+    if dof is not None and (not isinstance(dof, int) or isinstance(dof, bool) or dof < 0):
+        raise bad("'diagnostics.dof' must be a non-negative integer or null")
+    for key in ("cv", "uncertainty"):
+        rec = d.get(key)
+        if rec is None:
+            continue
+        if not isinstance(rec, dict):
+            raise bad(f"'diagnostics.{key}' must be an object or null")
+        for k, v in rec.items():
+            if k in ("rms", "se", "max", "noise_sigma", "predicted_error_rms_at_pairs",
+                     "predicted_error_max_at_pairs", "ssr") and v is not None and not _finite(v):
+                raise bad(f"'diagnostics.{key}.{k}' must be a finite number or null")
 
 
 def calibrate(pairs: PointPairs, model: str = "auto", optimizer: str = "lsq", seed: int | None = 0,

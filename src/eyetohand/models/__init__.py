@@ -58,6 +58,8 @@ def model_from_dict(data: Any) -> Model:
     params = data.get("params")
     if not isinstance(params, list) or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in params):
         raise CalibrationFileError("'model.params' must be a list of numbers")
+    if any(isinstance(v, int) and abs(v) > 1e308 for v in params):     # beyond float: not finite
+        raise CalibrationFileError("'model.params' holds a value that is not finite")
     arr = np.asarray(params, dtype=float)
     if not np.isfinite(arr).all():
         raise CalibrationFileError("'model.params' holds a value that is not finite")

@@ -19,7 +19,7 @@ import numpy as np
 from .. import numerics
 from ..errors import DegenerateError
 from ..pairs import PointPairs
-from .base import Model, planar_state
+from .base import Model, check_state, planar_state
 
 #: points per chunk in the single-parameter-vector forward: temporaries stay in cache
 CHUNK = 1 << 14
@@ -125,6 +125,12 @@ class AffineModel(PlanarFastForward):
     """Affine map pixel -> robot (x, y) at one working height (6 parameters)."""
 
     kind = "affine"
+
+    @classmethod
+    def from_state(cls, params: Any, state: dict[str, Any]) -> "Model":
+        """The stored model, its state checked: the normalisations ``uv_norm`` and ``xy_norm``."""
+        check_state(cls.kind, state, {"uv_norm": 3, "xy_norm": 3}, None)
+        return super().from_state(params, state)
     #: the fit is already the least-squares estimate in robot units
     fit_is_least_squares = True
     #: x and y are linear in the parameters: cross-validation by the hat matrix is exact

@@ -17,7 +17,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from .. import numerics
-from ..errors import DegenerateError, InputError, MappingError
+from ..errors import CalibrationFileError, DegenerateError, InputError, MappingError
 from ..io import jsonable
 from ..pairs import PointPairs, check_geometry
 
@@ -246,11 +246,64 @@ class Model(ABC):
 
     @classmethod
     def from_state(cls, params: np.ndarray, state: dict[str, Any]) -> "Model":
-        """The model with parameter vector ``params`` and ``state`` as stored in a file."""
+        """The model with parameter vector ``params`` and ``state`` as stored in a file, the
+        state checked (CalibrationFileError naming the field).  Subclasses check their own
+        fields (:func:`check_state`) and then call this, which checks the common ones."""
+        check_state(cls.kind, state, {}, COMMON_STATE)
         return cls(params, state)
 
     def __repr__(self) -> str:
         return f"<{type(self).__name__} {self.kind} with {self.n_params} parameters>"
+
+
+#: state fields any model may hold, and their type (see :func:`check_state`)
+COMMON_STATE: dict[str, Any] = {"z0": "number", "z_tol": "number", "condition_number": "number?",
+                                "solve": "str"}
+
+
+def check_state(kind: str, state: Any, required: dict[str, Any], optional: dict[str, Any] | None = None) -> None:
+    """CalibrationFileError unless the stored ``state`` of model ``kind`` holds every field of
+    ``required`` and the fields of ``optional`` it holds are well-typed.
+
+    A field's type is an int ``n`` (a list of ``n`` finite numbers), ``"numbers"`` (a list of
+    finite numbers), ``"number"`` (a finite number), ``"number?"`` (a finite number or null),
+    ``"str"`` or ``"bool"``."""
+    if not isinstance(state, dict):
+        raise CalibrationFileError("'model.state' must be an object")
+
+    def finite(v: Any) -> bool:
+        return (isinstance(v, (int, float)) and not isinstance(v, bool)
+                and abs(v) < 1e308 and bool(np.isfinite(float(v))))
+
+    for fields, needed in ((required, True), (optional or {}, False)):
+        for key, typ in fields.items():
+            where = f"'model.state.{key}' of model {kind!r}"
+            if key not in state:
+                if needed:
+                    raise CalibrationFileError(f"{where} is missing")
+                continue
+            v = state[key]
+            if isinstance(typ, int) and not isinstance(typ, bool):
+                if not (isinstance(v, list) and len(v) == typ and all(finite(x) for x in v)):
+                    raise CalibrationFileError(f"{where} must be a list of {typ} finite numbers")
+            elif typ == "numbers":
+                if not (isinstance(v, list) and all(finite(x) for x in v)):
+                    raise CalibrationFileError(f"{where} must be a list of finite numbers")
+            elif typ == "number":
+                if not finite(v):
+                    raise CalibrationFileError(f"{where} must be a finite number")
+            elif typ == "number?":
+                if v is not None and not finite(v):
+                    raise CalibrationFileError(f"{where} must be a finite number or null")
+            elif typ == "str":
+                if not isinstance(v, str):
+                    raise CalibrationFileError(f"{where} must be a string")
+            elif typ == "bool":
+                if not isinstance(v, bool):
+                    raise CalibrationFileError(f"{where} must be true or false")
+    tol = state.get("z_tol")
+    if finite(tol) and tol < 0:
+        raise CalibrationFileError(f"'model.state.z_tol' of model {kind!r} must not be negative")
 
 
 def height_groups(pairs: PointPairs) -> np.ndarray:

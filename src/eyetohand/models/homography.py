@@ -20,7 +20,7 @@ from ..errors import DegenerateError
 from ..pairs import PointPairs
 from .affine import (PlanarFastForward, apply_norm, norm_state, projective_coefs,
                      raw_matrix)
-from .base import planar_state
+from .base import Model, check_state, planar_state
 
 NAMES = ["h11", "h12", "h13", "h21", "h22", "h23", "h31", "h32"]
 
@@ -44,6 +44,12 @@ class HomographyModel(PlanarFastForward):
     """Plane-to-plane homography pixel -> robot x, y at one working height (8 parameters)."""
 
     kind = "homography"
+
+    @classmethod
+    def from_state(cls, params: Any, state: dict[str, Any]) -> "Model":
+        """The stored model, its state checked: the normalisations ``uv_norm`` and ``xy_norm``."""
+        check_state(cls.kind, state, {"uv_norm": 3, "xy_norm": 3}, None)
+        return super().from_state(params, state)
     summary = "homography pixel -> robot plane (8 parameters, normalised DLT)"
     param_names = NAMES
 

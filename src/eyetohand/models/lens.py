@@ -32,7 +32,7 @@ import numpy as np
 from ..errors import DegenerateError, InputError
 from ..pairs import PointPairs
 from .affine import apply_norm, norm_state
-from .base import Model, planar_state
+from .base import Model, check_state, planar_state
 from .homography import NAMES as H_NAMES, solve_dlt
 
 DIST_NAMES = ["k1", "k2", "p1", "p2"]
@@ -171,6 +171,12 @@ class LensModel(Model):
     """Homography with radial (k1, k2) and tangential (p1, p2) distortion (12 parameters)."""
 
     kind = "lens"
+
+    @classmethod
+    def from_state(cls, params: Any, state: dict[str, Any]) -> "Model":
+        """The stored model, its state checked: the normalisations ``distortion_norm`` and ``xy_norm``."""
+        check_state(cls.kind, state, {"distortion_norm": 3, "xy_norm": 3}, None)
+        return super().from_state(params, state)
     #: the linear fit sets the distortion to zero: the fit pipeline refines all parameters
     needs_refinement = True
     fit_is_least_squares = True

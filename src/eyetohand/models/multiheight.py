@@ -29,7 +29,7 @@ from .. import numerics
 from ..errors import DegenerateError
 from ..pairs import PointPairs, check_geometry
 from .affine import CHUNK
-from .base import Model, height_groups
+from .base import Model, check_state, height_groups
 from .lens import DIST_NAMES, LENS_CHUNK, distortion_state, full_distortion, split_params, undistort
 
 P_NAMES = [f"p{r}{c}" for r in (1, 2, 3) for c in (1, 2, 3, 4)][:11]
@@ -58,6 +58,12 @@ def solve_dlt3(pn: np.ndarray, Xn: np.ndarray, kind: str, pairs: PointPairs) -> 
 
 
 class _MultiHeight(Model):
+
+    @classmethod
+    def from_state(cls, params: Any, state: dict[str, Any]) -> "Model":
+        """The stored model, its state checked: the normalisations ``distortion_norm``, ``xyz_norm`` and the heights ``z_range``."""
+        check_state(cls.kind, state, {"distortion_norm": 3, "xyz_norm": 4, "z_range": 2}, {"heights": "numbers"})
+        return super().from_state(params, state)
     multi_height = True
     #: the DLT is algebraic (and sets any distortion to zero): the fit pipeline refines it
     needs_refinement = True

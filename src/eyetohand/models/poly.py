@@ -17,7 +17,7 @@ import numpy as np
 
 from ..pairs import PointPairs
 from .affine import PlanarFastForward, apply_norm, check_rank, lstsq_cond, norm_state
-from .base import planar_state
+from .base import Model, check_state, planar_state
 
 
 def terms(degree: int) -> list[tuple[int, int]]:
@@ -35,6 +35,12 @@ def _name(i: int, j: int) -> str:
 
 
 class _PolyModel(PlanarFastForward):
+
+    @classmethod
+    def from_state(cls, params: Any, state: dict[str, Any]) -> "Model":
+        """The stored model, its state checked: the normalisations ``uv_norm`` and ``xy_norm``."""
+        check_state(cls.kind, state, {"uv_norm": 3, "xy_norm": 3}, None)
+        return super().from_state(params, state)
     #: the fit is already the least-squares estimate in robot units
     fit_is_least_squares = True
     #: x and y are linear in the parameters: cross-validation by the hat matrix is exact

@@ -29,13 +29,19 @@ from ..errors import DegenerateError, InputError
 from ..pairs import PointPairs
 from .affine import (AffineModel, PlanarFastForward, apply_norm, norm_state, projective_coefs,
                      raw_matrix)
-from .base import planar_state
+from .base import Model, check_state, planar_state
 
 
 class SimilarityModel(PlanarFastForward):
     """Rotation + uniform scale + translation (+ reflection) pixel -> robot x, y (4 parameters)."""
 
     kind = "similarity"
+
+    @classmethod
+    def from_state(cls, params: Any, state: dict[str, Any]) -> "Model":
+        """The stored model, its state checked: the normalisations ``uv_norm``, ``xy_norm`` and the flag ``reflect``."""
+        check_state(cls.kind, state, {"uv_norm": 3, "xy_norm": 3}, {"reflect": "bool", "affine_determinant": "number?"})
+        return super().from_state(params, state)
     #: the fit is already the least-squares estimate in robot units
     fit_is_least_squares = True
     #: x and y are linear in the parameters: cross-validation by the hat matrix is exact
