@@ -525,3 +525,98 @@ def test_every_model_checks_its_state():
     e["state"]["reflect"] = "no"
     with pytest.raises(CalibrationFileError, match="'model.state.reflect' of model 'similarity' must be true or false"):
         model_from_dict(e)
+
+
+# --------------------------------------------------------------------------- 7. a pixel limit before decoding
+
+def _png_header(path, w, h):
+    """A PNG whose header says w x h (8-bit grey) followed by a token of image data: what a
+    decoder would allocate for is in the header, so nothing more is needed to test the limit."""
+    import struct
+    import zlib
+
+    def chunk(kind, data):
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+    ihdr = struct.pack(">IIBBBBB", w, h, 8, 0, 0, 0, 0)
+    path.write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", zlib.compress(b"\0" * 1000))
+                     + chunk(b"IEND", b""))
+    return path
+
+
+def _jpeg_claiming(path, w, h):
+    """A real 16 x 16 JPEG whose frame header is patched to claim w x h."""
+    import io
+    from PIL import Image
+    buf = io.BytesIO()
+    Image.new("L", (16, 16), 128).save(buf, format="JPEG")
+    data = bytearray(buf.getvalue())
+    i = data.index(b"\xff\xc0")
+    data[i + 5:i + 7] = h.to_bytes(2, "big")
+    data[i + 7:i + 9] = w.to_bytes(2, "big")
+    path.write_bytes(bytes(data))
+    return path
+
+
+@pytest.fixture()
+def no_decoding(monkeypatch):
+    import eyetohand.detect as det
+
+    def refuse(*a, **k):
+        raise AssertionError("the image was decoded")
+    monkeypatch.setattr(det.cv2, "imdecode", refuse)
+
+
+@pytest.mark.parametrize("make, name", [(_png_header, "big.png"), (_jpeg_claiming, "big.jpg")])
+def test_huge_image_refused_before_decoding(tmp_path, capsys, no_decoding, make, name):
+    import csv as _csv
+    from eyetohand.detect import UNREADABLE, detect_file
+    img = make(tmp_path / name, 20000, 20000)
+    d = detect_file(img)
+    assert d.status == UNREADABLE
+    assert f"{name}: 20000 x 20000 pixels (400 megapixels); images of at most 50 megapixels" in d.message
+    out = tmp_path / "d.csv"
+    assert main(["detect", str(img), "-o", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "400 megapixels" in err and "Traceback" not in err
+    assert [r["status"] for r in _csv.DictReader(out.open())] == [UNREADABLE]
+
+
+def test_map_of_a_huge_image_is_one_line(tmp_path, calfile, capsys, no_decoding):
+    img = _png_header(tmp_path / "big.png", 20000, 20000)
+    refused(capsys, ["map", calfile, img], "big.png: 20000 x 20000 pixels (400 megapixels)", tmp_path)
+
+
+def test_pixel_limit_is_configurable(tmp_path, capsys):
+    import cv2
+    import numpy as np
+    from eyetohand.detect import UNREADABLE, detect_file
+    img = tmp_path / "small.png"
+    cv2.imwrite(str(img), np.full((100, 200), 200, np.uint8))
+    assert detect_file(img, max_pixels=19_999).status == UNREADABLE
+    assert "20000 pixels" not in detect_file(img, max_pixels=19_999).message  # 200 x 100 as read
+    assert "200 x 100 pixels" in detect_file(img, max_pixels=19_999).message
+    assert detect_file(img, max_pixels=20_000).status != UNREADABLE
+    out = tmp_path / "d.csv"
+    assert main(["detect", str(img), "-o", str(out), "--max-megapixels", "0.01", "--allow-missing"]) == 0
+    assert "200 x 100 pixels" in capsys.readouterr().err
+    refused(capsys, ["detect", img, "-o", out, "--max-megapixels", "-1"], "--max-megapixels must be a positive")
+
+
+def test_huge_bmp_and_tiff_headers(tmp_path, no_decoding):
+    import io
+    import struct
+    from PIL import Image
+    from eyetohand.detect import UNREADABLE, detect_file
+    bmp = tmp_path / "big.bmp"
+    bmp.write_bytes(b"BM" + b"\0" * 16 + struct.pack("<ii", 20000, -20000) + b"\0" * 64)
+    assert "20000 x 20000 pixels" in detect_file(bmp).message
+    buf = io.BytesIO()
+    Image.new("L", (16, 16)).save(buf, format="TIFF")
+    data = buf.getvalue()
+    for tag in (256, 257):                                   # ImageWidth, ImageLength
+        data = data.replace(struct.pack("<HHII", tag, 4, 1, 16), struct.pack("<HHII", tag, 4, 1, 20000))
+    assert data.count(struct.pack("<I", 20000)) == 2
+    tif = tmp_path / "big.tif"
+    tif.write_bytes(data)
+    d = detect_file(tif)
+    assert d.status == UNREADABLE and "400 megapixels" in d.message

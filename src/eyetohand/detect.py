@@ -96,6 +96,13 @@ STATUSES = (OK, NO_TARGET, NO_CIRCLE, CUT, HIDDEN, TWO, UNREADABLE)
 
 #: file name extensions read as images (lower case)
 IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
+#: largest image decoded, pixels (width x height; 50 megapixels: an 8-bit colour image of this
+#: size takes 150 MB decoded, and detection a few times that).  The size is read from the file's
+#: header before decoding; larger images are refused (``max_pixels`` of :func:`read_image`,
+#: ``eyetohand detect --max-megapixels``)
+MAX_PIXELS = 50_000_000
+#: largest image file read, bytes
+MAX_IMAGE_BYTES = 512 * 2 ** 20
 
 
 @dataclass
@@ -176,24 +183,100 @@ def to_gray(image: Any) -> np.ndarray:
     raise InputError(f"`image` has unsupported dtype {image.dtype}")
 
 
-def read_image(path: str | Path) -> np.ndarray | None:
-    """The image at ``path`` as read by OpenCV (any depth, grayscale or colour), or None."""
+class ImageTooLarge(InputError):
+    """An image whose header declares more pixels than the limit (nothing was decoded)."""
+
+
+def image_size(data: bytes) -> tuple[int, int] | None:
+    """(width, height) declared by the header of an encoded image, without decoding it;
+    None when the header cannot be read.  PNG, JPEG and BMP headers are read here, other
+    formats (TIFF) by Pillow (installed with matplotlib), which reads headers lazily."""
+    if data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) >= 24 and data[12:16] == b"IHDR":
+        return int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big")
+    if data[:2] == b"\xff\xd8":
+        return _jpeg_size(data)
+    if data[:2] == b"BM" and len(data) >= 26:
+        w = int.from_bytes(data[18:22], "little", signed=True)
+        h = int.from_bytes(data[22:26], "little", signed=True)
+        return abs(w), abs(h)
     try:
-        data = np.fromfile(str(path), dtype=np.uint8)
-    except OSError:
+        import io as _io
+        import re
+        import warnings
+        from PIL import Image
+    except ImportError:  # pragma: no cover - Pillow comes with matplotlib
         return None
-    if data.size == 0:
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            with Image.open(_io.BytesIO(data)) as im:
+                return int(im.size[0]), int(im.size[1])
+    except Image.DecompressionBombError as exc:     # Pillow's own limit, far above ours
+        m = re.search(r"\((\d+) pixels\)", str(exc))
+        return (int(m.group(1)), 1) if m else (2 ** 40, 1)
+    except Exception:                     # not an image Pillow knows: OpenCV may still decode it
         return None
-    return cv2.imdecode(data, cv2.IMREAD_ANYDEPTH | cv2.IMREAD_ANYCOLOR)
 
 
-def detect_file(path: str | Path, **options: Any) -> Detection:
+def _jpeg_size(data: bytes) -> tuple[int, int] | None:
+    """(width, height) of the first frame header (SOF0-SOF15 but DHT, JPG and DAC) of a JPEG."""
+    i, n = 2, len(data)
+    while i + 4 <= n:
+        if data[i] != 0xFF:
+            return None
+        marker = data[i + 1]
+        if marker == 0xFF:                  # fill byte
+            i += 1
+            continue
+        if marker in (0xD8, 0x01) or 0xD0 <= marker <= 0xD7:
+            i += 2
+            continue
+        length = int.from_bytes(data[i + 2:i + 4], "big")
+        if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):
+            if i + 9 > n:
+                return None
+            return int.from_bytes(data[i + 7:i + 9], "big"), int.from_bytes(data[i + 5:i + 7], "big")
+        if marker == 0xDA:                  # start of scan before any frame header
+            return None
+        i += 2 + length
+    return None
+
+
+def read_image(path: str | Path, max_pixels: int | None = None) -> np.ndarray | None:
+    """The image at ``path`` as read by OpenCV (any depth, grayscale or colour), or None.
+
+    Only a regular file is read (not a FIFO or a device), of at most :data:`MAX_IMAGE_BYTES`;
+    its header's size is checked against ``max_pixels`` (default :data:`MAX_PIXELS`) before
+    it is decoded: :class:`ImageTooLarge` when above.
+    """
+    from .io import read_input_bytes
+    limit = MAX_PIXELS if max_pixels is None else int(max_pixels)
+    try:
+        raw = read_input_bytes(path, what="image", max_bytes=MAX_IMAGE_BYTES)
+    except (InputError, OSError):
+        return None
+    if not raw:
+        return None
+    size = image_size(raw)
+    if size is not None and size[0] * size[1] > limit:
+        w, h = size
+        shown = f"{w} x {h} pixels ({w * h / 1e6:.0f} megapixels)" if h > 1 else f"{w / 1e6:.0f} megapixels"
+        raise ImageTooLarge(f"{Path(path).name}: {shown}; images of at most {limit / 1e6:g} megapixels "
+                            "are decoded (--max-megapixels)")
+    return cv2.imdecode(np.frombuffer(raw, dtype=np.uint8), cv2.IMREAD_ANYDEPTH | cv2.IMREAD_ANYCOLOR)
+
+
+def detect_file(path: str | Path, max_pixels: int | None = None, **options: Any) -> Detection:
     """:func:`detect_target` on the image file ``path`` (PNG, JPEG, BMP, TIFF, ...).
 
-    A file that does not exist or cannot be decoded gives status
-    ``"unreadable image"``, not an exception.
+    A file that does not exist, cannot be decoded, or whose header declares more than
+    ``max_pixels`` (default :data:`MAX_PIXELS`) gives status ``"unreadable image"``, not an
+    exception.
     """
-    img = read_image(path)
+    try:
+        img = read_image(path, max_pixels)
+    except ImageTooLarge as exc:
+        return _fail(UNREADABLE, str(exc))
     if img is None:
         return _fail(UNREADABLE, f"{Path(path).name}: cannot be read as an image")
     try:

@@ -39,7 +39,7 @@ from typing import Any, Iterable, Sequence
 
 import numpy as np
 
-from .detect import IMAGE_EXTENSIONS, OK, Detection, detect_file, draw_detection
+from .detect import IMAGE_EXTENSIONS, OK, UNREADABLE, Detection, detect_file, draw_detection
 from .errors import InputError
 from .io import atomic_write_bytes, atomic_write_text
 from .pairs import PointPairs, parse_number, pairs_from_arrays, read_table
@@ -157,7 +157,12 @@ def write_overlays(folder: str | Path, results: Sequence[tuple[Path, Detection]]
     written: list[Path] = []
     used: dict[str, int] = {}
     for path, det in results:
-        img = read_image(path)
+        if det.status == UNREADABLE:
+            continue
+        try:
+            img = read_image(path, max_pixels=2 ** 62)     # detection already read it within its limit
+        except InputError:
+            continue
         if img is None:
             continue
         stem = Path(path).stem

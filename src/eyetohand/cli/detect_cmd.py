@@ -21,16 +21,26 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--max-radius", type=float, default=None, help="largest circle radius in px (default: 50)")
     p.add_argument("--allow-missing", action="store_true",
                    help="exit 0 even if some images have no target")
+    p.add_argument("--max-megapixels", type=float, default=None,
+                   help="refuse images larger than this, read from the file's header before decoding "
+                        "(default: 50)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
+    from ..detect import UNREADABLE
+    from ..errors import InputError
+    from ..io import check_output
     from ..workflow import detect_images, list_images, write_detections, write_overlays
 
+    if args.max_megapixels is not None and not 0 < args.max_megapixels < 1e9:
+        raise InputError(f"--max-megapixels must be a positive number of megapixels; got {args.max_megapixels:g}")
     paths = list_images(args.images)
+    check_output(args.output, paths)
+    extra = {} if args.max_megapixels is None else {"max_pixels": int(args.max_megapixels * 1e6)}
     results = detect_images(paths, progress=not args.quiet, polarity=args.polarity,
-                            min_radius=args.min_radius, max_radius=args.max_radius)
+                            min_radius=args.min_radius, max_radius=args.max_radius, **extra)
     write_detections(args.output, results)
     missing = [(p, d) for p, d in results if not d.ok]
     print(f"{len(results) - len(missing)} of {len(results)} images with a target; wrote {args.output}")
@@ -38,7 +48,8 @@ def run(args: argparse.Namespace) -> int:
         written = write_overlays(args.overlay, results)
         print(f"wrote {len(written)} overlays to {args.overlay}")
     for p, d in missing:
-        print(f"{p}: {d.status}", file=sys.stderr)
+        why = f" ({d.message})" if d.status == UNREADABLE and d.message else ""   # too large, not an image
+        print(f"{p}: {d.status}{why}", file=sys.stderr)
     if missing and not args.allow_missing:
         print(f"eyetohand detect: {len(missing)} image(s) without a target (use --allow-missing to accept)",
               file=sys.stderr)
