@@ -620,3 +620,13 @@ def test_huge_bmp_and_tiff_headers(tmp_path, no_decoding):
     tif.write_bytes(data)
     d = detect_file(tif)
     assert d.status == UNREADABLE and "400 megapixels" in d.message
+
+
+def test_broken_pipe_while_mapping_to_stdout(tmp_path, calfile):
+    pts = tmp_path / "many.csv"
+    pts.write_text("u,v\n" + "".join(f"{500 + i % 300},{900 + i // 300}\n" for i in range(3000)))
+    r = subprocess.run(f"{sys.executable} -m eyetohand map {calfile} {pts} | head -c 0; "
+                       "exit ${PIPESTATUS[0]}", shell=True, executable="/bin/bash", capture_output=True, text=True,
+                       timeout=120, env={**os.environ, "PYTHONPATH": SRC, "OPENBLAS_NUM_THREADS": "1"})
+    assert r.returncode == 2, r.stderr
+    assert "Traceback" not in r.stderr and "BrokenPipe" not in r.stderr and "Exception ignored" not in r.stderr
