@@ -251,10 +251,12 @@ def test_stale_temporary_files_are_removed(tmp_path):
     live = tmp_path / f".c.json.{os.getppid()}.01234567.tmp"
     old_style = tmp_path / ".c.json.k3j4h5g6.tmp"            # mkstemp's name, from earlier versions
     other = tmp_path / f".other.json.{dead}.0a1b2c3d.tmp"
-    for p in (stale_dead, fresh_dead, live, old_style, other):
+    users = tmp_path / ".c.json.backup-before-edit.tmp"       # a name of the user's, not ours
+    for p in (stale_dead, fresh_dead, live, old_style, other, users):
         p.write_text("partial")
     _age(stale_dead, STALE_DEAD_SECONDS + 5)
     _age(other, STALE_SECONDS + 5)
+    _age(users, STALE_SECONDS + 5)
     _age(live, STALE_DEAD_SECONDS + 5)
     _age(old_style, STALE_SECONDS + 5)
     atomic_write_text(out, "new")
@@ -263,6 +265,7 @@ def test_stale_temporary_files_are_removed(tmp_path):
     assert fresh_dead.exists()                 # its writer may be in another pid namespace: wait
     assert live.exists()                       # a running writer's file is never touched
     assert other.exists()                      # another target's: not ours to judge
+    assert users.exists()
 
 
 def test_a_killed_write_leaves_a_file_the_next_write_removes(tmp_path):
@@ -630,3 +633,16 @@ def test_broken_pipe_while_mapping_to_stdout(tmp_path, calfile):
                        timeout=120, env={**os.environ, "PYTHONPATH": SRC, "OPENBLAS_NUM_THREADS": "1"})
     assert r.returncode == 2, r.stderr
     assert "Traceback" not in r.stderr and "BrokenPipe" not in r.stderr and "Exception ignored" not in r.stderr
+
+
+def test_json_depth_counted_outside_strings_and_across_chunks():
+    from eyetohand.errors import InputError
+    from eyetohand.pairs import MAX_JSON_DEPTH, load_json
+    n = MAX_JSON_DEPTH - 1                                   # inside the outer object
+    ok = '{"s": "' + "[" * 1000 + '", "a": ' + "[" * n + "]" * n + "}"
+    assert load_json(ok, "f.json")["s"] == "[" * 1000       # brackets inside a string do not count
+    deep = '{"pad": "' + " " * (3 << 20) + '", "a": ' + "[" * MAX_JSON_DEPTH + "]" * MAX_JSON_DEPTH + "}"
+    with pytest.raises(InputError, match=f"f.json: JSON nested {MAX_JSON_DEPTH + 1} levels deep"):
+        load_json(deep, "f.json")
+    escaped = '{"s": "a\\"[[[[", "t": [1]}'
+    assert load_json(escaped, "f.json")["t"] == [1]

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 import secrets
 import stat
 import time
@@ -151,6 +152,11 @@ def read_input_text(path: str | Path, error: type[Exception] = InputError, what:
         raise error(f"{path}: not a text file (line {line} cannot be read as UTF-8)") from None
 
 
+#: the middle of our temporary files' names: PID.RANDOM (8 hex digits), or tempfile.mkstemp's 8
+#: characters (the names earlier versions used); nothing else is ever removed
+_TMP_STAMP = re.compile(r"(?:[0-9]+\.[0-9a-f]{8}|[a-z0-9_]{8})")
+
+
 def _remove_stale(folder: Path, name: str, now: float) -> None:
     """Remove leftover temporary files of earlier writes to ``folder/name`` (see the module doc)."""
     prefix, suffix = f".{name}.", ".tmp"
@@ -162,6 +168,8 @@ def _remove_stale(folder: Path, name: str, now: float) -> None:
         n = e.name
         if not (n.startswith(prefix) and n.endswith(suffix)) or len(n) <= len(prefix) + len(suffix):
             continue
+        if _TMP_STAMP.fullmatch(n[len(prefix):-len(suffix)]) is None:
+            continue                       # a name of the user's, not one of ours
         try:
             st = e.stat(follow_symlinks=False)
         except OSError:

@@ -289,13 +289,20 @@ def load_json(text: str, name: str, error: type[Exception] = InputError) -> Any:
 
 def _json_depth(text: str) -> int:
     """Deepest nesting of '[' and '{' outside strings in ``text`` (a JSON document)."""
-    # strings removed first (they may hold brackets), then the running depth of the brackets
-    bare = re.sub(r'"[^"\\]*(?:\\.[^"\\]*)*"', '""', text)
-    ch = np.frombuffer(bare.encode("utf-8", "surrogatepass"), dtype=np.uint8)
-    step = np.zeros(ch.shape, dtype=np.int64)
-    step[(ch == ord("[")) | (ch == ord("{"))] = 1
-    step[(ch == ord("]")) | (ch == ord("}"))] = -1
-    return int(np.cumsum(step).max(initial=0))
+    # strings removed first (they may hold brackets), then the running depth of the brackets,
+    # a megabyte at a time (memory stays small whatever the file's size)
+    bare = re.sub(r'"[^"\\]*(?:\\.[^"\\]*)*"', '""', text).encode("utf-8", "surrogatepass")
+    if bare.count(b"[") + bare.count(b"{") <= MAX_JSON_DEPTH:
+        return bare.count(b"[") + bare.count(b"{")
+    deepest, depth, chunk = 0, 0, 1 << 20
+    for start in range(0, len(bare), chunk):
+        ch = np.frombuffer(bare, dtype=np.uint8, count=min(chunk, len(bare) - start), offset=start)
+        step = ((ch == 91) | (ch == 123)).astype(np.int32) - ((ch == 93) | (ch == 125)).astype(np.int32)
+        run = np.cumsum(step, dtype=np.int64) + depth           # '[' '{' open, ']' '}' close
+        if run.size:
+            deepest = max(deepest, int(run.max()))
+            depth = int(run[-1])
+    return deepest
 
 
 def pairs_from_records(data: Any, source: str = "<json>", units: str | None = None) -> PointPairs:
