@@ -646,3 +646,15 @@ def test_json_depth_counted_outside_strings_and_across_chunks():
         load_json(deep, "f.json")
     escaped = '{"s": "a\\"[[[[", "t": [1]}'
     assert load_json(escaped, "f.json")["t"] == [1]
+
+
+@pytest.mark.skipif(os.geteuid() != 0, reason="only root can give a file to another user")
+def test_root_replacing_a_users_file_keeps_its_owner(tmp_path):
+    from eyetohand.io import atomic_write_text
+    out = tmp_path / "c.json"
+    out.write_text("old")
+    os.chown(out, 1234, 5678)
+    out.chmod(0o664)
+    atomic_write_text(out, "new")
+    st = out.stat()
+    assert (st.st_uid, st.st_gid, stat.S_IMODE(st.st_mode)) == (1234, 5678, 0o664)

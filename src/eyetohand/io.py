@@ -9,7 +9,7 @@ Every file the tools write goes through :func:`atomic_write_bytes`:
   are flushed and fsynced, then renamed over the target (``os.replace``), and the
   folder is fsynced;
 - a new file gets the mode the umask gives (``0666 & ~umask``, as ``open`` does); a
-  replaced file keeps its mode;
+  replaced file keeps its mode (and its owner and group, where the writer may set them);
 - a process killed between creating its temporary file and renaming it leaves the
   temporary file behind.  Each write removes the leftovers of earlier writes to the
   same target: those whose writer (the ``PID`` in the name) is no longer running and
@@ -212,9 +212,10 @@ def atomic_write_bytes(path: str | Path, data: bytes, mode: int | None = None) -
     folder = path.parent if str(path.parent) else Path(".")
     folder.mkdir(parents=True, exist_ok=True)
     try:
-        keep = stat.S_IMODE(os.stat(path).st_mode)
+        old = os.stat(path)
+        keep, owner = stat.S_IMODE(old.st_mode), (old.st_uid, old.st_gid)
     except FileNotFoundError:
-        keep = None
+        keep, owner = None, None
     _remove_stale(folder, path.name, time.time())
     for _ in range(100):
         tmp = folder / f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp"
@@ -230,6 +231,11 @@ def atomic_write_bytes(path: str | Path, data: bytes, mode: int | None = None) -
         raise FileExistsError(f"{folder}: cannot create a temporary file")
     try:
         with os.fdopen(fd, "wb") as fh:
+            if owner is not None and owner != (os.geteuid(), os.getegid()):
+                try:                    # root replacing a user's file: the file stays the user's
+                    os.fchown(fh.fileno(), *owner)
+                except OSError:
+                    pass
             want = mode if mode is not None else keep
             if want is not None:
                 os.fchmod(fh.fileno(), want)
