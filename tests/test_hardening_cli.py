@@ -342,7 +342,7 @@ def test_dev_zero_as_input(tmp_path, calfile, argv):
     r = run_cli([a.format(t=tmp_path, cal=calfile) for a in argv], timeout=60)
     assert r.returncode == 2, r.stderr
     assert len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr
-    assert "is a device" in r.stderr or "is not a regular file" in r.stderr
+    assert "/dev/zero: is a device" in r.stderr or "p.json: is a device" in r.stderr
     assert snapshot(tmp_path) == before
 
 
@@ -386,8 +386,8 @@ def test_numbers_still_read():
 
 
 def test_detect_dev_null_is_not_no_such_file(tmp_path, capsys):
-    msg = refused(capsys, ["detect", "/dev/null", "-o", tmp_path / "d.csv"], "/dev/null: is not a regular file",
-                  tmp_path)
+    msg = refused(capsys, ["detect", "/dev/null", "-o", tmp_path / "d.csv"],
+                  "/dev/null: is a device, not an image file", tmp_path)
     assert "no such" not in msg
 
 

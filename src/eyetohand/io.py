@@ -41,7 +41,8 @@ STALE_DEAD_SECONDS = 60.0
 STALE_SECONDS = 3600.0
 
 
-def _kind(mode: int) -> str:
+def file_kind(mode: int) -> str:
+    """What a file of ``st_mode`` ``mode`` is, for messages ("a folder", "a device", ...)."""
     if stat.S_ISDIR(mode):
         return "a folder"
     if stat.S_ISLNK(mode):
@@ -70,7 +71,7 @@ def check_output(path: str | Path, inputs: Iterable[str | Path | None] = ()) -> 
     except NotADirectoryError:
         st = None
     if st is not None and not stat.S_ISREG(st.st_mode):
-        raise InputError(f"{path}: exists and is {_kind(st.st_mode)}; the output must be a regular file "
+        raise InputError(f"{path}: exists and is {file_kind(st.st_mode)}; the output must be a regular file "
                          "(give a new file name)")
     folder = path.parent
     for up in (folder, *folder.parents):          # the nearest existing ancestor must be a folder
@@ -117,12 +118,12 @@ def read_input_bytes(path: str | Path, error: type[Exception] = InputError, what
     if stat.S_ISDIR(st.st_mode):
         raise error(f"{path}: is a folder, not a {what}")
     if not stat.S_ISREG(st.st_mode):
-        raise error(f"{path}: is {_kind(st.st_mode)}, not a {what} (only regular files are read)")
+        raise error(f"{path}: is {file_kind(st.st_mode)}; only regular files are read")
     fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_CLOEXEC", 0))
     try:
         st = os.fstat(fd)
         if not stat.S_ISREG(st.st_mode):
-            raise error(f"{path}: is {_kind(st.st_mode)}, not a {what} (only regular files are read)")
+            raise error(f"{path}: is {file_kind(st.st_mode)}; only regular files are read")
         if st.st_size > limit:
             raise error(f"{path}: is {st.st_size / 2**20:.1f} MiB; a {what} may hold at most "
                         f"{limit / 2**20:.0f} MiB")

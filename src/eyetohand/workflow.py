@@ -95,8 +95,8 @@ def list_images(paths: Iterable[str | Path]) -> list[Path]:
         except (FileNotFoundError, NotADirectoryError):
             raise InputError(f"{p}: no such file or folder") from None
         if not (_stat.S_ISDIR(mode) or _stat.S_ISREG(mode)):
-            raise InputError(f"{p}: is not a regular file or a folder (a device, a FIFO or a socket); "
-                             "give image files")
+            from .io import file_kind
+            raise InputError(f"{p}: is {file_kind(mode)}, not an image file or a folder of them")
         if p.is_dir():
             found = sorted((q for q in p.iterdir() if q.is_file() and q.suffix.lower() in IMAGE_EXTENSIONS),
                            key=lambda q: q.name)
