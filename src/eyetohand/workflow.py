@@ -39,7 +39,7 @@ from typing import Any, Iterable, Sequence
 
 import numpy as np
 
-from .detect import IMAGE_EXTENSIONS, OK, Detection, detect_file, draw_detection
+from .detect import IMAGE_EXTENSIONS, OK, UNREADABLE, Detection, detect_file, draw_detection
 from .errors import InputError
 from .io import atomic_write_bytes, atomic_write_text
 from .pairs import PointPairs, parse_number, pairs_from_arrays, read_table
@@ -87,8 +87,16 @@ def list_images(paths: Iterable[str | Path]) -> list[Path]:
     InputError
         A path that does not exist, or a folder with no images.
     """
+    import stat as _stat
     out: list[Path] = []
     for p in map(Path, paths):
+        try:
+            mode = p.stat().st_mode
+        except (FileNotFoundError, NotADirectoryError):
+            raise InputError(f"{p}: no such file or folder") from None
+        if not (_stat.S_ISDIR(mode) or _stat.S_ISREG(mode)):
+            from .io import file_kind
+            raise InputError(f"{p}: is {file_kind(mode)}, not an image file or a folder of them")
         if p.is_dir():
             found = sorted((q for q in p.iterdir() if q.is_file() and q.suffix.lower() in IMAGE_EXTENSIONS),
                            key=lambda q: q.name)
@@ -149,7 +157,12 @@ def write_overlays(folder: str | Path, results: Sequence[tuple[Path, Detection]]
     written: list[Path] = []
     used: dict[str, int] = {}
     for path, det in results:
-        img = read_image(path)
+        if det.status == UNREADABLE:
+            continue
+        try:
+            img = read_image(path, max_pixels=2 ** 62)     # detection already read it within its limit
+        except InputError:
+            continue
         if img is None:
             continue
         stem = Path(path).stem
