@@ -533,10 +533,7 @@ class LookupTable:
 def read_lut(path: str | Path) -> LookupTable:
     """Read a lookup table written by :func:`export` (format ``lut``), checking its grid."""
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InputError(f"{path}: cannot be read ({exc})") from None
+    text = read_input_text(path, InputError, "lookup table")
     header: dict[str, str] = {}
     data = []
     lines = text.splitlines()
@@ -617,6 +614,6 @@ def export(cal: Any, fmt: str, path: str | Path, **options: Any) -> ExportResult
         takes = ", ".join(OPTIONS[fmt]) or "none"
         raise InputError(f"format {fmt!r} takes no option {unknown[0]!r} (its options: {takes})")
     text, lines, details = FORMATS[fmt][1](cal, **options)
-    from .io import atomic_write_text
+    from .io import atomic_write_text, read_input_text
     atomic_write_text(path, text)
     return ExportResult(fmt, str(path), lines, details)

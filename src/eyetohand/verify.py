@@ -101,7 +101,7 @@ import numpy as np
 
 from .calibration import Calibration, calibrate, residual_metrics
 from .errors import InputError, MappingError
-from .io import atomic_write_text, jsonable
+from .io import atomic_write_text, jsonable, read_input_text
 from .pairs import PointPairs, pairs_from_arrays
 from .report import nice_number
 
@@ -771,7 +771,7 @@ def append_history(path: str | Path, v: Verification) -> None:
     old = ""
     if path.exists():
         read_history(path)
-        old = path.read_text(encoding="utf-8")
+        old = read_input_text(path, InputError, "verification history (JSON lines)")
         if old and not old.endswith("\n"):
             old += "\n"
     line = json.dumps(v.to_dict(), allow_nan=False, separators=(",", ":"))
@@ -781,12 +781,7 @@ def append_history(path: str | Path, v: Verification) -> None:
 def read_history(path: str | Path) -> list[Verification]:
     """Every verification in the history file ``path``, in file order (InputError naming the line)."""
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise InputError(f"{path}: no such file") from None
-    except (IsADirectoryError, UnicodeDecodeError):
-        raise InputError(f"{path}: not a verification history (JSON lines)") from None
+    text = read_input_text(path, InputError, "verification history (JSON lines)")
     out = []
     for i, line in enumerate(text.splitlines(), start=1):
         if not line.strip():
