@@ -49,6 +49,7 @@ from typing import Any, Callable
 import numpy as np
 
 from .errors import InputError, MappingError
+from .io import read_input_text
 from .version import __version__
 
 PIXEL_CONVENTION = ("pixel (u, v): (0, 0) is the centre of the top-left pixel, u to the right (columns), "
@@ -614,6 +615,6 @@ def export(cal: Any, fmt: str, path: str | Path, **options: Any) -> ExportResult
         takes = ", ".join(OPTIONS[fmt]) or "none"
         raise InputError(f"format {fmt!r} takes no option {unknown[0]!r} (its options: {takes})")
     text, lines, details = FORMATS[fmt][1](cal, **options)
-    from .io import atomic_write_text, read_input_text
+    from .io import atomic_write_text
     atomic_write_text(path, text)
     return ExportResult(fmt, str(path), lines, details)
