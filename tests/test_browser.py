@@ -279,3 +279,45 @@ def test_images_and_robot_log_to_pairs(server, page, tmp_path):
     ids = page.eval_on_selector_all("#results-table tbody tr", "rows => rows.map(r => r.cells[0].textContent)")
     assert sorted(ids) == [f"shot_{i}.png" for i in range(5)]
     assert page.errors == []
+
+
+def test_rotation_scene_tool_offset_and_commanded_position(server, page):
+    """Pairs with a tool angle column pasted on the page: the tool offset is shown as the API has it,
+    and a point mapped at a tool angle is the position the library commands there."""
+    import io as _io
+    from eyetohand.simulate import CELLS
+    base, _ = server
+    pairs, _ = CELLS["paper-like"]().rotation_pairs(offset=(20.0, -7.0), n_poses=5, seed=1)
+    buf = _io.StringIO()
+    buf.write("id,u,v,x,y,z,rz\n")
+    for r in pairs.to_records():
+        buf.write(",".join(str(r[k]) for k in ("id", "u", "v", "x", "y", "z", "rz")) + "\n")
+    page.goto(base + "/")
+    page.wait_for_function("() => document.querySelector('#model').options.length > 0")
+    page.click("#toggle-paste")
+    page.fill("#paste-text", buf.getvalue())
+    page.click("#parse-paste")
+    page.wait_for_selector("#pairs-status.ok")
+    page.select_option("#model", "auto")
+    page.select_option("#optimizer", "lsq")
+    page.click("#run")
+    page.wait_for_selector("#results-card:not([hidden])")
+    page.wait_for_selector("#sum-tool-offset")
+    cid = page.text_content("#result-id").strip()
+    view = httpx.get(f"{base}/api/calibrations/{cid}/result").json()
+    dx, dy = view["tool_offset"]["offset"]
+    assert abs(dx - 20.0) < 0.05 and abs(dy + 7.0) < 0.05
+    assert f"dx {dx:.4f}" in page.text_content("#sum-tool-offset")
+    page.fill("#map-u", "640")
+    page.fill("#map-v", "480")
+    page.fill("#map-rz", "90")
+    page.fill("#map-angle", "30")
+    page.click("#map-btn")
+    page.wait_for_function("() => document.querySelector('#map-x').textContent !== '–'")
+    cal = Calibration.from_dict(httpx.get(f"{base}/api/calibrations/{cid}").json())
+    want = cal.map([[640.0, 480.0]], rz=90.0)[0]
+    assert float(page.get_attribute("#map-x", "data-value")) == pytest.approx(want[0], abs=1e-9)
+    assert float(page.get_attribute("#map-y", "data-value")) == pytest.approx(want[1], abs=1e-9)
+    assert float(page.text_content("#map-robot-angle")) == pytest.approx(
+        float(cal.robot_angle([[640.0, 480.0]], 30.0)[0]), abs=1e-3)
+    assert page.errors == []

@@ -533,6 +533,9 @@ async function mapPoint(ev) {
   const u = parseFloat($("#map-u").value), v = parseFloat($("#map-v").value), zs = $("#map-z").value.trim();
   const p = { u, v };
   if (zs !== "") p.z = parseFloat(zs);
+  const rzs = $("#map-rz").value.trim(), as = $("#map-angle").value.trim();
+  if (rzs !== "") p.rz = parseFloat(rzs);
+  if (as !== "") p.angle = parseFloat(as);
   try {
     const r = await api("POST", `/api/calibrations/${encodeURIComponent(state.result.id)}/map`, { points: [p] });
     const q = r.points[0];
@@ -540,6 +543,8 @@ async function mapPoint(ev) {
     $("#map-y").textContent = q.y.toFixed(4);
     $("#map-zout").textContent = q.z.toFixed(4);
     $("#map-x").dataset.value = q.x; $("#map-y").dataset.value = q.y; $("#map-zout").dataset.value = q.z;
+    $("#map-angle-out").hidden = q.robot_angle === undefined || q.robot_angle === null;
+    if (!$("#map-angle-out").hidden) $("#map-robot-angle").textContent = q.robot_angle.toFixed(3);
     if (q.inside === false) setStatus($("#map-status"), "outside the calibrated area: the mapping extrapolates there", "error");
     else setStatus($("#map-status"), q.inside ? "inside the calibrated area" : "", q.inside ? "ok" : undefined);
   } catch (e) {
