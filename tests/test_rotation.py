@@ -174,3 +174,21 @@ def test_verify_with_rotation_poses():
     # the target moved on the tool by 0.5 mm: the commanded positions no longer match
     moved, _ = cell.rotation_pairs(offset=(20.5, -7.0), grid=(3, 3), n_poses=4, arc=180.0, seed=11)
     assert not verify(cal, moved).passed
+
+
+def test_json_export_carries_the_tool_offset(tmp_path):
+    import json as _json
+    from eyetohand.export import export
+    cell = CELLS["paper-like"]()
+    pairs, _ = cell.rotation_pairs(offset=(20.0, -7.0), n_poses=5, seed=1)
+    cal = eh.calibrate(pairs, model="homography")
+    export(cal, "json", tmp_path / "flat.json")
+    d = _json.loads((tmp_path / "flat.json").read_text())
+    o = np.array(d["tool_offset"]["offset"])
+    assert np.allclose(o, cal.tool_offset.offset)
+    # the formula as a robot program would apply it
+    uv = np.array([[700.0, 500.0]])
+    t = cal.model(uv)[0]
+    a = np.radians(45.0)
+    cmd = t[:2] - np.array([np.cos(a) * o[0] - np.sin(a) * o[1], np.sin(a) * o[0] + np.cos(a) * o[1]])
+    assert np.allclose(cmd, cal.map(uv, rz=45.0)[0, :2], atol=1e-9)

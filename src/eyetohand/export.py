@@ -362,6 +362,11 @@ def _json(cal: Any) -> tuple[str, list[str], dict[str, Any]]:
     out.update(form(cal.model))
     out["calibrated_area"] = [[float(a), float(b)] for a, b in _hull(cal)]
     out["fit_rms"] = float(cal.metrics["rms"])
+    to = getattr(cal, "tool_offset", None)
+    if to is not None:      # the map is to the target point: command = map(uv) - R(rz) offset
+        out["tool_offset"] = {"offset": [float(v) for v in to.offset], "rz_ref_deg": float(to.rz_ref),
+                              "command": "x_cmd = x - (cos(rz) ox - sin(rz) oy), y_cmd = y - (sin(rz) ox + "
+                                         "cos(rz) oy); rz in degrees about +z (default rz_ref_deg)"}
     # one key a line, each value compact: flat for people and for programs
     text = "{\n" + ",\n".join(f"  {json.dumps(k)}: {json.dumps(v)}" for k, v in out.items()) + "\n}\n"
     return text, [f"flat JSON of model {kind}: {', '.join(k for k in out)}"], {}
