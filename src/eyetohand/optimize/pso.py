@@ -83,6 +83,13 @@ from .objective import fitness, make_fitness
 
 SPREAD_MODES = ("absolute", "scaled")
 
+#: Largest settings accepted (every entry point: library, CLI, service), so that no request can ask for
+#: unbounded work or memory.  One run evaluates ``n_particles * n_generations`` particles; on the paper's
+#: data that costs roughly 3-10 us each on one core, so the product's bound is minutes, not hours.
+MAX_PARTICLES = 20_000
+MAX_GENERATIONS = 100_000
+MAX_PARTICLE_GENERATIONS = 20_000_000
+
 
 @dataclass(frozen=True)
 class PSOSettings:
@@ -93,9 +100,10 @@ class PSOSettings:
     preset : str
         ``"paper"`` or ``"scaled"``: where the defaults came from.
     n_particles : int
-        Population size (paper: 200).
+        Population size (paper: 200; at most :data:`MAX_PARTICLES`).
     n_generations : int
-        Maximum number of generations (paper: 150).
+        Maximum number of generations (paper: 150; at most :data:`MAX_GENERATIONS`, and
+        ``n_particles * n_generations`` at most :data:`MAX_PARTICLE_GENERATIONS`).
     w, c1, c2 : float
         Inertia weight and acceleration factors of eq. (14) (paper: 0.7153,
         1.4801, 1.4801).
@@ -126,8 +134,10 @@ class PSOSettings:
     """
 
     preset: str = setting("paper", "where the defaults came from", choices=("paper", "scaled"))
-    n_particles: int = setting(200, "population size (paper: 200)", minimum=2)
-    n_generations: int = setting(150, "most generations (paper: 150)", minimum=1)
+    # the maxima are checked in check(), not by ``below=``: a ``below`` bound would change the wording of
+    # the lower-bound message ("an integer >= 2 and < 20001"), which tests/test_pso.py pins
+    n_particles: int = setting(200, f"population size (paper: 200; at most {MAX_PARTICLES})", minimum=2)
+    n_generations: int = setting(150, f"most generations (paper: 150; at most {MAX_GENERATIONS})", minimum=1)
     w: float = setting(0.7153, "inertia weight of eq. (14)", minimum=0)
     c1: float = setting(1.4801, "acceleration towards the personal best, eq. (14)", minimum=0)
     c2: float = setting(1.4801, "acceleration towards the global best, eq. (14)", minimum=0)
@@ -146,6 +156,14 @@ class PSOSettings:
         """Checks across fields (run by the settings validator)."""
         if self.init_spread == 0:
             raise InputError("pso setting 'init_spread' must be > 0")
+        for name, most in (("n_particles", MAX_PARTICLES), ("n_generations", MAX_GENERATIONS)):
+            if getattr(self, name) > most:
+                raise InputError(f"pso setting {name!r} must be an integer at most {most}; got {getattr(self, name)!r}")
+        work = self.n_particles * self.n_generations
+        if work > MAX_PARTICLE_GENERATIONS:
+            raise InputError(f"pso settings n_particles x n_generations must be at most {MAX_PARTICLE_GENERATIONS:g} "
+                             f"(particle evaluations of one run); got {self.n_particles} x {self.n_generations} = "
+                             f"{work:g}")
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)

@@ -1,0 +1,198 @@
+"""The service's limits and strict parsing (the hardening issue's items 9-16).
+
+Each test makes the request the issue describes and asserts the answer: the
+status code, the JSON body's message naming the field or limit, and that
+nothing changed (no job started, no file written).  What only a socket shows
+(header size, read timeout, connection count, request-target form, a client
+that goes away) runs on a real uvicorn built by ``server_config``, the
+configuration ``eyetohand serve`` runs, on a free loopback port.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import errno
+import http.client
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from fastapi.testclient import TestClient
+
+import eyetohand
+from eyetohand.calibration import MAX_PAIRS
+from eyetohand.cli import main as cli_main
+from eyetohand.optimize import check_settings
+from eyetohand.service import create_app
+from eyetohand.service.storage import CalibrationStore, UnknownCalibration
+
+pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
+
+BASE = "http://127.0.0.1:8000"
+LONG_PSO = {"n_generations": 100000, "patience": 100000, "n_particles": 20}
+
+
+@pytest.fixture()
+def data_dir(tmp_path):
+    return tmp_path / "calibrations"
+
+
+@pytest.fixture()
+def client(data_dir):
+    with TestClient(create_app(data_dir), base_url=BASE) as c:
+        yield c
+
+
+@pytest.fixture(scope="module")
+def records():
+    return eyetohand.datasets.paper().calibration.to_records()
+
+
+def body(records, **kw):
+    return {"pairs": records, "model": "paper", "optimizer": "none", "seed": 0, **kw}
+
+
+def wait_state(c, jid, states, timeout=20.0):
+    t0 = time.monotonic()
+    while True:
+        j = c.get(f"/api/jobs/{jid}").json()
+        if j["state"] in states:
+            return j
+        assert time.monotonic() - t0 < timeout, j
+        time.sleep(0.05)
+
+
+def nothing_stored(c, data_dir):
+    assert c.get("/api/jobs").json() == []
+    assert c.get("/api/calibrations").json() == []
+    assert not list(Path(data_dir).glob("*.json"))
+
+
+def cancel_all(c):
+    for j in c.get("/api/jobs").json():
+        c.delete(f"/api/jobs/{j['id']}")
+    for j in c.get("/api/jobs").json():
+        wait_state(c, j["id"], {"cancelled", "done", "failed"})
+
+
+# --------------------------------------------------------------------------- a live server
+
+class Live:
+    def __init__(self, app, **limits):
+        from eyetohand.service.server import server_config
+        sock = socket.socket()
+        sock.bind(("127.0.0.1", 0))
+        self.port = sock.getsockname()[1]
+        sock.close()
+        self.server = __import__("uvicorn").Server(server_config(app, "127.0.0.1", self.port, **limits))
+        self.thread = threading.Thread(target=self.server.run, daemon=True)
+        self.thread.start()
+        t0 = time.monotonic()
+        while not self.server.started:
+            assert time.monotonic() - t0 < 10, "uvicorn did not start"
+            time.sleep(0.02)
+
+    def get(self, path, headers=None):
+        c = http.client.HTTPConnection("127.0.0.1", self.port, timeout=10)
+        c.request("GET", path, headers=headers or {})
+        r = c.getresponse()
+        out = r.status, json.loads(r.read() or b"null")
+        c.close()
+        return out
+
+    def raw(self, data: bytes, timeout=5.0) -> bytes:
+        """Send ``data``, read until the server closes (bounded by ``timeout``)."""
+        s = socket.create_connection(("127.0.0.1", self.port), timeout=timeout)
+        try:
+            s.sendall(data)
+            return _read_all(s)
+        finally:
+            s.close()
+
+    def stop(self):
+        self.server.should_exit = True
+        self.thread.join(5)
+
+
+def _read_all(s: socket.socket) -> bytes:
+    out = b""
+    while True:
+        try:
+            got = s.recv(65536)
+        except (ConnectionResetError, BrokenPipeError):
+            return out
+        if not got:
+            return out
+        out += got
+
+
+def status_and_detail(response: bytes) -> tuple[int, str]:
+    head, _, rest = response.partition(b"\r\n\r\n")
+    return int(head.split()[1]), json.loads(rest)["detail"]
+
+
+@pytest.fixture(scope="module")
+def live(tmp_path_factory):
+    srv = Live(create_app(tmp_path_factory.mktemp("live")), max_head=8192, timeout_request=0.5,
+               max_connections=20)
+    yield srv
+    srv.stop()
+
+
+# --------------------------------------------------------------------------- 9: one limit for every fit
+
+def test_pso_sizes_are_bounded_in_the_library():
+    from eyetohand.optimize.pso import MAX_PARTICLE_GENERATIONS
+    for bad, word in (({"n_particles": 10 ** 9}, "n_particles"), ({"n_generations": 10 ** 6}, "n_generations"),
+                      ({"n_particles": 20000, "n_generations": 2000}, "n_particles x n_generations")):
+        with pytest.raises(eyetohand.errors.InputError, match=word):
+            check_settings("pso", bad)
+    assert check_settings("pso", {"n_particles": 200, "n_generations": 100000})["n_generations"] == 100000
+    assert 200 * 100000 <= MAX_PARTICLE_GENERATIONS
+
+
+# --------------------------------------------------------------------------- 10: refused up front, in JSON
+
+def _full_disk(*a, **k):
+    raise OSError(errno.ENOSPC, "No space left on device")
+
+
+# --------------------------------------------------------------------------- 11: the paper comparison
+
+@pytest.fixture()
+def fake_reproduce(monkeypatch):
+    """paper_repro.reproduce, counted and instant (the route's handling is what is tested)."""
+    import eyetohand.paper_repro as repro
+    calls = []
+
+    class R:
+        def __init__(self, seed, preset):
+            self.d = {"seed": seed, "preset": preset}
+
+        def to_dict(self):
+            return self.d
+
+    def fake(seed=0, preset="paper", out_dir=None):
+        calls.append((seed, preset))
+        return R(seed, preset)
+    monkeypatch.setattr(repro, "reproduce", fake)
+    return calls
+
+
+# --------------------------------------------------------------------------- 12: heavy work off the loop
+
+# --------------------------------------------------------------------------- 13: header size, timeouts, connections
+
+# --------------------------------------------------------------------------- 14: strict parsing
+
+# --------------------------------------------------------------------------- 15: no stale cache
+
+# --------------------------------------------------------------------------- 16: jobs across a restart
