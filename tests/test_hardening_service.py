@@ -193,6 +193,33 @@ def fake_reproduce(monkeypatch):
 
 # --------------------------------------------------------------------------- 14: strict parsing
 
+def test_id_with_a_trailing_newline_is_not_an_id(client, data_dir, records):
+    cid = client.post("/api/calibrations", json=body(records)).json()["id"]
+    store = CalibrationStore(data_dir)
+    with pytest.raises(UnknownCalibration):
+        store.path(cid + "\n")
+    assert client.get(f"/api/calibrations/{cid}%0A").status_code == 404
+    assert client.post(f"/api/calibrations/{cid}%0A/map", json={"points": [{"u": 1, "v": 2}]}).status_code == 404
+
+
 # --------------------------------------------------------------------------- 15: no stale cache
+
+def test_a_deleted_or_replaced_file_is_not_served_from_memory(client, data_dir, records):
+    a = client.post("/api/calibrations", json=body(records)).json()["id"]
+    b = client.post("/api/calibrations", json=body(records[:8], model="affine")).json()["id"]
+    pt = {"points": [{"u": 700, "v": 800}]}
+    assert client.post(f"/api/calibrations/{a}/map", json=pt).status_code == 200
+    (Path(data_dir) / f"{a}.json").unlink()                          # deleted behind the service's back
+    for r in (client.get(f"/api/calibrations/{a}"), client.get(f"/api/calibrations/{a}/result"),
+              client.post(f"/api/calibrations/{a}/map", json=pt)):
+        assert r.status_code == 404 and r.json()["detail"] == f"no calibration with id {a!r}"
+    # replaced: the new file is read (and validated) again
+    text_b = (Path(data_dir) / f"{b}.json").read_text()
+    (Path(data_dir) / f"{a}.json").write_text(text_b)
+    assert client.get(f"/api/calibrations/{a}").text == text_b
+    assert client.get(f"/api/calibrations/{a}/result").json()["model"] == "affine"
+    want = client.post(f"/api/calibrations/{b}/map", json=pt).json()
+    assert client.post(f"/api/calibrations/{a}/map", json=pt).json() == want
+
 
 # --------------------------------------------------------------------------- 16: jobs across a restart

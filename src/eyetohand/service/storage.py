@@ -4,13 +4,17 @@ Files are the calibration files of :meth:`eyetohand.Calibration.save`
 (``<id>.json`` in the data folder), written atomically, so the folder can be
 copied, backed up or read by ``eyetohand map`` directly.  A file is parsed
 (:meth:`Calibration.from_dict`, which validates it) the first time it is
-asked for and then kept in memory; the map path never touches the disk.
+asked for and then kept in memory.  Every read checks the file's stamp
+(one ``stat``: modification time, size, inode): a file deleted from the
+folder is no longer served (404), and a file replaced or edited there is
+read and validated again.
 """
 
 from __future__ import annotations
 
 import datetime as _dt
 import json
+import os
 import re
 import secrets
 import threading
@@ -21,7 +25,8 @@ from ..calibration import Calibration
 from ..errors import CalibrationFileError
 from ..io import atomic_write_text
 
-ID_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_-]{0,63}$")
+#: a calibration id (matched whole: ``fullmatch``, so no trailing newline slips through as ``$`` would let it)
+ID_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]{0,63}")
 
 
 class UnknownCalibration(KeyError):
@@ -53,13 +58,14 @@ class CalibrationStore:
     def __init__(self, folder: str | Path):
         self.folder = Path(folder)
         self.folder.mkdir(parents=True, exist_ok=True)
-        self._lock = threading.Lock()
+        self._lock = threading.RLock()
         self._cal: dict[str, Calibration] = {}
         self._json: dict[str, str] = {}
         self._summary: dict[str, tuple[float, dict[str, Any]]] = {}
+        self._stamp: dict[str, tuple[int, int, int]] = {}
 
     def path(self, cid: str) -> Path:
-        if not ID_RE.match(cid):
+        if not ID_RE.fullmatch(cid):
             raise UnknownCalibration(cid)
         return self.folder / f"{cid}.json"
 
@@ -79,6 +85,7 @@ class CalibrationStore:
             atomic_write_text(self.path(cid), text)
             self._cal[cid] = cal
             self._json[cid] = text
+            self._stamp[cid] = self._stat(cid)
         return cid
 
     def delete(self, cid: str) -> None:
@@ -88,15 +95,43 @@ class CalibrationStore:
                 p.unlink()
             except FileNotFoundError:
                 raise UnknownCalibration(cid) from None
+            self._forget(cid)
+
+    def _forget(self, cid: str) -> None:
+        self._cal.pop(cid, None)
+        self._json.pop(cid, None)
+        self._summary.pop(cid, None)
+        self._stamp.pop(cid, None)
+
+    def _stat(self, cid: str) -> tuple[int, int, int]:
+        """The file's stamp; UnknownCalibration when it is gone."""
+        try:
+            st = os.stat(self.path(cid))
+        except (FileNotFoundError, NotADirectoryError):
+            with self._lock:
+                self._forget(cid)
+            raise UnknownCalibration(cid) from None
+        return st.st_mtime_ns, st.st_size, st.st_ino
+
+    def _current(self, cid: str) -> bool:
+        """The cached entry of ``cid`` still describes its file (else it is dropped)."""
+        stamp = self._stat(cid)
+        if self._stamp.get(cid) == stamp:
+            return True
+        with self._lock:
             self._cal.pop(cid, None)
             self._json.pop(cid, None)
-            self._summary.pop(cid, None)
+        return False
+
+    def cached(self, cid: str) -> bool:
+        """``cid`` is in memory (a read may still find its file changed)."""
+        return cid in self._cal
 
     # ----------------------------------------------------------------- read
     def get(self, cid: str) -> Calibration:
         """The calibration ``cid`` (parsed and validated once, then cached)."""
         cal = self._cal.get(cid)
-        if cal is not None:
+        if cal is not None and self._current(cid):
             return cal
         text = self.text(cid)
         try:
@@ -111,14 +146,17 @@ class CalibrationStore:
     def text(self, cid: str) -> str:
         """The calibration file of ``cid``, as stored."""
         text = self._json.get(cid)
-        if text is not None:
+        if text is not None and self._current(cid):
             return text
+        stamp = self._stat(cid)
         try:
             text = self.path(cid).read_text(encoding="utf-8")
         except (FileNotFoundError, IsADirectoryError):
             raise UnknownCalibration(cid) from None
         with self._lock:
+            self._cal.pop(cid, None)
             self._json[cid] = text
+            self._stamp[cid] = stamp
         return text
 
     def list(self) -> list[dict[str, Any]]:
@@ -128,7 +166,7 @@ class CalibrationStore:
         out = []
         for p in self.folder.glob("*.json"):
             cid = p.stem
-            if not ID_RE.match(cid):
+            if not ID_RE.fullmatch(cid):
                 continue
             try:
                 mtime = p.stat().st_mtime
@@ -154,7 +192,7 @@ class CalibrationStore:
                     "n": None, "rms": None, "max": None, "error": f"cannot read {p.name}: {exc}"}
 
     def __len__(self) -> int:
-        return sum(1 for p in self.folder.glob("*.json") if ID_RE.match(p.stem))
+        return sum(1 for p in self.folder.glob("*.json") if ID_RE.fullmatch(p.stem))
 
 
 __all__ = ["CalibrationStore", "UnknownCalibration", "default_data_dir"]
