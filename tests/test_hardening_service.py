@@ -187,11 +187,55 @@ def fake_reproduce(monkeypatch):
     return calls
 
 
+def test_compare_refuses_cross_site_requests(client, fake_reproduce):
+    # an <img src> on another site: no Origin, but Sec-Fetch-Site: cross-site
+    r = client.get("/api/paper/compare?seed=7", headers={"sec-fetch-site": "cross-site", "sec-fetch-dest": "image"})
+    assert r.status_code == 403 and "cross-site request refused" in r.json()["detail"]
+    assert fake_reproduce == [] and client.get("/api/jobs").json() == []
+    r = client.get("/api/paper/compare?seed=7", headers={"sec-fetch-site": "same-origin"})
+    assert r.status_code == 200 and r.json() == {"seed": 7, "preset": "paper"}
+    # a link from another site may still open the page itself
+    assert client.get("/", headers={"sec-fetch-site": "cross-site", "sec-fetch-mode": "navigate"}).status_code == 200
+
+
 # --------------------------------------------------------------------------- 12: heavy work off the loop
 
 # --------------------------------------------------------------------------- 13: header size, timeouts, connections
 
 # --------------------------------------------------------------------------- 14: strict parsing
+
+@pytest.mark.parametrize("host", ["[::1].evil", "[::1]evil:80", "[::1]:80x", "localhost:8000@evil", "[::1"])
+def test_host_look_alikes_are_refused(client, host):
+    r = client.get("/api/health", headers={"host": host})
+    assert r.status_code == 400 and "DNS-rebinding" in r.json()["detail"]
+
+
+@pytest.mark.parametrize("origin", ["http://[::1].evil", "http://[::1]:80.evil", "http://localhost@evil.example",
+                                    "http://localhost/x"])
+def test_origin_look_alikes_are_refused(client, origin):
+    r = client.get("/api/health", headers={"origin": origin})
+    assert r.status_code == 403 and "cross-origin request" in r.json()["detail"]
+
+
+@pytest.mark.parametrize("name, values", [
+    ("host", ["127.0.0.1", "evil.example"]), ("host", ["evil.example", "127.0.0.1"]),
+    ("origin", ["http://127.0.0.1", "http://evil.example"]), ("x-eyetohand-token", ["a" * 16, "b" * 16]),
+])
+def test_repeated_headers_are_400(client, name, values):
+    r = client.get("/api/health", headers=[(name, v) for v in values])
+    assert r.status_code == 400 and "more than one" in r.json()["detail"]
+
+
+def test_wildcard_bind_still_checks_origin(data_dir):
+    token = "t" * 20
+    app = create_app(data_dir, token=token, allowed_hosts=("*",))
+    with TestClient(app, base_url="http://192.168.1.10:8000") as c:
+        auth = {"x-eyetohand-token": token}
+        r = c.get("/api/health", headers={**auth, "origin": "http://evil.example"})
+        assert r.status_code == 403 and "cross-origin" in r.json()["detail"]
+        assert c.get("/api/health", headers={**auth, "origin": "http://192.168.1.10:8000"}).status_code == 200
+        assert c.get("/api/health", headers=auth).status_code == 200
+
 
 def test_id_with_a_trailing_newline_is_not_an_id(client, data_dir, records):
     cid = client.post("/api/calibrations", json=body(records)).json()["id"]

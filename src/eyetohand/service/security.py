@@ -21,6 +21,14 @@ every request, so that the checks cost a few microseconds on the hot
   A request whose ``Origin`` is not a loopback or allowed name gets 403, so
   only the service's own page can use the API from a browser.  Programs
   (curl, the robot program) send no ``Origin`` and are not affected.
+* **Cross-site reads** (Fetch Metadata).  A page on another site can make a
+  browser send a plain GET with no ``Origin`` (``<img src=...>``); browsers
+  mark every request with ``Sec-Fetch-Site``, and ``cross-site`` gets 403
+  (except ``GET /``, the page itself, which a link may open), so no other
+  site can start work on the service.
+* **One of each.**  Two ``Host``, ``Origin``, ``Content-Length``, token or
+  ``Sec-Fetch-Site`` headers get 400 (the checks must see the value the
+  application sees).
 * **Body size.**  A ``Content-Length`` over the limit gets 413 at once; a
   streamed (chunked) body is counted as it arrives and cut off with 413 as
   soon as it passes the limit.  The body is buffered (it is at most the
@@ -44,15 +52,26 @@ TOKEN_COOKIE = "eyetohand_token"
 TOKEN_HEADER = "x-eyetohand-token"
 
 
+MIN_TOKEN = 16
+_PORT_OK = frozenset("0123456789")
+
+
 def split_host(host: str) -> str:
     """The name part of a ``Host`` header value (port removed, lower case,
-    IPv6 brackets kept: ``[::1]:8000`` -> ``[::1]``)."""
+    IPv6 brackets kept: ``[::1]:8000`` -> ``[::1]``).  Anything after the
+    closing bracket other than ``:port`` (``[::1].evil``) leaves the value
+    whole, so that it matches no allowed name."""
     host = host.strip().lower()
     if host.startswith("["):
         end = host.find("]")
-        return host[:end + 1] if end > 0 else host
+        if end < 0:
+            return host
+        rest = host[end + 1:]
+        if rest == "" or (rest[0] == ":" and set(rest[1:]) <= _PORT_OK):
+            return host[:end + 1]
+        return host
     name, sep, port = host.rpartition(":")
-    if sep and (port.isdigit() or port == ""):
+    if sep and set(port) <= _PORT_OK:
         return name
     return host  # no port, or a malformed one: left whole (it will not match a loopback name)
 
@@ -102,6 +121,8 @@ class Guard:
     def __init__(self, app: Any, *, token: str | None, allowed_hosts: Iterable[str] = (),
                  max_body: int = 32 * 1024 * 1024):
         self.app = app
+        if token is not None and len(token) < MIN_TOKEN:
+            raise ValueError(f"the token must be at least {MIN_TOKEN} characters; got {len(token)}")
         self.token = token.encode() if token else None
         self.allowed = {h.strip().lower() for h in allowed_hosts}
         self.any_host = "*" in self.allowed
@@ -112,34 +133,50 @@ class Guard:
             await self.app(scope, receive, send)
             return
         headers = scope["headers"]
-        host = b""
-        length = None
-        auth = b""
-        xtoken = b""
+        host = length = auth = xtoken = origin = fetch_site = None
         cookie = b""
-        origin = None
+        dup = None
         for k, v in headers:
             if k == b"host":
+                dup = dup or (host is not None and "Host")
                 host = v
             elif k == b"content-length":
+                dup = dup or (length is not None and "Content-Length")
                 length = v
             elif k == b"authorization":
+                dup = dup or (auth is not None and "Authorization")
                 auth = v
             elif k == b"x-eyetohand-token":
+                dup = dup or (xtoken is not None and "X-Eyetohand-Token")
                 xtoken = v
             elif k == b"cookie":
                 cookie = v
             elif k == b"origin":
+                dup = dup or (origin is not None and "Origin")
                 origin = v
+            elif k == b"sec-fetch-site":
+                dup = dup or (fetch_site is not None and "Sec-Fetch-Site")
+                fetch_site = v
+        if dup:       # the checks below must see the one value the application sees
+            await _reply(send, 400, f"the request has more than one {dup} header")
+            return
+        host = host or b""
+        auth = auth or b""
+        xtoken = xtoken or b""
         name = split_host(host.decode("latin-1"))
         if not (is_loopback_name(name) or name in self.allowed or (self.any_host and name)):
             await _reply(send, 400, f"Host header {host.decode('latin-1')!r} is not allowed: this server "
                          "answers to loopback names (localhost, 127.0.0.1, [::1]) and the address it is bound to "
                          "(DNS-rebinding protection)")
             return
-        if origin is not None and not self._same_site(origin.decode("latin-1")):
+        if origin is not None and not self._same_site(origin.decode("latin-1"), name):
             await _reply(send, 403, f"cross-origin request from {origin.decode('latin-1')!r} refused: the API "
                          "serves its own page only")
+            return
+        if fetch_site is not None and fetch_site.strip().lower() == b"cross-site" \
+                and not (scope["path"] == "/" and scope["method"] == "GET"):   # a link to the page is fine
+            await _reply(send, 403, "cross-site request refused (Sec-Fetch-Site: cross-site): the API serves "
+                         "its own page only")
             return
         if self.token is not None:
             ok, set_cookie = self._authorised(scope, auth, xtoken, cookie)
@@ -196,13 +233,14 @@ class Guard:
 
         await self.app(scope, replay, send)
 
-    def _same_site(self, origin: str) -> bool:
-        """True when a browser's ``Origin`` names this server (a loopback or allowed name)."""
+    def _same_site(self, origin: str, host: str) -> bool:
+        """True when a browser's ``Origin`` names this server: a loopback or allowed name, or, on a
+        wildcard bind, the name the request was sent to (``host``)."""
         scheme, sep, rest = origin.partition("://")
-        if not sep or scheme not in ("http", "https"):
+        if not sep or scheme not in ("http", "https") or "/" in rest or "@" in rest:
             return False            # "null" (sandboxed frames, file://) and anything odd
-        name = split_host(rest.split("/", 1)[0])
-        return is_loopback_name(name) or name in self.allowed or (self.any_host and bool(name))
+        name = split_host(rest)
+        return is_loopback_name(name) or (name in self.allowed and name != "*") or (self.any_host and name == host)
 
     def _authorised(self, scope: Scope, auth: bytes, xtoken: bytes, cookie: bytes) -> tuple[bool, bool]:
         """(token accepted, came from ``/?token=`` and should become a cookie)."""
