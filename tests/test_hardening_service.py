@@ -202,6 +202,51 @@ def test_compare_refuses_cross_site_requests(client, fake_reproduce):
 
 # --------------------------------------------------------------------------- 13: header size, timeouts, connections
 
+def test_a_huge_header_is_431_and_the_server_keeps_serving(live):
+    out = live.raw(b"GET /api/health HTTP/1.1\r\nHost: 127.0.0.1\r\nX-Big: " + b"a" * 200_000 + b"\r\n\r\n")
+    status, detail = status_and_detail(out)
+    assert status == 431 and "request head is over the limit of 8192 bytes" in detail
+    assert live.get("/api/health")[0] == 200
+
+
+def test_idle_and_partial_requests_are_closed(live):
+    s = socket.create_connection(("127.0.0.1", live.port), timeout=5)     # never sends a byte
+    s2 = socket.create_connection(("127.0.0.1", live.port), timeout=5)
+    s2.sendall(b"GET /api/health HTTP/1.1\r\nHost: 127.0.0.1\r\n")         # a head never finished
+    try:
+        for sock in (s, s2):
+            status, detail = status_and_detail(_read_all(sock))           # closed by the server (timeout 5 s)
+            assert status == 408 and "did not arrive within 0.5 s" in detail
+    finally:
+        s.close()
+        s2.close()
+    body_ = b'{"points": [{"u": 1, "v": 2}]}'
+    status, detail = status_and_detail(live.raw(b"POST /api/calibrations/x/map HTTP/1.1\r\nHost: 127.0.0.1\r\n"
+                                                b"Content-Type: application/json\r\nContent-Length: 100\r\n\r\n"
+                                                + body_))                 # a body that never completes
+    assert status == 408
+    assert live.get("/api/health")[0] == 200
+
+
+def test_connection_limit_is_503(tmp_path):
+    srv = Live(create_app(tmp_path / "c"), max_connections=5, timeout_request=5)
+    socks = []
+    try:
+        for _ in range(6):
+            socks.append(socket.create_connection(("127.0.0.1", srv.port), timeout=5))
+        time.sleep(0.2)
+        c = http.client.HTTPConnection("127.0.0.1", srv.port, timeout=5)
+        c.request("GET", "/api/health")
+        assert c.getresponse().status == 503
+        c.close()
+    finally:
+        for s in socks:
+            s.close()
+        time.sleep(0.2)
+        assert srv.get("/api/health")[0] == 200
+        srv.stop()
+
+
 # --------------------------------------------------------------------------- 14: strict parsing
 
 @pytest.mark.parametrize("host", ["[::1].evil", "[::1]evil:80", "[::1]:80x", "localhost:8000@evil", "[::1"])
@@ -224,6 +269,13 @@ def test_origin_look_alikes_are_refused(client, origin):
 def test_repeated_headers_are_400(client, name, values):
     r = client.get("/api/health", headers=[(name, v) for v in values])
     assert r.status_code == 400 and "more than one" in r.json()["detail"]
+
+
+def test_absolute_form_request_line_is_400(live):
+    status, detail = status_and_detail(live.raw(b"GET http://evil.example/api/health HTTP/1.1\r\n"
+                                                b"Host: 127.0.0.1\r\n\r\n"))
+    assert status == 400 and "request target must be a path" in detail
+    assert live.get("/api/health")[0] == 200
 
 
 def test_wildcard_bind_still_checks_origin(data_dir):
