@@ -159,10 +159,108 @@ def test_pso_sizes_are_bounded_in_the_library():
     assert 200 * 100000 <= MAX_PARTICLE_GENERATIONS
 
 
+def test_synchronous_calibration_is_under_the_job_limit(data_dir, records):
+    with TestClient(create_app(data_dir, max_jobs=1, max_pending=2), base_url=BASE) as c:
+        for _ in range(2):
+            assert c.post("/api/jobs", json=body(records, optimizer="pso", settings=LONG_PSO)).status_code == 202
+        r = c.post("/api/calibrations", json=body(records))
+        assert r.status_code == 429 and "2 jobs are queued or running" in r.json()["detail"]
+        assert c.get("/api/calibrations").json() == []                  # nothing fitted, nothing stored
+        cancel_all(c)
+        r = c.post("/api/calibrations", json=body(records))            # room again: served, as a job
+        assert r.status_code == 201 and r.json()["metrics"]["n"] == 16
+        done = [j for j in c.get("/api/jobs").json() if j["state"] == "done"]
+        assert [j["result"] for j in done] == [r.json()["id"]]
+
+
+def test_a_client_that_disconnects_cancels_its_fit(tmp_path, records):
+    app = create_app(tmp_path / "cal")
+    srv = Live(app)
+    try:
+        payload = json.dumps(body(records, optimizer="pso", settings=LONG_PSO)).encode()
+        s = socket.create_connection(("127.0.0.1", srv.port), timeout=5)
+        s.sendall(b"POST /api/calibrations HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: application/json\r\n"
+                  b"Content-Length: %d\r\n\r\n%s" % (len(payload), payload))
+        jobs = app.state.jobs
+        t0 = time.monotonic()
+        while not (jobs.list() and jobs.list()[0].generation > 2):
+            assert time.monotonic() - t0 < 20, "the fit did not start"
+            time.sleep(0.05)
+        s.close()                                                          # the client goes away
+        job = jobs.list()[0]
+        job.future.result(timeout=20)                                      # the worker stops...
+        assert job.state == "cancelled" and job.result is None             # ...cancelled, nothing stored
+        assert not list((tmp_path / "cal").glob("*.json"))
+    finally:
+        srv.stop()
+
+
 # --------------------------------------------------------------------------- 10: refused up front, in JSON
+
+@pytest.mark.parametrize("path", ["/api/calibrations", "/api/jobs"])
+@pytest.mark.parametrize("extra, word", [
+    ({"seed": -1}, "seed must be an integer greater than or equal to 0; got -1"),
+    ({"outliers": "x"}, "outlier mode must be one of none, auto, ransac; got 'x'"),
+    ({"optimizer": "pso", "settings": {"n_particles": 10 ** 9}}, "pso setting 'n_particles' must be an integer"),
+    ({"optimizer": "pso", "settings": {"n_particles": 1e9}}, "pso setting 'n_particles' must be an integer"),
+    ({"optimizer": "pso", "settings": {"n_particles": 20000, "n_generations": 3000}},
+     "n_particles x n_generations must be at most"),
+])
+def test_bad_settings_are_422_before_any_job(client, data_dir, records, path, extra, word):
+    r = client.post(path, json=body(records, **extra))
+    assert r.status_code == 422 and r.headers["content-type"] == "application/json", r.text
+    assert word in r.json()["detail"]
+    nothing_stored(client, data_dir)
+
+
+@pytest.mark.parametrize("path", ["/api/calibrations", "/api/jobs"])
+def test_too_many_pairs_is_422(client, data_dir, path):
+    rng = np.random.default_rng(0)
+    pts = rng.uniform(0, 1000, size=(MAX_PAIRS + 1, 2))
+    recs = [{"u": float(u), "v": float(v), "x": float(u), "y": float(v), "z": 0.0} for u, v in pts]
+    r = client.post(path, json={"pairs": recs})
+    assert r.status_code == 422 and f"pairs has too many entries (at most {MAX_PAIRS})" in r.json()["detail"]
+    nothing_stored(client, data_dir)
+
+
+@pytest.mark.parametrize("text, name, word", [
+    ("u,v,x,y,z\n1,2,3,4,5\n" + "1" * 10 ** 7 + ",2,3,4,5\n", "a.csv", "a.csv line 3: 10000008 characters"),
+    ("[" * 100000 + "]" * 100000, "a.json", "a.json: the JSON is nested too deeply"),
+    ('{"pairs": ' + "[" * 100000 + "]" * 100000 + "}", "a.json", "nested too deeply"),
+])
+def test_parse_refuses_huge_lines_and_deep_nesting(client, text, name, word):
+    r = client.post("/api/pairs/parse", json={"text": text, "name": name})
+    assert r.status_code == 422, r.text[:300]
+    assert word in r.json()["detail"]
+
+
+def test_parse_refuses_a_lone_surrogate(client):
+    r = client.post("/api/pairs/parse", content=b'{"text": "u,v,x,y,z\\n\\ud800,2,3,4,5\\n"}',
+                    headers={"content-type": "application/json"})
+    assert r.status_code == 422 and "lone surrogate" in r.json()["detail"]
+
 
 def _full_disk(*a, **k):
     raise OSError(errno.ENOSPC, "No space left on device")
+
+
+def test_a_full_data_folder_is_json_507(client, data_dir, records, monkeypatch):
+    import eyetohand.service.jobs as jobs_mod
+    import eyetohand.service.storage as storage_mod
+    monkeypatch.setattr(storage_mod, "atomic_write_text", _full_disk)
+    r = client.post("/api/calibrations", json=body(records))
+    assert r.status_code == 507 and "the data folder is full" in r.json()["detail"]
+    # a queued job whose file cannot be written fails with the reason, not "internal error"
+    jid = client.post("/api/jobs", json=body(records)).json()["id"]
+    j = wait_state(client, jid, {"failed"})
+    assert j["error"].startswith("cannot write the data folder: No space left")
+    # and with no room even for the job's record, the job is refused at once
+    monkeypatch.setattr(jobs_mod, "atomic_write_text", _full_disk)
+    n = len(client.get("/api/jobs").json())
+    r = client.post("/api/jobs", json=body(records))
+    assert r.status_code == 507 and "full" in r.json()["detail"]
+    assert len(client.get("/api/jobs").json()) == n
+    assert not list(Path(data_dir).glob("*.json"))
 
 
 # --------------------------------------------------------------------------- 11: the paper comparison
@@ -198,7 +296,48 @@ def test_compare_refuses_cross_site_requests(client, fake_reproduce):
     assert client.get("/", headers={"sec-fetch-site": "cross-site", "sec-fetch-mode": "navigate"}).status_code == 200
 
 
+def test_compare_cache_is_bounded_and_runs_under_the_job_limit(data_dir, records, fake_reproduce):
+    from eyetohand.service.app import COMPARE_CACHE
+    with TestClient(create_app(data_dir, max_jobs=1, max_pending=1), base_url=BASE) as c:
+        for seed in range(COMPARE_CACHE + 5):
+            assert c.get(f"/api/paper/compare?seed={seed}").status_code == 200
+        assert len(c.app.state.compare_cache) == COMPARE_CACHE
+        assert c.get("/api/paper/compare?seed=-1").status_code == 422
+        r = c.get("/api/paper/compare?preset=bogus")
+        assert r.status_code == 422 and "preset" in r.json()["detail"]
+        jid = c.post("/api/jobs", json=body(records, optimizer="pso", settings=LONG_PSO)).json()["id"]
+        n = len(fake_reproduce)
+        r = c.get("/api/paper/compare?seed=999")
+        assert r.status_code == 429 and "queued or running" in r.json()["detail"]
+        assert len(fake_reproduce) == n
+        assert c.get(f"/api/paper/compare?seed={COMPARE_CACHE + 4}").status_code == 200   # cached: no fit
+        c.delete(f"/api/jobs/{jid}")
+        wait_state(c, jid, {"cancelled"})
+
+
 # --------------------------------------------------------------------------- 12: heavy work off the loop
+
+def test_large_map_requests_run_off_the_event_loop(client, records, monkeypatch):
+    cid = client.post("/api/calibrations", json=body(records)).json()["id"]
+    on_loop = []
+    orig = eyetohand.Calibration.map
+
+    def spy(self, *a, **k):
+        try:
+            asyncio.get_running_loop()
+            on_loop.append(True)
+        except RuntimeError:
+            on_loop.append(False)
+        return orig(self, *a, **k)
+    monkeypatch.setattr(eyetohand.Calibration, "map", spy)
+    assert client.post(f"/api/calibrations/{cid}/map", json={"points": [{"u": 700, "v": 800}]}).status_code == 200
+    big = {"points": [{"u": 700.0 + i % 100, "v": 800.0} for i in range(100_000)]}
+    r = client.post(f"/api/calibrations/{cid}/map", json=big)
+    assert r.status_code == 200 and len(r.json()["points"]) == 100_000
+    assert on_loop == [True, False]                      # one point inline; 100000 in a worker thread
+    r = client.post(f"/api/calibrations/{cid}/map", json={"points": big["points"] + [{"u": 1, "v": 2}]})
+    assert r.status_code == 422 and "at most 100000" in r.json()["detail"] and len(on_loop) == 2
+
 
 # --------------------------------------------------------------------------- 13: header size, timeouts, connections
 
@@ -298,6 +437,18 @@ def test_id_with_a_trailing_newline_is_not_an_id(client, data_dir, records):
     assert client.post(f"/api/calibrations/{cid}%0A/map", json={"points": [{"u": 1, "v": 2}]}).status_code == 404
 
 
+@pytest.mark.parametrize("ctype", ["text/plain; charset=json", "text/json-ish", "application/jsonx",
+                                   "multipart/form-data; boundary=json"])
+def test_map_needs_a_json_content_type(client, records, ctype):
+    cid = client.post("/api/calibrations", json=body(records)).json()["id"]
+    r = client.post(f"/api/calibrations/{cid}/map", content=b'{"points": [{"u": 1, "v": 2}]}',
+                    headers={"content-type": ctype})
+    assert r.status_code == 422 and "must be JSON" in r.json()["detail"]
+    r = client.post(f"/api/calibrations/{cid}/map", content=b'{"points": [{"u": 1, "v": 2}]}',
+                    headers={"content-type": "application/json; charset=utf-8"})
+    assert r.status_code == 200
+
+
 # --------------------------------------------------------------------------- 15: no stale cache
 
 def test_a_deleted_or_replaced_file_is_not_served_from_memory(client, data_dir, records):
@@ -319,3 +470,70 @@ def test_a_deleted_or_replaced_file_is_not_served_from_memory(client, data_dir, 
 
 
 # --------------------------------------------------------------------------- 16: jobs across a restart
+
+def test_a_job_running_when_the_service_stops_is_interrupted_after_a_restart(data_dir, records):
+    with TestClient(create_app(data_dir), base_url=BASE) as c:
+        done = c.post("/api/jobs", json=body(records)).json()["id"]
+        wait_state(c, done, {"done"})
+        result = c.get(f"/api/jobs/{done}").json()["result"]
+        jid = c.post("/api/jobs", json=body(records, optimizer="pso", settings=LONG_PSO)).json()["id"]
+        wait_state(c, jid, {"running"})
+        # a second process on the same folder sees what a restart after kill -9 sees: the record says running
+        with TestClient(create_app(data_dir), base_url=BASE) as c2:
+            j = c2.get(f"/api/jobs/{jid}").json()
+            assert j["state"] == "interrupted" and "stopped before this job finished" in j["error"]
+            d = c2.get(f"/api/jobs/{done}").json()
+            assert d["state"] == "done" and d["result"] == result
+            assert c2.get(f"/api/calibrations/{result}").status_code == 200
+        c.delete(f"/api/jobs/{jid}")
+        wait_state(c, jid, {"cancelled"})
+
+
+def test_kill_9_then_restart_reports_the_job_interrupted(tmp_path, records):
+    data = tmp_path / "cal"
+
+    def start():
+        sock = socket.socket()
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+        sock.close()
+        env = {**os.environ, "OPENBLAS_NUM_THREADS": "1"}
+        proc = subprocess.Popen([sys.executable, "-m", "eyetohand", "serve", "--port", str(port),
+                                 "--data-dir", str(data)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env)
+        t0 = time.monotonic()
+        while True:
+            try:
+                c = http.client.HTTPConnection("127.0.0.1", port, timeout=2)
+                c.request("GET", "/api/health")
+                if c.getresponse().status == 200:
+                    return proc, port
+            except OSError:
+                pass
+            assert proc.poll() is None and time.monotonic() - t0 < 20, "server did not start"
+            time.sleep(0.1)
+
+    def call(port, method, path, payload=None):
+        c = http.client.HTTPConnection("127.0.0.1", port, timeout=10)
+        c.request(method, path, body=None if payload is None else json.dumps(payload),
+                  headers={"content-type": "application/json"})
+        r = c.getresponse()
+        return r.status, json.loads(r.read())
+
+    proc, port = start()
+    try:
+        status, job = call(port, "POST", "/api/jobs", body(records, optimizer="pso", settings=LONG_PSO))
+        assert status == 202
+        t0 = time.monotonic()
+        while call(port, "GET", f"/api/jobs/{job['id']}")[1]["state"] != "running":
+            assert time.monotonic() - t0 < 20
+            time.sleep(0.05)
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(10)
+    proc, port = start()
+    try:
+        status, j = call(port, "GET", f"/api/jobs/{job['id']}")
+        assert status == 200 and j["state"] == "interrupted"
+    finally:
+        proc.terminate()
+        proc.wait(10)

@@ -14,13 +14,15 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import csv
+import errno
 import importlib
 import inspect
 import json
 import math
 import re
 import tempfile
-import threading
+from collections import OrderedDict
 from contextlib import asynccontextmanager
 from importlib import resources
 from pathlib import Path
@@ -31,11 +33,12 @@ from fastapi import FastAPI, File, Form, Path as PathParam, Query, Request, Uplo
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse, JSONResponse, Response, StreamingResponse
 from fastapi.staticfiles import StaticFiles
+from starlette.concurrency import run_in_threadpool
 from starlette.routing import Route
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from ..version import __version__
-from ..calibration import Calibration, calibrate
+from ..calibration import MAX_PAIRS, Calibration, calibrate
 from ..errors import DegenerateError, EyetohandError, InputError, MappingError
 from ..io import jsonable
 from ..models import MODELS, get_model
@@ -43,11 +46,20 @@ from ..optimize import OPTIMIZERS, check_settings
 from ..robust import OUTLIER_MODES
 from ..pairs import PointPairs, load_pairs, pairs_from_records
 from .jobs import Job, JobManager, TooManyJobs
-from .security import Guard
+from .security import MIN_TOKEN, Guard
 from .storage import CalibrationStore, UnknownCalibration, default_data_dir
 
 DEFAULT_MAX_BODY = 32 * 1024 * 1024
 MAX_POINTS = 100_000
+#: longest line of a pasted CSV (the csv module refuses fields over 131072 characters)
+MAX_LINE = 100_000
+#: /map bodies up to this size are answered on the event loop (a few hundred points, well under a
+#: millisecond); larger ones, and a calibration's first load from disk, run in a worker thread
+MAP_INLINE_BYTES = 16 * 1024
+#: images in one POST /api/detect
+MAX_IMAGES = 1000
+#: paper comparisons remembered (each is a PSO run; the oldest is forgotten first)
+COMPARE_CACHE = 16
 
 # --------------------------------------------------------------------------- request / response models
 
@@ -74,14 +86,16 @@ class CalibrationRequest(BaseModel):
     """Pairs to fit and how to fit them (the same choices as ``eyetohand calibrate``)."""
 
     model_config = ConfigDict(extra="forbid")
-    pairs: list[PairIn] = Field(description="the calibration pairs, at least as many as the model needs")
+    pairs: list[PairIn] = Field(max_length=MAX_PAIRS, description=f"the calibration pairs, at least as many as "
+                                f"the model needs and at most {MAX_PAIRS} (eyetohand.calibration.MAX_PAIRS)")
     units: Optional[str] = Field(None, description="robot length unit of x, y, z (default mm)")
     model: Optional[str] = Field(None, description="a model kind from GET /api/models, or 'auto' where offered "
                                                    "(omitted: eyetohand.calibrate's default)")
     optimizer: Optional[str] = Field(None, description="an optimizer from GET /api/optimizers "
                                                        "(omitted: eyetohand.calibrate's default)")
-    seed: Optional[int] = Field(0, description="seed of every random choice; the same seed gives the same result "
-                                               "(omitted: eyetohand.calibrate's default)")
+    seed: Optional[int] = Field(0, ge=0, lt=2 ** 64,
+                                description="seed of every random choice (a non-negative integer); the same seed "
+                                            "gives the same result (omitted: eyetohand.calibrate's default)")
     settings: Optional[dict[str, Any]] = Field(None, description="optimizer settings, e.g. {\"preset\": \"paper\"}")
     outliers: Optional[str] = Field(None, description="outlier rejection mode from GET /api/features; 'none' keeps "
                                                       "every pair (omitted: eyetohand.calibrate's default)")
@@ -166,7 +180,8 @@ class CalibrationSummary(BaseModel):
 
 class JobOut(BaseModel):
     id: str
-    state: str = Field(description="queued, running, done, failed or cancelled")
+    state: str = Field(description="queued, running, done, failed, cancelled, or interrupted (the service "
+                                   "stopped while it was queued or running)")
     generation: int = Field(description="last generation reported by the optimizer")
     n_generations: int = Field(description="generations planned (0 until the first report)")
     best: Optional[float] = Field(description="best fitness so far")
@@ -249,6 +264,9 @@ def _validation_message(exc: RequestValidationError) -> tuple[int, str]:
                if isinstance(e.get("input"), (bytes, str)) else "the request body must be a JSON object")
     elif typ == "too_short":
         msg = f"{where} is empty; give at least {(e.get('ctx') or {}).get('min_length', 1)}"
+    elif typ in ("greater_than_equal", "less_than"):
+        bound = (e.get("msg") or "").replace("Input should be ", "")
+        msg = f"{where} must be an integer {bound}; got {e.get('input')!r}"
     elif typ == "too_long":
         msg = f"{where} has too many entries (at most {(e.get('ctx') or {}).get('max_length')})"
     else:
@@ -267,6 +285,13 @@ def _check_finite(obj: Any, where: str) -> None:
     elif isinstance(obj, list):
         for i, v in enumerate(obj):
             _check_finite(v, f"{where}[{i}]")
+
+
+def _is_json(content_type: str) -> bool:
+    """``application/json`` or a ``+json`` type, parameters ignored (what FastAPI's own routes accept)."""
+    media = content_type.split(";", 1)[0].strip().lower()
+    main, _, sub = media.partition("/")
+    return main == "application" and (sub == "json" or sub.endswith("+json"))
 
 
 def _pairs(req: CalibrationRequest) -> PointPairs:
@@ -326,7 +351,7 @@ def _static_dir() -> Path:
 
 def create_app(data_dir: str | Path | None = None, *, token: str | None = None,
                allowed_hosts: tuple[str, ...] | list[str] = (), max_body: int = DEFAULT_MAX_BODY,
-               max_jobs: int = 2) -> FastAPI:
+               max_jobs: int = 2, max_pending: int = 8) -> FastAPI:
     """The service as an ASGI application.
 
     Parameters
@@ -336,18 +361,23 @@ def create_app(data_dir: str | Path | None = None, *, token: str | None = None,
         ``platformdirs.user_data_dir("eyetohand")/calibrations``).
     token : str, optional
         When given, every request must carry it (``Authorization: Bearer``,
-        ``X-Eyetohand-Token``, or the cookie set by ``/?token=``).
+        ``X-Eyetohand-Token``, or the cookie set by ``/?token=``); at least 16 characters.
     allowed_hosts : sequence of str
         Host names accepted besides the loopback names (the bound address).
     max_body : int
         Largest request body in bytes (413 above).
     max_jobs : int
         Calibration jobs running at once.
+    max_pending : int
+        Fits queued or running at once (jobs, synchronous calibrations and paper comparisons
+        together); more get 429.
     """
+    if token is not None and len(token) < MIN_TOKEN:      # checked here: the middleware is built lazily
+        raise ValueError(f"the token must be at least {MIN_TOKEN} characters; got {len(token)}")
     store = CalibrationStore(data_dir if data_dir is not None else default_data_dir())
-    jobs = JobManager(max_workers=max_jobs)
-    compare_cache: dict[tuple[int, str], dict[str, Any]] = {}
-    compare_lock = threading.Lock()
+    # every fit (jobs, the synchronous endpoint, the paper comparison) runs here, under one limit
+    jobs = JobManager(max_workers=max_jobs, max_pending=max_pending, folder=store.folder / "jobs")
+    compare_cache: OrderedDict[tuple[int, str], dict[str, Any]] = OrderedDict()
 
     @asynccontextmanager
     async def lifespan(app: FastAPI):
@@ -368,6 +398,7 @@ def create_app(data_dir: str | Path | None = None, *, token: str | None = None,
     )
     app.state.store = store
     app.state.jobs = jobs
+    app.state.compare_cache = compare_cache
     app.add_middleware(Guard, token=token, allowed_hosts=tuple(allowed_hosts), max_body=max_body)
 
     # ----------------------------------------------------------------- errors
@@ -388,6 +419,18 @@ def create_app(data_dir: str | Path | None = None, *, token: str | None = None,
     async def _busy(request: Request, exc: TooManyJobs) -> JSONResponse:
         return JSONResponse({"detail": str(exc)}, status_code=429)
 
+    @app.exception_handler(OSError)
+    async def _storage(request: Request, exc: OSError) -> JSONResponse:
+        if exc.errno in (errno.ENOSPC, errno.EDQUOT):
+            return JSONResponse({"detail": f"the data folder is full ({exc.strerror}); free some space"},
+                                status_code=507)
+        return JSONResponse({"detail": f"the data folder cannot be used ({exc.strerror or exc})"}, status_code=503)
+
+    @app.exception_handler(Exception)
+    async def _bug(request: Request, exc: Exception) -> JSONResponse:
+        # a bug: still a JSON answer (the traceback goes to the server's log)
+        return JSONResponse({"detail": f"internal error ({type(exc).__name__})"}, status_code=500)
+
     # ----------------------------------------------------------------- the hot path (first route: matched first)
     @app.post("/api/calibrations/{cid}/map", tags=["mapping"], response_model=MapResponse, responses=ERRORS,
               openapi_extra={"requestBody": {"required": True, "content": {
@@ -396,7 +439,10 @@ def create_app(data_dir: str | Path | None = None, *, token: str | None = None,
         """Map pixels to robot coordinates, in order (body: MapRequest).  The hot path of the
         service: the calibration is cached in memory, the body is validated by pydantic's JSON
         parser in one call, and the answer is written directly."""
-        return map_body(cid, await request.body())
+        body = await request.body()
+        if len(body) > MAP_INLINE_BYTES or not store.cached(cid):
+            return await run_in_threadpool(map_body, cid, body)
+        return map_body(cid, body)
 
     def map_body(cid: str, body: bytes) -> Response:
         if not body:
@@ -435,11 +481,13 @@ def create_app(data_dir: str | Path | None = None, *, token: str | None = None,
         return Response(out, media_type="application/json")
 
     async def map_fast(request: Request) -> Response:
-        ctype = request.headers.get("content-type", "")
-        if "json" not in ctype:
+        if not _is_json(request.headers.get("content-type", "")):
             raise RequestValidationError([{"type": "model_attributes_type", "loc": ("body",), "msg": "",
                                            "input": b""}])
-        return map_body(request.path_params["cid"], await request.body())
+        cid, body = request.path_params["cid"], await request.body()
+        if len(body) > MAP_INLINE_BYTES or not store.cached(cid):
+            return await run_in_threadpool(map_body, cid, body)
+        return map_body(cid, body)
 
     # The documented route above is shadowed by this plain Starlette route on the same path, placed
     # first: it skips FastAPI's dependency solving (roughly half of the in-process cost of a
@@ -503,10 +551,29 @@ def create_app(data_dir: str | Path | None = None, *, token: str | None = None,
         name = re.sub(r"[^A-Za-z0-9._ -]", "_", name)[:100] or "pasted.csv"
         if not name.lower().endswith((".csv", ".json", ".txt")):
             name += ".csv"
+        try:
+            data = req.text.encode("utf-8")
+        except UnicodeEncodeError as exc:
+            raise InputError(f"text: character {exc.start} is a lone surrogate ({req.text[exc.start]!r}); "
+                             "send the file as UTF-8 text") from None
+        if not name.lower().endswith(".json"):
+            longest = max(map(len, req.text.splitlines()), default=0)
+            if longest > MAX_LINE:
+                line = next(i for i, t in enumerate(req.text.splitlines(), 1) if len(t) == longest)
+                raise InputError(f"{name} line {line}: {longest} characters; a line may hold at most {MAX_LINE}")
         with tempfile.TemporaryDirectory(prefix="eyetohand-parse-") as tmp:
             path = Path(tmp) / name
-            path.write_text(req.text, encoding="utf-8")
-            pairs = load_pairs(path, units=req.units)
+            path.write_bytes(data)
+            try:
+                pairs = load_pairs(path, units=req.units)
+            except EyetohandError:
+                raise
+            except RecursionError:
+                raise InputError(f"{name}: the JSON is nested too deeply to be a pair file") from None
+            except (csv.Error, ValueError, TypeError, UnicodeError) as exc:
+                raise InputError(f"{name}: cannot be read as pairs ({exc})") from None
+        if len(pairs) > MAX_PAIRS:
+            raise InputError(f"{name}: {len(pairs)} pairs; a calibration takes at most {MAX_PAIRS}")
         return {"source": name, "units": pairs.units, "pairs": pairs.to_records()}
 
     @app.post("/api/detect", tags=["pairs"], response_model=DetectOut, responses={**ERRORS, 501: {"model": Problem}})
@@ -515,6 +582,8 @@ def create_app(data_dir: str | Path | None = None, *, token: str | None = None,
                      units: Annotated[Optional[str], Form(description="robot unit (default mm)")] = None
                      ) -> dict[str, Any]:
         """Detect the target in each image and pair the detections with the robot log."""
+        if len(images) > MAX_IMAGES:
+            raise InputError(f"images: {len(images)} files; send at most {MAX_IMAGES} at once")
         return jsonable(_pairs_from_uploads(images, robot, units), nonfinite_as_null=True)
 
     # ----------------------------------------------------------------- calibrations
@@ -539,15 +608,33 @@ def create_app(data_dir: str | Path | None = None, *, token: str | None = None,
                 raise DegenerateError(f"every model needs at least {fewest} pairs; got {len(pairs)}")
         return pairs, kw
 
+    async def _wait(job: Job, request: Request) -> Optional[JSONResponse]:
+        """Until ``job`` ends; a client that goes away cancels it (a PSO stops at its next generation).
+        Raises what made the job fail; returns the answer when it did not finish."""
+        fut = asyncio.wrap_future(job.future)
+        while not fut.done():
+            await asyncio.wait({fut}, timeout=0.25)
+            if not fut.done() and await request.is_disconnected():
+                jobs.cancel(job.id)
+                return JSONResponse({"detail": "cancelled: the client disconnected"}, status_code=499)
+        if job.failure is not None:
+            raise job.failure
+        if job.state != "done":
+            return JSONResponse({"detail": f"the fit was cancelled (job {job.id})"}, status_code=409)
+        return None
+
     @app.post("/api/calibrations", tags=["calibrations"], status_code=201, response_model=CalibrationResult,
-              responses=ERRORS)
-    def create_calibration(req: CalibrationRequest) -> dict[str, Any]:
+              responses={**ERRORS, 429: {"model": Problem, "description": "too many fits queued or running"}})
+    async def create_calibration(req: CalibrationRequest, request: Request) -> Any:
         """Fit a calibration, store it, and return its id, metrics and per-pair residuals.
-        For long optimizer runs use POST /api/jobs to follow the progress."""
-        pairs, kw = _validated(req)
-        cal = calibrate(pairs, **kw)
-        cid = store.add(cal)
-        return calibration_view(cid, cal)
+        The fit runs as a job (the same limit as POST /api/jobs: 429 when full); a client that
+        disconnects cancels it.  For long optimizer runs use POST /api/jobs to follow the progress."""
+        pairs, kw = await run_in_threadpool(_validated, req)
+        job = jobs.submit(_shown(kw), _job_work(pairs, kw))
+        stopped = await _wait(job, request)
+        if stopped is not None:
+            return stopped
+        return await run_in_threadpool(lambda: calibration_view(job.result, store.get(job.result)))
 
     @app.get("/api/calibrations", tags=["calibrations"], response_model=list[CalibrationSummary])
     def list_calibrations() -> list[dict[str, Any]]:
@@ -577,6 +664,9 @@ def create_app(data_dir: str | Path | None = None, *, token: str | None = None,
         return Response(status_code=204)
 
     # ----------------------------------------------------------------- jobs
+    def _shown(kw: dict[str, Any]) -> dict[str, Any]:
+        return {**library_defaults(), **{k: v for k, v in kw.items() if k != "settings"}}
+
     def _job_work(pairs: PointPairs, kw: dict[str, Any]):
         def work(job: Job, progress) -> str:
             cal = calibrate(pairs, progress=progress, **kw)
@@ -589,8 +679,7 @@ def create_app(data_dir: str | Path | None = None, *, token: str | None = None,
         """Queue a calibration (same body as POST /api/calibrations) and return the job; follow it with
         GET /api/jobs/{id} or the event stream GET /api/jobs/{id}/events."""
         pairs, kw = _validated(req)
-        shown = {**library_defaults(), **{k: v for k, v in kw.items() if k != "settings"}}
-        job = jobs.submit(shown, _job_work(pairs, kw))
+        job = jobs.submit(_shown(kw), _job_work(pairs, kw))
         return job.snapshot()
 
     @app.get("/api/jobs", tags=["jobs"], response_model=list[JobOut])
@@ -653,18 +742,34 @@ def create_app(data_dir: str | Path | None = None, *, token: str | None = None,
                                  headers={"cache-control": "no-cache", "x-accel-buffering": "no"})
 
     # ----------------------------------------------------------------- paper comparison
-    @app.get("/api/paper/compare", tags=["paper"], responses={**ERRORS, 501: {"model": Problem}})
-    def paper_compare(seed: Annotated[int, Query(description="seed of the PSO")] = 0,
-                      preset: Annotated[str, Query(max_length=32, description="PSO preset")] = "paper"
-                      ) -> Any:
+    @app.get("/api/paper/compare", tags=["paper"], responses={
+        **ERRORS, 429: {"model": Problem, "description": "too many fits queued or running"}, 501: {"model": Problem}})
+    async def paper_compare(request: Request,
+                            seed: Annotated[int, Query(ge=0, lt=2 ** 32, description="seed of the PSO")] = 0,
+                            preset: Annotated[str, Query(max_length=32, description="PSO preset")] = "paper"
+                            ) -> Any:
         """The paper-style comparison of methods on the paper's check points
-        (eyetohand.paper_repro.reproduce)."""
+        (eyetohand.paper_repro.reproduce).  Its PSO runs as a job (429 when the queue is full);
+        the last few answers are remembered.  Browsers may ask for it from the service's own
+        page only (the Guard refuses cross-site requests by their Sec-Fetch-Site header)."""
         from .. import paper_repro as repro
+        check_settings("pso", {"preset": preset})
         key = (seed, preset)
-        with compare_lock:
-            if key not in compare_cache:
-                compare_cache[key] = jsonable(repro.reproduce(seed=seed, preset=preset).to_dict(), nonfinite_as_null=True)
-            return compare_cache[key]
+        if key not in compare_cache:
+            box: dict[str, Any] = {}
+
+            def work(job: Job, progress) -> None:
+                box["out"] = jsonable(repro.reproduce(seed=seed, preset=preset).to_dict(), nonfinite_as_null=True)
+                return None
+            job = jobs.submit({"model": "paper", "optimizer": "pso", "kind": "paper comparison"}, work)
+            stopped = await _wait(job, request)
+            if stopped is not None:
+                return stopped
+            compare_cache[key] = box["out"]
+            while len(compare_cache) > COMPARE_CACHE:
+                compare_cache.popitem(last=False)
+        compare_cache.move_to_end(key)
+        return compare_cache[key]
 
     # ----------------------------------------------------------------- the page
     static = _static_dir()

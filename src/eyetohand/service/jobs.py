@@ -5,18 +5,32 @@ in worker threads (numpy releases the GIL in the heavy parts, and the event
 loop that serves ``/map`` stays free).  The optimizer's progress callback
 ``progress(generation, n_generations, best)`` records the fitness history,
 which ``GET /api/jobs/{id}`` and the event stream report.
+
+``POST /api/calibrations`` runs its fit as a job too (and waits for it), so
+one limit bounds every fit the service runs.  With a ``folder``, each job
+keeps a small record there (state, result, error; not the history),
+written when it is queued, starts and ends; a job that was queued or
+running when the process died is reported as ``interrupted`` after a
+restart.
 """
 
 from __future__ import annotations
 
 import datetime as _dt
+import json
+import re
 import secrets
 import threading
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Callable
 
 from ..errors import EyetohandError
+from ..io import atomic_write_text
+
+JOB_ID_RE = re.compile(r"[0-9a-f]{12}")
+FINISHED = ("done", "failed", "cancelled", "interrupted")
 
 
 class JobCancelled(Exception):
@@ -33,7 +47,7 @@ class Job:
 
     id: str
     request: dict[str, Any]
-    state: str = "queued"          # queued | running | done | failed | cancelled
+    state: str = "queued"          # queued | running | done | failed | cancelled | interrupted
     generation: int = 0
     n_generations: int = 0
     best: float | None = None
@@ -43,6 +57,8 @@ class Job:
     created: str = field(default_factory=lambda: _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"))
     cancel: bool = False
     version: int = 0               # bumped on every change (the event stream waits on it)
+    failure: BaseException | None = field(default=None, repr=False)   # what made it fail (for a waiting caller)
+    future: Future | None = field(default=None, repr=False)           # done when the worker is finished
 
     def snapshot(self, since: int = 0) -> dict[str, Any]:
         """JSON view; ``history`` from index ``since`` on (the whole history by default)."""
@@ -54,7 +70,14 @@ class Job:
 
     @property
     def finished(self) -> bool:
-        return self.state in ("done", "failed", "cancelled")
+        return self.state in FINISHED
+
+    def record(self) -> dict[str, Any]:
+        """The small record kept on disk (no history)."""
+        return {"id": self.id, "state": self.state, "generation": self.generation,
+                "n_generations": self.n_generations, "best": self.best, "result": self.result,
+                "error": self.error, "created": self.created,
+                "request": {k: self.request.get(k) for k in ("model", "optimizer")}}
 
 
 class JobManager:
@@ -68,15 +91,23 @@ class JobManager:
         Queued plus running jobs accepted before :class:`TooManyJobs`.
     keep : int
         Finished jobs remembered (oldest forgotten first).
+    folder : str or Path, optional
+        Where job records are kept (created when missing); records of jobs
+        that were queued or running are marked ``interrupted`` on start.
     """
 
-    def __init__(self, max_workers: int = 2, max_pending: int = 8, keep: int = 100):
+    def __init__(self, max_workers: int = 2, max_pending: int = 8, keep: int = 100,
+                 folder: str | Path | None = None):
         self._pool = ThreadPoolExecutor(max_workers=max_workers, thread_name_prefix="eyetohand-job")
         self._jobs: dict[str, Job] = {}
         self._lock = threading.Lock()
         self.changed = threading.Condition(self._lock)
         self.max_pending = max_pending
         self.keep = keep
+        self.folder = None if folder is None else Path(folder)
+        if self.folder is not None:
+            self.folder.mkdir(parents=True, exist_ok=True)
+            self._load()
 
     def submit(self, request: dict[str, Any], work: Callable[[Job, Callable[[int, int, float], None]], str]) -> Job:
         with self._lock:
@@ -84,9 +115,10 @@ class JobManager:
             if pending >= self.max_pending:
                 raise TooManyJobs(f"{pending} jobs are queued or running; wait for one to finish")
             job = Job(id=secrets.token_hex(6), request=request)
+            self._save(job, strict=True)        # a full disk refuses the job now (OSError), not later
             self._jobs[job.id] = job
             self._forget_old()
-        self._pool.submit(self._run, job, work)
+        job.future = self._pool.submit(self._run, job, work)
         return job
 
     def get(self, jid: str) -> Job | None:
@@ -103,6 +135,7 @@ class JobManager:
                 if job.state == "queued":
                     job.state = "cancelled"
                 self._bump(job)
+            self._save(job)
         return job
 
     def shutdown(self) -> None:
@@ -119,6 +152,7 @@ class JobManager:
                 return
             job.state = "running"
             self._bump(job)
+        self._save(job)
 
         def progress(gen: int, n_gen: int, best: float) -> None:
             with self._lock:
@@ -134,15 +168,19 @@ class JobManager:
             cid = work(job, progress)
         except JobCancelled:
             state, error, cid = "cancelled", None, None
+            failure = None
         except EyetohandError as exc:
-            state, error, cid = "failed", str(exc), None
+            state, error, cid, failure = "failed", str(exc), None, exc
+        except OSError as exc:  # the data folder: full, read-only, gone
+            state, error, cid, failure = "failed", f"cannot write the data folder: {exc.strerror or exc}", None, exc
         except Exception as exc:  # a bug: keep the service up, report it on the job
-            state, error, cid = "failed", f"internal error: {type(exc).__name__}: {exc}", None
+            state, error, cid, failure = "failed", f"internal error: {type(exc).__name__}: {exc}", None, exc
         else:
-            state, error = "done", None
+            state, error, failure = "done", None, None
         with self._lock:
-            job.state, job.error, job.result = state, error, cid
+            job.state, job.error, job.result, job.failure = state, error, cid, failure
             self._bump(job)
+        self._save(job)
 
     def _bump(self, job: Job) -> None:
         job.version += 1
@@ -152,3 +190,38 @@ class JobManager:
         done = [j for j in self._jobs.values() if j.finished]
         for j in sorted(done, key=lambda j: j.created)[:max(0, len(done) - self.keep)]:
             del self._jobs[j.id]
+            if self.folder is not None:
+                (self.folder / f"{j.id}.json").unlink(missing_ok=True)
+
+    # ----------------------------------------------------------------- records on disk
+    def _save(self, job: Job, strict: bool = False) -> None:
+        if self.folder is None:
+            return
+        try:
+            atomic_write_text(self.folder / f"{job.id}.json", json.dumps(job.record()))
+        except OSError:
+            if strict:
+                raise
+            # later writes: the job's state in memory stays right; only a restart would miss it
+
+    def _load(self) -> None:
+        jobs = []
+        for p in self.folder.glob("*.json"):
+            if not JOB_ID_RE.fullmatch(p.stem):
+                continue
+            try:
+                d = json.loads(p.read_text(encoding="utf-8"))
+                job = Job(id=p.stem, request=dict(d.get("request") or {}), state=str(d["state"]),
+                          generation=int(d.get("generation") or 0), n_generations=int(d.get("n_generations") or 0),
+                          best=d.get("best"), result=d.get("result"), error=d.get("error"),
+                          created=str(d.get("created") or ""))
+            except (OSError, ValueError, KeyError, TypeError):
+                continue                          # a damaged record is not a job
+            if not job.finished:
+                job.state = "interrupted"
+                job.error = "the service stopped before this job finished; submit it again"
+                self._save(job)
+            jobs.append(job)
+        for job in sorted(jobs, key=lambda j: j.created):
+            self._jobs[job.id] = job
+        self._forget_old()
