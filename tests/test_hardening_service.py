@@ -386,6 +386,22 @@ def test_connection_limit_is_503(tmp_path):
         srv.stop()
 
 
+def test_serve_passes_its_limits_to_uvicorn(tmp_path, monkeypatch):
+    import uvicorn
+    seen = {}
+
+    def fake_run(self):
+        seen["config"] = self.config
+    monkeypatch.setattr(uvicorn.Server, "run", fake_run)
+    assert cli_main(["serve", "--port", "8123", "--data-dir", str(tmp_path), "--max-head", "4096",
+                     "--timeout-request", "3", "--timeout-keep-alive", "2", "--max-connections", "50"]) in (0, 1)
+    cfg = seen["config"]
+    assert cfg.limit_concurrency == 50 and cfg.timeout_keep_alive == 2 and cfg.h11_max_incomplete_event_size == 4096
+    assert cfg.http.max_head == 4096 and cfg.http.timeout_request == 3.0
+    assert cli_main(["serve", "--data-dir", str(tmp_path), "--max-head", "10"]) == 2
+    assert cli_main(["serve", "--data-dir", str(tmp_path), "--max-pending", "1", "--jobs", "2"]) == 2
+
+
 # --------------------------------------------------------------------------- 14: strict parsing
 
 @pytest.mark.parametrize("host", ["[::1].evil", "[::1]evil:80", "[::1]:80x", "localhost:8000@evil", "[::1"])
@@ -426,6 +442,13 @@ def test_wildcard_bind_still_checks_origin(data_dir):
         assert r.status_code == 403 and "cross-origin" in r.json()["detail"]
         assert c.get("/api/health", headers={**auth, "origin": "http://192.168.1.10:8000"}).status_code == 200
         assert c.get("/api/health", headers=auth).status_code == 200
+
+
+def test_short_tokens_are_refused(tmp_path, capsys):
+    with pytest.raises(ValueError, match="at least 16 characters"):
+        create_app(tmp_path, token="x")
+    assert cli_main(["serve", "--token", "x", "--data-dir", str(tmp_path)]) == 2
+    assert "at least 16 characters" in capsys.readouterr().err
 
 
 def test_id_with_a_trailing_newline_is_not_an_id(client, data_dir, records):

@@ -1,4 +1,6 @@
-"""``eyetohand serve [--host 127.0.0.1] [--port 8000] [--data-dir DIR] [--token TOKEN]``"""
+"""``eyetohand serve [--host 127.0.0.1] [--port 8000] [--data-dir DIR] [--token TOKEN] [limits...]``
+
+The limits and their defaults: docs/service.md, "Limits"."""
 
 from __future__ import annotations
 
@@ -24,12 +26,25 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--max-body", type=int, default=None, metavar="BYTES",
                    help="largest request body accepted (default: 32 MiB); larger gets 413")
     p.add_argument("--jobs", type=int, default=2, help="calibration jobs run at once (default: %(default)s)")
+    p.add_argument("--max-pending", type=int, default=8, metavar="N",
+                   help="fits queued or running at once, jobs and synchronous calibrations together; more get 429 "
+                        "(default: %(default)s)")
+    p.add_argument("--max-head", type=int, default=None, metavar="BYTES",
+                   help="largest request line plus headers (default: 64 KiB); larger gets 431")
+    p.add_argument("--timeout-request", type=float, default=None, metavar="S",
+                   help="seconds a request (head and body) may take to arrive, and a new connection to send its "
+                        "first byte (default: 15); then 408 and the connection is closed")
+    p.add_argument("--timeout-keep-alive", type=int, default=None, metavar="S",
+                   help="seconds an idle keep-alive connection stays open (default: 5)")
+    p.add_argument("--max-connections", type=int, default=None, metavar="N",
+                   help="open connections (and requests in progress) at once (default: 200); more get 503")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     from ..service.app import DEFAULT_MAX_BODY, create_app
-    from ..service.security import host_names, is_loopback_bind
+    from ..service import server as limits
+    from ..service.security import MIN_TOKEN, host_names, is_loopback_bind
     from ..service.storage import default_data_dir
 
     token = args.token or os.environ.get("EYETOHAND_TOKEN") or None
@@ -40,26 +55,44 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"--max-body must be at least 1024 bytes; got {max_body}")
     if args.jobs < 1:
         raise InputError(f"--jobs must be at least 1; got {args.jobs}")
+    if args.max_pending < args.jobs:
+        raise InputError(f"--max-pending must be at least --jobs ({args.jobs}); got {args.max_pending}")
+    max_head = limits.MAX_HEAD if args.max_head is None else args.max_head
+    if max_head < 1024:
+        raise InputError(f"--max-head must be at least 1024 bytes; got {max_head}")
+    timeout_request = limits.TIMEOUT_REQUEST if args.timeout_request is None else args.timeout_request
+    if not 0.1 <= timeout_request <= 3600:
+        raise InputError(f"--timeout-request must be 0.1 to 3600 seconds; got {timeout_request:g}")
+    keep_alive = limits.TIMEOUT_KEEP_ALIVE if args.timeout_keep_alive is None else args.timeout_keep_alive
+    if not 1 <= keep_alive <= 3600:
+        raise InputError(f"--timeout-keep-alive must be 1 to 3600 seconds; got {keep_alive}")
+    max_connections = limits.MAX_CONNECTIONS if args.max_connections is None else args.max_connections
+    if max_connections < 2:
+        raise InputError(f"--max-connections must be at least 2; got {max_connections}")
     if token is not None and not re.fullmatch(r"[A-Za-z0-9._~+/=-]+", token):
         raise InputError("--token may hold letters, digits and . _ ~ + / = - only (it travels in a header and a cookie)")
+    if token is not None and len(token) < MIN_TOKEN:
+        raise InputError(f"--token must be at least {MIN_TOKEN} characters")
     allowed: set[str] = set()
     if not is_loopback_bind(args.host):
         if not token:
             raise InputError(
                 f"--host {args.host} exposes the service beyond this machine; give --token TOKEN "
                 "(or set EYETOHAND_TOKEN) so that every request must carry it")
-        if len(token) < 16:
-            raise InputError("--token must be at least 16 characters")
         if args.host in ("0.0.0.0", "::", ""):
             allowed.add("*")  # every address of the machine; the token guards it
         else:
             allowed |= host_names(args.host)
     import uvicorn
     data_dir = args.data_dir or default_data_dir()
-    app = create_app(data_dir, token=token, allowed_hosts=tuple(allowed), max_body=max_body, max_jobs=args.jobs)
+    app = create_app(data_dir, token=token, allowed_hosts=tuple(allowed), max_body=max_body, max_jobs=args.jobs,
+                     max_pending=args.max_pending)
     shown = f"[{args.host}]" if ":" in args.host else args.host
     print(f"eyetohand serve: http://{shown}:{args.port}/  (calibrations in {data_dir}"
           f"{'; token required' if token else ''})", flush=True)
-    uvicorn.run(app, host=args.host, port=args.port, log_level="warning", access_log=False,
-                timeout_graceful_shutdown=3)
-    return 0
+    config = limits.server_config(app, args.host, args.port, max_head=max_head, timeout_request=timeout_request,
+                                  timeout_keep_alive=keep_alive, max_connections=max_connections,
+                                  log_level="warning", access_log=False, timeout_graceful_shutdown=3)
+    server = uvicorn.Server(config)
+    server.run()
+    return 0 if server.started else 1          # 1: uvicorn could not start (port in use, ...); it said why
