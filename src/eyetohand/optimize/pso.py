@@ -84,8 +84,10 @@ from .objective import fitness, make_fitness
 SPREAD_MODES = ("absolute", "scaled")
 
 #: Largest settings accepted (every entry point: library, CLI, service), so that no request can ask for
-#: unbounded work or memory.  One run evaluates ``n_particles * n_generations`` particles; on the paper's
-#: data that costs roughly 3-10 us each on one core, so the product's bound is minutes, not hours.
+#: unbounded work or memory.  One run evaluates ``n_particles * n_generations`` particles: on the paper's
+#: 16 pairs, one core, measured during development at load average 2-3, 1.5-2.6 us each for the paper
+#: model (quadratic-form objective; 2e7 is 30-50 s) and 21-49 us for the lens model (direct objective;
+#: 2e7 is 7-16 min).  2e7 is also what the service's tests use for a job long enough to cancel.
 MAX_PARTICLES = 20_000
 MAX_GENERATIONS = 100_000
 MAX_PARTICLE_GENERATIONS = 20_000_000
