@@ -63,6 +63,7 @@ class CalibrationStore:
         self._json: dict[str, str] = {}
         self._summary: dict[str, tuple[float, dict[str, Any]]] = {}
         self._stamp: dict[str, tuple[int, int, int]] = {}
+        self._files: dict[str, str] = {}        # id -> file name, for the stat on the map path (no pathlib)
 
     def path(self, cid: str) -> Path:
         if not ID_RE.fullmatch(cid):
@@ -102,15 +103,18 @@ class CalibrationStore:
         self._json.pop(cid, None)
         self._summary.pop(cid, None)
         self._stamp.pop(cid, None)
+        self._files.pop(cid, None)
 
     def _stat(self, cid: str) -> tuple[int, int, int]:
         """The file's stamp; UnknownCalibration when it is gone."""
+        name = self._files.get(cid) or str(self.path(cid))
         try:
-            st = os.stat(self.path(cid))
+            st = os.stat(name)
         except (FileNotFoundError, NotADirectoryError):
             with self._lock:
                 self._forget(cid)
             raise UnknownCalibration(cid) from None
+        self._files[cid] = name
         return st.st_mtime_ns, st.st_size, st.st_ino
 
     def _current(self, cid: str) -> bool:
