@@ -374,10 +374,8 @@ def test_connection_limit_is_503(tmp_path):
         for _ in range(6):
             socks.append(socket.create_connection(("127.0.0.1", srv.port), timeout=5))
         time.sleep(0.2)
-        c = http.client.HTTPConnection("127.0.0.1", srv.port, timeout=5)
-        c.request("GET", "/api/health")
-        assert c.getresponse().status == 503
-        c.close()
+        status, detail = status_and_detail(srv.raw(b"GET /api/health HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n"))
+        assert status == 503 and "at its limit of 5 connections" in detail
     finally:
         for s in socks:
             s.close()

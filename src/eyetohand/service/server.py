@@ -14,7 +14,10 @@ header would not see):
 * a request (head and body) must arrive within ``timeout_request`` seconds of
   its first byte, and a new connection must send its first byte within the
   same time, else 408 (the connection is closed);
-* a request target that is not a path (``/...``, or ``*`` for OPTIONS) gets 400.
+* a request target that is not a path (``/...``, or ``*`` for OPTIONS) gets 400;
+* over uvicorn's ``limit_concurrency`` (connections or requests in progress),
+  503 as uvicorn would answer, but in JSON and closing the connection, which
+  frees its place.
 
 Answers are JSON (``{"detail": ...}``) and close the connection.
 :func:`server_config` builds the :class:`uvicorn.Config` that ``eyetohand
@@ -33,7 +36,8 @@ TIMEOUT_REQUEST = 15.0
 TIMEOUT_KEEP_ALIVE = 5
 MAX_CONNECTIONS = 200
 
-_REASONS = {400: b"Bad Request", 408: b"Request Timeout", 431: b"Request Header Fields Too Large"}
+_REASONS = {400: b"Bad Request", 408: b"Request Timeout", 431: b"Request Header Fields Too Large",
+            503: b"Service Unavailable"}
 
 try:
     import httptools
@@ -111,6 +115,11 @@ if HttpToolsProtocol is not None:
             if not (url.startswith(b"/") or url == b"*"):
                 self._refusal = (400, "the request target must be a path (/...); absolute-form and "
                                       "authority-form targets are refused")
+                raise _Refused()
+            limit = self.limit_concurrency
+            if limit is not None and (len(self.connections) >= limit or len(self.tasks) >= limit):
+                self._refusal = (503, f"the server is at its limit of {limit} connections or requests in "
+                                      "progress; try again")
                 raise _Refused()
             self._head_open = False
             self._head_bytes = 0
