@@ -225,8 +225,8 @@ def test_too_many_pairs_is_422(client, data_dir, path):
 
 @pytest.mark.parametrize("text, name, word", [
     ("u,v,x,y,z\n1,2,3,4,5\n" + "1" * 10 ** 7 + ",2,3,4,5\n", "a.csv", "a.csv line 3: 10000008 characters"),
-    ("[" * 100000 + "]" * 100000, "a.json", "a.json: the JSON is nested too deeply"),
-    ('{"pairs": ' + "[" * 100000 + "]" * 100000 + "}", "a.json", "nested too deeply"),
+    ("[" * 100000 + "]" * 100000, "a.json", "a.json: JSON nested"),
+    ('{"pairs": ' + "[" * 100000 + "]" * 100000 + "}", "a.json", "a.json: JSON nested"),
 ])
 def test_parse_refuses_huge_lines_and_deep_nesting(client, text, name, word):
     r = client.post("/api/pairs/parse", json={"text": text, "name": name})
