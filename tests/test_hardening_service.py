@@ -40,17 +40,6 @@ BASE = "http://127.0.0.1:8000"
 LONG_PSO = {"n_generations": 100000, "patience": 100000, "n_particles": 20}
 
 
-@pytest.fixture()
-def data_dir(tmp_path):
-    return tmp_path / "calibrations"
-
-
-@pytest.fixture()
-def client(data_dir):
-    with TestClient(create_app(data_dir), base_url=BASE) as c:
-        yield c
-
-
 @pytest.fixture(scope="module")
 def records():
     return eyetohand.datasets.paper().calibration.to_records()

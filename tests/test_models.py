@@ -16,7 +16,7 @@ import pytest
 
 from eyetohand.errors import DegenerateError, MappingError
 from eyetohand.fit import fit_model
-from eyetohand.models import MODELS, Model, model_from_dict
+from eyetohand.models import MODELS, model_from_dict
 from eyetohand.optimize.lsq import refine
 from eyetohand.pairs import pairs_from_arrays
 from eyetohand.simulate import CELLS

@@ -44,17 +44,6 @@ def synthetic_records(n: int = 12, seed: int = 3) -> list[dict]:
 
 
 @pytest.fixture()
-def data_dir(tmp_path):
-    return tmp_path / "calibrations"
-
-
-@pytest.fixture()
-def client(data_dir):
-    with TestClient(create_app(data_dir), base_url=BASE) as c:
-        yield c
-
-
-@pytest.fixture()
 def paper_records():
     return eyetohand.datasets.paper().calibration.to_records()
 
