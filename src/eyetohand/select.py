@@ -448,6 +448,9 @@ def choose_model(pairs: PointPairs, optimizer: str = "lsq", seed: int | None = 0
     if not classes:
         raise DegenerateError(f"no registered model can be chosen automatically for pairs at "
                               f"{len(pairs.heights())} height(s); give a model by name")
+    fewest = min(cls.min_pairs() for cls in classes)
+    if n < fewest:   # no candidate can have enough: one sentence, as the service says it
+        raise DegenerateError(f"every model needs at least {fewest} pairs; got {n}")
     refine = refine_name(optimizer)
     if cache is None or cache.pairs is not pairs:
         cache = FitCache(pairs)
