@@ -37,6 +37,20 @@ def read_points(path: str) -> tuple[list[str] | None, np.ndarray, dict[str, np.n
     return ids, uv, extra
 
 
+def warn_outside(inside: np.ndarray) -> None:
+    """The warning on stderr when some of the mapped points (``inside`` (N,) bool) are outside the hull."""
+    n_out = int(np.sum(~inside))
+    if not n_out:
+        return
+    if len(inside) == 1:
+        what = "the point is outside the calibrated area (the convex hull of the calibration pixels); " \
+               "its mapping is an extrapolation (column inside = 0)"
+    else:
+        what = f"{n_out} of {len(inside)} points are outside the calibrated area (the convex hull of " \
+               "the calibration pixels); their mapping is an extrapolation (column inside = 0)"
+    print(f"warning: {what}", file=sys.stderr)
+
+
 def run(args: argparse.Namespace) -> int:
     from ..calibration import Calibration
     from ..io import atomic_write_text, check_output
@@ -63,10 +77,7 @@ def run(args: argparse.Namespace) -> int:
                    + ([f"{rz[i]:.6g}"] if rz is not None else []) + ([f"{angle[i]:.6g}"] if angle is not None else [])
                    + [f"{c:.6f}" for c in xyz[i]]
                    + ([f"{robot_angle[i]:.4f}"] if robot_angle is not None else []) + [int(inside[i])])
-    n_out = int(np.sum(~inside))
-    if n_out:
-        print(f"warning: {n_out} of {len(uv)} points are outside the calibrated area (the convex hull of "
-              "the calibration pixels); their mapping is an extrapolation (column inside = 0)", file=sys.stderr)
+    warn_outside(inside)
     if args.output == "-":
         sys.stdout.write(buf.getvalue())
     else:
@@ -86,10 +97,13 @@ def map_image(cal, args: argparse.Namespace) -> int:
     name = Path(args.points).name
     if not det.ok:
         raise DetectionError(f"{name}: {det.status}" + (f" ({det.message})" if det.message else ""))
-    xyz = cal.map(np.array([[det.u, det.v]]))[0]
+    uv = np.array([[det.u, det.v]])
+    xyz = cal.map(uv)[0]
+    inside = cal.inside(uv)
+    warn_outside(inside)
     print(f"{det.u:.3f} {det.v:.3f} -> {xyz[0]:.4f} {xyz[1]:.4f} {xyz[2]:.4f} {cal.units} (status {det.status})")
     if args.output != "-":
-        atomic_write_text(args.output, "image,u,v,x,y,z\n" + f"{name},{det.u:.4f},{det.v:.4f},"
-                          + ",".join(f"{c:.6f}" for c in xyz) + "\n")
+        atomic_write_text(args.output, "image,u,v,x,y,z,inside\n" + f"{name},{det.u:.4f},{det.v:.4f},"
+                          + ",".join(f"{c:.6f}" for c in xyz) + f",{int(inside[0])}\n")
         print(f"wrote {args.output}")
     return 0

@@ -1,0 +1,99 @@
+"""The operator's experience at the command line: what a user reads, line by line."""
+
+from __future__ import annotations
+
+import csv
+
+import cv2
+import numpy as np
+import pytest
+
+from eyetohand.cli import main
+from eyetohand.simulate.render import render_target
+
+SHAPE = (480, 640)
+
+
+def _affine_pairs(path, units_line=""):
+    """A 4 x 3 grid of pixels, u 200..440, v 150..330, 0.5 mm per pixel, at z = 20."""
+    rows = ["id,u,v,x,y,z"]
+    k = 0
+    for v in (150.0, 240.0, 330.0):
+        for u in (200.0, 280.0, 360.0, 440.0):
+            rows.append(f"{k},{u},{v},{0.5 * u + 10},{-0.5 * v + 300},20")
+            k += 1
+    path.write_text(units_line + "\n".join(rows) + "\n")
+    return path
+
+
+@pytest.fixture
+def affine_cal(tmp_path, capsys):
+    cal = tmp_path / "cal.json"
+    assert main(["calibrate", str(_affine_pairs(tmp_path / "pairs.csv")), "-o", str(cal),
+                 "--model", "affine", "--quiet"]) == 0
+    capsys.readouterr()
+    return cal
+
+
+def _shot(path, center):
+    img, _ = render_target(shape=SHAPE, center=center, radius=9.0, blur=1.2, noise=2.0,
+                           strip_center=center, seed=3)
+    cv2.imwrite(str(path), img)
+    return path
+
+
+# item 13: map CALIB IMAGE says when the target is outside the calibrated area, and its CSV has `inside`
+def test_map_image_outside_warns_and_csv_has_inside(tmp_path, affine_cal, capsys):
+    out = tmp_path / "one.csv"
+    assert main(["map", str(affine_cal), str(_shot(tmp_path / "far.png", (100.0, 80.0))), "-o", str(out)]) == 0
+    cap = capsys.readouterr()
+    assert cap.err.splitlines() == [
+        "warning: the point is outside the calibrated area (the convex hull of the calibration pixels); "
+        "its mapping is an extrapolation (column inside = 0)"]
+    first = cap.out.splitlines()[0]
+    assert " -> 59.99" in first and first.endswith(" mm (status ok)")
+    rows = list(csv.DictReader(out.open()))
+    assert list(rows[0]) == ["image", "u", "v", "x", "y", "z", "inside"] and rows[0]["inside"] == "0"
+
+
+def test_map_image_inside_is_silent(tmp_path, affine_cal, capsys):
+    out = tmp_path / "one.csv"
+    assert main(["map", str(affine_cal), str(_shot(tmp_path / "near.png", (300.0, 200.0))), "-o", str(out)]) == 0
+    cap = capsys.readouterr()
+    assert cap.err == ""
+    assert list(csv.DictReader(out.open()))[0]["inside"] == "1"
+
+
+def test_map_points_warning_unchanged(tmp_path, affine_cal, capsys):
+    pts = tmp_path / "pts.csv"
+    pts.write_text("u,v\n300,200\n100,80\n")
+    assert main(["map", str(affine_cal), str(pts)]) == 0
+    cap = capsys.readouterr()
+    assert cap.err.startswith("warning: 1 of 2 points are outside the calibrated area")
+    assert cap.out.splitlines()[0] == "u,v,x,y,z,inside"
+
+
+# item 16: too few pairs for any model: one sentence, the service's
+@pytest.mark.parametrize("n", [1, 2])
+def test_too_few_pairs_one_line(tmp_path, capsys, n):
+    p = tmp_path / "p.csv"
+    p.write_text("u,v,x,y,z\n" + "".join(f"{10 * i},{7 * i * i},{i},{2 * i},5\n" for i in range(n)))
+    assert main(["calibrate", str(p), "-o", str(tmp_path / "c.json")]) == 2
+    assert capsys.readouterr().err.splitlines() == [
+        f"eyetohand calibrate: error: every model needs at least 3 pairs; got {n}"]
+    assert not (tmp_path / "c.json").exists()
+
+
+def test_too_few_pairs_same_as_service(tmp_path):
+    pytest.importorskip("fastapi")
+    from fastapi.testclient import TestClient
+    from eyetohand.errors import DegenerateError
+    from eyetohand.pairs import pairs_from_arrays
+    from eyetohand.select import choose_model
+    from eyetohand.service import create_app
+    with TestClient(create_app(tmp_path / "cals"), base_url="http://127.0.0.1:8000") as client:
+        r = client.post("/api/calibrations", json={"pairs": [{"u": 0, "v": 0, "x": 0, "y": 0, "z": 5},
+                                                             {"u": 10, "v": 7, "x": 1, "y": 2, "z": 5}]})
+    with pytest.raises(DegenerateError) as exc:
+        choose_model(pairs_from_arrays(np.array([[0, 0], [10, 7]]), np.array([[0, 0, 5], [1, 2, 5]])))
+    assert r.status_code == 422 and r.json()["detail"] == str(exc.value) == "every model needs at least 3 pairs; got 2"
