@@ -97,3 +97,52 @@ def test_too_few_pairs_same_as_service(tmp_path):
     with pytest.raises(DegenerateError) as exc:
         choose_model(pairs_from_arrays(np.array([[0, 0], [10, 7]]), np.array([[0, 0, 5], [1, 2, 5]])))
     assert r.status_code == 422 and r.json()["detail"] == str(exc.value) == "every model needs at least 3 pairs; got 2"
+
+
+# item 14: the unit travels with the pair file, and the printed lengths keep their digits
+def test_simulate_metres_unit_travels_to_calibrate(tmp_path, capsys):
+    cell = tmp_path / "cell"
+    assert main(["simulate", "--cell", "metres", "-o", str(cell)]) == 0
+    assert (cell / "calibration.csv").read_text().splitlines()[:2] == ["# units: m", "id,u,v,x,y,z"]
+    assert (cell / "check.csv").read_text().splitlines()[0] == "# units: m"
+    capsys.readouterr()
+    assert main(["calibrate", str(cell / "calibration.csv"), "-o", str(tmp_path / "c.json"), "--quiet"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert out[0] == "model choice by leave-one-out cross-validation (errors in m):"
+    line = next(s for s in out if s.startswith("model lens-k1"))
+    assert line == "model lens-k1 (9 parameters), optimizer lsq, 25 pairs: rms 0.0000438 m, max 0.0000928 m"
+    assert "0.0000 " not in "\n".join(out)
+    import eyetohand as eh
+    assert eh.Calibration.load(tmp_path / "c.json").units == "m"
+
+
+def test_units_line_disagreeing_with_units_option(tmp_path, capsys):
+    p = _affine_pairs(tmp_path / "p.csv", "# units: m\n")
+    assert main(["calibrate", str(p), "-o", str(tmp_path / "c.json"), "--units", "mm"]) == 2
+    assert capsys.readouterr().err.splitlines() == [
+        "eyetohand calibrate: error: p.csv line 1: the file's robot unit is m but mm was asked for "
+        "(leave the unit out to use the file's, or correct the file)"]
+    bad = _affine_pairs(tmp_path / "bad.csv", "# units: parsec\n")
+    assert main(["calibrate", str(bad), "-o", str(tmp_path / "c.json")]) == 2
+    assert "bad.csv line 1: unknown robot unit 'parsec'" in capsys.readouterr().err
+
+
+def test_units_line_semicolon_file_and_roundtrip(tmp_path):
+    import eyetohand as eh
+    p = tmp_path / "p.csv"
+    p.write_text("# units: cm\n\nu;v;x;y;z\n0;0;0;0;1\n10;0;1;0;1\n0;10;0;1;1\n")
+    pairs = eh.load_pairs(p)
+    assert pairs.units == "cm" and len(pairs) == 3
+    pairs.to_csv(tmp_path / "q.csv")
+    assert eh.load_pairs(tmp_path / "q.csv").units == "cm"
+    assert eh.load_pairs(_affine_pairs(tmp_path / "plain.csv")).units == "mm"     # no line: mm
+
+
+def test_length_formatting():
+    from eyetohand.formatting import format_lengths
+    assert format_lengths((0.0219, 0.0363), "mm") == ["0.0219", "0.0363"]       # as before in mm
+    assert format_lengths((2.39, 7.908), "mm") == ["2.3900", "7.9080"]
+    assert format_lengths((3.2e-5, 1.1e-4), "m") == ["0.0000320", "0.0001100"]
+    assert format_lengths((21.9, 36.3), "um") == ["21.9", "36.3"]
+    assert format_lengths((1e-12, 2e-12), "m") == ["1e-12", "2e-12"]             # noise-free, not 0.000...
+

@@ -163,13 +163,19 @@ def _sniff_delimiter(header: str) -> str:
     return best if counts[best] > 0 else ","
 
 
-def read_table(path: str | Path, required: Iterable[str], optional: Iterable[str] = ()) -> tuple[
-        dict[str, list[str]], list[int], list[str]]:
+#: the comment line before a CSV's header that names its robot unit: ``# units: m``
+UNITS_COMMENT = re.compile(r"#\s*units\s*[:=]\s*(\S*)\s*$", re.I)
+
+
+def read_table(path: str | Path, required: Iterable[str], optional: Iterable[str] = (),
+               meta: dict[str, Any] | None = None) -> tuple[dict[str, list[str]], list[int], list[str]]:
     """Read a CSV with a header into columns of strings.
 
     Returns ``(columns, lines, header)`` where ``columns`` maps each required
     and present optional column (lower-cased) to its cells and ``lines`` the
     file line of each row.  Blank lines are skipped; other columns ignored.
+    Lines before the header that start with ``#`` are comments; a ``# units: m``
+    among them puts ``units`` (as written) and ``units_line`` into ``meta``.
     """
     from .io import read_input_text
     path = Path(path)
@@ -179,7 +185,7 @@ def read_table(path: str | Path, required: Iterable[str], optional: Iterable[str
         raise InputError(f"{name}: has more than {MAX_ROWS} rows; a table may hold at most {MAX_ROWS} "
                          "(split it, or use a subset)")
     lines_txt = text.splitlines()
-    first = next((i for i, l in enumerate(lines_txt) if l.strip()), None)
+    first = next((i for i, l in enumerate(lines_txt) if l.strip() and not l.lstrip().startswith("#")), None)
     if first is None:
         raise InputError(f"{name}: the file is empty; expected a header line and one row per pair")
     reader = csv.reader(io.StringIO(text), delimiter=_sniff_delimiter(lines_txt[first]))
@@ -191,6 +197,12 @@ def read_table(path: str | Path, required: Iterable[str], optional: Iterable[str
             if not any(c.strip() for c in row):
                 continue
             if header is None:
+                text_line = lines_txt[lineno - 1] if lineno <= len(lines_txt) else ""
+                if text_line.lstrip().startswith("#"):          # a comment before the header
+                    m = UNITS_COMMENT.match(text_line.strip())
+                    if m and meta is not None:
+                        meta["units"], meta["units_line"] = m.group(1), lineno
+                    continue
                 header = [c.strip().lower() for c in row]
                 continue
             rows.append((lineno, row))
@@ -228,6 +240,21 @@ def read_table(path: str | Path, required: Iterable[str], optional: Iterable[str
     return cols, lines, header
 
 
+def csv_stated_units(path: str | Path) -> str | None:
+    """The unit a CSV states in a ``# units: ...`` comment before its header, or None."""
+    with open(path, encoding="utf-8", errors="replace") as fh:
+        for line in fh:
+            t = line.strip()
+            if not t:
+                continue
+            if not t.startswith("#"):
+                return None
+            m = UNITS_COMMENT.match(t)
+            if m:
+                return m.group(1)
+    return None
+
+
 def load_pairs(path: str | Path, units: str | None = None) -> PointPairs:
     """Load point pairs from a CSV (columns ``u,v,x,y,z`` in any order, optional
     ``id``) or a JSON file (``{"units": "mm", "pairs": [{"u":..}, ...]}`` or a
@@ -237,7 +264,9 @@ def load_pairs(path: str | Path, units: str | None = None) -> PointPairs:
     ----------
     path : str or Path
     units : str, optional
-        Robot unit; overrides a JSON file's ``units``.  Default ``"mm"``.
+        Robot unit; overrides a JSON file's ``units``.  A CSV names its unit in a
+        comment line before the header, ``# units: m`` (what :meth:`PointPairs.to_csv`
+        writes); ``units`` must then agree with it.  Default ``"mm"``.
 
     Raises
     ------
@@ -250,8 +279,19 @@ def load_pairs(path: str | Path, units: str | None = None) -> PointPairs:
         data = load_json(read_input_text(path, what="pair file"), path.name, InputError)
         pairs = pairs_from_records(data, source=path.name, units=units)
         return pairs
-    cols, lines, _ = read_table(path, REQUIRED, ("id", "rz"))
+    meta: dict[str, Any] = {}
+    cols, lines, _ = read_table(path, REQUIRED, ("id", "rz"), meta=meta)
     name = path.name
+    if "units" in meta:                 # the file says its unit: it must be known and agree with `units`
+        where = f"{name} line {meta['units_line']}"
+        try:
+            check_units(meta["units"])
+        except InputError as exc:
+            raise InputError(f"{where}: {exc}") from None
+        if units is not None and units != meta["units"]:
+            raise InputError(f"{where}: the file's robot unit is {meta['units']} but {units} was asked for "
+                             "(leave the unit out to use the file's, or correct the file)")
+        units = meta["units"]
     n = len(lines)
     vals = np.empty((n, 5))
     for j, c in enumerate(REQUIRED):
@@ -468,6 +508,7 @@ def collinearity(pts: np.ndarray) -> float:
 def write_pairs_csv(path: str | Path, pairs: PointPairs) -> None:
     from .io import atomic_write_text
     buf = io.StringIO()
+    buf.write(f"# units: {pairs.units}\n")         # the unit travels with the file (load_pairs reads it)
     w = csv.writer(buf, lineterminator="\n")
     extra = ["rz"] if pairs.rz is not None else []
     w.writerow(["id", "u", "v", "x", "y", "z"] + extra)

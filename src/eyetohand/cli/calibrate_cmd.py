@@ -40,6 +40,7 @@ def run(args: argparse.Namespace) -> int:
     from ..pairs import load_pairs
     from ..errors import InputError
     from ..io import check_output
+    from ..formatting import fit_summary
     from .progress import progress_bar
 
     # before any work: the output is a regular file or new, and none of the inputs
@@ -61,7 +62,7 @@ def run(args: argparse.Namespace) -> int:
     cal.save(args.output)
     if cal.selection is not None:
         print(cal.selection.format_table())
-    print(cal.summary())
+    print(fit_summary(cal))
     rep = cal.outliers
     if rep is not None:
         rej = rep.rejected

@@ -37,12 +37,14 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def in_units(pairs: Any, path: str | None, given: str | None, cal_units: str) -> Any:
-    """``pairs`` in the calibration's unit when no unit was stated: a CSV (which does not say)
-    and no --units takes the calibration's; a JSON file's own ``units`` or --units stand (and a
+    """``pairs`` in the calibration's unit when no unit was stated: a CSV without a ``# units:``
+    line and no --units takes the calibration's; a JSON file's own ``units`` or --units stand (and a
     mismatch is then refused by the library)."""
     import dataclasses
     from pathlib import Path
-    if given is None and pairs.units != cal_units and not (path and Path(path).suffix.lower() == ".json"):
+    from ..pairs import csv_stated_units
+    if (given is None and pairs.units != cal_units and not (path and Path(path).suffix.lower() == ".json")
+            and not (path and csv_stated_units(path))):
         return dataclasses.replace(pairs, units=cal_units)      # keeps the file lines for messages
     return pairs
 
@@ -162,6 +164,7 @@ def run_update(args: argparse.Namespace, pairs: Any) -> int:
     the map moved.  CALIB.json is written only when -o names it."""
     from ..calibration import Calibration
     from ..errors import InputError
+    from ..formatting import fit_summary
     from ..verify import update_calibration
 
     given = [f"--{k}" for k, dflt in (("model", "auto"), ("optimizer", "lsq"), ("preset", None),
@@ -177,7 +180,7 @@ def run_update(args: argparse.Namespace, pairs: Any) -> int:
     outl = old.outliers.mode if old.outliers is not None else "none"
     print(f"refit of {args.update}: model {old.model.kind}, optimizer {opt.name or 'none'}, seed {opt.seed}, "
           f"outliers {outl}, with its {len(old.pairs)} pairs and {len(pairs)} new ones")
-    print(new.summary())
+    print(fit_summary(new))
     rep = new.outliers
     if rep is not None:
         print(f"outliers: {len(rep.rejected)} of {len(new.pairs)} pairs rejected"

@@ -1,0 +1,54 @@
+"""Lengths as the tools print them: enough digits for the robot unit and for the size of the error.
+
+A fixed ``.4f`` reads well in millimetres (0.1 um) but prints a 30 um error in metres as
+``0.0000 m``.  Here the number of decimals is the unit's (the same resolution, 1e-4 mm, in every
+unit), or more when that would leave fewer than three significant digits of the smallest value
+shown; values far below that resolution are printed in exponent form rather than as a row of zeros.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Iterable
+
+from .units import UNIT_TO_MM
+
+#: significant digits every printed length keeps (at least)
+SIGNIFICANT = 3
+#: resolution of a printed length when its size does not ask for more, in mm
+RESOLUTION_MM = 1e-4
+
+
+def length_decimals(values: Iterable[float], units: str) -> int:
+    """Decimals that print every one of ``values`` (in ``units``) with the unit's resolution and
+    at least :data:`SIGNIFICANT` significant digits of the smallest non-zero one."""
+    base = max(0, math.ceil(-math.log10(RESOLUTION_MM / UNIT_TO_MM.get(units, 1.0)) - 1e-9))
+    finite = [abs(v) for v in values if math.isfinite(v) and v != 0]
+    if not finite:
+        return base
+    need = SIGNIFICANT - 1 - math.floor(math.log10(min(finite)))
+    return max(base, need)
+
+
+def format_lengths(values: Iterable[float], units: str) -> list[str]:
+    """``values`` printed with one number of decimals (:func:`length_decimals`); a value
+    below a thousandth of the unit's resolution in exponent form (``3.2e-09``)."""
+    values = [float(v) for v in values]
+    d = length_decimals(values, units)
+    base = length_decimals([], units)
+    if d > base + 3:            # far below the resolution: a noise-free fit, say
+        return [f"{v:.{SIGNIFICANT}g}" for v in values]
+    return [f"{v:.{d}f}" for v in values]
+
+
+def fit_summary(cal) -> str:
+    """The line ``calibrate`` prints after the fit: model, optimizer, pairs, rms and max in the
+    calibration's unit (then the tool offset or tool angle lines of ``Calibration.summary``)."""
+    m = cal.metrics
+    u = cal.units
+    rejected = len(cal.pairs) - m["n"]
+    fitted = f"{m['n']} pairs" + (f" ({rejected} outlier{'s' if rejected > 1 else ''} left out)" if rejected else "")
+    rms, mx = format_lengths((m["rms"], m["max"]), u)
+    head = (f"model {cal.model.kind} ({cal.model.n_params} parameters), optimizer {cal.optimizer.name or 'none'}, "
+            f"{fitted}: rms {rms} {u}, max {mx} {u}")
+    return "\n".join([head] + cal.summary().splitlines()[1:])
