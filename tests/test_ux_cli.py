@@ -146,3 +146,22 @@ def test_length_formatting():
     assert format_lengths((21.9, 36.3), "um") == ["21.9", "36.3"]
     assert format_lengths((1e-12, 2e-12), "m") == ["1e-12", "2e-12"]             # noise-free, not 0.000...
 
+
+# item 15: report's headline gives the fit's numbers (calibrate's) and all pairs', each labelled
+def test_report_headline_says_both(tmp_path, capsys):
+    cell = tmp_path / "cell"
+    assert main(["simulate", "--cell", "outliers", "-o", str(cell)]) == 0
+    assert main(["calibrate", str(cell / "calibration.csv"), "-o", str(tmp_path / "c.json"), "--quiet"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    fit = next(s for s in out if s.startswith("model lens-k1 ("))
+    assert fit.endswith("22 pairs (3 outliers left out): rms 0.0452 mm, max 0.0866 mm")
+    assert main(["report", str(tmp_path / "c.json"), "-o", str(tmp_path / "rep")]) == 0
+    head = capsys.readouterr().out.splitlines()[0]
+    assert head.startswith("model lens-k1: 22 pairs fitted: rms 0.0452 mm, max 0.0866 mm; "
+                           "all 25 pairs, 3 rejected included: rms 2.3904 mm, max 7.9083 mm, CV rms ")
+
+
+def test_report_headline_without_outliers(tmp_path, affine_cal, capsys):
+    assert main(["report", str(affine_cal), "-o", str(tmp_path / "rep")]) == 0
+    head = capsys.readouterr().out.splitlines()[0]
+    assert head.startswith("model affine: 12 pairs fitted, none rejected: rms ")

@@ -252,7 +252,8 @@ def make_report(cal: Calibration | str | Path, out_dir: str | Path) -> dict[str,
     Returns
     -------
     dict
-        The numbers in ``report.md``: ``rms``, ``max``, ``n``, ``cv``,
+        The numbers in ``report.md``: ``rms``, ``max``, ``n`` (all pairs, rejected ones
+        included), ``rms_inliers``, ``max_inliers``, ``n_inliers`` (the pairs fitted), ``cv``,
         ``noise_sigma``, ``dof``, ``condition_number``, ``outliers``,
         ``predicted_error`` (min/max over the map), ``files``.
     """
@@ -324,6 +325,7 @@ def make_report(cal: Calibration | str | Path, out_dir: str | Path) -> dict[str,
     atomic_write_text(out / "cv.csv", _csv_cv(sel))
     atomic_write_text(out / "report.md", "\n".join(md))
     return {"rms": metrics_all["rms"], "max": metrics_all["max"], "n": metrics_all["n"],
-            "rms_inliers": metrics_in["rms"], "cv": cv, "noise_sigma": sigma, "dof": dof,
+            "rms_inliers": metrics_in["rms"], "max_inliers": metrics_in["max"], "n_inliers": int(inl.sum()),
+            "cv": cv, "noise_sigma": sigma, "dof": dof,
             "condition_number": cond, "outliers": [i for i, _ in rejected], "predicted_error": err_stats,
             "chosen": sel.kind, "files": [str(out / f) for f in FILES]}

@@ -17,6 +17,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from ..calibration import Calibration
     from ..errors import InputError
+    from ..formatting import format_lengths
     from ..report import make_report
     from pathlib import Path
 
@@ -29,7 +30,15 @@ def run(args: argparse.Namespace) -> int:
     cv = info["cv"]
     cvs = f", CV rms {cv['rms']:.4g} {u}" if cv and cv.get("rms") is not None else ""
     sig = f", noise sigma {info['noise_sigma']:.4g} {u}" if info["noise_sigma"] is not None else ""
-    print(f"model {cal.model.kind}: rms {info['rms']:.4g} {u}, max {info['max']:.4g} {u}{cvs}{sig}, "
-          f"{len(info['outliers'])} outliers")
+    n_out = len(info["outliers"])
+    if n_out:   # the fit's numbers (what calibrate printed) first, then all pairs, each labelled
+        rms_in, max_in, rms_all, max_all = format_lengths(
+            (info["rms_inliers"], info["max_inliers"], info["rms"], info["max"]), u)
+        print(f"model {cal.model.kind}: {info['n_inliers']} pairs fitted: rms {rms_in} {u}, max {max_in} {u}; "
+              f"all {info['n']} pairs, {n_out} rejected included: rms {rms_all} {u}, max {max_all} {u}{cvs}{sig}")
+    else:
+        rms_all, max_all = format_lengths((info["rms"], info["max"]), u)
+        print(f"model {cal.model.kind}: {info['n']} pairs fitted, none rejected: rms {rms_all} {u}, "
+              f"max {max_all} {u}{cvs}{sig}")
     print(f"wrote {out}/report.md and {len(info['files']) - 1} more files")
     return 0
