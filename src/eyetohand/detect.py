@@ -873,7 +873,22 @@ def draw_detection(image: Any, det: Detection, label: str | None = None) -> np.n
         text = det.status
     if label:
         text = f"{label}: {text}"
-    scale = 0.5 * th
-    cv2.putText(img, text, (8, int(22 * th)), cv2.FONT_HERSHEY_SIMPLEX, scale, (0, 0, 0), th + 2, cv2.LINE_AA)
-    cv2.putText(img, text, (8, int(22 * th)), cv2.FONT_HERSHEY_SIMPLEX, scale, colour, th, cv2.LINE_AA)
+    # the text once, on a dark box: a thicker copy underneath as an outline is wider than the
+    # text (Hershey glyphs advance with the thickness) and ran out of register with it
+    box = label_box(text, th)
+    cv2.rectangle(img, box[:2], box[2:], (0, 0, 0), cv2.FILLED)
+    cv2.putText(img, text, label_origin(th), cv2.FONT_HERSHEY_SIMPLEX, 0.5 * th, colour, th, cv2.LINE_AA)
     return img
+
+
+def label_origin(th: int) -> tuple[int, int]:
+    """Where :func:`draw_detection` puts its label's baseline (x, y), for a line thickness ``th``."""
+    return 8, int(22 * th)
+
+
+def label_box(text: str, th: int) -> tuple[int, int, int, int]:
+    """(x0, y0, x1, y1) of the dark box behind :func:`draw_detection`'s label ``text``."""
+    (w, h), base = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, 0.5 * th, th)
+    x, y = label_origin(th)
+    pad = 3 * th
+    return x - pad, y - h - pad, x + w + pad, y + base + pad

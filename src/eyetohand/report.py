@@ -153,6 +153,16 @@ def plot_residuals(cal: Calibration, t: dict[str, Any]) -> bytes:
 
 def plot_predicted_error(cal: Calibration) -> tuple[bytes, dict[str, float]]:
     """PNG of the predicted 1-sigma error map with the pixels and their convex hull."""
+    import matplotlib.pyplot as plt
+    fig, stats = predicted_error_figure(cal)
+    data = _png(fig)
+    plt.close(fig)
+    return data, stats
+
+
+def predicted_error_figure(cal: Calibration) -> tuple[Any, dict[str, float]]:
+    """The figure of :func:`plot_predicted_error` (a pyplot ``Figure``: close it) and the map's
+    min and max.  The legend is the figure's, below the axes, where it covers no contour label."""
     import matplotlib
     matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt
@@ -194,13 +204,12 @@ def plot_predicted_error(cal: Calibration) -> tuple[bytes, dict[str, float]]:
         ax.plot(hv[:, 0], hv[:, 1], "r--", lw=1.2, label="convex hull (calibrated area)")
     except Exception:  # collinear pixels have no hull
         pass
-    ax.legend(loc="lower right", fontsize=8)
     _axes_image(ax, U, V)
     ax.set_title(title + "\ncovers calibration noise only (not model bias)", fontsize=10)
-    fig.tight_layout()
-    data = _png(fig)
-    plt.close(fig)
-    return data, stats
+    handles, labels = ax.get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=len(handles) or 1, fontsize=8, frameon=False)
+    fig.tight_layout(rect=(0, 0.05, 1, 1))
+    return fig, stats
 
 
 def selection_for(cal: Calibration) -> tuple[Selection, str]:
