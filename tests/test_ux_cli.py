@@ -165,3 +165,9 @@ def test_report_headline_without_outliers(tmp_path, affine_cal, capsys):
     assert main(["report", str(affine_cal), "-o", str(tmp_path / "rep")]) == 0
     head = capsys.readouterr().out.splitlines()[0]
     assert head.startswith("model affine: 12 pairs fitted, none rejected: rms ")
+
+
+def test_verify_needs_pairs_or_detections(tmp_path, affine_cal, capsys):
+    assert main(["verify", str(affine_cal)]) == 2
+    assert capsys.readouterr().err.splitlines() == [
+        "eyetohand verify: error: give a fresh point-pair file, or --detections/--images with --robot"]

@@ -24,7 +24,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                     "suggests, and exit 0 when the rms error is within the tolerance, 1 when it is not. "
                     "The calibration file is never changed (to refit: calibrate --update).")
     p.add_argument("calibration", help="calibration file from 'eyetohand calibrate'")
-    p.add_argument("pairs", help="fresh point pairs, CSV with header u,v,x,y,z (any order, optional id) or JSON")
+    p.add_argument("pairs", nargs="?",
+                   help="fresh point pairs, CSV with header u,v,x,y,z (any order, optional id) or JSON")
+    p.add_argument("--detections", help="fresh detections CSV from 'eyetohand detect' (pairs with --robot)")
+    p.add_argument("--images", help="folder of fresh target images: detect, then pair with --robot")
+    p.add_argument("--robot", help="robot log CSV with columns image,x,y,z (with --detections or --images)")
     p.add_argument("--tolerance", type=float, default=None, metavar="MM",
                    help="rms error allowed, in the calibration's units (default: 2 x the rms error the "
                         "calibration expects on these pairs)")
@@ -102,14 +106,24 @@ def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     cal = Calibration.load(args.calibration)
-    pairs = in_units(load_pairs(args.pairs, units=args.units), args.pairs, args.units, cal.units)
+    if args.detections or args.images:      # fresh images and their robot log, as for calibrate
+        from ..workflow import pairs_for_cli
+        pairs = pairs_for_cli(argparse.Namespace(**{**vars(args), "units": args.units or cal.units,
+                                                    "quiet": True}))
+        source = args.detections or args.images
+    elif args.pairs:
+        pairs = in_units(load_pairs(args.pairs, units=args.units), args.pairs, args.units, cal.units)
+        source = args.pairs
+    else:
+        from ..errors import InputError
+        raise InputError("give a fresh point-pair file, or --detections/--images with --robot")
     if args.history and Path(args.history).exists():
         read_history(args.history)              # a damaged history stops here, before any output
     v = verify(cal, pairs, tolerance=args.tolerance, calibration_file=Path(args.calibration).name)
     figure = plot_verification(v) if args.plot else None
     rows = point_table(v)
     print(f"verification of {Path(args.calibration).name} (model {cal.model.kind}, {len(cal.fitted_pairs())} pairs, "
-          f"created {cal.created}) on {v.n} fresh pairs from {args.pairs}")
+          f"created {cal.created}) on {v.n} fresh pairs from {source}")
     print(_format(rows))
     print("  (flag: ! far off the pattern, o outside the calibrated area; ratio = error / expected)")
     for line in report_lines(v):
@@ -125,7 +139,8 @@ def run(args: argparse.Namespace) -> int:
     if args.history:
         append_history(args.history, v)
         print(f"appended to {args.history} (calibration {v.calibration['key']})")
-    for line in advice(v, args.calibration, args.pairs):
+    given = args.pairs or (f"--{'detections' if args.detections else 'images'} {source} --robot {args.robot}")
+    for line in advice(v, args.calibration, given):
         print(line)
     return 0 if v.passed else FAILED
 
