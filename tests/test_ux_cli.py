@@ -171,3 +171,13 @@ def test_verify_needs_pairs_or_detections(tmp_path, affine_cal, capsys):
     assert main(["verify", str(affine_cal)]) == 2
     assert capsys.readouterr().err.splitlines() == [
         "eyetohand verify: error: give a fresh point-pair file, or --detections/--images with --robot"]
+
+
+def test_three_pairs_auto_says_why(tmp_path, capsys):
+    p = tmp_path / "p.csv"
+    p.write_text("u,v,x,y,z\n0,0,0,0,5\n10,0,1,0,5\n0,10,0,1,5\n")
+    assert main(["calibrate", str(p), "-o", str(tmp_path / "c.json")]) == 2
+    assert capsys.readouterr().err.splitlines() == [
+        "eyetohand calibrate: error: the automatic choice needs at least 4 pairs (every model needs 3, and "
+        "cross-validation holds one out); got 3; give a model by name"]
+    assert main(["calibrate", str(p), "-o", str(tmp_path / "c.json"), "--model", "affine", "--quiet"]) == 0

@@ -502,6 +502,9 @@ def choose_model(pairs: PointPairs, optimizer: str = "lsq", seed: int | None = 0
         usable.append(cls)
 
     if not usable:
+        if n <= fewest:     # enough for a fit, not for a fit with one pair held out
+            raise DegenerateError(f"the automatic choice needs at least {fewest + 1} pairs (every model needs "
+                                  f"{fewest}, and cross-validation holds one out); got {n}; give a model by name")
         notes = "; ".join(f"{r.model}: {r.note}" for r in rows)
         raise DegenerateError(f"no candidate model can be fitted from these {n} pairs ({notes})")
 
