@@ -181,3 +181,13 @@ def test_three_pairs_auto_says_why(tmp_path, capsys):
         "eyetohand calibrate: error: the automatic choice needs at least 4 pairs (every model needs 3, and "
         "cross-validation holds one out); got 3; give a model by name"]
     assert main(["calibrate", str(p), "-o", str(tmp_path / "c.json"), "--model", "affine", "--quiet"]) == 0
+
+
+def test_map_image_in_metres_keeps_the_digits(tmp_path, capsys):
+    cal = tmp_path / "cal_m.json"
+    assert main(["calibrate", str(_affine_pairs(tmp_path / "pairs.csv")), "-o", str(cal), "--model", "affine",
+                 "--units", "m", "--quiet"]) == 0
+    capsys.readouterr()
+    assert main(["map", str(cal), str(_shot(tmp_path / "near.png", (300.0, 200.0)))]) == 0
+    right = capsys.readouterr().out.split("->")[1].split()
+    assert right[3] == "m" and all(len(c.split(".")[1]) == 7 for c in right[:3])

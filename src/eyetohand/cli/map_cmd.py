@@ -101,7 +101,9 @@ def map_image(cal, args: argparse.Namespace) -> int:
     xyz = cal.map(uv)[0]
     inside = cal.inside(uv)
     warn_outside(inside)
-    print(f"{det.u:.3f} {det.v:.3f} -> {xyz[0]:.4f} {xyz[1]:.4f} {xyz[2]:.4f} {cal.units} (status {det.status})")
+    from ..formatting import length_decimals
+    d = length_decimals([], cal.units)        # the same resolution in every unit: 4 decimals in mm, 7 in m
+    print(f"{det.u:.3f} {det.v:.3f} -> {xyz[0]:.{d}f} {xyz[1]:.{d}f} {xyz[2]:.{d}f} {cal.units} (status {det.status})")
     if args.output != "-":
         atomic_write_text(args.output, "image,u,v,x,y,z,inside\n" + f"{name},{det.u:.4f},{det.v:.4f},"
                           + ",".join(f"{c:.6f}" for c in xyz) + f",{int(inside[0])}\n")
