@@ -153,6 +153,16 @@ def plot_residuals(cal: Calibration, t: dict[str, Any]) -> bytes:
 
 def plot_predicted_error(cal: Calibration) -> tuple[bytes, dict[str, float]]:
     """PNG of the predicted 1-sigma error map with the pixels and their convex hull."""
+    import matplotlib.pyplot as plt
+    fig, stats = predicted_error_figure(cal)
+    data = _png(fig)
+    plt.close(fig)
+    return data, stats
+
+
+def predicted_error_figure(cal: Calibration) -> tuple[Any, dict[str, float]]:
+    """The figure of :func:`plot_predicted_error` (a pyplot ``Figure``: close it) and the map's
+    min and max.  The legend is the figure's, below the axes, where it covers no contour label."""
     import matplotlib
     matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt
@@ -194,13 +204,12 @@ def plot_predicted_error(cal: Calibration) -> tuple[bytes, dict[str, float]]:
         ax.plot(hv[:, 0], hv[:, 1], "r--", lw=1.2, label="convex hull (calibrated area)")
     except Exception:  # collinear pixels have no hull
         pass
-    ax.legend(loc="lower right", fontsize=8)
     _axes_image(ax, U, V)
     ax.set_title(title + "\ncovers calibration noise only (not model bias)", fontsize=10)
-    fig.tight_layout()
-    data = _png(fig)
-    plt.close(fig)
-    return data, stats
+    handles, labels = ax.get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=len(handles) or 1, fontsize=8, frameon=False)
+    fig.tight_layout(rect=(0, 0.05, 1, 1))
+    return fig, stats
 
 
 def selection_for(cal: Calibration) -> tuple[Selection, str]:
@@ -252,7 +261,8 @@ def make_report(cal: Calibration | str | Path, out_dir: str | Path) -> dict[str,
     Returns
     -------
     dict
-        The numbers in ``report.md``: ``rms``, ``max``, ``n``, ``cv``,
+        The numbers in ``report.md``: ``rms``, ``max``, ``n`` (all pairs, rejected ones
+        included), ``rms_inliers``, ``max_inliers``, ``n_inliers`` (the pairs fitted), ``cv``,
         ``noise_sigma``, ``dof``, ``condition_number``, ``outliers``,
         ``predicted_error`` (min/max over the map), ``files``.
     """
@@ -324,6 +334,7 @@ def make_report(cal: Calibration | str | Path, out_dir: str | Path) -> dict[str,
     atomic_write_text(out / "cv.csv", _csv_cv(sel))
     atomic_write_text(out / "report.md", "\n".join(md))
     return {"rms": metrics_all["rms"], "max": metrics_all["max"], "n": metrics_all["n"],
-            "rms_inliers": metrics_in["rms"], "cv": cv, "noise_sigma": sigma, "dof": dof,
+            "rms_inliers": metrics_in["rms"], "max_inliers": metrics_in["max"], "n_inliers": int(inl.sum()),
+            "cv": cv, "noise_sigma": sigma, "dof": dof,
             "condition_number": cond, "outliers": [i for i, _ in rejected], "predicted_error": err_stats,
             "chosen": sel.kind, "files": [str(out / f) for f in FILES]}

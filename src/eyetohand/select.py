@@ -448,6 +448,9 @@ def choose_model(pairs: PointPairs, optimizer: str = "lsq", seed: int | None = 0
     if not classes:
         raise DegenerateError(f"no registered model can be chosen automatically for pairs at "
                               f"{len(pairs.heights())} height(s); give a model by name")
+    fewest = min(cls.min_pairs() for cls in classes)
+    if n < fewest:   # no candidate can have enough: one sentence, as the service says it
+        raise DegenerateError(f"every model needs at least {fewest} pairs; got {n}")
     refine = refine_name(optimizer)
     if cache is None or cache.pairs is not pairs:
         cache = FitCache(pairs)
@@ -499,6 +502,9 @@ def choose_model(pairs: PointPairs, optimizer: str = "lsq", seed: int | None = 0
         usable.append(cls)
 
     if not usable:
+        if n <= fewest:     # enough for a fit, not for a fit with one pair held out
+            raise DegenerateError(f"the automatic choice needs at least {fewest + 1} pairs (every model needs "
+                                  f"{fewest}, and cross-validation holds one out); got {n}; give a model by name")
         notes = "; ".join(f"{r.model}: {r.note}" for r in rows)
         raise DegenerateError(f"no candidate model can be fitted from these {n} pairs ({notes})")
 
