@@ -317,13 +317,17 @@ class Calibration:
         return cls.from_dict(data, source=path.name)
 
     def summary(self) -> str:
+        """Model, optimizer, pairs, rms and max in the calibration's unit (lengths with enough
+        digits for the unit: :func:`eyetohand.formatting.format_lengths`), then the tool offset."""
+        from .formatting import format_lengths
         m = self.metrics
         opt = self.optimizer.name or "none"
         u = self.units
         rejected = len(self.pairs) - m["n"]
         fitted = f"{m['n']} pairs" + (f" ({rejected} outlier{'s' if rejected > 1 else ''} left out)" if rejected else "")
+        rms, mx = format_lengths((m["rms"], m["max"]), u)
         out = (f"model {self.model.kind} ({self.model.n_params} parameters), optimizer {opt}, "
-               f"{fitted}: rms {m['rms']:.4f} {u}, max {m['max']:.4f} {u}")
+               f"{fitted}: rms {rms} {u}, max {mx} {u}")
         if self.tool_offset is not None:
             out += "\n" + self.tool_offset.describe(u)
         elif self.tool_angle is not None:

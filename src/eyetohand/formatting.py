@@ -42,13 +42,5 @@ def format_lengths(values: Iterable[float], units: str) -> list[str]:
 
 
 def fit_summary(cal) -> str:
-    """The line ``calibrate`` prints after the fit: model, optimizer, pairs, rms and max in the
-    calibration's unit (then the tool offset or tool angle lines of ``Calibration.summary``)."""
-    m = cal.metrics
-    u = cal.units
-    rejected = len(cal.pairs) - m["n"]
-    fitted = f"{m['n']} pairs" + (f" ({rejected} outlier{'s' if rejected > 1 else ''} left out)" if rejected else "")
-    rms, mx = format_lengths((m["rms"], m["max"]), u)
-    head = (f"model {cal.model.kind} ({cal.model.n_params} parameters), optimizer {cal.optimizer.name or 'none'}, "
-            f"{fitted}: rms {rms} {u}, max {mx} {u}")
-    return "\n".join([head] + cal.summary().splitlines()[1:])
+    """The lines ``calibrate`` prints after the fit (:meth:`Calibration.summary`)."""
+    return cal.summary()
