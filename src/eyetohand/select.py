@@ -394,6 +394,24 @@ def _check_fold_ranks(start: Model, pairs: PointPairs, train_mask: np.ndarray, f
                               f"holding out {ids}")
 
 
+def check_auto(pairs: PointPairs, classes: Sequence[type[Model]] | None = None) -> int:
+    """DegenerateError, in one sentence, when no candidate can be chosen for ``pairs`` (none for
+    their number of heights, or too few pairs for every candidate, or too few to hold one out);
+    else the fewest pairs a candidate needs.  The service calls it before it queues a job."""
+    classes = candidate_classes(pairs) if classes is None else classes
+    n = len(pairs)
+    if not classes:
+        raise DegenerateError(f"no registered model can be chosen automatically for pairs at "
+                              f"{len(pairs.heights())} height(s); give a model by name")
+    fewest = min(cls.min_pairs() for cls in classes)
+    if n < fewest:   # no candidate can have enough
+        raise DegenerateError(f"every model needs at least {fewest} pairs; got {n}")
+    if n == fewest:  # enough for a fit, not for a fit with one pair held out
+        raise DegenerateError(f"the automatic choice needs at least {fewest + 1} pairs (every model needs "
+                              f"{fewest}, and cross-validation holds one out); got {n}; give a model by name")
+    return fewest
+
+
 def cv_score(err: np.ndarray) -> tuple[float, float, float]:
     """(rms, standard error of the rms, max) of held-out errors ``err`` (n,).
 
@@ -445,12 +463,7 @@ def choose_model(pairs: PointPairs, optimizer: str = "lsq", seed: int | None = 0
         raise InputError("`pairs` must be PointPairs (use eyetohand.load_pairs or pairs_from_arrays)")
     n = len(pairs)
     classes = candidate_classes(pairs, candidates)
-    if not classes:
-        raise DegenerateError(f"no registered model can be chosen automatically for pairs at "
-                              f"{len(pairs.heights())} height(s); give a model by name")
-    fewest = min(cls.min_pairs() for cls in classes)
-    if n < fewest:   # no candidate can have enough: one sentence, as the service says it
-        raise DegenerateError(f"every model needs at least {fewest} pairs; got {n}")
+    fewest = check_auto(pairs, classes)
     refine = refine_name(optimizer)
     if cache is None or cache.pairs is not pairs:
         cache = FitCache(pairs)

@@ -39,7 +39,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from ..version import __version__
 from ..calibration import MAX_PAIRS, Calibration, calibrate
-from ..errors import DegenerateError, EyetohandError, InputError, MappingError
+from ..errors import EyetohandError, InputError, MappingError
 from ..io import jsonable
 from ..models import MODELS, get_model
 from ..optimize import OPTIMIZERS, check_settings
@@ -660,10 +660,9 @@ def create_app(data_dir: str | Path | None = None, *, token: str | None = None,
         model = kw.get("model", lib.get("model", "auto"))
         if model != "auto":
             get_model(model).check(pairs)
-        else:  # automatic choice: the library says which candidates fit; refuse the hopeless case now
-            fewest = min(cls.min_pairs() for cls in MODELS.values())
-            if len(pairs) < fewest:
-                raise DegenerateError(f"every model needs at least {fewest} pairs; got {len(pairs)}")
+        else:  # automatic choice: the library says whether any candidate can be chosen; refuse now
+            from ..select import check_auto
+            check_auto(pairs)
         return pairs, kw
 
     async def _wait(job: Job, request: Request) -> Optional[JSONResponse]:
