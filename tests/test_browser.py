@@ -321,3 +321,26 @@ def test_rotation_scene_tool_offset_and_commanded_position(server, page):
     assert float(page.text_content("#map-robot-angle")) == pytest.approx(
         float(cal.robot_angle([[640.0, 480.0]], 30.0)[0]), abs=1e-3)
     assert page.errors == []
+
+
+def _ready(page, base, path="/"):
+    page.goto(base + path)
+    page.wait_for_function("() => document.querySelector('#model').options.length > 0")
+
+
+def test_failed_paste_disables_run_and_says_the_old_pairs_are_gone(server, page):
+    base, _ = server
+    _ready(page, base)
+    assert page.is_hidden("#cancel")                      # no job: no Cancel
+    assert page.eval_on_selector("#cancel", "b => getComputedStyle(b).display") == "none"
+    page.click("#load-paper")
+    page.wait_for_selector("#pairs-status.ok")
+    assert page.is_enabled("#run")
+    page.click("#toggle-paste")
+    page.fill("#paste-text", "u,v,x,y,z\n1,2,3,4,5\n6,7,8,12;5,9\n")
+    page.click("#parse-paste")
+    page.wait_for_selector("#pairs-status.error")
+    assert page.is_disabled("#run")
+    assert "the 16 pairs from before were dropped" in page.text_content("#run-status")
+    assert page.is_hidden("#cancel")
+    assert page.errors == []

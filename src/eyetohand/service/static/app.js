@@ -158,6 +158,7 @@ function usePairs(data) {
     (data.report && data.report.skipped && data.report.skipped.length
       ? ` Left out: ${data.report.skipped.map((s) => `${s.image} (${s.reason})`).join(", ")}.` : ""), "ok");
   $("#run").disabled = n === 0;
+  if (!state.job || !state.job.running) setStatus($("#run-status"), "");
 }
 
 async function loadPaper() {
@@ -165,9 +166,19 @@ async function loadPaper() {
   catch (e) { setStatus($("#pairs-status"), e.message, "error"); }
 }
 
+// A refused file leaves no pairs loaded: Run must not quietly calibrate the pairs from before.
+function dropPairs(message) {
+  const before = state.pairs ? state.pairs.pairs.length : 0;
+  state.pairs = null;
+  $("#run").disabled = true;
+  setStatus($("#pairs-status"), message, "error");
+  setStatus($("#run-status"), before ? `No pairs loaded: the ${before} pairs from before were dropped; ` +
+    "fix the file and load it again." : "No pairs loaded yet.", "error");
+}
+
 async function parseText(text, name) {
   try { usePairs(await api("POST", "/api/pairs/parse", { text, name })); }
-  catch (e) { setStatus($("#pairs-status"), e.message, "error"); }
+  catch (e) { dropPairs(e.message); }
 }
 
 async function uploadCsv(ev) {
@@ -190,7 +201,7 @@ async function detectImages(ev) {
     const data = await r.json();
     if (!r.ok) throw new Error(data.detail || r.statusText);
     usePairs(data);
-  } catch (e) { setStatus($("#pairs-status"), e.message, "error"); }
+  } catch (e) { dropPairs(e.message); }
 }
 
 // ------------------------------------------------------------------ calibrate
