@@ -344,3 +344,39 @@ def test_failed_paste_disables_run_and_says_the_old_pairs_are_gone(server, page)
     assert "the 16 pairs from before were dropped" in page.text_content("#run-status")
     assert page.is_hidden("#cancel")
     assert page.errors == []
+
+
+def _run(page, model, optimizer, outliers="none"):
+    page.select_option("#model", model)
+    page.select_option("#optimizer", optimizer)
+    if page.is_visible("#outliers"):
+        page.select_option("#outliers", outliers)
+    old = page.text_content("#result-id") or ""
+    page.click("#run")
+    page.wait_for_function("old => { const s = document.querySelector('#run-status');"
+                           " return s.textContent.startsWith('done:') && document.querySelector('#result-id').textContent !== old; }",
+                           arg=old)
+    cid = page.text_content("#result-id").strip()
+    return cid
+
+
+@pytest.mark.parametrize("model", ["paper", "affine"])
+def test_least_squares_run_says_what_it_did_and_draws_no_generation_chart(server, page, model):
+    base, _ = server
+    _ready(page, base)
+    page.click("#load-paper")
+    page.wait_for_selector("#pairs-status.ok")
+    cid = _run(page, model, "lsq")
+    o = httpx.get(f"{base}/api/calibrations/{cid}/result").json()["optimizer"]
+    status = page.text_content("#run-status")
+    assert "generations" not in status
+    if o["status"] == 4:
+        assert "the linear fit is already the least-squares minimum" in status
+    else:
+        assert f"least squares: converged in {o['nfev']} evaluations, fitness {o['fitness_start']:.5f} → {o['fitness']:.5f}" in status
+    assert page.is_hidden("#fitness-box")
+    assert page.text_content("#sum-optimizer") in status
+    cid = _run(page, model, "none")
+    assert "no optimizer: the linear fit is kept" in page.text_content("#run-status")
+    assert page.is_hidden("#fitness-box")
+    assert page.errors == []

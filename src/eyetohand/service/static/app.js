@@ -233,8 +233,9 @@ async function run() {
   try {
     const job = await api("POST", "/api/jobs", body);
     state.job.id = job.id;
+    state.job.running = true;
     $("#cancel").hidden = false;
-    $("#fitness-box").hidden = body.optimizer === "none";
+    $("#fitness-box").hidden = body.optimizer !== "pso";   // a chart per generation: the PSO only
     drawFitness([], 0);
     follow(job.id);
   } catch (e) {
@@ -255,12 +256,32 @@ function onJob(snap) {
   }
 }
 
+// What the optimizer really did, from the calibration view's optimizer record (status as in
+// eyetohand's OptimizeResult: lsq 4 = the linear fit is already the least-squares minimum).
+function optimizerSummary(o, history) {
+  const f = (x) => fmt(x, 5);
+  const change = `fitness ${f(o.fitness_start)} → ${f(o.fitness)}`;
+  if (!o.name || o.name === "none") return "no optimizer: the linear fit is kept";
+  if (o.name === "lsq") {
+    if (o.status === 4) return "least squares: the linear fit is already the least-squares minimum";
+    return o.success ? `least squares: converged in ${o.nfev} evaluations, ${change}`
+                     : `least squares: stopped after ${o.nfev} evaluations (${o.message}), ${change}`;
+  }
+  if (o.name === "pso") {
+    const n = (history || []).length;
+    return `hybrid PSO: ${o.message || `${n} generations`} (${n} generations, ${o.nfev} evaluations), ${change}`;
+  }
+  return `${o.name}: ${o.message || (o.success ? "done" : "failed")} (${o.nfev} evaluations), ${change}`;
+}
+
 async function finishJob(snap) {
   $("#cancel").hidden = true;
   $("#run").disabled = false;
+  if (state.job) state.job.running = false;
   if (snap.state === "done") {
-    setStatus($("#run-status"), `done${snap.history.length ? ` after ${snap.history.length} generations` : ""}.`, "ok");
-    await showCalibration(snap.result);
+    setStatus($("#run-status"), "done.", "ok");
+    const view = await showCalibration(snap.result);
+    setStatus($("#run-status"), `done: ${optimizerSummary(view.optimizer || {}, view.history)}.`, "ok");
     refreshStored();
   } else if (snap.state === "cancelled") {
     setStatus($("#run-status"), "cancelled.", "error");
@@ -450,8 +471,7 @@ async function showCalibration(id) {
     ["mean error", `${fmt(m.mean)} ${u}`],
     ["max error", [`${fmt(m.max)} ${u}`, "max"]],
   ];
-  if (o.fitness_start !== undefined && o.name && o.name !== "none")
-    rows.push(["fitness (eq. 16)", `${fmt(o.fitness_start, 5)} → ${fmt(o.fitness, 5)} (${o.nfev} evaluations)`]);
+  rows.push(["what it did", [optimizerSummary(o, view.history), "optimizer"]]);
   const sel = d.selection;
   if (d.cv && typeof d.cv.rms === "number") {
     rows.push(["CV estimate", [`${fmt(d.cv.rms)}${d.cv.se != null ? ` ± ${fmt(d.cv.se)}` : ""} ${u} (${d.cv.scheme || "cross-validation"})`, "cv"]]);
@@ -517,12 +537,12 @@ async function showCalibration(id) {
   }));
   $("#results-table thead tr").children[6].textContent = `|e| (${u})`;
   drawResiduals(view);
-  if (!state.job || !state.job.history.length) {     // opened from the list: its own history, if any
-    const h = view.history || [];
-    $("#fitness-box").hidden = h.length === 0;
-    if (h.length) drawFitness(h, h.length);
-  }
+  // the chart is per generation: only the PSO has generations (lsq's history is per evaluation)
+  const h = (o.name === "pso" && view.history) || [];
+  $("#fitness-box").hidden = h.length === 0;
+  if (h.length) drawFitness(h, h.length);
   markStored();
+  return view;
 }
 
 async function download() {
