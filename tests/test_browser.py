@@ -10,7 +10,9 @@ rms the API reports, the residual plot, a mapped point equal to
 
 from __future__ import annotations
 
+import math
 import os
+import re
 import socket
 import threading
 import time
@@ -373,10 +375,77 @@ def test_least_squares_run_says_what_it_did_and_draws_no_generation_chart(server
     if o["status"] == 4:
         assert "the linear fit is already the least-squares minimum" in status
     else:
-        assert f"least squares: converged in {o['nfev']} evaluations, fitness {o['fitness_start']:.5f} → {o['fitness']:.5f}" in status
+        dec = 5 - math.floor(math.log10(o["fitness"]))                    # six significant digits
+        assert (f"least squares: converged in {o['nfev']} evaluations, "
+                f"fitness {o['fitness_start']:.{dec}f} → {o['fitness']:.{dec}f}") in status
     assert page.is_hidden("#fitness-box")
     assert page.text_content("#sum-optimizer") in status
     cid = _run(page, model, "none")
     assert "no optimizer: the linear fit is kept" in page.text_content("#run-status")
     assert page.is_hidden("#fitness-box")
+    assert page.errors == []
+
+
+def _paste(page, text):
+    if page.is_hidden("#paste-box"):
+        page.click("#toggle-paste")
+    page.fill("#paste-text", text)
+    page.click("#parse-paste")
+    page.wait_for_selector("#pairs-status.ok")
+
+
+def _paper_csv(scale=1.0, shift=None):
+    import eyetohand
+    pairs = eyetohand.datasets.paper().calibration
+    lines = ["id,u,v,x,y,z"]
+    for i, r in enumerate(pairs.to_records()):
+        x = r["x"] + (shift or {}).get(i, 0.0)
+        lines.append(f"{r['id']},{r['u']},{r['v']},{x * scale!r},{r['y'] * scale!r},{r['z'] * scale!r}")
+    return "\n".join(lines) + "\n"
+
+
+def test_outliers_do_not_shrink_the_inlier_arrows(server, page):
+    base, _ = server
+    _ready(page, base)
+    _paste(page, _paper_csv(shift={3: 4.0, 11: -5.0}))
+    cid = _run(page, "homography", "lsq", outliers="auto")
+    view = httpx.get(f"{base}/api/calibrations/{cid}/result").json()
+    out = {r["id"] for r in view["residuals"] if r["outlier"]}
+    assert len(out) == 2
+    lines = page.eval_on_selector_all(
+        "#residual-svg g.pt line", "ls => ls.map(l => [l.closest('g').classList.contains('outlier'), l.getAttribute('class'),"
+        " Math.hypot(l.x2.baseVal.value - l.x1.baseVal.value, l.y2.baseVal.value - l.y1.baseVal.value)])")
+    inl = [n for o, _, n in lines if not o]
+    outl = [(c, n) for o, c, n in lines if o]
+    assert len(outl) == 2 and all(c == "dir-only" for c, _ in outl)
+    # the longest inlier arrow is the full arrow length (9 % of the 640-unit plot), not an arrowhead
+    assert max(inl) == pytest.approx(0.09 * 640, rel=1e-6)
+    assert all(n == pytest.approx(0.09 * 640, rel=1e-6) for _, n in outl)
+    legend = page.text_content("#plot-legend")
+    assert "directions only" in legend and "longest inlier" in legend
+    assert page.errors == []
+
+
+def test_units_selected_on_the_page_are_shown_everywhere(server, page):
+    base, _ = server
+    _ready(page, base)
+    page.select_option("#units", "m")
+    _paste(page, _paper_csv(scale=1e-3))
+    status = page.text_content("#pairs-status")
+    assert "(robot units m)" in status and " mm" not in status and "z 0.16742 m" in status
+    cid = _run(page, "homography", "lsq")
+    view = httpx.get(f"{base}/api/calibrations/{cid}/result").json()
+    assert view["units"] == "m"
+    heads = page.eval_on_selector_all("#results-table thead th", "hs => hs.map(h => h.textContent)")
+    assert heads[3:7] == ["dx (m)", "dy (m)", "dz (m)", "|e| (m)"]
+    cells = page.eval_on_selector_all("#results-table tbody tr", "rows => rows.map(r => [...r.cells].map(c => c.textContent))")
+    for col, key in ((3, "dx"), (4, "dy"), (6, "norm")):
+        shown = [row[col] for row in cells]
+        assert all("e" not in c for c in shown)
+        assert len({len(c.split(".")[1]) for c in shown}) == 1          # one precision per column
+        for c, r in zip(shown, view["residuals"]):
+            assert float(c) != 0.0 and float(c) == pytest.approx(r[key], rel=0.06, abs=1e-7)
+    assert page.text_content("#sum-rms").endswith(" m")
+    summary = page.eval_on_selector_all("#summary td", "ts => ts.map(t => t.textContent)")
+    assert not [t for t in summary if " mm" in t or re.search(r"\de-?\d", t)]
     assert page.errors == []

@@ -52,6 +52,31 @@ function fmt(x, digits = 4) {
   return x.toFixed(digits);
 }
 
+// Lengths: a fixed number of decimals per column, from the unit and the noise, never exponents.
+// Before a calibration, the unit alone: 0.1 µm in every unit (eyetohand.units.UNIT_TO_MM).
+const UNIT_DECIMALS = { um: 1, mm: 4, cm: 5, m: 7, in: 5 };
+
+function unitDecimals(units) { return UNIT_DECIMALS[units] ?? 4; }
+
+// Decimals for a calibration's lengths: two significant digits of its noise (or rms), at most
+// two more than the unit's own.
+function lengthDecimals(view) {
+  if (view.__dec !== undefined) return view.__dec;
+  const d = view.diagnostics || {}, m = view.metrics || {};
+  const scale = [d.noise_sigma, m.rms].find((x) => typeof x === "number" && x > 0);
+  const top = unitDecimals(view.units) + 2;
+  const dec = scale ? Math.max(0, Math.min(top, 1 - Math.floor(Math.log10(scale)) + 1)) : unitDecimals(view.units);
+  Object.defineProperty(view, "__dec", { value: dec, enumerable: false });
+  return dec;
+}
+
+function fmtLen(x, view) {
+  if (x === null || x === undefined || !Number.isFinite(x)) return "–";
+  const dec = typeof view === "number" ? view : lengthDecimals(view);
+  const s = x.toFixed(dec);
+  return /^-0\.?0*$/.test(s) ? s.slice(1) : s;
+}
+
 function el(tag, attrs = {}, ...children) {
   const e = document.createElement(tag);
   for (const [k, v] of Object.entries(attrs)) {
@@ -150,11 +175,13 @@ function onOptimizer() {
 
 function usePairs(data) {
   state.pairs = data;
+  if ([...$("#units").options].some((o) => o.value === data.units)) $("#units").value = data.units;
   const n = data.pairs.length;
   const range = (k) => { const v = data.pairs.map((p) => p[k]); return [Math.min(...v), Math.max(...v)]; };
-  const r = (k, d) => { const [a, b] = range(k); return a === b ? fmt(a, d) : `${fmt(a, d)} to ${fmt(b, d)}`; };
+  const r = (k, d) => { const [a, b] = range(k); const f = (x) => fmtLen(x, d); return a === b ? f(a) : `${f(a)} to ${f(b)}`; };
+  const dl = Math.max(0, unitDecimals(data.units) - 2);
   setStatus($("#pairs-status"), `${n} pairs loaded from ${data.source} (robot units ${data.units}): ` +
-    `u ${r("u", 1)} px, v ${r("v", 1)} px; x ${r("x", 2)}, y ${r("y", 2)}, z ${r("z", 4)} ${data.units}.` +
+    `u ${r("u", 1)} px, v ${r("v", 1)} px; x ${r("x", dl)}, y ${r("y", dl)}, z ${r("z", dl)} ${data.units}.` +
     (data.report && data.report.skipped && data.report.skipped.length
       ? ` Left out: ${data.report.skipped.map((s) => `${s.image} (${s.reason})`).join(", ")}.` : ""), "ok");
   $("#run").disabled = n === 0;
@@ -177,7 +204,9 @@ function dropPairs(message) {
 }
 
 async function parseText(text, name) {
-  try { usePairs(await api("POST", "/api/pairs/parse", { text, name })); }
+  const body = { text, name };
+  if (!/\.json$/i.test(name)) body.units = $("#units").value;    // a JSON file names its own unit
+  try { usePairs(await api("POST", "/api/pairs/parse", body)); }
   catch (e) { dropPairs(e.message); }
 }
 
@@ -195,6 +224,7 @@ async function detectImages(ev) {
   const form = new FormData();
   for (const f of images) form.append("images", f, f.name);
   form.append("robot", robot, robot.name);
+  form.append("units", $("#units").value);
   setStatus($("#pairs-status"), `detecting the target in ${images.length} images…`);
   try {
     const r = await fetch("/api/detect", { method: "POST", body: form });
@@ -208,7 +238,7 @@ async function detectImages(ev) {
 
 function requestBody() {
   const body = {
-    pairs: state.pairs.pairs, units: state.pairs.units, model: $("#model").value,
+    pairs: state.pairs.pairs, units: $("#units").value, model: $("#model").value,
     optimizer: $("#optimizer").value, seed: parseInt($("#seed").value || "0", 10),
   };
   let settings = {};
@@ -259,7 +289,8 @@ function onJob(snap) {
 // What the optimizer really did, from the calibration view's optimizer record (status as in
 // eyetohand's OptimizeResult: lsq 4 = the linear fit is already the least-squares minimum).
 function optimizerSummary(o, history) {
-  const f = (x) => fmt(x, 5);
+  // six significant digits, fixed notation (the fitness is in the calibration's unit)
+  const f = (x) => (Number.isFinite(x) && x > 0 ? x.toFixed(Math.max(0, Math.min(14, 5 - Math.floor(Math.log10(x))))) : fmt(x));
   const change = `fitness ${f(o.fitness_start)} → ${f(o.fitness)}`;
   if (!o.name || o.name === "none") return "no optimizer: the linear fit is kept";
   if (o.name === "lsq") {
@@ -423,19 +454,27 @@ function drawResiduals(view) {
     s.append(svg("polygon", { points: hull.map(([u, v]) => `${X(u)},${Y(v)}`).join(" "), fill: "rgba(31,111,235,0.07)",
                               stroke: "#1f6feb", "stroke-dasharray": "5 4", class: "hull" }));
   }
-  // arrows: the residual shown as the pixel shift it corresponds to (du, dv), scaled
-  const lens = rows.map((r) => Math.hypot(r.du, r.dv)).filter(Number.isFinite);
-  const maxLen = Math.max(...lens, 1e-300);
-  const scale = 0.09 * Math.max(W, H) / k / maxLen;   // pixels of the image per pixel of residual
+  // arrows: the residual shown as the pixel shift it corresponds to (du, dv), scaled to the inliers;
+  // outliers are drawn as directions only (a fixed length), as the CLI report does, so that a few
+  // gross errors do not shrink every inlier to an arrowhead
+  const shift = (r) => Math.hypot(r.du, r.dv);
+  const inl = rows.filter((r) => !r.outlier && Number.isFinite(shift(r)));
+  const maxLen = Math.max(...(inl.length ? inl : rows).map(shift).filter(Number.isFinite), 1e-300);
+  const arrowPx = 0.09 * Math.max(W, H);               // drawing units of the longest inlier arrow
+  const scale = arrowPx / k / maxLen;   // pixels of the image per pixel of residual
   for (const r of rows) {
     const x = X(r.u), y = Y(r.v);
     const g = svg("g", { class: r.outlier ? "pt outlier" : "pt" });
-    const title = svg("title"); title.textContent = `${r.id}: |e| = ${fmt(r.norm)} ${view.units}${r.outlier ? " (outlier)" : ""}`;
+    const title = svg("title"); title.textContent = `${r.id}: |e| = ${fmtLen(r.norm, view)} ${view.units}${r.outlier ? " (outlier, direction only)" : ""}`;
     g.append(title);
-    if (Number.isFinite(r.du) && Math.hypot(r.du, r.dv) > 0) {
-      g.append(svg("line", { x1: x, y1: y, x2: X(r.u + scale * r.du), y2: Y(r.v + scale * r.dv),
-                             stroke: r.outlier ? "#8e24aa" : "#c62828", "stroke-width": 1.8,
-                             "marker-end": `url(#${r.outlier ? "arrow-out" : "arrow"})` }));
+    const d = shift(r);
+    if (Number.isFinite(d) && d > 0) {
+      const [x2, y2] = r.outlier ? [x + arrowPx * r.du / d, y + arrowPx * r.dv / d]
+                                 : [X(r.u + scale * r.du), Y(r.v + scale * r.dv)];
+      const line = svg("line", { x1: x, y1: y, x2, y2, stroke: r.outlier ? "#8e24aa" : "#c62828", "stroke-width": 1.8,
+                                 "marker-end": `url(#${r.outlier ? "arrow-out" : "arrow"})` });
+      if (r.outlier) { line.setAttribute("stroke-dasharray", "4 3"); line.setAttribute("class", "dir-only"); }
+      g.append(line);
     }
     const label = svg("text", { x: x + 6, y: y - 5, "font-size": 10, fill: "#8a94a3", class: "pt-id" });
     label.textContent = r.id;
@@ -445,11 +484,15 @@ function drawResiduals(view) {
     s.append(g);
   }
   $("#residual-plot").replaceChildren(s);
-  const worst = rows.reduce((a, b) => (b.norm > a.norm ? b : a), rows[0]);
+  const pool = inl.length ? inl : rows;
+  const worst = pool.reduce((a, b) => (b.norm > a.norm ? b : a), pool[0]);
+  const outs = rows.filter((r) => r.outlier);
   $("#plot-legend").textContent =
     `Dots: calibration pixels; dashed: their convex hull (the calibrated area). Arrows: each pair's residual ` +
-    `as the pixel shift it corresponds to, magnified ${fmt(scale, 3)}×; the longest (pair ${worst.id}) is ` +
-    `${fmt(worst.norm)} ${view.units}.` + (rows.some((r) => r.outlier) ? " Purple: rejected outliers." : "");
+    `as the pixel shift it corresponds to, magnified ${fmt(scale, 3)}×; the longest${outs.length ? " inlier" : ""} ` +
+    `(pair ${worst.id}) is ${fmtLen(worst.norm, view)} ${view.units}.` +
+    (outs.length ? ` Purple dashed: the ${outs.length} rejected outliers, directions only (not to scale; ` +
+      `up to ${fmtLen(Math.max(...outs.map((r) => r.norm)), view)} ${view.units}).` : "");
 }
 
 // ------------------------------------------------------------------ results
@@ -463,33 +506,34 @@ async function showCalibration(id) {
   $("#result-id").textContent = view.id;
   $("#map-units").textContent = `(${view.units})`;
   const m = view.metrics, u = view.units, o = view.optimizer || {}, d = view.diagnostics || {};
+  const L = (x) => fmtLen(x, view);
   const rows = [
     ["model", `${view.model} (${view.n_params} parameters)`],
     ["optimizer", `${o.name || "none"}${o.settings && o.settings.preset ? ` (preset ${o.settings.preset})` : ""}, seed ${o.seed}`],
     ["pairs", String(m.n)],
-    ["rms error", [`${fmt(m.rms)} ${u}`, "rms"]],
-    ["mean error", `${fmt(m.mean)} ${u}`],
-    ["max error", [`${fmt(m.max)} ${u}`, "max"]],
+    ["rms error", [`${L(m.rms)} ${u}`, "rms"]],
+    ["mean error", `${L(m.mean)} ${u}`],
+    ["max error", [`${L(m.max)} ${u}`, "max"]],
   ];
   rows.push(["what it did", [optimizerSummary(o, view.history), "optimizer"]]);
   const sel = d.selection;
   if (d.cv && typeof d.cv.rms === "number") {
-    rows.push(["CV estimate", [`${fmt(d.cv.rms)}${d.cv.se != null ? ` ± ${fmt(d.cv.se)}` : ""} ${u} (${d.cv.scheme || "cross-validation"})`, "cv"]]);
+    rows.push(["CV estimate", [`${L(d.cv.rms)}${d.cv.se != null ? ` ± ${L(d.cv.se)}` : ""} ${u} (${d.cv.scheme || "cross-validation"})`, "cv"]]);
   } else if (sel && Array.isArray(sel.candidates)) {
     const chosen = sel.candidates.find((c) => c.model === sel.chosen);
     if (chosen && chosen.cv_rms != null)
-      rows.push(["CV estimate", [`${fmt(chosen.cv_rms)} ± ${fmt(chosen.cv_se)} ${u} (${sel.scheme})`, "cv"]]);
+      rows.push(["CV estimate", [`${L(chosen.cv_rms)} ± ${L(chosen.cv_se)} ${u} (${sel.scheme})`, "cv"]]);
   }
   const unc = d.uncertainty || {};
-  if (typeof d.noise_sigma === "number") rows.push(["noise sigma", `${fmt(d.noise_sigma)} ${u}${d.dof != null ? ` (${d.dof} dof)` : ""}`]);
+  if (typeof d.noise_sigma === "number") rows.push(["noise sigma", `${L(d.noise_sigma)} ${u}${d.dof != null ? ` (${d.dof} dof)` : ""}`]);
   if (typeof unc.predicted_error_rms_at_pairs === "number")
-    rows.push(["predicted 1σ error", `${fmt(unc.predicted_error_rms_at_pairs)} ${u} rms at the pairs, max ${fmt(unc.predicted_error_max_at_pairs)} ${u}`]);
+    rows.push(["predicted 1σ error", `${L(unc.predicted_error_rms_at_pairs)} ${u} rms at the pairs, max ${L(unc.predicted_error_max_at_pairs)} ${u}`]);
   if (typeof d.condition_number === "number") rows.push(["condition number", fmt(d.condition_number, 3)]);
   const to = view.tool_offset;
   if (to && Array.isArray(to.offset)) {
     const sd = Array.isArray(to.cov) ? [Math.sqrt(Math.max(to.cov[0][0], 0)), Math.sqrt(Math.max(to.cov[1][1], 0))] : [NaN, NaN];
-    rows.push(["tool offset", [`dx ${fmt(to.offset[0])} ± ${fmt(sd[0])}, dy ${fmt(to.offset[1])} ± ${fmt(sd[1])} ${u}, ` +
-      `radius ${fmt(to.radius)} ${u} (${to.angles.length} tool angles; map without rz commands rz = ${fmt(to.rz_ref)})`, "tool-offset"]]);
+    rows.push(["tool offset", [`dx ${L(to.offset[0])} ± ${L(sd[0])}, dy ${L(to.offset[1])} ± ${L(sd[1])} ${u}, ` +
+      `radius ${L(to.radius)} ${u} (${to.angles.length} tool angles; map without rz commands rz = ${fmt(to.rz_ref)})`, "tool-offset"]]);
   }
   const rejected = (d.outliers && d.outliers.rejected) || [];
   rows.push(["outliers", rejected.length ? `${rejected.length} rejected` : (d.outliers ? "none rejected" : "not checked")]);
@@ -517,25 +561,26 @@ async function showCalibration(id) {
   if (sel && Array.isArray(sel.candidates)) {
     const t = tableFrom(sel.candidates, [
       { key: "model" }, { key: "n_params", label: "params", format: (v) => String(v) },
-      { key: "cv_rms", label: `CV rms (${u})` }, { key: "cv_se", label: "± se" },
-      { key: "train_rms", label: "train rms" }, { key: "max", label: "max" },
+      { key: "cv_rms", label: `CV rms (${u})`, format: L }, { key: "cv_se", label: `± se (${u})`, format: L },
+      { key: "train_rms", label: `train rms (${u})`, format: L }, { key: "max", label: `max (${u})`, format: L },
       { key: "note", label: "note", format: (v) => v || "" }],
       { rowClass: (r) => (r.model === sel.chosen ? "current" : "") });
     $("#selection").replaceChildren(el("p", { class: "muted small", text: sel.reason || "" }), t);
   }
   $("#outlier-box").hidden = rejected.length === 0;
   $("#outlier-list").replaceChildren(...rejected.map((r) =>
-    el("div", { class: "flag", text: `${r.id}${r.residual != null ? `: residual ${fmt(r.residual)} ${u}` : ""}` })));
+    el("div", { class: "flag", text: `${r.id}${r.residual != null ? `: residual ${L(r.residual)} ${u}` : ""}` })));
   // per-pair table
   const worst = Math.max(...view.residuals.map((r) => r.norm));
   $("#results-table tbody").replaceChildren(...view.residuals.map((r) => {
     const tr = el("tr", { "data-id": r.id });
     if (r.outlier) tr.className = "outlier"; else if (r.norm === worst) tr.className = "worst";
-    for (const v of [r.id, fmt(r.u, 2), fmt(r.v, 2), fmt(r.dx), fmt(r.dy), fmt(r.dz), fmt(r.norm)]) tr.append(el("td", { text: v }));
+    for (const v of [r.id, fmt(r.u, 2), fmt(r.v, 2), L(r.dx), L(r.dy), L(r.dz), L(r.norm)]) tr.append(el("td", { text: v }));
     tr.append(el("td", { text: r.outlier ? "yes" : "" }));
     return tr;
   }));
-  $("#results-table thead tr").children[6].textContent = `|e| (${u})`;
+  $("#results-table thead tr").replaceChildren(...["id", "u (px)", "v (px)", `dx (${u})`, `dy (${u})`, `dz (${u})`,
+    `|e| (${u})`, "outlier"].map((h) => el("th", { text: h })));
   drawResiduals(view);
   // the chart is per generation: only the PSO has generations (lsq's history is per evaluation)
   const h = (o.name === "pso" && view.history) || [];
@@ -570,9 +615,10 @@ async function mapPoint(ev) {
   try {
     const r = await api("POST", `/api/calibrations/${encodeURIComponent(state.result.id)}/map`, { points: [p] });
     const q = r.points[0];
-    $("#map-x").textContent = q.x.toFixed(4);
-    $("#map-y").textContent = q.y.toFixed(4);
-    $("#map-zout").textContent = q.z.toFixed(4);
+    const dec = Math.max(lengthDecimals(state.result), unitDecimals(state.result.units));   // a position: at least 0.1 µm
+    $("#map-x").textContent = fmtLen(q.x, dec);
+    $("#map-y").textContent = fmtLen(q.y, dec);
+    $("#map-zout").textContent = fmtLen(q.z, dec);
     $("#map-x").dataset.value = q.x; $("#map-y").dataset.value = q.y; $("#map-zout").dataset.value = q.z;
     $("#map-angle-out").hidden = q.robot_angle === undefined || q.robot_angle === null;
     if (!$("#map-angle-out").hidden) $("#map-robot-angle").textContent = q.robot_angle.toFixed(3);
@@ -600,7 +646,9 @@ function showVerifyCard(view) {
 
 async function verifyParse(text, name) {
   try {
-    verifyState.pairs = await api("POST", "/api/pairs/parse", { text, name });
+    const body = { text, name };
+    if (!/\.json$/i.test(name) && state.result) body.units = state.result.units;   // the calibration's unit
+    verifyState.pairs = await api("POST", "/api/pairs/parse", body);
     setStatus($("#verify-status"), `${verifyState.pairs.pairs.length} fresh pairs from ${verifyState.pairs.source}`, "ok");
     return true;
   } catch (e) { verifyState.pairs = null; setStatus($("#verify-status"), e.message, "error"); return false; }
@@ -634,15 +682,16 @@ async function runVerify() {
 
 function drawVerification(v) {
   const u = v.units, pt = v.pattern || {};
+  const L = (x) => fmtLen(x, state.result && state.result.units === u ? state.result : { units: u, metrics: { rms: v.rms } });
   $("#verify-out").hidden = false;
   const verdict = $("#verify-verdict");
-  verdict.textContent = `${v.verdict.toUpperCase()}: rms ${fmt(v.rms)} ${u} ${v.passed ? "≤" : ">"} tolerance ${fmt(v.tolerance)} ${u}`;
+  verdict.textContent = `${v.verdict.toUpperCase()}: rms ${L(v.rms)} ${u} ${v.passed ? "≤" : ">"} tolerance ${L(v.tolerance)} ${u}`;
   verdict.className = `verdict ${v.passed ? "pass" : "fail"}`;
   const rows = [
-    ["rms error", [`${fmt(v.rms)} ${u}`, "rms"]],
-    ["max error", [`${fmt(v.max)} ${u} (pair ${v.worst_id})`, "max"]],
-    ["expected rms", [v.expected_rms != null ? `${fmt(v.expected_rms)} ${u} = √(2σ² + predicted²), noise σ ${fmt(v.noise_sigma)} ${u} per coordinate` : "not available (no noise estimate)", "expected"]],
-    ["tolerance", [`${fmt(v.tolerance)} ${u} on the rms (${v.tolerance_rule})`, "tolerance"]],
+    ["rms error", [`${L(v.rms)} ${u}`, "rms"]],
+    ["max error", [`${L(v.max)} ${u} (pair ${v.worst_id})`, "max"]],
+    ["expected rms", [v.expected_rms != null ? `${L(v.expected_rms)} ${u} = √(2σ² + predicted²), noise σ ${L(v.noise_sigma)} ${u} per coordinate` : "not available (no noise estimate)", "expected"]],
+    ["tolerance", [`${L(v.tolerance)} ${u} on the rms (${v.tolerance_rule})`, "tolerance"]],
     ["diagnosis", [pt.text || "", "diagnosis"]],
   ];
   for (const w of v.warnings || []) rows.push(["warning", [w, "warning"]]);
@@ -656,11 +705,12 @@ function drawVerification(v) {
     const tr = el("tr", { "data-id": p.id });
     if (suspects.has(p.id)) tr.className = "suspect";
     const flag = (suspects.has(p.id) ? "far off " : "") + (p.inside ? "" : "outside");
-    for (const x of [p.id, fmt(p.u, 2), fmt(p.v, 2), fmt(p.dx), fmt(p.dy), fmt(p.dz), fmt(p.error), fmt(p.expected), flag.trim()])
+    for (const x of [p.id, fmt(p.u, 2), fmt(p.v, 2), L(p.dx), L(p.dy), L(p.dz), L(p.error), L(p.expected), flag.trim()])
       tr.append(el("td", { text: x }));
     return tr;
   }));
-  $("#verify-table thead tr").children[6].textContent = `|e| (${u})`;
+  $("#verify-table thead tr").replaceChildren(...["id", "u (px)", "v (px)", `dx (${u})`, `dy (${u})`, `dz (${u})`,
+    `|e| (${u})`, `expected (${u})`, "flag"].map((h) => el("th", { text: h })));
 }
 
 // ------------------------------------------------------------------ stored calibrations
@@ -680,7 +730,7 @@ async function refreshStored() {
       });
       const tr = el("tr", { "data-id": c.id }, el("td", { class: "mono", text: c.id }), el("td", { text: (c.created || "").replace("T", " ").replace("+00:00", " UTC") }),
         el("td", { text: c.model || "?" }), el("td", { text: c.optimizer || "" }), el("td", { text: c.n ?? "" }),
-        el("td", { text: c.rms != null ? `${fmt(c.rms)} ${c.units}` : (c.error || "") }), el("td", {}, open, " ", del));
+        el("td", { text: c.rms != null ? `${fmtLen(c.rms, { units: c.units, metrics: { rms: c.rms } })} ${c.units}` : (c.error || "") }), el("td", {}, open, " ", del));
       return tr;
     }));
     $("#stored-status").textContent = list.length ? "" : "none yet";
@@ -749,12 +799,13 @@ function drawCompare(res) {
   const sumRows = methods.map((m) => ({ method: m.label, source: m.source,
     rms: m.summary ? m.summary.rms : rms(m.norm), mean: m.summary ? m.summary.mean : m.norm.reduce((a, b) => a + b, 0) / m.norm.length,
     max: m.summary ? m.summary.max : Math.max(...m.norm) }));
-  const summary = tableFrom(sumRows, [{ key: "method" }, { key: "source" }, { key: "rms", label: `rms (${u})` },
-                                      { key: "mean", label: "mean" }, { key: "max", label: "max" }]);
+  const fl = (x) => fmtLen(x, { units: u, metrics: { rms: Math.min(...sumRows.map((r) => r.rms).filter((x) => x > 0)) } });
+  const summary = tableFrom(sumRows, [{ key: "method" }, { key: "source" }, { key: "rms", label: `rms (${u})`, format: fl },
+                                      { key: "mean", label: `mean (${u})`, format: fl }, { key: "max", label: `max (${u})`, format: fl }]);
   summary.id = "compare-summary";
   // per check point
   const rows = ids.map((id, i) => Object.fromEntries([["point", id], ...methods.map((m, j) => [`m${j}`, m.norm[i]])]));
-  const t = tableFrom(rows, [{ key: "point", label: "check point" }, ...methods.map((m, j) => ({ key: `m${j}`, label: m.label }))]);
+  const t = tableFrom(rows, [{ key: "point", label: "check point" }, ...methods.map((m, j) => ({ key: `m${j}`, label: m.label, format: fl }))]);
   t.id = "compare-table";
   // grouped bar chart of the 2-norm error, Fig. 5 style
   const W = 760, H = 300, L = 56, R = 10, T = 14, B = 40 + 16 * Math.ceil(methods.length / 2);
@@ -800,6 +851,7 @@ document.addEventListener("DOMContentLoaded", () => {
   $("#toggle-paste").addEventListener("click", () => { $("#paste-box").hidden = !$("#paste-box").hidden; });
   $("#parse-paste").addEventListener("click", () => parseText($("#paste-text").value, "pasted.csv"));
   $("#detect-box").addEventListener("submit", detectImages);
+  $("#units").addEventListener("change", () => { if (state.pairs) usePairs({ ...state.pairs, units: $("#units").value }); });
   $("#model").addEventListener("change", onModel);
   $("#optimizer").addEventListener("change", onOptimizer);
   $("#run").addEventListener("click", run);
