@@ -275,6 +275,17 @@ def test_images_and_robot_log_to_pairs(server, page, tmp_path):
     page.wait_for_selector("#pairs-status.ok")
     status = page.text_content("#pairs-status")
     assert status.startswith("5 pairs loaded from 6 images and robot.csv") and "Left out: shot_blank.png" in status
+    # each image is shown with its detection drawn over it, where the library found the target
+    page.wait_for_function("() => document.querySelectorAll('#detect-overlay figure').length === 6")
+    circles = page.eval_on_selector_all(
+        "#detect-overlay figure", "fs => fs.map(f => [f.dataset.image, f.querySelectorAll('image').length,"
+        " f.querySelector('circle.det-circle') && [+f.querySelector('circle').getAttribute('cx'), +f.querySelector('circle').getAttribute('cy')]])")
+    found = {name: c for name, n_img, c in circles if c}
+    assert all(n_img == 1 for _, n_img, _ in circles)
+    assert set(found) == {f"shot_{i}.png" for i in range(5)}
+    for i, (u, v) in enumerate(centres):
+        assert np.hypot(found[f"shot_{i}.png"][0] - u, found[f"shot_{i}.png"][1] - v) < 1.0
+    assert "shot_blank.png" in page.text_content("#detect-overlay figure[data-image='shot_blank.png'] figcaption")
     page.select_option("#optimizer", "none")
     page.click("#run")
     page.wait_for_function("() => document.querySelectorAll('#results-table tbody tr').length === 5")
@@ -448,4 +459,19 @@ def test_units_selected_on_the_page_are_shown_everywhere(server, page):
     assert page.text_content("#sum-rms").endswith(" m")
     summary = page.eval_on_selector_all("#summary td", "ts => ts.map(t => t.textContent)")
     assert not [t for t in summary if " mm" in t or re.search(r"\de-?\d", t)]
+    assert page.errors == []
+
+
+def test_a_csv_given_as_an_image_is_named(server, page, tmp_path):
+    base, _ = server
+    _ready(page, base)
+    (tmp_path / "robot.csv").write_text("image,x,y,z\nshot_0.png,1,2,3\n")
+    page.set_input_files("#det-images", str(tmp_path / "robot.csv"))
+    page.set_input_files("#det-robot", str(tmp_path / "robot.csv"))
+    page.click("#det-run")
+    page.wait_for_selector("#pairs-status.error")
+    msg = page.text_content("#pairs-status")
+    assert msg.startswith("robot.csv: not an image") and "a robot log goes in Robot log CSV" in msg
+    assert "holds no images" not in msg
+    assert page.is_disabled("#run")
     assert page.errors == []
