@@ -473,5 +473,7 @@ def test_a_csv_given_as_an_image_is_named(server, page, tmp_path):
     msg = page.text_content("#pairs-status")
     assert msg.startswith("robot.csv: not an image") and "a robot log goes in Robot log CSV" in msg
     assert "holds no images" not in msg
+    from eyetohand.detect import IMAGE_EXTENSIONS
+    assert page.evaluate("IMAGE_EXTENSIONS") == list(IMAGE_EXTENSIONS)
     assert page.is_disabled("#run")
     assert page.errors == []

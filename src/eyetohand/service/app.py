@@ -591,9 +591,8 @@ def create_app(data_dir: str | Path | None = None, *, token: str | None = None,
     async def features() -> dict[str, Any]:
         """What the page offers: the library's defaults, the outlier modes, automatic model choice,
         detection and the paper comparison."""
-        from ..detect import IMAGE_EXTENSIONS   # the image files detection reads, for the page's check
         return {"defaults": library_defaults(), "auto": True, "outliers": list(OUTLIER_MODES),
-                "detect": True, "paper_compare": True, "image_extensions": list(IMAGE_EXTENSIONS)}
+                "detect": True, "paper_compare": True}
 
     # ----------------------------------------------------------------- pairs
     @app.get("/api/datasets/paper", tags=["pairs"], response_model=PairsOut)

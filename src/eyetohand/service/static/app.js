@@ -222,7 +222,8 @@ async function detectImages(ev) {
   const images = $("#det-images").files, robot = $("#det-robot").files[0];
   if (!images.length || !robot) { setStatus($("#pairs-status"), "choose the images and the robot log first", "error"); return; }
   // say which file is in the wrong field before sending (the server would only see "no images")
-  const exts = state.features.image_extensions || [".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff"];
+  // eyetohand.detect.IMAGE_EXTENSIONS (tests/test_browser.py checks the copy against it)
+  const exts = IMAGE_EXTENSIONS;
   const isImage = (f) => exts.some((x) => f.name.toLowerCase().endsWith(x));
   const notImages = [...images].filter((f) => !isImage(f)).map((f) => f.name);
   if (notImages.length) {
@@ -247,6 +248,7 @@ async function detectImages(ev) {
 
 // Each uploaded image with what detection found drawn over it (pixel (0, 0) is the centre of the
 // top-left pixel, docs/conventions.md, so the image spans -0.5 .. width - 0.5).
+const IMAGE_EXTENSIONS = [".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff"];
 let detectionUrls = [];
 async function drawDetections(files, detections) {
   for (const u of detectionUrls) URL.revokeObjectURL(u);
