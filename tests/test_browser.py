@@ -477,3 +477,43 @@ def test_a_csv_given_as_an_image_is_named(server, page, tmp_path):
     assert page.evaluate("IMAGE_EXTENSIONS") == list(IMAGE_EXTENSIONS)
     assert page.is_disabled("#run")
     assert page.errors == []
+
+
+def test_reload_keeps_inputs_result_and_reattaches_a_running_job(server, page):
+    base, _ = server
+    _ready(page, base)
+    page.click("#load-paper")
+    page.wait_for_selector("#pairs-status.ok")
+    cid = _run(page, "homography", "none")
+    assert f"calibration={cid}" in page.url
+    page.reload()
+    page.wait_for_selector("#results-card:not([hidden])")
+    assert page.text_content("#result-id").strip() == cid
+    assert page.text_content("#pairs-status").startswith("16 pairs loaded from paper Table 1")
+    assert page.input_value("#model") == "homography" and page.input_value("#optimizer") == "none"
+
+    # a long PSO: reload while it runs, and the page follows the same job on the server
+    page.select_option("#model", "paper")
+    page.select_option("#optimizer", "pso")
+    settings = '{"n_generations": 20000, "patience": 20000, "n_particles": 40}'
+    page.fill("#settings", settings)
+    page.fill("#seed", "3")
+    page.click("#run")
+    page.wait_for_function("() => /generation \\d+ \\/ 20000/.test(document.querySelector('#run-status').textContent)")
+    jid = re.search(r"job=([^&]+)", page.url).group(1)
+    page.reload()
+    page.wait_for_function("() => /generation \\d+ \\/ 20000/.test(document.querySelector('#run-status').textContent)")
+    assert page.input_value("#settings") == settings and page.input_value("#seed") == "3"
+    assert page.input_value("#optimizer") == "pso"
+    assert page.is_visible("#cancel") and page.is_disabled("#run")
+    page.wait_for_function("() => { const p = document.querySelector('#fitness-plot polyline');"
+                           " return p && p.getAttribute('points').split(' ').length >= 3; }")
+    n_before = httpx.get(f"{base}/api/jobs/{jid}").json()["generation"]
+    # the curve holds the job's whole history, from generation 1
+    n_pts = len(page.get_attribute("#fitness-plot polyline", "points").split())
+    assert n_pts >= min(n_before, 3)
+    page.click("#cancel")
+    page.wait_for_function("() => document.querySelector('#run-status').textContent === 'cancelled.'")
+    assert httpx.get(f"{base}/api/jobs/{jid}").json()["state"] == "cancelled"
+    assert "job=" not in page.url
+    assert page.errors == []

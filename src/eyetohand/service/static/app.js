@@ -41,6 +41,70 @@ function setStatus(el, text, kind) {
   if (kind) el.classList.add(kind);
 }
 
+// ------------------------------------------------------------------ kept across a reload
+// The inputs (pairs and settings) live in the page's storage; what is shown (a calibration or a
+// running job) is in the address, so a reload, a bookmark or a second tab comes back to it.
+const STORE_KEY = "eyetohand.page.v1";
+const INPUTS = ["units", "model", "optimizer", "preset", "outliers", "seed", "settings"];
+
+function saveInputs() {
+  try {
+    const kept = { pairs: state.pairs };
+    for (const id of INPUTS) kept[id] = $(`#${id}`).value;
+    localStorage.setItem(STORE_KEY, JSON.stringify(kept));
+  } catch (e) { /* storage full or off: the page works without it */ }
+}
+
+function loadInputs() {
+  try { return JSON.parse(localStorage.getItem(STORE_KEY) || "null"); } catch (e) { return null; }
+}
+
+function setAddress(kind, id) {
+  const url = new URL(window.location.href);
+  for (const k of ["job", "calibration"]) url.searchParams.delete(k);
+  if (kind) url.searchParams.set(kind, id);
+  history.replaceState(null, "", url.pathname + url.search + url.hash);
+}
+
+function restoreSelect(sel, value) {
+  if (value != null && [...sel.options].some((o) => o.value === value)) sel.value = value;
+}
+
+async function restore() {
+  const kept = loadInputs();
+  if (kept) {
+    for (const id of ["units", "model", "optimizer", "outliers"]) restoreSelect($(`#${id}`), kept[id]);
+    onModel(); onOptimizer();
+    restoreSelect($("#preset"), kept.preset);
+    if (kept.seed != null) $("#seed").value = kept.seed;
+    if (kept.settings != null) $("#settings").value = kept.settings;
+    if (kept.pairs && Array.isArray(kept.pairs.pairs)) usePairs(kept.pairs);
+  }
+  const q = new URLSearchParams(window.location.search);
+  if (q.get("job")) await reattach(q.get("job"));
+  else if (q.get("calibration")) {
+    try { await showCalibration(q.get("calibration")); }
+    catch (e) { setAddress(null); setStatus($("#run-status"), `calibration ${q.get("calibration")}: ${e.message}`, "error"); }
+  }
+}
+
+// Back to a job after a reload: follow it while it runs, show its calibration once it is done.
+async function reattach(id) {
+  let snap;
+  try { snap = await api("GET", `/api/jobs/${encodeURIComponent(id)}`); }
+  catch (e) { setAddress(null); setStatus($("#run-status"), `job ${id}: ${e.message}`, "error"); return; }
+  state.job = { id, history: [], n: snap.n_generations, running: !["done", "failed", "cancelled", "interrupted"].includes(snap.state) };
+  if (state.job.running) {
+    $("#run").disabled = true;
+    $("#cancel").hidden = false;
+    $("#fitness-box").hidden = snap.optimizer !== "pso";
+    onJob({ ...snap, history_from: 0 });
+    follow(id);
+  } else {
+    await finishJob(snap);
+  }
+}
+
 // ------------------------------------------------------------------ formatting
 
 function fmt(x, digits = 4) {
@@ -147,6 +211,7 @@ async function init() {
     $("#detect-box").hidden = !features.detect;
     $("#compare-card").hidden = !features.paper_compare;
     onModel(); onOptimizer();
+    await restore();
   } catch (e) {
     $("#health").textContent = `service unreachable: ${e.message}`;
   }
@@ -186,6 +251,7 @@ function usePairs(data) {
       ? ` Left out: ${data.report.skipped.map((s) => `${s.image} (${s.reason})`).join(", ")}.` : ""), "ok");
   $("#run").disabled = n === 0;
   if (!state.job || !state.job.running) setStatus($("#run-status"), "");
+  saveInputs();
 }
 
 async function loadPaper() {
@@ -197,6 +263,7 @@ async function loadPaper() {
 function dropPairs(message) {
   const before = state.pairs ? state.pairs.pairs.length : 0;
   state.pairs = null;
+  saveInputs();
   $("#run").disabled = true;
   setStatus($("#pairs-status"), message, "error");
   setStatus($("#run-status"), before ? `No pairs loaded: the ${before} pairs from before were dropped; ` +
@@ -314,6 +381,7 @@ async function run() {
     const job = await api("POST", "/api/jobs", body);
     state.job.id = job.id;
     state.job.running = true;
+    setAddress("job", job.id);
     $("#cancel").hidden = false;
     $("#fitness-box").hidden = body.optimizer !== "pso";   // a chart per generation: the PSO only
     drawFitness([], 0);
@@ -365,8 +433,13 @@ async function finishJob(snap) {
     setStatus($("#run-status"), `done: ${optimizerSummary(view.optimizer || {}, view.history)}.`, "ok");
     refreshStored();
   } else if (snap.state === "cancelled") {
+    setAddress(null);
     setStatus($("#run-status"), "cancelled.", "error");
+  } else if (snap.state === "interrupted") {
+    setAddress(null);
+    setStatus($("#run-status"), `job ${snap.id} was interrupted: the service stopped while it ran; run it again.`, "error");
   } else {
+    setAddress(null);
     setStatus($("#run-status"), snap.error || "failed", "error");
   }
 }
@@ -550,6 +623,7 @@ function drawResiduals(view) {
 async function showCalibration(id) {
   const view = await api("GET", `/api/calibrations/${encodeURIComponent(id)}/result`);
   state.result = view;
+  setAddress("calibration", view.id);
   $("#results-card").hidden = false;
   $("#map-card").hidden = false;
   showVerifyCard(view);
@@ -904,6 +978,7 @@ document.addEventListener("DOMContentLoaded", () => {
   $("#units").addEventListener("change", () => { if (state.pairs) usePairs({ ...state.pairs, units: $("#units").value }); });
   $("#model").addEventListener("change", onModel);
   $("#optimizer").addEventListener("change", onOptimizer);
+  for (const id of INPUTS) for (const ev of ["change", "input"]) $(`#${id}`).addEventListener(ev, saveInputs);
   $("#run").addEventListener("click", run);
   $("#cancel").addEventListener("click", cancelJob);
   $("#download").addEventListener("click", download);
