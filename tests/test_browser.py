@@ -517,3 +517,96 @@ def test_reload_keeps_inputs_result_and_reattaches_a_running_job(server, page):
     assert httpx.get(f"{base}/api/jobs/{jid}").json()["state"] == "cancelled"
     assert "job=" not in page.url
     assert page.errors == []
+
+
+def _tab_to(page, target_id, limit=80):
+    for _ in range(limit):
+        page.keyboard.press("Tab")
+        if page.evaluate("() => document.activeElement && document.activeElement.id") == target_id:
+            return
+    raise AssertionError(f"#{target_id} is not reachable with Tab")
+
+
+def test_keyboard_only(server, page, tmp_path):
+    base, _ = server
+    _ready(page, base)
+    # Upload CSV… is in the Tab order, and Space opens its file chooser
+    _tab_to(page, "csv-file")
+    import eyetohand
+    csv = tmp_path / "cell.csv"
+    eyetohand.datasets.paper().calibration.subset(range(12)).to_csv(csv)
+    with page.expect_file_chooser() as fc:
+        page.keyboard.press("Space")
+    fc.value.set_files(str(csv))
+    page.wait_for_selector("#pairs-status.ok")
+    assert page.text_content("#pairs-status").startswith("12 pairs loaded from cell.csv")
+    # choose the model and optimizer and run, all from the keyboard
+    page.focus("body")
+    page.evaluate("() => document.activeElement.blur()")
+    _tab_to(page, "model")
+    page.keyboard.press("Home")          # the first model kind, whatever it is
+    _tab_to(page, "optimizer")
+    page.select_option("#optimizer", "none")   # (a <select> keyboard popup is not scriptable headless)
+    _tab_to(page, "run")
+    page.keyboard.press("Enter")
+    page.wait_for_function("() => document.querySelector('#run-status').textContent.startsWith('done:')")
+    assert page.locator("#results-table tbody tr").count() == 12
+    _tab_to(page, "map-u")
+    page.keyboard.type("700")
+    page.keyboard.press("Tab")
+    page.keyboard.type("900")
+    page.keyboard.press("Enter")
+    page.wait_for_function("() => document.querySelector('#map-x').textContent !== '–'")
+    _tab_to(page, "verify-file")
+    assert page.errors == []
+
+
+SVG_TEXT_OUTSIDE = """svgSel => [...document.querySelectorAll(svgSel + ' text')].filter(t => {
+  const s = t.ownerSVGElement.getBoundingClientRect(), b = t.getBoundingClientRect();   // rotation included
+  return b.left < s.left - 0.5 || b.top < s.top - 0.5 || b.right > s.right + 0.5 || b.bottom > s.bottom + 0.5;
+}).map(t => t.textContent)"""
+
+WIDER_THAN_VIEWPORT = """() => [...document.querySelectorAll('body *')].filter(e => {
+  if (e.closest('.scroll') && !e.classList.contains('scroll')) return false;   // scrolls inside its box
+  if (e.closest('svg') && e.tagName.toLowerCase() !== 'svg') return false;
+  const r = e.getBoundingClientRect();
+  if (r.width === 0 && r.height === 0) return false;
+  return r.left < -0.5 || r.right > window.innerWidth + 0.5;
+}).map(e => e.tagName + (e.id ? '#' + e.id : '') + '.' + e.className + ' ' + Math.round(e.getBoundingClientRect().right))"""
+
+
+def test_phone_width_layout(server, browser):
+    base, _ = server
+    ctx = browser.new_context(viewport={"width": 375, "height": 740}, is_mobile=True, device_scale_factor=2)
+    pg = ctx.new_page()
+    pg.set_default_timeout(60_000)
+    errors = []
+    pg.on("pageerror", lambda e: errors.append(str(e)))
+    try:
+        _ready(pg, base)
+        pg.click("#load-paper")
+        pg.wait_for_selector("#pairs-status.ok")
+        pg.select_option("#model", "auto")
+        pg.select_option("#optimizer", "pso")
+        pg.fill("#settings", '{"n_generations": 30}')
+        pg.click("#run")
+        pg.wait_for_function("() => document.querySelector('#run-status').textContent.startsWith('done:')")
+        pg.fill("#map-u", "700")
+        pg.fill("#map-v", "900")
+        pg.click("#map-btn")
+        pg.wait_for_function("() => document.querySelector('#map-x').textContent !== '–'")
+        if pg.is_visible("#compare-card"):
+            pg.click("#compare-run")
+            pg.wait_for_selector("#compare-table")
+        assert pg.evaluate("() => document.documentElement.scrollWidth") <= 375
+        assert pg.evaluate(WIDER_THAN_VIEWPORT) == []
+        # the header does not break inside a word; map labels stay with their values
+        assert pg.evaluate("() => document.querySelector('header .sub').getClientRects().length") == 1
+        assert pg.evaluate("() => [...document.querySelectorAll('#map-out .pair')].filter(p => !p.hidden)"
+                           ".every(p => p.getClientRects().length === 1 && p.getBoundingClientRect().height < 60)")
+        # nothing drawn is cut at the edge of its plot: legends, axis labels
+        for sel in ("#fitness-plot svg", "#residual-svg", "#compare-svg"):
+            assert pg.evaluate(SVG_TEXT_OUTSIDE, sel) == [], sel
+        assert errors == []
+    finally:
+        ctx.close()

@@ -484,7 +484,7 @@ async function cancelJob() {
 // ------------------------------------------------------------------ plots
 
 function drawFitness(history, nGen) {
-  const W = 1000, H = 260, R = 16, T = 26, B = 40;
+  const W = 1000, H = 264, R = 16, T = 26, B = 44;
   const n = Math.max(nGen || 0, history.length, 1);
   const vals = history.filter((v) => v > 0);
   let lo = vals.length ? Math.min(...vals) : 0.1, hi = vals.length ? Math.max(...vals) : 1;
@@ -496,13 +496,14 @@ function drawFitness(history, nGen) {
   const yt = logy ? niceTicks(Math.ceil(ylo), Math.floor(yhi)).filter(Number.isInteger).map((e) => Math.pow(10, e))
                   : niceTicks(ylo, yhi, 4);
   const labels = yt.map((t) => (logy ? t.toExponential(0) : tickLabel(t, yt.step)));
-  const L = 16 + 7 * Math.max(4, ...labels.map((x) => x.length));
+  const L = 18 + 8.5 * Math.max(4, ...labels.map((x) => x.length));   // ~8 units per 13-unit digit
   const s = svg("svg", { viewBox: `0 0 ${W} ${H}`, role: "img", "aria-label": "fitness per generation" });
   const X = (g) => L + (W - L - R) * (g / n), Y = (v) => T + (H - T - B) * (1 - (f(v) - ylo) / (yhi - ylo));
   axes(s, W, H, L, R, T, B);
   for (const t of niceTicks(0, n)) {
     s.append(svg("line", { x1: X(t), x2: X(t), y1: H - B, y2: H - B + 4, stroke: "#5f6b7a" }));
-    s.append(text(X(t), H - B + 17, String(t), "middle", undefined, 13));
+    const nearEnd = X(t) + 4.5 * String(t).length > W - 2;      // keep the last label inside the plot
+    s.append(text(nearEnd ? W - 2 : X(t), H - B + 17, String(t), nearEnd ? "end" : "middle", undefined, 13));
   }
   yt.forEach((t, i) => {
     const y = Y(t);
@@ -510,7 +511,7 @@ function drawFitness(history, nGen) {
     s.append(svg("line", { x1: L, x2: W - R, y1: y, y2: y, stroke: "#e6e9ee" }));
     s.append(text(L - 6, y + 4, labels[i], "end", undefined, 13));
   });
-  s.append(text(W - R, H - 4, "generation", "end", undefined, 13));
+  s.append(text(W - R, H - 8, "generation", "end", undefined, 13));
   s.append(text(L, T - 9, `best fitness${logy ? " (log scale)" : ""}` +
     (history.length ? ` · now ${fmt(history[history.length - 1], 7)}` : ""), "start", undefined, 13));
   if (history.length) {
@@ -689,7 +690,7 @@ async function showCalibration(id) {
       { key: "train_rms", label: `train rms (${u})`, format: L }, { key: "max", label: `max (${u})`, format: L },
       { key: "note", label: "note", format: (v) => v || "" }],
       { rowClass: (r) => (r.model === sel.chosen ? "current" : "") });
-    $("#selection").replaceChildren(el("p", { class: "muted small", text: sel.reason || "" }), t);
+    $("#selection").replaceChildren(el("p", { class: "muted small", text: sel.reason || "" }), el("div", { class: "scroll" }, t));
   }
   $("#outlier-box").hidden = rejected.length === 0;
   $("#outlier-list").replaceChildren(...rejected.map((r) =>
@@ -932,7 +933,7 @@ function drawCompare(res) {
   const t = tableFrom(rows, [{ key: "point", label: "check point" }, ...methods.map((m, j) => ({ key: `m${j}`, label: m.label, format: fl }))]);
   t.id = "compare-table";
   // grouped bar chart of the 2-norm error, Fig. 5 style
-  const W = 760, H = 300, L = 56, R = 10, T = 14, B = 40 + 16 * Math.ceil(methods.length / 2);
+  const W = 760, T = 14, R = 10, L = 56, B = 40 + 18 * methods.length, H = 230 + B;   // one legend line per method
   const s = svg("svg", { viewBox: `0 0 ${W} ${H}`, role: "img", "aria-label": "2-norm error per check point and method", id: "compare-svg" });
   const all = methods.flatMap((m) => m.norm.filter((x) => x != null));
   const ymax = Math.max(...all, 1e-12) * 1.1;
@@ -957,12 +958,12 @@ function drawCompare(res) {
     s.append(text(L + gw * (i + 0.5), H - B + 14, ids[i], "middle"));
   }
   methods.forEach((m, j) => {
-    const x = L + (j % 2) * 360, y = H - B + 30 + 16 * Math.floor(j / 2);
+    const x = L, y = H - B + 34 + 18 * j;
     s.append(svg("rect", { x, y: y - 10, width: 12, height: 12, fill: colors[j % colors.length], "fill-opacity": m.source === "printed" ? 0.45 : 1 }));
-    s.append(text(x + 16, y, m.label));
+    s.append(text(x + 16, y, m.label, "start", undefined, 13));
   });
   s.append(text(14, T + (H - T - B) / 2, `2-norm error (${u})`, "middle", `rotate(-90 14 ${T + (H - T - B) / 2})`));
-  out.replaceChildren(el("div", { class: "plot" }, s), el("h3", { text: "Summary over the check points" }), summary,
+  out.replaceChildren(el("div", { class: "plot" }, s), el("h3", { text: "Summary over the check points" }), el("div", { class: "scroll" }, summary),
     el("h3", { text: `2-norm error per check point (${u})` }), el("div", { class: "scroll" }, t),
     el("p", { class: "muted small", text: "Computed: fitted here on Table 1. Printed (pale bars): the paper's own predictions, compared with the same actual coordinates." }));
 }
