@@ -610,3 +610,33 @@ def test_phone_width_layout(server, browser):
         assert errors == []
     finally:
         ctx.close()
+
+
+def test_api_reference_page_from_the_package(server, browser):
+    base, _ = server
+    spec = httpx.get(f"{base}/openapi.json").json()
+    ctx = browser.new_context(viewport={"width": 375, "height": 740})
+    pg = ctx.new_page()
+    pg.set_default_timeout(20_000)
+    errors, foreign = [], []
+    pg.on("pageerror", lambda e: errors.append(str(e)))
+    pg.on("request", lambda r: foreign.append(r.url) if not r.url.startswith(base) and not r.url.startswith("data:") else None)
+    try:
+        pg.goto(base + "/")
+        pg.click("#api-docs-link")
+        pg.wait_for_selector(".api-op")
+        assert pg.url == base + "/api-docs"
+        n_ops = sum(1 for item in spec["paths"].values() for m in item if m in ("get", "post", "put", "patch", "delete"))
+        assert pg.locator(".api-op").count() == n_ops
+        shown = pg.eval_on_selector_all(".api-op", "cs => cs.map(c => c.dataset.method + ' ' + c.dataset.path)")
+        assert "POST /api/calibrations/{cid}/map" in shown and "GET /api/jobs/{jid}/events" in shown
+        # a request field with its description, and links to the schemas
+        card = pg.locator("[data-path='/api/calibrations'][data-method='POST']")
+        assert "CalibrationRequest" in card.text_content()
+        assert spec["components"]["schemas"]["CalibrationRequest"]["properties"]["units"]["description"] in \
+            pg.text_content("#schema-CalibrationRequest")
+        assert foreign == []                                   # nothing from a CDN
+        assert pg.evaluate("() => document.documentElement.scrollWidth") <= 375
+        assert errors == []
+    finally:
+        ctx.close()

@@ -451,7 +451,7 @@ def create_app(data_dir: str | Path | None = None, *, token: str | None = None,
                      "docs/conventions.md."),
         lifespan=lifespan,
         # no Swagger/ReDoc pages: they load their JavaScript from a CDN into this origin, which holds
-        # the API; the schema itself is at /openapi.json
+        # the API; the schema itself is at /openapi.json, and /api-docs draws it with the package's JS
         docs_url=None, redoc_url=None,
     )
     app.state.store = store
@@ -854,6 +854,11 @@ def create_app(data_dir: str | Path | None = None, *, token: str | None = None,
     @app.get("/", include_in_schema=False)
     async def index() -> FileResponse:
         return FileResponse(static / "index.html", headers=page_headers)
+
+    @app.get("/api-docs", include_in_schema=False)
+    async def api_docs() -> FileResponse:
+        # the API reference, drawn from /openapi.json by the package's own api.js (no CDN)
+        return FileResponse(static / "api.html", headers=page_headers)
 
     app.mount("/static", StaticFiles(directory=static), name="static")
     return app
