@@ -544,9 +544,10 @@ def test_keyboard_only(server, page, tmp_path):
     page.focus("body")
     page.evaluate("() => document.activeElement.blur()")
     _tab_to(page, "model")
-    page.keyboard.press("Home")          # the first model kind, whatever it is
+    page.keyboard.type("homography")     # type-ahead on a focused <select>
     _tab_to(page, "optimizer")
-    page.select_option("#optimizer", "none")   # (a <select> keyboard popup is not scriptable headless)
+    page.keyboard.type("none")
+    assert page.input_value("#model") == "homography" and page.input_value("#optimizer") == "none"
     _tab_to(page, "run")
     page.keyboard.press("Enter")
     page.wait_for_function("() => document.querySelector('#run-status').textContent.startsWith('done:')")
