@@ -386,9 +386,12 @@ def test_least_squares_run_says_what_it_did_and_draws_no_generation_chart(server
     if o["status"] == 4:
         assert "the linear fit is already the least-squares minimum" in status
     else:
-        dec = 5 - math.floor(math.log10(o["fitness"]))                    # six significant digits
-        assert (f"least squares: converged in {o['nfev']} evaluations, "
-                f"fitness {o['fitness_start']:.{dec}f} → {o['fitness']:.{dec}f}") in status
+        m = re.search(r"least squares: converged in (\d+) evaluations, fitness (\d+\.\d+) → (\d+\.\d+)", status)
+        assert m and int(m.group(1)) == o["nfev"]
+        a, b = m.group(2), m.group(3)
+        assert len(b.split(".")[1]) >= 5 - math.floor(math.log10(o["fitness"]))   # six significant digits at least
+        assert float(a) == pytest.approx(o["fitness_start"], rel=1e-5) and float(b) == pytest.approx(o["fitness"], rel=1e-5)
+        assert (a != b) == (o["fitness_start"] != o["fitness"])                  # a change is visible
     assert page.is_hidden("#fitness-box")
     assert page.text_content("#sum-optimizer") in status
     cid = _run(page, model, "none")
@@ -572,7 +575,9 @@ WIDER_THAN_VIEWPORT = """() => [...document.querySelectorAll('body *')].filter(e
   if (e.closest('svg') && e.tagName.toLowerCase() !== 'svg') return false;
   const r = e.getBoundingClientRect();
   if (r.width === 0 && r.height === 0) return false;
-  return r.left < -0.5 || r.right > window.innerWidth + 0.5;
+  const card = e.closest('.card');
+  const c = card && card !== e ? card.getBoundingClientRect() : { left: 0, right: window.innerWidth };
+  return r.left < Math.max(c.left, 0) - 0.5 || r.right > Math.min(c.right, window.innerWidth) + 0.5;
 }).map(e => e.tagName + (e.id ? '#' + e.id : '') + '.' + e.className + ' ' + Math.round(e.getBoundingClientRect().right))"""
 
 

@@ -407,9 +407,12 @@ function onJob(snap) {
 // What the optimizer really did, from the calibration view's optimizer record (status as in
 // eyetohand's OptimizeResult: lsq 4 = the linear fit is already the least-squares minimum).
 function optimizerSummary(o, history) {
-  // six significant digits, fixed notation (the fitness is in the calibration's unit)
-  const f = (x) => (Number.isFinite(x) && x > 0 ? x.toFixed(Math.max(0, Math.min(14, 5 - Math.floor(Math.log10(x))))) : fmt(x));
-  const change = `fitness ${f(o.fitness_start)} → ${f(o.fitness)}`;
+  // fixed notation, six significant digits or as many more as it takes to tell start and end apart
+  const a = o.fitness_start, b = o.fitness;
+  let dec = Number.isFinite(b) && b > 0 ? Math.max(0, Math.min(14, 5 - Math.floor(Math.log10(b)))) : 4;
+  while (Number.isFinite(a) && Number.isFinite(b) && a !== b && a.toFixed(dec) === b.toFixed(dec) && dec < 14) dec++;
+  const f = (x) => (Number.isFinite(x) ? x.toFixed(dec) : fmt(x));
+  const change = `fitness ${f(a)} → ${f(b)}`;
   if (!o.name || o.name === "none") return "no optimizer: the linear fit is kept";
   if (o.name === "lsq") {
     if (o.status === 4) return "least squares: the linear fit is already the least-squares minimum";
