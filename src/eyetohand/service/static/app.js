@@ -616,7 +616,7 @@ function drawResiduals(view) {
   const outs = rows.filter((r) => r.outlier);
   $("#plot-legend").textContent =
     `Dots: calibration pixels; dashed: their convex hull (the calibrated area). Arrows: each pair's residual ` +
-    `as the pixel shift it corresponds to, magnified ${fmt(scale, 3)}×; the longest${outs.length ? " inlier" : ""} ` +
+    `as the pixel shift it corresponds to, magnified ${+scale.toPrecision(3)}×; the longest${outs.length ? " inlier" : ""} ` +
     `(pair ${worst.id}) is ${fmtLen(worst.norm, view)} ${view.units}.` +
     (outs.length ? ` Purple dashed: the ${outs.length} rejected outliers, directions only (not to scale; ` +
       `up to ${fmtLen(Math.max(...outs.map((r) => r.norm)), view)} ${view.units}).` : "");
