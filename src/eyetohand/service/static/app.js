@@ -41,6 +41,70 @@ function setStatus(el, text, kind) {
   if (kind) el.classList.add(kind);
 }
 
+// ------------------------------------------------------------------ kept across a reload
+// The inputs (pairs and settings) live in the page's storage; what is shown (a calibration or a
+// running job) is in the address, so a reload, a bookmark or a second tab comes back to it.
+const STORE_KEY = "eyetohand.page.v1";
+const INPUTS = ["units", "model", "optimizer", "preset", "outliers", "seed", "settings"];
+
+function saveInputs() {
+  try {
+    const kept = { pairs: state.pairs };
+    for (const id of INPUTS) kept[id] = $(`#${id}`).value;
+    localStorage.setItem(STORE_KEY, JSON.stringify(kept));
+  } catch (e) { /* storage full or off: the page works without it */ }
+}
+
+function loadInputs() {
+  try { return JSON.parse(localStorage.getItem(STORE_KEY) || "null"); } catch (e) { return null; }
+}
+
+function setAddress(kind, id) {
+  const url = new URL(window.location.href);
+  for (const k of ["job", "calibration"]) url.searchParams.delete(k);
+  if (kind) url.searchParams.set(kind, id);
+  history.replaceState(null, "", url.pathname + url.search + url.hash);
+}
+
+function restoreSelect(sel, value) {
+  if (value != null && [...sel.options].some((o) => o.value === value)) sel.value = value;
+}
+
+async function restore() {
+  const kept = loadInputs();
+  if (kept) {
+    for (const id of ["units", "model", "optimizer", "outliers"]) restoreSelect($(`#${id}`), kept[id]);
+    onModel(); onOptimizer();
+    restoreSelect($("#preset"), kept.preset);
+    if (kept.seed != null) $("#seed").value = kept.seed;
+    if (kept.settings != null) $("#settings").value = kept.settings;
+    if (kept.pairs && Array.isArray(kept.pairs.pairs)) usePairs(kept.pairs);
+  }
+  const q = new URLSearchParams(window.location.search);
+  if (q.get("job")) await reattach(q.get("job"));
+  else if (q.get("calibration")) {
+    try { await showCalibration(q.get("calibration")); }
+    catch (e) { setAddress(null); setStatus($("#run-status"), `calibration ${q.get("calibration")}: ${e.message}`, "error"); }
+  }
+}
+
+// Back to a job after a reload: follow it while it runs, show its calibration once it is done.
+async function reattach(id) {
+  let snap;
+  try { snap = await api("GET", `/api/jobs/${encodeURIComponent(id)}`); }
+  catch (e) { setAddress(null); setStatus($("#run-status"), `job ${id}: ${e.message}`, "error"); return; }
+  state.job = { id, history: [], n: snap.n_generations, running: !["done", "failed", "cancelled", "interrupted"].includes(snap.state) };
+  if (state.job.running) {
+    $("#run").disabled = true;
+    $("#cancel").hidden = false;
+    $("#fitness-box").hidden = snap.optimizer !== "pso";
+    onJob({ ...snap, history_from: 0 });
+    follow(id);
+  } else {
+    await finishJob(snap);
+  }
+}
+
 // ------------------------------------------------------------------ formatting
 
 function fmt(x, digits = 4) {
@@ -50,6 +114,31 @@ function fmt(x, digits = 4) {
   const a = Math.abs(x);
   if (a !== 0 && (a < 1e-3 || a >= 1e6)) return x.toExponential(digits - 1);
   return x.toFixed(digits);
+}
+
+// Lengths: a fixed number of decimals per column, from the unit and the noise, never exponents.
+// Before a calibration, the unit alone: 0.1 µm in every unit (eyetohand.units.UNIT_TO_MM).
+const UNIT_DECIMALS = { um: 1, mm: 4, cm: 5, m: 7, in: 5 };
+
+function unitDecimals(units) { return UNIT_DECIMALS[units] ?? 4; }
+
+// Decimals for a calibration's lengths: two significant digits of its noise (or rms), at most
+// two more than the unit's own.
+function lengthDecimals(view) {
+  if (view.__dec !== undefined) return view.__dec;
+  const d = view.diagnostics || {}, m = view.metrics || {};
+  const scale = [d.noise_sigma, m.rms].find((x) => typeof x === "number" && x > 0);
+  const top = unitDecimals(view.units) + 2;
+  const dec = scale ? Math.max(0, Math.min(top, 1 - Math.floor(Math.log10(scale)) + 1)) : unitDecimals(view.units);
+  Object.defineProperty(view, "__dec", { value: dec, enumerable: false });
+  return dec;
+}
+
+function fmtLen(x, view) {
+  if (x === null || x === undefined || !Number.isFinite(x)) return "–";
+  const dec = typeof view === "number" ? view : lengthDecimals(view);
+  const s = x.toFixed(dec);
+  return /^-0\.?0*$/.test(s) ? s.slice(1) : s;
 }
 
 function el(tag, attrs = {}, ...children) {
@@ -122,6 +211,7 @@ async function init() {
     $("#detect-box").hidden = !features.detect;
     $("#compare-card").hidden = !features.paper_compare;
     onModel(); onOptimizer();
+    await restore();
   } catch (e) {
     $("#health").textContent = `service unreachable: ${e.message}`;
   }
@@ -150,14 +240,18 @@ function onOptimizer() {
 
 function usePairs(data) {
   state.pairs = data;
+  if ([...$("#units").options].some((o) => o.value === data.units)) $("#units").value = data.units;
   const n = data.pairs.length;
   const range = (k) => { const v = data.pairs.map((p) => p[k]); return [Math.min(...v), Math.max(...v)]; };
-  const r = (k, d) => { const [a, b] = range(k); return a === b ? fmt(a, d) : `${fmt(a, d)} to ${fmt(b, d)}`; };
+  const r = (k, d) => { const [a, b] = range(k); const f = (x) => fmtLen(x, d); return a === b ? f(a) : `${f(a)} to ${f(b)}`; };
+  const dl = Math.max(0, unitDecimals(data.units) - 2);
   setStatus($("#pairs-status"), `${n} pairs loaded from ${data.source} (robot units ${data.units}): ` +
-    `u ${r("u", 1)} px, v ${r("v", 1)} px; x ${r("x", 2)}, y ${r("y", 2)}, z ${r("z", 4)} ${data.units}.` +
+    `u ${r("u", 1)} px, v ${r("v", 1)} px; x ${r("x", dl)}, y ${r("y", dl)}, z ${r("z", dl)} ${data.units}.` +
     (data.report && data.report.skipped && data.report.skipped.length
       ? ` Left out: ${data.report.skipped.map((s) => `${s.image} (${s.reason})`).join(", ")}.` : ""), "ok");
   $("#run").disabled = n === 0;
+  if (!state.job || !state.job.running) setStatus($("#run-status"), "");
+  saveInputs();
 }
 
 async function loadPaper() {
@@ -165,9 +259,22 @@ async function loadPaper() {
   catch (e) { setStatus($("#pairs-status"), e.message, "error"); }
 }
 
+// A refused file leaves no pairs loaded: Run must not quietly calibrate the pairs from before.
+function dropPairs(message) {
+  const before = state.pairs ? state.pairs.pairs.length : 0;
+  state.pairs = null;
+  saveInputs();
+  $("#run").disabled = true;
+  setStatus($("#pairs-status"), message, "error");
+  setStatus($("#run-status"), before ? `No pairs loaded: the ${before} pairs from before were dropped; ` +
+    "fix the file and load it again." : "No pairs loaded yet.", "error");
+}
+
 async function parseText(text, name) {
-  try { usePairs(await api("POST", "/api/pairs/parse", { text, name })); }
-  catch (e) { setStatus($("#pairs-status"), e.message, "error"); }
+  const body = { text, name };
+  if (!/\.json$/i.test(name)) body.units = $("#units").value;    // a JSON file names its own unit
+  try { usePairs(await api("POST", "/api/pairs/parse", body)); }
+  catch (e) { dropPairs(e.message); }
 }
 
 async function uploadCsv(ev) {
@@ -181,23 +288,74 @@ async function detectImages(ev) {
   ev.preventDefault();
   const images = $("#det-images").files, robot = $("#det-robot").files[0];
   if (!images.length || !robot) { setStatus($("#pairs-status"), "choose the images and the robot log first", "error"); return; }
+  // say which file is in the wrong field before sending (the server would only see "no images")
+  // eyetohand.detect.IMAGE_EXTENSIONS (tests/test_browser.py checks the copy against it)
+  const exts = IMAGE_EXTENSIONS;
+  const isImage = (f) => exts.some((x) => f.name.toLowerCase().endsWith(x));
+  const notImages = [...images].filter((f) => !isImage(f)).map((f) => f.name);
+  if (notImages.length) {
+    dropPairs(`${notImages.join(", ")}: not ${notImages.length > 1 ? "images" : "an image"} (Images takes ` +
+      `${exts.join(", ")} files)${notImages.some((n) => /\.(csv|txt)$/i.test(n)) ? "; a robot log goes in Robot log CSV" : ""}.`);
+    return;
+  }
+  if (isImage(robot)) { dropPairs(`${robot.name}: an image, not a robot log; Robot log CSV takes the CSV with columns image,x,y,z.`); return; }
   const form = new FormData();
   for (const f of images) form.append("images", f, f.name);
   form.append("robot", robot, robot.name);
+  form.append("units", $("#units").value);
   setStatus($("#pairs-status"), `detecting the target in ${images.length} images…`);
   try {
     const r = await fetch("/api/detect", { method: "POST", body: form });
     const data = await r.json();
     if (!r.ok) throw new Error(data.detail || r.statusText);
     usePairs(data);
-  } catch (e) { setStatus($("#pairs-status"), e.message, "error"); }
+    drawDetections([...images], data.detections || []);
+  } catch (e) { dropPairs(e.message); }
+}
+
+// Each uploaded image with what detection found drawn over it (pixel (0, 0) is the centre of the
+// top-left pixel, docs/conventions.md, so the image spans -0.5 .. width - 0.5).
+const IMAGE_EXTENSIONS = [".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff"];
+let detectionUrls = [];
+async function drawDetections(files, detections) {
+  for (const u of detectionUrls) URL.revokeObjectURL(u);
+  detectionUrls = [];
+  const figs = [];
+  for (const [i, d] of detections.entries()) {
+    const file = files.find((f) => f.name === d.image) || files[i];
+    const fig = el("figure", { class: "det", "data-image": d.image });
+    const s = svg("svg", { role: "img", "aria-label": `${d.image}: ${d.status}` });
+    let w = 640, h = 480;
+    if (file) {
+      const url = URL.createObjectURL(file);
+      detectionUrls.push(url);
+      const img = new Image();
+      img.src = url;
+      try { await img.decode(); w = img.naturalWidth || w; h = img.naturalHeight || h; } catch (e) { /* not displayable */ }
+      s.append(svg("image", { href: url, x: -0.5, y: -0.5, width: w, height: h }));
+    }
+    s.setAttribute("viewBox", `-0.5 -0.5 ${w} ${h}`);
+    const found = d.u != null && d.v != null;
+    if (found) {
+      const r = d.radius || 0.02 * Math.max(w, h), sw = Math.max(1.5, Math.max(w, h) / 250);
+      s.append(svg("circle", { cx: d.u, cy: d.v, r, fill: "none", stroke: "#ff1744", "stroke-width": sw, class: "det-circle" }));
+      s.append(svg("path", { d: `M${d.u - r / 2},${d.v}H${d.u + r / 2}M${d.u},${d.v - r / 2}V${d.v + r / 2}`,
+                             stroke: "#ff1744", "stroke-width": sw }));
+    }
+    fig.append(s, el("figcaption", { class: found ? "small" : "small flag",
+      text: found ? `${d.image}: (u, v) = (${fmt(d.u, 2)}, ${fmt(d.v, 2)}) px${d.radius ? `, radius ${fmt(d.radius, 1)} px` : ""}`
+                  : `${d.image}: ${d.status}${d.message ? ` (${d.message})` : ""}` }));
+    figs.push(fig);
+  }
+  $("#detect-overlay").replaceChildren(...figs);
+  $("#detect-overlay").hidden = figs.length === 0;
 }
 
 // ------------------------------------------------------------------ calibrate
 
 function requestBody() {
   const body = {
-    pairs: state.pairs.pairs, units: state.pairs.units, model: $("#model").value,
+    pairs: state.pairs.pairs, units: $("#units").value, model: $("#model").value,
     optimizer: $("#optimizer").value, seed: parseInt($("#seed").value || "0", 10),
   };
   let settings = {};
@@ -222,8 +380,10 @@ async function run() {
   try {
     const job = await api("POST", "/api/jobs", body);
     state.job.id = job.id;
+    state.job.running = true;
+    setAddress("job", job.id);
     $("#cancel").hidden = false;
-    $("#fitness-box").hidden = body.optimizer === "none";
+    $("#fitness-box").hidden = body.optimizer !== "pso";   // a chart per generation: the PSO only
     drawFitness([], 0);
     follow(job.id);
   } catch (e) {
@@ -244,16 +404,45 @@ function onJob(snap) {
   }
 }
 
+// What the optimizer really did, from the calibration view's optimizer record (status as in
+// eyetohand's OptimizeResult: lsq 4 = the linear fit is already the least-squares minimum).
+function optimizerSummary(o, history) {
+  // fixed notation, six significant digits or as many more as it takes to tell start and end apart
+  const a = o.fitness_start, b = o.fitness;
+  let dec = Number.isFinite(b) && b > 0 ? Math.max(0, Math.min(14, 5 - Math.floor(Math.log10(b)))) : 4;
+  while (Number.isFinite(a) && Number.isFinite(b) && a !== b && a.toFixed(dec) === b.toFixed(dec) && dec < 14) dec++;
+  const f = (x) => (Number.isFinite(x) ? x.toFixed(dec) : fmt(x));
+  const change = `fitness ${f(a)} → ${f(b)}`;
+  if (!o.name || o.name === "none") return "no optimizer: the linear fit is kept";
+  if (o.name === "lsq") {
+    if (o.status === 4) return "least squares: the linear fit is already the least-squares minimum";
+    return o.success ? `least squares: converged in ${o.nfev} evaluations, ${change}`
+                     : `least squares: stopped after ${o.nfev} evaluations (${o.message}), ${change}`;
+  }
+  if (o.name === "pso") {
+    const n = (history || []).length;
+    return `hybrid PSO: ${o.message || `${n} generations`} (${n} generations, ${o.nfev} evaluations), ${change}`;
+  }
+  return `${o.name}: ${o.message || (o.success ? "done" : "failed")} (${o.nfev} evaluations), ${change}`;
+}
+
 async function finishJob(snap) {
   $("#cancel").hidden = true;
   $("#run").disabled = false;
+  if (state.job) state.job.running = false;
   if (snap.state === "done") {
-    setStatus($("#run-status"), `done${snap.history.length ? ` after ${snap.history.length} generations` : ""}.`, "ok");
-    await showCalibration(snap.result);
+    setStatus($("#run-status"), "done.", "ok");
+    const view = await showCalibration(snap.result);
+    setStatus($("#run-status"), `done: ${optimizerSummary(view.optimizer || {}, view.history)}.`, "ok");
     refreshStored();
   } else if (snap.state === "cancelled") {
+    setAddress(null);
     setStatus($("#run-status"), "cancelled.", "error");
+  } else if (snap.state === "interrupted") {
+    setAddress(null);
+    setStatus($("#run-status"), `job ${snap.id} was interrupted: the service stopped while it ran; run it again.`, "error");
   } else {
+    setAddress(null);
     setStatus($("#run-status"), snap.error || "failed", "error");
   }
 }
@@ -298,7 +487,7 @@ async function cancelJob() {
 // ------------------------------------------------------------------ plots
 
 function drawFitness(history, nGen) {
-  const W = 1000, H = 260, R = 16, T = 26, B = 40;
+  const W = 1000, H = 264, R = 16, T = 26, B = 44;
   const n = Math.max(nGen || 0, history.length, 1);
   const vals = history.filter((v) => v > 0);
   let lo = vals.length ? Math.min(...vals) : 0.1, hi = vals.length ? Math.max(...vals) : 1;
@@ -310,13 +499,14 @@ function drawFitness(history, nGen) {
   const yt = logy ? niceTicks(Math.ceil(ylo), Math.floor(yhi)).filter(Number.isInteger).map((e) => Math.pow(10, e))
                   : niceTicks(ylo, yhi, 4);
   const labels = yt.map((t) => (logy ? t.toExponential(0) : tickLabel(t, yt.step)));
-  const L = 16 + 7 * Math.max(4, ...labels.map((x) => x.length));
+  const L = 18 + 8.5 * Math.max(4, ...labels.map((x) => x.length));   // ~8 units per 13-unit digit
   const s = svg("svg", { viewBox: `0 0 ${W} ${H}`, role: "img", "aria-label": "fitness per generation" });
   const X = (g) => L + (W - L - R) * (g / n), Y = (v) => T + (H - T - B) * (1 - (f(v) - ylo) / (yhi - ylo));
   axes(s, W, H, L, R, T, B);
   for (const t of niceTicks(0, n)) {
     s.append(svg("line", { x1: X(t), x2: X(t), y1: H - B, y2: H - B + 4, stroke: "#5f6b7a" }));
-    s.append(text(X(t), H - B + 17, String(t), "middle", undefined, 13));
+    const nearEnd = X(t) + 4.5 * String(t).length > W - 2;      // keep the last label inside the plot
+    s.append(text(nearEnd ? W - 2 : X(t), H - B + 17, String(t), nearEnd ? "end" : "middle", undefined, 13));
   }
   yt.forEach((t, i) => {
     const y = Y(t);
@@ -324,7 +514,7 @@ function drawFitness(history, nGen) {
     s.append(svg("line", { x1: L, x2: W - R, y1: y, y2: y, stroke: "#e6e9ee" }));
     s.append(text(L - 6, y + 4, labels[i], "end", undefined, 13));
   });
-  s.append(text(W - R, H - 4, "generation", "end", undefined, 13));
+  s.append(text(W - R, H - 8, "generation", "end", undefined, 13));
   s.append(text(L, T - 9, `best fitness${logy ? " (log scale)" : ""}` +
     (history.length ? ` · now ${fmt(history[history.length - 1], 7)}` : ""), "start", undefined, 13));
   if (history.length) {
@@ -391,19 +581,27 @@ function drawResiduals(view) {
     s.append(svg("polygon", { points: hull.map(([u, v]) => `${X(u)},${Y(v)}`).join(" "), fill: "rgba(31,111,235,0.07)",
                               stroke: "#1f6feb", "stroke-dasharray": "5 4", class: "hull" }));
   }
-  // arrows: the residual shown as the pixel shift it corresponds to (du, dv), scaled
-  const lens = rows.map((r) => Math.hypot(r.du, r.dv)).filter(Number.isFinite);
-  const maxLen = Math.max(...lens, 1e-300);
-  const scale = 0.09 * Math.max(W, H) / k / maxLen;   // pixels of the image per pixel of residual
+  // arrows: the residual shown as the pixel shift it corresponds to (du, dv), scaled to the inliers;
+  // outliers are drawn as directions only (a fixed length), as the CLI report does, so that a few
+  // gross errors do not shrink every inlier to an arrowhead
+  const shift = (r) => Math.hypot(r.du, r.dv);
+  const inl = rows.filter((r) => !r.outlier && Number.isFinite(shift(r)));
+  const maxLen = Math.max(...(inl.length ? inl : rows).map(shift).filter(Number.isFinite), 1e-300);
+  const arrowPx = 0.09 * Math.max(W, H);               // drawing units of the longest inlier arrow
+  const scale = arrowPx / k / maxLen;   // pixels of the image per pixel of residual
   for (const r of rows) {
     const x = X(r.u), y = Y(r.v);
     const g = svg("g", { class: r.outlier ? "pt outlier" : "pt" });
-    const title = svg("title"); title.textContent = `${r.id}: |e| = ${fmt(r.norm)} ${view.units}${r.outlier ? " (outlier)" : ""}`;
+    const title = svg("title"); title.textContent = `${r.id}: |e| = ${fmtLen(r.norm, view)} ${view.units}${r.outlier ? " (outlier, direction only)" : ""}`;
     g.append(title);
-    if (Number.isFinite(r.du) && Math.hypot(r.du, r.dv) > 0) {
-      g.append(svg("line", { x1: x, y1: y, x2: X(r.u + scale * r.du), y2: Y(r.v + scale * r.dv),
-                             stroke: r.outlier ? "#8e24aa" : "#c62828", "stroke-width": 1.8,
-                             "marker-end": `url(#${r.outlier ? "arrow-out" : "arrow"})` }));
+    const d = shift(r);
+    if (Number.isFinite(d) && d > 0) {
+      const [x2, y2] = r.outlier ? [x + arrowPx * r.du / d, y + arrowPx * r.dv / d]
+                                 : [X(r.u + scale * r.du), Y(r.v + scale * r.dv)];
+      const line = svg("line", { x1: x, y1: y, x2, y2, stroke: r.outlier ? "#8e24aa" : "#c62828", "stroke-width": 1.8,
+                                 "marker-end": `url(#${r.outlier ? "arrow-out" : "arrow"})` });
+      if (r.outlier) { line.setAttribute("stroke-dasharray", "4 3"); line.setAttribute("class", "dir-only"); }
+      g.append(line);
     }
     const label = svg("text", { x: x + 6, y: y - 5, "font-size": 10, fill: "#8a94a3", class: "pt-id" });
     label.textContent = r.id;
@@ -413,11 +611,15 @@ function drawResiduals(view) {
     s.append(g);
   }
   $("#residual-plot").replaceChildren(s);
-  const worst = rows.reduce((a, b) => (b.norm > a.norm ? b : a), rows[0]);
+  const pool = inl.length ? inl : rows;
+  const worst = pool.reduce((a, b) => (b.norm > a.norm ? b : a), pool[0]);
+  const outs = rows.filter((r) => r.outlier);
   $("#plot-legend").textContent =
     `Dots: calibration pixels; dashed: their convex hull (the calibrated area). Arrows: each pair's residual ` +
-    `as the pixel shift it corresponds to, magnified ${fmt(scale, 3)}×; the longest (pair ${worst.id}) is ` +
-    `${fmt(worst.norm)} ${view.units}.` + (rows.some((r) => r.outlier) ? " Purple: rejected outliers." : "");
+    `as the pixel shift it corresponds to, magnified ${+scale.toPrecision(3)}×; the longest${outs.length ? " inlier" : ""} ` +
+    `(pair ${worst.id}) is ${fmtLen(worst.norm, view)} ${view.units}.` +
+    (outs.length ? ` Purple dashed: the ${outs.length} rejected outliers, directions only (not to scale; ` +
+      `up to ${fmtLen(Math.max(...outs.map((r) => r.norm)), view)} ${view.units}).` : "");
 }
 
 // ------------------------------------------------------------------ results
@@ -425,40 +627,41 @@ function drawResiduals(view) {
 async function showCalibration(id) {
   const view = await api("GET", `/api/calibrations/${encodeURIComponent(id)}/result`);
   state.result = view;
+  setAddress("calibration", view.id);
   $("#results-card").hidden = false;
   $("#map-card").hidden = false;
   showVerifyCard(view);
   $("#result-id").textContent = view.id;
   $("#map-units").textContent = `(${view.units})`;
   const m = view.metrics, u = view.units, o = view.optimizer || {}, d = view.diagnostics || {};
+  const L = (x) => fmtLen(x, view);
   const rows = [
     ["model", `${view.model} (${view.n_params} parameters)`],
     ["optimizer", `${o.name || "none"}${o.settings && o.settings.preset ? ` (preset ${o.settings.preset})` : ""}, seed ${o.seed}`],
     ["pairs", String(m.n)],
-    ["rms error", [`${fmt(m.rms)} ${u}`, "rms"]],
-    ["mean error", `${fmt(m.mean)} ${u}`],
-    ["max error", [`${fmt(m.max)} ${u}`, "max"]],
+    ["rms error", [`${L(m.rms)} ${u}`, "rms"]],
+    ["mean error", `${L(m.mean)} ${u}`],
+    ["max error", [`${L(m.max)} ${u}`, "max"]],
   ];
-  if (o.fitness_start !== undefined && o.name && o.name !== "none")
-    rows.push(["fitness (eq. 16)", `${fmt(o.fitness_start, 5)} → ${fmt(o.fitness, 5)} (${o.nfev} evaluations)`]);
+  rows.push(["what it did", [optimizerSummary(o, view.history), "optimizer"]]);
   const sel = d.selection;
   if (d.cv && typeof d.cv.rms === "number") {
-    rows.push(["CV estimate", [`${fmt(d.cv.rms)}${d.cv.se != null ? ` ± ${fmt(d.cv.se)}` : ""} ${u} (${d.cv.scheme || "cross-validation"})`, "cv"]]);
+    rows.push(["CV estimate", [`${L(d.cv.rms)}${d.cv.se != null ? ` ± ${L(d.cv.se)}` : ""} ${u} (${d.cv.scheme || "cross-validation"})`, "cv"]]);
   } else if (sel && Array.isArray(sel.candidates)) {
     const chosen = sel.candidates.find((c) => c.model === sel.chosen);
     if (chosen && chosen.cv_rms != null)
-      rows.push(["CV estimate", [`${fmt(chosen.cv_rms)} ± ${fmt(chosen.cv_se)} ${u} (${sel.scheme})`, "cv"]]);
+      rows.push(["CV estimate", [`${L(chosen.cv_rms)} ± ${L(chosen.cv_se)} ${u} (${sel.scheme})`, "cv"]]);
   }
   const unc = d.uncertainty || {};
-  if (typeof d.noise_sigma === "number") rows.push(["noise sigma", `${fmt(d.noise_sigma)} ${u}${d.dof != null ? ` (${d.dof} dof)` : ""}`]);
+  if (typeof d.noise_sigma === "number") rows.push(["noise sigma", `${L(d.noise_sigma)} ${u}${d.dof != null ? ` (${d.dof} dof)` : ""}`]);
   if (typeof unc.predicted_error_rms_at_pairs === "number")
-    rows.push(["predicted 1σ error", `${fmt(unc.predicted_error_rms_at_pairs)} ${u} rms at the pairs, max ${fmt(unc.predicted_error_max_at_pairs)} ${u}`]);
+    rows.push(["predicted 1σ error", `${L(unc.predicted_error_rms_at_pairs)} ${u} rms at the pairs, max ${L(unc.predicted_error_max_at_pairs)} ${u}`]);
   if (typeof d.condition_number === "number") rows.push(["condition number", fmt(d.condition_number, 3)]);
   const to = view.tool_offset;
   if (to && Array.isArray(to.offset)) {
     const sd = Array.isArray(to.cov) ? [Math.sqrt(Math.max(to.cov[0][0], 0)), Math.sqrt(Math.max(to.cov[1][1], 0))] : [NaN, NaN];
-    rows.push(["tool offset", [`dx ${fmt(to.offset[0])} ± ${fmt(sd[0])}, dy ${fmt(to.offset[1])} ± ${fmt(sd[1])} ${u}, ` +
-      `radius ${fmt(to.radius)} ${u} (${to.angles.length} tool angles; map without rz commands rz = ${fmt(to.rz_ref)})`, "tool-offset"]]);
+    rows.push(["tool offset", [`dx ${L(to.offset[0])} ± ${L(sd[0])}, dy ${L(to.offset[1])} ± ${L(sd[1])} ${u}, ` +
+      `radius ${L(to.radius)} ${u} (${to.angles.length} tool angles; map without rz commands rz = ${fmt(to.rz_ref)})`, "tool-offset"]]);
   }
   const rejected = (d.outliers && d.outliers.rejected) || [];
   rows.push(["outliers", rejected.length ? `${rejected.length} rejected` : (d.outliers ? "none rejected" : "not checked")]);
@@ -486,32 +689,33 @@ async function showCalibration(id) {
   if (sel && Array.isArray(sel.candidates)) {
     const t = tableFrom(sel.candidates, [
       { key: "model" }, { key: "n_params", label: "params", format: (v) => String(v) },
-      { key: "cv_rms", label: `CV rms (${u})` }, { key: "cv_se", label: "± se" },
-      { key: "train_rms", label: "train rms" }, { key: "max", label: "max" },
+      { key: "cv_rms", label: `CV rms (${u})`, format: L }, { key: "cv_se", label: `± se (${u})`, format: L },
+      { key: "train_rms", label: `train rms (${u})`, format: L }, { key: "max", label: `max (${u})`, format: L },
       { key: "note", label: "note", format: (v) => v || "" }],
       { rowClass: (r) => (r.model === sel.chosen ? "current" : "") });
-    $("#selection").replaceChildren(el("p", { class: "muted small", text: sel.reason || "" }), t);
+    $("#selection").replaceChildren(el("p", { class: "muted small", text: sel.reason || "" }), el("div", { class: "scroll" }, t));
   }
   $("#outlier-box").hidden = rejected.length === 0;
   $("#outlier-list").replaceChildren(...rejected.map((r) =>
-    el("div", { class: "flag", text: `${r.id}${r.residual != null ? `: residual ${fmt(r.residual)} ${u}` : ""}` })));
+    el("div", { class: "flag", text: `${r.id}${r.residual != null ? `: residual ${L(r.residual)} ${u}` : ""}` })));
   // per-pair table
   const worst = Math.max(...view.residuals.map((r) => r.norm));
   $("#results-table tbody").replaceChildren(...view.residuals.map((r) => {
     const tr = el("tr", { "data-id": r.id });
     if (r.outlier) tr.className = "outlier"; else if (r.norm === worst) tr.className = "worst";
-    for (const v of [r.id, fmt(r.u, 2), fmt(r.v, 2), fmt(r.dx), fmt(r.dy), fmt(r.dz), fmt(r.norm)]) tr.append(el("td", { text: v }));
+    for (const v of [r.id, fmt(r.u, 2), fmt(r.v, 2), L(r.dx), L(r.dy), L(r.dz), L(r.norm)]) tr.append(el("td", { text: v }));
     tr.append(el("td", { text: r.outlier ? "yes" : "" }));
     return tr;
   }));
-  $("#results-table thead tr").children[6].textContent = `|e| (${u})`;
+  $("#results-table thead tr").replaceChildren(...["id", "u (px)", "v (px)", `dx (${u})`, `dy (${u})`, `dz (${u})`,
+    `|e| (${u})`, "outlier"].map((h) => el("th", { text: h })));
   drawResiduals(view);
-  if (!state.job || !state.job.history.length) {     // opened from the list: its own history, if any
-    const h = view.history || [];
-    $("#fitness-box").hidden = h.length === 0;
-    if (h.length) drawFitness(h, h.length);
-  }
+  // the chart is per generation: only the PSO has generations (lsq's history is per evaluation)
+  const h = (o.name === "pso" && view.history) || [];
+  $("#fitness-box").hidden = h.length === 0;
+  if (h.length) drawFitness(h, h.length);
   markStored();
+  return view;
 }
 
 async function download() {
@@ -539,9 +743,10 @@ async function mapPoint(ev) {
   try {
     const r = await api("POST", `/api/calibrations/${encodeURIComponent(state.result.id)}/map`, { points: [p] });
     const q = r.points[0];
-    $("#map-x").textContent = q.x.toFixed(4);
-    $("#map-y").textContent = q.y.toFixed(4);
-    $("#map-zout").textContent = q.z.toFixed(4);
+    const dec = Math.max(lengthDecimals(state.result), unitDecimals(state.result.units));   // a position: at least 0.1 µm
+    $("#map-x").textContent = fmtLen(q.x, dec);
+    $("#map-y").textContent = fmtLen(q.y, dec);
+    $("#map-zout").textContent = fmtLen(q.z, dec);
     $("#map-x").dataset.value = q.x; $("#map-y").dataset.value = q.y; $("#map-zout").dataset.value = q.z;
     $("#map-angle-out").hidden = q.robot_angle === undefined || q.robot_angle === null;
     if (!$("#map-angle-out").hidden) $("#map-robot-angle").textContent = q.robot_angle.toFixed(3);
@@ -569,7 +774,9 @@ function showVerifyCard(view) {
 
 async function verifyParse(text, name) {
   try {
-    verifyState.pairs = await api("POST", "/api/pairs/parse", { text, name });
+    const body = { text, name };
+    if (!/\.json$/i.test(name) && state.result) body.units = state.result.units;   // the calibration's unit
+    verifyState.pairs = await api("POST", "/api/pairs/parse", body);
     setStatus($("#verify-status"), `${verifyState.pairs.pairs.length} fresh pairs from ${verifyState.pairs.source}`, "ok");
     return true;
   } catch (e) { verifyState.pairs = null; setStatus($("#verify-status"), e.message, "error"); return false; }
@@ -603,15 +810,16 @@ async function runVerify() {
 
 function drawVerification(v) {
   const u = v.units, pt = v.pattern || {};
+  const L = (x) => fmtLen(x, state.result && state.result.units === u ? state.result : { units: u, metrics: { rms: v.rms } });
   $("#verify-out").hidden = false;
   const verdict = $("#verify-verdict");
-  verdict.textContent = `${v.verdict.toUpperCase()}: rms ${fmt(v.rms)} ${u} ${v.passed ? "≤" : ">"} tolerance ${fmt(v.tolerance)} ${u}`;
+  verdict.textContent = `${v.verdict.toUpperCase()}: rms ${L(v.rms)} ${u} ${v.passed ? "≤" : ">"} tolerance ${L(v.tolerance)} ${u}`;
   verdict.className = `verdict ${v.passed ? "pass" : "fail"}`;
   const rows = [
-    ["rms error", [`${fmt(v.rms)} ${u}`, "rms"]],
-    ["max error", [`${fmt(v.max)} ${u} (pair ${v.worst_id})`, "max"]],
-    ["expected rms", [v.expected_rms != null ? `${fmt(v.expected_rms)} ${u} = √(2σ² + predicted²), noise σ ${fmt(v.noise_sigma)} ${u} per coordinate` : "not available (no noise estimate)", "expected"]],
-    ["tolerance", [`${fmt(v.tolerance)} ${u} on the rms (${v.tolerance_rule})`, "tolerance"]],
+    ["rms error", [`${L(v.rms)} ${u}`, "rms"]],
+    ["max error", [`${L(v.max)} ${u} (pair ${v.worst_id})`, "max"]],
+    ["expected rms", [v.expected_rms != null ? `${L(v.expected_rms)} ${u} = √(2σ² + predicted²), noise σ ${L(v.noise_sigma)} ${u} per coordinate` : "not available (no noise estimate)", "expected"]],
+    ["tolerance", [`${L(v.tolerance)} ${u} on the rms (${v.tolerance_rule})`, "tolerance"]],
     ["diagnosis", [pt.text || "", "diagnosis"]],
   ];
   for (const w of v.warnings || []) rows.push(["warning", [w, "warning"]]);
@@ -625,11 +833,12 @@ function drawVerification(v) {
     const tr = el("tr", { "data-id": p.id });
     if (suspects.has(p.id)) tr.className = "suspect";
     const flag = (suspects.has(p.id) ? "far off " : "") + (p.inside ? "" : "outside");
-    for (const x of [p.id, fmt(p.u, 2), fmt(p.v, 2), fmt(p.dx), fmt(p.dy), fmt(p.dz), fmt(p.error), fmt(p.expected), flag.trim()])
+    for (const x of [p.id, fmt(p.u, 2), fmt(p.v, 2), L(p.dx), L(p.dy), L(p.dz), L(p.error), L(p.expected), flag.trim()])
       tr.append(el("td", { text: x }));
     return tr;
   }));
-  $("#verify-table thead tr").children[6].textContent = `|e| (${u})`;
+  $("#verify-table thead tr").replaceChildren(...["id", "u (px)", "v (px)", `dx (${u})`, `dy (${u})`, `dz (${u})`,
+    `|e| (${u})`, `expected (${u})`, "flag"].map((h) => el("th", { text: h })));
 }
 
 // ------------------------------------------------------------------ stored calibrations
@@ -649,7 +858,7 @@ async function refreshStored() {
       });
       const tr = el("tr", { "data-id": c.id }, el("td", { class: "mono", text: c.id }), el("td", { text: (c.created || "").replace("T", " ").replace("+00:00", " UTC") }),
         el("td", { text: c.model || "?" }), el("td", { text: c.optimizer || "" }), el("td", { text: c.n ?? "" }),
-        el("td", { text: c.rms != null ? `${fmt(c.rms)} ${c.units}` : (c.error || "") }), el("td", {}, open, " ", del));
+        el("td", { text: c.rms != null ? `${fmtLen(c.rms, { units: c.units, metrics: { rms: c.rms } })} ${c.units}` : (c.error || "") }), el("td", {}, open, " ", del));
       return tr;
     }));
     $("#stored-status").textContent = list.length ? "" : "none yet";
@@ -718,15 +927,16 @@ function drawCompare(res) {
   const sumRows = methods.map((m) => ({ method: m.label, source: m.source,
     rms: m.summary ? m.summary.rms : rms(m.norm), mean: m.summary ? m.summary.mean : m.norm.reduce((a, b) => a + b, 0) / m.norm.length,
     max: m.summary ? m.summary.max : Math.max(...m.norm) }));
-  const summary = tableFrom(sumRows, [{ key: "method" }, { key: "source" }, { key: "rms", label: `rms (${u})` },
-                                      { key: "mean", label: "mean" }, { key: "max", label: "max" }]);
+  const fl = (x) => fmtLen(x, { units: u, metrics: { rms: Math.min(...sumRows.map((r) => r.rms).filter((x) => x > 0)) } });
+  const summary = tableFrom(sumRows, [{ key: "method" }, { key: "source" }, { key: "rms", label: `rms (${u})`, format: fl },
+                                      { key: "mean", label: `mean (${u})`, format: fl }, { key: "max", label: `max (${u})`, format: fl }]);
   summary.id = "compare-summary";
   // per check point
   const rows = ids.map((id, i) => Object.fromEntries([["point", id], ...methods.map((m, j) => [`m${j}`, m.norm[i]])]));
-  const t = tableFrom(rows, [{ key: "point", label: "check point" }, ...methods.map((m, j) => ({ key: `m${j}`, label: m.label }))]);
+  const t = tableFrom(rows, [{ key: "point", label: "check point" }, ...methods.map((m, j) => ({ key: `m${j}`, label: m.label, format: fl }))]);
   t.id = "compare-table";
   // grouped bar chart of the 2-norm error, Fig. 5 style
-  const W = 760, H = 300, L = 56, R = 10, T = 14, B = 40 + 16 * Math.ceil(methods.length / 2);
+  const W = 760, T = 14, R = 10, L = 56, B = 40 + 18 * methods.length, H = 230 + B;   // one legend line per method
   const s = svg("svg", { viewBox: `0 0 ${W} ${H}`, role: "img", "aria-label": "2-norm error per check point and method", id: "compare-svg" });
   const all = methods.flatMap((m) => m.norm.filter((x) => x != null));
   const ymax = Math.max(...all, 1e-12) * 1.1;
@@ -751,12 +961,12 @@ function drawCompare(res) {
     s.append(text(L + gw * (i + 0.5), H - B + 14, ids[i], "middle"));
   }
   methods.forEach((m, j) => {
-    const x = L + (j % 2) * 360, y = H - B + 30 + 16 * Math.floor(j / 2);
+    const x = L, y = H - B + 34 + 18 * j;
     s.append(svg("rect", { x, y: y - 10, width: 12, height: 12, fill: colors[j % colors.length], "fill-opacity": m.source === "printed" ? 0.45 : 1 }));
-    s.append(text(x + 16, y, m.label));
+    s.append(text(x + 16, y, m.label, "start", undefined, 13));
   });
   s.append(text(14, T + (H - T - B) / 2, `2-norm error (${u})`, "middle", `rotate(-90 14 ${T + (H - T - B) / 2})`));
-  out.replaceChildren(el("div", { class: "plot" }, s), el("h3", { text: "Summary over the check points" }), summary,
+  out.replaceChildren(el("div", { class: "plot" }, s), el("h3", { text: "Summary over the check points" }), el("div", { class: "scroll" }, summary),
     el("h3", { text: `2-norm error per check point (${u})` }), el("div", { class: "scroll" }, t),
     el("p", { class: "muted small", text: "Computed: fitted here on Table 1. Printed (pale bars): the paper's own predictions, compared with the same actual coordinates." }));
 }
@@ -769,8 +979,10 @@ document.addEventListener("DOMContentLoaded", () => {
   $("#toggle-paste").addEventListener("click", () => { $("#paste-box").hidden = !$("#paste-box").hidden; });
   $("#parse-paste").addEventListener("click", () => parseText($("#paste-text").value, "pasted.csv"));
   $("#detect-box").addEventListener("submit", detectImages);
+  $("#units").addEventListener("change", () => { if (state.pairs) usePairs({ ...state.pairs, units: $("#units").value }); });
   $("#model").addEventListener("change", onModel);
   $("#optimizer").addEventListener("change", onOptimizer);
+  for (const id of INPUTS) for (const ev of ["change", "input"]) $(`#${id}`).addEventListener(ev, saveInputs);
   $("#run").addEventListener("click", run);
   $("#cancel").addEventListener("click", cancelJob);
   $("#download").addEventListener("click", download);
