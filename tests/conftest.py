@@ -22,3 +22,29 @@ def client(data_dir):
     from eyetohand.service import create_app
     with TestClient(create_app(data_dir), base_url=SERVICE_BASE) as c:
         yield c
+
+
+def start_server(app, timeout: float = 15.0):
+    """Run ``app`` on uvicorn in a daemon thread on a free loopback port; returns
+    ``(base_url, stop)``.  For the tests that need a real socket (browser, live HTTP)."""
+    import socket
+    import threading
+    import time
+
+    import uvicorn
+    sock = socket.socket()
+    sock.bind(("127.0.0.1", 0))
+    port = sock.getsockname()[1]
+    sock.close()
+    srv = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
+    th = threading.Thread(target=srv.run, daemon=True)
+    th.start()
+    t0 = time.monotonic()
+    while not srv.started:
+        assert time.monotonic() - t0 < timeout, "uvicorn did not start"
+        time.sleep(0.02)
+
+    def stop() -> None:
+        srv.should_exit = True
+        th.join(5)
+    return f"http://127.0.0.1:{port}", stop

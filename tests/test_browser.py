@@ -13,9 +13,6 @@ from __future__ import annotations
 import math
 import os
 import re
-import socket
-import threading
-import time
 from pathlib import Path
 
 import httpx
@@ -32,22 +29,11 @@ ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-f
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory):
-    import uvicorn
+    from conftest import start_server
     data = tmp_path_factory.mktemp("browser-data")
-    sock = socket.socket()
-    sock.bind(("127.0.0.1", 0))
-    port = sock.getsockname()[1]
-    sock.close()
-    srv = uvicorn.Server(uvicorn.Config(create_app(data), host="127.0.0.1", port=port, log_level="warning"))
-    th = threading.Thread(target=srv.run, daemon=True)
-    th.start()
-    t0 = time.monotonic()
-    while not srv.started:
-        assert time.monotonic() - t0 < 15, "uvicorn did not start"
-        time.sleep(0.02)
-    yield f"http://127.0.0.1:{port}", data
-    srv.should_exit = True
-    th.join(5)
+    base, stop = start_server(create_app(data))
+    yield base, data
+    stop()
 
 
 @pytest.fixture(scope="module")
@@ -190,20 +176,10 @@ def test_paper_comparison(server, page):
 
 
 def test_token_mode_page_works_after_opening_the_token_link(browser, tmp_path):
-    import uvicorn
+    from conftest import start_server
     token = "browser-token-0123456789"
-    sock = socket.socket()
-    sock.bind(("127.0.0.1", 0))
-    port = sock.getsockname()[1]
-    sock.close()
-    srv = uvicorn.Server(uvicorn.Config(create_app(tmp_path, token=token), host="127.0.0.1", port=port,
-                                        log_level="warning"))
-    th = threading.Thread(target=srv.run, daemon=True)
-    th.start()
-    t0 = time.monotonic()
-    while not srv.started:
-        assert time.monotonic() - t0 < 15
-        time.sleep(0.02)
+    base, stop = start_server(create_app(tmp_path, token=token))
+    port = int(base.rsplit(":", 1)[1])
     try:
         ctx = browser.new_context()
         pg = ctx.new_page()
@@ -220,8 +196,7 @@ def test_token_mode_page_works_after_opening_the_token_link(browser, tmp_path):
         pg.wait_for_function("() => document.querySelectorAll('#results-table tbody tr').length === 16")
         ctx.close()
     finally:
-        srv.should_exit = True
-        th.join(5)
+        stop()
 
 
 def test_live_fitness_curve_and_cancel(server, page):

@@ -9,8 +9,6 @@ from __future__ import annotations
 
 import http.client
 import json
-import socket
-import threading
 import time
 
 import numpy as np
@@ -327,22 +325,10 @@ def test_413_on_content_length_and_on_a_streamed_body(data_dir, paper_records):
 @pytest.fixture(scope="module")
 def live_server(tmp_path_factory):
     """The app on real uvicorn (loopback, free port), for what only a socket shows."""
-    import uvicorn
-    app = create_app(tmp_path_factory.mktemp("live"), max_body=4096)
-    sock = socket.socket()
-    sock.bind(("127.0.0.1", 0))
-    port = sock.getsockname()[1]
-    sock.close()
-    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
-    th = threading.Thread(target=server.run, daemon=True)
-    th.start()
-    t0 = time.monotonic()
-    while not server.started:
-        assert time.monotonic() - t0 < 10, "uvicorn did not start"
-        time.sleep(0.02)
-    yield port
-    server.should_exit = True
-    th.join(5)
+    from conftest import start_server
+    base, stop = start_server(create_app(tmp_path_factory.mktemp("live"), max_body=4096), timeout=10)
+    yield int(base.rsplit(":", 1)[1])
+    stop()
 
 
 def test_413_for_chunked_body_on_a_real_socket_and_server_keeps_serving(live_server):

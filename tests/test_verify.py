@@ -480,29 +480,14 @@ def test_page_verify_panel(tmp_path, cell):
     """Open a stored calibration, upload fresh pairs in the Verify panel: the page shows the API's
     verdict, rms, diagnosis and one row per pair."""
     import os
-    import socket
-    import threading
-    import time
     import httpx
-    import uvicorn
     from eyetohand.service import create_app
 
     chromium = "/usr/bin/chromium"
     if not os.path.exists(chromium):
         pytest.fail(f"{chromium} is missing: install Debian's chromium (apt-get install -y chromium)")
-    sock = socket.socket()
-    sock.bind(("127.0.0.1", 0))
-    port = sock.getsockname()[1]
-    sock.close()
-    srv = uvicorn.Server(uvicorn.Config(create_app(tmp_path / "data"), host="127.0.0.1", port=port,
-                                        log_level="warning"))
-    th = threading.Thread(target=srv.run, daemon=True)
-    th.start()
-    t0 = time.monotonic()
-    while not srv.started:
-        assert time.monotonic() - t0 < 15, "uvicorn did not start"
-        time.sleep(0.02)
-    base = f"http://127.0.0.1:{port}"
+    from conftest import start_server
+    base, stop = start_server(create_app(tmp_path / "data"))
     try:
         cid = httpx.post(f"{base}/api/calibrations",
                          json={"pairs": cell.calibration_pairs(seed=0)[0].to_records()}).json()["id"]
@@ -535,5 +520,4 @@ def test_page_verify_panel(tmp_path, cell):
             assert not errors, errors
             b.close()
     finally:
-        srv.should_exit = True
-        th.join(5)
+        stop()
