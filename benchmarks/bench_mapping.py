@@ -42,7 +42,7 @@ TARGET = 1e7
 TARGET_HOMOGRAPHY, TARGET_RATIO, TARGET_LENS = 1e8, 0.5, 3e7
 
 
-def _median_times(fn, repeats: int) -> tuple[float, float]:
+def median_times(fn, repeats: int) -> tuple[float, float]:
     """Median wall-clock and median CPU (process) seconds of ``fn()`` (after one warm-up call)."""
     fn()
     wall, cpu = [], []
@@ -120,7 +120,7 @@ def _lens_peers(model, uv: np.ndarray, repeats: int) -> list[dict]:
     rows = []
     for label, it in (("cv2.undistortPoints (5 iterations) + perspectiveTransform", None),
                       ("cv2.undistortPoints (up to 20 iterations) + perspectiveTransform", 20)):
-        t, _ = _median_times(lambda: opencv(it), repeats)
+        t, _ = median_times(lambda: opencv(it), repeats)
         dev = float(np.abs(opencv(it).reshape(-1, 2) - ours).max())
         rows.append({"peer": label, "seconds": t, "points_per_s": len(uv) / t, "max_deviation": dev})
     return rows

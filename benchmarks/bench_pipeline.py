@@ -60,14 +60,9 @@ print(__import__("json").dumps(out))
 
 def _times(fn, repeats: int) -> tuple[float, float]:
     """Median CPU and wall seconds of ``fn()`` after one warm-up call."""
-    fn()
-    cpu, wall = [], []
-    for _ in range(repeats):
-        c, w = time.process_time(), time.perf_counter()
-        fn()
-        cpu.append(time.process_time() - c)
-        wall.append(time.perf_counter() - w)
-    return statistics.median(cpu), statistics.median(wall)
+    from benchmarks.bench_mapping import median_times
+    wall, cpu = median_times(fn, repeats)
+    return cpu, wall
 
 
 def _process(cmd: list[str], repeats: int) -> float:
