@@ -322,7 +322,11 @@ class LensModel(Model):
                     out[s:e, 0], out[s:e, 1] = homography_xy(H, x, y, self.state["xy_norm"])
                     out[s:e, 2] = z0                          # while the chunk is in cache
             else:
-                x, y = undistort((uv[:, 0] - cu) / f, (uv[:, 1] - cv) / f, *dist)
+                xd, yd = (uv[:, 0] - cu) / f, (uv[:, 1] - cv) / f
+                if self.n_dist == 1:      # radial: Newton on one unknown (k2 = p1 = p2 = 0, scalars)
+                    x, y = radial_undistort(xd, yd, dist[0], 0.0)
+                else:
+                    x, y = undistort(xd, yd, *dist)
                 out[..., 0], out[..., 1] = homography_xy(H, x, y, self.state["xy_norm"])
                 out[..., 2] = z0
         return out
