@@ -192,3 +192,20 @@ def test_json_export_carries_the_tool_offset(tmp_path):
     a = np.radians(45.0)
     cmd = t[:2] - np.array([np.cos(a) * o[0] - np.sin(a) * o[1], np.sin(a) * o[0] + np.cos(a) * o[1]])
     assert np.allclose(cmd, cal.map(uv, rz=45.0)[0, :2], atol=1e-9)
+
+
+@pytest.mark.parametrize("name,offset", [("mirrored", (35.0, 10.0)), ("wide-angle", (40.0, 5.0)),
+                                         ("nine-points", (15.0, 3.0))])
+def test_every_pose_at_its_own_angle(name, offset):
+    """No grid at one angle (a turntable-like set: every pose at its own tool angle): the offset
+    starts from zero and is still found, within 5 of its standard deviations."""
+    cell = CELLS[name]()
+    pairs, info = cell.rotation_pairs(offset=offset, n_poses=0, seed=1)
+    rz = np.linspace(-150.0, 150.0, len(pairs))
+    robot = info["targets"].copy()
+    robot[:, :2] -= rot(rz) @ np.asarray(offset)
+    cal = eh.calibrate(eh.pairs_from_arrays(pairs.uv, robot, rz=rz))
+    to = cal.tool_offset
+    assert np.all(np.abs(to.offset - np.asarray(offset)) <= 5 * to.sigma + 1e-9), (to.offset, to.sigma)
+    rms, _ = _commanded_error(cal, cell, offset)
+    assert rms < 0.08, rms

@@ -447,12 +447,20 @@ def _calibrate(pairs: PointPairs, model: str, optimizer: str, seed: int | None, 
 
 
 
+#: pairs at the reference angle needed to start from a map fitted there (else from a zero offset)
+GRID_MIN = 8
+
+
 def _calibrate_rotation(pairs: PointPairs, model: str, optimizer: str, seed: int | None, checked: Any,
                         progress: Progress | None, outliers: str) -> Calibration:
     """:func:`calibrate` of pairs at several tool angles: the map and the target's offset together.
 
     1. The pairs at the reference angle (the grid) choose the model, reject outliers and give a
-       first map; it sends a pixel to the robot's point at that angle.
+       first map; it sends a pixel to the robot's point at that angle.  With fewer than
+       :data:`GRID_MIN` pairs there (every pose at its own angle), the offset starts at zero and is
+       refined with a homography, then with the lens model (with 12 pairs or more), and the
+       model is then chosen on the targets at that offset, the offset refined with it, until the
+       choice stands.
     2. The rotated poses give a first offset by linear least squares through that map
        (:func:`eyetohand.rotation.initial_offset`).
     3. Outliers are searched on all pairs with the robot points moved to the target at that
@@ -467,10 +475,22 @@ def _calibrate_rotation(pairs: PointPairs, model: str, optimizer: str, seed: int
     at_ref = np.flatnonzero(np.abs(pairs.rz - ref) <= ANGLE_TOL)
     grid = pairs.subset(at_ref)
     lsq = get_optimizer("lsq").settings(None)
-    first = _calibrate(grid, model, "lsq", seed, None, lsq, None, outliers)
-    kind = first.model.kind
-    f = first.model.forward(first.model.params, pairs.uv, pairs.z)
-    o0 = initial_offset(f, pairs, ref)
+    first = None
+    if len(grid) >= GRID_MIN:
+        first = _calibrate(grid, model, "lsq", seed, None, lsq, None, outliers)
+        kind = first.model.kind
+        f = first.model.forward(first.model.params, pairs.uv, pairs.z)
+        o0 = initial_offset(f, pairs, ref)
+    else:
+        # no grid at one angle (every pose at its own angle, say): from a zero offset with a
+        # homography (a 3x4 projection at several heights), then on from there with the flexible
+        # model (the lens model, one radial coefficient at several heights) when the pairs allow
+        multi = len(pairs.heights()) > 1
+        steps = [model] if model != "auto" else (["multiheight"] + (["multiheight-k1"] if len(pairs) >= 12 else [])
+                                                 if multi else ["homography"] + (["lens"] if len(pairs) >= 12 else []))
+        o0 = np.zeros(2)
+        for kind in steps:
+            o0 = estimate(pairs, lambda t, k=kind: fit_model(k, t, "lsq").model, o0, ref)[0].offset
     start = ToolOffset(o0, np.zeros((2, 2)), ref, [])
     mask = np.ones(len(pairs), dtype=bool)
     if outliers != "none":
@@ -479,10 +499,26 @@ def _calibrate_rotation(pairs: PointPairs, model: str, optimizer: str, seed: int
     fit_pairs = pairs if mask.all() else pairs.subset(np.flatnonzero(mask))
     offset, _ = estimate(fit_pairs, lambda t: fit_model(kind, t, "lsq").model, o0, ref)
     targets = offset.targets(pairs)
+    chosen = None
+    for _ in range(3 if first is None and model == "auto" else 0):
+        # the model chosen on the targets at the current offset, the offset refined with it, until
+        # the choice stands (a homography's offset is biased under a strong lens)
+        chosen = _calibrate(targets, "auto", "lsq", seed, None, lsq, None, outliers)
+        changed = chosen.model.kind != kind
+        kind = chosen.model.kind
+        inl = chosen.inliers
+        sub = pairs if inl.all() else pairs.subset(np.flatnonzero(inl))
+        offset, _ = estimate(sub, lambda t: fit_model(kind, t, "lsq").model, offset.offset, ref)
+        targets = offset.targets(pairs)
+        if not changed:
+            break
     cal = _calibrate(targets, kind, optimizer, seed, checked, checked, progress, outliers)
     cal.pairs = pairs
     cal.tool_offset = offset
-    cal.selection = first.selection       # the model was chosen on the grid, at the reference angle
+    if first is not None:
+        cal.selection = first.selection   # the model was chosen on the grid, at the reference angle
+    elif chosen is not None:
+        cal.selection = chosen.selection
     return cal
 
 
