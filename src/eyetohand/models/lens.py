@@ -66,6 +66,26 @@ def distort(x: np.ndarray, y: np.ndarray, k1, k2, p1, p2) -> tuple[np.ndarray, n
     return x * rad + p1 * xy2 + p2 * (r2 + 2 * x * x), y * rad + p1 * (r2 + 2 * y * y) + p2 * xy2
 
 
+def radial_series(r2: np.ndarray, k1: Any, k2: Any) -> np.ndarray:
+    """``1 + b1 r2 + b2 r2^2 + b3 r2^3 + b4 r2^4``: the series inverse of the radial distortion
+    ``1 + k1 r^2 + k2 r^4`` (Drap & Lefevre 2016, to r^8), the scale that takes a distorted
+    normalised point most of the way to its undistorted one (the Newton start of
+    :func:`undistort` and :func:`radial_undistort`).  ``r2`` (...) is the distorted point's squared
+    radius; the coefficients are scalars or broadcast against it."""
+    b1, b2 = -k1, 3.0 * k1 * k1 - k2
+    b3 = -12.0 * k1 ** 3 + 8.0 * k1 * k2
+    b4 = 55.0 * k1 ** 4 - 55.0 * k1 * k1 * k2 + 5.0 * k2 * k2
+    s = r2 * b4
+    s += b3
+    s *= r2
+    s += b2
+    s *= r2
+    s += b1
+    s *= r2
+    s += 1.0
+    return s
+
+
 def undistort(xd: np.ndarray, yd: np.ndarray, k1, k2, p1, p2) -> tuple[np.ndarray, np.ndarray]:
     """Invert :func:`distort` by Newton's method (vectorised over points and parameter vectors).
 
@@ -77,19 +97,9 @@ def undistort(xd: np.ndarray, yd: np.ndarray, k1, k2, p1, p2) -> tuple[np.ndarra
     1e-12 or less (below 1e-9 px for any focal length under 1000 px).
     """
     P1, P2 = 2.0 * p1, 2.0 * p2
-    b1, b2 = -k1, 3.0 * k1 * k1 - k2
-    b3 = -12.0 * k1 ** 3 + 8.0 * k1 * k2
-    b4 = 55.0 * k1 ** 4 - 55.0 * k1 * k1 * k2 + 5.0 * k2 * k2
     x2, y2, xy = xd * xd, yd * yd, xd * yd
     r2 = x2 + y2
-    s = r2 * b4
-    s += b3
-    s *= r2
-    s += b2
-    s *= r2
-    s += b1
-    s *= r2
-    s += 1.0
+    s = radial_series(r2, k1, k2)
     x = xd * s
     x -= P1 * xy
     x -= p2 * r2
@@ -179,19 +189,9 @@ def radial_undistort(xd: np.ndarray, yd: np.ndarray, k1: float, k2: float,
     :func:`undistort` (the bound, two reductions, is cheaper than the lengths).
     """
     mul = np.multiply
-    b1, b2 = -k1, 3.0 * k1 * k1 - k2
-    b3 = -12.0 * k1 ** 3 + 8.0 * k1 * k2
-    b4 = 55.0 * k1 ** 4 - 55.0 * k1 * k1 * k2 + 5.0 * k2 * k2
     rd2 = xd * xd
     rd2 += mul(yd, yd)
-    s = rd2 * b4
-    s += b3
-    s *= rd2
-    s += b2
-    s *= rd2
-    s += b1
-    s *= rd2
-    s += 1.0
+    s = radial_series(rd2, k1, k2)
     rd_max = float(np.sqrt(rd2.max(initial=0.0)))
     t, f, fp = np.empty_like(s), np.empty_like(s), np.empty_like(s)
     for _ in range(NEWTON_MAX):
