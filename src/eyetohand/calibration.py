@@ -263,10 +263,9 @@ class Calibration:
                 if rec is not None and not isinstance(rec, dict):
                     raise bad(f"{where!r} must be an object or null")
         # schema 1 kept the outlier report and the selection inside the diagnostics
-        outl = data.get("outliers", diagnostics.pop("outliers", None)) if ver >= 2 else diagnostics.pop("outliers", None)
-        sel = data.get("selection", diagnostics.pop("selection", None)) if ver >= 2 else diagnostics.pop("selection", None)
-        diagnostics.pop("outliers", None)
-        diagnostics.pop("selection", None)
+        outl, sel = diagnostics.pop("outliers", None), diagnostics.pop("selection", None)
+        if ver >= 2:
+            outl, sel = data.get("outliers", outl), data.get("selection", sel)
         try:
             optim = OptimResult.from_dict(data["optimizer"], model.params, [float(f) for f in hist])
             report = None if outl is None else OutlierReport.from_dict(outl, pairs.ids)
