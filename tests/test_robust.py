@@ -239,3 +239,42 @@ def test_model_misfit_is_not_called_outliers():
     pairs, info = CELLS["metres"]().calibration_pairs(seed=0, n_outliers=3)
     rep = find_outliers(pairs, "homography", seed=0)
     assert sorted(r.id for r in rep.rejected) == sorted(info["outlier_ids"])
+
+
+def test_strong_lens_keeps_an_edge_column():
+    """Under a strong lens the homography sampler's consensus leaves out a whole edge column at
+    times; the lens model fitted without it extrapolates to it badly, so re-deciding from that set
+    alone rejected the column again (check rms 2 mm where 0.02 is possible, 10 of these 20 seeds).
+    The verification started from all the pairs keeps it, and the extra-sum-of-squares test
+    accepts it."""
+    cell = CELLS["strong-wide-angle"]()
+    flagged = 0
+    for seed in range(100, 120):
+        pairs, _ = cell.calibration_pairs(seed=seed)
+        chk = cell.check_pairs(200, seed=10_000 + seed)
+        cal = calibrate(pairs, model="lens", optimizer="lsq", outliers="auto", seed=seed)
+        plain = calibrate(pairs, model="lens", optimizer="lsq", outliers="none")
+        flagged += len(cal.rejected_ids) > 0
+        err = np.linalg.norm(cal.map(chk.uv)[:, :2] - chk.xyz[:, :2], axis=1)
+        ref = np.linalg.norm(plain.map(chk.uv)[:, :2] - chk.xyz[:, :2], axis=1)
+        # the robust fit is the plain fit (nothing rejected) or within 20 % of it in rms
+        assert np.sqrt(np.mean(err ** 2)) <= 1.2 * np.sqrt(np.mean(ref ** 2)), seed
+    assert flagged <= 1
+
+
+def test_strong_lens_outliers_found_exactly():
+    """Under the strong lens a homography misfits the corners by as much as a mis-detection (30 px),
+    so its least median of squares was sampled on the raw pixels and its consensus kept planted
+    errors that the pinhole then masked (3 of these 6 seeds found none or part).  Sampled on pixels
+    undistorted by homography + k1, the pinhole and the default calibrate() reject exactly the
+    planted mis-detections (5-30 px)."""
+    cell = CELLS["strong-wide-angle"]()
+    for seed in range(6):
+        pairs, info = cell.calibration_pairs(seed=seed, n_outliers=3)
+        rep = find_outliers(pairs, "pinhole", seed=seed)
+        assert sorted(r.id for r in rep.rejected) == sorted(info["outlier_ids"]), seed
+        cal = calibrate(pairs, seed=seed)
+        assert sorted(cal.rejected_ids) == sorted(info["outlier_ids"]), seed
+        chk = cell.check_pairs(200, seed=10_000 + seed)
+        err = np.linalg.norm(cal.map(chk.uv)[:, :2] - chk.xyz[:, :2], axis=1)
+        assert np.sqrt(np.mean(err ** 2)) < 0.05, seed       # noise-limited: 0.02 mm, vs 1-8 mm kept

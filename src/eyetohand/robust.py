@@ -17,7 +17,11 @@ Method
    residual over the matching Rayleigh quantile, with the finite-sample
    factor ``1 + 5 / (n - k)`` of Rousseeuw & Leroy) and a first consensus set:
    residual <= 3.03 sigma0 (the 99 % point of a 2-D normal).  A sampling model
-   simpler than the target only loosens this first set.
+   simpler than the target only loosens this first set.  For a target with lens
+   terms the homography also samples the pixels undistorted by ``lens-k1``
+   fitted to that first set, and the sampling with the smaller least median of
+   squares is kept (under a strong lens the raw homography misfits the
+   corners by as much as a mis-detection).
 2. **Verification with the target model (re-decided until stable).**  Fit
    the target model on the consensus set (least squares in robot units), then
    test every pair with its *studentized* residual, ``q`` = 2 components::
@@ -35,6 +39,13 @@ Method
    in robot units (the robot-per-pixel scale of the pairs), so that noiseless
    data do not turn rounding into outliers.  Refit, re-decide, until the set
    stops changing.
+   Step 2 is also run from all the pairs; when the two starts end at sets
+   one inside the other, the larger is kept iff its extra pairs raise the
+   sum of squares no more than noise does (the extra-sum-of-squares F test
+   at ``alpha``), else the smaller: a sampling model simpler than the
+   target can leave out a whole edge column of good pairs, to which the
+   target fitted without them extrapolates badly, and on few pairs a
+   mis-detection left out of the start can come back behind its leverage.
 3. **Confirmation.**  Every rejection is re-checked with a flexible
    reference model (``lens``, else ``poly3``; ``multiheight-lens`` for
    several heights), verified as in step 2 from the same inlier set; pairs
@@ -53,6 +64,7 @@ which a pair of zero leverage in the consensus set is rejected.
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 from dataclasses import dataclass
@@ -259,6 +271,35 @@ def _samples(n: int, k: int, rng: np.random.Generator) -> np.ndarray:
         idx[dup] = rng.integers(0, n, size=(int(dup.sum()), k))
 
 
+def _undistorted_for_sampling(pairs: PointPairs, consensus: np.ndarray, cache: FitCache) -> PointPairs:
+    """The pairs with their pixels undistorted by ``lens-k1`` (homography + k1 about the pixels'
+    centre) fitted to the raw sampling's ``consensus`` (all the pairs when it cannot determine
+    it); the pairs themselves when it cannot be fitted.
+
+    Under a strong lens a homography misfits the edges by as much as a gross mis-detection (30 px
+    at the corners of the strong wide-angle cell), so its least median of squares cannot tell them
+    apart: its first consensus left out good edge pairs and kept mis-detections, which the target
+    fitted to it then masked.  After k1 alone (fitted to the loose first consensus, which may
+    still hold a few mis-detections: they move k1 little) the homography's misfit is a pixel or
+    two.  On few pairs a mis-detection can bend k1 instead: the caller keeps the sampling of the
+    raw pixels unless this one has the smaller least median of squares."""
+    from .models.lens import undistort
+    cls = get_model("lens-k1")
+    mask = consensus if _determines(cls, pairs.subset(np.flatnonzero(consensus))) else np.ones(len(pairs), bool)
+    try:
+        m = cache.fit(cls, mask)
+    except (EyetohandError, np.linalg.LinAlgError):
+        return pairs
+    f, cu, cv = m.state["distortion_norm"]
+    k1 = float(m.params[8])
+    with np.errstate(all="ignore"):
+        x, y = undistort((pairs.uv[:, 0] - cu) / f, (pairs.uv[:, 1] - cv) / f, k1, 0.0, 0.0, 0.0)
+    uv = np.column_stack([cu + f * x, cv + f * y])
+    if not np.isfinite(uv).all():
+        return pairs
+    return dataclasses.replace(pairs, uv=uv)
+
+
 def _lmeds(pairs: PointPairs, kind: str, rng: np.random.Generator, floor: float) -> tuple | None:
     """First consensus set (N,) bool, the robust scale sigma0, the residuals (K, M) of every
     hypothesis on the M scored pairs, the sample size and the scored pairs (M,) (all of them up to
@@ -370,6 +411,15 @@ def _find_outliers(cls: type[Model], pairs: PointPairs, mode: str, seed: int | N
     sampler = sampler_for(model_kind, pairs)
     # the same seed gives the same samples: one sampling per sampling model, whichever target asks
     first = cache.get(("lmeds", sampler, seed), lambda: _lmeds(pairs, sampler, np.random.default_rng(seed), floor))
+    if first is not None and sampler == "homography" and cls.kind != "homography":
+        # a target with lens terms: also the homography of the pixels undistorted by homography + k1,
+        # and the sampling with the smaller least median of squares
+        und = cache.get(("undistorted for sampling", seed), lambda: _undistorted_for_sampling(pairs, first[0], cache))
+        if und is not pairs:
+            alt = cache.get(("lmeds undistorted", sampler, seed),
+                            lambda: _lmeds(und, sampler, np.random.default_rng(seed), floor))
+            if alt is not None and alt[1] < first[1]:
+                first = alt
     if first is None:
         if mode == "ransac":
             raise DegenerateError(f"too few pairs ({n}) to sample hypotheses for model {model_kind!r}")
@@ -378,7 +428,11 @@ def _find_outliers(cls: type[Model], pairs: PointPairs, mode: str, seed: int | N
         if cand.sum() >= cls.min_pairs() + 1 and _determines(cls, pairs.subset(np.flatnonzero(cand))):
             inl = cand
 
-    inl, model, thr, sigma, it = _verify(cls, pairs, inl, floor, alpha, q, model_kind, cache)
+    start_all = bool(inl.all())
+    found = _verify(cls, pairs, inl, floor, alpha, q, model_kind, cache)
+    if not start_all:
+        found = _settle(cls, pairs, found, floor, alpha, q, model_kind, cache)
+    inl, model, thr, sigma, it = found
     note = ""
     if not inl.all():
         inl, note = _confirm_with_reference(cls, pairs, inl, floor, alpha, q, model_kind, cache)
@@ -407,6 +461,51 @@ def _verify(cls: type[Model], pairs: PointPairs, inl: np.ndarray, floor: float, 
         model = cache.fit(cls, inl)
         _, thr, sigma = _decide(model, pairs, inl, floor, alpha, q)
     return inl, model, thr, sigma, it
+
+
+def _settle(cls: type[Model], pairs: PointPairs, found: tuple, floor: float, alpha: float, q: int, kind: str,
+            cache: FitCache) -> tuple:
+    """Step 2 also started from all the pairs; when the two starts end at different sets, one inside
+    the other, the larger is kept iff the extra-sum-of-squares test accepts its extra ``k`` pairs:
+    ``((SSE_big - SSE_small) / (q k)) / (SSE_small / nu_small) <= F(1 - alpha; q k, nu_small)``.
+    Otherwise (or when neither set holds the other) the sampling's ``found`` stands.
+
+    Both sets are fixed points of step 2, and which one it reaches depends on the start.  The
+    sampling model's consensus can leave out a whole group of good pairs (an edge column of the grid
+    under a strong lens, whose homography misfit is largest there); fitted without them, the
+    target extrapolates to them badly and rejects them again, while from all the pairs they stay:
+    the test accepts them.  On few pairs (nine, for nine parameters) a mis-detection left out of the
+    start can come back, its large leverage outside the set hiding it, while from all the pairs the
+    test inside the set rejects it: adding it raises the sum of squares far beyond noise.
+    """
+    try:
+        wide = _verify(cls, pairs, np.ones(len(pairs), bool), floor, alpha, q, kind, cache)
+    except EyetohandError:
+        return found
+    a, b = found[0], wide[0]
+    if np.array_equal(a, b):
+        return found
+    if np.all(b[a]):
+        small, big = found, wide
+    elif np.all(a[b]):
+        small, big = wide, found
+    else:
+        return found
+    from scipy.stats import f as f_dist
+
+    def sse(mask: np.ndarray) -> tuple[float, int]:
+        sub = pairs.subset(np.flatnonzero(mask))
+        m = cache.fit(cls, mask)
+        r = m.residuals(sub)[:, :2]
+        d = numerics.rank(_jacobian(m, sub).reshape(-1, m.n_params))
+        return float(np.sum(r * r)), q * int(mask.sum()) - d
+
+    s_small, nu = sse(small[0])
+    s_big, _ = sse(big[0])
+    k = int(big[0].sum() - small[0].sum())
+    s2 = max(s_small / max(nu, 1), floor ** 2)
+    accept = (s_big - s_small) / (q * k) / s2 <= f_dist.ppf(1 - alpha, q * k, max(nu, 1))
+    return big if accept else small
 
 
 #: flexible models that confirm a rejection (the first one that can test the pairs is used)
