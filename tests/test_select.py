@@ -251,11 +251,13 @@ def test_batched_gauss_newton_folds_equal_per_fold_least_squares(monkeypatch):
         for a, b in zip(fast.rows, slow.rows):
             if a.ok:
                 # the same fold minima: CV rms to 1e-5 (the per-fold optimizer stops at 1e-8 tolerances).
-                # The pinhole camera's folds are further from quadratic: three Gauss-Newton steps leave
-                # its CV rms 0.2-0.3 % low (measured 0.30 % on tilt, 0.23 % on wide-angle against
-                # per-fold fits converged to 1e-12; ten steps agree to 1e-6), far below its standard
-                # error (about 10 %); docs/models.md
-                assert a.cv_rms == pytest.approx(b.cv_rms, rel=5e-3 if a.model == "pinhole" else 1e-5)
+                # The pinhole camera's folds are refitted in pixels, its own objective: the batched
+                # Gauss-Newton steps (three and ten agree to 1e-6) and the per-fold trust-region
+                # refinement (capped at 50 evaluations, as the model's own fit) stop at slightly
+                # different points of the focal length's flat valley: 0.54 % on tilt, 0.36 % on
+                # wide-angle (with pinhole+rbf, which starts from the same folds, 0.43 %), far below
+                # the CV's standard error (about 10 %); docs/models.md
+                assert a.cv_rms == pytest.approx(b.cv_rms, rel=1e-2 if "pinhole" in a.model else 1e-5)
 
 
 def test_degenerate_pairs_name_every_candidate():

@@ -19,13 +19,14 @@ Procedure
    so it would only duplicate that row; it stays available by name.
 2. Folds: leave-one-out for ``n <= 40`` pairs, else 10-fold with a seeded
    permutation.  In every fold the candidate is fitted on the training pairs
-   by least squares in robot units when ``optimizer`` is not ``"none"`` (or
-   when the model's own fit is least squares, ``fit_is_least_squares``):
-   every fold starts from the candidate's least-squares fit to all pairs and
-   takes Gauss-Newton steps on its own training pairs, all folds in one
-   batched evaluation (exact in one step for models linear in their
-   parameters; falls back to the ``lsq`` optimizer per fold if a step does
-   not descend).  Otherwise (``"none"`` with a non-least-squares linear fit,
+   by least squares on its own objective (:meth:`Model.fold_objective`: robot
+   units, or the reprojection error in pixels of the pinhole kinds) when
+   ``optimizer`` is not ``"none"`` (or when the model's own fit is least
+   squares, ``fit_is_least_squares``): every fold starts from the candidate's
+   least-squares fit to all pairs and takes Gauss-Newton steps on its own
+   training pairs, all folds in one batched evaluation (exact in one step for
+   models linear in their parameters; falls back to one refit per fold,
+   :meth:`Model.own_refit` or ``lsq``, if a step does not descend).  Otherwise (``"none"`` with a non-least-squares linear fit,
    e.g. the homography's DLT) every fold gets its own :meth:`Model.fit` (the particle swarm is never
    used inside the cross-validation: it is slow, and least squares reaches the
    same minimum for these models); the held-out pairs are then mapped at their
@@ -267,7 +268,7 @@ def candidate_classes(pairs: PointPairs, candidates: Sequence[str | type[Model]]
 
 def held_out_errors(cls: type[Model], pairs: PointPairs, train_mask: np.ndarray,
                      folds: list[np.ndarray], refine: str, seed: int | None,
-                     start: Model | None = None) -> np.ndarray:
+                     start: Model | None = None, fold_params: dict | None = None) -> np.ndarray:
     """(N,) held-out error of every pair in a fold (NaN for pairs never held out).
 
     With ``refine`` not ``"none"`` and a ``start`` (the least-squares fit on
@@ -282,7 +283,9 @@ def held_out_errors(cls: type[Model], pairs: PointPairs, train_mask: np.ndarray,
 
     A fold made of pairs outside ``train_mask`` (rejected as outliers) is
     predicted by ``start`` itself.  Otherwise (``refine == "none"``) each fold
-    gets its own :func:`eyetohand.fit.fit_model` with ``"none"``.
+    gets its own :func:`eyetohand.fit.fit_model` with ``"none"``.  ``fold_params`` (optional)
+    receives the refitted parameters of each Gauss-Newton fold, keyed by the tuple of its
+    held-out indices (the corrected candidates start their bases there).
     """
     n = len(pairs)
     err = np.full(n, np.nan)
@@ -296,7 +299,7 @@ def held_out_errors(cls: type[Model], pairs: PointPairs, train_mask: np.ndarray,
         if getattr(start, "linear_family", False):
             return _hat_folds(start, pairs, train_mask, inner, err)
         if FAST_FOLDS:
-            fast = _gauss_newton_folds(start, pairs, train_mask, inner)
+            fast = _gauss_newton_folds(start, pairs, train_mask, inner, thetas=fold_params)
             if fast is not None:
                 return np.where(np.isnan(err), fast, err)
         for f in inner:
@@ -304,8 +307,7 @@ def held_out_errors(cls: type[Model], pairs: PointPairs, train_mask: np.ndarray,
             keep[f] = False
             train = pairs.subset(np.nonzero(keep)[0])
             cls.check(train)
-            res = lsq_refine(start, train, CV_LSQ_SETTINGS)
-            err[f] = _xy_error(start, pairs, f, res.params)
+            err[f] = _xy_error(start, pairs, f, _refit(start, train))
         return err
     for f in folds:
         keep = train_mask.copy()
@@ -313,6 +315,13 @@ def held_out_errors(cls: type[Model], pairs: PointPairs, train_mask: np.ndarray,
         model = fit_model(cls, pairs.subset(np.nonzero(keep)[0]), "none", seed=seed).model
         err[f] = _xy_error(model, pairs, f, model.params)
     return err
+
+
+def _refit(start: Model, train: PointPairs) -> np.ndarray:
+    """Parameters of ``start`` refitted to ``train`` on the model's own objective
+    (:meth:`Model.own_refit`; least squares in robot units by default)."""
+    own = start.own_refit(train)
+    return own.params if own is not None else lsq_refine(start, train, CV_LSQ_SETTINGS).params
 
 
 def _xy_error(model: Model, pairs: PointPairs, idx: np.ndarray, params: np.ndarray) -> np.ndarray:
@@ -353,12 +362,14 @@ def _hat_folds(start: Model, pairs: PointPairs, train_mask: np.ndarray, folds: l
 
 
 def _gauss_newton_folds(start: Model, pairs: PointPairs, train_mask: np.ndarray,
-                        folds: list[np.ndarray], steps: int = GN_STEPS) -> np.ndarray | None:
+                        folds: list[np.ndarray], steps: int = GN_STEPS,
+                        thetas: dict | None = None) -> np.ndarray | None:
     """Held-out errors with every fold refitted by batched Gauss-Newton steps.
 
     All folds start from ``start`` (the least-squares fit on all training
     pairs) and take ``steps`` Gauss-Newton steps on their own training pairs,
-    in x and y, the folds in groups: one batched :meth:`Model.forward` gives
+    on the model's own objective (:meth:`Model.fold_objective`: robot x and y, or the
+    reprojection in pixels of a camera model), the folds in groups: one batched :meth:`Model.forward` gives
     the residuals and the central-difference Jacobians
     (:func:`eyetohand.numerics.central_jacobian`) of a group at once, and
     the groups keep that call below :data:`GN_BUDGET` numbers.  From a start
@@ -368,14 +379,14 @@ def _gauss_newton_folds(start: Model, pairs: PointPairs, train_mask: np.ndarray,
     does not lower its sum of squares is halved (up to :data:`GN_HALVINGS` times); returns None
     (the caller then refines each fold by ``lsq``) when that does not help.  Raises DegenerateError when a training fold does
     not determine the model: its Gauss-Newton matrix has a lower rank
-    (:data:`eyetohand.numerics.RTOL`) than that of all the training pairs.
+    (:data:`eyetohand.numerics.RTOL`) than that of all the training pairs.  ``thetas`` (optional)
+    receives each fold's parameters, keyed by the tuple of its held-out indices.
     """
     n = len(pairs)
     p0 = start.params
     D = p0.size
     h = start.fd_steps(pairs)
-    uv, z, xy = pairs.uv, pairs.z, pairs.xyz[:, :2]
-    f = start.bound(uv, z)
+    f, target = start.fold_objective(pairs)
     err = np.full(n, np.nan)
     group = max(1, GN_BUDGET // max(1, (2 * D + 1) * n * 3))
     for g0 in range(0, len(folds), group):
@@ -387,16 +398,16 @@ def _gauss_newton_folds(start: Model, pairs: PointPairs, train_mask: np.ndarray,
         theta = np.repeat(p0[None, :], F, axis=0)                          # (F, D)
 
         def ssr(th: np.ndarray) -> np.ndarray:
-            r = f(th)[..., :2] - xy                                        # (F, N, 2)
+            r = f(th) - target                                             # (F, N, 2)
             return np.einsum("fn,fnk->f", W, r * r)
 
         with np.errstate(all="ignore"):
             s_prev = ssr(theta)
-            J0 = numerics.central_jacobian(f, p0, h)[None, :, :2, :]          # every fold starts at p0
+            J0 = numerics.central_jacobian(f, p0, h)[None]                    # every fold starts at p0
             for step in range(steps):
                 # (F, N, 2, D): at the start one Jacobian serves every fold
-                J = J0 if step == 0 else numerics.central_jacobian(f, theta, h)[..., :2, :]
-                r = f(theta)[..., :2] - xy                                 # (F, N, 2)
+                J = J0 if step == 0 else numerics.central_jacobian(f, theta, h)
+                r = f(theta) - target                                      # (F, N, 2)
                 Jb = np.broadcast_to(J, (F,) + J.shape[1:])
                 A = np.einsum("fnkd,fn,fnke->fde", Jb, W, Jb)
                 g = np.einsum("fnkd,fn,fnk->fd", Jb, W, r)
@@ -422,6 +433,8 @@ def _gauss_newton_folds(start: Model, pairs: PointPairs, train_mask: np.ndarray,
                     break
             for i, fo in enumerate(chunk):
                 err[fo] = _xy_error(start, pairs, fo, theta[i])
+                if thetas is not None:
+                    thetas[tuple(int(j) for j in fo)] = theta[i].copy()
     return err
 
 
@@ -538,10 +551,12 @@ def scored_errors(row: CandidateRow, held_out: Callable[[], tuple[Any, np.ndarra
 
 
 def corrected_held_out(cls: type[Model], pairs: PointPairs, mask: np.ndarray, scored: np.ndarray,
-                       seed: int | None, cache: FitCache) -> tuple[Model, np.ndarray]:
+                       seed: int | None, cache: FitCache,
+                       fold_params: dict | None = None) -> tuple[Model, np.ndarray]:
     """The corrected model ``cls`` (a ``<base>+rbf``) fitted to the pairs in ``mask``, and the
     (N,) held-out errors of its nested cross-validation (see :func:`correction_candidates`;
-    NaN for pairs neither in a fold nor scored)."""
+    NaN for pairs neither in a fold nor scored).  ``fold_params``: the base's own refits of the
+    same folds in its cross-validation (by held-out indices), used instead of refitting it."""
     base = cls.base
     start = cache.fit(base, mask, "lsq")
     full = cache.fit(cls, mask, "lsq")                   # the fit calibrate() makes if it is chosen
@@ -553,7 +568,8 @@ def corrected_held_out(cls: type[Model], pairs: PointPairs, mask: np.ndarray, sc
         keep[idx_in[f]] = False
         train = pairs.subset(np.flatnonzero(keep))
         base.check(train)
-        b = start.with_params(lsq_refine(start, train, CV_LSQ_SETTINGS).params)
+        known = None if fold_params is None else fold_params.get(tuple(int(j) for j in idx_in[f]))
+        b = start.with_params(known if known is not None else _refit(start, train))
         m = cls.fit(train, base_model=b)
         err[idx_in[f]] = _xy_error(m, pairs, idx_in[f], m.params)
     extra = np.flatnonzero(scored & ~mask)
@@ -564,19 +580,24 @@ def corrected_held_out(cls: type[Model], pairs: PointPairs, mask: np.ndarray, sc
 
 def correction_candidates(pairs: PointPairs, bases: Sequence[type[Model]], masks: dict[str, np.ndarray],
                           scored: np.ndarray, seed: int | None, cache: FitCache,
-                          errors: dict[str, np.ndarray] | None = None) -> list[CandidateRow]:
+                          errors: dict[str, np.ndarray] | None = None,
+                          fold_params: dict[str, dict] | None = None) -> list[CandidateRow]:
     """Candidates-table rows of the residual-corrected models ``<base>+rbf``
     (:mod:`eyetohand.models.correction`), one per single-height base in ``bases``.
 
-    Honest (nested) cross-validation: in every fold the base is refitted by least squares on the
-    training pairs (``lsq`` from its fit to all the base's inliers ``masks[base]``) and the
+    Honest (nested) cross-validation: in every fold the base is refitted on the training pairs, on
+    its own objective (the fold's refit from the base's own cross-validation when ``fold_params``
+    has it, else :meth:`Model.own_refit` or ``lsq`` from its fit to all the base's inliers
+    ``masks[base]``) and the
     correction is fitted to that fold's residuals with its hyper-parameters chosen again by
     leave-one-out on the training pairs alone; the held-out pairs are then predicted.  Pairs the
     base rejected as outliers but that are scored (``scored``) are predicted by the corrected fit
     to all the base's inliers.  The row's ``dof`` is the trace of the hat matrix of that fit
     (base and correction): the rule's measure of "simpler".  No rows for more than
     :data:`CORRECTION_MAX_PAIRS` pairs.  ``errors`` (optional) receives each row's held-out
-    errors on the scored pairs.
+    errors on the scored pairs.  ``fold_params`` (optional): per base kind, its fold refits from
+    its own cross-validation (the same folds), which the nested folds start from instead of
+    refitting the base.
     """
     from .models import corrected
     rows: list[CandidateRow] = []
@@ -589,7 +610,8 @@ def correction_candidates(pairs: PointPairs, bases: Sequence[type[Model]], masks
         mask = masks[base.kind]
         row = CandidateRow(cls.kind, _n_params(base, pairs), n_outliers=int(len(pairs) - mask.sum()))
         rows.append(row)
-        got = scored_errors(row, lambda: corrected_held_out(cls, pairs, mask, scored, seed, cache), scored)
+        fp = None if fold_params is None else fold_params.get(base.kind)
+        got = scored_errors(row, lambda: corrected_held_out(cls, pairs, mask, scored, seed, cache, fp), scored)
         if got is None:
             continue
         full, e = got
@@ -653,6 +675,7 @@ def choose_model(pairs: PointPairs, optimizer: str = "lsq", seed: int | None = 0
     usable: list[type[Model]] = []
     reports: dict[str, Any] = {}
     errors: dict[str, np.ndarray] = {}          # each candidate's held-out errors on the scored pairs
+    fold_fits: dict[str, dict] = {}             # each candidate's fold refits (Gauss-Newton folds)
     for cls in classes:
         row = CandidateRow(cls.kind, _n_params(cls, pairs))
         rows.append(row)
@@ -717,8 +740,10 @@ def choose_model(pairs: PointPairs, optimizer: str = "lsq", seed: int | None = 0
         extra = np.nonzero(scored & ~mask)[0]
         if extra.size:
             folds.append(extra)
+        fold_fits[cls.kind] = {}
         got = scored_errors(row, lambda: (None, held_out_errors(cls, pairs, mask, folds, refines[cls.kind], seed,
-                                                                start=fulls[cls.kind])), scored)
+                                                                start=fulls[cls.kind],
+                                                                fold_params=fold_fits[cls.kind])), scored)
         if got is None:
             continue
         e = got[1]
@@ -733,7 +758,7 @@ def choose_model(pairs: PointPairs, optimizer: str = "lsq", seed: int | None = 0
         best_plain = min(ok, key=lambda r: r.cv_rms)
         tried = {chosen.model, best_plain.model}
         bases = [c for c in usable if c.kind in tried and errors.get(c.kind) is not None]
-        extra = correction_candidates(pairs, bases, masks, scored, seed, cache, errors)
+        extra = correction_candidates(pairs, bases, masks, scored, seed, cache, errors, fold_fits)
         rows.extend(extra)
         admitted = admit_corrections(extra, errors, chosen)
         if admitted:

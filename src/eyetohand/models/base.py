@@ -262,6 +262,23 @@ class Model(ABC):
         parameter vectors (what :mod:`eyetohand.numerics` differentiates)."""
         return lambda P: self.forward(P, uv, z)
 
+    def fold_objective(self, pairs: PointPairs):
+        """``(f, target)``: what this model's own least-squares fit makes close, for the
+        cross-validation's fold refits (:func:`eyetohand.select.held_out_errors`).  ``f(P)`` maps a
+        batch of parameter vectors (..., D) to (..., N, 2) and the fit minimises the sum of squares
+        of ``f(P) - target``.  By default the mapped robot x, y of the pairs against theirs; a model
+        fitted on another objective (the pinhole camera, on the reprojection error in pixels) says
+        so here, so that every fold is refitted as the model itself is fitted."""
+        uv, z = pairs.uv, pairs.z
+        return (lambda P: self.forward(P, uv, z)[..., :2]), pairs.xyz[:, :2]
+
+    def own_refit(self, pairs: PointPairs) -> "Model | None":
+        """This model refitted to ``pairs`` from its parameters on its own objective, or None
+        (the default) when that objective is least squares in robot units (the caller then uses
+        :func:`eyetohand.optimize.lsq.refine`).  The fold refits of the cross-validation use it
+        where the batched Gauss-Newton steps of :meth:`fold_objective` do not descend."""
+        return None
+
     def jacobian(self, pairs: PointPairs, steps: np.ndarray | None = None) -> np.ndarray:
         """Central-difference Jacobian (N, 3, D) of the mapped pairs w.r.t. the parameters, at
         ``params``, with :func:`eyetohand.numerics.fd_steps` unless ``steps`` (D,) are given."""

@@ -94,6 +94,12 @@ def base_tangent(base: Model, pairs: PointPairs) -> tuple[np.ndarray, np.ndarray
     return numerics.rank_basis(J)
 
 
+def complement(U: np.ndarray) -> np.ndarray:
+    """An orthonormal basis (2N, 2N - r) of the complement of the orthonormal columns ``U``."""
+    Qf, _ = np.linalg.qr(U, mode="complete")
+    return Qf[:, U.shape[1]:]
+
+
 def smoother(p: np.ndarray, U: np.ndarray, eps: float, lam: float) -> tuple[np.ndarray, np.ndarray]:
     """The fit operator of the corrected model at normalised pixels ``p`` (N, 2).
 
@@ -112,6 +118,45 @@ def smoother(p: np.ndarray, U: np.ndarray, eps: float, lam: float) -> tuple[np.n
     import scipy.linalg          # here, not at import: it costs every process 0.25 s
     S = scipy.linalg.solve(A, rhs, assume_a="sym")
     return S, np.hstack([K, U]) @ S
+
+
+class Spectrum:
+    """The smoothers of one length scale for every ``lambda`` at once.
+
+    With ``Q`` (2N, m) an orthonormal basis of the complement of the base tangent ``U`` and the
+    eigendecomposition ``Q^T K Q = V diag(mu) V^T`` (``M = Q V``), the saddle system of
+    :func:`smoother` gives ``w = M diag(1 / (mu + lambda)) M^T r`` and the fitted values
+    ``H r = r - lambda w``: so ``H = I - lambda M diag(1 / (mu + lambda)) M^T``, its trace
+    ``r + sum mu / (mu + lambda)``, and its 2 x 2 diagonal blocks from the rows of ``M``; one
+    eigendecomposition per ``eps`` instead of a solve per ``(eps, lambda)``.
+    """
+
+    def __init__(self, p: np.ndarray, Q: np.ndarray, eps: float):
+        self.n = len(p)
+        self.K = np.kron(kernel_matrix(p, p, eps), np.eye(2))
+        B = Q.T @ self.K @ Q
+        mu, V = np.linalg.eigh(0.5 * (B + B.T))
+        self.mu = np.maximum(mu, 0.0)                  # the kernel is positive definite: rounding only
+        self.M = Q @ V
+        self.r = 2 * self.n - Q.shape[1]               # the base tangent's rank
+
+    def weights(self, lam: float, r: np.ndarray) -> np.ndarray:
+        """``w`` (2N,) for interleaved residuals ``r`` (2N,)."""
+        return self.M @ ((self.M.T @ r) / (self.mu + lam))
+
+    def loo(self, lam: float, r: np.ndarray) -> tuple[np.ndarray, float]:
+        """Held-out residuals (N, 2) of the smoother with ``lam`` on residuals ``r`` (N, 2)
+        (as :func:`loo_residuals`) and the smoother's trace."""
+        d = 1.0 / (self.mu + lam)
+        res = (lam * self.weights(lam, r.ravel())).reshape(self.n, 2)     # r - H r
+        G = self.M.reshape(self.n, 2, -1)
+        B = np.einsum("nak,nbk,k->nab", G, G, lam * d)                      # I - H_ii
+        with np.errstate(all="ignore"):
+            bad = np.abs(np.linalg.det(B)) < 1e-12
+            B[bad] = np.eye(2)
+            e = np.linalg.solve(B, res[..., None])[..., 0]
+        e[bad] = np.inf
+        return e, float(self.r + np.sum(self.mu * d))
 
 
 def loo_residuals(r: np.ndarray, H: np.ndarray) -> np.ndarray:
@@ -167,28 +212,40 @@ def fit_correction(base: Model, pairs: PointPairs, grid: Any = None,
         options = []                                # the base fits to rounding: nothing to correct
     if n > MAX_PAIRS:
         raise DegenerateError(f"the residual correction is fitted to at most {MAX_PAIRS} pairs; got {n}")
+    Q = None
+    spectra: dict[float, Spectrum | None] = {}
     for eps, lam in options:
-        if not (math.isfinite(eps) and math.isfinite(lam)):
+        if not (math.isfinite(eps) and math.isfinite(lam)) or eps <= 0 or lam < 0:
             continue
-        try:
-            with np.errstate(all="ignore"):
-                _, H = smoother(p, U, eps, lam)
-        except (np.linalg.LinAlgError, ValueError):
+        if Q is None:
+            Q = complement(U)
+        if eps not in spectra:
+            try:
+                with np.errstate(all="ignore"):
+                    spectra[eps] = Spectrum(p, Q, eps)
+            except (np.linalg.LinAlgError, ValueError):
+                spectra[eps] = None
+        sp = spectra[eps]
+        if sp is None or not (np.isfinite(sp.mu).all() and np.isfinite(sp.M).all()):
             continue
-        if not np.isfinite(H).all():
-            continue
-        v = loo_rms(loo_residuals(r, H))
+        if lam == 0 and sp.mu.min() <= 0:
+            continue                                   # interpolation with a singular kernel
+        with np.errstate(all="ignore"):
+            e, dof = sp.loo(lam, r)
+        v = loo_rms(e)
         if choice is not None or v < best[0] * (1 - 1e-9):
-            best = (v, float(eps), float(lam), float(np.trace(H)))
+            best = (v, float(eps), float(lam), dof)
     state: dict[str, Any] = {"kernel": KERNEL, "uv_norm": norm, "loo_rms": best[0], "loo_rms_base": none_loo,
                              "dof": best[3], "base_dof": float(U.shape[1])}
     if not math.isfinite(best[2]):
         state.update(kernel="none", epsilon=None, smoothing=None, centres=[], weights=[])
         return base.params.copy(), state
-    S, _ = smoother(p, U, best[1], best[2])
-    coef = S @ r.ravel()
-    w = coef[:2 * n].reshape(n, 2)
-    params = base.params + (Vt.T / s) @ coef[2 * n:]
+    sp = spectra[best[1]]
+    w2 = sp.weights(best[2], r.ravel())
+    # U c = r - (K + lambda I) w: the base's share of the fit, in its tangent space
+    c = U.T @ (r.ravel() - sp.K @ w2 - best[2] * w2)
+    w = w2.reshape(n, 2)
+    params = base.params + (Vt.T / s) @ c
     state.update(epsilon=best[1], smoothing=best[2], centres=p.tolist(), weights=w.tolist())
     return params, state
 

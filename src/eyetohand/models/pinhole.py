@@ -38,8 +38,8 @@ parameter is refined by least squares on the reprojection error in pixels
 (:meth:`_Pinhole.pixel_refined`).  That objective measured as good as or better than refining
 in robot units on every simulated cell (strong wide-angle lens: 1.36 against 1.46 times the
 oracle's error; ``docs/models.md``), so the fit pipeline does not refine it again
-(``needs_refinement`` False; optimizer ``lsq`` reports status 4).  The model choice's fold
-refits are Gauss-Newton steps in robot units from it.
+(``needs_refinement`` False; optimizer ``lsq`` reports status 4).  The model choice refits
+every fold on the same objective (Gauss-Newton steps in pixels from it, :meth:`fold_objective`).
 """
 
 from __future__ import annotations
@@ -316,6 +316,44 @@ class _Pinhole(Model):
                 out[..., s:e, 1] = (m11 * b2 - m21 * b1) * k + my
                 out[..., s:e, 2] = zz[s:e]
         return out
+
+    def project(self, params: np.ndarray, xyz: np.ndarray) -> np.ndarray:
+        """Pixels (..., N, 2) of the robot points ``xyz`` (N, 3) under a batch of parameter vectors
+        (..., D): the camera's projection with its distortion (what :meth:`reprojection` computes
+        with ``cv2.projectPoints`` for one vector), vectorised over the batch."""
+        params = np.asarray(params, dtype=float)
+        s0, u0, v0 = self.state["distortion_norm"]
+        s3, mx, my, mz = self.state["xyz_norm"]
+        Xn = s3 * (np.asarray(xyz, dtype=float) - [mx, my, mz])
+        first, rest = split_params(params, 3)
+        w, cu, cv = first
+        if self.n_dist == 5:
+            k1, k2, k3, p1, p2 = rest[:5]
+        else:
+            k1, k2, k3, p1, p2 = rest[0], 0.0, 0.0, 0.0, 0.0
+        rx, ry, rz, tx, ty, a = rest[self.n_dist:]
+        R = rodrigues(rx, ry, rz)
+        X, Y, Z = Xn[:, 0], Xn[:, 1], Xn[:, 2]
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            # q (a + w (R Xn)_z) = (R Xn)_xy + t_xy: the undistorted normalised pixel
+            den = a + w * (R[2][0] * X + R[2][1] * Y + R[2][2] * Z)
+            x = (R[0][0] * X + R[0][1] * Y + R[0][2] * Z + tx) / den
+            y = (R[1][0] * X + R[1][1] * Y + R[1][2] * Z + ty) / den
+            r2 = x * x + y * y
+            rad = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+            xd = x * rad + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
+            yd = y * rad + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
+        return np.stack([s0 * (xd + cu) + u0, s0 * (yd + cv) + v0], axis=-1)
+
+    def fold_objective(self, pairs: PointPairs):
+        """The reprojection error in pixels (:meth:`project` against the detected pixels): the
+        objective this model is fitted on (:meth:`pixel_refined`)."""
+        xyz = pairs.xyz
+        return (lambda P: self.project(P, xyz)), pairs.uv
+
+    def own_refit(self, pairs: PointPairs) -> "_Pinhole":
+        """:meth:`pixel_refined` on ``pairs`` (the fit's own objective)."""
+        return self.pixel_refined(pairs)
 
     # ---------------------------------------------------------------- camera
     def camera(self) -> dict[str, Any]:
