@@ -1,6 +1,6 @@
 """Accuracy of the automatic model choice: paper data, simulated cells, timing.
 
-``OPENBLAS_NUM_THREADS=1 .venv/bin/python -m benchmarks accuracy [-- --seeds N --quick --no-docs]``
+``OPENBLAS_NUM_THREADS=1 .venv/bin/python -m benchmarks accuracy [-- --seeds N --quick --no-docs --first-seed K]``
 
 (a) The paper's data: the model chosen by ``auto`` from Table 1 alone, its
     rms on the 9 check points of Table 2, beside the paper's method (model
@@ -13,7 +13,8 @@
     noise replicates, seeds 0 .. N-1, default 10) for ``auto``
     (``calibrate(model="auto", optimizer="lsq", outliers="auto")``, whatever
     the registered models and the model choice are at the time of the run),
-    for the oracle, for the reference [19] method (OpenCV ``calibrateCamera``
+    for the oracle, for the form oracle (:class:`FormOracle`: the maximum-likelihood camera
+    of the cell's lens form, its values unknown), for the reference [19] method (OpenCV ``calibrateCamera``
     on the plane with the principal point at the image centre, then ray-plane
     intersection; no outlier handling), for a homography (with the same
     outlier rejection as ``auto``), for ``auto`` without outlier rejection,
@@ -164,6 +165,55 @@ class PoseOracle:
         return self._bp(self.p, _undistorted(self.cell, uv), np.broadcast_to(z, (len(uv),)))
 
 
+class FormOracle:
+    """Knows the form of the cell's camera but none of its values: which of the lens terms
+    ``k1, k2, k3, p1, p2`` the cell has (the others are held at zero), square pixels, and which pairs
+    are outliers.  Fits the focal length, the principal point, those terms and the pose by
+    maximum likelihood for the detector's noise: ``cv2.calibrateCamera`` (reprojection error in
+    pixels) on the true inliers, started at the true camera (so that it reaches the global
+    minimum; the start does not change the minimum), then maps a pixel by
+    ``cv2.undistortPoints`` (iterated to 1e-15) and the ray's intersection with the plane robot-z = z.
+
+    What is left between it and :class:`Oracle` is the price of not knowing the lens: the variance
+    of the camera's 10-14 parameters where the oracle has 8 (11 at several heights).  Where the
+    automatic choice is near this estimator, the pairs do not support more."""
+
+    def __init__(self, cell: Cell, pairs: eh.PointPairs):
+        import cv2
+        cam = cell.camera
+        #: object frame: the robot's, made right-handed (y flipped for a mirrored cell), in mm
+        self.flip = np.array([1.0, -1.0 if cell.mirrored else 1.0, 1.0]) * cell.scale
+        obj = pairs.xyz * self.flip
+        self.plane = len(pairs.heights()) < 2
+        self.z0 = obj[0, 2] if self.plane else 0.0
+        obj = obj - [0.0, 0.0, self.z0]
+        C = cv2
+        flags = C.CALIB_USE_INTRINSIC_GUESS | C.CALIB_FIX_ASPECT_RATIO
+        for term, flag in (("k1", C.CALIB_FIX_K1), ("k2", C.CALIB_FIX_K2), ("k3", C.CALIB_FIX_K3)):
+            if getattr(cam, term) == 0:
+                flags |= flag
+        if cam.p1 == 0 and cam.p2 == 0:
+            flags |= C.CALIB_ZERO_TANGENT_DIST
+        size = (cam.width, cam.height)
+        _, K, d, rv, tv = cv2.calibrateCamera([obj.astype(np.float64).reshape(-1, 1, 3)],
+                                              [pairs.uv.astype(np.float64).reshape(-1, 1, 2)], size,
+                                              cam.K.copy(), cam.dist.copy(), flags=flags,
+                                              criteria=(3, 500, 1e-15))
+        self.K, self.dist = K, d
+        self.R = cv2.Rodrigues(rv[0])[0]
+        self.t = np.ravel(tv[0])
+
+    def map(self, uv: np.ndarray, z: np.ndarray) -> np.ndarray:
+        import cv2
+        xn = cv2.undistortPoints(np.ascontiguousarray(uv, dtype=np.float64).reshape(-1, 1, 2), self.K,
+                                 self.dist, None, None, criteria=(3, 200, 1e-15)).reshape(-1, 2)
+        zo = np.broadcast_to(np.asarray(z, dtype=float), (len(uv),)) * self.flip[2] - self.z0
+        c = -self.R.T @ self.t                                  # the camera centre in the object frame
+        ray = np.column_stack([xn, np.ones(len(xn))]) @ self.R   # R^T d, row-wise
+        lam = (zo - c[2]) / ray[:, 2]
+        return (c[:2] + lam[:, None] * ray[:, :2]) / self.flip[:2]
+
+
 # --------------------------------------------------------------------------- experiment
 
 def uncertainty_check(replicates: int) -> dict:
@@ -296,13 +346,14 @@ def _with_image_size(pairs: eh.PointPairs, cell: Cell) -> eh.PointPairs:
 
 
 #: what cells() records per seed: key -> column label in the extended table
-METHODS = {"auto": "auto", "oracle": "oracle", "oracle_pose": "oracle, pose only", "reference19": "ref. [19]",
+METHODS = {"auto": "auto", "oracle": "oracle", "oracle_pose": "oracle, pose only", "form_oracle": "form oracle",
+           "reference19": "ref. [19]",
            "homography": "homography",
            "auto_no_outliers": "auto, no outlier rejection", "paper_linear": "paper linear",
            "paper_pso": "paper hybrid PSO"}
 
 
-def cells(seeds: int, quick: bool) -> dict:
+def cells(seeds: int, quick: bool, first: int = 0) -> dict:
     out = {}
     for name, make in CELLS.items():
         cell = make()
@@ -310,7 +361,7 @@ def cells(seeds: int, quick: bool) -> dict:
         rec: dict[str, list] = {k: [] for k in METHODS}
         chosen = []
         sized = False
-        for seed in range(seeds):
+        for seed in range(first, first + seeds):
             pairs, info = cell.calibration_pairs(seed=seed)
             pairs = _with_image_size(pairs, cell)
             sized = getattr(pairs, "image_size", None) is not None
@@ -327,6 +378,7 @@ def cells(seeds: int, quick: bool) -> dict:
             orc = Oracle(cell, pairs.subset(inl))
             rec["oracle"].append(_err(orc.map(chk.uv, chk.z), chk))
             rec["oracle_pose"].append(_err(PoseOracle(cell, pairs.subset(inl)).map(chk.uv, chk.z), chk))
+            rec["form_oracle"].append(_err(FormOracle(cell, pairs.subset(inl)).map(chk.uv, chk.z), chk))
             ref = baseline.fit(pairs, image_size=size)
             rec["reference19"].append(_err(ref.map(chk.uv, chk.z), chk))
             if pairs.is_coplanar():
@@ -348,6 +400,8 @@ def cells(seeds: int, quick: bool) -> dict:
         summary["ratio_per_seed"] = {"median": float(np.median(per_seed)), "min": float(per_seed.min()),
                                      "max": float(per_seed.max())}
         summary["ratio_reference19_oracle"] = summary["reference19"]["rms"] / summary["oracle"]["rms"]
+        summary["ratio_form_oracle"] = summary["form_oracle"]["rms"] / summary["oracle"]["rms"]
+        summary["ratio_auto_form"] = summary["auto"]["rms"] / summary["form_oracle"]["rms"]
         summary["what"] = describe_cell(cell)
         out[name] = summary
         print(f"  {name:18s} auto {summary['auto']['rms']:.4g} oracle {summary['oracle']['rms']:.4g} "
@@ -395,34 +449,44 @@ def _f(v, digits: int = 4) -> str:
 def cells_table(res: dict) -> str:
     """The main table of (b) in Markdown, with its caption and a one-line summary (what the docs show)."""
     seeds = res["seeds"]
+    first = res.get("first_seed", 0)
     cells_ = res["cells"]
     sized = [n for n, c in cells_.items() if c.get("image_size_given_to_auto")]
-    L = [f"Median over {seeds} noise replicates (seeds 0-{seeds - 1}) of the rms error on 200 noise-free check "
+    L = [f"Median over {seeds} noise replicates (seeds {first}-{first + seeds - 1}) of the rms error on 200 noise-free check "
          "points, x-y 2-norm, in the cell's robot unit (m for `metres`, else mm). auto: "
          "`calibrate(model=\"auto\", optimizer=\"lsq\", outliers=\"auto\")` with the models registered when the "
          f"benchmark ran ({', '.join(eh.MODELS)}), "
          + ("given the image size; " if sized else "the pairs carry no image size; ")
          + "oracle: knows the intrinsics and the lens exactly and which pairs are outliers, fits a projective "
-         "map of the undistorted points (a homography; 3x4 at two heights) in robot units; ref. [19]: the "
+         "map of the undistorted points (a homography; 3x4 at two heights) in robot units; form oracle: knows "
+         "which lens terms the camera has but not their values, and the outliers: the maximum-likelihood camera "
+         "(`cv2.calibrateCamera` on the reprojection error in pixels: focal length, principal point, those "
+         "terms, pose), the price of not knowing the lens; ref. [19]: the "
          "conventional method of the "
          "paper's reference [19] (`eyetohand.baseline`: OpenCV calibrateCamera on the plane, principal point at "
          "the image centre, then ray-plane intersection); homography: with the same outlier rejection as auto "
          "(`-`: the pairs are at two heights).", "",
          "| cell | pairs | auto chose (times) | auto | oracle | auto / oracle | per seed: median (min-max) "
-         "| ref. [19] | homography |",
-         "| --- | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: |"]
+         "| form oracle / oracle | auto / form oracle | ref. [19] | homography |",
+         "| --- | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
     for name, c in cells_.items():
         ch = {k: c["chosen"].count(k) for k in dict.fromkeys(c["chosen"])}
         chs = ", ".join(f"{k} x{v}" for k, v in ch.items())
         ps = c["ratio_per_seed"]
         L.append(f"| {name} | {c['n_pairs']} | {chs} | {_f(c['auto']['rms'])} | {_f(c['oracle']['rms'])} | "
                  f"**{c['ratio_auto_oracle']:.2f}** | {ps['median']:.2f} ({ps['min']:.2f}-{ps['max']:.2f}) | "
+                 f"{c['ratio_form_oracle']:.2f} | {c['ratio_auto_form']:.2f} | "
                  f"{_f(c['reference19']['rms'])} | {_f(c.get('homography', {}).get('rms'))} |")
     ratios = {n: c["ratio_auto_oracle"] for n, c in cells_.items()}
     within = [n for n, r in ratios.items() if r <= 1.25]
     worst = max(ratios, key=ratios.get)
+    above = [n for n in ratios if n not in within]
+    floor = "; ".join(f"`{n}`: auto {ratios[n]:.2f}, form oracle {cells_[n]['ratio_form_oracle']:.2f} of the oracle, "
+                      f"auto {cells_[n]['ratio_auto_form']:.2f} of the form oracle" for n in above)
     L += ["", f"auto / oracle (ratio of the medians) at most 1.25 in {len(within)} of {len(ratios)} cells; worst "
-          f"{ratios[worst]:.2f} (`{worst}`). The reference [19] method is "
+          f"{ratios[worst]:.2f} (`{worst}`)." + (f" Above 1.25: {floor}." if above else "")
+          + f" auto / form oracle: {min(c['ratio_auto_form'] for c in cells_.values()):.2f}-"
+          f"{max(c['ratio_auto_form'] for c in cells_.values()):.2f}. The reference [19] method is "
           f"{min(c['ratio_reference19_oracle'] for c in cells_.values()):.2f}-"
           f"{max(c['ratio_reference19_oracle'] for c in cells_.values()):.2f} times the oracle."]
     bad = []
@@ -432,7 +496,7 @@ def cells_table(res: dict) -> str:
         if len(seeds_bad):
             k = int(seeds_bad[np.argmax(r[seeds_bad])])
             bad.append(f"`{name}` in {len(seeds_bad)} of {len(r)} seeds (seed{'s' if len(seeds_bad) > 1 else ''} "
-                       f"{', '.join(map(str, seeds_bad))}; worst seed {k}: {r[k]:.1f}x, auto chose "
+                       f"{', '.join(str(first + i) for i in seeds_bad)}; worst seed {first + k}: {r[k]:.1f}x, auto chose "
                        f"{c['chosen'][k]}, rms {_f(c['auto']['per_seed_rms'][k])})")
     L += ["", "Seeds where auto is more than 2x the oracle: " + ("; ".join(bad) if bad else "none") + "."]
     return "\n".join(L)
@@ -532,10 +596,29 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--replicates", type=int, default=100, help="replicates of the uncertainty check")
     ap.add_argument("--quick", action="store_true", help="fewer PSO runs (the docs are then not updated)")
     ap.add_argument("--no-docs", action="store_true", help="do not write the table into docs/")
+    ap.add_argument("--first-seed", type=int, default=0,
+                    help="first noise seed of the cells (default 0); another block of seeds checks how much the "
+                         "table moves with the noise draw: then only (b) runs, into accuracy-seeds-N.md/.json, "
+                         "and docs/ is not updated")
     args = ap.parse_args(argv)
     warnings.simplefilter("ignore")
     t0 = time.perf_counter()
-    res = {"seeds": args.seeds}
+    res = {"seeds": args.seeds, "first_seed": args.first_seed}
+    if args.first_seed:
+        print(f"(b) cells, seeds {args.first_seed}-{args.first_seed + args.seeds - 1}", flush=True)
+        res["cells"] = cells(args.seeds, args.quick, args.first_seed)
+        res["seconds"] = time.perf_counter() - t0
+        RESULTS.mkdir(exist_ok=True)
+        cmd = "OPENBLAS_NUM_THREADS=1 .venv/bin/python -m benchmarks accuracy -- " + " ".join(argv)
+        md = "\n".join([f"# Accuracy of the automatic model choice: another block of seeds", "",
+                         f"Command: `{cmd}`", "", f"eyetohand {eh.__version__}; section (b) of accuracy.md only.", "",
+                         cells_table(res), ""])
+        stem = f"accuracy-seeds-{args.first_seed}"
+        (RESULTS / f"{stem}.md").write_text(md)
+        (RESULTS / f"{stem}.json").write_text(json.dumps(res, indent=2, default=float) + "\n")
+        print(md)
+        print(f"({res['seconds']:.0f} s)")
+        return 0
     print("(a) paper data", flush=True)
     res["paper"] = paper_data(args.quick)
     print("(b) cells", flush=True)
