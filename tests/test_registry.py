@@ -330,6 +330,67 @@ def test_registry_cli_import_export_list(tmp_path, paper_cal, capsys):
     assert "only sqlite and postgresql are supported" in capsys.readouterr().err
 
 
+def test_registry_cli_add_activate_audit(tmp_path, paper_cal, capsys):
+    """A calibration made by the CLI goes into a cell, a newer one becomes active, the operator rolls
+    back to version 1, the audit log shows each step; bad input gets one line and exit 2, nothing
+    changed."""
+    from eyetohand.cli import main as cli_main
+    from eyetohand.registry import Registry
+    db = f"sqlite:///{tmp_path / 'r.sqlite3'}"
+    f1, f2 = tmp_path / "a.json", tmp_path / "b.json"
+    paper_cal.save(f1)
+    other = affine_cal()
+    other.save(f2)
+    assert cli_main(["registry", "add", str(f1), "--cell", "line-1", "--db", db]) == 2
+    assert "no registry at" in capsys.readouterr().err and not (tmp_path / "r.sqlite3").exists()
+    assert cli_main(["registry", "add", str(f1), "--cell", "line-1", "--create", "--db", db]) == 0
+    out = capsys.readouterr().out
+    assert "as version 1 of cell line-1 (active)" in out
+    assert cli_main(["registry", "add", str(f1), "--cell", "line-2", "--db", db]) == 2
+    assert "no cell 'line-2' in the registry; add --create" in capsys.readouterr().err
+    assert cli_main(["registry", "add", str(f2), "--cell", "line-1", "--db", db]) == 0
+    assert "(active)" not in capsys.readouterr().out                 # the cell has an active one already
+    assert cli_main(["registry", "add", str(f2), "--cell", "line-1", "--activate", "--db", db]) == 0
+    assert "as version 3 of cell line-1 (active)" in capsys.readouterr().out
+    reg = Registry(db)
+    try:
+        v = {x["version"]: x["id"] for x in reg.cell("line-1")["versions"]}
+        assert reg.active_id("line-1") == v[3]
+        assert reg.text(v[1]) == f1.read_text()                       # stored byte for byte
+    finally:
+        reg.close()
+    assert cli_main(["registry", "activate", "line-1", "v1", "--db", db]) == 0
+    assert f"active {v[1]} (was {v[3]})" in capsys.readouterr().out
+    assert cli_main(["registry", "activate", "line-1", v[2], "--db", db]) == 0
+    capsys.readouterr()
+    reg = Registry(db)
+    try:
+        assert reg.active_id("line-1") == v[2]
+        assert reg.resolve("line-1").map([[700.0, 600.0]]).tolist() == other.map([[700.0, 600.0]]).tolist()
+    finally:
+        reg.close()
+    assert cli_main(["registry", "audit", "--cell", "line-1", "--json", "--db", db]) == 0
+    acts = [(e["action"], e["calibration_id"]) for e in json.loads(capsys.readouterr().out)]
+    assert acts[:3] == [("activate", v[2]), ("activate", v[1]), ("activate", v[3])]
+    assert ("create-cell", None) == acts[-1]
+    # bad input: one line on stderr, exit 2, nothing changed
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"format": "eyetohand-calibration", "model": {"kind": "nosuch"}}')
+    for argv, msg in ((["add", str(bad), "--cell", "line-1"], "bad.json"),
+                      (["add", str(tmp_path / "missing.json"), "--cell", "line-1"], "missing.json"),
+                      (["activate", "line-1", "v9"], "has no version 'v9'"),
+                      (["activate", "nosuch", "v1"], "nosuch"),
+                      (["audit", "--limit", "0"], "--limit")):
+        assert cli_main(["registry", *argv, "--db", db]) == 2, argv
+        err = capsys.readouterr().err
+        assert msg in err and "Traceback" not in err and len(err.strip().splitlines()) == 1, (argv, err)
+    reg = Registry(db)
+    try:
+        assert len(reg.cell("line-1")["versions"]) == 3 and reg.active_id("line-1") == v[2]
+    finally:
+        reg.close()
+
+
 # --------------------------------------------------------------------------- schema versions
 
 def test_an_older_schema_is_upgraded_with_its_data(db_url, paper_cal):
