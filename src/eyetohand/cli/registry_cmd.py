@@ -125,35 +125,17 @@ def run(args: argparse.Namespace) -> int:
         if args.action == "audit":
             if args.limit < 1 or args.limit > 100_000:
                 raise InputError(f"--limit must be 1-100000; got {args.limit}")
-            rows = reg.audit(cell=args.cell, limit=args.limit)
-            if args.json:
-                print(json.dumps(rows, indent=2))
-            else:
-                for r in rows:
-                    print(f"{r['at']}  {r['actor']:<20} {r['action']:<12} {r['cell'] or '-':<20} "
-                          f"{r['calibration_id'] or '-'}")
-                print(f"{len(rows)} entries")
-            return 0
+            return _show(reg.audit(cell=args.cell, limit=args.limit), args.json, "entries",
+                         lambda r: f"{r['at']}  {r['actor']:<20} {r['action']:<12} {r['cell'] or '-':<20} "
+                                   f"{r['calibration_id'] or '-'}")
         if args.action == "cells":
-            cells = reg.cells()
-            if args.json:
-                print(json.dumps(cells, indent=2))
-            else:
-                for c in cells:
-                    print(f"{c['name']:<24} {c['versions']:>3} versions  active {c['active_id'] or '-'}  "
-                          f"{c['description']}")
-                print(f"{len(cells)} cells")
-            return 0
-        rows = reg.list(cell=args.cell)
-        if args.json:
-            print(json.dumps(rows, indent=2))
-        else:
-            for r in rows:
-                rms = "-" if r["rms"] is None else f"{r['rms']:.4g}"
-                print(f"{r['id']:<24} {r['cell'] or '-':<20} v{r['version'] or '-':<3} {r['model'] or '-':<12} "
-                      f"rms {rms} {r['units'] or ''}  {r['created_by']}")
-            print(f"{len(rows)} calibrations")
-        return 0
+            return _show(reg.cells(), args.json, "cells",
+                         lambda c: f"{c['name']:<24} {c['versions']:>3} versions  active {c['active_id'] or '-'}  "
+                                   f"{c['description']}")
+        return _show(reg.list(cell=args.cell), args.json, "calibrations",
+                     lambda r: f"{r['id']:<24} {r['cell'] or '-':<20} v{r['version'] or '-':<3} "
+                               f"{r['model'] or '-':<12} rms {'-' if r['rms'] is None else format(r['rms'], '.4g')} "
+                               f"{r['units'] or ''}  {r['created_by']}")
     except SQLAlchemyError as exc:
         raise RegistryError(f"the registry database: {str(getattr(exc, 'orig', exc)).strip()}") from None
     except KeyError as exc:              # UnknownCell / UnknownCalibration
@@ -162,6 +144,17 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(str(exc)) from None
     finally:
         reg.close()
+
+
+def _show(rows: list, as_json: bool, what: str, line) -> int:
+    """Print ``rows`` as JSON, or one ``line(row)`` each and their count; exit status 0."""
+    if as_json:
+        print(json.dumps(rows, indent=2))
+    else:
+        for r in rows:
+            print(line(r))
+        print(f"{len(rows)} {what}")
+    return 0
 
 
 def _version_id(reg, cell: str, key: str) -> str:

@@ -277,6 +277,13 @@ class _Pinhole(Model):
         return np.where(dead, 0.01 * np.maximum(np.abs(self.params), 1.0), ps)
 
     # ---------------------------------------------------------------- mapping
+    def _unpack(self, params: np.ndarray) -> list:
+        """``w, cu, cv, k1, k2, k3, p1, p2, rx, ry, rz, tx, ty, a`` of ``params`` (scalars for one
+        vector, ``batch + (1,)`` arrays for a batch; the terms a ``-k1`` kind does not have are 0)."""
+        first, rest = split_params(params, 3)
+        dist = rest[:5] if self.n_dist == 5 else [rest[0], 0.0, 0.0, 0.0, 0.0]
+        return [*first, *dist, *rest[self.n_dist:]]
+
     def forward(self, params: np.ndarray, uv: np.ndarray, z: np.ndarray) -> np.ndarray:
         params = np.asarray(params, dtype=float)
         uv = np.asarray(uv, dtype=float)
@@ -287,13 +294,7 @@ class _Pinhole(Model):
             zz = np.broadcast_to(np.asarray(z, dtype=float), (n,))
         else:
             zz = np.broadcast_to(np.float64(self.state.get("z0", 0.0)), (n,))
-        first, rest = split_params(params, 3)
-        w, cu, cv = first
-        if self.n_dist == 5:
-            k1, k2, k3, p1, p2 = rest[:5]
-        else:
-            k1, k2, k3, p1, p2 = rest[0], 0.0, 0.0, 0.0, 0.0
-        rx, ry, rz, tx, ty, a = rest[self.n_dist:]
+        w, cu, cv, k1, k2, k3, p1, p2, rx, ry, rz, tx, ty, a = self._unpack(params)
         out = np.empty(params.shape[:-1] + (n, 3))
         # one parameter vector: chunks of points (temporaries stay in cache, memory O(chunk));
         # a batch of vectors (the fits, a few dozen pairs): all points at once
@@ -325,13 +326,7 @@ class _Pinhole(Model):
         s0, u0, v0 = self.state["distortion_norm"]
         s3, mx, my, mz = self.state["xyz_norm"]
         Xn = s3 * (np.asarray(xyz, dtype=float) - [mx, my, mz])
-        first, rest = split_params(params, 3)
-        w, cu, cv = first
-        if self.n_dist == 5:
-            k1, k2, k3, p1, p2 = rest[:5]
-        else:
-            k1, k2, k3, p1, p2 = rest[0], 0.0, 0.0, 0.0, 0.0
-        rx, ry, rz, tx, ty, a = rest[self.n_dist:]
+        w, cu, cv, k1, k2, k3, p1, p2, rx, ry, rz, tx, ty, a = self._unpack(params)
         R = rodrigues(rx, ry, rz)
         X, Y, Z = Xn[:, 0], Xn[:, 1], Xn[:, 2]
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
