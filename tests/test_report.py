@@ -113,3 +113,33 @@ def test_cli_report_and_bad_file(outlier_calibration, tmp_path, capsys):
     assert not (tmp_path / "no").exists()
     assert main(["report", str(tmp_path / "missing.json"), "-o", str(tmp_path / "no")]) == 2
     assert "no such file" in capsys.readouterr().err
+
+
+def test_report_of_a_residual_corrected_model(tmp_path):
+    """The paper's Table 1 gives homography+rbf, which spends 32.0 of the 32 degrees of freedom: the
+    report says so instead of a noise sigma, lists each smoother with its effective size (as the
+    CLI's table does, and the dof in cv.csv), and draws no parameter-covariance error map for it
+    (the correction's own variance is not in that covariance)."""
+    cal = eh.calibrate(eh.datasets.paper().calibration)
+    assert cal.model.kind == "homography+rbf"
+    path = tmp_path / "cal.json"
+    cal.save(path)
+    rep = make_report(path, tmp_path / "r")
+    md = (tmp_path / "r" / "report.md").read_text()
+    dof = cal.model.dof
+    assert f"not available: the residual correction spends {dof:.1f} of the 32 degrees of freedom" in md
+    assert f"| **homography+rbf** | {dof:.1f} effective |" in md
+    assert "| homography | 8 |" in md
+    rows = {r["model"]: r for r in _rows(tmp_path / "r" / "cv.csv")}
+    assert float(rows["homography+rbf"]["dof"]) == pytest.approx(dof, rel=1e-12)
+    assert rows["homography"]["dof"] == ""
+    assert "predicted 1-sigma error over the map" not in md
+    assert rep["noise_sigma"] is None
+    from eyetohand.report import predicted_error_figure
+    import matplotlib.pyplot as plt
+    fig, stats = predicted_error_figure(cal)
+    try:
+        assert stats == {}
+        assert "not available for a residual-corrected model" in fig.axes[0].get_title()
+    finally:
+        plt.close(fig)

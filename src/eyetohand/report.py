@@ -169,10 +169,11 @@ def predicted_error_figure(cal: Calibration) -> tuple[Any, dict[str, float]]:
     from scipy.spatial import ConvexHull
 
     fp = cal.fitted_pairs()
+    smoother = getattr(cal.model, "dof", None) is not None
     unc = fit_uncertainty(cal.model, fp)
     fig, ax = plt.subplots(figsize=(7.5, 6.5))
     stats: dict[str, float] = {}
-    if math.isfinite(unc.sigma):
+    if math.isfinite(unc.sigma) and not smoother:
         U, V, E = error_map(unc, cal.pairs, shape=(90, 120))
         from matplotlib.colors import LogNorm
         # geometric levels: the error grows fast outside the calibrated area, and the
@@ -191,7 +192,8 @@ def predicted_error_figure(cal: Calibration) -> tuple[Any, dict[str, float]]:
         title = f"predicted error{at}, model {cal.model.kind} (noise sigma {unc.sigma:.3g} {cal.units})"
     else:
         U, V = image_grid(cal.pairs, shape=(2, 2))
-        title = "predicted error: not available (no degrees of freedom left)"
+        title = ("predicted error: not available for a residual-corrected model (its CV rms is its error "
+                 "estimate)" if smoother else "predicted error: not available (no degrees of freedom left)")
     ax.scatter(cal.pairs.uv[:, 0], cal.pairs.uv[:, 1], s=12, c="w", edgecolors="k", zorder=3,
                label="calibration pixels")
     stored = cal.diagnostics.get("hull")
@@ -224,11 +226,12 @@ def selection_for(cal: Calibration) -> tuple[Selection, str]:
 def _csv_cv(sel: Selection) -> str:
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
-    w.writerow(["model", "n_params", "cv_rms", "cv_se", "train_rms", "cv_max", "n_outliers", "chosen", "note"])
+    w.writerow(["model", "n_params", "dof", "cv_rms", "cv_se", "train_rms", "cv_max", "n_outliers", "chosen",
+                "note"])
     for r in sel.rows:
         d = r.to_dict()
-        w.writerow([d["model"], d["n_params"]] + ["" if d[k] is None else repr(d[k]) for k in
-                                                   ("cv_rms", "cv_se", "train_rms", "max")]
+        w.writerow([d["model"], d["n_params"], "" if d.get("dof") is None else repr(d["dof"])]
+                   + ["" if d[k] is None else repr(d[k]) for k in ("cv_rms", "cv_se", "train_rms", "max")]
                    + [d["n_outliers"], "yes" if r.model == sel.kind else "no", d["note"]])
     return buf.getvalue()
 
@@ -238,10 +241,12 @@ def _md_table(sel: Selection, units: str, fitted: str) -> str:
              "| --- | ---: | ---: | ---: | ---: | ---: | ---: |"]
     for r in sel.rows:
         name = f"**{r.model}**" if r.model == sel.kind else r.model
+        # a smoother's size is its effective number of parameters, as in the CLI's table
+        size = f"{r.dof:.1f} effective" if math.isfinite(r.dof) else f"{r.n_params}"
         if not r.ok:
-            lines.append(f"| {name} | {r.n_params} | skipped: {r.note} | | | | |")
+            lines.append(f"| {name} | {size} | skipped: {r.note} | | | | |")
             continue
-        lines.append(f"| {name} | {r.n_params} | {r.cv_rms:.4g} | {r.cv_se:.2g} | {r.train_rms:.4g} | "
+        lines.append(f"| {name} | {size} | {r.cv_rms:.4g} | {r.cv_se:.2g} | {r.train_rms:.4g} | "
                      f"{r.max:.4g} | {r.n_outliers} |")
     return "\n".join(lines)
 
@@ -303,8 +308,13 @@ def make_report(cal: Calibration | str | Path, out_dir: str | Path) -> dict[str,
     if cv and cv.get("rms") is not None:
         md.append(f"| cross-validation rms ({cv.get('scheme', '')}), error on new points | "
                   f"{cv['rms']:.4g} {u} (se {cv.get('se', float('nan')):.2g}) |")
-    md.append("| noise sigma per coordinate (SSR / (m - p)) | "
-              + (f"{sigma:.4g} {u}, {dof} degrees of freedom |" if sigma is not None else "not available |"))
+    smoother = getattr(cal.model, "dof", None)
+    if smoother is not None and sigma is None:
+        noise = (f"not available: the residual correction spends {float(smoother):.1f} of the "
+                 f"{2 * len(fp)} degrees of freedom (its CV rms is its error estimate) |")
+    else:
+        noise = f"{sigma:.4g} {u}, {dof} degrees of freedom |" if sigma is not None else "not available |"
+    md.append("| noise sigma per coordinate (SSR / (m - p)) | " + noise)
     if err_stats:
         md.append(f"| predicted 1-sigma error over the map | {err_stats['min']:.3g} to {err_stats['max']:.3g} {u} |")
     md.append(f"| condition number | {cond:.3g} |" if isinstance(cond, (int, float)) else "| condition number | not stored |")
