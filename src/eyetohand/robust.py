@@ -297,7 +297,7 @@ def _undistorted_for_sampling(pairs: PointPairs, consensus: np.ndarray, cache: F
     uv = np.column_stack([cu + f * x, cv + f * y])
     if not np.isfinite(uv).all():
         return pairs
-    return dataclasses.replace(pairs, uv=uv)
+    return dataclasses.replace(pairs, uv=uv, image_size=None)      # undistorted pixels leave the image
 
 
 def _lmeds(pairs: PointPairs, kind: str, rng: np.random.Generator, floor: float) -> tuple | None:
