@@ -502,6 +502,27 @@ def cells_table(res: dict) -> str:
     return "\n".join(L)
 
 
+def pooled_table(res: dict) -> str:
+    """The ratios of the medians over this run's seeds and those of the main run
+    (``results/accuracy.json``, when it has the same cells), pooled; empty when there is none."""
+    path = RESULTS / "accuracy.json"
+    try:
+        main_cells = json.loads(path.read_text())["cells"]
+    except (OSError, ValueError, KeyError):
+        return ""
+    if set(main_cells) != set(res["cells"]):
+        return ""
+    L = ["## Pooled with the main run's seeds (results/accuracy.json)", "",
+         "| cell | seeds | auto / oracle | form oracle / oracle | auto / form oracle |", "| --- | ---: | ---: | ---: | ---: |"]
+    for name, c in res["cells"].items():
+        m = main_cells[name]
+        med = {k: float(np.median(m[k]["per_seed_rms"] + c[k]["per_seed_rms"])) for k in ("auto", "oracle", "form_oracle")}
+        n = len(m["auto"]["per_seed_rms"]) + len(c["auto"]["per_seed_rms"])
+        L.append(f"| {name} | {n} | {med['auto'] / med['oracle']:.2f} | {med['form_oracle'] / med['oracle']:.2f} | "
+                 f"{med['auto'] / med['form_oracle']:.2f} |")
+    return "\n".join(L)
+
+
 def update_docs(table: str, cmd: str) -> list[str]:
     """Replace the block between :data:`BEGIN` and :data:`END` in each of :data:`DOC_PAGES` by
     ``table``; returns the pages written (a page without the markers is left alone)."""
@@ -612,7 +633,7 @@ def main(argv: list[str]) -> int:
         cmd = "OPENBLAS_NUM_THREADS=1 .venv/bin/python -m benchmarks accuracy -- " + " ".join(argv)
         md = "\n".join([f"# Accuracy of the automatic model choice: another block of seeds", "",
                          f"Command: `{cmd}`", "", f"eyetohand {eh.__version__}; section (b) of accuracy.md only.", "",
-                         cells_table(res), ""])
+                         cells_table(res), "", pooled_table(res), ""])
         stem = f"accuracy-seeds-{args.first_seed}"
         (RESULTS / f"{stem}.md").write_text(md)
         (RESULTS / f"{stem}.json").write_text(json.dumps(res, indent=2, default=float) + "\n")
