@@ -278,3 +278,16 @@ def test_strong_lens_outliers_found_exactly():
         chk = cell.check_pairs(200, seed=10_000 + seed)
         err = np.linalg.norm(cal.map(chk.uv)[:, :2] - chk.xyz[:, :2], axis=1)
         assert np.sqrt(np.mean(err ** 2)) < 0.05, seed       # noise-limited: 0.02 mm, vs 1-8 mm kept
+
+
+def test_lens_rejections_confirmed_by_the_pinhole():
+    """``lens`` is the reference of the other targets, so its own rejections are confirmed by the
+    pinhole camera (free principal point, k3), which fits the corners of a strong lens that ``lens``
+    misfits: only the planted errors are rejected, the misfit pairs are kept with a note."""
+    cell = CELLS["strong-wide-angle"]()
+    for seed, n_out in ((1, 1), (1, 0), (0, 3), (2, 3)):
+        pairs, info = cell.calibration_pairs(seed=seed, n_outliers=n_out)
+        rep = find_outliers(pairs, "lens", seed=seed)
+        assert sorted(r.id for r in rep.rejected) == sorted(info["outlier_ids"]), seed
+        if "kept as model misfit" in rep.note:
+            assert "reference model 'pinhole'" in rep.note

@@ -48,8 +48,9 @@ Method
    mis-detection left out of the start can come back behind its leverage.
 3. **Confirmation.**  Every rejection is re-checked with a flexible
    reference model (``lens``, else ``poly3``; ``multiheight-lens`` for
-   several heights), verified as in step 2 from the same inlier set; pairs
-   it keeps are model misfit, not outliers, and are kept (``note`` says so).
+   several heights; for ``lens`` itself, ``pinhole``), verified as in step 2
+   from the same inlier set; pairs it keeps are model misfit, not outliers,
+   and are kept (``note`` says so).
 4. **Limits.**  A pair with leverage above 0.999 (it alone fixes some
    parameter) cannot be tested and is kept.  At most half of the pairs may be
    rejected, and the inliers must still determine the model with at least
@@ -510,6 +511,9 @@ def _settle(cls: type[Model], pairs: PointPairs, found: tuple, floor: float, alp
 
 #: flexible models that confirm a rejection (the first one that can test the pairs is used)
 REFERENCES = {"planar": ("lens", "poly3"), "multi": ("multiheight-lens",)}
+#: the reference of a target that is itself a reference: a model that can represent what it cannot
+#: (the pinhole camera's free principal point and k3, under a strong lens whose corners ``lens`` misfits)
+NEXT_REFERENCE = {"lens": ("pinhole",)}
 
 
 def _confirm_with_reference(cls: type[Model], pairs: PointPairs, inl: np.ndarray, floor: float, alpha: float,
@@ -524,6 +528,9 @@ def _confirm_with_reference(cls: type[Model], pairs: PointPairs, inl: np.ndarray
     pairs (too few of them), the target's decision stands.
     """
     refs = REFERENCES["multi" if cls.multi_height else "planar"]
+    if kind in refs:
+        # the target is itself a reference: confirmed by the next more flexible one, if any
+        refs = NEXT_REFERENCE.get(kind, ())
     for ref in refs:
         if ref == kind:
             return inl, ""
