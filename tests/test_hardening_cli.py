@@ -662,3 +662,83 @@ def test_root_replacing_a_users_file_keeps_its_owner(tmp_path):
     atomic_write_text(out, "new")
     st = out.stat()
     assert (st.st_uid, st.st_gid, stat.S_IMODE(st.st_mode)) == (1234, 5678, 0o664)
+
+
+# --------------------------------------------------------------------------- found by fuzzing (docs/errors.md)
+
+def _table1_with(tmp_path, row, col, value):
+    """Table 1 as a CSV with the cell on file line ``row + 1`` (the header is line 1), column
+    ``col``, replaced by ``value``."""
+    lines = paper_csv("calibration").read_text().splitlines()
+    head = [c.strip().lower() for c in lines[0].split(",")]
+    cells = lines[row].split(",")
+    cells[head.index(col)] = value
+    lines[row] = ",".join(cells)
+    p = tmp_path / "t.csv"
+    p.write_text("\n".join(lines) + "\n")
+    return p
+
+
+@pytest.mark.parametrize("value", ["1e200", "-1e308", "1.5e9"])
+def test_coordinates_beyond_the_limit_are_refused(tmp_path, calfile, capsys, value):
+    # robot x = 1e200: the fit's normalisation (1 / rms) underflowed to 0 and `calibrate --model
+    # auto` died of a ZeroDivisionError; x = 1e308 made `verify` print nan and inf
+    from eyetohand.pairs import MAX_COORDINATE
+    assert MAX_COORDINATE == 1e9
+    pairs = _table1_with(tmp_path, 3, "x", value)
+    out = tmp_path / "c.json"
+    out.write_text("precious")
+    msg = f"t.csv line 4: column 'x' is {float(value):g}; coordinates larger than 1e+09 mm in magnitude are not read"
+    assert refused(capsys, ["calibrate", pairs, "-o", out], msg, tmp_path).endswith(msg)
+    assert out.read_text() == "precious"
+    refused(capsys, ["verify", calfile, pairs], msg, tmp_path)
+    # the same in a JSON pair file, named by element, and for a pixel
+    recs = eh.load_pairs(paper_csv("calibration")).to_records()
+    recs[2]["u"] = float(value)
+    js = tmp_path / "p.json"
+    js.write_text(json.dumps({"units": "mm", "pairs": recs}))
+    refused(capsys, ["calibrate", js, "-o", out],
+            f"p.json: pairs[2].u is {float(value):g}; coordinates larger than 1e+09 px in magnitude are not read",
+            tmp_path)
+    assert out.read_text() == "precious"
+
+
+def test_the_limit_itself_is_read(tmp_path):
+    from eyetohand.pairs import MAX_COORDINATE
+    p = eh.pairs_from_arrays([[0, 0], [MAX_COORDINATE, 0]], [[-MAX_COORDINATE, 0, 0], [1, 2, 0]])
+    assert p.uv[1, 0] == 1e9 and p.xyz[0, 0] == -1e9
+
+
+@pytest.mark.parametrize("model", ["homography", "similarity", "auto"])
+def test_subnormal_pixels_are_all_at_one_point(tmp_path, capsys, model):
+    # pixels 1e-320 .. 2e-318 apart: not collinear to the ratio test, but every fit's
+    # normalisation underflowed (the similarity fit died of a ZeroDivisionError)
+    lines = paper_csv("calibration").read_text().splitlines()
+    head = [c.strip().lower() for c in lines[0].split(",")]
+    iu, iv = head.index("u"), head.index("v")
+    for k in range(1, len(lines)):
+        cells = lines[k].split(",")
+        cells[iu], cells[iv] = repr(1e-320 * k), repr(1e-320 * k * k)
+        lines[k] = ",".join(cells)
+    p = tmp_path / "sub.csv"
+    p.write_text("\n".join(lines) + "\n")
+    msg = refused(capsys, ["calibrate", p, "-o", tmp_path / "c.json", "--model", model],
+                  "needs pairs at different places; the pixels span only", tmp_path)
+    assert "px (they are all at one point)" in msg
+    assert not (tmp_path / "c.json").exists()
+
+
+def test_a_state_that_cannot_be_evaluated_is_refused(tmp_path, cal_dict, points, capsys):
+    # a normalisation scale of 0 passed the state's type checks and divided by zero in every
+    # command that loads the file (map, export, verify, report, calibrate --update)
+    d = json.loads(json.dumps(cal_dict))
+    d["model"]["state"]["xy_norm"][0] = 0.0
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps(d))
+    msg = ("bad.json: the model cannot be evaluated on the stored pairs (ZeroDivisionError: float division by "
+           "zero); the file was edited or damaged")
+    refused(capsys, ["map", bad, points], msg, tmp_path)
+    refused(capsys, ["export", bad, "--format", "json", "-o", tmp_path / "e.json"], msg, tmp_path)
+    refused(capsys, ["report", bad, "-o", tmp_path / "rep"], msg, tmp_path)
+    (tmp_path / "t1.csv").write_bytes(paper_csv("calibration").read_bytes())
+    refused(capsys, ["calibrate", tmp_path / "t1.csv", "--update", bad, "-o", tmp_path / "new.json"], msg, tmp_path)

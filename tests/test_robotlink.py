@@ -659,3 +659,29 @@ def test_serve_robot_port_in_use(tmp_path):
         assert f"--robot-port {busy.getsockname()[1]}: cannot listen on 127.0.0.1" in lines[0]
     finally:
         busy.close()
+
+
+def test_a_pixel_mapped_beyond_the_reply_limit_is_refused(link, cals):
+    """u = 1e150 through the paper model is a finite robot x of about 6e149 mm: written in fixed
+    point it was a reply of 466 characters (940 for u = 1e308), far over RAPID's 80.  It is
+    refused, alone and when mapped together with other requests, and the connection stays usable."""
+    cal = cals["line-3-pick"]
+    x = cal.map([1e150, 800.0])[0]
+    assert np.isfinite(x) and abs(x) > 1e9                       # finite, so not the NOT_FINITE case
+    c = link.connect()
+    want = (f"ERR the pixel maps to x = {x:.3g} mm, beyond 1e+09 mm (far outside the calibrated area); "
+            "it cannot be mapped")
+    assert c.ask("MAP line-3-pick 1e150 800") == want
+    assert c.ask("MAPT line-3-pick 1e150 800") == "(-3,0,0,0,0)"
+    c.send(b"MAP line-3-pick 1e150 800\nMAP line-3-pick 700 800\n")          # pipelined: one flush
+    assert c.reply() == want
+    check_reply(c.reply(), cal, (700.0, 800.0))
+    assert c.ask("PING") == "PONG"
+    c.close()
+
+    async def together():
+        futs = [link.link.submit(cal, u, 800.0, None, None) for u in (700.0, 1e150, 701.0)]
+        return await asyncio.gather(*futs, return_exceptions=True)
+    got = asyncio.run_coroutine_threadsafe(together(), link.loop).result(10)
+    assert isinstance(got[1], eh.errors.MappingError) and str(got[1]) == want[4:]
+    assert np.array_equal(got[0][:3], cal.map([700.0, 800.0])) and np.array_equal(got[2][:3], cal.map([701.0, 800.0]))

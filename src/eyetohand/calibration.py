@@ -295,8 +295,14 @@ class Calibration:
         n_fit = int(cal.inliers.sum())
         if not isinstance(n, int) or isinstance(n, bool) or n != n_fit:
             raise bad(f"'metrics.n' must be the number of pairs fitted ({n_fit}); the file says {n!r}")
-        with np.errstate(all="ignore"):
-            now = residual_metrics(cal.residuals()[cal.inliers])["rms"]
+        try:
+            with np.errstate(all="ignore"):
+                now = residual_metrics(cal.residuals()[cal.inliers])["rms"]
+        except (ArithmeticError, ValueError, TypeError, IndexError, KeyError) as exc:
+            # a state that passed its type checks but cannot be evaluated (a normalisation scale of
+            # 0 divides by zero; a correction's arrays of mismatched lengths do not broadcast)
+            raise bad(f"the model cannot be evaluated on the stored pairs ({type(exc).__name__}: "
+                      f"{' '.join(str(exc).split())[:120]}); the file was edited or damaged") from None
         if not np.isfinite(now) or abs(now - stored) > 1e-6 * max(1.0, abs(stored)) + 1e-9:
             raise bad(f"the parameters give rms {now:.6g} on the stored pairs but the file says {stored:.6g}; "
                       "the file was edited or damaged")

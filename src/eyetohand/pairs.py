@@ -29,6 +29,10 @@ POINT_COLUMNS = ("u", "v")
 #: file or robot log may hold; a longer file is refused before it is parsed (``calibrate``
 #: itself takes at most :data:`eyetohand.calibration.MAX_PAIRS` pairs)
 MAX_ROWS = 100_000
+#: largest coordinate magnitude a pair may hold, pixels or robot units: no camera has a
+#: billion pixels across and 1e9 um is a kilometre; beyond it the fits' sums of squares
+#: overflow (1e200 squared is not a float) and every number they give is inf or NaN
+MAX_COORDINATE = 1e9
 #: longest CSV field, characters (the csv module's default limit, which the reader keeps)
 MAX_FIELD = 131_072
 #: a number as written in a file: ASCII digits, '.', an exponent; no '_' (which Python's float()
@@ -408,6 +412,9 @@ def pairs_from_records(data: Any, source: str = "<json>", units: str | None = No
                 raise InputError(f"{where}.{c} is too large a number")
             if not math.isfinite(v):
                 raise InputError(f"{where}.{c} is {v}; every value must be finite")
+            if abs(v) > MAX_COORDINATE:
+                raise InputError(f"{where}.{c} is {float(v):g}; coordinates larger than {MAX_COORDINATE:g} "
+                                 f"{'px' if j < 2 else 'robot units'} in magnitude are not read")
             vals[i, j] = float(v)
         if ("rz" in rec) != with_rz:
             raise InputError(f"{where}: give the tool angle 'rz' for every pair or for none "
@@ -476,8 +483,20 @@ def _make(uv: np.ndarray, xyz: np.ndarray, ids: list[str], units: str, source: s
           lines: tuple[int, ...] | None, rz: np.ndarray | None = None) -> PointPairs:
     check_units(units)
     pairs = PointPairs(uv, xyz, tuple(ids), units, source, lines, rz)
+    _check_magnitude(pairs)
     _check_duplicates(pairs)
     return pairs
+
+
+def _check_magnitude(p: PointPairs) -> None:
+    """InputError naming the first coordinate beyond :data:`MAX_COORDINATE` (row and column)."""
+    big = np.abs(np.column_stack([p.uv, p.xyz])) > MAX_COORDINATE
+    if big.any():
+        i, j = (int(k) for k in np.argwhere(big)[0])
+        unit = "px" if j < 2 else p.units
+        val = float(np.column_stack([p.uv, p.xyz])[i, j])
+        raise InputError(f"{p.where(i)}: column {REQUIRED[j]!r} is {val:g}; coordinates larger than "
+                         f"{MAX_COORDINATE:g} {unit} in magnitude are not read")
 
 
 def _check_duplicates(p: PointPairs) -> None:
@@ -520,6 +539,13 @@ def check_geometry(pairs: PointPairs, model: str, min_pairs: int, need_plane: bo
             f"model {model!r} needs at least {min_pairs} pairs; got {n}")
     if need_plane:
         for name, pts, unit in (("pixels", pairs.uv, "px"), ("robot points", pairs.xyz[:, :2], pairs.units)):
+            # a spread of 1e-9 of the coordinates' size (or of 1 px or unit) is no spread: subnormal
+            # numbers (1e-320) pass the ratio below but underflow to 0 in every fit's normalisation
+            span = float(np.ptp(pts, axis=0).max())
+            if span <= 1e-9 * max(1.0, float(np.abs(pts).max())):
+                raise DegenerateError(
+                    f"model {model!r} needs pairs at different places; the {name} span only {span:.3g} {unit} "
+                    "(they are all at one point)")
             ratio = collinearity(pts)
             if ratio < 1e-6:
                 raise DegenerateError(

@@ -87,6 +87,22 @@ _COMMANDS = "MAP, MAPT, MAPZ, MAPZT, PING, AUTH or QUIT"
 
 Resolver = Callable[[str], Calibration]
 NOT_FINITE = "the pixel maps to a position that is not finite (the calibration is singular there); it cannot be mapped"
+#: largest coordinate a reply carries, robot units: a reply then stays under 80 characters in any
+#: unit (RAPID's string limit); a pixel far outside the calibrated area (u = 1e150 through a
+#: homography, or near its horizon) maps beyond it and would get a reply hundreds of digits long
+MAX_REPLY_COORDINATE = 1e9
+
+
+def check_mapped(xyz: Any, units: str) -> None:
+    """MappingError unless the mapped position ``xyz`` (3,) is finite and within
+    :data:`MAX_REPLY_COORDINATE` in every coordinate."""
+    a = np.asarray(xyz, dtype=float)
+    if not np.isfinite(a).all():
+        raise MappingError(NOT_FINITE)
+    k = int(np.argmax(np.abs(a)))
+    if abs(a[k]) > MAX_REPLY_COORDINATE:
+        raise MappingError(f"the pixel maps to {'xyz'[k]} = {a[k]:.3g} {units}, beyond {MAX_REPLY_COORDINATE:g} "
+                           f"{units} (far outside the calibrated area); it cannot be mapped")
 
 
 class RequestError(Exception):
@@ -133,8 +149,7 @@ def map_point(cal: Calibration, u: float, v: float, rz: Optional[float], z: Opti
     height): :meth:`Calibration.map` and :meth:`Calibration.inside`, as ``POST
     /api/calibrations/{id}/map`` computes them."""
     xyz = cal.map((u, v), z, rz)
-    if not np.isfinite(xyz).all():
-        raise MappingError(NOT_FINITE)
+    check_mapped(xyz, cal.units)
     inside = bool(cal.inside(np.array([[u, v]]))[0])
     return float(xyz[0]), float(xyz[1]), float(xyz[2]), inside
 
@@ -420,10 +435,12 @@ class RobotLink:
                     pass
                 else:
                     for it, row, flag in zip(items, xyz.tolist(), inside.tolist()):
-                        if all(math.isfinite(c) for c in row):
-                            it[5].set_result((row[0], row[1], row[2], bool(flag)))
+                        try:
+                            check_mapped(row, cal.units)
+                        except MappingError as exc:
+                            it[5].set_exception(exc)
                         else:
-                            it[5].set_exception(MappingError(NOT_FINITE))
+                            it[5].set_result((row[0], row[1], row[2], bool(flag)))
                     continue
             for it in items:
                 try:
