@@ -742,3 +742,56 @@ def test_a_state_that_cannot_be_evaluated_is_refused(tmp_path, cal_dict, points,
     refused(capsys, ["report", bad, "-o", tmp_path / "rep"], msg, tmp_path)
     (tmp_path / "t1.csv").write_bytes(paper_csv("calibration").read_bytes())
     refused(capsys, ["calibrate", tmp_path / "t1.csv", "--update", bad, "-o", tmp_path / "new.json"], msg, tmp_path)
+
+
+def _png(width, height, ihdr_crc_ok=True, with_data=True):
+    """A minimal 8-bit grayscale PNG declaring ``width x height`` (at most 10 rows of data)."""
+    import struct
+    import zlib
+
+    def chunk(kind, data, ok=True):
+        crc = zlib.crc32(kind + data) & 0xFFFFFFFF
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", crc if ok else crc ^ 1)
+    ihdr = struct.pack(">IIBBBBB", width, height, 8, 0, 0, 0, 0)
+    raw = b"".join(b"\x00" + b"\x80" * width for _ in range(min(height, 10)))
+    return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr, ihdr_crc_ok)
+            + (chunk(b"IDAT", zlib.compress(raw)) if with_data else b"") + chunk(b"IEND", b""))
+
+
+@pytest.mark.parametrize("name, data", [("0x0.png", _png(0, 0)), ("0x10.png", _png(0, 10)),
+                                        ("crc.png", _png(64, 64, ihdr_crc_ok=False)),
+                                        ("nodata.png", _png(64, 64, with_data=False))])
+def test_broken_png_headers_give_only_our_message(tmp_path, name, data):
+    # libpng printed "libpng error: Invalid IHDR data" (0 x 0), "IHDR: CRC error", and OpenCV
+    # "[ WARN:0@...] ... PNG input buffer is incomplete" on stderr beside our own line
+    img = tmp_path / name
+    img.write_bytes(data)
+    r = run_cli(["detect", img, "-o", tmp_path / "d.csv", "--quiet"])
+    assert r.returncode == 2, r.stderr
+    assert r.stderr.splitlines() == [f"{img}: unreadable image ({name}: cannot be read as an image)",
+                                     "eyetohand detect: 1 image(s) without a target (use --allow-missing to accept)"]
+
+
+def test_detect_radius_options_beyond_the_image(tmp_path, capsys):
+    # --max-radius 100000 on a 600 x 400 image asked OpenCV for a 240003 x 240003 kernel (14 GB:
+    # a traceback, or the process killed); --min-radius 1e6 shrank the image to nothing
+    # (cv2.error traceback).  Now the first finds the circle as the default does, the second is
+    # one line.
+    import cv2
+    from eyetohand.simulate.render import render_target
+    img, _ = render_target(shape=(400, 600), center=(180.25, 140.5), radius=9.0, strip_angle=25.0, seed=3)
+    p = tmp_path / "im.png"
+    cv2.imwrite(str(p), img)
+    rows = {}
+    for extra in ([], ["--max-radius", "100000"], ["--max-radius", "1e308"]):
+        out = tmp_path / "d.csv"
+        assert main([str(a) for a in ["detect", p, "-o", out, "--quiet"] + extra]) == 0
+        rows[tuple(extra)] = out.read_text().splitlines()[1]
+    assert len(set(rows.values())) == 1, rows
+    u, v = (float(t) for t in rows[()].split(",")[1:3])
+    assert abs(u - 180.25) < 0.05 and abs(v - 140.5) < 0.05
+    capsys.readouterr()
+    refused(capsys, ["detect", p, "-o", tmp_path / "e.csv", "--min-radius", "1e6", "--max-radius", "1e7"],
+            "`min_radius` 1e+06 px is more than half the 600 x 400 px image; no whole circle that large fits in it",
+            None)
+    assert not (tmp_path / "e.csv").exists()

@@ -261,6 +261,17 @@ def _jpeg_size(data: bytes) -> tuple[int, int] | None:
     return None
 
 
+def _plausible_png(data: bytes) -> bool:
+    """False for a PNG that libpng would refuse with a message of its own on stderr (beside
+    ours): a header chunk whose CRC is wrong, or no image data chunk at all.  Not a PNG: True."""
+    if data[:8] != b"\x89PNG\r\n\x1a\n":
+        return True
+    if len(data) < 33 or data[12:16] != b"IHDR" or b"IDAT" not in data:
+        return False
+    import zlib
+    return zlib.crc32(data[12:29]) & 0xFFFFFFFF == int.from_bytes(data[29:33], "big")
+
+
 def read_image(path: str | Path, max_pixels: int | None = None) -> np.ndarray | None:
     """The image at ``path`` as read by OpenCV (any depth, grayscale or colour), or None.
 
@@ -276,7 +287,11 @@ def read_image(path: str | Path, max_pixels: int | None = None) -> np.ndarray | 
         return None
     if not raw:
         return None
+    if not _plausible_png(raw):
+        return None
     size = image_size(raw)
+    if size is not None and min(size) == 0:      # 0 x 0: nothing to decode (libpng would print its error)
+        return None
     if size is not None and size[0] * size[1] > limit:
         w, h = size
         shown = f"{w} x {h} pixels ({w * h / 1e6:.0f} megapixels)" if h > 1 else f"{w / 1e6:.0f} megapixels"
@@ -477,6 +492,12 @@ def detect_target(image: Any, polarity: str = "dark", min_radius: float = 5.0,
         max_radius = min(50.0, min(h, w) / 4)
     if not (0 < min_radius <= max_radius):
         raise InputError(f"need 0 < `min_radius` <= `max_radius`; got {min_radius} and {max_radius}")
+    if min_radius > min(h, w) / 2:                 # (the image shrunk by min_radius / 2.5 would be empty)
+        raise InputError(f"`min_radius` {min_radius:g} px is more than half the {w} x {h} px image; "
+                         "no whole circle that large fits in it")
+    # no circle seen in the image is larger than the image: the search's square kernel grows
+    # with max_radius (--max-radius 100000 asked OpenCV for 14 GB on a 600 x 400 image)
+    max_radius = max(min_radius, min(max_radius, float(max(h, w))))
     options = dict(min_radius=min_radius, max_radius=max_radius, min_contrast=min_contrast,
                    strip_ratio=strip_ratio, max_residual=max_residual)
     if polarity != "auto":
