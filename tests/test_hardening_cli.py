@@ -795,3 +795,27 @@ def test_detect_radius_options_beyond_the_image(tmp_path, capsys):
             "`min_radius` 1e+06 px is more than half the 600 x 400 px image; no whole circle that large fits in it",
             None)
     assert not (tmp_path / "e.csv").exists()
+
+
+@pytest.mark.parametrize("args, fragment", [
+    # --n-check 100000000 grew the process past 17 GB before anything was written
+    (["--n-check", "100000000"], "the number of points must be between 1 and 100000; got 100000000"),
+    (["--n-check", "-3"], "the number of points must be between 1 and 100000; got -3"),
+    (["--n", "100000000"], "the number of points must be between 1 and 100000; got 100000000"),
+    (["--grid", "10000x10000"], "grid 10000x10000 has 100000000 points; at most 100000 (what a pair file may hold)"),
+    (["--cell", "two-heights", "--n", "60000"], "120000 pairs over 2 heights; at most 100000"),
+    (["--tool-offset", "5", "3", "--poses", "1000000"], "n_poses must be between 0 and 100000; got 1000000"),
+    # NaN noise or offset gave "pair 0: u is nan", about a pair the user never wrote
+    (["--pixel-noise", "nan"], "noise levels must be finite and >= 0; got pixel nan, robot 0.01"),
+    (["--tool-offset", "5", "3", "--arc", "nan"], "arc nan"),
+    (["--tool-offset", "nan", "3"], "the tool offset (2 numbers), arc and rz_ref must be finite; got offset (nan, 3.0)"),
+])
+def test_simulate_sizes_and_values_are_bounded(tmp_path, capsys, args, fragment):
+    refused(capsys, ["simulate", "-o", tmp_path / "sim"] + args, fragment, tmp_path)
+    assert not (tmp_path / "sim").exists()
+
+
+def test_simulate_at_the_row_limit_reads_back(tmp_path, capsys):
+    assert main(["simulate", "-o", str(tmp_path / "sim"), "--cell", "two-heights", "--n", "50000", "--n-check", "1"]) == 0
+    pairs = eh.load_pairs(tmp_path / "sim" / "calibration.csv")
+    assert len(pairs) == 100000 and len(pairs.heights()) == 2

@@ -33,6 +33,8 @@ MAX_ROWS = 100_000
 #: billion pixels across and 1e9 um is a kilometre; beyond it the fits' sums of squares
 #: overflow (1e200 squared is not a float) and every number they give is inf or NaN
 MAX_COORDINATE = 1e9
+#: lines of a table besides its header and rows (comments, blank lines) read before it is refused
+MAX_OTHER_LINES = 1000
 #: longest CSV field, characters (the csv module's default limit, which the reader keeps)
 MAX_FIELD = 131_072
 #: a number as written in a file: ASCII digits, '.', an exponent; no '_' (which Python's float()
@@ -215,7 +217,10 @@ def read_table(path: str | Path, required: Iterable[str], optional: Iterable[str
     path = Path(path)
     name = path.name
     text = read_input_text(path, what="file")
-    if text.count("\n") > MAX_ROWS + 1:           # before any parsing: a bounded amount of work
+    # before any parsing, a bounded amount of work; the header, comments ('# units: m', which
+    # PointPairs.to_csv writes) and blank lines are allowed for, so that a file of MAX_ROWS rows
+    # written here reads back; the rows themselves are counted once parsed, below
+    if text.count("\n") > MAX_ROWS + 1 + MAX_OTHER_LINES:
         raise InputError(f"{name}: has more than {MAX_ROWS} rows; a table may hold at most {MAX_ROWS} "
                          "(split it, or use a subset)")
     lines_txt = text.splitlines()

@@ -34,7 +34,7 @@ from typing import Any, Callable
 import numpy as np
 
 from ..errors import InputError
-from ..pairs import PointPairs, pairs_from_arrays
+from ..pairs import MAX_ROWS, PointPairs, pairs_from_arrays
 
 _UNIT_MM = {"mm": 1.0, "m": 1000.0}
 
@@ -323,10 +323,15 @@ class Cell:
         lo = np.array([cam.cx - f * (cam.width - 1) / 2, cam.cy - f * (cam.height - 1) / 2])
         hi = np.array([cam.cx + f * (cam.width - 1) / 2, cam.cy + f * (cam.height - 1) / 2])
         if n is not None:
+            if not 1 <= int(n) <= MAX_ROWS:      # more than a pair file may hold: unbounded memory
+                raise InputError(f"the number of points must be between 1 and {MAX_ROWS}; got {int(n)}")
             return lo + (hi - lo) * rng.random((int(n), 2))
         rows, cols = int(grid[0]), int(grid[1])
         if rows < 1 or cols < 1:
             raise InputError(f"grid must be at least 1x1; got {rows}x{cols}")
+        if rows * cols > MAX_ROWS:
+            raise InputError(f"grid {rows}x{cols} has {rows * cols} points; at most {MAX_ROWS} "
+                             "(what a pair file may hold)")
         if k:
             spacing = (hi - lo) / np.maximum(np.array([cols, rows]) - 1, 1)
             margin = np.minimum(lo, np.array([cam.width - 1.0, cam.height - 1.0]) - hi)
@@ -392,8 +397,8 @@ class Cell:
         sp = self.pixel_noise if pixel_noise is None else float(pixel_noise)
         sr = self.robot_noise if robot_noise is None else float(robot_noise)
         k = self.n_outliers if n_outliers is None else int(n_outliers)
-        if sp < 0 or sr < 0:
-            raise InputError("noise levels must be >= 0")
+        if not (0 <= sp < np.inf and 0 <= sr < np.inf):          # (NaN fails both)
+            raise InputError(f"noise levels must be finite and >= 0; got pixel {sp:g}, robot {sr:g}")
         rng = np.random.default_rng(seed)
         xyz_cmd = []
         for j, h in enumerate(hs):
@@ -401,6 +406,8 @@ class Cell:
             xyz_cmd.append(self.backproject(px, h))
         xyz_cmd = np.concatenate(xyz_cmd)
         N = len(xyz_cmd)
+        if N > MAX_ROWS:
+            raise InputError(f"{N} pairs over {len(hs)} heights; at most {MAX_ROWS} (what a pair file may hold)")
         if not 0 <= k <= N:
             raise InputError(f"n_outliers must be between 0 and {N}; got {k}")
         rnoise = rng.normal(0.0, sr, (N, 3)) if sr > 0 else np.zeros((N, 3))
@@ -457,9 +464,14 @@ class Cell:
         h = self.heights[0] if z is None else float(z)
         sp = self.pixel_noise if pixel_noise is None else float(pixel_noise)
         sr = self.robot_noise if robot_noise is None else float(robot_noise)
-        if n_poses < 0:
-            raise InputError("n_poses must be >= 0")
+        if not 0 <= n_poses <= MAX_ROWS:
+            raise InputError(f"n_poses must be between 0 and {MAX_ROWS}; got {n_poses}")
+        if not (0 <= sp < np.inf and 0 <= sr < np.inf):
+            raise InputError(f"noise levels must be finite and >= 0; got pixel {sp:g}, robot {sr:g}")
         o = np.asarray(offset, dtype=float)
+        if o.shape != (2,) or not np.isfinite(o).all() or not (np.isfinite(arc) and np.isfinite(rz_ref)):
+            raise InputError(f"the tool offset (2 numbers), arc and rz_ref must be finite; got offset {offset!r}, "
+                             f"arc {arc!r}, rz_ref {rz_ref!r}")
         rng = np.random.default_rng(seed)
         T_grid = self.backproject(self._pixels(rng, None, grid), h)
         F_grid = T_grid.copy()
