@@ -210,7 +210,15 @@ def test_bad_corners(corners, error, message):
     ({"rotation_poses": 3, "rotation_arc": 0}, r"`rotation_arc` must be in \(0, 360\]"),
     ({"model": "spline"}, "unknown model 'spline'; choose one of auto, paper"),
     ({"units": "ft"}, "unknown robot unit 'ft'"),
-    ({"trials": 0}, "`trials` must be a positive integer"),
+    ({"trials": 0}, "`trials` must be an integer from 1 to 1000; got 0"),
+    # found by fuzzing: --trials 1000000 ran for minutes, --heights '' was a StopIteration
+    # traceback, --heights nan planned at z = nan, --pixel-noise nan printed "rms nan mm"
+    ({"trials": 1000000}, "`trials` must be an integer from 1 to 1000; got 1000000"),
+    ({"heights": []}, r"`heights` must be finite numbers \(one or more\); got \[\]"),
+    ({"heights": [float("nan")]}, r"`heights` must be finite numbers \(one or more\); got \[nan\]"),
+    ({"model": "multiheight", "heights": [0.0, float("inf")]}, r"`heights` must be finite numbers"),
+    ({"pixel_noise": float("nan")}, r"noise levels must be finite and >= 0; got pixel nan, robot 0.01"),
+    ({"robot_noise": float("inf")}, r"noise levels must be finite and >= 0; got pixel 0.1, robot inf"),
     ({"image_size": (8, 8)}, "at least 16 x 16 px"),
 ])
 def test_bad_plan_arguments(kwargs, message):

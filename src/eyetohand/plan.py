@@ -99,6 +99,8 @@ FOCAL_PER_WIDTH = 1.2
 NOMINAL_K1 = -0.1
 PIXEL_NOISE = 0.1            # px, per coordinate
 ROBOT_NOISE_MM = 0.01        # mm, per coordinate
+#: most noise draws of the simulated check (each one a fit of the planned positions): bounded work
+MAX_TRIALS = 1000
 #: the error map: nodes along each side of the area
 MAP_NODES = 25
 #: default margin: this fraction of the shorter side
@@ -262,8 +264,8 @@ def nominal_cell(corners4: np.ndarray, heights: Sequence[float], lens: bool, uni
     offset = -(R @ centre[:2])
     cam = Camera(width=width, height=height, fx=f, fy=f, k1=NOMINAL_K1 if lens else 0.0, distance=distance)
     rn = ROBOT_NOISE_MM / scale if robot_noise is None else float(robot_noise)
-    if pixel_noise < 0 or rn < 0:
-        raise InputError("noise levels must be >= 0")
+    if not (0 <= pixel_noise < math.inf and 0 <= rn < math.inf):            # (NaN fails both)
+        raise InputError(f"noise levels must be finite and >= 0; got pixel {pixel_noise:g}, robot {rn:g}")
     return Cell(cam, mirrored=True, robot_rotation=rot, robot_offset=(float(offset[0]), float(offset[1])),
                 units="mm", heights=tuple(hs), pixel_noise=float(pixel_noise), robot_noise=rn * scale,
                 name="nominal camera above the area")
@@ -386,8 +388,8 @@ def evaluate(positions: Any, model: str, corners: Any, cell: Any = None, units: 
         raise InputError(f"`positions` must have shape (N, 3); got {xyz.shape}")
     if not np.isfinite(xyz).all():
         raise InputError(f"position {int(np.argwhere(~np.isfinite(xyz))[0, 0]) + 1} is not finite")
-    if isinstance(trials, bool) or not isinstance(trials, (int, np.integer)) or trials < 1:
-        raise InputError(f"`trials` must be a positive integer; got {trials!r}")
+    if isinstance(trials, bool) or not isinstance(trials, (int, np.integer)) or not 1 <= trials <= MAX_TRIALS:
+        raise InputError(f"`trials` must be an integer from 1 to {MAX_TRIALS}; got {trials!r}")
     if heights is None:                  # the package's one rule for what counts as one height
         from .pairs import PointPairs
         heights = PointPairs(np.zeros((len(xyz), 2)), xyz, tuple(map(str, range(len(xyz))))).heights()
@@ -620,6 +622,10 @@ def plan(corners: Any, model: str = "homography", grid: tuple[int, int] | None =
         raise InputError(f"unknown model {model!r}; choose one of auto, {', '.join(MODELS)}")
     cls = MODELS[kind]
     c4, shape = area_corners(corners)
+    if heights is not None:
+        heights = list(heights)
+        if not heights or not all(isinstance(h, (int, float, np.number)) and math.isfinite(h) for h in heights):
+            raise InputError(f"`heights` must be finite numbers (one or more); got {heights!r}")
     if cls.multi_height:
         if heights is None or len({float(h) for h in heights}) < 2:
             raise InputError(f"model {kind!r} maps at several heights: give two or more `heights` for the grid")
