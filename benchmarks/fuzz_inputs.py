@@ -39,7 +39,27 @@ SPECIAL = ["nan", "NaN", "inf", "-inf", "1e308", "-1e308", "1e309", "-0.0", "1e-
            "1_0", "--1", ".", "9" * 400, "1e30", "\x00", "1,5", "true", "\u0661"]
 VALUES = [None, True, 0, -1, 2 ** 70, 1e308, float("nan"), float("inf"), -0.0, 1e-320, "", "x", [], {}, [1],
           [1.0] * 3, "homography", "lens+rbf", 99, [[0, 0], [0, 0], [0, 0]], [0] * 100]
-NAN = re.compile(r"(?i)(?<![A-Za-z_])(inf|infinity|nan)(?![A-Za-z_])")
+#: NaN or infinity as JSON writes them (outside strings: an id may be the text "nan")
+JSON_NAN = re.compile(r'(?<![\w"])-?(NaN|Infinity)(?![\w"])')
+
+
+def _not_finite(body: str, json_file: bool) -> bool:
+    """A JSON file holding NaN or Infinity, or a CSV on stdout (``eyetohand map``) with a value
+    that is not finite in its x, y or z column."""
+    if json_file:
+        return bool(JSON_NAN.search(re.sub(r'"(?:[^"\\]|\\.)*"', '""', body)))
+    import csv
+    rows = list(csv.reader(io.StringIO(body)))
+    if not rows or not {"x", "y", "z"} <= set(rows[0]):
+        return False
+    cols = [rows[0].index(c) for c in ("x", "y", "z")]
+    for r in rows[1:]:
+        try:
+            if not all(np.isfinite(float(r[j])) for j in cols):
+                return True
+        except (ValueError, IndexError):
+            return True
+    return False
 
 
 class _Timeout(BaseException):
@@ -89,7 +109,7 @@ def run_cli(argv: list, protect: Path | None = None, outputs: tuple = (), timeou
     if rc in (0, 1) and not exc:
         for o in outputs:
             body = out.getvalue() if o == "-" else (Path(o).read_text(errors="replace") if Path(o).is_file() else "")
-            if NAN.search(body):
+            if _not_finite(body, json_file=o != "-"):
                 problems.append(f"NaN or inf written to {o}")
     if time.monotonic() - t0 > timeout / 2:
         problems.append(f"took {time.monotonic() - t0:.0f} s")
@@ -113,8 +133,12 @@ def mutate_json(d: dict, rng: np.random.Generator) -> str:
     parent = d
     for k in p[:-1]:
         parent = parent[k]
-    key, op = p[-1], int(rng.integers(5))
+    key, op = p[-1], int(rng.integers(6))
     where = ".".join(map(str, p))
+    if op == 5 and isinstance(parent[key], (int, float)) and not isinstance(parent[key], bool):
+        factor = float(rng.choice([0.0, -1.0, 1e-10, 1e10, 1e200]))
+        parent[key] = parent[key] * factor
+        return f"{where} times {factor:g}"
     if op == 0 and isinstance(parent, dict):
         del parent[key]
         return f"{where} deleted"
@@ -131,6 +155,17 @@ def mutate_json(d: dict, rng: np.random.Generator) -> str:
 
 def mutate_csv(text: str, rng: np.random.Generator) -> str:
     lines = text.splitlines()
+    if rng.random() < 0.3:                       # a whole column scaled: huge, subnormal, all equal
+        head = lines[1].split(",")
+        group = [[head.index("u"), head.index("v")], [head.index("x"), head.index("y")], [head.index("z")]]
+        cols = group[int(rng.integers(3))]
+        factor = float(rng.choice([1e200, 1e-320, 1e-300]))
+        for i in range(2, len(lines)):
+            cells = lines[i].split(",")
+            for j in cols:
+                cells[j] = repr(float(cells[j]) * factor)
+            lines[i] = ",".join(cells)
+        return "\n".join(lines) + "\n"
     if rng.random() < 0.5:                       # a cell replaced by a special value
         i = int(rng.integers(2, len(lines)))
         cells = lines[i].split(",")
@@ -180,10 +215,12 @@ def main(argv: list[str] | None = None) -> int:
         f.write_bytes(mutate_csv(base, rng).encode("utf-8", "surrogateescape"))
         label = f"pairs mutation {i}"
         shutil.copy(work / "cal-homography.json", out)
-        for argv, o in ((["calibrate", f, "-o", out, "--model", "homography", "--optimizer", "none", "--quiet"], out),
-                        (["verify", work / "cal-homography.json", f], "-"),
+        model = "auto" if i % 4 == 0 else "homography"       # the model choice fits every candidate
+        for argv, o in ((["calibrate", f, "-o", out, "--model", model, "--optimizer", "none", "--quiet"], out),
+                        (["verify", work / "cal-homography.json", f], None),
                         (["map", work / "cal-multiheight-lens.json", f], "-")):
-            findings += [(f"{argv[0]} on {label}", p) for p in run_cli(argv, protect=out, outputs=(o,))]
+            findings += [(f"{argv[0]} on {label}", p)
+                         for p in run_cli(argv, protect=out, outputs=() if o is None else (o,))]
     dicts = {k: json.loads((work / f"cal-{k}.json").read_text()) for k in cals}
     for i in range(args.n):
         kind = list(dicts)[i % len(dicts)]
@@ -194,8 +231,8 @@ def main(argv: list[str] | None = None) -> int:
         label = f"{kind} file with {what}"
         for argv, o in ((["map", f, work / "pts.csv"], "-"),
                         (["export", f, "--format", "json", "-o", work / "e.json"], work / "e.json"),
-                        (["verify", f, work / "pairs.csv"], "-")):
-            findings += [(f"{argv[0]} on {label}", p) for p in run_cli(argv, outputs=(o,))]
+                        (["verify", f, work / "pairs.csv"], None)):
+            findings += [(f"{argv[0]} on {label}", p) for p in run_cli(argv, outputs=() if o is None else (o,))]
     kinds: dict[str, list[str]] = {}
     for label, p in findings:
         kinds.setdefault(p[:100], []).append(label)
