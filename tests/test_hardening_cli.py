@@ -8,6 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 import eyetohand as eh
@@ -819,3 +820,15 @@ def test_simulate_at_the_row_limit_reads_back(tmp_path, capsys):
     assert main(["simulate", "-o", str(tmp_path / "sim"), "--cell", "two-heights", "--n", "50000", "--n-check", "1"]) == 0
     pairs = eh.load_pairs(tmp_path / "sim" / "calibration.csv")
     assert len(pairs) == 100000 and len(pairs.heights()) == 2
+
+
+def test_lut_step_beyond_the_area(tmp_path, calfile, capsys):
+    # --step 1e308 put nodes at 1e308 px: the table's error estimate overflowed to inf and nan
+    hull = np.asarray(eh.Calibration.load(calfile).diagnostics["hull"])
+    extent = float((hull.max(axis=0) - hull.min(axis=0)).max())
+    refused(capsys, ["export", calfile, "--format", "lut", "--step", "1e308", "-o", tmp_path / "t.csv"],
+            f"`step` 1e+308 px is larger than the calibrated area (bounding box of the calibration pixels' convex "
+            f"hull), whose longer side is {extent:.4g} px", tmp_path)
+    assert main(["export", str(calfile), "--format", "lut", "--step", repr(extent), "-o", str(tmp_path / "t.csv")]) == 0
+    table = eh.export.read_lut(tmp_path / "t.csv")
+    assert table.step == extent and np.isfinite(table.x).all()

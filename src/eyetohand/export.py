@@ -482,6 +482,9 @@ def _lut(cal: Any, step: Any = 10.0, size: Any = None, z: Any = None) -> tuple[s
         hull = _hull(cal)
         lo, hi = hull.min(axis=0), hull.max(axis=0)
         area = "the calibrated area (bounding box of the calibration pixels' convex hull)"
+    extent = float(max(hi - lo))
+    if step > extent:             # --step 1e308: nodes at 1e308 px, the errors overflowed to nan and inf
+        raise InputError(f"`step` {step:g} px is larger than {area}, whose longer side is {extent:.4g} px")
     u0, v0 = (math.floor(lo[k] / step) * step for k in range(2))
     nu = int(math.ceil((hi[0] - u0) / step - 1e-9)) + 1
     nv = int(math.ceil((hi[1] - v0) / step - 1e-9)) + 1
