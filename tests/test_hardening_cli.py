@@ -832,3 +832,17 @@ def test_lut_step_beyond_the_area(tmp_path, calfile, capsys):
     assert main(["export", str(calfile), "--format", "lut", "--step", repr(extent), "-o", str(tmp_path / "t.csv")]) == 0
     table = eh.export.read_lut(tmp_path / "t.csv")
     assert table.step == extent and np.isfinite(table.x).all()
+
+
+@pytest.mark.parametrize("value", [None, float("nan"), "nan", True, float("inf")])
+def test_history_with_a_number_edited_away(tmp_path, calfile, capsys, value):
+    # a point's dy set to null, NaN or "nan" was read as nan: `history` printed it and plotted it
+    hist = tmp_path / "h.jsonl"
+    assert main(["verify", str(calfile), str(paper_csv("check")), "--history", str(hist)]) in (0, 1)
+    rec = json.loads(hist.read_text())
+    rec["points"][3]["dy"] = value
+    hist.write_text(json.dumps(rec) + "\n")
+    capsys.readouterr()
+    refused(capsys, ["history", hist], f"h.jsonl line 1: points[3].dy must be a finite number; got {value!r}", tmp_path)
+    # and verify refuses to append to it: the file stays as it is
+    refused(capsys, ["verify", calfile, paper_csv("check"), "--history", hist], "points[3].dy", tmp_path)

@@ -382,8 +382,21 @@ class Verification:
         if not isinstance(ver, int) or ver > SCHEMA_VERSION:
             raise InputError(f"{source}: verification schema version {ver!r}; this eyetohand reads up to "
                              f"{SCHEMA_VERSION}")
+        pts = d.get("points")
+        if not isinstance(pts, list) or not all(isinstance(p, dict) for p in pts):
+            raise InputError(f"{source}: 'points' must be a list of objects")
+        # the numbers the table, the figure and the rms are made of: finite JSON numbers (a
+        # hand-edited null, NaN or "nan" in them was read as nan and printed as such)
+        for i, p in enumerate(pts):
+            for key in ("u", "v", "x", "y", "z", "dx", "dy", "dz"):
+                v = p.get(key)
+                if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or abs(v) > 1e300:
+                    raise InputError(f"{source}: points[{i}].{key} must be a finite number; got {v!r:.40}")
+        for key in ("rms", "max", "tolerance"):
+            v = d.get(key)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or abs(v) > 1e300:
+                raise InputError(f"{source}: {key!r} must be a finite number; got {v!r:.40}")
         try:
-            pts = d["points"]
             nan = float("nan")
             f = lambda v: nan if v is None else float(v)        # noqa: E731
             return cls(
