@@ -685,3 +685,15 @@ def test_a_pixel_mapped_beyond_the_reply_limit_is_refused(link, cals):
     got = asyncio.run_coroutine_threadsafe(together(), link.loop).result(10)
     assert isinstance(got[1], eh.errors.MappingError) and str(got[1]) == want[4:]
     assert np.array_equal(got[0][:3], cal.map([700.0, 800.0])) and np.array_equal(got[2][:3], cal.map([701.0, 800.0]))
+
+
+def test_a_token_of_control_bytes_is_shown_short(link):
+    # 100 NUL bytes were echoed as 400 characters of escapes: a 234-byte reply, over RAPID's 80
+    c = link.connect()
+    c.send(b"\x00" * 100 + b"\n")
+    reply = c.reply()
+    assert reply == "ERR unknown command '" + "\\x00" * 10 + "...'; send MAP, MAPT, MAPZ, MAPZT, PING, AUTH or QUIT"
+    long_key = c.ask("MAP " + "k" * 500 + " 700 800")
+    assert long_key == "ERR unknown cell or calibration '" + "k" * 40 + "...'" and len(long_key) < 80
+    assert c.ask("PING") == "PONG"
+    c.close()

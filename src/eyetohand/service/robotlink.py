@@ -115,7 +115,9 @@ class RequestError(Exception):
 
 def _show(token: str) -> str:
     """A request token for an error message (quoted, at most 40 characters)."""
-    return repr(token if len(token) <= 40 else token[:40] + "...")
+    # cut by its printed length: 100 NUL bytes are 400 characters of escapes (a 234-byte reply)
+    shown = repr(token)
+    return shown if len(shown) <= 42 else shown[:41] + "...'"
 
 
 def parse_number(name: str, token: str) -> float:
