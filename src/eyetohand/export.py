@@ -511,7 +511,9 @@ def _lut(cal: Any, step: Any = 10.0, size: Any = None, z: Any = None) -> tuple[s
     ref = cal.map(probes, np.full(len(probes), zz) if cal.model.multi_height else None)[:, :2]
     err = np.linalg.norm(table.map(probes)[:, :2] - ref, axis=1)
     e_max, e_rms = float(err.max()), float(np.sqrt(np.mean(err ** 2)))
-    e_in = float(err[cell_inside].max()) if cell_inside.any() else float("nan")
+    # None when no cell has its four nodes inside the calibrated area (was nan, written as such)
+    e_in = float(err[cell_inside].max()) if cell_inside.any() else None
+    none_inside = "none (no cell has its four nodes inside the calibrated area)"
     u = cal.units
     head = [
         "# eyetohand lookup table: pixel (u, v) -> robot (x, y, z); interpolate bilinearly between the four "
@@ -530,7 +532,7 @@ def _lut(cal: Any, step: Any = 10.0, size: Any = None, z: Any = None) -> tuple[s
         f"# area = {area}",
         f"# interpolation_error_max = {e_max:.3e}",
         f"# interpolation_error_rms = {e_rms:.3e}",
-        f"# interpolation_error_max_inside = {e_in:.3e}",
+        f"# interpolation_error_max_inside = {none_inside if e_in is None else format(e_in, '.3e')}",
         "# interpolation_error = 2-norm of (x, y) of the table interpolated bilinearly against the model, at "
         "every cell centre and cell-edge midpoint (the _inside value over the cells whose four nodes are "
         "inside the calibrated area), in units",
@@ -542,7 +544,9 @@ def _lut(cal: Any, step: Any = 10.0, size: Any = None, z: Any = None) -> tuple[s
     lines = [f"lookup table of model {cal.model.kind}: {nu} x {nv} nodes every {step:g} px over {area}, "
              f"z = {zz:g} {u}",
              f"bilinear interpolation error (at cell centres and edge midpoints): max {e_max:.3g} {u}, "
-             f"rms {e_rms:.3g} {u}; inside the calibrated area max {e_in:.3g} {u}"]
+             f"rms {e_rms:.3g} {u}; "
+             + ("no cell has its four nodes inside the calibrated area" if e_in is None
+                else f"inside the calibrated area max {e_in:.3g} {u}")]
     details = {"nu": nu, "nv": nv, "step": step, "u0": u0, "v0": v0, "interpolation_error_max": e_max,
                "interpolation_error_rms": e_rms, "interpolation_error_max_inside": e_in}
     return text, lines, details
