@@ -546,3 +546,21 @@ def test_kill_9_then_restart_reports_the_job_interrupted(tmp_path, records):
     finally:
         proc.terminate()
         proc.wait(10)
+
+
+def test_huge_and_subnormal_coordinates_are_422_not_500(client, data_dir, records):
+    # robot x, y times 1e200 were a 500 "internal error (ZeroDivisionError)" from the model
+    # choice; found by fuzzing (docs/conventions.md, "Hostile inputs")
+    big = [{**r, "x": r["x"] * 1e200, "y": r["y"] * 1e200} for r in records]
+    r = client.post("/api/calibrations", json={"pairs": big, "model": "auto"})
+    assert r.status_code == 422, r.text
+    assert r.json()["detail"] == (f"request: pairs[0].x is {records[0]['x'] * 1e200:g}; coordinates larger than "
+                                  "1e+09 robot units in magnitude are not read")
+    tiny = [{**r, "u": 1e-320 * (i + 1), "v": 1e-320 * (i * i + 1)} for i, r in enumerate(records)]
+    r = client.post("/api/calibrations", json={"pairs": tiny, "model": "similarity", "optimizer": "none"})
+    assert r.status_code == 422, r.text
+    assert "model 'similarity' needs pairs at different places; the pixels span only" in r.json()["detail"]
+    r = client.post("/api/pairs/parse", json={"text": "u,v,x,y,z\n1e200,2,3,4,5\n", "name": "x.csv"})
+    assert r.status_code == 422
+    assert r.json()["detail"] == "x.csv line 2: column 'u' is 1e+200; coordinates larger than 1e+09 px in magnitude are not read"
+    nothing_stored(client, data_dir)
