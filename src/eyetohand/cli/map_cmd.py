@@ -22,9 +22,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def read_points(path: str) -> tuple[list[str] | None, np.ndarray, dict[str, np.ndarray]]:
-    """(ids or None, uv (N, 2), optional columns) from a CSV with u,v[,z][,rz][,angle][,id];
-    the optional columns present are in the dict, each (N,)."""
+def read_points(path: str) -> tuple[list[str] | None, np.ndarray, dict[str, np.ndarray], list[int]]:
+    """(ids or None, uv (N, 2), optional columns, file line of each point) from a CSV with
+    u,v[,z][,rz][,angle][,id]; the optional columns present are in the dict, each (N,)."""
     from ..pairs import parse_number, read_table
     from pathlib import Path
     cols, lines, _ = read_table(path, ("u", "v"), ("z", "rz", "angle", "id"))
@@ -34,7 +34,7 @@ def read_points(path: str) -> tuple[list[str] | None, np.ndarray, dict[str, np.n
     extra = {c: np.array([parse_number(cols[c][i], f"{name} line {lines[i]}", c) for i in range(len(lines))])
              for c in ("z", "rz", "angle") if c in cols}
     ids = [s.strip() for s in cols["id"]] if "id" in cols else None
-    return ids, uv, extra
+    return ids, uv, extra, lines
 
 
 def warn_outside(inside: np.ndarray) -> None:
@@ -62,9 +62,16 @@ def run(args: argparse.Namespace) -> int:
     from pathlib import Path
     if Path(args.points).suffix.lower() in IMAGE_EXTENSIONS:
         return map_image(cal, args)
-    ids, uv, extra = read_points(args.points)
+    ids, uv, extra, lines = read_points(args.points)
     z, rz, angle = extra.get("z"), extra.get("rz"), extra.get("angle")
     xyz = cal.map(uv, z, rz=rz)
+    if not np.isfinite(xyz).all():
+        # (a lens model's undistortion has no answer far outside the image: nan was written, exit 0)
+        from ..errors import MappingError
+        i = int(np.argwhere(~np.isfinite(xyz))[0, 0])
+        raise MappingError(f"{Path(args.points).name} line {lines[i]}: pixel ({uv[i, 0]:g}, {uv[i, 1]:g}) maps to a "
+                           "position that is not finite (far outside the calibrated area, where the model has no "
+                           "answer); it cannot be mapped")
     robot_angle = cal.robot_angle(uv, angle, z) if angle is not None else None
     inside = cal.inside(uv)
     from ..formatting import csv_decimals
