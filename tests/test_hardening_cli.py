@@ -870,3 +870,24 @@ def test_map_refuses_a_pixel_the_model_cannot_map(tmp_path, capsys):
             "pts.csv line 3: pixel (1e+09, 800) maps to a position that is not finite (far outside the calibrated "
             "area, where the model has no answer); it cannot be mapped", tmp_path)
     assert out.read_text() == "precious"
+
+
+@pytest.mark.parametrize("flag", ["--csv", "--plot", "--history"])
+def test_verify_outputs_over_its_inputs(tmp_path, calfile, capsys, flag):
+    # `verify cal.json check.csv --csv check.csv` replaced the fresh pairs with the table of their
+    # errors (exit status 0); --plot and --history onto an input did the same
+    check = tmp_path / "check.csv"
+    check.write_bytes(paper_csv("check").read_bytes())
+    refused(capsys, ["verify", calfile, check, flag, check], f"{check}: is also an input file ({check})", tmp_path)
+    refused(capsys, ["verify", calfile, check, flag, calfile], f"{calfile}: is also an input file ({calfile})",
+            tmp_path)
+
+
+def test_verify_history_is_not_also_its_csv_and_history_plot_not_its_file(tmp_path, calfile, capsys):
+    check = tmp_path / "check.csv"
+    check.write_bytes(paper_csv("check").read_bytes())
+    hist = tmp_path / "h.jsonl"
+    assert main(["verify", str(calfile), str(check), "--history", str(hist)]) in (0, 1)
+    capsys.readouterr()
+    refused(capsys, ["verify", calfile, check, "--history", hist, "--csv", hist], "is also an input file", tmp_path)
+    refused(capsys, ["history", hist, "--plot", hist], f"{hist}: is also an input file ({hist})", tmp_path)

@@ -19,8 +19,11 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from ..calibration import Calibration
     from ..errors import InputError
-    from ..io import atomic_write_bytes
+    from ..io import atomic_write_bytes, check_output
     from ..verify import calibration_key, plot_history, read_history
+
+    if args.plot:
+        check_output(args.plot, (args.file, args.calibration))
 
     records = read_history(args.file)
     if args.calibration:

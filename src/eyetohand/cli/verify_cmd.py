@@ -107,11 +107,17 @@ def report_lines(v: Any) -> list[str]:
 
 def run(args: argparse.Namespace) -> int:
     from ..calibration import Calibration
-    from ..io import atomic_write_bytes, atomic_write_text
+    from ..io import atomic_write_bytes, atomic_write_text, check_output
     from ..pairs import load_pairs
     from ..verify import append_history, plot_verification, read_history, verify
     from pathlib import Path
 
+    # the outputs, before any work: none may be an input (`--csv check.csv` replaced the fresh
+    # pairs with the table of their errors) or another of the outputs
+    inputs = (args.calibration, args.pairs, args.detections, args.robot)
+    outs = [o for o in (args.csv, args.plot, args.history) if o]
+    for k, o in enumerate(outs):
+        check_output(o, inputs + tuple(outs[:k] + outs[k + 1:]))
     cal = Calibration.load(args.calibration)
     if args.detections or args.images:      # fresh images and their robot log, as for calibrate
         from ..workflow import pairs_for_cli
