@@ -891,3 +891,20 @@ def test_verify_history_is_not_also_its_csv_and_history_plot_not_its_file(tmp_pa
     capsys.readouterr()
     refused(capsys, ["verify", calfile, check, "--history", hist, "--csv", hist], "is also an input file", tmp_path)
     refused(capsys, ["history", hist, "--plot", hist], f"{hist}: is also an input file ({hist})", tmp_path)
+
+
+def test_detect_overlays_never_replace_the_images(tmp_path, capsys):
+    # `detect imgs --overlay imgs` replaced every calibration image with its overlay (exit 0)
+    import cv2
+    from eyetohand.simulate.render import render_target
+    imgs = tmp_path / "imgs"
+    imgs.mkdir()
+    for k in range(2):
+        img, _ = render_target(shape=(200, 300), center=(100.0 + 50 * k, 90.0), radius=9.0, seed=k)
+        cv2.imwrite(str(imgs / f"im{k}.png"), img)
+    refused(capsys, ["detect", imgs, "-o", tmp_path / "d.csv", "--overlay", imgs, "--quiet"],
+            f"{imgs / 'im0.png'}: the overlay would replace the input image {imgs / 'im0.png'}; choose another "
+            "--overlay folder", tmp_path)
+    assert not (tmp_path / "d.csv").exists()
+    assert main([str(a) for a in ["detect", imgs, "-o", tmp_path / "d.csv", "--overlay", tmp_path / "ov", "--quiet"]]) == 0
+    assert sorted(p.name for p in (tmp_path / "ov").iterdir()) == ["im0.png", "im1.png"]

@@ -32,6 +32,7 @@ from __future__ import annotations
 import csv
 import io
 import math
+import os
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path, PurePosixPath
@@ -147,11 +148,34 @@ def write_detections(path: str | Path, results: Sequence[tuple[Path | str, Detec
     atomic_write_text(path, detections_csv(results))
 
 
+def check_overlay_folder(folder: str | Path, images: Sequence[str | Path]) -> None:
+    """InputError when an overlay :func:`write_overlays` may write into ``folder`` is one of
+    ``images`` (``detect imgs/ --overlay imgs/`` replaced every image with its overlay)."""
+    folder = Path(folder)
+    stems: dict[str, int] = {}
+    for p in images:
+        stems[Path(p).stem] = stems.get(Path(p).stem, 0) + 1
+    for p in images:
+        stem = Path(p).stem
+        for k in range(1, stems[stem] + 1):
+            target = folder / (f"{stem}.png" if k == 1 else f"{stem}-{k}.png")
+            try:
+                same = target.exists() and os.path.samefile(target, p)
+            except OSError:
+                same = False
+            if same:
+                raise InputError(f"{target}: the overlay would replace the input image {p}; choose another "
+                                 "--overlay folder")
+
+
 def write_overlays(folder: str | Path, results: Sequence[tuple[Path, Detection]]) -> list[Path]:
     """A PNG per image in ``folder`` with its detection drawn (``<stem>.png``;
-    ``<stem>-2.png``... when two images share a stem).  Unreadable images get none."""
+    ``<stem>-2.png``... when two images share a stem).  Unreadable images get none; an overlay
+    that would replace one of the images is an InputError before anything is written
+    (:func:`check_overlay_folder`)."""
     import cv2
     from .detect import read_image
+    check_overlay_folder(folder, [p for p, _ in results])
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     written: list[Path] = []

@@ -39,12 +39,14 @@ def run(args: argparse.Namespace) -> int:
     from ..detect import UNREADABLE
     from ..errors import InputError
     from ..io import check_output
-    from ..workflow import detect_images, list_images, write_detections, write_overlays
+    from ..workflow import check_overlay_folder, detect_images, list_images, write_detections, write_overlays
 
     if args.max_megapixels is not None and not 0 < args.max_megapixels < 1e9:
         raise InputError(f"--max-megapixels must be a positive number of megapixels; got {args.max_megapixels:g}")
     paths = list_images(args.images)
     check_output(args.output, paths)
+    if args.overlay:
+        check_overlay_folder(args.overlay, paths)
     extra = {} if args.max_megapixels is None else {"max_pixels": int(args.max_megapixels * 1e6)}
     results = detect_images(paths, progress=not args.quiet, polarity=args.polarity,
                             min_radius=args.min_radius, max_radius=args.max_radius, **extra)
