@@ -8,6 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 import eyetohand as eh
@@ -662,3 +663,248 @@ def test_root_replacing_a_users_file_keeps_its_owner(tmp_path):
     atomic_write_text(out, "new")
     st = out.stat()
     assert (st.st_uid, st.st_gid, stat.S_IMODE(st.st_mode)) == (1234, 5678, 0o664)
+
+
+# --------------------------------------------------------------------------- found by fuzzing (docs/errors.md)
+
+def _table1_with(tmp_path, row, col, value):
+    """Table 1 as a CSV with the cell on file line ``row + 1`` (the header is line 1), column
+    ``col``, replaced by ``value``."""
+    lines = paper_csv("calibration").read_text().splitlines()
+    head = [c.strip().lower() for c in lines[0].split(",")]
+    cells = lines[row].split(",")
+    cells[head.index(col)] = value
+    lines[row] = ",".join(cells)
+    p = tmp_path / "t.csv"
+    p.write_text("\n".join(lines) + "\n")
+    return p
+
+
+@pytest.mark.parametrize("value", ["1e200", "-1e308", "1.5e9"])
+def test_coordinates_beyond_the_limit_are_refused(tmp_path, calfile, capsys, value):
+    # robot x = 1e200: the fit's normalisation (1 / rms) underflowed to 0 and `calibrate --model
+    # auto` died of a ZeroDivisionError; x = 1e308 made `verify` print nan and inf
+    from eyetohand.pairs import MAX_COORDINATE
+    assert MAX_COORDINATE == 1e9
+    pairs = _table1_with(tmp_path, 3, "x", value)
+    out = tmp_path / "c.json"
+    out.write_text("precious")
+    msg = f"t.csv line 4: column 'x' is {float(value):g}; coordinates larger than 1e+09 mm in magnitude are not read"
+    assert refused(capsys, ["calibrate", pairs, "-o", out], msg, tmp_path).endswith(msg)
+    assert out.read_text() == "precious"
+    refused(capsys, ["verify", calfile, pairs], msg, tmp_path)
+    # the same in a JSON pair file, named by element, and for a pixel
+    recs = eh.load_pairs(paper_csv("calibration")).to_records()
+    recs[2]["u"] = float(value)
+    js = tmp_path / "p.json"
+    js.write_text(json.dumps({"units": "mm", "pairs": recs}))
+    refused(capsys, ["calibrate", js, "-o", out],
+            f"p.json: pairs[2].u is {float(value):g}; coordinates larger than 1e+09 px in magnitude are not read",
+            tmp_path)
+    assert out.read_text() == "precious"
+
+
+def test_the_limit_itself_is_read(tmp_path):
+    from eyetohand.pairs import MAX_COORDINATE
+    p = eh.pairs_from_arrays([[0, 0], [MAX_COORDINATE, 0]], [[-MAX_COORDINATE, 0, 0], [1, 2, 0]])
+    assert p.uv[1, 0] == 1e9 and p.xyz[0, 0] == -1e9
+
+
+@pytest.mark.parametrize("model", ["homography", "similarity", "auto"])
+def test_subnormal_pixels_are_all_at_one_point(tmp_path, capsys, model):
+    # pixels 1e-320 .. 2e-318 apart: not collinear to the ratio test, but every fit's
+    # normalisation underflowed (the similarity fit died of a ZeroDivisionError)
+    lines = paper_csv("calibration").read_text().splitlines()
+    head = [c.strip().lower() for c in lines[0].split(",")]
+    iu, iv = head.index("u"), head.index("v")
+    for k in range(1, len(lines)):
+        cells = lines[k].split(",")
+        cells[iu], cells[iv] = repr(1e-320 * k), repr(1e-320 * k * k)
+        lines[k] = ",".join(cells)
+    p = tmp_path / "sub.csv"
+    p.write_text("\n".join(lines) + "\n")
+    msg = refused(capsys, ["calibrate", p, "-o", tmp_path / "c.json", "--model", model],
+                  "needs pairs at different places; the pixels span only", tmp_path)
+    assert "px (they are all at one point)" in msg
+    assert not (tmp_path / "c.json").exists()
+
+
+def test_a_state_that_cannot_be_evaluated_is_refused(tmp_path, cal_dict, points, capsys):
+    # a normalisation scale of 0 passed the state's type checks and divided by zero in every
+    # command that loads the file (map, export, verify, report, calibrate --update)
+    d = json.loads(json.dumps(cal_dict))
+    d["model"]["state"]["xy_norm"][0] = 0.0
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps(d))
+    msg = ("bad.json: the model cannot be evaluated on the stored pairs (ZeroDivisionError: float division by "
+           "zero); the file was edited or damaged")
+    refused(capsys, ["map", bad, points], msg, tmp_path)
+    refused(capsys, ["export", bad, "--format", "json", "-o", tmp_path / "e.json"], msg, tmp_path)
+    refused(capsys, ["report", bad, "-o", tmp_path / "rep"], msg, tmp_path)
+    (tmp_path / "t1.csv").write_bytes(paper_csv("calibration").read_bytes())
+    refused(capsys, ["calibrate", tmp_path / "t1.csv", "--update", bad, "-o", tmp_path / "new.json"], msg, tmp_path)
+
+
+def _png(width, height, ihdr_crc_ok=True, with_data=True):
+    """A minimal 8-bit grayscale PNG declaring ``width x height`` (at most 10 rows of data)."""
+    import struct
+    import zlib
+
+    def chunk(kind, data, ok=True):
+        crc = zlib.crc32(kind + data) & 0xFFFFFFFF
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", crc if ok else crc ^ 1)
+    ihdr = struct.pack(">IIBBBBB", width, height, 8, 0, 0, 0, 0)
+    raw = b"".join(b"\x00" + b"\x80" * width for _ in range(min(height, 10)))
+    return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr, ihdr_crc_ok)
+            + (chunk(b"IDAT", zlib.compress(raw)) if with_data else b"") + chunk(b"IEND", b""))
+
+
+@pytest.mark.parametrize("name, data", [("0x0.png", _png(0, 0)), ("0x10.png", _png(0, 10)),
+                                        ("crc.png", _png(64, 64, ihdr_crc_ok=False)),
+                                        ("nodata.png", _png(64, 64, with_data=False))])
+def test_broken_png_headers_give_only_our_message(tmp_path, name, data):
+    # libpng printed "libpng error: Invalid IHDR data" (0 x 0), "IHDR: CRC error", and OpenCV
+    # "[ WARN:0@...] ... PNG input buffer is incomplete" on stderr beside our own line
+    img = tmp_path / name
+    img.write_bytes(data)
+    r = run_cli(["detect", img, "-o", tmp_path / "d.csv", "--quiet"])
+    assert r.returncode == 2, r.stderr
+    assert r.stderr.splitlines() == [f"{img}: unreadable image ({name}: cannot be read as an image)",
+                                     "eyetohand detect: 1 image(s) without a target (use --allow-missing to accept)"]
+
+
+def test_detect_radius_options_beyond_the_image(tmp_path, capsys):
+    # --max-radius 100000 on a 600 x 400 image asked OpenCV for a 240003 x 240003 kernel (14 GB:
+    # a traceback, or the process killed); --min-radius 1e6 shrank the image to nothing
+    # (cv2.error traceback).  Now the first finds the circle as the default does, the second is
+    # one line.
+    import cv2
+    from eyetohand.simulate.render import render_target
+    img, _ = render_target(shape=(400, 600), center=(180.25, 140.5), radius=9.0, strip_angle=25.0, seed=3)
+    p = tmp_path / "im.png"
+    cv2.imwrite(str(p), img)
+    rows = {}
+    for extra in ([], ["--max-radius", "100000"], ["--max-radius", "1e308"]):
+        out = tmp_path / "d.csv"
+        assert main([str(a) for a in ["detect", p, "-o", out, "--quiet"] + extra]) == 0
+        rows[tuple(extra)] = out.read_text().splitlines()[1]
+    assert len(set(rows.values())) == 1, rows
+    u, v = (float(t) for t in rows[()].split(",")[1:3])
+    assert abs(u - 180.25) < 0.05 and abs(v - 140.5) < 0.05
+    capsys.readouterr()
+    refused(capsys, ["detect", p, "-o", tmp_path / "e.csv", "--min-radius", "1e6", "--max-radius", "1e7"],
+            "`min_radius` 1e+06 px is more than half the 600 x 400 px image; no whole circle that large fits in it",
+            None)
+    assert not (tmp_path / "e.csv").exists()
+
+
+@pytest.mark.parametrize("args, fragment", [
+    # --n-check 100000000 grew the process past 17 GB before anything was written
+    (["--n-check", "100000000"], "the number of points must be between 1 and 100000; got 100000000"),
+    (["--n-check", "-3"], "the number of points must be between 1 and 100000; got -3"),
+    (["--n", "100000000"], "the number of points must be between 1 and 100000; got 100000000"),
+    (["--grid", "10000x10000"], "grid 10000x10000 has 100000000 points; at most 100000 (what a pair file may hold)"),
+    (["--cell", "two-heights", "--n", "60000"], "120000 pairs over 2 heights; at most 100000"),
+    (["--tool-offset", "5", "3", "--poses", "1000000"], "n_poses must be between 0 and 100000; got 1000000"),
+    # NaN noise or offset gave "pair 0: u is nan", about a pair the user never wrote
+    (["--pixel-noise", "nan"], "noise levels must be finite and >= 0; got pixel nan, robot 0.01"),
+    (["--tool-offset", "5", "3", "--arc", "nan"], "arc nan"),
+    (["--tool-offset", "nan", "3"], "the tool offset (2 numbers), arc and rz_ref must be finite; got offset (nan, 3.0)"),
+])
+def test_simulate_sizes_and_values_are_bounded(tmp_path, capsys, args, fragment):
+    refused(capsys, ["simulate", "-o", tmp_path / "sim"] + args, fragment, tmp_path)
+    assert not (tmp_path / "sim").exists()
+
+
+def test_simulate_at_the_row_limit_reads_back(tmp_path, capsys):
+    assert main(["simulate", "-o", str(tmp_path / "sim"), "--cell", "two-heights", "--n", "50000", "--n-check", "1"]) == 0
+    pairs = eh.load_pairs(tmp_path / "sim" / "calibration.csv")
+    assert len(pairs) == 100000 and len(pairs.heights()) == 2
+
+
+def test_lut_step_beyond_the_area(tmp_path, calfile, capsys):
+    # --step 1e308 put nodes at 1e308 px: the table's error estimate overflowed to inf and nan
+    hull = np.asarray(eh.Calibration.load(calfile).diagnostics["hull"])
+    extent = float((hull.max(axis=0) - hull.min(axis=0)).max())
+    refused(capsys, ["export", calfile, "--format", "lut", "--step", "1e308", "-o", tmp_path / "t.csv"],
+            f"`step` 1e+308 px is larger than the calibrated area (bounding box of the calibration pixels' convex "
+            f"hull), whose longer side is {extent:.4g} px", tmp_path)
+    assert main(["export", str(calfile), "--format", "lut", "--step", repr(extent), "-o", str(tmp_path / "t.csv")]) == 0
+    from eyetohand.export import read_lut
+    table = read_lut(tmp_path / "t.csv")
+    assert table.step == extent and np.isfinite(table.x).all()
+    # no cell of so coarse a table lies wholly inside the hull: said so, not written as nan
+    text = (tmp_path / "t.csv").read_text()
+    assert "# interpolation_error_max_inside = none (no cell has its four nodes inside the calibrated area)" in text
+    assert "nan" not in text.lower()
+
+
+@pytest.mark.parametrize("value", [None, float("nan"), "nan", True, float("inf")])
+def test_history_with_a_number_edited_away(tmp_path, calfile, capsys, value):
+    # a point's dy set to null, NaN or "nan" was read as nan: `history` printed it and plotted it
+    hist = tmp_path / "h.jsonl"
+    assert main(["verify", str(calfile), str(paper_csv("check")), "--history", str(hist)]) in (0, 1)
+    rec = json.loads(hist.read_text())
+    rec["points"][3]["dy"] = value
+    hist.write_text(json.dumps(rec) + "\n")
+    capsys.readouterr()
+    refused(capsys, ["history", hist], f"h.jsonl line 1: points[3].dy must be a finite number; got {value!r}", tmp_path)
+    # and verify refuses to append to it: the file stays as it is
+    refused(capsys, ["verify", calfile, paper_csv("check"), "--history", hist], "points[3].dy", tmp_path)
+
+
+def test_map_refuses_a_pixel_the_model_cannot_map(tmp_path, capsys):
+    # a pixel at u = 1e9 through the pinhole model (its undistortion has no answer there): `map`
+    # wrote x, y = nan with exit status 0; now one line naming the line of the points file
+    from eyetohand.simulate import CELLS
+    pairs, _ = CELLS["paper-like"]().calibration_pairs(seed=1)
+    cal = eh.calibrate(pairs, model="pinhole-k1", optimizer="none")
+    assert not np.isfinite(cal.map([[1e9, 800.0]])).all()              # the library's own answer
+    cfile = tmp_path / "cal.json"
+    cal.save(cfile)
+    pts = tmp_path / "pts.csv"
+    pts.write_text("id,u,v\na,700,800\nb,1e9,800\n")
+    out = tmp_path / "out.csv"
+    out.write_text("precious")
+    refused(capsys, ["map", cfile, pts, "-o", out],
+            "pts.csv line 3: pixel (1e+09, 800) maps to a position that is not finite (far outside the calibrated "
+            "area, where the model has no answer); it cannot be mapped", tmp_path)
+    assert out.read_text() == "precious"
+
+
+@pytest.mark.parametrize("flag", ["--csv", "--plot", "--history"])
+def test_verify_outputs_over_its_inputs(tmp_path, calfile, capsys, flag):
+    # `verify cal.json check.csv --csv check.csv` replaced the fresh pairs with the table of their
+    # errors (exit status 0); --plot and --history onto an input did the same
+    check = tmp_path / "check.csv"
+    check.write_bytes(paper_csv("check").read_bytes())
+    refused(capsys, ["verify", calfile, check, flag, check], f"{check}: is also an input file ({check})", tmp_path)
+    refused(capsys, ["verify", calfile, check, flag, calfile], f"{calfile}: is also an input file ({calfile})",
+            tmp_path)
+
+
+def test_verify_history_is_not_also_its_csv_and_history_plot_not_its_file(tmp_path, calfile, capsys):
+    check = tmp_path / "check.csv"
+    check.write_bytes(paper_csv("check").read_bytes())
+    hist = tmp_path / "h.jsonl"
+    assert main(["verify", str(calfile), str(check), "--history", str(hist)]) in (0, 1)
+    capsys.readouterr()
+    refused(capsys, ["verify", calfile, check, "--history", hist, "--csv", hist], "is also an input file", tmp_path)
+    refused(capsys, ["history", hist, "--plot", hist], f"{hist}: is also an input file ({hist})", tmp_path)
+
+
+def test_detect_overlays_never_replace_the_images(tmp_path, capsys):
+    # `detect imgs --overlay imgs` replaced every calibration image with its overlay (exit 0)
+    import cv2
+    from eyetohand.simulate.render import render_target
+    imgs = tmp_path / "imgs"
+    imgs.mkdir()
+    for k in range(2):
+        img, _ = render_target(shape=(200, 300), center=(100.0 + 50 * k, 90.0), radius=9.0, seed=k)
+        cv2.imwrite(str(imgs / f"im{k}.png"), img)
+    refused(capsys, ["detect", imgs, "-o", tmp_path / "d.csv", "--overlay", imgs, "--quiet"],
+            f"{imgs / 'im0.png'}: the overlay would replace the input image {imgs / 'im0.png'}; choose another "
+            "--overlay folder", tmp_path)
+    assert not (tmp_path / "d.csv").exists()
+    assert main([str(a) for a in ["detect", imgs, "-o", tmp_path / "d.csv", "--overlay", tmp_path / "ov", "--quiet"]]) == 0
+    assert sorted(p.name for p in (tmp_path / "ov").iterdir()) == ["im0.png", "im1.png"]
