@@ -731,13 +731,13 @@ def test_subnormal_pixels_are_all_at_one_point(tmp_path, capsys, model):
 
 def test_a_state_that_cannot_be_evaluated_is_refused(tmp_path, cal_dict, points, capsys):
     # a normalisation scale of 0 passed the state's type checks and divided by zero in every
-    # command that loads the file (map, export, verify, report, calibrate --update)
+    # command that loads the file (map, export, verify, report, calibrate --update); the state check
+    # now names the field
     d = json.loads(json.dumps(cal_dict))
     d["model"]["state"]["xy_norm"][0] = 0.0
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps(d))
-    msg = ("bad.json: the model cannot be evaluated on the stored pairs (ZeroDivisionError: float division by "
-           "zero); the file was edited or damaged")
+    msg = "bad.json: 'model.state.xy_norm' of model 'homography' must start with a positive scale; got 0.0"
     refused(capsys, ["map", bad, points], msg, tmp_path)
     refused(capsys, ["export", bad, "--format", "json", "-o", tmp_path / "e.json"], msg, tmp_path)
     refused(capsys, ["report", bad, "-o", tmp_path / "rep"], msg, tmp_path)

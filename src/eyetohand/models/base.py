@@ -343,6 +343,10 @@ COMMON_STATE: dict[str, Any] = {"z0": "number", "z_tol": "number", "condition_nu
                                 "solve": "str"}
 
 
+#: state fields that are a normalisation ``[scale, centre...]``: the scale must be positive
+NORM_FIELDS = ("uv_norm", "xy_norm", "distortion_norm", "xyz_norm")
+
+
 def check_state(kind: str, state: Any, required: dict[str, Any], optional: dict[str, Any] | None = None) -> None:
     """CalibrationFileError unless the stored ``state`` of model ``kind`` holds every field of
     ``required`` and the fields of ``optional`` it holds are well-typed.
@@ -368,6 +372,8 @@ def check_state(kind: str, state: Any, required: dict[str, Any], optional: dict[
             if isinstance(typ, int) and not isinstance(typ, bool):
                 if not (isinstance(v, list) and len(v) == typ and all(finite(x) for x in v)):
                     raise CalibrationFileError(f"{where} must be a list of {typ} finite numbers")
+                if key in NORM_FIELDS and not v[0] > 0:
+                    raise CalibrationFileError(f"{where} must start with a positive scale; got {v[0]!r}")
             elif typ == "numbers":
                 if not (isinstance(v, list) and all(finite(x) for x in v)):
                     raise CalibrationFileError(f"{where} must be a list of finite numbers")
