@@ -51,6 +51,9 @@ import eyetohand as eh  # noqa: E402
 RESULTS = Path(__file__).parent / "results"
 IMAGE_SIZES = [(640, 480), (800, 600), (1280, 960), (1280, 1024), (1920, 1080), (2048, 1536), (1024, 1024)]
 N_CHECK = 200
+#: models also fitted by name on a scene above 1.5x the oracle (beside the candidates the choice scored)
+SINGLE_NAMED = ("homography", "lens-k1", "lens", "pinhole-k1", "pinhole", "lens-free")
+MULTI_NAMED = ("multiheight", "multiheight-k1", "multiheight-lens", "multiheight-pinhole-k1", "multiheight-pinhole")
 
 
 # ----------------------------------------------------------------------------- the generator
@@ -157,6 +160,7 @@ class Spec:
     noise_px: tuple[float, float] = (0.05, 0.3)
     noise_robot: tuple[float, float] = (0.002, 0.02)   # mm per coordinate
     outliers: tuple[int, int] = (0, 0)
+    aspect: float = 0.001                          # |fy / fx - 1| at most (square pixels: 0)
     rotation: bool = False
     fill: float = 0.85                             # part of the image the grid spans
     name: str = ""
@@ -191,7 +195,7 @@ def draw_camera(spec: Spec, rng: np.random.Generator) -> Camera:
         else:                                                        # strong wide-angle
             dist = np.array([rng.uniform(-0.4, -0.25), rng.uniform(0.06, 0.15), rng.normal(0, 1e-3),
                              rng.normal(0, 1e-3), rng.uniform(-0.03, 0.0)])
-    aspect = rng.uniform(0.995, 1.005)
+    aspect = 1.0 + rng.uniform(-1, 1) * spec.aspect
     cx = (W - 1) / 2 + rng.uniform(-1, 1) * spec.pp_off * W
     cy = (H - 1) / 2 + rng.uniform(-1, 1) * spec.pp_off * H
     K = np.array([[f, 0, cx], [0, f * aspect, cy], [0, 0, 1.0]])
@@ -305,6 +309,7 @@ def make_scene(spec: Spec, seed: int) -> Scene:
     if offset is not None:
         target[:, :2] += rz_mat(rz) @ offset
     uv = cam.project(target)
+    uv_true, xyz_true = uv.copy(), xyz.copy()
     uv += rng.normal(0, rng.uniform(*spec.noise_px), uv.shape)
     robot = xyz + rng.normal(0, rng.uniform(*spec.noise_robot) * units_scale, xyz.shape)
     n_out = int(rng.integers(spec.outliers[0], spec.outliers[1] + 1))
@@ -331,7 +336,7 @@ def make_scene(spec: Spec, seed: int) -> Scene:
     crz = rng.uniform(-180, 180, N_CHECK) if spec.rotation else None
     return Scene(spec.name, seed, cam, pairs, sorted(ids[i] for i in planted_idx), heights, cuv, cxyz, crz, offset,
                  {"size": cam.size, "f": float(cam.K[0, 0]), "dist": cam.dist.tolist(),
-                  "tilt": None, "n_pairs": len(uv), "n_heights": nh})
+                  "n_pairs": len(uv), "n_heights": nh, "uv_true": uv_true, "xyz_true": xyz_true})
 
 
 # ----------------------------------------------------------------------------- the references
@@ -438,6 +443,12 @@ def opencv_recipe(sc: Scene) -> dict:
     return {"xy": xy, "offset": o}
 
 
+def _command_error(sc: Scene, xyz: np.ndarray) -> float:
+    """rms x-y error of commanded positions ``xyz`` (N, 3) at the check angles."""
+    want = sc.check_xyz[:, :2] - np.einsum("nij,j->ni", rz_mat(sc.check_rz), sc.offset)
+    return float(np.sqrt(np.mean(np.sum((xyz[:, :2] - want) ** 2, axis=1))))
+
+
 def check_error(sc: Scene, target_xy: np.ndarray, offset: np.ndarray | None) -> float:
     """rms of the x-y error: of the target point, or with a tool offset, of the position to command
     at the check angles (``target - R(rz) o``)."""
@@ -469,6 +480,10 @@ CATEGORIES = [
     Spec(name="rotation", rotation=True, tilt=(0, 30), about="5x5 at rz 0 + 3-5 poses over 60-240 deg, offset 5-40 mm"),
     Spec(name="mixed", tilt=(0, 45), focal=(0.5, 1.6), lens="strong", grid="random", outliers=(0, 3),
          heights=(1, 2), about="everything drawn at once: strong lens, 3x3..7x7, 0-3 gross, 1-2 heights"),
+    Spec(name="wide+aspect", focal=(0.42, 0.6), lens="strong", pp_off=0.04, grid=(6, 6), aspect=0.005,
+         about="the wide-angle scenes with pixels up to 0.5 % off square (fy / fx 0.995-1.005)"),
+    Spec(name="rotation-hard", rotation=True, tilt=(20, 40), units="m", hand="random", outliers=(1, 2),
+         lens="real", about="rotation scenes in m, tilt 20-40, real lenses, 1-2 gross errors"),
 ]
 
 
@@ -500,8 +515,7 @@ def run_scene(spec: Spec, seed: int, tmp: Path) -> dict:
                          else cal.map(sc.check_uv, z))).max()
     row["reload_diff"] = float(same)
     if sc.offset is not None:
-        want = sc.check_xyz[:, :2] - np.einsum("nij,j->ni", rz_mat(sc.check_rz), sc.offset)
-        row["auto"] = float(np.sqrt(np.mean(np.sum((xyz[:, :2] - want) ** 2, axis=1))))
+        row["auto"] = _command_error(sc, xyz)
         row["offset_err"] = float(np.hypot(*(cal.tool_offset.offset - sc.offset)))
     else:
         row["auto"] = float(np.sqrt(np.mean(np.sum((xyz[:, :2] - sc.check_xyz[:, :2]) ** 2, axis=1))))
@@ -510,6 +524,25 @@ def run_scene(spec: Spec, seed: int, tmp: Path) -> dict:
     row["exact"] = row["rejected"] == sc.planted
     row["ratio_oracle"] = row["auto"] / row["oracle"]
     row["ratio_opencv"] = row["auto"] / row["opencv"]
+    if row["ratio_oracle"] > 1.5:
+        # above 1.5x the oracle: every candidate the choice scored, fitted by name (outliers "auto"):
+        # was a better one there?
+        cands = {}
+        names = [c.model for c in (cal.selection.rows if cal.selection else [])
+                 if c.ok and ("+rbf" not in c.model or c.model == cal.model.kind)]
+        names += [k for k in (MULTI_NAMED if len(sc.heights) > 1 else SINGLE_NAMED) if k not in names]
+        for name in names:
+            try:
+                cc = eh.calibrate(sc.pairs, model=name, seed=0)
+            except eh.EyetohandError:
+                continue
+            zc = sc.check_xyz[:, 2] if cc.model.multi_height else None
+            m = cc.map(sc.check_uv, zc, rz=sc.check_rz) if sc.offset is not None else cc.map(sc.check_uv, zc)
+            cands[name] = check_error(sc, m[:, :2], None) if sc.offset is None else _command_error(sc, m)
+        row["candidates"] = cands
+        if cands:
+            row["best_model"] = min(cands, key=cands.get)
+            row["best"] = cands[row["best_model"]]
     return row
 
 
@@ -628,16 +661,17 @@ def write_report(rows, cli, paper, cats, n, elapsed) -> list[str]:
               f"{paper['auto'] / paper['opencv']:.2f}; no oracle (the camera is unknown)."]
     bad = [r for r in rows if "error" in r or r["ratio_oracle"] > 2 or not r["exact"]]
     L += ["", "Scenes refused, above 2x the oracle, or with rejected ids other than the planted:", "",
-          "| category | seed | pairs | image, f, k1 | model | auto | oracle | ratio | rejected | planted |",
-          "| --- | ---: | ---: | --- | --- | ---: | ---: | ---: | --- | --- |"]
+          "| category | seed | pairs | image, f, k1 | model | auto | oracle | ratio | best candidate by name | rejected | planted |",
+          "| --- | ---: | ---: | --- | --- | ---: | ---: | ---: | --- | --- | --- |"]
     for r in bad:
         if "error" in r:
             L.append(f"| {r['category']} | {r['seed']} | {r['n_pairs']} | {r['image']}, {r['f']}, {r['k1']} | "
-                     f"refused: {r['error'][:200]} | | {r['oracle']:.4g} | | | {', '.join(r['planted']) or '-'} |")
+                     f"refused: {r['error'][:200]} | | {r['oracle']:.4g} | | | | {', '.join(r['planted']) or '-'} |")
         else:
             L.append(f"| {r['category']} | {r['seed']} | {r['n_pairs']} | {r['image'][0]}x{r['image'][1]}, {r['f']}, "
                      f"{r['k1']} | {r['model']} | {r['auto']:.4g} | {r['oracle']:.4g} | {r['ratio_oracle']:.2f} | "
-                     f"{', '.join(r['rejected']) or '-'} | {', '.join(r['planted']) or '-'} |")
+                     + (f"{r['best_model']} {r['best']:.4g} ({r['best'] / r['oracle']:.2f}x) | " if "best" in r else "- | ")
+                     + f"{', '.join(r['rejected']) or '-'} | {', '.join(r['planted']) or '-'} |")
     if cli:
         L += ["", "The command line (`eyetohand calibrate PAIRS.csv --image-size W H`, `eyetohand map`) on the "
               "first scene of each category, against the API's calibration of the same pairs:", ""]
