@@ -147,3 +147,29 @@ def test_typed_records_refuse_malformed_fields():
         node[path[-1]] = value
         with pytest.raises(CalibrationFileError, match=msg):
             eh.Calibration.from_dict(bad)
+
+
+@pytest.mark.parametrize("kind", ["homography", "homography+rbf"])
+def test_infinite_condition_number_saves_as_null(tmp_path, kind):
+    """A singular linear solve leaves ``condition_number`` inf in a model's state (the held-out
+    benchmark found one: the pinhole fit of ``benchmarks/bench_heldout.py`` rotation-hard seed
+    14003, whose save() then raised "Out of range float values are not JSON compliant"); the file
+    stores null there (the format's "not determined"), and the calibration saves, loads and maps
+    the same."""
+    from eyetohand.calibration import describe_fit
+    pairs = eh.datasets.paper().calibration
+    c = eh.calibrate(pairs, model=kind, outliers="none")
+    c.model.state["condition_number"] = float("inf")
+    if "base" in c.model.state:
+        c.model.state["base"]["condition_number"] = float("inf")
+    c.diagnostics = describe_fit(c.model, pairs)
+    assert c.diagnostics["condition_number"] is None
+    assert any("badly conditioned (condition number inf" in w for w in c.diagnostics["warnings"])
+    p = tmp_path / "c.json"
+    c.save(p)
+    d = json.loads(p.read_text())
+    assert d["model"]["state"]["condition_number"] is None and d["diagnostics"]["condition_number"] is None
+    back = eh.Calibration.load(p)
+    uv = eh.datasets.paper().check.uv
+    np.testing.assert_array_equal(back.map(uv), c.map(uv))
+    assert back.model.state["condition_number"] is None

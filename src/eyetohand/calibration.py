@@ -202,7 +202,7 @@ class Calibration:
             "eyetohand_version": self.eyetohand_version,
             "created": self.created,
             "units": self.units,
-            "model": self.model.to_dict(),
+            "model": _condition_numbers_finite(self.model.to_dict()),
             "optimizer": self.optimizer.to_dict(),
             "history": [float(f) for f in self.history],
             "metrics": self.metrics,
@@ -341,6 +341,18 @@ class Calibration:
             out += (f"\ntool angle: every pair at rz = {self.tool_angle:g}; the target's offset from the robot's "
                     "point is not identifiable, and the map holds at that angle only")
         return out
+
+
+def _condition_numbers_finite(d: Any) -> Any:
+    """``d`` with every ``condition_number`` that is not finite (a singular linear solve gives
+    ``inf``) replaced by None, recursively: JSON has no infinity, and the file format stores an
+    undetermined condition number as null (the warning in ``diagnostics.warnings`` says why)."""
+    if isinstance(d, dict):
+        return {k: (None if k == "condition_number" and isinstance(v, (int, float)) and not _finite(v)
+                    else _condition_numbers_finite(v)) for k, v in d.items()}
+    if isinstance(d, list):
+        return [_condition_numbers_finite(v) for v in d]
+    return d
 
 
 def _finite(v: Any) -> bool:
@@ -537,8 +549,8 @@ def describe_fit(model: Model, pairs: PointPairs, selection: Selection | None = 
     from .uncertainty import describe as describe_uncertainty
     out: dict[str, Any] = describe_uncertainty(model, pairs, selection=selection)  # noise_sigma, dof, cv
     cond = model.state.get("condition_number")
-    if cond is not None:
-        out["condition_number"] = float(cond)
+    if cond is not None:          # null when not finite (a singular solve): JSON has no infinity
+        out["condition_number"] = float(cond) if np.isfinite(cond) else None
     from .robust import calibrated_hull, conditioning_warnings
     out["hull"] = calibrated_hull(pairs.uv).tolist()
     out.setdefault("warnings", []).extend(conditioning_warnings(model, pairs))
