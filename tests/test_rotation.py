@@ -68,6 +68,44 @@ def test_rotation_keeps_outlier_rejection():
     assert rms < 0.05
 
 
+@pytest.mark.parametrize("name,offset,arc,shift", [
+    ("paper-like", (15.0, 5.0), 120.0, (16.0, -12.0)),
+    ("mirrored", (25.0, -8.0), 120.0, (-14.0, 10.0)),
+    ("metres", (0.02, 0.005), 90.0, (15.0, 11.0)),
+])
+def test_one_bad_turned_pose_of_three(name, offset, arc, shift):
+    """A mis-detection on one of three turned poses is rejected alone. The first offset was the
+    least-squares solution of all poses, which the bad pose pulled so far that the outlier search
+    then rejected all three turned poses and the offset came out with a standard deviation of
+    metres to kilometres (benchmarks/bench_heldout.py rotation-hard seed 14000)."""
+    cell = CELLS[name]()
+    pairs, _ = cell.rotation_pairs(offset=offset, arc=arc, n_poses=3, seed=2 if name == "paper-like" else 1)
+    turned = np.flatnonzero(pairs.rz != 0)
+    assert turned.size == 3
+    uv = pairs.uv.copy()
+    uv[turned[0]] += shift
+    cal = eh.calibrate(eh.pairs_from_arrays(uv, pairs.xyz, ids=pairs.ids, rz=pairs.rz, units=pairs.units))
+    assert cal.rejected_ids == [pairs.ids[turned[0]]]
+    scale = np.hypot(*offset)
+    assert np.all(np.abs(cal.tool_offset.offset - offset) < 0.003 * scale), cal.tool_offset.offset
+    assert np.all(cal.tool_offset.sigma < 0.002 * scale)
+
+
+def test_turned_poses_all_rejected_say_so():
+    """Two bad turned poses of three: the outlier search leaves too few angles, and calibrate says
+    which poses it rejected instead of returning an offset the inliers do not determine."""
+    cell = CELLS["paper-like"]()
+    pairs, _ = cell.rotation_pairs(offset=(15.0, 5.0), arc=120.0, n_poses=3, seed=2)
+    turned = np.flatnonzero(pairs.rz != 0)
+    uv = pairs.uv.copy()
+    uv[turned[0]] += (16.0, -12.0)
+    uv[turned[1]] += (-15.0, -13.0)
+    bad = eh.pairs_from_arrays(uv, pairs.xyz, ids=pairs.ids, rz=pairs.rz)
+    with pytest.raises(DegenerateError, match=r"the outlier search rejected 3 of the 3 turned poses \(16, 17, 18\); "
+                                              r"without them the tool angles span only 0 degrees"):
+        eh.calibrate(bad)
+
+
 def test_rotation_at_two_heights():
     cell = CELLS["two-heights"]()
     a, _ = cell.rotation_pairs(offset=(10.0, 4.0), arc=90.0, n_poses=4, z=cell.heights[0], seed=3)

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from .version import __version__
-from .errors import CalibrationFileError, InputError
+from .errors import CalibrationFileError, DegenerateError, InputError
 from .fit import FitCache, fit_model
 from .io import atomic_write_text
 from .models import CorrectedModel, Model, get_model, model_from_dict
@@ -518,6 +518,17 @@ def _calibrate_rotation(pairs: PointPairs, model: str, optimizer: str, seed: int
         from .robust import find_outliers
         mask = find_outliers(start.targets(pairs), kind, mode=outliers, seed=seed).inliers
     fit_pairs = pairs if mask.all() else pairs.subset(np.flatnonzero(mask))
+    if not mask.all():
+        # the offset is estimated on the inliers: they must still determine it
+        try:
+            check_identifiable(fit_pairs)
+        except DegenerateError as exc:
+            turned = np.abs((pairs.rz - ref + 180.0) % 360.0 - 180.0) > ANGLE_TOL
+            lost = [pairs.ids[i] for i in np.flatnonzero(~mask & turned)]
+            raise DegenerateError(
+                f"the outlier search rejected {len(lost)} of the {int(turned.sum())} turned poses "
+                f"({', '.join(lost)}); without them {exc}; check those poses' detections, or add poses "
+                "at other angles") from None
     offset, _ = estimate(fit_pairs, lambda t: fit_model(kind, t, "lsq").model, o0, ref)
     targets = offset.targets(pairs)
     chosen = None

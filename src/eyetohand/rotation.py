@@ -178,15 +178,29 @@ class ToolOffset:
 
 
 def initial_offset(predicted_f: np.ndarray, pairs: PointPairs, rz_ref: float) -> np.ndarray:
-    """``o`` (2,) by linear least squares from a map fitted at the reference angle.
+    """``o`` (2,) from a map fitted at the reference angle, robust to a bad pose.
 
     Such a map sends a pixel to ``T - R(rz_ref) o``; for a pose at angle ``rz``,
-    ``(R(rz) - R(rz_ref)) o = map(uv) - F``: two equations per pose.
+    ``(R(rz) - R(rz_ref)) o = map(uv) - F``: two equations per pose, which one
+    turned pose solves on its own.  The candidates are the least-squares solution
+    of all poses and each turned pose's own solution; the one with the least
+    median (over the turned poses) of the equations' residual is taken.  Least
+    squares alone let one mis-detected pose among three pull ``o`` so far that the
+    outlier search then rejected every turned pose (``benchmarks/bench_heldout.py``
+    rotation-hard seed 14000).
     """
-    A = (rot(pairs.rz) - rot(np.array([rz_ref]))[0]).reshape(-1, 2)     # (2N, 2)
-    b = (predicted_f[:, :2] - pairs.xyz[:, :2]).reshape(-1)
-    o, *_ = np.linalg.lstsq(A, b, rcond=None)
-    return o
+    A = rot(pairs.rz) - rot(np.array([rz_ref]))[0]                      # (N, 2, 2)
+    b = predicted_f[:, :2] - pairs.xyz[:, :2]                           # (N, 2)
+    o, *_ = np.linalg.lstsq(A.reshape(-1, 2), b.reshape(-1), rcond=None)
+    d = np.abs((np.asarray(pairs.rz, dtype=float) - rz_ref + 180.0) % 360.0 - 180.0)
+    turned = np.flatnonzero(d > ANGLE_TOL)
+    if turned.size < 3:                  # no majority to take: the least-squares solution
+        return o
+    candidates = [o] + [np.linalg.solve(A[i], b[i]) for i in turned]
+
+    def median_residual(c: np.ndarray) -> float:
+        return float(np.median(np.linalg.norm(A[turned] @ c - b[turned], axis=1)))
+    return min(candidates, key=median_residual)
 
 
 def estimate(pairs: PointPairs, fit, start: np.ndarray, rz_ref: float) -> tuple[ToolOffset, Any]:
