@@ -25,7 +25,8 @@ held-out points over the calibrated area, against
   the rotated poses through the grid's homography).
 
 Command: ``OPENBLAS_NUM_THREADS=1 .venv/bin/python -m benchmarks heldout``
-(``-- --scenes N`` scenes per category, default 10).  Results:
+(``-- --scenes N`` scenes per category, default 10; ``-- --explain CATEGORY:SEED`` prints
+the model choice, the outlier report and every model's check error on one scene).  Results:
 ``benchmarks/results/heldout.md`` and ``.json``.
 """
 
@@ -51,7 +52,7 @@ import eyetohand as eh  # noqa: E402
 RESULTS = Path(__file__).parent / "results"
 IMAGE_SIZES = [(640, 480), (800, 600), (1280, 960), (1280, 1024), (1920, 1080), (2048, 1536), (1024, 1024)]
 N_CHECK = 200
-#: models also fitted by name on a scene above 1.5x the oracle (beside the candidates the choice scored)
+#: models also fitted by name on a scene above 2x the oracle (beside the candidates the choice scored)
 SINGLE_NAMED = ("homography", "lens-k1", "lens", "pinhole-k1", "pinhole", "lens-free")
 MULTI_NAMED = ("multiheight", "multiheight-k1", "multiheight-lens", "multiheight-pinhole-k1", "multiheight-pinhole")
 
@@ -231,10 +232,13 @@ def robot_rect(cam: Camera, zs: list[float], fill: float, rng: np.random.Generat
     edge = np.concatenate([box[i] + np.linspace(0, 1, 30)[:, None] * (box[(i + 1) % 4] - box[i]) for i in range(4)])
     quad = cam.backproject(edge, np.full(len(edge), z))[:, :2]
     c = cam.backproject(np.array([[(W - 1) / 2, (H - 1) / 2]]), np.array([z]))[0, :2]
-    half0 = 0.5 * (quad.max(0) - quad.min(0))
+    # a length scale from the view's footprint; the rectangle's sides within 1:3 of each other (a
+    # user's grid is roughly the shape of the view: the largest area alone would give a sliver
+    # along the far side of a tilted wide-angle view)
+    L = float(np.sqrt(np.prod(0.5 * (quad.max(0) - quad.min(0)))))
     best = None
-    for aspect in np.linspace(0.5, 1.5, 11):
-        h = half0 * np.array([aspect, 1 / aspect])
+    for aspect in np.logspace(-0.48, 0.48, 13):
+        h = L * np.array([np.sqrt(aspect), 1 / np.sqrt(aspect)])
         lo_s, hi_s = 0.0, 1.5
         for _ in range(30):
             s = 0.5 * (lo_s + hi_s)
@@ -302,7 +306,10 @@ def make_scene(spec: Spec, seed: int) -> Scene:
             allxyz = np.concatenate([xyz, np.column_stack([np.tile(centre, (k, 1)), np.full(k, heights[0])])])
             t = allxyz.copy()
             t[:, :2] += rz_mat(rz) @ offset
-            if cam.in_image(cam.project(t), 40.0).all():
+            tuv = cam.project(t)
+            # in view, and where the lens does not fold (the pixel comes back to the point)
+            if cam.in_image(tuv, 40.0).all() and \
+                    np.abs(cam.backproject(tuv, t[:, 2])[:, :2] - t[:, :2]).max() < 1e-6 * max(1.0, np.abs(t).max()):
                 break
         xyz = allxyz
     target = xyz.copy()
@@ -315,14 +322,22 @@ def make_scene(spec: Spec, seed: int) -> Scene:
     n_out = int(rng.integers(spec.outliers[0], spec.outliers[1] + 1))
     planted_idx = rng.choice(len(uv), n_out, replace=False) if n_out else np.array([], int)
     for i in planted_idx:
-        a = rng.uniform(0, 2 * np.pi)
-        d = rng.uniform(5, 30) * np.array([np.cos(a), np.sin(a)])
-        uv[i] += d if cam.in_image(uv[i:i + 1] + d, 0.0)[0] else -d      # kept inside the image
+        size = rng.uniform(5, 30)
+        for _ in range(100):                                         # kept inside the image
+            a = rng.uniform(0, 2 * np.pi)
+            d = size * np.array([np.cos(a), np.sin(a)])
+            if cam.in_image(uv[i:i + 1] + d, 0.0)[0]:
+                break
+        uv[i] += d
     ids = [f"p{i:02d}" for i in range(len(uv))]
     pairs = eh.pairs_from_arrays(uv, robot, ids=ids, units=spec.units, rz=rz).with_image_size(cam.size)
     # noise-free check points over the calibrated area: random pixels inside the hull of the
     # calibration pixels (of the grid's noise-free projection), at heights inside the range
-    hull_uv = cam.project(np.column_stack([grids[0], np.full(len(grids[0]), max(heights))]))
+    # (of the targets at the highest plane; in a rotation scene the grid's, at rz = 0, with the offset)
+    top = np.column_stack([grids[0], np.full(len(grids[0]), max(heights))])
+    if offset is not None:
+        top[:, :2] += offset
+    hull_uv = cam.project(top)
     hull = cv2.convexHull(hull_uv.astype(np.float32)).reshape(-1, 2).astype(float)
     W, H = cam.size
     pts = []
@@ -524,8 +539,8 @@ def run_scene(spec: Spec, seed: int, tmp: Path) -> dict:
     row["exact"] = row["rejected"] == sc.planted
     row["ratio_oracle"] = row["auto"] / row["oracle"]
     row["ratio_opencv"] = row["auto"] / row["opencv"]
-    if row["ratio_oracle"] > 1.5:
-        # above 1.5x the oracle: every candidate the choice scored, fitted by name (outliers "auto"):
+    if row["ratio_oracle"] > 2.0:
+        # above 2x the oracle: every candidate the choice scored, fitted by name (outliers "auto"):
         # was a better one there?
         cands = {}
         names = [c.model for c in (cal.selection.rows if cal.selection else [])
@@ -596,13 +611,50 @@ def paper_row() -> dict:
             "model": cal.model.kind, "rejected": cal.rejected_ids}
 
 
+def explain(category: str, seed: int) -> None:
+    """Print what happened on one scene: the model choice table, the outlier report, and the check
+    error of every model fitted by name, with outliers "auto" and on the pairs that are not planted."""
+    spec = next(c for c in CATEGORIES if c.name == category)
+    sc = make_scene(spec, seed)
+    p = sc.pairs
+    ref = oracle(sc)
+    print(f"{category} seed {seed}: {len(p)} pairs, image {sc.cam.size}, K {np.round(sc.cam.K, 2).tolist()}, "
+          f"dist {np.round(sc.cam.dist, 4).tolist()}, planted {sc.planted}")
+    print(f"oracle {check_error(sc, ref['xy'], ref['offset']):.4g}")
+    cal = eh.calibrate(p, seed=0)
+
+    def err(c) -> float:
+        z = sc.check_xyz[:, 2] if c.model.multi_height else None
+        if sc.offset is not None:
+            return _command_error(sc, c.map(sc.check_uv, z, rz=sc.check_rz))
+        return check_error(sc, c.map(sc.check_uv, z)[:, :2], None)
+    print(cal.selection.format_table() if cal.selection else "(no selection)")
+    print(f"auto: {cal.model.kind} {err(cal):.4g}, rejected {cal.rejected_ids}"
+          + (f"; outlier note: {cal.outliers.note}" if cal.outliers and cal.outliers.note else ""))
+    clean = p.subset([i for i, k in enumerate(p.ids) if k not in sc.planted])
+    for name in (MULTI_NAMED if len(sc.heights) > 1 else SINGLE_NAMED):
+        out = []
+        for label, pairs, mode in (("outliers auto", p, "auto"), ("planted removed", clean, "none")):
+            try:
+                c = eh.calibrate(pairs, model=name, outliers=mode, seed=0)
+                out.append(f"{label} {err(c):.4g}" + (f" (rejected {c.rejected_ids})" if c.rejected_ids else ""))
+            except eh.EyetohandError as exc:
+                out.append(f"{label} refused ({str(exc)[:60]})")
+        print(f"  {name:24s} " + "; ".join(out))
+
+
 def main(argv: list[str]) -> int:
     import argparse
     ap = argparse.ArgumentParser(prog="python -m benchmarks heldout")
+    ap.add_argument("--explain", metavar="CATEGORY:SEED", help="print what happened on one scene and stop")
     ap.add_argument("--scenes", type=int, default=10, help="scenes per category (seeds 0..N-1)")
     ap.add_argument("--only", default=None, help="comma-separated categories")
     ap.add_argument("--no-cli", action="store_true")
     args = ap.parse_args(argv)
+    if args.explain:
+        cat, seed = args.explain.rsplit(":", 1)
+        explain(cat, int(seed))
+        return 0
     cats = [c for c in CATEGORIES if args.only is None or c.name in args.only.split(",")]
     rows: list[dict] = []
     cli: list[dict] = []
