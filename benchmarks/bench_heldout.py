@@ -539,6 +539,11 @@ def run_scene(spec: Spec, seed: int, tmp: Path) -> dict:
     row["exact"] = row["rejected"] == sc.planted
     row["ratio_oracle"] = row["auto"] / row["oracle"]
     row["ratio_opencv"] = row["auto"] / row["opencv"]
+    if cal.model.kind.endswith("+rbf"):                               # the correction admitted: did it help?
+        base = eh.calibrate(sc.pairs, model=cal.model.kind[:-len("+rbf")], seed=0)
+        zb = sc.check_xyz[:, 2] if base.model.multi_height else None
+        mb = base.map(sc.check_uv, zb, rz=sc.check_rz) if sc.offset is not None else base.map(sc.check_uv, zb)
+        row["base_alone"] = check_error(sc, mb[:, :2], None) if sc.offset is None else _command_error(sc, mb)
     if row["ratio_oracle"] > 2.0:
         # above 2x the oracle: every candidate the choice scored, fitted by name (outliers "auto"):
         # was a better one there?
@@ -724,6 +729,12 @@ def write_report(rows, cli, paper, cats, n, elapsed) -> list[str]:
                      f"{r['k1']} | {r['model']} | {r['auto']:.4g} | {r['oracle']:.4g} | {r['ratio_oracle']:.2f} | "
                      + (f"{r['best_model']} {r['best']:.4g} ({r['best'] / r['oracle']:.2f}x) | " if "best" in r else "- | ")
                      + f"{', '.join(r['rejected']) or '-'} | {', '.join(r['planted']) or '-'} |")
+    rbf = [r for r in rows if "base_alone" in r]
+    if rbf:
+        L += ["", f"A residual correction (`<base>+rbf`) was chosen in {len(rbf)} of {len(rows)} scenes; its check "
+              "rms against its base fitted alone: " + ", ".join(
+                  f"{r['category']} {r['seed']} {r['auto']:.3g} vs {r['base_alone']:.3g}" for r in rbf)
+              + f" (better in {sum(r['auto'] < r['base_alone'] for r in rbf)})."]
     if cli:
         L += ["", "The command line (`eyetohand calibrate PAIRS.csv --image-size W H`, `eyetohand map`) on the "
               "first scene of each category, against the API's calibration of the same pairs:", ""]
