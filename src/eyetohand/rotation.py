@@ -184,7 +184,9 @@ def initial_offset(predicted_f: np.ndarray, pairs: PointPairs, rz_ref: float) ->
     ``(R(rz) - R(rz_ref)) o = map(uv) - F``: two equations per pose, which one
     turned pose solves on its own.  The candidates are the least-squares solution
     of all poses and each turned pose's own solution; the one with the least
-    median (over the turned poses) of the equations' residual is taken.  Least
+    median (over the turned poses) of the equations' residual is taken, and the
+    least-squares solution of the turned poses within three robust standard
+    deviations of it is returned (on clean poses: of all of them).  Least
     squares alone let one mis-detected pose among three pull ``o`` so far that the
     outlier search then rejected every turned pose (``benchmarks/bench_heldout.py``
     rotation-hard seed 14000).
@@ -198,9 +200,16 @@ def initial_offset(predicted_f: np.ndarray, pairs: PointPairs, rz_ref: float) ->
         return o
     candidates = [o] + [np.linalg.solve(A[i], b[i]) for i in turned]
 
-    def median_residual(c: np.ndarray) -> float:
-        return float(np.median(np.linalg.norm(A[turned] @ c - b[turned], axis=1)))
-    return min(candidates, key=median_residual)
+    def residual(c: np.ndarray) -> np.ndarray:
+        return np.linalg.norm(A[turned] @ c - b[turned], axis=1)
+    best = min(candidates, key=lambda c: float(np.median(residual(c))))
+    # least squares again on the turned poses that agree with it (all of them on clean poses: the
+    # least-squares solution of all poses, as without a bad one)
+    r = residual(best)
+    keep = turned[r <= 3.0 * 1.4826 * float(np.median(r)) + 1e-12 * (1.0 + float(np.abs(b).max()))]
+    if keep.size >= 2:
+        best, *_ = np.linalg.lstsq(A[keep].reshape(-1, 2), b[keep].reshape(-1), rcond=None)
+    return best
 
 
 def estimate(pairs: PointPairs, fit, start: np.ndarray, rz_ref: float) -> tuple[ToolOffset, Any]:
