@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from .version import __version__
-from .errors import CalibrationFileError, InputError
+from .errors import CalibrationFileError, DegenerateError, InputError
 from .fit import FitCache, fit_model
 from .io import atomic_write_text
 from .models import CorrectedModel, Model, get_model, model_from_dict
@@ -202,7 +202,7 @@ class Calibration:
             "eyetohand_version": self.eyetohand_version,
             "created": self.created,
             "units": self.units,
-            "model": self.model.to_dict(),
+            "model": _condition_numbers_finite(self.model.to_dict()),
             "optimizer": self.optimizer.to_dict(),
             "history": [float(f) for f in self.history],
             "metrics": self.metrics,
@@ -347,6 +347,18 @@ class Calibration:
             out += (f"\ntool angle: every pair at rz = {self.tool_angle:g}; the target's offset from the robot's "
                     "point is not identifiable, and the map holds at that angle only")
         return out
+
+
+def _condition_numbers_finite(d: Any) -> Any:
+    """``d`` with every ``condition_number`` that is not finite (a singular linear solve gives
+    ``inf``) replaced by None, recursively: JSON has no infinity, and the file format stores an
+    undetermined condition number as null (the warning in ``diagnostics.warnings`` says why)."""
+    if isinstance(d, dict):
+        return {k: (None if k == "condition_number" and isinstance(v, (int, float)) and not _finite(v)
+                    else _condition_numbers_finite(v)) for k, v in d.items()}
+    if isinstance(d, list):
+        return [_condition_numbers_finite(v) for v in d]
+    return d
 
 
 def _finite(v: Any) -> bool:
@@ -512,6 +524,17 @@ def _calibrate_rotation(pairs: PointPairs, model: str, optimizer: str, seed: int
         from .robust import find_outliers
         mask = find_outliers(start.targets(pairs), kind, mode=outliers, seed=seed).inliers
     fit_pairs = pairs if mask.all() else pairs.subset(np.flatnonzero(mask))
+    if not mask.all():
+        # the offset is estimated on the inliers: they must still determine it
+        try:
+            check_identifiable(fit_pairs)
+        except DegenerateError as exc:
+            turned = np.abs((pairs.rz - ref + 180.0) % 360.0 - 180.0) > ANGLE_TOL
+            lost = [pairs.ids[i] for i in np.flatnonzero(~mask & turned)]
+            raise DegenerateError(
+                f"the outlier search rejected {len(lost)} of the {int(turned.sum())} turned poses "
+                f"({', '.join(lost)}); without them {exc}; check those poses' detections, or add poses "
+                "at other angles") from None
     offset, _ = estimate(fit_pairs, lambda t: fit_model(kind, t, "lsq").model, o0, ref)
     targets = offset.targets(pairs)
     chosen = None
@@ -543,8 +566,8 @@ def describe_fit(model: Model, pairs: PointPairs, selection: Selection | None = 
     from .uncertainty import describe as describe_uncertainty
     out: dict[str, Any] = describe_uncertainty(model, pairs, selection=selection)  # noise_sigma, dof, cv
     cond = model.state.get("condition_number")
-    if cond is not None:
-        out["condition_number"] = float(cond)
+    if cond is not None:          # null when not finite (a singular solve): JSON has no infinity
+        out["condition_number"] = float(cond) if np.isfinite(cond) else None
     from .robust import calibrated_hull, conditioning_warnings
     out["hull"] = calibrated_hull(pairs.uv).tolist()
     out.setdefault("warnings", []).extend(conditioning_warnings(model, pairs))
