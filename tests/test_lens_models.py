@@ -144,7 +144,8 @@ def test_candidates_table_shows_every_candidate():
     assert sel.kind == "pinhole" and all(r.ok for r in sel.rows[:6])
     pairs2, _ = CELLS["two-heights"]().calibration_pairs(seed=0)
     rows = [r.model for r in choose_model(pairs2).rows]
-    assert rows == ["multiheight", "multiheight-k1", "multiheight-pinhole-k1", "multiheight-pinhole"]
+    assert rows == ["multiheight", "multiheight-lens", "multiheight-k1", "multiheight-pinhole-k1",
+                    "multiheight-pinhole"]                       # in the registry's order
 
 
 def test_pinhole_calibration_save_load_round_trip(tmp_path):

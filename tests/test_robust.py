@@ -291,3 +291,24 @@ def test_lens_rejections_confirmed_by_the_pinhole():
         assert sorted(r.id for r in rep.rejected) == sorted(info["outlier_ids"]), seed
         if "kept as model misfit" in rep.note:
             assert "reference model 'pinhole'" in rep.note
+
+
+def test_a_far_worse_reference_does_not_veto_a_few_rejections():
+    """Scenes of the independent generator (benchmarks/bench_heldout.py): under a strong lens the
+    ``lens`` reference, with the planted error it would keep, has a noise estimate 80x the pinhole's;
+    its veto kept the error (4-21x the oracle).  Now the planted pairs are rejected and the map is near
+    the oracle; on a scene where the square-pixel pinhole rejects both edge columns (12 of 36 pairs, a
+    misfit pattern, not a few errors) the reference's veto still stands."""
+    from benchmarks.bench_heldout import CATEGORIES, check_error, make_scene, oracle
+    spec = next(c for c in CATEGORIES if c.name == "rotation-hard")
+    sc = make_scene(spec, 14003)
+    cal = calibrate(sc.pairs, seed=0)
+    assert set(sc.planted) <= set(cal.rejected_ids) and len(cal.rejected_ids) <= len(sc.planted) + 2
+    ref = oracle(sc)
+    from benchmarks.bench_heldout import _command_error
+    err = _command_error(sc, cal.map(sc.check_uv, rz=sc.check_rz))
+    assert err < 1.5 * check_error(sc, ref["xy"], ref["offset"])
+    spec = next(c for c in CATEGORIES if c.name == "wide-angle")
+    sc = make_scene(spec, 2002)
+    rep = find_outliers(sc.pairs, "pinhole", seed=0)
+    assert rep.rejected == [] and "fit the reference model 'lens'" in rep.note

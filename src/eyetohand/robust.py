@@ -514,6 +514,16 @@ REFERENCES = {"planar": ("lens", "poly3"), "multi": ("multiheight-lens",)}
 #: the reference of a target that is itself a reference: a model that can represent what it cannot
 #: (the pinhole camera's free principal point and k3, under a strong lens whose corners ``lens`` misfits)
 NEXT_REFERENCE = {"lens": ("pinhole",)}
+#: the reference's noise estimate (with the pairs it would keep) may exceed the target's (without them)
+#: by this factor and still veto a rejection: two sound models' estimates on the same 20-50 pairs differ
+#: by up to about 1.7x in sigma at the 0.1 % level (the F distribution of their variances), while a
+#: reference that cannot represent the pairs, or that a gross error pulls off, is many times worse
+REF_SIGMA_FACTOR = 2.0
+#: ... but only for a few rejections (at most this fraction of the pairs): gross errors are few, while a
+#: target that misfits rejects whole groups (edge columns of the grid), and there the reference's veto
+#: stands however it fits (measured: the independent generator's wide-angle scene 2002, a pinhole with
+#: square pixels rejecting both edge columns, 12 of 36 pairs: 59x the oracle without the veto)
+REF_FEW = 0.2
 
 
 def _confirm_with_reference(cls: type[Model], pairs: PointPairs, inl: np.ndarray, floor: float, alpha: float,
@@ -525,7 +535,11 @@ def _confirm_with_reference(cls: type[Model], pairs: PointPairs, inl: np.ndarray
     reference (``lens``, else ``poly3``; ``multiheight-lens`` for several
     heights) fits those pairs and does not reject them, while it rejects
     gross errors as the target does.  Without a reference that can test the
-    pairs (too few of them), the target's decision stands.
+    pairs (too few of them), the target's decision stands, and so it does when
+    the target rejects few pairs (:data:`REF_FEW`) and the reference, with the
+    pairs it would keep, has a noise estimate more than :data:`REF_SIGMA_FACTOR`
+    times the target's without them (a stiffer reference, or one the kept
+    pairs pull off: it cannot tell the target's misfit from an error).
     """
     refs = REFERENCES["multi" if cls.multi_height else "planar"]
     if kind in refs:
@@ -542,12 +556,21 @@ def _confirm_with_reference(cls: type[Model], pairs: PointPairs, inl: np.ndarray
             d_eff = numerics.rank(_jacobian(full, pairs).reshape(-1, full.n_params))
             if q * len(pairs) - d_eff < 3 + q or not _determines(rcls, pairs.subset(np.flatnonzero(inl))):
                 continue
-            rin = cache.get(("verify", ref, inl.tobytes(), alpha),
-                            lambda: _verify(rcls, pairs, inl, floor, alpha, q, ref, cache)[0])
+            rin, _, _, s_ref, _ = cache.get(("verify", ref, inl.tobytes(), alpha),
+                                            lambda: _verify(rcls, pairs, inl, floor, alpha, q, ref, cache))
         except EyetohandError:
             continue
         kept = ~inl & rin
         if kept.any():
+            # a reference that fits the pairs it keeps far worse than the target fits the others says
+            # nothing about the target's misfit: its noise estimate with them must stay within
+            # REF_SIGMA_FACTOR of the target's without them
+            s_target = _decide(cache.fit(cls, inl), pairs, inl, floor, alpha, q)[2]
+            few = (~inl).sum() <= REF_FEW * len(pairs)
+            if few and not s_ref <= REF_SIGMA_FACTOR * s_target:
+                return inl, (f"the reference model {ref!r} would keep ids "
+                             f"{', '.join(pairs.ids[i] for i in np.flatnonzero(kept))} but fits worse than "
+                             f"{kind!r} (noise {s_ref:.3g} against {s_target:.3g}): rejected")
             ids = ", ".join(pairs.ids[i] for i in np.flatnonzero(kept))
             return inl | kept, (f"{int(kept.sum())} pair(s) (ids {ids}) with large residuals under {kind!r} fit "
                                 f"the reference model {ref!r}: kept as model misfit, not outliers")

@@ -9,7 +9,7 @@ Procedure
    at one height: affine, similarity, homography, homography + k1, homography +
    k1, k2, p1, p2, the pinhole camera with five lens terms and a free principal
    point; :data:`CANDIDATES_HEIGHTS` at two or more: 3x4 projection, 3x4 + k1,
-   pinhole k1, pinhole five terms); models needing more pairs than a training
+   3x4 + k1, k2, p1, p2, pinhole k1, pinhole five terms); models needing more pairs than a training
    fold holds (their minimum, or :data:`AUTO_MIN_PAIRS`) are skipped and listed
    with the reason: the pinhole with a free principal point and tangential terms
    and the 12-parameter lens need 12, so nine pairs get neither.  Every other registered model stays
@@ -104,7 +104,7 @@ CORRECTION_T = 2.0
 #: step up from the one before (docs/models.md, "Automatic choice"): over a finely graded set the
 #: lowest CV overfits and the one-standard-error rule stops at a biased middle model
 CANDIDATES_ONE_HEIGHT = ("affine", "similarity", "homography", "lens-k1", "lens", "pinhole")
-CANDIDATES_HEIGHTS = ("multiheight", "multiheight-k1", "multiheight-pinhole-k1", "multiheight-pinhole")
+CANDIDATES_HEIGHTS = ("multiheight", "multiheight-k1", "multiheight-lens", "multiheight-pinhole-k1", "multiheight-pinhole")
 #: pairs a training fold must hold for a candidate of the automatic choice, where more than the
 #: model's own minimum: on nine pairs the 12-parameter lens is chosen at times and then maps 1.33x
 #: the oracle's error where homography + k1 gives 1.25x (docs/models.md)
