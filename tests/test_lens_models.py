@@ -82,6 +82,39 @@ def test_pinhole_recovers_camera_from_noiseless_pairs():
     assert np.abs(proj - pairs.uv).max() < 1e-6
 
 
+def test_pinhole_aspect_recovers_non_square_pixels():
+    """fy / fx = 1.004 (pixels 0.4 % off square) under the strong lens: from noiseless pairs
+    ``pinhole-aspect`` recovers the camera and maps exactly, where the square-pixel ``pinhole`` is
+    0.2 mm off; the exported OpenCV camera maps like the model; with square pixels its aspect stays
+    within the noise of zero."""
+    cell = strong_cell()
+    cell = cell.with_(camera=dataclasses.replace(cell.camera, fy=cell.camera.fx * 1.004))
+    pairs, _ = cell.calibration_pairs(pixel_noise=0.0, robot_noise=0.0, seed=0)
+    pairs = pairs.with_image_size((1920, 1080))
+    chk = cell.check_pairs(200, seed=1)
+    m = fit_model("pinhole-aspect", pairs).model
+    cam = m.camera()
+    assert cam["K"][1, 1] / cam["K"][0, 0] == pytest.approx(1.004, rel=1e-7)
+    assert cam["K"][0, 0] == pytest.approx(1000.0, rel=1e-6)
+    np.testing.assert_allclose(cam["dist"], cell.camera.dist, atol=1e-7)
+    assert np.abs(m(chk.uv)[:, :2] - chk.xyz[:, :2]).max() < 1e-6
+    assert np.abs(fit_model("pinhole", pairs).model(chk.uv)[:, :2] - chk.xyz[:, :2]).max() > 0.05
+    # the exported camera: undistort with K, dist, then the plane's homography, as the file says
+    from eyetohand.export import JSON_FORMS
+    out = JSON_FORMS["pinhole-aspect"](m)
+    K, dist = np.array(out["camera_matrix"]), np.array(out["distortion_coefficients"])
+    pn = cv2.undistortPoints(chk.uv.reshape(-1, 1, 2), K, dist, criteria=(3, 100, 1e-15)).reshape(-1, 2)
+    xy = cv2.perspectiveTransform(pn.reshape(-1, 1, 2), np.array(out["plane_homography"])).reshape(-1, 2)
+    assert np.abs(xy - m(chk.uv)[:, :2]).max() < 1e-6
+    square = strong_cell()
+    a = []
+    for seed in range(3):
+        p, _ = square.calibration_pairs(seed=seed)
+        mm = fit_model("pinhole-aspect", p.with_image_size((1920, 1080))).model
+        a.append(mm.params[3])
+    assert max(abs(x) for x in a) < 1e-3, a
+
+
 @pytest.mark.parametrize("kind", ["pinhole", "lens-free"])
 def test_strong_wide_angle_near_oracle_and_centre_recovered(kind):
     cell = strong_cell()
@@ -105,7 +138,8 @@ def test_strong_wide_angle_near_oracle_and_centre_recovered(kind):
     assert rms(m(chk.uv), chk) > 10 * oracle_rms(cell, pairs, chk)
 
 
-@pytest.mark.parametrize("kind, cell_name", [("pinhole", "tilt"), ("lens-free", "tilt"), ("pinhole-k1", "tilt"),
+@pytest.mark.parametrize("kind, cell_name", [("pinhole", "tilt"), ("pinhole-aspect", "tilt"), ("lens-free", "tilt"),
+                                             ("pinhole-k1", "tilt"),
                                              ("multiheight-pinhole", "two-heights"),
                                              ("multiheight-pinhole-k1", "two-heights")])
 def test_mm_and_metres_give_the_same_map(kind, cell_name):

@@ -50,7 +50,7 @@ def _camera_cell(distortion: bool | str, heights=(0.0,), mirrored=True):
 
 #: kinds whose exact ground truth is a camera with k1, k2, k3, p1, p2 and an off-centre principal
 #: point, and those whose is a camera with k1 alone
-FULL_LENS = ("lens-free", "pinhole", "multiheight-pinhole")
+FULL_LENS = ("lens-free", "pinhole", "pinhole-aspect", "multiheight-pinhole")
 K1_LENS = ("pinhole-k1", "multiheight-pinhole-k1")
 
 

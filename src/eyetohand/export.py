@@ -16,7 +16,7 @@
       the map is exact, the focal length is not a calibrated one;
     * ``multiheight`` models at one height ``z`` (option ``z``): the same, with the
       homography of the plane robot-z = z;
-    * ``pinhole``, ``pinhole-k1`` and their ``multiheight-`` kinds (at one height ``z``, the working
+    * ``pinhole``, ``pinhole-aspect``, ``pinhole-k1`` and their ``multiheight-`` kinds (at one height ``z``, the working
       height by default for the single-height ones): a calibrated camera, ``camera_matrix``,
       ``distortion_coefficients`` (1x5: k1, k2, p1, p2, k3), ``rvec``, ``tvec`` (the robot frame in
       the camera frame, as ``cv2.projectPoints`` takes them) and ``plane_homography`` of the plane
@@ -237,6 +237,7 @@ OPENCV_FORMS: dict[str, Callable[[Any, float | None], dict[str, Any]]] = {
     "multiheight-k1": _cv_multiheight,
     "multiheight-lens": _cv_multiheight,
     "pinhole": _cv_pinhole,
+    "pinhole-aspect": _cv_pinhole,
     "pinhole-k1": _cv_pinhole,
     "multiheight-pinhole": _cv_pinhole,
     "multiheight-pinhole-k1": _cv_pinhole,
@@ -374,6 +375,7 @@ JSON_FORMS: dict[str, Callable[[Any], dict[str, Any]]] = {
     "multiheight-k1": _json_multiheight,
     "multiheight-lens": _json_multiheight,
     "pinhole": _json_pinhole,
+    "pinhole-aspect": _json_pinhole,
     "pinhole-k1": _json_pinhole,
     "multiheight-pinhole": _json_pinhole,
     "multiheight-pinhole-k1": _json_pinhole,

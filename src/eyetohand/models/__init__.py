@@ -18,7 +18,7 @@ from .homography import HomographyModel
 from .lens import FreeCentreLensModel, LensModel, RadialLensModel
 from .multiheight import MultiHeightLensModel, MultiHeightModel, MultiHeightRadialModel
 from .paper import PaperModel
-from .pinhole import (MultiHeightPinholeModel, MultiHeightPinholeRadialModel, PinholeModel,
+from .pinhole import (MultiHeightPinholeModel, MultiHeightPinholeRadialModel, PinholeAspectModel, PinholeModel,
                       PinholeRadialModel)
 from .poly import Poly2Model, Poly3Model
 from .similarity import SimilarityModel
@@ -36,6 +36,7 @@ MODELS: dict[str, type[Model]] = {
     "lens-free": FreeCentreLensModel,
     "pinhole-k1": PinholeRadialModel,
     "pinhole": PinholeModel,
+    "pinhole-aspect": PinholeAspectModel,
     "multiheight": MultiHeightModel,
     "multiheight-lens": MultiHeightLensModel,
     "multiheight-k1": MultiHeightRadialModel,

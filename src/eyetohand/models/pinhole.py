@@ -1,6 +1,6 @@
 """A pinhole camera model of the robot plane(s): focal length, principal point, Brown lens, pose.
 
-The camera: square pixels, zero skew, focal length ``f`` (px), principal point
+The camera: square pixels (``pinhole-aspect``: fy / fx free), zero skew, focal length ``f`` (px), principal point
 ``c`` (px) which is also the distortion centre, Brown-Conrady distortion of
 OpenCV's normalised coordinates (``k1, k2, k3, p1, p2``, or ``k1`` alone for the
 ``-k1`` kinds), and the pose ``(R, t)`` of the robot frame in the camera frame.
@@ -95,6 +95,9 @@ class _Pinhole(Model):
 
     #: distortion terms estimated: 5 (k1, k2, k3, p1, p2) or 1 (k1)
     n_dist: int = 5
+    #: the pixels' aspect fy / fx is a parameter (``aspect = fy / fx - 1``, after the principal
+    #: point); else the pixels are square
+    free_aspect: bool = False
     #: the fit is refined in pixels by the class itself (:meth:`pixel_refined`), not in robot units
     needs_refinement = False
     fit_is_least_squares = True
@@ -105,8 +108,14 @@ class _Pinhole(Model):
     lsq_max_nfev = 50
 
     @classmethod
+    def n_intr(cls) -> int:
+        """Intrinsic parameters before the distortion terms: inverse focal length, principal point
+        (and the aspect)."""
+        return 3 + int(cls.free_aspect)
+
+    @classmethod
     def param_count(cls) -> int:
-        return 3 + cls.n_dist + 6
+        return cls.n_intr() + cls.n_dist + 6
 
     @classmethod
     def min_pairs(cls) -> int:
@@ -167,7 +176,10 @@ class _Pinhole(Model):
             obj[:, 0, 2] = 0.0
             K0, flags0 = None, 0
         # focal length and k1 with the principal point at its start, then every term of the model
-        stages = [base | C.CALIB_FIX_PRINCIPAL_POINT, C.CALIB_FIX_ASPECT_RATIO if cls.n_dist == 5 else base]
+        last = C.CALIB_FIX_ASPECT_RATIO if cls.n_dist == 5 else base
+        if cls.free_aspect:
+            last &= ~C.CALIB_FIX_ASPECT_RATIO
+        stages = [base | C.CALIB_FIX_PRINCIPAL_POINT, last]
         # a start: 1e-10 relative change is plenty (the refinement follows), and 3x faster than the default
         K, dist = K0, None
         try:
@@ -189,13 +201,15 @@ class _Pinhole(Model):
                                   "for these pairs")
         ok, rv, tv = cv2.solvePnP(obj, img, K, dist, rv[0], tv[0], useExtrinsicGuess=True,
                                   flags=cv2.SOLVEPNP_ITERATIVE)
-        fn = 0.5 * (K[0, 0] + K[1, 1]) / s0
+        fn = (K[0, 0] if cls.free_aspect else 0.5 * (K[0, 0] + K[1, 1])) / s0
         k1, k2, p1, p2, k3 = dist
         # the distortion of normalised pixels (units of s0, not of the focal length)
         terms = [k1 / fn ** 2, k2 / fn ** 4, k3 / fn ** 6, p1 / fn, p2 / fn] if cls.n_dist == 5 else [k1 / fn ** 2]
         tv = np.ravel(tv)
-        params = np.concatenate([[1.0 / fn, (K[0, 2] - u0) / s0, (K[1, 2] - v0) / s0], terms,
-                                 np.ravel(rv), [tv[0], tv[1], tv[2] / fn]])
+        intr = [1.0 / fn, (K[0, 2] - u0) / s0, (K[1, 2] - v0) / s0]
+        if cls.free_aspect:
+            intr.append(K[1, 1] / K[0, 0] - 1.0)
+        params = np.concatenate([intr, terms, np.ravel(rv), [tv[0], tv[1], tv[2] / fn]])
         if not np.isfinite(params).all():
             raise DegenerateError(f"model {cls.kind!r}: the camera's start is not finite for these pairs")
         state.update({"distortion_norm": ds, "xyz_norm": n3,
@@ -278,11 +292,13 @@ class _Pinhole(Model):
 
     # ---------------------------------------------------------------- mapping
     def _unpack(self, params: np.ndarray) -> list:
-        """``w, cu, cv, k1, k2, k3, p1, p2, rx, ry, rz, tx, ty, a`` of ``params`` (scalars for one
-        vector, ``batch + (1,)`` arrays for a batch; the terms a ``-k1`` kind does not have are 0)."""
-        first, rest = split_params(params, 3)
+        """``w, cu, cv, s, k1, k2, k3, p1, p2, rx, ry, rz, tx, ty, a`` of ``params`` (scalars for one
+        vector, ``batch + (1,)`` arrays for a batch; the terms a kind does not have are 0, and ``s``,
+        fy / fx, is 1 for square pixels)."""
+        first, rest = split_params(params, self.n_intr())
+        aspect = 1.0 + first[3] if self.free_aspect else 1.0
         dist = rest[:5] if self.n_dist == 5 else [rest[0], 0.0, 0.0, 0.0, 0.0]
-        return [*first, *dist, *rest[self.n_dist:]]
+        return [*first[:3], aspect, *dist, *rest[self.n_dist:]]
 
     def forward(self, params: np.ndarray, uv: np.ndarray, z: np.ndarray) -> np.ndarray:
         params = np.asarray(params, dtype=float)
@@ -294,7 +310,7 @@ class _Pinhole(Model):
             zz = np.broadcast_to(np.asarray(z, dtype=float), (n,))
         else:
             zz = np.broadcast_to(np.float64(self.state.get("z0", 0.0)), (n,))
-        w, cu, cv, k1, k2, k3, p1, p2, rx, ry, rz, tx, ty, a = self._unpack(params)
+        w, cu, cv, sy, k1, k2, k3, p1, p2, rx, ry, rz, tx, ty, a = self._unpack(params)
         out = np.empty(params.shape[:-1] + (n, 3))
         # one parameter vector: chunks of points (temporaries stay in cache, memory O(chunk));
         # a batch of vectors (the fits, a few dozen pairs): all points at once
@@ -303,7 +319,8 @@ class _Pinhole(Model):
             R = rodrigues(rx, ry, rz)
             for s in range(0, n, step):
                 e = min(s + step, n)
-                qx, qy = undistort5((uv[s:e, 0] - u0) / s0 - cu, (uv[s:e, 1] - v0) / s0 - cv, k1, k2, k3, p1, p2)
+                qx, qy = undistort5((uv[s:e, 0] - u0) / s0 - cu, ((uv[s:e, 1] - v0) / s0 - cv) / sy,
+                                    k1, k2, k3, p1, p2)
                 # q (a + w (R Xn)_z) = (R Xn)_xy + t_xy, with Xn_z = zn: two linear equations in Xn_x, Xn_y
                 zn = s3 * (zz[s:e] - mz)
                 m11 = R[0][0] - qx * w * R[2][0]
@@ -326,7 +343,7 @@ class _Pinhole(Model):
         s0, u0, v0 = self.state["distortion_norm"]
         s3, mx, my, mz = self.state["xyz_norm"]
         Xn = s3 * (np.asarray(xyz, dtype=float) - [mx, my, mz])
-        w, cu, cv, k1, k2, k3, p1, p2, rx, ry, rz, tx, ty, a = self._unpack(params)
+        w, cu, cv, sy, k1, k2, k3, p1, p2, rx, ry, rz, tx, ty, a = self._unpack(params)
         R = rodrigues(rx, ry, rz)
         X, Y, Z = Xn[:, 0], Xn[:, 1], Xn[:, 2]
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
@@ -338,7 +355,7 @@ class _Pinhole(Model):
             rad = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
             xd = x * rad + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
             yd = y * rad + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
-        return np.stack([s0 * (xd + cu) + u0, s0 * (yd + cv) + v0], axis=-1)
+        return np.stack([s0 * (xd + cu) + u0, s0 * (yd * sy + cv) + v0], axis=-1)
 
     def fold_objective(self, pairs: PointPairs):
         """The reprojection error in pixels (:meth:`project` against the detected pixels): the
@@ -359,16 +376,18 @@ class _Pinhole(Model):
         s3, mx, my, mz = self.state["xyz_norm"]
         p = self.params
         w, cu, cv = p[:3]
+        sy = 1.0 + p[3] if self.free_aspect else 1.0
         fn = 1.0 / w
+        i = self.n_intr()
         if self.n_dist == 5:
-            k1, k2, k3, p1, p2 = p[3:8] * np.array([fn ** 2, fn ** 4, fn ** 6, fn, fn])
+            k1, k2, k3, p1, p2 = p[i:i + 5] * np.array([fn ** 2, fn ** 4, fn ** 6, fn, fn])
         else:
-            k1, k2, k3, p1, p2 = p[3] * fn ** 2, 0.0, 0.0, 0.0, 0.0
-        rv, tn = p[3 + self.n_dist:6 + self.n_dist], p[6 + self.n_dist:] * np.array([1.0, 1.0, fn])
+            k1, k2, k3, p1, p2 = p[i] * fn ** 2, 0.0, 0.0, 0.0, 0.0
+        rv, tn = p[i + self.n_dist:i + self.n_dist + 3], p[i + self.n_dist + 3:] * np.array([1.0, 1.0, fn])
         R = np.array([[float(np.asarray(v)) for v in row] for row in rodrigues(*rv)])
         # Xc = R Xn + tn = R s3 (X - m) + tn: in robot units (camera frame scaled by 1 / s3)
         t = tn / s3 - R @ np.array([mx, my, mz])
-        K = np.array([[fn * s0, 0.0, u0 + cu * s0], [0.0, fn * s0, v0 + cv * s0], [0.0, 0.0, 1.0]])
+        K = np.array([[fn * s0, 0.0, u0 + cu * s0], [0.0, fn * s0 * sy, v0 + cv * s0], [0.0, 0.0, 1.0]])
         return {"K": K, "dist": np.array([k1, k2, p1, p2, k3]), "rvec": np.asarray(rv, float), "tvec": t, "R": R}
 
 
@@ -380,6 +399,17 @@ class PinholeModel(_Pinhole):
                "k1-k3, p1, p2, pose (14 parameters, refined on the reprojection error in pixels)")
     param_names = INTR_NAMES + DIST5 + POSE_NAMES
     n_dist = 5
+
+
+class PinholeAspectModel(_Pinhole):
+    """Pinhole camera with the pixels' aspect ratio free (15 parameters), one working height."""
+
+    kind = "pinhole-aspect"
+    summary = ("pinhole camera of the plane with non-square pixels: focal length, aspect fy/fx, principal "
+               "point, k1-k3, p1, p2, pose (15 parameters, refined in pixels)")
+    param_names = INTR_NAMES + ["aspect"] + DIST5 + POSE_NAMES
+    n_dist = 5
+    free_aspect = True
 
 
 class PinholeRadialModel(_Pinhole):
