@@ -502,7 +502,7 @@ REQUIRED_STATE = {"affine": ["uv_norm", "xy_norm"], "similarity": ["uv_norm", "x
                   "multiheight-lens": ["distortion_norm", "xyz_norm", "z_range"],
                   "multiheight-k1": ["distortion_norm", "xyz_norm", "z_range"], "paper": [],
                   "lens-free": ["distortion_norm", "xy_norm"], "pinhole": ["distortion_norm", "xyz_norm"],
-                  "pinhole-k1": ["distortion_norm", "xyz_norm"],
+                  "pinhole-k1": ["distortion_norm", "xyz_norm"], "pinhole-aspect": ["distortion_norm", "xyz_norm"],
                   "multiheight-pinhole": ["distortion_norm", "xyz_norm", "z_range"],
                   "multiheight-pinhole-k1": ["distortion_norm", "xyz_norm", "z_range"]}
 
