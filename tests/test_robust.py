@@ -312,3 +312,15 @@ def test_a_far_worse_reference_does_not_veto_a_few_rejections():
     sc = make_scene(spec, 2002)
     rep = find_outliers(sc.pairs, "pinhole", seed=0)
     assert rep.rejected == [] and "fit the reference model 'lens'" in rep.note
+
+
+def test_poly3_misfit_at_a_corner_is_confirmed_by_lens():
+    """poly3's largest residuals on clean lens cells are at a grid corner; ``lens`` (its reference)
+    fits that pair, so it is kept as model misfit.  (Giving ``lens`` its own reference had for a while
+    left poly3 with none, and the corner pair was rejected on every seed.)"""
+    for name in ("wide-angle", "tilt"):
+        for seed in range(3):
+            pairs, _ = CELLS[name]().calibration_pairs(seed=seed)
+            rep = find_outliers(pairs, "poly3", seed=seed)
+            assert rep.rejected == [], (name, seed, rep.note)
+            assert "fit the reference model 'lens'" in rep.note

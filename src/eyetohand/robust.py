@@ -533,18 +533,18 @@ def _confirm_with_reference(cls: type[Model], pairs: PointPairs, inl: np.ndarray
     A model that cannot represent the data (an affine map under lens
     distortion) has its largest residuals where its misfit is largest; the
     reference (``lens``, else ``poly3``; ``multiheight-lens`` for several
-    heights) fits those pairs and does not reject them, while it rejects
-    gross errors as the target does.  Without a reference that can test the
+    heights; ``pinhole`` for ``lens`` itself, :data:`NEXT_REFERENCE`) fits those
+    pairs and does not reject them, while it rejects gross errors as the target
+    does.  Without a reference that can test the
     pairs (too few of them), the target's decision stands, and so it does when
     the target rejects few pairs (:data:`REF_FEW`) and the reference, with the
     pairs it would keep, has a noise estimate more than :data:`REF_SIGMA_FACTOR`
     times the target's without them (a stiffer reference, or one the kept
     pairs pull off: it cannot tell the target's misfit from an error).
     """
-    refs = REFERENCES["multi" if cls.multi_height else "planar"]
-    if kind in refs:
-        # the target is itself a reference: confirmed by the next more flexible one, if any
-        refs = NEXT_REFERENCE.get(kind, ())
+    # a target that is itself a reference with a more flexible one after it (lens: the pinhole) is
+    # confirmed by that one; any other target by the first reference that is not itself
+    refs = NEXT_REFERENCE.get(kind, REFERENCES["multi" if cls.multi_height else "planar"])
     for ref in refs:
         if ref == kind:
             return inl, ""
