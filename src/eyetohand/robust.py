@@ -338,6 +338,11 @@ def _jacobian(model: Model, pairs: PointPairs) -> np.ndarray:
     return model.jacobian(pairs)[:, :2, :]
 
 
+def _effective_params(model: Model, pairs: PointPairs) -> int:
+    """The parameters the pairs determine: the rank of the x, y Jacobian (the paper model's 12 give 6)."""
+    return numerics.rank(_jacobian(model, pairs).reshape(-1, model.n_params))
+
+
 def _scale_floor(pairs: PointPairs) -> float:
     """FLOOR_PX pixels in robot units (rms radius of the robot x, y over that of the pixels)."""
     ru = numerics.rms_radius(pairs.uv)
@@ -399,7 +404,7 @@ def _find_outliers(cls: type[Model], pairs: PointPairs, mode: str, seed: int | N
 
     # degrees of freedom of the full fit decide whether anything can be tested
     full = cache.fit(cls)
-    d_eff = numerics.rank(_jacobian(full, pairs).reshape(-1, full.n_params))
+    d_eff = _effective_params(full, pairs)
     if q * n - d_eff < 3 + q or n < cls.min_pairs() + 2:
         msg = (f"too few pairs to detect outliers: {n} pairs for model {model_kind!r} with {d_eff} "
                f"effective parameters leave {q * n - d_eff} degrees of freedom")
@@ -436,7 +441,7 @@ def _find_outliers(cls: type[Model], pairs: PointPairs, mode: str, seed: int | N
     inl, model, thr, sigma, it = found
     note = ""
     if not inl.all():
-        inl, note = _confirm_with_reference(cls, pairs, inl, floor, alpha, q, model_kind, cache)
+        inl, note = _confirm_with_reference(cls, pairs, inl, sigma, floor, alpha, q, model_kind, cache)
         model = cache.fit(cls, inl)
         _, thr, sigma = _decide(model, pairs, inl, floor, alpha, q)
     if first is not None:
@@ -498,8 +503,7 @@ def _settle(cls: type[Model], pairs: PointPairs, found: tuple, floor: float, alp
         sub = pairs.subset(np.flatnonzero(mask))
         m = cache.fit(cls, mask)
         r = m.residuals(sub)[:, :2]
-        d = numerics.rank(_jacobian(m, sub).reshape(-1, m.n_params))
-        return float(np.sum(r * r)), q * int(mask.sum()) - d
+        return float(np.sum(r * r)), q * int(mask.sum()) - _effective_params(m, sub)
 
     s_small, nu = sse(small[0])
     s_big, _ = sse(big[0])
@@ -526,8 +530,8 @@ REF_SIGMA_FACTOR = 2.0
 REF_FEW = 0.2
 
 
-def _confirm_with_reference(cls: type[Model], pairs: PointPairs, inl: np.ndarray, floor: float, alpha: float,
-                            q: int, kind: str, cache: FitCache) -> tuple[np.ndarray, str]:
+def _confirm_with_reference(cls: type[Model], pairs: PointPairs, inl: np.ndarray, s_target: float, floor: float,
+                            alpha: float, q: int, kind: str, cache: FitCache) -> tuple[np.ndarray, str]:
     """Keep only the rejections that a flexible reference model confirms.
 
     A model that cannot represent the data (an affine map under lens
@@ -553,7 +557,7 @@ def _confirm_with_reference(cls: type[Model], pairs: PointPairs, inl: np.ndarray
             continue
         try:
             full = cache.fit(rcls)
-            d_eff = numerics.rank(_jacobian(full, pairs).reshape(-1, full.n_params))
+            d_eff = _effective_params(full, pairs)
             if q * len(pairs) - d_eff < 3 + q or not _determines(rcls, pairs.subset(np.flatnonzero(inl))):
                 continue
             rin, _, _, s_ref, _ = cache.get(("verify", ref, inl.tobytes(), alpha),
@@ -564,8 +568,7 @@ def _confirm_with_reference(cls: type[Model], pairs: PointPairs, inl: np.ndarray
         if kept.any():
             # a reference that fits the pairs it keeps far worse than the target fits the others says
             # nothing about the target's misfit: its noise estimate with them must stay within
-            # REF_SIGMA_FACTOR of the target's without them
-            s_target = _decide(cache.fit(cls, inl), pairs, inl, floor, alpha, q)[2]
+            # REF_SIGMA_FACTOR of the target's without them (``s_target``, step 2's on ``inl``)
             few = (~inl).sum() <= REF_FEW * len(pairs)
             if few and not s_ref <= REF_SIGMA_FACTOR * s_target:
                 return inl, (f"the reference model {ref!r} would keep ids "
