@@ -284,8 +284,8 @@ def held_out_errors(cls: type[Model], pairs: PointPairs, train_mask: np.ndarray,
     A fold made of pairs outside ``train_mask`` (rejected as outliers) is
     predicted by ``start`` itself.  Otherwise (``refine == "none"``) each fold
     gets its own :func:`eyetohand.fit.fit_model` with ``"none"``.  ``fold_params`` (optional)
-    receives the refitted parameters of each Gauss-Newton fold, keyed by the tuple of its
-    held-out indices (the corrected candidates start their bases there).
+    receives the refitted parameters of each Gauss-Newton fold, keyed by :func:`fold_key`
+    (the corrected candidates start their bases there).
     """
     n = len(pairs)
     err = np.full(n, np.nan)
@@ -315,6 +315,11 @@ def held_out_errors(cls: type[Model], pairs: PointPairs, train_mask: np.ndarray,
         model = fit_model(cls, pairs.subset(np.nonzero(keep)[0]), "none", seed=seed).model
         err[f] = _xy_error(model, pairs, f, model.params)
     return err
+
+
+def fold_key(idx: np.ndarray) -> tuple[int, ...]:
+    """The key of a fold (its held-out pair indices) in the fold refits shared between candidates."""
+    return tuple(int(j) for j in idx)
 
 
 def _refit(start: Model, train: PointPairs) -> np.ndarray:
@@ -377,10 +382,10 @@ def _gauss_newton_folds(start: Model, pairs: PointPairs, train_mask: np.ndarray,
     sum of squares falls by more than :data:`GN_FTOL` (relative).  All folds
     start at ``start``, so the first step's Jacobian is computed once for all.  A fold's step that
     does not lower its sum of squares is halved (up to :data:`GN_HALVINGS` times); returns None
-    (the caller then refines each fold by ``lsq``) when that does not help.  Raises DegenerateError when a training fold does
+    (the caller then refits each fold on its own objective, :func:`_refit`) when that does not help.  Raises DegenerateError when a training fold does
     not determine the model: its Gauss-Newton matrix has a lower rank
     (:data:`eyetohand.numerics.RTOL`) than that of all the training pairs.  ``thetas`` (optional)
-    receives each fold's parameters, keyed by the tuple of its held-out indices.
+    receives each fold's parameters, keyed by :func:`fold_key`.
     """
     n = len(pairs)
     p0 = start.params
@@ -434,7 +439,7 @@ def _gauss_newton_folds(start: Model, pairs: PointPairs, train_mask: np.ndarray,
             for i, fo in enumerate(chunk):
                 err[fo] = _xy_error(start, pairs, fo, theta[i])
                 if thetas is not None:
-                    thetas[tuple(int(j) for j in fo)] = theta[i].copy()
+                    thetas[fold_key(fo)] = theta[i].copy()
     return err
 
 
@@ -568,7 +573,7 @@ def corrected_held_out(cls: type[Model], pairs: PointPairs, mask: np.ndarray, sc
         keep[idx_in[f]] = False
         train = pairs.subset(np.flatnonzero(keep))
         base.check(train)
-        known = None if fold_params is None else fold_params.get(tuple(int(j) for j in idx_in[f]))
+        known = None if fold_params is None else fold_params.get(fold_key(idx_in[f]))
         b = start.with_params(known if known is not None else _refit(start, train))
         m = cls.fit(train, base_model=b)
         err[idx_in[f]] = _xy_error(m, pairs, idx_in[f], m.params)

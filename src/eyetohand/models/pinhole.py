@@ -292,8 +292,8 @@ class _Pinhole(Model):
 
     # ---------------------------------------------------------------- mapping
     def _unpack(self, params: np.ndarray) -> list:
-        """``w, cu, cv, s, k1, k2, k3, p1, p2, rx, ry, rz, tx, ty, a`` of ``params`` (scalars for one
-        vector, ``batch + (1,)`` arrays for a batch; the terms a kind does not have are 0, and ``s``,
+        """``w, cu, cv, sy, k1, k2, k3, p1, p2, rx, ry, rz, tx, ty, a`` of ``params`` (scalars for one
+        vector, ``batch + (1,)`` arrays for a batch; the terms a kind does not have are 0, and ``sy``,
         fy / fx, is 1 for square pixels)."""
         first, rest = split_params(params, self.n_intr())
         aspect = 1.0 + first[3] if self.free_aspect else 1.0
@@ -374,16 +374,11 @@ class _Pinhole(Model):
         the rotation of ``rvec``."""
         s0, u0, v0 = self.state["distortion_norm"]
         s3, mx, my, mz = self.state["xyz_norm"]
-        p = self.params
-        w, cu, cv = p[:3]
-        sy = 1.0 + p[3] if self.free_aspect else 1.0
+        w, cu, cv, sy, k1, k2, k3, p1, p2, rx, ry, rz, tx, ty, a = self._unpack(self.params)
         fn = 1.0 / w
-        i = self.n_intr()
-        if self.n_dist == 5:
-            k1, k2, k3, p1, p2 = p[i:i + 5] * np.array([fn ** 2, fn ** 4, fn ** 6, fn, fn])
-        else:
-            k1, k2, k3, p1, p2 = p[i] * fn ** 2, 0.0, 0.0, 0.0, 0.0
-        rv, tn = p[i + self.n_dist:i + self.n_dist + 3], p[i + self.n_dist + 3:] * np.array([1.0, 1.0, fn])
+        # OpenCV's coefficients are those of the normalised pixels times powers of s0 / f
+        k1, k2, k3, p1, p2 = k1 * fn ** 2, k2 * fn ** 4, k3 * fn ** 6, p1 * fn, p2 * fn
+        rv, tn = np.array([rx, ry, rz]), np.array([tx, ty, a * fn])
         R = np.array([[float(np.asarray(v)) for v in row] for row in rodrigues(*rv)])
         # Xc = R Xn + tn = R s3 (X - m) + tn: in robot units (camera frame scaled by 1 / s3)
         t = tn / s3 - R @ np.array([mx, my, mz])
