@@ -57,7 +57,7 @@ import numpy as np
 
 from .errors import DegenerateError, InputError, MappingError
 from .numerics import dlt_solve, dlt_system, hartley
-from .pairs import PointPairs, check_geometry
+from .pairs import PointPairs, check_geometry, image_norm
 
 #: what this module's method is called in tables
 LABEL = "reference [19] method (OpenCV calibrateCamera + plane intersection)"
@@ -314,7 +314,7 @@ def fit(pairs: PointPairs, image_size: tuple[int, int] | None = None, *, radial:
         image_size = getattr(pairs, "image_size", None)      # pairs that know their image's size
     if image_size is not None:
         w, h = _check_image_size(image_size, uv, pairs)
-        pp = np.array([(w - 1) / 2.0, (h - 1) / 2.0])
+        pp = np.array(image_norm((w, h))[1:])
         offset = np.zeros(2)
         size = (w, h)
         pp_source = "image centre"

@@ -54,6 +54,14 @@ def check_image_size(size: Any) -> tuple[int, int]:
     return w, h
 
 
+def image_norm(size: Any) -> list[float]:
+    """``[s, cu, cv]`` of a W x H image: its half diagonal and its centre in the pixel-centre
+    convention, ``((W - 1) / 2, (H - 1) / 2)`` (the camera models' start of the principal point and
+    their pixel normalisation when the image size is known)."""
+    w, h = check_image_size(size)
+    return [float(np.hypot(w, h) / 2), (w - 1) / 2.0, (h - 1) / 2.0]
+
+
 @dataclass(frozen=True, eq=False)
 class PointPairs:
     """Validated calibration pairs.

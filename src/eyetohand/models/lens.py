@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import DegenerateError, InputError
-from ..pairs import PointPairs
+from ..pairs import PointPairs, image_norm
 from .affine import apply_norm, denorm_matrix, norm_state, projective_fill
 from .base import Model, check_state, planar_state
 from .homography import NAMES as H_NAMES, solve_dlt
@@ -411,8 +411,7 @@ class FreeCentreLensModel(LensModel):
     def _fit(cls, pairs: PointPairs, centre: Any = None, scale: Any = None, **options: Any) -> "LensModel":
         size = getattr(pairs, "image_size", None)
         if centre is None and scale is None and size is not None:
-            w, h = size
-            centre, scale = ((w - 1) / 2.0, (h - 1) / 2.0), float(np.hypot(w, h) / 2)
+            scale, *centre = image_norm(size)
         model = super()._fit(pairs, centre, scale, **options)
         if size is not None:
             model.state["image_size"] = [int(size[0]), int(size[1])]

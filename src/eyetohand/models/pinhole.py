@@ -50,7 +50,7 @@ import numpy as np
 
 from .. import numerics
 from ..errors import DegenerateError
-from ..pairs import PointPairs, check_geometry, check_image_size
+from ..pairs import PointPairs, check_geometry, check_image_size, image_norm
 from .base import Model, check_state, height_groups, planar_state
 from .lens import split_params, undistort5
 from .multiheight import solve_dlt3
@@ -69,8 +69,7 @@ def pixel_norm(pairs: PointPairs, image_size: Any = None) -> list[float]:
     (pixel-centre convention: the centre is ``((W - 1) / 2, (H - 1) / 2)``), else the
     centre and half diagonal of the pixels' bounding box."""
     if image_size is not None:
-        w, h = check_image_size(image_size)
-        return [float(np.hypot(w, h) / 2), (w - 1) / 2.0, (h - 1) / 2.0]
+        return image_norm(image_size)
     lo, hi = pairs.uv.min(axis=0), pairs.uv.max(axis=0)
     return [float(max(np.hypot(*(hi - lo)) / 2, 1.0)), float((lo[0] + hi[0]) / 2), float((lo[1] + hi[1]) / 2)]
 
