@@ -539,17 +539,24 @@ def _short(p: PointPairs, i: int) -> str:
 
 # --------------------------------------------------------------------------- geometry
 
-def check_geometry(pairs: PointPairs, model: str, min_pairs: int, need_plane: bool = True) -> None:
-    """Raise :class:`DegenerateError` when ``pairs`` cannot determine ``model``.
-
-    Checks the count (``min_pairs``) and that the pixels and the robot points
-    are not all on one line (``need_plane``), with messages that say what the
-    model needs.
-    """
+def check_count(pairs: PointPairs, model: str, min_pairs: int, why: str | None = None) -> None:
+    """DegenerateError when there are fewer than ``min_pairs`` pairs for ``model``, the message
+    saying ``why`` it needs them when given."""
     n = len(pairs)
     if n < min_pairs:
-        raise DegenerateError(
-            f"model {model!r} needs at least {min_pairs} pairs; got {n}")
+        raise DegenerateError(f"model {model!r} needs at least {min_pairs} pairs"
+                              + (f" ({why})" if why else "") + f"; got {n}")
+
+
+def check_geometry(pairs: PointPairs, model: str, min_pairs: int, need_plane: bool = True,
+                   why: str | None = None) -> None:
+    """Raise :class:`DegenerateError` when ``pairs`` cannot determine ``model``.
+
+    Checks the count (``min_pairs``; :func:`check_count`, with ``why``) and that the pixels and
+    the robot points are not all on one line (``need_plane``), with messages that say what the
+    model needs.
+    """
+    check_count(pairs, model, min_pairs, why)
     if need_plane:
         for name, pts, unit in (("pixels", pairs.uv, "px"), ("robot points", pairs.xyz[:, :2], pairs.units)):
             # a spread of 1e-9 of the coordinates' size (or of 1 px or unit) is no spread: subnormal

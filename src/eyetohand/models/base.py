@@ -68,9 +68,15 @@ class Model(ABC):
         return 3
 
     @classmethod
+    def pairs_reason(cls) -> str | None:
+        """Why the model needs :meth:`min_pairs` pairs, for the message when there are fewer
+        (None: the count alone is said)."""
+        return None
+
+    @classmethod
     def check(cls, pairs: PointPairs) -> None:
         """Raise DegenerateError when ``pairs`` cannot determine the model."""
-        check_geometry(pairs, cls.kind, cls.min_pairs())
+        check_geometry(pairs, cls.kind, cls.min_pairs(), why=cls.pairs_reason())
         if cls.single_height:
             check_single_height(pairs, cls.kind)
 
@@ -408,6 +414,13 @@ def check_single_height(pairs: PointPairs, kind: str) -> None:
         raise DegenerateError(
             f"model {kind!r} maps one working height, but the pairs are at {len(hs)} heights "
             f"(z = {shown}); use model 'multiheight' or calibrate with pairs at one height")
+
+
+def check_several_heights(pairs: PointPairs, kind: str) -> None:
+    """DegenerateError when the pairs of a model for several heights are all at one."""
+    hs = height_groups(pairs)
+    if len(hs) < 2:
+        raise DegenerateError(f"{kind} needs pairs at two or more heights; all pairs are at z = {hs[0]:g}")
 
 
 def planar_state(pairs: PointPairs) -> dict[str, Any]:

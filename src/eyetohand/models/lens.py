@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import DegenerateError, InputError
+from ..errors import InputError
 from ..pairs import PointPairs, image_norm
 from .affine import apply_norm, denorm_matrix, norm_state, projective_fill
 from .base import Model, check_state, planar_state
@@ -278,14 +278,10 @@ class LensModel(Model):
         return 8
 
     @classmethod
-    def check(cls, pairs: PointPairs) -> None:
-        n = len(pairs)
-        if n < cls.min_pairs():
-            what = "four distortion coefficients" if cls.n_dist == 4 else "one radial coefficient"
-            raise DegenerateError(
-                f"model {cls.kind!r} needs at least {cls.min_pairs()} pairs ({len(cls.param_names)} parameters: "
-                f"a homography and {what}, with redundancy to tell distortion from noise); got {n}")
-        super().check(pairs)
+    def pairs_reason(cls) -> str:
+        what = "four distortion coefficients" if cls.n_dist == 4 else "one radial coefficient"
+        return (f"{len(cls.param_names)} parameters: a homography and {what}, with redundancy to tell "
+                "distortion from noise")
 
     @classmethod
     def _fit(cls, pairs: PointPairs, centre: Any = None, scale: Any = None, **options: Any) -> "LensModel":
@@ -392,14 +388,9 @@ class FreeCentreLensModel(LensModel):
         return 12
 
     @classmethod
-    def check(cls, pairs: PointPairs) -> None:
-        n = len(pairs)
-        if n < cls.min_pairs():
-            raise DegenerateError(
-                f"model {cls.kind!r} needs at least {cls.min_pairs()} pairs (15 parameters: a homography, "
-                f"five distortion terms and the distortion centre, with redundancy to tell the centre "
-                f"from the tangential terms); got {n}")
-        super(LensModel, cls).check(pairs)
+    def pairs_reason(cls) -> str:
+        return ("15 parameters: a homography, five distortion terms and the distortion centre, with "
+                "redundancy to tell the centre from the tangential terms")
 
     @classmethod
     def from_state(cls, params: Any, state: dict[str, Any]) -> "Model":

@@ -27,9 +27,9 @@ import numpy as np
 
 from .. import numerics
 from ..errors import DegenerateError
-from ..pairs import PointPairs, check_geometry
+from ..pairs import PointPairs, check_count, check_geometry
 from .affine import CHUNK
-from .base import Model, check_state, height_groups
+from .base import Model, check_several_heights, check_state, height_groups
 from .lens import (DIST_NAMES, LENS_CHUNK, distortion_state, full_distortion, radial_undistort, split_params,
                    undistort)
 
@@ -79,17 +79,15 @@ class _MultiHeight(Model):
         return {0: 6, 1: 7, 4: 8}[cls.n_dist]
 
     @classmethod
+    def pairs_reason(cls) -> str:
+        return {0: "11 parameters of a 3x4 projection, 2 equations per pair",
+                1: "12 parameters: a 3x4 projection and one radial distortion coefficient",
+                4: "15 parameters: a 3x4 projection and four distortion coefficients"}[cls.n_dist]
+
+    @classmethod
     def check(cls, pairs: PointPairs) -> None:
-        n = len(pairs)
-        if n < cls.min_pairs():
-            what = {0: "11 parameters of a 3x4 projection, 2 equations per pair",
-                    1: "12 parameters: a 3x4 projection and one radial distortion coefficient",
-                    4: "15 parameters: a 3x4 projection and four distortion coefficients"}[cls.n_dist]
-            raise DegenerateError(f"model {cls.kind!r} needs at least {cls.min_pairs()} pairs ({what}); got {n}")
-        hs = height_groups(pairs)
-        if len(hs) < 2:
-            raise DegenerateError(
-                f"{cls.kind} needs pairs at two or more heights; all pairs are at z = {hs[0]:g}")
+        check_count(pairs, cls.kind, cls.min_pairs(), cls.pairs_reason())
+        check_several_heights(pairs, cls.kind)
         check_geometry(pairs, cls.kind, cls.min_pairs())
         ds = distortion_state(pairs.uv)
         pn = (pairs.uv - ds[1:]) / ds[0]

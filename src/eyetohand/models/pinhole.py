@@ -50,8 +50,8 @@ import numpy as np
 
 from .. import numerics
 from ..errors import DegenerateError
-from ..pairs import PointPairs, check_geometry, check_image_size, image_norm
-from .base import Model, check_state, height_groups, planar_state
+from ..pairs import PointPairs, check_count, check_geometry, check_image_size, image_norm
+from .base import Model, check_several_heights, check_state, height_groups, planar_state
 from .lens import split_params, undistort5
 from .multiheight import solve_dlt3
 
@@ -123,17 +123,15 @@ class _Pinhole(Model):
         return 12 if cls.n_dist == 5 else 8
 
     @classmethod
+    def pairs_reason(cls) -> str:
+        return (f"{cls.param_count()} parameters: focal length, principal point, {cls.n_dist} distortion "
+                "term(s) and the pose, with redundancy to tell the principal point from distortion")
+
+    @classmethod
     def check(cls, pairs: PointPairs) -> None:
-        n = len(pairs)
-        if n < cls.min_pairs():
-            raise DegenerateError(
-                f"model {cls.kind!r} needs at least {cls.min_pairs()} pairs ({cls.param_count()} parameters: "
-                f"focal length, principal point, {cls.n_dist} distortion term(s) and the pose, with "
-                f"redundancy to tell the principal point from distortion); got {n}")
         if cls.multi_height:
-            hs = height_groups(pairs)
-            if len(hs) < 2:
-                raise DegenerateError(f"{cls.kind} needs pairs at two or more heights; all pairs are at z = {hs[0]:g}")
+            check_count(pairs, cls.kind, cls.min_pairs(), cls.pairs_reason())
+            check_several_heights(pairs, cls.kind)
             check_geometry(pairs, cls.kind, cls.min_pairs())
         else:
             super().check(pairs)
