@@ -609,6 +609,13 @@ def write(res: dict, argv: list[str]) -> str:
     return "\n".join(L)
 
 
+def save(stem: str, md: str, res: dict) -> None:
+    """``results/<stem>.md`` and ``<stem>.json``."""
+    RESULTS.mkdir(exist_ok=True)
+    (RESULTS / f"{stem}.md").write_text(md)
+    (RESULTS / f"{stem}.json").write_text(json.dumps(res, indent=2, default=float) + "\n")
+
+
 def main(argv: list[str]) -> int:
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     ap = argparse.ArgumentParser(prog="bench_accuracy")
@@ -629,14 +636,11 @@ def main(argv: list[str]) -> int:
         print(f"(b) cells, seeds {args.first_seed}-{args.first_seed + args.seeds - 1}", flush=True)
         res["cells"] = cells(args.seeds, args.quick, args.first_seed)
         res["seconds"] = time.perf_counter() - t0
-        RESULTS.mkdir(exist_ok=True)
         cmd = "OPENBLAS_NUM_THREADS=1 .venv/bin/python -m benchmarks accuracy -- " + " ".join(argv)
-        md = "\n".join([f"# Accuracy of the automatic model choice: another block of seeds", "",
+        md = "\n".join(["# Accuracy of the automatic model choice: another block of seeds", "",
                          f"Command: `{cmd}`", "", f"eyetohand {eh.__version__}; section (b) of accuracy.md only.", "",
                          cells_table(res), "", pooled_table(res), ""])
-        stem = f"accuracy-seeds-{args.first_seed}"
-        (RESULTS / f"{stem}.md").write_text(md)
-        (RESULTS / f"{stem}.json").write_text(json.dumps(res, indent=2, default=float) + "\n")
+        save(f"accuracy-seeds-{args.first_seed}", md, res)
         print(md)
         print(f"({res['seconds']:.0f} s)")
         return 0
@@ -651,10 +655,8 @@ def main(argv: list[str]) -> int:
     print("(e) fold state", flush=True)
     res["fold_state"] = fold_state(3)
     res["seconds"] = time.perf_counter() - t0
-    RESULTS.mkdir(exist_ok=True)
     md = write(res, argv)
-    (RESULTS / "accuracy.md").write_text(md)
-    (RESULTS / "accuracy.json").write_text(json.dumps(res, indent=2, default=float) + "\n")
+    save("accuracy", md, res)
     print(md)
     if args.no_docs or args.quick or args.seeds < SEEDS:
         print("docs/ not updated (--no-docs, --quick or fewer seeds than a full run)")

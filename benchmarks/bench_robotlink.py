@@ -38,7 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks.bench_service import free_port, start_server as start_service
+from benchmarks.bench_service import free_port, latency_summary, start_server as start_service
 
 RESULTS = Path(__file__).resolve().parent / "results"
 GOAL_P99_MS = 5.0
@@ -59,19 +59,6 @@ def _cpu_seconds(pid: int) -> float | None:
         return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
     except (OSError, ValueError, IndexError):
         return None
-
-
-def _summary(lat: list[list[float]], errors: list[int], first_error: list[str], wall: float) -> dict:
-    all_lat = np.array([x for per in lat for x in per]) * 1e3
-    n = int(all_lat.size)
-    return {
-        "requests": n, "duration_s": round(wall, 3), "requests_per_s": n / wall, "errors": int(sum(errors)),
-        "p50_ms": float(np.percentile(all_lat, 50)) if n else None,
-        "p90_ms": float(np.percentile(all_lat, 90)) if n else None,
-        "p99_ms": float(np.percentile(all_lat, 99)) if n else None,
-        "max_ms": float(all_lat.max()) if n else None,
-        "first_error": first_error[0] if first_error else None,
-    }
 
 
 def _run(clients: int, work) -> dict:
@@ -96,7 +83,7 @@ def _run(clients: int, work) -> dict:
 
     with asyncio.Runner(loop_factory=_loop_factory()) as runner:
         wall = runner.run(everyone())
-    return _summary(lat, errors, first_error, wall)
+    return latency_summary(lat, errors, first_error, wall)
 
 
 def _loop_factory():

@@ -133,11 +133,16 @@ def run_load(port: int, cid: str, points: list[dict], expect: np.ndarray, client
     for t in threads:
         t.join()
     wall = time.perf_counter() - t_start
-    all_lat = np.array([x for l in lat for x in l]) * 1e3
+    return {"clients": clients, "points_per_request": len(points), **latency_summary(lat, errors, first_error, wall)}
+
+
+def latency_summary(lat: list[list[float]], errors: list[int], first_error: list[str], wall: float) -> dict:
+    """Requests, rate, errors and latency percentiles (ms) of a load run: ``lat`` holds each client's
+    request times in seconds, ``errors`` its error count, ``wall`` the run's seconds."""
+    all_lat = np.array([x for per in lat for x in per]) * 1e3
     n = int(all_lat.size)
     return {
-        "clients": clients, "points_per_request": len(points), "duration_s": round(wall, 3), "requests": n,
-        "requests_per_s": n / wall, "errors": int(sum(errors)),
+        "duration_s": round(wall, 3), "requests": n, "requests_per_s": n / wall, "errors": int(sum(errors)),
         "p50_ms": float(np.percentile(all_lat, 50)) if n else None,
         "p90_ms": float(np.percentile(all_lat, 90)) if n else None,
         "p99_ms": float(np.percentile(all_lat, 99)) if n else None,
