@@ -56,8 +56,7 @@ def test_closed_form_leave_one_out_equals_refits(paper):
         T = C.normalisation(pairs.uv)
         p = C.normalised(pairs.uv, [T[0, 0], T[0, 2], T[1, 2]])
         U, _, _ = C.base_tangent(full, pairs)
-        _, H = C.smoother(p, U, *choice)
-        closed = C.loo_residuals(-full.residuals(pairs)[:, :2], H)
+        closed, _ = C.Spectrum(p, C.complement(U), choice[0]).loo(choice[1], -full.residuals(pairs)[:, :2])
         brute = np.empty((n, 2))
         for i in range(n):
             keep = np.delete(np.arange(n), i)

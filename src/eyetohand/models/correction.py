@@ -100,32 +100,13 @@ def complement(U: np.ndarray) -> np.ndarray:
     return Qf[:, U.shape[1]:]
 
 
-def smoother(p: np.ndarray, U: np.ndarray, eps: float, lam: float) -> tuple[np.ndarray, np.ndarray]:
-    """The fit operator of the corrected model at normalised pixels ``p`` (N, 2).
-
-    Returns ``(S, H)``: ``S`` (2N + r, 2N) maps interleaved residuals (2N,) to ``[w; c]``, and
-    ``H = [K U] S`` (2N, 2N) to the fitted values.  LinAlgError when singular.
-    """
-    n2, r = U.shape
-    K = np.kron(kernel_matrix(p, p, eps), np.eye(2))
-    A = np.zeros((n2 + r, n2 + r))
-    A[:n2, :n2] = K
-    A[:n2, :n2] += lam * np.eye(n2)
-    A[:n2, n2:] = U
-    A[n2:, :n2] = U.T
-    rhs = np.zeros((n2 + r, n2))
-    rhs[:n2] = np.eye(n2)
-    import scipy.linalg          # here, not at import: it costs every process 0.25 s
-    S = scipy.linalg.solve(A, rhs, assume_a="sym")
-    return S, np.hstack([K, U]) @ S
-
-
 class Spectrum:
     """The smoothers of one length scale for every ``lambda`` at once.
 
-    With ``Q`` (2N, m) an orthonormal basis of the complement of the base tangent ``U`` and the
-    eigendecomposition ``Q^T K Q = V diag(mu) V^T`` (``M = Q V``), the saddle system of
-    :func:`smoother` gives ``w = M diag(1 / (mu + lambda)) M^T r`` and the fitted values
+    With ``K`` the kernel matrix (the same for x and y, pairs interleaved), ``Q`` (2N, m) an orthonormal
+    basis of the complement of the base tangent ``U`` and the eigendecomposition
+    ``Q^T K Q = V diag(mu) V^T`` (``M = Q V``), the saddle system of the module docstring
+    (``U^T w = 0``, so ``w = Q a``) gives ``w = M diag(1 / (mu + lambda)) M^T r`` and the fitted values
     ``H r = r - lambda w``: so ``H = I - lambda M diag(1 / (mu + lambda)) M^T``, its trace
     ``r + sum mu / (mu + lambda)``, and its 2 x 2 diagonal blocks from the rows of ``M``; one
     eigendecomposition per ``eps`` instead of a solve per ``(eps, lambda)``.
