@@ -169,7 +169,7 @@ def predicted_error_figure(cal: Calibration) -> tuple[Any, dict[str, float]]:
     from scipy.spatial import ConvexHull
 
     fp = cal.fitted_pairs()
-    smoother = getattr(cal.model, "dof", None) is not None
+    smoother = cal.model.smoother
     unc = fit_uncertainty(cal.model, fp)
     fig, ax = plt.subplots(figsize=(7.5, 6.5))
     stats: dict[str, float] = {}
@@ -308,9 +308,8 @@ def make_report(cal: Calibration | str | Path, out_dir: str | Path) -> dict[str,
     if cv and cv.get("rms") is not None:
         md.append(f"| cross-validation rms ({cv.get('scheme', '')}), error on new points | "
                   f"{cv['rms']:.4g} {u} (se {cv.get('se', float('nan')):.2g}) |")
-    smoother = getattr(cal.model, "dof", None)
-    if smoother is not None and sigma is None:
-        noise = (f"not available: the residual correction spends {float(smoother):.1f} of the "
+    if cal.model.smoother and sigma is None:
+        noise = (f"not available: the residual correction spends {cal.model.dof:.1f} of the "
                  f"{2 * len(fp)} degrees of freedom (its CV rms is its error estimate) |")
     else:
         noise = f"{sigma:.4g} {u}, {dof} degrees of freedom |" if sigma is not None else "not available |"

@@ -141,8 +141,7 @@ def fit_uncertainty(model: Model, pairs: PointPairs) -> FitUncertainty:
     ssr = float(np.sum(r * r))
     # a smoother (a residual-corrected model ``<base>+rbf``) spends its effective number of
     # parameters (trace of its hat matrix), not the base's, on the pairs
-    smoother = getattr(model, "dof", None)
-    dof = m - p if smoother is None else m - int(math.ceil(float(smoother) - 1e-9))
+    dof = m - int(math.ceil(model.dof - 1e-9)) if model.smoother else m - p
     sigma = float(np.sqrt(ssr / dof)) if dof > 0 else float("nan")
     cov = (Vk.T / sk ** 2) @ Vk * (sigma ** 2 if dof > 0 else np.nan)
     cov = 0.5 * (cov + cov.T)
@@ -200,7 +199,7 @@ def cv_estimate(model: Model, pairs: PointPairs, refine: str | None = None, seed
     if cls.min_pairs() > n_train:
         return {"scheme": scheme, "rms": None, "note": f"needs {cls.min_pairs()} pairs, a fold has {n_train}"}
     try:
-        if hasattr(model, "dof"):         # a corrected model: nested folds (base and correction refitted)
+        if model.smoother:                # a corrected model: nested folds (base and correction refitted)
             from .fit import FitCache
             from .select import corrected_held_out
             every = np.ones(n, dtype=bool)
@@ -232,7 +231,7 @@ def describe(model: Model, pairs: PointPairs, cv: bool = True, selection: Any = 
             out["cv"] = {"scheme": selection.scheme, "refine": selection.refine, "rms": row.cv_rms,
                          "se": row.cv_se, "max": row.max, "n": selection.n_scored, "source": "model selection"}
             cv = False
-    if hasattr(model, "dof"):
+    if model.smoother:
         # a smoother: its error at a new point is not the propagation of a parameter covariance
         out["uncertainty_note"] = ("not computed for a residual-corrected model (a smoother); the "
                                    "cross-validation error is its error estimate")

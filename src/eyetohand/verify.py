@@ -542,7 +542,7 @@ def verify(cal: Calibration, pairs: PointPairs, tolerance: float | None = None,
     else:
         sigma, pred, expected, expected_rms, G = None, np.full(len(uv), np.nan), np.full(len(uv), np.nan), None, None
     cv = (cal.diagnostics.get("cv") or {}).get("rms") if isinstance(cal.diagnostics, dict) else None
-    if hasattr(cal.model, "dof"):
+    if cal.model.smoother:
         # a residual-corrected model (a smoother): no parameter covariance to propagate; its
         # cross-validation rms (held-out pairs, their noise included) is what a fresh pair should show
         has_noise = False
@@ -550,7 +550,7 @@ def verify(cal: Calibration, pairs: PointPairs, tolerance: float | None = None,
         expected_rms = float(cv) if cv is not None and math.isfinite(cv) else None
         expected = np.full(len(uv), np.nan if expected_rms is None else expected_rms)
     if tolerance is None:
-        if expected_rms is None and hasattr(cal.model, "dof"):
+        if expected_rms is None and cal.model.smoother:
             raise InputError("the calibration (a residual-corrected model) holds no cross-validation error, so "
                              "there is no default tolerance; give one")
         if expected_rms is None:

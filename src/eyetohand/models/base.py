@@ -56,6 +56,9 @@ class Model(ABC):
     linear_family: ClassVar[bool] = False
     #: default ``max_nfev`` of the least-squares refinement (None: 100 per parameter)
     lsq_max_nfev: ClassVar[int | None] = None
+    #: True for a smoother (a residual-corrected model ``<base>+rbf``): its complexity is its ``dof``
+    #: (trace of the hat matrix), and it has no parameter covariance to propagate
+    smoother: ClassVar[bool] = False
 
     def __init__(self, params: Any, state: dict[str, Any] | None = None):
         self.params = np.asarray(params, dtype=float).copy()

@@ -326,6 +326,7 @@ class CorrectedModel(Model):
     base: ClassVar[type[Model]]
     #: the refinements of the base apply at fit time; the stored map is not refined again
     fit_is_least_squares = True
+    smoother = True
 
     def __init__(self, params: Any, state: dict[str, Any] | None = None):
         super().__init__(params, state)
