@@ -159,8 +159,14 @@ class PointPairs:
         """True when every robot z is the same (within ``tol``; default 1e-3 of the x-y span)."""
         return len(self.heights(tol)) == 1
 
+    def height_tolerance(self) -> float:
+        """z values closer than this are one working height (1e-3 of the robot x-y span: a robot
+        that reports its z with repeatability noise has not moved to another height)."""
+        return _plane_tol(self.xyz, None)
+
     def heights(self, tol: float | None = None) -> np.ndarray:
-        """Distinct working heights, sorted (z values closer than ``tol`` merged)."""
+        """Distinct working heights, sorted (z values closer than ``tol``, default
+        :meth:`height_tolerance`, merged)."""
         zs = np.sort(self.z)
         t = _plane_tol(self.xyz, tol)
         groups = np.split(zs, np.nonzero(np.diff(zs) > t)[0] + 1)

@@ -210,6 +210,16 @@ class Model(ABC):
                     f"z = {zz[i]:g} is outside the calibrated heights [{zlo:g}, {zhi:g}]")
         return zz
 
+    def map_heights(self) -> tuple[float, float]:
+        """The heights z the model maps at (what :meth:`heights_for` accepts): ``(z0, z0)``, its
+        working height, for a model that maps one height; its calibrated range ``(z_lo, z_hi)``
+        for a multi-height one."""
+        if self.multi_height:
+            lo, hi = self.state.get("z_range", (-np.inf, np.inf))
+            return float(lo), float(hi)
+        z0 = float(self.state.get("z0", 0.0))
+        return z0, z0
+
     def residuals(self, pairs: PointPairs) -> np.ndarray:
         """Mapped minus actual robot position for every pair, (N, 3)."""
         return self.forward(self.params, pairs.uv, pairs.z) - pairs.xyz

@@ -1,4 +1,6 @@
-"""How far apart two calibrations' maps are, over the area both were calibrated on."""
+"""How two calibrations differ for a robot: how far apart their maps are over the area both were
+calibrated on (:func:`compare_maps`), and whether they have the same geometry -- units, the
+heights each maps at, the calibrated pixel area (:func:`compare_geometry`)."""
 
 from __future__ import annotations
 
@@ -7,38 +9,72 @@ from typing import Any
 import numpy as np
 
 from ..calibration import Calibration
-from ..errors import InputError
+from ..errors import EyetohandError, InputError
 
 #: grid points per side of the compared area
 GRID = 41
 #: pixels within this distance of a calibrated area count as inside it here (the float32 corners of
 #: the common area lie within about 1e-4 px of both hulls)
 VERTEX_TOL = 1e-2
+#: a calibration whose calibrated area covers less than this share of the area of the calibration
+#: in use is of another pixel area: the robot's points in the rest of the area in use would be
+#: extrapolated
+MIN_COVER = 0.8
+
+
+def compared_heights(a: Calibration, b: Calibration) -> list[float] | None:
+    """The heights at which :func:`compare_maps` maps both: None when both map one working
+    height (each at its own, as ``/map`` without z, so that a change of working height is part of
+    the difference); else the lowest, middle and highest height both map at (the working height of
+    a one-height map when the other's range holds it).  InputError when no height is mapped by both."""
+    if not a.model.multi_height and not b.model.multi_height:
+        return None
+    (alo, ahi), (blo, bhi) = a.model.map_heights(), b.model.map_heights()
+    lo, hi = max(alo, blo), min(ahi, bhi)
+    if lo <= hi:
+        candidates = sorted({lo, 0.5 * (lo + hi), hi})
+    else:     # a working height just outside the other's range may still be inside its margin
+        candidates = [m.map_heights()[0] for m in (a.model, b.model) if not m.multi_height]
+    zs = [z for z in candidates if _maps_at(a, z) and _maps_at(b, z)]
+    if not zs:
+        raise InputError(f"the calibrations map at no common height ({_heights_text(a)} and {_heights_text(b)}); "
+                         "their maps cannot be compared")
+    return zs
+
+
+def _maps_at(cal: Calibration, z: float) -> bool:
+    try:
+        cal.model.heights_for(z, 1)
+    except EyetohandError:
+        return False
+    return True
 
 
 def compare_maps(a: Calibration, b: Calibration, grid: int = GRID) -> dict[str, Any]:
-    """``|b.map - a.map|`` (x, y, z at each map's default height, as ``/map`` without z) over the
-    area both were calibrated on: the points of a ``grid x grid`` pixel grid spanning the bounding box
-    of both calibrations' fitted pairs that lie inside both calibrated areas
-    (:meth:`Calibration.inside`), and the fitted pairs' own pixels that do (the corners of the area,
-    where two maps differ most), and the corners of the common area.
+    """``|b.map - a.map|`` (x, y, z) over the area both were calibrated on: the points of a
+    ``grid x grid`` pixel grid spanning the bounding box of both calibrations' fitted pairs that lie
+    inside both calibrated areas (:meth:`Calibration.inside`), and the fitted pairs' own pixels that
+    do (the corners of the area, where two maps differ most), and the corners of the common area;
+    at the heights of :func:`compared_heights` (two one-height maps: each at its working height, as
+    ``/map`` without z).
 
-    Returns ``{max_difference, at_pixel: [u, v], rms_difference, units, grid, points, area}``
-    (``points``: how many pixels were compared; ``area``: the bounding box ``[u0, v0, u1, v1]`` of them).
+    Returns ``{max_difference, at_pixel: [u, v], at_z, rms_difference, units, grid, points, area,
+    heights}`` (``points``: how many pixels were compared; ``area``: the bounding box ``[u0, v0, u1,
+    v1]`` of them; ``heights``: the heights compared, None for each map's own working height, and
+    ``at_z`` the one of the largest difference).
     """
     if a.units != b.units:
         raise InputError(f"the calibrations are in different units ({a.units} and {b.units}); "
                          "they cannot be compared")
     if not 2 <= grid <= 1001:
         raise InputError(f"grid must be 2 to 1001 points per side; got {grid}")
+    zs = compared_heights(a, b)
     uv = np.vstack([a.fitted_pairs().uv, b.fitted_pairs().uv])
     lo, hi = uv.min(axis=0), uv.max(axis=0)
     U, V = np.meshgrid(np.linspace(lo[0], hi[0], grid), np.linspace(lo[1], hi[1], grid))
     # the corners of the common area: OpenCV's intersection of the two hulls (float32 vertices, so
     # they are tested against the hulls within VERTEX_TOL)
-    import cv2
-    _, inter = cv2.intersectConvexConvex(a.hull().astype(np.float32), b.hull().astype(np.float32))
-    corners = np.empty((0, 2)) if inter is None else inter.reshape(-1, 2).astype(float)
+    _, corners = _intersection(a, b)
     if len(corners):        # a corner that is a calibration pixel: the pixel itself, exactly
         near = np.min(np.linalg.norm(corners[:, None] - uv[None], axis=2), axis=1) < VERTEX_TOL
         corners = corners[~near]
@@ -48,14 +84,78 @@ def compare_maps(a: Calibration, b: Calibration, grid: int = GRID) -> dict[str, 
         raise InputError("the two calibrations' calibrated areas do not overlap; their maps cannot be compared "
                          "over a common area")
     with np.errstate(all="ignore"):
-        d = np.linalg.norm(b.map(pts) - a.map(pts), axis=1)
+        if zs is None:
+            d = np.linalg.norm(b.map(pts) - a.map(pts), axis=1)
+        else:
+            d = np.concatenate([np.linalg.norm(b.map(pts, z) - a.map(pts, z), axis=1) for z in zs])
     if not np.isfinite(d).all():
         raise InputError("a calibration is singular somewhere over the compared area; the maps cannot be compared")
     i = int(np.argmax(d))
-    return {"max_difference": float(d[i]), "at_pixel": [float(pts[i, 0]), float(pts[i, 1])],
+    k, at = divmod(i, len(pts))
+    return {"max_difference": float(d[i]), "at_pixel": [float(pts[at, 0]), float(pts[at, 1])],
+            "at_z": None if zs is None else float(zs[k]),
             "rms_difference": float(np.sqrt(np.mean(d ** 2))), "units": a.units, "grid": int(grid),
             "points": int(len(pts)),
-            "area": [float(v) for v in (*pts.min(axis=0), *pts.max(axis=0))]}
+            "area": [float(v) for v in (*pts.min(axis=0), *pts.max(axis=0))],
+            "heights": None if zs is None else [float(z) for z in zs]}
 
 
-__all__ = ["GRID", "compare_maps"]
+def _intersection(a: Calibration, b: Calibration) -> tuple[float, np.ndarray]:
+    """Area (px^2) and corners (M, 2) of the intersection of the two calibrated areas."""
+    import cv2
+    area, inter = cv2.intersectConvexConvex(a.hull().astype(np.float32), b.hull().astype(np.float32))
+    corners = np.empty((0, 2)) if inter is None else inter.reshape(-1, 2).astype(float)
+    # no intersection: OpenCV answers one point at FLT_MAX
+    return float(area), corners[np.all(np.abs(corners) < 1e30, axis=1)]
+
+
+def _hull_area(cal: Calibration) -> float:
+    import cv2
+    return float(cv2.contourArea(cal.hull().astype(np.float32)))
+
+
+def _heights_text(cal: Calibration) -> str:
+    lo, hi = cal.model.map_heights()
+    if cal.model.multi_height:
+        return f"z = {lo:.6g} to {hi:.6g} {cal.units}"
+    return f"the one working height z = {lo:.6g} {cal.units}"
+
+
+def compare_geometry(in_use: Calibration, other: Calibration) -> dict[str, Any]:
+    """Whether ``other`` has the geometry of ``in_use`` (a cell's active calibration): the same
+    units, the same heights mapped (:meth:`Model.map_heights`, equal within the larger
+    :meth:`PointPairs.height_tolerance` of the two), and a calibrated area that covers at least
+    :data:`MIN_COVER` of the area of ``in_use``.
+
+    Returns ``{units: {in_use, other}, heights: {in_use: {multi_height, z: [lo, hi]}, other: ...,
+    tolerance}, area: {in_use_px2, other_px2, common_px2, covered}, differs: [sentence, ...]}``
+    (``covered``: common / in-use area; ``differs`` empty when the geometry is the same).
+    """
+    differs = []
+    if in_use.units != other.units:
+        differs.append(f"the units differ: {in_use.units} in use, {other.units} in this version (every coordinate the "
+                       f"robot receives would be in {other.units})")
+    tol = max(in_use.fitted_pairs().height_tolerance(), other.fitted_pairs().height_tolerance())
+    ha, hb = in_use.model.map_heights(), other.model.map_heights()
+    same_heights = (in_use.model.multi_height == other.model.multi_height
+                    and abs(ha[0] - hb[0]) <= tol and abs(ha[1] - hb[1]) <= tol)
+    if in_use.units == other.units and not same_heights:
+        differs.append(f"the heights differ: the version in use maps at {_heights_text(in_use)}, this version at "
+                       f"{_heights_text(other)}")
+    a_in, a_other = _hull_area(in_use), _hull_area(other)
+    common, _ = _intersection(in_use, other)
+    covered = min(common / a_in, 1.0) if a_in > 0 else None
+    if common <= 0:
+        differs.append("the calibrated areas do not overlap: this version was calibrated on another part of the image")
+    elif covered is not None and covered < MIN_COVER:
+        differs.append(f"this version's calibrated area covers {covered:.0%} of the area the version in use was "
+                       "calibrated on: the robot's points in the rest of it would be extrapolated")
+    return {"units": {"in_use": in_use.units, "other": other.units},
+            "heights": {"in_use": {"multi_height": bool(in_use.model.multi_height), "z": list(ha)},
+                        "other": {"multi_height": bool(other.model.multi_height), "z": list(hb)},
+                        "tolerance": float(tol)},
+            "area": {"in_use_px2": a_in, "other_px2": a_other, "common_px2": common, "covered": covered},
+            "differs": differs}
+
+
+__all__ = ["GRID", "MIN_COVER", "compare_geometry", "compare_maps", "compared_heights"]
