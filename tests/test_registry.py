@@ -25,8 +25,8 @@ from fastapi.testclient import TestClient
 
 import eyetohand
 from eyetohand import Calibration, calibrate, pairs_from_records
-from eyetohand.registry import (SCHEMA_VERSION, Conflict, Registry, UnknownCalibration, UnknownCell,
-                                export_folder, import_folder)
+from eyetohand.registry import (SCHEMA_VERSION, Conflict, NeedsConfirmation, NoActiveCalibration, Registry,
+                                UnknownCalibration, UnknownCell, export_folder, import_folder)
 from eyetohand.registry import schema as S
 from eyetohand.service import create_app
 
@@ -109,8 +109,16 @@ def test_cells_versions_activate_delete(reg, paper_cal):
     assert vb["settings"] == {"name": "none", "seed": 0, "settings": {}}
     assert reg.cells() == [{"name": "line-3-pick", "description": "pick station of line 3",
                             "created": cell["created"], "active_id": c, "versions": 3}]
-    # the active calibration resolves by the cell's name; an id resolves to itself
-    assert reg.activate("line-3-pick", b, actor="carol")["active_id"] == b
+    # the active calibration resolves by the cell's name; an id resolves to itself.  b is of another
+    # geometry than the paper calibration (another working height, another pixel area): refused
+    # unless confirmed, and nothing changes
+    with pytest.raises(NeedsConfirmation, match="of another geometry than v3 .* the active version of cell "
+                                                "'line-3-pick': the heights differ") as refused:
+        reg.activate("line-3-pick", b, actor="carol")
+    assert refused.value.needs == "geometry" and reg.active_id("line-3-pick") == c
+    assert reg.activate("line-3-pick", b, actor="carol", confirm="geometry")["active_id"] == b
+    entry = reg.audit(cell="line-3-pick", limit=1)[0]
+    assert (entry["action"], entry["detail"]["confirmed"], entry["detail"]["previous"]) == ("activate", "geometry", c)
     assert reg.resolve("line-3-pick").model.kind == "affine"
     assert reg.resolve(a).model.kind == "paper"
     with pytest.raises(UnknownCalibration):
@@ -124,12 +132,23 @@ def test_cells_versions_activate_delete(reg, paper_cal):
         with reg.write() as conn:
             conn.execute(S.cells.update().where(S.cells.c.name == "line-3-pick").values(active_id=d))
     assert reg.active_id("line-3-pick") == b
-    # deleting the active version leaves the cell with none; a cell with versions is not deleted
-    reg.delete(b, actor="carol")
+    # deleting the active version is refused, naming the cell; with deactivate the cell has none
+    # and answers the one sentence; a cell with versions is not deleted
+    with pytest.raises(Conflict, match="has 3 calibrations; delete them first \\(its active version"):
+        reg.delete_cell("line-3-pick")
+    with pytest.raises(NeedsConfirmation, match=f"^v2 \\({b}\\) is the active version of cell 'line-3-pick', "
+                                                "the map the robot gets .*: activate another version first"):
+        reg.delete(b, actor="carol")
+    assert reg.active_id("line-3-pick") == b and b in reg.ids()
+    reg.delete(b, actor="carol", deactivate=True)
     assert reg.active_id("line-3-pick") is None
-    with pytest.raises(UnknownCalibration, match="no active calibration"):
+    assert reg.audit(cell="line-3-pick", limit=1)[0]["detail"] == {"deactivated": True}
+    with pytest.raises(NoActiveCalibration) as none:
         reg.resolve("line-3-pick")
-    with pytest.raises(Conflict, match="has 2 calibrations"):
+    assert str(none.value) == ("cell 'line-3-pick' has no active calibration: activate a version "
+                               "(eyetohand registry activate line-3-pick vN or the page's Activate)")
+    assert reg.cell("line-3-pick")["no_active"] == str(none.value)
+    with pytest.raises(Conflict, match="has 2 calibrations; delete them first$"):
         reg.delete_cell("line-3-pick")
     reg.delete(a)
     reg.delete(c)
@@ -350,7 +369,13 @@ def test_registry_cli_add_activate_audit(tmp_path, paper_cal, capsys):
     assert "no cell 'line-2' in the registry; add --create" in capsys.readouterr().err
     assert cli_main(["registry", "add", str(f2), "--cell", "line-1", "--db", db]) == 0
     assert "(active)" not in capsys.readouterr().out                 # the cell has an active one already
-    assert cli_main(["registry", "add", str(f2), "--cell", "line-1", "--activate", "--db", db]) == 0
+    # the affine file is of another geometry (another working height and pixel area): --activate
+    # alone is refused and stores nothing; --confirm-geometry activates it
+    assert cli_main(["registry", "add", str(f2), "--cell", "line-1", "--activate", "--db", db]) == 2
+    err = capsys.readouterr().err
+    assert "the new calibration is of another geometry than v1" in err and err.strip().endswith("nothing was stored")
+    assert cli_main(["registry", "add", str(f2), "--cell", "line-1", "--activate", "--confirm-geometry",
+                     "--db", db]) == 0
     assert "as version 3 of cell line-1 (active)" in capsys.readouterr().out
     reg = Registry(db)
     try:
@@ -359,9 +384,17 @@ def test_registry_cli_add_activate_audit(tmp_path, paper_cal, capsys):
         assert reg.text(v[1]) == f1.read_text()                       # stored byte for byte
     finally:
         reg.close()
-    assert cli_main(["registry", "activate", "line-1", "v1", "--db", db]) == 0
+    # activate prints what changes for the robot first; --dry-run only that
+    assert cli_main(["registry", "activate", "line-1", "v1", "--dry-run", "--db", db]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith(f"activating v1 ({v[1]}) in cell 'line-1' replaces v3 ({v[3]}) as the map of cell 'line-1'")
+    assert f"  heights:    working height z = 10 mm in use, working height z = 167.417 mm in {v[1]}\n" in out
+    assert "  differs:    the heights differ" in out and "  difference: " in out
+    assert cli_main(["registry", "activate", "line-1", "v1", "--db", db]) == 2
+    assert "is of another geometry than v3" in capsys.readouterr().err
+    assert cli_main(["registry", "activate", "line-1", "v1", "--confirm-geometry", "--db", db]) == 0
     assert f"active {v[1]} (was {v[3]})" in capsys.readouterr().out
-    assert cli_main(["registry", "activate", "line-1", v[2], "--db", db]) == 0
+    assert cli_main(["registry", "activate", "line-1", v[2], "--confirm-geometry", "--db", db]) == 0
     capsys.readouterr()
     reg = Registry(db)
     try:
@@ -380,6 +413,8 @@ def test_registry_cli_add_activate_audit(tmp_path, paper_cal, capsys):
                       (["add", str(tmp_path / "missing.json"), "--cell", "line-1"], "missing.json"),
                       (["activate", "line-1", "v9"], "has no version 'v9'"),
                       (["activate", "nosuch", "v1"], "nosuch"),
+                      (["delete", "v2", "--cell", "line-1"], f"v2 ({v[2]}) is the active version of cell 'line-1'"),
+                      (["delete", "nosuch"], "no calibration with id 'nosuch'"),
                       (["audit", "--limit", "0"], "--limit")):
         assert cli_main(["registry", *argv, "--db", db]) == 2, argv
         err = capsys.readouterr().err
@@ -389,6 +424,21 @@ def test_registry_cli_add_activate_audit(tmp_path, paper_cal, capsys):
         assert len(reg.cell("line-1")["versions"]) == 3 and reg.active_id("line-1") == v[2]
     finally:
         reg.close()
+    # deleting a version the robot does not use; then the active one, knowingly: the cell says so
+    assert cli_main(["registry", "delete", v[1], "--db", db]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith(f"v1 ({v[1]}) is not the active version of cell 'line-1'; the map of cell 'line-1'")
+    assert out.strip().endswith(f"deleted {v[1]}")
+    none = ("cell 'line-1' has no active calibration: activate a version (eyetohand registry activate line-1 vN "
+            "or the page's Activate)")
+    assert cli_main(["registry", "delete", "v2", "--cell", "line-1", "--deactivate", "--db", db]) == 0
+    assert capsys.readouterr().out.strip().endswith(f"deleted {v[2]}; {none}")
+    assert cli_main(["registry", "cells", "--db", db]) == 0
+    assert f"line-1                     1 versions  {none}" in capsys.readouterr().out
+    assert cli_main(["registry", "audit", "--cell", "line-1", "--json", "--db", db]) == 0
+    acts = json.loads(capsys.readouterr().out)
+    assert [(e["action"], e["calibration_id"], e["detail"]) for e in acts[:2]] == [
+        ("delete", v[2], {"deactivated": True}), ("delete", v[1], {})]
 
 
 # --------------------------------------------------------------------------- schema versions
@@ -455,13 +505,19 @@ def test_cell_endpoints(api, paper_cal):
     assert r.status_code == 422 and r.json()["detail"] == "upload.json: missing 'metrics'"
     assert api.post("/api/cells/nope/calibrations", content=paper_cal.to_json(),
                     headers={"content-type": "application/json"}).status_code == 404
-    # a fit into the cell: a new version, activated on request
+    # a fit into the cell, activated on request: of another geometry than the paper version (another
+    # working height and pixel area), so it is kept as the cell's next version, not activated (409)
     recs = [{"u": p[0], "v": p[1], "x": q[0], "y": q[1], "z": q[2]}
             for p, q in zip(affine_cal().pairs.uv.tolist(), affine_cal().pairs.xyz.tolist())]
     r = api.post("/api/calibrations", json={"pairs": recs, "model": "affine", "optimizer": "none",
                                             "cell": "line-3-pick", "activate": True})
-    assert r.status_code == 201
-    fit = r.json()["id"]
+    assert r.status_code == 409
+    fit = api.get("/api/cells/line-3-pick").json()["versions"][0]["id"]
+    assert r.json()["detail"].startswith(f"stored as version v2 ({fit}) of cell 'line-3-pick' but not activated: "
+                                         f"the new calibration is of another geometry than v1 ({up})")
+    assert api.get("/api/cells/line-3-pick").json()["active_id"] == up
+    r = api.post("/api/cells/line-3-pick/activate?confirm=geometry", json={"id": fit})
+    assert r.status_code == 200 and r.json()["active_id"] == fit
     assert api.post("/api/calibrations", json={"pairs": recs, "model": "affine", "optimizer": "none",
                                                "cell": "nope"}).status_code == 404
     cell = api.get("/api/cells/line-3-pick").json()
@@ -474,6 +530,9 @@ def test_cell_endpoints(api, paper_cal):
     want = api.post(f"/api/calibrations/{fit}/map", json=pts).json()
     assert api.post("/api/cells/line-3-pick/map", json=pts).json() == want
     r = api.post("/api/cells/line-3-pick/activate", json={"id": up})
+    assert r.status_code == 409 and "is of another geometry than v2" in r.json()["detail"]
+    assert api.post("/api/cells/line-3-pick/activate?confirm=yes", json={"id": up}).status_code == 422
+    r = api.post("/api/cells/line-3-pick/activate?confirm=geometry", json={"id": up})
     assert r.status_code == 200 and r.json()["active_id"] == up
     assert api.post("/api/cells/line-3-pick/map", json=pts).json() == api.post(f"/api/calibrations/{up}/map",
                                                                                  json=pts).json()
@@ -487,6 +546,7 @@ def test_cell_endpoints(api, paper_cal):
     log = api.get("/api/audit?cell=line-3-pick&limit=3").json()
     assert [e["action"] for e in log] == ["activate", "activate", "create"]
     assert log[0]["calibration_id"] == up and log[0]["detail"]["previous"] == fit
+    assert log[0]["detail"]["confirmed"] == "geometry" and log[0]["detail"]["differs"][0].startswith("the heights differ")
     assert api.post("/api/cells", json={"name": "empty"}).status_code == 201
     assert api.delete("/api/cells/empty").status_code == 204
     assert api.get("/api/cells/empty").status_code == 404
@@ -604,8 +664,8 @@ def test_two_serve_processes_on_one_database(db_url, tmp_path, paper_cal):
         want2 = affine_cal().map([[700.0, 600.0]])[0].tolist()
         got = _call(pa, "POST", "/api/cells/line-1/map", pts)[1]["points"][0]
         assert [got["x"], got["y"], got["z"]] == pytest.approx(want1, abs=1e-9)
-        # B activates version 2; A's map follows within the cache time
-        assert _call(pb, "POST", "/api/cells/line-1/activate", {"id": v2["id"]})[0] == 200
+        # B activates version 2 (of another geometry: confirmed); A's map follows within the cache time
+        assert _call(pb, "POST", "/api/cells/line-1/activate?confirm=geometry", {"id": v2["id"]})[0] == 200
         time.sleep(ttl + 0.1)
         got = _call(pa, "POST", "/api/cells/line-1/map", pts)[1]["points"][0]
         assert [got["x"], got["y"], got["z"]] == pytest.approx(want2, abs=1e-9)
@@ -678,3 +738,221 @@ def test_upload_names_the_file_in_its_message(api, paper_cal):
                      headers={"content-type": "application/json"})
         assert r.status_code == 422 and "filename" in r.text
     assert api.get("/api/cells/named").json()["versions"] == []
+
+
+# --------------------------------------------------------------------------- actions that change what the robot gets
+
+def _area(poly: np.ndarray) -> float:
+    """Shoelace area of a polygon (M, 2): the reference for the service's OpenCV areas."""
+    x, y = poly[:, 0], poly[:, 1]
+    return 0.5 * abs(float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
+
+
+def _upload(api, cell, cal, **params):
+    return api.post(f"/api/cells/{cell}/calibrations", params=params, content=cal.to_json(),
+                    headers={"content-type": "application/json"})
+
+
+def test_activate_preview_against_the_exact_difference(api):
+    """The preview of an activation: the cell, the version in use, units, heights, the calibrated
+    areas (against a float64 polygon clip) and the largest difference of the maps (a 0.5 mm shift:
+    0.5 everywhere; a 1 degree rotation: 2 sin(0.5 deg) |p - c| at the farthest corner of the common
+    area); nothing changes until the activation is sent."""
+    api.post("/api/cells", json={"name": "press-3"})
+    a, b, r = affine_cal(), affine_cal(shift=(0.3, -0.4)), affine_cal(angle_deg=1.0, seed=9)
+    ids = [_upload(api, "press-3", cal).json()["id"] for cal in (a, b, r)]
+    pv = api.get("/api/cells/press-3/activate-preview", params={"version": "v2"}).json()
+    assert (pv["action"], pv["cell"], pv["target"]["id"], pv["active"]["id"], pv["after"]) == \
+        ("activate", "press-3", ids[1], ids[0], ids[1])
+    assert pv["changes_map"] and pv["needs"] is None and pv["refusal"] is None and pv["differs"] == []
+    assert pv["message"] == (f"activating v2 ({ids[1]}) in cell 'press-3' replaces v1 ({ids[0]}) as the map of cell "
+                             "'press-3' (POST /api/cells/press-3/map, robot link MAP press-3); over their common "
+                             "area the maps differ by at most 0.5 mm (rms 0.5 mm)")
+    assert pv["difference"]["max_difference"] == pytest.approx(0.5, abs=1e-9)
+    assert pv["difference"]["rms_difference"] == pytest.approx(0.5, abs=1e-9)
+    g = pv["geometry"]
+    assert g["units"] == {"in_use": "mm", "other": "mm"}
+    assert g["heights"]["in_use"] == g["heights"]["other"] == {"multi_height": False, "z": [10.0, 10.0]}
+    assert g["area"]["in_use_px2"] == pytest.approx(_area(a.hull()), rel=1e-6)
+    assert g["area"]["covered"] == pytest.approx(1.0, abs=1e-6)
+    # the rotated version, calibrated on other pixels: its area covers the clip of the two hulls
+    pv = api.get("/api/cells/press-3/activate-preview", params={"version": ids[2]}).json()
+    corners = _clip(a.hull(), r.hull())
+    dist = np.linalg.norm((corners - [600, 500]) * 0.1, axis=1)
+    assert pv["difference"]["max_difference"] == pytest.approx(2 * np.sin(np.radians(0.5)) * dist.max(), rel=1e-6)
+    assert pv["difference"]["at_pixel"] == pytest.approx(corners[np.argmax(dist)].tolist(), abs=1e-3)
+    assert pv["geometry"]["area"]["common_px2"] == pytest.approx(_area(corners), rel=1e-5)
+    covered = _area(corners) / _area(a.hull())
+    assert pv["geometry"]["area"]["covered"] == pytest.approx(covered, rel=1e-5)
+    assert covered == pytest.approx(0.8176, abs=1e-4)      # above MIN_COVER = 0.8: the same pixel area
+    assert pv["needs"] is None and pv["differs"] == []
+    assert api.get("/api/cells/press-3").json()["active_id"] == ids[0]          # a preview changes nothing
+    assert api.post("/api/cells/press-3/activate", json={"id": ids[2]}).json()["active_id"] == ids[2]
+    pts = {"points": [{"u": 600.0, "v": 500.0}, {"u": 250.0, "v": 800.0}]}
+    assert api.post("/api/cells/press-3/map", json=pts).json() == api.post(f"/api/calibrations/{ids[2]}/map",
+                                                                             json=pts).json()
+    # the preview is the library's
+    reg = api.app.state.registry
+    assert reg.preview_activation("press-3", "v2").to_dict() == \
+        api.get("/api/cells/press-3/activate-preview", params={"version": "v2"}).json()
+    r404 = api.get("/api/cells/press-3/activate-preview", params={"version": "nope"})
+    assert r404.status_code == 404 and r404.json()["detail"] == "no calibration with id 'nope'"
+    assert api.get("/api/cells/press-3/activate-preview", params={"version": "v9"}).status_code == 422
+
+
+def _multiheight_cal() -> Calibration:
+    """An exact multi-height calibration of a camera looking straight down from z = 1000 (f = 1000 px),
+    pairs at z = 0 and z = 50 over the pixels of affine_cal()."""
+    rng = np.random.default_rng(5)
+    uv = rng.uniform([100, 100], [1100, 900], size=(24, 2))
+    z = np.repeat([0.0, 50.0], 12)
+    x, y = (uv[:, 0] - 600) * (1000 - z) / 1000 + 100, -(uv[:, 1] - 500) * (1000 - z) / 1000 + 200
+    recs = [{"u": p, "v": q, "x": s, "y": t, "z": h} for (p, q), s, t, h in zip(uv.tolist(), x, y, z)]
+    return calibrate(pairs_from_records({"units": "mm", "pairs": recs}), model="multiheight", optimizer="none")
+
+
+def _metres(cal: Calibration) -> Calibration:
+    p = cal.pairs
+    recs = [{"u": u, "v": v, "x": x / 1000, "y": y / 1000, "z": z / 1000} for (u, v), (x, y, z) in
+            zip(p.uv.tolist(), p.xyz.tolist())]
+    return calibrate(pairs_from_records({"units": "m", "pairs": recs}), model=cal.model.kind, optimizer="none")
+
+
+def _moved(cal: Calibration, du: float) -> Calibration:
+    p = cal.pairs
+    recs = [{"u": u + du, "v": v, "x": x, "y": y, "z": z} for (u, v), (x, y, z) in zip(p.uv.tolist(), p.xyz.tolist())]
+    return calibrate(pairs_from_records({"units": "mm", "pairs": recs}), model=cal.model.kind, optimizer="none")
+
+
+@pytest.mark.parametrize("kind", ["units", "heights", "multi-height", "area"])
+def test_activating_another_geometry_needs_its_confirmation(api, kind):
+    """A version in other units, at another height (or at several), or calibrated on another part of the
+    image is refused, naming the cell and what differs, until confirmed; an upload with activate=true
+    likewise (nothing stored); each is audited."""
+    base = affine_cal()
+    at_60 = lambda: calibrate(pairs_from_records({"units": "mm", "pairs": [  # noqa: E731
+        {**r, "z": 60.0} for r in base.pairs.to_records()]}), model="affine", optimizer="none")
+    other = {"units": lambda: _metres(base), "heights": at_60, "multi-height": _multiheight_cal,
+             "area": lambda: _moved(base, 600.0)}[kind]()
+    want = {"units": "the units differ: mm in use, m in this version (every coordinate the robot receives would be "
+                     "in m)",
+            "heights": "the heights differ: the version in use maps at the one working height z = 10 mm, this "
+                       "version at the one working height z = 60 mm",
+            "multi-height": "the heights differ: the version in use maps at the one working height z = 10 mm, this "
+                            "version at z = 0 to 50 mm",
+            "area": "this version's calibrated area covers"}[kind]
+    api.post("/api/cells", json={"name": "press-3"})
+    v1 = _upload(api, "press-3", base).json()["id"]
+    v2 = _upload(api, "press-3", other).json()["id"]
+    pv = api.get("/api/cells/press-3/activate-preview", params={"version": v2}).json()
+    assert pv["needs"] == "geometry" and pv["differs"][0].startswith(want), pv["differs"]
+    if kind == "area":
+        covered = _area(_clip(base.hull(), other.hull())) / _area(base.hull())
+        assert pv["differs"] == [f"this version's calibrated area covers {covered:.0%} of the area the version in use "
+                                 "was calibrated on: the robot's points in the rest of it would be extrapolated"]
+    if kind == "units":
+        assert pv["difference"] is None and pv["not_compared"].startswith("the calibrations are in different units")
+    else:
+        assert pv["difference"]["max_difference"] > 0
+    r = api.post("/api/cells/press-3/activate", json={"id": v2})
+    assert r.status_code == 409 and r.json()["detail"] == pv["refusal"]
+    assert r.json()["detail"].startswith(f"v2 ({v2}) is of another geometry than v1 ({v1}), the active version of "
+                                         f"cell 'press-3': {want}")
+    assert api.get("/api/cells/press-3").json()["active_id"] == v1
+    # an upload that asks to be active: refused whole, then stored and activated when confirmed
+    r = _upload(api, "press-3", other, activate="true")
+    assert r.status_code == 409 and r.json()["detail"].startswith("the new calibration is of another geometry")
+    assert r.json()["detail"].endswith("; nothing was stored") and len(api.get("/api/cells/press-3").json()["versions"]) == 2
+    r = _upload(api, "press-3", other, activate="true", confirm="geometry")
+    assert r.status_code == 201
+    cell = api.get("/api/cells/press-3").json()
+    assert cell["active_id"] == r.json()["id"] and len(cell["versions"]) == 3
+    entry = api.get("/api/audit", params={"cell": "press-3", "limit": 1}).json()[0]
+    assert (entry["action"], entry["detail"]["confirmed"], entry["detail"]["previous"]) == ("activate", "geometry", v1)
+    assert entry["detail"]["differs"] == pv["differs"]
+    # back to v1 needs it too (the geometry differs both ways); the same geometry does not
+    assert api.post("/api/cells/press-3/activate", json={"id": v1}).status_code == 409
+    assert api.post("/api/cells/press-3/activate", json={"id": v2}).status_code == 200
+    assert api.post("/api/cells/press-3/activate?confirm=geometry", json={"id": v1}).status_code == 200
+
+
+def test_deleting_the_active_version_needs_deactivate_and_the_cell_says_so(api, capsys):
+    """Deleting the active version is refused in the library, over HTTP and on the command line, naming
+    the cell; with the explicit flag the cell has no active calibration, and its map, the robot link's
+    MAP of its name, the cell and the command line answer one sentence."""
+    from eyetohand.cli import main as cli_main
+    from eyetohand.service.robotlink import RobotLink
+    from test_robotlink import Running
+    api.post("/api/cells", json={"name": "press-3"})
+    v1, v2 = (_upload(api, "press-3", cal).json()["id"] for cal in (affine_cal(), affine_cal(shift=(0.3, -0.4))))
+    reg = api.app.state.registry
+    # a version the robot does not use goes at once; the preview says the map stays
+    pv = api.get(f"/api/calibrations/{v2}/delete-preview").json()
+    assert (pv["needs"], pv["changes_map"], pv["after"]) == (None, False, v1)
+    assert pv["difference"]["max_difference"] == pytest.approx(0.5, abs=1e-9)
+    pv = api.get(f"/api/calibrations/{v1}/delete-preview").json()
+    assert (pv["needs"], pv["changes_map"], pv["after"], pv["cell"]) == ("deactivate", True, None, "press-3")
+    refusal = (f"v1 ({v1}) is the active version of cell 'press-3', the map the robot gets (POST "
+               "/api/cells/press-3/map, robot link MAP press-3): activate another version first (eyetohand registry "
+               "activate press-3 vN or the page's Activate), or delete it with deactivate (HTTP ?deactivate=true, "
+               "eyetohand registry delete --deactivate) to leave cell 'press-3' with no active calibration")
+    assert pv["refusal"] == refusal
+    r = api.delete(f"/api/calibrations/{v1}")
+    assert r.status_code == 409 and r.json()["detail"] == refusal
+    with pytest.raises(NeedsConfirmation) as exc:
+        reg.delete(v1)
+    assert str(exc.value) == refusal and exc.value.needs == "deactivate"
+    db = reg.url
+    capsys.readouterr()
+    assert cli_main(["registry", "delete", v1, "--db", db]) == 2
+    assert capsys.readouterr().err.strip() == f"eyetohand registry: error: {refusal}"
+    assert reg.active_id("press-3") == v1 and v1 in reg.ids()
+    pts = {"points": [{"u": 600.0, "v": 500.0}]}
+    assert api.post("/api/cells/press-3/map", json=pts).status_code == 200
+    # knowingly: the cell is left with none
+    assert api.delete(f"/api/calibrations/{v1}?deactivate=true").status_code == 204
+    none = ("cell 'press-3' has no active calibration: activate a version (eyetohand registry activate press-3 vN "
+            "or the page's Activate)")
+    r = api.post("/api/cells/press-3/map", json=pts)
+    assert r.status_code == 409 and r.json() == {"detail": none}
+    assert api.get("/api/cells/press-3").json()["no_active"] == none
+    assert api.get(f"/api/audit?cell=press-3&limit=1").json()[0]["detail"] == {"deactivated": True}
+    run = Running(RobotLink(reg.resolve))
+    try:
+        c = run.connect()
+        assert c.ask("MAP press-3 600 500") == f"ERR {none}"
+        assert c.ask("MAPT press-3 600 500") == "(-2,0,0,0,0)"
+        c.close()
+    finally:
+        run.stop()
+    assert cli_main(["registry", "cells", "--db", db]) == 0
+    assert none in capsys.readouterr().out
+    # the cell's only version left is not active: deleting it needs no flag; then the empty cell goes
+    assert api.get(f"/api/calibrations/{v2}/delete-preview").json()["message"].endswith(
+        "which has none; the map of cell 'press-3' (POST /api/cells/press-3/map, robot link MAP press-3) does not "
+        "change")
+    assert api.delete(f"/api/calibrations/{v2}").status_code == 204
+    assert api.delete("/api/cells/press-3").status_code == 204
+    assert api.post("/api/cells/press-3/map", json=pts).json() == {"detail": "no cell named 'press-3'"}
+
+
+def test_compare_maps_at_the_heights_both_map():
+    """Multi-height maps are compared at the lowest, middle and highest height both map (a 0.5 mm shift:
+    0.5 at each); a one-height map against a multi-height one at its working height; none in common is
+    refused with a message."""
+    mh = _multiheight_cal()
+    p = mh.pairs
+    moved = calibrate(pairs_from_records({"units": "mm", "pairs": [
+        {"u": u, "v": v, "x": x + 0.3, "y": y - 0.4, "z": z} for (u, v), (x, y, z) in zip(p.uv.tolist(), p.xyz.tolist())]}),
+        model="multiheight", optimizer="none")
+    out = eyetohand.registry.compare_maps(mh, moved)
+    assert out["heights"] == [0.0, 25.0, 50.0] and out["at_z"] in out["heights"]
+    assert out["max_difference"] == pytest.approx(0.5, abs=1e-9) and out["rms_difference"] == pytest.approx(0.5, abs=1e-9)
+    at_0 = p.subset(np.flatnonzero(p.z == 0.0))
+    flat = calibrate(at_0, model="homography", optimizer="none")            # exact at z = 0 (a plane's homography)
+    out = eyetohand.registry.compare_maps(flat, mh)
+    assert out["heights"] == [0.0] and out["max_difference"] < 1e-9
+    high = calibrate(pairs_from_records({"units": "mm", "pairs": [{**r, "z": 500.0} for r in at_0.to_records()]}),
+                     model="homography", optimizer="none")
+    with pytest.raises(eyetohand.errors.InputError, match="map at no common height .*z = 0 to 50 mm"):
+        eyetohand.registry.compare_maps(high, mh)

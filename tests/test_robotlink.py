@@ -603,7 +603,9 @@ def test_serve_robot_port_answers_as_the_http_map(tmp_path):
             return r.status, r.read()
 
         assert call("POST", "/api/cells", json.dumps({"name": "line-3-pick"}))[0] == 201
-        assert c.ask("MAP line-3-pick 1 2").startswith("ERR ")           # no active calibration yet
+        assert c.ask("MAP line-3-pick 1 2") == (                          # no active calibration yet
+            "ERR cell 'line-3-pick' has no active calibration: activate a version (eyetohand registry activate "
+            "line-3-pick vN or the page's Activate)")
         status, text = call("GET", f"/api/calibrations/{cid}")
         assert call("POST", "/api/cells/line-3-pick/calibrations?activate=true", text)[0] == 201
         status, data = call("POST", "/api/calibrations", json.dumps({"pairs": pairs, "model": "affine",

@@ -1,9 +1,12 @@
-"""``eyetohand registry {import,export,cells,list,add,activate,audit} [--db URL | --data-dir DIR]``
+"""``eyetohand registry {import,export,cells,list,add,activate,delete,audit} [--db URL | --data-dir DIR]``
 
 The registry of ``eyetohand serve`` (docs/service.md, "The registry"): import a folder of
 calibration files into it, export its calibrations back as files, list its cells and
 calibrations, add one calibration file as a cell's new version, make a version the cell's
-active one (roll back), and read the audit log.  The database is ``--db URL``, else ``$EYETOHAND_DB``, else the SQLite file of
+active one (roll back), delete a version, and read the audit log.  ``activate`` and ``delete``
+print what they change for the robot first (the cell's map, the comparison with the version in
+use; ``--dry-run``: only that); a version of another geometry needs ``--confirm-geometry``, the
+active version's deletion ``--deactivate``.  The database is ``--db URL``, else ``$EYETOHAND_DB``, else the SQLite file of
 ``--data-dir`` (default: the service's default data folder)."""
 
 from __future__ import annotations
@@ -51,11 +54,30 @@ def register(sub: argparse._SubParsersAction) -> None:
     q.add_argument("file", help="calibration file (eyetohand calibrate -o ...)")
     q.add_argument("--cell", required=True, help="the cell (see --create)")
     q.add_argument("--activate", action="store_true", help="make it the cell's active calibration")
+    q.add_argument("--confirm-geometry", action="store_true",
+                   help="with --activate: even when its units, heights or calibrated area differ from the active one's")
     q.add_argument("--create", action="store_true", help="create the cell when it does not exist")
     common(q)
-    q = rs.add_parser("activate", help="make a version the cell's active calibration (e.g. roll back)")
+    q = rs.add_parser("activate", help="make a version the cell's active calibration (e.g. roll back)",
+                      description="Make a version the cell's active calibration: the map the robot gets for the cell. "
+                                  "Prints what changes first (the version in use, units, heights, calibrated area, the "
+                                  "largest difference of the two maps); a version of another geometry is refused "
+                                  "without --confirm-geometry.")
     q.add_argument("cell", help="the cell")
     q.add_argument("id", help="calibration id of one of its versions (registry list --cell CELL), or vN")
+    q.add_argument("--confirm-geometry", action="store_true",
+                   help="activate it even when its units, heights or calibrated area differ from the active one's")
+    q.add_argument("--dry-run", action="store_true", help="only print what would change")
+    common(q)
+    q = rs.add_parser("delete", help="delete a calibration (a version of a cell)",
+                      description="Delete a calibration and its verifications. The active version of a cell is "
+                                  "refused (the robot uses its map) unless --deactivate, which leaves the cell with "
+                                  "no active calibration.")
+    q.add_argument("id", help="calibration id, or vN with --cell")
+    q.add_argument("--cell", default=None, help="the cell whose version vN is meant")
+    q.add_argument("--deactivate", action="store_true",
+                   help="delete it even when it is the cell's active version: the cell then has no active calibration")
+    q.add_argument("--dry-run", action="store_true", help="only print what would change")
     common(q)
     q = rs.add_parser("audit", help="the audit log, newest first")
     q.add_argument("--cell", default=None, help="only this cell's entries")
@@ -68,7 +90,7 @@ def run(args: argparse.Namespace) -> int:
     from sqlalchemy.exc import SQLAlchemyError
 
     from ..registry import (Conflict, Registry, RegistryError, UnknownCell, check_cell_name, default_data_dir,
-                            export_folder, import_folder, sqlite_url)
+                            export_folder, import_folder, no_active_sentence, sqlite_url)
     folder = args.data_dir or default_data_dir()
     url = args.db or os.environ.get("EYETOHAND_DB") or sqlite_url(folder)
     creates = args.action == "import" or (args.action == "add" and args.create)
@@ -110,17 +132,30 @@ def run(args: argparse.Namespace) -> int:
                     raise InputError(f"no cell {args.cell!r} in the registry; add --create to create it") from None
                 reg.create_cell(args.cell, actor=actor)
             cid = reg.upload(text, cell=args.cell, activate=True if args.activate else None, actor=actor,
-                             source_name=str(args.file))
+                             source_name=str(args.file), confirm="geometry" if args.confirm_geometry else None)
             info = reg.info(cid)
             active = reg.active_id(args.cell) == cid
             print(f"added {cid} as version {info['version']} of cell {args.cell}"
                   f"{' (active)' if active else ''} (registry {reg.shown_url})")
             return 0
         if args.action == "activate":
-            cid = _version_id(reg, args.cell, args.id)
-            prev = reg.active_id(args.cell)
-            reg.activate(args.cell, cid, actor=actor)
-            print(f"cell {args.cell}: active {cid} (was {prev or '-'})")
+            pv = reg.preview_activation(args.cell, args.id)
+            _print_preview(pv)
+            if args.dry_run:
+                return 0
+            reg.activate(args.cell, pv.target["id"], actor=actor,
+                         confirm="geometry" if args.confirm_geometry else None)
+            print(f"cell {args.cell}: active {pv.target['id']} (was {(pv.active or {}).get('id') or '-'})")
+            return 0
+        if args.action == "delete":
+            cid = args.id if args.cell is None else reg.version_id(args.cell, args.id)
+            pv = reg.preview_deletion(cid)
+            _print_preview(pv)
+            if args.dry_run:
+                return 0
+            reg.delete(cid, actor=actor, deactivate=args.deactivate)
+            print(f"deleted {cid}" + (f"; {no_active_sentence(pv.cell)}" if pv.after is None and pv.changes_map
+                                      else ""))
             return 0
         if args.action == "audit":
             if args.limit < 1 or args.limit > 100_000:
@@ -130,15 +165,16 @@ def run(args: argparse.Namespace) -> int:
                                    f"{r['calibration_id'] or '-'}")
         if args.action == "cells":
             return _show(reg.cells(), args.json, "cells",
-                         lambda c: f"{c['name']:<24} {c['versions']:>3} versions  active {c['active_id'] or '-'}  "
-                                   f"{c['description']}")
+                         lambda c: f"{c['name']:<24} {c['versions']:>3} versions  "
+                                   f"{'active ' + c['active_id'] if c['active_id'] else no_active_sentence(c['name'])}"
+                                   f"  {c['description']}")
         return _show(reg.list(cell=args.cell), args.json, "calibrations",
                      lambda r: f"{r['id']:<24} {r['cell'] or '-':<20} v{r['version'] or '-':<3} "
                                f"{r['model'] or '-':<12} rms {'-' if r['rms'] is None else format(r['rms'], '.4g')} "
                                f"{r['units'] or ''}  {r['created_by']}")
     except SQLAlchemyError as exc:
         raise RegistryError(f"the registry database: {str(getattr(exc, 'orig', exc)).strip()}") from None
-    except KeyError as exc:              # UnknownCell / UnknownCalibration
+    except KeyError as exc:              # UnknownCell / UnknownCalibration / NoActiveCalibration
         raise InputError(str(exc)) from None
     except Conflict as exc:
         raise InputError(str(exc)) from None
@@ -157,17 +193,27 @@ def _show(rows: list, as_json: bool, what: str, line) -> int:
     return 0
 
 
-def _version_id(reg, cell: str, key: str) -> str:
-    """The calibration id of ``key`` among the versions of ``cell``: an id, or ``vN`` / ``N`` for
-    version N (InputError naming the versions when it is neither)."""
-    versions = reg.cell(cell)["versions"]
-    for v in versions:
-        if v["id"] == key:
-            return key
-    k = key[1:] if key[:1] in ("v", "V") else key
-    if k.isdigit():
-        for v in versions:
-            if v["version"] == int(k):
-                return v["id"]
-    shown = ", ".join(f"v{v['version']} {v['id']}" for v in versions[:10]) or "none"
-    raise InputError(f"cell {cell!r} has no version {key!r}; its versions: {shown}")
+def _print_preview(pv) -> None:
+    """What an action changes (a :class:`~eyetohand.registry.ChangePreview`), on stdout."""
+    print(pv.message)
+    g, d = pv.geometry, pv.difference
+    if g is not None:
+        h = g["heights"]
+        u = g["units"]
+        z = lambda e, unit: (f"z = {e['z'][0]:.6g} to {e['z'][1]:.6g} {unit}" if e["multi_height"]  # noqa: E731
+                             else f"working height z = {e['z'][0]:.6g} {unit}")
+        a = g["area"]
+        cover = "-" if a["covered"] is None else f"{a['covered']:.0%}"
+        print(f"  units:      {u['in_use']} in use, {u['other']} in {pv.target['id']}")
+        print(f"  heights:    {z(h['in_use'], u['in_use'])} in use, {z(h['other'], u['other'])} in {pv.target['id']}")
+        print(f"  area:       {a['in_use_px2']:.6g} px^2 in use, {a['other_px2']:.6g} px^2 in {pv.target['id']}; "
+              f"it covers {cover} of the area in use")
+    if d is not None:
+        at = f", z = {d['at_z']:.6g}" if d["at_z"] is not None else ""
+        print(f"  difference: at most {d['max_difference']:.4g} {d['units']} (at pixel ({d['at_pixel'][0]:.1f}, "
+              f"{d['at_pixel'][1]:.1f}){at}), rms {d['rms_difference']:.4g} {d['units']}, over {d['points']} pixels "
+              "of the area both were calibrated on")
+    elif pv.not_compared:
+        print(f"  difference: not compared: {pv.not_compared}")
+    for line in pv.differs:
+        print(f"  differs:    {line}")

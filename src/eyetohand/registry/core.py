@@ -42,7 +42,9 @@ from sqlalchemy.exc import IntegrityError
 
 from ..calibration import Calibration
 from ..errors import CalibrationFileError, InputError
+from . import actions as A
 from . import schema as S
+from .actions import ChangePreview
 from .schema import RegistryError, now, settings_summary
 
 #: a calibration id (matched whole)
@@ -80,6 +82,29 @@ class UnknownCell(KeyError):
 
 class Conflict(Exception):
     """The change contradicts the registry's state (409): the cell exists, is not empty, ..."""
+
+
+class NoActiveCalibration(KeyError):
+    """The cell exists and has no active calibration (409); its message is
+    :func:`~.actions.no_active_sentence`, what every interface answers."""
+
+    def __init__(self, cell: str):
+        super().__init__(cell)
+        self.cell = cell
+
+    def __str__(self) -> str:
+        return A.no_active_sentence(self.cell)
+
+
+class NeedsConfirmation(Conflict):
+    """The action changes what the robot gets in a way that must be confirmed (409): activating a
+    version of another geometry (``needs`` ``geometry``) or deleting the active version
+    (``deactivate``).  ``preview`` is the :class:`~.actions.ChangePreview` that says why."""
+
+    def __init__(self, preview: ChangePreview, message: str | None = None):
+        super().__init__(message or preview.refusal)
+        self.preview = preview
+        self.needs = preview.needs
 
 
 def check_cell_name(name: Any) -> str:
@@ -241,23 +266,76 @@ class Registry:
         self._set_active(name, row["active_id"])
         return {"name": row["name"], "description": row["description"], "created": row["created"],
                 "active_id": row["active_id"],
+                "no_active": None if row["active_id"] else A.no_active_sentence(name),
                 "versions": [{**self._summary(v), "active": v["id"] == row["active_id"]} for v in vers]}
 
     def delete_cell(self, name: str, actor: str = "eyetohand") -> None:
         """Delete an empty cell (Conflict when it has versions)."""
         with self.write() as conn:
-            self._cell_row(conn, name, lock=True)
+            row = self._cell_row(conn, name, lock=True)
             n = conn.execute(sa.select(sa.func.count()).select_from(S.calibrations)
                              .where(S.calibrations.c.cell == name)).scalar()
             if n:
-                raise Conflict(f"cell {name!r} has {n} calibration{'s' if n > 1 else ''}; delete them first")
+                last = f" (its active version {row['active_id']} last, with deactivate)" if row["active_id"] else ""
+                raise Conflict(f"cell {name!r} has {n} calibration{'s' if n > 1 else ''}; delete them first{last}")
             conn.execute(S.cells.delete().where(S.cells.c.name == name))
             self.append_audit(conn, "delete-cell", actor, cell=name)
         with self._lock:
             self._active.pop(name, None)
 
-    def activate(self, name: str, cid: str, actor: str = "eyetohand") -> dict[str, Any]:
-        """Make ``cid`` (a version of cell ``name``) the cell's active calibration."""
+    def version_id(self, name: str, key: str) -> str:
+        """The calibration id of ``key`` among the versions of cell ``name``: an id, or ``vN`` / ``N``
+        for version N.  UnknownCell, UnknownCalibration; Conflict for another cell's calibration;
+        InputError naming the versions for a version number the cell does not have."""
+        versions = self.cell(name)["versions"]
+        if any(v["id"] == key for v in versions):
+            return key
+        k = key[1:] if key[:1] in ("v", "V") else key
+        if k.isdigit():
+            for v in versions:
+                if v["version"] == int(k):
+                    return v["id"]
+            listed = ", ".join(f"v{v['version']} {v['id']}" for v in versions[:10]) or "none"
+            raise InputError(f"cell {name!r} has no version {key!r}; its versions: {listed}")
+        if self.info(key)["cell"] != name:                   # UnknownCalibration when it is no calibration
+            raise Conflict(f"calibration {key!r} is not a version of cell {name!r}")
+        return key                                           # added since the list was read
+
+    def _active_of(self, active_id: str | None, but: str | None) -> tuple[dict | None, Calibration | None]:
+        """The summary and calibration of the active version ``active_id`` (None, None when it is
+        None or ``but``)."""
+        if active_id is None or active_id == but:
+            return (None, None) if active_id is None else (self.info(active_id), None)
+        return self.info(active_id), self.get(active_id)
+
+    def preview_activation(self, name: str, key: str) -> ChangePreview:
+        """What activating version ``key`` (an id or ``vN``) of cell ``name`` would change: the
+        cell's map, the version in use, their comparison, and what it must be confirmed with
+        (:class:`~.actions.ChangePreview`).  Nothing is changed."""
+        cid = self.version_id(name, key)
+        active, active_cal = self._active_of(self.active_id(name), cid)
+        return A.activation_preview(name, self.info(cid), self.get(cid), active, active_cal)
+
+    def preview_deletion(self, cid: str) -> ChangePreview:
+        """What deleting calibration ``cid`` would change (its cell's map, or none).  Nothing is changed."""
+        target = self.info(cid)
+        cell = target["cell"]
+        if cell is None:
+            return A.deletion_preview(None, target, self.get(cid), None, None, 0)
+        c = self.cell(cell)
+        active, active_cal = self._active_of(c["active_id"], cid)
+        return A.deletion_preview(cell, target, self.get(cid), active, active_cal, len(c["versions"]) - 1)
+
+    def activate(self, name: str, cid: str, actor: str = "eyetohand", confirm: str | None = None) -> dict[str, Any]:
+        """Make ``cid`` (a version of cell ``name``: an id or ``vN``) the cell's active calibration.
+
+        A version of another geometry than the active one (units, heights, calibrated area:
+        :func:`~.compare.compare_geometry`) is refused with :class:`NeedsConfirmation` unless
+        ``confirm="geometry"``; the check is made under the lock of the cell's row, against the
+        version active then."""
+        A.check_confirm(confirm)
+        cid = self.version_id(name, cid)
+        target, cal = self.info(cid), self.get(cid)
         with self.write() as conn:
             row = self._cell_row(conn, name, lock=True)
             owner = conn.execute(sa.select(S.calibrations.c.cell).where(S.calibrations.c.id == cid)).first()
@@ -265,8 +343,13 @@ class Registry:
                 raise UnknownCalibration(cid)
             if owner[0] != name:
                 raise Conflict(f"calibration {cid!r} is not a version of cell {name!r}")
+            active, active_cal = self._active_of(row["active_id"], cid)
+            pv = A.activation_preview(name, target, cal, active, active_cal, maps=False)
+            if pv.needs is not None and confirm != pv.needs:
+                raise NeedsConfirmation(pv)
             conn.execute(S.cells.update().where(S.cells.c.name == name).values(active_id=cid))
-            self.append_audit(conn, "activate", actor, cell=name, cid=cid, previous=row["active_id"])
+            self.append_audit(conn, "activate", actor, cell=name, cid=cid, previous=row["active_id"],
+                              **({"confirmed": confirm, "differs": pv.differs} if pv.needs else {}))
         self._set_active(name, cid)
         return self.cell(name)
 
@@ -317,7 +400,15 @@ class Registry:
                     return name_or_id
                 raise
         if cid is None:
-            raise UnknownCalibration(f"{name_or_id} (the cell has no active calibration)")
+            raise NoActiveCalibration(name_or_id)
+        return cid
+
+    def active_calibration_id(self, name: str) -> str:
+        """The id of the calibration the map of cell ``name`` uses: UnknownCell when there is no
+        such cell, NoActiveCalibration when it has none active (cached as :meth:`active_id`)."""
+        cid = self.active_id(name)
+        if cid is None:
+            raise NoActiveCalibration(name)
         return cid
 
     # ----------------------------------------------------------------- calibrations: write
@@ -328,10 +419,15 @@ class Registry:
 
     def add(self, cal: Calibration, *, cell: str | None = None, activate: bool | None = None,
             actor: str = "eyetohand", source: str = "fit", text: str | None = None, cid: str | None = None,
-            action: str = "create") -> str:
+            action: str = "create", confirm: str | None = None) -> str:
         """Store ``cal`` (its file ``text``, default ``cal.to_json()``) as a new calibration, a new version
         of ``cell`` when given: activated when ``activate``, or when None and the cell has none.
-        Returns its id."""
+        Returns its id.
+
+        ``activate=True`` in a cell whose active version is of another geometry is refused as
+        :meth:`activate` refuses it (:class:`NeedsConfirmation`, nothing stored) unless
+        ``confirm="geometry"``."""
+        A.check_confirm(confirm)
         text = cal.to_json() if text is None else text
         data = json.loads(text)
         m = data.get("metrics", {})
@@ -347,6 +443,14 @@ class Registry:
                         row = self._cell_row(conn, cell, lock=True)
                         version = 1 + int(conn.execute(sa.select(sa.func.coalesce(sa.func.max(
                             S.calibrations.c.version), 0)).where(S.calibrations.c.cell == cell)).scalar())
+                        pv = None
+                        if activate and row["active_id"] is not None:
+                            active, active_cal = self._active_of(row["active_id"], None)
+                            pv = A.activation_preview(cell, {"id": None, "cell": cell, "model": data["model"]["kind"],
+                                                             "units": data.get("units"), "n": m.get("n")},
+                                                      cal, active, active_cal, maps=False)
+                            if pv.needs is not None and confirm != pv.needs:
+                                raise NeedsConfirmation(pv, f"{pv.refusal}; nothing was stored")
                     conn.execute(S.calibrations.insert().values(
                         id=new, cell=cell, version=version, json=text, created=data.get("created"), stored=now(),
                         created_by=actor[:200], source=source, model=data["model"]["kind"],
@@ -356,7 +460,8 @@ class Registry:
                                 model=data["model"]["kind"], rms=m.get("rms"))
                     if cell is not None and (activate or (activate is None and row["active_id"] is None)):
                         conn.execute(S.cells.update().where(S.cells.c.name == cell).values(active_id=new))
-                        self.append_audit(conn, "activate", actor, cell=cell, cid=new, previous=row["active_id"])
+                        self.append_audit(conn, "activate", actor, cell=cell, cid=new, previous=row["active_id"],
+                                          **({"confirmed": confirm, "differs": pv.differs} if pv and pv.needs else {}))
                         activated = True
             except IntegrityError:
                 if cid is not None:
@@ -370,25 +475,38 @@ class Registry:
         return new
 
     def upload(self, text: str, *, cell: str | None = None, activate: bool | None = None,
-               actor: str = "eyetohand", source_name: str = "upload") -> str:
-        """Validate ``text`` as a calibration file (as :meth:`Calibration.load` does) and store it."""
+               actor: str = "eyetohand", source_name: str = "upload", confirm: str | None = None) -> str:
+        """Validate ``text`` as a calibration file (as :meth:`Calibration.load` does) and store it
+        (``activate`` and ``confirm`` as :meth:`add`)."""
         cal = parse_calibration(text, source_name)
         return self.add(cal, cell=cell, activate=activate, actor=actor, source="upload", text=text,
-                        action="upload")
+                        action="upload", confirm=confirm)
 
-    def delete(self, cid: str, actor: str = "eyetohand") -> None:
-        """Delete a calibration and its verifications (its cell's active id is cleared when it was active)."""
+    def delete(self, cid: str, actor: str = "eyetohand", deactivate: bool = False) -> None:
+        """Delete a calibration and its verifications.
+
+        The active version of a cell is refused (:class:`NeedsConfirmation`, naming the cell: the
+        robot uses its map) unless ``deactivate``: then the cell is left with no active
+        calibration, and its map answers :class:`NoActiveCalibration`."""
         with self.write() as conn:
-            row = conn.execute(sa.select(S.calibrations.c.cell).where(S.calibrations.c.id == cid)).first()
+            row = conn.execute(sa.select(S.calibrations.c.cell, S.calibrations.c.version)
+                               .where(S.calibrations.c.id == cid)).first()
             if row is None:
                 raise UnknownCalibration(cid)
-            cell = row[0]
+            cell, was_active = row[0], False
             if cell is not None:
-                conn.execute(S.cells.update().where((S.cells.c.name == cell) & (S.cells.c.active_id == cid))
-                             .values(active_id=None))
+                was_active = self._cell_row(conn, cell, lock=True)["active_id"] == cid
+                if was_active and not deactivate:
+                    others = int(conn.execute(sa.select(sa.func.count()).select_from(S.calibrations)
+                                              .where(S.calibrations.c.cell == cell)).scalar()) - 1
+                    target = {"id": cid, "cell": cell, "version": row[1]}
+                    raise NeedsConfirmation(A.deletion_preview(cell, target, None, target, None, others))
+                if was_active:
+                    conn.execute(S.cells.update().where(S.cells.c.name == cell).values(active_id=None))
             conn.execute(S.verifications.delete().where(S.verifications.c.calibration_id == cid))
             conn.execute(S.calibrations.delete().where(S.calibrations.c.id == cid))
-            self.append_audit(conn, "delete", actor, cell=cell, cid=cid)
+            self.append_audit(conn, "delete", actor, cell=cell, cid=cid,
+                              **({"deactivated": True} if was_active else {}))
         with self._lock:
             self._cache.pop(cid, None)
             if cell is not None:
@@ -651,5 +769,6 @@ def parse_calibration(text: str, name: str) -> Calibration:
     return Calibration.from_dict(data, source=name)
 
 
-__all__ = ["CELL_RE", "Conflict", "ID_RE", "Registry", "RegistryError", "SQLITE_NAME", "UnknownCalibration",
-           "UnknownCell", "check_cell_name", "make_engine", "parse_calibration", "sqlite_url"]
+__all__ = ["CELL_RE", "Conflict", "ID_RE", "NeedsConfirmation", "NoActiveCalibration", "Registry", "RegistryError",
+           "SQLITE_NAME", "UnknownCalibration", "UnknownCell", "check_cell_name", "make_engine", "parse_calibration",
+           "sqlite_url"]

@@ -27,7 +27,7 @@ from collections import OrderedDict
 from contextlib import asynccontextmanager
 from importlib import resources
 from pathlib import Path
-from typing import Annotated, Any, Optional, Union
+from typing import Annotated, Any, Literal, Optional, Union
 
 import numpy as np
 from fastapi import FastAPI, File, Form, Path as PathParam, Query, Request, UploadFile
@@ -47,8 +47,8 @@ from ..models import CORRECTED_KINDS, MODELS, get_model
 from ..optimize import OPTIMIZERS, check_settings
 from ..robust import OUTLIER_MODES
 from ..pairs import PointPairs, load_pairs, pairs_from_records
-from ..registry import (Conflict, Registry, UnknownCalibration, UnknownCell, auto_import, check_cell_name,
-                        compare_maps, default_data_dir)
+from ..registry import (Conflict, NeedsConfirmation, NoActiveCalibration, Registry, UnknownCalibration, UnknownCell,
+                        auto_import, check_cell_name, compare_maps, default_data_dir)
 from .jobs import Job, JobManager, TooManyJobs
 from .security import MIN_TOKEN, Guard
 
@@ -109,6 +109,10 @@ class CalibrationRequest(BaseModel):
                                 "(GET /api/cells); omitted: a calibration of no cell")
     activate: Optional[bool] = Field(None, description="with `cell`: make the result the cell's active "
                                      "calibration (default: only when the cell has none)")
+    confirm: Optional[Literal["geometry"]] = Field(None, description="with `activate`: activate the result even when "
+                                                   "its geometry (units, heights, calibrated area) differs from the "
+                                                   "cell's active version's; without it such a result is stored as "
+                                                   "the cell's next version, not activated, and the answer is 409")
 
 
 class PointIn(BaseModel):
@@ -325,6 +329,8 @@ class CellOut(BaseModel):
     description: str
     created: str
     active_id: Optional[str]
+    no_active: Optional[str] = Field(None, description="when the cell has no active calibration: the sentence its "
+                                     "map answers (null when it has one)")
     versions: list[VersionOut] = Field(description="newest first")
 
 
@@ -335,8 +341,45 @@ class CompareOut(BaseModel):
     units: str
     grid: int = Field(description="grid points per side over the area")
     points: int
-    area: list[float] = Field(description="[u_min, v_min, u_max, v_max]: the bounding box of both "
-                                          "calibrations' fitted pairs")
+    area: list[float] = Field(description="[u_min, v_min, u_max, v_max]: the bounding box of the compared pixels")
+    heights: Optional[list[float]] = Field(None, description="the heights z both maps were compared at (null: two "
+                                           "maps of one working height each, each at its own, as /map without z)")
+    at_z: Optional[float] = Field(None, description="the height of the largest difference (null as `heights`)")
+
+
+class VersionBrief(BaseModel):
+    id: Optional[str] = Field(description="calibration id (null: not stored yet)")
+    cell: Optional[str]
+    version: Optional[int]
+    created: Optional[str] = None
+    model: Optional[str] = None
+    units: Optional[str] = None
+    n: Optional[int] = None
+
+
+class PreviewOut(BaseModel):
+    """eyetohand.registry.ChangePreview: what an activation or a deletion would change for the robot."""
+
+    action: str = Field(description="activate or delete")
+    cell: Optional[str] = Field(description="the cell whose map it changes (null: a calibration of no cell)")
+    target: VersionBrief = Field(description="the version acted on")
+    active: Optional[VersionBrief] = Field(description="the cell's active version now (null: none)")
+    after: Optional[str] = Field(description="the calibration id the cell's map uses after the action (null: no "
+                                             "active calibration)")
+    changes_map: bool = Field(description="the cell's map (POST /api/cells/{name}/map, robot link MAP) changes")
+    message: str = Field(description="one sentence: what the action does to the cell's map")
+    geometry: Optional[dict[str, Any]] = Field(description="eyetohand.registry.compare_geometry of the active version "
+                                               "(in_use) and the target (other): units, heights {multi_height, z: "
+                                               "[lo, hi]} and the calibrated areas {in_use_px2, other_px2, "
+                                               "common_px2, covered}")
+    difference: Optional[CompareOut] = Field(description="compare_maps of the active version (a) and the target "
+                                             "(b), as GET /api/cells/{name}/compare")
+    not_compared: Optional[str] = Field(description="why the maps could not be compared")
+    needs: Optional[str] = Field(description="what the action must be confirmed with: geometry (?confirm=geometry) "
+                                             "or deactivate (?deactivate=true); null: nothing")
+    refusal: Optional[str] = Field(description="the sentence the action is refused with (409) without it")
+    differs: list[str] = Field(description="how the target's geometry differs from the active version's, one "
+                                           "sentence each")
 
 
 class Problem(BaseModel):
@@ -555,7 +598,9 @@ def create_app(data_dir: str | Path | None = None, *, token: str | None = None,
         return handler
 
     # the message of the error, with its status: a library error 422, an unknown id or cell 404, a conflict 409
-    for error, status in ((EyetohandError, 422), (UnknownCalibration, 404), (UnknownCell, 404), (Conflict, 409)):
+    # a cell with no active calibration: 409, with the one sentence every interface answers
+    for error, status in ((EyetohandError, 422), (UnknownCalibration, 404), (UnknownCell, 404), (Conflict, 409),
+                          (NoActiveCalibration, 409)):
         app.add_exception_handler(error, _detail(status))
 
     @app.exception_handler(SQLAlchemyError)
@@ -648,7 +693,7 @@ def create_app(data_dir: str | Path | None = None, *, token: str | None = None,
     app.router.routes.insert(0, Route("/api/calibrations/{cid}/map", map_fast, methods=["POST"]))
 
     def map_cell_body(name: str, body: bytes) -> Response:
-        return map_body(store.resolve_id(name), body)
+        return map_body(store.active_calibration_id(name), body)
 
     async def map_cell_fast(request: Request) -> Response:
         if not _is_json(request.headers.get("content-type", "")):
@@ -846,11 +891,22 @@ def create_app(data_dir: str | Path | None = None, *, token: str | None = None,
         return out
 
     @app.delete("/api/calibrations/{cid}", tags=["calibrations"], status_code=204, responses=ERRORS)
-    def delete_calibration(cid: CID, request: Request) -> Response:
-        """Delete the calibration (and its verifications; its cell is left without an active
-        calibration when it was the active one)."""
-        store.delete(cid, actor=actor_of(request))
+    def delete_calibration(cid: CID, request: Request, deactivate: Annotated[bool, Query(
+            description="delete it even when it is its cell's active version, leaving the cell with no active "
+                        "calibration (without it: 409 naming the cell)")] = False) -> Response:
+        """Delete the calibration and its verifications.  The active version of a cell is refused
+        (409: the robot uses its map; activate another version first) unless ``deactivate=true``.
+        GET /api/calibrations/{cid}/delete-preview says beforehand which cell's map it changes."""
+        store.delete(cid, actor=actor_of(request), deactivate=deactivate)
         return Response(status_code=204)
+
+    @app.get("/api/calibrations/{cid}/delete-preview", tags=["calibrations"], response_model=PreviewOut,
+             responses=ERRORS)
+    def delete_preview(cid: CID) -> dict[str, Any]:
+        """What deleting the calibration would change: its cell and the cell's map, whether it is the
+        active version (then the delete needs ``deactivate=true``), and its comparison with the
+        version in use.  Nothing is changed."""
+        return store.preview_deletion(cid).to_dict()
 
     # ----------------------------------------------------------------- the registry: cells
     @app.get("/api/cells", tags=["cells"], response_model=list[CellSummary])
@@ -882,6 +938,9 @@ def create_app(data_dir: str | Path | None = None, *, token: str | None = None,
     async def upload_calibration(name: CELL, request: Request,
                                  activate: Annotated[Optional[bool], Query(
                                      description="make it active (default: only when the cell has none)")] = None,
+                                 confirm: Annotated[Optional[Literal["geometry"]], Query(
+                                     description="with activate=true: activate it even when its geometry differs "
+                                                 "from the active version's (else 409, nothing stored)")] = None,
                                  filename: Annotated[Optional[str], Query(
                                      max_length=255, pattern=r"^[^/\\\x00-\x1f]+$",
                                      description="the file's name, for messages and the audit log "
@@ -904,14 +963,27 @@ def create_app(data_dir: str | Path | None = None, *, token: str | None = None,
                 raise InputError(f"{shown}: not UTF-8 text (byte {exc.start})") from None
             if text.startswith("\ufeff"):
                 text = text[1:]
-            return store.upload(text, cell=name, activate=activate, actor=actor, source_name=shown)
+            return store.upload(text, cell=name, activate=activate, actor=actor, source_name=shown, confirm=confirm)
         cid = await run_in_threadpool(work)
         return JSONResponse({"id": cid}, status_code=201)
 
     @app.post("/api/cells/{name}/activate", tags=["cells"], response_model=CellOut, responses=ERRORS)
-    def activate_version(name: CELL, req: ActivateIn, request: Request) -> dict[str, Any]:
-        """Make one of the cell's versions its active calibration (what the cell's map uses)."""
-        return store.activate(name, req.id, actor=actor_of(request))
+    def activate_version(name: CELL, req: ActivateIn, request: Request, confirm: Annotated[
+            Optional[Literal["geometry"]], Query(description="activate a version whose geometry (units, heights, "
+                                                             "calibrated area) differs from the active one's")] = None
+                         ) -> dict[str, Any]:
+        """Make one of the cell's versions its active calibration (what the cell's map uses).  A
+        version of another geometry than the active one is refused (409, the differences named)
+        unless ``confirm=geometry``; GET /api/cells/{name}/activate-preview shows them beforehand."""
+        return store.activate(name, req.id, actor=actor_of(request), confirm=confirm)
+
+    @app.get("/api/cells/{name}/activate-preview", tags=["cells"], response_model=PreviewOut, responses=ERRORS)
+    def activate_preview(name: CELL, version: Annotated[str, Query(
+            max_length=64, description="calibration id of one of the cell's versions, or vN")]) -> dict[str, Any]:
+        """What activating the version would change: the cell's map, the version in use, their
+        units, heights and calibrated areas, the largest difference of the two maps over their
+        common area, and whether it needs ``confirm=geometry``.  Nothing is changed."""
+        return store.preview_activation(name, version).to_dict()
 
     @app.get("/api/cells/{name}/compare", tags=["cells"], response_model=CompareOut, responses=ERRORS)
     def compare_versions(name: CELL, a: Annotated[str, Query(max_length=64, description="calibration id")],
@@ -972,7 +1044,12 @@ def create_app(data_dir: str | Path | None = None, *, token: str | None = None,
 
         def work(job: Job, progress) -> str:
             cal = calibrate(pairs, progress=progress, **kw)
-            return store.add(cal, cell=req.cell, activate=req.activate, actor=actor)
+            try:
+                return store.add(cal, cell=req.cell, activate=req.activate, actor=actor, confirm=req.confirm)
+            except NeedsConfirmation as exc:      # the fit is kept: stored as a version, not activated
+                cid = store.add(cal, cell=req.cell, activate=False, actor=actor)
+                raise Conflict(f"stored as version v{store.info(cid)['version']} ({cid}) of cell {req.cell!r} but "
+                               f"not activated: {exc.preview.refusal}") from None
         return work
 
     @app.post("/api/jobs", tags=["jobs"], status_code=202, response_model=JobOut, responses={
