@@ -716,9 +716,14 @@ def test_cells_panel_create_list_activate_and_upload(server, page, tmp_path):
         assert marked == v["active"] and has_button == (not v["active"])
     assert sum(s[2] for s in shown) == 1 and cell["active_id"] == cell["versions"][-1]["id"]   # the first stays active
 
-    # Activate the other version: the table, the list and the audit log follow
+    # Activate the other version: a dialog names the cell and the change first (the same pairs: the same
+    # geometry), then the table, the list and the audit log follow
     target = cell["versions"][0]["id"]
     page.click(f"#versions-table tbody tr[data-id='{target}'] button.activate")
+    page.wait_for_selector("#action-dialog[open]")
+    assert page.text_content("#action-title") == f"Activate v2 ({target}) in cell ui-line-1?"
+    assert page.is_hidden("#action-warning")
+    page.click("#action-ok")
     page.wait_for_selector(f"#versions-table tbody tr[data-id='{target}'] .active-mark")
     assert httpx.get(f"{base}/api/cells/ui-line-1").json()["active_id"] == target
     assert [s[2] for s in _versions_shown(page)] == [True, False]
@@ -812,6 +817,140 @@ def test_compare_two_versions_of_a_cell(server, page):
     page.click("#cmp-run")
     page.wait_for_function("() => document.querySelector('#cmp-max').dataset.value === '0'")
     assert page.text_content("#cmp-status") == "A and B are the same version"
+    assert page.errors == []
+
+
+def _affine_records(shift=(0.0, 0.0), z=10.0, n=12, seed=5):
+    """Noise-free pairs of x = 0.1 u + 50 + dx, y = -0.1 v + 300 + dy at height z: an affine fit of
+    two shifts differs by exactly |shift| everywhere."""
+    rng = np.random.default_rng(seed)
+    uv = rng.uniform([100, 100], [1100, 900], size=(n, 2))
+    return [{"u": u, "v": v, "x": 0.1 * u + 50 + shift[0], "y": -0.1 * v + 300 + shift[1], "z": z}
+            for u, v in uv.tolist()]
+
+
+def _sentence(message):
+    return message[0].upper() + message[1:] + "."
+
+
+def _open_dialog(page, selector):
+    page.click(selector)
+    page.wait_for_selector("#action-dialog[open]")
+    rows = page.eval_on_selector_all("#action-compare tbody td[data-key]",
+                                     "tds => Object.fromEntries(tds.map(t => [t.dataset.key, [t.textContent, t.dataset.value ?? null]]))")
+    return {"title": page.text_content("#action-title"), "message": page.text_content("#action-message"),
+            "warning": None if page.is_hidden("#action-warning") else page.text_content("#action-warning"),
+            "ok": page.text_content("#action-ok"), "rows": rows,
+            "cell": page.get_attribute("#action-dialog", "data-cell")}
+
+
+def test_activate_and_delete_ask_first_naming_the_cell_and_the_difference(server, page, tmp_path):
+    """Activate and delete open a dialog that names the cell, says what its map becomes and shows the
+    comparison with the version in use (a 0.5 mm shift: 0.5 mm); another geometry, and the active
+    version's deletion, need their own confirmation; Cancel changes nothing."""
+    base, _ = server
+    name = "ui-press-3"
+    assert httpx.post(f"{base}/api/cells", json={"name": name}).status_code == 201
+    ids = []
+    for recs in (_affine_records(), _affine_records(shift=(0.3, -0.4)), _affine_records(z=50.0)):
+        r = httpx.post(f"{base}/api/calibrations", json={"pairs": recs, "model": "affine", "optimizer": "none",
+                                                         "cell": name}, timeout=60)
+        assert r.status_code == 201, r.text
+        ids.append(r.json()["id"])
+    v1, v2, v3 = ids
+    _open_cell(page, base, name)
+    cell = lambda: httpx.get(f"{base}/api/cells/{name}").json()  # noqa: E731
+
+    # v2: the same geometry, its map 0.5 mm from v1's everywhere; Cancel first, then Activate
+    want = httpx.get(f"{base}/api/cells/{name}/activate-preview", params={"version": v2}).json()
+    assert want["difference"]["max_difference"] == pytest.approx(0.5, abs=1e-9) and want["needs"] is None
+    d = _open_dialog(page, f"#versions-table tbody tr[data-id='{v2}'] button.activate")
+    assert d["title"] == f"Activate v2 ({v2}) in cell {name}?" and d["cell"] == name
+    assert d["message"] == _sentence(want["message"]) and f"the map of cell '{name}'" in d["message"]
+    assert f"replaces v1 ({v1})" in d["message"]
+    assert float(d["rows"]["max"][1]) == want["difference"]["max_difference"]
+    shown, unit = d["rows"]["max"][0].split()[:2]
+    assert float(shown) == pytest.approx(0.5, abs=5e-4) and unit == "mm"
+    assert d["rows"]["units"][0] == "mm in v1, mm in v2"
+    assert d["rows"]["heights"][0] == "working height z = 10 mm in v1, working height z = 10 mm in v2"
+    assert float(d["rows"]["area"][1]) == pytest.approx(1.0) and d["warning"] is None
+    assert d["ok"] == f"Activate v2 ({v2}) in {name}"
+    page.click("#action-cancel")
+    page.wait_for_selector("#action-dialog:not([open])", state="hidden")
+    assert page.text_content("#cell-status") == f"v2 ({v2}) was not activated; {name} keeps v1 ({v1})"
+    assert cell()["active_id"] == v1
+    _open_dialog(page, f"#versions-table tbody tr[data-id='{v2}'] button.activate")
+    page.click("#action-ok")
+    page.wait_for_selector(f"#versions-table tbody tr[data-id='{v2}'] .active-mark")
+    assert cell()["active_id"] == v2
+
+    # v3: another working height; the dialog says what differs in the service's words, and its
+    # button sends confirm=geometry
+    want = httpx.get(f"{base}/api/cells/{name}/activate-preview", params={"version": "v3"}).json()
+    assert want["needs"] == "geometry" and want["differs"] == [
+        "the heights differ: the version in use maps at the one working height z = 10 mm, this version at the one "
+        "working height z = 50 mm"]
+    assert httpx.post(f"{base}/api/cells/{name}/activate", json={"id": v3}).status_code == 409
+    d = _open_dialog(page, f"#versions-table tbody tr[data-id='{v3}'] button.activate")
+    assert d["warning"] == f"The geometry differs: {want['differs'][0]}."
+    assert d["ok"] == f"Activate anyway (another geometry) in {name}"
+    assert float(d["rows"]["max"][1]) == pytest.approx(want["difference"]["max_difference"])     # 40 mm of z
+    assert d["rows"]["heights"][0] == "working height z = 10 mm in v2, working height z = 50 mm in v3"
+    page.click("#action-ok")
+    page.wait_for_selector(f"#versions-table tbody tr[data-id='{v3}'] .active-mark")
+    entry = httpx.get(f"{base}/api/audit", params={"cell": name, "limit": 1}).json()[0]
+    assert (entry["action"], entry["calibration_id"], entry["detail"]["confirmed"]) == ("activate", v3, "geometry")
+
+    # an upload with "make it the active version": stored, then the same dialog (v1's file, z = 10
+    # against v3's z = 50); Cancel leaves it a version that is not active
+    f = tmp_path / "back-to-10.json"
+    f.write_text(httpx.get(f"{base}/api/calibrations/{v1}").text)
+    page.check("#cell-upload-activate")
+    page.set_input_files("#cell-upload", str(f))
+    page.wait_for_selector("#action-dialog[open]")
+    v4 = cell()["versions"][0]["id"]
+    assert page.text_content("#action-title") == f"Activate v4 ({v4}) in cell {name}?"
+    assert page.text_content("#action-warning").startswith("The geometry differs: the heights differ")
+    page.click("#action-cancel")
+    page.wait_for_function("() => /not activated$/.test(document.querySelector('#cell-status').textContent)")
+    assert page.text_content("#cell-status") == f"back-to-10.json added to {name} as {v4}, not activated"
+    assert cell()["active_id"] == v3 and len(cell()["versions"]) == 4
+    page.uncheck("#cell-upload-activate")
+
+    # Stored calibrations -> delete of the active version: the dialog names the cell and says it would
+    # have no active calibration; Cancel keeps it
+    page.wait_for_selector(f"#stored tbody tr[data-id='{v3}']")
+    want = httpx.get(f"{base}/api/calibrations/{v3}/delete-preview").json()
+    d = _open_dialog(page, f"#stored tbody tr[data-id='{v3}'] button:has-text('delete')")
+    assert d["title"] == f"Delete v3 ({v3}) of cell {name}?" and d["cell"] == name
+    assert d["warning"] == want["refusal"] + "." and f"is the active version of cell '{name}'" in d["warning"]
+    assert d["ok"] == f"Delete it and leave {name} with no active calibration"
+    page.click("#action-cancel")
+    assert httpx.get(f"{base}/api/calibrations/{v3}").status_code == 200 and cell()["active_id"] == v3
+    r = httpx.delete(f"{base}/api/calibrations/{v3}")
+    assert r.status_code == 409 and r.json()["detail"] == want["refusal"]
+
+    # a version the robot does not use: the map stays, and the comparison with the one in use is shown
+    want = httpx.get(f"{base}/api/calibrations/{v1}/delete-preview").json()
+    d = _open_dialog(page, f"#stored tbody tr[data-id='{v1}'] button:has-text('delete')")
+    assert d["warning"] is None and d["ok"] == "Delete"
+    assert d["message"] == _sentence(want["message"]) and "does not change" in d["message"]
+    assert float(d["rows"]["max"][1]) == pytest.approx(want["difference"]["max_difference"])
+    page.click("#action-ok")
+    page.wait_for_selector(f"#stored tbody tr[data-id='{v1}']", state="detached")
+    assert httpx.get(f"{base}/api/calibrations/{v1}").status_code == 404
+
+    # the active one, knowingly: the cell then answers one sentence, on the page as over HTTP
+    _open_dialog(page, f"#stored tbody tr[data-id='{v3}'] button:has-text('delete')")
+    page.click("#action-ok")
+    page.wait_for_selector(f"#stored tbody tr[data-id='{v3}']", state="detached")
+    r = httpx.post(f"{base}/api/cells/{name}/map", json={"points": [{"u": 500.0, "v": 500.0}]})
+    assert r.status_code == 409
+    assert r.json()["detail"] == (f"cell '{name}' has no active calibration: activate a version "
+                                  f"(eyetohand registry activate {name} vN or the page's Activate)")
+    page.wait_for_selector("#cell-no-active:not([hidden])")
+    assert page.text_content("#cell-no-active") == r.json()["detail"]
+    assert page.text_content(f"#cells-table tbody tr[data-name='{name}'] td:nth-child(2)") == "none"
     assert page.errors == []
 
 

@@ -865,11 +865,8 @@ async function refreshStored(cell) {
       const open = el("button", { type: "button", class: "secondary small", text: "open" });
       open.addEventListener("click", () => { state.job = null; showCalibration(c.id).catch((e) => setStatus($("#stored-status"), e.message, "error")); });
       const del = el("button", { type: "button", class: "secondary small", text: "delete" });
-      del.addEventListener("click", async () => {
-        if (!confirm(`Delete calibration ${c.id}?`)) return;
-        try { await api("DELETE", `/api/calibrations/${encodeURIComponent(c.id)}`); } catch (e) { /* gone */ }
-        refreshStored();
-      });
+      // the dialog of actions.js names the cell whose map it changes, and refuses the active version
+      del.addEventListener("click", async () => { if (await confirmDelete(c.id, $("#stored-status"))) refreshStored(); });
       const tr = el("tr", { "data-id": c.id }, el("td", { class: "mono", text: c.id }), el("td", { text: (c.created || "").replace("T", " ").replace("+00:00", " UTC") }),
         el("td", { text: c.model || "?" }), el("td", { text: c.optimizer || "" }), el("td", { text: c.n ?? "" }),
         el("td", { text: c.rms != null ? `${fmtLen(c.rms, { units: c.units, metrics: { rms: c.rms } })} ${c.units}` : (c.error || "") }), el("td", {}, open, " ", del));

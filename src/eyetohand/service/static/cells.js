@@ -104,6 +104,8 @@ async function selectCell(name) {
   $("#cell-title").textContent = name;
   $("#cell-about").textContent = `${d.description ? d.description + ". " : ""}Created ${when(d.created)}; ` +
     `${d.versions.length} version${d.versions.length === 1 ? "" : "s"}, active: ${d.active_id || "none"}.`;
+  $("#cell-no-active").textContent = d.no_active || "";
+  $("#cell-no-active").hidden = !d.no_active;
   drawVersions(d);
   fillCompare(d, other);
   if (other) { $("#cmp-out").hidden = true; setStatus($("#cmp-status"), ""); setStatus($("#cell-status"), ""); }
@@ -140,12 +142,9 @@ function drawVersions(d) {
   }));
 }
 
+// the dialog of actions.js shows what changes for the robot first
 async function activate(cid) {
-  try {
-    await api("POST", cellPath(cells.name, "/activate"), { id: cid });
-    setStatus($("#cell-status"), `${cid} is now the active version of ${cells.name}`, "ok");
-  } catch (e) { setStatus($("#cell-status"), e.message, "error"); }
-  await refreshCells(cells.name);
+  if (await confirmActivate(cells.name, cid, $("#cell-status"))) await refreshCells(cells.name);
 }
 
 // a calibration file into the cell, sent as it is: the service validates it as Calibration.load does
@@ -155,17 +154,23 @@ async function uploadCalibration(ev) {
   if (!f || !cells.name) return;
   const status = $("#cell-status");
   setStatus(status, `uploading ${f.name}…`);
-  const q = "?" + new URLSearchParams({ filename: f.name.replace(/[\/\\\x00-\x1f]/g, "_").slice(0, 255),
-    ...($("#cell-upload-activate").checked ? { activate: "true" } : {}) });
+  // sent as a new version; "make it the active version" then asks as Activate does (actions.js),
+  // except that a cell with no active version takes it at once
+  const name = cells.name, activateIt = $("#cell-upload-activate").checked;
+  const q = "?" + new URLSearchParams({ filename: f.name.replace(/[\/\\\x00-\x1f]/g, "_").slice(0, 255) });
   try {
     const headers = { "content-type": "application/json" };
     if (actorName()) headers["x-eyetohand-user"] = actorName();
     const r = await fetch(cellPath(cells.name, `/calibrations${q}`), { method: "POST", headers, body: await f.text() });
     const data = await r.json().catch(() => ({}));
     if (!r.ok) throw new Error(typeof data.detail === "string" ? data.detail : `${r.status} ${r.statusText}`);
-    setStatus(status, `${f.name} added to ${cells.name} as ${data.id}`, "ok");
-    await refreshCells(cells.name);
+    setStatus(status, `${f.name} added to ${name} as ${data.id}`, "ok");
+    await refreshCells(name);
     refreshStoredList();
+    if (activateIt && cells.detail && cells.detail.active_id !== data.id) {
+      if (await confirmActivate(name, data.id, status)) await refreshCells(name);
+      else setStatus(status, `${f.name} added to ${name} as ${data.id}, not activated`);
+    }
   } catch (e) { setStatus(status, `${f.name} was not added: ${e.message}`, "error"); }
 }
 
