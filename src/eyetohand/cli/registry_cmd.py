@@ -24,7 +24,14 @@ def register(sub: argparse._SubParsersAction) -> None:
                        description="The calibration registry of 'eyetohand serve' (cells, versions, audit log).")
     rs = p.add_subparsers(dest="action", metavar="ACTION", required=True)
 
-    def common(q: argparse.ArgumentParser) -> None:
+    def common(q: argparse.ArgumentParser, geometry: str | None = None, dry_run: bool = False) -> None:
+        # geometry: the help of --confirm-geometry (the commands that activate); dry_run: --dry-run
+        if geometry is not None:
+            q.add_argument("--confirm-geometry", action="store_true",
+                           help=f"{geometry} even when its units, heights or calibrated area differ from the active "
+                                "version's")
+        if dry_run:
+            q.add_argument("--dry-run", action="store_true", help="only print what would change")
         q.add_argument("--db", default=None, help="database URL (sqlite:///FILE or postgresql+psycopg://USER@HOST/DB; "
                                                   "default $EYETOHAND_DB, else the SQLite file of --data-dir)")
         q.add_argument("--data-dir", default=None, help="the service's data folder (default: the user data folder, "
@@ -54,10 +61,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     q.add_argument("file", help="calibration file (eyetohand calibrate -o ...)")
     q.add_argument("--cell", required=True, help="the cell (see --create)")
     q.add_argument("--activate", action="store_true", help="make it the cell's active calibration")
-    q.add_argument("--confirm-geometry", action="store_true",
-                   help="with --activate: even when its units, heights or calibrated area differ from the active one's")
     q.add_argument("--create", action="store_true", help="create the cell when it does not exist")
-    common(q)
+    common(q, geometry="with --activate: activate it")
     q = rs.add_parser("activate", help="make a version the cell's active calibration (e.g. roll back)",
                       description="Make a version the cell's active calibration: the map the robot gets for the cell. "
                                   "Prints what changes first (the version in use, units, heights, calibrated area, the "
@@ -65,10 +70,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                                   "without --confirm-geometry.")
     q.add_argument("cell", help="the cell")
     q.add_argument("id", help="calibration id of one of its versions (registry list --cell CELL), or vN")
-    q.add_argument("--confirm-geometry", action="store_true",
-                   help="activate it even when its units, heights or calibrated area differ from the active one's")
-    q.add_argument("--dry-run", action="store_true", help="only print what would change")
-    common(q)
+    common(q, geometry="activate it", dry_run=True)
     q = rs.add_parser("delete", help="delete a calibration (a version of a cell)",
                       description="Delete a calibration and its verifications. The active version of a cell is "
                                   "refused (the robot uses its map) unless --deactivate, which leaves the cell with "
@@ -77,8 +79,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     q.add_argument("--cell", default=None, help="the cell whose version vN is meant")
     q.add_argument("--deactivate", action="store_true",
                    help="delete it even when it is the cell's active version: the cell then has no active calibration")
-    q.add_argument("--dry-run", action="store_true", help="only print what would change")
-    common(q)
+    common(q, dry_run=True)
     q = rs.add_parser("audit", help="the audit log, newest first")
     q.add_argument("--cell", default=None, help="only this cell's entries")
     q.add_argument("--limit", type=int, default=50, help="at most this many entries (default 50)")
