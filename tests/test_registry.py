@@ -956,3 +956,26 @@ def test_compare_maps_at_the_heights_both_map():
                      model="homography", optimizer="none")
     with pytest.raises(eyetohand.errors.InputError, match="map at no common height .*z = 0 to 50 mm"):
         eyetohand.registry.compare_maps(high, mh)
+
+
+def test_a_damaged_active_version_can_still_be_replaced(db_url, paper_cal):
+    """An active version whose stored file no longer validates (edited in the database) blocks nothing:
+    the preview says it cannot be read, and another version is activated without a confirmation."""
+    reg = Registry(db_url, cache_ttl=0)
+    try:
+        reg.create_cell("press-3")
+        v1 = reg.add(affine_cal(), cell="press-3")
+        v2 = reg.add(paper_cal, cell="press-3")                     # another geometry altogether
+        d = json.loads(reg.text(v1))
+        d["metrics"]["rms"] = 1.0
+        with reg.write() as conn:
+            conn.execute(S.calibrations.update().where(S.calibrations.c.id == v1).values(json=json.dumps(d)))
+    finally:
+        reg.close()
+    reg = Registry(db_url, cache_ttl=0)                             # nothing cached
+    try:
+        pv = reg.preview_activation("press-3", v2)
+        assert pv.needs is None and pv.not_compared.startswith(f"the version in use cannot be read ({v1}.json: ")
+        assert reg.activate("press-3", v2)["active_id"] == v2
+    finally:
+        reg.close()

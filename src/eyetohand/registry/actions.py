@@ -116,7 +116,11 @@ def shown(summary: dict[str, Any] | None) -> dict[str, Any] | None:
     return None if summary is None else {k: summary.get(k) for k in SHOWN}
 
 
-def _compared(in_use: Calibration, other: Calibration, maps: bool) -> dict[str, Any]:
+def _compared(in_use: Calibration | EyetohandError, other: Calibration, maps: bool) -> dict[str, Any]:
+    # in_use: the version in use, or why it cannot be read (a damaged row: nothing to compare, and
+    # nothing to keep it from being replaced)
+    if isinstance(in_use, EyetohandError):
+        return {"not_compared": f"the version in use cannot be read ({in_use})", "differs": []}
     geo = compare_geometry(in_use, other)
     out: dict[str, Any] = {"differs": geo.pop("differs"), "geometry": geo}
     if maps:
@@ -128,10 +132,10 @@ def _compared(in_use: Calibration, other: Calibration, maps: bool) -> dict[str, 
 
 
 def activation_preview(cell: str, target: dict[str, Any], cal: Calibration, active: dict[str, Any] | None,
-                       active_cal: Calibration | None, maps: bool = True) -> ChangePreview:
+                       active_cal: Calibration | EyetohandError | None, maps: bool = True) -> ChangePreview:
     """Activating ``target`` (its calibration ``cal``) in ``cell``, whose active version is ``active``
-    (``active_cal``; None: it has none).  ``maps``: compare the maps too (False: the geometry only,
-    what the decision needs)."""
+    (``active_cal``, or the error it cannot be read with; None: it has none).  ``maps``: compare the
+    maps too (False: the geometry only, what the decision needs)."""
     target, active = shown(target), shown(active)
     if active is None:
         return ChangePreview("activate", cell, target, None, target["id"], True,
@@ -169,7 +173,8 @@ def deletion_refusal(cell: str, target: dict[str, Any], others: int) -> str:
 
 
 def deletion_preview(cell: str | None, target: dict[str, Any], cal: Calibration | None,
-                     active: dict[str, Any] | None, active_cal: Calibration | None, others: int) -> ChangePreview:
+                     active: dict[str, Any] | None, active_cal: Calibration | EyetohandError | None,
+                     others: int) -> ChangePreview:
     """Deleting ``target`` (its calibration ``cal``), a version of ``cell`` (None: of no cell) whose
     active version is ``active`` (``active_cal``); ``others``: the cell's other versions.  The
     calibrations are compared only when the target is not the active version (else they may be None)."""

@@ -301,12 +301,18 @@ class Registry:
             raise Conflict(f"calibration {key!r} is not a version of cell {name!r}")
         return key                                           # added since the list was read
 
-    def _active_of(self, active_id: str | None, but: str | None) -> tuple[dict | None, Calibration | None]:
+    def _active_of(self, active_id: str | None,
+                   but: str | None) -> tuple[dict | None, Calibration | CalibrationFileError | None]:
         """The summary and calibration of the active version ``active_id`` (None, None when it is
-        None or ``but``)."""
+        None; no calibration when it is ``but``; the error when its stored file cannot be read, so
+        that a damaged active version can still be replaced)."""
         if active_id is None or active_id == but:
             return (None, None) if active_id is None else (self.info(active_id), None)
-        return self.info(active_id), self.get(active_id)
+        try:
+            cal = self.get(active_id)
+        except CalibrationFileError as exc:
+            cal = exc
+        return self.info(active_id), cal
 
     def preview_activation(self, name: str, key: str) -> ChangePreview:
         """What activating version ``key`` (an id or ``vN``) of cell ``name`` would change: the
