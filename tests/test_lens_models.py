@@ -100,8 +100,7 @@ def test_pinhole_aspect_recovers_non_square_pixels():
     assert np.abs(m(chk.uv)[:, :2] - chk.xyz[:, :2]).max() < 1e-6
     assert np.abs(fit_model("pinhole", pairs).model(chk.uv)[:, :2] - chk.xyz[:, :2]).max() > 0.05
     # the exported camera: undistort with K, dist, then the plane's homography, as the file says
-    from eyetohand.export import JSON_FORMS
-    out = JSON_FORMS["pinhole-aspect"](m)
+    out = m.flat_form()
     K, dist = np.array(out["camera_matrix"]), np.array(out["distortion_coefficients"])
     pn = cv2.undistortPoints(chk.uv.reshape(-1, 1, 2), K, dist, criteria=(3, 100, 1e-15)).reshape(-1, 2)
     xy = cv2.perspectiveTransform(pn.reshape(-1, 1, 2), np.array(out["plane_homography"])).reshape(-1, 2)

@@ -222,7 +222,7 @@ def test_json_export_carries_the_tool_offset(tmp_path):
     cal = eh.calibrate(pairs, model="homography")
     export(cal, "json", tmp_path / "flat.json")
     d = _json.loads((tmp_path / "flat.json").read_text())
-    o = np.array(d["tool_offset"]["offset"])
+    o = np.array(d["tool_offset"])
     assert np.allclose(o, cal.tool_offset.offset)
     # the formula as a robot program would apply it
     uv = np.array([[700.0, 500.0]])

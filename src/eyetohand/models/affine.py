@@ -20,6 +20,7 @@ from .. import numerics
 from ..errors import DegenerateError
 from ..pairs import PointPairs
 from .base import Model, check_state, planar_state
+from .forms import JSON, LUT, OPENCV, OpenCVForm, floats, named, rows
 
 #: points per chunk in the single-parameter-vector forward: temporaries stay in cache
 CHUNK = 1 << 14
@@ -183,6 +184,31 @@ def projective_coefs(H: np.ndarray) -> tuple:
     return tuple(H[..., i, j, None] for i in range(3) for j in range(3))
 
 
+def planar_flat_form(model: Any, projective: bool) -> dict[str, Any]:
+    """The flat JSON form of a matrix model (affine, similarity, homography): the pixel-to-robot
+    ``matrix`` (3x3, or its first two rows), the formula, and the model's own parameters with
+    the normalisations they act between."""
+    M = model.matrix()
+    if projective:
+        formula = ("w = M31*u + M32*v + M33; x = (M11*u + M12*v + M13) / w; y = (M21*u + M22*v + M23) / w; "
+                   "z = z0; where Mij = matrix[i-1][j-1]")
+    else:
+        formula = "x = M11*u + M12*v + M13; y = M21*u + M22*v + M23; z = z0; where Mij = matrix[i-1][j-1]"
+    return {"form": "projective" if projective else "affine", "matrix": rows(M if projective else M[:2]),
+            "formula": formula, "params": named(model.names, model.params),
+            "uv_norm": floats(model.state["uv_norm"]), "xy_norm": floats(model.state["xy_norm"]),
+            "params_note": ("params: the model's own parameters, of the map between normalised pixels "
+                            "un = uv_norm[0]*(u - uv_norm[1]), vn = uv_norm[0]*(v - uv_norm[2]) and normalised "
+                            "robot points xn = xy_norm[0]*(x - xy_norm[1]), yn = xy_norm[0]*(y - xy_norm[2]); "
+                            "matrix has the normalisations folded in")}
+
+
+def affine_opencv_form(model: Any) -> OpenCVForm:
+    """The OpenCV form of an affine map (affine, similarity): its 2x3 matrix for ``cv2.transform``."""
+    return OpenCVForm({"pixel_to_robot": model.matrix()[:2].copy()},
+                      f"{model.kind} (2x3): [x, y] = cv2.transform([[u, v]], pixel_to_robot); z is the node z")
+
+
 # --------------------------------------------------------------------------- the model
 
 class AffineModel(PlanarFastForward):
@@ -201,6 +227,14 @@ class AffineModel(PlanarFastForward):
     linear_family = True
     summary = "affine pixel -> robot x, y at one height (6 parameters, linear least squares)"
     param_names = ["a11", "a12", "a13", "a21", "a22", "a23"]
+    export_formats = (OPENCV, JSON, LUT)
+
+    def opencv_form(self, z: float) -> OpenCVForm:
+        """``pixel_to_robot`` (2x3) for ``cv2.transform``."""
+        return affine_opencv_form(self)
+
+    def flat_form(self) -> dict[str, Any]:
+        return planar_flat_form(self, projective=False)
 
     @classmethod
     def _fit(cls, pairs: PointPairs, **options: Any) -> "AffineModel":

@@ -20,6 +20,7 @@ from .. import numerics
 from ..errors import CalibrationFileError, DegenerateError, InputError, MappingError
 from ..io import jsonable
 from ..pairs import PointPairs, check_geometry
+from .forms import LUT, OpenCVForm
 
 class Model(ABC):
     """Base class of every model.
@@ -59,6 +60,13 @@ class Model(ABC):
     #: True for a smoother (a residual-corrected model ``<base>+rbf``): its complexity is its ``dof``
     #: (trace of the hat matrix), and it has no parameter covariance to propagate
     smoother: ClassVar[bool] = False
+    #: the export formats (:data:`eyetohand.models.forms.EXPORT_FORMATS`) that carry the map exactly:
+    #: ``opencv`` when :meth:`opencv_form` gives it in OpenCV's terms, ``json`` when :meth:`flat_form`
+    #: gives a formula; every map goes into a lookup table (``lut``)
+    export_formats: ClassVar[tuple[str, ...]] = (LUT,)
+    #: why OpenCV's functions cannot reproduce the map (the refusal's words), for a model whose
+    #: :attr:`export_formats` lack ``opencv``
+    opencv_refusal: ClassVar[str] = "no exact OpenCV form is known for it"
 
     def __init__(self, params: Any, state: dict[str, Any] | None = None):
         self.params = np.asarray(params, dtype=float).copy()
@@ -325,6 +333,19 @@ class Model(ABC):
                 d[k] = step
                 J[:, :, k] = (self.forward(self.params, uv + d, z) - self.forward(self.params, uv - d, z)) / (2 * step)
         return J
+
+    # ----------------------------------------------------------------- export forms
+    def opencv_form(self, z: float) -> OpenCVForm:
+        """The map at height ``z`` (the working height of a single-height model) in OpenCV's terms;
+        only for a model whose :attr:`export_formats` hold ``opencv``."""
+        raise NotImplementedError(f"model {self.kind!r} has no OpenCV form: {self.opencv_refusal}")
+
+    def flat_form(self) -> dict[str, Any]:
+        """The map as the fields of a flat JSON object (numbers, lists of numbers, strings), with
+        ``form`` (the formula's family) and ``formula`` (how to apply the fields); only for a model
+        whose :attr:`export_formats` hold ``json``.  Without units, heights or tool offset: the
+        exporter adds those."""
+        raise NotImplementedError(f"model {self.kind!r} has no flat formula")
 
     # ----------------------------------------------------------------- files
     def to_dict(self) -> dict[str, Any]:

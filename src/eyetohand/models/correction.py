@@ -52,6 +52,7 @@ from .. import numerics
 from ..errors import CalibrationFileError, DegenerateError, InputError
 from ..pairs import PointPairs
 from .base import Model, check_state, normalisation
+from .forms import OPENCV, floats, rows
 
 #: the kernel (named as in scipy.interpolate.RBFInterpolator)
 KERNEL = "gaussian"
@@ -327,6 +328,8 @@ class CorrectedModel(Model):
     #: the refinements of the base apply at fit time; the stored map is not refined again
     fit_is_least_squares = True
     smoother = True
+    opencv_refusal = ("a residual correction (a sum of Gaussian radial basis functions of the pixel) is no "
+                      "OpenCV function")
 
     def __init__(self, params: Any, state: dict[str, Any] | None = None):
         super().__init__(params, state)
@@ -378,6 +381,27 @@ class CorrectedModel(Model):
         """The correction (N, 2) in robot x, y at pixels ``uv`` (N, 2)."""
         return self._eval(np.asarray(uv, float))
 
+    def flat_form(self) -> dict[str, Any]:
+        """The base's flat form, then the correction: its kernel, inverse length scale, pixel
+        normalisation, centres and weights, and the formula's last step that adds it."""
+        out = self.base_model.flat_form()
+        c = self.state["correction"]
+        out["form"] = out["form"] + SUFFIX
+        out["correction_kernel"] = c["kernel"]
+        if c["kernel"] == "none":
+            out["formula"] += ("; no residual correction (none predicted the held-out pairs better): the map is "
+                               "the base's")
+            return out
+        out.update({"correction_epsilon": float(c["epsilon"]), "correction_uv_norm": floats(c["uv_norm"]),
+                    "correction_centres": rows(c["centres"]), "correction_weights": rows(c["weights"])})
+        out["formula"] += ("; then the residual correction (Gaussian radial basis functions of the pixel, length "
+                           "scale 1/correction_epsilon in normalised pixels): pu = n0*u + n1, pv = n0*v + n2 with "
+                           "[n0, n1, n2] = correction_uv_norm; for every centre j, [cu_j, cv_j] = "
+                           "correction_centres[j] and [wx_j, wy_j] = correction_weights[j], k_j = "
+                           "exp(-correction_epsilon^2 * ((pu - cu_j)^2 + (pv - cv_j)^2)); x = x + sum_j wx_j*k_j; "
+                           "y = y + sum_j wy_j*k_j; z unchanged")
+        return out
+
     def forward(self, params: np.ndarray, uv: np.ndarray, z: np.ndarray) -> np.ndarray:
         out = self.base_model.forward(params, uv, z)
         if not self._eval.none:
@@ -419,6 +443,8 @@ def corrected(base: type[Model]) -> type[CorrectedModel]:
     if kind not in _CLASSES:
         _CLASSES[kind] = type(f"Corrected{base.__name__}", (CorrectedModel,), {
             "kind": kind, "base": base, "single_height": base.single_height,
+            # every format of the base but OpenCV's (opencv_refusal): a correction is no OpenCV function
+            "export_formats": tuple(f for f in base.export_formats if f != OPENCV),
             "summary": f"{base.kind} plus a smooth residual correction (smoothing RBF of the pixel, "
                        "leave-one-out hyper-parameters)",
             "__module__": __name__})

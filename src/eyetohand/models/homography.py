@@ -18,9 +18,10 @@ import numpy as np
 from .. import numerics
 from ..errors import DegenerateError
 from ..pairs import PointPairs
-from .affine import (PlanarFastForward, apply_norm, norm_state, projective_coefs,
+from .affine import (PlanarFastForward, apply_norm, norm_state, planar_flat_form, projective_coefs,
                      raw_matrix)
 from .base import Model, check_state, planar_state
+from .forms import JSON, LUT, OPENCV, OpenCVForm
 
 NAMES = ["h11", "h12", "h13", "h21", "h22", "h23", "h31", "h32"]
 
@@ -52,6 +53,15 @@ class HomographyModel(PlanarFastForward):
         return super().from_state(params, state)
     summary = "homography pixel -> robot plane (8 parameters, normalised DLT)"
     param_names = NAMES
+    export_formats = (OPENCV, JSON, LUT)
+
+    def opencv_form(self, z: float) -> OpenCVForm:
+        """``pixel_to_robot`` (3x3) for ``cv2.perspectiveTransform``."""
+        return OpenCVForm({"pixel_to_robot": self.matrix()},
+                          "homography: [x, y] = cv2.perspectiveTransform([[u, v]], pixel_to_robot); z is the node z")
+
+    def flat_form(self) -> dict[str, Any]:
+        return planar_flat_form(self, projective=True)
 
     @classmethod
     def min_pairs(cls) -> int:

@@ -33,6 +33,7 @@ from ..errors import InputError
 from ..pairs import PointPairs, image_norm
 from .affine import apply_norm, denorm_matrix, norm_state, projective_fill
 from .base import Model, check_state, planar_state
+from .forms import JSON, LENS_APPLY, LUT, OPENCV, UNDISTORT, UNDISTORT5, OpenCVForm, floats, named, rows
 from .homography import NAMES as H_NAMES, solve_dlt
 
 DIST_NAMES = ["k1", "k2", "p1", "p2"]
@@ -272,6 +273,13 @@ class LensModel(Model):
     param_names = H_NAMES + DIST_NAMES
     #: distortion coefficients estimated (the first n of k1, k2, p1, p2; the rest are zero)
     n_dist = 4
+    export_formats = (OPENCV, JSON, LUT)
+    #: the flat form's family and formula: undistort about the distortion centre, then the homography
+    form_name = "lens"
+    formula = ("f, cu, cv = distortion_norm; xd = (u - cu)/f; yd = (v - cv)/f; " + UNDISTORT + "; "
+               "s, cx, cy = xy_norm; w = s*(h31*xp + h32*yp + 1); x = (h11*xp + h12*yp + h13)/w + cx; "
+               "y = (h21*xp + h22*yp + h23)/w + cy; z = z0 (equivalently [x, y] = plane_homography "
+               "applied to (xp, yp))")
 
     @classmethod
     def min_pairs(cls) -> int:
@@ -297,6 +305,35 @@ class LensModel(Model):
         state.update({"distortion_norm": ds, "xy_norm": xyn_s, "condition_number": cond,
                       "solve": "normalised DLT with zero distortion, then least squares in robot units"})
         return cls(np.concatenate([Hn.ravel()[:8], np.zeros(cls.n_dist)]), state)
+
+    def opencv_parts(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(camera matrix K (3, 3), distortion (k1, k2, p1, p2) or with k3, plane homography (3, 3)):
+        ``cv2.undistortPoints`` with K and the distortion gives the undistorted normalised point, the
+        homography maps it to robot x, y.  K is the pixel normalisation (distortion centre and
+        scale), not a calibrated focal length."""
+        f, cu, cv = (float(v) for v in self.state["distortion_norm"])
+        H, dist = split_params(self.params, 8)
+        K = np.array([[f, 0.0, cu], [0.0, f, cv], [0.0, 0.0, 1.0]])
+        Hn = np.append(H, 1.0).reshape(3, 3)
+        return K, np.array(full_distortion(dist)), denorm_matrix(self.state["xy_norm"]) @ Hn
+
+    def opencv_form(self, z: float) -> OpenCVForm:
+        K, dist, H = self.opencv_parts()
+        return OpenCVForm({"camera_matrix": K, "distortion_coefficients": dist[None, :], "plane_homography": H},
+                          LENS_APPLY + "; z is the node z. camera_matrix is the pixel normalisation of the "
+                          "model (distortion centre, scale), not a calibrated focal length")
+
+    def flat_form(self) -> dict[str, Any]:
+        """The named parameters (absent coefficients as 0), the normalisations, the OpenCV parts
+        and the formula with the undistortion written out."""
+        K, dist, H = self.opencv_parts()
+        params = named(self.names, self.params)
+        for name in DIST_NAMES:
+            params.setdefault(name, 0.0)
+        return {"form": self.form_name, "params": params,
+                "distortion_norm": floats(self.state["distortion_norm"]), "xy_norm": floats(self.state["xy_norm"]),
+                "camera_matrix": rows(K), "distortion_coefficients": floats(dist), "plane_homography": rows(H),
+                "formula": self.formula}
 
     def forward(self, params: np.ndarray, uv: np.ndarray, z: np.ndarray) -> np.ndarray:
         # one vector and more than one chunk of points: numpy chunks (Newton on one unknown per
@@ -381,6 +418,23 @@ class FreeCentreLensModel(LensModel):
                "(15 parameters, refined in robot units)")
     param_names = H_NAMES + ["k1", "k2", "p1", "p2", "k3", "du", "dv"]
     n_dist = 7
+    form_name = "lens-free"
+    formula = ("f, cu, cv = distortion_norm; xd = (u - cu)/f - du; yd = (v - cv)/f - dv; "
+               + UNDISTORT5 + "; xp = xp + du; yp = yp + dv; "
+               "s, cx, cy = xy_norm; w = s*(h31*xp + h32*yp + 1); x = (h11*xp + h12*yp + h13)/w + cx; "
+               "y = (h21*xp + h22*yp + h23)/w + cy; z = z0 (equivalently: cv2.undistortPoints with camera_matrix "
+               "and distortion_coefficients, then plane_homography)")
+
+    def opencv_parts(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """As :meth:`LensModel.opencv_parts`, with OpenCV's five terms (k1, k2, p1, p2, k3): the model
+        distorts about its fitted centre ``c + f (du, dv)``, which is K's, and its homography acts on
+        the undistorted point shifted back by ``(du, dv)``."""
+        f, cu, cv = (float(v) for v in self.state["distortion_norm"])
+        H, (k1, k2, p1, p2, k3, du, dv) = split_params(self.params, 8)
+        K = np.array([[f, 0.0, cu + f * du], [0.0, f, cv + f * dv], [0.0, 0.0, 1.0]])
+        shift = np.array([[1.0, 0.0, du], [0.0, 1.0, dv], [0.0, 0.0, 1.0]])
+        Hn = np.append(H, 1.0).reshape(3, 3)
+        return K, np.array([k1, k2, p1, p2, k3]), denorm_matrix(self.state["xy_norm"]) @ Hn @ shift
 
     @classmethod
     def min_pairs(cls) -> int:

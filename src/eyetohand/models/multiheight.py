@@ -28,8 +28,9 @@ import numpy as np
 from .. import numerics
 from ..errors import DegenerateError
 from ..pairs import PointPairs, check_count, check_geometry
-from .affine import CHUNK
+from .affine import CHUNK, norm_matrix
 from .base import Model, check_several_heights, check_state, height_groups
+from .forms import JSON, LENS_APPLY, LUT, OPENCV, UNDISTORT, OpenCVForm, floats, named
 from .lens import (DIST_NAMES, LENS_CHUNK, distortion_state, full_distortion, radial_undistort, split_params,
                    undistort)
 
@@ -73,6 +74,7 @@ class _MultiHeight(Model):
     n_dist: int = 0
 
     single_height = False
+    export_formats = (OPENCV, JSON, LUT)
 
     @classmethod
     def min_pairs(cls) -> int:
@@ -111,6 +113,50 @@ class _MultiHeight(Model):
                  "solve": "normalised DLT on 3-D robot points, then least squares in robot units"}
         params = np.concatenate([P[:11], np.zeros(cls.n_dist)])
         return cls(params, state)
+
+    # ---------------------------------------------------------------- export forms
+    def plane_parts(self, z: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(K (3, 3), distortion (k1, k2, p1, p2), homography (3, 3) of the plane robot-z = ``z`` from
+        undistorted normalised pixels to robot x, y): ``cv2.undistortPoints`` with K and the
+        distortion, then the homography, map a pixel at that height.  K is the pixel normalisation
+        (bounding-box centre and half diagonal), not a calibrated focal length."""
+        f, cu, cv = (float(v) for v in self.state["distortion_norm"])
+        s3, cx, cy, cz = (float(v) for v in self.state["xyz_norm"])
+        K = np.array([[f, 0.0, cu], [0.0, f, cv], [0.0, 0.0, 1.0]])
+        P, dist = split_params(self.params, 11)
+        P = np.append(P, 1.0).reshape(3, 4)
+        zn = s3 * (z - cz)
+        G = np.column_stack([P[:, 0], P[:, 1], P[:, 2] * zn + P[:, 3]])     # pn ~ G [xn, yn, 1]
+        D = np.array([[1.0 / s3, 0.0, cx], [0.0, 1.0 / s3, cy], [0.0, 0.0, 1.0]])
+        return K, np.array(full_distortion(dist)), D @ np.linalg.inv(G)
+
+    def opencv_form(self, z: float) -> OpenCVForm:
+        """At the plane robot-z = ``z``: one homography of the pixels without distortion, else
+        the lens form (:meth:`plane_parts`)."""
+        K, dist, H = self.plane_parts(z)
+        if self.n_dist == 0:
+            return OpenCVForm({"pixel_to_robot": H @ norm_matrix([1.0 / K[0, 0], K[0, 2], K[1, 2]])},
+                              f"homography of the plane z = {z:g}: [x, y] = cv2.perspectiveTransform([[u, v]], "
+                              "pixel_to_robot)")
+        return OpenCVForm({"camera_matrix": K, "distortion_coefficients": dist[None, :], "plane_homography": H},
+                          f"at the plane z = {z:g} only: " + LENS_APPLY + ". camera_matrix is the pixel "
+                          "normalisation of the model, not a calibrated focal length")
+
+    def flat_form(self) -> dict[str, Any]:
+        """The 3x4 projection's entries (``p34 = 1``), the distortion (absent terms 0), the
+        normalisations and the formula of the ray-plane intersection at the point's height."""
+        params = named(self.names, self.params)
+        params["p34"] = 1.0
+        for name in DIST_NAMES:
+            params.setdefault(name, 0.0)
+        return {"form": "multiheight", "params": params,
+                "distortion_norm": floats(self.state["distortion_norm"]), "xyz_norm": floats(self.state["xyz_norm"]),
+                "formula": ("f, cu, cv = distortion_norm; xd = (u - cu)/f; yd = (v - cv)/f; " + UNDISTORT + " "
+                            "(xp, yp = xd, yd when k1 = k2 = p1 = p2 = 0); s, cx, cy, cz = xyz_norm; "
+                            "zn = s*(z - cz) for the height z of the point; solve for xn, yn: "
+                            "(p11 - xp*p31)*xn + (p12 - xp*p32)*yn = (xp*p33 - p13)*zn + xp*p34 - p14 and "
+                            "(p21 - yp*p31)*xn + (p22 - yp*p32)*yn = (yp*p33 - p23)*zn + yp*p34 - p24; "
+                            "x = xn/s + cx; y = yn/s + cy; z as given (inside z_range)")}
 
     def forward(self, params: np.ndarray, uv: np.ndarray, z: np.ndarray) -> np.ndarray:
         # one vector and more than one chunk of points: numpy

@@ -42,6 +42,7 @@ from ..errors import DegenerateError
 from ..pairs import PointPairs
 from .affine import AffineModel
 from .base import Model, normalisation, planar_state
+from .forms import JSON, LUT, OPENCV, OpenCVForm, rows
 from .multiheight import norm3_state, solve_dlt3
 
 NAMES = [f"b{r}{c}" for r in (1, 2, 3) for c in (1, 2, 3, 4)]
@@ -54,6 +55,7 @@ class PaperModel(Model):
     summary = "the paper's 3x4 matrix B, eq. (8)-(13): affine at one working height"
     param_names = NAMES
     single_height = False          # several heights: eq. (5)-(6) by DLT
+    export_formats = (OPENCV, JSON, LUT)
 
     def __init__(self, params: Any, state: dict[str, Any] | None = None):
         super().__init__(params, state)
@@ -82,6 +84,24 @@ class PaperModel(Model):
     def B(self) -> np.ndarray:
         """The 3x4 matrix B of eq. (8)."""
         return self.params.reshape(3, 4)
+
+    def pixel_to_xyz(self) -> np.ndarray:
+        """Eq. (10)-(13) as one matrix (3, 3): ``[x, y, z] = pixel_to_xyz [u, v, 1]``."""
+        B = self.B
+        P = np.array([[1.0, 0.0, -B[0, 3]], [0.0, 1.0, -B[1, 3]], [0.0, 0.0, 1.0 - B[2, 3]]])   # w - b4
+        return np.linalg.solve(B[:, :3], P)
+
+    def opencv_form(self, z: float) -> OpenCVForm:
+        """B itself, and the map as ``pixel_to_xyz`` (3x3) for ``cv2.transform``."""
+        return OpenCVForm({"B": self.B.copy(), "pixel_to_xyz": self.pixel_to_xyz()}, (
+            "the matrix B of the paper (Huang & Liu, eq. 9): [u, v, 1] = B [x, y, z, 1]; a pixel maps by "
+            "eq. (10)-(13): [x, y, z] = inv(B[:, 0:3]) ([u, v, 1] - B[:, 3]), which is "
+            "[x, y, z] = cv2.transform([[u, v]], pixel_to_xyz) (3x3). B is not an OpenCV camera matrix"))
+
+    def flat_form(self) -> dict[str, Any]:
+        return {"form": "paper", "B": rows(self.B),
+                "formula": ("Huang & Liu eq. (10)-(13): M = B[:, 0:3]; [x, y, z] = inv(M) ([u, v, 1] - B[:, 3]) "
+                            "(B[i][j] row-major)")}
 
     @classmethod
     def _fit(cls, pairs: PointPairs, **options: Any) -> "PaperModel":

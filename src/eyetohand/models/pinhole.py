@@ -52,6 +52,7 @@ from .. import numerics
 from ..errors import DegenerateError
 from ..pairs import PointPairs, check_count, check_geometry, check_image_size, image_norm
 from .base import Model, check_several_heights, check_state, height_groups, planar_state
+from .forms import JSON, LENS_APPLY, LUT, OPENCV, UNDISTORT5, OpenCVForm, floats, rows
 from .lens import split_params, undistort5
 from .multiheight import solve_dlt3
 
@@ -105,6 +106,7 @@ class _Pinhole(Model):
     #: crawling along that valley (measured: 2e-3 of the cost on the straight-down 'ideal' cell, where
     #: it took 913; identified cameras converge in 5-30)
     lsq_max_nfev = 50
+    export_formats = (OPENCV, JSON, LUT)
 
     @classmethod
     def n_intr(cls) -> int:
@@ -381,6 +383,42 @@ class _Pinhole(Model):
         t = tn / s3 - R @ np.array([mx, my, mz])
         K = np.array([[fn * s0, 0.0, u0 + cu * s0], [0.0, fn * s0 * sy, v0 + cv * s0], [0.0, 0.0, 1.0]])
         return {"K": K, "dist": np.array([k1, k2, p1, p2, k3]), "rvec": np.asarray(rv, float), "tvec": t, "R": R}
+
+    # ---------------------------------------------------------------- export forms
+    def plane_parts(self, z: float, cam: dict[str, Any] | None = None) -> dict[str, np.ndarray]:
+        """The camera in OpenCV's terms (``cam``: :meth:`camera`, when already made) as FileStorage
+        nodes, and the homography of the plane robot-z = ``z`` from undistorted normalised image
+        points to robot x, y."""
+        cam = self.camera() if cam is None else cam
+        R = cam["R"]
+        # an undistorted normalised point p of a robot point X = (x, y, z): p ~ R X + t = G [x, y, 1]
+        G = np.column_stack([R[:, 0], R[:, 1], R[:, 2] * z + cam["tvec"]])
+        return {"camera_matrix": cam["K"], "distortion_coefficients": cam["dist"][None, :],
+                "rvec": np.asarray(cam["rvec"], float).reshape(3, 1),
+                "tvec": np.asarray(cam["tvec"], float).reshape(3, 1), "plane_homography": np.linalg.inv(G)}
+
+    def opencv_form(self, z: float) -> OpenCVForm:
+        return OpenCVForm(self.plane_parts(z), (
+            "a calibrated camera: camera_matrix, distortion_coefficients (k1, k2, p1, p2, k3) and the robot "
+            "frame's pose in the camera frame (rvec, tvec; cv2.projectPoints maps robot points to pixels). "
+            f"A pixel maps to the plane z = {z:g}: " + LENS_APPLY))
+
+    def flat_form(self) -> dict[str, Any]:
+        """The OpenCV camera, the working plane's homography (one height) and the formula: undistort,
+        the ray from the camera centre, its intersection with the plane z."""
+        cam = self.camera()
+        out: dict[str, Any] = {"form": "pinhole", "camera_matrix": rows(cam["K"]),
+                               "distortion_coefficients": floats(cam["dist"]), "rvec": floats(cam["rvec"]),
+                               "tvec": floats(cam["tvec"])}
+        out["formula"] = ("a calibrated camera (OpenCV's pinhole model with k1, k2, p1, p2, k3; rvec, tvec: the robot "
+                          "frame in the camera frame). xd = (u - K[0][2])/K[0][0]; yd = (v - K[1][2])/K[1][1]; "
+                          + UNDISTORT5
+                          + "; R = Rodrigues(rvec); the ray d = R^T (xp, yp, 1), from C = -R^T tvec; "
+                          "X = C + d (z - C_z) / d_z at the height z" + (" (z0)" if not self.multi_height else ""))
+        if not self.multi_height:
+            z0 = float(self.state.get("z0", 0.0))
+            out["plane_homography"] = rows(self.plane_parts(z0, cam)["plane_homography"])
+        return out
 
 
 class PinholeModel(_Pinhole):

@@ -18,6 +18,7 @@ import numpy as np
 from ..pairs import PointPairs
 from .affine import PlanarFastForward, apply_norm, check_rank, lstsq_cond, norm_state
 from .base import Model, check_state, planar_state
+from .forms import JSON, LUT, floats, named
 
 
 def terms(degree: int) -> list[tuple[int, int]]:
@@ -46,6 +47,8 @@ class _PolyModel(PlanarFastForward):
     #: x and y are linear in the parameters: cross-validation by the hat matrix is exact
     linear_family = True
     degree: int = 2
+    export_formats = (JSON, LUT)
+    opencv_refusal = "a polynomial map is not a camera matrix with distortion and a homography"
 
     @classmethod
     def n_terms(cls) -> int:
@@ -74,6 +77,16 @@ class _PolyModel(PlanarFastForward):
         state.update({"uv_norm": uvn_s, "xy_norm": xyn_s, "condition_number": cond,
                       "solve": "linear least squares in normalised coordinates"})
         return cls(coef.T.ravel(), state)
+
+    def flat_form(self) -> dict[str, Any]:
+        """The coefficients named by their monomial, the normalisations and the formula."""
+        return {"form": "polynomial", "params": named(self.names, self.params),
+                "uv_norm": floats(self.state["uv_norm"]), "xy_norm": floats(self.state["xy_norm"]),
+                "formula": ("un = uv_norm[0]*(u - uv_norm[1]); vn = uv_norm[0]*(v - uv_norm[2]); "
+                            "x = xy_norm[1] + (sum over the parameters x_T of x_T * T) / xy_norm[0]; "
+                            "y = xy_norm[2] + (sum over the parameters y_T of y_T * T) / xy_norm[0]; z = z0; "
+                            "where the term T of a parameter name is the product of its letters after the '_' "
+                            "(u = un, v = vn; '1' = 1: x_uv = coefficient of un*vn)")}
 
     def _coefs(self, params: np.ndarray) -> Any:
         T = self.n_terms()

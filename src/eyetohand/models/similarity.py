@@ -27,9 +27,10 @@ import numpy as np
 
 from ..errors import DegenerateError, InputError
 from ..pairs import PointPairs
-from .affine import (AffineModel, PlanarFastForward, apply_norm, norm_state, projective_coefs,
-                     raw_matrix)
+from .affine import (AffineModel, PlanarFastForward, affine_opencv_form, apply_norm, norm_state,
+                     planar_flat_form, projective_coefs, raw_matrix)
 from .base import Model, check_state, planar_state
+from .forms import JSON, LUT, OPENCV, OpenCVForm
 
 
 class SimilarityModel(PlanarFastForward):
@@ -48,6 +49,15 @@ class SimilarityModel(PlanarFastForward):
     linear_family = True
     summary = "rotation, uniform scale, translation, mirrored when the frames are (4 parameters)"
     param_names = ["a", "b", "tx", "ty"]
+    export_formats = (OPENCV, JSON, LUT)
+
+    def opencv_form(self, z: float) -> OpenCVForm:
+        """``pixel_to_robot`` (2x3) for ``cv2.transform``."""
+        return affine_opencv_form(self)
+
+    def flat_form(self) -> dict[str, Any]:
+        """The affine form of its matrix, and ``reflect``."""
+        return {**planar_flat_form(self, projective=False), "reflect": bool(self.state.get("reflect", False))}
 
     # min_pairs: the base's 3 (two pairs fix a similarity; the third, not on their line, tells
     # the handedness)
