@@ -305,3 +305,74 @@ def test_robot_z_noise_is_not_a_second_height():
         cal = eh.calibrate(pairs)
         assert cal.model.kind == ref.model.kind
         np.testing.assert_allclose(cal.map(d.check.uv)[:, :2], ref.map(d.check.uv)[:, :2], atol=1e-9)
+
+
+# --------------------------------------------------------------------------- restricted to an export format
+
+def test_choice_restricted_to_opencv_says_what_it_costs(tmp_path):
+    """The paper data choose homography+rbf, which OpenCV cannot express; asked for a model the
+    OpenCV YAML can hold, the rule picks among the others (every candidate cross-validated the
+    same way: the table's numbers are the unrestricted run's), and the reason names the
+    unrestricted choice and both CV rms.  The file keeps the restriction; the YAML exports."""
+    from eyetohand.export import export
+    from eyetohand.select import one_se_rule
+    pairs = eh.datasets.paper().calibration
+    free = choose_model(pairs)
+    sel = choose_model(pairs, exportable="opencv")
+    assert free.kind == "homography+rbf" and free.exportable is None and free.unrestricted is None
+    assert sel.kind == "homography" and sel.exportable == "opencv" and sel.unrestricted == "homography+rbf"
+    assert [(r.model, r.cv_rms, r.cv_se) for r in sel.rows] == [(r.model, r.cv_rms, r.cv_se) for r in free.rows]
+    # the restricted choice is the rule over the rows OpenCV can express
+    allowed = [r for r in sel.rows if r.ok and not r.model.endswith("+rbf")]
+    assert one_se_rule(allowed, "mm")[0].model == sel.kind
+    a, b = sel.unrestricted_row().cv_rms, sel.chosen_row().cv_rms
+    assert (a, b) == (pytest.approx(0.01987, abs=5e-5), pytest.approx(0.03084, abs=5e-5))
+    assert sel.reason.endswith(f"among the models format 'opencv' can express: the unrestricted choice would be "
+                               f"homography+rbf with CV rms {a:.4g} mm against homography's {b:.4g} mm, "
+                               f"{b / a:.3g} times as large")
+    assert "not expressible as opencv" in next(r.note for r in sel.rows if r.model == "homography+rbf")
+    back = Selection.from_dict(sel.to_dict())
+    assert (back.exportable, back.unrestricted, back.reason) == ("opencv", "homography+rbf", sel.reason)
+    cal = eh.calibrate(pairs, exportable="opencv")
+    assert cal.model.kind == "homography" and cal.selection.unrestricted == "homography+rbf"
+    cal.save(tmp_path / "c.json")
+    assert eh.Calibration.load(tmp_path / "c.json").selection.exportable == "opencv"
+    export(cal, "opencv", tmp_path / "c.yml")
+    # a format that holds every candidate changes nothing, and says so
+    js = choose_model(pairs, exportable="json")
+    assert js.kind == free.kind and js.reason.endswith("which is the unrestricted choice too")
+
+
+def test_export_restriction_bad_values_and_named_models():
+    pairs = eh.datasets.paper().calibration
+    with pytest.raises(eh.InputError, match=r"`exportable` must be one of opencv, json, lut; got 'yaml'"):
+        eh.calibrate(pairs, exportable="yaml")
+    with pytest.raises(eh.InputError, match=r"^format 'opencv' cannot express model 'poly2' exactly: a polynomial map "
+                                            r".*; use format 'json' .* or 'lut' .*; or let the model be chosen "
+                                            r"\(model 'auto'\) among those format 'opencv' can express$"):
+        eh.calibrate(pairs, model="poly2", exportable="opencv")
+    assert eh.calibrate(pairs, model="homography+rbf", exportable="json").model.kind == "homography+rbf"
+
+
+def test_export_restriction_reaches_the_rotation_calibration():
+    """With poses at several tool angles the model is chosen on the grid (and on the targets): the
+    restriction applies there too."""
+    wide = CELLS["wide-angle"]()
+    pairs, _ = wide.rotation_pairs(offset=(25.0, -8.0), arc=120.0, n_poses=5, seed=0)
+    cal = eh.calibrate(pairs, exportable="opencv")
+    assert cal.tool_offset is not None
+    assert cal.selection.exportable == "opencv" and "opencv" in type(cal.model).export_formats
+
+
+def test_cli_calibrate_exportable(tmp_path, capsys):
+    from eyetohand.cli import main
+    src = tmp_path / "table1.csv"
+    eh.datasets.paper().calibration.to_csv(src)
+    assert main(["calibrate", str(src), "-o", str(tmp_path / "c.json"), "--exportable", "opencv", "--quiet"]) == 0
+    out = capsys.readouterr().out
+    assert "chose homography: " in out and "the unrestricted choice would be homography+rbf with CV rms" in out
+    assert main(["export", str(tmp_path / "c.json"), "--format", "opencv", "-o", str(tmp_path / "c.yml")]) == 0
+    assert main(["calibrate", str(src), "-o", str(tmp_path / "p.json"), "--model", "poly2",
+                 "--exportable", "opencv"]) == 2
+    assert "cannot express model 'poly2'" in capsys.readouterr().err
+    assert not (tmp_path / "p.json").exists()

@@ -95,7 +95,13 @@ def test_health_models_optimizers_features(client):
     from eyetohand.optimize import OPTIMIZERS
     assert all(o["summary"] == OPTIMIZERS[o["name"]].summary for o in opts)
     f = client.get("/api/features").json()
-    assert set(f) == {"defaults", "auto", "outliers", "detect", "paper_compare"} and "none" in f["outliers"]
+    assert set(f) == {"defaults", "auto", "outliers", "detect", "paper_compare", "export_formats"}
+    assert "none" in f["outliers"]
+    from eyetohand.export import FORMATS
+    assert [e["name"] for e in f["export_formats"]] == list(FORMATS)
+    for m in client.get("/api/models").json():
+        if m["kind"] != "auto":
+            assert m["export_formats"] == list(get_model(m["kind"]).export_formats)
     import inspect
     sig = inspect.signature(calibrate).parameters
     assert f["defaults"] == {k: sig[k].default for k in ("model", "optimizer", "seed", "outliers")}
@@ -654,3 +660,58 @@ def test_corrected_kind_by_name_maps_as_the_library(client):
     got = client.post(f"/api/calibrations/{cid}/map", json={"points": [{"u": u, "v": v} for u, v in uv]}).json()
     xyz = np.array([[p["x"], p["y"], p["z"]] for p in got["points"]])
     np.testing.assert_allclose(xyz, want.map(np.array(uv)), rtol=0, atol=1e-9)
+
+
+def test_export_endpoint_and_the_choice_restricted_to_opencv(client, tmp_path):
+    """GET /api/calibrations/{id}/export is `eyetohand export` over HTTP: the library's text byte for
+    byte, as an attachment; a model the format cannot express is refused with the library's message
+    (422); POST with `exportable` chooses among the models the format can express, and says what that
+    costs."""
+    import cv2
+    from eyetohand.export import render
+    pairs = eyetohand.datasets.paper().calibration
+    r = client.post("/api/calibrations", json={"pairs": pairs.to_records()})
+    assert r.status_code == 201, r.text
+    cid = r.json()["id"]
+    assert r.json()["model"] == "homography+rbf"
+    cal = Calibration.from_dict(client.get(f"/api/calibrations/{cid}").json())
+    bad = client.get(f"/api/calibrations/{cid}/export", params={"format": "opencv"})
+    assert bad.status_code == 422
+    assert bad.json()["detail"] == ("format 'opencv' cannot express model 'homography+rbf' exactly: a residual "
+                                    "correction (a sum of Gaussian radial basis functions of the pixel) is no OpenCV "
+                                    "function; use format 'json' (its parameters and formula) or 'lut' (a lookup "
+                                    "table)")
+    js = client.get(f"/api/calibrations/{cid}/export", params={"format": "json"})
+    assert js.status_code == 200 and js.headers["content-type"].startswith("application/json")
+    assert js.headers["content-disposition"] == f'attachment; filename="{cid}-json.json"'
+    assert js.text == render(cal, "json")[0]
+    lut = client.get(f"/api/calibrations/{cid}/export", params={"format": "lut", "step": 25})
+    assert lut.status_code == 200 and lut.text == render(cal, "lut", step=25.0)[0]
+    for params, message in (({"format": "xml"}, "unknown export format 'xml'"),
+                            ({"format": "json", "step": 3}, "format 'json' takes no option 'step'"),
+                            ({"format": "lut", "width": 1280}, "width and height: give both"),
+                            ({"format": "lut", "step": 0}, "`step` must be a positive number of pixels")):
+        r = client.get(f"/api/calibrations/{cid}/export", params=params)
+        assert r.status_code == 422 and message in r.json()["detail"], (params, r.text)
+    assert client.get("/api/calibrations/nope/export", params={"format": "json"}).status_code == 404
+
+    r = client.post("/api/calibrations", json={"pairs": pairs.to_records(), "exportable": "opencv"})
+    assert r.status_code == 201, r.text
+    view = r.json()
+    sel = view["diagnostics"]["selection"]
+    assert view["model"] == "homography" and sel["exportable"] == "opencv" and sel["unrestricted"] == "homography+rbf"
+    assert "the unrestricted choice would be homography+rbf with CV rms 0.01987 mm" in sel["reason"]
+    yml = client.get(f"/api/calibrations/{view['id']}/export", params={"format": "opencv"})
+    assert yml.status_code == 200 and yml.headers["content-disposition"].endswith('-opencv.yml"')
+    (tmp_path / "c.yml").write_text(yml.text)
+    fs = cv2.FileStorage(str(tmp_path / "c.yml"), cv2.FILE_STORAGE_READ)
+    H = fs.getNode("pixel_to_robot").mat()
+    uv = np.array([[500.0, 600.0], [900.0, 1100.0]])
+    want = eyetohand.calibrate(pairs, exportable="opencv").map(uv)[:, :2]
+    np.testing.assert_allclose(cv2.perspectiveTransform(uv.reshape(-1, 1, 2), H).reshape(-1, 2), want, rtol=0,
+                               atol=1e-9)
+    # checked before any job is queued
+    for body, message in (({"exportable": "yaml"}, "`exportable` must be one of opencv, json, lut"),
+                          ({"exportable": "opencv", "model": "poly2"}, "cannot express model 'poly2' exactly")):
+        r = client.post("/api/jobs", json={"pairs": pairs.to_records(), **body})
+        assert r.status_code == 422 and message in r.json()["detail"], r.text

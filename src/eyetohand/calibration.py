@@ -399,7 +399,7 @@ def _check_diagnostics(d: dict[str, Any], bad: Any) -> None:
 
 def calibrate(pairs: PointPairs, model: str = "auto", optimizer: str = "lsq", seed: int | None = 0,
               settings: dict[str, Any] | None = None, progress: Progress | None = None,
-              outliers: str = "auto") -> Calibration:
+              outliers: str = "auto", exportable: str | None = None) -> Calibration:
     """Fit ``model`` to ``pairs`` and refine it with ``optimizer``.
 
     Parameters
@@ -422,6 +422,11 @@ def calibrate(pairs: PointPairs, model: str = "auto", optimizer: str = "lsq", se
         ``"none"`` keeps every pair; ``"auto"`` (the default) and ``"ransac"``
         (:mod:`eyetohand.robust`) reject mis-detected pairs before the fit and
         report them by id in :attr:`Calibration.outliers`.
+    exportable : str, optional
+        An export format (``"opencv"``, ``"json"``, ``"lut"``, :mod:`eyetohand.export`) the
+        calibration must be delivered in: the automatic choice considers only the models it can
+        express exactly, and its reason says what that costs in CV error
+        (:func:`eyetohand.select.choose_model`); a model given by name must be one of them.
 
     Returns
     -------
@@ -434,23 +439,26 @@ def calibrate(pairs: PointPairs, model: str = "auto", optimizer: str = "lsq", se
                          "pairs spread over the image determine any model: use a subset)")
     if outliers not in OUTLIER_MODES:
         raise InputError(f"outlier mode must be one of {', '.join(OUTLIER_MODES)}; got {outliers!r}")
+    from .select import check_exportable
+    check_exportable(model, exportable)
     if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0):
         raise InputError(f"`seed` must be a non-negative integer or None; got {seed!r}")
     spec = get_optimizer(optimizer)
     checked = spec.settings(settings)                 # bad settings fail before any work
     if pairs.rz is not None and len(angle_groups(pairs.rz)[0]) > 1:
-        return _calibrate_rotation(pairs, model, optimizer, seed, checked, progress, outliers)
-    return _calibrate(pairs, model, optimizer, seed, settings, checked, progress, outliers)
+        return _calibrate_rotation(pairs, model, optimizer, seed, checked, progress, outliers, exportable)
+    return _calibrate(pairs, model, optimizer, seed, settings, checked, progress, outliers, exportable)
 
 
 def _calibrate(pairs: PointPairs, model: str, optimizer: str, seed: int | None, settings: Any, checked: Any,
-               progress: Progress | None, outliers: str) -> Calibration:
+               progress: Progress | None, outliers: str, exportable: str | None = None) -> Calibration:
     """:func:`calibrate` of pairs whose robot points are the target's (no tool offset to estimate)."""
     cache = FitCache(pairs)
     selection = None
     if model == "auto":
         from .select import choose_model
-        selection = choose_model(pairs, optimizer=optimizer, seed=seed, outliers=outliers, cache=cache)
+        selection = choose_model(pairs, optimizer=optimizer, seed=seed, outliers=outliers, cache=cache,
+                                 exportable=exportable)
         model = selection.kind
     cls = get_model(model)
     report = None
@@ -479,7 +487,7 @@ GRID_MIN = 8
 
 
 def _calibrate_rotation(pairs: PointPairs, model: str, optimizer: str, seed: int | None, checked: Any,
-                        progress: Progress | None, outliers: str) -> Calibration:
+                        progress: Progress | None, outliers: str, exportable: str | None = None) -> Calibration:
     """:func:`calibrate` of pairs at several tool angles: the map and the target's offset together.
 
     1. The pairs at the reference angle (the grid) choose the model, reject outliers and give a
@@ -504,7 +512,7 @@ def _calibrate_rotation(pairs: PointPairs, model: str, optimizer: str, seed: int
     lsq = get_optimizer("lsq").settings(None)
     first = None
     if len(grid) >= GRID_MIN:
-        first = _calibrate(grid, model, "lsq", seed, None, lsq, None, outliers)
+        first = _calibrate(grid, model, "lsq", seed, None, lsq, None, outliers, exportable)
         kind = first.model.kind
         f = first.model.forward(first.model.params, pairs.uv, pairs.z)
         o0 = initial_offset(f, pairs, ref)
@@ -541,7 +549,7 @@ def _calibrate_rotation(pairs: PointPairs, model: str, optimizer: str, seed: int
     for _ in range(3 if first is None and model == "auto" else 0):
         # the model chosen on the targets at the current offset, the offset refined with it, until
         # the choice stands (a homography's offset is biased under a strong lens)
-        chosen = _calibrate(targets, "auto", "lsq", seed, None, lsq, None, outliers)
+        chosen = _calibrate(targets, "auto", "lsq", seed, None, lsq, None, outliers, exportable)
         changed = chosen.model.kind != kind
         kind = chosen.model.kind
         inl = chosen.inliers

@@ -486,6 +486,9 @@ FORMATS: dict[str, tuple[str, Callable[..., tuple[str, list[str], dict[str, Any]
 assert tuple(FORMATS) == EXPORT_FORMATS
 #: options each format takes
 OPTIONS: dict[str, tuple[str, ...]] = {OPENCV: ("z",), JSON: (), LUT: ("step", "size", "z")}
+#: file name extension and media type of each format (for a download)
+FILE_TYPES: dict[str, tuple[str, str]] = {OPENCV: ("yml", "application/x-yaml"), JSON: ("json", "application/json"),
+                                          LUT: ("csv", "text/csv")}
 
 
 def render(cal: Any, fmt: str, **options: Any) -> tuple[str, list[str], dict[str, Any]]:

@@ -39,6 +39,14 @@ Procedure
    standard error of the best (``cv_rms <= best + se(best)``), so that nine
    points do not get a cubic.
 
+5. Export restriction (``exportable``, optional): a user who must deliver a file in one export
+   format (:mod:`eyetohand.export`) has the rule of step 4 (and the admission of corrected
+   candidates) applied to the candidates that format can express exactly
+   (:attr:`Model.export_formats`) only.  The choice is made once over all candidates too, so that
+   the reason says what the restriction costs: the unrestricted choice and its CV rms against the
+   restricted one's.  Every candidate is cross-validated either way; the restriction is a
+   parameter of the rule, not another procedure.
+
 With ``outliers`` other than ``"none"`` (:func:`eyetohand.robust.find_outliers`
 with the same mode), every candidate rejects outliers once on all pairs
 (``n_outliers`` in its row) and is trained on its own inliers.  To compare
@@ -66,7 +74,8 @@ import numpy as np
 from . import numerics
 from .errors import DegenerateError, EyetohandError, InputError
 from .fit import FitCache, fit_model
-from .models import MODELS, Model, get_model
+from .models import MODELS, Model, corrected, get_model
+from .models.forms import EXPORT_FORMATS, refusal
 from .optimize.lsq import LSQSettings, refine as lsq_refine
 from .pairs import PointPairs
 
@@ -177,16 +186,23 @@ class Selection:
     n_scored: int
     units: str = "mm"
     excluded_ids: list[str] = field(default_factory=list)
+    #: the export format the choice was restricted to (None: all candidates)
+    exportable: str | None = None
+    #: with ``exportable``: the choice the rule makes over all candidates (its row is in ``rows``)
+    unrestricted: str | None = None
     #: each candidate's outlier report (not saved: the chosen one is the calibration's own)
     reports: dict[str, Any] = field(default_factory=dict, repr=False, compare=False)
 
     def to_dict(self) -> dict[str, Any]:
-        return {"chosen": self.kind, "reason": self.reason, "scheme": self.scheme, "refine": self.refine,
-                "n_pairs": self.n_pairs, "n_scored": self.n_scored, "units": self.units,
-                "rule": "fewest parameters (effective ones, dof, for a smoother) with cv_rms <= best cv_rms + "
-                        "its standard error",
-                "excluded_ids": list(self.excluded_ids),
-                "candidates": [r.to_dict() for r in self.rows]}
+        out = {"chosen": self.kind, "reason": self.reason, "scheme": self.scheme, "refine": self.refine,
+               "n_pairs": self.n_pairs, "n_scored": self.n_scored, "units": self.units,
+               "rule": "fewest parameters (effective ones, dof, for a smoother) with cv_rms <= best cv_rms + "
+                       "its standard error",
+               "excluded_ids": list(self.excluded_ids),
+               "candidates": [r.to_dict() for r in self.rows]}
+        if self.exportable is not None:
+            out.update(exportable=self.exportable, unrestricted=self.unrestricted)
+        return out
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> "Selection":
@@ -195,13 +211,19 @@ class Selection:
         rows = [CandidateRow(r["model"], int(r["n_params"]), f(r.get("cv_rms")), f(r.get("cv_se")),
                              f(r.get("train_rms")), f(r.get("max")), int(r.get("n_outliers", 0)),
                              str(r.get("note", "")), f(r.get("dof"))) for r in d.get("candidates", [])]
+        exportable, unrestricted = d.get("exportable"), d.get("unrestricted")
         return cls(str(d.get("chosen")), str(d.get("reason", "")), rows, str(d.get("scheme", "")),
                    str(d.get("refine", "")), int(d.get("n_pairs", 0)), int(d.get("n_scored", 0)),
-                   str(d.get("units", "mm")), list(d.get("excluded_ids", [])))
+                   str(d.get("units", "mm")), list(d.get("excluded_ids", [])),
+                   None if exportable is None else str(exportable), None if unrestricted is None else str(unrestricted))
 
     def chosen_row(self) -> CandidateRow | None:
         """The candidates-table row of the chosen model."""
         return next((r for r in self.rows if r.model == self.kind), None)
+
+    def unrestricted_row(self) -> CandidateRow | None:
+        """With an export restriction: the row of the choice over all candidates."""
+        return next((r for r in self.rows if r.model == self.unrestricted), None)
 
     def format_table(self) -> str:
         """The candidates table as aligned text, with the choice marked ``*``."""
@@ -630,8 +652,23 @@ def correction_candidates(pairs: PointPairs, bases: Sequence[type[Model]], masks
 
 # --------------------------------------------------------------------------- main
 
+def check_exportable(model: str | type[Model], exportable: str | None) -> None:
+    """InputError unless ``exportable`` is None or an export format, and a model given by name (not
+    ``"auto"``) is one that format can express exactly (the message names the formats that can)."""
+    if exportable is None:
+        return
+    if exportable not in EXPORT_FORMATS:
+        raise InputError(f"`exportable` must be one of {', '.join(EXPORT_FORMATS)}; got {exportable!r}")
+    if model != "auto":
+        why = refusal(get_model(model), exportable)
+        if why is not None:
+            raise InputError(f"{why}; or let the model be chosen (model 'auto') among those format {exportable!r} "
+                             "can express")
+
+
 def choose_model(pairs: PointPairs, optimizer: str = "lsq", seed: int | None = 0, outliers: str = "none",
-                 candidates: Sequence[str | type[Model]] | None = None, cache: FitCache | None = None) -> Selection:
+                 candidates: Sequence[str | type[Model]] | None = None, cache: FitCache | None = None,
+                 exportable: str | None = None) -> Selection:
     """Choose a model for ``pairs`` by cross-validation (see the module docstring).
 
     Parameters
@@ -650,6 +687,9 @@ def choose_model(pairs: PointPairs, optimizer: str = "lsq", seed: int | None = 0
     cache : FitCache, optional
         Fits and outlier searches of these pairs to share with the caller (``calibrate`` reuses
         the chosen candidate's outlier report and fit from it).
+    exportable : str, optional
+        An export format (``opencv``, ``json``, ``lut``): choose only among the candidates it can
+        express exactly, and say in the reason what that costs (step 5 of the module docstring).
 
     Returns
     -------
@@ -662,6 +702,7 @@ def choose_model(pairs: PointPairs, optimizer: str = "lsq", seed: int | None = 0
     """
     if not isinstance(pairs, PointPairs):
         raise InputError("`pairs` must be PointPairs (use eyetohand.load_pairs or pairs_from_arrays)")
+    check_exportable("auto", exportable)
     n = len(pairs)
     classes = candidate_classes(pairs, candidates)
     fewest = check_auto(pairs, classes)
@@ -758,19 +799,54 @@ def choose_model(pairs: PointPairs, optimizer: str = "lsq", seed: int | None = 0
     if not ok:
         notes = "; ".join(f"{r.model}: {r.note}" for r in rows)
         raise DegenerateError(f"no candidate model survives cross-validation on these {n} pairs ({notes})")
-    chosen, reason = one_se_rule(ok, pairs.units)
-    if CORRECTION and candidates is None:
-        best_plain = min(ok, key=lambda r: r.cv_rms)
-        tried = {chosen.model, best_plain.model}
-        bases = [c for c in usable if c.kind in tried and errors.get(c.kind) is not None]
-        extra = correction_candidates(pairs, bases, masks, scored, seed, cache, errors, fold_fits)
-        rows.extend(extra)
-        admitted = admit_corrections(extra, errors, chosen)
-        if admitted:
-            chosen, reason = one_se_rule(ok + admitted, pairs.units)
-            if chosen in admitted:
-                reason += (f"; its held-out errors beat {ok_choice(ok, pairs.units)} by "
-                           f"{CORRECTION_T:g} paired standard errors or more")
+    corrections: dict[str, CandidateRow] = {}        # base kind -> its corrected row (cross-validated once)
+
+    def rule(allowed: Callable[[str], bool]) -> tuple[CandidateRow, str] | None:
+        """Step 4 and the corrected candidates over the rows whose model ``allowed`` accepts."""
+        ok_a = [r for r in ok if allowed(r.model)]
+        if not ok_a:
+            return None
+        chosen, reason = one_se_rule(ok_a, pairs.units)
+        if CORRECTION and candidates is None:
+            best_plain = min(ok_a, key=lambda r: r.cv_rms)
+            tried = {chosen.model, best_plain.model}
+            bases = [c for c in usable if c.kind in tried and errors.get(c.kind) is not None
+                     and not c.multi_height and allowed(corrected(c).kind)]
+            new = [c for c in bases if c.kind not in corrections]
+            for c, r in zip(new, correction_candidates(pairs, new, masks, scored, seed, cache, errors, fold_fits)):
+                corrections[c.kind] = r
+                rows.append(r)
+            admitted = admit_corrections([corrections[c.kind] for c in bases], errors, chosen)
+            if admitted:
+                chosen, reason = one_se_rule(ok_a + admitted, pairs.units)
+                if chosen in admitted:
+                    reason += (f"; its held-out errors beat {ok_choice(ok_a, pairs.units)} by "
+                               f"{CORRECTION_T:g} paired standard errors or more")
+        return chosen, reason
+
+    chosen, reason = rule(lambda kind: True)
+    unrestricted = None
+    if exportable is not None:
+        def expressible(kind: str) -> bool:
+            return exportable in get_model(kind).export_formats
+        free = chosen
+        got = rule(expressible)
+        if got is None:
+            raise DegenerateError(f"no candidate model that format {exportable!r} can express exactly can be "
+                                  f"chosen from these {n} pairs; the candidates were "
+                                  f"{', '.join(r.model for r in ok)}")
+        chosen, reason = got
+        unrestricted = free.model
+        what = f"among the models format {exportable!r} can express"
+        if chosen is free:
+            reason += f"; {what}, which is the unrestricted choice too"
+        else:
+            ratio = f", {chosen.cv_rms / free.cv_rms:.3g} times as large" if free.cv_rms > 0 else ""
+            reason += (f"; {what}: the unrestricted choice would be {free.model} with CV rms {free.cv_rms:.4g} "
+                       f"{pairs.units} against {chosen.model}'s {chosen.cv_rms:.4g} {pairs.units}{ratio}")
+        for r in rows:
+            if not expressible(r.model):
+                r.note = "; ".join(x for x in (r.note, f"not expressible as {exportable}") if x)
     excluded = [pairs.ids[i] for i in np.nonzero(~scored)[0]]
     return Selection(chosen.model, reason, rows, scheme, refine, n, int(scored.sum()), pairs.units, excluded,
-                     reports=reports)
+                     exportable=exportable, unrestricted=unrestricted, reports=reports)

@@ -6,6 +6,7 @@ import argparse
 import math
 
 from ..models import CORRECTED_KINDS, MODELS
+from ..models.forms import EXPORT_FORMATS
 from ..optimize import OPTIMIZERS
 from ..robust import OUTLIER_MODES
 from .detect_cmd import add_polarity
@@ -23,6 +24,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--model", default="auto", choices=["auto"] + list(MODELS) + CORRECTED_KINDS,
                    help="model, or auto: chosen by cross-validation (default: %(default)s); "
                         "<model>+rbf: that model plus a smooth residual correction")
+    p.add_argument("--exportable", default=None, choices=list(EXPORT_FORMATS),
+                   help="the calibration must be delivered in this export format ('eyetohand export'): the "
+                        "automatic choice considers only the models it can express exactly and says what that "
+                        "costs in CV error (default: any model)")
     p.add_argument("--optimizer", default="lsq", choices=list(OPTIMIZERS),
                    help="refinement (default: %(default)s)")
     p.add_argument("--preset", default=None, help="optimizer preset (pso: paper or scaled)")
@@ -70,7 +75,7 @@ def run(args: argparse.Namespace) -> int:
     settings = {"preset": args.preset} if args.preset else None
     with progress_bar(enabled=not args.quiet and args.optimizer != "none", desc=args.optimizer) as prog:
         cal = calibrate(pairs, model=args.model, optimizer=args.optimizer, seed=args.seed,
-                        settings=settings, progress=prog, outliers=args.outliers)
+                        settings=settings, progress=prog, outliers=args.outliers, exportable=args.exportable)
     cal.save(args.output)
     if cal.selection is not None:
         print(cal.selection.format_table())

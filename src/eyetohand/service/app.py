@@ -42,10 +42,12 @@ from sqlalchemy.exc import IntegrityError, OperationalError, SQLAlchemyError
 from ..version import __version__
 from ..calibration import MAX_PAIRS, Calibration, calibrate
 from ..errors import EyetohandError, InputError, MappingError
+from ..export import FILE_TYPES, FORMATS, render
 from ..io import jsonable
 from ..models import CORRECTED_KINDS, MODELS, get_model
 from ..optimize import OPTIMIZERS, check_settings
 from ..robust import OUTLIER_MODES
+from ..select import check_exportable
 from ..pairs import PointPairs, load_pairs, pairs_from_records
 from ..registry import (Conflict, Registry, UnknownCalibration, UnknownCell, auto_import, check_cell_name,
                         compare_maps, default_data_dir)
@@ -109,6 +111,10 @@ class CalibrationRequest(BaseModel):
                                 "(GET /api/cells); omitted: a calibration of no cell")
     activate: Optional[bool] = Field(None, description="with `cell`: make the result the cell's active "
                                      "calibration (default: only when the cell has none)")
+    exportable: Optional[str] = Field(None, description="an export format from GET /api/features "
+                                      "(`export_formats`) the result must be delivered in: the automatic choice "
+                                      "considers only the models it can express exactly, and its reason says what "
+                                      "that costs (eyetohand.calibrate's `exportable`)")
 
 
 class PointIn(BaseModel):
@@ -687,13 +693,15 @@ def create_app(data_dir: str | Path | None = None, *, token: str | None = None,
         """The model registry (for the model menu): kind, summary, whether it maps at several heights;
         then the residual-corrected kinds ``<base>+rbf`` (``corrected``: true) of the single-height ones."""
         out = [{"kind": k, "summary": cls.summary, "multi_height": bool(cls.multi_height),
-                "min_pairs": int(cls.min_pairs()), "corrected": False} for k, cls in MODELS.items()]
+                "min_pairs": int(cls.min_pairs()), "corrected": False,
+                "export_formats": list(cls.export_formats)} for k, cls in MODELS.items()]
         for k in CORRECTED_KINDS:
             cls = get_model(k)
             out.append({"kind": k, "summary": cls.summary, "multi_height": False,
-                        "min_pairs": int(cls.min_pairs()), "corrected": True})
+                        "min_pairs": int(cls.min_pairs()), "corrected": True,
+                        "export_formats": list(cls.export_formats)})
         out.append({"kind": "auto", "summary": "choose the model by cross-validation",
-                    "multi_height": False, "min_pairs": 0, "corrected": False})
+                    "multi_height": False, "min_pairs": 0, "corrected": False, "export_formats": []})
         return out
 
     @app.get("/api/optimizers", tags=["registries"])
@@ -707,7 +715,8 @@ def create_app(data_dir: str | Path | None = None, *, token: str | None = None,
         """What the page offers: the library's defaults, the outlier modes, automatic model choice,
         detection and the paper comparison."""
         return {"defaults": library_defaults(), "auto": True, "outliers": list(OUTLIER_MODES),
-                "detect": True, "paper_compare": True}
+                "detect": True, "paper_compare": True,
+                "export_formats": [{"name": k, "summary": summary} for k, (summary, _) in FORMATS.items()]}
 
     # ----------------------------------------------------------------- pairs
     @app.get("/api/datasets/paper", tags=["pairs"], response_model=PairsOut)
@@ -762,7 +771,7 @@ def create_app(data_dir: str | Path | None = None, *, token: str | None = None,
     # ----------------------------------------------------------------- calibrations
     def _validated(req: CalibrationRequest) -> tuple[PointPairs, dict[str, Any]]:
         # only the fields the client gave are passed on: the others take calibrate()'s own defaults
-        given = req.model_fields_set & {"model", "optimizer", "seed", "settings", "outliers"}
+        given = req.model_fields_set & {"model", "optimizer", "seed", "settings", "outliers", "exportable"}
         kw = {k: getattr(req, k) for k in given if getattr(req, k) is not None or k == "seed"}
         lib = library_defaults()
         if req.settings is not None:
@@ -773,6 +782,7 @@ def create_app(data_dir: str | Path | None = None, *, token: str | None = None,
         if kw.get("outliers", lib.get("outliers")) not in OUTLIER_MODES:
             raise InputError(f"outlier mode must be one of {', '.join(OUTLIER_MODES)}; got {kw.get('outliers')!r}")
         model = kw.get("model", lib.get("model", "auto"))
+        check_exportable(model, kw.get("exportable"))
         if model != "auto":
             get_model(model).check(pairs)
         else:  # automatic choice: the library says whether any candidate can be chosen; refuse now
@@ -822,6 +832,31 @@ def create_app(data_dir: str | Path | None = None, *, token: str | None = None,
         text = store.text(cid)
         headers = {"content-disposition": f'attachment; filename="{cid}.json"'} if download else None
         return Response(text, media_type="application/json", headers=headers)
+
+    @app.get("/api/calibrations/{cid}/export", tags=["calibrations"], responses={
+        200: {"description": "the exported file, as an attachment",
+              "content": {"application/x-yaml": {}, "application/json": {}, "text/csv": {}}}, **ERRORS})
+    def export_calibration(
+            cid: CID,
+            format: Annotated[str, Query(max_length=16, description="an export format of GET /api/features "
+                                                                     "(`export_formats`): opencv, json or lut")],
+            step: Annotated[Optional[float], Query(description="lut: node spacing, px (default 10)")] = None,
+            z: Annotated[Optional[float], Query(description="the height of a multi-height model (opencv, lut)")] = None,
+            width: Annotated[Optional[int], Query(ge=2, le=100_000, description="lut: cover the whole image, "
+                                                                                 "with height (px)")] = None,
+            height: Annotated[Optional[int], Query(ge=2, le=100_000, description="lut: image height (px)")] = None
+    ) -> Response:
+        """The calibration as ``eyetohand export`` writes it (eyetohand.export): an OpenCV FileStorage
+        YAML, a flat JSON or a lookup table, each with the tool offset where the calibration has one.
+        A format that cannot express the model exactly is refused (422) with the reason and the
+        formats that can; so is an option the format does not take."""
+        if (width is None) != (height is None):
+            raise InputError("width and height: give both (the image size to cover) or neither")
+        given = {"step": step, "z": z, "size": None if width is None else (width, height)}
+        text, _, _ = render(store.get(cid), format, **{k: v for k, v in given.items() if v is not None})
+        ext, media = FILE_TYPES[format]
+        return Response(text, media_type=media,
+                        headers={"content-disposition": f'attachment; filename="{cid}-{format}.{ext}"'})
 
     @app.get("/api/calibrations/{cid}/result", tags=["calibrations"], response_model=CalibrationResult,
              responses=ERRORS)
