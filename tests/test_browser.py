@@ -293,10 +293,7 @@ def test_rotation_scene_tool_offset_and_commanded_position(server, page):
     page.fill("#paste-text", buf.getvalue())
     page.click("#parse-paste")
     page.wait_for_selector("#pairs-status.ok")
-    page.select_option("#model", "auto")
-    page.select_option("#optimizer", "lsq")
-    page.click("#run")
-    page.wait_for_selector("#results-card:not([hidden])")
+    _run_auto(page)
     page.wait_for_selector("#sum-tool-offset")
     cid = page.text_content("#result-id").strip()
     view = httpx.get(f"{base}/api/calibrations/{cid}/result").json()
@@ -321,6 +318,14 @@ def test_rotation_scene_tool_offset_and_commanded_position(server, page):
 def _ready(page, base, path="/"):
     page.goto(base + path)
     page.wait_for_function("() => document.querySelector('#model').options.length > 0")
+
+
+def _run_auto(page):
+    """Model auto, least squares, run; until the result is shown."""
+    page.select_option("#model", "auto")
+    page.select_option("#optimizer", "lsq")
+    page.click("#run")
+    page.wait_for_selector("#results-card:not([hidden])")
 
 
 def test_failed_paste_disables_run_and_says_the_old_pairs_are_gone(server, page):
@@ -912,4 +917,65 @@ def test_calibrate_into_a_cell_from_the_page(server, page):
     cid3 = _run(page, "homography", "none")
     assert httpx.get(f"{base}/api/calibrations/{cid3}/result").status_code == 200
     assert len(httpx.get(f"{base}/api/cells/ui-fit-cell").json()["versions"]) == 2
+    assert page.errors == []
+
+
+# ----------------------------------------------------------------------------- exports (export.js)
+
+def test_export_downloads_a_yaml_and_shows_a_refusal(server, page, tmp_path):
+    """The paper data choose homography+rbf: its OpenCV export is refused on the page with the
+    library's message (naming json and lut), its flat JSON downloads; calibrated again with "Deliver
+    as opencv", the page says what the restriction costs and the YAML downloads and maps, read by
+    OpenCV, as the calibration does."""
+    import json as _json
+    import cv2
+    base, _ = server
+    _ready(page, base)
+    page.click("#load-paper")
+    page.wait_for_selector("#pairs-status.ok")
+    _run_auto(page)
+    page.wait_for_function("() => document.querySelector('#run-status').textContent.startsWith('done')")
+    cid = page.text_content("#result-id").strip()
+    assert httpx.get(f"{base}/api/calibrations/{cid}/result").json()["model"] == "homography+rbf"
+    assert [o for o in page.eval_on_selector_all("#export-format option", "os => os.map(o => o.value)")] == \
+        ["opencv", "json", "lut"]
+    page.select_option("#export-format", "opencv")
+    assert page.is_hidden("#export-step-label") and page.is_visible("#export-z-label")
+    page.click("#export-btn")
+    page.wait_for_selector("#export-status.error")
+    refused = page.text_content("#export-status")
+    assert refused.startswith("format 'opencv' cannot express model 'homography+rbf' exactly: a residual correction")
+    assert "use format 'json' (its parameters and formula) or 'lut' (a lookup table)" in refused
+    page.select_option("#export-format", "json")
+    assert page.text_content("#export-status") == ""
+    with page.expect_download() as dl:
+        page.click("#export-btn")
+    path = tmp_path / dl.value.suggested_filename
+    dl.value.save_as(path)
+    assert dl.value.suggested_filename == f"{cid}-json.json"
+    d = _json.loads(path.read_text())
+    assert d["model"] == "homography+rbf" and d["form"] == "projective+rbf"
+    page.wait_for_selector("#export-status.ok")
+
+    # again, for a user who must deliver an OpenCV file
+    page.select_option("#exportable", "opencv")
+    page.click("#run")
+    page.wait_for_function(f"() => document.querySelector('#result-id').textContent.trim() !== '{cid}'")
+    page.wait_for_function("() => document.querySelector('#run-status').textContent.startsWith('done')")
+    cid2 = page.text_content("#result-id").strip()
+    view = httpx.get(f"{base}/api/calibrations/{cid2}/result").json()
+    assert view["model"] == "homography"
+    assert "the unrestricted choice would be homography+rbf with CV rms 0.01987 mm against homography's 0.03084 mm" \
+        in page.text_content("#selection")
+    page.select_option("#export-format", "opencv")
+    with page.expect_download() as dl:
+        page.click("#export-btn")
+    yml = tmp_path / "c.yml"
+    dl.value.save_as(yml)
+    fs = cv2.FileStorage(str(yml), cv2.FILE_STORAGE_READ)
+    H = fs.getNode("pixel_to_robot").mat()
+    cal = Calibration.from_dict(httpx.get(f"{base}/api/calibrations/{cid2}").json())
+    uv = np.array([[500.0, 600.0], [812.5, 903.25]])
+    np.testing.assert_allclose(cv2.perspectiveTransform(uv.reshape(-1, 1, 2), H).reshape(-1, 2),
+                               cal.map(uv)[:, :2], rtol=0, atol=1e-9)
     assert page.errors == []

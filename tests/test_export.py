@@ -240,15 +240,16 @@ def test_json_poly_formula_from_the_parameter_names(tmp_path, cals):
     np.testing.assert_allclose(got, cal.map(uv)[:, :2], rtol=0, atol=TOL * span(cal))
 
 
-def undistort_newton(xd, yd, k1, k2, p1, p2):
-    """The formula's undistortion, written from its description (Newton with a numeric Jacobian)."""
+def undistort_newton(xd, yd, k1, k2, p1, p2, k3=0.0):
+    """The formula's undistortion, written from its description (Newton from (xd, yd) with a numeric
+    Jacobian)."""
     def dist(x, y):
         r2 = x * x + y * y
-        rad = 1 + k1 * r2 + k2 * r2 * r2
+        rad = 1 + k1 * r2 + k2 * r2 * r2 + k3 * r2 ** 3
         return x * rad + 2 * p1 * x * y + p2 * (r2 + 2 * x * x), y * rad + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
     x, y = xd.copy(), yd.copy()
     h = 1e-7
-    for _ in range(30):
+    for _ in range(40):
         fx, fy = dist(x, y)
         ex, ey = fx - xd, fy - yd
         ax, ay = dist(x + h, y)
@@ -622,25 +623,6 @@ def opencv_reader(path, uv, rz=None, apply_tool=True):
     return xyz
 
 
-def undistort(xd, yd, k1, k2, p1, p2, k3=0.0):
-    """The formulas' undistortion: Newton from (xd, yd) (numeric Jacobian)."""
-    def dist(x, y):
-        r2 = x * x + y * y
-        rad = 1 + k1 * r2 + k2 * r2 * r2 + k3 * r2 ** 3
-        return x * rad + 2 * p1 * x * y + p2 * (r2 + 2 * x * x), y * rad + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
-    x, y = xd.copy(), yd.copy()
-    h = 1e-7
-    for _ in range(40):
-        fx, fy = dist(x, y)
-        ex, ey = fx - xd, fy - yd
-        ax, ay = dist(x + h, y)
-        bx, by = dist(x, y + h)
-        a, b, c, e = (ax - fx) / h, (bx - fx) / h, (ay - fy) / h, (by - fy) / h
-        det = a * e - b * c
-        x, y = x - (e * ex - b * ey) / det, y - (a * ey - c * ex) / det
-    return x, y
-
-
 def flat_reader(d, uv, z=None, rz=None):
     """A few lines of numpy per formula family (the JSON's ``form``), following its ``formula`` text."""
     u, v = uv[:, 0], uv[:, 1]
@@ -664,7 +646,7 @@ def flat_reader(d, uv, z=None, rz=None):
         P = d["params"]
         f, cu, cv = d["distortion_norm"]
         du, dv = (P["du"], P["dv"]) if base == "lens-free" else (0.0, 0.0)
-        xp, yp = undistort((u - cu) / f - du, (v - cv) / f - dv, P["k1"], P["k2"], P["p1"], P["p2"], P.get("k3", 0.0))
+        xp, yp = undistort_newton((u - cu) / f - du, (v - cv) / f - dv, P["k1"], P["k2"], P["p1"], P["p2"], P.get("k3", 0.0))
         xp, yp = xp + du, yp + dv
         s, cx, cy = d["xy_norm"]
         w = s * (P["h31"] * xp + P["h32"] * yp + 1)
@@ -673,7 +655,7 @@ def flat_reader(d, uv, z=None, rz=None):
         P = d["params"]
         f, cu, cv = d["distortion_norm"]
         s, cx, cy, cz = d["xyz_norm"]
-        xp, yp = undistort((u - cu) / f, (v - cv) / f, P["k1"], P["k2"], P["p1"], P["p2"])
+        xp, yp = undistort_newton((u - cu) / f, (v - cv) / f, P["k1"], P["k2"], P["p1"], P["p2"])
         zn = s * (zz - cz)
         a11, a12, b1 = P["p11"] - xp * P["p31"], P["p12"] - xp * P["p32"], (xp * P["p33"] - P["p13"]) * zn + xp * P["p34"] - P["p14"]
         a21, a22, b2 = P["p21"] - yp * P["p31"], P["p22"] - yp * P["p32"], (yp * P["p33"] - P["p23"]) * zn + yp * P["p34"] - P["p24"]
@@ -682,7 +664,7 @@ def flat_reader(d, uv, z=None, rz=None):
     elif base == "pinhole":
         K = np.array(d["camera_matrix"])
         k1, k2, p1, p2, k3 = d["distortion_coefficients"]
-        xp, yp = undistort((u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], k1, k2, p1, p2, k3)
+        xp, yp = undistort_newton((u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], k1, k2, p1, p2, k3)
         R, _ = cv2.Rodrigues(np.array(d["rvec"]))
         C = -R.T @ np.array(d["tvec"])
         ray = (R.T @ np.vstack([xp, yp, np.ones_like(xp)])).T

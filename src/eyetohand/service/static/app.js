@@ -375,6 +375,7 @@ function requestBody() {
   if (!$("#preset-row").hidden && $("#preset").value && !("preset" in settings)) settings.preset = $("#preset").value;
   if (Object.keys(settings).length) body.settings = settings;
   if (!$("#outliers-row").hidden) body.outliers = $("#outliers").value;
+  if ($("#exportable").value) body.exportable = $("#exportable").value;   // export.js fills the menu
   if ($("#cell").value) body.cell = $("#cell").value;      // the result becomes a version of the cell (cells.js)
   return body;
 }
@@ -642,6 +643,7 @@ async function showCalibration(id) {
   $("#map-card").hidden = false;
   showVerifyCard(view);
   $("#result-id").textContent = view.id;
+  setStatus($("#export-status"), "");      // the export panel (export.js) speaks of the shown calibration
   $("#map-units").textContent = `(${view.units})`;
   const m = view.metrics, u = view.units, o = view.optimizer || {}, d = view.diagnostics || {};
   const L = (x) => fmtLen(x, view);
