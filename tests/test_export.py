@@ -836,4 +836,13 @@ def test_one_tool_angle_is_written_as_the_only_angle(tmp_path):
     d = json.loads((tmp_path / "a.json").read_text())
     assert d["tool_rz"] == 30.0 and "tool_offset" not in d and "rz = tool_rz only" in d["formula"]
     export(cal, "lut", tmp_path / "a.csv", step=40)
-    assert read_lut(tmp_path / "a.csv").tool.angle == 30.0
+    table = read_lut(tmp_path / "a.csv")
+    assert table.tool.angle == 30.0
+    uv = cal.pairs.uv[:3]
+    np.testing.assert_allclose(table.map(uv, 30.0), cal.map(uv, rz=30.0), rtol=0,
+                               atol=float(table.header["interpolation_error_max"]) + 1e-9)
+    with pytest.raises(eh.MappingError, match="holds at the tool angle rz = 30 only"):
+        table.map(uv, 90.0)
+    export(fitted("homography", "one"), "lut", tmp_path / "b.csv", step=40)
+    with pytest.raises(eh.MappingError, match="no tool offset and no tool angle"):
+        read_lut(tmp_path / "b.csv").map(uv, 90.0)

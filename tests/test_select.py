@@ -376,3 +376,15 @@ def test_cli_calibrate_exportable(tmp_path, capsys):
                  "--exportable", "opencv"]) == 2
     assert "cannot express model 'poly2'" in capsys.readouterr().err
     assert not (tmp_path / "p.json").exists()
+
+
+def test_export_restriction_without_corrected_candidates(monkeypatch):
+    """Above CORRECTION_MAX_PAIRS no corrected candidate is cross-validated: the restricted choice is
+    then the plain rule's, and says it is the unrestricted one too."""
+    import eyetohand.select as sel_mod
+    monkeypatch.setattr(sel_mod, "CORRECTION_MAX_PAIRS", 10)
+    pairs = eh.datasets.paper().calibration
+    sel = choose_model(pairs, exportable="opencv")
+    assert sel.kind == sel.unrestricted == "homography"
+    assert not any(r.model.endswith("+rbf") for r in sel.rows)
+    assert sel.reason.endswith("among the models format 'opencv' can express, which is the unrestricted choice too")

@@ -52,7 +52,7 @@ import numpy as np
 from .errors import InputError, MappingError
 from .io import read_input_text
 from .models.forms import EXPORT_FORMATS, JSON, LUT, OPENCV, refusal
-from .rotation import rot
+from .rotation import ToolOffset, single_angle_map_check
 from .version import __version__
 
 PIXEL_CONVENTION = ("pixel (u, v): (0, 0) is the centre of the top-left pixel, u to the right (columns), "
@@ -116,17 +116,18 @@ class Tool:
 
     def command(self, xyz: np.ndarray, rz: Any = None) -> np.ndarray:
         """The position to command (N, 3) at tool angle ``rz`` (default the reference) for the
-        target points ``xyz`` (N, 3) (the readers' step; :meth:`eyetohand.rotation.ToolOffset.command`)."""
-        if self.offset is None:
-            return xyz
-        n = len(xyz)
-        out = np.array(xyz, dtype=float, copy=True)
-        out[:, :2] -= rot(np.broadcast_to(np.asarray(self.rz_ref if rz is None else rz, dtype=float), (n,))) \
-            @ self.offset
-        return out
+        target points ``xyz`` (N, 3), by :meth:`eyetohand.rotation.ToolOffset.command` (the package's
+        table reader; as ``Calibration.map``, another angle than a one-angle table's is refused)."""
+        if self.offset is not None:
+            return ToolOffset(self.offset, np.zeros((2, 2)), self.rz_ref, []).command(xyz, rz)
+        if rz is not None and self.angle is None:
+            raise MappingError("this table holds no tool offset and no tool angle: it cannot say where to command "
+                               "at a tool angle; map without rz")
+        single_angle_map_check(self.angle, rz)
+        return xyz
 
     def words(self, units: str) -> str:
-        """How to apply it, one sentence (the YAML's note, the table's header); empty without a tool part."""
+        """How to apply it, one sentence (the YAML's note); empty without a tool part."""
         if self.offset is not None:
             return (f"Tool offset: the map gives the target point (x, y, z); the position to command at tool "
                     f"angle rz is {COMMAND}, where [ox, oy] = tool_offset ({self.offset[0]:.6g}, "

@@ -799,7 +799,7 @@ def choose_model(pairs: PointPairs, optimizer: str = "lsq", seed: int | None = 0
     if not ok:
         notes = "; ".join(f"{r.model}: {r.note}" for r in rows)
         raise DegenerateError(f"no candidate model survives cross-validation on these {n} pairs ({notes})")
-    corrections: dict[str, CandidateRow] = {}        # base kind -> its corrected row (cross-validated once)
+    corrections: dict[str, CandidateRow] = {}        # corrected kind -> its row (cross-validated once)
 
     def rule(allowed: Callable[[str], bool]) -> tuple[CandidateRow, str] | None:
         """Step 4 and the corrected candidates over the rows whose model ``allowed`` accepts."""
@@ -812,11 +812,12 @@ def choose_model(pairs: PointPairs, optimizer: str = "lsq", seed: int | None = 0
             tried = {chosen.model, best_plain.model}
             bases = [c for c in usable if c.kind in tried and errors.get(c.kind) is not None
                      and not c.multi_height and allowed(corrected(c).kind)]
-            new = [c for c in bases if c.kind not in corrections]
-            for c, r in zip(new, correction_candidates(pairs, new, masks, scored, seed, cache, errors, fold_fits)):
-                corrections[c.kind] = r
+            kinds = [corrected(c).kind for c in bases]
+            new = [c for c, k in zip(bases, kinds) if k not in corrections]
+            for r in correction_candidates(pairs, new, masks, scored, seed, cache, errors, fold_fits):
+                corrections[r.model] = r
                 rows.append(r)
-            admitted = admit_corrections([corrections[c.kind] for c in bases], errors, chosen)
+            admitted = admit_corrections([corrections[k] for k in kinds if k in corrections], errors, chosen)
             if admitted:
                 chosen, reason = one_se_rule(ok_a + admitted, pairs.units)
                 if chosen in admitted:
