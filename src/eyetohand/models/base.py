@@ -59,6 +59,10 @@ class Model(ABC):
     #: True for a smoother (a residual-corrected model ``<base>+rbf``): its complexity is its ``dof``
     #: (trace of the hat matrix), and it has no parameter covariance to propagate
     smoother: ClassVar[bool] = False
+    #: what :meth:`pair_residuals` gives: the fit's own residuals (``"training"``), or, for a
+    #: smoother, which nearly interpolates its pairs, each pair's residual held out of the fit
+    #: (``"leave-one-out"``)
+    pair_residual_kind: ClassVar[str] = "training"
 
     def __init__(self, params: Any, state: dict[str, Any] | None = None):
         self.params = np.asarray(params, dtype=float).copy()
@@ -244,6 +248,21 @@ class Model(ABC):
     @property
     def n_params(self) -> int:
         return int(self.params.size)
+
+    @property
+    def effective_params(self) -> float:
+        """The model's size: its number of parameters (a smoother: the trace of its hat matrix)."""
+        return float(self.n_params)
+
+    def size_text(self) -> str:
+        """The model's size as the tools print it (``12 parameters``; a smoother's effective
+        number, ``32.0 effective parameters: homography's 8 and a residual correction``)."""
+        return f"{self.n_params} parameters"
+
+    def pair_residuals(self, pairs: PointPairs) -> np.ndarray:
+        """The per-pair residuals (N, 3) shown for this model on the pairs it was fitted to (mapped
+        minus actual): of the kind :attr:`pair_residual_kind` says, here :meth:`residuals`."""
+        return self.residuals(pairs)
 
     @property
     def names(self) -> list[str]:

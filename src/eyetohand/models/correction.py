@@ -130,14 +130,19 @@ class Spectrum:
         (as :func:`loo_residuals`) and the smoother's trace."""
         d = 1.0 / (self.mu + lam)
         res = (lam * self.weights(lam, r.ravel())).reshape(self.n, 2)     # r - H r
+        return self.held_out(lam, res), float(self.r + np.sum(self.mu * d))
+
+    def held_out(self, lam: float, res: np.ndarray) -> np.ndarray:
+        """Held-out residuals (N, 2) ``(I - H_ii)^-1 res_i`` from the smoother's own residuals
+        ``res = r - H r = lambda w`` (N, 2); inf where a block is singular."""
         G = self.M.reshape(self.n, 2, -1)
-        B = np.einsum("nak,nbk,k->nab", G, G, lam * d)                      # I - H_ii
+        B = np.einsum("nak,nbk,k->nab", G, G, lam / (self.mu + lam))      # I - H_ii
         with np.errstate(all="ignore"):
             bad = np.abs(np.linalg.det(B)) < 1e-12
             B[bad] = np.eye(2)
             e = np.linalg.solve(B, res[..., None])[..., 0]
         e[bad] = np.inf
-        return e, float(self.r + np.sum(self.mu * d))
+        return e
 
 
 def loo_residuals(r: np.ndarray, H: np.ndarray) -> np.ndarray:
@@ -369,10 +374,49 @@ class CorrectedModel(Model):
     def names(self) -> list[str]:
         return self.base_model.names
 
+    #: a smoother nearly interpolates its pairs: the residuals worth showing are held out
+    pair_residual_kind = "leave-one-out"
+
     @property
     def dof(self) -> float:
         """Effective number of parameters of base and correction (trace of the hat matrix)."""
         return float(self.state["correction"].get("dof", self.n_params))
+
+    @property
+    def effective_params(self) -> float:
+        return self.dof
+
+    def size_text(self) -> str:
+        return (f"{self.dof:.1f} effective parameters: {self.base.kind}'s {self.n_params} and a "
+                "residual correction")
+
+    def pair_residuals(self, pairs: PointPairs) -> np.ndarray:
+        """Leave-one-out residuals (N, 3) on ``pairs``, the pairs the model was fitted to, in their
+        order: each pair's mapped position by the smoother fitted to the others (same
+        hyper-parameters and pixel normalisation, base refitted) minus its actual one, in closed
+        form (:meth:`Spectrum.held_out`, the hat matrix's 2 x 2 diagonal blocks at the stored base
+        parameters); z as :meth:`residuals`.  For a base linear in its parameters this is exact;
+        otherwise to first order (the tests compare with refits)."""
+        c = self.state["correction"]
+        out = self.residuals(pairs)
+        n = len(pairs)
+        U = base_tangent(self.base_model, pairs)[0]
+        if c.get("kernel", "none") == "none":
+            # no correction: the base's own least-squares leave-one-out
+            out[:, :2] = -loo_residuals(-out[:, :2], U @ U.T)
+            return out
+        centres = np.asarray(c["centres"], float)
+        if len(centres) != n or not np.allclose(centres, normalised(pairs.uv, c["uv_norm"]), rtol=0, atol=1e-9):
+            raise ValueError(f"model {self.kind!r}: the leave-one-out residuals are those of the {len(centres)} "
+                             f"pairs it was fitted to; got {n} other pairs")
+        lam = float(c["smoothing"])
+        # the smoother's residuals are lambda w exactly (the stored weights); the base's
+        # linearisation error in the mapped training residuals would be magnified by (I - H_ii)^-1
+        res = lam * np.asarray(c["weights"], float)
+        with np.errstate(all="ignore"):
+            sp = Spectrum(centres, complement(U), float(c["epsilon"]))
+        out[:, :2] = -sp.held_out(lam, res)
+        return out
 
     def correction(self, uv: np.ndarray) -> np.ndarray:
         """The correction (N, 2) in robot x, y at pixels ``uv`` (N, 2)."""
