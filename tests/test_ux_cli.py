@@ -8,6 +8,7 @@ import cv2
 import numpy as np
 import pytest
 
+import eyetohand
 from eyetohand.cli import main
 from eyetohand.simulate.render import render_target
 
@@ -109,8 +110,10 @@ def test_simulate_metres_unit_travels_to_calibrate(tmp_path, capsys):
     assert main(["calibrate", str(cell / "calibration.csv"), "-o", str(tmp_path / "c.json"), "--quiet"]) == 0
     out = capsys.readouterr().out.splitlines()
     assert out[0] == "model choice by leave-one-out cross-validation (errors in m):"
-    line = next(s for s in out if s.startswith("model lens-k1"))
-    assert line == "model lens-k1 (9 parameters), optimizer lsq, 25 pairs: rms 0.0000438 m, max 0.0000928 m"
+    i = next(i for i, s in enumerate(out) if s.startswith("model lens-k1"))
+    assert out[i] == ("model lens-k1 (9 parameters), optimizer lsq, 25 pairs: expected error on new points "
+                      "0.0000553 m rms (leave-one-out)")
+    assert out[i + 1] == "training residuals: rms 0.0000438 m, max 0.0000928 m"
     assert "0.0000 " not in "\n".join(out)
     import eyetohand as eh
     assert eh.Calibration.load(tmp_path / "c.json").units == "m"
@@ -147,24 +150,31 @@ def test_length_formatting():
     assert format_lengths((1e-12, 2e-12), "m") == ["1e-12", "2e-12"]             # noise-free, not 0.000...
 
 
-# item 15: report's headline gives the fit's numbers (calibrate's) and all pairs', each labelled
+# item 15: report's headline is calibrate's (the expected error on new points), then the training
+# residuals of the pairs fitted (calibrate's) and of all pairs, each labelled
 def test_report_headline_says_both(tmp_path, capsys):
     cell = tmp_path / "cell"
     assert main(["simulate", "--cell", "outliers", "-o", str(cell)]) == 0
     assert main(["calibrate", str(cell / "calibration.csv"), "-o", str(tmp_path / "c.json"), "--quiet"]) == 0
     out = capsys.readouterr().out.splitlines()
-    fit = next(s for s in out if s.startswith("model lens-k1 ("))
-    assert fit.endswith("22 pairs (3 outliers left out): rms 0.0452 mm, max 0.0866 mm")
+    i = next(i for i, s in enumerate(out) if s.startswith("model lens-k1 ("))
+    cal = eyetohand.Calibration.load(tmp_path / "c.json")
+    assert cal.expected_error().rms == pytest.approx(cal.diagnostics["cv"]["rms"], rel=1e-15)
+    assert out[i].endswith("22 pairs (3 outliers left out): expected error on new points 0.0566 mm rms "
+                           "(leave-one-out)")
+    assert out[i + 1] == "training residuals: rms 0.0452 mm, max 0.0866 mm"
     assert main(["report", str(tmp_path / "c.json"), "-o", str(tmp_path / "rep")]) == 0
-    head = capsys.readouterr().out.splitlines()[0]
-    assert head.startswith("model lens-k1: 22 pairs fitted: rms 0.0452 mm, max 0.0866 mm; "
-                           "all 25 pairs, 3 rejected included: rms 2.3904 mm, max 7.9083 mm, CV rms ")
+    head = capsys.readouterr().out.splitlines()
+    assert head[0] == "model lens-k1 (9 parameters): expected error on new points 0.0566 mm rms (leave-one-out)"
+    assert head[1].startswith("training residuals: 22 pairs fitted: rms 0.0452 mm, max 0.0866 mm; "
+                              "all 25 pairs, 3 rejected included: rms 2.3904 mm, max 7.9083 mm; noise sigma ")
 
 
 def test_report_headline_without_outliers(tmp_path, affine_cal, capsys):
     assert main(["report", str(affine_cal), "-o", str(tmp_path / "rep")]) == 0
-    head = capsys.readouterr().out.splitlines()[0]
-    assert head.startswith("model affine: 12 pairs fitted, none rejected: rms ")
+    head = capsys.readouterr().out.splitlines()
+    assert head[0].startswith("model affine (6 parameters): expected error on new points ")
+    assert head[1].startswith("training residuals: 12 pairs fitted, none rejected: rms ")
 
 
 def test_verify_needs_pairs_or_detections(tmp_path, affine_cal, capsys):

@@ -26,6 +26,7 @@ from .pairs import PointPairs, pairs_from_records
 from .robust import OUTLIER_MODES, OutlierReport
 from .rotation import ANGLE_TOL, ToolOffset, angle_groups, single_angle_map_check
 from .select import Selection
+from .uncertainty import ExpectedError, cv_estimate, expected_error
 from .units import check_units
 
 SCHEMA = "eyetohand.calibration"
@@ -84,6 +85,8 @@ class Calibration:
     diagnostics: dict[str, Any] = field(default_factory=dict)
     created: str = field(default_factory=lambda: _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"))
     eyetohand_version: str = __version__
+    #: :meth:`pair_residuals`, computed once (a smoother's leave-one-out is O(N^3))
+    _shown: Any = field(default=None, init=False, repr=False, compare=False)
 
     @property
     def units(self) -> str:
@@ -156,12 +159,51 @@ class Calibration:
         rejected outliers included (of the target point, with a tool offset)."""
         return self.model.residuals(self.target_pairs())
 
+    def pair_residuals(self) -> np.ndarray:
+        """The per-pair residuals shown for the calibration (N, 3), mapped minus actual, rejected
+        outliers included: of the kind :attr:`residual_kind` says.  For a parametric model its
+        training residuals (:meth:`residuals`); for a smoother, which nearly interpolates its
+        pairs, each fitted pair's leave-one-out residual (:meth:`Model.pair_residuals`), and a
+        rejected pair's own residual (it was held out of the fit already)."""
+        key = (id(self.model), id(self.pairs), id(self.tool_offset), id(self.outliers))
+        if self._shown is None or self._shown[0] != key:
+            res = self.residuals()
+            if self.model.pair_residual_kind != "training":
+                res[self.inliers] = self.model.pair_residuals(self.fitted_pairs())
+            self._shown = (key, res)
+        return self._shown[1].copy()
+
+    @property
+    def residual_kind(self) -> str:
+        """What :meth:`pair_residuals` are: ``training`` or ``leave-one-out``."""
+        return self.model.pair_residual_kind
+
     def pixel_residuals(self) -> np.ndarray:
-        """Every pair's residual as a pixel shift (N, 2): the shift ``d`` of its pixel with
-        ``J d = (dx, dy)``, ``J`` the local d(x, y)/d(u, v) of the mapping there (for drawing
-        residuals over the image).  NaN where the mapping is singular."""
+        """Every pair's residual (:meth:`pair_residuals`) as a pixel shift (N, 2): the shift ``d``
+        of its pixel with ``J d = (dx, dy)``, ``J`` the local d(x, y)/d(u, v) of the mapping there
+        (for drawing residuals over the image).  NaN where the mapping is singular."""
         p = self.target_pairs()
-        return self.model.pixel_shifts(p.uv, p.z, self.residuals())
+        return self.model.pixel_shifts(p.uv, p.z, self.pair_residuals())
+
+    def expected_error(self, compute: bool = False) -> ExpectedError:
+        """The calibration's expected error on new points and how it was obtained
+        (:func:`eyetohand.uncertainty.expected_error`): the one figure that stands for it.
+
+        Parameters
+        ----------
+        compute : bool
+            When the file holds no estimate (an old file, say), compute the cross-validation
+            of its model on the pairs fitted (:func:`eyetohand.uncertainty.cv_estimate`;
+            seconds for a smoother of many pairs).  Default: only what is stored.
+        """
+        loo = self.model.state.get("correction", {}).get("loo_rms") if self.model.smoother else None
+        out = expected_error(self.diagnostics, self.metrics["rms"], smoother_loo=loo)
+        if compute and out.method in ("none", "leave-one-out", "predicted") \
+                and not (isinstance(self.diagnostics.get("cv"), dict) and "rms" in self.diagnostics["cv"]):
+            est = expected_error({"cv": cv_estimate(self.model, self.fitted_pairs())}, self.metrics["rms"])
+            if est.rms is not None:
+                return est
+        return out
 
     @property
     def inliers(self) -> np.ndarray:
@@ -327,8 +369,10 @@ class Calibration:
         return cls.from_dict(data, source=path.name)
 
     def summary(self) -> str:
-        """Model, optimizer, pairs, rms and max in the calibration's unit (lengths with enough
-        digits for the unit: :func:`eyetohand.formatting.format_lengths`), then the tool offset."""
+        """Model and its size, optimizer, pairs and the expected error on new points
+        (:meth:`expected_error`), then the training residuals' rms and max, labelled as such
+        (lengths with enough digits for the unit: :func:`eyetohand.formatting.format_lengths`),
+        then the tool offset."""
         from .formatting import format_lengths
         m = self.metrics
         opt = self.optimizer.name or "none"
@@ -336,11 +380,13 @@ class Calibration:
         rejected = len(self.pairs) - m["n"]
         fitted = f"{m['n']} pairs" + (f" ({rejected} outlier{'s' if rejected > 1 else ''} left out)" if rejected else "")
         rms, mx = format_lengths((m["rms"], m["max"]), u)
-        size = f"{self.model.n_params} parameters"
-        if isinstance(self.model, CorrectedModel):
-            size += f" and a residual correction, {self.model.dof:.1f} effective in all"
-        out = (f"model {self.model.kind} ({size}), optimizer {opt}, "
-               f"{fitted}: rms {rms} {u}, max {mx} {u}")
+        exp = self.expected_error()
+        out = (f"model {self.model.kind} ({self.model.size_text()}), optimizer {opt}, {fitted}: "
+               f"{exp.text(lambda v: format_lengths(v, u), u)}")
+        if exp.rms is not None:
+            out += f"\ntraining residuals: rms {rms} {u}, max {mx} {u}"
+        else:
+            out += f"\ntraining residuals: max {mx} {u}"
         if self.tool_offset is not None:
             out += "\n" + self.tool_offset.describe(u)
         elif self.tool_angle is not None:

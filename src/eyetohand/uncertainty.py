@@ -43,6 +43,7 @@ from typing import Any
 import numpy as np
 
 from . import numerics
+from .fit import fit_model
 from .models.base import Model
 from .pairs import PointPairs
 
@@ -205,14 +206,139 @@ def cv_estimate(model: Model, pairs: PointPairs, refine: str | None = None, seed
             every = np.ones(n, dtype=bool)
             err = corrected_held_out(cls, pairs, every, every, seed, FitCache(pairs))[1]
         else:
-            err = held_out_errors(cls, pairs, np.ones(n, dtype=bool), folds, refine, seed,
-                                  start=model if refine != "none" else None)
+            # the folds are Gauss-Newton steps from the least-squares fit to all pairs (as in the
+            # model choice): from another start (a particle swarm's result, a linear fit that is
+            # not least squares in robot units) the hat-matrix folds would not be the folds' minima
+            start = fit_model(cls, pairs, "lsq", seed=seed).model if refine != "none" else None
+            err = held_out_errors(cls, pairs, np.ones(n, dtype=bool), folds, refine, seed, start=start)
     except Exception as exc:  # a fold that cannot be fitted: report, do not fail the calibration
         return {"scheme": scheme, "rms": None, "note": str(exc)}
     if not np.all(np.isfinite(err)):
         return {"scheme": scheme, "rms": None, "note": "a fold gives an undefined mapping"}
     rms, se, mx = cv_score(err)
     return {"scheme": scheme, "refine": refine, "rms": rms, "se": se, "max": mx, "n": n}
+
+
+#: how an expected error was obtained (:attr:`ExpectedError.method`)
+EXPECTED_METHODS = ("cross-validation", "leave-one-out", "predicted", "none")
+
+
+@dataclass(frozen=True)
+class ExpectedError:
+    """A calibration's expected error on new points, and how it was obtained: the one error
+    figure that stands for a calibration wherever one is shown (:func:`expected_error`).
+
+    Attributes
+    ----------
+    rms : float or None
+        The expected rms 2-norm error of a mapped new point against the robot's, robot units;
+        None when the calibration holds no estimate (``note`` says why).
+    method : str
+        One of :data:`EXPECTED_METHODS`: ``cross-validation`` (held-out pairs, refitted without
+        them: model bias and the new point's noise included), ``leave-one-out`` (a smoother's
+        closed-form leave-one-out at its chosen smoothing, when no cross-validation is stored:
+        optimistic, the smoothing was chosen on it), ``predicted`` (the uncertainty model:
+        ``sqrt(2 sigma^2 + p^2)``, ``p`` the rms predicted 1-sigma map error at the calibration
+        pixels; no model bias), ``none``.
+    scheme : str or None
+        The cross-validation scheme (``leave-one-out``, ``10-fold``).
+    se : float or None
+        Standard error of a cross-validation rms.
+    max : float or None
+        Largest held-out error of a cross-validation.
+    training_rms : float
+        rms of the fit's own residuals on the pairs fitted (smaller than the error on new
+        points; nearly zero for a smoother).
+    note : str
+        Why there is no estimate (``method`` none), else empty.
+    """
+
+    rms: float | None
+    method: str
+    training_rms: float
+    scheme: str | None = None
+    se: float | None = None
+    max: float | None = None
+    note: str = ""
+
+    @property
+    def how(self) -> str:
+        """How the figure was obtained, in a few words (``leave-one-out``, ``10-fold
+        cross-validation``, ``predicted from the fit's noise``, ...)."""
+        if self.method == "cross-validation":
+            return self.scheme if self.scheme == "leave-one-out" else f"{self.scheme or 'k-fold'} cross-validation"
+        if self.method == "leave-one-out":
+            return "closed-form leave-one-out at the chosen smoothing"
+        if self.method == "predicted":
+            return "predicted from the fit's noise, no cross-validation"
+        return "training rms, no held-out estimate"
+
+    def text(self, fmt: Any, units: str) -> str:
+        """``expected error on new points 0.0199 mm rms (leave-one-out)``; without an estimate,
+        ``no expected error on new points (why); training rms ...``.  ``fmt(values)`` formats
+        lengths (:func:`eyetohand.formatting.format_lengths` with the unit)."""
+        if self.rms is None:
+            return (f"training rms {fmt([self.training_rms])[0]} {units}, no held-out estimate of the error on "
+                    f"new points" + (f" ({self.note})" if self.note else ""))
+        return f"expected error on new points {fmt([self.rms])[0]} {units} rms ({self.how})"
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"rms": self.rms, "method": self.method, "how": self.how, "scheme": self.scheme, "se": self.se,
+                "max": self.max, "training_rms": self.training_rms, "note": self.note}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "ExpectedError":
+        """The record of :meth:`to_dict` (``how`` is derived, not read)."""
+        return cls(d["rms"], d["method"], d["training_rms"], d.get("scheme"), d.get("se"), d.get("max"),
+                   d.get("note", ""))
+
+
+def expected_error(diagnostics: Any, training_rms: float, smoother_loo: float | None = None) -> ExpectedError:
+    """The expected error on new points of a calibration, from what its file stores.
+
+    In order: the cross-validation estimate (``diagnostics["cv"]``: the model choice's, or
+    computed for a named model by :func:`describe`); for a smoother without one, its
+    closed-form leave-one-out rms ``smoother_loo`` (``model.state.correction.loo_rms``); for a
+    parametric model, the uncertainty model's prediction ``sqrt(2 sigma^2 + p^2)``
+    (``diagnostics["uncertainty"]``); else none, with the training rms and the reason.
+
+    Parameters
+    ----------
+    diagnostics : dict
+        The calibration's ``diagnostics`` (files of any schema version; missing fields are
+        read as absent).
+    training_rms : float
+        ``metrics.rms``.
+    smoother_loo : float, optional
+        A smoother's stored closed-form leave-one-out rms (None for a parametric model).
+    """
+    d = diagnostics if isinstance(diagnostics, dict) else {}
+
+    def num(v: Any) -> float | None:
+        ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+        return float(v) if ok else None
+
+    train = float(training_rms)
+    cv = d.get("cv") if isinstance(d.get("cv"), dict) else {}
+    rms = num(cv.get("rms"))
+    if rms is not None:
+        return ExpectedError(rms, "cross-validation", train, scheme=cv.get("scheme") or None,
+                             se=num(cv.get("se")), max=num(cv.get("max")))
+    notes = [str(n) for n in (cv.get("note"), d.get("uncertainty_note")) if n]
+    if smoother_loo is not None:
+        loo = num(smoother_loo)
+        if loo is not None:
+            return ExpectedError(loo, "leave-one-out", train, scheme="leave-one-out")
+    else:
+        unc = d.get("uncertainty") if isinstance(d.get("uncertainty"), dict) else {}
+        sigma, pe = num(unc.get("noise_sigma")), num(unc.get("predicted_error_rms_at_pairs"))
+        if sigma is not None and pe is not None:
+            return ExpectedError(float(np.sqrt(2 * sigma ** 2 + pe ** 2)), "predicted", train)
+        if unc:
+            notes.append("no degrees of freedom left for a noise estimate")
+    if not notes:
+        notes = ["the file holds neither a cross-validation nor a noise estimate"]
+    return ExpectedError(None, "none", train, note="; ".join(dict.fromkeys(notes)))
 
 
 def describe(model: Model, pairs: PointPairs, cv: bool = True, selection: Any = None) -> dict[str, Any]:

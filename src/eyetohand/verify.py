@@ -541,17 +541,17 @@ def verify(cal: Calibration, pairs: PointPairs, tolerance: float | None = None,
         G = jacobian(unc.model, uv, zz, unc.steps)[:, unc.components, :].reshape(2 * len(uv), -1)
     else:
         sigma, pred, expected, expected_rms, G = None, np.full(len(uv), np.nan), np.full(len(uv), np.nan), None, None
-    cv = (cal.diagnostics.get("cv") or {}).get("rms") if isinstance(cal.diagnostics, dict) else None
     if cal.model.smoother:
         # a residual-corrected model (a smoother): no parameter covariance to propagate; its
-        # cross-validation rms (held-out pairs, their noise included) is what a fresh pair should show
+        # expected error on new points (held-out pairs, their noise included) is what a fresh pair
+        # should show
         has_noise = False
         sigma, pred, G = None, np.full(len(uv), np.nan), None
-        expected_rms = float(cv) if cv is not None and math.isfinite(cv) else None
+        expected_rms = cal.expected_error().rms
         expected = np.full(len(uv), np.nan if expected_rms is None else expected_rms)
     if tolerance is None:
         if expected_rms is None and cal.model.smoother:
-            raise InputError("the calibration (a residual-corrected model) holds no cross-validation error, so "
+            raise InputError("the calibration (a residual-corrected model) holds no held-out error estimate, so "
                              "there is no default tolerance; give one")
         if expected_rms is None:
             raise InputError(f"the calibration has no noise estimate ({len(cal.fitted_pairs())} pairs for a "

@@ -86,8 +86,8 @@ def report_lines(v: Any) -> list[str]:
     m = v.metrics
     out = [f"rms {m['rms']:.4g} {u}, mean {m['mean']:.4g} {u}, max {m['max']:.4g} {u} (pair {v.worst_id}) "
            f"on {v.n} fresh pairs"]
-    if v.expected_rms is not None and v.noise_sigma is None:      # a smoother: expected from its CV
-        out.append(f"expected {v.expected_rms:.4g} {u} rms: the calibration's cross-validation rms (a "
+    if v.expected_rms is not None and v.noise_sigma is None:      # a smoother: its expected error on new points
+        out.append(f"expected {v.expected_rms:.4g} {u} rms: the calibration's expected error on new points (a "
                    f"residual-corrected model has no parameter covariance to propagate); measured/expected "
                    f"{m['rms'] / v.expected_rms:.2f}")
     elif v.expected_rms is not None:
