@@ -410,13 +410,18 @@ def test_an_older_schema_is_upgraded_with_its_data(db_url, paper_cal):
     eng.dispose()
     reg = Registry(db_url)                                          # opening upgrades it
     with reg.engine.connect() as conn:
-        assert S.current_version(conn) == SCHEMA_VERSION == 2
-        assert [r[0] for r in conn.execute(sa.select(S.schema_version.c.version).order_by("version"))] == [1, 2]
+        assert S.current_version(conn) == SCHEMA_VERSION == 3
+        assert [r[0] for r in conn.execute(sa.select(S.schema_version.c.version).order_by("version"))] == [1, 2, 3]
         insp = sa.inspect(conn)
         for table in S.metadata.sorted_tables:                       # the upgraded schema is the current one
             assert {c["name"] for c in insp.get_columns(table.name)} == set(table.c.keys()), table.name
     assert reg.text("v1cal") == text and reg.active_id("old") == "v1cal"
     assert reg.info("v1cal")["settings"] == {"name": "none", "seed": 0, "settings": {}}
+    # step 3 fills the expected error on new points from the file (its cross-validation here)
+    want = paper_cal.expected_error()
+    assert want.method == "cross-validation"
+    assert reg.info("v1cal")["expected_rms"] == pytest.approx(want.rms, rel=1e-12)
+    assert reg.info("v1cal")["expected_how"] == want.how == "leave-one-out"
     v = reg.add_verification("v1cal", {"verified": "2024-02-01", "passed": True, "rms": 0.1, "max": 0.2, "n": 3,
                                        "verdict": "pass", "pattern": {"kind": "none", "text": "no pattern"}})
     assert reg.verifications(cell="old")[0]["id"] == v
@@ -426,7 +431,7 @@ def test_an_older_schema_is_upgraded_with_its_data(db_url, paper_cal):
     with eng.begin() as conn:
         conn.execute(S.schema_version.insert().values(version=SCHEMA_VERSION + 1, applied="later"))
     eng.dispose()
-    with pytest.raises(eyetohand.registry.RegistryError, match="schema version 3; this eyetohand reads up to 2"):
+    with pytest.raises(eyetohand.registry.RegistryError, match="schema version 4; this eyetohand reads up to 3"):
         Registry(db_url)
 
 

@@ -134,8 +134,7 @@ def run(args: argparse.Namespace) -> int:
                                    f"{c['description']}")
         return _show(reg.list(cell=args.cell), args.json, "calibrations",
                      lambda r: f"{r['id']:<24} {r['cell'] or '-':<20} v{r['version'] or '-':<3} "
-                               f"{r['model'] or '-':<12} rms {'-' if r['rms'] is None else format(r['rms'], '.4g')} "
-                               f"{r['units'] or ''}  {r['created_by']}")
+                               f"{r['model'] or '-':<12} {_expected(r)}  {r['created_by']}")
     except SQLAlchemyError as exc:
         raise RegistryError(f"the registry database: {str(getattr(exc, 'orig', exc)).strip()}") from None
     except KeyError as exc:              # UnknownCell / UnknownCalibration
@@ -144,6 +143,16 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(str(exc)) from None
     finally:
         reg.close()
+
+
+def _expected(r: dict) -> str:
+    """A registry row's one error figure: the expected error on new points and how it was obtained,
+    or the training rms labelled as such (``eyetohand.uncertainty.ExpectedError``)."""
+    u = r["units"] or ""
+    if r.get("expected_rms") is not None:
+        return f"expected {r['expected_rms']:.4g} {u} rms ({r['expected_how']})"
+    train = "-" if r["rms"] is None else format(r["rms"], ".4g")
+    return f"training rms {train} {u}, no held-out estimate"
 
 
 def _show(rows: list, as_json: bool, what: str, line) -> int:

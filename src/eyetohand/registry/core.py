@@ -335,6 +335,7 @@ class Registry:
         text = cal.to_json() if text is None else text
         data = json.loads(text)
         m = data.get("metrics", {})
+        expected = cal.expected_error()
         if cid is not None and not ID_RE.fullmatch(cid):
             raise InputError(f"calibration id {cid!r}: use 1-64 letters, digits, '_' or '-'")
         while True:
@@ -351,9 +352,10 @@ class Registry:
                         id=new, cell=cell, version=version, json=text, created=data.get("created"), stored=now(),
                         created_by=actor[:200], source=source, model=data["model"]["kind"],
                         optimizer=(data.get("optimizer") or {}).get("name"), units=data.get("units"),
-                        n=m.get("n"), rms=m.get("rms"), max=m.get("max"), settings=settings_summary(data)))
+                        n=m.get("n"), rms=m.get("rms"), max=m.get("max"), settings=settings_summary(data),
+                        expected_rms=expected.rms, expected_how=expected.how[:120]))
                     self.append_audit(conn, action, actor, cell=cell, cid=new, source=source, version=version,
-                                model=data["model"]["kind"], rms=m.get("rms"))
+                                model=data["model"]["kind"], rms=m.get("rms"), expected_rms=expected.rms)
                     if cell is not None and (activate or (activate is None and row["active_id"] is None)):
                         conn.execute(S.cells.update().where(S.cells.c.name == cell).values(active_id=new))
                         self.append_audit(conn, "activate", actor, cell=cell, cid=new, previous=row["active_id"])
@@ -446,13 +448,15 @@ class Registry:
     def _summary_cols() -> list[Any]:
         c = S.calibrations.c
         return [c.id, c.cell, c.version, c.created, c.stored, c.created_by, c.source, c.model, c.optimizer,
-                c.units, c.n, c.rms, c.max, c.settings]
+                c.units, c.n, c.rms, c.max, c.settings, c.expected_rms, c.expected_how]
 
     @staticmethod
     def _summary(r: Any) -> dict[str, Any]:
         return {"id": r["id"], "cell": r["cell"], "version": r["version"], "created": r["created"],
                 "stored": r["stored"], "created_by": r["created_by"], "source": r["source"], "model": r["model"],
-                "optimizer": r["optimizer"], "units": r["units"], "n": r["n"], "rms": r["rms"], "max": r["max"],
+                "optimizer": r["optimizer"], "units": r["units"], "n": r["n"],
+                "expected_rms": r["expected_rms"], "expected_how": r["expected_how"],
+                "rms": r["rms"], "max": r["max"],
                 "settings": json.loads(r["settings"]) if r["settings"] else None}
 
     def info(self, cid: str) -> dict[str, Any]:

@@ -20,10 +20,11 @@ from typing import Callable
 
 import sqlalchemy as sa
 
+from ..calibration import Calibration
 from ..errors import EyetohandError
 
 #: the schema this code reads and writes
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 #: PostgreSQL advisory lock key held while the schema is upgraded
 MIGRATION_LOCK = 0x6579_6574
 
@@ -79,6 +80,9 @@ calibrations = sa.Table(
     sa.Column("rms", sa.Float, nullable=True),
     sa.Column("max", sa.Float, nullable=True),
     sa.Column("settings", sa.Text, nullable=True),            # JSON: optimizer name, seed, settings (step 2)
+    # the expected error on new points and how it was obtained (step 3; Calibration.expected_error)
+    sa.Column("expected_rms", sa.Float, nullable=True),
+    sa.Column("expected_how", sa.String(120), nullable=True),
     sa.UniqueConstraint("cell", "id", name="uq_calibrations_cell_id"),
     sa.UniqueConstraint("cell", "version", name="uq_calibrations_cell_version"),
 )
@@ -200,6 +204,30 @@ def _step2(conn: sa.Connection) -> None:
     m.create_all(conn, tables=[m.tables[t] for t in ("verifications", "jobs", "instances")])
 
 
+def _step3(conn: sa.Connection) -> None:
+    """The expected error on new points of each calibration (filled from its file: the stored
+    ``rms`` column is the training rms, which for a smoother is nearly zero)."""
+    conn.execute(sa.text("ALTER TABLE calibrations ADD COLUMN expected_rms FLOAT"))
+    conn.execute(sa.text("ALTER TABLE calibrations ADD COLUMN expected_how VARCHAR(120)"))
+    rows = conn.execute(sa.text("SELECT id, json FROM calibrations")).all()
+    for cid, text in rows:
+        rms, how = expected_summary(text)
+        conn.execute(sa.text("UPDATE calibrations SET expected_rms = :r, expected_how = :h WHERE id = :i"),
+                     {"r": rms, "h": how, "i": cid})
+
+
+def expected_summary(text: str) -> tuple[float | None, str]:
+    """``(rms, how)`` of a calibration file's expected error on new points
+    (:meth:`eyetohand.calibration.Calibration.expected_error`, from what the file stores); a file
+    that no longer loads gives ``(None, why)``."""
+    import json
+    try:
+        e = Calibration.from_dict(json.loads(text), source="stored calibration").expected_error()
+    except (EyetohandError, ValueError) as exc:
+        return None, f"not read: {exc}"[:120]
+    return e.rms, e.how[:120]
+
+
 def settings_summary(data: dict) -> str:
     """JSON text of a calibration file's optimizer name, seed and settings (the ``settings`` column)."""
     import json
@@ -209,7 +237,7 @@ def settings_summary(data: dict) -> str:
 
 
 #: version -> step; step ``k`` takes a database at version ``k - 1`` to ``k``
-STEPS: dict[int, Callable[[sa.Connection], None]] = {1: _step1, 2: _step2}
+STEPS: dict[int, Callable[[sa.Connection], None]] = {1: _step1, 2: _step2, 3: _step3}
 assert sorted(STEPS) == list(range(1, SCHEMA_VERSION + 1))
 
 
@@ -243,5 +271,6 @@ def upgrade(engine: sa.Engine, target: int = SCHEMA_VERSION) -> list[int]:
 
 
 __all__ = ["SCHEMA_VERSION", "STEPS", "RegistryError", "audit", "calibrations", "cells", "current_version",
-           "instances", "jobs", "meta", "metadata", "now", "schema_version", "settings_summary", "upgrade",
+           "expected_summary", "instances", "jobs", "meta", "metadata", "now", "schema_version", "settings_summary",
+           "upgrade",
            "verifications"]
