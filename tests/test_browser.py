@@ -83,7 +83,15 @@ def test_calibrate_plot_map_download(server, page, tmp_path):
     cid = page.text_content("#result-id").strip()
     api = httpx.get(f"{base}/api/calibrations/{cid}/result").json()
     rms = api["metrics"]["rms"]
-    assert page.text_content("#sum-rms").strip() == f"{rms:.4f} mm"
+    # the headline is the expected error on new points (the paper model's leave-one-out), the
+    # training residuals a line of their own, labelled
+    exp = api["expected_error"]
+    assert exp["method"] == "cross-validation" and exp["rms"] > rms
+    assert page.text_content("#sum-expected").strip() == f"{exp['rms']:.4f} mm rms"
+    assert page.get_attribute("#sum-expected", "class") == "big"
+    assert page.text_content("#sum-how").startswith("leave-one-out")
+    assert page.text_content("#sum-training").startswith(f"rms {rms:.4f} mm,")
+    assert page.text_content("#sum-model") == "paper (12 parameters)"
     # the table holds the API's residuals, row by row
     cells = page.eval_on_selector_all("#results-table tbody tr", "rows => rows.map(r => [...r.cells].map(c => c.textContent))")
     for row, res in zip(cells, api["residuals"]):
@@ -355,6 +363,63 @@ def _run(page, model, optimizer, outliers="none"):
     return cid
 
 
+def _page_magnification(uv: np.ndarray, duv: np.ndarray) -> float:
+    """The residual arrows' magnification as drawResiduals in app.js computes it (a 640 x 480
+    drawing, margin 44, the pixels' box grown by 8 % of its span, the longest arrow 0.09 x 640)."""
+    W, H, M = 640, 480, 44
+    lo, hi = uv.min(axis=0), uv.max(axis=0)
+    span = max(*(hi - lo), 1.0)
+    lo, hi = lo - 0.08 * span, hi + 0.08 * span
+    k = min((W - 2 * M) / (hi[0] - lo[0]), (H - 2 * M) / (hi[1] - lo[1]))
+    return 0.09 * max(W, H) / k / float(np.max(np.hypot(duv[:, 0], duv[:, 1])))
+
+
+def test_a_smoothers_headline_is_its_expected_error_on_new_points(server, page):
+    """The paper data's automatic calibration is homography+rbf, which nearly interpolates its 16
+    pairs (training rms 5e-6 mm): the page's headline is its leave-one-out CV (0.0199 mm), its size
+    its 32 effective parameters, the per-pair table and the arrows its leave-one-out residuals (the
+    magnification follows from them: about 1000x, not the 774000x of the training residuals), and
+    the stored list and the cell's versions show the same figure, labelled."""
+    base, _ = server
+    assert httpx.post(f"{base}/api/cells", json={"name": "smooth-1"}).status_code == 201
+    r = httpx.post(f"{base}/api/calibrations", json={"pairs": _paper_records(), "cell": "smooth-1"}, timeout=120)
+    assert r.status_code == 201, r.text
+    cid = r.json()["id"]
+    cal = Calibration.from_dict(httpx.get(f"{base}/api/calibrations/{cid}").json())
+    assert cal.model.kind == "homography+rbf" and cal.metrics["rms"] < 1e-4
+    exp = cal.expected_error()
+    assert exp.rms == pytest.approx(0.0199, abs=5e-4)
+    _ready(page, base, f"/?calibration={cid}")
+    page.wait_for_function("() => document.querySelectorAll('#results-table tbody tr').length === 16")
+    assert page.text_content("#sum-expected") == f"{exp.rms:.4f} mm rms" == "0.0199 mm rms"
+    assert page.get_attribute("#sum-expected", "class") == "big"
+    assert page.text_content("#sum-how").startswith("leave-one-out; se ")
+    assert page.text_content("#sum-training").startswith("rms 0.000005 mm, ")
+    assert page.text_content("#sum-model") == f"homography+rbf ({cal.model.dof:.1f} effective parameters: homography's 8 and a residual correction)"
+    assert page.text_content("#residuals-title") == "Per-pair leave-one-out residuals"
+    sel = page.eval_on_selector_all("#selection tbody tr", "rows => rows.map(r => [...r.cells].map(c => c.textContent))")
+    sizes = {x[0]: x[1] for x in sel}
+    assert sizes["homography+rbf"] == f"{cal.selection.chosen_row().dof:.1f}" == "32.0" and sizes["homography"] == "8"
+    loo = cal.pair_residuals()
+    rows = page.eval_on_selector_all("#results-table tbody tr", "rows => rows.map(r => [...r.cells].map(c => c.textContent))")
+    np.testing.assert_allclose([float(x[6]) for x in rows], np.linalg.norm(loo, axis=1), rtol=0, atol=5e-5)
+    legend = page.text_content("#plot-legend")
+    shown = float(re.search(r"magnified ([0-9.e+]+)×", legend).group(1))
+    want = _page_magnification(cal.pairs.uv, cal.pixel_residuals())
+    assert shown == pytest.approx(want, rel=5e-3) and shown < 1e4
+    assert "leave-one-out residual" in legend
+    # the stored list and the cell's versions
+    page.wait_for_selector(f"#stored tbody tr[data-id='{cid}']")
+    stored = page.eval_on_selector(f"#stored tbody tr[data-id='{cid}']", "r => [...r.cells].map(c => c.textContent)")
+    assert stored[5] == "0.0199 mm (leave-one-out)"
+    _open_cell(page, base, "smooth-1")
+    heads = page.eval_on_selector_all("#versions-table thead th", "hs => hs.map(h => h.textContent)")
+    tds = _versions_shown(page)[0][1]
+    assert tds[heads.index("expected error on new points")] == "0.0199 (leave-one-out)"
+    assert tds[heads.index("training rms")] == "0.000005"
+    assert page.errors == []
+
+
 @pytest.mark.parametrize("model", ["paper", "affine"])
 def test_least_squares_run_says_what_it_did_and_draws_no_generation_chart(server, page, model):
     base, _ = server
@@ -441,7 +506,7 @@ def test_units_selected_on_the_page_are_shown_everywhere(server, page):
         assert len({len(c.split(".")[1]) for c in shown}) == 1          # one precision per column
         for c, r in zip(shown, view["residuals"]):
             assert float(c) != 0.0 and float(c) == pytest.approx(r[key], rel=0.06, abs=1e-7)
-    assert page.text_content("#sum-rms").endswith(" m")
+    assert page.text_content("#sum-expected").endswith(" m rms")
     summary = page.eval_on_selector_all("#summary td", "ts => ts.map(t => t.textContent)")
     assert not [t for t in summary if " mm" in t or re.search(r"\de-?\d", t)]
     assert page.errors == []
@@ -710,8 +775,9 @@ def test_cells_panel_create_list_activate_and_upload(server, page, tmp_path):
         assert tds[col["created by"]] == v["created_by"]
         assert tds[col["model (optimizer)"]] == f"{v['model']} ({v['optimizer']})"
         assert tds[col["units"]] == "mm" and tds[col["n"]] == "16"
-        assert float(tds[col["rms"]]) == pytest.approx(v["rms"], abs=5e-5)
-        assert float(tds[col["max"]]) == pytest.approx(v["max"], abs=5e-5)
+        assert tds[col["expected error on new points"]] == f"{v['expected_rms']:.4f} (leave-one-out)"
+        assert v["expected_rms"] > v["rms"]
+        assert float(tds[col["training rms"]]) == pytest.approx(v["rms"], abs=5e-5)
         assert tds[col["created (UTC)"]].startswith(v["created"][:19].replace("T", " "))
         assert marked == v["active"] and has_button == (not v["active"])
     assert sum(s[2] for s in shown) == 1 and cell["active_id"] == cell["versions"][-1]["id"]   # the first stays active

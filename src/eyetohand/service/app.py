@@ -148,6 +148,8 @@ class MapResponse(BaseModel):
 
 
 class Residual(BaseModel):
+    """A pair's residual of the kind ``residual_kind`` of the calibration says: training (the fit's
+    own), or for a smoother leave-one-out (mapped by the fit to the other pairs)."""
     id: str = Field(description="pair id")
     u: float = Field(description="pixel column of the pair")
     v: float = Field(description="pixel row of the pair")
@@ -165,9 +167,17 @@ class CalibrationResult(BaseModel):
     created: str
     units: str
     model: str = Field(description="model kind")
-    n_params: int
+    n_params: int = Field(description="length of the parameter vector (a smoother's: its base's)")
+    effective_params: float = Field(description="the model's size: its number of parameters, or a smoother's "
+                                                "effective number (trace of its hat matrix)")
+    size: str = Field(description="the size as the tools print it ('32.0 effective parameters: ...')")
+    expected_error: dict[str, Any] = Field(description="the expected error on new points, the calibration's one "
+                                                       "error figure: rms (null: no estimate), method, how, scheme, "
+                                                       "se, max, training_rms, note")
+    residual_kind: str = Field(description="what the residuals are: 'training' or 'leave-one-out' (a smoother)")
     optimizer: dict[str, Any] = Field(description="optimizer name, seed, settings, fitness before/after, nfev")
-    metrics: dict[str, Any] = Field(description="rms, mean, max of the per-pair error (robot units), n")
+    metrics: dict[str, Any] = Field(description="rms, mean, max of the training residuals (robot units) on the "
+                                                "pairs fitted, n")
     diagnostics: dict[str, Any] = Field(description="condition number, model selection, outliers, ... (as present)")
     tool_offset: Optional[dict[str, Any]] = Field(None, description="the target's offset from the robot's point "
                                                   "(tool frame), its covariance and the reference angle, when the "
@@ -186,8 +196,10 @@ class CalibrationSummary(BaseModel):
     optimizer: Optional[str]
     units: Optional[str]
     n: Optional[int]
-    rms: Optional[float]
-    max: Optional[float]
+    expected_rms: Optional[float] = Field(None, description="the expected error on new points (null: no estimate)")
+    expected_how: Optional[str] = Field(None, description="how it was obtained ('leave-one-out', ...)")
+    rms: Optional[float] = Field(description="training rms")
+    max: Optional[float] = Field(description="training max")
     error: Optional[str] = None
 
 
@@ -307,8 +319,10 @@ class VersionOut(BaseModel):
     settings: Optional[dict[str, Any]] = Field(description="optimizer name, seed and settings")
     units: Optional[str]
     n: Optional[int]
-    rms: Optional[float]
-    max: Optional[float]
+    expected_rms: Optional[float] = Field(None, description="the expected error on new points (null: no estimate)")
+    expected_how: Optional[str] = Field(None, description="how it was obtained ('leave-one-out', ...)")
+    rms: Optional[float] = Field(description="training rms")
+    max: Optional[float] = Field(description="training max")
     active: bool
 
 
@@ -427,12 +441,13 @@ def _pairs(req: CalibrationRequest) -> PointPairs:
 
 
 def residual_rows(cal: Calibration) -> list[dict[str, Any]]:
-    """Per-pair residual records: :meth:`Calibration.residuals` formatted for the page.
+    """Per-pair residual records: :meth:`Calibration.pair_residuals` (training, or a smoother's
+    leave-one-out) formatted for the page.
 
     ``du, dv`` express the residual in pixels, for drawing it over the image
     (:meth:`Calibration.pixel_residuals`).
     """
-    res = cal.residuals()
+    res = cal.pair_residuals()
     outlier = ~cal.inliers
     norms = np.linalg.norm(res, axis=1)
     uv = cal.pairs.uv
@@ -447,7 +462,9 @@ def residual_rows(cal: Calibration) -> list[dict[str, Any]]:
 
 def calibration_view(cid: str, cal: Calibration) -> dict[str, Any]:
     return {"id": cid, "created": cal.created, "units": cal.units, "model": cal.model.kind,
-            "n_params": cal.model.n_params, "optimizer": cal.optimizer.to_dict(), "metrics": cal.metrics,
+            "n_params": cal.model.n_params, "effective_params": cal.model.effective_params,
+            "size": cal.model.size_text(), "expected_error": cal.expected_error().to_dict(),
+            "residual_kind": cal.residual_kind, "optimizer": cal.optimizer.to_dict(), "metrics": cal.metrics,
             "diagnostics": diagnostics_view(cal), "history": cal.history, "residuals": residual_rows(cal),
             "tool_offset": None if cal.tool_offset is None else cal.tool_offset.to_dict()}
 

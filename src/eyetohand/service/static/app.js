@@ -130,12 +130,12 @@ const UNIT_DECIMALS = { um: 1, mm: 4, cm: 5, m: 7, in: 5 };
 
 function unitDecimals(units) { return UNIT_DECIMALS[units] ?? 4; }
 
-// Decimals for a calibration's lengths: two significant digits of its noise (or rms), at most
-// two more than the unit's own.
+// Decimals for a calibration's lengths: two significant digits of its noise (or its expected
+// error on new points, or rms), at most two more than the unit's own.
 function lengthDecimals(view) {
   if (view.__dec !== undefined) return view.__dec;
-  const d = view.diagnostics || {}, m = view.metrics || {};
-  const scale = [d.noise_sigma, m.rms].find((x) => typeof x === "number" && x > 0);
+  const d = view.diagnostics || {}, m = view.metrics || {}, e = view.expected_error || {};
+  const scale = [d.noise_sigma, e.rms, m.rms].find((x) => typeof x === "number" && x > 0);
   const top = unitDecimals(view.units) + 2;
   const dec = scale ? Math.max(0, Math.min(top, 1 - Math.floor(Math.log10(scale)) + 1)) : unitDecimals(view.units);
   Object.defineProperty(view, "__dec", { value: dec, enumerable: false });
@@ -625,7 +625,8 @@ function drawResiduals(view) {
   const worst = pool.reduce((a, b) => (b.norm > a.norm ? b : a), pool[0]);
   const outs = rows.filter((r) => r.outlier);
   $("#plot-legend").textContent =
-    `Dots: calibration pixels; dashed: their convex hull (the calibrated area). Arrows: each pair's residual ` +
+    `Dots: calibration pixels; dashed: their convex hull (the calibrated area). Arrows: each pair's ` +
+    `${view.residual_kind === "leave-one-out" ? "leave-one-out" : "training"} residual ` +
     `as the pixel shift it corresponds to, magnified ${+scale.toPrecision(3)}×; the longest${outs.length ? " inlier" : ""} ` +
     `(pair ${worst.id}) is ${fmtLen(worst.norm, view)} ${view.units}.` +
     (outs.length ? ` Purple dashed: the ${outs.length} rejected outliers, directions only (not to scale; ` +
@@ -633,6 +634,13 @@ function drawResiduals(view) {
 }
 
 // ------------------------------------------------------------------ results
+
+function residualKindText(view) {
+  return view.residual_kind === "leave-one-out"
+    ? "Each pair as the fit to the other pairs maps it (closed-form leave-one-out): a residual-corrected model " +
+      "nearly interpolates its own pairs, so its training residuals say nothing about new points."
+    : "The fit's own residuals on its pairs (training residuals: smaller than the error on new points).";
+}
 
 async function showCalibration(id) {
   const view = await api("GET", `/api/calibrations/${encodeURIComponent(id)}/result`);
@@ -644,24 +652,23 @@ async function showCalibration(id) {
   $("#result-id").textContent = view.id;
   $("#map-units").textContent = `(${view.units})`;
   const m = view.metrics, u = view.units, o = view.optimizer || {}, d = view.diagnostics || {};
+  const e = view.expected_error || {};
   const L = (x) => fmtLen(x, view);
+  // the training residuals at their own size: a smoother's are far below its error on new points
+  const T = (x) => fmtLen(x, { units: u, metrics: { rms: m.rms } });
+  const how = [e.how, e.se != null ? `se ${L(e.se)} ${u}` : "", e.max != null ? `largest held-out ${L(e.max)} ${u}` : "",
+               e.note || ""].filter((x) => x).join("; ");
   const rows = [
-    ["model", `${view.model} (${view.n_params} parameters)`],
+    ["model", [`${view.model} (${view.size})`, "model"]],
     ["optimizer", `${o.name || "none"}${o.settings && o.settings.preset ? ` (preset ${o.settings.preset})` : ""}, seed ${o.seed}`],
     ["pairs", String(m.n)],
-    ["rms error", [`${L(m.rms)} ${u}`, "rms"]],
-    ["mean error", `${L(m.mean)} ${u}`],
-    ["max error", [`${L(m.max)} ${u}`, "max"]],
+    e.rms != null ? ["expected error on new points", [`${L(e.rms)} ${u} rms`, "expected"]]
+                  : ["expected error on new points", ["no held-out estimate", "expected"]],
+    ["obtained by", [how, "how"]],
+    ["training residuals", [`rms ${T(m.rms)} ${u}, mean ${T(m.mean)} ${u}, max ${T(m.max)} ${u} on the pairs fitted`, "training"]],
   ];
   rows.push(["what it did", [optimizerSummary(o, view.history), "optimizer"]]);
   const sel = d.selection;
-  if (d.cv && typeof d.cv.rms === "number") {
-    rows.push(["CV estimate", [`${L(d.cv.rms)}${d.cv.se != null ? ` ± ${L(d.cv.se)}` : ""} ${u} (${d.cv.scheme || "cross-validation"})`, "cv"]]);
-  } else if (sel && Array.isArray(sel.candidates)) {
-    const chosen = sel.candidates.find((c) => c.model === sel.chosen);
-    if (chosen && chosen.cv_rms != null)
-      rows.push(["CV estimate", [`${L(chosen.cv_rms)} ± ${L(chosen.cv_se)} ${u} (${sel.scheme})`, "cv"]]);
-  }
   const unc = d.uncertainty || {};
   if (typeof d.noise_sigma === "number") rows.push(["noise sigma", `${L(d.noise_sigma)} ${u}${d.dof != null ? ` (${d.dof} dof)` : ""}`]);
   if (typeof unc.predicted_error_rms_at_pairs === "number")
@@ -688,7 +695,7 @@ async function showCalibration(id) {
     if (Array.isArray(v)) {
       if (v[1] !== "warning") td.id = `sum-${v[1]}`;
       td.textContent = v[0];
-      if (v[1] === "rms") td.className = "big";
+      if (v[1] === "expected") td.className = "big";
       if (v[1] === "warning") td.className = "flag";
     }
     else td.textContent = v;
@@ -698,7 +705,8 @@ async function showCalibration(id) {
   $("#selection-box").hidden = !(sel && Array.isArray(sel.candidates));
   if (sel && Array.isArray(sel.candidates)) {
     const t = tableFrom(sel.candidates, [
-      { key: "model" }, { key: "n_params", label: "params", format: (v) => String(v) },
+      // a smoother's size is its effective number of parameters (dof), as in the CLI's table
+      { key: "model" }, { key: "n_params", label: "params", format: (v, r) => (r.dof != null ? r.dof.toFixed(1) : String(v)) },
       { key: "cv_rms", label: `CV rms (${u})`, format: L }, { key: "cv_se", label: `± se (${u})`, format: L },
       { key: "train_rms", label: `train rms (${u})`, format: L }, { key: "max", label: `max (${u})`, format: L },
       { key: "note", label: "note", format: (v) => v || "" }],
@@ -708,7 +716,9 @@ async function showCalibration(id) {
   $("#outlier-box").hidden = rejected.length === 0;
   $("#outlier-list").replaceChildren(...rejected.map((r) =>
     el("div", { class: "flag", text: `${r.id}${r.residual != null ? `: residual ${L(r.residual)} ${u}` : ""}` })));
-  // per-pair table
+  // per-pair table: training residuals, or a smoother's leave-one-out ones (the service says which)
+  $("#residuals-title").textContent = view.residual_kind === "leave-one-out" ? "Per-pair leave-one-out residuals" : "Per-pair training residuals";
+  $("#residuals-kind").textContent = residualKindText(view);
   const worst = Math.max(...view.residuals.map((r) => r.norm));
   $("#results-table tbody").replaceChildren(...view.residuals.map((r) => {
     const tr = el("tr", { "data-id": r.id });
@@ -872,13 +882,23 @@ async function refreshStored(cell) {
       });
       const tr = el("tr", { "data-id": c.id }, el("td", { class: "mono", text: c.id }), el("td", { text: (c.created || "").replace("T", " ").replace("+00:00", " UTC") }),
         el("td", { text: c.model || "?" }), el("td", { text: c.optimizer || "" }), el("td", { text: c.n ?? "" }),
-        el("td", { text: c.rms != null ? `${fmtLen(c.rms, { units: c.units, metrics: { rms: c.rms } })} ${c.units}` : (c.error || "") }), el("td", {}, open, " ", del));
+        el("td", { text: expectedText(c) }), el("td", {}, open, " ", del));
       return tr;
     }));
     $("#stored-status").textContent = list.length ? "" : "none yet";
     $("#health").textContent = $("#health").textContent.replace(/\d+ stored/, `${list.length} stored`);
     markStored();
   } catch (e) { $("#stored-status").textContent = e.message; }
+}
+
+// A stored calibration's one error figure, as the registry gives it: the expected error on new
+// points and how it was obtained, else the training rms labelled as such.
+function expectedText(c, withUnits = true) {
+  const u = withUnits ? ` ${c.units}` : "";
+  if (c.expected_rms != null)
+    return `${fmtLen(c.expected_rms, { units: c.units, metrics: { rms: c.expected_rms } })}${u} (${c.expected_how})`;
+  if (c.rms != null) return `training rms ${fmtLen(c.rms, { units: c.units, metrics: { rms: c.rms } })}${u}, no held-out estimate`;
+  return c.error || "";
 }
 
 function markStored() {

@@ -111,17 +111,18 @@ async function selectCell(name) {
   await Promise.all([drawHistory(name), drawAudit(name)]);
 }
 
-const VERSION_COLUMNS = ["v", "id", "created (UTC)", "created by", "model (optimizer)", "units", "n", "rms", "max",
-                         "active", ""];
+const VERSION_COLUMNS = ["v", "id", "created (UTC)", "created by", "model (optimizer)", "units", "n",
+                         "expected error on new points", "training rms", "active", ""];
 
 function drawVersions(d) {
   $("#versions-table thead tr").replaceChildren(...VERSION_COLUMNS.map((h) => el("th", { text: h })));
   $("#versions-table tbody").replaceChildren(...d.versions.map((v) => {
     const tr = el("tr", { "data-id": v.id, class: v.active ? "current" : "" });
-    const L = (x) => (x == null ? "–" : lenOf(x, v.units, v.rms));
+    const T = (x) => (x == null ? "–" : lenOf(x, v.units, v.rms));
     const by = `${v.created_by}${v.source && v.source !== "fit" ? ` (${v.source})` : ""}`;
+    const expected = v.expected_rms != null ? expectedText(v, false) : "no held-out estimate";
     for (const x of [v.version ?? "", v.id, when(v.created), by, `${v.model || "?"}${v.optimizer ? ` (${v.optimizer})` : ""}`,
-                     v.units || "", v.n ?? "", L(v.rms), L(v.max)]) tr.append(el("td", { text: String(x) }));
+                     v.units || "", v.n ?? "", expected, T(v.rms)]) tr.append(el("td", { text: String(x) }));
     tr.cells[1].className = "mono";
     const act = el("td", { class: "active-cell" });
     if (v.active) act.append(el("span", { class: "active-mark", text: "● active" }));
