@@ -182,3 +182,21 @@ def test_reference19_computed_beside_the_printed_table(rep):
     # the check points within the 0.02-0.03 mm of the other fits of Table 1
     assert ref.summary["rms"] == pytest.approx(0.0189, abs=5e-4)
     assert ref.info["fitness"] == pytest.approx(np.linalg.norm(fit.residuals(d.calibration)), rel=1e-12)
+
+
+def test_the_report_labels_training_rms_and_shows_the_expected_error(rep):
+    """paper-results/report.md: the fit table's Table 1 column is the training rms, labelled, and each
+    computed method's expected error on new points stands beside it (the default homography+rbf:
+    its leave-one-out CV 0.0199 mm, not its training 5.46e-06 mm)."""
+    import eyetohand as eh
+    r, out = rep
+    md = (out / "report.md").read_text()
+    assert "| training rms on Table 1 (mm) | expected error on new points (mm) |" in md
+    cal = eh.calibrate(datasets.paper().calibration, seed=0)
+    exp = cal.expected_error()
+    row = [s for s in md.splitlines() if s.startswith("| eyetohand default: homography+rbf")][-1]   # the fit table
+    assert f"| 5.46e-06 | {exp.rms:.4f} (leave-one-out) |" in row and f"{exp.rms:.4f}" == "0.0199"
+    # the paper model's three fits: the leave-one-out of its kind, whatever the optimizer
+    paper = eh.calibrate(datasets.paper().calibration, model="paper", outliers="none").expected_error()
+    for key in ("linear", "hybrid_pso", "lsq"):
+        assert r.method(key).info["expected"]["rms"] == pytest.approx(paper.rms, rel=1e-6)

@@ -44,8 +44,10 @@ from .errors import InputError
 from .io import atomic_write_bytes, atomic_write_text
 from .models.paper import PaperModel
 from .fit import fit_model
+from .formatting import format_lengths
 from .numerics import dlt_system
 from .pairs import PointPairs
+from .uncertainty import ExpectedError, describe, expected_error
 
 SCHEMA = "eyetohand.paper_reproduction"
 #: 2: the computed reference [19] method (key ``reference19``) among the methods
@@ -307,6 +309,7 @@ def reproduce(seed: int = 0, preset: str = "paper", out_dir: str | Path | None =
         info = {"model": model.kind, "optimizer": opt, "seed": seed, "settings": res.settings,
                 "fitness": float(res.fitness), "fitness_start": float(res.fitness_start),
                 "calibration": error_summary(np.linalg.norm(model.residuals(cal_pairs), axis=1)),
+                "expected": _expected(model, cal_pairs).to_dict(),
                 "message": res.message, "nfev": int(res.nfev), "seconds": dt,
                 "params": [float(p) for p in model.params], "param_names": model.names}
         methods.append(MethodResult(key, label, "computed", pred, err, np.linalg.norm(err, axis=1), info,
@@ -325,6 +328,13 @@ def reproduce(seed: int = 0, preset: str = "paper", out_dir: str | Path | None =
     return rep
 
 
+def _expected(model: Any, pairs: PointPairs) -> ExpectedError:
+    """The expected error on new points of ``model`` fitted to ``pairs`` as
+    :meth:`eyetohand.Calibration.expected_error` gives it (its cross-validation, from the
+    diagnostics :func:`eyetohand.uncertainty.describe` stores in a calibration file)."""
+    return expected_error(describe(model, pairs), float(np.sqrt(np.mean(np.sum(model.residuals(pairs) ** 2, axis=1)))))
+
+
 def _eyetohand_default(cal_pairs: PointPairs, check: PointPairs, seed: int) -> "MethodResult":
     """Beyond the paper: :func:`eyetohand.calibrate` with its defaults (model chosen by
     cross-validation on Table 1 alone, exact least squares, outlier check) on the same data."""
@@ -338,6 +348,7 @@ def _eyetohand_default(cal_pairs: PointPairs, check: PointPairs, seed: int) -> "
     info = {"model": cal.model.kind, "optimizer": o.name, "seed": seed, "settings": o.settings,
             "fitness": float(o.fitness), "fitness_start": float(o.fitness_start),
             "calibration": error_summary(np.linalg.norm(cal.residuals()[cal.inliers], axis=1)),
+            "expected": cal.expected_error().to_dict(),
             "message": o.message, "nfev": int(o.nfev), "seconds": dt,
             "params": [float(p) for p in cal.model.params], "param_names": cal.model.names,
             "outliers": cal.rejected_ids}
@@ -534,6 +545,10 @@ def report_markdown(rep: PaperReproduction) -> str:
     has_lsq = any(m.key == "lsq" for m in rep.methods)
     t3, t4 = rep.method("paper_table3_linear"), rep.method("paper_table4_hybrid_pso")
     imp = rep.implied
+
+    def _train(v: float) -> str:             # a smoother's training rms is far below 0.0001 mm
+        return format_lengths([v], u)[0]
+
     L = [
         "# Reproduction of section V (Huang & Liu, hybrid PSO hand-eye calibration)",
         "",
@@ -552,14 +567,18 @@ def report_markdown(rep: PaperReproduction) -> str:
     for r in rep.summary_rows():
         L.append(f"| {r['label']} | {r['source']} | {r['rms']:.5f} | {r['mean']:.5f} | {r['max']:.5f} |")
     L += ["", "Fit on Table 1 (computed methods):", "",
-          f"| method | fitness eq. (16) at start | fitness eq. (16) | rms on Table 1 ({u}) | stop |",
-          "| --- | --- | --- | --- | --- |"]
+          f"| method | fitness eq. (16) at start | fitness eq. (16) | training rms on Table 1 ({u}) "
+          f"| expected error on new points ({u}) | stop |",
+          "| --- | --- | --- | --- | --- | --- |"]
     for m in rep.methods:
+        exp = m.info.get("expected")
+        shown = (f"{exp['rms']:.4f} ({exp['how']})" if exp and exp["rms"] is not None
+                 else f"- ({exp['how']})" if exp else "-")
         if m.source == "computed" and "fitness_start" in m.info:
             L.append(f"| {m.label} | {m.info['fitness_start']:.10f} | {m.info['fitness']:.10f} "
-                     f"| {m.info['calibration']['rms']:.4f} | {m.info['message']} |")
+                     f"| {_train(m.info['calibration']['rms'])} | {shown} | {m.info['message']} |")
         elif m.source == "computed":
-            L.append(f"| {m.label} | - | {m.info['fitness']:.10f} | {m.info['calibration']['rms']:.4f} "
+            L.append(f"| {m.label} | - | {m.info['fitness']:.10f} | {_train(m.info['calibration']['rms'])} | {shown} "
                      f"| OpenCV calibrateCamera, reprojection rms {m.info['camera']['reprojection_rms_px']:.4f} px |")
     L += [
         "",

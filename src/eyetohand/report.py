@@ -3,9 +3,13 @@
 :func:`make_report` writes into a folder:
 
 ``residuals.csv``
-    Every pair: id, u, v, robot x, y, z, mapped x, y, z, residual dx, dy, dz,
-    its length ``error``, the predicted 1-sigma error of the mapping there,
-    and whether the fit rejected it as an outlier.
+    Every pair: id, u, v, robot x, y, z (the target's position, with a tool
+    offset), mapped x, y, z, residual dx, dy, dz, its length ``error``, the
+    predicted 1-sigma error of the mapping there, and whether the fit rejected
+    it as an outlier.  The residuals are :meth:`Calibration.pair_residuals`:
+    the training residuals, or for a smoother (``<base>+rbf``, which nearly
+    interpolates its pairs) the leave-one-out ones, each pair "mapped" by the
+    fit to the other pairs; ``report.md`` says which.
 ``residuals.png``
     The residual of every pair drawn at its pixel, as the pixel displacement
     that the residual corresponds to (the robot-space residual through the
@@ -19,8 +23,9 @@
     The candidates table of the model choice (from the file when the model was
     chosen with ``auto``, else recomputed from the stored pairs).
 ``report.md``
-    rms, max, the cross-validation estimate, the noise sigma, outliers, the
-    condition number, the CV table and the figures.
+    The expected error on new points (:meth:`Calibration.expected_error`) first,
+    then the training rms and max, the noise sigma, outliers, the condition
+    number, the CV table and the figures.
 
 The image area is the bounding box of the calibration pixels grown by 15 %
 on each side (the file does not hold the image size).  For a multi-height
@@ -50,10 +55,11 @@ def _z(cal: Calibration, z: np.ndarray | None = None) -> Any:
 
 
 def residual_table(cal: Calibration) -> dict[str, np.ndarray | list[str]]:
-    """Per-pair residuals of ``cal`` on its stored pairs, with the predicted error."""
-    p = cal.pairs
-    mapped = cal.model.forward(cal.model.params, p.uv, p.z)
-    res = mapped - p.xyz
+    """Per-pair residuals of ``cal`` on its stored pairs (:meth:`Calibration.pair_residuals`, with
+    their kind), the training residuals, and the predicted error."""
+    p = cal.target_pairs()
+    res = cal.pair_residuals()
+    mapped = p.xyz + res
     err = np.linalg.norm(res, axis=1)
     pred = np.full(len(p), np.nan)
     try:
@@ -63,7 +69,7 @@ def residual_table(cal: Calibration) -> dict[str, np.ndarray | list[str]]:
     except Exception:  # a report without the predicted column rather than none
         pass
     return {"ids": list(p.ids), "uv": p.uv, "xyz": p.xyz, "mapped": mapped, "residual": res, "error": err,
-            "predicted": pred, "outlier": ~cal.inliers}
+            "predicted": pred, "outlier": ~cal.inliers, "kind": cal.residual_kind, "training": cal.residuals()}
 
 
 def _csv_residuals(t: dict[str, Any]) -> str:
@@ -143,8 +149,9 @@ def plot_residuals(cal: Calibration, t: dict[str, Any]) -> bytes:
     _axes_image(ax, U, V)
     m = residual_metrics(t["residual"][inl]) if inl.any() else cal.metrics
     which = f" of {int(inl.sum())} inliers ({int((~inl).sum())} rejected)" if (~inl).any() else ""
-    ax.set_title(f"residuals{which}, model {cal.model.kind}: rms {m['rms']:.4g} {cal.units}, max {m['max']:.4g} {cal.units}\n"
-                 "drawn as the equivalent pixel displacement", fontsize=10, loc="left", pad=14)
+    ax.set_title(f"{t['kind']} residuals{which}, model {cal.model.kind}: rms {m['rms']:.4g} {cal.units}, "
+                 f"max {m['max']:.4g} {cal.units}\ndrawn as the equivalent pixel displacement", fontsize=10,
+                 loc="left", pad=14)
     fig.tight_layout()
     data = _png(fig)
     plt.close(fig)
@@ -266,18 +273,22 @@ def make_report(cal: Calibration | str | Path, out_dir: str | Path) -> dict[str,
     Returns
     -------
     dict
-        The numbers in ``report.md``: ``rms``, ``max``, ``n`` (all pairs, rejected ones
+        The numbers in ``report.md``: ``expected`` (:meth:`Calibration.expected_error`, as a
+        dict), the training residuals' ``rms``, ``max``, ``n`` (all pairs, rejected ones
         included), ``rms_inliers``, ``max_inliers``, ``n_inliers`` (the pairs fitted), ``cv``,
-        ``noise_sigma``, ``dof``, ``condition_number``, ``outliers``,
-        ``predicted_error`` (min/max over the map), ``files``.
+        ``residual_kind`` and ``rms_shown`` (the rms of the residuals in ``residuals.csv`` on the
+        pairs fitted: a smoother's leave-one-out), ``noise_sigma``, ``dof``,
+        ``condition_number``, ``outliers``, ``predicted_error`` (min/max over the map), ``files``.
     """
     if not isinstance(cal, Calibration):
         cal = Calibration.load(cal)
     out = Path(out_dir)
     t = residual_table(cal)
     inl = ~t["outlier"]
-    metrics_all = residual_metrics(t["residual"])
-    metrics_in = residual_metrics(t["residual"][inl]) if inl.any() else metrics_all
+    metrics_all = residual_metrics(t["training"])
+    metrics_in = residual_metrics(t["training"][inl]) if inl.any() else metrics_all
+    shown_in = residual_metrics(t["residual"][inl]) if inl.any() else residual_metrics(t["residual"])
+    expected = cal.expected_error(compute=True)
     fp = cal.fitted_pairs()
     try:
         unc = fit_uncertainty(cal.model, fp)
@@ -286,28 +297,32 @@ def make_report(cal: Calibration | str | Path, out_dir: str | Path) -> dict[str,
     except Exception:
         sigma, dof = None, None
     sel, sel_source = selection_for(cal)
-    row = next((r for r in sel.rows if r.model == cal.model.kind and r.ok), None)
-    cv = cal.diagnostics.get("cv")
-    if not (isinstance(cv, dict) and cv.get("rms") is not None) and row is not None:
-        cv = {"scheme": sel.scheme, "rms": row.cv_rms, "se": row.cv_se, "max": row.max}
+    cv = ({"scheme": expected.scheme, "rms": expected.rms, "se": expected.se, "max": expected.max}
+          if expected.method == "cross-validation" else None)
     cond = cal.diagnostics.get("condition_number", cal.model.state.get("condition_number"))
     res_png = plot_residuals(cal, t)
     err_png, err_stats = plot_predicted_error(cal)
     u = cal.units
     rejected = [(i, float(e)) for i, e, o in zip(t["ids"], t["error"], t["outlier"]) if o]
 
+    if expected.rms is not None:
+        se = f", se {expected.se:.2g} {u}" if expected.se is not None else ""
+        headline = f"| **expected error on new points** ({expected.how}) | **{expected.rms:.4g} {u}** rms{se} |"
+    else:
+        headline = (f"| expected error on new points | not available ({expected.how}"
+                    f"{': ' + expected.note if expected.note else ''}) |")
     md = [f"# Calibration report: model {cal.model.kind}", "",
-          f"{len(cal.pairs)} pairs, robot units {u}, optimizer {cal.optimizer.name or 'none'}, "
-          f"eyetohand {cal.eyetohand_version}.", "",
-          "| quantity | value |", "| --- | ---: |",
-          f"| rms residual, all pairs | {metrics_all['rms']:.4g} {u} |",
-          f"| max residual, all pairs | {metrics_all['max']:.4g} {u} |"]
+          f"{len(cal.pairs)} pairs, {cal.model.size_text()}, robot units {u}, optimizer "
+          f"{cal.optimizer.name or 'none'}, eyetohand {cal.eyetohand_version}.", "",
+          "| quantity | value |", "| --- | ---: |", headline,
+          f"| training rms residual, all pairs | {metrics_all['rms']:.4g} {u} |",
+          f"| training max residual, all pairs | {metrics_all['max']:.4g} {u} |"]
     if rejected:
-        md += [f"| rms residual, inliers ({int(inl.sum())}) | {metrics_in['rms']:.4g} {u} |",
-               f"| max residual, inliers | {metrics_in['max']:.4g} {u} |"]
-    if cv and cv.get("rms") is not None:
-        md.append(f"| cross-validation rms ({cv.get('scheme', '')}), error on new points | "
-                  f"{cv['rms']:.4g} {u} (se {cv.get('se', float('nan')):.2g}) |")
+        md += [f"| training rms residual, inliers ({int(inl.sum())}) | {metrics_in['rms']:.4g} {u} |",
+               f"| training max residual, inliers | {metrics_in['max']:.4g} {u} |"]
+    if t["kind"] != "training":
+        md.append(f"| {t['kind']} rms residual, pairs fitted (closed form, at the chosen smoothing) | "
+                  f"{shown_in['rms']:.4g} {u} |")
     if cal.model.smoother and sigma is None:
         noise = (f"not available: the residual correction spends {cal.model.dof:.1f} of the "
                  f"{2 * len(fp)} degrees of freedom (its CV rms is its error estimate) |")
@@ -326,10 +341,17 @@ def make_report(cal: Calibration | str | Path, out_dir: str | Path) -> dict[str,
         md += ["## Rejected pairs", "", "| id | residual |", "| --- | ---: |"]
         md += [f"| {i} | {e:.4g} {u} |" for i, e in rejected]
         md.append("")
+    if t["kind"] == "training":
+        kind_text = ("Training residuals: the fit's own, on the pairs it was fitted to (smaller than the "
+                     "error on new points).")
+    else:
+        kind_text = ("Leave-one-out residuals: each pair as the fit to the other pairs maps it (a "
+                     "residual-corrected model nearly interpolates its pairs: its training residuals, "
+                     f"rms {metrics_in['rms']:.2g} {u}, say nothing about new points).")
     md += ["## Model choice", "", f"Cross-validation table ({sel.scheme}), {sel_source}; "
            f"chosen: {sel.kind} ({sel.reason}).", "", _md_table(sel, u, cal.model.kind), "",
            "## Residuals", "", "![residuals](residuals.png)", "",
-           "Per pair: `residuals.csv`. Arrows: each pair's residual as the pixel displacement it "
+           f"{kind_text} Per pair: `residuals.csv`. Arrows: each pair's residual as the pixel displacement it "
            "corresponds to, magnified; the key arrow is in robot units.", "",
            "## Predicted error", "", "![predicted error](predicted_error.png)", "",
            "Measurement noise of the calibration pairs propagated through the fit (1 sigma, radial). "
@@ -342,8 +364,9 @@ def make_report(cal: Calibration | str | Path, out_dir: str | Path) -> dict[str,
     atomic_write_bytes(out / "predicted_error.png", err_png)
     atomic_write_text(out / "cv.csv", _csv_cv(sel))
     atomic_write_text(out / "report.md", "\n".join(md))
-    return {"rms": metrics_all["rms"], "max": metrics_all["max"], "n": metrics_all["n"],
-            "rms_inliers": metrics_in["rms"], "max_inliers": metrics_in["max"], "n_inliers": int(inl.sum()),
+    return {"expected": expected.to_dict(), "rms": metrics_all["rms"], "max": metrics_all["max"],
+            "n": metrics_all["n"], "rms_inliers": metrics_in["rms"], "max_inliers": metrics_in["max"],
+            "n_inliers": int(inl.sum()), "residual_kind": t["kind"], "rms_shown": shown_in["rms"],
             "cv": cv, "noise_sigma": sigma, "dof": dof,
             "condition_number": cond, "outliers": [i for i, _ in rejected], "predicted_error": err_stats,
             "chosen": sel.kind, "files": [str(out / f) for f in FILES]}

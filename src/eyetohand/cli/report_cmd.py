@@ -19,6 +19,7 @@ def run(args: argparse.Namespace) -> int:
     from ..errors import InputError
     from ..formatting import format_lengths
     from ..report import make_report
+    from ..uncertainty import ExpectedError
     from pathlib import Path
 
     cal = Calibration.load(args.calibration)          # a bad file stops here: nothing written
@@ -27,18 +28,21 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"{out}: exists and is not a folder")
     info = make_report(cal, out)
     u = cal.units
-    cv = info["cv"]
-    cvs = f", CV rms {cv['rms']:.4g} {u}" if cv and cv.get("rms") is not None else ""
-    sig = f", noise sigma {info['noise_sigma']:.4g} {u}" if info["noise_sigma"] is not None else ""
+    fmt = lambda v: format_lengths(v, u)                                   # noqa: E731
+    exp = ExpectedError.from_dict(info["expected"])
+    print(f"model {cal.model.kind} ({cal.model.size_text()}): {exp.text(fmt, u)}")
+    sig = f"; noise sigma {info['noise_sigma']:.4g} {u}" if info["noise_sigma"] is not None else ""
     n_out = len(info["outliers"])
     if n_out:   # the fit's numbers (what calibrate printed) first, then all pairs, each labelled
-        rms_in, max_in, rms_all, max_all = format_lengths(
-            (info["rms_inliers"], info["max_inliers"], info["rms"], info["max"]), u)
-        print(f"model {cal.model.kind}: {info['n_inliers']} pairs fitted: rms {rms_in} {u}, max {max_in} {u}; "
-              f"all {info['n']} pairs, {n_out} rejected included: rms {rms_all} {u}, max {max_all} {u}{cvs}{sig}")
+        rms_in, max_in, rms_all, max_all = fmt((info["rms_inliers"], info["max_inliers"], info["rms"], info["max"]))
+        print(f"training residuals: {info['n_inliers']} pairs fitted: rms {rms_in} {u}, max {max_in} {u}; "
+              f"all {info['n']} pairs, {n_out} rejected included: rms {rms_all} {u}, max {max_all} {u}{sig}")
     else:
-        rms_all, max_all = format_lengths((info["rms"], info["max"]), u)
-        print(f"model {cal.model.kind}: {info['n']} pairs fitted, none rejected: rms {rms_all} {u}, "
-              f"max {max_all} {u}{cvs}{sig}")
+        rms_all, max_all = fmt((info["rms"], info["max"]))
+        print(f"training residuals: {info['n']} pairs fitted, none rejected: rms {rms_all} {u}, "
+              f"max {max_all} {u}{sig}")
+    if info["residual_kind"] != "training":
+        print(f"{info['residual_kind']} residuals (residuals.csv, residuals.png): rms {fmt([info['rms_shown']])[0]} {u} "
+              "on the pairs fitted")
     print(f"wrote {out}/report.md and {len(info['files']) - 1} more files")
     return 0
