@@ -400,6 +400,9 @@ def test_a_smoothers_headline_is_its_expected_error_on_new_points(server, page):
     sel = page.eval_on_selector_all("#selection tbody tr", "rows => rows.map(r => [...r.cells].map(c => c.textContent))")
     sizes = {x[0]: x[1] for x in sel}
     assert sizes["homography+rbf"] == f"{cal.selection.chosen_row().dof:.1f}" == "32.0" and sizes["homography"] == "8"
+    trains = {x[0]: x[4] for x in sel}                   # the train rms column, at the smallest's decimals
+    train = {r.model: r.train_rms for r in cal.selection.rows}
+    assert trains["homography+rbf"] == "0.000005" and trains["homography"] == f"{train['homography']:.6f}"
     loo = cal.pair_residuals()
     rows = page.eval_on_selector_all("#results-table tbody tr", "rows => rows.map(r => [...r.cells].map(c => c.textContent))")
     np.testing.assert_allclose([float(x[6]) for x in rows], np.linalg.norm(loo, axis=1), rtol=0, atol=5e-5)

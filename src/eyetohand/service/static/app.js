@@ -704,11 +704,14 @@ async function showCalibration(id) {
   // model selection table
   $("#selection-box").hidden = !(sel && Array.isArray(sel.candidates));
   if (sel && Array.isArray(sel.candidates)) {
+    // training rms at the decimals of the smallest one (a smoother's is far below the others')
+    const trains = sel.candidates.map((c) => c.train_rms).filter((x) => typeof x === "number" && x > 0);
+    const trainL = (x) => fmtLen(x, { units: u, metrics: { rms: trains.length ? Math.min(...trains) : m.rms } });
     const t = tableFrom(sel.candidates, [
       // a smoother's size is its effective number of parameters (dof), as in the CLI's table
       { key: "model" }, { key: "n_params", label: "params", format: (v, r) => (r.dof != null ? r.dof.toFixed(1) : String(v)) },
       { key: "cv_rms", label: `CV rms (${u})`, format: L }, { key: "cv_se", label: `± se (${u})`, format: L },
-      { key: "train_rms", label: `train rms (${u})`, format: L }, { key: "max", label: `max (${u})`, format: L },
+      { key: "train_rms", label: `train rms (${u})`, format: trainL }, { key: "max", label: `max (${u})`, format: L },
       { key: "note", label: "note", format: (v) => v || "" }],
       { rowClass: (r) => (r.model === sel.chosen ? "current" : "") });
     $("#selection").replaceChildren(el("p", { class: "muted small", text: sel.reason || "" }), el("div", { class: "scroll" }, t));
