@@ -318,6 +318,49 @@ def test_rotation_scene_tool_offset_and_commanded_position(server, page):
     assert page.errors == []
 
 
+def test_map_at_a_tool_angle_without_angles_shows_the_refusal(server, page):
+    """The paper pairs have no rz: the page showed the reference angle's position for rz = 30; now
+    the library's sentence.  Declared on the rotation axis, the summary says so and rz = 30 maps to
+    the same point."""
+    from eyetohand.rotation import angle_refusal
+    base, _ = server
+    _ready(page, base)
+    page.click("#load-paper")
+    page.wait_for_selector("#pairs-status.ok")
+    page.select_option("#model", "homography")
+    page.select_option("#optimizer", "lsq")
+    page.click("#run")
+    page.wait_for_selector("#results-card:not([hidden])")
+    assert page.get_attribute("#map-rz", "placeholder") == "none"
+    assert page.locator("#sum-tool-angle").count() == 0
+    page.fill("#map-u", "700")
+    page.fill("#map-v", "800")
+    page.fill("#map-rz", "30")
+    page.click("#map-btn")
+    page.wait_for_selector("#map-status.error")
+    assert page.text_content("#map-status") == "points[0]: " + angle_refusal(30.0, None)
+    assert page.text_content("#map-x") == "–"
+    cid = page.text_content("#result-id").strip()
+    # the explicit choice: the target on the rotation axis
+    page.check("#on-axis")
+    page.click("#run")
+    page.wait_for_function("(old) => document.querySelector('#result-id').textContent.trim() !== old", arg=cid)
+    page.wait_for_selector("#sum-tool-angle")
+    assert page.text_content("#sum-tool-angle").startswith("the target was declared on the rotation axis")
+    assert page.get_attribute("#map-rz", "placeholder") == "any"
+    axis_id = page.text_content("#result-id").strip()
+    axis = Calibration.from_dict(httpx.get(f"{base}/api/calibrations/{axis_id}").json())
+    assert axis.target_on_axis
+    page.fill("#map-u", "700")
+    page.fill("#map-rz", "30")
+    page.click("#map-btn")
+    page.wait_for_selector("#map-status.ok")
+    want = axis.map([700.0, 800.0])
+    assert float(page.get_attribute("#map-x", "data-value")) == pytest.approx(want[0], abs=1e-9)
+    assert float(page.get_attribute("#map-y", "data-value")) == pytest.approx(want[1], abs=1e-9)
+    assert page.errors == []
+
+
 def _ready(page, base, path="/"):
     page.goto(base + path)
     page.wait_for_function("() => document.querySelector('#model').options.length > 0")

@@ -27,7 +27,7 @@ from conftest import free_port
 import eyetohand as eh
 from eyetohand.cli import main as cli_main
 from eyetohand.errors import CalibrationFileError
-from eyetohand.rotation import rot
+from eyetohand.rotation import angle_refusal, rot
 from eyetohand.formatting import csv_decimals as decimals
 from eyetohand.service.robotlink import RobotLink
 from eyetohand.simulate import CELLS
@@ -51,7 +51,8 @@ def cals():
     two = eh.calibrate(two_cell.calibration_pairs(seed=1)[0])
     assert two.model.multi_height
     assert rotation.tool_offset is not None and metres.units == "m" and one_angle.tool_angle == 30.0
-    return {"line-3-pick": paper, "rot": rotation, "metres": metres, "one-angle": one_angle, "two": two,
+    hom = eh.calibrate(eh.datasets.paper().calibration, model="homography")
+    return {"line-3-pick": paper, "rot": rotation, "metres": metres, "one-angle": one_angle, "two": two, "hom": hom,
             "_cells": {"rot": cell, "metres": mcell, "two": two_cell}}
 
 
@@ -206,9 +207,12 @@ def test_mapz_maps_at_a_given_height(link, cals):
         reply = c.ask(f"MAPZ two {float(u)!r} {float(v)!r} {float(z)!r}")
         check_reply(reply, cal, (u, v), z=z)
         assert np.linalg.norm(parse_ok(reply)[0] - truth) < 0.1    # and near the simulated truth (mm)
-        t = c.ask(f"MAPZT two {float(u)!r} {float(v)!r} {float(z)!r} 0")
+        t = c.ask(f"MAPZT two {float(u)!r} {float(v)!r} {float(z)!r}")
         assert t.startswith("(1,") and np.allclose([float(x) for x in t[1:-1].split(",")][1:4],
                                                     parse_ok(reply)[0], rtol=0, atol=0)
+        # its pairs have no rz: no tool angle is known, so even rz 0 is refused (the connection stays)
+        assert c.ask(f"MAPZT two {float(u)!r} {float(v)!r} {float(z)!r} 0") == "(-3,0,0,0,0)"
+        assert c.ask(f"MAPZ two {float(u)!r} {float(v)!r} {float(z)!r} 0") == f"ERR {angle_refusal(0.0, None)}"
     # the working-height calibration at its own height, and the field count
     z0 = float(cals["line-3-pick"].map([700.0, 800.0])[2])
     assert c.ask(f"MAPZ line-3-pick 700 800 {z0!r}") == c.ask("MAP line-3-pick 700 800")
@@ -428,6 +432,19 @@ def test_a_slow_resolve_does_not_hold_up_other_connections(cals):
         run.stop()
 
 
+def test_no_tool_angle_known_refuses_any_rz_and_the_connection_stays(link, cals):
+    """The paper pairs have no rz: ``MAP key 700 800 30`` answered the reference angle's position;
+    now ERR with the library's one sentence, and the connection goes on."""
+    c = link.connect()
+    for key in ("line-3-pick", "hom"):
+        for a in (30.0, 0.0):
+            assert c.ask(f"MAP {key} 700 800 {a:g}") == f"ERR {angle_refusal(a, None)}"
+            assert c.ask(f"MAPT {key} 700 800 {a:g}") == "(-3,0,0,0,0)"
+            assert c.ask("PING") == "PONG"
+        check_reply(c.ask(f"MAP {key} 700 800"), cals[key], (700.0, 800.0))
+    c.close()
+
+
 def test_requests_mapped_together_give_each_its_own_answer(link, cals):
     """Requests ready in the same turn of the event loop are mapped in one call per calibration
     (RobotLink.submit): each gets the answer it would get alone, and one refused request (an angle
@@ -452,8 +469,10 @@ def test_requests_mapped_together_give_each_its_own_answer(link, cals):
     refused = 0
     for (k, u, v, a, z), r in zip(jobs, got):
         cal = cals[k]
-        if k == "one-angle" and a == 75.0:
-            assert isinstance(r, eh.errors.MappingError) and "rz = 30 only" in str(r)
+        if (k == "one-angle" and a == 75.0) or (k == "line-3-pick" and a is not None):
+            # an angle the one-angle calibration does not hold; any angle for one with no rz (the paper's)
+            angles = [30.0] if k == "one-angle" else None
+            assert isinstance(r, eh.errors.MappingError) and str(r) == angle_refusal(a, angles), (k, a, r)
             refused += 1
             continue
         want = cal.map([u, v], z, rz=a)
@@ -471,7 +490,7 @@ def test_concurrent_clients_on_several_calibrations(link, cals):
         c = link.connect()
         try:
             for u, v, a in zip(rng.uniform(0, 1280, 300), rng.uniform(0, 1024, 300), rng.uniform(-90, 90, 300)):
-                key = keys[k % 4]
+                key = keys[k % 4] if k < 4 else ("rot", "metres")[k % 2]    # with rz: the tool-offset ones
                 line = f"MAP {key} {float(u)!r} {float(v)!r}" + ("" if k < 4 else f" {float(a)!r}")
                 check_reply(c.ask(line), cals[key], (u, v), rz=None if k < 4 else a)
         except AssertionError as exc:

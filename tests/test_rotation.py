@@ -9,7 +9,7 @@ import pytest
 
 import eyetohand as eh
 from eyetohand.errors import DegenerateError, InputError, MappingError
-from eyetohand.rotation import rot
+from eyetohand.rotation import ANGLE_TOL, angle_refusal, rot
 from eyetohand.simulate import CELLS
 
 
@@ -139,8 +139,12 @@ def test_one_angle_holds_at_that_angle_only():
     assert "not identifiable" in cal.summary()
     uv = pairs.uv[:3]
     assert np.array_equal(cal.map(uv, rz=30.0), cal.map(uv))
-    with pytest.raises(MappingError, match="rz = 30 only"):
-        cal.map(uv, rz=75.0)
+    with pytest.raises(MappingError) as exc:
+        cal.map(uv, rz=[30.0, 30.0, 75.0])
+    assert exc.value.index == 2 and str(exc.value) == "point 2: " + angle_refusal(75.0, [30.0])
+    assert "all taken at rz = 30, where alone the map holds" in str(exc.value)
+    # within ANGLE_TOL, and a turn of 360 degrees, are that angle
+    assert np.array_equal(cal.map(uv, rz=[30.0 + 0.5 * ANGLE_TOL, 390.0, -330.0]), cal.map(uv))
 
 
 def test_rz_column_in_files(tmp_path):
@@ -247,3 +251,133 @@ def test_every_pose_at_its_own_angle(name, offset):
     assert np.all(np.abs(to.offset - np.asarray(offset)) <= 5 * to.sigma + 1e-9), (to.offset, to.sigma)
     rms, _ = _commanded_error(cal, cell, offset)
     assert rms < 0.08, rms
+
+
+# --------------------------------------------------------------------------- no tool angle known
+def _paper_cal(**kw):
+    return eh.calibrate(eh.datasets.paper().calibration, model="homography", **kw)
+
+
+def test_no_rz_column_refuses_every_tool_angle():
+    """Pairs without rz know no tool angle: map at rz = 30 returned the reference angle's position
+    (the defect); now any rz, 0 included, is refused with the one sentence, naming the point."""
+    cal = _paper_cal()
+    assert cal.pairs.rz is None and cal.tool_offset is None and not cal.target_on_axis
+    uv = np.array([[700.0, 800.0], [650.0, 900.0]])
+    for rz in (30.0, 0.0, [0.0, 0.0], -720.0):
+        with pytest.raises(MappingError) as exc:
+            cal.map(uv, rz=rz)
+        asked = float(np.atleast_1d(rz)[0])
+        assert exc.value.index == 0 and exc.value.reason == angle_refusal(asked, None)
+        assert str(exc.value) == "point 0: " + angle_refusal(asked, None)
+    with pytest.raises(MappingError) as exc:
+        cal.map(uv[0], rz=30.0)                          # one pixel: not numbered
+    assert str(exc.value) == angle_refusal(30.0, None) == (
+        "this calibration cannot give the position to command at tool angle rz = 30: its pairs have no tool "
+        "angle (no column rz), so the target's offset from the robot's point is unknown; map without rz, or "
+        "calibrate with poses at three or more tool angles about one position (column rz) to map at any angle, "
+        "or with --target-on-axis (target_on_axis=True) if the target sits on the rotation axis")
+    assert np.isfinite(cal.map(uv)).all()               # without rz, as before
+    assert cal.describe_tool_angle() is None and "tool angle" not in cal.summary()
+    for bad, what in ((np.nan, "not finite"), ([1.0, 2.0, 3.0], "one angle or one per point"), ("x", "a number")):
+        with pytest.raises(InputError, match=what):
+            cal.map(uv, rz=bad)
+
+
+def test_target_on_axis_is_an_explicit_choice_stored_in_the_file(tmp_path):
+    cal = _paper_cal(target_on_axis=True)
+    uv = np.array([[700.0, 800.0], [650.0, 900.0]])
+    plain = cal.map(uv)
+    for rz in (30.0, 0.0, [-45.0, 170.0]):
+        assert np.array_equal(cal.map(uv, rz=rz), plain)         # the same point at any angle
+    assert cal.summary().splitlines()[-1] == (
+        "tool angle: the target was declared on the rotation axis (--target-on-axis): its offset from the "
+        "robot's point is zero, so the map gives the same position at any rz")
+    path = tmp_path / "axis.json"
+    cal.save(path)
+    d = json.loads(path.read_text())
+    assert d["target_on_axis"] is True and d["tool_offset"] is None
+    back = eh.Calibration.load(path)
+    assert back.target_on_axis and np.array_equal(back.map(uv, rz=30.0), plain)
+    # a file without the key (written before it existed) loads as no tool angle known
+    d.pop("target_on_axis")
+    old = eh.Calibration.from_dict(d)
+    assert not old.target_on_axis
+    with pytest.raises(MappingError):
+        old.map(uv, rz=30.0)
+    # checked when loaded
+    for value, msg in ((1, "'target_on_axis' must be true or false"), ("yes", "must be true or false")):
+        with pytest.raises(eh.errors.CalibrationFileError, match=msg):
+            eh.Calibration.from_dict({**d, "target_on_axis": value})
+    # with pairs at one angle, the declaration lets it command any angle too
+    one, _ = CELLS["paper-like"]().rotation_pairs(offset=(0.0, 0.0), rz_ref=30.0, n_poses=0, seed=1)
+    c1 = eh.calibrate(one, target_on_axis=True)
+    assert np.array_equal(c1.map(one.uv[:2], rz=75.0), c1.map(one.uv[:2]))
+
+
+def test_target_on_axis_is_refused_with_poses_at_several_angles(tmp_path):
+    pairs, _ = CELLS["paper-like"]().rotation_pairs(offset=(20.0, -7.0), n_poses=5, seed=1)
+    with pytest.raises(InputError, match="the pairs hold poses at 6 tool angles, from which the target's offset is "
+                                         "estimated"):
+        eh.calibrate(pairs, target_on_axis=True)
+    cal = eh.calibrate(pairs)
+    d = cal.to_dict()
+    d["target_on_axis"] = True
+    with pytest.raises(eh.errors.CalibrationFileError, match="'target_on_axis' is true but the file holds an "
+                                                               "estimated 'tool_offset'"):
+        eh.Calibration.from_dict(d)
+    with pytest.raises(InputError, match="`target_on_axis` must be true or false"):
+        eh.calibrate(pairs, target_on_axis="yes")
+
+
+def test_update_keeps_the_on_axis_choice_and_the_tool_angles(tmp_path):
+    from eyetohand.verify import update_calibration
+    paper = eh.datasets.paper()
+    cal = eh.calibrate(paper.calibration, model="homography", target_on_axis=True)
+    new, _, _ = update_calibration(cal, paper.check)
+    assert new.target_on_axis
+    # a rotation calibration refitted with more poses keeps its tool offset (the merged pairs lost
+    # their rz, and the refit had none: every rz was then mapped as the reference angle's)
+    cell = CELLS["paper-like"]()
+    a, _ = cell.rotation_pairs(offset=(20.0, -7.0), n_poses=5, seed=1)
+    b, _ = cell.rotation_pairs(offset=(20.0, -7.0), n_poses=3, seed=2)
+    rot_cal = eh.calibrate(a)
+    again, _, _ = update_calibration(rot_cal, b)
+    assert again.tool_offset is not None and np.allclose(again.tool_offset.offset, [20.0, -7.0], atol=0.1)
+    with pytest.raises(InputError, match="the calibration's pairs have tool angles \\(column rz\\) but the new "
+                                         "pairs do not"):
+        update_calibration(rot_cal, paper.check)
+
+
+def test_cli_map_with_rz_on_a_calibration_without_angles(tmp_path, capsys):
+    from eyetohand.cli import main
+    pairs = tmp_path / "pairs.csv"
+    eh.datasets.paper().calibration.to_csv(pairs)
+    cal = tmp_path / "cal.json"
+    assert main(["calibrate", str(pairs), "-o", str(cal), "--model", "homography", "--quiet"]) == 0
+    capsys.readouterr()
+    pts = tmp_path / "pts.csv"
+    pts.write_text("id,u,v,rz\na,700,800,0\nb,650,900,30\n")
+    out = tmp_path / "out.csv"
+    assert main(["map", str(cal), str(pts), "-o", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err == f"eyetohand map: error: pts.csv line 2: {angle_refusal(0.0, None)}\n"
+    assert not out.exists()
+    # declared on the axis: recorded, shown, and the same point at any rz
+    axis = tmp_path / "axis.json"
+    assert main(["calibrate", str(pairs), "-o", str(axis), "--model", "homography", "--quiet",
+                 "--target-on-axis"]) == 0
+    assert "tool angle: the target was declared on the rotation axis" in capsys.readouterr().out
+    assert main(["map", str(axis), str(pts), "-o", str(out)]) == 0
+    got = np.loadtxt(out, delimiter=",", skiprows=1, usecols=(4, 5, 6))
+    want = eh.Calibration.load(axis).map(np.array([[700.0, 800.0], [650.0, 900.0]]))
+    assert np.allclose(got, want, atol=1e-6)
+    # --update keeps it, and refuses to be told again
+    rot, _ = CELLS["paper-like"]().rotation_pairs(offset=(20.0, -7.0), n_poses=5, seed=1)
+    rpairs = tmp_path / "rot.csv"
+    rot.to_csv(rpairs)
+    assert main(["calibrate", str(rpairs), "-o", str(tmp_path / "r.json"), "--quiet", "--target-on-axis"]) == 2
+    assert "the pairs hold poses at 6 tool angles" in capsys.readouterr().err
+    assert main(["calibrate", str(pairs), "--update", str(axis), "-o", str(tmp_path / "u.json"),
+                 "--target-on-axis"]) == 2
+    assert "drop --target-on-axis" in capsys.readouterr().err

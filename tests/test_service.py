@@ -654,3 +654,41 @@ def test_corrected_kind_by_name_maps_as_the_library(client):
     got = client.post(f"/api/calibrations/{cid}/map", json={"points": [{"u": u, "v": v} for u, v in uv]}).json()
     xyz = np.array([[p["x"], p["y"], p["z"]] for p in got["points"]])
     np.testing.assert_allclose(xyz, want.map(np.array(uv)), rtol=0, atol=1e-9)
+
+
+# --------------------------------------------------------------------------- tool angles and the map's domain
+def test_map_with_rz_on_a_calibration_without_angles_is_refused(client, paper_records):
+    """The paper pairs have no rz: /map with rz = 30 answered the reference angle's position (200);
+    now 422 with the library's sentence, for the calibration's map and its cell's."""
+    from eyetohand.rotation import angle_refusal
+    assert client.post("/api/cells", json={"name": "no-angles"}).status_code == 201
+    cid = post_cal(client, paper_records, model="homography", cell="no-angles")["id"]
+    pts = [{"u": 700.0, "v": 800.0, "rz": 0.0}, {"u": 650.0, "v": 900.0, "rz": 30.0}]
+    for path in (f"/api/calibrations/{cid}/map", "/api/cells/no-angles/map"):
+        r = client.post(path, json={"points": [{"u": 700.0, "v": 800.0, "rz": 30.0}]})
+        assert r.status_code == 422 and r.json()["detail"] == "points[0]: " + angle_refusal(30.0, None), r.text
+        r = client.post(path, json={"points": pts})
+        assert r.status_code == 422 and r.json()["detail"] == "points[0]: " + angle_refusal(0.0, None)
+        assert client.post(path, json={"points": [{"u": 700.0, "v": 800.0}]}).status_code == 200
+
+
+def test_target_on_axis_through_the_service(client, paper_records):
+    r = client.post("/api/calibrations", json={"pairs": paper_records, "model": "homography", "target_on_axis": True})
+    assert r.status_code == 201, r.text
+    view = r.json()
+    assert view["target_on_axis"] is True and view["tool_angle"].startswith("tool angle: the target was declared")
+    cid = view["id"]
+    cal = Calibration.from_dict(client.get(f"/api/calibrations/{cid}").json())
+    assert cal.target_on_axis
+    a = client.post(f"/api/calibrations/{cid}/map", json={"points": [{"u": 700.0, "v": 800.0, "rz": 30.0}]}).json()
+    b = client.post(f"/api/calibrations/{cid}/map", json={"points": [{"u": 700.0, "v": 800.0}]}).json()
+    assert a == b and a["points"][0]["x"] == cal.map([700.0, 800.0])[0]
+    # refused at once with pairs whose tool angles estimate the offset (not in a job that fails later)
+    from eyetohand.simulate import CELLS
+    rot, _ = CELLS["paper-like"]().rotation_pairs(offset=(20.0, -7.0), n_poses=5, seed=1)
+    for path in ("/api/calibrations", "/api/jobs"):
+        r = client.post(path, json={"pairs": rot.to_records(), "target_on_axis": True})
+        assert r.status_code == 422 and "the pairs hold poses at 6 tool angles" in r.json()["detail"], r.text
+    plain = client.post("/api/calibrations", json={"pairs": paper_records, "model": "homography"}).json()
+    assert plain["target_on_axis"] is False and plain["tool_angle"] is None
+

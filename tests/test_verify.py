@@ -409,7 +409,7 @@ def test_cli_calibrate_update(files, capsys):
     assert len(new.pairs) == 28 and new.model.kind == eh.Calibration.load(t / "calib.json").model.kind
     assert main(["calibrate", "--update", str(t / "calib.json"), str(t / "fresh.csv"), "-o", str(t / "x.json"),
                  "--model", "affine"]) == 2
-    assert "--update refits with the model, optimizer, settings, seed and outlier mode of" in capsys.readouterr().err
+    assert "--update refits with the model, optimizer, settings, seed, outlier mode and on-axis choice of" in capsys.readouterr().err
     assert not (t / "x.json").exists()
     assert main(["calibrate", "--update", str(t / "nope.json"), str(t / "fresh.csv"), "-o", str(t / "x.json")]) == 2
     assert "nope.json: no such file" in capsys.readouterr().err

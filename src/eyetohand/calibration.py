@@ -17,14 +17,14 @@ from typing import Any
 import numpy as np
 
 from .version import __version__
-from .errors import CalibrationFileError, DegenerateError, InputError
+from .errors import CalibrationFileError, DegenerateError, InputError, MappingError
 from .fit import FitCache, fit_model
 from .io import atomic_write_text
 from .models import CorrectedModel, Model, get_model, model_from_dict
 from .optimize import OptimResult, Progress, get_optimizer
 from .pairs import PointPairs, pairs_from_records
 from .robust import OUTLIER_MODES, OutlierReport
-from .rotation import ANGLE_TOL, ToolOffset, angle_groups, single_angle_map_check
+from .rotation import ANGLE_TOL, ToolOffset, angle_groups, angle_refusal, other_angle
 from .select import Selection
 from .units import check_units
 
@@ -70,6 +70,11 @@ class Calibration:
         The target's offset from the robot's point, estimated from poses at several tool angles
         (None when the pairs have one angle or none): the model then maps a pixel to the target
         point itself, and :meth:`map` returns the position to command at a tool angle.
+    target_on_axis : bool
+        The user declared the target on the tool's rotation axis (``calibrate(...,
+        target_on_axis=True)``): its offset is zero, so :meth:`map` gives the same position at any
+        tool angle.  Without it and without a tool offset, :meth:`map` refuses a tool angle other
+        than the pairs' own (:func:`eyetohand.rotation.angle_refusal`).
     diagnostics : dict
         Conditioning, calibrated area (``hull``), warnings, noise and uncertainty, CV estimate.
     """
@@ -81,6 +86,7 @@ class Calibration:
     outliers: OutlierReport | None = None
     selection: Selection | None = None
     tool_offset: ToolOffset | None = None
+    target_on_axis: bool = False
     diagnostics: dict[str, Any] = field(default_factory=dict)
     created: str = field(default_factory=lambda: _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"))
     eyetohand_version: str = __version__
@@ -115,24 +121,60 @@ class Calibration:
         rz : float or (N,) array_like, optional
             Tool angle (degrees about +z) at which the robot will go there.  With a tool offset
             (:attr:`tool_offset`) the result is the position to command at that angle so that the
-            target lands on the pixel's robot position (default: the reference angle); without
-            one, ``rz`` must be the calibration's own angle, if given.
+            target lands on the pixel's robot position (default: the reference angle); with the
+            target declared on the axis (:attr:`target_on_axis`) the same position at any angle;
+            otherwise ``rz``, if given, must be the pairs' own single angle: a calibration whose
+            pairs have no ``rz`` knows no tool angle and refuses any (MappingError,
+            :func:`eyetohand.rotation.angle_refusal`).
 
         Returns
         -------
         (N, 3) or (3,) ndarray
 
+        Raises
+        ------
+        MappingError
+            For a tool angle the calibration cannot command (above), and for a pixel outside the
+            model's domain (:meth:`eyetohand.models.Model.domain_check`: beyond a homography's
+            horizon, beyond the radius where a lens model folds back, ...); its ``index`` names
+            the point.
+
         ``self.model(uv, z)`` (:meth:`eyetohand.models.Model.__call__`): the checks cost O(1)
         memory and the mapping O(chunk) beyond the output; speed per model in ``docs/models.md``
         (mapping speed).
         """
+        uv = np.asarray(uv, dtype=float)
+        angles = self._angles(rz, uv)
         xyz = self.model(uv, z)
         if self.tool_offset is not None:
             one = xyz.ndim == 1
-            out = self.tool_offset.command(np.atleast_2d(xyz), rz)
+            out = self.tool_offset.command(np.atleast_2d(xyz), angles)
             return out[0] if one else out
-        single_angle_map_check(self.tool_angle, rz)
         return xyz
+
+    def _angles(self, rz: Any, uv: np.ndarray) -> np.ndarray | None:
+        """``rz`` checked for :meth:`map` of pixels ``uv``: None, or a scalar or (N,) array of finite
+        angles this calibration can command (MappingError naming the first point it cannot)."""
+        if rz is None:
+            return None
+        n = len(uv) if uv.ndim == 2 else 1
+        try:
+            r = np.asarray(rz, dtype=float)
+        except (TypeError, ValueError):
+            raise InputError(f"`rz` must be a number or one number per point; got {rz!r:.60}") from None
+        if r.ndim > 1 or (r.ndim == 1 and r.size != n):
+            raise InputError(f"`rz` must be one angle or one per point ({n}); got shape {r.shape}")
+        flat = np.atleast_1d(r)
+        if not np.isfinite(flat).all():
+            raise InputError(f"point {int(np.argmin(np.isfinite(flat)))}: rz is not finite; every tool angle "
+                             "must be a finite number of degrees")
+        if self.tool_offset is not None or self.target_on_axis or n == 0:
+            return r
+        angles = None if self.pairs.rz is None else angle_groups(self.pairs.rz)[0]
+        i = other_angle(flat, float(angles[0])) if angles is not None and len(angles) == 1 else 0
+        if i is None:
+            return r
+        raise MappingError.at(i, angle_refusal(float(flat[min(i, flat.size - 1)]), angles), single=uv.ndim == 1)
 
     def robot_angle(self, uv: Any, angle: Any, z: Any = None) -> np.ndarray:
         """Direction in the robot frame (degrees about +z, (N,)) of image angles ``angle``
@@ -209,6 +251,7 @@ class Calibration:
             "outliers": None if self.outliers is None else self.outliers.to_dict(),
             "selection": None if self.selection is None else self.selection.to_dict(),
             "tool_offset": None if self.tool_offset is None else self.tool_offset.to_dict(),
+            "target_on_axis": bool(self.target_on_axis),
             "diagnostics": self.diagnostics,
             "pairs": self.pairs.to_records(),
         }
@@ -279,10 +322,16 @@ class Calibration:
             tool_offset = None if toff is None else ToolOffset.from_dict(toff)
             if tool_offset is not None and pairs.rz is None:
                 raise ValueError("'tool_offset' is given but the pairs have no tool angle 'rz'")
+            on_axis = data.get("target_on_axis", False)       # absent in files before it existed
+            if not isinstance(on_axis, bool):
+                raise ValueError("'target_on_axis' must be true or false")
+            if on_axis and tool_offset is not None:
+                raise ValueError("'target_on_axis' is true but the file holds an estimated 'tool_offset'; "
+                                 "the two exclude each other")
         except (ValueError, TypeError, KeyError, AttributeError) as exc:
             raise bad(str(exc) if isinstance(exc, ValueError) else f"a malformed record ({exc!r})") from None
         cal = cls(model=model, pairs=pairs, optimizer=optim, metrics=data["metrics"], outliers=report,
-                  selection=selection, tool_offset=tool_offset, diagnostics=diagnostics,
+                  selection=selection, tool_offset=tool_offset, target_on_axis=on_axis, diagnostics=diagnostics,
                   created=str(data.get("created", "")), eyetohand_version=str(data.get("eyetohand_version", "?")))
         # the parameters must reproduce the stored fit: catches edited or truncated files
         stored = data["metrics"].get("rms")
@@ -341,12 +390,21 @@ class Calibration:
             size += f" and a residual correction, {self.model.dof:.1f} effective in all"
         out = (f"model {self.model.kind} ({size}), optimizer {opt}, "
                f"{fitted}: rms {rms} {u}, max {mx} {u}")
+        angle = self.describe_tool_angle()
+        return out if angle is None else out + "\n" + angle
+
+    def describe_tool_angle(self) -> str | None:
+        """The summary's line on tool angles: the tool offset, the target declared on the axis, or
+        the pairs' one angle; None when the pairs have no ``rz`` (then :meth:`map` takes none)."""
         if self.tool_offset is not None:
-            out += "\n" + self.tool_offset.describe(u)
-        elif self.tool_angle is not None:
-            out += (f"\ntool angle: every pair at rz = {self.tool_angle:g}; the target's offset from the robot's "
+            return self.tool_offset.describe(self.units)
+        if self.target_on_axis:
+            return ("tool angle: the target was declared on the rotation axis (--target-on-axis): its offset "
+                    "from the robot's point is zero, so the map gives the same position at any rz")
+        if self.tool_angle is not None:
+            return (f"tool angle: every pair at rz = {self.tool_angle:g}; the target's offset from the robot's "
                     "point is not identifiable, and the map holds at that angle only")
-        return out
+        return None
 
 
 def _condition_numbers_finite(d: Any) -> Any:
@@ -399,7 +457,7 @@ def _check_diagnostics(d: dict[str, Any], bad: Any) -> None:
 
 def calibrate(pairs: PointPairs, model: str = "auto", optimizer: str = "lsq", seed: int | None = 0,
               settings: dict[str, Any] | None = None, progress: Progress | None = None,
-              outliers: str = "auto") -> Calibration:
+              outliers: str = "auto", target_on_axis: bool = False) -> Calibration:
     """Fit ``model`` to ``pairs`` and refine it with ``optimizer``.
 
     Parameters
@@ -422,6 +480,11 @@ def calibrate(pairs: PointPairs, model: str = "auto", optimizer: str = "lsq", se
         ``"none"`` keeps every pair; ``"auto"`` (the default) and ``"ransac"``
         (:mod:`eyetohand.robust`) reject mis-detected pairs before the fit and
         report them by id in :attr:`Calibration.outliers`.
+    target_on_axis : bool
+        The target sits on the tool's rotation axis (its offset from the robot's point is zero),
+        as the user knows: recorded in the file, and :meth:`Calibration.map` then gives the same
+        position at any tool angle.  For pairs with no ``rz`` or all at one angle; pairs at several
+        angles estimate the offset instead, and are refused with it.
 
     Returns
     -------
@@ -436,11 +499,28 @@ def calibrate(pairs: PointPairs, model: str = "auto", optimizer: str = "lsq", se
         raise InputError(f"outlier mode must be one of {', '.join(OUTLIER_MODES)}; got {outliers!r}")
     if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0):
         raise InputError(f"`seed` must be a non-negative integer or None; got {seed!r}")
+    check_target_on_axis(pairs, target_on_axis)
     spec = get_optimizer(optimizer)
     checked = spec.settings(settings)                 # bad settings fail before any work
     if pairs.rz is not None and len(angle_groups(pairs.rz)[0]) > 1:
         return _calibrate_rotation(pairs, model, optimizer, seed, checked, progress, outliers)
-    return _calibrate(pairs, model, optimizer, seed, settings, checked, progress, outliers)
+    cal = _calibrate(pairs, model, optimizer, seed, settings, checked, progress, outliers)
+    cal.target_on_axis = bool(target_on_axis)
+    return cal
+
+
+def check_target_on_axis(pairs: PointPairs, target_on_axis: Any) -> None:
+    """InputError unless ``target_on_axis`` is a bool that ``pairs`` allow: pairs at several tool
+    angles estimate the target's offset (zero if it is on the axis), so the declaration is for
+    pairs with no ``rz`` or all at one angle."""
+    if not isinstance(target_on_axis, (bool, np.bool_)):
+        raise InputError(f"`target_on_axis` must be true or false; got {target_on_axis!r}")
+    angles = None if pairs.rz is None else angle_groups(pairs.rz)[0]
+    if target_on_axis and angles is not None and len(angles) > 1:
+        raise InputError(
+            f"target on axis: the pairs hold poses at {len(angles)} tool angles, from which the target's offset "
+            "is estimated (zero if it is on the axis); calibrate without --target-on-axis (target_on_axis), "
+            "which is for pairs at one tool angle or with no rz")
 
 
 def _calibrate(pairs: PointPairs, model: str, optimizer: str, seed: int | None, settings: Any, checked: Any,

@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from .errors import DegenerateError, MappingError
+from .errors import DegenerateError
 from .pairs import PointPairs
 
 #: angles closer than this (degrees) are one angle
@@ -257,15 +257,36 @@ def estimate(pairs: PointPairs, fit, start: np.ndarray, rz_ref: float) -> tuple[
     return ToolOffset(o, 0.5 * (cov + cov.T), rz_ref, [float(a) for a in angles]), model
 
 
-def single_angle_map_check(rz_cal: float | None, rz: Any) -> None:
-    """MappingError when a map that holds at one tool angle is asked for another."""
-    if rz is None or rz_cal is None:
-        return
-    r = np.atleast_1d(np.asarray(rz, dtype=float))
-    bad = np.abs((r - rz_cal + 180.0) % 360.0 - 180.0) > ANGLE_TOL
-    if bad.any():
-        raise MappingError(
-            f"this calibration holds at the tool angle rz = {rz_cal:g} only (its pairs were all taken "
-            f"there, so the target's offset from the robot's point is unknown); point "
-            f"{int(np.argmax(bad))} asks for rz = {r[bad][0]:g}; calibrate with poses at three or more "
-            "angles to map at others")
+#: how a user declares the target on the rotation axis, in the CLI and in the library and the service
+ON_AXIS_OPTION = "--target-on-axis (target_on_axis=True)"
+
+
+def angle_refusal(asked: float, angles: Any) -> str:
+    """The one sentence (no point named) with which every interface refuses the position to
+    command at tool angle ``asked`` (degrees) from a calibration that has no tool offset and no
+    declared on-axis target: why it cannot give it, and what pairs would.
+
+    ``angles`` are the distinct tool angles of the calibration pairs (:func:`angle_groups`), or None
+    when the pairs have no ``rz``.  Used by :meth:`eyetohand.Calibration.map`, so by the CLI, the
+    service, the robot link and the page alike."""
+    remedy = (f"calibrate with poses at three or more tool angles about one position (column rz) to map at "
+              f"any angle, or with {ON_AXIS_OPTION} if the target sits on the rotation axis")
+    if angles is None:
+        why = "its pairs have no tool angle (no column rz)"
+        own = "map without rz"
+    elif len(angles) == 1:
+        why = f"its pairs were all taken at rz = {float(angles[0]):g}, where alone the map holds"
+        own = f"map at rz = {float(angles[0]):g}"
+    else:
+        shown = ", ".join(f"{float(a):g}" for a in list(angles)[:6])
+        why = f"its pairs are at tool angles rz = {shown} but it holds no estimated tool offset"
+        own = "map without rz"
+    return (f"this calibration cannot give the position to command at tool angle rz = {asked:g}: {why}, so the "
+            f"target's offset from the robot's point is unknown; {own}, or {remedy}")
+
+
+def other_angle(rz: np.ndarray, rz_cal: float) -> int | None:
+    """Index of the first angle of ``rz`` (N,) that is not ``rz_cal`` (within :data:`ANGLE_TOL`,
+    modulo 360), or None."""
+    bad = np.abs((rz - rz_cal + 180.0) % 360.0 - 180.0) > ANGLE_TOL
+    return int(np.argmax(bad)) if bad.any() else None

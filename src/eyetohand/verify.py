@@ -507,8 +507,11 @@ def verify(cal: Calibration, pairs: PointPairs, tolerance: float | None = None,
     uv = pairs.uv
     # fresh pairs at their own tool angles: compare the position the calibration would command at
     # that angle (with a tool offset) with the robot's point; a one-angle calibration refuses others
-    with np.errstate(all="ignore"):
-        mapped = cal.map(uv, z, rz=pairs.rz)
+    try:
+        with np.errstate(all="ignore"):
+            mapped = cal.map(uv, z, rz=pairs.rz)
+    except MappingError as exc:       # a tool angle it cannot command, a pixel beyond the model's domain
+        raise exc.named(pairs.where) from None
     if not np.isfinite(mapped).all():
         i = int(np.argwhere(~np.isfinite(mapped))[0, 0])
         raise MappingError(f"{pairs.where(i)}: the pixel maps to a position that is not finite "
@@ -874,10 +877,15 @@ def map_change(old: Calibration, new: Calibration, shape: tuple[int, int] = (40,
 
 def merged_pairs(old: PointPairs, new: PointPairs) -> tuple[PointPairs, dict[str, str]]:
     """``old`` followed by ``new`` with unique ids: a new id already used becomes ``id-2``
-    (``id-3``, ... when that is taken too).  Returns the pairs and the renames (new id -> given id)."""
+    (``id-3``, ... when that is taken too), their tool angles ``rz`` kept (both have them or
+    neither).  Returns the pairs and the renames (new id -> given id)."""
     if new.units != old.units:
         raise InputError(f"{new.source}: the new pairs are in {new.units} but the calibration is in {old.units}; "
                          f"give them in {old.units}")
+    if (old.rz is None) != (new.rz is None):
+        raise InputError(f"{new.source}: the calibration's pairs {'have no' if old.rz is None else 'have'} tool "
+                         f"angles (column rz) but the new pairs {'do' if old.rz is None else 'do not'}; give rz "
+                         "for both or for neither")
     used = set(old.ids)
     ids, renamed = [], {}
     for s in new.ids:
@@ -890,15 +898,16 @@ def merged_pairs(old: PointPairs, new: PointPairs) -> tuple[PointPairs, dict[str
             renamed[t] = s
     merged = pairs_from_arrays(np.vstack([old.uv, new.uv]), np.vstack([old.xyz, new.xyz]),
                                ids=list(old.ids) + ids, units=old.units,
-                               source=f"{old.source} and {new.source}")
+                               source=f"{old.source} and {new.source}",
+                               rz=None if old.rz is None else np.concatenate([old.rz, new.rz]))
     return merged, renamed
 
 
 def update_calibration(cal: Calibration, new_pairs: PointPairs, seed: int | None = None
                        ) -> tuple[Calibration, MapChange, dict[str, str]]:
     """Refit ``cal`` with its own pairs and ``new_pairs``: the same model kind, optimizer,
-    settings, seed and outlier mode as ``cal`` (its file says which), rejected outliers
-    included (the outlier search runs again on all pairs).
+    settings, seed, outlier mode and declared on-axis target as ``cal`` (its file says which),
+    rejected outliers included (the outlier search runs again on all pairs).
 
     Returns the new calibration, how much the map moved (:func:`map_change`) and the
     renamed new ids (:func:`merged_pairs`).  ``cal`` is not changed.
@@ -926,7 +935,8 @@ def update_calibration(cal: Calibration, new_pairs: PointPairs, seed: int | None
     settings = {k: v for k, v in (opt.settings or {}).items() if k in known} or None
     outliers = cal.outliers.mode if cal.outliers is not None else "none"
     new = calibrate(merged, model=cal.model.kind, optimizer=opt.name or "none",
-                    seed=opt.seed if seed is None else seed, settings=settings, outliers=outliers)
+                    seed=opt.seed if seed is None else seed, settings=settings, outliers=outliers,
+                    target_on_axis=cal.target_on_axis)
     return new, map_change(cal, new), renamed
 
 

@@ -34,6 +34,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="camera image size in pixels: the camera models (pinhole, lens-free) start their "
                         "principal point at its centre (default: from the images with --images, else "
                         "unknown: the pixels' bounding box)")
+    p.add_argument("--target-on-axis", action="store_true",
+                   help="the target sits on the tool's rotation axis (its offset from the robot's point is zero): "
+                        "recorded in the file, and 'map' then gives the same position at any rz (pairs with no rz "
+                        "or all at one angle; poses at several angles estimate the offset instead)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--update", metavar="CALIB.json",
                    help="refit CALIB.json with its own pairs and these new ones (its model, optimizer, settings, "
@@ -70,7 +74,8 @@ def run(args: argparse.Namespace) -> int:
     settings = {"preset": args.preset} if args.preset else None
     with progress_bar(enabled=not args.quiet and args.optimizer != "none", desc=args.optimizer) as prog:
         cal = calibrate(pairs, model=args.model, optimizer=args.optimizer, seed=args.seed,
-                        settings=settings, progress=prog, outliers=args.outliers)
+                        settings=settings, progress=prog, outliers=args.outliers,
+                        target_on_axis=args.target_on_axis)
     cal.save(args.output)
     if cal.selection is not None:
         print(cal.selection.format_table())

@@ -62,12 +62,15 @@ def run(args: argparse.Namespace) -> int:
     from pathlib import Path
     if Path(args.points).suffix.lower() in IMAGE_EXTENSIONS:
         return map_image(cal, args)
+    from ..errors import MappingError
     ids, uv, extra, lines = read_points(args.points)
     z, rz, angle = extra.get("z"), extra.get("rz"), extra.get("angle")
-    xyz = cal.map(uv, z, rz=rz)
+    try:
+        xyz = cal.map(uv, z, rz=rz)
+    except MappingError as exc:     # a tool angle it cannot command, a pixel beyond the model's domain
+        raise exc.named(lambda i: f"{Path(args.points).name} line {lines[i]}") from None
     if not np.isfinite(xyz).all():
         # (a lens model's undistortion has no answer far outside the image: nan was written, exit 0)
-        from ..errors import MappingError
         i = int(np.argwhere(~np.isfinite(xyz))[0, 0])
         raise MappingError(f"{Path(args.points).name} line {lines[i]}: pixel ({uv[i, 0]:g}, {uv[i, 1]:g}) maps to a "
                            "position that is not finite (far outside the calibrated area, where the model has no "
@@ -107,7 +110,11 @@ def map_image(cal, args: argparse.Namespace) -> int:
     if not det.ok:
         raise DetectionError(f"{name}: {det.status}" + (f" ({det.message})" if det.message else ""))
     uv = np.array([[det.u, det.v]])
-    xyz = cal.map(uv)[0]
+    from ..errors import MappingError
+    try:
+        xyz = cal.map(uv)[0]
+    except MappingError as exc:
+        raise exc.named(name) from None
     inside = cal.inside(uv)
     warn_outside(inside)
     from ..formatting import csv_decimals, length_decimals

@@ -195,11 +195,12 @@ def run_update(args: argparse.Namespace, pairs: Any) -> int:
     from ..formatting import fit_summary
     from ..verify import update_calibration
 
-    given = [f"--{k}" for k, dflt in (("model", "auto"), ("optimizer", "lsq"), ("preset", None),
-                                      ("outliers", "auto"), ("seed", 0)) if getattr(args, k, dflt) != dflt]
+    given = [f"--{k.replace('_', '-')}" for k, dflt in (("model", "auto"), ("optimizer", "lsq"), ("preset", None),
+                                                        ("outliers", "auto"), ("seed", 0), ("target_on_axis", False))
+             if getattr(args, k, dflt) != dflt]
     if given:
-        raise InputError(f"--update refits with the model, optimizer, settings, seed and outlier mode of "
-                         f"{args.update}; drop {', '.join(given)} (or calibrate anew without --update)")
+        raise InputError(f"--update refits with the model, optimizer, settings, seed, outlier mode and on-axis "
+                         f"choice of {args.update}; drop {', '.join(given)} (or calibrate anew without --update)")
     old = Calibration.load(args.update)
     pairs = in_units(pairs, args.pairs, args.units, old.units)
     new, moved, renamed = update_calibration(old, pairs)

@@ -40,7 +40,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from sqlalchemy.exc import IntegrityError, OperationalError, SQLAlchemyError
 
 from ..version import __version__
-from ..calibration import MAX_PAIRS, Calibration, calibrate
+from ..calibration import MAX_PAIRS, Calibration, calibrate, check_target_on_axis
 from ..errors import EyetohandError, InputError, MappingError
 from ..io import jsonable
 from ..models import CORRECTED_KINDS, MODELS, get_model
@@ -109,6 +109,11 @@ class CalibrationRequest(BaseModel):
                                 "(GET /api/cells); omitted: a calibration of no cell")
     activate: Optional[bool] = Field(None, description="with `cell`: make the result the cell's active "
                                      "calibration (default: only when the cell has none)")
+    target_on_axis: Optional[bool] = Field(None, description="the target sits on the tool's rotation axis (its "
+                                           "offset from the robot's point is zero): recorded in the calibration, "
+                                           "whose map then gives the same position at any rz (pairs with no rz or "
+                                           "all at one angle; omitted: false, and a map with rz is refused unless "
+                                           "the pairs' tool angles determine the offset)")
 
 
 class PointIn(BaseModel):
@@ -172,6 +177,11 @@ class CalibrationResult(BaseModel):
     tool_offset: Optional[dict[str, Any]] = Field(None, description="the target's offset from the robot's point "
                                                   "(tool frame), its covariance and the reference angle, when the "
                                                   "pairs had three or more tool angles")
+    target_on_axis: bool = Field(False, description="the target was declared on the rotation axis: the map gives "
+                                 "the same position at any rz")
+    tool_angle: Optional[str] = Field(None, description="what the calibration knows of tool angles, as its summary "
+                                      "says it (the tool offset, the declared on-axis target, or the pairs' one "
+                                      "angle); null: its pairs have no rz, and a map with rz is refused")
     history: list[float] = Field(description="best fitness after each optimizer generation")
     residuals: list[Residual] = Field(description="one per pair, in input order")
 
@@ -449,7 +459,8 @@ def calibration_view(cid: str, cal: Calibration) -> dict[str, Any]:
     return {"id": cid, "created": cal.created, "units": cal.units, "model": cal.model.kind,
             "n_params": cal.model.n_params, "optimizer": cal.optimizer.to_dict(), "metrics": cal.metrics,
             "diagnostics": diagnostics_view(cal), "history": cal.history, "residuals": residual_rows(cal),
-            "tool_offset": None if cal.tool_offset is None else cal.tool_offset.to_dict()}
+            "tool_offset": None if cal.tool_offset is None else cal.tool_offset.to_dict(),
+            "target_on_axis": cal.target_on_axis, "tool_angle": cal.describe_tool_angle()}
 
 
 def diagnostics_view(cal: Calibration) -> dict[str, Any]:
@@ -617,7 +628,10 @@ def create_app(data_dir: str | Path | None = None, *, token: str | None = None,
                 raise InputError(f"points[{vals.index(not vals[0])}].{key}: give {key} for every point or for none")
         uvs = [(p.u, p.v) for p in pts]
         zz = zs if given[0] else None
-        arr = cal.map(uvs, zz, rz=[p.rz for p in pts] if pts[0].rz is not None else None)
+        try:
+            arr = cal.map(uvs, zz, rz=[p.rz for p in pts] if pts[0].rz is not None else None)
+        except MappingError as exc:   # a tool angle it cannot command, a pixel beyond the model's domain
+            raise exc.named(lambda i: f"points[{i}]") from None
         angles = cal.robot_angle(uvs, [p.angle for p in pts], zz).tolist() if pts[0].angle is not None else None
         if not np.isfinite(arr).all():
             i = int(np.argwhere(~np.isfinite(arr))[0, 0])
@@ -762,12 +776,13 @@ def create_app(data_dir: str | Path | None = None, *, token: str | None = None,
     # ----------------------------------------------------------------- calibrations
     def _validated(req: CalibrationRequest) -> tuple[PointPairs, dict[str, Any]]:
         # only the fields the client gave are passed on: the others take calibrate()'s own defaults
-        given = req.model_fields_set & {"model", "optimizer", "seed", "settings", "outliers"}
+        given = req.model_fields_set & {"model", "optimizer", "seed", "settings", "outliers", "target_on_axis"}
         kw = {k: getattr(req, k) for k in given if getattr(req, k) is not None or k == "seed"}
         lib = library_defaults()
         if req.settings is not None:
             _check_finite(req.settings, "settings")
         pairs = _pairs(req)
+        check_target_on_axis(pairs, bool(req.target_on_axis))
         # optimizer settings are checked now (422 at once), not in the job's worker thread
         check_settings(kw.get("optimizer", lib.get("optimizer", "lsq")), req.settings)
         if kw.get("outliers", lib.get("outliers")) not in OUTLIER_MODES:

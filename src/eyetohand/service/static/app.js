@@ -376,6 +376,7 @@ function requestBody() {
   if (Object.keys(settings).length) body.settings = settings;
   if (!$("#outliers-row").hidden) body.outliers = $("#outliers").value;
   if ($("#cell").value) body.cell = $("#cell").value;      // the result becomes a version of the cell (cells.js)
+  if ($("#on-axis").checked) body.target_on_axis = true;   // recorded: the map then takes any rz
   return body;
 }
 
@@ -672,7 +673,11 @@ async function showCalibration(id) {
     const sd = Array.isArray(to.cov) ? [Math.sqrt(Math.max(to.cov[0][0], 0)), Math.sqrt(Math.max(to.cov[1][1], 0))] : [NaN, NaN];
     rows.push(["tool offset", [`dx ${L(to.offset[0])} ± ${L(sd[0])}, dy ${L(to.offset[1])} ± ${L(sd[1])} ${u}, ` +
       `radius ${L(to.radius)} ${u} (${to.angles.length} tool angles; map without rz commands rz = ${fmt(to.rz_ref)})`, "tool-offset"]]);
+  } else if (view.tool_angle) {
+    // the library's own line (the declared on-axis target, or the pairs' one angle)
+    rows.push(["tool angle", [view.tool_angle.replace(/^tool angle: /, ""), "tool-angle"]]);
   }
+  $("#map-rz").placeholder = to ? "reference" : (view.target_on_axis ? "any" : "none");
   const rejected = (d.outliers && d.outliers.rejected) || [];
   rows.push(["outliers", rejected.length ? `${rejected.length} rejected` : (d.outliers ? "none rejected" : "not checked")]);
   const skip = ["selection", "outliers", "condition_number", "cv", "noise_sigma", "dof", "uncertainty", "hull", "warnings"];
