@@ -320,8 +320,8 @@ def test_rotation_scene_tool_offset_and_commanded_position(server, page):
 
 def test_map_at_a_tool_angle_without_angles_shows_the_refusal(server, page):
     """The paper pairs have no rz: the page showed the reference angle's position for rz = 30; now
-    the library's sentence.  Declared on the rotation axis, the summary says so and rz = 30 maps to
-    the same point."""
+    the library's sentence, and the same for a pixel beyond the homography's horizon.  Declared on
+    the rotation axis, the summary says so and rz = 30 maps to the same point."""
     from eyetohand.rotation import angle_refusal
     base, _ = server
     _ready(page, base)
@@ -341,6 +341,18 @@ def test_map_at_a_tool_angle_without_angles_shows_the_refusal(server, page):
     assert page.text_content("#map-status") == "points[0]: " + angle_refusal(30.0, None)
     assert page.text_content("#map-x") == "–"
     cid = page.text_content("#result-id").strip()
+    cal = Calibration.from_dict(httpx.get(f"{base}/api/calibrations/{cid}").json())
+    try:
+        cal.map([-1e6, 800.0])
+    except Exception as exc:              # noqa: BLE001 - the library's refusal, compared below
+        why = exc.reason
+    page.fill("#map-u", "-1e6")
+    page.fill("#map-rz", "")
+    page.click("#map-btn")
+    page.wait_for_function("(w) => document.querySelector('#map-status').textContent.endsWith(w)",
+                           arg="it cannot be mapped")
+    assert page.text_content("#map-status") == "points[0]: " + why
+    assert "beyond the horizon of the homography" in why
     # the explicit choice: the target on the rotation axis
     page.check("#on-axis")
     page.click("#run")

@@ -855,20 +855,25 @@ def test_history_with_a_number_edited_away(tmp_path, calfile, capsys, value):
 
 def test_map_refuses_a_pixel_the_model_cannot_map(tmp_path, capsys):
     # a pixel at u = 1e9 through the pinhole model (its undistortion has no answer there): `map`
-    # wrote x, y = nan with exit status 0; now one line naming the line of the points file
+    # wrote x, y = nan with exit status 0; then a refusal of the non-finite position; now the
+    # library refuses the pixel as beyond its lens's fold (tests/test_domain.py), and `map` names
+    # the line of the points file
+    from eyetohand.errors import MappingError
     from eyetohand.simulate import CELLS
     pairs, _ = CELLS["paper-like"]().calibration_pairs(seed=1)
     cal = eh.calibrate(pairs, model="pinhole-k1", optimizer="none")
-    assert not np.isfinite(cal.map([[1e9, 800.0]])).all()              # the library's own answer
+    assert not np.isfinite(cal.model.forward(cal.model.params, np.array([[1e9, 800.0]]), np.zeros(1))).all()
+    with pytest.raises(MappingError) as exc:
+        cal.map([[1e9, 800.0]])
+    assert exc.value.reason.startswith("pixel (1e+09, 800) is beyond the radius where the pinhole-k1 model's lens "
+                                       "distortion folds back (")
     cfile = tmp_path / "cal.json"
     cal.save(cfile)
     pts = tmp_path / "pts.csv"
     pts.write_text("id,u,v\na,700,800\nb,1e9,800\n")
     out = tmp_path / "out.csv"
     out.write_text("precious")
-    refused(capsys, ["map", cfile, pts, "-o", out],
-            "pts.csv line 3: pixel (1e+09, 800) maps to a position that is not finite (far outside the calibrated "
-            "area, where the model has no answer); it cannot be mapped", tmp_path)
+    refused(capsys, ["map", cfile, pts, "-o", out], "pts.csv line 3: " + exc.value.reason, tmp_path)
     assert out.read_text() == "precious"
 
 

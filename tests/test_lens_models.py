@@ -133,9 +133,10 @@ def test_strong_wide_angle_near_oracle_and_centre_recovered(kind):
     assert np.mean(ratios) < (1.6 if kind == "lens-free" else 1.55), ratios
     err = np.linalg.norm(np.array(centres) - [967.5, 533.5], axis=1)
     assert err.max() < 3.0, err
-    # the 12-parameter lens with its centre fixed at the image centre and no k3 cannot
+    # the 12-parameter lens with its centre fixed at the image centre and no k3 cannot (its fit may
+    # even fold back inside the image, where mapping then refuses: its raw forward is compared)
     m = fit_model("lens", pairs).model
-    assert rms(m(chk.uv), chk) > 10 * oracle_rms(cell, pairs, chk)
+    assert rms(m.forward(m.params, chk.uv, chk.z), chk) > 10 * oracle_rms(cell, pairs, chk)
 
 
 @pytest.mark.parametrize("kind, cell_name", [("pinhole", "tilt"), ("pinhole-aspect", "tilt"), ("lens-free", "tilt"),

@@ -235,8 +235,13 @@ def test_checks_unchanged(fitted, kind, path):
         with np.errstate(all="ignore"):
             got = _outcome(m, uv, z)
         if ref[0] == "ok":
+            uv2 = np.atleast_2d(np.asarray(uv, dtype=float))
+            outside = m.domain_check(uv2, ref[1])      # (its own tests: tests/test_domain.py)
+            if outside is not None:                     # 1e308 px is beyond a lens's fold or a horizon
+                assert got[0] is MappingError and outside[1] in got[1], (kind, got, outside)
+                continue
             assert got[0] == "ok", (kind, got)
-            expect = m.forward(m.params, np.atleast_2d(np.asarray(uv, dtype=float)), ref[1])
+            expect = m.forward(m.params, uv2, ref[1])
             np.testing.assert_array_equal(np.atleast_2d(got[1]), expect)
             assert np.shape(got[1]) == ((3,) if np.ndim(uv) == 1 else (len(ref[1]), 3))
         else:

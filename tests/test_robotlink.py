@@ -445,6 +445,25 @@ def test_no_tool_angle_known_refuses_any_rz_and_the_connection_stays(link, cals)
     c.close()
 
 
+def test_a_pixel_beyond_the_horizon_is_refused(link, cals):
+    """Through a homography a pixel far out on the near side of its horizon maps (to a finite
+    point, outside the calibrated area); one beyond it is refused with the library's sentence."""
+    cal = cals["hom"]
+    with pytest.raises(eh.errors.MappingError) as exc:
+        cal.map([-1e6, 800.0])
+    c = link.connect()
+    assert c.ask("MAP hom -1e6 800") == f"ERR {exc.value.reason}"
+    assert exc.value.reason == ("pixel (-1e+06, 800) is beyond the horizon of the homography (the robot plane's "
+                                "vanishing line, where the map's projective denominator changes sign): what it "
+                                "sees is not a point of the robot plane in front of the camera; it cannot be mapped")
+    assert c.ask("MAPT hom -1e6 800") == "(-3,0,0,0,0)"
+    xyz, inside = parse_ok(c.ask("MAP hom 1e150 800"))              # the near side, far out: a point
+    assert not inside and np.isfinite(xyz).all()
+    check_reply(c.ask("MAP hom -1e5 800"), cal, (-1e5, 800.0))
+    assert c.ask("PING") == "PONG"
+    c.close()
+
+
 def test_requests_mapped_together_give_each_its_own_answer(link, cals):
     """Requests ready in the same turn of the event loop are mapped in one call per calibration
     (RobotLink.submit): each gets the answer it would get alone, and one refused request (an angle

@@ -692,3 +692,15 @@ def test_target_on_axis_through_the_service(client, paper_records):
     plain = client.post("/api/calibrations", json={"pairs": paper_records, "model": "homography"}).json()
     assert plain["target_on_axis"] is False and plain["tool_angle"] is None
 
+
+def test_map_refuses_a_pixel_beyond_the_homographys_horizon(client, paper_records):
+    cid = post_cal(client, paper_records, model="homography")["id"]
+    cal = Calibration.from_dict(client.get(f"/api/calibrations/{cid}").json())
+    with pytest.raises(eyetohand.errors.MappingError) as exc:
+        cal.map([-1e6, 800.0])
+    r = client.post(f"/api/calibrations/{cid}/map", json={"points": [{"u": 700.0, "v": 800.0}, {"u": -1e6, "v": 800.0}]})
+    assert r.status_code == 422 and r.json()["detail"] == "points[1]: " + exc.value.reason
+    assert "beyond the horizon of the homography" in exc.value.reason
+    # a pixel far out on its near side maps, flagged outside the calibrated area
+    r = client.post(f"/api/calibrations/{cid}/map", json={"points": [{"u": -1e5, "v": 800.0}]})
+    assert r.status_code == 200 and r.json()["points"][0]["inside"] is False

@@ -11,6 +11,7 @@ evaluates one vector with the same code.
 
 from __future__ import annotations
 
+import math
 from abc import ABC, abstractmethod
 from typing import Any, ClassVar
 
@@ -21,12 +22,22 @@ from ..errors import CalibrationFileError, DegenerateError, InputError, MappingE
 from ..io import jsonable
 from ..pairs import PointPairs, check_geometry
 
+#: a pixel is beyond a map's horizon when the depth of what it sees, relative to the depth of the
+#: calibrated area's centre, is not within (0, 1 / HORIZON_TOL]: behind the camera, or so near the
+#: robot plane's vanishing line that its position would be a billion times farther than the
+#: calibrated area (and its digits noise: the projective denominator is ~1e-9 of its value there)
+HORIZON_TOL = 1e-9
+#: points per block of the domain checks (their temporaries stay in cache)
+DOMAIN_BLOCK = 1 << 15
+
+
 class Model(ABC):
     """Base class of every model.
 
     Subclasses set ``kind``, ``summary``, ``param_names`` (or override
     :attr:`names`), implement :meth:`_fit` and :meth:`forward`, and may
-    override :meth:`min_pairs` and :meth:`check`.
+    override :meth:`min_pairs`, :meth:`check` and :meth:`domain_check` (where the map is
+    meaningful).
 
     Parameters
     ----------
@@ -150,8 +161,35 @@ class Model(ABC):
                 if not ok.all():
                     raise InputError(f"`uv` row {s + int(np.argmin(ok))} is not finite")
         zz = self.heights_for(z, len(uv))
+        bad = self.domain_check(uv, zz)
+        if bad is not None:
+            i, why = bad
+            raise MappingError.at(i, f"pixel ({uv[i, 0]:g}, {uv[i, 1]:g}) is {why}; it cannot be mapped", single)
         out = self.forward(self.params, uv, zz)
         return out[0] if single else out
+
+    def domain_check(self, uv: np.ndarray, z: np.ndarray) -> tuple[int, str] | None:
+        """Where the map has no meaningful answer: ``(i, why)`` for the first pixel ``uv[i]`` outside
+        the model's domain, ``why`` a phrase that completes "pixel (u, v) is ..."; None when every
+        pixel of ``uv`` (N, 2, finite) at heights ``z`` (N,) is inside.
+
+        The default: the map is meaningful everywhere (the affine, similarity, polynomial and paper
+        maps are defined for every pixel; they only extrapolate outside the calibrated area, which
+        :meth:`eyetohand.Calibration.inside` says).  A projective map refuses pixels beyond its
+        horizon (:func:`first_at_or_below`), a lens model pixels beyond the radius where its
+        distortion folds back (:class:`eyetohand.models.lens.DistortionDomain`).  :meth:`__call__`
+        raises MappingError naming the pixel.  Vectorised, memory O(block) beyond ``uv``."""
+        return None
+
+    def cached(self, key: str, make: Any) -> Any:
+        """``make()`` computed once per parameter vector (what the domain checks derive from the
+        parameters: a horizon line, a fold radius), kept on the instance."""
+        memo = self.__dict__.setdefault("_memo", {})
+        tag = self.params.tobytes()
+        hit = memo.get(key)
+        if hit is None or hit[0] != tag:
+            hit = memo[key] = (tag, make())
+        return hit[1]
 
     def heights_for(self, z: Any, n: int) -> np.ndarray:
         """Validated (n,) heights for mapping; single-height models refuse other heights.
@@ -437,3 +475,57 @@ def normalisation(pts: np.ndarray) -> np.ndarray:
     """Hartley similarity T (3, 3) moving ``pts`` (N, 2) to centroid 0, rms radius sqrt(2)."""
     s, cx, cy = numerics.hartley(pts)
     return np.array([[s, 0, -s * cx], [0, s, -s * cy], [0, 0, 1.0]])
+
+
+def horizon_why(kind: str) -> str:
+    """The phrase of a pixel beyond the horizon of model ``kind`` (see :data:`HORIZON_TOL`)."""
+    return (f"beyond the horizon of the {'homography' if kind == 'homography' else f'{kind} map'} (the robot "
+            "plane's vanishing line, where the map's projective denominator changes sign): what it sees is "
+            "not a point of the robot plane in front of the camera")
+
+
+def complex_rows(uv: np.ndarray) -> np.ndarray:
+    """The pixels ``uv`` (N, 2) as N complex numbers ``u + i v`` (a view when ``uv`` is C-contiguous):
+    element-wise work on them runs over one contiguous array, several times faster than over the
+    rows of a 2-column array."""
+    uv = np.ascontiguousarray(uv, dtype=float)
+    return uv.view(np.complex128)[:, 0]
+
+
+def first_at_or_below(uv: np.ndarray, line: Any, tol: float = HORIZON_TOL) -> int | None:
+    """Index of the first pixel of ``uv`` (N, 2) where ``line[0] u + line[1] v + line[2] <= tol``,
+    or None: the horizon check of a projective map whose denominator, scaled to 1 at the
+    calibrated area's centre, is ``line . (u, v, 1)``.  Vectorised (a block of complex products
+    and one minimum; the offending point is searched for only in a block that has one)."""
+    z = complex_rows(uv)
+    a = complex(float(line[0]), -float(line[1]))        # Re((u + iv)(a0 - i a1)) = a0 u + a1 v
+    lim = tol - float(line[2])
+    with np.errstate(over="ignore", invalid="ignore"):          # 1e308 px: inf or nan, refused
+        for s in range(0, len(z), DOMAIN_BLOCK):
+            w = (z[s:s + DOMAIN_BLOCK] * a).real
+            if not w.min(initial=np.inf) > lim:
+                return s + int(np.argmax(~(w > lim)))
+    return None
+
+
+def first_at_or_beyond(uv: np.ndarray, centre: Any, scale: Any, radius: float) -> int | None:
+    """Index of the first pixel of ``uv`` (N, 2) with ``|(uv - centre) * scale| >= radius``, or None
+    (``scale`` one number or (sx, sy)).  Vectorised as :func:`first_at_or_below`."""
+    if not math.isfinite(radius):
+        return None
+    z = complex_rows(uv)
+    c = complex(float(centre[0]), float(centre[1]))
+    sx, sy = (float(scale), float(scale)) if np.ndim(scale) == 0 else (float(scale[0]), float(scale[1]))
+    lim = (radius / sx) ** 2
+    aspect = sy / sx
+    with np.errstate(over="ignore", invalid="ignore"):          # 1e308 px: inf, refused
+        for s in range(0, len(z), DOMAIN_BLOCK):
+            d = z[s:s + DOMAIN_BLOCK] - c
+            if aspect != 1.0:
+                d.imag *= aspect
+            f = d.view(float)
+            f *= f
+            r2 = f[0::2] + f[1::2]
+            if not r2.max(initial=0.0) < lim:
+                return s + int(np.argmax(~(r2 < lim)))
+    return None

@@ -378,6 +378,10 @@ class CorrectedModel(Model):
         """The correction (N, 2) in robot x, y at pixels ``uv`` (N, 2)."""
         return self._eval(np.asarray(uv, float))
 
+    def domain_check(self, uv: np.ndarray, z: np.ndarray) -> tuple[int, str] | None:
+        """The base model's domain (the correction is defined everywhere)."""
+        return self.base_model.domain_check(uv, z)
+
     def forward(self, params: np.ndarray, uv: np.ndarray, z: np.ndarray) -> np.ndarray:
         out = self.base_model.forward(params, uv, z)
         if not self._eval.none:

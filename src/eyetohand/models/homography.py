@@ -20,7 +20,7 @@ from ..errors import DegenerateError
 from ..pairs import PointPairs
 from .affine import (PlanarFastForward, apply_norm, norm_state, projective_coefs,
                      raw_matrix)
-from .base import Model, check_state, planar_state
+from .base import Model, check_state, first_at_or_below, horizon_why, planar_state
 
 NAMES = ["h11", "h12", "h13", "h21", "h22", "h23", "h31", "h32"]
 
@@ -84,6 +84,13 @@ class HomographyModel(PlanarFastForward):
 
     def _coefs(self, params: np.ndarray) -> Any:
         return projective_coefs(self.matrix(params))
+
+    def domain_check(self, uv: np.ndarray, z: np.ndarray) -> tuple[int, str] | None:
+        """Pixels beyond the horizon: the projective denominator ``w = h31 u + h32 v + h33`` of
+        :meth:`matrix` (1 at the calibration pixels' centroid, where ``Hn[2, 2] = 1``) at or below
+        :data:`~eyetohand.models.base.HORIZON_TOL`."""
+        i = first_at_or_below(uv, self.cached("horizon", lambda: self.matrix()[2]))
+        return None if i is None else (i, horizon_why(self.kind))
 
     def _xy(self, c: Any, u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         w = c[6] * u

@@ -25,6 +25,8 @@ some redundancy to tell distortion from noise.
 
 from __future__ import annotations
 
+import math
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -32,7 +34,8 @@ import numpy as np
 from ..errors import InputError
 from ..pairs import PointPairs, image_norm
 from .affine import apply_norm, denorm_matrix, norm_state, projective_fill
-from .base import Model, check_state, planar_state
+from .base import (DOMAIN_BLOCK, HORIZON_TOL, Model, check_state, complex_rows, first_at_or_below, first_at_or_beyond,
+                   horizon_why, planar_state)
 from .homography import NAMES as H_NAMES, solve_dlt
 
 DIST_NAMES = ["k1", "k2", "p1", "p2"]
@@ -255,7 +258,210 @@ def split_params(params: np.ndarray, n_first: int) -> tuple[list, list]:
     return vals[:n_first], vals[n_first:]
 
 
-class LensModel(Model):
+# --------------------------------------------------------------------------- where the map is meaningful
+
+#: the domain check verifies the undistortion up to this normalised distorted radius (10^4 half
+#: diagonals of the view: nothing farther is a pixel of it) ...
+VERIFY_MAX = 1e4
+#: ... on radii in this ratio (the last one at the limit, the first at VERIFY_FIRST) ...
+VERIFY_RATIO = 1.03
+VERIFY_FIRST = 1e-3
+#: ... along this many directions (the fold of a lens with tangential terms is not a circle; a
+#: radial lens is the same along every direction, and two are checked)
+VERIFY_DIRECTIONS = 16
+#: an undistorted point is verified when the distortion takes it back to the pixel within this
+#: (normalised units, times max(1, radius); Newton stops after a step of NEWTON_TOL, leaving ~1e-12)
+VERIFY_RESIDUAL = 1e-8
+#: a failure where the distortion's Jacobian determinant has fallen below this (1 at the centre)
+#: is its fold (Newton converges ever more slowly as the determinant goes to zero); elsewhere it
+#: is the undistortion's (Newton's start leads it to the fold's far side, or it does not converge)
+FOLD_DET = 0.25
+
+
+@dataclass(frozen=True)
+class Distortion:
+    """What the domain check needs of a model that undistorts a pixel before a projective map.
+
+    Attributes
+    ----------
+    centre : (float, float)
+        The distortion centre, pixels.
+    scale : (float, float)
+        The normalised distorted point is ``(uv - centre) * scale``.
+    coefs : (k1, k2, k3, p1, p2)
+        Brown-Conrady coefficients of the normalised points (:func:`undistort5`).
+    line : (float, float, float) or None
+        The map's projective denominator in undistorted normalised coordinates, scaled to 1 at the
+        calibrated area's centre: ``line . (x, y, 1)`` is the depth of the calibrated centre over the
+        depth of what the pixel sees (:data:`~eyetohand.models.base.HORIZON_TOL`).
+    radial_path : bool
+        The model may undistort with :func:`radial_undistort` (when its lens is radial).
+    where : str
+        What ``centre`` is, for the message.
+    """
+
+    centre: tuple[float, float]
+    scale: tuple[float, float]
+    coefs: tuple[float, float, float, float, float]
+    line: tuple[float, float, float] | None
+    radial_path: bool = False
+    where: str = "its distortion centre"
+
+
+def fold_radius(k1: float, k2: float = 0.0, k3: float = 0.0) -> tuple[float, float]:
+    """``(r, rd)``: the undistorted radius where the radial distortion ``rd = r (1 + k1 r^2 + k2 r^4 +
+    k3 r^6)`` stops increasing (its first maximum, where ``1 + 3 k1 r^2 + 5 k2 r^4 + 7 k3 r^6 = 0``),
+    and its distorted radius there; ``(inf, inf)`` when it increases for every ``r``.  For k1 < 0 alone:
+    ``r = 1 / sqrt(-3 k1)``, ``rd = 2 r / 3``.  Past it the distortion folds back: two undistorted
+    points share a pixel, and a pixel beyond ``rd`` has none."""
+    roots = np.roots([7.0 * k3, 5.0 * k2, 3.0 * k1, 1.0])
+    real = [float(t.real) for t in roots if abs(t.imag) <= 1e-12 * max(1.0, abs(t)) and t.real > 0]
+    if not real:
+        return math.inf, math.inf
+    t = min(real)
+    return math.sqrt(t), math.sqrt(t) * (1.0 + t * (k1 + t * (k2 + t * k3)))
+
+
+def distort5(x: np.ndarray, y: np.ndarray, k1, k2, k3, p1, p2) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Brown-Conrady distortion with OpenCV's five terms of normalised points (the forward of
+    :func:`undistort5`), and the determinant of its Jacobian there."""
+    x2, y2, xy = x * x, y * y, x * y
+    r2 = x2 + y2
+    rad = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    g = 2.0 * (k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2))             # 2 d rad / d(r2)
+    P1, P2 = 2.0 * p1, 2.0 * p2
+    xd = x * rad + P1 * xy + p2 * (r2 + 2.0 * x2)
+    yd = y * rad + p1 * (r2 + 2.0 * y2) + P2 * xy
+    a = g * x2 + rad + P1 * y + 3.0 * P2 * x
+    b = g * xy + P1 * x + P2 * y
+    d = g * y2 + rad + 3.0 * P1 * y + P2 * x
+    return xd, yd, a * d - b * b
+
+
+def domain_limits(dist: Distortion) -> tuple[float, str, float]:
+    """``(R, kind, r)``: the normalised distorted radius below which the model's undistortion is
+    verified to give the one undistorted point inside the fold, what bounds it (``"fold"``: the
+    distortion folds back there, :func:`fold_radius`; ``"verified"``: the undistortion does not
+    converge beyond it, or :data:`VERIFY_MAX`), and the largest undistorted radius inside.
+
+    Radii from :data:`VERIFY_FIRST` in the ratio :data:`VERIFY_RATIO` up to the radial fold (or
+    :data:`VERIFY_MAX`), along :data:`VERIFY_DIRECTIONS` directions, are undistorted with each
+    function the model's mapping may use, in one vectorised call each; a point passes when its
+    result is finite, the distortion takes it back to the pixel (:data:`VERIFY_RESIDUAL`) and it
+    lies inside the fold (undistorted radius below the radial fold's, Jacobian determinant
+    positive).  Along each direction ``R`` is the last radius before the first that fails (the
+    radial fold itself when none does); the smallest over the directions is taken, and called the
+    fold when the determinant has fallen below :data:`FOLD_DET` there.  Measured: on the strong
+    wide-angle cell of ``tests/test_lens_models.py`` the fitted pinhole's Newton, from its series
+    start, lands on the fold's far side from 4 % beyond the image corner on (a wrong position,
+    mapped without a word before this check), well inside the radial fold.  For a radial
+    lens (no p1, p2) this is the analytic fold whenever the undistortion converges up to it."""
+    k1, k2, k3, p1, p2 = dist.coefs
+    r_fold, rd_fold = fold_radius(k1, k2, k3)
+    if not any(dist.coefs):
+        return math.inf, "fold", math.inf
+    top = min(rd_fold * (1.0 - 1e-9), VERIFY_MAX)
+    n_r = max(2, int(math.ceil(math.log(top / VERIFY_FIRST) / math.log(VERIFY_RATIO))) + 1) if top > VERIFY_FIRST else 1
+    radii = np.append(VERIFY_FIRST * VERIFY_RATIO ** np.arange(n_r - 1), top) if n_r > 1 else np.array([top])
+    n_dir = VERIFY_DIRECTIONS if (p1 or p2) else 2
+    th = 2.0 * np.pi * (np.arange(n_dir) + 0.123) / n_dir
+    xd = (radii[:, None] * np.cos(th)).ravel()
+    yd = (radii[:, None] * np.sin(th)).ravel()
+    tol = VERIFY_RESIDUAL * np.maximum(1.0, np.hypot(xd, yd))
+    paths = [lambda a, b: undistort5(a, b, k1, k2, k3, p1, p2)]
+    if dist.radial_path and k3 == 0.0 and p1 == 0.0 and p2 == 0.0:
+        paths.append(lambda a, b: radial_undistort(a, b, k1, k2))
+    ok = np.ones(xd.size, dtype=bool)
+    r_und = np.zeros(xd.size)
+    dets = np.ones(xd.size)
+    with np.errstate(all="ignore"):
+        for undo in paths:
+            x, y = undo(xd.copy(), yd.copy())
+            bx, by, det = distort5(x, y, k1, k2, k3, p1, p2)
+            r2 = x * x + y * y
+            inside = (r2 < r_fold * r_fold) & (det > 0)
+            back = np.hypot(bx - xd, by - yd) <= tol
+            good = np.isfinite(x) & np.isfinite(y) & back & inside
+            ok &= good
+            r_und = np.maximum(r_und, np.where(good, np.sqrt(r2), 0.0))
+            dets = np.minimum(dets, np.where(good, det, 1.0))
+    ok = ok.reshape(len(radii), -1)
+    r_und = r_und.reshape(len(radii), -1)
+    dets = dets.reshape(len(radii), -1)
+    R, kind, r_in = top, ("fold" if math.isfinite(rd_fold) and top < VERIFY_MAX else "verified"), 0.0
+    for j in range(ok.shape[1]):
+        bad = np.flatnonzero(~ok[:, j])
+        last = len(radii) - 1 if bad.size == 0 else bad[0] - 1
+        r_in = max(r_in, float(r_und[max(last, 0), j]))
+        if bad.size and (last < 0 or radii[last] < R):
+            R = float(radii[last]) if last >= 0 else 0.0
+            kind = "fold" if last < 0 or dets[last, j] < FOLD_DET else "verified"
+    if R == top and kind == "fold":
+        R = rd_fold
+    return R, kind, r_in * 1.01
+
+
+def domain_why(model: Model, dist: Distortion, R: float, kind: str) -> str:
+    """The phrase of a pixel beyond the radius ``R`` of :func:`domain_limits`."""
+    px = R / dist.scale[0]
+    about = "" if dist.scale[0] == dist.scale[1] else "about "
+    if kind == "fold":
+        return (f"beyond the radius where the {model.kind} model's lens distortion folds back ({about}{px:.6g} px "
+                f"from {dist.where} ({dist.centre[0]:.1f}, {dist.centre[1]:.1f})): past it the distortion is "
+                "not one-to-one, so no position there is meaningful")
+    return (f"beyond the radius up to which the {model.kind} model's undistortion is verified to converge "
+            f"({about}{px:.6g} px from {dist.where} ({dist.centre[0]:.1f}, {dist.centre[1]:.1f}))")
+
+
+class DistortionDomain:
+    """The domain of a model that undistorts a pixel and then maps it projectively (the lens,
+    multi-height and pinhole kinds): inside the radius where its distortion folds back (or up to
+    which its undistortion is verified, :func:`domain_limits`), and on the near side of the map's
+    horizon (:data:`~eyetohand.models.base.HORIZON_TOL`).  A class mixes it in before
+    :class:`Model` and says what its distortion is (:meth:`distortion`)."""
+
+    def distortion(self) -> Distortion:
+        raise NotImplementedError
+
+    def domain_limits(self) -> tuple[Distortion, float, str, float]:
+        """(the distortion, and :func:`domain_limits` of it), once per parameter vector."""
+        def make():
+            d = self.distortion()
+            return (d, *domain_limits(d))
+        return self.cached("domain", make)
+
+    def domain_check(self, uv: np.ndarray, z: np.ndarray) -> tuple[int, str] | None:
+        """The first pixel beyond the fold radius (one pass over the pixels), then the first beyond
+        the horizon: a linear test on the pixels when there is no distortion; none at all when no
+        point inside the fold is beyond it (one test per model); else on the undistorted pixels."""
+        dist, R, kind, r_in = self.domain_limits()
+        i = first_at_or_beyond(uv, dist.centre, dist.scale, R)
+        if i is not None:
+            return i, domain_why(self, dist, R, kind)
+        if dist.line is None:
+            return None
+        l0, l1, l2 = dist.line
+        (cx, cy), (sx, sy) = dist.centre, dist.scale
+        if not any(dist.coefs):
+            i = first_at_or_below(uv, (l0 * sx, l1 * sy, l2 - l0 * sx * cx - l1 * sy * cy))
+        elif l2 - r_in * math.hypot(l0, l1) > HORIZON_TOL:
+            return None
+        else:
+            i = None
+            z = complex_rows(uv)
+            for s in range(0, len(z), DOMAIN_BLOCK):
+                blk = z[s:s + DOMAIN_BLOCK]
+                with np.errstate(all="ignore"):
+                    x, y = undistort5((blk.real - cx) * sx, (blk.imag - cy) * sy, *dist.coefs)
+                    w = l0 * x + l1 * y + l2
+                bad = ~(w > HORIZON_TOL)
+                if bad.any():
+                    i = s + int(np.argmax(bad))
+                    break
+        return None if i is None else (i, horizon_why(self.kind))
+
+
+class LensModel(DistortionDomain, Model):
     """Homography with radial (k1, k2) and tangential (p1, p2) distortion (12 parameters)."""
 
     kind = "lens"
@@ -297,6 +503,14 @@ class LensModel(Model):
         state.update({"distortion_norm": ds, "xy_norm": xyn_s, "condition_number": cond,
                       "solve": "normalised DLT with zero distortion, then least squares in robot units"})
         return cls(np.concatenate([Hn.ravel()[:8], np.zeros(cls.n_dist)]), state)
+
+    def distortion(self) -> Distortion:
+        """The pixels normalised by ``distortion_norm``, k1, k2, p1, p2, and the homography's
+        denominator ``h31 x + h32 y + 1`` (1 at the distortion centre)."""
+        f, cu, cv = self.state["distortion_norm"]
+        H, dist = split_params(self.params, 8)
+        k1, k2, p1, p2 = full_distortion(dist)
+        return Distortion((cu, cv), (1.0 / f, 1.0 / f), (k1, k2, 0.0, p1, p2), (H[6], H[7], 1.0), radial_path=True)
 
     def forward(self, params: np.ndarray, uv: np.ndarray, z: np.ndarray) -> np.ndarray:
         # one vector and more than one chunk of points: numpy chunks (Newton on one unknown per
@@ -416,6 +630,15 @@ class FreeCentreLensModel(LensModel):
         dead = ~np.isfinite(ps[-2:]) | (ps[-2:] > 1e100)
         ps[-2:] = np.where(dead, 0.01, ps[-2:])
         return ps
+
+    def distortion(self) -> Distortion:
+        """About the free centre ``c + f (du, dv)``: k1, k2, k3, p1, p2, and the homography's
+        denominator of the undistorted point about the start's centre, ``(x + du, y + dv)``."""
+        f, cu, cv = self.state["distortion_norm"]
+        H, dist = split_params(self.params, 8)
+        k1, k2, p1, p2, k3, du, dv = dist
+        return Distortion((cu + f * du, cv + f * dv), (1.0 / f, 1.0 / f), (k1, k2, k3, p1, p2),
+                          (H[6], H[7], 1.0 + H[6] * du + H[7] * dv))
 
     def forward(self, params: np.ndarray, uv: np.ndarray, z: np.ndarray) -> np.ndarray:
         params = np.asarray(params, dtype=float)

@@ -30,8 +30,8 @@ from ..errors import DegenerateError
 from ..pairs import PointPairs, check_count, check_geometry
 from .affine import CHUNK
 from .base import Model, check_several_heights, check_state, height_groups
-from .lens import (DIST_NAMES, LENS_CHUNK, distortion_state, full_distortion, radial_undistort, split_params,
-                   undistort)
+from .lens import (DIST_NAMES, LENS_CHUNK, Distortion, DistortionDomain, distortion_state, full_distortion,
+                   radial_undistort, split_params, undistort)
 
 P_NAMES = [f"p{r}{c}" for r in (1, 2, 3) for c in (1, 2, 3, 4)][:11]
 
@@ -58,7 +58,7 @@ def solve_dlt3(pn: np.ndarray, Xn: np.ndarray, kind: str, pairs: PointPairs) -> 
     return p, float(cond)
 
 
-class _MultiHeight(Model):
+class _MultiHeight(DistortionDomain, Model):
 
     @classmethod
     def from_state(cls, params: Any, state: dict[str, Any]) -> "Model":
@@ -112,6 +112,16 @@ class _MultiHeight(Model):
         params = np.concatenate([P[:11], np.zeros(cls.n_dist)])
         return cls(params, state)
 
+    def distortion(self) -> Distortion:
+        """The pixels normalised by ``distortion_norm``, the distortion terms (none for
+        ``multiheight``), and the projection's horizon: ``l . (pu, pv, 1)`` with ``l`` the cross
+        product of the columns of robot x and y, scaled to 1 at the robot centroid's image."""
+        f, cu, cv = self.state["distortion_norm"]
+        P, dist = split_params(self.params, 11)
+        k1, k2, p1, p2 = full_distortion(dist)
+        line = horizon_line((P[0], P[4], P[8]), (P[1], P[5], P[9]), (P[3], P[7], 1.0))
+        return Distortion((cu, cv), (1.0 / f, 1.0 / f), (k1, k2, 0.0, p1, p2), line, radial_path=self.n_dist == 1)
+
     def forward(self, params: np.ndarray, uv: np.ndarray, z: np.ndarray) -> np.ndarray:
         # one vector and more than one chunk of points: numpy
         # chunks (Newton on one unknown per point when the lens is radial); up to one chunk (the
@@ -159,6 +169,21 @@ class _MultiHeight(Model):
         k = 1.0 / (s3 * (a11 * a22 - a12 * a21))
         return (b1 * a22 - a12 * b2) * k + cx, (a11 * b2 - a21 * b1) * k + cy
 
+
+
+def horizon_line(d1: Any, d2: Any, ref: Any) -> tuple[float, float, float] | None:
+    """The horizon of a projection whose image of robot point ``X`` is ``(q, 1) ~ d1 x + d2 y + ...``:
+    ``l = d1 x d2`` (``d1``, ``d2`` the camera-frame directions of robot x and y), scaled so that
+    ``l . ref = 1`` for the camera-frame point ``ref`` (3,) of the calibrated centre.  Then ``l . (q, 1)``
+    is the calibrated centre's depth over the depth of what pixel ``q`` sees on the robot plane
+    (``c / Z`` with ``c = l . X_cam`` the same for every point of the plane), negative behind the
+    camera.  None when the centre itself is on the horizon (a degenerate projection)."""
+    l = np.cross(np.asarray(d1, dtype=float), np.asarray(d2, dtype=float))
+    ref = np.asarray(ref, dtype=float)
+    q = l @ (ref / ref[2])
+    if not (np.isfinite(q) and abs(q) > 0):
+        return None
+    return tuple(float(v) for v in l / q)
 
 
 class MultiHeightModel(_MultiHeight):

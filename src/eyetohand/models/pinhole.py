@@ -52,8 +52,8 @@ from .. import numerics
 from ..errors import DegenerateError
 from ..pairs import PointPairs, check_count, check_geometry, check_image_size, image_norm
 from .base import Model, check_several_heights, check_state, height_groups, planar_state
-from .lens import split_params, undistort5
-from .multiheight import solve_dlt3
+from .lens import Distortion, DistortionDomain, split_params, undistort5
+from .multiheight import horizon_line, solve_dlt3
 
 #: points per chunk of the single-vector forward (its ~30 temporaries: about 2 MB)
 CHUNK = 1 << 13
@@ -89,7 +89,7 @@ def rodrigues(rx, ry, rz):
             [b * rx * rz - a * ry, b * ry * rz + a * rx, c + b * rz * rz]]
 
 
-class _Pinhole(Model):
+class _Pinhole(DistortionDomain, Model):
     """Shared code of the four pinhole kinds (class attributes say which)."""
 
     #: distortion terms estimated: 5 (k1, k2, k3, p1, p2) or 1 (k1)
@@ -296,6 +296,17 @@ class _Pinhole(Model):
         aspect = 1.0 + first[3] if self.free_aspect else 1.0
         dist = rest[:5] if self.n_dist == 5 else [rest[0], 0.0, 0.0, 0.0, 0.0]
         return [*first[:3], aspect, *dist, *rest[self.n_dist:]]
+
+    def distortion(self) -> Distortion:
+        """About the principal point ``c0 + s0 (cu, cv)``, in units of ``s0`` (``v`` also over the
+        aspect): k1, k2, k3, p1, p2, and the horizon of the working plane seen by the camera (the ray
+        meets the plane behind the camera beyond it)."""
+        s0, u0, v0 = self.state["distortion_norm"]
+        w, cu, cv, sy, k1, k2, k3, p1, p2, rx, ry, rz, tx, ty, a = self._unpack(self.params)
+        R = [[float(v) for v in row] for row in rodrigues(rx, ry, rz)]
+        line = horizon_line((R[0][0], R[1][0], w * R[2][0]), (R[0][1], R[1][1], w * R[2][1]), (tx, ty, a))
+        return Distortion((u0 + s0 * cu, v0 + s0 * cv), (1.0 / s0, 1.0 / (s0 * sy)), (k1, k2, k3, p1, p2), line,
+                          where="the principal point")
 
     def forward(self, params: np.ndarray, uv: np.ndarray, z: np.ndarray) -> np.ndarray:
         params = np.asarray(params, dtype=float)
