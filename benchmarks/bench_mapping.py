@@ -7,8 +7,10 @@ checks - then maps N random pixels of the image (multi-height models: at N rando
 For every model and size, in the same loop (alternating, so that load from other jobs hits
 both alike): our call and ``cv2.perspectiveTransform`` of the same pixels with the
 homography's pixel-to-robot matrix; medians of the repeats, wall-clock and CPU time; the
-ratio of the two throughputs; and the extra peak memory of one call (tracemalloc, which
-numpy reports its allocations to), beyond the (N, 3) output.
+ratio of the two throughputs; the extra peak memory of one call (tracemalloc, which
+numpy reports its allocations to), beyond the (N, 3) output; and the time of the call's
+domain check alone (``Model.domain_check``, the best of the repeats: what refusing pixels
+beyond a horizon or a lens's fold costs).
 
 The single-vector path is numpy, and OpenCV for the projective maps (there is no compiled
 path: the default install is what is measured).  For the lens model also ``cv2.undistortPoints`` (default 5
@@ -66,6 +68,17 @@ def _paired_times(ours, peer, repeats: int) -> dict[str, float]:
             t[key].append(time.perf_counter() - t0)
             t[key + "_cpu"].append(time.process_time() - c0)
     return {**{k: statistics.median(v) for k, v in t.items()}, **{k + "_best": min(v) for k, v in t.items()}}
+
+
+def _best_time(fn, repeats: int) -> float:
+    """Shortest wall-clock seconds of ``fn()`` over ``repeats`` calls (after one warm-up)."""
+    fn()
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t0)
+    return best
 
 
 def _extra_peak(fn) -> int:
@@ -210,7 +223,10 @@ def main(argv: list[str] | None = None) -> int:
                        "best_points_per_s": n / t["ours_best"], "best_opencv_points_per_s": n / t["peer_best"],
                        "ratio_to_opencv_best": t["peer_best"] / t["ours_best"],
                        "loadavg_1min": os.getloadavg()[0],
-                       "extra_peak_bytes": _extra_peak(ours)}
+                       "extra_peak_bytes": _extra_peak(ours),
+                       "domain_check_seconds": _best_time(
+                           lambda m=cal.model, uv=uv, zz=cal.model.heights_for(z, n): m.domain_check(uv, zz),
+                           reps)}
                 xyz = cal.map(uv[:2000], None if z is None else z[:2000])
                 truth = cell.backproject(uv[:2000], z[:2000] if z is not None else pairs.z[0])
                 row["check_rms_first_2000"] = float(np.sqrt(np.mean(np.sum((xyz - truth) ** 2, axis=1))))
@@ -222,7 +238,8 @@ def main(argv: list[str] | None = None) -> int:
                 results.append(row)
                 print(f"{kind:<17} {path:<8} N={n:>10,d} {n / t['ours'] / 1e6:8.1f} M points/s "
                       f"(OpenCV {n / t['peer'] / 1e6:6.1f}, ratio {row['ratio_to_opencv']:.2f}), "
-                      f"extra peak {row['extra_peak_bytes'] / 1e6:.2f} MB", flush=True)
+                      f"extra peak {row['extra_peak_bytes'] / 1e6:.2f} MB, "
+                      f"domain check {row['domain_check_seconds'] * 1e6:.1f} us", flush=True)
             del uv, z, src
 
     meta = {"python": platform.python_version(), "numpy": np.__version__, "opencv": cv2.__version__,
@@ -256,15 +273,18 @@ def report(meta: dict, results: list[dict], kinds: list[str], rep_rows: list[dic
              "Path *numpy*: numpy, and OpenCV for affine, similarity, homography and the lens models' "
              "homography. Extra peak: "
              "tracemalloc peak of one call "
-             "beyond the (N, 3) output.", "",
+             "beyond the (N, 3) output. Domain check: `Model.domain_check` alone, the best of the repeats "
+             "(part of the call's time).", "",
              "| model | path | N | M points/s (wall) | M points/CPU s | OpenCV M points/s | ours / OpenCV "
-             "| (best of repeats) | extra peak MB | target | check rms |",
-             "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- | ---: |"]
+             "| (best of repeats) | extra peak MB | domain check us | target | check rms |",
+             "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- | ---: |"]
     for r in results:
         lines.append(f"| {r['model']} | {r['path']} | {r['n_points']:,} | {r['points_per_s'] / 1e6:.1f} | "
                      f"{r['points_per_cpu_s'] / 1e6:.1f} | {r['opencv_points_per_s'] / 1e6:.1f} | "
                      f"{r['ratio_to_opencv']:.2f} | {r['ratio_to_opencv_best']:.2f} | "
-                     f"{r['extra_peak_bytes'] / 1e6:.2f} | {r['targets']} | "
+                     f"{r['extra_peak_bytes'] / 1e6:.2f} | "
+                     + (f"{r['domain_check_seconds'] * 1e6:.1f}" if "domain_check_seconds" in r else "-")
+                     + f" | {r['targets']} | "
                      f"{r['check_rms_first_2000']:.4f} |")
     lines += ["", "check rms: error of the mapping against the simulator's exact back-projection on the "
               "first 2000 points, robot units (models that cannot represent the wide-angle lens show their "

@@ -294,3 +294,19 @@ def test_the_check_is_the_corrected_models_base():
     with pytest.raises(MappingError, match="beyond the horizon of the homography"):
         cal.map(far[beyond])
     cal.map(far[1 - beyond])
+
+
+def test_the_check_takes_any_memory_layout_and_names_the_first_point():
+    m = get_model("homography").fit(homography_pairs())
+    lens = radial_lens(-0.2)
+    f, cu, cv = lens.state["distortion_norm"]
+    rng = np.random.default_rng(8)
+    for model, bad in ((m, np.array([0.0, -600.0])), (lens, np.array([cu + 2 * f, cv]))):
+        uv = rng.uniform(0, 300, (70_000, 2)) if model is m else rng.uniform([cu - 50, cv - 50], [cu + 50, cv + 50],
+                                                                            (70_000, 2))
+        uv[[40_000, 66_000]] = bad                                  # in the second and third blocks
+        z = np.zeros(len(uv))
+        for arr in (uv, np.asfortranarray(uv), uv[::-1][::-1], np.repeat(uv, 2, axis=0)[::2]):
+            got = model.domain_check(arr, z)
+            assert got is not None and got[0] == 40_000, got
+        assert model.domain_check(np.delete(uv, [40_000, 66_000], axis=0), z[:-2]) is None

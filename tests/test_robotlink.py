@@ -458,7 +458,10 @@ def test_a_pixel_beyond_the_horizon_is_refused(link, cals):
                                 "sees is not a point of the robot plane in front of the camera; it cannot be mapped")
     assert c.ask("MAPT hom -1e6 800") == "(-3,0,0,0,0)"
     xyz, inside = parse_ok(c.ask("MAP hom 1e150 800"))              # the near side, far out: a point
-    assert not inside and np.isfinite(xyz).all()
+    # (the numbers docs/robot-link.md shows, to a tolerance: an iterative fit's last digits vary)
+    assert not inside and np.allclose(xyz, [-30744.499661, -21148.164355, 167.4166], rtol=1e-7)
+    line = cal.model.matrix()[2]
+    assert -(line[1] * 800.0 + line[2]) / line[0] == pytest.approx(-487271, abs=1.0)   # its horizon at v = 800
     check_reply(c.ask("MAP hom -1e5 800"), cal, (-1e5, 800.0))
     assert c.ask("PING") == "PONG"
     c.close()

@@ -14,7 +14,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("map", help="map pixels to robot coordinates with a calibration",
                        description="Map pixels (CSV with u,v and optional z, rz, angle and id) to robot x,y,z. "
                                    "With rz (tool angle, degrees) the output is the position to command at that "
-                                   "angle (calibrations with a tool offset); with angle (an image angle, degrees "
+                                   "angle (calibrations with a tool offset, or with the target declared on the "
+                                   "rotation axis; others refuse an rz they cannot command); with angle (an image "
+                                   "angle, degrees "
                                    "from u toward v) the output adds robot_angle, its direction in the robot frame.")
     p.add_argument("calibration", help="calibration file from 'eyetohand calibrate'")
     p.add_argument("points", help="CSV with columns u,v (optional z, rz, angle, id), or an image of the target")

@@ -485,9 +485,9 @@ def horizon_why(kind: str) -> str:
 
 
 def complex_rows(uv: np.ndarray) -> np.ndarray:
-    """The pixels ``uv`` (N, 2) as N complex numbers ``u + i v`` (a view when ``uv`` is C-contiguous):
-    element-wise work on them runs over one contiguous array, several times faster than over the
-    rows of a 2-column array."""
+    """The pixels ``uv`` (N, 2) as N complex numbers ``u + i v`` (a view when ``uv`` is C-contiguous,
+    else a copy: give it a block): element-wise work on them runs over one contiguous array, several
+    times faster than over the rows of a 2-column array."""
     uv = np.ascontiguousarray(uv, dtype=float)
     return uv.view(np.complex128)[:, 0]
 
@@ -497,12 +497,11 @@ def first_at_or_below(uv: np.ndarray, line: Any, tol: float = HORIZON_TOL) -> in
     or None: the horizon check of a projective map whose denominator, scaled to 1 at the
     calibrated area's centre, is ``line . (u, v, 1)``.  Vectorised (a block of complex products
     and one minimum; the offending point is searched for only in a block that has one)."""
-    z = complex_rows(uv)
     a = complex(float(line[0]), -float(line[1]))        # Re((u + iv)(a0 - i a1)) = a0 u + a1 v
     lim = tol - float(line[2])
     with np.errstate(over="ignore", invalid="ignore"):          # 1e308 px: inf or nan, refused
-        for s in range(0, len(z), DOMAIN_BLOCK):
-            w = (z[s:s + DOMAIN_BLOCK] * a).real
+        for s in range(0, len(uv), DOMAIN_BLOCK):
+            w = (complex_rows(uv[s:s + DOMAIN_BLOCK]) * a).real
             if not w.min(initial=np.inf) > lim:
                 return s + int(np.argmax(~(w > lim)))
     return None
@@ -513,14 +512,13 @@ def first_at_or_beyond(uv: np.ndarray, centre: Any, scale: Any, radius: float) -
     (``scale`` one number or (sx, sy)).  Vectorised as :func:`first_at_or_below`."""
     if not math.isfinite(radius):
         return None
-    z = complex_rows(uv)
     c = complex(float(centre[0]), float(centre[1]))
     sx, sy = (float(scale), float(scale)) if np.ndim(scale) == 0 else (float(scale[0]), float(scale[1]))
     lim = (radius / sx) ** 2
     aspect = sy / sx
     with np.errstate(over="ignore", invalid="ignore"):          # 1e308 px: inf, refused
-        for s in range(0, len(z), DOMAIN_BLOCK):
-            d = z[s:s + DOMAIN_BLOCK] - c
+        for s in range(0, len(uv), DOMAIN_BLOCK):
+            d = complex_rows(uv[s:s + DOMAIN_BLOCK]) - c
             if aspect != 1.0:
                 d.imag *= aspect
             f = d.view(float)

@@ -448,9 +448,8 @@ class DistortionDomain:
             return None
         else:
             i = None
-            z = complex_rows(uv)
-            for s in range(0, len(z), DOMAIN_BLOCK):
-                blk = z[s:s + DOMAIN_BLOCK]
+            for s in range(0, len(uv), DOMAIN_BLOCK):
+                blk = complex_rows(uv[s:s + DOMAIN_BLOCK])
                 with np.errstate(all="ignore"):
                     x, y = undistort5((blk.real - cx) * sx, (blk.imag - cy) * sy, *dist.coefs)
                     w = l0 * x + l1 * y + l2

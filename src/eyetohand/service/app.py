@@ -125,7 +125,9 @@ class PointIn(BaseModel):
     z: Optional[Finite] = Field(None, description="robot height to map at (default: the calibration's working height)")
     rz: Optional[Finite] = Field(None, description="tool angle (degrees about robot +z) the robot will have there: "
                                  "the answer is the position to command at that angle (calibrations with a tool "
-                                 "offset; default: the reference angle)")
+                                 "offset; default: the reference angle; with the target declared on the axis, "
+                                 "the same position at any angle); a calibration that cannot command it (pairs "
+                                 "with no rz, or all at another angle) refuses it (422)")
     angle: Optional[Finite] = Field(None, description="an image angle at the pixel (degrees from u toward v): the "
                                     "answer adds robot_angle, its direction in the robot frame")
 
