@@ -327,10 +327,7 @@ def test_map_at_a_tool_angle_without_angles_shows_the_refusal(server, page):
     _ready(page, base)
     page.click("#load-paper")
     page.wait_for_selector("#pairs-status.ok")
-    page.select_option("#model", "homography")
-    page.select_option("#optimizer", "lsq")
-    page.click("#run")
-    page.wait_for_selector("#results-card:not([hidden])")
+    cid = _run(page, "homography", "lsq")
     assert page.get_attribute("#map-rz", "placeholder") == "none"
     assert page.locator("#sum-tool-angle").count() == 0
     page.fill("#map-u", "700")
@@ -340,7 +337,6 @@ def test_map_at_a_tool_angle_without_angles_shows_the_refusal(server, page):
     page.wait_for_selector("#map-status.error")
     assert page.text_content("#map-status") == "points[0]: " + angle_refusal(30.0, None)
     assert page.text_content("#map-x") == "–"
-    cid = page.text_content("#result-id").strip()
     cal = Calibration.from_dict(httpx.get(f"{base}/api/calibrations/{cid}").json())
     try:
         cal.map([-1e6, 800.0])
@@ -355,12 +351,9 @@ def test_map_at_a_tool_angle_without_angles_shows_the_refusal(server, page):
     assert "beyond the horizon of the homography" in why
     # the explicit choice: the target on the rotation axis
     page.check("#on-axis")
-    page.click("#run")
-    page.wait_for_function("(old) => document.querySelector('#result-id').textContent.trim() !== old", arg=cid)
-    page.wait_for_selector("#sum-tool-angle")
+    axis_id = _run(page, "homography", "lsq")
     assert page.text_content("#sum-tool-angle").startswith("the target was declared on the rotation axis")
     assert page.get_attribute("#map-rz", "placeholder") == "any"
-    axis_id = page.text_content("#result-id").strip()
     axis = Calibration.from_dict(httpx.get(f"{base}/api/calibrations/{axis_id}").json())
     assert axis.target_on_axis
     page.fill("#map-u", "700")
