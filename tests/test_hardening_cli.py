@@ -875,6 +875,16 @@ def test_map_refuses_a_pixel_the_model_cannot_map(tmp_path, capsys):
     out.write_text("precious")
     refused(capsys, ["map", cfile, pts, "-o", out], "pts.csv line 3: " + exc.value.reason, tmp_path)
     assert out.read_text() == "precious"
+    # a map defined everywhere can still overflow far out (a cubic at u = 1e150): refused as not finite
+    poly = eh.calibrate(pairs, model="poly3", outliers="none")
+    with np.errstate(all="ignore"):
+        assert not np.isfinite(poly.map([[1e150, 800.0]])).all()
+    poly.save(cfile)
+    pts.write_text("id,u,v\na,700,800\nb,1e150,800\n")
+    refused(capsys, ["map", cfile, pts, "-o", out],
+            "pts.csv line 3: pixel (1e+150, 800) maps to a position that is not finite (far outside the calibrated "
+            "area, where the model has no answer); it cannot be mapped", tmp_path)
+    assert out.read_text() == "precious"
 
 
 @pytest.mark.parametrize("flag", ["--csv", "--plot", "--history"])

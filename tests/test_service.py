@@ -704,3 +704,11 @@ def test_map_refuses_a_pixel_beyond_the_homographys_horizon(client, paper_record
     # a pixel far out on its near side maps, flagged outside the calibrated area
     r = client.post(f"/api/calibrations/{cid}/map", json={"points": [{"u": -1e5, "v": 800.0}]})
     assert r.status_code == 200 and r.json()["points"][0]["inside"] is False
+
+
+def test_map_refuses_a_position_that_is_not_finite(client, paper_records):
+    """Inside its domain a map can still overflow far out (a cubic polynomial at u = 1e150)."""
+    cid = post_cal(client, paper_records, model="poly3", outliers="none")["id"]
+    r = client.post(f"/api/calibrations/{cid}/map", json={"points": [{"u": 700.0, "v": 800.0}, {"u": 1e150, "v": 800.0}]})
+    assert r.status_code == 422 and r.json()["detail"] == ("points[1] maps to a position that is not finite (the "
+                                                           "calibration is singular there); it cannot be mapped")
