@@ -430,7 +430,11 @@ def evaluate(positions: Any, model: str, corners: Any, cell: Any = None, units: 
             raise DegenerateError(f"these {len(xyz)} positions cannot determine model {kind!r}: {exc}") from None
         if first is None:
             first = (fitted, pairs)
-        got = fitted(uv_area, z_arg)[:, :2]
+        # the fitted formula over the whole area, as the simulation's error measure: a poor plan's
+        # model may not even cover the area (a lens fitted to a few middle points is not verified
+        # to undistort its corners, and a map call refuses them); the error there is the raw
+        # formula's, as before the domain check (tests/test_plan.py: far above a good plan's)
+        got = fitted.forward(fitted.params, uv_area, fitted.heights_for(z_arg, len(uv_area)))[:, :2]
         errs.append(np.linalg.norm(got - area[:, :2] * to_cell, axis=1) * cscale)
     errs = np.array(errs)
     fitted, pairs = first
