@@ -841,8 +841,33 @@ def test_one_tool_angle_is_written_as_the_only_angle(tmp_path):
     uv = cal.pairs.uv[:3]
     np.testing.assert_allclose(table.map(uv, 30.0), cal.map(uv, rz=30.0), rtol=0,
                                atol=float(table.header["interpolation_error_max"]) + 1e-9)
-    with pytest.raises(eh.MappingError, match="holds at the tool angle rz = 30 only"):
+    # the package's table reader refuses as Calibration.map does, with the same sentence
+    with pytest.raises(eh.MappingError) as exc:
+        cal.map(uv, rz=90.0)
+    with pytest.raises(eh.MappingError) as got:
         table.map(uv, 90.0)
-    export(fitted("homography", "one"), "lut", tmp_path / "b.csv", step=40)
-    with pytest.raises(eh.MappingError, match="no tool offset and no tool angle"):
+    assert str(got.value) == str(exc.value)
+    plain = fitted("homography", "one")
+    export(plain, "lut", tmp_path / "b.csv", step=40)
+    with pytest.raises(eh.MappingError) as exc:
+        plain.map(uv, rz=90.0)
+    with pytest.raises(eh.MappingError) as got:
         read_lut(tmp_path / "b.csv").map(uv, 90.0)
+    assert str(got.value) == str(exc.value) and "its pairs have no tool angle" in str(got.value)
+
+
+def test_a_target_declared_on_the_axis_exports_a_zero_offset(tmp_path):
+    """calibrate(target_on_axis=True): every format carries the zero offset, and the package's table
+    reader gives the same position at any rz, as Calibration.map does."""
+    cal = eh.calibrate(eh.datasets.paper().calibration, model="homography", target_on_axis=True)
+    uv = cal.pairs.uv[:4]
+    export(cal, "opencv", tmp_path / "a.yml")
+    fs = cv2.FileStorage(str(tmp_path / "a.yml"), cv2.FILE_STORAGE_READ)
+    assert np.array_equal(fs.getNode("tool_offset").mat().ravel(), [0.0, 0.0])
+    export(cal, "json", tmp_path / "a.json")
+    assert json.loads((tmp_path / "a.json").read_text())["tool_offset"] == [0.0, 0.0]
+    export(cal, "lut", tmp_path / "a.csv", step=40)
+    table = read_lut(tmp_path / "a.csv")
+    tol = float(table.header["interpolation_error_max"]) + 1e-9
+    for rz in (0.0, 30.0, -135.0):
+        np.testing.assert_allclose(table.map(uv, rz), cal.map(uv, rz=rz), rtol=0, atol=tol)

@@ -715,3 +715,61 @@ def test_export_endpoint_and_the_choice_restricted_to_opencv(client, tmp_path):
                           ({"exportable": "opencv", "model": "poly2"}, "cannot express model 'poly2' exactly")):
         r = client.post("/api/jobs", json={"pairs": pairs.to_records(), **body})
         assert r.status_code == 422 and message in r.json()["detail"], r.text
+
+
+# --------------------------------------------------------------------------- tool angles and the map's domain
+def test_map_with_rz_on_a_calibration_without_angles_is_refused(client, paper_records):
+    """The paper pairs have no rz: /map with rz = 30 answered the reference angle's position (200);
+    now 422 with the library's sentence, for the calibration's map and its cell's."""
+    from eyetohand.rotation import angle_refusal
+    assert client.post("/api/cells", json={"name": "no-angles"}).status_code == 201
+    cid = post_cal(client, paper_records, model="homography", cell="no-angles")["id"]
+    pts = [{"u": 700.0, "v": 800.0, "rz": 0.0}, {"u": 650.0, "v": 900.0, "rz": 30.0}]
+    for path in (f"/api/calibrations/{cid}/map", "/api/cells/no-angles/map"):
+        r = client.post(path, json={"points": [{"u": 700.0, "v": 800.0, "rz": 30.0}]})
+        assert r.status_code == 422 and r.json()["detail"] == "points[0]: " + angle_refusal(30.0, None), r.text
+        r = client.post(path, json={"points": pts})
+        assert r.status_code == 422 and r.json()["detail"] == "points[0]: " + angle_refusal(0.0, None)
+        assert client.post(path, json={"points": [{"u": 700.0, "v": 800.0}]}).status_code == 200
+
+
+def test_target_on_axis_through_the_service(client, paper_records):
+    r = client.post("/api/calibrations", json={"pairs": paper_records, "model": "homography", "target_on_axis": True})
+    assert r.status_code == 201, r.text
+    view = r.json()
+    assert view["target_on_axis"] is True and view["tool_angle"].startswith("tool angle: the target was declared")
+    cid = view["id"]
+    cal = Calibration.from_dict(client.get(f"/api/calibrations/{cid}").json())
+    assert cal.target_on_axis
+    a = client.post(f"/api/calibrations/{cid}/map", json={"points": [{"u": 700.0, "v": 800.0, "rz": 30.0}]}).json()
+    b = client.post(f"/api/calibrations/{cid}/map", json={"points": [{"u": 700.0, "v": 800.0}]}).json()
+    assert a == b and a["points"][0]["x"] == cal.map([700.0, 800.0])[0]
+    # refused at once with pairs whose tool angles estimate the offset (not in a job that fails later)
+    from eyetohand.simulate import CELLS
+    rot, _ = CELLS["paper-like"]().rotation_pairs(offset=(20.0, -7.0), n_poses=5, seed=1)
+    for path in ("/api/calibrations", "/api/jobs"):
+        r = client.post(path, json={"pairs": rot.to_records(), "target_on_axis": True})
+        assert r.status_code == 422 and "the pairs hold poses at 6 tool angles" in r.json()["detail"], r.text
+    plain = client.post("/api/calibrations", json={"pairs": paper_records, "model": "homography"}).json()
+    assert plain["target_on_axis"] is False and plain["tool_angle"] is None
+
+
+def test_map_refuses_a_pixel_beyond_the_homographys_horizon(client, paper_records):
+    cid = post_cal(client, paper_records, model="homography")["id"]
+    cal = Calibration.from_dict(client.get(f"/api/calibrations/{cid}").json())
+    with pytest.raises(eyetohand.errors.MappingError) as exc:
+        cal.map([-1e6, 800.0])
+    r = client.post(f"/api/calibrations/{cid}/map", json={"points": [{"u": 700.0, "v": 800.0}, {"u": -1e6, "v": 800.0}]})
+    assert r.status_code == 422 and r.json()["detail"] == "points[1]: " + exc.value.reason
+    assert "beyond the horizon of the homography" in exc.value.reason
+    # a pixel far out on its near side maps, flagged outside the calibrated area
+    r = client.post(f"/api/calibrations/{cid}/map", json={"points": [{"u": -1e5, "v": 800.0}]})
+    assert r.status_code == 200 and r.json()["points"][0]["inside"] is False
+
+
+def test_map_refuses_a_position_that_is_not_finite(client, paper_records):
+    """Inside its domain a map can still overflow far out (a cubic polynomial at u = 1e150)."""
+    cid = post_cal(client, paper_records, model="poly3", outliers="none")["id"]
+    r = client.post(f"/api/calibrations/{cid}/map", json={"points": [{"u": 700.0, "v": 800.0}, {"u": 1e150, "v": 800.0}]})
+    assert r.status_code == 422 and r.json()["detail"] == ("points[1] maps to a position that is not finite (the "
+                                                           "calibration is singular there); it cannot be mapped")

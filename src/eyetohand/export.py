@@ -52,7 +52,7 @@ import numpy as np
 from .errors import InputError, MappingError
 from .io import read_input_text
 from .models.forms import EXPORT_FORMATS, JSON, LUT, OPENCV, refusal
-from .rotation import ToolOffset, single_angle_map_check
+from .rotation import ToolOffset, angle_refusal, other_angle
 from .version import __version__
 
 PIXEL_CONVENTION = ("pixel (u, v): (0, 0) is the centre of the top-left pixel, u to the right (columns), "
@@ -112,6 +112,9 @@ class Tool:
         to = cal.tool_offset
         if to is not None:
             return cls(np.asarray(to.offset, dtype=float).copy(), float(to.rz_ref))
+        if cal.target_on_axis:
+            # declared on the rotation axis: a zero offset, the same position at any angle
+            return cls(np.zeros(2), 0.0 if cal.tool_angle is None else float(cal.tool_angle))
         return cls(angle=cal.tool_angle)
 
     def command(self, xyz: np.ndarray, rz: Any = None) -> np.ndarray:
@@ -120,10 +123,13 @@ class Tool:
         table reader; as ``Calibration.map``, another angle than a one-angle table's is refused)."""
         if self.offset is not None:
             return ToolOffset(self.offset, np.zeros((2, 2)), self.rz_ref, []).command(xyz, rz)
-        if rz is not None and self.angle is None:
-            raise MappingError("this table holds no tool offset and no tool angle: it cannot say where to command "
-                               "at a tool angle; map without rz")
-        single_angle_map_check(self.angle, rz)
+        if rz is None:
+            return xyz
+        flat = np.atleast_1d(np.asarray(rz, dtype=float))
+        i = 0 if self.angle is None else other_angle(flat, self.angle)
+        if i is not None and flat.size:
+            angles = None if self.angle is None else [self.angle]
+            raise MappingError(f"point {i}: " + angle_refusal(float(flat[min(i, flat.size - 1)]), angles))
         return xyz
 
     def words(self, units: str) -> str:

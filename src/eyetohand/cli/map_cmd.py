@@ -14,7 +14,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("map", help="map pixels to robot coordinates with a calibration",
                        description="Map pixels (CSV with u,v and optional z, rz, angle and id) to robot x,y,z. "
                                    "With rz (tool angle, degrees) the output is the position to command at that "
-                                   "angle (calibrations with a tool offset); with angle (an image angle, degrees "
+                                   "angle (calibrations with a tool offset, or with the target declared on the "
+                                   "rotation axis; others refuse an rz they cannot command); with angle (an image "
+                                   "angle, degrees "
                                    "from u toward v) the output adds robot_angle, its direction in the robot frame.")
     p.add_argument("calibration", help="calibration file from 'eyetohand calibrate'")
     p.add_argument("points", help="CSV with columns u,v (optional z, rz, angle, id), or an image of the target")
@@ -62,12 +64,15 @@ def run(args: argparse.Namespace) -> int:
     from pathlib import Path
     if Path(args.points).suffix.lower() in IMAGE_EXTENSIONS:
         return map_image(cal, args)
+    from ..errors import MappingError
     ids, uv, extra, lines = read_points(args.points)
     z, rz, angle = extra.get("z"), extra.get("rz"), extra.get("angle")
-    xyz = cal.map(uv, z, rz=rz)
+    try:
+        xyz = cal.map(uv, z, rz=rz)
+    except MappingError as exc:     # a tool angle it cannot command, a pixel beyond the model's domain
+        raise exc.named(lambda i: f"{Path(args.points).name} line {lines[i]}") from None
     if not np.isfinite(xyz).all():
         # (a lens model's undistortion has no answer far outside the image: nan was written, exit 0)
-        from ..errors import MappingError
         i = int(np.argwhere(~np.isfinite(xyz))[0, 0])
         raise MappingError(f"{Path(args.points).name} line {lines[i]}: pixel ({uv[i, 0]:g}, {uv[i, 1]:g}) maps to a "
                            "position that is not finite (far outside the calibrated area, where the model has no "
@@ -107,7 +112,11 @@ def map_image(cal, args: argparse.Namespace) -> int:
     if not det.ok:
         raise DetectionError(f"{name}: {det.status}" + (f" ({det.message})" if det.message else ""))
     uv = np.array([[det.u, det.v]])
-    xyz = cal.map(uv)[0]
+    from ..errors import MappingError
+    try:
+        xyz = cal.map(uv)[0]
+    except MappingError as exc:
+        raise exc.named(name) from None
     inside = cal.inside(uv)
     warn_outside(inside)
     from ..formatting import csv_decimals, length_decimals

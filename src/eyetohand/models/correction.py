@@ -446,6 +446,10 @@ class CorrectedModel(Model):
                            "y = y + sum_j wy_j*k_j; z unchanged")
         return out
 
+    def domain_check(self, uv: np.ndarray, z: np.ndarray) -> tuple[int, str] | None:
+        """The base model's domain (the correction is defined everywhere)."""
+        return self.base_model.domain_check(uv, z)
+
     def forward(self, params: np.ndarray, uv: np.ndarray, z: np.ndarray) -> np.ndarray:
         out = self.base_model.forward(params, uv, z)
         if not self._eval.none:
