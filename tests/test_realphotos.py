@@ -233,3 +233,37 @@ def test_summary_by_hand():
     assert r["rejections"]["auto"] == {"sets": 1, "pairs": 2}
     assert r["warning_sets"] == 2 and r["outside"]["n_out"] == 4 and r["n_check"] == 30
 
+
+# --------------------------------------------------------------------------- the docs
+
+def test_the_docs_table_is_the_benchmarks_last_run():
+    """docs/accuracy.md's real-photo table against benchmarks/results/realphotos.json, number by
+    number with the rounding of the printed digits as tolerance (an iterative fit's last digits
+    differ between machines; habit 20)."""
+    import json
+    from pathlib import Path
+    root = Path(__file__).resolve().parents[1]
+    text = (root / "docs" / "accuracy.md").read_text(encoding="utf-8")
+    m = re.search(r"<!-- realphotos-table: begin[^\n]*-->\n\n(.*?)\n\n<!-- realphotos-table: end -->", text, re.S)
+    assert m, "docs/accuracy.md: no real-photo table between the markers"
+    summary = {(r["camera"], r["n"]): r for r in
+               json.loads((root / "benchmarks" / "results" / "realphotos.json").read_text(encoding="utf-8"))["summary"]}
+    lines = [l for l in m.group(1).splitlines() if l.startswith("| ") and "---" not in l]
+    head = [c.strip() for c in lines[0].strip("|").split("|")]
+    assert head[4:] == [c.name for c in br.CONTENDERS]
+    seen = set()
+    for line in lines[1:]:
+        cells = [c.strip() for c in line.strip("|").split("|")]
+        key = (cells[0].strip("*"), int(cells[1]))
+        r = summary[key]
+        seen.add(key)
+        assert int(cells[2]) == r["sets"]
+        assert abs(float(cells[3]) - r["ref_rms_median"]) <= 6e-5
+        for name, cell in zip(head[4:], cells[4:]):
+            if r["geomean"][name] is None:
+                assert cell == "-"
+                continue
+            g, w = map(float, re.match(r"([\d.]+) \(([\d.]+)\)", cell).groups())
+            assert abs(g - r["geomean"][name]) <= 0.006 and abs(w - r["worst"][name]) <= 0.006, (key, name)
+    want = {k for k in summary if k[0] == "all" or k[1] in br.DOCS_PAIRS}
+    assert seen == want, "the docs table must show every camera at 9 and 15 pairs and all cameras at each count"
