@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 export OPENBLAS_NUM_THREADS := 1
 
-.PHONY: demo test bench clean install install-dev
+.PHONY: demo test test-quick bench clean install install-dev
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -29,6 +29,11 @@ test: $(VENV)/.installed-dev
 	bash scripts/ensure-chromium.sh
 	bash scripts/ensure-postgres.sh
 	$(BIN)/python -m pytest
+
+# the edit-test loop: the suite without the documents' runs, the browser, PostgreSQL and the slow tests
+# (the markers in pyproject.toml); CI runs make test
+test-quick: $(VENV)/.installed-dev
+	$(BIN)/python -m pytest -q -m "not (docs or slow or browser or postgres)"
 
 bench: $(VENV)/.installed-dev
 	$(BIN)/python -m benchmarks

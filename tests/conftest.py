@@ -95,6 +95,14 @@ def db_url(request, tmp_path):
     return pg.new_database()
 
 
+def pytest_collection_modifyitems(config, items):
+    """Mark the tests that use the PostgreSQL server (directly, or as db_url's second half) ``postgres``."""
+    for item in items:
+        params = getattr(getattr(item, "callspec", None), "params", {})
+        if params.get("db_url") == "postgresql" or ("postgres" in item.fixturenames and "db_url" not in params):
+            item.add_marker(pytest.mark.postgres)
+
+
 def pytest_terminal_summary(terminalreporter, exitstatus, config):
     why = _PG_STATE["why"]
     if why is not None:

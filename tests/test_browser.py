@@ -22,6 +22,8 @@ import pytest
 from eyetohand import Calibration
 from eyetohand.service import create_app
 
+pytestmark = pytest.mark.browser      # headless Chromium: not in make test-quick
+
 CHROMIUM = "/usr/bin/chromium"
 ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
         "--disable-background-networking", "--disable-component-update", "--disable-sync"]

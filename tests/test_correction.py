@@ -104,6 +104,7 @@ def test_strong_lens_corrected_by_factor():
         assert rms(h(chk.uv) - chk.xyz) > 10 * rms(c(chk.uv) - chk.xyz), seed
 
 
+@pytest.mark.slow
 def test_pure_noise_not_chosen_and_correction_collapses():
     """An exact homography (no lens) plus robot noise: nothing to correct.  The model choice never
     takes a corrected candidate (10 seeds); fitted by name, the correction's own leave-one-out

@@ -206,6 +206,7 @@ def test_circle_at_the_strip_end_at_every_angle(angle):
     assert max(err) <= 0.25
 
 
+@pytest.mark.slow
 def test_circle_at_the_strip_end_random():
     """40 renders of strip_end_scene (any angle, radius 7-30, blur 0.5-2, noise 0-8, gradient,
     vignetting, textured conveyor): all found, centre rms <= 0.08 px."""

@@ -816,6 +816,7 @@ def test_simulate_sizes_and_values_are_bounded(tmp_path, capsys, args, fragment)
     assert not (tmp_path / "sim").exists()
 
 
+@pytest.mark.slow
 def test_simulate_at_the_row_limit_reads_back(tmp_path, capsys):
     assert main(["simulate", "-o", str(tmp_path / "sim"), "--cell", "two-heights", "--n", "50000", "--n-check", "1"]) == 0
     pairs = eh.load_pairs(tmp_path / "sim" / "calibration.csv")

@@ -306,6 +306,7 @@ def test_compare_cache_is_bounded_and_runs_under_the_job_limit(data_dir, records
 
 # --------------------------------------------------------------------------- 12: heavy work off the loop
 
+@pytest.mark.slow
 def test_large_map_requests_run_off_the_event_loop(client, records, monkeypatch):
     cid = client.post("/api/calibrations", json=body(records)).json()["id"]
     on_loop = []
@@ -501,6 +502,7 @@ def test_a_job_running_when_the_service_stops_is_interrupted_after_a_restart(dat
         assert c3.get(f"/api/jobs/{done}").json()["result"] == result
 
 
+@pytest.mark.slow
 def test_kill_9_then_restart_reports_the_job_interrupted(tmp_path, records):
     data = tmp_path / "cal"
 

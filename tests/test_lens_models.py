@@ -115,6 +115,7 @@ def test_pinhole_aspect_recovers_non_square_pixels():
     assert max(abs(x) for x in a) < 1e-3, a
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind", ["pinhole", "lens-free"])
 def test_strong_wide_angle_near_oracle_and_centre_recovered(kind):
     cell = strong_cell()

@@ -255,6 +255,7 @@ def test_heights_for_returns_the_heights(fitted, kind):
         assert zz.shape == (10**7,) and zz.strides == (0,) and (zz[:3] == m.state["z0"]).all()
 
 
+@pytest.mark.slow
 def test_checks_allocate_no_full_size_temporaries(fitted, path):
     """``model(uv)`` on 1e6 points allocates little beyond the (N, 3) output (numpy reports its
     allocations to tracemalloc)."""

@@ -105,6 +105,7 @@ def test_exact_recovery_from_noiseless_pairs(kind):
     assert np.abs(m(cuv, z) - cxyz).max() < EXACT_TOL
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind", KINDS)
 def test_noise_level_matches_injected_noise(kind):
     """sum of squared residuals / (2N - D) estimates the injected variance (robot-space noise)."""

@@ -125,6 +125,7 @@ def test_bad_arguments_write_nothing(tmp_path):
     assert not (tmp_path / "x").exists()
 
 
+@pytest.mark.slow
 def test_cli(tmp_path, capsys):
     out = tmp_path / "res"
     assert main(["paper", "--out", str(out), "--seed", "0"]) == 0

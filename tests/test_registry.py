@@ -202,6 +202,7 @@ def _worker(url: str, cell: str, n: int) -> subprocess.Popen:
                             env={**os.environ, "OPENBLAS_NUM_THREADS": "1"})
 
 
+@pytest.mark.slow
 def test_two_processes_add_and_activate_at_once(reg, db_url):
     reg.create_cell("shared")
     procs = [_worker(db_url, "shared", 25) for _ in range(2)]
@@ -216,6 +217,7 @@ def test_two_processes_add_and_activate_at_once(reg, db_url):
     assert len(actors) == 2                                         # both processes' versions are there
 
 
+@pytest.mark.slow
 def test_a_process_killed_mid_write_leaves_the_registry_consistent(reg, db_url):
     reg.create_cell("victim")
     for round_ in range(3):
@@ -585,6 +587,7 @@ def _call(port: int, method: str, path: str, payload=None, raw: str | None = Non
     return r.status, (json.loads(data) if data else None)
 
 
+@pytest.mark.slow
 def test_two_serve_processes_on_one_database(db_url, tmp_path, paper_cal):
     ttl = 0.3
     a, pa = _serve(db_url, tmp_path / "a", "--cache-ttl", str(ttl))
@@ -616,6 +619,7 @@ def test_two_serve_processes_on_one_database(db_url, tmp_path, paper_cal):
             p.wait(10)
 
 
+@pytest.mark.slow
 def test_a_job_of_a_killed_server_is_interrupted_not_404(db_url, tmp_path):
     recs = eyetohand.datasets.paper().calibration.to_records()
     body = {"pairs": recs, "model": "paper", "optimizer": "pso", "seed": 0,

@@ -314,6 +314,7 @@ def test_long_lines(link, cals):
     c.close()
 
 
+@pytest.mark.slow
 def test_many_requests_on_one_connection(link, cals):
     cal = cals["rot"]
     uv = np.random.default_rng(11).uniform([0, 0], [1280, 1024], size=(2000, 2))
@@ -462,6 +463,7 @@ def test_requests_mapped_together_give_each_its_own_answer(link, cals):
     assert refused >= 1
 
 
+@pytest.mark.slow
 def test_concurrent_clients_on_several_calibrations(link, cals):
     keys = ["line-3-pick", "rot", "metres", "rot"]
     failures = []
@@ -564,6 +566,7 @@ def _stop(proc) -> str:
     return out.decode(errors="replace")
 
 
+@pytest.mark.slow
 def test_serve_robot_port_answers_as_the_http_map(tmp_path):
     proc, port, rport = _start(tmp_path)
     try:
@@ -644,6 +647,7 @@ def test_serve_with_a_token_needs_auth_on_the_robot_port(tmp_path):
         _stop(proc)
 
 
+@pytest.mark.slow
 def test_serve_robot_port_in_use(tmp_path):
     busy = socket.socket()
     busy.bind(("127.0.0.1", 0))

@@ -60,6 +60,7 @@ def test_affine_outliers_on_an_affine_truth():
         assert sorted(int(x.id) for x in rep.rejected) == sorted(bad.tolist())
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind, cell_fn, n_seeds, allowed", [
     ("homography", _flat, 100, 2),
     ("lens", lambda: CELLS["outliers"](), 40, 1),
@@ -207,6 +208,7 @@ def _cli(*args, cwd):
     return subprocess.run([sys.executable, "-m", "eyetohand.cli", *args], capture_output=True, text=True, cwd=cwd)
 
 
+@pytest.mark.slow
 def test_cli_outliers_and_map_inside(tmp_path):
     cell = CELLS["outliers"]()
     pairs, info = cell.calibration_pairs(seed=3)
@@ -241,6 +243,7 @@ def test_model_misfit_is_not_called_outliers():
     assert sorted(r.id for r in rep.rejected) == sorted(info["outlier_ids"])
 
 
+@pytest.mark.slow
 def test_strong_lens_keeps_an_edge_column():
     """Under a strong lens the homography sampler's consensus leaves out a whole edge column at
     times; the lens model fitted without it extrapolates to it badly, so re-deciding from that set
@@ -262,6 +265,7 @@ def test_strong_lens_keeps_an_edge_column():
     assert flagged <= 1
 
 
+@pytest.mark.slow
 def test_strong_lens_outliers_found_exactly():
     """Under the strong lens a homography misfits the corners by as much as a mis-detection (30 px),
     so its least median of squares was sampled on the raw pixels and its consensus kept planted
@@ -293,6 +297,7 @@ def test_lens_rejections_confirmed_by_the_pinhole():
             assert "reference model 'pinhole'" in rep.note
 
 
+@pytest.mark.slow
 def test_a_far_worse_reference_does_not_veto_a_few_rejections():
     """Scenes of the independent generator (benchmarks/bench_heldout.py): under a strong lens the
     ``lens`` reference, with the planted error it would keep, has a noise estimate 80x the pinhole's;

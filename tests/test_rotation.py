@@ -68,6 +68,7 @@ def test_rotation_keeps_outlier_rejection():
     assert rms < 0.05
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name,offset,arc,shift", [
     ("paper-like", (15.0, 5.0), 120.0, (16.0, -12.0)),
     ("mirrored", (25.0, -8.0), 120.0, (-14.0, 10.0)),

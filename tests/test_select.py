@@ -237,6 +237,7 @@ def test_calibrate_auto_is_default_and_stores_selection(tmp_path, capsys):
     assert eh.Calibration.load(tmp_path / "c.json").model.kind == sel["chosen"]
 
 
+@pytest.mark.slow
 def test_batched_gauss_newton_folds_equal_per_fold_least_squares(monkeypatch):
     import eyetohand.select as S
     if "lsq" not in eh.OPTIMIZERS or "lens" not in eh.MODELS:

@@ -289,6 +289,7 @@ def test_bad_choices_and_geometry(client, paper_records):
     assert err(seed="zero") == "seed is not a number ('zero')"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("body, status, message", [
     (b'{"points": [{"u": 1, "v": ', 400, "malformed JSON"),
     (b'{"points": []}', 422, "points is empty"),

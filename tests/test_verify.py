@@ -476,6 +476,7 @@ def test_service_verify_errors(client, cell):
 
 # --------------------------------------------------------------------------- the page (headless Chromium)
 
+@pytest.mark.browser
 def test_page_verify_panel(tmp_path, cell):
     """Open a stored calibration, upload fresh pairs in the Verify panel: the page shows the API's
     verdict, rms, diagnosis and one row per pair."""

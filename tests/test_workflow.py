@@ -80,6 +80,7 @@ def test_folder_to_calibration(tmp_path, capsys):
         assert xyz[1] == pytest.approx(np.linspace(60, 190, 3)[k // 4])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("polarity", ["bright", "auto"])
 def test_folder_to_calibration_bright_circles(tmp_path, capsys, polarity):
     """`calibrate --images --polarity bright|auto` on bright circles on a dark strip: the same
@@ -215,6 +216,7 @@ def test_list_images(tmp_path):
     assert image_key("C:\\shots\\a.png") == "a.png" and image_key(" x/y/b.png ") == "b.png"
 
 
+@pytest.mark.slow
 def test_virtual_cell_images_to_calibration(tmp_path, capsys):
     """Images rendered where eyetohand.simulate's paper-like cell projects the robot positions:
     the calibration from the detected centres maps check points as well as the detection noise allows."""
