@@ -2,13 +2,15 @@
 
 ``tests/test_docs.py`` runs every document through :func:`run_document`; a maintainer regenerates a
 document's outputs with ``python -m tests.docrun --update docs/workflow.md`` and reviews the diff (the tests
-never update).  ``python -m tests.docrun --list`` shows which blocks are run and which are not, and why.
+never update).  ``python -m tests.docrun --list`` shows, block by block, what is run.
 
 Which blocks are run
 --------------------
 A document's fenced blocks (three backquotes) run in order, in one empty temporary folder per document, so
 later blocks use the files earlier ones made.  The folder holds a link ``src`` to the repository's ``src``
-(the README's commands are given from the repository's folder).  A block is run when it is one of:
+(the README's commands are given from the repository's folder); commands find this Python's ``bin``
+first on ``PATH`` (``eyetohand``, ``python``), with ``OPENBLAS_NUM_THREADS=1``, no ``EYETOHAND_*``
+variables, and a default data folder inside the folder.  A block is run when it is one of:
 
 * a **shell session**: it has a line that starts with ``$ ``.  Each ``$ `` line is a command run by
   ``bash`` (``set -o pipefail``; a line ending in ``\\`` continues on the next); the lines up to the next
@@ -39,11 +41,12 @@ the document's options for the blocks after it.  Keys:
   last bits differ between CPUs and BLAS builds); ``atol=A``: by ``A`` absolute (numbers at the level of
   rounding noise, ``4.6e-18``).
 * ``vary=TEXT`` (repeatable; for the block and the ones after it): ``TEXT`` in the document stands for
-  a value that differs from run to run (a creation time, a calibration id or key).  In an output it matches any text of its shape (the same
-  characters, each letter or digit standing for any letter or digit); the value printed there replaces
-  ``TEXT`` in the later commands, requests and outputs of the document, which must then show the same.
-* ``port=N`` (repeatable, document options): the TCP port ``N`` in commands is replaced by a free port
-  (and that port by ``N`` in outputs), so that runs in parallel do not collide.
+  a value that differs from run to run (a creation time, a calibration id or key).  In an output it
+  matches any text of its shape (the same characters, each letter or digit standing for any letter or
+  digit); the value printed there replaces ``TEXT`` in the later commands, requests and outputs of the
+  document, which must then show the same.
+* ``port=N`` (repeatable; for the block and the ones after it): the TCP port ``N`` in commands is
+  replaced by a free port (and that port by ``N`` in outputs), so that runs in parallel do not collide.
 * ``file=NAME``: the block is the file ``NAME`` (above).
 
 Numbers
@@ -57,8 +60,8 @@ or by the block's ``rtol`` / ``atol`` when larger.
 from __future__ import annotations
 
 import argparse
-import math
 import dataclasses
+import math
 import os
 import re
 import shlex
@@ -240,10 +243,9 @@ def parse_document(doc: str, text: str | None = None) -> list[Block]:
         if m:
             opts = parse_marker(m.group(1), f"{doc} line {i + 1}")
             if not (i + 1 < len(lines) and lines[i + 1].startswith("```")):
-                doc_opts = doc_opts.merged(opts)
-                doc_opts.file = None
                 if opts.file:
                     raise DocError(f"{doc} line {i + 1}: file= belongs just above a block's opening fence")
+                doc_opts = doc_opts.merged(opts)
             i += 1
             continue
         if lines[i].startswith("```"):
@@ -513,8 +515,7 @@ class Runner:
         bin_dir = Path(sys.executable).parent
         self.env = {k: v for k, v in os.environ.items() if not k.startswith("EYETOHAND_")}
         self.env.update(PATH=f"{bin_dir}{os.pathsep}{os.environ.get('PATH', '')}", OPENBLAS_NUM_THREADS="1",
-                        PYTHONUNBUFFERED="1", MPLBACKEND="Agg", XDG_DATA_HOME=str(folder / ".data"),
-                        PYTHONHASHSEED="0")
+                        PYTHONUNBUFFERED="1", MPLBACKEND="Agg", XDG_DATA_HOME=str(folder / ".data"))
 
     # ---- the pieces
     def run(self, blocks: list[Block]) -> Result:

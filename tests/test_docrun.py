@@ -186,9 +186,9 @@ open("out.txt", "w").write("x 1\\n")
 ```
 $ python make.py
 made 3.14160
-$ cat out.txt && cat nothing.txt
+$ cat out.txt && python -c "print('no'); raise SystemExit(1)"
 x 1
-cat: nothing.txt: No such file or directory
+no
 [exit 1]
 $ pwd
 $PWD
@@ -204,7 +204,7 @@ $PWD
 
 
 def test_update_rewrites_only_the_outputs_that_differ_keeping_elisions_and_vary_texts(tmp_path):
-    path = _doc(tmp_path, """# A document
+    text = """# A document
 
 <!-- doc: vary=2026-01-01T00:00:00 -->
 ```
@@ -217,23 +217,11 @@ $ date -u +%Y-%m-%dT%H:%M:%S && printf 'one\\ntwo\\nthree 3.5\\n'
 three 4.5
 $ printf 'new line\\n'; exit 3
 ```
-""")
-    result = docrun.run_document(path, update=True, folder=tmp_path / "run")
-    assert len(result.mismatches) == 3
-    assert path.read_text() == """# A document
-
-<!-- doc: vary=2026-01-01T00:00:00 -->
-```
-$ printf 'a 1.0001\\nb 2\\n'
-a 1.0002
-b 2
-$ date -u +%Y-%m-%dT%H:%M:%S && printf 'one\\ntwo\\nthree 3.5\\n'
-2026-01-01T00:00:00
-...
-three 3.5
-$ printf 'new line\\n'; exit 3
-new line
-[exit 3]
-```
 """
+    path = _doc(tmp_path, text)
+    result = docrun.run_document(path, update=True, folder=tmp_path / "run")
+    assert len(result.mismatches) == 3          # three 4.5; the new line; the exit status
+    # "a 1.0002" agrees within one unit and stays; the date stays its vary text; the elision stays
+    assert path.read_text() == text.replace("three 4.5", "three 3.5").replace(
+        "exit 3\n```", "exit 3\nnew line\n[exit 3]\n```")
     assert docrun.run_document(path, folder=tmp_path / "run2").mismatches == []
