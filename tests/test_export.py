@@ -871,3 +871,27 @@ def test_a_target_declared_on_the_axis_exports_a_zero_offset(tmp_path):
     tol = float(table.header["interpolation_error_max"]) + 1e-9
     for rz in (0.0, 30.0, -135.0):
         np.testing.assert_allclose(table.map(uv, rz), cal.map(uv, rz=rz), rtol=0, atol=tol)
+
+
+def test_every_format_carries_the_expected_error_labelled(tmp_path):
+    """The one figure that stands for a calibration (its expected error on new points) travels with
+    every export, labelled, beside the training rms: for the paper data's smoother the two differ by
+    a factor 3600, and a training rms alone would mislead."""
+    cal = eh.calibrate(eh.datasets.paper().calibration)
+    exp = cal.expected_error()
+    assert cal.model.smoother and exp.rms == pytest.approx(0.01987, abs=5e-5)
+    export(cal, "json", tmp_path / "a.json")
+    d = json.loads((tmp_path / "a.json").read_text())
+    assert d["expected_error_rms"] == exp.rms and d["expected_error_how"] == exp.how
+    assert d["training_rms"] == cal.metrics["rms"] and "fit_rms" not in d
+    export(cal, "lut", tmp_path / "a.csv", step=40)
+    head = read_lut(tmp_path / "a.csv").header
+    assert float(head["expected_error_rms"]) == pytest.approx(exp.rms, rel=1e-3)
+    assert head["expected_error_how"] == exp.how
+    assert float(head["training_rms"]) == pytest.approx(cal.metrics["rms"], rel=1e-3)
+    named = eh.calibrate(eh.datasets.paper().calibration, model="homography")
+    export(named, "opencv", tmp_path / "h.yml")
+    fs = cv2.FileStorage(str(tmp_path / "h.yml"), cv2.FILE_STORAGE_READ)
+    assert fs.getNode("expected_error_rms").real() == pytest.approx(named.expected_error().rms, rel=1e-12)
+    assert fs.getNode("expected_error_how").string() == named.expected_error().how
+    assert fs.getNode("training_rms").real() == pytest.approx(named.metrics["rms"], rel=1e-12)

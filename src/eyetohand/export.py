@@ -182,6 +182,14 @@ def _refuse(cal: Any, fmt: str) -> None:
         raise InputError(why)
 
 
+def _accuracy(cal: Any) -> dict[str, Any]:
+    """The calibration's expected error on new points (robot units, None without an estimate)
+    and how it was obtained (:meth:`eyetohand.Calibration.expected_error`), and the training rms,
+    labelled: what every format carries of the calibration's accuracy."""
+    exp = cal.expected_error()
+    return {"expected_error_rms": exp.rms, "expected_error_how": exp.how, "training_rms": float(cal.metrics["rms"])}
+
+
 def _header(cal: Any) -> dict[str, Any]:
     m = cal.model
     out: dict[str, Any] = {"format": "eyetohand-map", "format_version": 2, "eyetohand_version": __version__,
@@ -217,6 +225,11 @@ def _opencv(cal: Any, z: Any = None) -> tuple[str, list[str], dict[str, Any]]:
     elif tool.angle is not None:
         fs.write("tool_rz", tool.angle)
         names += ["tool_rz"]
+    acc = _accuracy(cal)
+    if acc["expected_error_rms"] is not None:
+        fs.write("expected_error_rms", float(acc["expected_error_rms"]))
+    fs.write("expected_error_how", acc["expected_error_how"])
+    fs.write("training_rms", acc["training_rms"])
     words = tool.words(cal.units)
     fs.write("note", form.note + (". " + words if words else ""))
     text = fs.releaseAndGetString()
@@ -229,7 +242,7 @@ def _json(cal: Any) -> tuple[str, list[str], dict[str, Any]]:
     out = _header(cal)
     out.update(cal.model.flat_form())
     out["calibrated_area"] = [[float(a), float(b)] for a, b in _hull(cal)]
-    out["fit_rms"] = float(cal.metrics["rms"])
+    out.update(_accuracy(cal))
     tool = Tool.of(cal)
     if tool.offset is not None:      # the map is to the target point: command = map(uv) - R(rz) offset
         out["tool_offset"] = [float(v) for v in tool.offset]
@@ -330,6 +343,15 @@ def _lut(cal: Any, step: Any = 10.0, size: Any = None, z: Any = None) -> tuple[s
         "inside the calibrated area), in units",
         "# inside = 1: the node is inside the calibrated area (convex hull of the calibration pixels); "
         "0: the model extrapolates there",
+    ]
+    acc = _accuracy(cal)
+    expected = "none" if acc["expected_error_rms"] is None else format(acc["expected_error_rms"], ".4g")
+    head += [
+        f"# expected_error_rms = {expected}",
+        f"# expected_error_how = {acc['expected_error_how']}",
+        f"# training_rms = {acc['training_rms']:.4g}",
+        "# expected_error = the calibration's expected rms error on new points (the table's interpolation error "
+        "adds to it), in units; training_rms = of the calibration pairs, smaller",
     ]
     if tool.offset is not None:
         head += [f"# tool_offset_x = {float(tool.offset[0])!r}", f"# tool_offset_y = {float(tool.offset[1])!r}",
