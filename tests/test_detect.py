@@ -1,5 +1,7 @@
 """Target detection against rendered truth: sub-pixel accuracy, and every negative with its reason."""
 
+import re
+
 import cv2
 import numpy as np
 import pytest
@@ -290,3 +292,165 @@ def test_whole_circle_close_to_the_image_border():
         d = detect_target(img)
         assert d.ok, f"gap {gap:.1f} px, side {side}: {d.status}: {d.message}"
         assert np.hypot(d.u - cu, d.v - cv_) <= 0.1
+
+
+# --------------------------------------------------------------------------- a circle seen at an angle
+# A circle whose image is an ellipse (a camera tilted by t gives an axis ratio of cos t: 0.97 is
+# 14 degrees, 0.7 is 45) is measured like a circle: the same tolerances as the strip-end tests
+# above (rms <= 0.08 px, any image <= 0.25 px; these images are as blurred and noisy), and
+# `python -m benchmarks detect` (docs/detection.md) for the rates by axis ratio.
+
+def _seen_at_an_angle(rng, ratio, angle, stretched, **fixed):
+    """strip_end_scene of a circle seen at an angle: the axis ratio ``ratio`` (< 1), the major
+    axis along ``angle``; ``stretched``: drawn as the ratio 1 / ratio across ``angle`` + 90."""
+    r = float(rng.uniform(9.0, 25.0))
+    if stretched:
+        fixed.update(axis_ratio=1.0 / ratio, radius=r * ratio, ellipse_angle=angle - 90.0)
+    else:
+        fixed.update(axis_ratio=ratio, radius=r, ellipse_angle=angle)
+    return strip_end_scene(rng, SHAPE, **fixed)
+
+
+@pytest.mark.parametrize("ratio", [0.7, 0.8, 0.9, 0.97])
+def test_ellipse_is_accepted_at_any_orientation(ratio):
+    """Visible ellipses of axis ratio 0.7-0.97 at eight orientations (half of them drawn as
+    stretched across: ratio > 1), the strip's end near them: all found, centre as accurate as
+    a circle's, and their axis ratio and orientation measured."""
+    rng = np.random.default_rng(int(1000 * ratio))
+    err = []
+    for i, angle in enumerate(np.arange(0.0, 180.0, 22.5)):
+        sc = _seen_at_an_angle(rng, ratio, angle, stretched=bool(i % 2))
+        img, t = render_target(sc, seed=i)
+        assert t["expected"] == OK and t["axis_ratio"] == pytest.approx(ratio)
+        d = detect_target(img)
+        assert d.ok, f"ratio {ratio} angle {angle}: {d.status}: {d.message}"
+        err.append(np.hypot(d.u - t["u"], d.v - t["v"]))
+        assert d.axis_ratio == pytest.approx(ratio, abs=0.03)
+        if ratio <= 0.9:
+            assert abs((d.angle - angle + 90.0) % 180.0 - 90.0) < 4.0
+        # the radius is the equal-area circle's
+        assert d.radius == pytest.approx(np.sqrt(t["semi_axes"][0] * t["semi_axes"][1]), abs=0.5)
+    err = np.array(err)
+    assert np.sqrt(np.mean(err ** 2)) <= 0.08 and err.max() <= 0.25
+
+
+@pytest.mark.parametrize("condition, limit", [("clean", 0.03), ("hard", 0.08)])
+def test_ellipse_accuracy_clean_and_hard(condition, limit):
+    """Ellipses of axis ratio 0.6-1 under the clean and hard conditions: the circles' limits."""
+    rng = np.random.default_rng(400 + (condition == "hard"))
+    err = []
+    for i in range(12):
+        sc = random_scene(rng, condition, SHAPE, radius=float(rng.uniform(9, 14)),
+                          axis_ratio=float(rng.uniform(0.6, 1.0)), ellipse_angle=float(rng.uniform(0, 180)))
+        img, t = render_target(sc, seed=i)
+        d = detect_target(img)
+        assert d.ok, f"image {i}: {d.status}: {d.message}"
+        err.append(np.hypot(d.u - t["u"], d.v - t["v"]))
+    assert np.sqrt(np.mean(np.square(err))) <= limit
+
+
+def test_bright_ellipse():
+    rng = np.random.default_rng(5)
+    for i in range(4):
+        sc = _seen_at_an_angle(rng, 0.75, 45.0 * i, stretched=bool(i % 2), polarity="bright")
+        img, t = render_target(sc, seed=i)
+        d = detect_target(img, polarity="bright")
+        assert d.ok and np.hypot(d.u - t["u"], d.v - t["v"]) <= 0.25, d.message
+
+
+def test_perspective_ellipse_centre():
+    """A circle on a tilted plane seen by a wide-angle camera (focal 700 px at 640 x 480): the
+    detector finds the centre of its image ellipse (as accurately as a circle's), which is off
+    the image of the circle's centre by the perspective bias (docs/detection.md)."""
+    rng = np.random.default_rng(9)
+    err, bias = [], []
+    for i in range(10):
+        sc = strip_end_scene(rng, SHAPE, radius=float(rng.uniform(10, 25)), axis_ratio=float(rng.uniform(0.75, 1.0)),
+                             ellipse_angle=float(rng.uniform(0, 180)), focal=700.0)
+        img, t = render_target(sc, seed=i)
+        d = detect_target(img)
+        assert d.ok, d.message
+        err.append(np.hypot(d.u - t["u"], d.v - t["v"]))
+        bias.append(np.hypot(t["u"] - t["circle_u"], t["v"] - t["circle_v"]))
+    err = np.array(err)
+    assert np.sqrt(np.mean(err ** 2)) <= 0.08 and err.max() <= 0.25
+    # the bias is there, and larger than the detector's own error
+    assert np.median(bias) > 2 * np.sqrt(np.mean(err ** 2))
+
+
+@pytest.mark.parametrize("kind", ["bar", "disc"])
+@pytest.mark.parametrize("shape", ["circle", "ellipse"])
+def test_quarter_hidden_circle_or_ellipse_is_refused(kind, shape):
+    """A quarter of the circle or of an ellipse (axis ratio 0.6-0.95) under a straight edge (a
+    bar) or a disc, dark or strip-bright, from every side: refused as partly hidden (an
+    occluder that itself runs over the image border makes a dark region at the border: cut by
+    the border is a right reason too; a crescent left too small for a circle: no circle)."""
+    rng = np.random.default_rng(31 + 2 * (kind == "bar") + (shape == "ellipse"))
+    h, w = SHAPE
+    for i in range(12):
+        if shape == "ellipse":
+            sc = _seen_at_an_angle(rng, float(rng.uniform(0.6, 0.95)), float(rng.uniform(0, 180)),
+                                   stretched=bool(i % 3 == 0))
+        else:
+            sc = strip_end_scene(rng, SHAPE, radius=float(rng.uniform(9, 25)))
+        hidden = hide_circle(sc, 0.25, rng, dark=bool(i % 2), kind=kind)
+        img, t = render_target(hidden, seed=i)
+        assert t["expected"] == HIDDEN
+        d = detect_target(img)
+        assert not d.ok, f"image {i}: accepted: {d.message}"
+        oc = hidden.occluder
+        reach = oc["radius"] if kind == "disc" else 0.5 * np.hypot(oc["length"], oc["width"])
+        at_border = min(oc["center"][0], oc["center"][1], w - 1 - oc["center"][0], h - 1 - oc["center"][1]) < reach + 2
+        assert d.status == HIDDEN or (at_border and d.status == CUT), f"image {i}: {d.status}: {d.message}"
+
+
+def test_too_flat_an_ellipse_is_no_circle():
+    """An ellipse flatter than `min_axis_ratio` (default 0.5: 60 degrees of tilt) is refused as
+    no circle, with its ratio; a lower limit takes it."""
+    img, t = render_target(center=(320.3, 240.6), radius=24.0, axis_ratio=0.4, ellipse_angle=20.0, blur=1.0,
+                           noise=2.0, seed=3)
+    d = detect_target(img)
+    assert d.status == NO_CIRCLE and re.search(r"axis ratio 0\.(39|4\d) < 0\.5", d.message), d.message
+    d = detect_target(img, min_axis_ratio=0.3)
+    assert d.ok and np.hypot(d.u - t["u"], d.v - t["v"]) <= 0.05 and d.axis_ratio == pytest.approx(0.4, abs=0.02)
+    for bad in (0.0, 1.5, "x"):
+        with pytest.raises(InputError, match="min_axis_ratio"):
+            detect_target(img, min_axis_ratio=bad)
+
+
+def test_ellipse_cut_by_the_border():
+    """An ellipse whose centre lies from half a radius inside to half outside the image: cut by
+    the border (its edge lies on an ellipse that runs over it)."""
+    rng = np.random.default_rng(61)
+    h, w = SHAPE
+    for i in range(8):
+        side = i % 4
+        sc = _seen_at_an_angle(rng, float(rng.uniform(0.6, 0.9)), float(rng.uniform(0, 180)), stretched=False,
+                               beside=0.5, strip_angle=(180.0, 0.0, 270.0, 90.0)[side] + rng.uniform(-20, 20))
+        f = rng.uniform(-0.5, 0.5) * sc.radius
+        cu, cv_ = sc.center
+        cu, cv_ = ((-0.5 + f, cv_), (w - 0.5 - f, cv_), (cu, -0.5 + f), (cu, h - 0.5 - f))[side]
+        shift = (cu - sc.center[0], cv_ - sc.center[1])
+        sc.center = (cu, cv_)
+        sc.strip_center = (sc.strip_center[0] + shift[0], sc.strip_center[1] + shift[1])
+        img, t = render_target(sc, seed=i)
+        assert t["expected"] == CUT
+        d = detect_target(img)
+        assert d.status == CUT, f"side {side} image {i}: {d.status}: {d.message}"
+
+
+def test_blurred_ellipse_model_jacobian():
+    """The analytic Jacobian of the blurred-ellipse model against central differences."""
+    from eyetohand.detect import _disc_model
+    rng = np.random.default_rng(0)
+    x, y = rng.uniform(0, 60, 400), rng.uniform(0, 60, 400)
+    p = np.array([30.3, 29.1, 14.0, 0.2, -0.15, 1.3, 200.0, 5.0, -3.0, 0.8])
+    dx, dy = (x - 30) / 20, (y - 30) / 20
+    _, J = _disc_model(p, x, y, dx, dy, True)
+    for i in range(p.size):
+        step = 1e-6 * max(1.0, abs(p[i]))
+        hi, lo = p.copy(), p.copy()
+        hi[i] += step
+        lo[i] -= step
+        num = (_disc_model(hi, x, y, dx, dy, False)[0] - _disc_model(lo, x, y, dx, dy, False)[0]) / (2 * step)
+        assert np.abs(J[:, i] - num).max() <= 1e-6 * np.abs(num).max()

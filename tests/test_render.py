@@ -4,8 +4,9 @@ import numpy as np
 import pytest
 
 from eyetohand.errors import InputError
-from eyetohand.simulate.render import (CONDITIONS, Scene, covered_fraction, disc_coverage, hide_circle,
-                                       negative_scene, random_scene, render_target, strip_end_scene)
+from eyetohand.simulate.render import (CONDITIONS, Scene, covered_fraction, disc_coverage, ellipse_axes,
+                                       ellipse_coverage, hide_circle, negative_scene, plane_to_image, random_scene,
+                                       render_target, strip_end_scene, support, target_ellipse)
 
 
 def _centroid(img):
@@ -157,3 +158,112 @@ def test_hide_circle_covers_the_fraction(fraction):
     assert covered_fraction(10.0, 25.0, 5.0) == 0.0 and covered_fraction(10.0, 1.0, 20.0) == 1.0
     with pytest.raises(InputError, match="fraction"):
         hide_circle(Scene(), 0.95, rng)
+
+
+# --------------------------------------------------------------------------- a circle seen at an angle
+
+@pytest.mark.parametrize("ratio, angle", [(0.7, 30.0), (1.3, 100.0), (0.55, 0.0)])
+def test_ellipse_area_and_centre(ratio, angle):
+    """The circle drawn as an ellipse: area pi * r * r * ratio, centroid on the given centre."""
+    c = (60.37, 49.81)
+    sc = Scene(shape=(100, 120), center=c, radius=20.0, axis_ratio=ratio, ellipse_angle=angle, strip=False)
+    centre, M = target_ellipse(sc)
+    assert tuple(centre) == c
+    major, minor, direction = ellipse_axes(M)
+    assert minor / major == pytest.approx(min(ratio, 1 / ratio), rel=1e-9)
+    assert direction == pytest.approx((angle + (90.0 if ratio > 1 else 0.0)) % 180.0, abs=1e-6)
+    cov = ellipse_coverage(sc.shape, centre, M, supersample=16)
+    assert cov.sum() == pytest.approx(np.pi * 20.0 ** 2 * ratio, rel=2e-3)
+    u, v = _centroid(cov)
+    assert abs(u - c[0]) < 0.004 and abs(v - c[1]) < 0.004
+    _, t = render_target(sc)
+    assert (t["u"], t["v"]) == c and t["axis_ratio"] == pytest.approx(min(ratio, 1 / ratio))
+
+
+def test_ellipse_image_is_point_symmetric_about_its_centre():
+    """Rendered, blurred, on a strip: turning the noise-free image by 180 degrees about the
+    ellipse's centre (a pixel centre here) gives the same image; the truth is exact."""
+    img, t = render_target(shape=(81, 101), center=(50.0, 40.0), radius=15.0, axis_ratio=0.6, ellipse_angle=37.0,
+                           strip_angle=20.0, strip_length=90.0, strip_width=60.0, blur=1.3)
+    assert (t["u"], t["v"]) == (50.0, 40.0)
+    assert np.abs(img[::-1, ::-1].astype(int) - img.astype(int)).max() <= 1     # rounding of float32 sums
+
+
+def test_perspective_circle_is_an_ellipse_off_the_projected_centre():
+    """Under perspective the circle's image is the conic H^-T diag(1, 1, -r^2) H^-1: the images of
+    points on the circle lie on it; its centre is off the image of the circle's centre by
+    r^2 sin(t) cos(t) / f on the optical axis (t the tilt, f the focal length in px), towards
+    the nearer half."""
+    for f, r, ratio in [(800.0, 25.0, 0.7), (1500.0, 10.0, 0.9), (4000.0, 20.0, 0.97)]:
+        sc = Scene(shape=(1201, 1601), center=(800.0, 600.0), radius=r, axis_ratio=ratio, ellipse_angle=0.0, focal=f)
+        c, M = target_ellipse(sc)
+        H = plane_to_image(sc)
+        a = np.linspace(0, 2 * np.pi, 13)
+        P = H @ np.vstack([r * np.cos(a), r * np.sin(a), np.ones_like(a)])
+        q = (P[:2] / P[2]).T - c
+        assert np.abs(np.einsum("ni,ij,nj->n", q, M, q) - 1).max() < 1e-9
+        t = np.arccos(ratio)
+        assert c[0] == pytest.approx(800.0, abs=1e-9)
+        assert 600.0 - c[1] == pytest.approx(r * r * np.sin(t) * np.cos(t) / f, rel=2e-3)
+        _, truth = render_target(sc)
+        assert (truth["circle_u"], truth["circle_v"]) == (800.0, 600.0) and truth["v"] == pytest.approx(c[1])
+    # a frontal plane off the axis: a circle of the given radius, centred where it was put
+    sc = Scene(shape=(480, 640), center=(100.3, 80.2), radius=12.0, focal=700.0)
+    c, M = target_ellipse(sc)
+    assert np.allclose(c, (100.3, 80.2), atol=1e-9) and np.allclose(M, np.eye(2) / 144.0, rtol=1e-9)
+
+
+@pytest.mark.parametrize("kind", ["disc", "bar"])
+@pytest.mark.parametrize("fraction", [0.25, 0.33, 0.5])
+def test_hide_ellipse_covers_the_fraction(kind, fraction):
+    """On an ellipse (and a perspective one), an occluder disc or bar covers the asked fraction
+    of its area (16x supersampled coverages)."""
+    rng = np.random.default_rng(int(100 * fraction) + (kind == "bar"))
+    for i in range(4):
+        sc = Scene(shape=(200, 200), center=(100.3, 99.6), radius=30.0, axis_ratio=(0.6, 0.8, 1.4, 0.75)[i],
+                   ellipse_angle=40.0 * i, focal=600.0 if i == 3 else None)
+        hidden = hide_circle(sc, fraction, rng, kind=kind)
+        oc = hidden.occluder
+        c, M = target_ellipse(sc)
+        target = ellipse_coverage(sc.shape, c, M, supersample=16)
+        if kind == "disc":
+            under = disc_coverage(sc.shape, oc["center"], oc["radius"], supersample=16)
+        else:
+            img, _ = render_target(Scene(shape=sc.shape, center=None, strip=False, background_level=0.0,
+                                         occluder={**oc, "level": 255.0}))
+            under = img / 255.0
+        assert (target * under).sum() / target.sum() == pytest.approx(fraction, abs=0.015)
+        t = render_target(hidden)[1]
+        assert t["expected"] == "circle partly hidden" and t["covered"] == pytest.approx(fraction, abs=0.01)
+
+
+def test_strip_end_scene_with_an_ellipse_keeps_its_margins():
+    """The strip's margins past and beside the circle are measured on its image (the ellipse's
+    reach along and across the strip)."""
+    rng = np.random.default_rng(4)
+    for i in range(20):
+        ratio = (0.6, 0.8, 1.25, 0.7)[i % 4]
+        sc = strip_end_scene(rng, (480, 640), beyond=0.5, beside=0.5, axis_ratio=ratio,
+                             ellipse_angle=float(rng.uniform(0, 180)), radius=float(rng.uniform(8, 20)))
+        c, M = target_ellipse(sc)
+        a = np.deg2rad(sc.strip_angle)
+        t, m = np.array([np.cos(a), np.sin(a)]), np.array([-np.sin(a), np.cos(a)])
+        d = c - np.asarray(sc.strip_center)
+        past = sc.strip_length / 2 - (d @ t + support(M, t))
+        beside = sc.strip_width / 2 - (abs(d @ m) + support(M, m))
+        assert past == pytest.approx(0.5 * sc.radius, abs=1e-9)
+        assert beside == pytest.approx(0.5 * sc.radius, abs=1e-9)
+        assert render_target(sc, seed=i)[1]["expected"] == "ok"
+
+
+def test_bad_ellipse_scene():
+    with pytest.raises(InputError, match="axis_ratio"):
+        render_target(axis_ratio=0.0)
+    with pytest.raises(InputError, match="at most 1"):
+        render_target(axis_ratio=1.2, focal=800.0)
+    with pytest.raises(InputError, match="focal"):
+        render_target(focal=-5.0)
+    with pytest.raises(InputError, match="kind"):
+        render_target(occluder={"kind": "star", "center": (1, 1), "radius": 3})
+    with pytest.raises(InputError, match="kind"):
+        hide_circle(Scene(), 0.25, np.random.default_rng(0), kind="star")

@@ -32,43 +32,65 @@ Pipeline (all image filtering is OpenCV's):
    and conveyor closed into the outline there lift the black-hat too).  A
    spot counts if its size fits,
    its peak contrast is at least ``min_contrast`` and the ring around it is
-   mostly strip.  A spot touching the image border must have an edge on a
-   circle (algebraic least-squares fit) that runs over the border: "circle
-   cut by the image border"; one that is not is examined as a whole circle
-   touching the border with its blurred edge, and failing that, a
+   mostly strip (a ring of the spot's own shape, from its second moments: a
+   circle seen at an angle is an ellipse).  A spot touching the image border
+   must have an edge on a circle (algebraic least-squares fit), or on an
+   ellipse whose part in the image is the spot, that runs over the border:
+   "circle cut by the image border"; one that is not is examined as a whole
+   circle touching the border with its blurred edge, and failing that, a
    circle-sized one is "circle partly hidden".
 4. **Shape** at full resolution in a small window: the spot is thresholded
    half-way between its own level and the strip's (after a Gaussian of
-   1.5 px, and a one-pixel opening), and its contour gives circularity
-   ``4 pi A / P^2``, convexity (area over hull area) and the axis ratio of
-   its second moments (limits in :data:`SHAPE_LIMITS`); sixteen sectors of
-   the ring just outside must all be strip-bright.  Failing any of these:
-   "circle partly hidden".  The tests look at the circle and at the strip
-   around it only where there is strip: the spot's mask is taken inside the
-   strip's filled outline, and the ring's sectors, the strip level and the fit
-   below use only pixels inside the outline and clear of its blurred edge (a
-   circle near the strip's end or a long edge has conveyor in its window,
-   which says nothing about the circle); a window that leaves the image is
-   cut to it.
+   1.5 px, and a one-pixel opening).  The circle may be seen at an angle, so
+   every test is about an ellipse (a circle is one): its contour's
+   circularity ``4 pi A / P^2`` over that of the ellipse of the same
+   second-moment axis ratio, and its convexity (area over hull area), have
+   the limits of :data:`SHAPE_LIMITS`; an ellipse is fitted to the contour
+   robustly (:func:`_robust_ellipse`: ``cv2.fitEllipseDirect``, refitted on
+   the points near it), and the contour must follow it all round
+   (:func:`_arc_coverage`: an occluder's chord, bite or blob is left out of
+   the fit and lies off it); sixteen sectors of the ring just outside the
+   ellipse must all be strip-bright.  Failing any of these: "circle partly
+   hidden"; an ellipse flatter than ``min_axis_ratio`` (0.5, 60 degrees of
+   tilt) is "no circle on the strip".  The tests look at the circle and at
+   the strip around it only where there is strip: the spot's mask is taken
+   inside the strip's filled outline, and the ring's sectors, the strip level
+   and the fit below use only pixels inside the outline and clear of its
+   blurred edge (a circle near the strip's end or a long edge has conveyor in
+   its window, which says nothing about the circle); a window that leaves the
+   image is cut to it.
 5. **Sub-pixel centre**: a least-squares fit (``scipy.optimize.least_squares``,
-   Levenberg-Marquardt, analytic Jacobian) of a blurred-disc model to the
-   pixels of an annulus around the edge::
+   Levenberg-Marquardt, analytic Jacobian) of a blurred-ellipse model to the
+   pixels of a band around the edge::
 
-       I(x, y) = (a0 + a1 dx + a2 dy) * (1 - k * erfc((r - R) / (sqrt(2) s)) / 2)
+       I(x, y) = (a0 + a1 dx + a2 dy) * (1 - k * erfc(D / (sqrt(2) s)) / 2)
 
-   with ``r`` the distance to the centre ``(u, v)``.  The plane ``a0 + a1 dx
-   + a2 dy`` is the locally lit strip, so a lighting gradient or vignetting
-   (multiplicative) shifts neither the edge nor the centre; ``s`` absorbs the
-   optical blur and the pixel area.  The model is radially symmetric, so its
-   remaining shape error (an erf edge is not exactly a blurred circle's edge)
-   biases ``R`` a little but not the centre.  A fit whose residuals are much
-   larger than the image noise means a disturbed edge: "circle partly hidden";
-   so does a systematic residual on one side: the signed mean residual in
-   16 sectors of the edge band, over 5 times its own noise and over 5 % of
-   the contrast, is what an occluder over part of the edge leaves.  And the
-   circle's whole contour must be seen (:func:`_arc_coverage`): the outline
-   of the thresholded spot lies within ``max(1, 0.06 R)`` px of the fitted
-   circle in every one of up to 48 equal arcs.
+   with ``D`` the signed distance to the ellipse ``q^T M q = 1`` about the
+   centre ``(u, v)`` (to first order, :func:`_distance`; exactly ``r - R``
+   for a circle), ``M = [[1 + e1, e2], [e2, 1 - e1]] / R^2``.  The plane
+   ``a0 + a1 dx + a2 dy`` is the locally lit strip, so a lighting gradient or
+   vignetting (multiplicative) shifts neither the edge nor the centre; ``s``
+   absorbs the optical blur and the pixel area.  The model is point-symmetric
+   about its centre, as the image of a circle is (an ellipse, also under
+   perspective), so its remaining shape error (an erf edge is not exactly a
+   blurred ellipse's edge) biases the axes a little but not the centre.  A fit
+   whose residuals are much larger than the image noise means a disturbed
+   edge: "circle partly hidden"; so does a systematic residual on one side:
+   the signed mean residual in 16 sectors of the edge band, over 5 times its
+   own noise and over 5 % of the contrast, is what an occluder over part of
+   the edge leaves; and so does a three-fold deformation of the edge (the
+   residual's component along the edge slope times ``cos 3t``, ``sin 3t``)
+   over :data:`THREEFOLD` of the radius and 5 times its noise, which no
+   ellipse has and every occluder of a quarter or more leaves (a D-shaped
+   half disc passes for an ellipse of axis ratio 0.54 otherwise).  And the
+   whole contour must be seen: the outline of the thresholded spot lies
+   within ``max(1, 0.06 R)`` px of the fitted ellipse in every one of up to
+   48 arcs.
+
+The centre reported is the centre of the image ellipse.  Under perspective
+that is not the image of the circle's centre: ``docs/detection.md`` gives
+the difference (about ``r^2 sin t cos t / f`` px for a circle of image radius
+``r`` on a plane tilted by ``t``, seen by a camera of focal length ``f`` px).
 
 Reasons for no target (``Detection.status``): "unreadable image" (from
 :func:`detect_file`), "no target" (no strip), then, in this order, "two
@@ -85,7 +107,7 @@ top-left pixel, ``u`` right, ``v`` down.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -139,6 +161,10 @@ class Detection:
     circularity : float
         ``4 pi area / perimeter^2`` of the thresholded circle (1 for a disc;
         a digitised disc of radius 7 px scores about 0.9).
+    axis_ratio, angle : float
+        The circle seen at an angle is an ellipse: minor over major axis (1 for a
+        circle) and the major axis' direction (degrees 0-180 from ``+u`` towards
+        ``+v``).  ``radius`` is then the radius of the circle of the same area.
     status : str
         ``"ok"`` or the reason there is no target (one of :data:`STATUSES`).
     message : str
@@ -150,6 +176,8 @@ class Detection:
     radius: float = math.nan
     contrast: float = math.nan
     circularity: float = math.nan
+    axis_ratio: float = math.nan
+    angle: float = math.nan
     status: str = OK
     message: str = ""
 
@@ -332,8 +360,9 @@ def _noise_sigma(img: np.ndarray) -> float:
     return float(np.median(lap) / 0.6745 / math.sqrt(20.0))
 
 
-def _shape_measures(mask: np.ndarray) -> dict[str, float] | None:
-    """Area, circularity, convexity, axis ratio and centroid of the largest contour in ``mask``."""
+def _shape_measures(mask: np.ndarray) -> dict[str, Any] | None:
+    """Area, circularity, convexity, axis ratio, centroid and outline of the largest contour in
+    ``mask`` (``points``: its boundary pixel centres, ``(N, 2)``)."""
     contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
     if not contours:
         return None
@@ -347,24 +376,120 @@ def _shape_measures(mask: np.ndarray) -> dict[str, float] | None:
     mu20, mu02, mu11 = m["mu20"], m["mu02"], m["mu11"]
     common = math.sqrt(max((mu20 - mu02) ** 2 + 4 * mu11 ** 2, 0.0))
     l1, l2 = (mu20 + mu02 + common) / 2, (mu20 + mu02 - common) / 2
+    ratio = math.sqrt(l2 / l1) if l1 > 0 else 0.0
     # the outer pixel contour runs through boundary pixel centres: add half a pixel
     r_eq = math.sqrt(area / math.pi) + 0.5
     area_c = math.pi * r_eq ** 2
     per_c = per + math.pi
-    return {"area": float(m["m00"]), "circularity": min(4 * math.pi * area_c / per_c ** 2, 1.0),
-            "convexity": area / hull if hull > 0 else 0.0,
-            "axis_ratio": math.sqrt(l2 / l1) if l1 > 0 else 0.0,
-            "u": m["m10"] / m["m00"], "v": m["m01"] / m["m00"], "radius": math.sqrt(m["m00"] / math.pi)}
+    circularity = min(4 * math.pi * area_c / per_c ** 2, 1.0)
+    return {"area": float(m["m00"]), "circularity": circularity,
+            # against the ellipse of the same axis ratio (1 for a whole ellipse, as for a disc)
+            "elliptic_circularity": min(circularity / _ellipse_circularity(ratio), 1.0) if ratio > 0 else 0.0,
+            "convexity": area / hull if hull > 0 else 0.0, "axis_ratio": ratio,
+            "u": m["m10"] / m["m00"], "v": m["m01"] / m["m00"], "radius": math.sqrt(m["m00"] / math.pi),
+            "points": c[:, 0, :].astype(float)}
+
+
+def _ellipse_circularity(ratio: float) -> float:
+    """``4 pi A / P^2`` of an ellipse of axis ratio ``ratio`` (Ramanujan's perimeter)."""
+    a, b = 1.0, ratio
+    per = math.pi * (3 * (a + b) - math.sqrt((3 * a + b) * (a + 3 * b)))
+    return 4 * math.pi * (math.pi * a * b) / per ** 2
+
+
+# An ellipse is kept as ``(u, v, R, e1, e2)``: the points ``q = (x - u, y - v)`` with
+# ``q^T M q <= 1``, ``M = [[1 + e1, e2], [e2, 1 - e1]] / R^2``.  A circle is ``e1 = e2 = 0``
+# (no angle to lose there); the semi-axes are ``R / sqrt(1 -+ |e|)``.
+
+def _ellipse_matrix(R: float, e1: float, e2: float) -> np.ndarray:
+    return np.array([[1 + e1, e2], [e2, 1 - e1]]) / (R * R)
+
+
+def _ellipse_params(M: np.ndarray) -> tuple[float, float, float]:
+    """``(R, e1, e2)`` of the ellipse matrix ``M``."""
+    R2 = 2.0 / (M[0, 0] + M[1, 1])
+    return math.sqrt(R2), 0.5 * (M[0, 0] - M[1, 1]) * R2, M[0, 1] * R2
+
+
+def ellipse_shape(R: float, e1: float, e2: float) -> tuple[float, float, float]:
+    """Equal-area radius, axis ratio (minor over major) and the major axis' direction (degrees
+    0-180 from ``+u`` towards ``+v``) of the ellipse ``(R, e1, e2)``."""
+    e = min(math.hypot(e1, e2), 1 - 1e-12)
+    r_eq = R * (1 - e * e) ** -0.25
+    # the major axis is the eigenvector of M's smaller eigenvalue (1 - e) / R^2
+    angle = math.degrees(0.5 * math.atan2(-e2, -e1)) % 180.0 if e > 0 else 0.0
+    return r_eq, math.sqrt((1 - e) / (1 + e)), angle
+
+
+def _rotated_rect_ellipse(box: tuple, grow: float = 0.0) -> tuple[float, float, np.ndarray]:
+    """Centre and matrix ``M`` of an OpenCV ellipse ``((cx, cy), (w, h), angle)`` (``w`` along
+    ``angle``), its semi-axes grown by ``grow`` px."""
+    (cx, cy), (w, h), ang = box
+    a, b = w / 2 + grow, h / 2 + grow
+    t = math.radians(ang)
+    Rm = np.array([[math.cos(t), -math.sin(t)], [math.sin(t), math.cos(t)]])
+    return cx, cy, Rm @ np.diag([1 / (a * a), 1 / (b * b)]) @ Rm.T
+
+
+def _distance(ex: np.ndarray, ey: np.ndarray, M: np.ndarray) -> np.ndarray:
+    """Signed distance (px, outside positive) of the points ``(ex, ey)`` from the centre to the
+    ellipse ``q^T M q = 1``, to first order: ``(rho - 1) rho / |M q|`` with ``rho^2 = q^T M q``
+    (exactly ``r - R`` for a circle; point-symmetric, so it biases no centre)."""
+    wx, wy = M[0, 0] * ex + M[0, 1] * ey, M[0, 1] * ex + M[1, 1] * ey
+    rho = np.sqrt(np.maximum(ex * wx + ey * wy, 1e-18))
+    return (rho - 1.0) * rho / np.maximum(np.hypot(wx, wy), 1e-12)
+
+
+def _angle_on(ex: np.ndarray, ey: np.ndarray, M: np.ndarray) -> np.ndarray:
+    """Angle (-pi..pi) of the points around the ellipse ``M``, measured on the unit circle it is
+    an affine image of (equal angles: equal fractions of the ellipse's area)."""
+    lam, vec = np.linalg.eigh(M)
+    a = (vec[0, 0] * ex + vec[1, 0] * ey) * math.sqrt(lam[0])
+    b = (vec[0, 1] * ex + vec[1, 1] * ey) * math.sqrt(lam[1])
+    return np.arctan2(b, a)
+
+
+def _robust_ellipse(points: np.ndarray, tol: float) -> tuple | None:
+    """Ellipse through the outline ``points`` (boundary pixel centres), fitted robustly: a
+    direct least-squares fit (``cv2.fitEllipseDirect``), then refitted on the points within
+    ``max(tol, 3 robust sigmas)`` of it, four times.  A whole ellipse's outline lies on it all
+    round; an occluder's part of the outline (a chord, a bite, a blob beside it) is left out of
+    the fit and lies off it.  The ellipse as OpenCV gives it, ``((u, v), (w, h), angle)``, or
+    None (too few points, degenerate fit)."""
+    keep = np.ones(len(points), bool)
+    fit = None
+    for _ in range(5):
+        if keep.sum() < 6:
+            return fit
+        box = cv2.fitEllipseDirect(points[keep].astype(np.float32))
+        if not (np.isfinite(box[0]).all() and np.isfinite(box[1]).all() and min(box[1]) > 0):
+            return fit
+        fit = box
+        u, v, M = _rotated_rect_ellipse(box)
+        d = np.abs(_distance(points[:, 0] - u, points[:, 1] - v, M))
+        sig = 1.4826 * float(np.median(d[keep]))
+        new = d <= max(tol, 3 * sig)
+        if (new == keep).all():
+            break
+        keep = new
+    return fit
 
 
 def _disc_model(p: np.ndarray, x: np.ndarray, y: np.ndarray, dx: np.ndarray, dy: np.ndarray,
                 jac: bool) -> tuple[np.ndarray, np.ndarray | None]:
-    u, v, R, s, a0, a1, a2, k = p
+    """The blurred-ellipse model ``(a0 + a1 dx + a2 dy) * (1 - k erfc(D / (sqrt(2) s)) / 2)``,
+    ``D`` the distance to the ellipse (:func:`_distance`), and its Jacobian in
+    ``p = (u, v, R, e1, e2, s, a0, a1, a2, k)``."""
+    u, v, R, e1, e2, s, a0, a1, a2, k = p
     ex, ey = x - u, y - v
-    r = np.sqrt(ex * ex + ey * ey)
-    r = np.maximum(r, 1e-9)
+    M = _ellipse_matrix(R, e1, e2)
+    wx, wy = M[0, 0] * ex + M[0, 1] * ey, M[0, 1] * ex + M[1, 1] * ey
+    rho2 = np.maximum(ex * wx + ey * wy, 1e-18)
+    rho = np.sqrt(rho2)
+    nw = np.maximum(np.hypot(wx, wy), 1e-12)
+    D = (rho2 - rho) / nw
     s = max(abs(s), 0.05)
-    t = (r - R) / (math.sqrt(2.0) * s)
+    t = D / (math.sqrt(2.0) * s)
     E = 0.5 * erfc(t)
     P = a0 + a1 * dx + a2 * dy
     g = 1.0 - k * E
@@ -372,41 +497,61 @@ def _disc_model(p: np.ndarray, x: np.ndarray, y: np.ndarray, dx: np.ndarray, dy:
     if not jac:
         return f, None
     dE_dt = -np.exp(-t * t) / math.sqrt(math.pi)
-    c = -P * k * dE_dt / (math.sqrt(2.0) * s)        # d f / d r, times -1/... below
-    J = np.empty((x.size, 8))
-    J[:, 0] = c * (-ex / r)
-    J[:, 1] = c * (-ey / r)
-    J[:, 2] = -c
-    J[:, 3] = -P * k * dE_dt * (-t / s)
-    J[:, 4] = g
-    J[:, 5] = dx * g
-    J[:, 6] = dy * g
-    J[:, 7] = -P * E
+    cD = -P * k * dE_dt / (math.sqrt(2.0) * s)          # d f / d D
+    R2 = R * R
+    # d(rho^2) and d(w) for u, v, R, e1, e2
+    drho2 = (-2 * wx, -2 * wy, -2 * rho2 / R, (ex * ex - ey * ey) / R2, 2 * ex * ey / R2)
+    dw = ((-M[0, 0], -M[0, 1]), (-M[0, 1], -M[1, 1]), (-2 * wx / R, -2 * wy / R), (ex / R2, -ey / R2),
+          (ey / R2, ex / R2))
+    J = np.empty((x.size, 10))
+    for i in range(5):
+        dnw = (wx * dw[i][0] + wy * dw[i][1]) / nw
+        dD = (drho2[i] * (1 - 0.5 / rho) - D * dnw) / nw
+        J[:, i] = cD * dD
+    J[:, 5] = -P * k * dE_dt * (-t / s)
+    J[:, 6] = g
+    J[:, 7] = dx * g
+    J[:, 8] = dy * g
+    J[:, 9] = -P * E
     return f, J
 
 
-def _fit_disc(roi: np.ndarray, u0: float, v0: float, r0: float, strip: float, disc: float,
-              width: float, valid: np.ndarray | None = None) -> tuple[np.ndarray, float, int, float, float]:
-    """Fit the blurred-disc model to the annulus ``|r - r0| <= width`` of ``roi``.
+@dataclass
+class _Fit:
+    """The blurred-ellipse fit of :func:`_fit_disc`."""
 
-    ``valid``: the pixels outside the circle (``r > r0``) that show the strip (the rest, the
-    conveyor beyond a near strip edge, is not part of the model and left out).
-    Returns ``(params, rms residual, n pixels, worst sector z, worst sector mean)``;
-    coordinates are the ROI's.
+    p: np.ndarray        # (u, v, R, e1, e2, s, a0, a1, a2, k), ROI coordinates
+    rms: float           # rms residual, grey levels
+    n: int               # pixels fitted
+    zmax: float          # worst sector's signed mean residual over its noise (from the residuals)
+    dmax: float          # worst sector's |mean residual|, grey levels
+    threefold: float     # amplitude of the edge's three-fold deformation, px
+    threefold_z: float   # the same over its noise, times the image noise sigma
+
+
+def _fit_disc(roi: np.ndarray, u0: float, v0: float, M0: np.ndarray, strip: float, disc: float,
+              width: float, valid: np.ndarray | None = None, s0: float = 1.0) -> _Fit:
+    """Fit the blurred-ellipse model to the band of ``roi`` within ``width`` px of the ellipse
+    ``(u0, v0, M0)``.
+
+    ``valid``: the pixels outside the ellipse that show the strip (the rest, the conveyor
+    beyond a near strip edge, is not part of the model and left out).
+    Coordinates are the ROI's, the parameters as in :func:`_disc_model`.
     """
     h, w = roi.shape
     yy, xx = np.mgrid[0:h, 0:w]
-    rr = np.hypot(xx - u0, yy - v0)
-    sel = (rr <= r0 + width) & (rr >= max(r0 - width, 0.0))
+    dist = _distance(xx - u0, yy - v0, M0)
+    sel = np.abs(dist) <= width
     if valid is not None:
-        sel &= valid | (rr <= r0)
+        sel &= valid | (dist <= 0)
     x = xx[sel].astype(float)
     y = yy[sel].astype(float)
     z = roi[sel].astype(float)
-    scale = r0 + width
+    R0, e10, e20 = _ellipse_params(M0)
+    scale = R0 + width
     dx, dy = (x - u0) / scale, (y - v0) / scale
     k0 = 1.0 - disc / strip if strip > 0 else 0.8
-    p0 = np.array([u0, v0, r0, 1.0, strip, 0.0, 0.0, k0])
+    p0 = np.array([u0, v0, R0, e10, e20, s0, strip, 0.0, 0.0, k0])
 
     def fun(p: np.ndarray) -> np.ndarray:
         return _disc_model(p, x, y, dx, dy, False)[0] - z
@@ -415,20 +560,34 @@ def _fit_disc(roi: np.ndarray, u0: float, v0: float, r0: float, strip: float, di
         return _disc_model(p, x, y, dx, dy, True)[1]
 
     with np.errstate(all="ignore"):   # a hidden circle can send the fit far off; it is caught after
-        res = least_squares(fun, p0, jac=jac, method="lm", x_scale="jac", max_nfev=60)
+        res = least_squares(fun, p0, jac=jac, method="lm", x_scale="jac", max_nfev=80)
     p = res.x.copy()
-    p[3] = abs(p[3])
+    p[5] = abs(p[5])
     rms = float(np.sqrt(np.mean(res.fun ** 2)))
-    # signed mean residual in 16 sectors of the edge band (|r - R| < 2 s + 1): an occluder
+    if not (np.isfinite(p).all() and p[2] > 0 and math.hypot(p[3], p[4]) < 1):
+        return _Fit(p, rms, int(z.size), math.inf, math.inf, math.inf, math.inf)
+    # signed mean residual in 16 sectors of the edge band (|D| < 2 s + 1): an occluder
     # leaves a systematic residual where it covers the edge
+    M = _ellipse_matrix(*p[2:5])
     ex, ey = x - p[0], y - p[1]
-    band = np.abs(np.hypot(ex, ey) - p[2]) < 2 * p[3] + 1
-    sect = ((np.arctan2(ey[band], ex[band]) + np.pi) / (2 * np.pi) * 16).astype(int) % 16
+    band = np.abs(_distance(ex, ey, M)) < 2 * p[5] + 1
+    sect = ((_angle_on(ex[band], ey[band], M) + np.pi) / (2 * np.pi) * 16).astype(int) % 16
     cnt = np.bincount(sect, minlength=16)
     mean = np.bincount(sect, weights=res.fun[band], minlength=16) / np.maximum(cnt, 1)
     # in units of each sector mean's noise (sigma / sqrt(n), sigma from the residuals)
     z_sect = mean * np.sqrt(np.maximum(cnt, 1)) / max(rms, 1e-6)
-    return p, rms, int(z.size), float(np.abs(z_sect).max()), float(np.abs(mean).max())
+    # a three-fold deformation of the edge (in px, least squares: the residual on the edge
+    # profile's slope times cos / sin 3t).  The image of a circle is an ellipse, point-symmetric:
+    # it has none, and the model's own shape error, symmetric too, puts none there; an occluder
+    # over part of the edge (a chord, a bite, a blob) does
+    th = _angle_on(ex, ey, M)
+    tt = _distance(ex, ey, M) / (math.sqrt(2.0) * max(p[5], 0.05))
+    slope = (p[6] + p[7] * dx + p[8] * dy) * p[9] * np.exp(-tt * tt) / (math.sqrt(2.0 * math.pi) * max(p[5], 0.05))
+    G = np.column_stack([slope * np.cos(3 * th), slope * np.sin(3 * th)])
+    GG = G.T @ G
+    c3 = np.linalg.solve(GG + 1e-12 * np.eye(2), G.T @ res.fun)
+    return _Fit(p, rms, int(z.size), float(np.abs(z_sect).max()), float(np.abs(mean).max()),
+                float(np.hypot(*c3)), float(math.sqrt(max(c3 @ GG @ c3, 0.0))))
 
 
 # --------------------------------------------------------------------------- detection
@@ -439,7 +598,13 @@ RECONSTRUCT_STEPS = 8
 #: a round, whole circle has at least these shape measures (whole discs of radius 7-14 px under
 #: blur 1.2-2 px and noise 5-9 grey levels scored >= 0.85 / 0.95 / 0.96 in 60 rendered images);
 #: the sector test of the fit is the finer check for a partly hidden edge
-SHAPE_LIMITS = {"circularity": 0.80, "convexity": 0.92, "axis_ratio": 0.85}
+SHAPE_LIMITS = {"elliptic_circularity": 0.80, "convexity": 0.92}
+
+#: an edge with a three-fold deformation over this fraction of the radius, and over this many
+#: times its noise, is no ellipse (whole ellipses of axis ratio 0.6-1, radius 7-30 px: at most
+#: 0.010 of the radius; a quarter or a half of the circle hidden by a straight edge or a disc:
+#: 0.04 or more in 95 of 100)
+THREEFOLD, THREEFOLD_Z = 0.025, 5.0
 
 @dataclass
 class _Candidate:
@@ -449,11 +614,18 @@ class _Candidate:
     on_strip: float     # fraction of the ring around it that is strip
     border: bool        # touches the image border
     box: tuple[int, int, int, int]   # full-resolution bounding box x0, y0, x1, y1
+    shape: np.ndarray = field(default_factory=lambda: np.eye(2))
+    # (2, 2), determinant 1: the spot is about centre + radius * shape @ unit circle (its moments)
+
+    def matrix(self) -> np.ndarray:
+        """``M`` of the spot's ellipse ``q^T M q <= 1`` (full resolution)."""
+        Li = np.linalg.inv(self.shape)
+        return Li.T @ Li / self.radius ** 2
 
 
 def detect_target(image: Any, polarity: str = "dark", min_radius: float = 5.0,
                   max_radius: float | None = None, min_contrast: float = 20.0,
-                  strip_ratio: float = 1.6, max_residual: float = 1.3) -> Detection:
+                  strip_ratio: float = 1.6, max_residual: float = 1.3, min_axis_ratio: float = 0.5) -> Detection:
     """Find the one solid circle on the strip and its sub-pixel centre.
 
     Parameters
@@ -477,6 +649,9 @@ def detect_target(image: Any, polarity: str = "dark", min_radius: float = 5.0,
         A fit whose rms residual exceeds this many times the image noise
         (added in quadrature to 3 % of the contrast, for the model's own
         shape error) is a disturbed circle: "circle partly hidden".
+    min_axis_ratio : float
+        The circle seen at an angle is an ellipse; one whose minor over major axis is below
+        this (0.5: seen more than 60 degrees off the circle's axis) is "no circle on the strip".
 
     Returns
     -------
@@ -490,6 +665,8 @@ def detect_target(image: Any, polarity: str = "dark", min_radius: float = 5.0,
     h, w = gray.shape
     if max_radius is None:
         max_radius = min(50.0, min(h, w) / 4)
+    if not (isinstance(min_axis_ratio, (int, float)) and 0 < min_axis_ratio <= 1):
+        raise InputError(f"`min_axis_ratio` must be in (0, 1]; got {min_axis_ratio!r}")
     if not (0 < min_radius <= max_radius):
         raise InputError(f"need 0 < `min_radius` <= `max_radius`; got {min_radius} and {max_radius}")
     if min_radius > min(h, w) / 2:                 # (the image shrunk by min_radius / 2.5 would be empty)
@@ -499,14 +676,14 @@ def detect_target(image: Any, polarity: str = "dark", min_radius: float = 5.0,
     # with max_radius (--max-radius 100000 asked OpenCV for 14 GB on a 600 x 400 image)
     max_radius = max(min_radius, min(max_radius, float(max(h, w))))
     options = dict(min_radius=min_radius, max_radius=max_radius, min_contrast=min_contrast,
-                   strip_ratio=strip_ratio, max_residual=max_residual)
+                   strip_ratio=strip_ratio, max_residual=max_residual, min_axis_ratio=min_axis_ratio)
     if polarity != "auto":
         return _detect(gray, polarity, **options)[0]
     return _either(_detect(gray, "dark", **options), _detect(gray, "bright", **options))
 
 
 def _detect(gray: np.ndarray, polarity: str, min_radius: float, max_radius: float, min_contrast: float,
-            strip_ratio: float, max_residual: float) -> tuple[Detection, float]:
+            strip_ratio: float, max_residual: float, min_axis_ratio: float) -> tuple[Detection, float]:
     """:func:`detect_target` for one polarity on a checked grayscale image; also the fraction
     of the image taken for the strip (0 when none stands out)."""
     h, w = gray.shape
@@ -602,37 +779,40 @@ def _detect(gray: np.ndarray, polarity: str, min_radius: float, max_radius: floa
 
     # 3./4. shape and fit at full resolution -----------------------------------------------
     good: list[Detection] = []
-    hidden: list[str] = []
-    cut: list[str] = []
+    # (candidate radius, message) of the spots refused as hidden / cut by the border
+    hidden: list[tuple[float, str]] = []
+    cut: list[tuple[float, str]] = []
     rejected: list[str] = []
     good_cands: list[_Candidate] = []
     others: list[_Candidate] = []
     for c in cands:
         if c.border:
-            msg = _border_circle(work, c, min_radius, max_radius, min_contrast)
+            msg = _border_circle(work, c, min_radius, max_radius, min_contrast, min_axis_ratio)
             if msg:
-                cut.append(msg)
+                cut.append((c.radius, msg))
                 others.append(c)
                 continue
             # a whole circle close to the border can touch it with its blurred edge
-            det = _examine(work, c, min_radius, max_radius, min_contrast, max_residual, outline, inner)
+            det = _examine(work, c, min_radius, max_radius, min_contrast, max_residual, outline, inner,
+                           min_axis_ratio)
             if det.ok:
                 good.append(det)
                 good_cands.append(c)
             elif c.radius >= min_radius:
                 # a circle-sized dark region on the strip at the border that is no cut circle
-                hidden.append(f"dark region at ({c.u:.0f}, {c.v:.0f}) on the strip at the image border, "
-                              "not a circle")
+                hidden.append((c.radius, f"dark region at ({c.u:.0f}, {c.v:.0f}) on the strip at the image "
+                                         "border, not a circle"))
             continue
-        det = _examine(work, c, min_radius, max_radius, min_contrast, max_residual, outline, inner)
+        det = _examine(work, c, min_radius, max_radius, min_contrast, max_residual, outline, inner,
+                       min_axis_ratio)
         if det.ok:
             good.append(det)
             good_cands.append(c)
         elif det.status == HIDDEN:
-            hidden.append(det.message)
+            hidden.append((c.radius, det.message))
             others.append(c)
         elif det.status == CUT:
-            cut.append(det.message)
+            cut.append((c.radius, det.message))
             others.append(c)
         else:
             rejected.append(det.message)
@@ -659,10 +839,13 @@ def _detect(gray: np.ndarray, polarity: str, min_radius: float, max_radius: floa
             return _fail(TWO, f"a circle at ({good[0].u:.1f}, {good[0].v:.1f}) and another circle-sized dark "
                               f"spot on the strip at ({c.u:.0f}, {c.v:.0f})"), strip_fraction
         return good[0], strip_fraction
-    if cut:
-        return _fail(CUT, cut[0]), strip_fraction
-    if hidden:
-        return _fail(HIDDEN, hidden[0]), strip_fraction
+    # the largest of the spots refused gives the reason (the first of equals, a cut one first): a
+    # blob of conveyor texture at the border that passes for a cut ellipse says nothing of a
+    # partly hidden circle in the middle of the strip
+    refused = [(r, CUT, m) for r, m in cut] + [(r, HIDDEN, m) for r, m in hidden]
+    if refused:
+        _, status, message = max(refused, key=lambda e: e[0])
+        return _fail(status, message), strip_fraction
     # on the strip opened again: the reconstruction's thin spurs of conveyor texture along the
     # strip's edge make notches between them that are no bite
     bite = _deepest_bite(cv2.morphologyEx(strip, cv2.MORPH_OPEN,
@@ -829,11 +1012,21 @@ def _spots(mask: np.ndarray, bh: np.ndarray, strip: np.ndarray, f: int, g: int, 
     if not idx.size:
         return []
     req = np.sqrt(stats[idx, cv2.CC_STAT_AREA] / math.pi)                     # candidate-image px
+    # each spot's shape from its second moments (a circle seen at an angle is an ellipse)
+    shapes = np.empty((idx.size, 2, 2))
+    for j, lab in enumerate(idx):
+        m = cv2.moments((labels[y0[j]:y0[j] + bhh[j], x0[j]:x0[j] + bw[j]] == lab).astype(np.uint8), True)
+        lam, vec = np.linalg.eigh(np.array([[m["mu20"], m["mu11"]], [m["mu11"], m["mu02"]]]) / m["m00"])
+        lam = np.maximum(lam, 1e-3 * lam.max() + 1e-12)
+        shapes[j] = vec @ np.diag(np.sqrt(lam)) @ vec.T / (lam[0] * lam[1]) ** 0.25
     rad_ring = (req + np.maximum(2.0, 0.3 * req))[:, None]
     ang = np.linspace(0, 2 * np.pi, 24, endpoint=False)[None, :]
-    # ring points around the spot, in the strip image's pixels
-    ru = (cents[idx, 0][:, None] + rad_ring * np.cos(ang) + 0.5) / g - 0.5
-    rv = (cents[idx, 1][:, None] + rad_ring * np.sin(ang) + 0.5) / g - 0.5
+    # ring points around the spot (its ellipse grown), in the strip image's pixels
+    cu_, su_ = np.cos(ang), np.sin(ang)
+    ru = (cents[idx, 0][:, None] + rad_ring * (shapes[:, 0, 0, None] * cu_ + shapes[:, 0, 1, None] * su_)
+          + 0.5) / g - 0.5
+    rv = (cents[idx, 1][:, None] + rad_ring * (shapes[:, 1, 0, None] * cu_ + shapes[:, 1, 1, None] * su_)
+          + 0.5) / g - 0.5
     inside = (ru > -0.5) & (rv > -0.5) & (ru < wq - 0.5) & (rv < hq - 0.5)
     ri = np.clip(np.rint(rv), 0, hq - 1).astype(int)
     ci = np.clip(np.rint(ru), 0, wq - 1).astype(int)
@@ -846,16 +1039,19 @@ def _spots(mask: np.ndarray, bh: np.ndarray, strip: np.ndarray, f: int, g: int, 
         box = (f * int(x0[j]), f * int(y0[j]), f * int(x0[j] + bw[j]), f * int(y0[j] + bhh[j]))
         out.append(_Candidate(u=f * cents[lab, 0] + (f - 1) / 2, v=f * cents[lab, 1] + (f - 1) / 2,
                               radius=f * float(req[j]), on_strip=float(frac[j]), border=bool(touch[j]),
-                              box=box))
+                              box=box, shape=shapes[j]))
     return out
 
 
 def _border_circle(work: np.ndarray, c: _Candidate, min_radius: float, max_radius: float,
-                   min_contrast: float) -> str:
+                   min_contrast: float, min_axis_ratio: float = 0.5) -> str:
     """A message if the border-touching spot ``c`` is a circle cut by the border, else "".
 
     The spot's edge away from the border must lie on a circle (algebraic
-    least-squares fit) of an allowed radius that reaches beyond the image.
+    least-squares fit) of an allowed radius that reaches beyond the image, or on
+    an ellipse (``cv2.fitEllipseDirect``) of an allowed radius and axis ratio
+    that does and whose part in the image is the dark region (intersection over
+    union >= 0.85).
     """
     h, w = work.shape
     pad = 8
@@ -889,6 +1085,26 @@ def _border_circle(work: np.ndarray, c: _Candidate, min_radius: float, max_radiu
     beyond = min(cu + 0.5, cv_ + 0.5, w - 0.5 - cu, h - 0.5 - cv_) < R
     if 0.7 * min_radius <= R <= 1.1 * max_radius and rms <= max(0.8, 0.03 * R) and beyond:
         return f"a circle of radius {R:.1f} px at ({cu:.1f}, {cv_:.1f}) runs over the image border"
+    # a circle seen at an angle: an ellipse (direct fit) that runs over the border
+    box = cv2.fitEllipseDirect(pts.astype(np.float32)) if len(pts) >= 12 else None
+    if box is None or not (np.isfinite(box[0]).all() and np.isfinite(box[1]).all() and min(box[1]) > 0):
+        return ""
+    eu, ev, M = _rotated_rect_ellipse(box, grow=0.5)
+    rms = float(np.sqrt(np.mean((_distance(pts[:, 0] - eu, pts[:, 1] - ev, M) + 0.5) ** 2)))
+    r_eq, ratio, _ = ellipse_shape(*_ellipse_params(M))
+    Mi = np.linalg.inv(M)
+    ru, rv = math.sqrt(Mi[0, 0]), math.sqrt(Mi[1, 1])          # its reach along u and v
+    beyond = eu - ru < -0.5 or ev - rv < -0.5 or eu + ru > w - 0.5 or ev + rv > h - 0.5
+    # and the dark region is the ellipse's part in the image (an ellipse also fits the edge of
+    # many a blob of conveyor texture at the border, reaching far beyond it)
+    yy, xx = np.mgrid[y0:y1, x0:x1]
+    inside = _distance(xx - eu, yy - ev, M) <= 0
+    spot = lab == k
+    overlap = float((inside & spot).sum() / max((inside | spot).sum(), 1))
+    if (ratio >= min_axis_ratio and 0.7 * min_radius <= r_eq <= 1.1 * max_radius and rms <= max(0.8, 0.03 * r_eq)
+            and beyond and overlap >= 0.85):
+        return (f"an ellipse (a circle seen at an angle, axis ratio {ratio:.2f}) of radius {r_eq:.1f} px at "
+                f"({eu:.1f}, {ev:.1f}) runs over the image border")
     return ""
 
 
@@ -896,38 +1112,46 @@ def _border_circle(work: np.ndarray, c: _Candidate, min_radius: float, max_radiu
 ARC_BINS = 48
 
 
-def _arc_coverage(comp: np.ndarray, u: float, v: float, R: float) -> tuple[float, float]:
-    """How much of the fitted circle ``(u, v, R)`` the contour of the thresholded spot ``comp``
-    follows: the fraction of :data:`ARC_BINS` equal arcs in which a contour point lies within
-    ``max(1, 0.06 R)`` px of the circle, and the worst arc's distance (px; inf for an arc with
-    no contour point).  Contour points are boundary pixel centres, half a pixel inside the
-    threshold line."""
-    contours, _ = cv2.findContours(comp, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
-    if not contours:
+def _arc_tolerance(r_eq: float) -> float:
+    """How far (px) a whole circle's thresholded outline may lie from the fitted ellipse."""
+    return max(1.0, 0.06 * r_eq)
+
+
+def _arc_coverage(points: np.ndarray, u: float, v: float, M: np.ndarray) -> tuple[float, float]:
+    """How much of the fitted ellipse ``(u, v, M)`` the outline ``points`` (boundary pixel
+    centres of the thresholded spot, half a pixel inside its threshold line) follows: the
+    fraction of up to :data:`ARC_BINS` arcs (equal angles on the unit circle the ellipse is an
+    affine image of, at least 3 px each where they are shortest) in which an outline point lies within
+    :func:`_arc_tolerance` of the ellipse, and the worst arc's distance (px; inf for an arc
+    with no outline point)."""
+    R, e1, e2 = _ellipse_params(M)
+    r_eq, ratio, _ = ellipse_shape(R, e1, e2)
+    if not len(points):
         return 0.0, math.inf
-    pts = np.concatenate(contours)[:, 0, :].astype(float)
-    ex, ey = pts[:, 0] - u, pts[:, 1] - v
-    dev = np.abs(np.hypot(ex, ey) + 0.5 - R)
-    n = int(np.clip(round(2 * math.pi * R / 3), 12, ARC_BINS))    # arcs of at least 3 px
-    arc = ((np.arctan2(ey, ex) + np.pi) / (2 * np.pi) * n).astype(int) % n
+    ex, ey = points[:, 0] - u, points[:, 1] - v
+    dev = np.abs(_distance(ex, ey, M) + 0.5)
+    # the shortest arcs, at the ends of the major axis, are the minor semi-axis times their angle
+    n = int(np.clip(round(2 * math.pi * r_eq * math.sqrt(ratio) / 3), 12, ARC_BINS))    # arcs of >= 3 px
+    arc = ((_angle_on(ex, ey, M) + np.pi) / (2 * np.pi) * n).astype(int) % n
     best = np.full(n, np.inf)
     np.minimum.at(best, arc, dev)
-    tol = max(1.0, 0.06 * R)
-    return float(np.mean(best <= tol)), float(best.max())
+    return float(np.mean(best <= _arc_tolerance(r_eq))), float(best.max())
 
 
 def _examine(work: np.ndarray, c: _Candidate, min_radius: float, max_radius: float,
              min_contrast: float, max_residual: float, outline: np.ndarray | None = None,
-             inner: np.ndarray | None = None) -> Detection:
+             inner: np.ndarray | None = None, min_axis_ratio: float = 0.5) -> Detection:
     """Shape tests and the sub-pixel fit of one candidate (full-resolution ``work`` image).
 
     ``outline`` (full resolution): inside the strip's filled outline; ``inner``: the same kept
     clear of the strip's blurred edge.  The tests look at the circle's own edge and at the
     strip around it where there is strip: a circle near the strip's end or a long edge has
-    conveyor within its window, which says nothing about the circle.
+    conveyor within its window, which says nothing about the circle.  The circle may be seen
+    at an angle: every test is about an ellipse (a circle is one).
     """
     h, w = work.shape
-    half = int(math.ceil(1.5 * c.radius + 12))
+    extent = max(c.box[2] - c.box[0], c.box[3] - c.box[1])
+    half = int(math.ceil(max(1.5 * c.radius, 0.75 * extent) + 12))
     x0, x1 = int(round(c.u)) - half, int(round(c.u)) + half + 1
     y0, y1 = int(round(c.v)) - half, int(round(c.v)) + half + 1
     # a window that leaves the image is cut to it: what lies beyond says nothing about the
@@ -940,19 +1164,22 @@ def _examine(work: np.ndarray, c: _Candidate, min_radius: float, max_radius: flo
     inside = np.ones((hh, ww), bool) if outline is None else outline[y0:y1, x0:x1] > 0
     clear = np.ones((hh, ww), bool) if inner is None else inner[y0:y1, x0:x1] > 0
     cu, cv_ = c.u - x0, c.v - y0
-    rr = np.hypot(xx - cu, yy - cv_)
-    # levels: strip from a ring outside the spot (where it shows the strip), circle from its
-    # darkest core
-    ring = (rr >= c.radius + 4) & (rr <= c.radius + 4 + max(3.0, 0.4 * c.radius))
+    # levels: strip from a ring outside the spot's ellipse (where it shows the strip), circle
+    # from its darkest core
+    Mc = c.matrix()
+    dist = _distance(xx - cu, yy - cv_, Mc)
+    ring = (dist >= 4) & (dist <= 4 + max(3.0, 0.4 * c.radius))
     strip_level = float(np.median(roi[ring & clear] if (ring & clear).sum() >= 8 else roi[ring]))
-    core = rr <= max(1.5, 0.4 * c.radius)
+    rho = np.sqrt(np.maximum(Mc[0, 0] * (xx - cu) ** 2 + 2 * Mc[0, 1] * (xx - cu) * (yy - cv_)
+                             + Mc[1, 1] * (yy - cv_) ** 2, 0.0))
+    core = rho <= max(0.4, 1.5 * math.sqrt(np.linalg.eigvalsh(Mc)[1]))
     disc_level = float(np.median(roi[core]))
     contrast = strip_level - disc_level
     where = f"spot at ({c.u:.0f}, {c.v:.0f})"
     if contrast < min_contrast:
         # a spot dark enough but not at its centre: the visible crescent of a circle whose
         # other part lies under something strip-bright
-        dark_part = float(np.percentile(roi[rr <= c.radius], 10))
+        dark_part = float(np.percentile(roi[dist <= 0], 10))
         if strip_level - dark_part >= min_contrast:
             return _fail(HIDDEN, f"{where}: dark ({strip_level - dark_part:.0f} grey levels) but not at its "
                                  f"centre (contrast {contrast:.0f} there): part of a circle")
@@ -986,15 +1213,25 @@ def _examine(work: np.ndarray, c: _Candidate, min_radius: float, max_radius: flo
     for key, low in SHAPE_LIMITS.items():
         if sm[key] < low:
             shape_bad.append(f"{key.replace('_', ' ')} {sm[key]:.2f} < {low:g}")
+    # the outline's own ellipse, fitted robustly: an occluder's part of the outline is left out
+    # of it and lies off it (the outline runs through boundary pixel centres: half a pixel in)
+    box = _robust_ellipse(sm["points"], _arc_tolerance(radius))
+    if box is None:
+        return _fail(HIDDEN, f"{where}: its outline is no ellipse (no fit)")
+    u1, v1, M1 = _rotated_rect_ellipse(box, grow=0.5)
+    seen0, worst0 = _arc_coverage(sm["points"], u1, v1, M1)
+    if seen0 < 1.0:
+        shape_bad.append(f"its outline follows an ellipse on {100 * seen0:.0f} % of it (worst arc "
+                         f"{worst0:.1f} px off)")
     # sixteen sectors of the ring just outside the edge: where the ring shows the strip (inside
     # its outline, clear of its edge), each sector must be strip-bright
-    u1, v1 = sm["u"], sm["v"]
-    rr = np.hypot(xx - u1, yy - v1)
-    ring_all = (rr >= radius + 3) & (rr <= radius + 3 + max(3.0, 0.3 * radius))
+    ex1, ey1 = xx - u1, yy - v1
+    d1 = _distance(ex1, ey1, M1)
+    ring_all = (d1 >= 3) & (d1 <= 3 + max(3.0, 0.3 * radius))
     ring = ring_all & clear
     # (beyond the image border a sector has no pixels at all and is not used either)
-    sect_all = ((np.arctan2(yy - v1, xx - u1)[ring_all] + np.pi) / (2 * np.pi) * 16).astype(int) % 16
-    sect = ((np.arctan2(yy - v1, xx - u1)[ring] + np.pi) / (2 * np.pi) * 16).astype(int) % 16
+    sect_all = ((_angle_on(ex1[ring_all], ey1[ring_all], M1) + np.pi) / (2 * np.pi) * 16).astype(int) % 16
+    sect = ((_angle_on(ex1[ring], ey1[ring], M1) + np.pi) / (2 * np.pi) * 16).astype(int) % 16
     sums = np.bincount(sect, weights=roi[ring], minlength=16)
     cnt = np.bincount(sect, minlength=16)
     use = cnt >= np.maximum(3, 0.25 * np.bincount(sect_all, minlength=16))
@@ -1009,42 +1246,58 @@ def _examine(work: np.ndarray, c: _Candidate, min_radius: float, max_radius: flo
             shape_bad.append(f"the ring around it is darker on one side ({-dev.min():.0f} grey levels)")
     if shape_bad:
         return _fail(HIDDEN, f"{where}: " + "; ".join(shape_bad))
-    # sub-pixel fit in the annulus around the edge
+    ratio0 = ellipse_shape(*_ellipse_params(M1))[1]
+    if ratio0 < min_axis_ratio:
+        return _fail(NO_CIRCLE, f"{where}: an ellipse of axis ratio {ratio0:.2f} < {min_axis_ratio:g} (a circle "
+                                f"seen more than {math.degrees(math.acos(min_axis_ratio)):.0f} degrees off its axis, "
+                                "or no circle)")
+    # sub-pixel fit in the band around the edge
     width = 7.0
-    p, rms, npx, zmax, dmax = _fit_disc(roi, u1, v1, radius, strip_level, disc_level, width, clear)
-    if p[3] > 2.2:  # strong blur: widen the annulus and fit again
-        p, rms, npx, zmax, dmax = _fit_disc(roi, p[0], p[1], p[2], strip_level, disc_level, 3.2 * p[3] + 1,
-                                            clear)
-    u, v, R, s, a0, _, _, kk = p
+    fit = _fit_disc(roi, u1, v1, M1, strip_level, disc_level, width, clear)
+    if fit.p[5] > 2.2:  # strong blur: widen the band and fit again
+        fit = _fit_disc(roi, fit.p[0], fit.p[1], _ellipse_matrix(*fit.p[2:5]), strip_level, disc_level,
+                        3.2 * fit.p[5] + 1, clear, s0=fit.p[5])
+    p, rms, npx, zmax, dmax = fit.p, fit.rms, fit.n, fit.zmax, fit.dmax
+    u, v, R, e1, e2, s, a0, _, _, kk = p
     fitted_contrast = float(a0 * kk)
-    if not (np.isfinite(p).all() and math.hypot(u - u1, v - v1) < 0.5 * radius + 1 and 0.5 * radius < R < 1.5 * radius):
-        return _fail(HIDDEN, f"{where}: the disc model does not fit (centre or radius moved too far)")
-    # is the circle's whole contour seen: the thresholded spot's outline on the fitted circle
+    ok_fit = np.isfinite(p).all() and R > 0 and math.hypot(e1, e2) < 1
+    r_fit, ratio, angle = ellipse_shape(R, e1, e2) if ok_fit else (math.nan, math.nan, math.nan)
+    if not (ok_fit and math.hypot(u - u1, v - v1) < 0.5 * radius + 1 and 0.5 * radius < r_fit < 1.5 * radius
+            and ratio >= 0.8 * ratio0):
+        return _fail(HIDDEN, f"{where}: the disc model does not fit (centre or shape moved too far)")
+    # is the circle's whole contour seen: the thresholded spot's outline on the fitted ellipse
     # in every arc (whole circles: worst arc 0.62 px off in 150 renders near the strip's end)
-    seen, worst = _arc_coverage(comp, u, v, R)
+    M = _ellipse_matrix(R, e1, e2)
+    seen, worst = _arc_coverage(sm["points"], u, v, M)
     if seen < 1.0:
-        return _fail(HIDDEN, f"{where}: its edge follows the fitted circle on {100 * seen:.0f} % of the contour "
+        return _fail(HIDDEN, f"{where}: its edge follows the fitted ellipse on {100 * seen:.0f} % of the contour "
                              f"(worst arc {worst:.1f} px off)")
     sigma = _noise_sigma(roi)
     limit = math.hypot(max_residual * sigma, 0.03 * fitted_contrast)
     if rms > limit:
-        return _fail(HIDDEN, f"{where}: edge not circular (fit residual {rms:.1f} > {limit:.1f} grey levels)")
+        return _fail(HIDDEN, f"{where}: edge not elliptic (fit residual {rms:.1f} > {limit:.1f} grey levels)")
     if zmax > 5.0 and dmax > 0.05 * fitted_contrast:
-        return _fail(HIDDEN, f"{where}: the edge departs from the circle on one side (mean residual "
+        return _fail(HIDDEN, f"{where}: the edge departs from the ellipse on one side (mean residual "
                              f"{dmax:.1f} grey levels in a sector, {zmax:.1f} times its noise)")
-    return Detection(u=float(u + x0), v=float(v + y0), radius=float(R), contrast=fitted_contrast,
-                     circularity=float(sm["circularity"]), status=OK,
+    z3 = fit.threefold_z / max(sigma, 1e-6)
+    if z3 > THREEFOLD_Z and fit.threefold > THREEFOLD * r_fit:
+        return _fail(HIDDEN, f"{where}: the edge is no ellipse: a three-fold deformation of {fit.threefold:.2f} px "
+                             f"({z3:.0f} times its noise), as an occluder over part of it leaves")
+    return Detection(u=float(u + x0), v=float(v + y0), radius=float(r_fit), contrast=fitted_contrast,
+                     circularity=float(sm["circularity"]), axis_ratio=float(ratio), angle=float(angle), status=OK,
                      message=(f"fit of {npx} px: rms residual {rms:.2f} (noise {sigma:.2f}), blur {s:.2f} px, "
+                              f"axis ratio {ratio:.3f} at {angle:.0f} deg, "
                               f"contour seen all round (worst arc {worst:.2f} px off), "
-                              f"worst edge sector {dmax:.1f} grey levels ({zmax:.1f} sigma); "
-                              f"circularity {sm['circularity']:.3f}, convexity {sm['convexity']:.3f}, "
-                              f"axis ratio {sm['axis_ratio']:.3f}"))
+                              f"worst edge sector {dmax:.1f} grey levels ({zmax:.1f} sigma), "
+                              f"three-fold deformation {fit.threefold:.3f} px ({z3:.1f} sigma); "
+                              f"circularity {sm['circularity']:.3f}, convexity {sm['convexity']:.3f}"))
 
 
 # --------------------------------------------------------------------------- overlay
 
 def draw_detection(image: Any, det: Detection, label: str | None = None) -> np.ndarray:
-    """A BGR copy of ``image`` with the detection drawn: circle, centre cross, status text."""
+    """A BGR copy of ``image`` with the detection drawn: circle (or ellipse), centre cross,
+    status text."""
     gray = to_gray(image)
     img = cv2.cvtColor(np.clip(gray, 0, 255).astype(np.uint8), cv2.COLOR_GRAY2BGR)
     h, w = gray.shape
@@ -1053,7 +1306,10 @@ def draw_detection(image: Any, det: Detection, label: str | None = None) -> np.n
     if det.ok:
         sh = 4  # fixed-point drawing: 1/16 px, and pixel centres at integer coordinates
         c = (int(round(det.u * 16)), int(round(det.v * 16)))
-        cv2.circle(img, c, int(round(det.radius * 16)), colour, th, cv2.LINE_AA, sh)
+        q = det.axis_ratio if np.isfinite(det.axis_ratio) and det.axis_ratio > 0 else 1.0
+        axes = (int(round(det.radius / math.sqrt(q) * 16)), int(round(det.radius * math.sqrt(q) * 16)))
+        angle = det.angle if np.isfinite(det.angle) else 0.0
+        cv2.ellipse(img, c, axes, angle, 0, 360, colour, th, cv2.LINE_AA, sh)
         arm = int(round(max(det.radius * 0.6, 4) * 16))
         cv2.line(img, (c[0] - arm, c[1]), (c[0] + arm, c[1]), colour, th, cv2.LINE_AA, sh)
         cv2.line(img, (c[0], c[1] - arm), (c[0], c[1] + arm), colour, th, cv2.LINE_AA, sh)
