@@ -378,6 +378,18 @@ def test_perspective_ellipse_centre():
     assert np.median(bias) > 2 * np.sqrt(np.mean(err ** 2))
 
 
+def test_perspective_bias_yardstick():
+    """The benchmark's calibration of a tilted plane (docs/detection.md): from the images of the
+    circles' centres a homography and a two-height projection are exact; from the ellipse
+    centres (what any detector measures) they absorb most of the bias but not all."""
+    from benchmarks.bench_detect import bias_in_calibration
+    r = bias_in_calibration((480, 640), 1200.0, 30.0)
+    assert r["homography, circle centres"]["max"] < 1e-6 and r["multiheight, circle centres"]["max"] < 1e-6
+    assert r["bias_px"]["median"] > 0.05
+    for model in ("homography", "multiheight"):
+        assert 0 < r[model]["max"] < 0.2 * r["bias_px"]["max"]
+
+
 @pytest.mark.parametrize("kind", ["bar", "disc"])
 @pytest.mark.parametrize("shape", ["circle", "ellipse"])
 def test_quarter_hidden_circle_or_ellipse_is_refused(kind, shape):
@@ -410,7 +422,7 @@ def test_too_flat_an_ellipse_is_no_circle():
     img, t = render_target(center=(320.3, 240.6), radius=24.0, axis_ratio=0.4, ellipse_angle=20.0, blur=1.0,
                            noise=2.0, seed=3)
     d = detect_target(img)
-    assert d.status == NO_CIRCLE and re.search(r"axis ratio 0\.(39|4\d) < 0\.5", d.message), d.message
+    assert d.status == NO_CIRCLE and re.search(r"axis ratio 0\.(39|4\d)\d < 0\.5", d.message), d.message
     d = detect_target(img, min_axis_ratio=0.3)
     assert d.ok and np.hypot(d.u - t["u"], d.v - t["v"]) <= 0.05 and d.axis_ratio == pytest.approx(0.4, abs=0.02)
     for bad in (0.0, 1.5, "x"):

@@ -51,8 +51,7 @@ Pipeline (all image filtering is OpenCV's):
    (:func:`_arc_coverage`: an occluder's chord, bite or blob is left out of
    the fit and lies off it); sixteen sectors of the ring just outside the
    ellipse must all be strip-bright.  Failing any of these: "circle partly
-   hidden"; an ellipse flatter than ``min_axis_ratio`` (0.5, 60 degrees of
-   tilt) is "no circle on the strip".  The tests look at the circle and at
+   hidden".  The tests look at the circle and at
    the strip around it only where there is strip: the spot's mask is taken
    inside the strip's filled outline, and the ring's sectors, the strip level
    and the fit below use only pixels inside the outline and clear of its
@@ -85,7 +84,8 @@ Pipeline (all image filtering is OpenCV's):
    half disc passes for an ellipse of axis ratio 0.54 otherwise).  And the
    whole contour must be seen: the outline of the thresholded spot lies
    within ``max(1, 0.06 R)`` px of the fitted ellipse in every one of up to
-   48 arcs.
+   48 arcs.  A whole ellipse flatter than ``min_axis_ratio`` (0.5, 60 degrees
+   of tilt) is "no circle on the strip".
 
 The centre reported is the centre of the image ellipse.  Under perspective
 that is not the image of the circle's centre: ``docs/detection.md`` gives
@@ -1247,10 +1247,6 @@ def _examine(work: np.ndarray, c: _Candidate, min_radius: float, max_radius: flo
     if shape_bad:
         return _fail(HIDDEN, f"{where}: " + "; ".join(shape_bad))
     ratio0 = ellipse_shape(*_ellipse_params(M1))[1]
-    if ratio0 < min_axis_ratio:
-        return _fail(NO_CIRCLE, f"{where}: an ellipse of axis ratio {ratio0:.2f} < {min_axis_ratio:g} (a circle "
-                                f"seen more than {math.degrees(math.acos(min_axis_ratio)):.0f} degrees off its axis, "
-                                "or no circle)")
     # sub-pixel fit in the band around the edge
     width = 7.0
     fit = _fit_disc(roi, u1, v1, M1, strip_level, disc_level, width, clear)
@@ -1283,6 +1279,12 @@ def _examine(work: np.ndarray, c: _Candidate, min_radius: float, max_radius: flo
     if z3 > THREEFOLD_Z and fit.threefold > THREEFOLD * r_fit:
         return _fail(HIDDEN, f"{where}: the edge is no ellipse: a three-fold deformation of {fit.threefold:.2f} px "
                              f"({z3:.0f} times its noise), as an occluder over part of it leaves")
+    # a whole ellipse, but too flat to be taken for the circle (the tests above first: a flat
+    # remainder of a hidden circle is partly hidden)
+    if ratio < min_axis_ratio:
+        return _fail(NO_CIRCLE, f"{where}: an ellipse of axis ratio {ratio:.3f} < {min_axis_ratio:g} (a circle "
+                                f"seen more than {math.degrees(math.acos(min_axis_ratio)):.0f} degrees off its axis, "
+                                "or no circle)")
     return Detection(u=float(u + x0), v=float(v + y0), radius=float(r_fit), contrast=fitted_contrast,
                      circularity=float(sm["circularity"]), axis_ratio=float(ratio), angle=float(angle), status=OK,
                      message=(f"fit of {npx} px: rms residual {rms:.2f} (noise {sigma:.2f}), blur {s:.2f} px, "

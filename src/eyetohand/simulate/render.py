@@ -285,6 +285,15 @@ def target_ellipse(scene: Scene, center: tuple[float, float] | None = None) -> t
         L = H[:2, :2] * r                       # unit circle -> ellipse about (u, v)
         Li = np.linalg.inv(L)
         return np.array([cu, cv_]), Li.T @ Li
+    return image_ellipse(H, r)
+
+
+def image_ellipse(H: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
+    """The image ``(c, M)`` (the ellipse ``(p - c)^T M (p - c) <= 1``) of the circle of
+    ``radius`` about the origin of a plane that the (3, 3) homography ``H`` maps to the image:
+    the conic ``H^-T diag(1, 1, -r^2) H^-1``.  Its centre ``c`` is not the image of the circle's
+    centre ``H (0, 0, 1)`` unless the plane is seen face on (or ``H`` is affine)."""
+    r = float(radius)
     Hi = np.linalg.inv(H)
     Q = Hi.T @ np.diag([1.0, 1.0, -r * r]) @ Hi
     A, bq = Q[:2, :2], Q[:2, 2]
