@@ -349,6 +349,22 @@ def test_ellipse_accuracy_clean_and_hard(condition, limit):
     assert np.sqrt(np.mean(np.square(err))) <= limit
 
 
+def test_noise_free_ellipse_centre():
+    """Without noise a flat ellipse (axis ratio 0.65) is measured without bias, as a circle is
+    (the model is point-symmetric about its centre): measured 0.003 px rms (docs/detection.md)."""
+    rng = np.random.default_rng(12)
+    err = []
+    for i in range(8):
+        c = (rng.uniform(200, 440), rng.uniform(150, 330))
+        img, t = render_target(center=c, radius=float(rng.uniform(8, 25)), axis_ratio=0.65,
+                               ellipse_angle=float(rng.uniform(0, 180)), blur=1.5, strip_angle=float(rng.uniform(0, 180)),
+                               seed=i)
+        d = detect_target(img)
+        assert d.ok, d.message
+        err.append(np.hypot(d.u - t["u"], d.v - t["v"]))
+    assert np.sqrt(np.mean(np.square(err))) <= 0.01
+
+
 def test_bright_ellipse():
     rng = np.random.default_rng(5)
     for i in range(4):
