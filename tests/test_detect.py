@@ -241,20 +241,25 @@ def test_hidden_circle_at_the_strip_end_is_refused(fraction, dark):
         assert np.isnan(d.u)
 
 
+def _to_the_border(sc, side, inside):
+    """Move the scene's circle, and its strip with it, so that its centre lies ``inside`` px
+    within the image border (negative: outside) on ``side`` (left, right, top, bottom)."""
+    h, w = SHAPE
+    cu, cv_ = sc.center
+    cu, cv_ = ((-0.5 + inside, cv_), (w - 0.5 - inside, cv_), (cu, -0.5 + inside), (cu, h - 0.5 - inside))[side]
+    shift = (cu - sc.center[0], cv_ - sc.center[1])
+    sc.center = (cu, cv_)
+    sc.strip_center = (sc.strip_center[0] + shift[0], sc.strip_center[1] + shift[1])
+
+
 @pytest.mark.parametrize("side", range(4))
 def test_circle_at_the_strip_end_cut_by_the_border(side):
     """The circle at the strip's end with its centre from half a radius inside to half outside
     the image: cut by the border."""
     rng = np.random.default_rng(50 + side)
-    h, w = SHAPE
     for i in range(4):
         sc = strip_end_scene(rng, SHAPE, beside=0.5, strip_angle=(180.0, 0.0, 270.0, 90.0)[side] + 20 * (i - 1.5))
-        r, f = sc.radius, rng.uniform(-0.5, 0.5)
-        cu, cv_ = sc.center
-        cu, cv_ = ((-0.5 + f * r, cv_), (w - 0.5 - f * r, cv_), (cu, -0.5 + f * r), (cu, h - 0.5 - f * r))[side]
-        shift = (cu - sc.center[0], cv_ - sc.center[1])
-        sc.center = (cu, cv_)
-        sc.strip_center = (sc.strip_center[0] + shift[0], sc.strip_center[1] + shift[1])
+        _to_the_border(sc, side, rng.uniform(-0.5, 0.5) * sc.radius)
         img, t = render_target(sc, seed=i)
         assert t["expected"] == CUT
         d = detect_target(img)
@@ -450,17 +455,11 @@ def test_ellipse_cut_by_the_border():
     """An ellipse whose centre lies from half a radius inside to half outside the image: cut by
     the border (its edge lies on an ellipse that runs over it)."""
     rng = np.random.default_rng(61)
-    h, w = SHAPE
     for i in range(8):
         side = i % 4
         sc = _seen_at_an_angle(rng, float(rng.uniform(0.6, 0.9)), float(rng.uniform(0, 180)), stretched=False,
                                beside=0.5, strip_angle=(180.0, 0.0, 270.0, 90.0)[side] + rng.uniform(-20, 20))
-        f = rng.uniform(-0.5, 0.5) * sc.radius
-        cu, cv_ = sc.center
-        cu, cv_ = ((-0.5 + f, cv_), (w - 0.5 - f, cv_), (cu, -0.5 + f), (cu, h - 0.5 - f))[side]
-        shift = (cu - sc.center[0], cv_ - sc.center[1])
-        sc.center = (cu, cv_)
-        sc.strip_center = (sc.strip_center[0] + shift[0], sc.strip_center[1] + shift[1])
+        _to_the_border(sc, side, rng.uniform(-0.5, 0.5) * sc.radius)
         img, t = render_target(sc, seed=i)
         assert t["expected"] == CUT
         d = detect_target(img)
