@@ -5,7 +5,7 @@
 (a) The paper's data: the model chosen by ``auto`` from Table 1 alone, its
     rms on the 9 check points of Table 2, beside the paper's method (model
     ``paper``, linear; and with the hybrid PSO), the conventional method of
-    the paper's reference [19] run by this package (:mod:`eyetohand.baseline`)
+    the paper's reference [19] run by this package (:mod:`eyetohand.analysis.baseline`)
     with the paper's printed Table 2 beside it, and every single model
     refined by least squares.
 (b) Every preset cell of :mod:`eyetohand.simulate`: error of the fitted map on
@@ -56,10 +56,10 @@ import numpy as np
 from scipy.optimize import least_squares
 
 import eyetohand as eh
-from eyetohand import baseline
+from eyetohand.analysis import baseline
 from eyetohand.models.base import normalisation
-from eyetohand.fit import fit_model
-from eyetohand.select import choose_model
+from eyetohand.fitting.pipeline import fit_model
+from eyetohand.fitting.choice import choose_model
 from eyetohand.simulate import CELLS, Cell
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -218,7 +218,7 @@ class FormOracle:
 
 def uncertainty_check(replicates: int) -> dict:
     """Predicted 1-sigma error and noise sigma against replicates of each cell's calibration."""
-    from eyetohand.uncertainty import fit_uncertainty
+    from eyetohand.fitting.uncertainty import fit_uncertainty
     out = {}
     for name in ("paper-like", "tilt", "wide-angle", "nine-points", "two-heights"):
         cell = CELLS[name]()
@@ -252,8 +252,8 @@ def uncertainty_check(replicates: int) -> dict:
 
 def fold_state(seeds: int) -> dict:
     """The choice with folds sharing the all-pairs model state (default) against every fold
-    fitting its own (``eyetohand.select.OWN_FOLD_FITS``)."""
-    import eyetohand.select as S
+    fitting its own (``eyetohand.fitting.choice.OWN_FOLD_FITS``)."""
+    import eyetohand.fitting.choice as S
     out = {}
     sets = [("paper data", eh.datasets.paper().calibration)]
     for name, make in CELLS.items():
@@ -463,7 +463,7 @@ def cells_table(res: dict) -> str:
          "(`cv2.calibrateCamera` on the reprojection error in pixels: focal length, principal point, those "
          "terms, pose), the price of not knowing the lens; ref. [19]: the "
          "conventional method of the "
-         "paper's reference [19] (`eyetohand.baseline`: OpenCV calibrateCamera on the plane, principal point at "
+         "paper's reference [19] (`eyetohand.analysis.baseline`: OpenCV calibrateCamera on the plane, principal point at "
          "the image centre, then ray-plane intersection); homography: with the same outlier rejection as auto "
          "(`-`: the pairs are at two heights).", "",
          "| cell | pairs | auto chose (times) | auto | oracle | auto / oracle | per seed: median (min-max) "
@@ -585,7 +585,7 @@ def write(res: dict, argv: list[str]) -> str:
               "Each cell's default calibration repeated with new noise (seeds 0 .. R-1), the model `auto` picks "
               "for seed 0 refitted by least squares each time; on 100 fixed check pixels: the actual error of "
               "the fitted map (rms over replicates and points) beside the predicted 1-sigma error "
-              "(`eyetohand.uncertainty`), the per-point ratio actual / predicted, and the noise sigma estimate "
+              "(`eyetohand.fitting.uncertainty`), the per-point ratio actual / predicted, and the noise sigma estimate "
               "beside the effective injected noise per coordinate (robot noise and pixel noise times the "
               "mm/px scale at the image centre, combined).", "",
               "| cell | model | replicates | actual rms | predicted rms | ratio median (min..max) | noise sigma (rms over replicates) | injected, effective |",

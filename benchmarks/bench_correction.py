@@ -33,8 +33,8 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 
 import eyetohand as eh  # noqa: E402
-from eyetohand import select  # noqa: E402
-from eyetohand.fit import FitCache, fit_model  # noqa: E402
+from eyetohand.fitting import choice as select
+from eyetohand.fitting.pipeline import FitCache, fit_model
 from eyetohand.models import CORRECTED_KINDS, MODELS, get_model  # noqa: E402
 from eyetohand.simulate import CELLS  # noqa: E402
 

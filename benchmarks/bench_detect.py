@@ -14,7 +14,7 @@ scenes with a quarter and a half of the circle hidden
 which must be refused as partly hidden.  For every image both detectors run on
 the same pixels:
 
-* eyetohand :func:`~eyetohand.detect.detect_target` with its defaults;
+* eyetohand :func:`~eyetohand.imaging.detect.detect_target` with its defaults;
 * ``cv2.SimpleBlobDetector`` set up for the same job (dark blobs, area of a
   circle of radius 5-50 px, circularity >= 0.8, convexity >= 0.9, inertia
   ratio >= 0.5, thresholds 10..220 in steps of 10).  It returns keypoints
@@ -59,7 +59,7 @@ import cv2
 import numpy as np
 
 from eyetohand import calibrate, pairs_from_arrays
-from eyetohand.detect import CUT, HIDDEN, NO_CIRCLE, NO_TARGET, OK, TWO, detect_target
+from eyetohand.imaging.detect import CUT, HIDDEN, NO_CIRCLE, NO_TARGET, OK, TWO, detect_target
 from eyetohand.simulate.render import (hide_circle, image_ellipse, negative_scene, random_scene, render_target,
                                        strip_end_scene)
 

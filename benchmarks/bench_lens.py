@@ -6,7 +6,7 @@ For each simulated cell and each of N noise replicates (seeds 0..N-1 of the
 calibration pairs; 200 noise-free check points, seed 1000 + replicate): the rms
 error on the check points (robot units) of
 
-* ``auto``: :func:`eyetohand.select.choose_model` then the chosen model fitted
+* ``auto``: :func:`eyetohand.fitting.choice.choose_model` then the chosen model fitted
   by least squares in robot units (``outliers="none"``: these cells have none);
 * every candidate of the automatic set, and ``lens``/``lens-free`` at one height;
 * ``auto, other set``: the same choice without ``lens`` at one height (the coarse set of the
@@ -31,9 +31,9 @@ from pathlib import Path
 
 import numpy as np
 
-from eyetohand.fit import fit_model
+from eyetohand.fitting.pipeline import fit_model
 from eyetohand.models import MODELS
-from eyetohand.select import CANDIDATES_HEIGHTS, CANDIDATES_ONE_HEIGHT, choose_model
+from eyetohand.fitting.choice import CANDIDATES_HEIGHTS, CANDIDATES_ONE_HEIGHT, choose_model
 from eyetohand.simulate import CELLS, Camera, Cell
 
 from .bench_accuracy import Oracle

@@ -144,7 +144,7 @@ def representation_table(seed: int = 0) -> tuple[list[str], list[dict]]:
     (``calibrate(model=kind, optimizer="lsq", outliers="auto")`` on the cell's default
     calibration pairs, 500 noise-free check points)."""
     from eyetohand import calibrate
-    from eyetohand.errors import EyetohandError
+    from eyetohand.core.errors import EyetohandError
     from eyetohand.models import MODELS
     from eyetohand.simulate import CELLS
     kinds = list(MODELS)

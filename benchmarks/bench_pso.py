@@ -194,7 +194,7 @@ def main(argv: list[str] | None = None) -> int:
 
     import pyswarms
     import eyetohand
-    from eyetohand import datasets
+    from eyetohand.data import datasets
     from eyetohand.models.paper import PaperModel
     from eyetohand.optimize import OPTIMIZERS
     from eyetohand.optimize.objective import fitness, make_fitness

@@ -183,7 +183,7 @@ def main(argv: list[str] | None = None) -> int:
         try:
             conn = http.client.HTTPConnection("127.0.0.1", port, timeout=30)
             conn.request("POST", "/api/calibrations", json.dumps(
-                {"pairs": eyetohand.datasets.paper().calibration.to_records(), "model": "paper",
+                {"pairs": eyetohand.data.datasets.paper().calibration.to_records(), "model": "paper",
                  "optimizer": "none"}).encode(), {"Content-Type": "application/json"})
             r = conn.getresponse()
             data = r.read()

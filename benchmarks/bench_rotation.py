@@ -16,7 +16,7 @@ and the true one (``T - R(rz) o``, T the pixel's true point on the plane).
   at angle 0; commands as ``H(uv) + R(0) o - R(rz) o``.
 * **oracle**: the true camera (intrinsics and lens distortion known exactly),
   its plane map and the offset fitted jointly by least squares to the same pairs
-  (``eyetohand.rotation.estimate`` with the oracle's fit).
+  (``eyetohand.fitting.rotation.estimate`` with the oracle's fit).
 
 Writes ``benchmarks/results/rotation.md`` and ``rotation.json``.
 
@@ -70,7 +70,7 @@ def _circle(pts: np.ndarray) -> np.ndarray:
 
 def _plain(pairs, info):
     import cv2
-    from eyetohand.rotation import rot
+    from eyetohand.fitting.rotation import rot
     grid = np.abs(pairs.rz - info["rz_ref"]) < 1e-9
     H, _ = cv2.findHomography(pairs.uv[grid], pairs.xyz[grid, :2], 0)
 
@@ -94,7 +94,7 @@ def _plain(pairs, info):
 
 
 def _oracle(cell, pairs, info):
-    from eyetohand.rotation import ToolOffset, estimate, initial_offset
+    from eyetohand.fitting.rotation import ToolOffset, estimate, initial_offset
     grid = np.abs(pairs.rz - info["rz_ref"]) < 1e-9
     g = pairs.subset(np.flatnonzero(grid))
     first = _OracleFit(cell, g)
@@ -113,7 +113,7 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--seeds", type=int, default=2)
     args = ap.parse_args(argv)
     import eyetohand as eh
-    from eyetohand.rotation import rot
+    from eyetohand.fitting.rotation import rot
     from eyetohand.simulate import CELLS
 
     rows = []

@@ -175,7 +175,7 @@ def main(argv: list[str] | None = None) -> int:
         proc, port = start_server(data_dir)
         try:
             conn = http.client.HTTPConnection("127.0.0.1", port, timeout=30)
-            pairs = eyetohand.datasets.paper().calibration
+            pairs = eyetohand.data.datasets.paper().calibration
             status, _ = _request(conn, "POST", "/api/cells", json.dumps({"name": "bench-cell"}).encode())
             if status != 201:
                 raise RuntimeError(f"could not create the cell: {status}")

@@ -16,7 +16,7 @@ from eyetohand.registry import Registry
 
 def main(url: str, cell: str, n: int) -> None:
     reg = Registry(url, cache_ttl=0)
-    cal = eyetohand.calibrate(eyetohand.datasets.paper().calibration, model="paper", optimizer="none")
+    cal = eyetohand.calibrate(eyetohand.data.datasets.paper().calibration, model="paper", optimizer="none")
     rng = random.Random(int.from_bytes(reg.instance.encode()[-8:], "big"))
     mine: list[str] = []
     print("ready", flush=True)

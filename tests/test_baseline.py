@@ -1,4 +1,4 @@
-"""The conventional method of the paper's reference [19] (``eyetohand.baseline``) against ground truth.
+"""The conventional method of the paper's reference [19] (``eyetohand.analysis.baseline``) against ground truth.
 
 Ground truth: simulated cells whose camera the method can represent exactly (square pixels, the
 principal point at the image centre, the lens terms it fits) give noise-free pairs that it must map
@@ -15,7 +15,8 @@ import numpy as np
 import pytest
 
 import eyetohand as eh
-from eyetohand import DegenerateError, InputError, MappingError, baseline
+from eyetohand import DegenerateError, InputError, MappingError
+from eyetohand.analysis import baseline
 from eyetohand.simulate import CELLS
 
 

@@ -162,7 +162,7 @@ def test_bad_csv_is_reported_with_its_line(server, page, tmp_path):
     # a good file, uploaded
     import eyetohand
     csv = tmp_path / "cell.csv"
-    eyetohand.datasets.paper().calibration.subset(range(10)).to_csv(csv)
+    eyetohand.data.datasets.paper().calibration.subset(range(10)).to_csv(csv)
     page.set_input_files("#csv-file", str(csv))
     page.wait_for_selector("#pairs-status.ok")
     assert page.text_content("#pairs-status").startswith("10 pairs loaded from cell.csv")
@@ -241,7 +241,7 @@ def test_live_fitness_curve_and_cancel(server, page):
 
 
 def test_images_and_robot_log_to_pairs(server, page, tmp_path):
-    pytest.importorskip("eyetohand.workflow")
+    pytest.importorskip("eyetohand.imaging.pairing")
     render = pytest.importorskip("eyetohand.simulate.render")
     import cv2
     base, _ = server
@@ -329,7 +329,7 @@ def test_map_at_a_tool_angle_without_angles_shows_the_refusal(server, page):
     """The paper pairs have no rz: the page showed the reference angle's position for rz = 30; now
     the library's sentence, and the same for a pixel beyond the homography's horizon.  Declared on
     the rotation axis, the summary says so and rz = 30 maps to the same point."""
-    from eyetohand.rotation import angle_refusal
+    from eyetohand.fitting.rotation import angle_refusal
     base, _ = server
     _ready(page, base)
     page.click("#load-paper")
@@ -515,7 +515,7 @@ def _paste(page, text):
 
 def _paper_csv(scale=1.0, shift=None):
     import eyetohand
-    pairs = eyetohand.datasets.paper().calibration
+    pairs = eyetohand.data.datasets.paper().calibration
     lines = ["id,u,v,x,y,z"]
     for i, r in enumerate(pairs.to_records()):
         x = r["x"] + (shift or {}).get(i, 0.0)
@@ -581,7 +581,7 @@ def test_a_csv_given_as_an_image_is_named(server, page, tmp_path):
     msg = page.text_content("#pairs-status")
     assert msg.startswith("robot.csv: not an image") and "a robot log goes in Robot log CSV" in msg
     assert "holds no images" not in msg
-    from eyetohand.detect import IMAGE_EXTENSIONS
+    from eyetohand.imaging.detect import IMAGE_EXTENSIONS
     assert page.evaluate("IMAGE_EXTENSIONS") == list(IMAGE_EXTENSIONS)
     assert page.is_disabled("#run")
     assert page.errors == []
@@ -642,7 +642,7 @@ def test_keyboard_only(server, page, tmp_path):
     _tab_to(page, "csv-file")
     import eyetohand
     csv = tmp_path / "cell.csv"
-    eyetohand.datasets.paper().calibration.subset(range(12)).to_csv(csv)
+    eyetohand.data.datasets.paper().calibration.subset(range(12)).to_csv(csv)
     with page.expect_file_chooser() as fc:
         page.keyboard.press("Space")
     fc.value.set_files(str(csv))
@@ -764,7 +764,7 @@ def test_api_reference_page_from_the_package(server, browser):
 
 def _paper_records(which="calibration", ids=None):
     import eyetohand
-    pairs = getattr(eyetohand.datasets.paper(), which)
+    pairs = getattr(eyetohand.data.datasets.paper(), which)
     recs = [dict(r) for r in pairs.to_records()]
     return recs if ids is None else [recs[i] for i in ids]
 
@@ -1116,7 +1116,7 @@ def test_verification_history_plot_follows_the_records(server, page, tmp_path):
     legend = page.text_content("#vhist-legend")
     n_pass = sum(r["passed"] for r in recs)
     assert f"pass ({n_pass})" in legend and f"fail ({4 - n_pass})" in legend
-    from eyetohand.units import UNIT_TO_MM
+    from eyetohand.core.units import UNIT_TO_MM
     assert page.evaluate("UNIT_TO_MM") == UNIT_TO_MM
 
     # a verification run on the page (step 5) on a version of the cell is added to the plot
@@ -1124,7 +1124,7 @@ def test_verification_history_plot_follows_the_records(server, page, tmp_path):
     page.wait_for_selector("#verify-card:not([hidden])")
     import eyetohand
     csv = tmp_path / "fresh.csv"
-    eyetohand.datasets.paper().check.to_csv(csv)
+    eyetohand.data.datasets.paper().check.to_csv(csv)
     page.set_input_files("#verify-file", str(csv))
     page.wait_for_selector("#verify-status.ok")
     page.click("#verify-run")

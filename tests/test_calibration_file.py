@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 import eyetohand as eh
-from eyetohand.calibration import SCHEMA_VERSION
-from eyetohand.errors import CalibrationFileError
+from eyetohand.calibration.record import SCHEMA_VERSION
+from eyetohand.core.errors import CalibrationFileError
 
 
 @pytest.fixture(scope="module")
@@ -26,7 +26,7 @@ def test_round_trip(tmp_path, cal):
     assert back.pairs.ids == cal.pairs.ids
     np.testing.assert_array_equal(back.pairs.xyz, cal.pairs.xyz)
     d = json.loads(p.read_text())
-    assert d["schema"] == "eyetohand.calibration" and d["schema_version"] == SCHEMA_VERSION
+    assert d["schema"] == "eyetohand.calibration.record" and d["schema_version"] == SCHEMA_VERSION
     assert d["eyetohand_version"] == eh.__version__
     assert d["optimizer"]["name"] == "none" and d["optimizer"]["seed"] == 3
     assert d["model"]["param_names"][:4] == ["b11", "b12", "b13", "b14"]
@@ -125,7 +125,7 @@ def test_schema_1_files_still_load():
 def test_typed_records_refuse_malformed_fields():
     import json as _json
     import eyetohand as eh
-    from eyetohand.errors import CalibrationFileError
+    from eyetohand.core.errors import CalibrationFileError
     from eyetohand.simulate import CELLS
     pairs, _ = CELLS["outliers"]().calibration_pairs(seed=1)
     d = _json.loads(eh.calibrate(pairs).to_json())
@@ -156,7 +156,7 @@ def test_infinite_condition_number_saves_as_null(tmp_path, kind):
     14003, whose save() then raised "Out of range float values are not JSON compliant"); the file
     stores null there (the format's "not determined"), and the calibration saves, loads and maps
     the same."""
-    from eyetohand.calibration import describe_fit
+    from eyetohand.calibration.record import describe_fit
     pairs = eh.datasets.paper().calibration
     c = eh.calibrate(pairs, model=kind, outliers="none")
     c.model.state["condition_number"] = float("inf")

@@ -9,7 +9,7 @@ import pytest
 
 import eyetohand as eh
 from eyetohand.cli import main
-from eyetohand.datasets import paper_csv
+from eyetohand.data.datasets import paper_csv
 
 
 @pytest.fixture()

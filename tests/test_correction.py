@@ -17,12 +17,12 @@ import pytest
 from scipy.interpolate import RBFInterpolator
 
 import eyetohand as eh
-from eyetohand.errors import CalibrationFileError, InputError
-from eyetohand.fit import fit_model
+from eyetohand.core.errors import CalibrationFileError, InputError
+from eyetohand.fitting.pipeline import fit_model
 from eyetohand.models import CorrectedModel, get_model, model_from_dict
 from eyetohand.models import correction as C
-from eyetohand.pairs import pairs_from_arrays
-from eyetohand.select import Selection, choose_model
+from eyetohand.data.pairs import pairs_from_arrays
+from eyetohand.fitting.choice import Selection, choose_model
 from eyetohand.simulate import CELLS
 
 

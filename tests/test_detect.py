@@ -6,9 +6,19 @@ import cv2
 import numpy as np
 import pytest
 
-from eyetohand.detect import (CUT, HIDDEN, NO_CIRCLE, NO_TARGET, OK, TWO, UNREADABLE, detect_file,
-                              detect_target, draw_detection)
-from eyetohand.errors import InputError
+from eyetohand.imaging.detect import (
+    CUT,
+    HIDDEN,
+    NO_CIRCLE,
+    NO_TARGET,
+    OK,
+    TWO,
+    UNREADABLE,
+    detect_file,
+    detect_target,
+    draw_detection,
+)
+from eyetohand.core.errors import InputError
 from eyetohand.simulate.render import hide_circle, negative_scene, random_scene, render_target, strip_end_scene
 
 SHAPE = (480, 640)
@@ -469,7 +479,7 @@ def test_ellipse_cut_by_the_border():
 
 def test_blurred_ellipse_model_jacobian():
     """The analytic Jacobian of the blurred-ellipse model against central differences."""
-    from eyetohand.detect import _disc_model
+    from eyetohand.imaging.detect import _disc_model
     rng = np.random.default_rng(0)
     x, y = rng.uniform(0, 60, 400), rng.uniform(0, 60, 400)
     p = np.array([30.3, 29.1, 14.0, 0.2, -0.15, 1.3, 200.0, 5.0, -3.0, 0.8])

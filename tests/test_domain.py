@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 import eyetohand as eh
-from eyetohand.errors import MappingError
+from eyetohand.core.errors import MappingError
 from eyetohand.models import MODELS, get_model
 from eyetohand.models.base import HORIZON_TOL
 from eyetohand.models.lens import (RadialLensModel, distort5, domain_limits, fold_radius, undistort5)

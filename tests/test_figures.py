@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import eyetohand as eh
-from eyetohand.paper_repro import errors_figure, fitness_figure, reproduce
+from eyetohand.analysis.paper import errors_figure, fitness_figure, reproduce
 
 
 @pytest.fixture(scope="module")
@@ -96,7 +96,7 @@ def test_fig4_large_change_keeps_absolute_axis(rep):
 
 def test_predicted_error_legend_covers_no_contour_label():
     import matplotlib.pyplot as plt
-    from eyetohand.report import predicted_error_figure
+    from eyetohand.analysis.report import predicted_error_figure
     # a parametric model (the default is now a residual-corrected homography, whose 32 effective
     # parameters on 16 pairs leave no noise estimate and so no contours)
     cal = eh.calibrate(eh.datasets.paper().calibration, model="homography")
@@ -118,7 +118,7 @@ def test_predicted_error_legend_covers_no_contour_label():
 
 
 def test_overlay_label_drawn_once_in_register():
-    from eyetohand.detect import detect_target, draw_detection, label_box
+    from eyetohand.imaging.detect import detect_target, draw_detection, label_box
     from eyetohand.simulate.render import render_target
     img, _ = render_target(shape=(480, 640), center=(300.0, 200.0), radius=9.0, seed=1)
     det = detect_target(img)

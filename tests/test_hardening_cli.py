@@ -13,7 +13,7 @@ import pytest
 
 import eyetohand as eh
 from eyetohand.cli import main
-from eyetohand.datasets import paper_csv
+from eyetohand.data.datasets import paper_csv
 
 SRC = str(Path(eh.__file__).resolve().parents[1])
 
@@ -244,7 +244,7 @@ def _age(p, seconds):
 
 
 def test_stale_temporary_files_are_removed(tmp_path):
-    from eyetohand.io import STALE_DEAD_SECONDS, STALE_SECONDS, atomic_write_text
+    from eyetohand.core.io import STALE_DEAD_SECONDS, STALE_SECONDS, atomic_write_text
     out = tmp_path / "c.json"
     dead = 2 ** 22 + 12345                                   # above Linux's largest pid: never running
     stale_dead = tmp_path / f".c.json.{dead}.0a1b2c3d.tmp"
@@ -273,14 +273,14 @@ def test_a_killed_write_leaves_a_file_the_next_write_removes(tmp_path):
     out = tmp_path / "c.json"
     out.write_text("old")
     code = ("import os, signal\n"
-            "import eyetohand.io as io\n"
+            "import eyetohand.core.io as io\n"
             "io.os.replace = lambda a, b: os.kill(os.getpid(), signal.SIGKILL)\n"
             f"io.atomic_write_text({str(out)!r}, 'new')\n")
     r = subprocess.run([sys.executable, "-c", code], env={**os.environ, "PYTHONPATH": SRC}, timeout=60)
     assert r.returncode == -9
     left = [p for p in tmp_path.iterdir() if p.name.startswith(".c.json.")]
     assert len(left) == 1 and out.read_text() == "old"
-    from eyetohand.io import STALE_DEAD_SECONDS, atomic_write_text
+    from eyetohand.core.io import STALE_DEAD_SECONDS, atomic_write_text
     _age(left[0], STALE_DEAD_SECONDS + 5)
     atomic_write_text(out, "newer")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["c.json"]
@@ -374,14 +374,14 @@ def test_underscore_in_a_number(tmp_path, table1, calfile, capsys):
 
 @pytest.mark.parametrize("text", ["١٢٣", "1 2", "0x10", "1e", "--1", "+-1"])
 def test_other_things_float_accepts_or_not(text):
-    from eyetohand.errors import InputError
-    from eyetohand.pairs import parse_number
+    from eyetohand.core.errors import InputError
+    from eyetohand.data.pairs import parse_number
     with pytest.raises(InputError, match="is not a number"):
         parse_number(text, "f line 2", "u")
 
 
 def test_numbers_still_read():
-    from eyetohand.pairs import parse_number
+    from eyetohand.data.pairs import parse_number
     for text, val in [("1", 1.0), ("-1.5", -1.5), ("+.5", 0.5), ("3.", 3.0), ("1e3", 1000.0), ("2.5E-2", 0.025)]:
         assert parse_number(f" {text} ", "f", "u") == val
 
@@ -399,7 +399,7 @@ def test_map_a_table_as_the_calibration(tmp_path, capsys):
 
 
 def test_million_row_pair_file_refused_early(tmp_path, capsys):
-    from eyetohand.pairs import MAX_ROWS
+    from eyetohand.data.pairs import MAX_ROWS
     p = tmp_path / "big.csv"
     p.write_text("u,v,x,y,z\n" + "1,2,3,4,5\n" * 1_000_000)
     refused(capsys, ["calibrate", p, "-o", tmp_path / "c.json"], f"big.csv: has more than {MAX_ROWS} rows", tmp_path)
@@ -409,7 +409,7 @@ def test_million_row_pair_file_refused_early(tmp_path, capsys):
 
 
 def test_input_file_size_limit(tmp_path, monkeypatch, capsys):
-    import eyetohand.io as eio
+    import eyetohand.core.io as eio
     monkeypatch.setattr(eio, "MAX_INPUT_BYTES", 1000)
     p = tmp_path / "p.csv"
     p.write_text("u,v,x,y,z\n" + "1,2,3,4,5\n" * 200)
@@ -484,7 +484,7 @@ def test_unedited_calibration_still_loads(tmp_path, calfile, points, capsys):
 
 
 def _fitted_states():
-    from eyetohand.fit import fit_model
+    from eyetohand.fitting.pipeline import fit_model
     from eyetohand.models import MODELS
     from eyetohand.simulate.cell import get_cell
     one, _ = get_cell("paper-like").calibration_pairs(seed=0)
@@ -508,7 +508,7 @@ REQUIRED_STATE = {"affine": ["uv_norm", "xy_norm"], "similarity": ["uv_norm", "x
 
 
 def test_every_model_checks_its_state():
-    from eyetohand.errors import CalibrationFileError
+    from eyetohand.core.errors import CalibrationFileError
     from eyetohand.models import MODELS, model_from_dict
     states = _fitted_states()
     assert set(REQUIRED_STATE) == set(MODELS)
@@ -567,7 +567,7 @@ def _jpeg_claiming(path, w, h):
 
 @pytest.fixture()
 def no_decoding(monkeypatch):
-    import eyetohand.detect as det
+    import eyetohand.imaging.detect as det
 
     def refuse(*a, **k):
         raise AssertionError("the image was decoded")
@@ -577,7 +577,7 @@ def no_decoding(monkeypatch):
 @pytest.mark.parametrize("make, name", [(_png_header, "big.png"), (_jpeg_claiming, "big.jpg")])
 def test_huge_image_refused_before_decoding(tmp_path, capsys, no_decoding, make, name):
     import csv as _csv
-    from eyetohand.detect import UNREADABLE, detect_file
+    from eyetohand.imaging.detect import UNREADABLE, detect_file
     img = make(tmp_path / name, 20000, 20000)
     d = detect_file(img)
     assert d.status == UNREADABLE
@@ -597,7 +597,7 @@ def test_map_of_a_huge_image_is_one_line(tmp_path, calfile, capsys, no_decoding)
 def test_pixel_limit_is_configurable(tmp_path, capsys):
     import cv2
     import numpy as np
-    from eyetohand.detect import UNREADABLE, detect_file
+    from eyetohand.imaging.detect import UNREADABLE, detect_file
     img = tmp_path / "small.png"
     cv2.imwrite(str(img), np.full((100, 200), 200, np.uint8))
     assert detect_file(img, max_pixels=19_999).status == UNREADABLE
@@ -614,7 +614,7 @@ def test_huge_bmp_and_tiff_headers(tmp_path, no_decoding):
     import io
     import struct
     from PIL import Image
-    from eyetohand.detect import UNREADABLE, detect_file
+    from eyetohand.imaging.detect import UNREADABLE, detect_file
     bmp = tmp_path / "big.bmp"
     bmp.write_bytes(b"BM" + b"\0" * 16 + struct.pack("<ii", 20000, -20000) + b"\0" * 64)
     assert "20000 x 20000 pixels" in detect_file(bmp).message
@@ -641,8 +641,8 @@ def test_broken_pipe_while_mapping_to_stdout(tmp_path, calfile):
 
 
 def test_json_depth_counted_outside_strings_and_across_chunks():
-    from eyetohand.errors import InputError
-    from eyetohand.pairs import MAX_JSON_DEPTH, load_json
+    from eyetohand.core.errors import InputError
+    from eyetohand.data.pairs import MAX_JSON_DEPTH, load_json
     n = MAX_JSON_DEPTH - 1                                   # inside the outer object
     ok = '{"s": "' + "[" * 1000 + '", "a": ' + "[" * n + "]" * n + "}"
     assert load_json(ok, "f.json")["s"] == "[" * 1000       # brackets inside a string do not count
@@ -655,7 +655,7 @@ def test_json_depth_counted_outside_strings_and_across_chunks():
 
 @pytest.mark.skipif(os.geteuid() != 0, reason="only root can give a file to another user")
 def test_root_replacing_a_users_file_keeps_its_owner(tmp_path):
-    from eyetohand.io import atomic_write_text
+    from eyetohand.core.io import atomic_write_text
     out = tmp_path / "c.json"
     out.write_text("old")
     os.chown(out, 1234, 5678)
@@ -684,7 +684,7 @@ def _table1_with(tmp_path, row, col, value):
 def test_coordinates_beyond_the_limit_are_refused(tmp_path, calfile, capsys, value):
     # robot x = 1e200: the fit's normalisation (1 / rms) underflowed to 0 and `calibrate --model
     # auto` died of a ZeroDivisionError; x = 1e308 made `verify` print nan and inf
-    from eyetohand.pairs import MAX_COORDINATE
+    from eyetohand.data.pairs import MAX_COORDINATE
     assert MAX_COORDINATE == 1e9
     pairs = _table1_with(tmp_path, 3, "x", value)
     out = tmp_path / "c.json"
@@ -705,7 +705,7 @@ def test_coordinates_beyond_the_limit_are_refused(tmp_path, calfile, capsys, val
 
 
 def test_the_limit_itself_is_read(tmp_path):
-    from eyetohand.pairs import MAX_COORDINATE
+    from eyetohand.data.pairs import MAX_COORDINATE
     p = eh.pairs_from_arrays([[0, 0], [MAX_COORDINATE, 0]], [[-MAX_COORDINATE, 0, 0], [1, 2, 0]])
     assert p.uv[1, 0] == 1e9 and p.xyz[0, 0] == -1e9
 
@@ -831,7 +831,7 @@ def test_lut_step_beyond_the_area(tmp_path, calfile, capsys):
             f"`step` 1e+308 px is larger than the calibrated area (bounding box of the calibration pixels' convex "
             f"hull), whose longer side is {extent:.4g} px", tmp_path)
     assert main(["export", str(calfile), "--format", "lut", "--step", repr(extent), "-o", str(tmp_path / "t.csv")]) == 0
-    from eyetohand.export import read_lut
+    from eyetohand.exchange.export import read_lut
     table = read_lut(tmp_path / "t.csv")
     assert table.step == extent and np.isfinite(table.x).all()
     # no cell of so coarse a table lies wholly inside the hull: said so, not written as nan
@@ -859,7 +859,7 @@ def test_map_refuses_a_pixel_the_model_cannot_map(tmp_path, capsys):
     # wrote x, y = nan with exit status 0; then a refusal of the non-finite position; now the
     # library refuses the pixel as beyond its lens's fold (tests/test_domain.py), and `map` names
     # the line of the points file
-    from eyetohand.errors import MappingError
+    from eyetohand.core.errors import MappingError
     from eyetohand.simulate import CELLS
     pairs, _ = CELLS["paper-like"]().calibration_pairs(seed=1)
     cal = eh.calibrate(pairs, model="pinhole-k1", optimizer="none")

@@ -28,7 +28,7 @@ from conftest import free_port
 from fastapi.testclient import TestClient
 
 import eyetohand
-from eyetohand.calibration import MAX_PAIRS
+from eyetohand.calibration.record import MAX_PAIRS
 from eyetohand.cli import main as cli_main
 from eyetohand.optimize import check_settings
 from eyetohand.service import create_app
@@ -42,7 +42,7 @@ LONG_PSO = {"n_generations": 100000, "patience": 100000, "n_particles": 20}
 
 @pytest.fixture(scope="module")
 def records():
-    return eyetohand.datasets.paper().calibration.to_records()
+    return eyetohand.data.datasets.paper().calibration.to_records()
 
 
 def body(records, **kw):
@@ -139,7 +139,7 @@ def test_pso_sizes_are_bounded_in_the_library():
     from eyetohand.optimize.pso import MAX_PARTICLE_GENERATIONS
     for bad, word in (({"n_particles": 10 ** 9}, "n_particles"), ({"n_generations": 10 ** 6}, "n_generations"),
                       ({"n_particles": 20000, "n_generations": 2000}, "n_particles x n_generations")):
-        with pytest.raises(eyetohand.errors.InputError, match=word):
+        with pytest.raises(eyetohand.core.errors.InputError, match=word):
             check_settings("pso", bad)
     assert check_settings("pso", {"n_particles": 200, "n_generations": 100000})["n_generations"] == 100000
     assert 200 * 100000 <= MAX_PARTICLE_GENERATIONS
@@ -257,7 +257,7 @@ def test_a_full_registry_is_json_507(client, data_dir, records, monkeypatch):
 @pytest.fixture()
 def fake_reproduce(monkeypatch):
     """paper_repro.reproduce, counted and instant (the route's handling is what is tested)."""
-    import eyetohand.paper_repro as repro
+    import eyetohand.analysis.paper as repro
     calls = []
 
     class R:

@@ -29,13 +29,13 @@ from fastapi.testclient import TestClient
 
 import eyetohand as eh
 from eyetohand.cli import main
-from eyetohand.fit import fit_model
+from eyetohand.fitting.pipeline import fit_model
 from eyetohand.models import correction as C
 from eyetohand.registry import Registry
-from eyetohand.report import make_report
+from eyetohand.analysis.report import make_report
 from eyetohand.service import create_app
-from eyetohand.uncertainty import ExpectedError, expected_error, fit_uncertainty
-from eyetohand.verify import verify
+from eyetohand.fitting.uncertainty import ExpectedError, expected_error, fit_uncertainty
+from eyetohand.analysis.verify import verify
 
 BASE = "http://127.0.0.1:8000"
 

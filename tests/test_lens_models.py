@@ -17,13 +17,13 @@ import numpy as np
 import pytest
 
 import eyetohand as eh
-from eyetohand.errors import InputError
-from eyetohand.fit import fit_model
+from eyetohand.core.errors import InputError
+from eyetohand.fitting.pipeline import fit_model
 from eyetohand.models import model_from_dict
 from eyetohand.models.lens import undistort5
 from eyetohand.models.pinhole import rodrigues
-from eyetohand.pairs import pairs_from_arrays
-from eyetohand.select import choose_model
+from eyetohand.data.pairs import pairs_from_arrays
+from eyetohand.fitting.choice import choose_model
 from eyetohand.simulate import CELLS, Camera, Cell
 
 

@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 
 from eyetohand import calibrate
-from eyetohand.errors import InputError
+from eyetohand.core.errors import InputError
 from eyetohand.models import MODELS
 from eyetohand.optimize import OPTIMIZERS, get_optimizer
 from eyetohand.optimize.lsq import refine
-from eyetohand.pairs import pairs_from_arrays
+from eyetohand.data.pairs import pairs_from_arrays
 from eyetohand.simulate import CELLS
 
 

@@ -19,7 +19,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from eyetohand.errors import InputError, MappingError
+from eyetohand.core.errors import InputError, MappingError
 from eyetohand.models import MODELS
 from eyetohand.simulate import CELLS
 

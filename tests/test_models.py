@@ -14,11 +14,11 @@ import json
 import numpy as np
 import pytest
 
-from eyetohand.errors import DegenerateError, MappingError
-from eyetohand.fit import fit_model
+from eyetohand.core.errors import DegenerateError, MappingError
+from eyetohand.fitting.pipeline import fit_model
 from eyetohand.models import MODELS, model_from_dict
 from eyetohand.optimize.lsq import refine
-from eyetohand.pairs import pairs_from_arrays
+from eyetohand.data.pairs import pairs_from_arrays
 from eyetohand.simulate import CELLS
 
 KINDS = list(MODELS)
@@ -319,7 +319,7 @@ def test_undistort_inverts_distort(coefs):
 
 
 def test_bad_model_options():
-    from eyetohand.errors import InputError
+    from eyetohand.core.errors import InputError
     pairs, _, _, _ = ground_truth("lens")
     with pytest.raises(InputError, match="`scale` must be a positive"):
         MODELS["lens"].fit(pairs, scale=-3.0)

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 import eyetohand as eh
-from eyetohand.errors import DegenerateError, InputError
-from eyetohand.pairs import check_geometry
+from eyetohand.core.errors import DegenerateError, InputError
+from eyetohand.data.pairs import check_geometry
 
 GOOD = "id,u,v,x,y,z\n0,10,20,1,2,5\n1,30,20,3,2,5\n2,10,50,1,6,5\n"
 

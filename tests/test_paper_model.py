@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 import eyetohand as eh
-from eyetohand.errors import DegenerateError, MappingError
+from eyetohand.core.errors import DegenerateError, MappingError
 from eyetohand.models import MODELS
 
 rng = np.random.default_rng(7)

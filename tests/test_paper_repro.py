@@ -6,10 +6,12 @@ import json
 import numpy as np
 import pytest
 
-from eyetohand import InputError, baseline, datasets
+from eyetohand import InputError
+from eyetohand.analysis import baseline
+from eyetohand.data import datasets
 from eyetohand.cli import main
 from eyetohand.optimize import OPTIMIZERS
-from eyetohand.paper_repro import reproduce
+from eyetohand.analysis.paper import reproduce
 
 
 @pytest.fixture(scope="module")
@@ -155,7 +157,7 @@ def test_eyetohand_default_beside_the_paper(rep):
 
 
 def test_reference19_computed_beside_the_printed_table(rep):
-    # the method of the paper's ref. [19] run here: the same as eyetohand.baseline on Table 1, labelled as
+    # the method of the paper's ref. [19] run here: the same as eyetohand.analysis.baseline on Table 1, labelled as
     # computed, beside the paper's printed Table 2, labelled as the paper's
     import cv2
     r, _ = rep

@@ -16,8 +16,15 @@ import pytest
 import eyetohand as eh
 from eyetohand.cli import main
 from eyetohand.models import MODELS
-from eyetohand.plan import (area_corners, bilinear, evaluate, parse_corners, plan, read_positions,
-                            side_lengths)
+from eyetohand.analysis.plan import (
+    area_corners,
+    bilinear,
+    evaluate,
+    parse_corners,
+    plan,
+    read_positions,
+    side_lengths,
+)
 from eyetohand.simulate import CELLS
 
 CORNERS3 = [[100.0, -200.0, 50.0], [500.0, -200.0, 50.0], [500.0, 100.0, 50.0]]

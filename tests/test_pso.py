@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 from scipy.optimize import least_squares
 
-from eyetohand import InputError, datasets, pairs_from_arrays
+from eyetohand import InputError, pairs_from_arrays
+from eyetohand.data import datasets
 from eyetohand.models import MODELS
 from eyetohand.models.paper import PaperModel
 from eyetohand.optimize import OPTIMIZERS

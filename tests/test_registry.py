@@ -38,7 +38,7 @@ HERE = Path(__file__).resolve().parent
 
 @pytest.fixture(scope="module")
 def paper_cal():
-    return calibrate(eyetohand.datasets.paper().calibration, model="paper", optimizer="none")
+    return calibrate(eyetohand.data.datasets.paper().calibration, model="paper", optimizer="none")
 
 
 def affine_cal(shift=(0.0, 0.0), angle_deg=0.0, n=12, seed=5) -> Calibration:
@@ -94,7 +94,7 @@ def test_cells_versions_activate_delete(reg, paper_cal):
     reg.create_cell("line-3-pick", "pick station of line 3", actor="alice")
     with pytest.raises(Conflict, match="exists"):
         reg.create_cell("line-3-pick")
-    with pytest.raises(eyetohand.errors.InputError, match="cell name"):
+    with pytest.raises(eyetohand.core.errors.InputError, match="cell name"):
         reg.create_cell("bad name!")
     a = reg.add(paper_cal, cell="line-3-pick", actor="alice")          # the first version becomes active
     b = reg.add(affine_cal(), cell="line-3-pick", actor="bob")         # later ones do not, unless asked
@@ -169,11 +169,11 @@ def test_upload_is_validated_and_stored_byte_for_byte(reg, paper_cal):
     assert reg.text(cid) == text and reg.info(cid)["source"] == "upload"
     data = json.loads(text)
     data["model"]["params"][0] *= 1.01
-    with pytest.raises(eyetohand.errors.CalibrationFileError, match="edited or damaged"):
+    with pytest.raises(eyetohand.core.errors.CalibrationFileError, match="edited or damaged"):
         reg.upload(json.dumps(data), cell="cell-a")
-    with pytest.raises(eyetohand.errors.CalibrationFileError, match="not valid JSON"):
+    with pytest.raises(eyetohand.core.errors.CalibrationFileError, match="not valid JSON"):
         reg.upload("{\"schema\": ", cell="cell-a")
-    with pytest.raises(eyetohand.errors.CalibrationFileError, match="not a calibration file"):
+    with pytest.raises(eyetohand.core.errors.CalibrationFileError, match="not a calibration file"):
         reg.upload("u,v,x,y,z\n", cell="cell-a")
     assert len(reg) == 1
 
@@ -598,7 +598,7 @@ def test_compare_two_versions_against_the_exact_difference(api):
     assert out["at_pixel"] == pytest.approx(corners[np.argmax(dist)].tolist(), abs=1e-3)
     assert out["area"] == pytest.approx([*corners.min(axis=0), *corners.max(axis=0)], abs=1e-3)
     assert a.inside([out["at_pixel"]], 1e-2)[0] and r.inside([out["at_pixel"]], 1e-2)[0]
-    other = api.post("/api/calibrations", json={"pairs": eyetohand.datasets.paper().calibration.to_records(),
+    other = api.post("/api/calibrations", json={"pairs": eyetohand.data.datasets.paper().calibration.to_records(),
                                                 "model": "paper", "optimizer": "none"}).json()["id"]
     assert api.get(f"/api/cells/c/compare?a={ids[0]}&b={other}").status_code == 409
 
@@ -607,7 +607,7 @@ def test_verifications_are_kept_per_cell(api, paper_cal):
     api.post("/api/cells", json={"name": "v"})
     cid = api.post("/api/cells/v/calibrations", content=paper_cal.to_json(),
                    headers={"content-type": "application/json"}).json()["id"]
-    check = eyetohand.datasets.paper().check.to_records()
+    check = eyetohand.data.datasets.paper().check.to_records()
     r1 = api.post(f"/api/calibrations/{cid}/verify", json={"pairs": check})
     r2 = api.post(f"/api/calibrations/{cid}/verify", json={"pairs": check, "tolerance": 1e-6})
     assert r1.status_code == r2.status_code == 200
@@ -686,7 +686,7 @@ def test_two_serve_processes_on_one_database(db_url, tmp_path, paper_cal):
 
 @pytest.mark.slow
 def test_a_job_of_a_killed_server_is_interrupted_not_404(db_url, tmp_path):
-    recs = eyetohand.datasets.paper().calibration.to_records()
+    recs = eyetohand.data.datasets.paper().calibration.to_records()
     body = {"pairs": recs, "model": "paper", "optimizer": "pso", "seed": 0,
             "settings": {"n_generations": 100000, "patience": 100000, "n_particles": 20}}
     a, pa = _serve(db_url, tmp_path / "a")
@@ -963,7 +963,7 @@ def test_compare_maps_at_the_heights_both_map():
     assert out["heights"] == [0.0] and out["max_difference"] < 1e-9
     high = calibrate(pairs_from_records({"units": "mm", "pairs": [{**r, "z": 500.0} for r in at_0.to_records()]}),
                      model="homography", optimizer="none")
-    with pytest.raises(eyetohand.errors.InputError, match="map at no common height .*z = 0 to 50 mm"):
+    with pytest.raises(eyetohand.core.errors.InputError, match="map at no common height .*z = 0 to 50 mm"):
         eyetohand.registry.compare_maps(high, mh)
 
 

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from eyetohand.errors import InputError
+from eyetohand.core.errors import InputError
 from eyetohand.simulate.render import (CONDITIONS, Scene, covered_fraction, disc_coverage, ellipse_axes,
                                        ellipse_coverage, hide_circle, negative_scene, plane_to_image, random_scene,
                                        render_target, strip_end_scene, support, target_ellipse)

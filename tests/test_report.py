@@ -9,9 +9,9 @@ import pytest
 
 import eyetohand as eh
 from eyetohand.cli import main
-from eyetohand.report import FILES, make_report
+from eyetohand.analysis.report import FILES, make_report
 from eyetohand.simulate import CELLS
-from eyetohand.uncertainty import fit_uncertainty
+from eyetohand.fitting.uncertainty import fit_uncertainty
 
 
 @pytest.fixture(scope="module")
@@ -135,7 +135,7 @@ def test_report_of_a_residual_corrected_model(tmp_path):
     assert rows["homography"]["dof"] == ""
     assert "predicted 1-sigma error over the map" not in md
     assert rep["noise_sigma"] is None
-    from eyetohand.report import predicted_error_figure
+    from eyetohand.analysis.report import predicted_error_figure
     import matplotlib.pyplot as plt
     fig, stats = predicted_error_figure(cal)
     try:

@@ -26,9 +26,9 @@ from conftest import free_port
 
 import eyetohand as eh
 from eyetohand.cli import main as cli_main
-from eyetohand.errors import CalibrationFileError
-from eyetohand.rotation import angle_refusal, rot
-from eyetohand.formatting import csv_decimals as decimals
+from eyetohand.core.errors import CalibrationFileError
+from eyetohand.fitting.rotation import angle_refusal, rot
+from eyetohand.core.formatting import csv_decimals as decimals
 from eyetohand.service.robotlink import RobotLink
 from eyetohand.simulate import CELLS
 
@@ -199,7 +199,7 @@ def test_mapz_maps_at_a_given_height(link, cals):
     uvs = np.vstack([p.uv for p in parts])
     xyzs = np.vstack([p.xyz for p in parts])
     c = link.connect()
-    with pytest.raises(eh.errors.MappingError) as exc:
+    with pytest.raises(eh.MappingError) as exc:
         cal.map(uvs[:1])
     assert c.ask(f"MAP two {float(uvs[0, 0])!r} {float(uvs[0, 1])!r}") == \
         f"ERR {' '.join(str(exc.value).split())}"                  # several heights: z is needed
@@ -224,7 +224,7 @@ def test_mapz_maps_at_a_given_height(link, cals):
 def test_single_angle_calibration_refuses_another_angle(link, cals):
     c = link.connect()
     check_reply(c.ask("MAP one-angle 700 800 30"), cals["one-angle"], (700.0, 800.0), rz=30.0)
-    with pytest.raises(eh.errors.MappingError) as exc:
+    with pytest.raises(eh.MappingError) as exc:
         cals["one-angle"].map([700.0, 800.0], rz=75.0)
     assert c.ask("MAP one-angle 700 800 75") == f"ERR {' '.join(str(exc.value).split())}"
     assert c.ask("MAPT one-angle 700 800 75") == "(-3,0,0,0,0)"
@@ -450,7 +450,7 @@ def test_a_pixel_beyond_the_horizon_is_refused(link, cals):
     """Through a homography a pixel far out on the near side of its horizon maps (to a finite
     point, outside the calibrated area); one beyond it is refused with the library's sentence."""
     cal = cals["hom"]
-    with pytest.raises(eh.errors.MappingError) as exc:
+    with pytest.raises(eh.MappingError) as exc:
         cal.map([-1e6, 800.0])
     c = link.connect()
     assert c.ask("MAP hom -1e6 800") == f"ERR {exc.value.reason}"
@@ -495,7 +495,7 @@ def test_requests_mapped_together_give_each_its_own_answer(link, cals):
         if (k == "one-angle" and a == 75.0) or (k == "line-3-pick" and a is not None):
             # an angle the one-angle calibration does not hold; any angle for one with no rz (the paper's)
             angles = [30.0] if k == "one-angle" else None
-            assert isinstance(r, eh.errors.MappingError) and str(r) == angle_refusal(a, angles), (k, a, r)
+            assert isinstance(r, eh.MappingError) and str(r) == angle_refusal(a, angles), (k, a, r)
             refused += 1
             continue
         want = cal.map([u, v], z, rz=a)
@@ -730,7 +730,7 @@ def test_a_pixel_mapped_beyond_the_reply_limit_is_refused(link, cals):
         futs = [link.link.submit(cal, u, 800.0, None, None) for u in (700.0, 1e150, 701.0)]
         return await asyncio.gather(*futs, return_exceptions=True)
     got = asyncio.run_coroutine_threadsafe(together(), link.loop).result(10)
-    assert isinstance(got[1], eh.errors.MappingError) and str(got[1]) == want[4:]
+    assert isinstance(got[1], eh.MappingError) and str(got[1]) == want[4:]
     assert np.array_equal(got[0][:3], cal.map([700.0, 800.0])) and np.array_equal(got[2][:3], cal.map([701.0, 800.0]))
 
 

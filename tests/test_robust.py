@@ -16,10 +16,10 @@ import numpy as np
 import pytest
 
 from eyetohand import Calibration, calibrate
-from eyetohand.errors import DegenerateError, InputError
+from eyetohand.core.errors import DegenerateError, InputError
 from eyetohand.models import MODELS
-from eyetohand.pairs import pairs_from_arrays
-from eyetohand.robust import calibrated_hull, conditioning_warnings, find_outliers, inside_hull
+from eyetohand.data.pairs import pairs_from_arrays
+from eyetohand.fitting.outliers import calibrated_hull, conditioning_warnings, find_outliers, inside_hull
 from eyetohand.simulate import CELLS
 
 

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 import eyetohand as eh
-from eyetohand.errors import DegenerateError, InputError, MappingError
-from eyetohand.rotation import ANGLE_TOL, angle_refusal, rot
+from eyetohand.core.errors import DegenerateError, InputError, MappingError
+from eyetohand.fitting.rotation import ANGLE_TOL, angle_refusal, rot
 from eyetohand.simulate import CELLS
 
 
@@ -208,7 +208,7 @@ def test_cli_map_with_rz_and_angle(tmp_path, capsys):
 
 
 def test_verify_with_rotation_poses():
-    from eyetohand.verify import verify
+    from eyetohand.analysis.verify import verify
     cell = CELLS["paper-like"]()
     pairs, _ = cell.rotation_pairs(offset=(20.0, -7.0), n_poses=5, seed=1)
     cal = eh.calibrate(pairs)
@@ -221,7 +221,7 @@ def test_verify_with_rotation_poses():
 
 def test_json_export_carries_the_tool_offset(tmp_path):
     import json as _json
-    from eyetohand.export import export
+    from eyetohand.exchange.export import export
     cell = CELLS["paper-like"]()
     pairs, _ = cell.rotation_pairs(offset=(20.0, -7.0), n_poses=5, seed=1)
     cal = eh.calibrate(pairs, model="homography")
@@ -308,7 +308,7 @@ def test_target_on_axis_is_an_explicit_choice_stored_in_the_file(tmp_path):
         old.map(uv, rz=30.0)
     # checked when loaded
     for value, msg in ((1, "'target_on_axis' must be true or false"), ("yes", "must be true or false")):
-        with pytest.raises(eh.errors.CalibrationFileError, match=msg):
+        with pytest.raises(eh.CalibrationFileError, match=msg):
             eh.Calibration.from_dict({**d, "target_on_axis": value})
     # with pairs at one angle, the declaration lets it command any angle too
     one, _ = CELLS["paper-like"]().rotation_pairs(offset=(0.0, 0.0), rz_ref=30.0, n_poses=0, seed=1)
@@ -324,7 +324,7 @@ def test_target_on_axis_is_refused_with_poses_at_several_angles(tmp_path):
     cal = eh.calibrate(pairs)
     d = cal.to_dict()
     d["target_on_axis"] = True
-    with pytest.raises(eh.errors.CalibrationFileError, match="'target_on_axis' is true but the file holds an "
+    with pytest.raises(eh.CalibrationFileError, match="'target_on_axis' is true but the file holds an "
                                                                "estimated 'tool_offset'"):
         eh.Calibration.from_dict(d)
     with pytest.raises(InputError, match="`target_on_axis` must be true or false"):
@@ -332,7 +332,7 @@ def test_target_on_axis_is_refused_with_poses_at_several_angles(tmp_path):
 
 
 def test_update_keeps_the_on_axis_choice_and_the_tool_angles(tmp_path):
-    from eyetohand.verify import update_calibration
+    from eyetohand.analysis.verify import update_calibration
     paper = eh.datasets.paper()
     cal = eh.calibrate(paper.calibration, model="homography", target_on_axis=True)
     new, _, _ = update_calibration(cal, paper.check)

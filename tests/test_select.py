@@ -14,9 +14,9 @@ import numpy as np
 import pytest
 
 import eyetohand as eh
-from eyetohand.errors import DegenerateError
+from eyetohand.core.errors import DegenerateError
 from eyetohand.models.base import Model, planar_state
-from eyetohand.select import (Selection, choose_model, cv_score, folds_for)
+from eyetohand.fitting.choice import Selection, choose_model, cv_score, folds_for
 from eyetohand.simulate import CELLS, Camera, Cell
 
 
@@ -172,7 +172,7 @@ def test_no_candidate_for_two_heights_raises_or_picks_multi_height():
 
 def test_registry_candidates_exclude_paper():
     """The automatic candidates: the coarse set, in registry order, never 'paper'."""
-    from eyetohand.select import CANDIDATES_ONE_HEIGHT
+    from eyetohand.fitting.choice import CANDIDATES_ONE_HEIGHT
     pairs, _ = CELLS["tilt"]().calibration_pairs(seed=0)
     single = [k for k, c in eh.MODELS.items() if not c.multi_height and k in CANDIDATES_ONE_HEIGHT]
     assert "paper" not in single and len(single) == len(CANDIDATES_ONE_HEIGHT)
@@ -201,7 +201,7 @@ def test_outlier_scoring_uses_consensus(monkeypatch):
             bad |= {0, 4, 20, 24}                       # corners: wrongly rejected
         return Report(np.array([i for i in range(len(p)) if i not in bad]))
 
-    monkeypatch.setitem(sys.modules, "eyetohand.robust", types.SimpleNamespace(find_outliers=find_outliers))
+    monkeypatch.setitem(sys.modules, "eyetohand.fitting.outliers", types.SimpleNamespace(find_outliers=find_outliers))
     sel = choose_model(pairs, optimizer="none", outliers="auto", candidates=CANDS)
     r = {row.model: row for row in sel.rows}
     assert r["tpoly1"].n_outliers == 7 and r["tpoly2"].n_outliers == 3
@@ -239,7 +239,7 @@ def test_calibrate_auto_is_default_and_stores_selection(tmp_path, capsys):
 
 @pytest.mark.slow
 def test_batched_gauss_newton_folds_equal_per_fold_least_squares(monkeypatch):
-    import eyetohand.select as S
+    import eyetohand.fitting.choice as S
     if "lsq" not in eh.OPTIMIZERS or "lens" not in eh.MODELS:
         pytest.skip("needs the lsq optimizer and the lens model")
     for name in ("tilt", "wide-angle"):
@@ -315,8 +315,8 @@ def test_choice_restricted_to_opencv_says_what_it_costs(tmp_path):
     OpenCV YAML can hold, the rule picks among the others (every candidate cross-validated the
     same way: the table's numbers are the unrestricted run's), and the reason names the
     unrestricted choice and both CV rms.  The file keeps the restriction; the YAML exports."""
-    from eyetohand.export import export
-    from eyetohand.select import one_se_rule
+    from eyetohand.exchange.export import export
+    from eyetohand.fitting.choice import one_se_rule
     pairs = eh.datasets.paper().calibration
     free = choose_model(pairs)
     sel = choose_model(pairs, exportable="opencv")
@@ -382,7 +382,7 @@ def test_cli_calibrate_exportable(tmp_path, capsys):
 def test_export_restriction_without_corrected_candidates(monkeypatch):
     """Above CORRECTION_MAX_PAIRS no corrected candidate is cross-validated: the restricted choice is
     then the plain rule's, and says it is the unrestricted one too."""
-    import eyetohand.select as sel_mod
+    import eyetohand.fitting.choice as sel_mod
     monkeypatch.setattr(sel_mod, "CORRECTION_MAX_PAIRS", 10)
     pairs = eh.datasets.paper().calibration
     sel = choose_model(pairs, exportable="opencv")

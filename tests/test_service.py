@@ -45,7 +45,7 @@ def synthetic_records(n: int = 12, seed: int = 3) -> list[dict]:
 
 @pytest.fixture()
 def paper_records():
-    return eyetohand.datasets.paper().calibration.to_records()
+    return eyetohand.data.datasets.paper().calibration.to_records()
 
 
 def registry_text(data_dir, cid):
@@ -97,7 +97,7 @@ def test_health_models_optimizers_features(client):
     f = client.get("/api/features").json()
     assert set(f) == {"defaults", "auto", "outliers", "detect", "paper_compare", "export_formats"}
     assert "none" in f["outliers"]
-    from eyetohand.export import FORMATS
+    from eyetohand.exchange.export import FORMATS
     assert [e["name"] for e in f["export_formats"]] == list(FORMATS)
     for m in client.get("/api/models").json():
         if m["kind"] != "auto":
@@ -135,7 +135,7 @@ def test_openapi_documents_every_endpoint_with_field_descriptions(client):
 def test_paper_dataset(client):
     d = client.get("/api/datasets/paper").json()
     assert d["units"] == "mm" and len(d["pairs"]) == 16
-    assert d["pairs"] == eyetohand.datasets.paper().calibration.to_records()
+    assert d["pairs"] == eyetohand.data.datasets.paper().calibration.to_records()
 
 
 def test_parse_csv_and_its_errors(client):
@@ -543,7 +543,7 @@ def test_job_cancel_and_validation_up_front(client, paper_records):
 @pytest.mark.skipif(not hasattr(eyetohand, "MODELS") or "affine" not in eyetohand.MODELS,
                     reason="robust fitting needs the affine model")
 def test_outlier_flags_are_the_planted_ones(client):
-    pytest.importorskip("eyetohand.robust")
+    pytest.importorskip("eyetohand.fitting.outliers")
     recs = synthetic_records(20, seed=5)
     rng = np.random.default_rng(11)
     for r in recs:                                   # 0.01 mm of seeded noise on every pair
@@ -560,7 +560,7 @@ def test_outlier_flags_are_the_planted_ones(client):
 
 
 def test_auto_model_reports_its_selection(client, paper_records):
-    pytest.importorskip("eyetohand.select")
+    pytest.importorskip("eyetohand.fitting.choice")
     r = client.post("/api/calibrations", json={"pairs": paper_records})      # the library's default model
     assert r.status_code == 201, r.text
     view = r.json()
@@ -574,7 +574,7 @@ def test_detect_endpoint_needs_the_image_workflow(client):
     import importlib.util
     files = [("images", ("a.png", b"\x89PNG not really", "image/png")), ("robot", ("robot.csv", b"image,x,y,z\n", "text/csv"))]
     r = client.post("/api/detect", files=files)
-    if importlib.util.find_spec("eyetohand.workflow") is None:
+    if importlib.util.find_spec("eyetohand.imaging.pairing") is None:
         assert r.status_code == 501 and "no target detection" in r.json()["detail"]
         assert client.get("/api/features").json()["detect"] is False
     else:
@@ -584,7 +584,7 @@ def test_detect_endpoint_needs_the_image_workflow(client):
 def test_detect_pairs_rendered_images_with_the_robot_log(client):
     """Rendered targets with exact centres; the pairs must hold those centres (0.1 px) and the
     logged robot positions, and the image without a target must be reported, not paired."""
-    pytest.importorskip("eyetohand.workflow")
+    pytest.importorskip("eyetohand.imaging.pairing")
     render = pytest.importorskip("eyetohand.simulate.render")
     import cv2
     rng = np.random.default_rng(21)
@@ -651,7 +651,7 @@ def test_too_many_jobs_is_429(data_dir, paper_records):
 
 def test_corrected_kind_by_name_maps_as_the_library(client):
     """A residual-corrected kind listed by /api/models fits through the service as calibrate() fits it."""
-    pairs = eyetohand.datasets.paper().calibration
+    pairs = eyetohand.data.datasets.paper().calibration
     r = client.post("/api/calibrations", json={"pairs": pairs.to_records(), "model": "homography+rbf",
                                                "optimizer": "lsq", "outliers": "none"})
     assert r.status_code == 201, r.text
@@ -669,8 +669,8 @@ def test_export_endpoint_and_the_choice_restricted_to_opencv(client, tmp_path):
     (422); POST with `exportable` chooses among the models the format can express, and says what that
     costs."""
     import cv2
-    from eyetohand.export import render
-    pairs = eyetohand.datasets.paper().calibration
+    from eyetohand.exchange.export import render
+    pairs = eyetohand.data.datasets.paper().calibration
     r = client.post("/api/calibrations", json={"pairs": pairs.to_records()})
     assert r.status_code == 201, r.text
     cid = r.json()["id"]
@@ -722,7 +722,7 @@ def test_export_endpoint_and_the_choice_restricted_to_opencv(client, tmp_path):
 def test_map_with_rz_on_a_calibration_without_angles_is_refused(client, paper_records):
     """The paper pairs have no rz: /map with rz = 30 answered the reference angle's position (200);
     now 422 with the library's sentence, for the calibration's map and its cell's."""
-    from eyetohand.rotation import angle_refusal
+    from eyetohand.fitting.rotation import angle_refusal
     assert client.post("/api/cells", json={"name": "no-angles"}).status_code == 201
     cid = post_cal(client, paper_records, model="homography", cell="no-angles")["id"]
     pts = [{"u": 700.0, "v": 800.0, "rz": 0.0}, {"u": 650.0, "v": 900.0, "rz": 30.0}]
@@ -758,7 +758,7 @@ def test_target_on_axis_through_the_service(client, paper_records):
 def test_map_refuses_a_pixel_beyond_the_homographys_horizon(client, paper_records):
     cid = post_cal(client, paper_records, model="homography")["id"]
     cal = Calibration.from_dict(client.get(f"/api/calibrations/{cid}").json())
-    with pytest.raises(eyetohand.errors.MappingError) as exc:
+    with pytest.raises(eyetohand.core.errors.MappingError) as exc:
         cal.map([-1e6, 800.0])
     r = client.post(f"/api/calibrations/{cid}/map", json={"points": [{"u": 700.0, "v": 800.0}, {"u": -1e6, "v": 800.0}]})
     assert r.status_code == 422 and r.json()["detail"] == "points[1]: " + exc.value.reason

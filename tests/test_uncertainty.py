@@ -8,7 +8,7 @@ import pytest
 import eyetohand as eh
 from eyetohand.models.base import Model, planar_state
 from eyetohand.simulate import CELLS, Camera, Cell
-from eyetohand.uncertainty import describe, error_map, fit_uncertainty, image_grid
+from eyetohand.fitting.uncertainty import describe, error_map, fit_uncertainty, image_grid
 
 
 class LocalAffine(Model):
@@ -83,7 +83,7 @@ def test_predicted_error_matches_replicates_linear_model():
 def test_predicted_error_matches_replicates_registered(kind, cell_name):
     if kind not in eh.MODELS:
         pytest.skip(f"model {kind!r} not registered")
-    from eyetohand.fit import fit_model
+    from eyetohand.fitting.pipeline import fit_model
     cell = CELLS[cell_name]()
     if kind == "homography":  # a homography is exact only without lens distortion
         cell = cell.with_(camera=dataclasses.replace(cell.camera, k1=0.0))

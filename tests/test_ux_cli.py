@@ -88,9 +88,9 @@ def test_too_few_pairs_one_line(tmp_path, capsys, n):
 def test_too_few_pairs_same_as_service(tmp_path):
     pytest.importorskip("fastapi")
     from fastapi.testclient import TestClient
-    from eyetohand.errors import DegenerateError
-    from eyetohand.pairs import pairs_from_arrays
-    from eyetohand.select import choose_model
+    from eyetohand.core.errors import DegenerateError
+    from eyetohand.data.pairs import pairs_from_arrays
+    from eyetohand.fitting.choice import choose_model
     from eyetohand.service import create_app
     with TestClient(create_app(tmp_path / "cals"), base_url="http://127.0.0.1:8000") as client:
         r = client.post("/api/calibrations", json={"pairs": [{"u": 0, "v": 0, "x": 0, "y": 0, "z": 5},
@@ -142,7 +142,7 @@ def test_units_line_semicolon_file_and_roundtrip(tmp_path):
 
 
 def test_length_formatting():
-    from eyetohand.formatting import format_lengths
+    from eyetohand.core.formatting import format_lengths
     assert format_lengths((0.0219, 0.0363), "mm") == ["0.0219", "0.0363"]       # as before in mm
     assert format_lengths((2.39, 7.908), "mm") == ["2.3900", "7.9080"]
     assert format_lengths((3.2e-5, 1.1e-4), "m") == ["0.0000320", "0.0001100"]

@@ -22,11 +22,22 @@ import pytest
 
 import eyetohand as eh
 from eyetohand.cli import main
-from eyetohand.errors import InputError, MappingError
+from eyetohand.core.errors import InputError, MappingError
 from eyetohand.simulate import CELLS
-from eyetohand.uncertainty import fit_uncertainty
-from eyetohand.verify import (ALPHA, DEFAULT_FACTOR, Verification, append_history, calibration_key,
-                              field_frame, map_change, merged_pairs, read_history, update_calibration, verify)
+from eyetohand.fitting.uncertainty import fit_uncertainty
+from eyetohand.analysis.verify import (
+    ALPHA,
+    DEFAULT_FACTOR,
+    Verification,
+    append_history,
+    calibration_key,
+    field_frame,
+    map_change,
+    merged_pairs,
+    read_history,
+    update_calibration,
+    verify,
+)
 
 N_FRESH = 30
 
@@ -118,7 +129,7 @@ def test_physical_perturbation_is_diagnosed_and_fails(cal, cell, what, seed):
     v = verify(cal, fresh(physical(cell, what), seed=seed))
     assert v.pattern.kind == what, v.summary()
     assert not v.passed and v.rms > v.tolerance
-    from eyetohand.verify import MEANING
+    from eyetohand.analysis.verify import MEANING
     assert v.pattern.text.startswith(MEANING[what])
     if what == "shift":          # mapped minus actual: +0.1 mm in robot x
         tx, ty = v.pattern.term("shift").value

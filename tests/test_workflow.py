@@ -8,9 +8,9 @@ import pytest
 
 from eyetohand import Calibration
 from eyetohand.cli import main
-from eyetohand.errors import InputError
+from eyetohand.core.errors import InputError
 from eyetohand.simulate.render import render_target
-from eyetohand.workflow import image_key, list_images, pairs_from_detections
+from eyetohand.imaging.pairing import image_key, list_images, pairs_from_detections
 
 SHAPE = (480, 640)
 Z = 167.4166
@@ -221,7 +221,7 @@ def test_virtual_cell_images_to_calibration(tmp_path, capsys):
     """Images rendered where eyetohand.simulate's paper-like cell projects the robot positions:
     the calibration from the detected centres maps check points as well as the detection noise allows."""
     from eyetohand.simulate import CELLS
-    from eyetohand.calibration import calibrate
+    from eyetohand.calibration.record import calibrate
 
     cell = CELLS["paper-like"]()
     exact, info = cell.calibration_pairs(pixel_noise=0.0, robot_noise=0.0, seed=0)
@@ -257,7 +257,7 @@ def test_virtual_cell_images_to_calibration(tmp_path, capsys):
 def test_images_give_the_image_size(tmp_path):
     """pairs_from_images reads the camera's image size from the image headers, and the camera model
     stores it (the principal point starts at the image centre)."""
-    from eyetohand.workflow import pairs_from_images
+    from eyetohand.imaging.pairing import pairs_from_images
     img_dir, robot = make_cell(tmp_path)
     pairs, _, _ = pairs_from_images([img_dir], robot)
     assert pairs.image_size == (SHAPE[1], SHAPE[0])

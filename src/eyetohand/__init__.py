@@ -9,13 +9,19 @@ The main entry points::
 """
 
 from .version import __version__
-from .errors import (CalibrationFileError, DegenerateError, DetectionError,  # noqa: E402
-                     EyetohandError, InputError, MappingError)
-from .pairs import PointPairs, load_pairs, pairs_from_arrays, pairs_from_records  # noqa: E402
+from .core.errors import (
+    CalibrationFileError,
+    DegenerateError,
+    DetectionError,
+    EyetohandError,
+    InputError,
+    MappingError,
+)
+from .data.pairs import PointPairs, load_pairs, pairs_from_arrays, pairs_from_records  # noqa: E402
 from .models import MODELS  # noqa: E402
 from .optimize import OPTIMIZERS  # noqa: E402
 from .calibration import Calibration, calibrate  # noqa: E402
-from . import datasets  # noqa: E402
+from .data import datasets  # noqa: E402
 
 __all__ = [
     "Calibration", "CalibrationFileError", "DegenerateError", "DetectionError", "EyetohandError",

@@ -2,7 +2,7 @@
 
 Each subcommand lives in its own module with ``register(subparsers)``; the
 module sets ``func`` on its parser.  Errors that are the input's fault
-(:class:`~eyetohand.errors.EyetohandError`) print one line and exit 2, with no
+(:class:`~eyetohand.core.errors.EyetohandError`) print one line and exit 2, with no
 traceback and no output file written.  So do the errors the operating system
 and the standard library raise on a bad file or a bad value (:data:`INPUT_FAULTS`:
 a missing or unreadable file, a full disk, a file that is not UTF-8, JSON nested
@@ -18,7 +18,7 @@ import importlib
 import os
 import sys
 
-from ..errors import EyetohandError
+from ..core.errors import EyetohandError
 
 #: subcommand modules, in the order ``--help`` lists them
 COMMANDS = ["calibrate", "map", "verify", "history", "plan", "export", "paper", "simulate", "detect", "report",

@@ -8,7 +8,7 @@ import math
 from ..models import CORRECTED_KINDS, MODELS
 from ..models.forms import EXPORT_FORMATS
 from ..optimize import OPTIMIZERS
-from ..robust import OUTLIER_MODES
+from ..fitting.outliers import OUTLIER_MODES
 from .detect_cmd import add_polarity
 
 
@@ -52,17 +52,17 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..calibration import calibrate
-    from ..pairs import load_pairs
-    from ..errors import InputError
-    from ..io import check_output
-    from ..formatting import fit_summary
+    from ..calibration.record import calibrate
+    from ..data.pairs import load_pairs
+    from ..core.errors import InputError
+    from ..core.io import check_output
+    from ..core.formatting import fit_summary
     from .progress import progress_bar
 
     # before any work: the output is a regular file or new, and none of the inputs
     check_output(args.output, (args.pairs, args.detections, args.robot))
     if args.detections or args.images:
-        from ..workflow import pairs_for_cli
+        from ..imaging.pairing import pairs_for_cli
         pairs = pairs_for_cli(args)
     elif args.pairs:
         pairs = load_pairs(args.pairs, units=args.units)

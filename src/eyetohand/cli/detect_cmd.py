@@ -29,17 +29,23 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def add_polarity(p: argparse.ArgumentParser) -> None:
     """``--polarity dark|bright|auto`` (shared with ``calibrate`` and ``verify --images``)."""
-    # the choices are eyetohand.detect.POLARITIES (not imported here: it loads OpenCV)
+    # the choices are eyetohand.imaging.detect.POLARITIES (not imported here: it loads OpenCV)
     p.add_argument("--polarity", choices=("dark", "bright", "auto"), default="dark",
                    help="dark circle on a bright strip (default), bright on dark, or auto: each image "
                         "looked at both ways")
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..detect import UNREADABLE
-    from ..errors import InputError
-    from ..io import check_output
-    from ..workflow import check_overlay_folder, detect_images, list_images, write_detections, write_overlays
+    from ..imaging.detect import UNREADABLE
+    from ..core.errors import InputError
+    from ..core.io import check_output
+    from ..imaging.pairing import (
+        check_overlay_folder,
+        detect_images,
+        list_images,
+        write_detections,
+        write_overlays,
+    )
 
     if args.max_megapixels is not None and not 0 < args.max_megapixels < 1e9:
         raise InputError(f"--max-megapixels must be a positive number of megapixels; got {args.max_megapixels:g}")

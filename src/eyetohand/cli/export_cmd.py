@@ -9,7 +9,7 @@ from .argtypes import int_pair
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    from ..export import FORMATS
+    from ..exchange.export import FORMATS
     p = sub.add_parser(
         "export", help="export a calibration as OpenCV YAML, flat JSON or a lookup table",
         description="Write a calibration for other programs: " + "; ".join(
@@ -25,9 +25,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..calibration import Calibration
-    from ..errors import InputError
-    from ..export import OPTIONS, export
+    from ..calibration.record import Calibration
+    from ..core.errors import InputError
+    from ..exchange.export import OPTIONS, export
 
     given = {"z": args.z, "step": args.step, "size": args.image_size}
     flag = {"z": "--z", "step": "--step", "size": "--image-size"}
@@ -36,7 +36,7 @@ def run(args: argparse.Namespace) -> int:
         if k not in OPTIONS[args.format]:
             raise InputError(f"{flag[k]} does not apply to --format {args.format}")
     from pathlib import Path
-    from ..io import check_output
+    from ..core.io import check_output
     out, src = Path(args.output), Path(args.calibration)
     if out.exists() and src.exists() and out.resolve() == src.resolve():
         raise InputError(f"{out}: is the calibration file itself; choose another output file")

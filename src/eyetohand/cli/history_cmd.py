@@ -17,10 +17,10 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..calibration import Calibration
-    from ..errors import InputError
-    from ..io import atomic_write_bytes, check_output
-    from ..verify import calibration_key, plot_history, read_history
+    from ..calibration.record import Calibration
+    from ..core.errors import InputError
+    from ..core.io import atomic_write_bytes, check_output
+    from ..analysis.verify import calibration_key, plot_history, read_history
 
     if args.plot:
         check_output(args.plot, (args.file, args.calibration))

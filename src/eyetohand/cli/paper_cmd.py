@@ -21,7 +21,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..paper_repro import reproduce
+    from ..analysis.paper import reproduce
     rep = reproduce(seed=args.seed, preset=args.preset, out_dir=args.out)
     print(rep.summary_table())
     pso = rep.method("hybrid_pso").info

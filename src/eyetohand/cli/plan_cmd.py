@@ -60,9 +60,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from ..errors import DegenerateError, InputError
-    from ..io import atomic_write_bytes, check_output
-    from ..plan import error_map_png, evaluate, parse_corners, plan, read_positions
+    from ..core.errors import DegenerateError, InputError
+    from ..core.io import atomic_write_bytes, check_output
+    from ..analysis.plan import error_map_png, evaluate, parse_corners, plan, read_positions
 
     if args.seed < 0:
         raise InputError(f"--seed must be a non-negative integer; got {args.seed}")

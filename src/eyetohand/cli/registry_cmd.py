@@ -16,7 +16,7 @@ import getpass
 import json
 import os
 
-from ..errors import InputError
+from ..core.errors import InputError
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -90,8 +90,18 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from sqlalchemy.exc import SQLAlchemyError
 
-    from ..registry import (Conflict, Registry, RegistryError, UnknownCell, check_cell_name, default_data_dir,
-                            export_folder, import_folder, no_active_sentence, sqlite_url)
+    from ..registry import (
+        Conflict,
+        Registry,
+        RegistryError,
+        UnknownCell,
+        check_cell_name,
+        default_data_dir,
+        export_folder,
+        import_folder,
+        no_active_sentence,
+        sqlite_url,
+    )
     folder = args.data_dir or default_data_dir()
     url = args.db or os.environ.get("EYETOHAND_DB") or sqlite_url(folder)
     creates = args.action == "import" or (args.action == "add" and args.create)
@@ -123,7 +133,7 @@ def run(args: argparse.Namespace) -> int:
             print(f"{len(done)} calibration files in {args.folder}")
             return 0
         if args.action == "add":
-            from ..io import read_input_text
+            from ..core.io import read_input_text
             check_cell_name(args.cell)
             text = read_input_text(args.file, InputError, "calibration file")
             try:
@@ -184,7 +194,7 @@ def run(args: argparse.Namespace) -> int:
 
 def _expected(r: dict) -> str:
     """A registry row's one error figure: the expected error on new points and how it was obtained,
-    or the training rms labelled as such (``eyetohand.uncertainty.ExpectedError``)."""
+    or the training rms labelled as such (``eyetohand.fitting.uncertainty.ExpectedError``)."""
     u = r["units"] or ""
     if r.get("expected_rms") is not None:
         return f"expected {r['expected_rms']:.4g} {u} rms ({r['expected_how']})"

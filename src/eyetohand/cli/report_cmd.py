@@ -15,11 +15,11 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..calibration import Calibration
-    from ..errors import InputError
-    from ..formatting import format_lengths
-    from ..report import make_report
-    from ..uncertainty import ExpectedError
+    from ..calibration.record import Calibration
+    from ..core.errors import InputError
+    from ..core.formatting import format_lengths
+    from ..analysis.report import make_report
+    from ..fitting.uncertainty import ExpectedError
     from pathlib import Path
 
     cal = Calibration.load(args.calibration)          # a bad file stops here: nothing written

@@ -8,7 +8,7 @@ import argparse
 import os
 import re
 
-from ..errors import InputError
+from ..core.errors import InputError
 
 
 def register(sub: argparse._SubParsersAction) -> None:

@@ -38,8 +38,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..errors import InputError
-    from ..io import atomic_write_text
+    from ..core.errors import InputError
+    from ..core.io import atomic_write_text
     from ..simulate.cell import get_cell
 
     if args.seed < 0:

@@ -49,7 +49,7 @@ def in_units(pairs: Any, path: str | None, given: str | None, cal_units: str) ->
     mismatch is then refused by the library)."""
     import dataclasses
     from pathlib import Path
-    from ..pairs import csv_stated_units
+    from ..data.pairs import csv_stated_units
     if (given is None and pairs.units != cal_units and not (path and Path(path).suffix.lower() == ".json")
             and not (path and csv_stated_units(path))):
         return dataclasses.replace(pairs, units=cal_units)      # keeps the file lines for messages
@@ -106,10 +106,10 @@ def report_lines(v: Any) -> list[str]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..calibration import Calibration
-    from ..io import atomic_write_bytes, atomic_write_text, check_output
-    from ..pairs import load_pairs
-    from ..verify import append_history, plot_verification, read_history, verify
+    from ..calibration.record import Calibration
+    from ..core.io import atomic_write_bytes, atomic_write_text, check_output
+    from ..data.pairs import load_pairs
+    from ..analysis.verify import append_history, plot_verification, read_history, verify
     from pathlib import Path
 
     # the outputs, before any work: none may be an input (`--csv check.csv` replaced the fresh
@@ -120,7 +120,7 @@ def run(args: argparse.Namespace) -> int:
         check_output(o, inputs + tuple(outs[:k] + outs[k + 1:]))
     cal = Calibration.load(args.calibration)
     if args.detections or args.images:      # fresh images and their robot log, as for calibrate
-        from ..workflow import pairs_for_cli
+        from ..imaging.pairing import pairs_for_cli
         pairs = pairs_for_cli(argparse.Namespace(**{**vars(args), "units": args.units or cal.units,
                                                     "quiet": True}))
         source = args.detections or args.images
@@ -128,7 +128,7 @@ def run(args: argparse.Namespace) -> int:
         pairs = in_units(load_pairs(args.pairs, units=args.units), args.pairs, args.units, cal.units)
         source = args.pairs
     else:
-        from ..errors import InputError
+        from ..core.errors import InputError
         raise InputError("give a fresh point-pair file, or --detections/--images with --robot")
     if args.history and Path(args.history).exists():
         read_history(args.history)              # a damaged history stops here, before any output
@@ -190,10 +190,10 @@ def run_update(args: argparse.Namespace, pairs: Any) -> int:
     """``eyetohand calibrate --update CALIB.json NEW_PAIRS -o OUT.json``: refit with the old and the
     new pairs (the old file's model, optimizer, settings, seed and outlier mode) and say how much
     the map moved.  CALIB.json is written only when -o names it."""
-    from ..calibration import Calibration
-    from ..errors import InputError
-    from ..formatting import fit_summary
-    from ..verify import update_calibration
+    from ..calibration.record import Calibration
+    from ..core.errors import InputError
+    from ..core.formatting import fit_summary
+    from ..analysis.verify import update_calibration
 
     given = [f"--{k.replace('_', '-')}" for k, dflt in (("model", "auto"), ("optimizer", "lsq"), ("preset", None),
                                                         ("outliers", "auto"), ("seed", 0), ("target_on_axis", False))

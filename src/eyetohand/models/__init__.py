@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import CalibrationFileError, InputError
+from ..core.errors import CalibrationFileError, InputError
 from .affine import AffineModel
 from .base import Model
 from .correction import SUFFIX as CORRECTION_SUFFIX, CorrectedModel, corrected
@@ -18,8 +18,13 @@ from .homography import HomographyModel
 from .lens import FreeCentreLensModel, LensModel, RadialLensModel
 from .multiheight import MultiHeightLensModel, MultiHeightModel, MultiHeightRadialModel
 from .paper import PaperModel
-from .pinhole import (MultiHeightPinholeModel, MultiHeightPinholeRadialModel, PinholeAspectModel, PinholeModel,
-                      PinholeRadialModel)
+from .pinhole import (
+    MultiHeightPinholeModel,
+    MultiHeightPinholeRadialModel,
+    PinholeAspectModel,
+    PinholeModel,
+    PinholeRadialModel,
+)
 from .poly import Poly2Model, Poly3Model
 from .similarity import SimilarityModel
 

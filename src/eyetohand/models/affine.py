@@ -16,9 +16,9 @@ from typing import Any
 
 import numpy as np
 
-from .. import numerics
-from ..errors import DegenerateError
-from ..pairs import PointPairs
+from ..core import numerics
+from ..core.errors import DegenerateError
+from ..data.pairs import PointPairs
 from .base import Model, check_state, planar_state
 from .forms import JSON, LUT, OPENCV, OpenCVForm, floats, named, rows
 

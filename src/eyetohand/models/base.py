@@ -17,10 +17,10 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from .. import numerics
-from ..errors import CalibrationFileError, DegenerateError, InputError, MappingError
-from ..io import jsonable
-from ..pairs import PointPairs, check_geometry
+from ..core import numerics
+from ..core.errors import CalibrationFileError, DegenerateError, InputError, MappingError
+from ..core.io import jsonable
+from ..data.pairs import PointPairs, check_geometry
 from .forms import LUT, OpenCVForm
 
 #: a pixel is beyond a map's horizon when the depth of what it sees, relative to the depth of the
@@ -56,7 +56,7 @@ class Model(ABC):
     #: True when the model refuses pairs at two or more heights
     single_height: ClassVar[bool] = True
     #: True when the linear fit is only a start (lens distortion set to zero, an algebraic DLT of a
-    #: model with distortion): the fit pipeline (:func:`eyetohand.fit.fit_model`) then always
+    #: model with distortion): the fit pipeline (:func:`eyetohand.fitting.pipeline.fit_model`) then always
     #: refines it by least squares in robot units, whatever optimizer is asked for
     needs_refinement: ClassVar[bool] = False
     #: True when the linear fit, with the refinement the class declares, is already the
@@ -64,7 +64,7 @@ class Model(ABC):
     fit_is_least_squares: ClassVar[bool] = False
     #: True when the maps the model can represent (x and y) form a linear space, so that a
     #: least-squares fit to a subset of the pairs follows from the hat matrix of the fit to all
-    #: of them exactly (cross-validation without refits, :func:`eyetohand.numerics.held_out_residuals`)
+    #: of them exactly (cross-validation without refits, :func:`eyetohand.core.numerics.held_out_residuals`)
     linear_family: ClassVar[bool] = False
     #: default ``max_nfev`` of the least-squares refinement (None: 100 per parameter)
     lsq_max_nfev: ClassVar[int | None] = None
@@ -337,18 +337,18 @@ class Model(ABC):
 
     def param_scale(self, pairs: PointPairs) -> np.ndarray:
         """Typical size of a meaningful change of each parameter (D,): the step that moves
-        the mapped points by about one robot unit rms (:func:`eyetohand.numerics.param_scale`).
+        the mapped points by about one robot unit rms (:func:`eyetohand.core.numerics.param_scale`).
         Used for optimizer spreads and finite-difference steps."""
         return numerics.param_scale(self.bound(pairs.uv, pairs.z), self.params)
 
     def bound(self, uv: np.ndarray, z: np.ndarray):
         """``P -> forward(P, uv, z)``: the mapping of these points as a function of a batch of
-        parameter vectors (what :mod:`eyetohand.numerics` differentiates)."""
+        parameter vectors (what :mod:`eyetohand.core.numerics` differentiates)."""
         return lambda P: self.forward(P, uv, z)
 
     def fold_objective(self, pairs: PointPairs):
         """``(f, target)``: what this model's own least-squares fit makes close, for the
-        cross-validation's fold refits (:func:`eyetohand.select.held_out_errors`).  ``f(P)`` maps a
+        cross-validation's fold refits (:func:`eyetohand.fitting.choice.held_out_errors`).  ``f(P)`` maps a
         batch of parameter vectors (..., D) to (..., N, 2) and the fit minimises the sum of squares
         of ``f(P) - target``.  By default the mapped robot x, y of the pairs against theirs; a model
         fitted on another objective (the pinhole camera, on the reprojection error in pixels) says
@@ -365,13 +365,13 @@ class Model(ABC):
 
     def jacobian(self, pairs: PointPairs, steps: np.ndarray | None = None) -> np.ndarray:
         """Central-difference Jacobian (N, 3, D) of the mapped pairs w.r.t. the parameters, at
-        ``params``, with :func:`eyetohand.numerics.fd_steps` unless ``steps`` (D,) are given."""
+        ``params``, with :func:`eyetohand.core.numerics.fd_steps` unless ``steps`` (D,) are given."""
         f = self.bound(pairs.uv, pairs.z)
         h = self.fd_steps(pairs) if steps is None else steps
         return numerics.central_jacobian(f, self.params, h)
 
     def fd_steps(self, pairs: PointPairs, scale: np.ndarray | None = None) -> np.ndarray:
-        """Finite-difference steps (D,) for these pairs (:func:`eyetohand.numerics.fd_steps`;
+        """Finite-difference steps (D,) for these pairs (:func:`eyetohand.core.numerics.fd_steps`;
         ``scale``: :meth:`param_scale` if already known)."""
         return numerics.fd_steps(self.bound(pairs.uv, pairs.z), self.params,
                                  numerics.rms_radius(pairs.xyz[:, :2]),

@@ -48,9 +48,9 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from .. import numerics
-from ..errors import CalibrationFileError, DegenerateError, InputError
-from ..pairs import PointPairs
+from ..core import numerics
+from ..core.errors import CalibrationFileError, DegenerateError, InputError
+from ..data.pairs import PointPairs
 from .base import Model, check_state, normalisation
 from .forms import OPENCV, floats, rows
 
@@ -352,7 +352,7 @@ class CorrectedModel(Model):
     @classmethod
     def _fit(cls, pairs: PointPairs, **options: Any) -> "CorrectedModel":
         """The correction of ``base_model``'s residuals (:func:`fit_correction`).  Options:
-        ``base_model`` (the base fitted to these pairs; :func:`eyetohand.fit.fit_model` gives it
+        ``base_model`` (the base fitted to these pairs; :func:`eyetohand.fitting.pipeline.fit_model` gives it
         the base's least-squares fit, a bare ``fit`` the base's own linear fit), ``choice``
         ((eps, lambda): fixed hyper-parameters), ``grid``."""
         unknown = set(options) - {"choice", "base_model", "grid"}

@@ -1,4 +1,4 @@
-"""What a model tells the exporter (:mod:`eyetohand.export`) about writing its map for other programs.
+"""What a model tells the exporter (:mod:`eyetohand.exchange.export`) about writing its map for other programs.
 
 Every model class declares the export formats that carry its map exactly
 (:attr:`Model.export_formats`, a subset of :data:`EXPORT_FORMATS`) and, for OpenCV, why it cannot
@@ -81,7 +81,7 @@ FORMAT_WHAT = {OPENCV: "an OpenCV FileStorage YAML", JSON: "its parameters and f
 def refusal(cls: Any, fmt: str) -> str | None:
     """Why format ``fmt`` cannot carry the map of model class ``cls`` exactly, naming the formats
     that can (None: it can).  The exporter raises it; the model choice restricted to a format
-    (:func:`eyetohand.select.choose_model`, ``exportable``) uses it for a model given by name."""
+    (:func:`eyetohand.fitting.choice.choose_model`, ``exportable``) uses it for a model given by name."""
     if fmt in cls.export_formats:
         return None
     why = cls.opencv_refusal if fmt == OPENCV else "no flat formula is known for it"

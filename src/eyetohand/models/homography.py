@@ -15,11 +15,10 @@ from typing import Any
 
 import numpy as np
 
-from .. import numerics
-from ..errors import DegenerateError
-from ..pairs import PointPairs
-from .affine import (PlanarFastForward, apply_norm, norm_state, planar_flat_form, projective_coefs,
-                     raw_matrix)
+from ..core import numerics
+from ..core.errors import DegenerateError
+from ..data.pairs import PointPairs
+from .affine import PlanarFastForward, apply_norm, norm_state, planar_flat_form, projective_coefs, raw_matrix
 from .base import Model, check_state, first_at_or_below, horizon_why, planar_state
 from .forms import JSON, LUT, OPENCV, OpenCVForm
 
@@ -29,7 +28,7 @@ NAMES = ["h11", "h12", "h13", "h21", "h22", "h23", "h31", "h32"]
 def solve_dlt(src: np.ndarray, dst: np.ndarray, kind: str) -> tuple[np.ndarray, float]:
     """Normalised-space homography ``Hn`` (3, 3) of ``dst ~ Hn src`` with ``Hn[2,2] = 1`` and the
     condition number (largest over second-smallest singular value of the DLT system), by
-    :func:`eyetohand.numerics.dlt_solve`; DegenerateError when the pairs do not determine it."""
+    :func:`eyetohand.core.numerics.dlt_solve`; DegenerateError when the pairs do not determine it."""
     h, ok, cond = numerics.dlt_solve(numerics.dlt_system(src, dst))
     if not ok:
         raise DegenerateError(

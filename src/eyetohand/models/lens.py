@@ -18,7 +18,7 @@ only changes how well the four coefficients absorb it.
 
 Parameters: ``h11 .. h32`` (8) then ``k1, k2, p1, p2``.  The linear start is
 the normalised DLT with zero distortion; the fit pipeline
-(:func:`eyetohand.fit.fit_model`, ``needs_refinement``) then refines all of them in robot units (``scipy.optimize.least_squares``), so the fitted model
+(:func:`eyetohand.fitting.pipeline.fit_model`, ``needs_refinement``) then refines all of them in robot units (``scipy.optimize.least_squares``), so the fitted model
 is the least-squares estimate.  It needs at least 8 pairs: 12 unknowns and
 some redundancy to tell distortion from noise.
 """
@@ -31,11 +31,20 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import InputError
-from ..pairs import PointPairs, image_norm
+from ..core.errors import InputError
+from ..data.pairs import PointPairs, image_norm
 from .affine import apply_norm, denorm_matrix, norm_state, projective_fill
-from .base import (DOMAIN_BLOCK, HORIZON_TOL, Model, check_state, complex_rows, first_at_or_below, first_at_or_beyond,
-                   horizon_why, planar_state)
+from .base import (
+    DOMAIN_BLOCK,
+    HORIZON_TOL,
+    Model,
+    check_state,
+    complex_rows,
+    first_at_or_below,
+    first_at_or_beyond,
+    horizon_why,
+    planar_state,
+)
 from .forms import JSON, LENS_APPLY, LUT, OPENCV, UNDISTORT, UNDISTORT5, OpenCVForm, floats, named, rows
 from .homography import NAMES as H_NAMES, solve_dlt
 
@@ -499,7 +508,7 @@ class LensModel(DistortionDomain, Model):
     @classmethod
     def _fit(cls, pairs: PointPairs, centre: Any = None, scale: Any = None, **options: Any) -> "LensModel":
         """The linear start: the normalised DLT with zero distortion (the fit pipeline,
-        :func:`eyetohand.fit.fit_model`, refines it by least squares in robot units)."""
+        :func:`eyetohand.fitting.pipeline.fit_model`, refines it by least squares in robot units)."""
         if options:
             raise TypeError(f"model {cls.kind!r} takes the options centre, scale; got {', '.join(options)}")
         ds = distortion_state(pairs.uv, centre, scale)

@@ -25,14 +25,23 @@ from typing import Any
 
 import numpy as np
 
-from .. import numerics
-from ..errors import DegenerateError
-from ..pairs import PointPairs, check_count, check_geometry
+from ..core import numerics
+from ..core.errors import DegenerateError
+from ..data.pairs import PointPairs, check_count, check_geometry
 from .affine import CHUNK, norm_matrix
 from .base import Model, check_several_heights, check_state, height_groups
 from .forms import JSON, LENS_APPLY, LUT, OPENCV, UNDISTORT, OpenCVForm, floats, named
-from .lens import (DIST_NAMES, LENS_CHUNK, Distortion, DistortionDomain, distortion_state, full_distortion,
-                   radial_undistort, split_params, undistort)
+from .lens import (
+    DIST_NAMES,
+    LENS_CHUNK,
+    Distortion,
+    DistortionDomain,
+    distortion_state,
+    full_distortion,
+    radial_undistort,
+    split_params,
+    undistort,
+)
 
 P_NAMES = [f"p{r}{c}" for r in (1, 2, 3) for c in (1, 2, 3, 4)][:11]
 
@@ -44,7 +53,7 @@ def norm3_state(xyz: np.ndarray) -> list[float]:
 
 def solve_dlt3(pn: np.ndarray, Xn: np.ndarray, kind: str, pairs: PointPairs) -> tuple[np.ndarray, float]:
     """Normalised 3x4 projection (``Pn[2,3] = 1``) of ``pn ~ Pn [Xn, 1]`` and its condition number,
-    by :func:`eyetohand.numerics.dlt_solve`; DegenerateError when the pairs do not determine it."""
+    by :func:`eyetohand.core.numerics.dlt_solve`; DegenerateError when the pairs do not determine it."""
     p, ok, cond = numerics.dlt_solve(numerics.dlt_system(Xn, pn))
     if not ok:
         hs = height_groups(pairs)
@@ -99,7 +108,7 @@ class _MultiHeight(DistortionDomain, Model):
     @classmethod
     def _fit(cls, pairs: PointPairs, centre: Any = None, scale: Any = None, **options: Any) -> "_MultiHeight":
         """The linear start: the normalised DLT on the 3-D robot points (the fit pipeline,
-        :func:`eyetohand.fit.fit_model`, refines it by least squares in robot units)."""
+        :func:`eyetohand.fitting.pipeline.fit_model`, refines it by least squares in robot units)."""
         if options:
             raise TypeError(f"model {cls.kind!r} takes the options centre, scale; got {', '.join(options)}")
         ds = distortion_state(pairs.uv, centre, scale)

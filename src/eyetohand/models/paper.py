@@ -38,8 +38,8 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import DegenerateError
-from ..pairs import PointPairs
+from ..core.errors import DegenerateError
+from ..data.pairs import PointPairs
 from .affine import AffineModel
 from .base import Model, normalisation, planar_state
 from .forms import JSON, LUT, OPENCV, OpenCVForm, rows

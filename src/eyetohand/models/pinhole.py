@@ -48,9 +48,9 @@ from typing import Any
 
 import numpy as np
 
-from .. import numerics
-from ..errors import DegenerateError
-from ..pairs import PointPairs, check_count, check_geometry, check_image_size, image_norm
+from ..core import numerics
+from ..core.errors import DegenerateError
+from ..data.pairs import PointPairs, check_count, check_geometry, check_image_size, image_norm
 from .base import Model, check_several_heights, check_state, height_groups, planar_state
 from .forms import JSON, LENS_APPLY, LUT, OPENCV, UNDISTORT5, OpenCVForm, floats, rows
 from .lens import Distortion, DistortionDomain, split_params, undistort5

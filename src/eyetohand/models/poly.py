@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from ..pairs import PointPairs
+from ..data.pairs import PointPairs
 from .affine import PlanarFastForward, apply_norm, check_rank, lstsq_cond, norm_state
 from .base import Model, check_state, planar_state
 from .forms import JSON, LUT, floats, named

@@ -25,10 +25,18 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import DegenerateError, InputError
-from ..pairs import PointPairs
-from .affine import (AffineModel, PlanarFastForward, affine_opencv_form, apply_norm, norm_state,
-                     planar_flat_form, projective_coefs, raw_matrix)
+from ..core.errors import DegenerateError, InputError
+from ..data.pairs import PointPairs
+from .affine import (
+    AffineModel,
+    PlanarFastForward,
+    affine_opencv_form,
+    apply_norm,
+    norm_state,
+    planar_flat_form,
+    projective_coefs,
+    raw_matrix,
+)
 from .base import Model, check_state, planar_state
 from .forms import JSON, LUT, OPENCV, OpenCVForm
 

@@ -16,13 +16,13 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
-from ..errors import InputError
+from ..core.errors import InputError
 from ..models.base import Model
-from ..pairs import PointPairs
+from ..data.pairs import PointPairs
 from . import lsq, pso
-from .base import (STATUS_MESSAGES, NoSettings, OptimizerSpec, OptimResult, Progress,  # noqa: F401
-                   setting)
+from .base import STATUS_MESSAGES, NoSettings, OptimizerSpec, OptimResult, Progress, setting
 from .objective import fitness
+
 
 def check_settings(optimizer: str, settings: Any) -> dict[str, Any]:
     """The one settings validator: ``settings`` for ``optimizer`` checked and completed

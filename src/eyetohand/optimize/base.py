@@ -13,9 +13,9 @@ from typing import Any, Callable
 
 import numpy as np
 
-from ..errors import InputError
+from ..core.errors import InputError
 from ..models.base import Model
-from ..pairs import PointPairs
+from ..data.pairs import PointPairs
 
 #: progress callback: (generation, n_generations, best fitness so far)
 Progress = Callable[[int, int, float], None]

@@ -10,10 +10,10 @@ components).  A robust loss (``soft_l1``, ``huber``, ``cauchy``,
 ``f_scale`` is 1.4826 times the median absolute residual component of the
 start (a robust noise estimate), with a floor of 1e-9 of the coordinate span.
 
-The Jacobian is by central differences (:func:`eyetohand.numerics.central_jacobian`),
+The Jacobian is by central differences (:func:`eyetohand.core.numerics.central_jacobian`),
 all 2D perturbed parameter vectors evaluated in one batched
 :meth:`Model.forward` call, each step moving the mapped points by about 1e-6
-of the robot coordinates' rms radius (:func:`eyetohand.numerics.fd_steps`).  The result
+of the robot coordinates' rms radius (:func:`eyetohand.core.numerics.fd_steps`).  The result
 is never worse than the start in the objective minimised (for the linear
 loss: eq. (16)).
 """
@@ -25,9 +25,9 @@ from typing import Any
 
 import numpy as np
 
-from .. import numerics
+from ..core import numerics
 from ..models.base import Model
-from ..pairs import PointPairs
+from ..data.pairs import PointPairs
 from .base import STATUS_MESSAGES, OptimResult, Progress, make_settings, setting
 from .objective import fitness
 

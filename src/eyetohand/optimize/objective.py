@@ -40,7 +40,7 @@ from typing import Callable
 import numpy as np
 
 from ..models.base import Model
-from ..pairs import PointPairs
+from ..data.pairs import PointPairs
 
 
 def fitness(model: Model, params: np.ndarray, pairs: PointPairs) -> np.ndarray:

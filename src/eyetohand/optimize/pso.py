@@ -75,9 +75,9 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import InputError
+from ..core.errors import InputError
 from ..models.base import Model
-from ..pairs import PointPairs
+from ..data.pairs import PointPairs
 from .base import OptimResult, Progress, make_settings, setting
 from .objective import fitness, make_fitness
 

@@ -2,8 +2,20 @@
 in one database (SQLite by default, PostgreSQL for a plant).  See :mod:`.core` and
 ``docs/service.md``, "The registry"."""
 
-from .core import (CELL_RE, ID_RE, SQLITE_NAME, Conflict, NeedsConfirmation, NoActiveCalibration, Registry,
-                   UnknownCalibration, UnknownCell, check_cell_name, parse_calibration, sqlite_url)
+from .core import (
+    CELL_RE,
+    ID_RE,
+    SQLITE_NAME,
+    Conflict,
+    NeedsConfirmation,
+    NoActiveCalibration,
+    Registry,
+    UnknownCalibration,
+    UnknownCell,
+    check_cell_name,
+    parse_calibration,
+    sqlite_url,
+)
 from .actions import DEACTIVATE, GEOMETRY, ChangePreview, no_active_sentence
 from .schema import SCHEMA_VERSION, RegistryError
 from .compare import MIN_COVER, compare_geometry, compare_maps

@@ -15,8 +15,8 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
-from ..calibration import Calibration
-from ..errors import EyetohandError, InputError
+from ..calibration.record import Calibration
+from ..core.errors import EyetohandError, InputError
 from .compare import compare_geometry, compare_maps
 
 #: what an activation of another geometry is confirmed with (``?confirm=geometry``, ``--confirm-geometry``)

@@ -8,8 +8,8 @@ from typing import Any
 
 import numpy as np
 
-from ..calibration import Calibration
-from ..errors import EyetohandError, InputError
+from ..calibration.record import Calibration
+from ..core.errors import EyetohandError, InputError
 
 #: grid points per side of the compared area
 GRID = 41

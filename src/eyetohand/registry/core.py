@@ -40,8 +40,8 @@ import sqlalchemy as sa
 from sqlalchemy import event
 from sqlalchemy.exc import IntegrityError
 
-from ..calibration import Calibration
-from ..errors import CalibrationFileError, InputError
+from ..calibration.record import Calibration
+from ..core.errors import CalibrationFileError, InputError
 from . import actions as A
 from . import schema as S
 from .actions import ChangePreview
@@ -611,7 +611,7 @@ class Registry:
 
     # ----------------------------------------------------------------- verifications
     def add_verification(self, cid: str, record: dict[str, Any], actor: str = "eyetohand") -> int:
-        """Store a verification record (:meth:`eyetohand.verify.Verification.to_dict`) of calibration ``cid``."""
+        """Store a verification record (:meth:`eyetohand.analysis.verify.Verification.to_dict`) of calibration ``cid``."""
         with self.write() as conn:
             row = conn.execute(sa.select(S.calibrations.c.cell).where(S.calibrations.c.id == cid)).first()
             if row is None:
@@ -771,7 +771,7 @@ class Registry:
 
 def parse_calibration(text: str, name: str) -> Calibration:
     """Validate a calibration file's text exactly as :meth:`Calibration.load` does."""
-    from ..pairs import load_json
+    from ..data.pairs import load_json
     if not isinstance(text, str) or not text.lstrip().startswith("{"):
         raise CalibrationFileError(f"{name}: not a calibration file (a calibration file is a JSON object written "
                                    "by 'eyetohand calibrate')")

@@ -20,8 +20,8 @@ from typing import Callable
 
 import sqlalchemy as sa
 
-from ..calibration import Calibration
-from ..errors import EyetohandError
+from ..calibration.record import Calibration
+from ..core.errors import EyetohandError
 
 #: the schema this code reads and writes
 SCHEMA_VERSION = 3
@@ -218,7 +218,7 @@ def _step3(conn: sa.Connection) -> None:
 
 def expected_summary(text: str) -> tuple[float | None, str]:
     """``(rms, how)`` of a calibration file's expected error on new points
-    (:meth:`eyetohand.calibration.Calibration.expected_error`, from what the file stores); a file
+    (:meth:`eyetohand.calibration.record.Calibration.expected_error`, from what the file stores); a file
     that no longer loads gives ``(None, why)``."""
     import json
     try:

@@ -22,8 +22,8 @@ from typing import Any
 
 import sqlalchemy as sa
 
-from ..errors import EyetohandError
-from ..io import atomic_write_text, read_input_text
+from ..core.errors import EyetohandError
+from ..core.io import atomic_write_text, read_input_text
 from . import schema as S
 from .core import ID_RE, Registry, parse_calibration
 

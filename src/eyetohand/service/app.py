@@ -40,17 +40,27 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from sqlalchemy.exc import IntegrityError, OperationalError, SQLAlchemyError
 
 from ..version import __version__
-from ..calibration import MAX_PAIRS, Calibration, calibrate, check_target_on_axis
-from ..errors import EyetohandError, InputError, MappingError
-from ..export import FILE_TYPES, FORMATS, render
-from ..io import jsonable
+from ..calibration.record import MAX_PAIRS, Calibration, calibrate, check_target_on_axis
+from ..core.errors import EyetohandError, InputError, MappingError
+from ..exchange.export import FILE_TYPES, FORMATS, render
+from ..core.io import jsonable
 from ..models import CORRECTED_KINDS, MODELS, get_model
 from ..optimize import OPTIMIZERS, check_settings
-from ..robust import OUTLIER_MODES
-from ..select import check_exportable
-from ..pairs import PointPairs, load_pairs, pairs_from_records
-from ..registry import (Conflict, NeedsConfirmation, NoActiveCalibration, Registry, UnknownCalibration, UnknownCell,
-                        auto_import, check_cell_name, compare_maps, default_data_dir)
+from ..fitting.outliers import OUTLIER_MODES
+from ..fitting.choice import check_exportable
+from ..data.pairs import PointPairs, load_pairs, pairs_from_records
+from ..registry import (
+    Conflict,
+    NeedsConfirmation,
+    NoActiveCalibration,
+    Registry,
+    UnknownCalibration,
+    UnknownCell,
+    auto_import,
+    check_cell_name,
+    compare_maps,
+    default_data_dir,
+)
 from .jobs import Job, JobManager, TooManyJobs
 from .security import MIN_TOKEN, Guard
 
@@ -95,7 +105,7 @@ class CalibrationRequest(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
     pairs: list[PairIn] = Field(max_length=MAX_PAIRS, description=f"the calibration pairs, at least as many as "
-                                f"the model needs and at most {MAX_PAIRS} (eyetohand.calibration.MAX_PAIRS)")
+                                f"the model needs and at most {MAX_PAIRS} (eyetohand.calibration.record.MAX_PAIRS)")
     units: Optional[str] = Field(None, description="robot length unit of x, y, z (default mm)")
     model: Optional[str] = Field(None, description="a model kind from GET /api/models, or 'auto' where offered "
                                                    "(omitted: eyetohand.calibrate's default)")
@@ -291,7 +301,7 @@ class VerifyPoint(BaseModel):
 
 
 class VerificationOut(BaseModel):
-    """eyetohand.verify.Verification.to_dict(): the record ``eyetohand verify --history`` keeps."""
+    """eyetohand.analysis.verify.Verification.to_dict(): the record ``eyetohand verify --history`` keeps."""
 
     model_config = ConfigDict(populate_by_name=True)
     schema_: str = Field(alias="schema", description="eyetohand.verification")
@@ -800,7 +810,7 @@ def create_app(data_dir: str | Path | None = None, *, token: str | None = None,
     @app.get("/api/datasets/paper", tags=["pairs"], response_model=PairsOut)
     def paper_dataset() -> dict[str, Any]:
         """The paper's Table 1 (16 calibration pairs), bundled with the package."""
-        from ..datasets import paper
+        from ..data.datasets import paper
         d = paper()
         return {"source": "paper Table 1", "units": d.calibration.units, "pairs": d.calibration.to_records()}
 
@@ -866,7 +876,7 @@ def create_app(data_dir: str | Path | None = None, *, token: str | None = None,
         if model != "auto":
             get_model(model).check(pairs)
         else:  # automatic choice: the library says whether any candidate can be chosen; refuse now
-            from ..select import check_auto
+            from ..fitting.choice import check_auto
             check_auto(pairs)
         return pairs, kw
 
@@ -904,7 +914,7 @@ def create_app(data_dir: str | Path | None = None, *, token: str | None = None,
         return store.list()
 
     @app.get("/api/calibrations/{cid}", tags=["calibrations"], responses={
-        200: {"description": "the calibration file (JSON, schema eyetohand.calibration)",
+        200: {"description": "the calibration file (JSON, schema eyetohand.calibration.record)",
               "content": {"application/json": {}}}, 404: ERRORS[404]})
     def get_calibration(cid: CID, download: Annotated[bool, Query(description="as an attachment")] = False
                         ) -> Response:
@@ -926,7 +936,7 @@ def create_app(data_dir: str | Path | None = None, *, token: str | None = None,
                                                                                  "with height (px)")] = None,
             height: Annotated[Optional[int], Query(ge=2, le=100_000, description="lut: image height (px)")] = None
     ) -> Response:
-        """The calibration as ``eyetohand export`` writes it (eyetohand.export): an OpenCV FileStorage
+        """The calibration as ``eyetohand export`` writes it (eyetohand.exchange.export): an OpenCV FileStorage
         YAML, a flat JSON or a lookup table, each with the tool offset where the calibration has one.
         A format that cannot express the model exactly is refused (422) with the reason and the
         formats that can; so is an option the format does not take."""
@@ -947,11 +957,11 @@ def create_app(data_dir: str | Path | None = None, *, token: str | None = None,
     @app.post("/api/calibrations/{cid}/verify", tags=["calibrations"], response_model=VerificationOut,
               response_model_by_alias=True, responses=ERRORS)
     def verify_calibration(cid: CID, req: VerifyRequest, request: Request, response: Response) -> dict[str, Any]:
-        """Check a stored calibration on fresh pairs (eyetohand.verify.verify): errors, the error it
+        """Check a stored calibration on fresh pairs (eyetohand.analysis.verify.verify): errors, the error it
         expects there, verdict against the tolerance and the pattern's diagnosis.  The record is kept
         in the registry's verification history (its cell's, GET /api/cells/{name}/verifications;
         the Location header names it); the calibration is not changed."""
-        from ..verify import verify
+        from ..analysis.verify import verify
         cal = store.get(cid)
         records = [p.model_dump(exclude_none=True) for p in req.pairs]
         pairs = pairs_from_records({"units": req.units or cal.units, "pairs": records}, source="request")
@@ -1002,7 +1012,7 @@ def create_app(data_dir: str | Path | None = None, *, token: str | None = None,
 
     @app.post("/api/cells/{name}/calibrations", tags=["cells"], status_code=201, responses={
         **ERRORS, 201: {"description": "{\"id\": the new calibration's id}"}},
-        openapi_extra={"requestBody": {"required": True, "description": "a calibration file (eyetohand.calibration "
+        openapi_extra={"requestBody": {"required": True, "description": "a calibration file (eyetohand.calibration.record "
                                        "JSON, as `eyetohand calibrate --out` writes)",
                                        "content": {"application/json": {}}}})
     async def upload_calibration(name: CELL, request: Request,
@@ -1200,10 +1210,10 @@ def create_app(data_dir: str | Path | None = None, *, token: str | None = None,
                             preset: Annotated[str, Query(max_length=32, description="PSO preset")] = "paper"
                             ) -> Any:
         """The paper-style comparison of methods on the paper's check points
-        (eyetohand.paper_repro.reproduce).  Its PSO runs as a job (429 when the queue is full);
+        (eyetohand.analysis.paper.reproduce).  Its PSO runs as a job (429 when the queue is full);
         the last few answers are remembered.  Browsers may ask for it from the service's own
         page only (the Guard refuses cross-site requests by their Sec-Fetch-Site header)."""
-        from .. import paper_repro as repro
+        from ..analysis import paper as repro
         check_settings("pso", {"preset": preset})
         key = (seed, preset)
         if key not in compare_cache:
@@ -1266,9 +1276,9 @@ def _safe_name(name: str | None) -> str:
 
 def _pairs_from_uploads(images: list[UploadFile], robot: UploadFile, units: str | None) -> dict[str, Any]:
     """Save the uploads in a temporary folder and hand them to the library's image workflow
-    (:func:`eyetohand.workflow.pairs_from_images`, what ``eyetohand calibrate --images DIR
+    (:func:`eyetohand.imaging.pairing.pairs_from_images`, what ``eyetohand calibrate --images DIR
     --robot LOG`` does).  Returns the pairs with the pairing report and every detection."""
-    workflow = importlib.import_module("eyetohand.workflow")
+    workflow = importlib.import_module("eyetohand.imaging.pairing")
     with tempfile.TemporaryDirectory(prefix="eyetohand-detect-") as tmp:
         folder = Path(tmp) / "images"
         folder.mkdir()

@@ -27,7 +27,7 @@ from typing import Any, Callable
 
 from sqlalchemy.exc import SQLAlchemyError
 
-from ..errors import EyetohandError
+from ..core.errors import EyetohandError
 
 JOB_ID_RE = re.compile(r"[0-9a-f]{12}")
 FINISHED = ("done", "failed", "cancelled", "interrupted")

@@ -17,12 +17,12 @@ The numbers are :meth:`Calibration.map` and :meth:`Calibration.inside` of the
 calibration the key resolves to, exactly what ``POST
 /api/calibrations/{id}/map`` returns for ``{"u", "v", "rz"}``, written in
 fixed point with 1 nm resolution in the calibration's units (6 decimals in
-mm, 9 in m; :func:`eyetohand.formatting.csv_decimals`, as ``eyetohand map`` writes them).  ``MAPT`` is the same answer as a bracketed,
+mm, 9 in m; :func:`eyetohand.core.formatting.csv_decimals`, as ``eyetohand map`` writes them).  ``MAPT`` is the same answer as a bracketed,
 comma-separated list, which URScript's ``socket_read_ascii_float(5)`` reads
 directly.  The protocol and client examples: ``docs/robot-link.md``.
 
 Where the calibration comes from is the caller's: ``resolve(key)`` returns
-the :class:`~eyetohand.calibration.Calibration` for a cell name or a
+the :class:`~eyetohand.calibration.record.Calibration` for a cell name or a
 calibration id and raises :class:`KeyError` (or a subclass, or another
 :class:`LookupError`, whose message is used) for an unknown one.  ``fast(key)``, when given, says that ``resolve``
 will answer from memory: then it runs inline on the event loop (the mapping
@@ -57,9 +57,9 @@ from typing import Any, Callable, Optional
 
 import numpy as np
 
-from ..calibration import Calibration
-from ..errors import EyetohandError, MappingError
-from ..formatting import csv_decimals
+from ..calibration.record import Calibration
+from ..core.errors import EyetohandError, MappingError
+from ..core.formatting import csv_decimals
 
 log = logging.getLogger("eyetohand.robotlink")
 

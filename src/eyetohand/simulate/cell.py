@@ -33,8 +33,8 @@ from typing import Any, Callable
 
 import numpy as np
 
-from ..errors import InputError
-from ..pairs import MAX_ROWS, PointPairs, pairs_from_arrays
+from ..core.errors import InputError
+from ..data.pairs import MAX_ROWS, PointPairs, pairs_from_arrays
 
 _UNIT_MM = {"mm": 1.0, "m": 1000.0}
 
@@ -459,7 +459,7 @@ class Cell:
             ``offset`` (2,), ``rz_ref``, ``angles`` of the rotation poses, ``targets`` (N, 3)
             (actual target positions).
         """
-        from ..rotation import rot
+        from ..fitting.rotation import rot
         grid = grid if grid is not None else self.grid
         h = self.heights[0] if z is None else float(z)
         sp = self.pixel_noise if pixel_noise is None else float(pixel_noise)

@@ -39,7 +39,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from ..errors import InputError
+from ..core.errors import InputError
 
 #: background kinds understood by :func:`render_target`
 BACKGROUNDS = ("plain", "noise", "belt")

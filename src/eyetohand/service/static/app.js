@@ -125,7 +125,7 @@ function fmt(x, digits = 4) {
 }
 
 // Lengths: a fixed number of decimals per column, from the unit and the noise, never exponents.
-// Before a calibration, the unit alone: 0.1 µm in every unit (eyetohand.units.UNIT_TO_MM).
+// Before a calibration, the unit alone: 0.1 µm in every unit (eyetohand.core.units.UNIT_TO_MM).
 const UNIT_DECIMALS = { um: 1, mm: 4, cm: 5, m: 7, in: 5 };
 
 function unitDecimals(units) { return UNIT_DECIMALS[units] ?? 4; }
@@ -297,7 +297,7 @@ async function detectImages(ev) {
   const images = $("#det-images").files, robot = $("#det-robot").files[0];
   if (!images.length || !robot) { setStatus($("#pairs-status"), "choose the images and the robot log first", "error"); return; }
   // say which file is in the wrong field before sending (the server would only see "no images")
-  // eyetohand.detect.IMAGE_EXTENSIONS (tests/test_browser.py checks the copy against it)
+  // eyetohand.imaging.detect.IMAGE_EXTENSIONS (tests/test_browser.py checks the copy against it)
   const exts = IMAGE_EXTENSIONS;
   const isImage = (f) => exts.some((x) => f.name.toLowerCase().endsWith(x));
   const notImages = [...images].filter((f) => !isImage(f)).map((f) => f.name);
@@ -946,7 +946,7 @@ async function runCompare() {
 }
 
 function compareTable(res) {
-  // eyetohand.paper_repro: {check: {ids}, methods: [{key, label, source, norm: [...], summary}], units}
+  // eyetohand.analysis.paper: {check: {ids}, methods: [{key, label, source, norm: [...], summary}], units}
   if (Array.isArray(res.methods) && res.methods.length && res.methods.every((m) => Array.isArray(m.norm))) {
     return { ids: (res.check && res.check.ids) || res.methods[0].norm.map((_, i) => String(i + 1)),
              methods: res.methods.map((m) => ({ key: m.key, label: m.label || m.key, source: m.source, norm: m.norm, summary: m.summary })) };

@@ -11,7 +11,7 @@ const cells = {
   detail: null,         // GET /api/cells/{name}
 };
 
-// eyetohand.units.UNIT_TO_MM (tests/test_browser.py checks the copy against it): a cell's
+// eyetohand.core.units.UNIT_TO_MM (tests/test_browser.py checks the copy against it): a cell's
 // verifications in several units are drawn in one
 const UNIT_TO_MM = { mm: 1.0, m: 1000.0, cm: 10.0, um: 1e-3, in: 25.4 };
 const CELL_KEY = "eyetohand.page.cell";     // the Cell menu of step 2, kept across a reload

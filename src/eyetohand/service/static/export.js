@@ -18,7 +18,7 @@ async function initExport() {
 
 function onExportFormat() {
   const fmt = $("#export-format").value;
-  $("#export-step-label").hidden = fmt !== "lut";     // the library's options per format (eyetohand.export.OPTIONS)
+  $("#export-step-label").hidden = fmt !== "lut";     // the library's options per format (eyetohand.exchange.export.OPTIONS)
   $("#export-z-label").hidden = fmt === "json";
   setStatus($("#export-status"), "");
 }

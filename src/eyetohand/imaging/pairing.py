@@ -41,9 +41,9 @@ from typing import Any, Iterable, Sequence
 import numpy as np
 
 from .detect import IMAGE_EXTENSIONS, OK, UNREADABLE, Detection, detect_file, draw_detection, image_size
-from .errors import InputError
-from .io import atomic_write_bytes, atomic_write_text
-from .pairs import PointPairs, parse_number, pairs_from_arrays, read_table
+from ..core.errors import InputError
+from ..core.io import atomic_write_bytes, atomic_write_text
+from ..data.pairs import PointPairs, parse_number, pairs_from_arrays, read_table
 
 DETECTION_COLUMNS = ("image", "u", "v", "radius", "status")
 
@@ -81,7 +81,7 @@ def image_key(name: str) -> str:
 
 def list_images(paths: Iterable[str | Path]) -> list[Path]:
     """Image files named by ``paths``: files as given, folders expanded to their
-    images (by extension, :data:`~eyetohand.detect.IMAGE_EXTENSIONS`), sorted by name.
+    images (by extension, :data:`~eyetohand.imaging.detect.IMAGE_EXTENSIONS`), sorted by name.
 
     Raises
     ------
@@ -96,7 +96,7 @@ def list_images(paths: Iterable[str | Path]) -> list[Path]:
         except (FileNotFoundError, NotADirectoryError):
             raise InputError(f"{p}: no such file or folder") from None
         if not (_stat.S_ISDIR(mode) or _stat.S_ISREG(mode)):
-            from .io import file_kind
+            from ..core.io import file_kind
             raise InputError(f"{p}: is {file_kind(mode)}, not an image file or a folder of them")
         if p.is_dir():
             found = sorted((q for q in p.iterdir() if q.is_file() and q.suffix.lower() in IMAGE_EXTENSIONS),
@@ -115,7 +115,7 @@ def list_images(paths: Iterable[str | Path]) -> list[Path]:
 
 def detect_images(paths: Sequence[Path], progress: bool = False,
                   **options: Any) -> list[tuple[Path, Detection]]:
-    """:func:`~eyetohand.detect.detect_file` on every path, with a progress bar on a
+    """:func:`~eyetohand.imaging.detect.detect_file` on every path, with a progress bar on a
     terminal (tqdm on stderr) when ``progress`` and there are several images."""
     items: Iterable[Path] = paths
     bar = None

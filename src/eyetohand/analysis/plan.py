@@ -43,11 +43,11 @@ models and none otherwise, detection noise ``pixel_noise`` (0.1 px) and robot
 repeatability ``robot_noise`` (0.01 mm) per coordinate.  The robot is
 commanded to each position, stops with repeatability noise, the camera sees
 it with detection noise (as in :meth:`Cell.calibration_pairs`), and the model
-is fitted by the package's fit pipeline (:func:`eyetohand.fit.fit_model`,
+is fitted by the package's fit pipeline (:func:`eyetohand.fitting.pipeline.fit_model`,
 least squares).  Two numbers come out:
 
 * the **predicted 1-sigma error** over the whole area
-  (:func:`eyetohand.uncertainty.fit_uncertainty`, its covariance scaled to the
+  (:func:`eyetohand.fitting.uncertainty.fit_uncertainty`, its covariance scaled to the
   cell's known noise level instead of the one estimated from one draw of
   residuals, so that it depends on the positions and not on the draw): rms and
   max over a 25 x 25 grid of the area, margin included;
@@ -84,9 +84,9 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from .errors import DegenerateError, InputError
-from .models import MODELS, get_model
-from .units import UNIT_TO_MM, check_units
+from ..core.errors import DegenerateError, InputError
+from ..models import MODELS, get_model
+from ..core.units import UNIT_TO_MM, check_units
 
 #: what ``model="auto"`` plans for
 AUTO_PLANS_FOR = "lens"
@@ -240,7 +240,7 @@ def nominal_cell(corners4: np.ndarray, heights: Sequence[float], lens: bool, uni
     The longer side of the area lies along the longer side of the image; the robot's z
     points up, towards the camera.  ``robot_noise`` is in ``units`` (default 0.01 mm).
     """
-    from .simulate.cell import Camera, Cell
+    from ..simulate.cell import Camera, Cell
     width, height = int(image_size[0]), int(image_size[1])
     if width < 16 or height < 16:
         raise InputError(f"the image size must be at least 16 x 16 px; got {width} x {height}")
@@ -375,9 +375,9 @@ def evaluate(positions: Any, model: str, corners: Any, cell: Any = None, units: 
     InputError
         A position is outside the simulated camera's image, or a bad argument.
     """
-    from .fit import fit_model
-    from .pairs import pairs_from_arrays
-    from .uncertainty import fit_uncertainty
+    from ..fitting.pipeline import fit_model
+    from ..data.pairs import pairs_from_arrays
+    from ..fitting.uncertainty import fit_uncertainty
 
     check_units(units)
     kind = AUTO_PLANS_FOR if model == "auto" else model
@@ -391,7 +391,7 @@ def evaluate(positions: Any, model: str, corners: Any, cell: Any = None, units: 
     if isinstance(trials, bool) or not isinstance(trials, (int, np.integer)) or not 1 <= trials <= MAX_TRIALS:
         raise InputError(f"`trials` must be an integer from 1 to {MAX_TRIALS}; got {trials!r}")
     if heights is None:                  # the package's one rule for what counts as one height
-        from .pairs import PointPairs
+        from ..data.pairs import PointPairs
         heights = PointPairs(np.zeros((len(xyz), 2)), xyz, tuple(map(str, range(len(xyz))))).heights()
     heights = [float(h) for h in heights]
     if cell is None:
@@ -516,7 +516,7 @@ class Plan:
 
     def save(self, path: str | Path) -> None:
         """Write :meth:`to_csv` atomically."""
-        from .io import atomic_write_text
+        from ..core.io import atomic_write_text
         atomic_write_text(path, self.to_csv())
 
     def summary(self) -> list[str]:
@@ -714,7 +714,7 @@ def plan(corners: Any, model: str = "homography", grid: tuple[int, int] | None =
 def read_positions(path: str | Path) -> np.ndarray:
     """Calibration positions (N, 3) from a CSV with columns ``x,y,z`` (optional ``rz``: rows
     with ``rz`` other than 0 are rotation poses and are left out)."""
-    from .pairs import parse_number, read_table
+    from ..data.pairs import parse_number, read_table
     cols, lines, _ = read_table(path, ("x", "y", "z"), ("rz",))
     name = Path(path).name
     out = []

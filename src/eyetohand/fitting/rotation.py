@@ -29,8 +29,8 @@ from typing import Any
 
 import numpy as np
 
-from .errors import DegenerateError
-from .pairs import PointPairs
+from ..core.errors import DegenerateError
+from ..data.pairs import PointPairs
 
 #: angles closer than this (degrees) are one angle
 ANGLE_TOL = 0.01

@@ -7,7 +7,7 @@ from importlib import resources
 
 import numpy as np
 
-from ..pairs import PointPairs, load_pairs
+from .pairs import PointPairs, load_pairs
 
 
 @dataclass(frozen=True)
@@ -31,7 +31,7 @@ class PaperData:
 
 
 def _path(name: str):
-    return resources.files(__name__).joinpath("data", name)
+    return resources.files("eyetohand.data").joinpath("tables", name)
 
 
 def paper() -> PaperData:

@@ -16,7 +16,7 @@
     inverse of the local pixel-to-robot Jacobian of the model), scaled up,
     with a key arrow in robot units.
 ``predicted_error.png``
-    The predicted 1-sigma error (:mod:`eyetohand.uncertainty`) over the image
+    The predicted 1-sigma error (:mod:`eyetohand.fitting.uncertainty`) over the image
     area as a colour map with contours, the calibration pixels and their
     convex hull.
 ``cv.csv``
@@ -42,10 +42,10 @@ from typing import Any
 
 import numpy as np
 
-from .calibration import Calibration, residual_metrics
-from .io import atomic_write_bytes, atomic_write_text
-from .select import Selection, choose_model
-from .uncertainty import error_map, fit_uncertainty, image_grid
+from ..calibration.record import Calibration, residual_metrics
+from ..core.io import atomic_write_bytes, atomic_write_text
+from ..fitting.choice import Selection, choose_model
+from ..fitting.uncertainty import error_map, fit_uncertainty, image_grid
 
 FILES = ("residuals.csv", "residuals.png", "predicted_error.png", "cv.csv", "report.md")
 

@@ -30,7 +30,7 @@ the formats that can carry it, what a format cannot express exactly.
     them).  :func:`read_lut` reads it back.
 
 Every format carries what the map uses besides the model: the units, the height, and the tool.
-With a tool offset (:class:`eyetohand.rotation.ToolOffset`) the exported map gives the target
+With a tool offset (:class:`eyetohand.fitting.rotation.ToolOffset`) the exported map gives the target
 point ``T``, and every format holds the offset ``o`` and its reference angle and says how to get
 the position to command at tool angle ``rz``: ``T - R(rz) o`` (what ``Calibration.map`` with
 ``rz`` returns; without ``rz``, at the reference angle).  A calibration whose pairs share one
@@ -49,18 +49,18 @@ from typing import Any, Callable
 
 import numpy as np
 
-from .errors import InputError, MappingError
-from .io import read_input_text
-from .models.forms import EXPORT_FORMATS, JSON, LUT, OPENCV, refusal
-from .rotation import ToolOffset, angle_refusal, other_angle
-from .version import __version__
+from ..core.errors import InputError, MappingError
+from ..core.io import read_input_text
+from ..models.forms import EXPORT_FORMATS, JSON, LUT, OPENCV, refusal
+from ..fitting.rotation import ToolOffset, angle_refusal, other_angle
+from ..version import __version__
 
 PIXEL_CONVENTION = ("pixel (u, v): (0, 0) is the centre of the top-left pixel, u to the right (columns), "
                     "v down (rows)")
 #: most nodes of a lookup table
 MAX_LUT_NODES = 4_000_000
 #: the position to command at tool angle rz, from the target point (x, y, z) and the offset [ox, oy]
-#: (eyetohand.rotation.ToolOffset.command), in every format's words
+#: (eyetohand.fitting.rotation.ToolOffset.command), in every format's words
 COMMAND = ("x_cmd = x - (cos(rz)*ox - sin(rz)*oy), y_cmd = y - (sin(rz)*ox + cos(rz)*oy), z_cmd = z, "
            "rz in degrees about robot +z")
 
@@ -119,7 +119,7 @@ class Tool:
 
     def command(self, xyz: np.ndarray, rz: Any = None) -> np.ndarray:
         """The position to command (N, 3) at tool angle ``rz`` (default the reference) for the
-        target points ``xyz`` (N, 3), by :meth:`eyetohand.rotation.ToolOffset.command` (the package's
+        target points ``xyz`` (N, 3), by :meth:`eyetohand.fitting.rotation.ToolOffset.command` (the package's
         table reader; as ``Calibration.map``, another angle than a one-angle table's is refused)."""
         if self.offset is not None:
             return ToolOffset(self.offset, np.zeros((2, 2)), self.rz_ref, []).command(xyz, rz)
@@ -258,7 +258,7 @@ def _json(cal: Any) -> tuple[str, list[str], dict[str, Any]]:
 
 
 def _hull(cal: Any) -> np.ndarray:
-    from .robust import calibrated_hull
+    from ..fitting.outliers import calibrated_hull
     hull = cal.diagnostics.get("hull")
     return np.asarray(hull, dtype=float).reshape(-1, 2) if hull else calibrated_hull(cal.fitted_pairs().uv)
 
@@ -557,13 +557,13 @@ def export(cal: Any, fmt: str, path: str | Path, **options: Any) -> ExportResult
         An unknown format or option, or a model the format cannot express exactly (the message
         says why and names the formats that can).
     """
-    from .calibration import Calibration
+    from ..calibration.record import Calibration
     if not isinstance(cal, Calibration):
         if isinstance(cal, (str, Path)):
             cal = Calibration.load(cal)
         else:
             raise InputError("`cal` must be a Calibration or the path of a calibration file")
     text, lines, details = render(cal, fmt, **options)
-    from .io import atomic_write_text
+    from ..core.io import atomic_write_text
     atomic_write_text(path, text)
     return ExportResult(fmt, str(path), lines, details)

@@ -40,14 +40,14 @@ Procedure
    points do not get a cubic.
 
 5. Export restriction (``exportable``, optional): a user who must deliver a file in one export
-   format (:mod:`eyetohand.export`) has the rule of step 4 (and the admission of corrected
+   format (:mod:`eyetohand.exchange.export`) has the rule of step 4 (and the admission of corrected
    candidates) applied to the candidates that format can express exactly
    (:attr:`Model.export_formats`) only.  The choice is made once over all candidates too, so that
    the reason says what the restriction costs: the unrestricted choice and its CV rms against the
    restricted one's.  Every candidate is cross-validated either way; the restriction is a
    parameter of the rule, not another procedure.
 
-With ``outliers`` other than ``"none"`` (:func:`eyetohand.robust.find_outliers`
+With ``outliers`` other than ``"none"`` (:func:`eyetohand.fitting.outliers.find_outliers`
 with the same mode), every candidate rejects outliers once on all pairs
 (``n_outliers`` in its row) and is trained on its own inliers.  To compare
 candidates on the same data, the errors are scored on the pairs that at least
@@ -71,13 +71,13 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from . import numerics
-from .errors import DegenerateError, EyetohandError, InputError
-from .fit import FitCache, fit_model
-from .models import MODELS, Model, corrected, get_model
-from .models.forms import EXPORT_FORMATS, refusal
-from .optimize.lsq import LSQSettings, refine as lsq_refine
-from .pairs import PointPairs
+from ..core import numerics
+from ..core.errors import DegenerateError, EyetohandError, InputError
+from .pipeline import FitCache, fit_model
+from ..models import MODELS, Model, corrected, get_model
+from ..models.forms import EXPORT_FORMATS, refusal
+from ..optimize.lsq import LSQSettings, refine as lsq_refine
+from ..data.pairs import PointPairs
 
 #: candidates whose robust noise estimate is within this factor of the smallest vote on the scored pairs
 SHARP_FACTOR = 2.0
@@ -299,13 +299,13 @@ def held_out_errors(cls: type[Model], pairs: PointPairs, train_mask: np.ndarray,
 
     * models whose maps form a linear space (``linear_family``) by the hat
       matrix, exactly and without a refit
-      (:func:`eyetohand.numerics.held_out_residuals`);
+      (:func:`eyetohand.core.numerics.held_out_residuals`);
     * the others by :func:`_gauss_newton_folds` (all folds at once), or, when
       a step fails to descend, by ``lsq`` fold by fold.
 
     A fold made of pairs outside ``train_mask`` (rejected as outliers) is
     predicted by ``start`` itself.  Otherwise (``refine == "none"``) each fold
-    gets its own :func:`eyetohand.fit.fit_model` with ``"none"``.  ``fold_params`` (optional)
+    gets its own :func:`eyetohand.fitting.pipeline.fit_model` with ``"none"``.  ``fold_params`` (optional)
     receives the refitted parameters of each Gauss-Newton fold, keyed by :func:`fold_key`
     (the corrected candidates start their bases there).
     """
@@ -398,7 +398,7 @@ def _gauss_newton_folds(start: Model, pairs: PointPairs, train_mask: np.ndarray,
     on the model's own objective (:meth:`Model.fold_objective`: robot x and y, or the
     reprojection in pixels of a camera model), the folds in groups: one batched :meth:`Model.forward` gives
     the residuals and the central-difference Jacobians
-    (:func:`eyetohand.numerics.central_jacobian`) of a group at once, and
+    (:func:`eyetohand.core.numerics.central_jacobian`) of a group at once, and
     the groups keep that call below :data:`GN_BUDGET` numbers.  From a start
     one pair away the steps converge quadratically; they stop once no fold's
     sum of squares falls by more than :data:`GN_FTOL` (relative).  All folds
@@ -406,7 +406,7 @@ def _gauss_newton_folds(start: Model, pairs: PointPairs, train_mask: np.ndarray,
     does not lower its sum of squares is halved (up to :data:`GN_HALVINGS` times); returns None
     (the caller then refits each fold on its own objective, :func:`_refit`) when that does not help.  Raises DegenerateError when a training fold does
     not determine the model: its Gauss-Newton matrix has a lower rank
-    (:data:`eyetohand.numerics.RTOL`) than that of all the training pairs.  ``thetas`` (optional)
+    (:data:`eyetohand.core.numerics.RTOL`) than that of all the training pairs.  ``thetas`` (optional)
     receives each fold's parameters, keyed by :func:`fold_key`.
     """
     n = len(pairs)
@@ -626,7 +626,7 @@ def correction_candidates(pairs: PointPairs, bases: Sequence[type[Model]], masks
     its own cross-validation (the same folds), which the nested folds start from instead of
     refitting the base.
     """
-    from .models import corrected
+    from ..models import corrected
     rows: list[CandidateRow] = []
     if len(pairs) > CORRECTION_MAX_PAIRS:
         return rows
@@ -681,7 +681,7 @@ def choose_model(pairs: PointPairs, optimizer: str = "lsq", seed: int | None = 0
     seed : int, optional
         Seed of the k-fold permutation and of the outlier search.
     outliers : str
-        ``"none"``, or a mode of :func:`eyetohand.robust.find_outliers`.
+        ``"none"``, or a mode of :func:`eyetohand.fitting.outliers.find_outliers`.
     candidates : sequence of str or Model classes, optional
         Restrict (or extend) the candidates; default: the registry as described.
     cache : FitCache, optional
@@ -711,7 +711,7 @@ def choose_model(pairs: PointPairs, optimizer: str = "lsq", seed: int | None = 0
         cache = FitCache(pairs)
     find_outliers = None
     if outliers != "none":
-        from .robust import find_outliers
+        from .outliers import find_outliers
 
     rows: list[CandidateRow] = []
     masks: dict[str, np.ndarray] = {}

@@ -24,12 +24,12 @@ from typing import Any
 
 import numpy as np
 
-from .models import CorrectedModel, get_model
-from .models.base import Model
-from .optimize import OPTIMIZERS, STATUS_MESSAGES, OptimResult, Progress, get_optimizer
-from .optimize.lsq import refine
-from .optimize.objective import fitness
-from .pairs import PointPairs
+from ..models import CorrectedModel, get_model
+from ..models.base import Model
+from ..optimize import OPTIMIZERS, STATUS_MESSAGES, OptimResult, Progress, get_optimizer
+from ..optimize.lsq import refine
+from ..optimize.objective import fitness
+from ..data.pairs import PointPairs
 
 
 @dataclass
@@ -100,8 +100,8 @@ def fit_model(model: str | type[Model], pairs: PointPairs, optimizer: str = "lsq
 
 class FitCache:
     """Results computed once for one set of pairs: fits to subsets of them, outlier searches,
-    samplings.  :func:`eyetohand.select.choose_model` shares one between its candidates, the
-    outlier search (:func:`eyetohand.robust.find_outliers`) and the final fit of
+    samplings.  :func:`eyetohand.fitting.choice.choose_model` shares one between its candidates, the
+    outlier search (:func:`eyetohand.fitting.outliers.find_outliers`) and the final fit of
     :func:`eyetohand.calibrate`, so that no computation with the same inputs is made twice.
 
     Parameters

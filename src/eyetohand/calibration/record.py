@@ -16,20 +16,20 @@ from typing import Any
 
 import numpy as np
 
-from .version import __version__
-from .errors import CalibrationFileError, DegenerateError, InputError, MappingError
-from .fit import FitCache, fit_model
-from .io import atomic_write_text
-from .models import CorrectedModel, Model, get_model, model_from_dict
-from .optimize import OptimResult, Progress, get_optimizer
-from .pairs import PointPairs, pairs_from_records
-from .robust import OUTLIER_MODES, OutlierReport
-from .rotation import ANGLE_TOL, ToolOffset, angle_groups, angle_refusal, other_angle
-from .select import Selection
-from .uncertainty import ExpectedError, cv_estimate, expected_error
-from .units import check_units
+from ..version import __version__
+from ..core.errors import CalibrationFileError, DegenerateError, InputError, MappingError
+from ..fitting.pipeline import FitCache, fit_model
+from ..core.io import atomic_write_text
+from ..models import CorrectedModel, Model, get_model, model_from_dict
+from ..optimize import OptimResult, Progress, get_optimizer
+from ..data.pairs import PointPairs, pairs_from_records
+from ..fitting.outliers import OUTLIER_MODES, OutlierReport
+from ..fitting.rotation import ANGLE_TOL, ToolOffset, angle_groups, angle_refusal, other_angle
+from ..fitting.choice import Selection
+from ..fitting.uncertainty import ExpectedError, cv_estimate, expected_error
+from ..core.units import check_units
 
-SCHEMA = "eyetohand.calibration"
+SCHEMA = "eyetohand.calibration.record"
 #: most pairs :func:`calibrate` takes (memory and time stay linear in the number of pairs below it)
 MAX_PAIRS = 10_000
 #: 2: the outlier report and the model selection at the top level, the optimizer's status;
@@ -75,7 +75,7 @@ class Calibration:
         The user declared the target on the tool's rotation axis (``calibrate(...,
         target_on_axis=True)``): its offset is zero, so :meth:`map` gives the same position at any
         tool angle.  Without it and without a tool offset, :meth:`map` refuses a tool angle other
-        than the pairs' own (:func:`eyetohand.rotation.angle_refusal`).
+        than the pairs' own (:func:`eyetohand.fitting.rotation.angle_refusal`).
     diagnostics : dict
         Conditioning, calibrated area (``hull``), warnings, noise and uncertainty, CV estimate.
     """
@@ -128,7 +128,7 @@ class Calibration:
             target declared on the axis (:attr:`target_on_axis`) the same position at any angle;
             otherwise ``rz``, if given, must be the pairs' own single angle: a calibration whose
             pairs have no ``rz`` knows no tool angle and refuses any (MappingError,
-            :func:`eyetohand.rotation.angle_refusal`).
+            :func:`eyetohand.fitting.rotation.angle_refusal`).
 
         Returns
         -------
@@ -229,13 +229,13 @@ class Calibration:
 
     def expected_error(self, compute: bool = False) -> ExpectedError:
         """The calibration's expected error on new points and how it was obtained
-        (:func:`eyetohand.uncertainty.expected_error`): the one figure that stands for it.
+        (:func:`eyetohand.fitting.uncertainty.expected_error`): the one figure that stands for it.
 
         Parameters
         ----------
         compute : bool
             When the file holds no estimate (an old file, say), compute the cross-validation
-            of its model on the pairs fitted (:func:`eyetohand.uncertainty.cv_estimate`;
+            of its model on the pairs fitted (:func:`eyetohand.fitting.uncertainty.cv_estimate`;
             seconds for a smoother of many pairs).  Default: only what is stored.
         """
         loo = self.model.state.get("correction", {}).get("loo_rms") if self.model.smoother else None
@@ -268,14 +268,14 @@ class Calibration:
     def hull(self) -> np.ndarray:
         """(M, 2) the calibrated area: the convex hull of the calibration pixels, counter-clockwise
         (``diagnostics["hull"]``, else computed from the pairs)."""
-        from .robust import calibrated_hull
+        from ..fitting.outliers import calibrated_hull
         hull = self.diagnostics.get("hull")
         return np.asarray(hull, dtype=float) if hull else calibrated_hull(self.pairs.uv)
 
     def inside(self, uv: Any, tol_px: float = 1e-6) -> np.ndarray:
         """(N,) bool: pixel ``uv`` (N, 2) is inside or on (within ``tol_px``) the convex hull of the
         calibration pixels (:meth:`hull`)."""
-        from .robust import inside_hull
+        from ..fitting.outliers import inside_hull
         return inside_hull(self.hull(), uv, tol_px)
 
     # ------------------------------------------------------------------ files
@@ -402,8 +402,8 @@ class Calibration:
     @classmethod
     def load(cls, path: str | Path) -> "Calibration":
         """Read and validate a calibration file (CalibrationFileError says what is wrong)."""
-        from .io import read_input_text
-        from .pairs import load_json
+        from ..core.io import read_input_text
+        from ..data.pairs import load_json
         path = Path(path)
         try:
             text = read_input_text(path, CalibrationFileError, what="calibration file")
@@ -420,9 +420,9 @@ class Calibration:
     def summary(self) -> str:
         """Model and its size, optimizer, pairs and the expected error on new points
         (:meth:`expected_error`), then the training residuals' rms and max, labelled as such
-        (lengths with enough digits for the unit: :func:`eyetohand.formatting.format_lengths`),
+        (lengths with enough digits for the unit: :func:`eyetohand.core.formatting.format_lengths`),
         then the tool offset."""
-        from .formatting import format_lengths
+        from ..core.formatting import format_lengths
         m = self.metrics
         opt = self.optimizer.name or "none"
         u = self.units
@@ -513,7 +513,7 @@ def calibrate(pairs: PointPairs, model: str = "auto", optimizer: str = "lsq", se
         From :func:`eyetohand.load_pairs` or :func:`eyetohand.pairs_from_arrays`.
     model : str
         A key of :data:`eyetohand.models.MODELS`, or ``"auto"`` (the default)
-        to choose one by cross-validation (:mod:`eyetohand.select`).
+        to choose one by cross-validation (:mod:`eyetohand.fitting.choice`).
     optimizer : str
         A key of :data:`eyetohand.optimize.OPTIMIZERS` (default ``lsq``: exact
         least squares in robot units; ``none``, ``pso``, ...).
@@ -525,13 +525,13 @@ def calibrate(pairs: PointPairs, model: str = "auto", optimizer: str = "lsq", se
         ``progress(generation, n_generations, best_fitness)``.
     outliers : str
         ``"none"`` keeps every pair; ``"auto"`` (the default) and ``"ransac"``
-        (:mod:`eyetohand.robust`) reject mis-detected pairs before the fit and
+        (:mod:`eyetohand.fitting.outliers`) reject mis-detected pairs before the fit and
         report them by id in :attr:`Calibration.outliers`.
     exportable : str, optional
-        An export format (``"opencv"``, ``"json"``, ``"lut"``, :mod:`eyetohand.export`) the
+        An export format (``"opencv"``, ``"json"``, ``"lut"``, :mod:`eyetohand.exchange.export`) the
         calibration must be delivered in: the automatic choice considers only the models it can
         express exactly, and its reason says what that costs in CV error
-        (:func:`eyetohand.select.choose_model`); a model given by name must be one of them.
+        (:func:`eyetohand.fitting.choice.choose_model`); a model given by name must be one of them.
     target_on_axis : bool
         The target sits on the tool's rotation axis (its offset from the robot's point is zero),
         as the user knows: recorded in the file, and :meth:`Calibration.map` then gives the same
@@ -549,7 +549,7 @@ def calibrate(pairs: PointPairs, model: str = "auto", optimizer: str = "lsq", se
                          "pairs spread over the image determine any model: use a subset)")
     if outliers not in OUTLIER_MODES:
         raise InputError(f"outlier mode must be one of {', '.join(OUTLIER_MODES)}; got {outliers!r}")
-    from .select import check_exportable
+    from ..fitting.choice import check_exportable
     check_exportable(model, exportable)
     if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0):
         raise InputError(f"`seed` must be a non-negative integer or None; got {seed!r}")
@@ -583,7 +583,7 @@ def _calibrate(pairs: PointPairs, model: str, optimizer: str, seed: int | None, 
     cache = FitCache(pairs)
     selection = None
     if model == "auto":
-        from .select import choose_model
+        from ..fitting.choice import choose_model
         selection = choose_model(pairs, optimizer=optimizer, seed=seed, outliers=outliers, cache=cache,
                                  exportable=exportable)
         model = selection.kind
@@ -591,7 +591,7 @@ def _calibrate(pairs: PointPairs, model: str, optimizer: str, seed: int | None, 
     report = None
     fit_pairs, mask = pairs, None
     if outliers != "none":
-        from .robust import find_outliers
+        from ..fitting.outliers import find_outliers
         # a corrected model ``<base>+rbf`` keeps its base's inliers (the model choice scored it on them)
         searched = cls.base if issubclass(cls, CorrectedModel) else cls
         report = find_outliers(pairs, searched.kind, mode=outliers, seed=seed, cache=cache)
@@ -624,14 +624,14 @@ def _calibrate_rotation(pairs: PointPairs, model: str, optimizer: str, seed: int
        model is then chosen on the targets at that offset, the offset refined with it, until the
        choice stands.
     2. The rotated poses give a first offset by linear least squares through that map
-       (:func:`eyetohand.rotation.initial_offset`).
+       (:func:`eyetohand.fitting.rotation.initial_offset`).
     3. Outliers are searched on all pairs with the robot points moved to the target at that
        offset; the offset is then refined jointly with the map on the inliers
-       (:func:`eyetohand.rotation.estimate`).
+       (:func:`eyetohand.fitting.rotation.estimate`).
     4. The final calibration is the chosen model fitted (with the optimizer asked for) to the
        targets at the refined offset, outliers searched again there.
     """
-    from .rotation import check_identifiable, estimate, initial_offset, reference_angle
+    from ..fitting.rotation import check_identifiable, estimate, initial_offset, reference_angle
     check_identifiable(pairs)
     ref = reference_angle(pairs.rz)
     at_ref = np.flatnonzero(np.abs(pairs.rz - ref) <= ANGLE_TOL)
@@ -656,7 +656,7 @@ def _calibrate_rotation(pairs: PointPairs, model: str, optimizer: str, seed: int
     start = ToolOffset(o0, np.zeros((2, 2)), ref, [])
     mask = np.ones(len(pairs), dtype=bool)
     if outliers != "none":
-        from .robust import find_outliers
+        from ..fitting.outliers import find_outliers
         mask = find_outliers(start.targets(pairs), kind, mode=outliers, seed=seed).inliers
     fit_pairs = pairs if mask.all() else pairs.subset(np.flatnonzero(mask))
     if not mask.all():
@@ -698,12 +698,12 @@ def _calibrate_rotation(pairs: PointPairs, model: str, optimizer: str, seed: int
 def describe_fit(model: Model, pairs: PointPairs, selection: Selection | None = None) -> dict[str, Any]:
     """Diagnostics stored with every calibration: conditioning, calibrated area,
     noise and uncertainty (JSON-serialisable)."""
-    from .uncertainty import describe as describe_uncertainty
+    from ..fitting.uncertainty import describe as describe_uncertainty
     out: dict[str, Any] = describe_uncertainty(model, pairs, selection=selection)  # noise_sigma, dof, cv
     cond = model.state.get("condition_number")
     if cond is not None:          # null when not finite (a singular solve): JSON has no infinity
         out["condition_number"] = float(cond) if np.isfinite(cond) else None
-    from .robust import calibrated_hull, conditioning_warnings
+    from ..fitting.outliers import calibrated_hull, conditioning_warnings
     out["hull"] = calibrated_hull(pairs.uv).tolist()
     out.setdefault("warnings", []).extend(conditioning_warnings(model, pairs))
     return out

@@ -117,7 +117,7 @@ from scipy import ndimage
 from scipy.optimize import least_squares
 from scipy.special import erfc
 
-from .errors import InputError
+from ..core.errors import InputError
 
 OK = "ok"
 NO_TARGET = "no target"
@@ -307,7 +307,7 @@ def read_image(path: str | Path, max_pixels: int | None = None) -> np.ndarray | 
     its header's size is checked against ``max_pixels`` (default :data:`MAX_PIXELS`) before
     it is decoded: :class:`ImageTooLarge` when above.
     """
-    from .io import read_input_bytes
+    from ..core.io import read_input_bytes
     limit = MAX_PIXELS if max_pixels is None else int(max_pixels)
     try:
         raw = read_input_bytes(path, what="image", max_bytes=MAX_IMAGE_BYTES)

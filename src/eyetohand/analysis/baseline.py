@@ -55,9 +55,9 @@ from typing import Any
 
 import numpy as np
 
-from .errors import DegenerateError, InputError, MappingError
-from .numerics import dlt_solve, dlt_system, hartley
-from .pairs import PointPairs, check_geometry, image_norm
+from ..core.errors import DegenerateError, InputError, MappingError
+from ..core.numerics import dlt_solve, dlt_system, hartley
+from ..data.pairs import PointPairs, check_geometry, image_norm
 
 #: what this module's method is called in tables
 LABEL = "reference [19] method (OpenCV calibrateCamera + plane intersection)"

@@ -1,7 +1,7 @@
 """Point pairs: pixels ``(u, v)`` with the robot positions ``(x, y, z)`` seen there.
 
 This module is the edge where user files and arrays are validated.  Every
-problem gets an :class:`~eyetohand.errors.InputError` whose message names the
+problem gets an :class:`~eyetohand.core.errors.InputError` whose message names the
 file, the line (as a spreadsheet counts rows: the header is line 1) and the
 column.  Geometry checks that depend on the model (too few pairs, all on one
 line) live in :func:`check_geometry`.
@@ -20,14 +20,14 @@ from typing import Any, Iterable, Sequence
 
 import numpy as np
 
-from .errors import DegenerateError, InputError
-from .units import check_units
+from ..core.errors import DegenerateError, InputError
+from ..core.units import check_units
 
 REQUIRED = ("u", "v", "x", "y", "z")
 POINT_COLUMNS = ("u", "v")
 #: most rows (CSV lines after the header, or JSON records) a pair file, point list, detections
 #: file or robot log may hold; a longer file is refused before it is parsed (``calibrate``
-#: itself takes at most :data:`eyetohand.calibration.MAX_PAIRS` pairs)
+#: itself takes at most :data:`eyetohand.calibration.record.MAX_PAIRS` pairs)
 MAX_ROWS = 100_000
 #: largest coordinate magnitude a pair may hold, pixels or robot units: no camera has a
 #: billion pixels across and 1e9 um is a kilometre; beyond it the fits' sums of squares
@@ -227,7 +227,7 @@ def read_table(path: str | Path, required: Iterable[str], optional: Iterable[str
     Lines before the header that start with ``#`` are comments; a ``# units: m``
     among them puts ``units`` (as written) and ``units_line`` into ``meta``.
     """
-    from .io import read_input_text
+    from ..core.io import read_input_text
     path = Path(path)
     name = path.name
     text = read_input_text(path, what="file")
@@ -328,7 +328,7 @@ def load_pairs(path: str | Path, units: str | None = None) -> PointPairs:
     """
     path = Path(path)
     if path.suffix.lower() == ".json":
-        from .io import read_input_text
+        from ..core.io import read_input_text
         data = load_json(read_input_text(path, what="pair file"), path.name, InputError)
         pairs = pairs_from_records(data, source=path.name, units=units)
         return pairs
@@ -588,7 +588,7 @@ def collinearity(pts: np.ndarray) -> float:
 
 
 def write_pairs_csv(path: str | Path, pairs: PointPairs) -> None:
-    from .io import atomic_write_text
+    from ..core.io import atomic_write_text
     buf = io.StringIO()
     buf.write(f"# units: {pairs.units}\n")         # the unit travels with the file (load_pairs reads it)
     w = csv.writer(buf, lineterminator="\n")

@@ -10,7 +10,7 @@ Fit on Table 1 (16 pairs), check on Table 2's 9 points, for each method:
 * ``eyetohand default``: :func:`eyetohand.calibrate` with its defaults;
 * ``reference19``: the conventional method of the paper's reference [19]
   (camera calibration with OpenCV's ``calibrateCamera`` on the plane, then
-  ray-plane intersection, :mod:`eyetohand.baseline`), run here on Table 1.
+  ray-plane intersection, :mod:`eyetohand.analysis.baseline`), run here on Table 1.
 
 Beside them, the paper's own printed predictions of the check points
 (``datasets.paper().printed``: Table 2 for ref. [19], Table 3 linear, Table 4
@@ -37,17 +37,17 @@ from typing import Any
 
 import numpy as np
 
-from .version import __version__
+from ..version import __version__
 from . import baseline
-from .datasets import paper as paper_data
-from .errors import InputError
-from .io import atomic_write_bytes, atomic_write_text
-from .models.paper import PaperModel
-from .fit import fit_model
-from .formatting import format_lengths
-from .numerics import dlt_system
-from .pairs import PointPairs
-from .uncertainty import ExpectedError, describe, expected_error
+from ..data.datasets import paper as paper_data
+from ..core.errors import InputError
+from ..core.io import atomic_write_bytes, atomic_write_text
+from ..models.paper import PaperModel
+from ..fitting.pipeline import fit_model
+from ..core.formatting import format_lengths
+from ..core.numerics import dlt_system
+from ..data.pairs import PointPairs
+from ..fitting.uncertainty import ExpectedError, describe, expected_error
 
 SCHEMA = "eyetohand.paper_reproduction"
 #: 2: the computed reference [19] method (key ``reference19``) among the methods
@@ -285,7 +285,7 @@ def reproduce(seed: int = 0, preset: str = "paper", out_dir: str | Path | None =
     -------
     PaperReproduction
     """
-    from .optimize.pso import PRESETS
+    from ..optimize.pso import PRESETS
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise InputError(f"`seed` must be a non-negative integer; got {seed!r}")
     if preset not in PRESETS:
@@ -331,14 +331,14 @@ def reproduce(seed: int = 0, preset: str = "paper", out_dir: str | Path | None =
 def _expected(model: Any, pairs: PointPairs) -> ExpectedError:
     """The expected error on new points of ``model`` fitted to ``pairs`` as
     :meth:`eyetohand.Calibration.expected_error` gives it (its cross-validation, from the
-    diagnostics :func:`eyetohand.uncertainty.describe` stores in a calibration file)."""
+    diagnostics :func:`eyetohand.fitting.uncertainty.describe` stores in a calibration file)."""
     return expected_error(describe(model, pairs), float(np.sqrt(np.mean(np.sum(model.residuals(pairs) ** 2, axis=1)))))
 
 
 def _eyetohand_default(cal_pairs: PointPairs, check: PointPairs, seed: int) -> "MethodResult":
     """Beyond the paper: :func:`eyetohand.calibrate` with its defaults (model chosen by
     cross-validation on Table 1 alone, exact least squares, outlier check) on the same data."""
-    from .calibration import calibrate
+    from ..calibration.record import calibrate
     t = time.perf_counter()
     cal = calibrate(cal_pairs, seed=seed)
     dt = time.perf_counter() - t
@@ -358,10 +358,10 @@ def _eyetohand_default(cal_pairs: PointPairs, check: PointPairs, seed: int) -> "
 
 
 def reference19(cal_pairs: PointPairs, check: PointPairs) -> "MethodResult":
-    """The conventional method of the paper's reference [19], run here (:func:`eyetohand.baseline.fit`):
+    """The conventional method of the paper's reference [19], run here (:func:`eyetohand.analysis.baseline.fit`):
     the camera calibrated on Table 1's plane, the check pixels undistorted and their rays intersected
     with the working plane.  The paper does not give the image size, so the principal point is fixed
-    at the centre of Table 1's pixel bounding box (the module docstring of :mod:`eyetohand.baseline`)."""
+    at the centre of Table 1's pixel bounding box (the module docstring of :mod:`eyetohand.analysis.baseline`)."""
     t = time.perf_counter()
     ref = baseline.fit(cal_pairs)
     pred = ref.map(check.uv)
@@ -643,7 +643,7 @@ def report_markdown(rep: PaperReproduction) -> str:
             f"* **Reference [19] (Table 2) does not reproduce either; the method does better here.** The paper "
             f"prints check rms {t2.summary['rms']:.4f} {u} (max {t2.summary['max']:.4f}) for the conventional "
             "method of its reference [19], without saying how it was run. Run here on Table 1 "
-            "(`eyetohand.baseline`: OpenCV `calibrateCamera` on the plane, one view, principal point fixed at the "
+            "(`eyetohand.analysis.baseline`: OpenCV `calibrateCamera` on the plane, one view, principal point fixed at the "
             "centre of the calibration pixels' bounding box because the paper gives no image size, square "
             "pixels, k1 and k2, then each check pixel undistorted and its ray intersected with the working "
             f"plane), it gives {ref.summary['rms']:.4f} {u} (max {ref.summary['max']:.4f}), reprojection rms "
@@ -666,7 +666,7 @@ def report_markdown(rep: PaperReproduction) -> str:
         L += [f"### {m.label}", "", _md_point_table(rep, m), ""]
     L += ["## Files", "",
           "* `summary.csv`: the summary table; `check_<method>.csv`: the per-point tables;",
-          "* `results.json`: everything above (`eyetohand.paper_repro.reproduce(...).to_dict()`);",
+          "* `results.json`: everything above (`eyetohand.analysis.paper.reproduce(...).to_dict()`);",
           "* `fig4_fitness.png`, `fig5_errors.png`.", ""]
     return "\n".join(L)
 

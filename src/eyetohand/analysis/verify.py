@@ -16,11 +16,11 @@ independent parts:
 * the fresh pair's own noise (detection of its pixel, the robot's
   repeatability when it was recorded): the same process as the calibration
   pairs, so ``sigma`` per coordinate, ``sigma`` being the calibration's noise
-  estimate (:func:`eyetohand.uncertainty.fit_uncertainty`, the
+  estimate (:func:`eyetohand.fitting.uncertainty.fit_uncertainty`, the
   ``noise_sigma`` of the file); radial mean square ``2 sigma^2``;
 * the error of the fitted map at that pixel, whose radial 1-sigma size is
   the calibration's predicted error ``p`` there
-  (:meth:`~eyetohand.uncertainty.FitUncertainty.predicted_error`).
+  (:meth:`~eyetohand.fitting.uncertainty.FitUncertainty.predicted_error`).
 
 So the expected rms length of a fresh residual at a pixel is
 ``e = sqrt(2 sigma^2 + p^2)`` and over the fresh pairs
@@ -79,7 +79,7 @@ History
 -------
 :func:`append_history` adds a verification to a JSON-lines file (one
 :meth:`Verification.to_dict` object per line, the file rewritten atomically
-with :func:`eyetohand.io.atomic_write_text`); :func:`read_history` reads it
+with :func:`eyetohand.core.io.atomic_write_text`); :func:`read_history` reads it
 back.  Each record names its calibration by :func:`calibration_key` (a hash of
 the model kind, parameters and creation time), so one file can hold the
 verifications of several calibrations of a cell.  One writer at a time: two
@@ -99,10 +99,10 @@ from typing import Any
 
 import numpy as np
 
-from .calibration import Calibration, calibrate, residual_metrics
-from .errors import InputError, MappingError
-from .io import atomic_write_text, jsonable, read_input_text
-from .pairs import PointPairs, pairs_from_arrays
+from ..calibration.record import Calibration, calibrate, residual_metrics
+from ..core.errors import InputError, MappingError
+from ..core.io import atomic_write_text, jsonable, read_input_text
+from ..data.pairs import PointPairs, pairs_from_arrays
 from .report import nice_number
 
 #: default tolerance = DEFAULT_FACTOR x the expected rms error of the fresh pairs
@@ -324,7 +324,7 @@ class Verification:
 
     @property
     def metrics(self) -> dict[str, float]:
-        """rms, mean, max and n of the errors (:func:`eyetohand.calibration.residual_metrics`)."""
+        """rms, mean, max and n of the errors (:func:`eyetohand.calibration.record.residual_metrics`)."""
         return residual_metrics(self.residuals)
 
     @property
@@ -501,7 +501,7 @@ def verify(cal: Calibration, pairs: PointPairs, tolerance: float | None = None,
                 or not math.isfinite(tolerance) or tolerance <= 0:
             raise InputError(f"the tolerance must be a positive number of {cal.units}; got {tolerance!r}")
         tolerance = float(tolerance)
-    from .uncertainty import fit_uncertainty, jacobian
+    from ..fitting.uncertainty import fit_uncertainty, jacobian
 
     z = _heights(cal, pairs)
     uv = pairs.uv
@@ -854,7 +854,7 @@ def map_change(old: Calibration, new: Calibration, shape: tuple[int, int] = (40,
     """``|new.map - old.map|`` over a pixel grid on the old calibration's calibrated area (the
     convex hull of its calibration pixels: where the old map held), at its working height,
     or at the lowest, mean and highest height of its pairs for a multi-height model."""
-    from .uncertainty import image_grid
+    from ..fitting.uncertainty import image_grid
     U, V = image_grid(old.fitted_pairs(), shape=shape, margin=0.0)
     uv = np.column_stack([U.ravel(), V.ravel()])
     uv = uv[old.inside(uv)]
@@ -929,7 +929,7 @@ def update_calibration(cal: Calibration, new_pairs: PointPairs, seed: int | None
     if size is not None:
         merged = merged.with_image_size(tuple(size))
     opt = cal.optimizer
-    from .optimize import get_optimizer
+    from ..optimize import get_optimizer
     # the settings as run, without what the optimizer derived (lsq records its `method`)
     known = {f.name for f in dataclasses.fields(get_optimizer(opt.name or "none").settings_cls)}
     settings = {k: v for k, v in (opt.settings or {}).items() if k in known} or None

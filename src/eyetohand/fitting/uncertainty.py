@@ -23,7 +23,7 @@ What it does not cover
 ----------------------
 * model bias: a model too simple for the lens or the perspective has a
   systematic error that the residuals show but the covariance does not (the
-  cross-validation estimate of :mod:`eyetohand.select` does include it);
+  cross-validation estimate of :mod:`eyetohand.fitting.choice` does include it);
 * the robot's repeatability when it later moves to a mapped point;
 * the detection error of the new point itself (a pixel measured with noise
   ``s`` px adds about ``s`` times the local scale in robot units);
@@ -42,15 +42,15 @@ from typing import Any
 
 import numpy as np
 
-from . import numerics
-from .fit import fit_model
-from .models.base import Model
-from .pairs import PointPairs
+from ..core import numerics
+from .pipeline import fit_model
+from ..models.base import Model
+from ..data.pairs import PointPairs
 
 
 def jacobian(model: Model, uv: np.ndarray, z: np.ndarray, h: np.ndarray) -> np.ndarray:
     """Central-difference Jacobian (N, 3, D) of the mapped points ``uv`` (N, 2) at heights ``z``
-    (N,) w.r.t. the parameters, steps ``h`` (D,) (:func:`eyetohand.numerics.central_jacobian`)."""
+    (N,) w.r.t. the parameters, steps ``h`` (D,) (:func:`eyetohand.core.numerics.central_jacobian`)."""
     return numerics.central_jacobian(model.bound(uv, z), model.params, h)
 
 
@@ -189,9 +189,9 @@ def error_map(unc: FitUncertainty, pairs: PointPairs, shape: tuple[int, int] = (
 
 def cv_estimate(model: Model, pairs: PointPairs, refine: str | None = None, seed: int | None = 0) -> dict[str, Any]:
     """Cross-validation estimate of the error on new points for ``model``'s kind
-    (the scheme of :mod:`eyetohand.select`; ``refine`` defaults to ``lsq``
+    (the scheme of :mod:`eyetohand.fitting.choice`; ``refine`` defaults to ``lsq``
     when registered)."""
-    from .select import cv_score, folds_for, held_out_errors
+    from .choice import cv_score, folds_for, held_out_errors
     refine = refine if refine is not None else "lsq"
     n = len(pairs)
     folds, scheme = folds_for(n, seed)
@@ -201,8 +201,8 @@ def cv_estimate(model: Model, pairs: PointPairs, refine: str | None = None, seed
         return {"scheme": scheme, "rms": None, "note": f"needs {cls.min_pairs()} pairs, a fold has {n_train}"}
     try:
         if model.smoother:                # a corrected model: nested folds (base and correction refitted)
-            from .fit import FitCache
-            from .select import corrected_held_out
+            from .pipeline import FitCache
+            from .choice import corrected_held_out
             every = np.ones(n, dtype=bool)
             err = corrected_held_out(cls, pairs, every, every, seed, FitCache(pairs))[1]
         else:
@@ -276,7 +276,7 @@ class ExpectedError:
     def text(self, fmt: Any, units: str) -> str:
         """``expected error on new points 0.0199 mm rms (leave-one-out)``; without an estimate,
         ``no expected error on new points (why); training rms ...``.  ``fmt(values)`` formats
-        lengths (:func:`eyetohand.formatting.format_lengths` with the unit)."""
+        lengths (:func:`eyetohand.core.formatting.format_lengths` with the unit)."""
         if self.rms is None:
             return (f"training rms {fmt([self.training_rms])[0]} {units}, no held-out estimate of the error on "
                     f"new points" + (f" ({self.note})" if self.note else ""))
@@ -347,7 +347,7 @@ def describe(model: Model, pairs: PointPairs, cv: bool = True, selection: Any = 
     ``noise_sigma`` and ``dof`` (:func:`fit_uncertainty`), ``uncertainty``
     (those plus the predicted error at the calibration pixels), and ``cv``:
     the cross-validation estimate of the error on new points, taken from
-    ``selection`` (a :class:`~eyetohand.select.Selection`) when the model was
+    ``selection`` (a :class:`~eyetohand.fitting.choice.Selection`) when the model was
     chosen automatically, else computed (:func:`cv_estimate`) when ``cv``.
     """
     out: dict[str, Any] = {}

@@ -1,0 +1,1 @@
+"""Calibrations for other programs: OpenCV YAML, flat JSON, lookup tables (:mod:`.export`)."""

@@ -1,0 +1,2 @@
+"""Images: target detection (:mod:`.detect`) and pairing detections with the robot log
+(:mod:`.pairing`)."""
