@@ -152,7 +152,9 @@ def test_beyond_the_fold_newton_returned_a_wrong_position():
 
 def test_a_lens_without_a_fold_is_refused_where_its_undistortion_fails():
     """k1 > 0 never folds, but Newton from the series start diverges far out (at 5 half diagonals it
-    returned r = 1270 for the true 2.3): the domain ends where the undistortion is verified."""
+    returned r = 1270 for the true 2.3): inside the fast path's radius every pixel maps right; beyond
+    it each pixel is verified on its own, mapped right where the undistortion converges to the one
+    preimage, refused where it does not."""
     k1 = 0.2
     m = radial_lens(k1)
     f, cu, cv = m.state["distortion_norm"]
@@ -161,8 +163,19 @@ def test_a_lens_without_a_fold_is_refused_where_its_undistortion_fails():
     for rd in np.linspace(0.01, 0.999 * R, 40):
         xyz = m((cu + f * rd, cv))
         assert xyz[0] == pytest.approx(first_branch(rd, k1), rel=1e-9)
-    with pytest.raises(MappingError, match="undistortion is verified to converge"):
-        m((cu + f * 1.001 * R, cv))
+    mapped = refused = 0
+    for rd in np.linspace(R, 6.0, 200):
+        try:
+            xyz = m((cu + f * rd, cv))
+        except MappingError as exc:
+            assert "undistortion does not converge" in str(exc)
+            refused += 1
+        else:
+            assert xyz[0] == pytest.approx(first_branch(rd, k1), rel=1e-9)     # never a wrong position
+            mapped += 1
+    assert mapped > 0 and refused > 0
+    with pytest.raises(MappingError, match="undistortion does not converge"):
+        m((cu + f * 5.0, cv))
     x, _ = undistort5(np.array([5.0]), np.array([0.0]), k1, 0.0, 0.0, 0.0, 0.0)
     assert abs(x[0] - first_branch(5.0, k1)) > 100                      # the wrong answer it gave
 
@@ -180,6 +193,42 @@ def test_lens_with_tangential_terms_inside_its_fold():
     x, y = undistort5(xd.copy(), yd.copy(), *coefs)
     bx, by, det = distort5(x, y, *coefs)
     assert np.hypot(bx - xd, by - yd).max() < 1e-9 and det.min() > 0
+
+
+def test_beyond_the_fast_radius_each_pixel_is_verified_on_its_own():
+    """With p1, p2 the fast path's radius is the smallest fold over 16 sampled directions, in 3 %
+    steps: pixels beyond it but in front of the fold along their own direction are mapped (they
+    were refused, and with them check points of held-out mixed scene 12006), each to the point
+    the distortion takes back to it; pixels past their fold are refused."""
+    from eyetohand.models.lens import Distortion, DistortionDomain, verify_undistortion
+
+    coefs = (-0.2, 0.01, 0.0, 1e-3, -2e-3)
+    dist = Distortion((0.0, 0.0), (1.0, 1.0), coefs, None)
+    R = domain_limits(dist)[0]
+    rng = np.random.default_rng(4)
+    th = rng.uniform(0, 2 * np.pi, 4000)
+    rho = rng.uniform(R, 1.2 * fold_radius(*coefs[:3])[1], 4000)
+    xd, yd = rho * np.cos(th), rho * np.sin(th)
+    good, x, y, det = verify_undistortion(dist, xd, yd)
+    assert 200 < good.sum() < len(good) - 200                    # some beyond R are in front of the fold
+    bx, by, d2 = distort5(x[good], y[good], *coefs)
+    assert np.hypot(bx - xd[good], by - yd[good]).max() < 1e-8 and d2.min() > 0
+
+    class Toy(DistortionDomain):
+        kind = "toy"
+
+        def distortion(self):
+            return dist
+
+        def cached(self, key, make):
+            return make()
+
+    m = Toy()
+    uv = np.column_stack([xd, yd])
+    assert m.domain_check(uv[good], np.zeros(int(good.sum()))) is None
+    i_bad = int(np.flatnonzero(~good)[0])
+    i, why = m.domain_check(uv[: i_bad + 1], np.zeros(i_bad + 1))
+    assert i == i_bad and "folds back" in why
 
 
 def test_fitted_lens_fold_is_its_own_k1s():

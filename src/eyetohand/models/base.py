@@ -555,25 +555,3 @@ def first_at_or_below(uv: np.ndarray, line: Any, tol: float = HORIZON_TOL) -> in
             if not w.min(initial=np.inf) > lim:
                 return s + int(np.argmax(~(w > lim)))
     return None
-
-
-def first_at_or_beyond(uv: np.ndarray, centre: Any, scale: Any, radius: float) -> int | None:
-    """Index of the first pixel of ``uv`` (N, 2) with ``|(uv - centre) * scale| >= radius``, or None
-    (``scale`` one number or (sx, sy)).  Vectorised as :func:`first_at_or_below`."""
-    if not math.isfinite(radius):
-        return None
-    c = complex(float(centre[0]), float(centre[1]))
-    sx, sy = (float(scale), float(scale)) if np.ndim(scale) == 0 else (float(scale[0]), float(scale[1]))
-    lim = (radius / sx) ** 2
-    aspect = sy / sx
-    with np.errstate(over="ignore", invalid="ignore"):          # 1e308 px: inf, refused
-        for s in range(0, len(uv), DOMAIN_BLOCK):
-            d = complex_rows(uv[s:s + DOMAIN_BLOCK]) - c
-            if aspect != 1.0:
-                d.imag *= aspect
-            f = d.view(float)
-            f *= f
-            r2 = f[0::2] + f[1::2]
-            if not r2.max(initial=0.0) < lim:
-                return s + int(np.argmax(~(r2 < lim)))
-    return None

@@ -41,7 +41,6 @@ from .base import (
     check_state,
     complex_rows,
     first_at_or_below,
-    first_at_or_beyond,
     horizon_why,
     planar_state,
 )
@@ -348,24 +347,64 @@ def distort5(x: np.ndarray, y: np.ndarray, k1, k2, k3, p1, p2) -> tuple[np.ndarr
     return xd, yd, a * d - b * b
 
 
+def undistortion_paths(dist: Distortion) -> list:
+    """The undistortion functions ``(xd, yd) -> (x, y)`` the model's mapping may use: Newton on the
+    five terms (:func:`undistort5`), and the radial one (:func:`radial_undistort`) when the model
+    takes it for a radial lens."""
+    k1, k2, k3, p1, p2 = dist.coefs
+    paths = [lambda a, b: undistort5(a, b, k1, k2, k3, p1, p2)]
+    if dist.radial_path and k3 == 0.0 and p1 == 0.0 and p2 == 0.0:
+        paths.append(lambda a, b: radial_undistort(a, b, k1, k2))
+    return paths
+
+
+def verify_undistortion(dist: Distortion, xd: np.ndarray, yd: np.ndarray
+                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``(good, x, y, det)`` of the normalised distorted points ``xd, yd`` (N,): ``good`` where every
+    undistortion the model may use (:func:`undistortion_paths`) gives a finite point that the
+    distortion takes back to the pixel (:data:`VERIFY_RESIDUAL`) and that lies inside the fold
+    (undistorted radius below the radial fold's, :func:`fold_radius`, Jacobian determinant
+    positive): the one undistorted point in front of the fold.  ``x, y`` are the first path's
+    result, ``det`` the smallest determinant over the paths where good (1 elsewhere)."""
+    k1, k2, k3, p1, p2 = dist.coefs
+    r_fold = fold_radius(k1, k2, k3)[0]
+    tol = VERIFY_RESIDUAL * np.maximum(1.0, np.hypot(xd, yd))
+    good = np.ones(xd.size, dtype=bool)
+    dets = np.ones(xd.size)
+    first = None
+    with np.errstate(all="ignore"):
+        for undo in undistortion_paths(dist):
+            x, y = undo(xd.copy(), yd.copy())
+            bx, by, det = distort5(x, y, k1, k2, k3, p1, p2)
+            r2 = x * x + y * y
+            ok = (np.isfinite(x) & np.isfinite(y) & (np.hypot(bx - xd, by - yd) <= tol)
+                  & (r2 < r_fold * r_fold) & (det > 0))
+            good &= ok
+            dets = np.minimum(dets, np.where(ok, det, 1.0))
+            if first is None:
+                first = (x, y)
+    return good, first[0], first[1], dets
+
+
 def domain_limits(dist: Distortion) -> tuple[float, str, float]:
-    """``(R, kind, r)``: the normalised distorted radius below which the model's undistortion is
+    """``(R, kind, r)``: a normalised distorted radius below which the model's undistortion is
     verified to give the one undistorted point inside the fold, what bounds it (``"fold"``: the
     distortion folds back there, :func:`fold_radius`; ``"verified"``: the undistortion does not
     converge beyond it, or :data:`VERIFY_MAX`), and the largest undistorted radius inside.
 
+    The disc of radius ``R`` is the domain check's fast path: a pixel inside it is accepted by a
+    radius test alone; one outside is verified on its own (:meth:`DistortionDomain.domain_check`).
+
     Radii from :data:`VERIFY_FIRST` in the ratio :data:`VERIFY_RATIO` up to the radial fold (or
-    :data:`VERIFY_MAX`), along :data:`VERIFY_DIRECTIONS` directions, are undistorted with each
-    function the model's mapping may use, in one vectorised call each; a point passes when its
-    result is finite, the distortion takes it back to the pixel (:data:`VERIFY_RESIDUAL`) and it
-    lies inside the fold (undistorted radius below the radial fold's, Jacobian determinant
-    positive).  Along each direction ``R`` is the last radius before the first that fails (the
-    radial fold itself when none does); the smallest over the directions is taken, and called the
-    fold when the determinant has fallen below :data:`FOLD_DET` there.  Measured: on the strong
-    wide-angle cell of ``tests/test_lens_models.py`` the fitted pinhole's Newton, from its series
-    start, lands on the fold's far side from 4 % beyond the image corner on (a wrong position,
-    mapped without a word before this check), well inside the radial fold.  For a radial
-    lens (no p1, p2) this is the analytic fold whenever the undistortion converges up to it."""
+    :data:`VERIFY_MAX`), along :data:`VERIFY_DIRECTIONS` directions, are verified
+    (:func:`verify_undistortion`) in one vectorised call.  Along each direction ``R`` is the last
+    radius before the first that fails (the radial fold itself when none does); the smallest over
+    the directions is taken, and called the fold when the determinant has fallen below
+    :data:`FOLD_DET` there.  Measured: on the strong wide-angle cell of
+    ``tests/test_lens_models.py`` the fitted pinhole's Newton, from its series start, lands on the
+    fold's far side from 4 % beyond the image corner on (a wrong position, mapped without a word
+    before this check), well inside the radial fold.  For a radial lens (no p1, p2) this is the
+    analytic fold whenever the undistortion converges up to it."""
     k1, k2, k3, p1, p2 = dist.coefs
     r_fold, rd_fold = fold_radius(k1, k2, k3)
     if not any(dist.coefs):
@@ -377,26 +416,9 @@ def domain_limits(dist: Distortion) -> tuple[float, str, float]:
     th = 2.0 * np.pi * (np.arange(n_dir) + 0.123) / n_dir
     xd = (radii[:, None] * np.cos(th)).ravel()
     yd = (radii[:, None] * np.sin(th)).ravel()
-    tol = VERIFY_RESIDUAL * np.maximum(1.0, np.hypot(xd, yd))
-    paths = [lambda a, b: undistort5(a, b, k1, k2, k3, p1, p2)]
-    if dist.radial_path and k3 == 0.0 and p1 == 0.0 and p2 == 0.0:
-        paths.append(lambda a, b: radial_undistort(a, b, k1, k2))
-    ok = np.ones(xd.size, dtype=bool)
-    r_und = np.zeros(xd.size)
-    dets = np.ones(xd.size)
-    with np.errstate(all="ignore"):
-        for undo in paths:
-            x, y = undo(xd.copy(), yd.copy())
-            bx, by, det = distort5(x, y, k1, k2, k3, p1, p2)
-            r2 = x * x + y * y
-            inside = (r2 < r_fold * r_fold) & (det > 0)
-            back = np.hypot(bx - xd, by - yd) <= tol
-            good = np.isfinite(x) & np.isfinite(y) & back & inside
-            ok &= good
-            r_und = np.maximum(r_und, np.where(good, np.sqrt(r2), 0.0))
-            dets = np.minimum(dets, np.where(good, det, 1.0))
-    ok = ok.reshape(len(radii), -1)
-    r_und = r_und.reshape(len(radii), -1)
+    good, x, y, dets = verify_undistortion(dist, xd, yd)
+    ok = good.reshape(len(radii), -1)
+    r_und = np.where(good, np.hypot(x, y), 0.0).reshape(len(radii), -1)
     dets = dets.reshape(len(radii), -1)
     R, kind, r_in = top, ("fold" if math.isfinite(rd_fold) and top < VERIFY_MAX else "verified"), 0.0
     for j in range(ok.shape[1]):
@@ -412,23 +434,28 @@ def domain_limits(dist: Distortion) -> tuple[float, str, float]:
 
 
 def domain_why(model: Model, dist: Distortion, R: float, kind: str) -> str:
-    """The phrase of a pixel beyond the radius ``R`` of :func:`domain_limits`."""
+    """The phrase of a pixel that has no verified undistorted point in front of the fold: past
+    the fold (``kind`` ``"fold"``, at the normalised distorted radius ``R``: exact for a radial
+    lens, about so with tangential terms), or where the undistortion does not converge."""
     px = R / dist.scale[0]
-    about = "" if dist.scale[0] == dist.scale[1] else "about "
+    k1, k2, k3, p1, p2 = dist.coefs
+    about = "" if dist.scale[0] == dist.scale[1] and not (p1 or p2) else "about "
     if kind == "fold":
         return (f"beyond the radius where the {model.kind} model's lens distortion folds back ({about}{px:.6g} px "
                 f"from {dist.where} ({dist.centre[0]:.1f}, {dist.centre[1]:.1f})): past it the distortion is "
                 "not one-to-one, so no position there is meaningful")
-    return (f"beyond the radius up to which the {model.kind} model's undistortion is verified to converge "
-            f"({about}{px:.6g} px from {dist.where} ({dist.centre[0]:.1f}, {dist.centre[1]:.1f}))")
+    return (f"where the {model.kind} model's undistortion does not converge (beyond {about}{px:.6g} px from "
+            f"{dist.where} ({dist.centre[0]:.1f}, {dist.centre[1]:.1f}), the radius up to which it is verified "
+            "to converge)")
 
 
 class DistortionDomain:
     """The domain of a model that undistorts a pixel and then maps it projectively (the lens,
-    multi-height and pinhole kinds): inside the radius where its distortion folds back (or up to
-    which its undistortion is verified, :func:`domain_limits`), and on the near side of the map's
-    horizon (:data:`~eyetohand.models.base.HORIZON_TOL`).  A class mixes it in before
-    :class:`Model` and says what its distortion is (:meth:`distortion`)."""
+    multi-height and pinhole kinds): the pixels whose undistorted point in front of the fold is
+    verified (:func:`verify_undistortion`: inside the radius of :func:`domain_limits` by a radius
+    test, beyond it pixel by pixel), on the near side of the map's horizon
+    (:data:`~eyetohand.models.base.HORIZON_TOL`).  A class mixes it in before :class:`Model` and
+    says what its distortion is (:meth:`distortion`)."""
 
     def distortion(self) -> Distortion:
         raise NotImplementedError
@@ -440,14 +467,50 @@ class DistortionDomain:
             return (d, *domain_limits(d))
         return self.cached("domain", make)
 
+    def _far(self, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray] | tuple[int, str]:
+        """The pixels beyond the fast path's radius, verified one by one: ``(indices, x, y)`` of
+        their undistorted points, or ``(i, why)`` for the first that has none."""
+        dist, R, kind, _ = self.domain_limits()
+        (cx, cy), (sx, sy) = dist.centre, dist.scale
+        idx: list[np.ndarray] = []
+        xs: list[np.ndarray] = []
+        ys: list[np.ndarray] = []
+        if math.isfinite(R):
+            lim = R * R
+            with np.errstate(over="ignore", invalid="ignore"):
+                for s in range(0, len(uv), DOMAIN_BLOCK):
+                    blk = complex_rows(uv[s:s + DOMAIN_BLOCK])
+                    xd, yd = (blk.real - cx) * sx, (blk.imag - cy) * sy
+                    far = np.flatnonzero(~(xd * xd + yd * yd < lim))
+                    if not far.size:
+                        continue
+                    good, x, y, _ = verify_undistortion(dist, xd[far], yd[far])
+                    if not good.all():
+                        j = int(np.argmin(good))
+                        return s + int(far[j]), self._why_far(dist, R, kind, xd[far[j]], yd[far[j]])
+                    idx.append(s + far)
+                    xs.append(x)
+                    ys.append(y)
+        cat = (lambda a: np.concatenate(a)) if idx else (lambda a: np.zeros(0))
+        return cat(idx), cat(xs), cat(ys)
+
+    def _why_far(self, dist: Distortion, R: float, kind: str, xd: float, yd: float) -> str:
+        k1, k2, k3, p1, p2 = dist.coefs
+        rd_fold = fold_radius(k1, k2, k3)[1]
+        if not (p1 or p2) and math.isfinite(rd_fold) and math.hypot(xd, yd) >= rd_fold * (1.0 - 1e-9):
+            return domain_why(self, dist, rd_fold, "fold")        # no preimage in front of the fold at all
+        return domain_why(self, dist, R, kind)
+
     def domain_check(self, uv: np.ndarray, z: np.ndarray) -> tuple[int, str] | None:
-        """The first pixel beyond the fold radius (one pass over the pixels), then the first beyond
-        the horizon: a linear test on the pixels when there is no distortion; none at all when no
-        point inside the fold is beyond it (one test per model); else on the undistorted pixels."""
+        """The first pixel with no verified undistorted point in front of the fold (a radius test
+        inside :func:`domain_limits`'s radius, each pixel's own verification beyond it), then the
+        first beyond the horizon: a linear test on the pixels when there is no distortion; none at
+        all when no point inside the fast radius is beyond it (one test per model) but for the
+        verified far pixels; else on the undistorted pixels."""
         dist, R, kind, r_in = self.domain_limits()
-        i = first_at_or_beyond(uv, dist.centre, dist.scale, R)
-        if i is not None:
-            return i, domain_why(self, dist, R, kind)
+        far = self._far(uv)
+        if isinstance(far[0], int):
+            return far
         if dist.line is None:
             return None
         l0, l1, l2 = dist.line
@@ -455,7 +518,9 @@ class DistortionDomain:
         if not any(dist.coefs):
             i = first_at_or_below(uv, (l0 * sx, l1 * sy, l2 - l0 * sx * cx - l1 * sy * cy))
         elif l2 - r_in * math.hypot(l0, l1) > HORIZON_TOL:
-            return None
+            fi, fx, fy = far
+            bad = ~(l0 * fx + l1 * fy + l2 > HORIZON_TOL)
+            i = int(fi[np.argmax(bad)]) if bad.any() else None
         else:
             i = None
             for s in range(0, len(uv), DOMAIN_BLOCK):
