@@ -26,7 +26,7 @@ def test_round_trip(tmp_path, cal):
     assert back.pairs.ids == cal.pairs.ids
     np.testing.assert_array_equal(back.pairs.xyz, cal.pairs.xyz)
     d = json.loads(p.read_text())
-    assert d["schema"] == "eyetohand.calibration.record" and d["schema_version"] == SCHEMA_VERSION
+    assert d["schema"] == "eyetohand.calibration" and d["schema_version"] == SCHEMA_VERSION
     assert d["eyetohand_version"] == eh.__version__
     assert d["optimizer"]["name"] == "none" and d["optimizer"]["seed"] == 3
     assert d["model"]["param_names"][:4] == ["b11", "b12", "b13", "b14"]

@@ -29,7 +29,7 @@ from ..fitting.choice import Selection
 from ..fitting.uncertainty import ExpectedError, cv_estimate, expected_error
 from ..core.units import check_units
 
-SCHEMA = "eyetohand.calibration.record"
+SCHEMA = "eyetohand.calibration"
 #: most pairs :func:`calibrate` takes (memory and time stay linear in the number of pairs below it)
 MAX_PAIRS = 10_000
 #: 2: the outlier report and the model selection at the top level, the optimizer's status;

@@ -27,7 +27,7 @@ REQUIRED = ("u", "v", "x", "y", "z")
 POINT_COLUMNS = ("u", "v")
 #: most rows (CSV lines after the header, or JSON records) a pair file, point list, detections
 #: file or robot log may hold; a longer file is refused before it is parsed (``calibrate``
-#: itself takes at most :data:`eyetohand.calibration.record.MAX_PAIRS` pairs)
+#: itself takes at most :data:`eyetohand.calibration.MAX_PAIRS` pairs)
 MAX_ROWS = 100_000
 #: largest coordinate magnitude a pair may hold, pixels or robot units: no camera has a
 #: billion pixels across and 1e9 um is a kilometre; beyond it the fits' sums of squares

@@ -105,7 +105,7 @@ class CalibrationRequest(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
     pairs: list[PairIn] = Field(max_length=MAX_PAIRS, description=f"the calibration pairs, at least as many as "
-                                f"the model needs and at most {MAX_PAIRS} (eyetohand.calibration.record.MAX_PAIRS)")
+                                f"the model needs and at most {MAX_PAIRS} (eyetohand.calibration.MAX_PAIRS)")
     units: Optional[str] = Field(None, description="robot length unit of x, y, z (default mm)")
     model: Optional[str] = Field(None, description="a model kind from GET /api/models, or 'auto' where offered "
                                                    "(omitted: eyetohand.calibrate's default)")
@@ -914,7 +914,7 @@ def create_app(data_dir: str | Path | None = None, *, token: str | None = None,
         return store.list()
 
     @app.get("/api/calibrations/{cid}", tags=["calibrations"], responses={
-        200: {"description": "the calibration file (JSON, schema eyetohand.calibration.record)",
+        200: {"description": "the calibration file (JSON, schema eyetohand.calibration)",
               "content": {"application/json": {}}}, 404: ERRORS[404]})
     def get_calibration(cid: CID, download: Annotated[bool, Query(description="as an attachment")] = False
                         ) -> Response:
@@ -1012,7 +1012,7 @@ def create_app(data_dir: str | Path | None = None, *, token: str | None = None,
 
     @app.post("/api/cells/{name}/calibrations", tags=["cells"], status_code=201, responses={
         **ERRORS, 201: {"description": "{\"id\": the new calibration's id}"}},
-        openapi_extra={"requestBody": {"required": True, "description": "a calibration file (eyetohand.calibration.record "
+        openapi_extra={"requestBody": {"required": True, "description": "a calibration file (eyetohand.calibration "
                                        "JSON, as `eyetohand calibrate --out` writes)",
                                        "content": {"application/json": {}}}})
     async def upload_calibration(name: CELL, request: Request,
