@@ -48,6 +48,8 @@ from ..core.formatting import format_lengths
 from ..core.numerics import dlt_system
 from ..data.pairs import PointPairs
 from ..fitting.uncertainty import ExpectedError, describe, expected_error
+from ..optimize.pso import PRESETS
+from ..calibration.record import calibrate
 
 SCHEMA = "eyetohand.paper_reproduction"
 #: 2: the computed reference [19] method (key ``reference19``) among the methods
@@ -285,7 +287,6 @@ def reproduce(seed: int = 0, preset: str = "paper", out_dir: str | Path | None =
     -------
     PaperReproduction
     """
-    from ..optimize.pso import PRESETS
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise InputError(f"`seed` must be a non-negative integer; got {seed!r}")
     if preset not in PRESETS:
@@ -338,7 +339,6 @@ def _expected(model: Any, pairs: PointPairs) -> ExpectedError:
 def _eyetohand_default(cal_pairs: PointPairs, check: PointPairs, seed: int) -> "MethodResult":
     """Beyond the paper: :func:`eyetohand.calibrate` with its defaults (model chosen by
     cross-validation on Table 1 alone, exact least squares, outlier check) on the same data."""
-    from ..calibration.record import calibrate
     t = time.perf_counter()
     cal = calibrate(cal_pairs, seed=seed)
     dt = time.perf_counter() - t

@@ -87,6 +87,11 @@ import numpy as np
 from ..core.errors import DegenerateError, InputError
 from ..models import MODELS, get_model
 from ..core.units import UNIT_TO_MM, check_units
+from ..simulate.cell import Camera, Cell
+from ..fitting.pipeline import fit_model
+from ..data.pairs import pairs_from_arrays, parse_number, PointPairs, read_table
+from ..fitting.uncertainty import fit_uncertainty
+from ..core.io import atomic_write_text
 
 #: what ``model="auto"`` plans for
 AUTO_PLANS_FOR = "lens"
@@ -240,7 +245,6 @@ def nominal_cell(corners4: np.ndarray, heights: Sequence[float], lens: bool, uni
     The longer side of the area lies along the longer side of the image; the robot's z
     points up, towards the camera.  ``robot_noise`` is in ``units`` (default 0.01 mm).
     """
-    from ..simulate.cell import Camera, Cell
     width, height = int(image_size[0]), int(image_size[1])
     if width < 16 or height < 16:
         raise InputError(f"the image size must be at least 16 x 16 px; got {width} x {height}")
@@ -375,9 +379,6 @@ def evaluate(positions: Any, model: str, corners: Any, cell: Any = None, units: 
     InputError
         A position is outside the simulated camera's image, or a bad argument.
     """
-    from ..fitting.pipeline import fit_model
-    from ..data.pairs import pairs_from_arrays
-    from ..fitting.uncertainty import fit_uncertainty
 
     check_units(units)
     kind = AUTO_PLANS_FOR if model == "auto" else model
@@ -391,7 +392,6 @@ def evaluate(positions: Any, model: str, corners: Any, cell: Any = None, units: 
     if isinstance(trials, bool) or not isinstance(trials, (int, np.integer)) or not 1 <= trials <= MAX_TRIALS:
         raise InputError(f"`trials` must be an integer from 1 to {MAX_TRIALS}; got {trials!r}")
     if heights is None:                  # the package's one rule for what counts as one height
-        from ..data.pairs import PointPairs
         heights = PointPairs(np.zeros((len(xyz), 2)), xyz, tuple(map(str, range(len(xyz))))).heights()
     heights = [float(h) for h in heights]
     if cell is None:
@@ -516,7 +516,6 @@ class Plan:
 
     def save(self, path: str | Path) -> None:
         """Write :meth:`to_csv` atomically."""
-        from ..core.io import atomic_write_text
         atomic_write_text(path, self.to_csv())
 
     def summary(self) -> list[str]:
@@ -714,7 +713,6 @@ def plan(corners: Any, model: str = "homography", grid: tuple[int, int] | None =
 def read_positions(path: str | Path) -> np.ndarray:
     """Calibration positions (N, 3) from a CSV with columns ``x,y,z`` (optional ``rz``: rows
     with ``rz`` other than 0 are rotation poses and are left out)."""
-    from ..data.pairs import parse_number, read_table
     cols, lines, _ = read_table(path, ("x", "y", "z"), ("rz",))
     name = Path(path).name
     out = []

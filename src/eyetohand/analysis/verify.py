@@ -104,6 +104,11 @@ from ..core.errors import InputError, MappingError
 from ..core.io import atomic_write_text, jsonable, read_input_text
 from ..data.pairs import PointPairs, pairs_from_arrays
 from .report import nice_number
+from ..fitting.uncertainty import fit_uncertainty, image_grid, jacobian
+from ..optimize import get_optimizer
+import io as _io
+import io as _io
+import textwrap
 
 #: default tolerance = DEFAULT_FACTOR x the expected rms error of the fresh pairs
 DEFAULT_FACTOR = 2.0
@@ -501,7 +506,6 @@ def verify(cal: Calibration, pairs: PointPairs, tolerance: float | None = None,
                 or not math.isfinite(tolerance) or tolerance <= 0:
             raise InputError(f"the tolerance must be a positive number of {cal.units}; got {tolerance!r}")
         tolerance = float(tolerance)
-    from ..fitting.uncertainty import fit_uncertainty, jacobian
 
     z = _heights(cal, pairs)
     uv = pairs.uv
@@ -854,7 +858,6 @@ def map_change(old: Calibration, new: Calibration, shape: tuple[int, int] = (40,
     """``|new.map - old.map|`` over a pixel grid on the old calibration's calibrated area (the
     convex hull of its calibration pixels: where the old map held), at its working height,
     or at the lowest, mean and highest height of its pairs for a multi-height model."""
-    from ..fitting.uncertainty import image_grid
     U, V = image_grid(old.fitted_pairs(), shape=shape, margin=0.0)
     uv = np.column_stack([U.ravel(), V.ravel()])
     uv = uv[old.inside(uv)]
@@ -929,7 +932,6 @@ def update_calibration(cal: Calibration, new_pairs: PointPairs, seed: int | None
     if size is not None:
         merged = merged.with_image_size(tuple(size))
     opt = cal.optimizer
-    from ..optimize import get_optimizer
     # the settings as run, without what the optimizer derived (lsq records its `method`)
     known = {f.name for f in dataclasses.fields(get_optimizer(opt.name or "none").settings_cls)}
     settings = {k: v for k, v in (opt.settings or {}).items() if k in known} or None
@@ -945,7 +947,6 @@ def update_calibration(cal: Calibration, new_pairs: PointPairs, seed: int | None
 def plot_verification(v: Verification) -> bytes:
     """PNG: the fresh residuals over the image (as pixel shifts, magnified, with the fitted
     pattern) and every pair's error beside its expected size and the tolerance."""
-    import io as _io
     import matplotlib
     matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt
@@ -1009,7 +1010,6 @@ def plot_verification(v: Verification) -> bytes:
 def plot_history(records: list[Verification]) -> bytes:
     """PNG: rms and max error of every verification over time, with the tolerance; a
     vertical line where the calibration changes."""
-    import io as _io
     import matplotlib
     matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt
@@ -1053,5 +1053,4 @@ def plot_history(records: list[Verification]) -> bytes:
 
 
 def _wrap(text: str, width: int) -> str:
-    import textwrap
     return "\n".join(textwrap.wrap(text, width)[:3])

@@ -19,15 +19,33 @@ import numpy as np
 from ..version import __version__
 from ..core.errors import CalibrationFileError, DegenerateError, InputError, MappingError
 from ..fitting.pipeline import FitCache, fit_model
-from ..core.io import atomic_write_text
+from ..core.io import atomic_write_text, read_input_text
 from ..models import CorrectedModel, Model, get_model, model_from_dict
 from ..optimize import OptimResult, Progress, get_optimizer
-from ..data.pairs import PointPairs, pairs_from_records
-from ..fitting.outliers import OUTLIER_MODES, OutlierReport
-from ..fitting.rotation import ANGLE_TOL, ToolOffset, angle_groups, angle_refusal, other_angle
-from ..fitting.choice import Selection
-from ..fitting.uncertainty import ExpectedError, cv_estimate, expected_error
+from ..data.pairs import PointPairs, pairs_from_records, load_json
+from ..fitting.outliers import (
+    OUTLIER_MODES,
+    OutlierReport,
+    calibrated_hull,
+    conditioning_warnings,
+    find_outliers,
+    inside_hull,
+)
+from ..fitting.rotation import (
+    ANGLE_TOL,
+    ToolOffset,
+    angle_groups,
+    angle_refusal,
+    other_angle,
+    check_identifiable,
+    estimate,
+    initial_offset,
+    reference_angle,
+)
+from ..fitting.choice import Selection, check_exportable, choose_model
+from ..fitting.uncertainty import ExpectedError, cv_estimate, expected_error, describe as describe_uncertainty
 from ..core.units import check_units
+from ..core.formatting import format_lengths
 
 SCHEMA = "eyetohand.calibration"
 #: most pairs :func:`calibrate` takes (memory and time stay linear in the number of pairs below it)
@@ -268,14 +286,12 @@ class Calibration:
     def hull(self) -> np.ndarray:
         """(M, 2) the calibrated area: the convex hull of the calibration pixels, counter-clockwise
         (``diagnostics["hull"]``, else computed from the pairs)."""
-        from ..fitting.outliers import calibrated_hull
         hull = self.diagnostics.get("hull")
         return np.asarray(hull, dtype=float) if hull else calibrated_hull(self.pairs.uv)
 
     def inside(self, uv: Any, tol_px: float = 1e-6) -> np.ndarray:
         """(N,) bool: pixel ``uv`` (N, 2) is inside or on (within ``tol_px``) the convex hull of the
         calibration pixels (:meth:`hull`)."""
-        from ..fitting.outliers import inside_hull
         return inside_hull(self.hull(), uv, tol_px)
 
     # ------------------------------------------------------------------ files
@@ -402,8 +418,6 @@ class Calibration:
     @classmethod
     def load(cls, path: str | Path) -> "Calibration":
         """Read and validate a calibration file (CalibrationFileError says what is wrong)."""
-        from ..core.io import read_input_text
-        from ..data.pairs import load_json
         path = Path(path)
         try:
             text = read_input_text(path, CalibrationFileError, what="calibration file")
@@ -422,7 +436,6 @@ class Calibration:
         (:meth:`expected_error`), then the training residuals' rms and max, labelled as such
         (lengths with enough digits for the unit: :func:`eyetohand.core.formatting.format_lengths`),
         then the tool offset."""
-        from ..core.formatting import format_lengths
         m = self.metrics
         opt = self.optimizer.name or "none"
         u = self.units
@@ -549,7 +562,6 @@ def calibrate(pairs: PointPairs, model: str = "auto", optimizer: str = "lsq", se
                          "pairs spread over the image determine any model: use a subset)")
     if outliers not in OUTLIER_MODES:
         raise InputError(f"outlier mode must be one of {', '.join(OUTLIER_MODES)}; got {outliers!r}")
-    from ..fitting.choice import check_exportable
     check_exportable(model, exportable)
     if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0):
         raise InputError(f"`seed` must be a non-negative integer or None; got {seed!r}")
@@ -583,7 +595,6 @@ def _calibrate(pairs: PointPairs, model: str, optimizer: str, seed: int | None, 
     cache = FitCache(pairs)
     selection = None
     if model == "auto":
-        from ..fitting.choice import choose_model
         selection = choose_model(pairs, optimizer=optimizer, seed=seed, outliers=outliers, cache=cache,
                                  exportable=exportable)
         model = selection.kind
@@ -591,7 +602,6 @@ def _calibrate(pairs: PointPairs, model: str, optimizer: str, seed: int | None, 
     report = None
     fit_pairs, mask = pairs, None
     if outliers != "none":
-        from ..fitting.outliers import find_outliers
         # a corrected model ``<base>+rbf`` keeps its base's inliers (the model choice scored it on them)
         searched = cls.base if issubclass(cls, CorrectedModel) else cls
         report = find_outliers(pairs, searched.kind, mode=outliers, seed=seed, cache=cache)
@@ -631,7 +641,6 @@ def _calibrate_rotation(pairs: PointPairs, model: str, optimizer: str, seed: int
     4. The final calibration is the chosen model fitted (with the optimizer asked for) to the
        targets at the refined offset, outliers searched again there.
     """
-    from ..fitting.rotation import check_identifiable, estimate, initial_offset, reference_angle
     check_identifiable(pairs)
     ref = reference_angle(pairs.rz)
     at_ref = np.flatnonzero(np.abs(pairs.rz - ref) <= ANGLE_TOL)
@@ -656,7 +665,6 @@ def _calibrate_rotation(pairs: PointPairs, model: str, optimizer: str, seed: int
     start = ToolOffset(o0, np.zeros((2, 2)), ref, [])
     mask = np.ones(len(pairs), dtype=bool)
     if outliers != "none":
-        from ..fitting.outliers import find_outliers
         mask = find_outliers(start.targets(pairs), kind, mode=outliers, seed=seed).inliers
     fit_pairs = pairs if mask.all() else pairs.subset(np.flatnonzero(mask))
     if not mask.all():
@@ -698,12 +706,10 @@ def _calibrate_rotation(pairs: PointPairs, model: str, optimizer: str, seed: int
 def describe_fit(model: Model, pairs: PointPairs, selection: Selection | None = None) -> dict[str, Any]:
     """Diagnostics stored with every calibration: conditioning, calibrated area,
     noise and uncertainty (JSON-serialisable)."""
-    from ..fitting.uncertainty import describe as describe_uncertainty
     out: dict[str, Any] = describe_uncertainty(model, pairs, selection=selection)  # noise_sigma, dof, cv
     cond = model.state.get("condition_number")
     if cond is not None:          # null when not finite (a singular solve): JSON has no infinity
         out["condition_number"] = float(cond) if np.isfinite(cond) else None
-    from ..fitting.outliers import calibrated_hull, conditioning_warnings
     out["hull"] = calibrated_hull(pairs.uv).tolist()
     out.setdefault("warnings", []).extend(conditioning_warnings(model, pairs))
     return out

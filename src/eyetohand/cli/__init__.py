@@ -19,6 +19,7 @@ import os
 import sys
 
 from ..core.errors import EyetohandError
+from ..version import __version__
 
 #: subcommand modules, in the order ``--help`` lists them
 COMMANDS = ["calibrate", "map", "verify", "history", "plan", "export", "paper", "simulate", "detect", "report",
@@ -26,7 +27,6 @@ COMMANDS = ["calibrate", "map", "verify", "history", "plan", "export", "paper", 
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from ..version import __version__
     parser = argparse.ArgumentParser(
         prog="eyetohand",
         description="Eye-to-hand robot calibration: pixels to robot coordinates.")

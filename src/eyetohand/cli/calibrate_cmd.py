@@ -10,6 +10,11 @@ from ..models.forms import EXPORT_FORMATS
 from ..optimize import OPTIMIZERS
 from ..fitting.outliers import OUTLIER_MODES
 from .detect_cmd import add_polarity
+from ..calibration.record import calibrate
+from ..data.pairs import load_pairs
+from ..core.errors import InputError
+from ..core.io import check_output
+from ..core.formatting import fit_summary
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -52,11 +57,6 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..calibration.record import calibrate
-    from ..data.pairs import load_pairs
-    from ..core.errors import InputError
-    from ..core.io import check_output
-    from ..core.formatting import fit_summary
     from .progress import progress_bar
 
     # before any work: the output is a regular file or new, and none of the inputs

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 import sys
+from ..core.errors import InputError
+from ..core.io import check_output
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -37,8 +39,6 @@ def add_polarity(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from ..imaging.detect import UNREADABLE
-    from ..core.errors import InputError
-    from ..core.io import check_output
     from ..imaging.pairing import (
         check_overlay_folder,
         detect_images,

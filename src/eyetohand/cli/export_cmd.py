@@ -5,11 +5,15 @@ from __future__ import annotations
 import argparse
 
 from .argtypes import int_pair
+from ..exchange.export import export, FORMATS, OPTIONS
+from ..calibration.record import Calibration
+from ..core.errors import InputError
+from pathlib import Path
+from ..core.io import check_output
 
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    from ..exchange.export import FORMATS
     p = sub.add_parser(
         "export", help="export a calibration as OpenCV YAML, flat JSON or a lookup table",
         description="Write a calibration for other programs: " + "; ".join(
@@ -25,9 +29,6 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..calibration.record import Calibration
-    from ..core.errors import InputError
-    from ..exchange.export import OPTIONS, export
 
     given = {"z": args.z, "step": args.step, "size": args.image_size}
     flag = {"z": "--z", "step": "--step", "size": "--image-size"}
@@ -35,8 +36,6 @@ def run(args: argparse.Namespace) -> int:
     for k in options:
         if k not in OPTIONS[args.format]:
             raise InputError(f"{flag[k]} does not apply to --format {args.format}")
-    from pathlib import Path
-    from ..core.io import check_output
     out, src = Path(args.output), Path(args.calibration)
     if out.exists() and src.exists() and out.resolve() == src.resolve():
         raise InputError(f"{out}: is the calibration file itself; choose another output file")

@@ -3,6 +3,10 @@
 from __future__ import annotations
 
 import argparse
+from ..calibration.record import Calibration
+from ..core.errors import InputError
+from ..core.io import atomic_write_bytes, check_output
+from ..analysis.verify import calibration_key, plot_history, read_history
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -17,10 +21,6 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..calibration.record import Calibration
-    from ..core.errors import InputError
-    from ..core.io import atomic_write_bytes, check_output
-    from ..analysis.verify import calibration_key, plot_history, read_history
 
     if args.plot:
         check_output(args.plot, (args.file, args.calibration))

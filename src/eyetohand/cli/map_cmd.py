@@ -8,6 +8,12 @@ import io
 import sys
 
 import numpy as np
+from ..data.pairs import parse_number, read_table
+from pathlib import Path
+from ..calibration.record import Calibration
+from ..core.io import atomic_write_text, check_output
+from ..core.errors import DetectionError, MappingError
+from ..core.formatting import csv_decimals, length_decimals
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -27,8 +33,6 @@ def register(sub: argparse._SubParsersAction) -> None:
 def read_points(path: str) -> tuple[list[str] | None, np.ndarray, dict[str, np.ndarray], list[int]]:
     """(ids or None, uv (N, 2), optional columns, file line of each point) from a CSV with
     u,v[,z][,rz][,angle][,id]; the optional columns present are in the dict, each (N,)."""
-    from ..data.pairs import parse_number, read_table
-    from pathlib import Path
     cols, lines, _ = read_table(path, ("u", "v"), ("z", "rz", "angle", "id"))
     name = Path(path).name
     uv = np.array([[parse_number(cols[c][i], f"{name} line {lines[i]}", c) for c in ("u", "v")]
@@ -54,17 +58,13 @@ def warn_outside(inside: np.ndarray) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..calibration.record import Calibration
-    from ..core.io import atomic_write_text, check_output
 
     if args.output != "-":
         check_output(args.output, (args.calibration, args.points))
     cal = Calibration.load(args.calibration)
     from ..imaging.detect import IMAGE_EXTENSIONS
-    from pathlib import Path
     if Path(args.points).suffix.lower() in IMAGE_EXTENSIONS:
         return map_image(cal, args)
-    from ..core.errors import MappingError
     ids, uv, extra, lines = read_points(args.points)
     z, rz, angle = extra.get("z"), extra.get("rz"), extra.get("angle")
     try:
@@ -79,7 +79,6 @@ def run(args: argparse.Namespace) -> int:
                            "answer); it cannot be mapped")
     robot_angle = cal.robot_angle(uv, angle, z) if angle is not None else None
     inside = cal.inside(uv)
-    from ..core.formatting import csv_decimals
     d = csv_decimals(cal.units)             # 1 nm in every unit: 6 decimals in mm, 9 in m
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
@@ -102,24 +101,19 @@ def run(args: argparse.Namespace) -> int:
 
 def map_image(cal, args: argparse.Namespace) -> int:
     """``eyetohand map CALIB.json IMAGE``: detect the target and print its robot coordinates."""
-    from pathlib import Path
     from ..imaging.detect import detect_file
-    from ..core.errors import DetectionError
-    from ..core.io import atomic_write_text
 
     det = detect_file(args.points)
     name = Path(args.points).name
     if not det.ok:
         raise DetectionError(f"{name}: {det.status}" + (f" ({det.message})" if det.message else ""))
     uv = np.array([[det.u, det.v]])
-    from ..core.errors import MappingError
     try:
         xyz = cal.map(uv)[0]
     except MappingError as exc:
         raise exc.named(name) from None
     inside = cal.inside(uv)
     warn_outside(inside)
-    from ..core.formatting import csv_decimals, length_decimals
     d = length_decimals([], cal.units)        # the same resolution in every unit: 4 decimals in mm, 7 in m
     print(f"{det.u:.3f} {det.v:.3f} -> {xyz[0]:.{d}f} {xyz[1]:.{d}f} {xyz[2]:.{d}f} {cal.units} (status {det.status})")
     if args.output != "-":

@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import argparse
+from ..optimize.pso import PRESETS
+from ..analysis.paper import reproduce
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    from ..optimize.pso import PRESETS
     p = sub.add_parser("paper", help="reproduce the paper's section V from the bundled data",
                        description="Fit the paper's Table 1, check on Table 2, compare linear, hybrid PSO, "
                                    "least squares, eyetohand's default and the method of the paper's ref. [19] "
@@ -21,7 +22,6 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..analysis.paper import reproduce
     rep = reproduce(seed=args.seed, preset=args.preset, out_dir=args.out)
     print(rep.summary_table())
     pso = rep.method("hybrid_pso").info

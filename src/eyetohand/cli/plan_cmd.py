@@ -7,6 +7,10 @@ import argparse
 from .argtypes import int_pair
 
 from ..models import MODELS
+from pathlib import Path
+from ..core.errors import DegenerateError, InputError
+from ..core.io import atomic_write_bytes, check_output
+from ..analysis.plan import error_map_png, evaluate, parse_corners, plan, read_positions
 
 
 
@@ -58,11 +62,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from pathlib import Path
 
-    from ..core.errors import DegenerateError, InputError
-    from ..core.io import atomic_write_bytes, check_output
-    from ..analysis.plan import error_map_png, evaluate, parse_corners, plan, read_positions
 
     if args.seed < 0:
         raise InputError(f"--seed must be a non-negative integer; got {args.seed}")

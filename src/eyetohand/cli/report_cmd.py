@@ -3,6 +3,12 @@
 from __future__ import annotations
 
 import argparse
+from ..calibration.record import Calibration
+from ..core.errors import InputError
+from ..core.formatting import format_lengths
+from ..analysis.report import make_report
+from ..fitting.uncertainty import ExpectedError
+from pathlib import Path
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -15,12 +21,6 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..calibration.record import Calibration
-    from ..core.errors import InputError
-    from ..core.formatting import format_lengths
-    from ..analysis.report import make_report
-    from ..fitting.uncertainty import ExpectedError
-    from pathlib import Path
 
     cal = Calibration.load(args.calibration)          # a bad file stops here: nothing written
     out = Path(args.output)

@@ -9,6 +9,7 @@ import os
 import re
 
 from ..core.errors import InputError
+import asyncio
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -151,7 +152,6 @@ def run(args: argparse.Namespace) -> int:
 
     link = robotlink.RobotLink(registry.resolve, fast=in_memory, token=token, idle=robot_idle,
                                max_connections=robot_max)
-    import asyncio
     try:
         with asyncio.Runner(loop_factory=config.get_loop_factory()) as runner:
             runner.run(robotlink.serve_with(server, link, args.host, args.robot_port,

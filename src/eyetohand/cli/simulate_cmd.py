@@ -8,7 +8,9 @@ from .argtypes import int_pair
 import json
 from pathlib import Path
 
-from ..simulate.cell import CELLS
+from ..simulate.cell import CELLS, get_cell
+from ..core.errors import InputError
+from ..core.io import atomic_write_text
 
 
 
@@ -38,9 +40,6 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..core.errors import InputError
-    from ..core.io import atomic_write_text
-    from ..simulate.cell import get_cell
 
     if args.seed < 0:
         raise InputError(f"--seed must be a non-negative integer; got {args.seed}")

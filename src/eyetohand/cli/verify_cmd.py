@@ -13,6 +13,14 @@ import math
 from typing import Any
 
 from .detect_cmd import add_polarity
+import dataclasses
+from pathlib import Path
+from ..data.pairs import csv_stated_units, load_pairs
+from ..calibration.record import Calibration
+from ..core.io import atomic_write_bytes, atomic_write_text, check_output
+from ..analysis.verify import append_history, plot_verification, read_history, update_calibration, verify
+from ..core.errors import InputError
+from ..core.formatting import fit_summary
 
 #: exit status of a verification that failed (2 stays "the input's fault")
 FAILED = 1
@@ -47,9 +55,6 @@ def in_units(pairs: Any, path: str | None, given: str | None, cal_units: str) ->
     """``pairs`` in the calibration's unit when no unit was stated: a CSV without a ``# units:``
     line and no --units takes the calibration's; a JSON file's own ``units`` or --units stand (and a
     mismatch is then refused by the library)."""
-    import dataclasses
-    from pathlib import Path
-    from ..data.pairs import csv_stated_units
     if (given is None and pairs.units != cal_units and not (path and Path(path).suffix.lower() == ".json")
             and not (path and csv_stated_units(path))):
         return dataclasses.replace(pairs, units=cal_units)      # keeps the file lines for messages
@@ -106,11 +111,6 @@ def report_lines(v: Any) -> list[str]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..calibration.record import Calibration
-    from ..core.io import atomic_write_bytes, atomic_write_text, check_output
-    from ..data.pairs import load_pairs
-    from ..analysis.verify import append_history, plot_verification, read_history, verify
-    from pathlib import Path
 
     # the outputs, before any work: none may be an input (`--csv check.csv` replaced the fresh
     # pairs with the table of their errors) or another of the outputs
@@ -128,7 +128,6 @@ def run(args: argparse.Namespace) -> int:
         pairs = in_units(load_pairs(args.pairs, units=args.units), args.pairs, args.units, cal.units)
         source = args.pairs
     else:
-        from ..core.errors import InputError
         raise InputError("give a fresh point-pair file, or --detections/--images with --robot")
     if args.history and Path(args.history).exists():
         read_history(args.history)              # a damaged history stops here, before any output
@@ -190,10 +189,6 @@ def run_update(args: argparse.Namespace, pairs: Any) -> int:
     """``eyetohand calibrate --update CALIB.json NEW_PAIRS -o OUT.json``: refit with the old and the
     new pairs (the old file's model, optimizer, settings, seed and outlier mode) and say how much
     the map moved.  CALIB.json is written only when -o names it."""
-    from ..calibration.record import Calibration
-    from ..core.errors import InputError
-    from ..core.formatting import fit_summary
-    from ..analysis.verify import update_calibration
 
     given = [f"--{k.replace('_', '-')}" for k, dflt in (("model", "auto"), ("optimizer", "lsq"), ("preset", None),
                                                         ("outliers", "auto"), ("seed", 0), ("target_on_axis", False))

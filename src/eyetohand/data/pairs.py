@@ -22,6 +22,7 @@ import numpy as np
 
 from ..core.errors import DegenerateError, InputError
 from ..core.units import check_units
+from ..core.io import atomic_write_text, read_input_text
 
 REQUIRED = ("u", "v", "x", "y", "z")
 POINT_COLUMNS = ("u", "v")
@@ -227,7 +228,6 @@ def read_table(path: str | Path, required: Iterable[str], optional: Iterable[str
     Lines before the header that start with ``#`` are comments; a ``# units: m``
     among them puts ``units`` (as written) and ``units_line`` into ``meta``.
     """
-    from ..core.io import read_input_text
     path = Path(path)
     name = path.name
     text = read_input_text(path, what="file")
@@ -328,7 +328,6 @@ def load_pairs(path: str | Path, units: str | None = None) -> PointPairs:
     """
     path = Path(path)
     if path.suffix.lower() == ".json":
-        from ..core.io import read_input_text
         data = load_json(read_input_text(path, what="pair file"), path.name, InputError)
         pairs = pairs_from_records(data, source=path.name, units=units)
         return pairs
@@ -588,7 +587,6 @@ def collinearity(pts: np.ndarray) -> float:
 
 
 def write_pairs_csv(path: str | Path, pairs: PointPairs) -> None:
-    from ..core.io import atomic_write_text
     buf = io.StringIO()
     buf.write(f"# units: {pairs.units}\n")         # the unit travels with the file (load_pairs reads it)
     w = csv.writer(buf, lineterminator="\n")

@@ -50,10 +50,12 @@ from typing import Any, Callable
 import numpy as np
 
 from ..core.errors import InputError, MappingError
-from ..core.io import read_input_text
+from ..core.io import read_input_text, atomic_write_text
 from ..models.forms import EXPORT_FORMATS, JSON, LUT, OPENCV, refusal
 from ..fitting.rotation import ToolOffset, angle_refusal, other_angle
 from ..version import __version__
+from ..fitting.outliers import calibrated_hull
+from ..calibration.record import Calibration
 
 PIXEL_CONVENTION = ("pixel (u, v): (0, 0) is the centre of the top-left pixel, u to the right (columns), "
                     "v down (rows)")
@@ -258,7 +260,6 @@ def _json(cal: Any) -> tuple[str, list[str], dict[str, Any]]:
 
 
 def _hull(cal: Any) -> np.ndarray:
-    from ..fitting.outliers import calibrated_hull
     hull = cal.diagnostics.get("hull")
     return np.asarray(hull, dtype=float).reshape(-1, 2) if hull else calibrated_hull(cal.fitted_pairs().uv)
 
@@ -557,13 +558,11 @@ def export(cal: Any, fmt: str, path: str | Path, **options: Any) -> ExportResult
         An unknown format or option, or a model the format cannot express exactly (the message
         says why and names the formats that can).
     """
-    from ..calibration.record import Calibration
     if not isinstance(cal, Calibration):
         if isinstance(cal, (str, Path)):
             cal = Calibration.load(cal)
         else:
             raise InputError("`cal` must be a Calibration or the path of a calibration file")
     text, lines, details = render(cal, fmt, **options)
-    from ..core.io import atomic_write_text
     atomic_write_text(path, text)
     return ExportResult(fmt, str(path), lines, details)

@@ -626,7 +626,6 @@ def correction_candidates(pairs: PointPairs, bases: Sequence[type[Model]], masks
     its own cross-validation (the same folds), which the nested folds start from instead of
     refitting the base.
     """
-    from ..models import corrected
     rows: list[CandidateRow] = []
     if len(pairs) > CORRECTION_MAX_PAIRS:
         return rows

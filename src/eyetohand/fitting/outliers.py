@@ -80,9 +80,9 @@ from ..models import get_model
 from ..models.affine import AffineModel, apply_norm, norm_state
 from ..models.base import Model, height_groups
 from ..models.homography import HomographyModel
-from ..models.lens import distortion_state
+from ..models.lens import distortion_state, undistort
 from ..models.multiheight import MultiHeightModel, norm3_state
-from ..data.pairs import PointPairs
+from ..data.pairs import PointPairs, collinearity
 
 #: outlier modes of :func:`find_outliers`, and ``"none"`` (keep every pair) for
 #: :func:`eyetohand.calibrate`; the CLI and the service read this
@@ -284,7 +284,6 @@ def _undistorted_for_sampling(pairs: PointPairs, consensus: np.ndarray, cache: F
     still hold a few mis-detections: they move k1 little) the homography's misfit is a pixel or
     two.  On few pairs a mis-detection can bend k1 instead: the caller keeps the sampling of the
     raw pixels unless this one has the smaller least median of squares."""
-    from ..models.lens import undistort
     cls = get_model("lens-k1")
     mask = consensus if _determines(cls, pairs.subset(np.flatnonzero(consensus))) else np.ones(len(pairs), bool)
     try:
@@ -733,7 +732,6 @@ def inside_hull(hull: np.ndarray, uv: Any, tol_px: float = 1e-6) -> np.ndarray:
 def conditioning_warnings(model: Model, pairs: PointPairs) -> list[str]:
     """Warnings about a fit that is determined but poorly: nearly collinear
     pixels or robot points, a badly conditioned linear solve."""
-    from ..data.pairs import collinearity
     out = []
     for name, pts in (("pixels", pairs.uv), ("robot points", pairs.xyz[:, :2])):
         c = collinearity(pts)

@@ -46,6 +46,7 @@ from ..core import numerics
 from .pipeline import fit_model
 from ..models.base import Model
 from ..data.pairs import PointPairs
+from .choice import cv_score, folds_for, held_out_errors
 
 
 def jacobian(model: Model, uv: np.ndarray, z: np.ndarray, h: np.ndarray) -> np.ndarray:
@@ -191,7 +192,6 @@ def cv_estimate(model: Model, pairs: PointPairs, refine: str | None = None, seed
     """Cross-validation estimate of the error on new points for ``model``'s kind
     (the scheme of :mod:`eyetohand.fitting.choice`; ``refine`` defaults to ``lsq``
     when registered)."""
-    from .choice import cv_score, folds_for, held_out_errors
     refine = refine if refine is not None else "lsq"
     n = len(pairs)
     folds, scheme = folds_for(n, seed)

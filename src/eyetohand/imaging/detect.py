@@ -106,7 +106,10 @@ top-left pixel, ``u`` right, ``v`` down.
 
 from __future__ import annotations
 
+import io as _io
 import math
+import re
+import warnings
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -118,6 +121,8 @@ from scipy.optimize import least_squares
 from scipy.special import erfc
 
 from ..core.errors import InputError
+import zlib
+from ..core.io import read_input_bytes
 
 OK = "ok"
 NO_TARGET = "no target"
@@ -247,9 +252,6 @@ def image_size(data: bytes) -> tuple[int, int] | None:
         h = int.from_bytes(data[22:26], "little", signed=True)
         return abs(w), abs(h)
     try:
-        import io as _io
-        import re
-        import warnings
         from PIL import Image
     except ImportError:  # pragma: no cover - Pillow comes with matplotlib
         return None
@@ -296,7 +298,6 @@ def _plausible_png(data: bytes) -> bool:
         return True
     if len(data) < 33 or data[12:16] != b"IHDR" or b"IDAT" not in data:
         return False
-    import zlib
     return zlib.crc32(data[12:29]) & 0xFFFFFFFF == int.from_bytes(data[29:33], "big")
 
 
@@ -307,7 +308,6 @@ def read_image(path: str | Path, max_pixels: int | None = None) -> np.ndarray | 
     its header's size is checked against ``max_pixels`` (default :data:`MAX_PIXELS`) before
     it is decoded: :class:`ImageTooLarge` when above.
     """
-    from ..core.io import read_input_bytes
     limit = MAX_PIXELS if max_pixels is None else int(max_pixels)
     try:
         raw = read_input_bytes(path, what="image", max_bytes=MAX_IMAGE_BYTES)

@@ -42,8 +42,9 @@ import numpy as np
 
 from .detect import IMAGE_EXTENSIONS, OK, UNREADABLE, Detection, detect_file, draw_detection, image_size
 from ..core.errors import InputError
-from ..core.io import atomic_write_bytes, atomic_write_text
+from ..core.io import atomic_write_bytes, atomic_write_text, file_kind
 from ..data.pairs import PointPairs, parse_number, pairs_from_arrays, read_table
+import stat as _stat
 
 DETECTION_COLUMNS = ("image", "u", "v", "radius", "status")
 
@@ -88,7 +89,6 @@ def list_images(paths: Iterable[str | Path]) -> list[Path]:
     InputError
         A path that does not exist, or a folder with no images.
     """
-    import stat as _stat
     out: list[Path] = []
     for p in map(Path, paths):
         try:
@@ -96,7 +96,6 @@ def list_images(paths: Iterable[str | Path]) -> list[Path]:
         except (FileNotFoundError, NotADirectoryError):
             raise InputError(f"{p}: no such file or folder") from None
         if not (_stat.S_ISDIR(mode) or _stat.S_ISREG(mode)):
-            from ..core.io import file_kind
             raise InputError(f"{p}: is {file_kind(mode)}, not an image file or a folder of them")
         if p.is_dir():
             found = sorted((q for q in p.iterdir() if q.is_file() and q.suffix.lower() in IMAGE_EXTENSIONS),

@@ -20,11 +20,11 @@ from .actions import DEACTIVATE, GEOMETRY, ChangePreview, no_active_sentence
 from .schema import SCHEMA_VERSION, RegistryError
 from .compare import MIN_COVER, compare_geometry, compare_maps
 from .transfer import ImportReport, auto_import, export_folder, import_folder
+from pathlib import Path
 
 
 def default_data_dir():
     """``<user data folder>/eyetohand/calibrations`` (platformdirs)."""
-    from pathlib import Path
 
     import platformdirs
     return Path(platformdirs.user_data_dir("eyetohand")) / "calibrations"

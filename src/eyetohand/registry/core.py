@@ -46,6 +46,10 @@ from . import actions as A
 from . import schema as S
 from .actions import ChangePreview
 from .schema import RegistryError, now, settings_summary
+from ..data.pairs import load_json
+import datetime as _dt
+import datetime as _dt
+import datetime as _dt
 
 #: a calibration id (matched whole)
 ID_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]{0,63}")
@@ -419,7 +423,6 @@ class Registry:
 
     # ----------------------------------------------------------------- calibrations: write
     def new_id(self) -> str:
-        import datetime as _dt
         stamp = _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%d-%H%M%S")
         return f"{stamp}-{secrets.token_hex(3)}"
 
@@ -671,7 +674,6 @@ class Registry:
         jobs of an instance that stopped beating are reported as interrupted."""
         if self._beat is not None:
             return
-        import datetime as _dt
         t = now()
         day_ago = (_dt.datetime.now(_dt.timezone.utc) - _dt.timedelta(days=1)).isoformat(timespec="microseconds")
         with self.write() as conn:
@@ -725,7 +727,6 @@ class Registry:
                 return False
             except PermissionError:
                 pass
-        import datetime as _dt
         age = (_dt.datetime.now(_dt.timezone.utc) - _dt.datetime.fromisoformat(row["heartbeat"])).total_seconds()
         return age < STALE
 
@@ -771,7 +772,6 @@ class Registry:
 
 def parse_calibration(text: str, name: str) -> Calibration:
     """Validate a calibration file's text exactly as :meth:`Calibration.load` does."""
-    from ..data.pairs import load_json
     if not isinstance(text, str) or not text.lstrip().startswith("{"):
         raise CalibrationFileError(f"{name}: not a calibration file (a calibration file is a JSON object written "
                                    "by 'eyetohand calibrate')")

@@ -22,6 +22,9 @@ import sqlalchemy as sa
 
 from ..calibration.record import Calibration
 from ..core.errors import EyetohandError
+import json
+import json
+import json
 
 #: the schema this code reads and writes
 SCHEMA_VERSION = 3
@@ -175,7 +178,6 @@ def _step1(conn: sa.Connection) -> None:
 
 def _step2(conn: sa.Connection) -> None:
     """The optimizer settings of each calibration (filled from its file), verifications, jobs, instances."""
-    import json
     conn.execute(sa.text("ALTER TABLE calibrations ADD COLUMN settings TEXT"))
     rows = conn.execute(sa.text("SELECT id, json FROM calibrations")).all()
     for cid, text in rows:
@@ -220,7 +222,6 @@ def expected_summary(text: str) -> tuple[float | None, str]:
     """``(rms, how)`` of a calibration file's expected error on new points
     (:meth:`eyetohand.calibration.record.Calibration.expected_error`, from what the file stores); a file
     that no longer loads gives ``(None, why)``."""
-    import json
     try:
         e = Calibration.from_dict(json.loads(text), source="stored calibration").expected_error()
     except (EyetohandError, ValueError) as exc:
@@ -230,7 +231,6 @@ def expected_summary(text: str) -> tuple[float | None, str]:
 
 def settings_summary(data: dict) -> str:
     """JSON text of a calibration file's optimizer name, seed and settings (the ``settings`` column)."""
-    import json
     opt = data.get("optimizer") if isinstance(data, dict) else None
     opt = opt if isinstance(opt, dict) else {}
     return json.dumps({k: opt.get(k) for k in ("name", "seed", "settings")}, sort_keys=True, default=str)

@@ -47,7 +47,7 @@ from ..core.io import jsonable
 from ..models import CORRECTED_KINDS, MODELS, get_model
 from ..optimize import OPTIMIZERS, check_settings
 from ..fitting.outliers import OUTLIER_MODES
-from ..fitting.choice import check_exportable
+from ..fitting.choice import check_exportable, check_auto
 from ..data.pairs import PointPairs, load_pairs, pairs_from_records
 from ..registry import (
     Conflict,
@@ -63,6 +63,9 @@ from ..registry import (
 )
 from .jobs import Job, JobManager, TooManyJobs
 from .security import MIN_TOKEN, Guard
+from ..data.datasets import paper
+from ..analysis.verify import verify
+from ..analysis import paper as repro
 
 DEFAULT_MAX_BODY = 32 * 1024 * 1024
 MAX_POINTS = 100_000
@@ -810,7 +813,6 @@ def create_app(data_dir: str | Path | None = None, *, token: str | None = None,
     @app.get("/api/datasets/paper", tags=["pairs"], response_model=PairsOut)
     def paper_dataset() -> dict[str, Any]:
         """The paper's Table 1 (16 calibration pairs), bundled with the package."""
-        from ..data.datasets import paper
         d = paper()
         return {"source": "paper Table 1", "units": d.calibration.units, "pairs": d.calibration.to_records()}
 
@@ -876,7 +878,6 @@ def create_app(data_dir: str | Path | None = None, *, token: str | None = None,
         if model != "auto":
             get_model(model).check(pairs)
         else:  # automatic choice: the library says whether any candidate can be chosen; refuse now
-            from ..fitting.choice import check_auto
             check_auto(pairs)
         return pairs, kw
 
@@ -961,7 +962,6 @@ def create_app(data_dir: str | Path | None = None, *, token: str | None = None,
         expects there, verdict against the tolerance and the pattern's diagnosis.  The record is kept
         in the registry's verification history (its cell's, GET /api/cells/{name}/verifications;
         the Location header names it); the calibration is not changed."""
-        from ..analysis.verify import verify
         cal = store.get(cid)
         records = [p.model_dump(exclude_none=True) for p in req.pairs]
         pairs = pairs_from_records({"units": req.units or cal.units, "pairs": records}, source="request")
@@ -1213,7 +1213,6 @@ def create_app(data_dir: str | Path | None = None, *, token: str | None = None,
         (eyetohand.analysis.paper.reproduce).  Its PSO runs as a job (429 when the queue is full);
         the last few answers are remembered.  Browsers may ask for it from the service's own
         page only (the Guard refuses cross-site requests by their Sec-Fetch-Site header)."""
-        from ..analysis import paper as repro
         check_settings("pso", {"preset": preset})
         key = (seed, preset)
         if key not in compare_cache:

@@ -35,6 +35,7 @@ import numpy as np
 
 from ..core.errors import InputError
 from ..data.pairs import MAX_ROWS, PointPairs, pairs_from_arrays
+from ..fitting.rotation import rot
 
 _UNIT_MM = {"mm": 1.0, "m": 1000.0}
 
@@ -459,7 +460,6 @@ class Cell:
             ``offset`` (2,), ``rz_ref``, ``angles`` of the rotation poses, ``targets`` (N, 3)
             (actual target positions).
         """
-        from ..fitting.rotation import rot
         grid = grid if grid is not None else self.grid
         h = self.heights[0] if z is None else float(z)
         sp = self.pixel_noise if pixel_noise is None else float(pixel_noise)
