@@ -59,7 +59,7 @@ import eyetohand as eh
 from eyetohand.analysis import baseline
 from eyetohand.models.base import normalisation
 from eyetohand.fitting.pipeline import fit_model
-from eyetohand.fitting.choice import choose_model
+from eyetohand.fitting.choice import Selection, choose_model
 from eyetohand.simulate import CELLS, Cell
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -554,7 +554,7 @@ def write(res: dict, argv: list[str]) -> str:
     L += ["", f"`auto` chose **{a['model']}** from Table 1 alone (outliers rejected: {a['outliers'] or 'none'}); "
           f"check rms {a['rms']:.4g} mm (target <= 0.020 mm, goal 0.015 mm).", "",
           "Candidates table of that choice (leave-one-out on Table 1):", "", "```",
-          eh.select.Selection.from_dict(a["table"]).format_table(), "```", "",
+          Selection.from_dict(a["table"]).format_table(), "```", "",
           f"## (b) Simulated cells: error on 200 noise-free check points, median over {res['seeds']} seeds", "",
           cells_table(res), "",
           "Extended: max errors (median over seeds), the reference [19] method over the oracle, a tighter oracle "

@@ -11,7 +11,6 @@ evaluates one vector with the same code.
 
 from __future__ import annotations
 
-import math
 from abc import ABC, abstractmethod
 from typing import Any, ClassVar
 
