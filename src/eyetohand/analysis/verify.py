@@ -88,6 +88,8 @@ processes appending at the same instant can lose one record.
 
 from __future__ import annotations
 
+import io as _io
+import textwrap
 import dataclasses
 import datetime as _dt
 import hashlib
@@ -106,9 +108,6 @@ from ..data.pairs import PointPairs, pairs_from_arrays
 from .report import nice_number
 from ..fitting.uncertainty import fit_uncertainty, image_grid, jacobian
 from ..optimize import get_optimizer
-import io as _io
-import io as _io
-import textwrap
 
 #: default tolerance = DEFAULT_FACTOR x the expected rms error of the fresh pairs
 DEFAULT_FACTOR = 2.0

@@ -4,12 +4,12 @@ The limits and their defaults: docs/service.md, "Limits"; the robot link: docs/r
 
 from __future__ import annotations
 
+import asyncio
 import argparse
 import os
 import re
 
 from ..core.errors import InputError
-import asyncio
 
 
 def register(sub: argparse._SubParsersAction) -> None:

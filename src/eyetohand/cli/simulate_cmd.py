@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
+import json
 import argparse
 
 from .argtypes import int_pair
-import json
 from pathlib import Path
 
 from ..simulate.cell import CELLS, get_cell

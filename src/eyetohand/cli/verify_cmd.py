@@ -6,6 +6,7 @@ Exit status: 0 the calibration holds (rms within the tolerance), 1 it does not,
 
 from __future__ import annotations
 
+import dataclasses
 import argparse
 import csv
 import io
@@ -13,7 +14,6 @@ import math
 from typing import Any
 
 from .detect_cmd import add_polarity
-import dataclasses
 from pathlib import Path
 from ..data.pairs import csv_stated_units, load_pairs
 from ..calibration.record import Calibration

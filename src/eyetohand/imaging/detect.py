@@ -110,6 +110,7 @@ import io as _io
 import math
 import re
 import warnings
+import zlib
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -121,7 +122,6 @@ from scipy.optimize import least_squares
 from scipy.special import erfc
 
 from ..core.errors import InputError
-import zlib
 from ..core.io import read_input_bytes
 
 OK = "ok"

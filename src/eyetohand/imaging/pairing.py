@@ -29,6 +29,7 @@ Pair ids are the image names.
 
 from __future__ import annotations
 
+import stat as _stat
 import csv
 import io
 import math
@@ -44,7 +45,6 @@ from .detect import IMAGE_EXTENSIONS, OK, UNREADABLE, Detection, detect_file, dr
 from ..core.errors import InputError
 from ..core.io import atomic_write_bytes, atomic_write_text, file_kind
 from ..data.pairs import PointPairs, parse_number, pairs_from_arrays, read_table
-import stat as _stat
 
 DETECTION_COLUMNS = ("image", "u", "v", "radius", "status")
 

@@ -25,6 +25,7 @@ at once for changes made through this object.
 
 from __future__ import annotations
 
+import datetime as _dt
 import json
 import os
 import re
@@ -47,9 +48,6 @@ from . import schema as S
 from .actions import ChangePreview
 from .schema import RegistryError, now, settings_summary
 from ..data.pairs import load_json
-import datetime as _dt
-import datetime as _dt
-import datetime as _dt
 
 #: a calibration id (matched whole)
 ID_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]{0,63}")

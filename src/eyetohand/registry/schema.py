@@ -15,6 +15,7 @@ Times are ISO 8601 UTC strings (the same text on SQLite and PostgreSQL).
 
 from __future__ import annotations
 
+import json
 import datetime as dt
 from typing import Callable
 
@@ -22,9 +23,6 @@ import sqlalchemy as sa
 
 from ..calibration.record import Calibration
 from ..core.errors import EyetohandError
-import json
-import json
-import json
 
 #: the schema this code reads and writes
 SCHEMA_VERSION = 3
