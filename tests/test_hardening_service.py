@@ -338,6 +338,46 @@ def test_a_huge_header_is_431_and_the_server_keeps_serving(live):
     assert live.get("/api/health")[0] == 200
 
 
+def test_a_head_over_the_limit_is_431_even_when_it_arrives_whole(live):
+    # 9 KB of headers in one write and one read: the head is complete when the limit is checked
+    head = b"GET /api/health HTTP/1.1\r\nHost: 127.0.0.1\r\n" + b"".join(
+        b"X-Pad-%d: %s\r\n" % (i, b"b" * 80) for i in range(100)) + b"\r\n"
+    assert 8192 < len(head) < 65536
+    status, detail = status_and_detail(live.raw(head))
+    assert status == 431 and "request head is over the limit of 8192 bytes" in detail
+
+
+def test_keep_alive_pipelining_and_a_refusal_after_an_answer(live):
+    ok = b"GET /api/health HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n"
+    s = socket.create_connection(("127.0.0.1", live.port), timeout=5)
+    try:
+        s.sendall(ok + ok)                                   # two requests in one write: two answers
+        got = b""
+        while got.count(b"HTTP/1.1 200 ") < 2:
+            got += s.recv(65536)
+        # the same connection, a request whose head is too large: refused in JSON, then closed
+        s.sendall(b"GET /api/health HTTP/1.1\r\nHost: 127.0.0.1\r\nX-Big: " + b"a" * 20000 + b"\r\n\r\n")
+        status, detail = status_and_detail(_read_all(s))
+        assert status == 431 and "over the limit of 8192 bytes" in detail
+    finally:
+        s.close()
+
+
+def test_an_answered_request_whose_body_never_comes_is_closed_without_a_second_answer():
+    # an application that answers before reading the body (no "connection: close"): when the
+    # rest of the body does not come in time, the connection is closed and nothing is added
+    async def app(scope, receive, send):
+        if scope["type"] == "http":
+            await send({"type": "http.response.start", "status": 200, "headers": [(b"content-length", b"2")]})
+            await send({"type": "http.response.body", "body": b"ok"})
+    srv = Live(app, timeout_request=0.3)
+    try:
+        out = srv.raw(b"POST / HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Length: 100\r\n\r\nabc")
+        assert out.startswith(b"HTTP/1.1 200 ") and out.endswith(b"\r\n\r\nok") and out.count(b"HTTP/1.1") == 1
+    finally:
+        srv.stop()
+
+
 def test_idle_and_partial_requests_are_closed(live):
     s = socket.create_connection(("127.0.0.1", live.port), timeout=5)     # never sends a byte
     s2 = socket.create_connection(("127.0.0.1", live.port), timeout=5)
@@ -378,14 +418,15 @@ def test_serve_passes_its_limits_to_uvicorn(tmp_path, monkeypatch):
     import uvicorn
     seen = {}
 
-    def fake_run(self):
+    async def fake_serve(self, sockets=None):
         seen["config"] = self.config
-    monkeypatch.setattr(uvicorn.Server, "run", fake_run)
+    monkeypatch.setattr(uvicorn.Server, "serve", fake_serve)
     assert cli_main(["serve", "--port", "8123", "--data-dir", str(tmp_path), "--max-head", "4096",
                      "--timeout-request", "3", "--timeout-keep-alive", "2", "--max-connections", "50"]) in (0, 1)
     cfg = seen["config"]
-    assert cfg.limit_concurrency == 50 and cfg.timeout_keep_alive == 2 and cfg.h11_max_incomplete_event_size == 4096
-    assert cfg.http.max_head == 4096 and cfg.http.timeout_request == 3.0
+    assert cfg.limit_concurrency == 50 and cfg.timeout_keep_alive == 2 and cfg.port == 8123
+    limits = cfg.http.limits
+    assert (limits.max_head, limits.timeout_request, limits.max_connections) == (4096, 3.0, 50)
     assert cli_main(["serve", "--data-dir", str(tmp_path), "--max-head", "10"]) == 2
     assert cli_main(["serve", "--data-dir", str(tmp_path), "--max-pending", "1", "--jobs", "2"]) == 2
 
@@ -566,3 +607,70 @@ def test_huge_and_subnormal_coordinates_are_422_not_500(client, data_dir, record
     assert r.status_code == 422
     assert r.json()["detail"] == "x.csv line 2: column 'u' is 1e+200; coordinates larger than 1e+09 px in magnitude are not read"
     nothing_stored(client, data_dir)
+
+
+# --------------------------------------------------------------------------- 13b: the uvicorn versions allowed
+
+#: the tests above that need a real uvicorn (its sockets, its parser, ``eyetohand serve``)
+LIMIT_TESTS = ("tests/test_hardening_service.py", "tests/test_robotlink.py", "tests/test_service.py", "-k",
+               "huge_header or arrives_whole or pipelining or never_comes or idle_and_partial or connection_limit "
+               "or absolute_form or disconnects or serve_passes or serve_robot_port or serve_with_a_token "
+               "or chunked_body_on_a_real_socket")
+#: what pip says when it cannot read the package index (then the test is skipped)
+OFFLINE = ("from versions: none", "NewConnectionError", "Network is unreachable", "Temporary failure in name "
+           "resolution", "Max retries exceeded", "Could not fetch URL", "ProxyError", "Name or service not known")
+
+
+def _uvicorn_floor() -> str:
+    import tomllib
+    deps = tomllib.loads((Path(__file__).resolve().parents[1] / "pyproject.toml").read_text())["project"]["dependencies"]
+    spec = next(d for d in deps if d.replace(" ", "").startswith("uvicorn>="))
+    return spec.replace(" ", "").split(">=")[1].split(",")[0]
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(os.environ.get("EYETOHAND_UVICORN_VENV") == "1", reason="already inside a throwaway venv")
+@pytest.mark.parametrize("which", ["oldest", "newest"])
+def test_the_limits_hold_on_the_oldest_and_the_newest_uvicorn(tmp_path, which):
+    """The limit tests in a throwaway venv with the oldest uvicorn pyproject.toml allows (its
+    floor, exactly) or the newest (the package index's latest; pyproject.toml sets no upper
+    bound), the rest of the environment this one's."""
+    import site
+
+    from packaging.version import Version
+    floor = _uvicorn_floor()
+    if which == "oldest":
+        version = floor
+    else:                                      # the newest the package index offers
+        index = subprocess.run([sys.executable, "-m", "pip", "index", "versions", "uvicorn", "--timeout", "20",
+                                "--retries", "1"], capture_output=True, text=True, timeout=600)
+        said = index.stdout + index.stderr
+        if index.returncode != 0 or not index.stdout.startswith("uvicorn ("):
+            pytest.skip(f"the package index cannot be reached to find the newest uvicorn ({said.strip()[-200:]})")
+        version = index.stdout.split("(", 1)[1].split(")", 1)[0]
+    venv = tmp_path / "venv"
+    subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(venv)], check=True)
+    python = venv / "bin" / "python"
+    pip = subprocess.run([sys.executable, "-m", "pip", "--python", str(python), "install", "--quiet", "--timeout", "20",
+                          "--retries", "1", f"uvicorn=={version}"], capture_output=True, text=True, timeout=600)
+    if pip.returncode != 0:
+        said = pip.stdout + pip.stderr
+        if any(s in said for s in OFFLINE):
+            pytest.skip(f"the package index cannot be reached to install uvicorn {version} "
+                        f"({said.strip().splitlines()[-1]})")
+        raise AssertionError(f"pip could not install uvicorn {version}: {said}")
+    # this environment's packages (eyetohand, FastAPI, httptools, pytest, ...) after the venv's own uvicorn
+    purelib = subprocess.run([str(python), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
+                             capture_output=True, text=True, check=True).stdout.strip()
+    ours = [p for p in site.getsitepackages() if Path(p).is_dir()]
+    Path(purelib, "eyetohand_env.pth").write_text("".join(f"import site; site.addsitedir({p!r})\n" for p in ours))
+    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "EYETOHAND_UVICORN_VENV": "1"}
+    got = subprocess.run([str(python), "-c", "import uvicorn; print(uvicorn.__version__, uvicorn.__file__)"],
+                         capture_output=True, text=True, check=True, env=env).stdout.split()
+    assert got[1].startswith(purelib), got                 # the venv's uvicorn, not this environment's
+    assert Version(got[0]) == Version(version), got
+    run = subprocess.run([str(python), "-m", "pytest", "-q", "-p", "no:cacheprovider", *LIMIT_TESTS],
+                         cwd=Path(__file__).resolve().parents[1], capture_output=True, text=True, env=env, timeout=900)
+    summary = run.stdout.strip().splitlines()[-1] if run.stdout.strip() else run.stderr
+    assert run.returncode == 0, f"uvicorn {got[0]}: {run.stdout[-4000:]}{run.stderr[-2000:]}"
+    assert " passed" in summary and "skipped" not in summary and "deselected" in summary, summary

@@ -457,14 +457,14 @@ class RobotLink:
         return await loop.run_in_executor(self.executor, self.resolve, key)
 
 
-async def serve_with(server: Any, link: RobotLink, host: str, port: int,
-                     started: Optional[Callable[[], None]] = None) -> None:
-    """Run ``link`` on ``host:port`` beside the uvicorn ``server`` in this event loop until the
-    server stops (a signal, or its startup failing); ``started`` is called once the link listens."""
-    await link.start(host, port)
-    try:
-        if started is not None:
-            started()
-        await server.serve()
-    finally:
-        await link.close()
+def registry_link(registry: Any, **kw: Any) -> RobotLink:
+    """The link of ``eyetohand serve``: a key is a cell name (its active calibration) or a
+    calibration id of ``registry`` (:class:`eyetohand.registry.Registry`), looked up inline when
+    the registry has it in memory and fresh, else in the link's worker threads (a database
+    query).  ``kw``: :class:`RobotLink`'s options."""
+
+    def in_memory(key: str) -> bool:
+        cid = registry.fresh_active(key)
+        return registry.cached(key if cid is None else cid)
+
+    return RobotLink(registry.resolve, fast=in_memory, **kw)

@@ -1,34 +1,58 @@
 """Running the service on uvicorn with limits on what a connection may hold.
 
-uvicorn's own options cover the connection count (``limit_concurrency``:
+uvicorn's own settings cover the connection count (``limit_concurrency``:
 503 beyond it) and the idle time between two requests of a keep-alive
-connection (``timeout_keep_alive``), and, for its h11 parser only, the size
-of a request head (``h11_max_incomplete_event_size``).  Its default parser,
-httptools, has no head limit and no read timeout: a client can send a 50 MB
-header or keep a half-sent request open for ever.  :class:`LimitedHttpTools`
-adds both, and refuses an absolute-form request line
-(``GET http://evil.example/ HTTP/1.1``, whose target host a Host check of the
-header would not see):
+connection (``timeout_keep_alive``).  Its parsers have no read timeout, and
+httptools, the fast one, no head limit either: a client could send a 50 MB
+header or keep a half-sent request open for ever.  None of that is visible
+to an ASGI middleware, which is only called once a request head is complete,
+so :class:`LimitedHTTP` sits one level lower, between the socket and
+uvicorn's httptools protocol, and watches the bytes with its own httptools
+parser:
 
 * a request head (request line and headers) over ``max_head`` bytes gets 431;
 * a request (head and body) must arrive within ``timeout_request`` seconds of
   its first byte, and a new connection must send its first byte within the
   same time, else 408 (the connection is closed);
-* a request target that is not a path (``/...``, or ``*`` for OPTIONS) gets 400;
-* over uvicorn's ``limit_concurrency`` (connections or requests in progress),
-  503 as uvicorn would answer, but in JSON and closing the connection, which
-  frees its place.
+* a request target that is not a path (``/...``, or ``*`` for OPTIONS) gets 400
+  (``GET http://evil.example/ HTTP/1.1``, whose target host a Host check of
+  the header would not see), and so does a request httptools cannot parse;
+* at ``max_connections`` open connections, 503 in JSON, closing the
+  connection, which frees its place (uvicorn's ``limit_concurrency`` is set to
+  the same number: it also counts requests still running for a client that
+  has gone, and answers those 503 in plain text).
 
-Answers are JSON (``{"detail": ...}``) and close the connection.
+Answers are JSON (``{"detail": ...}``) and close the connection.  A request
+whose answer has begun is not answered again: the connection is only closed.
+
+What it relies on: uvicorn's ``Config(http=...)``, which takes an
+:class:`asyncio.Protocol` class, here one that holds the protocol uvicorn's
+``--http httptools`` names (created with the arguments uvicorn passes, which
+it does not read) and talks to it only through the :class:`asyncio.Protocol`
+and :class:`asyncio.Transport` interfaces; httptools' parser; asyncio's
+timers.  No private name or method of uvicorn is used, and
+``tests/test_hardening_service.py`` runs the limit tests against the oldest
+and the newest uvicorn that ``pyproject.toml`` allows.
+
 :func:`server_config` builds the :class:`uvicorn.Config` that ``eyetohand
-serve`` (and the tests) run.
+serve`` (and the tests) run; :func:`event_loop_factory` the event loop it runs
+in (uvloop when installed, as uvicorn's ``loop="auto"``).
 """
 
 from __future__ import annotations
 
 import asyncio
 import json
-from typing import Any
+import os
+from dataclasses import dataclass, field
+from http import HTTPStatus
+from typing import Any, Callable, ClassVar, Optional
+
+import httptools
+import uvicorn
+from uvicorn.protocols.http.httptools_impl import HttpToolsProtocol
+
+from .robotlink import RobotLink
 
 #: defaults of ``eyetohand serve`` (docs/service.md, "Limits")
 MAX_HEAD = 64 * 1024
@@ -36,136 +60,232 @@ TIMEOUT_REQUEST = 15.0
 TIMEOUT_KEEP_ALIVE = 5
 MAX_CONNECTIONS = 200
 
-_REASONS = {400: b"Bad Request", 408: b"Request Timeout", 431: b"Request Header Fields Too Large",
-            503: b"Service Unavailable"}
+#: bytes of a request line besides its target: method, two spaces, "HTTP/1.1", CRLF (at most)
+_LINE_OVERHEAD = 24
 
-try:
-    import httptools
-    from uvicorn.protocols.http.httptools_impl import HttpToolsProtocol
-except ImportError:  # pragma: no cover - httptools is a dependency; h11 then carries the head limit
-    HttpToolsProtocol = None
+
+@dataclass(eq=False)
+class Limits:
+    """The limits of one server, and the connections it has open now (shared by them)."""
+
+    max_head: int = MAX_HEAD
+    timeout_request: float = TIMEOUT_REQUEST
+    max_connections: int = MAX_CONNECTIONS
+    open: set["LimitedHTTP"] = field(default_factory=set, repr=False)
 
 
 class _Refused(Exception):
-    """Raised inside a parser callback to stop parsing; the answer is in ``_refusal``."""
+    """Raised inside a parser callback to stop parsing; the answer is in ``LimitedHTTP.refusal``."""
 
 
-if HttpToolsProtocol is not None:
-    class LimitedHttpTools(HttpToolsProtocol):
-        """uvicorn's httptools protocol with a head-size limit, a request read timeout and
-        origin-form request targets only (class attributes set by :func:`protocol_class`)."""
+class _Transport:
+    """The transport uvicorn's protocol writes to: the connection's own, which notes that an answer
+    has begun, and drops what is written after a refusal."""
 
-        max_head = MAX_HEAD
-        timeout_request = TIMEOUT_REQUEST
+    __slots__ = ("_transport", "_guard")
 
-        def connection_made(self, transport: asyncio.Transport) -> None:  # type: ignore[override]
-            super().connection_made(transport)
-            self._head_open = True      # waiting for (the rest of) a request head
-            self._head_bytes = 0
-            self._refusal: tuple[int, str] | None = None
-            self._read_timer: asyncio.TimerHandle | None = None
-            self._arm()
+    def __init__(self, transport: asyncio.Transport, guard: "LimitedHTTP"):
+        self._transport = transport
+        self._guard = guard
 
-        def connection_lost(self, exc: Exception | None) -> None:
-            self._disarm()
-            super().connection_lost(exc)
+    def write(self, data: bytes) -> None:
+        guard = self._guard
+        if guard.refused:
+            return
+        if not guard.answered and not data.startswith(b"HTTP/1.1 100 "):   # "100 Continue" is no answer
+            guard.answered = True
+        self._transport.write(data)
 
-        # ----------------------------------------------------------------- timer
-        def _arm(self) -> None:
-            if self._read_timer is None:
-                self._read_timer = self.loop.call_later(self.timeout_request, self._read_timeout)
+    def writelines(self, lines: Any) -> None:
+        self.write(b"".join(lines))
 
-        def _disarm(self) -> None:
-            if getattr(self, "_read_timer", None) is not None:
-                self._read_timer.cancel()
-                self._read_timer = None
+    def is_closing(self) -> bool:
+        return self._guard.refused or self._transport.is_closing()
 
-        def _read_timeout(self) -> None:
-            self._read_timer = None
-            self._refuse(408, f"the request did not arrive within {self.timeout_request:g} s")
+    def set_protocol(self, protocol: asyncio.BaseProtocol) -> None:   # an upgrade: the guard steps out
+        self._guard.limits.open.discard(self._guard)
+        self._transport.set_protocol(protocol)
 
-        # ----------------------------------------------------------------- parsing
-        def data_received(self, data: bytes) -> None:
-            self._unset_keepalive_if_required()
-            if self._head_open:
-                self._head_bytes += len(data)
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._transport, name)
+
+
+class LimitedHTTP(asyncio.Protocol):
+    """One connection: uvicorn's httptools protocol behind a parser of the same kind that applies
+    :class:`Limits` (class attributes, set by :func:`protocol_class`)."""
+
+    limits: ClassVar[Limits] = Limits()
+    inner_class: ClassVar[type[asyncio.Protocol]] = HttpToolsProtocol
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        self.inner = self.inner_class(*args, **kwargs)    # uvicorn's arguments, passed on unread
+        self.parser = httptools.HttpRequestParser(self)
+        self.transport: Optional[asyncio.Transport] = None
+        self.timer: Optional[asyncio.TimerHandle] = None
+        self.head_open = False      # inside a request head
+        self.head_bytes = 0         # bytes received since the head began (whole reads)
+        self.head_len = 0           # the head's size as parsed: target, names and values
+        self.url = b""
+        self.answered = False       # uvicorn has written (part of) an answer since this request began
+        self.refused = False
+        self.refusal: Optional[tuple[int, str]] = None
+        self.upgraded = False
+
+    # ----------------------------------------------------------------- asyncio.Protocol
+    def connection_made(self, transport: asyncio.BaseTransport) -> None:
+        self.transport = transport                         # type: ignore[assignment]
+        self.limits.open.add(self)
+        self._arm()                                        # the first byte must come in time too
+        self.inner.connection_made(_Transport(transport, self))   # type: ignore[arg-type]
+
+    def connection_lost(self, exc: Optional[Exception]) -> None:
+        self._disarm()
+        self.limits.open.discard(self)
+        self.inner.connection_lost(exc)
+
+    def eof_received(self) -> Optional[bool]:
+        return self.inner.eof_received()
+
+    def pause_writing(self) -> None:
+        self.inner.pause_writing()
+
+    def resume_writing(self) -> None:
+        self.inner.resume_writing()
+
+    def data_received(self, data: bytes) -> None:
+        if self.refused:
+            return
+        if not self.upgraded:
             try:
                 self.parser.feed_data(data)
             except httptools.HttpParserUpgrade:
-                if self._should_upgrade():
-                    self.handle_websocket_upgrade()
-                else:
-                    self._unsupported_upgrade_warning()
-                return
+                # uvicorn (ws="none") answers it as a plain request; the connection is of no
+                # further use, so it must close within the request time
+                self.upgraded = True
+                self._arm()
             except httptools.HttpParserError:
-                if self._refusal is not None:
-                    self._refuse(*self._refusal)
-                else:
-                    self._refuse(400, "invalid HTTP request")
+                self._refuse(*(self.refusal or (400, "invalid HTTP request")))
                 return
-            if self._head_open and self._head_bytes > self.max_head:
-                self._refuse(431, f"the request head is over the limit of {self.max_head} bytes")
+            if self.head_open:
+                self.head_bytes += len(data)
+                if self.head_bytes > self.limits.max_head:
+                    self._refuse(431, f"the request head is over the limit of {self.limits.max_head} bytes")
+                    return
+        self.inner.data_received(data)
 
-        def on_message_begin(self) -> None:
-            super().on_message_begin()
-            self._arm()
+    # ----------------------------------------------------------------- httptools callbacks
+    def on_message_begin(self) -> None:
+        self._arm()
+        self.head_open, self.head_bytes, self.head_len, self.url = True, 0, 0, b""
+        self.answered = False
 
-        def on_headers_complete(self) -> None:
-            url = self.url
-            if not (url.startswith(b"/") or url == b"*"):
-                self._refusal = (400, "the request target must be a path (/...); absolute-form and "
-                                      "authority-form targets are refused")
-                raise _Refused()
-            limit = self.limit_concurrency
-            if limit is not None and (len(self.connections) >= limit or len(self.tasks) >= limit):
-                self._refusal = (503, f"the server is at its limit of {limit} connections or requests in "
-                                      "progress; try again")
-                raise _Refused()
-            self._head_open = False
-            self._head_bytes = 0
-            super().on_headers_complete()
+    def on_url(self, url: bytes) -> None:
+        self.url += url
 
-        def on_message_complete(self) -> None:
-            self._disarm()
-            self._head_open = True
-            super().on_message_complete()
+    def on_header(self, name: bytes, value: bytes) -> None:
+        self.head_len += len(name) + len(value) + 4        # ": " and CRLF
 
-        def _refuse(self, status: int, message: str) -> None:
-            """Answer ``status`` (JSON) unless a response is under way, and close the connection."""
-            self._disarm()
-            if self.transport.is_closing():
-                return
-            if self.cycle is None or self.cycle.response_complete or not self.cycle.response_started:
-                body = json.dumps({"detail": message}).encode()
-                self.transport.write(b"HTTP/1.1 %d %s\r\ncontent-type: application/json\r\n"
-                                     b"content-length: %d\r\nconnection: close\r\n\r\n%s"
-                                     % (status, _REASONS[status], len(body), body))
-                if self.cycle is not None and not self.cycle.response_complete:
-                    self.cycle.response_complete = True   # the application's answer, if any, is dropped
-                    self.cycle.disconnected = True
-                    self.cycle.message_event.set()
-            self.transport.close()
-else:  # pragma: no cover
-    LimitedHttpTools = None
+    def on_headers_complete(self) -> None:
+        self.head_open = False
+        limits = self.limits
+        if len(self.url) + self.head_len + _LINE_OVERHEAD > limits.max_head:
+            self.refusal = (431, f"the request head is over the limit of {limits.max_head} bytes")
+        elif not (self.url.startswith(b"/") or self.url == b"*"):
+            self.refusal = (400, "the request target must be a path (/...); absolute-form and "
+                                 "authority-form targets are refused")
+        elif len(limits.open) >= limits.max_connections:
+            self.refusal = (503, f"the server is at its limit of {limits.max_connections} connections or "
+                                 "requests in progress; try again")
+        if self.refusal is not None:
+            raise _Refused()
+
+    def on_message_complete(self) -> None:
+        self._disarm()
+
+    # ----------------------------------------------------------------- the request timer
+    def _arm(self) -> None:
+        if self.timer is None:
+            self.timer = asyncio.get_running_loop().call_later(self.limits.timeout_request, self._timed_out)
+
+    def _disarm(self) -> None:
+        if self.timer is not None:
+            self.timer.cancel()
+            self.timer = None
+
+    def _timed_out(self) -> None:
+        self.timer = None
+        self._refuse(408, f"the request did not arrive within {self.limits.timeout_request:g} s")
+
+    def _refuse(self, status: int, message: str) -> None:
+        """Answer ``status`` in JSON unless an answer to this request has begun, and close."""
+        self._disarm()
+        transport = self.transport
+        if self.refused or transport is None or transport.is_closing():
+            return
+        self.refused = True                                # uvicorn's later writes are dropped
+        if not self.answered:
+            body = json.dumps({"detail": message}).encode()
+            transport.write(b"HTTP/1.1 %d %s\r\ncontent-type: application/json\r\ncontent-length: %d\r\n"
+                            b"connection: close\r\n\r\n%s"
+                            % (status, HTTPStatus(status).phrase.encode(), len(body), body))
+        transport.close()                                  # uvicorn's protocol hears of it in connection_lost
 
 
-def protocol_class(max_head: int = MAX_HEAD, timeout_request: float = TIMEOUT_REQUEST) -> Any:
-    """A :class:`LimitedHttpTools` subclass with these limits (None without httptools)."""
-    if LimitedHttpTools is None:  # pragma: no cover
-        return None
-    return type("LimitedHttpTools", (LimitedHttpTools,),
-                {"max_head": int(max_head), "timeout_request": float(timeout_request)})
+def protocol_class(max_head: int = MAX_HEAD, timeout_request: float = TIMEOUT_REQUEST,
+                   max_connections: int = MAX_CONNECTIONS) -> type[LimitedHTTP]:
+    """A :class:`LimitedHTTP` class with these limits (one per server: it counts its connections)."""
+    limits = Limits(int(max_head), float(timeout_request), int(max_connections))
+    return type("LimitedHTTP", (LimitedHTTP,), {"limits": limits})
 
 
 def server_config(app: Any, host: str = "127.0.0.1", port: int = 8000, *, max_head: int = MAX_HEAD,
                   timeout_request: float = TIMEOUT_REQUEST, timeout_keep_alive: int = TIMEOUT_KEEP_ALIVE,
-                  max_connections: int = MAX_CONNECTIONS, **kw: Any):
-    """The :class:`uvicorn.Config` of ``eyetohand serve``: the limits above plus uvicorn's
-    ``limit_concurrency`` (connections and requests in progress; 503 beyond),
-    ``timeout_keep_alive`` and, should uvicorn fall back to h11, ``h11_max_incomplete_event_size``."""
-    import uvicorn
-    proto = protocol_class(max_head, timeout_request)
+                  max_connections: int = MAX_CONNECTIONS, **kw: Any) -> uvicorn.Config:
+    """The :class:`uvicorn.Config` of ``eyetohand serve``: the limits above, uvicorn's
+    ``limit_concurrency`` (503 beyond) and ``timeout_keep_alive``, and no WebSocket upgrade (the
+    service has no WebSocket route).  ``.http.limits`` are the limits."""
     kw.setdefault("log_level", "warning")
-    return uvicorn.Config(app, host=host, port=port, http=proto if proto is not None else "h11",
-                          limit_concurrency=max_connections, timeout_keep_alive=timeout_keep_alive,
-                          h11_max_incomplete_event_size=max_head, **kw)
+    return uvicorn.Config(app, host=host, port=port, http=protocol_class(max_head, timeout_request, max_connections),
+                          ws="none", limit_concurrency=max_connections, timeout_keep_alive=timeout_keep_alive, **kw)
+
+
+class LinkPortError(OSError):
+    """The robot link's port cannot be listened on (the message says why); nothing was started."""
+
+
+def serve(config: uvicorn.Config, link: Optional[RobotLink] = None, link_port: int = 0,
+          started: Optional[Callable[[], None]] = None) -> bool:
+    """Run uvicorn with ``config`` until it stops (a signal, or its startup failing), and ``link``
+    on ``link_port`` of the same host beside it, in the same event loop (one process, one
+    registry); ``started`` is called once the link listens, before uvicorn binds.  True when
+    uvicorn started (else it has logged why).  :class:`LinkPortError` when the link's port
+    cannot be bound."""
+    server = uvicorn.Server(config)
+
+    async def main() -> None:
+        if link is not None:
+            try:
+                await link.start(config.host, link_port)
+            except OSError as exc:
+                raise LinkPortError(os.strerror(exc.errno) if exc.errno else str(exc)) from None
+        try:
+            if started is not None:
+                started()
+            await server.serve()
+        finally:
+            if link is not None:
+                await link.close()
+
+    with asyncio.Runner(loop_factory=event_loop_factory()) as runner:
+        runner.run(main())
+    return server.started
+
+
+def event_loop_factory() -> Optional[Callable[[], asyncio.AbstractEventLoop]]:
+    """The event loop the service runs in: uvloop's when it is installed (what uvicorn's
+    ``loop="auto"`` picks), else asyncio's default (None)."""
+    try:
+        import uvloop
+    except ImportError:     # pragma: no cover - a dependency except on Windows
+        return None
+    return uvloop.new_event_loop
