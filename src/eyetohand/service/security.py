@@ -54,6 +54,9 @@ TOKEN_HEADER = "x-eyetohand-token"
 
 MIN_TOKEN = 16
 _PORT_OK = frozenset("0123456789")
+#: the headers the checks read, each of which a request may carry once (name as shown)
+_ONCE = {b"host": "Host", b"content-length": "Content-Length", b"authorization": "Authorization",
+         b"x-eyetohand-token": "X-Eyetohand-Token", b"origin": "Origin", b"sec-fetch-site": "Sec-Fetch-Site"}
 
 
 def split_host(host: str) -> str:
@@ -132,81 +135,75 @@ class Guard:
         if scope["type"] != "http":
             await self.app(scope, receive, send)
             return
-        headers = scope["headers"]
-        host = length = auth = xtoken = origin = fetch_site = None
-        cookie = b""
-        dup = None
-        for k, v in headers:
-            if k == b"host":
-                dup = dup or (host is not None and "Host")
-                host = v
-            elif k == b"content-length":
-                dup = dup or (length is not None and "Content-Length")
-                length = v
-            elif k == b"authorization":
-                dup = dup or (auth is not None and "Authorization")
-                auth = v
-            elif k == b"x-eyetohand-token":
-                dup = dup or (xtoken is not None and "X-Eyetohand-Token")
-                xtoken = v
-            elif k == b"cookie":
-                cookie = v
-            elif k == b"origin":
-                dup = dup or (origin is not None and "Origin")
-                origin = v
-            elif k == b"sec-fetch-site":
-                dup = dup or (fetch_site is not None and "Sec-Fetch-Site")
-                fetch_site = v
+        found, cookie, dup = _read_headers(scope["headers"])
         if dup:       # the checks below must see the one value the application sees
             await _reply(send, 400, f"the request has more than one {dup} header")
             return
-        host = host or b""
-        auth = auth or b""
-        xtoken = xtoken or b""
-        name = split_host(host.decode("latin-1"))
-        if not (is_loopback_name(name) or name in self.allowed or (self.any_host and name)):
-            await _reply(send, 400, f"Host header {host.decode('latin-1')!r} is not allowed: this server "
-                         "answers to loopback names (localhost, 127.0.0.1, [::1]) and the address it is bound to "
-                         "(DNS-rebinding protection)")
-            return
-        if origin is not None and not self._same_site(origin.decode("latin-1"), name):
-            await _reply(send, 403, f"cross-origin request from {origin.decode('latin-1')!r} refused: the API "
-                         "serves its own page only")
-            return
-        if fetch_site is not None and fetch_site.strip().lower() == b"cross-site" \
-                and not (scope["path"] == "/" and scope["method"] == "GET"):   # a link to the page is fine
-            await _reply(send, 403, "cross-site request refused (Sec-Fetch-Site: cross-site): the API serves "
-                         "its own page only")
+        refusal = self._refusal(scope, found)
+        if refusal is not None:
+            await _reply(send, *refusal)
             return
         if self.token is not None:
-            ok, set_cookie = self._authorised(scope, auth, xtoken, cookie)
+            ok, set_cookie = self._authorised(scope, found.get(b"authorization", b""),
+                                              found.get(b"x-eyetohand-token", b""), cookie)
             if not ok:
                 await _reply(send, 401, "missing or wrong token: send 'Authorization: Bearer TOKEN' or "
                              "'X-Eyetohand-Token: TOKEN' (browsers: open /?token=TOKEN once)",
                              extra=[(b"www-authenticate", b"Bearer")])
                 return
             if set_cookie:
-                # the browser's first visit: keep the token in a cookie and drop it from the URL
-                await send({"type": "http.response.start", "status": 303, "headers": [
-                    (b"location", b"/"), (b"content-length", b"0"), (b"cache-control", b"no-store"),
-                    (b"referrer-policy", b"no-referrer"),
-                    (b"set-cookie", f"{TOKEN_COOKIE}={self.token.decode()}; HttpOnly; SameSite=Strict; "
-                                    f"Path=/".encode())]})
-                await send({"type": "http.response.body", "body": b""})
+                await self._keep_token(send)
                 return
+        length = found.get(b"content-length")
         if length is not None:
-            try:
-                n = int(length)
-            except ValueError:
-                await _reply(send, 400, "Content-Length is not a number")
-                return
-            if n > self.max_body:
-                await _reply(send, 413, f"request body of {n} bytes is over the limit of {self.max_body} bytes")
+            refusal = self._length_refusal(length)
+            if refusal is not None:
+                await _reply(send, *refusal)
                 return
         if scope["method"] in ("GET", "HEAD", "DELETE", "OPTIONS") and length is None:
             await self.app(scope, receive, send)
             return
-        # buffer the body (bounded), so a streamed body over the limit is refused before the app sees it
+        await self._with_body(scope, receive, send)
+
+    def _refusal(self, scope: Scope, found: dict[bytes, bytes]) -> tuple[int, str] | None:
+        """(status, message) for a request of another Host, Origin or site; None for one that passes."""
+        host = found.get(b"host", b"")
+        name = split_host(host.decode("latin-1"))
+        if not (is_loopback_name(name) or name in self.allowed or (self.any_host and name)):
+            return 400, (f"Host header {host.decode('latin-1')!r} is not allowed: this server answers to loopback "
+                         "names (localhost, 127.0.0.1, [::1]) and the address it is bound to (DNS-rebinding "
+                         "protection)")
+        origin = found.get(b"origin")
+        if origin is not None and not self._same_site(origin.decode("latin-1"), name):
+            return 403, (f"cross-origin request from {origin.decode('latin-1')!r} refused: the API serves its own "
+                         "page only")
+        fetch_site = found.get(b"sec-fetch-site")
+        if fetch_site is not None and fetch_site.strip().lower() == b"cross-site" \
+                and not (scope["path"] == "/" and scope["method"] == "GET"):   # a link to the page is fine
+            return 403, "cross-site request refused (Sec-Fetch-Site: cross-site): the API serves its own page only"
+        return None
+
+    def _length_refusal(self, length: bytes) -> tuple[int, str] | None:
+        try:
+            n = int(length)
+        except ValueError:
+            return 400, "Content-Length is not a number"
+        if n > self.max_body:
+            return 413, f"request body of {n} bytes is over the limit of {self.max_body} bytes"
+        return None
+
+    async def _keep_token(self, send: Send) -> None:
+        """The browser's first visit (``/?token=``): keep the token in a cookie and drop it from the URL."""
+        assert self.token is not None
+        await send({"type": "http.response.start", "status": 303, "headers": [
+            (b"location", b"/"), (b"content-length", b"0"), (b"cache-control", b"no-store"),
+            (b"referrer-policy", b"no-referrer"),
+            (b"set-cookie", f"{TOKEN_COOKIE}={self.token.decode()}; HttpOnly; SameSite=Strict; Path=/".encode())]})
+        await send({"type": "http.response.body", "body": b""})
+
+    async def _with_body(self, scope: Scope, receive: Receive, send: Send) -> None:
+        """Buffer the body (bounded), so that a streamed body over the limit is refused before the
+        application sees it, then replay it to the application."""
         chunks = []
         total = 0
         while True:
@@ -265,6 +262,22 @@ class Guard:
                 if hmac.compare_digest(t.encode("latin-1"), self.token):
                     return True, True
         return False, False
+
+
+def _read_headers(headers: Iterable[tuple[bytes, bytes]]) -> tuple[dict[bytes, bytes], bytes, str | None]:
+    """The headers of :data:`_ONCE` the request carries, its (last) cookie header, and the name of
+    one of them it carries more than once (None: none)."""
+    found: dict[bytes, bytes] = {}
+    cookie = b""
+    dup = None
+    for k, v in headers:
+        if k in _ONCE:
+            if dup is None and k in found:
+                dup = _ONCE[k]
+            found[k] = v
+        elif k == b"cookie":
+            cookie = v
+    return found, cookie, dup
 
 
 async def _reply(send: Send, status: int, message: str, extra: list[tuple[bytes, bytes]] = ()) -> None:
