@@ -167,7 +167,7 @@ def test_a_client_that_disconnects_cancels_its_fit(tmp_path, records):
         s = socket.create_connection(("127.0.0.1", srv.port), timeout=5)
         s.sendall(b"POST /api/calibrations HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: application/json\r\n"
                   b"Content-Length: %d\r\n\r\n%s" % (len(payload), payload))
-        jobs = app.state.jobs
+        jobs = app.state.service.jobs
         t0 = time.monotonic()
         while not (jobs.list() and jobs.list()[0].generation > 2):
             assert time.monotonic() - t0 < 20, "the fit did not start"
@@ -286,11 +286,11 @@ def test_compare_refuses_cross_site_requests(client, fake_reproduce):
 
 
 def test_compare_cache_is_bounded_and_runs_under_the_job_limit(data_dir, records, fake_reproduce):
-    from eyetohand.service.app import COMPARE_CACHE
+    from eyetohand.service.state import COMPARE_CACHE
     with TestClient(create_app(data_dir, max_jobs=1, max_pending=1), base_url=BASE) as c:
         for seed in range(COMPARE_CACHE + 5):
             assert c.get(f"/api/paper/compare?seed={seed}").status_code == 200
-        assert len(c.app.state.compare_cache) == COMPARE_CACHE
+        assert len(c.app.state.service.compare_cache) == COMPARE_CACHE
         assert c.get("/api/paper/compare?seed=-1").status_code == 422
         r = c.get("/api/paper/compare?preset=bogus")
         assert r.status_code == 422 and "preset" in r.json()["detail"]

@@ -1,0 +1,66 @@
+"""What the service offers: its health, the library's registries (models, optimizers), the
+page's features and the bundled data set."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from fastapi import APIRouter
+
+from ...data.datasets import paper
+from ...exchange.export import FORMATS
+from ...fitting.outliers import OUTLIER_MODES
+from ...models import CORRECTED_KINDS, MODELS, get_model
+from ...optimize import OPTIMIZERS
+from ...version import __version__
+from ..schemas import PairsOut
+from ..state import State
+from ..views import library_defaults
+
+router = APIRouter()
+
+
+@router.get("/api/health", tags=["service"])
+def health(state: State) -> dict[str, Any]:
+    """Liveness: version and number of stored calibrations."""
+    return {"status": "ok", "version": __version__, "calibrations": len(state.registry)}
+
+
+@router.get("/api/models", tags=["registries"])
+async def models() -> list[dict[str, Any]]:
+    """The model registry (for the model menu): kind, summary, whether it maps at several heights;
+    then the residual-corrected kinds ``<base>+rbf`` (``corrected``: true) of the single-height ones."""
+    out = [{"kind": k, "summary": cls.summary, "multi_height": bool(cls.multi_height),
+            "min_pairs": int(cls.min_pairs()), "corrected": False,
+            "export_formats": list(cls.export_formats)} for k, cls in MODELS.items()]
+    for k in CORRECTED_KINDS:
+        cls = get_model(k)
+        out.append({"kind": k, "summary": cls.summary, "multi_height": False,
+                    "min_pairs": int(cls.min_pairs()), "corrected": True,
+                    "export_formats": list(cls.export_formats)})
+    out.append({"kind": "auto", "summary": "choose the model by cross-validation",
+                "multi_height": False, "min_pairs": 0, "corrected": False, "export_formats": []})
+    return out
+
+
+@router.get("/api/optimizers", tags=["registries"])
+async def optimizers() -> list[dict[str, Any]]:
+    """The optimizer registry (for the optimizer menu): name, summary and presets where defined."""
+    return [{"name": name, "summary": spec.summary, "presets": sorted(spec.presets) if len(spec.presets) > 1 else []}
+            for name, spec in OPTIMIZERS.items()]
+
+
+@router.get("/api/features", tags=["registries"])
+async def features() -> dict[str, Any]:
+    """What the page offers: the library's defaults, the outlier modes, automatic model choice,
+    detection and the paper comparison."""
+    return {"defaults": library_defaults(), "auto": True, "outliers": list(OUTLIER_MODES),
+            "detect": True, "paper_compare": True,
+            "export_formats": [{"name": k, "summary": summary} for k, (summary, _) in FORMATS.items()]}
+
+
+@router.get("/api/datasets/paper", tags=["pairs"], response_model=PairsOut)
+def paper_dataset() -> dict[str, Any]:
+    """The paper's Table 1 (16 calibration pairs), bundled with the package."""
+    d = paper()
+    return {"source": "paper Table 1", "units": d.calibration.units, "pairs": d.calibration.to_records()}
