@@ -525,7 +525,13 @@ def run_scene(spec: Spec, seed: int, tmp: Path) -> dict:
     cal.save(path)
     cal2 = eh.Calibration.load(path)
     z = sc.check_xyz[:, 2] if cal.model.multi_height else None
-    xyz = cal2.map(sc.check_uv, z, rz=sc.check_rz) if sc.offset is not None else cal2.map(sc.check_uv, z)
+    try:
+        xyz = cal2.map(sc.check_uv, z, rz=sc.check_rz) if sc.offset is not None else cal2.map(sc.check_uv, z)
+    except eh.MappingError as exc:
+        # the calibration refuses a check pixel (outside its model's domain): a failed scene, said
+        row["model"] = cal.model.kind
+        row["error"] = f"refused a check point: {exc}"
+        return row
     same = np.abs(xyz - (cal.map(sc.check_uv, z, rz=sc.check_rz) if sc.offset is not None
                          else cal.map(sc.check_uv, z))).max()
     row["reload_diff"] = float(same)
@@ -557,7 +563,10 @@ def run_scene(spec: Spec, seed: int, tmp: Path) -> dict:
             except eh.EyetohandError:
                 continue
             zc = sc.check_xyz[:, 2] if cc.model.multi_height else None
-            m = cc.map(sc.check_uv, zc, rz=sc.check_rz) if sc.offset is not None else cc.map(sc.check_uv, zc)
+            try:
+                m = cc.map(sc.check_uv, zc, rz=sc.check_rz) if sc.offset is not None else cc.map(sc.check_uv, zc)
+            except eh.MappingError:
+                continue                    # that model refuses a check pixel (its lens folds there)
             cands[name] = check_error(sc, m[:, :2], None) if sc.offset is None else _command_error(sc, m)
         row["candidates"] = cands
         if cands:

@@ -233,7 +233,11 @@ def run_contender(c: Contender, pairs: eh.PointPairs, chk_uv: np.ndarray, chk_xy
         cal = eh.calibrate(pairs, model=c.model, outliers=c.outliers, seed=0)
     except eh.EyetohandError as exc:
         return {"rms": None, "refused": str(exc)[:100], "cpu_s": time.process_time() - t}
-    pred = cal.map(chk_uv)
+    try:
+        pred = cal.map(chk_uv)
+    except eh.MappingError as exc:              # a check pixel outside the model's domain
+        return {"rms": None, "refused": f"map: {str(exc)[:100]}", "cpu_s": time.process_time() - t,
+                "model": cal.model.kind}
     out = {"rms": rms(pred, chk_xy), "cpu_s": time.process_time() - t, "model": cal.model.kind}
     if c.model != "auto":
         return out
