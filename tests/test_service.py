@@ -95,7 +95,7 @@ def test_health_models_optimizers_features(client):
     from eyetohand.optimize import OPTIMIZERS
     assert all(o["summary"] == OPTIMIZERS[o["name"]].summary for o in opts)
     f = client.get("/api/features").json()
-    assert set(f) == {"defaults", "auto", "outliers", "detect", "paper_compare", "export_formats"}
+    assert set(f) == {"defaults", "auto", "outliers", "detect", "paper_compare", "export_formats", "length_format"}
     assert "none" in f["outliers"]
     from eyetohand.exchange.export import FORMATS
     assert [e["name"] for e in f["export_formats"]] == list(FORMATS)

@@ -17,6 +17,9 @@ from .units import UNIT_TO_MM
 SIGNIFICANT = 3
 #: resolution of a printed length when its size does not ask for more, in mm
 RESOLUTION_MM = 1e-4
+#: decimals beyond the unit's own (:func:`length_decimals` of no values) past which
+#: :func:`format_lengths` writes exponent form
+EXPONENT_AFTER = 3
 
 
 def decimals_for(resolution_mm: float, units: str) -> int:
@@ -51,7 +54,7 @@ def format_lengths(values: Iterable[float], units: str) -> list[str]:
     values = [float(v) for v in values]
     d = length_decimals(values, units)
     base = length_decimals([], units)
-    if d > base + 3:            # far below the resolution: a noise-free fit, say
+    if d > base + EXPONENT_AFTER:       # far below the resolution: a noise-free fit, say
         return [f"{v:.{SIGNIFICANT}g}" for v in values]
     return [f"{v:.{d}f}" for v in values]
 

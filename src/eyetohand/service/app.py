@@ -20,6 +20,7 @@ import importlib
 import inspect
 import json
 import math
+import mimetypes
 import os
 import re
 import tempfile
@@ -62,6 +63,7 @@ from ..registry import (
     default_data_dir,
 )
 from .jobs import Job, JobManager, TooManyJobs
+from .lengths import length_format
 from .security import MIN_TOKEN, Guard
 from ..data.datasets import paper
 from ..analysis.verify import verify
@@ -804,10 +806,12 @@ def create_app(data_dir: str | Path | None = None, *, token: str | None = None,
     @app.get("/api/features", tags=["registries"])
     async def features() -> dict[str, Any]:
         """What the page offers: the library's defaults, the outlier modes, automatic model choice,
-        detection and the paper comparison."""
+        detection and the paper comparison; and how it prints lengths (`length_format`, the rule of
+        eyetohand.core.formatting: eyetohand.service.lengths)."""
         return {"defaults": library_defaults(), "auto": True, "outliers": list(OUTLIER_MODES),
                 "detect": True, "paper_compare": True,
-                "export_formats": [{"name": k, "summary": summary} for k, (summary, _) in FORMATS.items()]}
+                "export_formats": [{"name": k, "summary": summary} for k, (summary, _) in FORMATS.items()],
+                "length_format": length_format()}
 
     # ----------------------------------------------------------------- pairs
     @app.get("/api/datasets/paper", tags=["pairs"], response_model=PairsOut)
@@ -1250,6 +1254,9 @@ def create_app(data_dir: str | Path | None = None, *, token: str | None = None,
         # the API reference, drawn from /openapi.json by the package's own api.js (no CDN)
         return FileResponse(static / "api.html", headers=page_headers)
 
+    # the page's scripts are ES modules, which a browser runs only when served as JavaScript (the
+    # MIME type of .js can come from the system, e.g. text/plain from a Windows registry)
+    mimetypes.add_type("text/javascript", ".js")
     app.mount("/static", StaticFiles(directory=static), name="static")
     return app
 
