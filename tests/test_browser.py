@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 
 from eyetohand import Calibration
+from eyetohand.core.formatting import format_lengths
 from eyetohand.service import create_app
 
 pytestmark = pytest.mark.browser      # headless Chromium: not in make test-quick
@@ -434,7 +435,8 @@ def test_a_smoothers_headline_is_its_expected_error_on_new_points(server, page):
     pairs (training rms 5e-6 mm): the page's headline is its leave-one-out CV (0.0199 mm), its size
     its 32 effective parameters, the per-pair table and the arrows its leave-one-out residuals (the
     magnification follows from them: about 1000x, not the 774000x of the training residuals), and
-    the stored list and the cell's versions show the same figure, labelled."""
+    the stored list and the cell's versions show the same figure, labelled.  The training residuals,
+    far below the unit's resolution, are printed as the command line prints them (5.46e-06 mm)."""
     base, _ = server
     assert httpx.post(f"{base}/api/cells", json={"name": "smooth-1"}).status_code == 201
     r = httpx.post(f"{base}/api/calibrations", json={"pairs": _paper_records(), "cell": "smooth-1"}, timeout=120)
@@ -449,15 +451,19 @@ def test_a_smoothers_headline_is_its_expected_error_on_new_points(server, page):
     assert page.text_content("#sum-expected") == f"{exp.rms:.4f} mm rms" == "0.0199 mm rms"
     assert page.get_attribute("#sum-expected", "class") == "big"
     assert page.text_content("#sum-how").startswith("leave-one-out; se ")
-    assert page.text_content("#sum-training").startswith("rms 0.000005 mm, ")
+    rms_s, max_s = format_lengths((cal.metrics["rms"], cal.metrics["max"]), "mm")
+    assert f"training residuals: rms {rms_s} mm, max {max_s} mm" in cal.summary() and rms_s == "5.46e-06"
+    training = page.text_content("#sum-training")
+    assert training.startswith(f"rms {rms_s} mm, ") and f", max {max_s} mm on the pairs fitted" in training
     assert page.text_content("#sum-model") == f"homography+rbf ({cal.model.dof:.1f} effective parameters: homography's 8 and a residual correction)"
     assert page.text_content("#residuals-title") == "Per-pair leave-one-out residuals"
     sel = page.eval_on_selector_all("#selection tbody tr", "rows => rows.map(r => [...r.cells].map(c => c.textContent))")
     sizes = {x[0]: x[1] for x in sel}
     assert sizes["homography+rbf"] == f"{cal.selection.chosen_row().dof:.1f}" == "32.0" and sizes["homography"] == "8"
-    trains = {x[0]: x[4] for x in sel}                   # the train rms column, at the smallest's decimals
-    train = {r.model: r.train_rms for r in cal.selection.rows}
-    assert trains["homography+rbf"] == "0.000005" and trains["homography"] == f"{train['homography']:.6f}"
+    trains = {x[0]: x[4] for x in sel}                   # the train rms column, printed as one group
+    train = {r.model: r.train_rms for r in cal.selection.rows if r.train_rms is not None}
+    assert trains == dict(zip(train, format_lengths(train.values(), "mm")))
+    assert trains["homography+rbf"] == "5.46e-06" and trains["homography"] == f"{train['homography']:.3g}"
     loo = cal.pair_residuals()
     rows = page.eval_on_selector_all("#results-table tbody tr", "rows => rows.map(r => [...r.cells].map(c => c.textContent))")
     np.testing.assert_allclose([float(x[6]) for x in rows], np.linalg.norm(loo, axis=1), rtol=0, atol=5e-5)
@@ -474,7 +480,7 @@ def test_a_smoothers_headline_is_its_expected_error_on_new_points(server, page):
     heads = page.eval_on_selector_all("#versions-table thead th", "hs => hs.map(h => h.textContent)")
     tds = _versions_shown(page)[0][1]
     assert tds[heads.index("expected error on new points")] == "0.0199 (leave-one-out)"
-    assert tds[heads.index("training rms")] == "0.000005"
+    assert tds[heads.index("training rms")] == rms_s
     assert page.errors == []
 
 
@@ -582,7 +588,7 @@ def test_a_csv_given_as_an_image_is_named(server, page, tmp_path):
     assert msg.startswith("robot.csv: not an image") and "a robot log goes in Robot log CSV" in msg
     assert "holds no images" not in msg
     from eyetohand.imaging.detect import IMAGE_EXTENSIONS
-    assert page.evaluate("IMAGE_EXTENSIONS") == list(IMAGE_EXTENSIONS)
+    assert page.evaluate("async () => (await import('/static/detect.js')).IMAGE_EXTENSIONS") == list(IMAGE_EXTENSIONS)
     assert page.is_disabled("#run")
     assert page.errors == []
 
@@ -1116,8 +1122,9 @@ def test_verification_history_plot_follows_the_records(server, page, tmp_path):
     legend = page.text_content("#vhist-legend")
     n_pass = sum(r["passed"] for r in recs)
     assert f"pass ({n_pass})" in legend and f"fail ({4 - n_pass})" in legend
-    from eyetohand.core.units import UNIT_TO_MM
-    assert page.evaluate("UNIT_TO_MM") == UNIT_TO_MM
+    from eyetohand.core.units import UNIT_TO_MM           # the page converts with the served factors
+    assert page.evaluate("async () => { const f = await import('/static/format.js');"
+                         " return Object.fromEntries(Object.keys(f.lengthRule().unit_to_mm).map(u => [u, f.unitToMm(u)])); }") == UNIT_TO_MM
 
     # a verification run on the page (step 5) on a version of the cell is added to the plot
     page.click(f"#versions-table tbody tr[data-id='{cid}'] button:has-text('open')")
@@ -1237,3 +1244,102 @@ def test_export_downloads_a_yaml_and_shows_a_refusal(server, page, tmp_path):
     np.testing.assert_allclose(cv2.perspectiveTransform(uv.reshape(-1, 1, 2), H).reshape(-1, 2),
                                cal.map(uv)[:, :2], rtol=0, atol=1e-9)
     assert page.errors == []
+
+
+# ----------------------------------------------------------------------------- the page's modules
+
+def _length_grid() -> list[float]:
+    """Lengths from 1e-9 to 1e6 (seeded), the powers of ten and their neighbours, zero, and values
+    exactly halfway between two printed ones (0.03125 at 4 decimals, 1.0625 at 3 significant
+    digits, 0.25 at 1), where JavaScript's and Python's rounding differ; each with both signs."""
+    rng = np.random.default_rng(19)
+    vals = list(10.0 ** rng.uniform(-9, 6, 150)) + [10.0 ** k for k in range(-9, 7)]
+    vals += [np.nextafter(10.0 ** k, 0) for k in range(-9, 7)] + [0.0, 0.03125, 0.0625, 1.0625, 0.25, 0.75, 5.46e-6, 0.0199]
+    return [float(s * v) for v in vals for s in (1, -1) if not (v == 0 and s < 0)]
+
+
+def test_the_page_prints_lengths_with_the_command_lines_digits(server, page):
+    """format.js has no rule of its own: the decimals and the exponent form come from GET
+    /api/features (`length_format`, eyetohand.core.formatting's constants), and a length printed
+    alone, or in a group whose smallest magnitude is given, reads as format_lengths prints it, in
+    every unit, for 379 values of both signs between 1e-9 and 1e6 (ties included); so does a robot
+    position."""
+    from eyetohand.core import formatting
+    from eyetohand.core.units import UNIT_TO_MM
+    base, _ = server
+    served = httpx.get(f"{base}/api/features").json()["length_format"]
+    assert served == {"significant": formatting.SIGNIFICANT, "exponent_after": formatting.EXPONENT_AFTER,
+                      "decimals": {u: formatting.length_decimals([], u) for u in UNIT_TO_MM},
+                      "unit_to_mm": UNIT_TO_MM}
+    assert served["decimals"] == {"mm": 4, "m": 7, "cm": 5, "um": 1, "in": 6}
+    _ready(page, base)
+    vals = _length_grid()
+    scales = [1e-9, 5.46e-6, 2e-5, 1.5e-4, 0.0199, 0.35, 100.0]
+    shown = page.evaluate("""async ([vals, scales, units]) => {
+        const f = await import('/static/format.js');
+        return Object.fromEntries(units.map((u) => [u, {
+          alone: vals.map((v) => f.lengthText(v, u, v)),
+          grouped: scales.map((s) => vals.filter((v) => Math.abs(v) >= s).map((v) => f.lengthText(v, u, s))),
+          decimals: scales.map((s) => f.lengthDecimals([s, ...vals.filter((v) => Math.abs(v) >= s)], u)),
+          position: vals.map((v) => f.positionText(v, u)) }]));
+      }""", [vals, scales, list(UNIT_TO_MM)])
+    for u in UNIT_TO_MM:
+        assert shown[u]["alone"] == [formatting.format_lengths([v], u)[0] for v in vals], u
+        for s, got, d in zip(scales, shown[u]["grouped"], shown[u]["decimals"]):
+            group = [v for v in vals if abs(v) >= s]
+            assert got == formatting.format_lengths([s] + group, u)[1:], (u, s)
+            assert d == formatting.length_decimals([s] + group, u)
+        # a position: the unit's resolution, as `eyetohand map` prints the image's position (a
+        # value that rounds to zero without its sign: the page has no "-0.0000")
+        want = [f"{v:.{formatting.length_decimals([], u)}f}" for v in vals]
+        assert shown[u]["position"] == [re.sub(r"^-(0\.?0*)$", r"\1", w) for w in want], u
+    assert page.errors == []
+
+
+def _top_level_names() -> list[str]:
+    """The names the page's scripts declare at their top level."""
+    names = set()
+    for f in STATIC.glob("*.js"):
+        names |= set(re.findall(r"^(?:export )?(?:async )?(?:function\*? |const |let |var |class )([\w$]+)",
+                                f.read_text(), flags=re.M))
+    return sorted(names)
+
+
+STATIC = Path(__file__).resolve().parents[1] / "src" / "eyetohand" / "service" / "static"
+
+
+def test_the_page_leaves_no_names_in_the_global_scope(server, browser):
+    """The scripts are ES modules: after the page (and the API reference) has loaded and run,
+    window has no property it did not have on an empty page of the same origin, and none of the
+    names the scripts declare at their top level is visible as a global (a plain script's
+    top-level const or function would be: the page of plain scripts it replaced had 104 such
+    names, 86 of them properties of window)."""
+    base, _ = server
+    ctx = browser.new_context()
+    pg = ctx.new_page()
+    pg.set_default_timeout(20_000)
+    errors: list[str] = []
+    pg.on("pageerror", lambda e: errors.append(str(e)))
+    pg.route(f"{base}/empty-page-for-the-test", lambda route: route.fulfill(
+        status=200, content_type="text/html", body="<!doctype html><title>empty</title>"))
+    names = _top_level_names()
+    assert {"api", "state", "showCalibration", "lengthText", "IMAGE_EXTENSIONS"} <= set(names)   # the regex finds them
+    # (an element with an id is a name on window too: <button id="run">)
+    seen = "() => [" + ", ".join(f"typeof {n} !== 'undefined' && !({n} instanceof Element)" for n in names) + "]"
+    own = "() => Object.getOwnPropertyNames(window)"
+    try:
+        pg.goto(f"{base}/empty-page-for-the-test")
+        before, builtin = set(pg.evaluate(own)), {n for n, b in zip(names, pg.evaluate(seen)) if b}
+        pg.goto(base + "/")
+        pg.wait_for_function("() => document.querySelector('#health').textContent.startsWith('service')")
+        pg.wait_for_function("() => document.querySelector('#stored-status').textContent !== ''"
+                             " || document.querySelectorAll('#stored tbody tr').length > 0")
+        assert set(pg.evaluate(own)) - before == set()
+        assert [n for n, b in zip(names, pg.evaluate(seen)) if b and n not in builtin] == []
+        pg.goto(base + "/api-docs")
+        pg.wait_for_selector(".api-op")
+        assert set(pg.evaluate(own)) - before == set()
+        assert [n for n, b in zip(names, pg.evaluate(seen)) if b and n not in builtin] == []
+        assert errors == []
+    finally:
+        ctx.close()

@@ -112,7 +112,7 @@ def test_page_and_static_files(client):
     assert r.status_code == 200 and "text/html" in r.headers["content-type"]
     assert "script-src 'self'" in r.headers["content-security-policy"]
     assert 'id="load-paper"' in r.text
-    for name in ("app.js", "style.css"):
+    for name in ("main.js", "style.css"):
         assert client.get(f"/static/{name}").status_code == 200
 
 

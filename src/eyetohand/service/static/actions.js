@@ -1,11 +1,13 @@
-// eyetohand operator page: the actions that change what a robot gets (activate a version of a cell,
-// delete a calibration).  Each asks the service what it would change first (GET
+// eyetohand page: the actions that change what a robot gets (activate a version of a cell, delete a
+// calibration).  Each asks the service what it would change first (GET
 // /api/cells/{name}/activate-preview, GET /api/calibrations/{id}/delete-preview) and shows it in a
 // dialog that names the cell and compares the version with the one in use; the action is sent
 // only when the operator confirms, with confirm=geometry or deactivate=true when the service says
-// the action needs it.  Every sentence and number shown is the service's.  A plain script loaded
-// after app.js and cells.js; it uses their helpers ($, el, api, fmt, fmtLen, lenOf, cellPath).
-"use strict";
+// the action needs it.  Every sentence and number shown is the service's.
+
+import { $, el, setStatus } from "./dom.js";
+import { api, calibrationPath, cellPath } from "./http.js";
+import { fmt, lengthText } from "./format.js";
 
 const vlabel = (v) => (v == null ? "none" : v.version != null ? `v${v.version} (${v.id})` : v.id);
 
@@ -26,7 +28,7 @@ function previewRows(pv) {
                a.covered, "area"]);
   }
   if (d) {
-    const L = (x) => `${lenOf(x, d.units, d.max_difference || d.rms_difference)} ${d.units}`;
+    const L = (x) => `${lengthText(x, d.units, d.max_difference || d.rms_difference)} ${d.units}`;
     rows.push(["largest difference", `${L(d.max_difference)} at pixel (${fmt(d.at_pixel[0], 1)}, ${fmt(d.at_pixel[1], 1)})` +
                `${d.at_z != null ? ` at z = ${fmt(d.at_z)} ${d.units}` : ""}; rms ${L(d.rms_difference)}, over ${d.points} pixels ` +
                `of the area both were calibrated on`, d.max_difference, "max"]);
@@ -65,7 +67,7 @@ function askDialog(pv, title, okText) {
 }
 
 // Activate version `cid` of cell `cell` after the operator has seen what changes.  Returns true when done.
-async function confirmActivate(cell, cid, status) {
+export async function confirmActivate(cell, cid, status) {
   let pv;
   try { pv = await api("GET", `${cellPath(cell, "/activate-preview")}?version=${encodeURIComponent(cid)}`); }
   catch (e) { setStatus(status, e.message, "error"); return false; }
@@ -82,15 +84,15 @@ async function confirmActivate(cell, cid, status) {
 }
 
 // Delete calibration `cid` after the operator has seen which cell's map it changes.  Returns true when done.
-async function confirmDelete(cid, status) {
+export async function confirmDelete(cid, status) {
   let pv;
-  try { pv = await api("GET", `/api/calibrations/${encodeURIComponent(cid)}/delete-preview`); }
+  try { pv = await api("GET", calibrationPath(cid, "/delete-preview")); }
   catch (e) { setStatus(status, e.message, "error"); return false; }
   const title = pv.cell ? `Delete ${vlabel(pv.target)} of cell ${pv.cell}?` : `Delete calibration ${cid}?`;
   const ok = pv.needs === "deactivate" ? `Delete it and leave ${pv.cell} with no active calibration` : "Delete";
   if (!await askDialog(pv, title, ok)) return false;
   try {
-    await api("DELETE", `/api/calibrations/${encodeURIComponent(cid)}${pv.needs === "deactivate" ? "?deactivate=true" : ""}`);
+    await api("DELETE", calibrationPath(cid, pv.needs === "deactivate" ? "?deactivate=true" : ""));
     setStatus(status, `${cid} deleted${pv.cell ? ` from ${pv.cell}` : ""}`, "ok");
     return true;
   } catch (e) { setStatus(status, e.message, "error"); return false; }

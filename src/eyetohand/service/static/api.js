@@ -1,17 +1,7 @@
 // A readable API reference drawn from the service's own OpenAPI schema (/openapi.json), with no
 // third-party code: FastAPI's /docs and /redoc load theirs from a CDN into this origin.
-"use strict";
 
-const $ = (sel) => document.querySelector(sel);
-
-function el(tag, attrs = {}, ...children) {
-  const e = document.createElement(tag);
-  for (const [k, v] of Object.entries(attrs)) {
-    if (k === "class") e.className = v; else if (k === "text") e.textContent = v; else e.setAttribute(k, v);
-  }
-  for (const c of children) if (c !== null && c !== undefined) e.append(c);
-  return e;
-}
+import { $, el } from "./dom.js";
 
 const refName = (ref) => ref.split("/").pop();
 const anchor = (name) => `schema-${name}`;
@@ -135,4 +125,4 @@ async function main() {
   if (location.hash) { const t = document.getElementById(location.hash.slice(1)); if (t) t.scrollIntoView(); }
 }
 
-document.addEventListener("DOMContentLoaded", main);
+main();
