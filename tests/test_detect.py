@@ -479,16 +479,16 @@ def test_ellipse_cut_by_the_border():
 
 def test_blurred_ellipse_model_jacobian():
     """The analytic Jacobian of the blurred-ellipse model against central differences."""
-    from eyetohand.imaging.detect import _disc_model
+    from eyetohand.imaging.detect.subpixel import disc_model
     rng = np.random.default_rng(0)
     x, y = rng.uniform(0, 60, 400), rng.uniform(0, 60, 400)
     p = np.array([30.3, 29.1, 14.0, 0.2, -0.15, 1.3, 200.0, 5.0, -3.0, 0.8])
     dx, dy = (x - 30) / 20, (y - 30) / 20
-    _, J = _disc_model(p, x, y, dx, dy, True)
+    _, J = disc_model(p, x, y, dx, dy, True)
     for i in range(p.size):
         step = 1e-6 * max(1.0, abs(p[i]))
         hi, lo = p.copy(), p.copy()
         hi[i] += step
         lo[i] -= step
-        num = (_disc_model(hi, x, y, dx, dy, False)[0] - _disc_model(lo, x, y, dx, dy, False)[0]) / (2 * step)
+        num = (disc_model(hi, x, y, dx, dy, False)[0] - disc_model(lo, x, y, dx, dy, False)[0]) / (2 * step)
         assert np.abs(J[:, i] - num).max() <= 1e-6 * np.abs(num).max()

@@ -567,11 +567,11 @@ def _jpeg_claiming(path, w, h):
 
 @pytest.fixture()
 def no_decoding(monkeypatch):
-    import eyetohand.imaging.detect as det
+    import eyetohand.imaging.detect.image_io as image_io
 
     def refuse(*a, **k):
         raise AssertionError("the image was decoded")
-    monkeypatch.setattr(det.cv2, "imdecode", refuse)
+    monkeypatch.setattr(image_io.cv2, "imdecode", refuse)
 
 
 @pytest.mark.parametrize("make, name", [(_png_header, "big.png"), (_jpeg_claiming, "big.jpg")])

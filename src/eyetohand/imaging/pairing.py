@@ -39,9 +39,10 @@ from dataclasses import dataclass, field
 from pathlib import Path, PurePosixPath
 from typing import Any, Iterable, Sequence
 
+import cv2
 import numpy as np
 
-from .detect import IMAGE_EXTENSIONS, OK, UNREADABLE, Detection, detect_file, draw_detection, image_size
+from .detect import IMAGE_EXTENSIONS, OK, UNREADABLE, Detection, detect_file, draw_detection, image_size, read_image
 from ..core.errors import InputError
 from ..core.io import atomic_write_bytes, atomic_write_text, file_kind
 from ..data.pairs import PointPairs, parse_number, pairs_from_arrays, read_table
@@ -172,8 +173,6 @@ def write_overlays(folder: str | Path, results: Sequence[tuple[Path, Detection]]
     ``<stem>-2.png``... when two images share a stem).  Unreadable images get none; an overlay
     that would replace one of the images is an InputError before anything is written
     (:func:`check_overlay_folder`)."""
-    import cv2
-    from .detect import read_image
     check_overlay_folder(folder, [p for p, _ in results])
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
