@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 import eyetohand as eh
-from eyetohand.analysis.paper import errors_figure, fitness_figure, reproduce
+from eyetohand.analysis.paper import reproduce
+from eyetohand.plotting.paper import errors_figure, fitness_figure
 
 
 @pytest.fixture(scope="module")
@@ -96,7 +97,7 @@ def test_fig4_large_change_keeps_absolute_axis(rep):
 
 def test_predicted_error_legend_covers_no_contour_label():
     import matplotlib.pyplot as plt
-    from eyetohand.analysis.report import predicted_error_figure
+    from eyetohand.plotting.report import predicted_error_figure
     # a parametric model (the default is now a residual-corrected homography, whose 32 effective
     # parameters on 16 pairs leave no noise estimate and so no contours)
     cal = eh.calibrate(eh.datasets.paper().calibration, model="homography")

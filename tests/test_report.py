@@ -135,7 +135,7 @@ def test_report_of_a_residual_corrected_model(tmp_path):
     assert rows["homography"]["dof"] == ""
     assert "predicted 1-sigma error over the map" not in md
     assert rep["noise_sigma"] is None
-    from eyetohand.analysis.report import predicted_error_figure
+    from eyetohand.plotting.report import predicted_error_figure
     import matplotlib.pyplot as plt
     fig, stats = predicted_error_figure(cal)
     try:

@@ -6,7 +6,8 @@ import argparse
 from ..calibration.record import Calibration
 from ..core.errors import InputError
 from ..core.io import atomic_write_bytes, check_output
-from ..analysis.verify import calibration_key, plot_history, read_history
+from ..analysis.verify import calibration_key, read_history
+from ..plotting.verification import plot_history
 
 
 def register(sub: argparse._SubParsersAction) -> None:

@@ -10,7 +10,8 @@ from ..models import MODELS
 from pathlib import Path
 from ..core.errors import DegenerateError, InputError
 from ..core.io import atomic_write_bytes, check_output
-from ..analysis.plan import error_map_png, evaluate, parse_corners, plan, read_positions
+from ..analysis.plan import evaluate, parse_corners, plan, read_positions
+from ..plotting.plan import error_map_png
 
 
 

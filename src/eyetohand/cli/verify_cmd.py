@@ -18,7 +18,8 @@ from pathlib import Path
 from ..data.pairs import csv_stated_units, load_pairs
 from ..calibration.record import Calibration
 from ..core.io import atomic_write_bytes, atomic_write_text, check_output
-from ..analysis.verify import append_history, plot_verification, read_history, update_calibration, verify
+from ..analysis.verify import append_history, read_history, update_calibration, verify
+from ..plotting.verification import plot_verification
 from ..core.errors import InputError
 from ..core.formatting import fit_summary
 
