@@ -37,6 +37,7 @@ from __future__ import annotations
 import csv
 import io
 import math
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -45,7 +46,7 @@ import numpy as np
 from ..calibration.record import Calibration, residual_metrics
 from ..core.io import atomic_write_bytes, atomic_write_text
 from ..fitting.choice import Selection, choose_model
-from ..fitting.uncertainty import fit_uncertainty
+from ..fitting.uncertainty import ExpectedError, fit_uncertainty
 from ..plotting.report import plot_predicted_error, plot_residuals
 
 FILES = ("residuals.csv", "residuals.png", "predicted_error.png", "cv.csv", "report.md")
@@ -125,6 +126,113 @@ def _md_table(sel: Selection, units: str, fitted: str) -> str:
     return "\n".join(lines)
 
 
+@dataclass
+class _Numbers:
+    """What ``report.md`` and :func:`make_report`'s answer are made of."""
+
+    metrics_all: dict[str, float]       # training residuals, every pair
+    metrics_in: dict[str, float]        # training residuals, the pairs fitted
+    shown_in: dict[str, float]          # the residuals of residuals.csv (a smoother's leave-one-out), pairs fitted
+    expected: ExpectedError
+    sigma: float | None
+    dof: int | None
+    selection: Selection
+    selection_source: str
+    cond: Any
+    rejected: list[tuple[str, float]]   # (id, residual) of the rejected pairs
+
+    @property
+    def cv(self) -> dict[str, Any] | None:
+        e = self.expected
+        return {"scheme": e.scheme, "rms": e.rms, "se": e.se, "max": e.max} if e.method == "cross-validation" else None
+
+
+def _numbers(cal: Calibration, t: dict[str, Any]) -> _Numbers:
+    inl = ~t["outlier"]
+    metrics_all = residual_metrics(t["training"])
+    metrics_in = residual_metrics(t["training"][inl]) if inl.any() else metrics_all
+    shown_in = residual_metrics(t["residual"][inl]) if inl.any() else residual_metrics(t["residual"])
+    expected = cal.expected_error(compute=True)
+    try:
+        unc = fit_uncertainty(cal.model, cal.fitted_pairs())
+        sigma = unc.sigma if math.isfinite(unc.sigma) else None
+        dof = unc.dof
+    except Exception:
+        sigma, dof = None, None
+    sel, sel_source = selection_for(cal)
+    cond = cal.diagnostics.get("condition_number", cal.model.state.get("condition_number"))
+    rejected = [(i, float(e)) for i, e, o in zip(t["ids"], t["error"], t["outlier"]) if o]
+    return _Numbers(metrics_all, metrics_in, shown_in, expected, sigma, dof, sel, sel_source, cond, rejected)
+
+
+def _md_quantities(cal: Calibration, t: dict[str, Any], k: _Numbers, err_stats: dict[str, float]) -> list[str]:
+    """The report's first lines: what was fitted, and the table of its numbers."""
+    u = cal.units
+    expected = k.expected
+    if expected.rms is not None:
+        se = f", se {expected.se:.2g} {u}" if expected.se is not None else ""
+        headline = f"| **expected error on new points** ({expected.how}) | **{expected.rms:.4g} {u}** rms{se} |"
+    else:
+        headline = (f"| expected error on new points | not available ({expected.how}"
+                    f"{': ' + expected.note if expected.note else ''}) |")
+    md = [f"# Calibration report: model {cal.model.kind}", "",
+          f"{len(cal.pairs)} pairs, {cal.model.size_text()}, robot units {u}, optimizer "
+          f"{cal.optimizer.name or 'none'}, eyetohand {cal.eyetohand_version}.", "",
+          "| quantity | value |", "| --- | ---: |", headline,
+          f"| training rms residual, all pairs | {k.metrics_all['rms']:.4g} {u} |",
+          f"| training max residual, all pairs | {k.metrics_all['max']:.4g} {u} |"]
+    if k.rejected:
+        md += [f"| training rms residual, inliers ({int((~t['outlier']).sum())}) | {k.metrics_in['rms']:.4g} {u} |",
+               f"| training max residual, inliers | {k.metrics_in['max']:.4g} {u} |"]
+    if t["kind"] != "training":
+        md.append(f"| {t['kind']} rms residual, pairs fitted (closed form, at the chosen smoothing) | "
+                  f"{k.shown_in['rms']:.4g} {u} |")
+    if cal.model.smoother and k.sigma is None:
+        noise = (f"not available: the residual correction spends {cal.model.dof:.1f} of the "
+                 f"{2 * len(cal.fitted_pairs())} degrees of freedom (its CV rms is its error estimate) |")
+    else:
+        noise = f"{k.sigma:.4g} {u}, {k.dof} degrees of freedom |" if k.sigma is not None else "not available |"
+    md.append("| noise sigma per coordinate (SSR / (m - p)) | " + noise)
+    if err_stats:
+        md.append(f"| predicted 1-sigma error over the map | {err_stats['min']:.3g} to {err_stats['max']:.3g} {u} |")
+    md.append(f"| condition number | {k.cond:.3g} |" if isinstance(k.cond, (int, float))
+              else "| condition number | not stored |")
+    md.append(f"| outliers rejected | {len(k.rejected)} |")
+    md.append("")
+    return md
+
+
+def _md_sections(cal: Calibration, t: dict[str, Any], k: _Numbers) -> list[str]:
+    """The report's sections after its table: warnings, rejected pairs, model choice, figures."""
+    u = cal.units
+    md: list[str] = []
+    warns = [str(w) for w in cal.diagnostics.get("warnings", []) or []]
+    if warns:
+        md += ["## Warnings", ""] + [f"- {w}" for w in warns] + [""]
+    if k.rejected:
+        md += ["## Rejected pairs", "", "| id | residual |", "| --- | ---: |"]
+        md += [f"| {i} | {e:.4g} {u} |" for i, e in k.rejected]
+        md.append("")
+    if t["kind"] == "training":
+        kind_text = ("Training residuals: the fit's own, on the pairs it was fitted to (smaller than the "
+                     "error on new points).")
+    else:
+        kind_text = ("Leave-one-out residuals: each pair as the fit to the other pairs maps it (a "
+                     "residual-corrected model nearly interpolates its pairs: its training residuals, "
+                     f"rms {k.metrics_in['rms']:.2g} {u}, say nothing about new points).")
+    sel = k.selection
+    md += ["## Model choice", "", f"Cross-validation table ({sel.scheme}), {k.selection_source}; "
+           f"chosen: {sel.kind} ({sel.reason}).", "", _md_table(sel, u, cal.model.kind), "",
+           "## Residuals", "", "![residuals](residuals.png)", "",
+           f"{kind_text} Per pair: `residuals.csv`. Arrows: each pair's residual as the pixel displacement it "
+           "corresponds to, magnified; the key arrow is in robot units.", "",
+           "## Predicted error", "", "![predicted error](predicted_error.png)", "",
+           "Measurement noise of the calibration pairs propagated through the fit (1 sigma, radial). "
+           "It does not include model bias, the robot's repeatability at run time or the detection "
+           "error of new points (see docs/errors.md). Outside the convex hull it grows quickly.", ""]
+    return md
+
+
 def make_report(cal: Calibration | str | Path, out_dir: str | Path) -> dict[str, Any]:
     """Write the report files (:data:`FILES`) for ``cal`` into ``out_dir``.
 
@@ -151,89 +259,20 @@ def make_report(cal: Calibration | str | Path, out_dir: str | Path) -> dict[str,
         cal = Calibration.load(cal)
     out = Path(out_dir)
     t = residual_table(cal)
-    inl = ~t["outlier"]
-    metrics_all = residual_metrics(t["training"])
-    metrics_in = residual_metrics(t["training"][inl]) if inl.any() else metrics_all
-    shown_in = residual_metrics(t["residual"][inl]) if inl.any() else residual_metrics(t["residual"])
-    expected = cal.expected_error(compute=True)
-    fp = cal.fitted_pairs()
-    try:
-        unc = fit_uncertainty(cal.model, fp)
-        sigma = unc.sigma if math.isfinite(unc.sigma) else None
-        dof = unc.dof
-    except Exception:
-        sigma, dof = None, None
-    sel, sel_source = selection_for(cal)
-    cv = ({"scheme": expected.scheme, "rms": expected.rms, "se": expected.se, "max": expected.max}
-          if expected.method == "cross-validation" else None)
-    cond = cal.diagnostics.get("condition_number", cal.model.state.get("condition_number"))
+    k = _numbers(cal, t)
     res_png = plot_residuals(cal, t)
     err_png, err_stats = plot_predicted_error(cal)
-    u = cal.units
-    rejected = [(i, float(e)) for i, e, o in zip(t["ids"], t["error"], t["outlier"]) if o]
-
-    if expected.rms is not None:
-        se = f", se {expected.se:.2g} {u}" if expected.se is not None else ""
-        headline = f"| **expected error on new points** ({expected.how}) | **{expected.rms:.4g} {u}** rms{se} |"
-    else:
-        headline = (f"| expected error on new points | not available ({expected.how}"
-                    f"{': ' + expected.note if expected.note else ''}) |")
-    md = [f"# Calibration report: model {cal.model.kind}", "",
-          f"{len(cal.pairs)} pairs, {cal.model.size_text()}, robot units {u}, optimizer "
-          f"{cal.optimizer.name or 'none'}, eyetohand {cal.eyetohand_version}.", "",
-          "| quantity | value |", "| --- | ---: |", headline,
-          f"| training rms residual, all pairs | {metrics_all['rms']:.4g} {u} |",
-          f"| training max residual, all pairs | {metrics_all['max']:.4g} {u} |"]
-    if rejected:
-        md += [f"| training rms residual, inliers ({int(inl.sum())}) | {metrics_in['rms']:.4g} {u} |",
-               f"| training max residual, inliers | {metrics_in['max']:.4g} {u} |"]
-    if t["kind"] != "training":
-        md.append(f"| {t['kind']} rms residual, pairs fitted (closed form, at the chosen smoothing) | "
-                  f"{shown_in['rms']:.4g} {u} |")
-    if cal.model.smoother and sigma is None:
-        noise = (f"not available: the residual correction spends {cal.model.dof:.1f} of the "
-                 f"{2 * len(fp)} degrees of freedom (its CV rms is its error estimate) |")
-    else:
-        noise = f"{sigma:.4g} {u}, {dof} degrees of freedom |" if sigma is not None else "not available |"
-    md.append("| noise sigma per coordinate (SSR / (m - p)) | " + noise)
-    if err_stats:
-        md.append(f"| predicted 1-sigma error over the map | {err_stats['min']:.3g} to {err_stats['max']:.3g} {u} |")
-    md.append(f"| condition number | {cond:.3g} |" if isinstance(cond, (int, float)) else "| condition number | not stored |")
-    md.append(f"| outliers rejected | {len(rejected)} |")
-    md.append("")
-    warns = [str(w) for w in cal.diagnostics.get("warnings", []) or []]
-    if warns:
-        md += ["## Warnings", ""] + [f"- {w}" for w in warns] + [""]
-    if rejected:
-        md += ["## Rejected pairs", "", "| id | residual |", "| --- | ---: |"]
-        md += [f"| {i} | {e:.4g} {u} |" for i, e in rejected]
-        md.append("")
-    if t["kind"] == "training":
-        kind_text = ("Training residuals: the fit's own, on the pairs it was fitted to (smaller than the "
-                     "error on new points).")
-    else:
-        kind_text = ("Leave-one-out residuals: each pair as the fit to the other pairs maps it (a "
-                     "residual-corrected model nearly interpolates its pairs: its training residuals, "
-                     f"rms {metrics_in['rms']:.2g} {u}, say nothing about new points).")
-    md += ["## Model choice", "", f"Cross-validation table ({sel.scheme}), {sel_source}; "
-           f"chosen: {sel.kind} ({sel.reason}).", "", _md_table(sel, u, cal.model.kind), "",
-           "## Residuals", "", "![residuals](residuals.png)", "",
-           f"{kind_text} Per pair: `residuals.csv`. Arrows: each pair's residual as the pixel displacement it "
-           "corresponds to, magnified; the key arrow is in robot units.", "",
-           "## Predicted error", "", "![predicted error](predicted_error.png)", "",
-           "Measurement noise of the calibration pairs propagated through the fit (1 sigma, radial). "
-           "It does not include model bias, the robot's repeatability at run time or the detection "
-           "error of new points (see docs/errors.md). Outside the convex hull it grows quickly.", ""]
+    md = _md_quantities(cal, t, k, err_stats) + _md_sections(cal, t, k)
 
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out / "residuals.csv", _csv_residuals(t))
     atomic_write_bytes(out / "residuals.png", res_png)
     atomic_write_bytes(out / "predicted_error.png", err_png)
-    atomic_write_text(out / "cv.csv", _csv_cv(sel))
+    atomic_write_text(out / "cv.csv", _csv_cv(k.selection))
     atomic_write_text(out / "report.md", "\n".join(md))
-    return {"expected": expected.to_dict(), "rms": metrics_all["rms"], "max": metrics_all["max"],
-            "n": metrics_all["n"], "rms_inliers": metrics_in["rms"], "max_inliers": metrics_in["max"],
-            "n_inliers": int(inl.sum()), "residual_kind": t["kind"], "rms_shown": shown_in["rms"],
-            "cv": cv, "noise_sigma": sigma, "dof": dof,
-            "condition_number": cond, "outliers": [i for i, _ in rejected], "predicted_error": err_stats,
-            "chosen": sel.kind, "files": [str(out / f) for f in FILES]}
+    return {"expected": k.expected.to_dict(), "rms": k.metrics_all["rms"], "max": k.metrics_all["max"],
+            "n": k.metrics_all["n"], "rms_inliers": k.metrics_in["rms"], "max_inliers": k.metrics_in["max"],
+            "n_inliers": int((~t["outlier"]).sum()), "residual_kind": t["kind"], "rms_shown": k.shown_in["rms"],
+            "cv": k.cv, "noise_sigma": k.sigma, "dof": k.dof,
+            "condition_number": k.cond, "outliers": [i for i, _ in k.rejected], "predicted_error": err_stats,
+            "chosen": k.selection.kind, "files": [str(out / f) for f in FILES]}
