@@ -25,6 +25,7 @@ from eyetohand.cli import main
 from eyetohand.core.errors import InputError, MappingError
 from eyetohand.simulate import CELLS
 from eyetohand.fitting.uncertainty import fit_uncertainty
+from eyetohand.analysis.compare import compare_maps
 from eyetohand.analysis.verify import (
     ALPHA,
     DEFAULT_FACTOR,
@@ -32,7 +33,6 @@ from eyetohand.analysis.verify import (
     append_history,
     calibration_key,
     field_frame,
-    map_change,
     merged_pairs,
     read_history,
     update_calibration,
@@ -309,11 +309,13 @@ def test_update_refits_with_old_and_new_and_measures_the_move(cal, cell):
     assert upd.model.kind == cal.model.kind and upd.optimizer.name == cal.optimizer.name
     assert len(upd.pairs) == len(cal.pairs) + 12 and len(set(upd.pairs.ids)) == len(upd.pairs)
     assert renamed == {f"{i}-2": str(i) for i in range(12)}       # ids 0..11 were taken
+    # the move is the one map difference (the registry's previews too), over the common area
+    assert moved == compare_maps(cal, upd) and moved["heights"] is None and moved["points"] > 1000
     # same cell: the map barely moves (less than the predicted error of the old map)
-    assert moved.max < 2 * cal.diagnostics["uncertainty"]["predicted_error_max_at_pairs"]
-    # check against a direct evaluation on the old calibrated area
+    assert moved["max_difference"] < 2 * cal.diagnostics["uncertainty"]["predicted_error_max_at_pairs"]
+    # check against a direct evaluation on the old calibrated area (the old pixels are compared)
     uv = cal.fitted_pairs().uv
-    assert moved.max >= np.max(np.linalg.norm(upd.map(uv) - cal.map(uv), axis=1)) - 1e-12
+    assert moved["max_difference"] >= np.max(np.linalg.norm(upd.map(uv) - cal.map(uv), axis=1)) - 1e-12
     assert calibration_key(upd) != calibration_key(cal)
 
 
@@ -321,7 +323,7 @@ def test_update_after_a_shift_moves_the_map(cal, cell):
     moved_cell = physical(cell, "shift")
     _, moved, _ = update_calibration(cal, fresh(moved_cell, n=16, seed=39))
     # 16 old and 16 new pairs, the new ones 0.1 mm off: the refit lands about half-way
-    assert 0.03 < moved.rms < 0.07
+    assert 0.03 < moved["rms_difference"] < 0.07
 
 
 def test_merged_ids_stay_unique(cal):
@@ -331,9 +333,9 @@ def test_merged_ids_stay_unique(cal):
     assert list(m.ids) == ["a", "b", "a-2", "a-3", "c"] and renamed == {"a-3": "a"}
 
 
-def test_map_change_of_a_calibration_with_itself_is_zero(cal):
-    mc = map_change(cal, cal)
-    assert mc.max == 0.0 and mc.n > 100
+def test_map_difference_of_a_calibration_with_itself_is_zero(cal):
+    d = compare_maps(cal, cal)
+    assert d["max_difference"] == 0.0 and d["rms_difference"] == 0.0 and d["points"] > 100
 
 
 # --------------------------------------------------------------------------- command line
@@ -413,7 +415,7 @@ def test_cli_calibrate_update(files, capsys):
     assert main(["calibrate", "--update", str(t / "calib.json"), str(t / "fresh.csv"), "-o", str(t / "new.json")]) == 0
     out = capsys.readouterr().out
     assert "refit of" in out and "with its 16 pairs and 12 new ones" in out
-    assert "the map moved by max" in out and "over the old calibrated area" in out
+    assert "the map moved by max" in out and "over the area both were calibrated on" in out
     assert "renamed 12 new ids already in" in out
     assert (t / "calib.json").read_bytes() == before
     new = eh.Calibration.load(t / "new.json")

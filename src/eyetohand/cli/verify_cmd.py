@@ -21,7 +21,7 @@ from ..core.io import atomic_write_bytes, atomic_write_text, check_output
 from ..analysis.verify import append_history, read_history, update_calibration, verify
 from ..plotting.verification import plot_verification
 from ..core.errors import InputError
-from ..core.formatting import fit_summary
+from ..core.formatting import fit_summary, length
 
 #: exit status of a verification that failed (2 stays "the input's fault")
 FAILED = 1
@@ -216,10 +216,19 @@ def run_update(args: argparse.Namespace, pairs: Any) -> int:
         shown = ", ".join(f"{given} -> {now}" for now, given in list(renamed.items())[:5])
         more = f" and {len(renamed) - 5} more" if len(renamed) > 5 else ""
         print(f"renamed {len(renamed)} new id{'s' if len(renamed) > 1 else ''} already in {args.update}: {shown}{more}")
-    u = new.units
-    print(f"the map moved by max {moved.max:.4g} {u}, rms {moved.rms:.4g} {u} over {moved.area} "
-          f"({moved.n} pixels; largest at u {moved.at_uv[0]:.1f}, v {moved.at_uv[1]:.1f})")
+    print(moved_line(moved))
     for w in new.diagnostics.get("warnings", []):
         print(f"warning: {w}")
     print(f"wrote {args.output}")
     return 0
+
+
+def moved_line(d: dict) -> str:
+    """How far the refit moved the map: :func:`~eyetohand.analysis.compare.compare_maps` of the old
+    and the new calibration, in one line."""
+    u = d["units"]
+    heights = "" if d["heights"] is None else " at z = " + ", ".join(f"{z:g}" for z in d["heights"])
+    at_z = "" if d["at_z"] is None else f", z {d['at_z']:g}"
+    return (f"the map moved by max {length(d['max_difference'], u)}, rms {length(d['rms_difference'], u)} over the "
+            f"area both were calibrated on{heights} ({d['points']} pixels; largest at u {d['at_pixel'][0]:.1f}, "
+            f"v {d['at_pixel'][1]:.1f}{at_z})")

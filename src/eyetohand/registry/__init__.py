@@ -18,7 +18,8 @@ from .core import (
 )
 from .actions import DEACTIVATE, GEOMETRY, ChangePreview, no_active_sentence
 from .schema import SCHEMA_VERSION, RegistryError
-from .compare import MIN_COVER, compare_geometry, compare_maps
+from ..analysis.compare import compare_maps
+from .compare import MIN_COVER, compare_geometry
 from .transfer import ImportReport, auto_import, export_folder, import_folder
 from pathlib import Path
 

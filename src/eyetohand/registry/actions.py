@@ -4,7 +4,7 @@ A cell's active calibration is what the robot gets: ``POST /api/cells/{name}/map
 link's ``MAP <name>``.  A :class:`ChangePreview` says, for one action on one version, which cell
 and which map it changes, the version in use and what replaces it (another version, or nothing),
 and how the two differ (:func:`~.compare.compare_geometry`: units, heights, calibrated area;
-:func:`~.compare.compare_maps`: the largest difference of the two maps over their common area).
+:func:`~eyetohand.analysis.compare.compare_maps`: the largest difference of the two maps over their common area).
 It also says what the action must be confirmed with, if anything: ``geometry`` to activate a
 version of another geometry, ``deactivate`` to delete the active version (the cell is then left
 with no active calibration).  The sentences every interface shows are made here, once.
@@ -17,7 +17,8 @@ from typing import Any
 
 from ..calibration.record import Calibration
 from ..core.errors import EyetohandError, InputError
-from .compare import compare_geometry, compare_maps
+from ..analysis.compare import compare_maps
+from .compare import compare_geometry
 
 #: what an activation of another geometry is confirmed with (``?confirm=geometry``, ``--confirm-geometry``)
 GEOMETRY = "geometry"

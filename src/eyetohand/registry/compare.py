@@ -1,124 +1,18 @@
-"""How two calibrations differ for a robot: how far apart their maps are over the area both were
-calibrated on (:func:`compare_maps`), and whether they have the same geometry -- units, the
-heights each maps at, the calibrated pixel area (:func:`compare_geometry`)."""
+"""Whether two calibrations have the same geometry for a robot -- units, the heights each maps at,
+the calibrated pixel area (:func:`compare_geometry`): what an activation must be confirmed for.
+How far apart their maps are is :func:`eyetohand.analysis.compare.compare_maps`."""
 
 from __future__ import annotations
 
 from typing import Any
 
-import numpy as np
-
+from ..analysis.compare import common_area, heights_text, hull_area
 from ..calibration.record import Calibration
-from ..core.errors import EyetohandError, InputError
 
-#: grid points per side of the compared area
-GRID = 41
-#: pixels within this distance of a calibrated area count as inside it here (the float32 corners of
-#: the common area lie within about 1e-4 px of both hulls)
-VERTEX_TOL = 1e-2
 #: a calibration whose calibrated area covers less than this share of the area of the calibration
 #: in use is of another pixel area: the robot's points in the rest of the area in use would be
 #: extrapolated
 MIN_COVER = 0.8
-
-
-def compared_heights(a: Calibration, b: Calibration) -> list[float] | None:
-    """The heights at which :func:`compare_maps` maps both: None when both map one working
-    height (each at its own, as ``/map`` without z, so that a change of working height is part of
-    the difference); else the lowest, middle and highest height both map at (the working height of
-    a one-height map when the other's range holds it).  InputError when no height is mapped by both."""
-    if not a.model.multi_height and not b.model.multi_height:
-        return None
-    (alo, ahi), (blo, bhi) = a.model.map_heights(), b.model.map_heights()
-    lo, hi = max(alo, blo), min(ahi, bhi)
-    if lo <= hi:
-        candidates = sorted({lo, 0.5 * (lo + hi), hi})
-    else:     # a working height just outside the other's range may still be inside its margin
-        candidates = [m.map_heights()[0] for m in (a.model, b.model) if not m.multi_height]
-    zs = [z for z in candidates if _maps_at(a, z) and _maps_at(b, z)]
-    if not zs:
-        raise InputError(f"the calibrations map at no common height ({_heights_text(a)} and {_heights_text(b)}); "
-                         "their maps cannot be compared")
-    return zs
-
-
-def _maps_at(cal: Calibration, z: float) -> bool:
-    try:
-        cal.model.heights_for(z, 1)
-    except EyetohandError:
-        return False
-    return True
-
-
-def compare_maps(a: Calibration, b: Calibration, grid: int = GRID) -> dict[str, Any]:
-    """``|b.map - a.map|`` (x, y, z) over the area both were calibrated on: the points of a
-    ``grid x grid`` pixel grid spanning the bounding box of both calibrations' fitted pairs that lie
-    inside both calibrated areas (:meth:`Calibration.inside`), and the fitted pairs' own pixels that
-    do (the corners of the area, where two maps differ most), and the corners of the common area;
-    at the heights of :func:`compared_heights` (two one-height maps: each at its working height, as
-    ``/map`` without z).
-
-    Returns ``{max_difference, at_pixel: [u, v], at_z, rms_difference, units, grid, points, area,
-    heights}`` (``points``: how many pixels were compared; ``area``: the bounding box ``[u0, v0, u1,
-    v1]`` of them; ``heights``: the heights compared, None for each map's own working height, and
-    ``at_z`` the one of the largest difference).
-    """
-    if a.units != b.units:
-        raise InputError(f"the calibrations are in different units ({a.units} and {b.units}); "
-                         "they cannot be compared")
-    if not 2 <= grid <= 1001:
-        raise InputError(f"grid must be 2 to 1001 points per side; got {grid}")
-    zs = compared_heights(a, b)
-    uv = np.vstack([a.fitted_pairs().uv, b.fitted_pairs().uv])
-    lo, hi = uv.min(axis=0), uv.max(axis=0)
-    U, V = np.meshgrid(np.linspace(lo[0], hi[0], grid), np.linspace(lo[1], hi[1], grid))
-    # the corners of the common area: OpenCV's intersection of the two hulls (float32 vertices, so
-    # they are tested against the hulls within VERTEX_TOL)
-    _, corners = _intersection(a, b)
-    if len(corners):        # a corner that is a calibration pixel: the pixel itself, exactly
-        near = np.min(np.linalg.norm(corners[:, None] - uv[None], axis=2), axis=1) < VERTEX_TOL
-        corners = corners[~near]
-    pts = np.vstack([np.column_stack([U.ravel(), V.ravel()]), uv, corners])
-    pts = pts[a.inside(pts, VERTEX_TOL) & b.inside(pts, VERTEX_TOL)]
-    if len(pts) == 0:
-        raise InputError("the two calibrations' calibrated areas do not overlap; their maps cannot be compared "
-                         "over a common area")
-    with np.errstate(all="ignore"):
-        if zs is None:
-            d = np.linalg.norm(b.map(pts) - a.map(pts), axis=1)
-        else:
-            d = np.concatenate([np.linalg.norm(b.map(pts, z) - a.map(pts, z), axis=1) for z in zs])
-    if not np.isfinite(d).all():
-        raise InputError("a calibration is singular somewhere over the compared area; the maps cannot be compared")
-    i = int(np.argmax(d))
-    k, at = divmod(i, len(pts))
-    return {"max_difference": float(d[i]), "at_pixel": [float(pts[at, 0]), float(pts[at, 1])],
-            "at_z": None if zs is None else float(zs[k]),
-            "rms_difference": float(np.sqrt(np.mean(d ** 2))), "units": a.units, "grid": int(grid),
-            "points": int(len(pts)),
-            "area": [float(v) for v in (*pts.min(axis=0), *pts.max(axis=0))],
-            "heights": None if zs is None else [float(z) for z in zs]}
-
-
-def _intersection(a: Calibration, b: Calibration) -> tuple[float, np.ndarray]:
-    """Area (px^2) and corners (M, 2) of the intersection of the two calibrated areas."""
-    import cv2
-    area, inter = cv2.intersectConvexConvex(a.hull().astype(np.float32), b.hull().astype(np.float32))
-    corners = np.empty((0, 2)) if inter is None else inter.reshape(-1, 2).astype(float)
-    # no intersection: OpenCV answers one point at FLT_MAX
-    return float(area), corners[np.all(np.abs(corners) < 1e30, axis=1)]
-
-
-def _hull_area(cal: Calibration) -> float:
-    import cv2
-    return float(cv2.contourArea(cal.hull().astype(np.float32)))
-
-
-def _heights_text(cal: Calibration) -> str:
-    lo, hi = cal.model.map_heights()
-    if cal.model.multi_height:
-        return f"z = {lo:.6g} to {hi:.6g} {cal.units}"
-    return f"the one working height z = {lo:.6g} {cal.units}"
 
 
 def compare_geometry(in_use: Calibration, other: Calibration) -> dict[str, Any]:
@@ -140,10 +34,10 @@ def compare_geometry(in_use: Calibration, other: Calibration) -> dict[str, Any]:
     same_heights = (in_use.model.multi_height == other.model.multi_height
                     and abs(ha[0] - hb[0]) <= tol and abs(ha[1] - hb[1]) <= tol)
     if in_use.units == other.units and not same_heights:
-        differs.append(f"the heights differ: the version in use maps at {_heights_text(in_use)}, this version at "
-                       f"{_heights_text(other)}")
-    a_in, a_other = _hull_area(in_use), _hull_area(other)
-    common, _ = _intersection(in_use, other)
+        differs.append(f"the heights differ: the version in use maps at {heights_text(in_use)}, this version at "
+                       f"{heights_text(other)}")
+    a_in, a_other = hull_area(in_use), hull_area(other)
+    common, _ = common_area(in_use, other)
     covered = min(common / a_in, 1.0) if a_in > 0 else None
     if common <= 0:
         differs.append("the calibrated areas do not overlap: this version was calibrated on another part of the image")
@@ -158,4 +52,4 @@ def compare_geometry(in_use: Calibration, other: Calibration) -> dict[str, Any]:
             "differs": differs}
 
 
-__all__ = ["GRID", "MIN_COVER", "compare_geometry", "compare_maps", "compared_heights"]
+__all__ = ["MIN_COVER", "compare_geometry"]

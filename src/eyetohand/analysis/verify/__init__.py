@@ -6,7 +6,7 @@ in the fit), compares it with the error the calibration itself predicts at
 those pixels, gives a verdict against a tolerance and says what the pattern of
 the errors suggests.  A verification never changes the calibration;
 :func:`update_calibration` refits with the old and the new pairs when asked,
-and :func:`map_change` says how much the map moved.
+and says how far the map moved.
 
 The package, by what each part does:
 
@@ -18,18 +18,17 @@ The package, by what each part does:
   pairs and puts the above together;
 * :mod:`.record`: the :class:`Verification` record, its file form and the
   history file (:func:`append_history`, :func:`read_history`);
-* :mod:`.drift`: :func:`update_calibration`, the refit with the fresh pairs, and
-  :func:`map_change`, how much it moved the map.
+* :mod:`.drift`: :func:`update_calibration`, the refit with the fresh pairs.
 
 Its figures are :mod:`eyetohand.plotting.verification`.
 """
 
 from .diagnosis import ALPHA, MEANING, MODES, Pattern, Term, diagnose, field_frame
-from .drift import MapChange, map_change, merged_pairs, update_calibration
+from .drift import merged_pairs, update_calibration
 from .measure import verify
 from .record import SCHEMA, SCHEMA_VERSION, Verification, append_history, calibration_key, read_history
 from .statistics import DEFAULT_FACTOR, FLOOR_FRACTION
 
-__all__ = ["ALPHA", "DEFAULT_FACTOR", "FLOOR_FRACTION", "MEANING", "MODES", "MapChange", "Pattern", "SCHEMA", "SCHEMA_VERSION",
-           "Term", "Verification", "append_history", "calibration_key", "diagnose", "field_frame", "map_change", "merged_pairs",
+__all__ = ["ALPHA", "DEFAULT_FACTOR", "FLOOR_FRACTION", "MEANING", "MODES", "Pattern", "SCHEMA", "SCHEMA_VERSION",
+           "Term", "Verification", "append_history", "calibration_key", "diagnose", "field_frame", "merged_pairs",
            "read_history", "update_calibration", "verify"]

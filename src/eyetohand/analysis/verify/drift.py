@@ -1,10 +1,10 @@
 """After a verification: refit with the old and the fresh pairs (:func:`update_calibration`), and
-say how far the map moved (:func:`map_change`)."""
+say how far the map moved (:func:`eyetohand.analysis.compare.compare_maps`, the difference of the
+old and the new map over the area both were calibrated on)."""
 
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -12,59 +12,9 @@ import numpy as np
 from ...calibration.record import Calibration, calibrate
 from ...core.errors import InputError
 from ...data.pairs import PointPairs, pairs_from_arrays
-from ...fitting.uncertainty import image_grid
 from ...optimize import get_optimizer
+from ..compare import compare_maps
 from .statistics import working_height
-
-
-@dataclass
-class MapChange:
-    """How much the map moved between two calibrations, over a pixel grid.
-
-    Attributes
-    ----------
-    rms, max : float
-        Of ``|new map - old map|`` (x, y, z) over the grid, robot units.
-    n : int
-        Grid pixels (inside the area).
-    at_uv : (2,) list
-        Where the largest move is.
-    area : str
-        What the grid covers.
-    """
-
-    rms: float
-    max: float
-    n: int
-    at_uv: list[float]
-    area: str
-
-    def to_dict(self) -> dict[str, Any]:
-        return {"rms": self.rms, "max": self.max, "n": self.n, "at_uv": list(self.at_uv), "area": self.area}
-
-
-def map_change(old: Calibration, new: Calibration, shape: tuple[int, int] = (40, 40)) -> MapChange:
-    """``|new.map - old.map|`` over a pixel grid on the old calibration's calibrated area (the
-    convex hull of its calibration pixels: where the old map held), at its working height,
-    or at the lowest, mean and highest height of its pairs for a multi-height model."""
-    U, V = image_grid(old.fitted_pairs(), shape=shape, margin=0.0)
-    uv = np.column_stack([U.ravel(), V.ravel()])
-    uv = uv[old.inside(uv)]
-    hull = np.asarray(old.diagnostics.get("hull") or old.fitted_pairs().uv, dtype=float).reshape(-1, 2)
-    uv = np.vstack([uv, hull])                      # its corners too
-    if old.model.multi_height:
-        z = old.fitted_pairs().z
-        heights = sorted({float(z.min()), float(z.mean()), float(z.max())})
-        d = np.concatenate([np.linalg.norm(new.map(uv, h) - old.map(uv, h), axis=1) for h in heights])
-        where = np.tile(uv, (len(heights), 1))
-        area = f"the old calibrated area at z = {', '.join(f'{h:g}' for h in heights)}"
-    else:
-        d = np.linalg.norm(new.map(uv) - old.map(uv), axis=1)
-        where = uv
-        area = "the old calibrated area"
-    i = int(np.argmax(d))
-    return MapChange(float(np.sqrt(np.mean(d ** 2))), float(d[i]), int(len(d)),
-                     [float(where[i, 0]), float(where[i, 1])], area)
 
 
 def merged_pairs(old: PointPairs, new: PointPairs) -> tuple[PointPairs, dict[str, str]]:
@@ -109,13 +59,14 @@ def _check_height(cal: Calibration, new_pairs: PointPairs) -> None:
 
 
 def update_calibration(cal: Calibration, new_pairs: PointPairs, seed: int | None = None
-                       ) -> tuple[Calibration, MapChange, dict[str, str]]:
+                       ) -> tuple[Calibration, dict[str, Any], dict[str, str]]:
     """Refit ``cal`` with its own pairs and ``new_pairs``: the same model kind, optimizer,
     settings, seed, outlier mode and declared on-axis target as ``cal`` (its file says which),
     rejected outliers included (the outlier search runs again on all pairs).
 
-    Returns the new calibration, how much the map moved (:func:`map_change`) and the
-    renamed new ids (:func:`merged_pairs`).  ``cal`` is not changed.
+    Returns the new calibration, how far the map moved (:func:`~eyetohand.analysis.compare.compare_maps`
+    of ``cal`` and the new calibration) and the renamed new ids (:func:`merged_pairs`).  ``cal``
+    is not changed.
     """
     if not isinstance(new_pairs, PointPairs):
         raise InputError("`new_pairs` must be PointPairs (use eyetohand.load_pairs)")
@@ -133,7 +84,7 @@ def update_calibration(cal: Calibration, new_pairs: PointPairs, seed: int | None
     new = calibrate(merged, model=cal.model.kind, optimizer=opt.name or "none",
                     seed=opt.seed if seed is None else seed, settings=settings, outliers=outliers,
                     target_on_axis=cal.target_on_axis)
-    return new, map_change(cal, new), renamed
+    return new, compare_maps(cal, new), renamed
 
 
-__all__ = ["MapChange", "map_change", "merged_pairs", "update_calibration"]
+__all__ = ["merged_pairs", "update_calibration"]
