@@ -3,18 +3,21 @@
 from __future__ import annotations
 
 import argparse
-import math
 
+from ..analysis.verify import update_calibration
+from ..calibration.record import Calibration, calibrate
+from ..core.errors import InputError
+from ..core.formatting import length
+from ..core.io import check_output
+from ..data.pairs import PointPairs, load_pairs
+from ..fitting.outliers import OUTLIER_MODES
 from ..models import CORRECTED_KINDS, MODELS
 from ..models.forms import EXPORT_FORMATS
 from ..optimize import OPTIMIZERS
-from ..fitting.outliers import OUTLIER_MODES
 from .detect_cmd import add_polarity
-from ..calibration.record import calibrate
-from ..data.pairs import load_pairs
-from ..core.errors import InputError
-from ..core.io import check_output
-from ..core.formatting import fit_summary
+from .inputs import image_pairs, in_units
+from .printing import fit_lines, warning_lines
+from .progress import progress_bar
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -57,13 +60,11 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from .progress import progress_bar
-
     # before any work: the output is a regular file or new, and none of the inputs
     check_output(args.output, (args.pairs, args.detections, args.robot))
     if args.detections or args.images:
-        from ..imaging.pairing import pairs_for_cli
-        pairs = pairs_for_cli(args)
+        pairs = image_pairs(args.pairs, args.detections, args.images, args.robot, units=args.units or "mm",
+                            polarity=args.polarity or "dark", progress=not args.quiet)
     elif args.pairs:
         pairs = load_pairs(args.pairs, units=args.units)
     else:
@@ -74,7 +75,6 @@ def run(args: argparse.Namespace) -> int:
                              f"size {pairs.image_size[0]} x {pairs.image_size[1]}")
         pairs = pairs.with_image_size(tuple(args.image_size))
     if args.update:
-        from .verify_cmd import run_update
         return run_update(args, pairs)
     settings = {"preset": args.preset} if args.preset else None
     with progress_bar(enabled=not args.quiet and args.optimizer != "none", desc=args.optimizer) as prog:
@@ -84,16 +84,53 @@ def run(args: argparse.Namespace) -> int:
     cal.save(args.output)
     if cal.selection is not None:
         print(cal.selection.format_table())
-    print(fit_summary(cal))
-    rep = cal.outliers
-    if rep is not None:
-        rej = rep.rejected
-        print(f"outliers: {len(rej)} of {len(cal.pairs)} pairs rejected"
-              + (f" (residual above about {rep.threshold:.4g} {cal.units})" if math.isfinite(rep.threshold) else "")
-              + (f"; {rep.note}" if rep.note else ""))
-        for r in rej:
-            print(f"  rejected pair {r.id}: residual {r.residual:.4g} {cal.units}")
-    for w in cal.diagnostics.get("warnings", []):
-        print(f"warning: {w}")
+    for line in fit_lines(cal) + warning_lines(cal):
+        print(line)
     print(f"wrote {args.output}")
     return 0
+
+
+#: the options --update takes from the old file instead, with their defaults
+UPDATE_TAKES = (("model", "auto"), ("optimizer", "lsq"), ("preset", None), ("outliers", "auto"), ("seed", 0),
+                ("target_on_axis", False))
+
+
+def run_update(args: argparse.Namespace, pairs: PointPairs) -> int:
+    """``eyetohand calibrate --update CALIB.json NEW_PAIRS -o OUT.json``: refit with the old and the
+    new pairs (:func:`eyetohand.analysis.verify.update_calibration`: the old file's model,
+    optimizer, settings, seed and outlier mode) and say how far the map moved.  CALIB.json is
+    written only when -o names it."""
+    given = [f"--{k.replace('_', '-')}" for k, dflt in UPDATE_TAKES if getattr(args, k, dflt) != dflt]
+    if given:
+        raise InputError(f"--update refits with the model, optimizer, settings, seed, outlier mode and on-axis "
+                         f"choice of {args.update}; drop {', '.join(given)} (or calibrate anew without --update)")
+    old = Calibration.load(args.update)
+    pairs = in_units(pairs, args.pairs, args.units, old.units)
+    new, moved, renamed = update_calibration(old, pairs)
+    new.save(args.output)
+    opt = old.optimizer
+    outl = old.outliers.mode if old.outliers is not None else "none"
+    print(f"refit of {args.update}: model {old.model.kind}, optimizer {opt.name or 'none'}, seed {opt.seed}, "
+          f"outliers {outl}, with its {len(old.pairs)} pairs and {len(pairs)} new ones")
+    for line in fit_lines(new):
+        print(line)
+    if renamed:
+        shown = ", ".join(f"{given} -> {now}" for now, given in list(renamed.items())[:5])
+        more = f" and {len(renamed) - 5} more" if len(renamed) > 5 else ""
+        print(f"renamed {len(renamed)} new id{'s' if len(renamed) > 1 else ''} already in {args.update}: {shown}{more}")
+    print(moved_line(moved))
+    for line in warning_lines(new):
+        print(line)
+    print(f"wrote {args.output}")
+    return 0
+
+
+def moved_line(d: dict) -> str:
+    """How far the refit moved the map: :func:`~eyetohand.analysis.compare.compare_maps` of the old
+    and the new calibration, in one line."""
+    u = d["units"]
+    heights = "" if d["heights"] is None else " at z = " + ", ".join(f"{z:g}" for z in d["heights"])
+    at_z = "" if d["at_z"] is None else f", z {d['at_z']:g}"
+    return (f"the map moved by max {length(d['max_difference'], u)}, rms {length(d['rms_difference'], u)} over the "
+            f"area both were calibrated on{heights} ({d['points']} pixels; largest at u {d['at_pixel'][0]:.1f}, "
+            f"v {d['at_pixel'][1]:.1f}{at_z})")

@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import argparse
+
+from ..analysis.verify import calibration_key, read_history
 from ..calibration.record import Calibration
 from ..core.errors import InputError
+from ..core.formatting import significant
 from ..core.io import atomic_write_bytes, check_output
-from ..analysis.verify import calibration_key, read_history
 from ..plotting.verification import plot_history
+from .printing import table
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -22,7 +25,6 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-
     if args.plot:
         check_output(args.plot, (args.file, args.calibration))
 
@@ -39,12 +41,10 @@ def run(args: argparse.Namespace) -> int:
     rows = [["time (UTC)", "calibration", "n", f"rms ({u})", f"max ({u})", "tolerance", "verdict", "diagnosis"]]
     for r in records:
         rows.append([r.verified.replace("T", " ").replace("+00:00", ""), str(r.calibration.get("key", ""))[:8],
-                     str(r.n), f"{r.rms:.4g}", f"{r.max:.4g}", f"{r.tolerance:.4g}", r.verdict,
+                     str(r.n), significant(r.rms), significant(r.max), significant(r.tolerance), r.verdict,
                      r.pattern.kind if r.pattern.kind != "none" else "-"])
-    widths = [max(len(row[j]) for row in rows) for j in range(len(rows[0]))]
-    for row in rows:
-        cells = [c.ljust(w) if j in (0, 1, 6, 7) else c.rjust(w) for j, (c, w) in enumerate(zip(row, widths))]
-        print("  ".join(cells).rstrip())
+    for line in table(rows, left=(0, 1, 6, 7), sep="  "):
+        print(line)
     keys = {r.calibration.get("key") for r in records}
     n_fail = sum(not r.passed for r in records)
     last = records[-1]

@@ -103,8 +103,3 @@ def length_rule() -> dict[str, object]:
     return {"significant": SIGNIFICANT, "resolution_mm": RESOLUTION_MM,
             "unit_decimals": {u: unit_decimals(u) for u in UNIT_TO_MM},
             "csv_decimals": {u: csv_decimals(u) for u in UNIT_TO_MM}}
-
-
-def fit_summary(cal) -> str:
-    """The lines ``calibrate`` prints after the fit (:meth:`Calibration.summary`)."""
-    return cal.summary()

@@ -356,27 +356,3 @@ def pairs_from_images(paths: Sequence[str | Path], robot_csv: str | Path, units:
     if len(sizes) == 1:
         pairs = pairs.with_image_size(sizes.pop())
     return pairs, report, results
-
-
-def pairs_for_cli(args: Any) -> PointPairs:
-    """``eyetohand calibrate --detections D.csv --robot R.csv`` or ``--images DIR --robot R.csv``.
-
-    Prints to stderr which images were left out and why.
-    """
-    if getattr(args, "pairs", None):
-        raise InputError("give a point-pair file or --detections/--images, not both")
-    if args.detections and args.images:
-        raise InputError("give --detections or --images, not both")
-    if not args.robot:
-        raise InputError(f"--{'images' if args.images else 'detections'} needs --robot ROBOT.csv "
-                         "(the robot log, columns image,x,y,z)")
-    units = args.units or "mm"
-    if args.images:
-        pairs, report, _ = pairs_from_images([args.images], args.robot, units=units,
-                                             progress=not getattr(args, "quiet", False),
-                                             polarity=getattr(args, "polarity", None) or "dark")
-    else:
-        pairs, report = pairs_from_detections(args.detections, args.robot, units=units)
-    for line in report.lines():
-        print(line, file=sys.stderr)
-    return pairs
