@@ -15,7 +15,7 @@ from pathlib import Path
 from ..analysis.verify import Verification, append_history, read_history, verify
 from ..calibration.record import Calibration
 from ..core.errors import InputError
-from ..core.formatting import ESTIMATE, length
+from ..core.formatting import ESTIMATE, decimals_for, length
 from ..core.io import atomic_write_bytes, atomic_write_text, check_output
 from ..data.pairs import load_pairs
 from ..plotting.verification import plot_verification
@@ -52,12 +52,16 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
+#: resolution of the residuals and errors in the per-pair table, mm (5 decimals in mm, 8 in m)
+TABLE_RESOLUTION_MM = 1e-5
+
+
 def point_table(v: Verification) -> list[list[str]]:
     """Rows (header first) of the per-pair table: residual, error, expected error, flags."""
     rows = [["id", "u", "v", "dx", "dy", "dz", "error", "expected", "ratio", "flag"]]
     suspects = set(v.pattern.suspects)
     err = v.errors
-    d = 5
+    d = decimals_for(TABLE_RESOLUTION_MM, v.units)
     for i, pid in enumerate(v.ids):
         e = v.expected[i]
         flag = ("!" if pid in suspects else "") + ("" if v.inside[i] else "o")
