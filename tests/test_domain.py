@@ -19,7 +19,8 @@ import eyetohand as eh
 from eyetohand.core.errors import MappingError
 from eyetohand.models import MODELS, get_model
 from eyetohand.models.base import HORIZON_TOL
-from eyetohand.models.lens import (RadialLensModel, distort5, domain_limits, fold_radius, undistort5)
+from eyetohand.models.distortion import distort_det, domain_limits, fold_radius, undistort
+from eyetohand.models.lens import RadialLensModel
 from eyetohand.models.multiheight import MultiHeightModel
 from eyetohand.models.pinhole import PinholeModel, PinholeRadialModel, rodrigues
 from eyetohand.simulate import CELLS
@@ -140,8 +141,8 @@ def test_beyond_the_fold_newton_returned_a_wrong_position():
     returned a finite point that is no solution at all (the distortion does not take it back)."""
     k1 = -0.2
     rd = 1.1 * fold_radius(k1)[1]
-    x, y = undistort5(np.array([rd]), np.array([0.0]), k1, 0.0, 0.0, 0.0, 0.0)
-    back = distort5(x, y, k1, 0.0, 0.0, 0.0, 0.0)[0]
+    x, y = undistort(np.array([rd]), np.array([0.0]), k1, 0.0, 0.0, 0.0, 0.0)
+    back = distort_det(x, y, k1, 0.0, 0.0, 0.0, 0.0)[0]
     assert np.isfinite(x).all() and abs(back[0] - rd) > 0.1            # finite, and wrong
     m = radial_lens(k1)
     f, cu, cv = m.state["distortion_norm"]
@@ -176,22 +177,22 @@ def test_a_lens_without_a_fold_is_refused_where_its_undistortion_fails():
     assert mapped > 0 and refused > 0
     with pytest.raises(MappingError, match="undistortion does not converge"):
         m((cu + f * 5.0, cv))
-    x, _ = undistort5(np.array([5.0]), np.array([0.0]), k1, 0.0, 0.0, 0.0, 0.0)
+    x, _ = undistort(np.array([5.0]), np.array([0.0]), k1, 0.0, 0.0, 0.0, 0.0)
     assert abs(x[0] - first_branch(5.0, k1)) > 100                      # the wrong answer it gave
 
 
 def test_lens_with_tangential_terms_inside_its_fold():
     """With p1, p2 the fold is not a circle: the radius is verified along 16 directions; every pixel
     inside it maps to a point the distortion takes back to the pixel, on the near side of the fold."""
-    from eyetohand.models.lens import Distortion
+    from eyetohand.models.distortion import Distortion
     coefs = (-0.2, 0.01, 0.0, 1e-3, -2e-3)
     R, kind, _ = domain_limits(Distortion((0.0, 0.0), (1.0, 1.0), coefs, None))
     assert kind == "fold" and 0.8 * fold_radius(*coefs[:3])[1] < R < fold_radius(*coefs[:3])[1]
     rng = np.random.default_rng(3)
     rho, th = R * np.sqrt(rng.uniform(0, 1, 5000)), rng.uniform(0, 2 * np.pi, 5000)
     xd, yd = rho * np.cos(th), rho * np.sin(th)
-    x, y = undistort5(xd.copy(), yd.copy(), *coefs)
-    bx, by, det = distort5(x, y, *coefs)
+    x, y = undistort(xd.copy(), yd.copy(), *coefs)
+    bx, by, det = distort_det(x, y, *coefs)
     assert np.hypot(bx - xd, by - yd).max() < 1e-9 and det.min() > 0
 
 
@@ -200,7 +201,7 @@ def test_beyond_the_fast_radius_each_pixel_is_verified_on_its_own():
     steps: pixels beyond it but in front of the fold along their own direction are mapped (they
     were refused, and with them check points of held-out mixed scene 12006), each to the point
     the distortion takes back to it; pixels past their fold are refused."""
-    from eyetohand.models.lens import Distortion, DistortionDomain, verify_undistortion
+    from eyetohand.models.distortion import Distortion, DistortionDomain, verify_undistortion
 
     coefs = (-0.2, 0.01, 0.0, 1e-3, -2e-3)
     dist = Distortion((0.0, 0.0), (1.0, 1.0), coefs, None)
@@ -211,7 +212,7 @@ def test_beyond_the_fast_radius_each_pixel_is_verified_on_its_own():
     xd, yd = rho * np.cos(th), rho * np.sin(th)
     good, x, y, det = verify_undistortion(dist, xd, yd)
     assert 200 < good.sum() < len(good) - 200                    # some beyond R are in front of the fold
-    bx, by, d2 = distort5(x[good], y[good], *coefs)
+    bx, by, d2 = distort_det(x[good], y[good], *coefs)
     assert np.hypot(bx - xd[good], by - yd[good]).max() < 1e-8 and d2.min() > 0
 
     class Toy(DistortionDomain):

@@ -20,7 +20,7 @@ import eyetohand as eh
 from eyetohand.core.errors import InputError
 from eyetohand.fitting.pipeline import fit_model
 from eyetohand.models import model_from_dict
-from eyetohand.models.lens import undistort5
+from eyetohand.models.distortion import undistort
 from eyetohand.models.pinhole import rodrigues
 from eyetohand.data.pairs import pairs_from_arrays
 from eyetohand.fitting.choice import choose_model
@@ -52,13 +52,13 @@ def rms(pred, chk) -> float:
     return float(np.sqrt(np.mean(np.sum((pred[:, :2] - chk.xyz[:, :2]) ** 2, axis=1))))
 
 
-def test_undistort5_inverts_opencv_projection():
+def test_undistort_inverts_opencv_projection():
     rng = np.random.default_rng(0)
     x = rng.uniform(-0.9, 0.9, (500, 2))
     k1, k2, k3, p1, p2 = -0.3, 0.1, -0.01, 0.0008, -0.0006
     xd = cv2.projectPoints(np.column_stack([x, np.ones(len(x))]), np.zeros(3), np.zeros(3), np.eye(3),
                            np.array([k1, k2, p1, p2, k3]))[0].reshape(-1, 2)
-    u, v = undistort5(xd[:, 0], xd[:, 1], k1, k2, k3, p1, p2)
+    u, v = undistort(xd[:, 0], xd[:, 1], k1, k2, k3, p1, p2)
     assert np.abs(np.column_stack([u, v]) - x).max() < 1e-7
 
 

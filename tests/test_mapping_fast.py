@@ -140,13 +140,13 @@ def test_homography_near_the_horizon(path):
 def test_radial_undistort_inverts_distort(coefs):
     """The radial-lens Newton (one unknown per point) meets the tolerance of the 2-D one
     (tests/test_models.py::test_undistort_inverts_distort) and agrees with it."""
-    from eyetohand.models.lens import distort, radial_undistort, undistort
+    from eyetohand.models.distortion import distort, radial_undistort, undistort
     rng = np.random.default_rng(0)
     xd, yd = rng.uniform(-0.8, 0.8, 20000), rng.uniform(-0.7, 0.7, 20000)
     x, y = radial_undistort(xd, yd, *coefs)
-    fx, fy = distort(x, y, *coefs, 0.0, 0.0)
+    fx, fy = distort(x, y, *coefs, 0.0, 0.0, 0.0)
     assert max(np.abs(fx - xd).max(), np.abs(fy - yd).max()) < 1e-12
-    x2, y2 = undistort(xd, yd, *coefs, 0.0, 0.0)
+    x2, y2 = undistort(xd, yd, *coefs, 0.0, 0.0, 0.0)
     assert max(np.abs(x - x2).max(), np.abs(y - y2).max()) < 1e-13
 
 

@@ -307,11 +307,12 @@ def test_undistort_inverts_distort(coefs):
     """Newton inversion of Brown-Conrady: the distortion equations hold to 1e-12 (normalised units),
     and the result equals OpenCV's undistortPoints iterated to convergence."""
     import cv2
-    from eyetohand.models.lens import distort, undistort
+    from eyetohand.models.distortion import distort, undistort
     rng = np.random.default_rng(0)
     xd, yd = rng.uniform(-0.8, 0.8, 20000), rng.uniform(-0.7, 0.7, 20000)
-    x, y = undistort(xd, yd, *coefs)
-    fx, fy = distort(x, y, *coefs)
+    k1, k2, p1, p2 = coefs
+    x, y = undistort(xd, yd, k1, k2, 0.0, p1, p2)
+    fx, fy = distort(x, y, k1, k2, 0.0, p1, p2)
     assert max(np.abs(fx - xd).max(), np.abs(fy - yd).max()) < 1e-12
     cv = cv2.undistortPoints(np.column_stack([xd, yd]).reshape(-1, 1, 2), np.eye(3), np.array(coefs), None, None,
                              None, (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-16)).reshape(-1, 2)

@@ -80,7 +80,8 @@ from ..models import get_model
 from ..models.affine import AffineModel, apply_norm, norm_state
 from ..models.base import Model, height_groups
 from ..models.homography import HomographyModel
-from ..models.lens import distortion_state, undistort
+from ..models.distortion import undistort
+from ..models.lens import distortion_state
 from ..models.multiheight import MultiHeightModel, norm3_state
 from ..data.pairs import PointPairs, collinearity
 
@@ -293,7 +294,7 @@ def _undistorted_for_sampling(pairs: PointPairs, consensus: np.ndarray, cache: F
     f, cu, cv = m.state["distortion_norm"]
     k1 = float(m.params[8])
     with np.errstate(all="ignore"):
-        x, y = undistort((pairs.uv[:, 0] - cu) / f, (pairs.uv[:, 1] - cv) / f, k1, 0.0, 0.0, 0.0)
+        x, y = undistort((pairs.uv[:, 0] - cu) / f, (pairs.uv[:, 1] - cv) / f, k1, 0.0, 0.0, 0.0, 0.0)
     uv = np.column_stack([cu + f * x, cv + f * y])
     if not np.isfinite(uv).all():
         return pairs

@@ -31,17 +31,8 @@ from ..data.pairs import PointPairs, check_count, check_geometry
 from .affine import CHUNK, norm_matrix
 from .base import Model, check_several_heights, check_state, height_groups
 from .forms import JSON, LENS_APPLY, LUT, OPENCV, UNDISTORT, OpenCVForm, floats, named
-from .lens import (
-    DIST_NAMES,
-    LENS_CHUNK,
-    Distortion,
-    DistortionDomain,
-    distortion_state,
-    full_distortion,
-    radial_undistort,
-    split_params,
-    undistort,
-)
+from .distortion import Distortion, DistortionDomain, radial_undistort, undistort
+from .lens import DIST_NAMES, LENS_CHUNK, distortion_state, five, full_distortion, split_params
 
 P_NAMES = [f"p{r}{c}" for r in (1, 2, 3) for c in (1, 2, 3, 4)][:11]
 
@@ -211,7 +202,7 @@ class _MultiHeight(DistortionDomain, Model):
         if radial:
             pu, pv = radial_undistort(pu, pv, dist[0], 0.0)
         elif self.n_dist:
-            pu, pv = undistort(pu, pv, *full_distortion(dist))
+            pu, pv = undistort(pu, pv, *five(dist))
         zn = s3 * (z - cz)
         p11, p12, p13, p14, p21, p22, p23, p24, p31, p32, p33 = P
         # (row1 - pu row3) . X = 0 and (row2 - pv row3) . X = 0, unknowns xn, yn

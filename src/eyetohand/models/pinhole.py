@@ -4,7 +4,7 @@ The camera: square pixels (``pinhole-aspect``: fy / fx free), zero skew, focal l
 ``c`` (px) which is also the distortion centre, Brown-Conrady distortion of
 OpenCV's normalised coordinates (``k1, k2, k3, p1, p2``, or ``k1`` alone for the
 ``-k1`` kinds), and the pose ``(R, t)`` of the robot frame in the camera frame.
-Mapping a pixel undistorts it (:func:`eyetohand.models.lens.undistort5`, Newton),
+Mapping a pixel undistorts it (:func:`eyetohand.models.distortion.undistort`, Newton),
 casts its ray and intersects it with the plane robot-z = z: at the working
 height for ``pinhole`` and ``pinhole-k1`` (one height), at the height of each
 point for ``multiheight-pinhole`` and ``multiheight-pinhole-k1`` (pairs at two
@@ -53,7 +53,8 @@ from ..core.errors import DegenerateError
 from ..data.pairs import PointPairs, check_count, check_geometry, check_image_size, image_norm
 from .base import Model, check_several_heights, check_state, height_groups, planar_state
 from .forms import JSON, LENS_APPLY, LUT, OPENCV, UNDISTORT5, OpenCVForm, floats, rows
-from .lens import Distortion, DistortionDomain, split_params, undistort5
+from .distortion import Distortion, DistortionDomain, distort, undistort
+from .lens import split_params
 from .multiheight import horizon_line, solve_dlt3
 
 #: points per chunk of the single-vector forward (its ~30 temporaries: about 2 MB)
@@ -329,7 +330,7 @@ class _Pinhole(DistortionDomain, Model):
             R = rodrigues(rx, ry, rz)
             for s in range(0, n, step):
                 e = min(s + step, n)
-                qx, qy = undistort5((uv[s:e, 0] - u0) / s0 - cu, ((uv[s:e, 1] - v0) / s0 - cv) / sy,
+                qx, qy = undistort((uv[s:e, 0] - u0) / s0 - cu, ((uv[s:e, 1] - v0) / s0 - cv) / sy,
                                     k1, k2, k3, p1, p2)
                 # q (a + w (R Xn)_z) = (R Xn)_xy + t_xy, with Xn_z = zn: two linear equations in Xn_x, Xn_y
                 zn = s3 * (zz[s:e] - mz)
@@ -361,10 +362,7 @@ class _Pinhole(DistortionDomain, Model):
             den = a + w * (R[2][0] * X + R[2][1] * Y + R[2][2] * Z)
             x = (R[0][0] * X + R[0][1] * Y + R[0][2] * Z + tx) / den
             y = (R[1][0] * X + R[1][1] * Y + R[1][2] * Z + ty) / den
-            r2 = x * x + y * y
-            rad = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-            xd = x * rad + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
-            yd = y * rad + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
+            xd, yd = distort(x, y, k1, k2, k3, p1, p2)
         return np.stack([s0 * (xd + cu) + u0, s0 * (yd * sy + cv) + v0], axis=-1)
 
     def fold_objective(self, pairs: PointPairs):

@@ -20,9 +20,9 @@ a ceiling-mounted robot), so that image and robot frames have the same
 handedness.  Both frames are proper right-handed frames, so the cell is
 physically possible either way.
 
-Projection uses the Brown-Conrady model of OpenCV (``k1, k2, p1, p2, k3``);
-:meth:`Cell.backproject` inverts it exactly (Newton's method on the
-distortion, converged to 1e-15 in normalised coordinates) and intersects the
+Projection uses the Brown-Conrady model of OpenCV (``k1, k2, p1, p2, k3``; the package's one
+implementation, :mod:`eyetohand.models.distortion`); :meth:`Cell.backproject` inverts it exactly
+(Newton's method on the distortion, converged to 1e-15 in normalised coordinates) and intersects the
 ray with the plane robot-``z`` = ``z``.
 """
 
@@ -36,6 +36,7 @@ import numpy as np
 from ..core.errors import InputError
 from ..data.pairs import MAX_ROWS, PointPairs, pairs_from_arrays
 from ..fitting.rotation import rot
+from ..models.distortion import distort, undistort
 
 _UNIT_MM = {"mm": 1.0, "m": 1000.0}
 
@@ -122,40 +123,20 @@ class Camera:
         return -self.distance * self.R_wc[:, 2]
 
     def distort(self, xn: np.ndarray) -> np.ndarray:
-        """Distorted normalised coordinates (N, 2) of ideal ones ``xn`` (N, 2)."""
-        x, y = xn[:, 0], xn[:, 1]
-        r2 = x * x + y * y
-        rad = 1 + r2 * (self.k1 + r2 * (self.k2 + r2 * self.k3))
-        xd = x * rad + 2 * self.p1 * x * y + self.p2 * (r2 + 2 * x * x)
-        yd = y * rad + self.p1 * (r2 + 2 * y * y) + 2 * self.p2 * x * y
+        """Distorted normalised coordinates (N, 2) of ideal ones ``xn`` (N, 2)
+        (:func:`eyetohand.models.distortion.distort`)."""
+        xd, yd = distort(xn[:, 0], xn[:, 1], self.k1, self.k2, self.k3, self.p1, self.p2)
         return np.column_stack([xd, yd])
 
     def undistort(self, xd: np.ndarray, tol: float = 1e-15, max_iter: int = 50) -> np.ndarray:
         """Ideal normalised coordinates (N, 2) whose distortion is ``xd`` (N, 2).
 
-        Newton's method with the analytic 2x2 Jacobian of :meth:`distort`,
-        vectorised over the points, started from ``xd``; stops when every
-        point's step is below ``tol``.
+        Newton's method (:func:`eyetohand.models.distortion.undistort`) started from ``xd``,
+        vectorised over the points; stops when every point's step ``|dx| + |dy|`` is below ``tol``.
         """
-        k1, k2, k3, p1, p2 = self.k1, self.k2, self.k3, self.p1, self.p2
-        xn = xd.copy()
-        for _ in range(max_iter):
-            x, y = xn[:, 0], xn[:, 1]
-            r2 = x * x + y * y
-            rad = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
-            drad = k1 + r2 * (2 * k2 + 3 * k3 * r2)          # d rad / d r2
-            f = self.distort(xn) - xd
-            j11 = rad + 2 * x * x * drad + 2 * p1 * y + 6 * p2 * x
-            j12 = 2 * x * y * drad + 2 * p1 * x + 2 * p2 * y
-            j21 = 2 * x * y * drad + 2 * p1 * x + 2 * p2 * y
-            j22 = rad + 2 * y * y * drad + 6 * p1 * y + 2 * p2 * x
-            det = j11 * j22 - j12 * j21
-            dx = (j22 * f[:, 0] - j12 * f[:, 1]) / det
-            dy = (-j21 * f[:, 0] + j11 * f[:, 1]) / det
-            xn = xn - np.column_stack([dx, dy])
-            if np.max(np.abs(dx) + np.abs(dy), initial=0.0) < tol:
-                break
-        return xn
+        x, y = undistort(xd[:, 0], xd[:, 1], self.k1, self.k2, self.k3, self.p1, self.p2,
+                         start=(xd[:, 0].copy(), xd[:, 1].copy()), tol=tol, max_iter=max_iter, step="sum")
+        return np.column_stack([x, y])
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
