@@ -33,7 +33,7 @@ import numpy as np
 
 from eyetohand.fitting.pipeline import fit_model
 from eyetohand.models import MODELS
-from eyetohand.fitting.choice import CANDIDATES_HEIGHTS, CANDIDATES_ONE_HEIGHT, choose_model
+from eyetohand.fitting.choice import automatic_candidates, choose_model
 from eyetohand.simulate import CELLS, Camera, Cell
 
 from .bench_accuracy import Oracle
@@ -76,7 +76,7 @@ def rms(model, chk) -> float:
 
 def run_cell(cell: Cell, replicates: int) -> dict:
     multi = len(cell.heights) > 1
-    kinds = list(CANDIDATES_HEIGHTS if multi else CANDIDATES_ONE_HEIGHT)
+    kinds = [c.kind for c in automatic_candidates(len(cell.heights))]
     # the alternative candidate set: the notes' coarse set, without the 12-parameter lens (one height)
     # or with the 15-parameter 3x4 + lens (several)
     alt = kinds + ["multiheight-lens"] if multi else [k for k in kinds if k != "lens"]

@@ -534,7 +534,7 @@ def test_lens_free_exports_exactly(tmp_path):
 
 from functools import lru_cache
 
-from eyetohand.models import CORRECTED_KINDS, MODELS, get_model
+from eyetohand.models import CORRECTED_KINDS, MODELS, HeightMode, get_model
 from eyetohand.models.forms import EXPORT_FORMATS
 
 KINDS = list(MODELS) + CORRECTED_KINDS
@@ -563,7 +563,7 @@ def scene_pairs(scene):
 def scenes_of(kind):
     cls = get_model(kind)
     out = [] if cls.multi_height else ["one", "offset-one"]
-    return out + ([] if cls.single_height else ["heights", "offset-heights"])
+    return out + ([] if cls.height_mode is HeightMode.ONE else ["heights", "offset-heights"])
 
 
 CASES = [(k, s) for k in KINDS for s in scenes_of(k)]

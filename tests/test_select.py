@@ -171,11 +171,16 @@ def test_no_candidate_for_two_heights_raises_or_picks_multi_height():
 
 
 def test_registry_candidates_exclude_paper():
-    """The automatic candidates: the coarse set, in registry order, never 'paper'."""
-    from eyetohand.fitting.choice import CANDIDATES_ONE_HEIGHT
+    """The automatic candidates: the coarse set the classes declare, in registry order, never 'paper'."""
+    from eyetohand.fitting.choice import automatic_candidates
     pairs, _ = CELLS["tilt"]().calibration_pairs(seed=0)
-    single = [k for k, c in eh.MODELS.items() if not c.multi_height and k in CANDIDATES_ONE_HEIGHT]
-    assert "paper" not in single and len(single) == len(CANDIDATES_ONE_HEIGHT)
+    single = [c.kind for c in automatic_candidates(1)]
+    assert single == ["affine", "similarity", "homography", "lens", "lens-k1", "pinhole"]
+    assert [c.kind for c in automatic_candidates(2)] == ["multiheight", "multiheight-lens", "multiheight-k1",
+                                                        "multiheight-pinhole-k1", "multiheight-pinhole"]
+    # the 12-parameter lens competes from 12 pairs in a training fold, the others from their minimum
+    assert {c.kind: c.auto_pairs() for c in automatic_candidates(1)} == {
+        "affine": 3, "similarity": 3, "homography": 4, "lens": 12, "lens-k1": 6, "pinhole": 12}
     sel = choose_model(pairs, optimizer="none")
     assert [r.model for r in sel.rows if not r.model.endswith("+rbf")] == single
     # then the residual-corrected candidates (on the plain choice and the best plain row)

@@ -20,7 +20,7 @@ from ..version import __version__
 from ..core.errors import CalibrationFileError, DegenerateError, InputError, MappingError
 from ..fitting.pipeline import FitCache, fit_model
 from ..core.io import atomic_write_text, read_input_text
-from ..models import CorrectedModel, Model, get_model, model_from_dict
+from ..models import MODELS, CorrectedModel, Model, get_model, model_from_dict
 from ..optimize import OptimResult, Progress, get_optimizer
 from ..data.pairs import PointPairs, pairs_from_records, load_json
 from ..fitting.outliers import (
@@ -656,9 +656,10 @@ def _calibrate_rotation(pairs: PointPairs, model: str, optimizer: str, seed: int
         # no grid at one angle (every pose at its own angle, say): from a zero offset with a
         # homography (a 3x4 projection at several heights), then on from there with the flexible
         # model (the lens model, one radial coefficient at several heights) when the pairs allow
-        multi = len(pairs.heights()) > 1
-        steps = [model] if model != "auto" else (["multiheight"] + (["multiheight-k1"] if len(pairs) >= 12 else [])
-                                                 if multi else ["homography"] + (["lens"] if len(pairs) >= 12 else []))
+        n_heights = len(pairs.heights())
+        steps = [model] if model != "auto" else [
+            c.kind for c in MODELS.values() if c.offset_start_pairs is not None
+            and c.height_mode.takes(n_heights) and len(pairs) >= c.offset_start_pairs]
         o0 = np.zeros(2)
         for kind in steps:
             o0 = estimate(pairs, lambda t, k=kind: fit_model(k, t, "lsq").model, o0, ref)[0].offset

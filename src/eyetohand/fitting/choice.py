@@ -5,18 +5,17 @@
 
 Procedure
 ---------
-1. Candidates: a coarse set (:data:`CANDIDATES_ONE_HEIGHT` when the pairs lie
-   at one height: affine, similarity, homography, homography + k1, homography +
-   k1, k2, p1, p2, the pinhole camera with five lens terms and a free principal
-   point; :data:`CANDIDATES_HEIGHTS` at two or more: 3x4 projection, 3x4 + k1,
-   3x4 + k1, k2, p1, p2, pinhole k1, pinhole five terms); models needing more pairs than a training
-   fold holds (their minimum, or :data:`AUTO_MIN_PAIRS`) are skipped and listed
-   with the reason: the pinhole with a free principal point and tangential terms
-   and the 12-parameter lens need 12, so nine pairs get neither.  Every other registered model stays
-   available by name.  ``"paper"`` is left out of
-   the automatic candidates: at one height its 12 parameters span the same
-   family of maps as ``"affine"`` (an affine map of the image onto the plane),
-   so it would only duplicate that row; it stays available by name.
+1. Candidates: the registered models that declare themselves automatic candidates
+   (:attr:`Model.auto_candidate`) for pairs at the heights their :attr:`Model.height_mode` takes
+   (:func:`automatic_candidates`), a coarse set: at one height affine, similarity, homography,
+   homography + k1, homography + k1, k2, p1, p2, the pinhole camera with five lens terms and a
+   free principal point; at two or more the 3x4 projection, 3x4 + k1, 3x4 + k1, k2, p1, p2,
+   pinhole k1, pinhole five terms.  Models needing more pairs than a training fold holds (their
+   minimum, or :attr:`Model.auto_min_pairs`) are skipped and listed with the reason: the pinhole
+   with a free principal point and tangential terms and the 12-parameter lens need 12, so nine
+   pairs get neither.  Every other registered model stays available by name; the paper's model
+   is no candidate: at one height its 12 parameters span the same family of maps as the affine
+   model (an affine map of the image onto the plane), so it would only duplicate that row.
 2. Folds: leave-one-out for ``n <= 40`` pairs, else 10-fold with a seeded
    permutation.  In every fold the candidate is fitted on the training pairs
    by least squares on its own objective (:meth:`Model.fold_objective`: robot
@@ -100,8 +99,6 @@ GN_BUDGET = 4_000_000
 #: the fold refits stop once no fold's sum of squares falls by more than this (relative): the
 #: ``ftol`` of :data:`CV_LSQ_SETTINGS`
 GN_FTOL = 1e-8
-#: registered models never chosen automatically (see the module docstring)
-EXCLUDED = ("paper",)
 #: add the residual-corrected candidates ``<base>+rbf`` (:func:`correction_candidates`)
 CORRECTION = True
 #: most pairs for which the corrected candidates are cross-validated (their folds cost O(N^3) each)
@@ -109,15 +106,6 @@ CORRECTION_MAX_PAIRS = 300
 #: a corrected candidate enters the rule only when its held-out squared errors are below those of
 #: the plain choice by this many paired standard errors (see :func:`admit_corrections`)
 CORRECTION_T = 2.0
-#: the automatic candidates at one height and at several heights: a coarse set, each model a clear
-#: step up from the one before (docs/models.md, "Automatic choice"): over a finely graded set the
-#: lowest CV overfits and the one-standard-error rule stops at a biased middle model
-CANDIDATES_ONE_HEIGHT = ("affine", "similarity", "homography", "lens-k1", "lens", "pinhole")
-CANDIDATES_HEIGHTS = ("multiheight", "multiheight-k1", "multiheight-lens", "multiheight-pinhole-k1", "multiheight-pinhole")
-#: pairs a training fold must hold for a candidate of the automatic choice, where more than the
-#: model's own minimum: on nine pairs the 12-parameter lens is chosen at times and then maps 1.33x
-#: the oracle's error where homography + k1 gives 1.25x (docs/models.md)
-AUTO_MIN_PAIRS = {"lens": 12}
 
 
 @dataclass
@@ -266,22 +254,19 @@ def refine_name(optimizer: str) -> str:
     return "none" if optimizer == "none" else "lsq"
 
 
-def _n_params(cls: type[Model], pairs: PointPairs) -> int:
-    names = getattr(cls, "param_names", None)
-    if names is not None:
-        return len(names)
-    try:
-        return cls.fit(pairs).n_params
-    except EyetohandError:
-        return -1
+def automatic_candidates(n_heights: int) -> list[type[Model]]:
+    """The registered models that compete in the automatic choice for pairs at ``n_heights``
+    distinct heights, in registry order: those that declare :attr:`Model.auto_candidate` and whose
+    :attr:`Model.height_mode` takes such pairs.  A coarse set, each model a clear step up from the
+    one before (docs/models.md, "Automatic choice"): over a finely graded set the lowest CV overfits
+    and the one-standard-error rule stops at a biased middle model."""
+    return [c for c in MODELS.values() if c.auto_candidate and c.height_mode.takes(n_heights)]
 
 
 def candidate_classes(pairs: PointPairs, candidates: Sequence[str | type[Model]] | None = None) -> list[type[Model]]:
     """Model classes considered for ``pairs`` (see the module docstring)."""
     if candidates is None:
-        multi = len(pairs.heights()) >= 2
-        chosen = CANDIDATES_HEIGHTS if multi else CANDIDATES_ONE_HEIGHT
-        return [c for k, c in MODELS.items() if k in chosen and k not in EXCLUDED]
+        return automatic_candidates(len(pairs.heights()))
     out = []
     for c in candidates:
         out.append(get_model(c) if isinstance(c, str) else c)
@@ -634,7 +619,7 @@ def correction_candidates(pairs: PointPairs, bases: Sequence[type[Model]], masks
             continue
         cls = corrected(base)
         mask = masks[base.kind]
-        row = CandidateRow(cls.kind, _n_params(base, pairs), n_outliers=int(len(pairs) - mask.sum()))
+        row = CandidateRow(cls.kind, base.n_parameters(), n_outliers=int(len(pairs) - mask.sum()))
         rows.append(row)
         fp = None if fold_params is None else fold_params.get(base.kind)
         got = scored_errors(row, lambda: corrected_held_out(cls, pairs, mask, scored, seed, cache, fp), scored)
@@ -722,7 +707,7 @@ def choose_model(pairs: PointPairs, optimizer: str = "lsq", seed: int | None = 0
     errors: dict[str, np.ndarray] = {}          # each candidate's held-out errors on the scored pairs
     fold_fits: dict[str, dict] = {}             # each candidate's fold refits (Gauss-Newton folds)
     for cls in classes:
-        row = CandidateRow(cls.kind, _n_params(cls, pairs))
+        row = CandidateRow(cls.kind, cls.n_parameters())
         rows.append(row)
         mask = np.ones(n, dtype=bool)
         if find_outliers is not None:
@@ -739,7 +724,7 @@ def choose_model(pairs: PointPairs, optimizer: str = "lsq", seed: int | None = 0
         n_in = int(mask.sum())
         folds, _ = folds_for(n_in, seed)
         n_train = n_in - max(len(f) for f in folds)
-        need = max(cls.min_pairs(), AUTO_MIN_PAIRS.get(cls.kind, 0) if candidates is None else 0)
+        need = cls.auto_pairs() if candidates is None else cls.min_pairs()
         if need > n_train:
             row.note = f"needs {need} pairs, a training fold has {n_train}"
             continue

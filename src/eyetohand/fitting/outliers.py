@@ -77,12 +77,11 @@ from ..core import numerics
 from ..core.errors import DegenerateError, EyetohandError, InputError
 from .pipeline import FitCache
 from ..models import get_model
-from ..models.affine import AffineModel, apply_norm, norm_state
-from ..models.base import Model, height_groups
-from ..models.homography import HomographyModel
-from ..models.distortion import undistort
-from ..models.lens import distortion_state
-from ..models.multiheight import MultiHeightModel, norm3_state
+from ..models.base import Model, Sampling
+from ..models.lens import LensModel
+from ..models.multiheight import MultiHeightLensModel
+from ..models.pinhole import PinholeModel
+from ..models.poly import Poly3Model
 from ..data.pairs import PointPairs, collinearity
 
 #: outlier modes of :func:`find_outliers`, and ``"none"`` (keep every pair) for
@@ -192,72 +191,7 @@ def _f(x: float) -> float | None:
     return float(x) if np.isfinite(x) else None
 
 
-# --------------------------------------------------------------------------- sampling models
-
-class _Sampler:
-    """Minimal-sample solver of one simple model, batched over hypotheses."""
-
-    def __init__(self, pairs: PointPairs, kind: str):
-        self.kind = kind
-        self.pairs = pairs
-        if kind == "affine":
-            self.k = 3
-            uvs, xys = norm_state(pairs.uv), norm_state(pairs.xyz[:, :2])
-            self.model: Model = AffineModel(np.zeros(6), {"uv_norm": uvs, "xy_norm": xys, "z0": 0.0})
-            self.src, self.dst = apply_norm(uvs, pairs.uv), apply_norm(xys, pairs.xyz)
-        elif kind == "homography":
-            self.k = 4
-            uvs, xys = norm_state(pairs.uv), norm_state(pairs.xyz[:, :2])
-            self.model = HomographyModel(np.zeros(8), {"uv_norm": uvs, "xy_norm": xys, "z0": 0.0})
-            self.src, self.dst = apply_norm(uvs, pairs.uv), apply_norm(xys, pairs.xyz)
-        else:  # multiheight
-            self.k = 6
-            ds, n3 = distortion_state(pairs.uv), norm3_state(pairs.xyz)
-            self.model = MultiHeightModel(np.zeros(11), {"distortion_norm": ds, "xyz_norm": n3})
-            self.src = (pairs.uv - ds[1:]) / ds[0]
-            self.dst = n3[0] * (pairs.xyz - n3[1:])
-
-    def params(self, idx: np.ndarray) -> np.ndarray:
-        """(K, D) normalised parameters from samples ``idx`` (K, k); NaN rows for degenerate samples."""
-        src, dst = self.src[idx], self.dst[idx]                       # (K, k, 2|3)
-        K = idx.shape[0]
-        with np.errstate(all="ignore"):
-            if self.kind == "affine":
-                A = np.concatenate([src, np.ones((K, 3, 1))], axis=2)  # (K, 3, 3)
-                det = np.linalg.det(A)
-                ok = np.abs(det) > 1e-9
-                A[~ok] = np.eye(3)
-                sol = np.linalg.solve(A, dst[..., :2])                # (K, 3, 2)
-                P = np.swapaxes(sol, 1, 2).reshape(K, 6)
-            elif self.kind == "homography":
-                h, ok, _ = numerics.dlt_solve(numerics.dlt_system(src, dst[..., :2]))      # (K, 9)
-                P = h[:, :8]
-            else:
-                p, ok, _ = numerics.dlt_solve(numerics.dlt_system(dst, src))              # (K, 12)
-                P = p[:, :11]
-        P[~ok | ~np.isfinite(P).all(axis=1)] = np.nan
-        return P
-
-    def residuals(self, P: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
-        """(K, n) residual norms (x, y) of every hypothesis on the pairs ``rows`` (default all;
-        inf where undefined)."""
-        uv, z, xyz = self.pairs.uv, self.pairs.z, self.pairs.xyz
-        if rows is not None:
-            uv, z, xyz = uv[rows], z[rows], xyz[rows]
-        with np.errstate(all="ignore"):
-            out = self.model.forward(P, uv, z)
-            r = np.hypot(out[..., 0] - xyz[:, 0], out[..., 1] - xyz[:, 1])
-        return np.where(np.isfinite(r), r, np.inf)
-
-
-def sampler_for(kind: str, pairs: PointPairs) -> str:
-    """Name of the sampling model for target ``kind``."""
-    if len(height_groups(pairs)) > 1:
-        return "multiheight"
-    if kind in ("affine", "similarity", "paper"):
-        return "affine"
-    return "homography"
-
+# --------------------------------------------------------------------------- sampling
 
 def _samples(n: int, k: int, rng: np.random.Generator) -> np.ndarray:
     """(K, k) index sets of ``k`` distinct pairs: every combination when there are at most
@@ -273,10 +207,11 @@ def _samples(n: int, k: int, rng: np.random.Generator) -> np.ndarray:
         idx[dup] = rng.integers(0, n, size=(int(dup.sum()), k))
 
 
-def _undistorted_for_sampling(pairs: PointPairs, consensus: np.ndarray, cache: FitCache) -> PointPairs:
-    """The pairs with their pixels undistorted by ``lens-k1`` (homography + k1 about the pixels'
-    centre) fitted to the raw sampling's ``consensus`` (all the pairs when it cannot determine
-    it); the pairs themselves when it cannot be fitted.
+def _undistorted_for_sampling(pairs: PointPairs, cls: type[Model], consensus: np.ndarray, cache: FitCache) -> PointPairs:
+    """The pairs with their pixels undistorted (:meth:`~eyetohand.models.lens.LensModel.undistorted_pixels`)
+    by the lens model ``cls`` (the target's :attr:`Sampling.undistort <eyetohand.models.Sampling>`:
+    homography + k1 about the pixels' centre) fitted to the raw sampling's ``consensus`` (all the
+    pairs when it cannot determine it); the pairs themselves when it cannot be fitted.
 
     Under a strong lens a homography misfits the edges by as much as a gross mis-detection (30 px
     at the corners of the strong wide-angle cell), so its least median of squares cannot tell them
@@ -285,29 +220,26 @@ def _undistorted_for_sampling(pairs: PointPairs, consensus: np.ndarray, cache: F
     still hold a few mis-detections: they move k1 little) the homography's misfit is a pixel or
     two.  On few pairs a mis-detection can bend k1 instead: the caller keeps the sampling of the
     raw pixels unless this one has the smaller least median of squares."""
-    cls = get_model("lens-k1")
     mask = consensus if _determines(cls, pairs.subset(np.flatnonzero(consensus))) else np.ones(len(pairs), bool)
     try:
         m = cache.fit(cls, mask)
     except (EyetohandError, np.linalg.LinAlgError):
         return pairs
-    f, cu, cv = m.state["distortion_norm"]
-    k1 = float(m.params[8])
     with np.errstate(all="ignore"):
-        x, y = undistort((pairs.uv[:, 0] - cu) / f, (pairs.uv[:, 1] - cv) / f, k1, 0.0, 0.0, 0.0, 0.0)
-    uv = np.column_stack([cu + f * x, cv + f * y])
+        uv = m.undistorted_pixels(pairs.uv)
     if not np.isfinite(uv).all():
         return pairs
     return dataclasses.replace(pairs, uv=uv, image_size=None)      # undistorted pixels leave the image
 
 
-def _lmeds(pairs: PointPairs, kind: str, rng: np.random.Generator, floor: float) -> tuple | None:
+def _lmeds(pairs: PointPairs, sampler: type[Model], rng: np.random.Generator, floor: float) -> tuple | None:
     """First consensus set (N,) bool, the robust scale sigma0, the residuals (K, M) of every
     hypothesis on the M scored pairs, the sample size and the scored pairs (M,) (all of them up to
-    :data:`SCORE_MAX`); None when sampling is impossible."""
-    s = _Sampler(pairs, kind)
+    :data:`SCORE_MAX`) of the hypotheses of ``sampler``'s :meth:`~eyetohand.models.Model.minimal_sampler`;
+    None when sampling is impossible."""
+    s = sampler.minimal_sampler(pairs)
     n = len(pairs)
-    if n < s.k + 3:
+    if s is None or n < s.k + 3:
         return None
     idx = _samples(n, s.k, rng)
     P = s.params(idx)
@@ -393,8 +325,9 @@ def find_outliers(pairs: PointPairs, model_kind: str, mode: str = "auto", seed: 
 
 def _find_outliers(cls: type[Model], pairs: PointPairs, mode: str, seed: int | None, alpha: float,
                    cache: FitCache) -> OutlierReport:
-    model_kind = cls.kind
+    target, model_kind = cls, cls.kind
     cls.check(pairs)
+    sampling = cls.sampling(pairs)
     # a model with the same maps on these pairs gives the same residuals and leverages at the
     # least-squares fit, so the same decisions (the paper model at one height: the affine model)
     cls = cls.same_family(pairs) or cls
@@ -414,18 +347,7 @@ def _find_outliers(cls: type[Model], pairs: PointPairs, mode: str, seed: int | N
                        alpha, 0)
 
     inl = np.ones(n, bool)
-    sampler = sampler_for(model_kind, pairs)
-    # the same seed gives the same samples: one sampling per sampling model, whichever target asks
-    first = cache.get(("lmeds", sampler, seed), lambda: _lmeds(pairs, sampler, np.random.default_rng(seed), floor))
-    if first is not None and sampler == "homography" and cls.kind != "homography":
-        # a target with lens terms: also the homography of the pixels undistorted by homography + k1,
-        # and the sampling with the smaller least median of squares
-        und = cache.get(("undistorted for sampling", seed), lambda: _undistorted_for_sampling(pairs, first[0], cache))
-        if und is not pairs:
-            alt = cache.get(("lmeds undistorted", sampler, seed),
-                            lambda: _lmeds(und, sampler, np.random.default_rng(seed), floor))
-            if alt is not None and alt[1] < first[1]:
-                first = alt
+    first = _first_consensus(pairs, sampling, seed, floor, cache)
     if first is None:
         if mode == "ransac":
             raise DegenerateError(f"too few pairs ({n}) to sample hypotheses for model {model_kind!r}")
@@ -441,12 +363,32 @@ def _find_outliers(cls: type[Model], pairs: PointPairs, mode: str, seed: int | N
     inl, model, thr, sigma, it = found
     note = ""
     if not inl.all():
-        inl, note = _confirm_with_reference(cls, pairs, inl, sigma, floor, alpha, q, model_kind, cache)
+        inl, note = _confirm_with_reference(cls, pairs, inl, sigma, floor, alpha, q, target, cache)
         model = cache.fit(cls, inl)
         _, thr, sigma = _decide(model, pairs, inl, floor, alpha, q)
     if first is not None:
         _check_minority(pairs, first[2], first[4], first[3], sigma, floor, model_kind)
     return _report(model, pairs, inl, thr, sigma, mode, model_kind, note, alpha, it)
+
+
+def _first_consensus(pairs: PointPairs, sampling: Sampling, seed: int | None, floor: float,
+                     cache: FitCache) -> tuple | None:
+    """Step 1: the least-median-of-squares sampling (:func:`_lmeds`) the target's ``sampling``
+    declares; with a lens to undistort by, also the sampling of the undistorted pixels, and the
+    one with the smaller least median of squares.  The same seed gives the same samples: one
+    sampling per sampling model, whichever target asks (kept in ``cache``)."""
+    model = sampling.model
+    first = cache.get(("lmeds", model.kind, seed), lambda: _lmeds(pairs, model, np.random.default_rng(seed), floor))
+    lens = sampling.undistort
+    if first is not None and lens is not None:
+        und = cache.get(("undistorted for sampling", lens.kind, seed),
+                        lambda: _undistorted_for_sampling(pairs, lens, first[0], cache))
+        if und is not pairs:
+            alt = cache.get(("lmeds undistorted", model.kind, lens.kind, seed),
+                            lambda: _lmeds(und, model, np.random.default_rng(seed), floor))
+            if alt is not None and alt[1] < first[1]:
+                first = alt
+    return first
 
 
 def _verify(cls: type[Model], pairs: PointPairs, inl: np.ndarray, floor: float, alpha: float,
@@ -513,11 +455,12 @@ def _settle(cls: type[Model], pairs: PointPairs, found: tuple, floor: float, alp
     return big if accept else small
 
 
-#: flexible models that confirm a rejection (the first one that can test the pairs is used)
-REFERENCES = {"planar": ("lens", "poly3"), "multi": ("multiheight-lens",)}
+#: flexible models that confirm a rejection (the first one that can test the pairs is used), for a
+#: target at one height and at several
+REFERENCES = {False: (LensModel, Poly3Model), True: (MultiHeightLensModel,)}
 #: the reference of a target that is itself a reference: a model that can represent what it cannot
 #: (the pinhole camera's free principal point and k3, under a strong lens whose corners ``lens`` misfits)
-NEXT_REFERENCE = {"lens": ("pinhole",)}
+NEXT_REFERENCE = {LensModel: (PinholeModel,)}
 #: the reference's noise estimate (with the pairs it would keep) may exceed the target's (without them)
 #: by this factor and still veto a rejection: two sound models' estimates on the same 20-50 pairs differ
 #: by up to about 1.7x in sigma at the 0.1 % level (the F distribution of their variances), while a
@@ -531,7 +474,7 @@ REF_FEW = 0.2
 
 
 def _confirm_with_reference(cls: type[Model], pairs: PointPairs, inl: np.ndarray, s_target: float, floor: float,
-                            alpha: float, q: int, kind: str, cache: FitCache) -> tuple[np.ndarray, str]:
+                            alpha: float, q: int, target: type[Model], cache: FitCache) -> tuple[np.ndarray, str]:
     """Keep only the rejections that a flexible reference model confirms.
 
     A model that cannot represent the data (an affine map under lens
@@ -548,11 +491,12 @@ def _confirm_with_reference(cls: type[Model], pairs: PointPairs, inl: np.ndarray
     """
     # a target that is itself a reference with a more flexible one after it (lens: the pinhole) is
     # confirmed by that one; any other target by the first reference that is not itself
-    refs = NEXT_REFERENCE.get(kind, REFERENCES["multi" if cls.multi_height else "planar"])
-    for ref in refs:
-        if ref == kind:
+    kind = target.kind
+    refs = NEXT_REFERENCE.get(target, REFERENCES[cls.multi_height])
+    for rcls in refs:
+        ref = rcls.kind
+        if rcls is target:
             return inl, ""
-        rcls = get_model(ref)
         if not _determines(rcls, pairs) or len(pairs) < rcls.min_pairs() + 2:
             continue
         try:

@@ -1,7 +1,11 @@
 """Calibration models: one interface (:class:`Model`) and one registry (:data:`MODELS`).
 
 :data:`MODELS` is a literal mapping, in the order the CLI, the web page and the
-candidates table list the models; nothing registers itself on import.
+candidates table list the models; nothing registers itself on import.  A kind is one
+file: its class declares what the rest of the package asks of it (:class:`Model`), and
+:func:`register_model` adds it (the one public way), after which the command line's
+choices, the automatic choice, the outlier search, the exporters, the service's model
+list (:func:`catalogue`) and the calibration files know it.
 """
 
 from __future__ import annotations
@@ -11,8 +15,9 @@ from typing import Any
 import numpy as np
 
 from ..core.errors import CalibrationFileError, InputError
+from .forms import EXPORT_FORMATS, LUT
 from .affine import AffineModel
-from .base import Model
+from .base import HeightMode, MinimalSampler, Model, Sampling
 from .correction import SUFFIX as CORRECTION_SUFFIX, CorrectedModel, corrected
 from .homography import HomographyModel
 from .lens import FreeCentreLensModel, LensModel, RadialLensModel
@@ -50,8 +55,53 @@ MODELS: dict[str, type[Model]] = {
 }
 assert all(k == c.kind for k, c in MODELS.items())
 #: the residual-corrected kinds ``<base>+rbf`` of the single-height models (made on demand by
-#: :func:`get_model`; not in :data:`MODELS`, whose entries every generic test and list runs over)
+#: :func:`get_model`; not in :data:`MODELS`, whose entries every generic test and list runs over);
+#: :func:`register_model` adds a registered kind's
 CORRECTED_KINDS: list[str] = [k + CORRECTION_SUFFIX for k, c in MODELS.items() if not c.multi_height]
+
+
+def register_model(cls: type[Model]) -> type[Model]:
+    """Add the model class ``cls`` to the registry :data:`MODELS` under ``cls.kind`` (and its
+    residual-corrected kind to :data:`CORRECTED_KINDS` when it maps one height); returns ``cls``,
+    so that it serves as a class decorator.  The one public way to add a kind.
+
+    The class is checked for what the rest of the package reads of it (InputError naming the
+    declaration): a new ``kind`` (a non-empty name without the corrected suffix), ``param_names``,
+    ``height_mode`` (a :class:`HeightMode`) and ``export_formats`` (formats of
+    :data:`eyetohand.models.forms.EXPORT_FORMATS`, the lookup table among them)."""
+    if not (isinstance(cls, type) and issubclass(cls, Model)):
+        raise InputError(f"a model to register must be a subclass of Model; got {cls!r}")
+    kind = getattr(cls, "kind", None)
+    if not isinstance(kind, str) or not kind.strip() or kind == "auto" or kind.endswith(CORRECTION_SUFFIX):
+        raise InputError(f"{cls.__name__}.kind must be a name other than 'auto', without {CORRECTION_SUFFIX!r}; "
+                         f"got {kind!r}")
+    if MODELS.get(kind, cls) is not cls:
+        raise InputError(f"model kind {kind!r} is registered already ({MODELS[kind].__name__})")
+    names = getattr(cls, "param_names", None)
+    if not (isinstance(names, (list, tuple)) and names and all(isinstance(n, str) for n in names)):
+        raise InputError(f"{cls.__name__}.param_names must be a list of names, one per parameter")
+    if not isinstance(cls.height_mode, HeightMode):
+        raise InputError(f"{cls.__name__}.height_mode must be a HeightMode; got {cls.height_mode!r}")
+    if LUT not in cls.export_formats or not set(cls.export_formats) <= set(EXPORT_FORMATS):
+        raise InputError(f"{cls.__name__}.export_formats must be formats of {', '.join(EXPORT_FORMATS)}, with "
+                         f"{LUT!r} (every map goes into a lookup table); got {cls.export_formats!r}")
+    MODELS[kind] = cls
+    if not cls.multi_height and kind + CORRECTION_SUFFIX not in CORRECTED_KINDS:
+        CORRECTED_KINDS.append(kind + CORRECTION_SUFFIX)
+    return cls
+
+
+def catalogue() -> list[dict[str, Any]]:
+    """Every kind :func:`get_model` knows, for a menu (the service's ``/api/models``): kind, summary,
+    whether it maps at several heights, its fewest pairs, whether it is a corrected kind and its
+    export formats; the registry's kinds first, in order, then the corrected ones."""
+    out = []
+    for kind in list(MODELS) + CORRECTED_KINDS:
+        cls = get_model(kind)
+        out.append({"kind": kind, "summary": cls.summary, "multi_height": bool(cls.multi_height),
+                    "min_pairs": int(cls.min_pairs()), "corrected": issubclass(cls, CorrectedModel),
+                    "export_formats": list(cls.export_formats)})
+    return out
 
 
 def get_model(kind: Any) -> type[Model]:
@@ -94,10 +144,11 @@ def model_from_dict(data: Any) -> Model:
     state = data.get("state", {})
     if not isinstance(state, dict):
         raise CalibrationFileError("'model.state' must be an object")
-    expected = len(cls.param_names) if getattr(cls, "param_names", None) is not None else None
-    if expected is not None and arr.size != expected:
+    expected = cls.n_parameters()
+    if arr.size != expected:
         raise CalibrationFileError(f"model {kind!r} has {expected} parameters; the file has {arr.size}")
     return cls.from_state(arr, state)
 
 
-__all__ = ["CORRECTED_KINDS", "CorrectedModel", "MODELS", "Model", "corrected", "get_model", "model_from_dict"]
+__all__ = ["CORRECTED_KINDS", "CorrectedModel", "HeightMode", "MODELS", "MinimalSampler", "Model", "Sampling",
+           "catalogue", "corrected", "get_model", "model_from_dict", "register_model"]

@@ -19,7 +19,7 @@ import numpy as np
 from ..core import numerics
 from ..core.errors import DegenerateError
 from ..data.pairs import PointPairs
-from .base import Model, check_state, planar_state
+from .base import MinimalSampler, Model, check_state, planar_state
 from .forms import JSON, LUT, OPENCV, OpenCVForm, floats, named, rows
 
 #: points per chunk in the single-parameter-vector forward: temporaries stay in cache
@@ -228,6 +228,14 @@ class AffineModel(PlanarFastForward):
     summary = "affine pixel -> robot x, y at one height (6 parameters, linear least squares)"
     param_names = ["a11", "a12", "a13", "a21", "a22", "a23"]
     export_formats = (OPENCV, JSON, LUT)
+    auto_candidate = True
+
+    @classmethod
+    def minimal_sampler(cls, pairs: PointPairs) -> MinimalSampler:
+        """Three pairs per sample, the affine map solved exactly in normalised coordinates."""
+        uvs, xys = norm_state(pairs.uv), norm_state(pairs.xyz[:, :2])
+        model = cls(np.zeros(6), {"uv_norm": uvs, "xy_norm": xys, "z0": 0.0})
+        return MinimalSampler(model, 3, apply_norm(uvs, pairs.uv), apply_norm(xys, pairs.xyz), _solve_samples, pairs)
 
     def opencv_form(self, z: float) -> OpenCVForm:
         """``pixel_to_robot`` (2x3) for ``cv2.transform``."""
@@ -280,3 +288,14 @@ class AffineModel(PlanarFastForward):
         y += c[4] * v
         y += c[5]
         return x, y
+
+
+def _solve_samples(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Affine parameters (K, 6) through the three pairs of each sample (K, 3, 2), and which samples
+    determine one (their pixels not on one line)."""
+    K = src.shape[0]
+    A = np.concatenate([src, np.ones((K, 3, 1))], axis=2)          # (K, 3, 3)
+    ok = np.abs(np.linalg.det(A)) > 1e-9
+    A[~ok] = np.eye(3)
+    sol = np.linalg.solve(A, dst[..., :2])                         # (K, 3, 2)
+    return np.swapaxes(sol, 1, 2).reshape(K, 6), ok

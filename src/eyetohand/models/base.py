@@ -12,7 +12,9 @@ evaluates one vector with the same code.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from typing import Any, ClassVar
+from dataclasses import dataclass
+from enum import Enum
+from typing import Any, Callable, ClassVar
 
 import numpy as np
 
@@ -31,13 +33,100 @@ HORIZON_TOL = 1e-9
 DOMAIN_BLOCK = 1 << 15
 
 
+class HeightMode(Enum):
+    """Where a model's pairs may lie and where it maps: the one declaration of a model's heights
+    (:attr:`Model.height_mode`)."""
+
+    #: pairs at one working height; maps there only (pairs at several heights and other heights refused)
+    ONE = "one"
+    #: pairs at two or more heights; maps at any height z inside their range, given for each point
+    SEVERAL = "several"
+    #: pairs at one height or at several; maps each pixel to the point its own formula gives (the
+    #: paper's matrix B: affine at one height, eq. (10)-(13) at several)
+    EITHER = "either"
+
+    def takes(self, n_heights: int) -> bool:
+        """Whether a model of this mode is fitted to pairs at ``n_heights`` distinct heights."""
+        return {HeightMode.ONE: n_heights == 1, HeightMode.SEVERAL: n_heights >= 2}.get(self, n_heights >= 1)
+
+
+@dataclass
+class MinimalSampler:
+    """A model's minimal-sample solver, batched over hypotheses: what the outlier search
+    (:func:`eyetohand.fitting.outliers.find_outliers`, step 1) draws its hypotheses with.
+
+    Attributes
+    ----------
+    model : Model
+        The model whose parameter vectors the solver gives, with the state (normalisations) of all
+        the pairs; its parameters are not used.
+    k : int
+        Pairs per minimal sample.
+    src, dst : ndarray
+        What the solver is given of every pair, (N, .) each (normalised pixels and robot points).
+    solve : callable
+        ``solve(src[idx], dst[idx]) -> (P, ok)`` for index sets ``idx`` (K, k): parameter vectors
+        ``P`` (K, D) of ``model`` and ``ok`` (K,) False where a sample does not determine it.
+    pairs : PointPairs
+        The pairs the hypotheses are scored on.
+    """
+
+    model: "Model"
+    k: int
+    src: np.ndarray
+    dst: np.ndarray
+    solve: Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]
+    pairs: PointPairs
+
+    def params(self, idx: np.ndarray) -> np.ndarray:
+        """(K, D) parameters from samples ``idx`` (K, k); NaN rows for degenerate samples."""
+        with np.errstate(all="ignore"):
+            P, ok = self.solve(self.src[idx], self.dst[idx])
+        P[~ok | ~np.isfinite(P).all(axis=1)] = np.nan
+        return P
+
+    def residuals(self, P: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
+        """(K, n) residual norms (x, y) of every hypothesis on the pairs ``rows`` (default all;
+        inf where undefined)."""
+        uv, z, xyz = self.pairs.uv, self.pairs.z, self.pairs.xyz
+        if rows is not None:
+            uv, z, xyz = uv[rows], z[rows], xyz[rows]
+        with np.errstate(all="ignore"):
+            out = self.model.forward(P, uv, z)
+            r = np.hypot(out[..., 0] - xyz[:, 0], out[..., 1] - xyz[:, 1])
+        return np.where(np.isfinite(r), r, np.inf)
+
+
+@dataclass(frozen=True)
+class Sampling:
+    """How the outlier search draws hypotheses for a model (:meth:`Model.sampling`).
+
+    Attributes
+    ----------
+    model : Model class
+        The (simple) model whose :meth:`Model.minimal_sampler` draws them; a model simpler than
+        the target only loosens the first consensus set, which the target then verifies.
+    undistort : Model class, optional
+        A lens model fitted to that first consensus whose undistorted pixels
+        (:meth:`~eyetohand.models.lens.LensModel.undistorted_pixels`) are sampled too; the
+        sampling with the smaller least median of squares is kept (a homography misfits a strong
+        lens's corners by as much as a mis-detection).
+    """
+
+    model: type["Model"]
+    undistort: type["Model"] | None = None
+
+
 class Model(ABC):
     """Base class of every model.
 
-    Subclasses set ``kind``, ``summary``, ``param_names`` (or override
-    :attr:`names`), implement :meth:`_fit` and :meth:`forward`, and may
-    override :meth:`min_pairs`, :meth:`check` and :meth:`domain_check` (where the map is
-    meaningful).
+    Subclasses set ``kind``, ``summary``, ``param_names`` and :attr:`height_mode`, implement
+    :meth:`_fit` and :meth:`forward`, and may override :meth:`min_pairs`, :meth:`check`,
+    :meth:`domain_check` (where the map is meaningful), :meth:`inverse` and what the rest of the
+    package asks a model: :meth:`sampling` and :meth:`minimal_sampler` (the outlier search),
+    :attr:`export_formats` (export), :attr:`auto_candidate` and :attr:`auto_min_pairs` (the
+    automatic choice), :attr:`offset_start_pairs` (the tool offset's start).  A kind is added to
+    the registry by :func:`eyetohand.models.register_model`.
 
     Parameters
     ----------
@@ -50,10 +139,24 @@ class Model(ABC):
 
     kind: ClassVar[str]
     summary: ClassVar[str] = ""
-    #: True when the model maps at any height z inside its calibrated range
+    #: a name for each entry of the parameter vector (their number is :meth:`n_parameters`)
+    param_names: ClassVar[list[str]]
+    #: where the model's pairs may lie and where it maps (the one declaration of its heights)
+    height_mode: ClassVar[HeightMode] = HeightMode.ONE
+    #: derived from :attr:`height_mode` (set for every subclass, not declared): the model maps at
+    #: any height z inside its calibrated range, given for each point
     multi_height: ClassVar[bool] = False
-    #: True when the model refuses pairs at two or more heights
-    single_height: ClassVar[bool] = True
+    #: the model competes in the automatic choice (:func:`eyetohand.fitting.choice.choose_model`)
+    #: for pairs at heights its :attr:`height_mode` takes
+    auto_candidate: ClassVar[bool] = False
+    #: pairs a training fold of the automatic choice must hold for the model to compete, where more
+    #: than :meth:`min_pairs` (None: its minimum); see :meth:`auto_pairs`
+    auto_min_pairs: ClassVar[int | None] = None
+    #: the tool offset of pairs at several tool angles with no grid at one angle is refined with this
+    #: model, from a zero start, when there are at least this many pairs (None: never); the models
+    #: that declare it are used in registry order, for pairs at heights their :attr:`height_mode`
+    #: takes (:mod:`eyetohand.calibration.calibrate`)
+    offset_start_pairs: ClassVar[int | None] = None
     #: True when the linear fit is only a start (lens distortion set to zero, an algebraic DLT of a
     #: model with distortion): the fit pipeline (:func:`eyetohand.fitting.pipeline.fit_model`) then always
     #: refines it by least squares in robot units, whatever optimizer is asked for
@@ -82,9 +185,40 @@ class Model(ABC):
     #: (``"leave-one-out"``)
     pair_residual_kind: ClassVar[str] = "training"
 
+    def __init_subclass__(cls, **kwargs: Any):
+        super().__init_subclass__(**kwargs)
+        if "multi_height" in cls.__dict__ or "single_height" in cls.__dict__:
+            raise TypeError(f"{cls.__name__}: declare `height_mode` (a HeightMode), not multi_height or single_height")
+        cls.multi_height = cls.height_mode is HeightMode.SEVERAL
+
     def __init__(self, params: Any, state: dict[str, Any] | None = None):
         self.params = np.asarray(params, dtype=float).copy()
         self.state = dict(state or {})
+
+    # ----------------------------------------------------------------- declarations
+    @classmethod
+    def n_parameters(cls) -> int:
+        """The number of entries of the parameter vector (the package's one parameter count)."""
+        return len(cls.param_names)
+
+    @classmethod
+    def auto_pairs(cls) -> int:
+        """Pairs a training fold of the automatic choice must hold for the model to compete."""
+        return max(cls.min_pairs(), cls.auto_min_pairs or 0)
+
+    @classmethod
+    def sampling(cls, pairs: PointPairs) -> Sampling:
+        """How the outlier search draws hypotheses for this model on ``pairs`` (which :meth:`check`
+        accepted).  The default: the model's own :meth:`minimal_sampler`."""
+        return Sampling(cls)
+
+    @classmethod
+    def minimal_sampler(cls, pairs: PointPairs) -> MinimalSampler | None:
+        """The model's batched minimal-sample solver on ``pairs``, for the outlier search's
+        hypotheses of the models whose :meth:`sampling` names this one.  The default: None (the
+        model cannot be sampled: the search verifies from all the pairs, and mode ``ransac``
+        refuses)."""
+        return None
 
     # ----------------------------------------------------------------- fitting
     @classmethod
@@ -102,7 +236,7 @@ class Model(ABC):
     def check(cls, pairs: PointPairs) -> None:
         """Raise DegenerateError when ``pairs`` cannot determine the model."""
         check_geometry(pairs, cls.kind, cls.min_pairs(), why=cls.pairs_reason())
-        if cls.single_height:
+        if cls.height_mode is HeightMode.ONE:
             check_single_height(pairs, cls.kind)
 
     @classmethod
@@ -321,10 +455,9 @@ class Model(ABC):
 
     @property
     def names(self) -> list[str]:
-        """A name for each entry of the parameter vector."""
-        names = getattr(self, "param_names", None)
-        if names is not None and len(names) == self.n_params:
-            return list(names)
+        """A name for each entry of the parameter vector (:attr:`param_names`)."""
+        if len(self.param_names) == self.n_params:
+            return list(self.param_names)
         return [f"p{i}" for i in range(self.n_params)]
 
     def with_params(self, params: Any) -> "Model":

@@ -51,7 +51,7 @@ import numpy as np
 from ..core import numerics
 from ..core.errors import CalibrationFileError, DegenerateError, InputError
 from ..data.pairs import PointPairs
-from .base import Model, check_state, normalisation
+from .base import Model, Sampling, check_state, normalisation
 from .forms import OPENCV, floats, rows
 
 #: the kernel (named as in scipy.interpolate.RBFInterpolator)
@@ -346,6 +346,11 @@ class CorrectedModel(Model):
         return cls.base.min_pairs()
 
     @classmethod
+    def sampling(cls, pairs: PointPairs) -> Sampling:
+        """The base's (the correction holds what the base cannot; outliers are the base's)."""
+        return cls.base.sampling(pairs)
+
+    @classmethod
     def check(cls, pairs: PointPairs) -> None:
         cls.base.check(pairs)
 
@@ -466,9 +471,8 @@ class CorrectedModel(Model):
             raise CalibrationFileError(f"'model.state.base' of model {cls.kind!r} is missing")
         if "correction" not in state:
             raise CalibrationFileError(f"'model.state.correction' of model {cls.kind!r} is missing")
-        names = getattr(cls.base, "param_names", None)
-        if names is not None and np.size(params) != len(names):
-            raise CalibrationFileError(f"model {cls.kind!r} has {len(names)} parameters (its base's); "
+        if np.size(params) != cls.n_parameters():
+            raise CalibrationFileError(f"model {cls.kind!r} has {cls.n_parameters()} parameters (its base's); "
                                        f"the file has {np.size(params)}")
         cls.base.from_state(params, state["base"])
         check_correction(cls.kind, state["correction"])
@@ -490,7 +494,7 @@ def corrected(base: type[Model]) -> type[CorrectedModel]:
     kind = base.kind + SUFFIX
     if kind not in _CLASSES:
         _CLASSES[kind] = type(f"Corrected{base.__name__}", (CorrectedModel,), {
-            "kind": kind, "base": base, "single_height": base.single_height,
+            "kind": kind, "base": base, "height_mode": base.height_mode, "param_names": base.param_names,
             # every format of the base but OpenCV's (opencv_refusal): a correction is no OpenCV function
             "export_formats": tuple(f for f in base.export_formats if f != OPENCV),
             "summary": f"{base.kind} plus a smooth residual correction (smoothing RBF of the pixel, "

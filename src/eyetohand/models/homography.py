@@ -19,7 +19,7 @@ from ..core import numerics
 from ..core.errors import DegenerateError
 from ..data.pairs import PointPairs
 from .affine import PlanarFastForward, apply_norm, norm_state, planar_flat_form, projective_coefs, raw_matrix
-from .base import Model, check_state, first_at_or_below, horizon_why, planar_state
+from .base import MinimalSampler, Model, check_state, first_at_or_below, horizon_why, planar_state
 from .forms import JSON, LUT, OPENCV, OpenCVForm
 
 NAMES = ["h11", "h12", "h13", "h21", "h22", "h23", "h31", "h32"]
@@ -53,6 +53,16 @@ class HomographyModel(PlanarFastForward):
     summary = "homography pixel -> robot plane (8 parameters, normalised DLT)"
     param_names = NAMES
     export_formats = (OPENCV, JSON, LUT)
+    auto_candidate = True
+    #: the first model the tool offset is refined with from a zero start
+    offset_start_pairs = 0
+
+    @classmethod
+    def minimal_sampler(cls, pairs: PointPairs) -> MinimalSampler:
+        """Four pairs per sample, the normalised DLT of each (batched)."""
+        uvs, xys = norm_state(pairs.uv), norm_state(pairs.xyz[:, :2])
+        model = cls(np.zeros(8), {"uv_norm": uvs, "xy_norm": xys, "z0": 0.0})
+        return MinimalSampler(model, 4, apply_norm(uvs, pairs.uv), apply_norm(xys, pairs.xyz), _solve_samples, pairs)
 
     def opencv_form(self, z: float) -> OpenCVForm:
         """``pixel_to_robot`` (3x3) for ``cv2.perspectiveTransform``."""
@@ -115,3 +125,9 @@ class HomographyModel(PlanarFastForward):
         y += c[5]
         y *= w
         return x, y
+
+
+def _solve_samples(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Normalised homographies (K, 8) through the four pairs of each sample (K, 4, 2)."""
+    h, ok, _ = numerics.dlt_solve(numerics.dlt_system(src, dst[..., :2]))      # (K, 9)
+    return h[:, :8], ok

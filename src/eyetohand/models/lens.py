@@ -32,10 +32,10 @@ import numpy as np
 from ..core.errors import InputError
 from ..data.pairs import PointPairs, image_norm
 from .affine import apply_norm, denorm_matrix, norm_state, projective_fill
-from .base import Model, check_state, planar_state
+from .base import Model, Sampling, check_state, planar_state
 from .distortion import Distortion, DistortionDomain, radial_undistort, undistort
 from .forms import JSON, LENS_APPLY, LUT, OPENCV, UNDISTORT, UNDISTORT5, OpenCVForm, floats, named, rows
-from .homography import NAMES as H_NAMES, solve_dlt
+from .homography import NAMES as H_NAMES, HomographyModel, solve_dlt
 
 DIST_NAMES = ["k1", "k2", "p1", "p2"]
 #: points per chunk of the single-vector forward (about 30 temporaries stay in cache)
@@ -105,6 +105,12 @@ class LensModel(DistortionDomain, Model):
     #: distortion coefficients estimated (the first n of k1, k2, p1, p2; the rest are zero)
     n_dist = 4
     export_formats = (OPENCV, JSON, LUT)
+    auto_candidate = True
+    #: on nine pairs the 12-parameter lens is chosen at times and then maps 1.33x the oracle's error
+    #: where homography + k1 gives 1.25x (docs/models.md): it competes from 12 pairs in a training fold
+    auto_min_pairs = 12
+    #: the tool offset refined with the homography from zero is refined on with this model from 12 pairs
+    offset_start_pairs = 12
     #: the flat form's family and formula: undistort about the distortion centre, then the homography
     form_name = "lens"
     formula = ("f, cu, cv = distortion_norm; xd = (u - cu)/f; yd = (v - cv)/f; " + UNDISTORT + "; "
@@ -115,6 +121,20 @@ class LensModel(DistortionDomain, Model):
     @classmethod
     def min_pairs(cls) -> int:
         return 8
+
+    @classmethod
+    def sampling(cls, pairs: PointPairs) -> Sampling:
+        """Hypotheses from four pairs each, by the homography, of the pixels as they are and as
+        undistorted by the radial lens (:class:`RadialLensModel`)."""
+        return Sampling(HomographyModel, RadialLensModel)
+
+    def undistorted_pixels(self, uv: np.ndarray) -> np.ndarray:
+        """The pixels ``uv`` (N, 2) with this model's lens distortion removed, in pixels about the
+        distortion centre (what a homography then maps; the outlier search samples them)."""
+        f, cu, cv = self.state["distortion_norm"]
+        _, dist = split_params(self.params, 8)
+        x, y = undistort((uv[:, 0] - cu) / f, (uv[:, 1] - cv) / f, *five(dist))
+        return np.column_stack([cu + f * x, cv + f * y])
 
     @classmethod
     def pairs_reason(cls) -> str:
@@ -234,6 +254,8 @@ class RadialLensModel(LensModel):
     summary = "homography plus radial distortion k1 (9 parameters, refined in robot units)"
     param_names = H_NAMES + DIST_NAMES[:1]
     n_dist = 1
+    auto_min_pairs = None
+    offset_start_pairs = None
 
     @classmethod
     def min_pairs(cls) -> int:
@@ -257,6 +279,9 @@ class FreeCentreLensModel(LensModel):
                "(15 parameters, refined in robot units)")
     param_names = H_NAMES + ["k1", "k2", "p1", "p2", "k3", "du", "dv"]
     n_dist = 7
+    auto_candidate = False
+    auto_min_pairs = None
+    offset_start_pairs = None
     form_name = "lens-free"
     formula = ("f, cu, cv = distortion_norm; xd = (u - cu)/f - du; yd = (v - cv)/f - dv; "
                + UNDISTORT5 + "; xp = xp + du; yp = yp + dv; "
@@ -309,6 +334,13 @@ class FreeCentreLensModel(LensModel):
         dead = ~np.isfinite(ps[-2:]) | (ps[-2:] > 1e100)
         ps[-2:] = np.where(dead, 0.01, ps[-2:])
         return ps
+
+    def undistorted_pixels(self, uv: np.ndarray) -> np.ndarray:
+        """As :meth:`LensModel.undistorted_pixels`, about the fitted centre with the five terms."""
+        f, cu, cv = self.state["distortion_norm"]
+        _, (k1, k2, p1, p2, k3, du, dv) = split_params(self.params, 8)
+        x, y = undistort((uv[:, 0] - cu) / f - du, (uv[:, 1] - cv) / f - dv, k1, k2, k3, p1, p2)
+        return np.column_stack([cu + f * (x + du), cv + f * (y + dv)])
 
     def distortion(self) -> Distortion:
         """About the free centre ``c + f (du, dv)``: k1, k2, k3, p1, p2, and the homography's

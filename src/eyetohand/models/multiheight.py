@@ -29,7 +29,7 @@ from ..core import numerics
 from ..core.errors import DegenerateError
 from ..data.pairs import PointPairs, check_count, check_geometry
 from .affine import CHUNK, norm_matrix
-from .base import Model, check_several_heights, check_state, height_groups
+from .base import HeightMode, MinimalSampler, Model, Sampling, check_several_heights, check_state, height_groups
 from .forms import JSON, LENS_APPLY, LUT, OPENCV, UNDISTORT, OpenCVForm, floats, named
 from .distortion import Distortion, DistortionDomain, radial_undistort, undistort
 from .lens import DIST_NAMES, LENS_CHUNK, distortion_state, five, full_distortion, split_params
@@ -66,15 +66,20 @@ class _MultiHeight(DistortionDomain, Model):
         """The stored model, its state checked: the normalisations ``distortion_norm``, ``xyz_norm`` and the heights ``z_range``."""
         check_state(cls.kind, state, {"distortion_norm": 3, "xyz_norm": 4, "z_range": 2}, {"heights": "numbers"})
         return super().from_state(params, state)
-    multi_height = True
+    height_mode = HeightMode.SEVERAL
+    auto_candidate = True
     #: the DLT is algebraic (and sets any distortion to zero): the fit pipeline refines it
     needs_refinement = True
     fit_is_least_squares = True
     #: distortion coefficients estimated (the first n of k1, k2, p1, p2; the rest are zero)
     n_dist: int = 0
 
-    single_height = False
     export_formats = (OPENCV, JSON, LUT)
+
+    @classmethod
+    def sampling(cls, pairs: PointPairs) -> Sampling:
+        """Hypotheses from six pairs each, by the 3x4 projection."""
+        return Sampling(MultiHeightModel)
 
     @classmethod
     def min_pairs(cls) -> int:
@@ -238,6 +243,16 @@ class MultiHeightModel(_MultiHeight):
     kind = "multiheight"
     summary = "3x4 projection from pairs at two or more heights; maps at any calibrated z (11 parameters)"
     param_names = P_NAMES
+    #: the first model the tool offset at several heights is refined with from a zero start
+    offset_start_pairs = 0
+
+    @classmethod
+    def minimal_sampler(cls, pairs: PointPairs) -> MinimalSampler:
+        """Six pairs per sample (at several heights), the normalised DLT of the 3x4 projection of each."""
+        ds, n3 = distortion_state(pairs.uv), norm3_state(pairs.xyz)
+        model = cls(np.zeros(11), {"distortion_norm": ds, "xyz_norm": n3})
+        return MinimalSampler(model, 6, (pairs.uv - ds[1:]) / ds[0], n3[0] * (pairs.xyz - n3[1:]),
+                              _solve_samples, pairs)
 
 
 class MultiHeightLensModel(_MultiHeight):
@@ -256,3 +271,13 @@ class MultiHeightRadialModel(_MultiHeight):
     summary = "3x4 projection plus radial distortion k1, pairs at two or more heights (12 parameters)"
     param_names = P_NAMES + DIST_NAMES[:1]
     n_dist = 1
+    #: the tool offset at several heights refined with the 3x4 projection from zero is refined on with
+    #: this model from 12 pairs
+    offset_start_pairs = 12
+
+
+def _solve_samples(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Normalised 3x4 projections (K, 11) of the six pairs of each sample (pixels ``src``, robot
+    points ``dst``)."""
+    p, ok, _ = numerics.dlt_solve(numerics.dlt_system(dst, src))              # (K, 12)
+    return p[:, :11], ok

@@ -41,9 +41,9 @@ import numpy as np
 from ..core.errors import DegenerateError
 from ..data.pairs import PointPairs
 from .affine import AffineModel
-from .base import Model, normalisation, planar_state
+from .base import HeightMode, Model, Sampling, height_groups, normalisation, planar_state
 from .forms import JSON, LUT, OPENCV, OpenCVForm, rows
-from .multiheight import norm3_state, solve_dlt3
+from .multiheight import MultiHeightModel, norm3_state, solve_dlt3
 
 NAMES = [f"b{r}{c}" for r in (1, 2, 3) for c in (1, 2, 3, 4)]
 
@@ -54,8 +54,11 @@ class PaperModel(Model):
     kind = "paper"
     summary = "the paper's 3x4 matrix B, eq. (8)-(13): affine at one working height"
     param_names = NAMES
-    single_height = False          # several heights: eq. (5)-(6) by DLT
+    #: one height: affine; several heights: eq. (5)-(6) by DLT, each pixel mapped to its own z
+    height_mode = HeightMode.EITHER
     export_formats = (OPENCV, JSON, LUT)
+    # not an automatic candidate: at one height its 12 parameters span the same family of maps as
+    # the affine model's 6 (an affine map of the image onto the plane), so it would only duplicate it
 
     def __init__(self, params: Any, state: dict[str, Any] | None = None):
         super().__init__(params, state)
@@ -71,6 +74,12 @@ class PaperModel(Model):
             raise DegenerateError(
                 f"model 'paper' with points at several heights solves eq. (5)-(6) for 11 unknowns and "
                 f"needs 2n > 11, at least 6 pairs; got {len(pairs)}")
+
+    @classmethod
+    def sampling(cls, pairs: PointPairs) -> Sampling:
+        """Hypotheses by the affine map (three pairs each) at one height, by the 3x4 projection (six)
+        at several."""
+        return Sampling(MultiHeightModel) if len(height_groups(pairs)) > 1 else Sampling(AffineModel)
 
     @classmethod
     def same_family(cls, pairs: PointPairs) -> type[Model] | None:

@@ -51,11 +51,12 @@ import numpy as np
 from ..core import numerics
 from ..core.errors import DegenerateError
 from ..data.pairs import PointPairs, check_count, check_geometry, check_image_size, image_norm
-from .base import Model, check_several_heights, check_state, height_groups, planar_state
+from .base import HeightMode, Model, Sampling, check_several_heights, check_state, height_groups, planar_state
 from .forms import JSON, LENS_APPLY, LUT, OPENCV, UNDISTORT5, OpenCVForm, floats, rows
 from .distortion import Distortion, DistortionDomain, distort, undistort
-from .lens import split_params
-from .multiheight import horizon_line, solve_dlt3
+from .homography import HomographyModel
+from .lens import RadialLensModel, split_params
+from .multiheight import MultiHeightModel, horizon_line, solve_dlt3
 
 #: points per chunk of the single-vector forward (its ~30 temporaries: about 2 MB)
 CHUNK = 1 << 13
@@ -124,6 +125,14 @@ class _Pinhole(DistortionDomain, Model):
         # five terms with a free principal point: 14 parameters; on fewer than 12 pairs the centre
         # trades against p1, p2 (docs/models.md); k1 alone: 10 parameters
         return 12 if cls.n_dist == 5 else 8
+
+    @classmethod
+    def sampling(cls, pairs: PointPairs) -> Sampling:
+        """At one height: hypotheses from four pairs each, by the homography, of the pixels as they
+        are and as undistorted by the radial lens; at several: from six, by the 3x4 projection."""
+        if cls.multi_height:
+            return Sampling(MultiHeightModel)
+        return Sampling(HomographyModel, RadialLensModel)
 
     @classmethod
     def pairs_reason(cls) -> str:
@@ -438,6 +447,7 @@ class PinholeModel(_Pinhole):
                "k1-k3, p1, p2, pose (14 parameters, refined on the reprojection error in pixels)")
     param_names = INTR_NAMES + DIST5 + POSE_NAMES
     n_dist = 5
+    auto_candidate = True
 
 
 class PinholeAspectModel(_Pinhole):
@@ -468,8 +478,8 @@ class MultiHeightPinholeModel(_Pinhole):
                "calibrated z (14 parameters)")
     param_names = INTR_NAMES + DIST5 + POSE_NAMES
     n_dist = 5
-    multi_height = True
-    single_height = False
+    height_mode = HeightMode.SEVERAL
+    auto_candidate = True
 
 
 class MultiHeightPinholeRadialModel(_Pinhole):
@@ -479,5 +489,5 @@ class MultiHeightPinholeRadialModel(_Pinhole):
     summary = "pinhole camera with radial distortion k1 from pairs at two or more heights (10 parameters)"
     param_names = INTR_NAMES + DIST5[:1] + POSE_NAMES
     n_dist = 1
-    multi_height = True
-    single_height = False
+    height_mode = HeightMode.SEVERAL
+    auto_candidate = True

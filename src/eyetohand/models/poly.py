@@ -17,7 +17,9 @@ import numpy as np
 
 from ..data.pairs import PointPairs
 from .affine import PlanarFastForward, apply_norm, check_rank, lstsq_cond, norm_state
-from .base import Model, check_state, planar_state
+from .base import Model, Sampling, check_state, planar_state
+from .homography import HomographyModel
+from .lens import RadialLensModel
 from .forms import JSON, LUT, floats, named
 
 
@@ -49,6 +51,12 @@ class _PolyModel(PlanarFastForward):
     degree: int = 2
     export_formats = (JSON, LUT)
     opencv_refusal = "a polynomial map is not a camera matrix with distortion and a homography"
+
+    @classmethod
+    def sampling(cls, pairs: PointPairs) -> Sampling:
+        """Hypotheses from four pairs each, by the homography, of the pixels as they are and as
+        undistorted by the radial lens."""
+        return Sampling(HomographyModel, RadialLensModel)
 
     @classmethod
     def n_terms(cls) -> int:

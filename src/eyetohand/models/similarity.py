@@ -37,7 +37,7 @@ from .affine import (
     projective_coefs,
     raw_matrix,
 )
-from .base import Model, check_state, planar_state
+from .base import Model, Sampling, check_state, planar_state
 from .forms import JSON, LUT, OPENCV, OpenCVForm
 
 
@@ -58,6 +58,12 @@ class SimilarityModel(PlanarFastForward):
     summary = "rotation, uniform scale, translation, mirrored when the frames are (4 parameters)"
     param_names = ["a", "b", "tx", "ty"]
     export_formats = (OPENCV, JSON, LUT)
+    auto_candidate = True
+
+    @classmethod
+    def sampling(cls, pairs: PointPairs) -> Sampling:
+        """Hypotheses from three pairs each, by the affine map (a looser consensus than a similarity's)."""
+        return Sampling(AffineModel)
 
     def opencv_form(self, z: float) -> OpenCVForm:
         """``pixel_to_robot`` (2x3) for ``cv2.transform``."""
