@@ -265,77 +265,133 @@ def _hull(cal: Any) -> np.ndarray:
 
 
 def _lut(cal: Any, step: Any = 10.0, size: Any = None, z: Any = None) -> tuple[str, list[str], dict[str, Any]]:
+    step = _lut_step(step)
+    zz = _height(cal, z, LUT)
+    grid = _LutGrid.over(cal, step, size)
+    uv = grid.nodes()
+    # the target point (with a tool offset the header says how to command at an angle)
+    xyz = cal.model(uv, np.full(len(uv), zz) if cal.model.multi_height else None)
+    if not np.isfinite(xyz).all():
+        raise MappingError(f"the model does not map every node of the table over {grid.area} (the map is "
+                           "undefined beyond the calibrated area there); use the calibrated area or a smaller image")
+    inside = cal.inside(uv)
+    # shortest round-trip decimals: the table read back holds exactly the values its error is measured on
+    rows = "".join([f"{a!r},{b!r},{x!r},{y!r},{z!r},{i:d}\n" for a, b, x, y, z, i in
+                    zip(uv[:, 0].tolist(), uv[:, 1].tolist(), xyz[:, 0].tolist(), xyz[:, 1].tolist(),
+                        xyz[:, 2].tolist(), inside.astype(int).tolist())])
+    nu, nv = grid.nu, grid.nv
+    table = LookupTable(grid.u0, grid.v0, grid.step, xyz[:, 0].reshape(nv, nu).copy(),
+                        xyz[:, 1].reshape(nv, nu).copy(), zz, cal.units, cal.model.kind,
+                        zs=xyz[:, 2].reshape(nv, nu).copy())
+    errors = _lut_errors(cal, grid, table, zz)
+    tool = Tool.of(cal)
+    head = _lut_header(cal, grid, zz, errors, tool)
+    text = "\n".join(head) + "\n" + rows
+    e_max, e_rms, e_in = errors
+    u = cal.units
+    lines = [f"lookup table of model {cal.model.kind}: {nu} x {nv} nodes every {grid.step:g} px over {grid.area}, "
+             f"z = {zz:g} {u}",
+             f"bilinear interpolation error (at cell centres and edge midpoints): max {e_max:.3g} {u}, "
+             f"rms {e_rms:.3g} {u}; "
+             + ("no cell has its four nodes inside the calibrated area" if e_in is None
+                else f"inside the calibrated area max {e_in:.3g} {u}")] + tool.summary(u)
+    details = {"nu": nu, "nv": nv, "step": grid.step, "u0": grid.u0, "v0": grid.v0,
+               "interpolation_error_max": e_max, "interpolation_error_rms": e_rms,
+               "interpolation_error_max_inside": e_in}
+    return text, lines, details
+
+
+def _lut_step(step: Any) -> float:
     try:
         step = float(step)
     except (TypeError, ValueError):
         raise InputError(f"`step` must be a number of pixels; got {step!r}") from None
     if not (math.isfinite(step) and step > 0):
         raise InputError(f"`step` must be a positive number of pixels; got {step!r}")
-    zz = _height(cal, z, LUT)
-    if size is not None:
-        try:
-            w, h = (int(s) for s in size)
-        except (TypeError, ValueError):
-            raise InputError(f"`size` must be the image width and height in pixels; got {size!r}") from None
-        if w < 2 or h < 2:
-            raise InputError(f"`size` must be at least 2 x 2 px; got {w} x {h}")
-        lo, hi = np.zeros(2), np.array([w - 1.0, h - 1.0])
-        area = f"the image {w} x {h} px"
-    else:
-        hull = _hull(cal)
-        lo, hi = hull.min(axis=0), hull.max(axis=0)
-        area = "the calibrated area (bounding box of the calibration pixels' convex hull)"
-    extent = float(max(hi - lo))
-    if step > extent:             # --step 1e308: nodes at 1e308 px, the errors overflowed to nan and inf
-        raise InputError(f"`step` {step:g} px is larger than {area}, whose longer side is {extent:.4g} px")
-    u0, v0 = (math.floor(lo[k] / step) * step for k in range(2))
-    nu = int(math.ceil((hi[0] - u0) / step - 1e-9)) + 1
-    nv = int(math.ceil((hi[1] - v0) / step - 1e-9)) + 1
-    nu, nv = max(nu, 2), max(nv, 2)
-    if nu * nv > MAX_LUT_NODES:
-        raise InputError(f"a table of {nu} x {nv} nodes at step {step:g} px is more than {MAX_LUT_NODES} nodes; "
-                         "use a larger step")
-    us = u0 + step * np.arange(nu)
-    vs = v0 + step * np.arange(nv)
-    U, V = np.meshgrid(us, vs)                                   # (nv, nu): rows by v, then u
-    uv = np.column_stack([U.ravel(), V.ravel()])
-    # the target point (with a tool offset the header says how to command at an angle)
-    xyz = cal.model(uv, np.full(len(uv), zz) if cal.model.multi_height else None)
-    if not np.isfinite(xyz).all():
-        raise MappingError(f"the model does not map every node of the table over {area} (the map is undefined "
-                           "beyond the calibrated area there); use the calibrated area or a smaller image")
-    inside = cal.inside(uv)
-    # shortest round-trip decimals: the table read back holds exactly the values its error is measured on
-    rows = "".join([f"{a!r},{b!r},{x!r},{y!r},{z!r},{i:d}\n" for a, b, x, y, z, i in
-                    zip(uv[:, 0].tolist(), uv[:, 1].tolist(), xyz[:, 0].tolist(), xyz[:, 1].tolist(),
-                        xyz[:, 2].tolist(), inside.astype(int).tolist())])
-    table = LookupTable(u0, v0, step, xyz[:, 0].reshape(nv, nu).copy(), xyz[:, 1].reshape(nv, nu).copy(), zz,
-                        cal.units, cal.model.kind, zs=xyz[:, 2].reshape(nv, nu).copy())
-    tool = Tool.of(cal)
-    probes, cell_inside = _probes(us, vs, step, cal)
-    # against the model's map (the target point): the tool offset is exact in every reader
+    return step
+
+
+@dataclass(frozen=True)
+class _LutGrid:
+    """The lookup table's nodes: every `step` px from (u0, v0), nu by nv, over `area`."""
+
+    step: float
+    u0: float
+    v0: float
+    nu: int
+    nv: int
+    area: str
+
+    @classmethod
+    def over(cls, cal: Any, step: float, size: Any) -> "_LutGrid":
+        if size is not None:
+            try:
+                w, h = (int(s) for s in size)
+            except (TypeError, ValueError):
+                raise InputError(f"`size` must be the image width and height in pixels; got {size!r}") from None
+            if w < 2 or h < 2:
+                raise InputError(f"`size` must be at least 2 x 2 px; got {w} x {h}")
+            lo, hi = np.zeros(2), np.array([w - 1.0, h - 1.0])
+            area = f"the image {w} x {h} px"
+        else:
+            hull = _hull(cal)
+            lo, hi = hull.min(axis=0), hull.max(axis=0)
+            area = "the calibrated area (bounding box of the calibration pixels' convex hull)"
+        extent = float(max(hi - lo))
+        if step > extent:         # --step 1e308: nodes at 1e308 px, the errors overflowed to nan and inf
+            raise InputError(f"`step` {step:g} px is larger than {area}, whose longer side is {extent:.4g} px")
+        u0, v0 = (math.floor(lo[k] / step) * step for k in range(2))
+        nu = int(math.ceil((hi[0] - u0) / step - 1e-9)) + 1
+        nv = int(math.ceil((hi[1] - v0) / step - 1e-9)) + 1
+        nu, nv = max(nu, 2), max(nv, 2)
+        if nu * nv > MAX_LUT_NODES:
+            raise InputError(f"a table of {nu} x {nv} nodes at step {step:g} px is more than {MAX_LUT_NODES} "
+                             "nodes; use a larger step")
+        return cls(step, u0, v0, nu, nv, area)
+
+    @property
+    def us(self) -> np.ndarray:
+        return self.u0 + self.step * np.arange(self.nu)
+
+    @property
+    def vs(self) -> np.ndarray:
+        return self.v0 + self.step * np.arange(self.nv)
+
+    def nodes(self) -> np.ndarray:
+        """(nu * nv, 2) pixels, rows by v, then u."""
+        U, V = np.meshgrid(self.us, self.vs)
+        return np.column_stack([U.ravel(), V.ravel()])
+
+
+def _lut_errors(cal: Any, grid: _LutGrid, table: Any, zz: float) -> tuple[float, float, float | None]:
+    """The table's bilinear interpolation error against the model's map (the target point: the tool
+    offset is exact in every reader): max and rms over the probes, and max over the cells inside the
+    calibrated area (None when no cell has its four nodes inside)."""
+    probes, cell_inside = _probes(grid.us, grid.vs, grid.step, cal)
     ref = cal.model(probes, np.full(len(probes), zz) if cal.model.multi_height else None)
     err = np.linalg.norm(table.map(probes) - ref, axis=1)
-    e_max, e_rms = float(err.max()), float(np.sqrt(np.mean(err ** 2)))
-    # None when no cell has its four nodes inside the calibrated area (was nan, written as such)
     e_in = float(err[cell_inside].max()) if cell_inside.any() else None
+    return float(err.max()), float(np.sqrt(np.mean(err ** 2))), e_in
+
+
+def _lut_header(cal: Any, grid: _LutGrid, zz: float, errors: tuple, tool: Any) -> list[str]:
+    e_max, e_rms, e_in = errors
     none_inside = "none (no cell has its four nodes inside the calibrated area)"
-    u = cal.units
     head = [
         "# eyetohand lookup table: pixel (u, v) -> robot (x, y, z); interpolate x, y and z bilinearly between "
         "the four nodes around a pixel",
         f"# {PIXEL_CONVENTION}",
         f"# model = {cal.model.kind}",
-        f"# units = {u}",
+        f"# units = {cal.units}",
         f"# z = {zz!r}",
-        f"# u0 = {u0!r}",
-        f"# v0 = {v0!r}",
-        f"# step = {step!r}",
-        f"# nu = {nu}",
-        f"# nv = {nv}",
+        f"# u0 = {grid.u0!r}",
+        f"# v0 = {grid.v0!r}",
+        f"# step = {grid.step!r}",
+        f"# nu = {grid.nu}",
+        f"# nv = {grid.nv}",
         "# order = rows by v, then u: data row k (from 0) is the node u = u0 + (k mod nu)*step, "
         "v = v0 + (k div nu)*step",
-        f"# area = {area}",
+        f"# area = {grid.area}",
         f"# interpolation_error_max = {e_max:.3e}",
         f"# interpolation_error_rms = {e_rms:.3e}",
         f"# interpolation_error_max_inside = {none_inside if e_in is None else format(e_in, '.3e')}",
@@ -365,16 +421,7 @@ def _lut(cal: Any, step: Any = 10.0, size: Any = None, z: Any = None) -> tuple[s
                  "# tool_angle = every calibration pair was at rz = tool_rz: the table holds with the tool at that "
                  "angle only (the target's offset from the robot's point is unknown)"]
     head.append("u,v,x,y,z,inside")
-    text = "\n".join(head) + "\n" + rows
-    lines = [f"lookup table of model {cal.model.kind}: {nu} x {nv} nodes every {step:g} px over {area}, "
-             f"z = {zz:g} {u}",
-             f"bilinear interpolation error (at cell centres and edge midpoints): max {e_max:.3g} {u}, "
-             f"rms {e_rms:.3g} {u}; "
-             + ("no cell has its four nodes inside the calibrated area" if e_in is None
-                else f"inside the calibrated area max {e_in:.3g} {u}")] + tool.summary(u)
-    details = {"nu": nu, "nv": nv, "step": step, "u0": u0, "v0": v0, "interpolation_error_max": e_max,
-               "interpolation_error_rms": e_rms, "interpolation_error_max_inside": e_in}
-    return text, lines, details
+    return head
 
 
 def _probes(us: np.ndarray, vs: np.ndarray, step: float, cal: Any) -> tuple[np.ndarray, np.ndarray]:
