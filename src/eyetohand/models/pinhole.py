@@ -4,7 +4,7 @@ The camera: square pixels (``pinhole-aspect``: fy / fx free), zero skew, focal l
 ``c`` (px) which is also the distortion centre, Brown-Conrady distortion of
 OpenCV's normalised coordinates (``k1, k2, k3, p1, p2``, or ``k1`` alone for the
 ``-k1`` kinds), and the pose ``(R, t)`` of the robot frame in the camera frame.
-Mapping a pixel undistorts it (:func:`eyetohand.models.lens.undistort5`, Newton),
+Mapping a pixel undistorts it (:func:`eyetohand.models.distortion.undistort`, Newton),
 casts its ray and intersects it with the plane robot-z = z: at the working
 height for ``pinhole`` and ``pinhole-k1`` (one height), at the height of each
 point for ``multiheight-pinhole`` and ``multiheight-pinhole-k1`` (pairs at two
@@ -51,10 +51,12 @@ import numpy as np
 from ..core import numerics
 from ..core.errors import DegenerateError
 from ..data.pairs import PointPairs, check_count, check_geometry, check_image_size, image_norm
-from .base import Model, check_several_heights, check_state, height_groups, planar_state
+from .base import HeightMode, Model, Sampling, check_several_heights, check_state, height_groups, planar_state
 from .forms import JSON, LENS_APPLY, LUT, OPENCV, UNDISTORT5, OpenCVForm, floats, rows
-from .lens import Distortion, DistortionDomain, split_params, undistort5
-from .multiheight import horizon_line, solve_dlt3
+from .distortion import Distortion, DistortionDomain, distort, undistort
+from .homography import HomographyModel
+from .lens import RadialLensModel, split_params
+from .multiheight import MultiHeightModel, horizon_line, solve_dlt3
 
 #: points per chunk of the single-vector forward (its ~30 temporaries: about 2 MB)
 CHUNK = 1 << 13
@@ -123,6 +125,14 @@ class _Pinhole(DistortionDomain, Model):
         # five terms with a free principal point: 14 parameters; on fewer than 12 pairs the centre
         # trades against p1, p2 (docs/models.md); k1 alone: 10 parameters
         return 12 if cls.n_dist == 5 else 8
+
+    @classmethod
+    def sampling(cls, pairs: PointPairs) -> Sampling:
+        """At one height: hypotheses from four pairs each, by the homography, of the pixels as they
+        are and as undistorted by the radial lens; at several: from six, by the 3x4 projection."""
+        if cls.multi_height:
+            return Sampling(MultiHeightModel)
+        return Sampling(HomographyModel, RadialLensModel)
 
     @classmethod
     def pairs_reason(cls) -> str:
@@ -329,7 +339,7 @@ class _Pinhole(DistortionDomain, Model):
             R = rodrigues(rx, ry, rz)
             for s in range(0, n, step):
                 e = min(s + step, n)
-                qx, qy = undistort5((uv[s:e, 0] - u0) / s0 - cu, ((uv[s:e, 1] - v0) / s0 - cv) / sy,
+                qx, qy = undistort((uv[s:e, 0] - u0) / s0 - cu, ((uv[s:e, 1] - v0) / s0 - cv) / sy,
                                     k1, k2, k3, p1, p2)
                 # q (a + w (R Xn)_z) = (R Xn)_xy + t_xy, with Xn_z = zn: two linear equations in Xn_x, Xn_y
                 zn = s3 * (zz[s:e] - mz)
@@ -361,10 +371,7 @@ class _Pinhole(DistortionDomain, Model):
             den = a + w * (R[2][0] * X + R[2][1] * Y + R[2][2] * Z)
             x = (R[0][0] * X + R[0][1] * Y + R[0][2] * Z + tx) / den
             y = (R[1][0] * X + R[1][1] * Y + R[1][2] * Z + ty) / den
-            r2 = x * x + y * y
-            rad = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-            xd = x * rad + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
-            yd = y * rad + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
+            xd, yd = distort(x, y, k1, k2, k3, p1, p2)
         return np.stack([s0 * (xd + cu) + u0, s0 * (yd * sy + cv) + v0], axis=-1)
 
     def fold_objective(self, pairs: PointPairs):
@@ -440,6 +447,7 @@ class PinholeModel(_Pinhole):
                "k1-k3, p1, p2, pose (14 parameters, refined on the reprojection error in pixels)")
     param_names = INTR_NAMES + DIST5 + POSE_NAMES
     n_dist = 5
+    auto_candidate = True
 
 
 class PinholeAspectModel(_Pinhole):
@@ -470,8 +478,8 @@ class MultiHeightPinholeModel(_Pinhole):
                "calibrated z (14 parameters)")
     param_names = INTR_NAMES + DIST5 + POSE_NAMES
     n_dist = 5
-    multi_height = True
-    single_height = False
+    height_mode = HeightMode.SEVERAL
+    auto_candidate = True
 
 
 class MultiHeightPinholeRadialModel(_Pinhole):
@@ -481,5 +489,5 @@ class MultiHeightPinholeRadialModel(_Pinhole):
     summary = "pinhole camera with radial distortion k1 from pairs at two or more heights (10 parameters)"
     param_names = INTR_NAMES + DIST5[:1] + POSE_NAMES
     n_dist = 1
-    multi_height = True
-    single_height = False
+    height_mode = HeightMode.SEVERAL
+    auto_candidate = True

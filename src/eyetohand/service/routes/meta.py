@@ -13,6 +13,7 @@ from ...fitting.outliers import OUTLIER_MODES
 from ...models import CORRECTED_KINDS, MODELS, get_model
 from ...optimize import OPTIMIZERS
 from ...version import __version__
+from ..lengths import length_format
 from ..schemas import PairsOut
 from ..state import State
 from ..views import library_defaults
@@ -53,10 +54,12 @@ async def optimizers() -> list[dict[str, Any]]:
 @router.get("/api/features", tags=["registries"])
 async def features() -> dict[str, Any]:
     """What the page offers: the library's defaults, the outlier modes, automatic model choice,
-    detection and the paper comparison."""
+    detection and the paper comparison; and how it prints lengths (`length_format`, the rule of
+    eyetohand.core.formatting: eyetohand.service.lengths)."""
     return {"defaults": library_defaults(), "auto": True, "outliers": list(OUTLIER_MODES),
             "detect": True, "paper_compare": True,
-            "export_formats": [{"name": k, "summary": summary} for k, (summary, _) in FORMATS.items()]}
+            "export_formats": [{"name": k, "summary": summary} for k, (summary, _) in FORMATS.items()],
+            "length_format": length_format()}
 
 
 @router.get("/api/datasets/paper", tags=["pairs"], response_model=PairsOut)

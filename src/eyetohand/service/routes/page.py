@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import mimetypes
 from importlib import resources
 from pathlib import Path
 
@@ -37,4 +38,7 @@ async def api_docs() -> FileResponse:
 def static_files() -> StaticFiles:
     """The page's scripts, styles and images, for ``app.mount("/static", ...)`` (a router cannot
     hold a mount)."""
+    # the page's scripts are ES modules, which a browser runs only when served as JavaScript (the
+    # MIME type of .js can come from the system, e.g. text/plain from a Windows registry)
+    mimetypes.add_type("text/javascript", ".js")
     return StaticFiles(directory=STATIC)
