@@ -16,7 +16,7 @@ from pathlib import PurePosixPath
 from typing import Annotated, Any, Literal, Optional, Union
 
 from fastapi import Path as PathParam
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, create_model, field_validator, model_validator
 from pydantic_core import PydanticCustomError
 
 from ..calibration.record import MAX_PAIRS
@@ -224,21 +224,29 @@ class CalibrationResult(BaseModel):
     residuals: list[Residual] = Field(description="one per pair, in input order")
 
 
-class CalibrationSummary(BaseModel):
-    id: str
-    cell: Optional[str] = Field(None, description="the cell it is a version of (null: none)")
-    version: Optional[int] = Field(None, description="its version number within the cell")
-    created_by: Optional[str] = None
-    created: Optional[str]
-    model: Optional[str]
-    optimizer: Optional[str]
-    units: Optional[str]
-    n: Optional[int]
-    expected_rms: Optional[float] = Field(None, description="the expected error on new points (null: no estimate)")
-    expected_how: Optional[str] = Field(None, description="how it was obtained ('leave-one-out', ...)")
-    rms: Optional[float] = Field(description="training rms")
-    max: Optional[float] = Field(description="training max")
-    error: Optional[str] = None
+#: a stored version's figures, the registry's columns that GET /api/calibrations and GET
+#: /api/cells/{name} both answer (in this order, within each record's own fields)
+_FIGURES: dict[str, Any] = {
+    "units": (Optional[str], ...),
+    "n": (Optional[int], ...),
+    "expected_rms": (Optional[float], Field(None, description="the expected error on new points (null: no estimate)")),
+    "expected_how": (Optional[str], Field(None, description="how it was obtained ('leave-one-out', ...)")),
+    "rms": (Optional[float], Field(description="training rms")),
+    "max": (Optional[float], Field(description="training max")),
+}
+
+CalibrationSummary = create_model(
+    "CalibrationSummary",
+    id=(str, ...),
+    cell=(Optional[str], Field(None, description="the cell it is a version of (null: none)")),
+    version=(Optional[int], Field(None, description="its version number within the cell")),
+    created_by=(Optional[str], None),
+    created=(Optional[str], ...),
+    model=(Optional[str], ...),
+    optimizer=(Optional[str], ...),
+    **_FIGURES,
+    error=(Optional[str], None),
+)
 
 
 class JobOut(BaseModel):
@@ -374,23 +382,20 @@ class ActivateIn(BaseModel):
     id: str = Field(max_length=64, description="a calibration id: one of the cell's versions")
 
 
-class VersionOut(BaseModel):
-    id: str
-    version: Optional[int]
-    created: Optional[str] = Field(description="the calibration's own creation time")
-    stored: str = Field(description="when it entered the registry")
-    created_by: str
-    source: str = Field(description="fit, upload or import")
-    model: Optional[str]
-    optimizer: Optional[str]
-    settings: Optional[dict[str, Any]] = Field(description="optimizer name, seed and settings")
-    units: Optional[str]
-    n: Optional[int]
-    expected_rms: Optional[float] = Field(None, description="the expected error on new points (null: no estimate)")
-    expected_how: Optional[str] = Field(None, description="how it was obtained ('leave-one-out', ...)")
-    rms: Optional[float] = Field(description="training rms")
-    max: Optional[float] = Field(description="training max")
-    active: bool
+VersionOut = create_model(
+    "VersionOut",
+    id=(str, ...),
+    version=(Optional[int], ...),
+    created=(Optional[str], Field(description="the calibration's own creation time")),
+    stored=(str, Field(description="when it entered the registry")),
+    created_by=(str, ...),
+    source=(str, Field(description="fit, upload or import")),
+    model=(Optional[str], ...),
+    optimizer=(Optional[str], ...),
+    settings=(Optional[dict[str, Any]], Field(description="optimizer name, seed and settings")),
+    **_FIGURES,
+    active=(bool, ...),
+)
 
 
 class CellSummary(BaseModel):
@@ -408,7 +413,7 @@ class CellOut(BaseModel):
     active_id: Optional[str]
     no_active: Optional[str] = Field(None, description="when the cell has no active calibration: the sentence its "
                                      "map answers (null when it has one)")
-    versions: list[VersionOut] = Field(description="newest first")
+    versions: list[VersionOut] = Field(description="newest first")  # type: ignore[valid-type]
 
 
 class CompareOut(BaseModel):
