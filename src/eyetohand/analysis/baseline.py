@@ -51,7 +51,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -264,6 +264,24 @@ def _focal_from_projection(obj: np.ndarray, img: np.ndarray, pp: np.ndarray) -> 
     return f if math.isfinite(f) and f > 0 else None
 
 
+class _ImageFrame(NamedTuple):
+    """Where the fixed principal point sits and the pixels as OpenCV is given them."""
+
+    img: np.ndarray              # the calibration pixels, shifted by ``offset``
+    pp: np.ndarray               # the principal point in ``img``'s coordinates
+    offset: np.ndarray           # added to the pixels (undone on the camera matrix afterwards)
+    size: tuple[int, int]        # the image size given to OpenCV
+    source: str                  # how the principal point was chosen
+
+
+class _ObjectFrame(NamedTuple):
+    """The robot points centred and scaled to unit rms radius (object = (robot - centre) * scale)."""
+
+    obj: np.ndarray
+    centre: np.ndarray
+    scale: float
+
+
 def fit(pairs: PointPairs, image_size: tuple[int, int] | None = None, *, radial: int = 2,
         tangential: bool = False) -> ConventionalCalibration:
     """Calibrate the camera on the working plane and map by ray-plane intersection (ref. [19]).
@@ -292,7 +310,25 @@ def fit(pairs: PointPairs, image_size: tuple[int, int] | None = None, *, radial:
     DegenerateError
         Pixels or robot points on one line, or OpenCV cannot calibrate from them.
     """
-    cv2 = _cv2()
+    heights = _checked_fit_input(pairs, radial, tangential)
+    if image_size is None:
+        image_size = getattr(pairs, "image_size", None)      # pairs that know their image's size
+    frame = _image_frame(pairs, image_size)
+    objf = _object_frame(pairs, heights)
+    names = _calibration_flag_names(radial, bool(tangential))
+    f0 = _focal_start(objf.obj, frame, len(heights) > 1)
+    rms, K, dist, rvec, tvec = _calibrate_camera(objf.obj, frame, f0, names, len(pairs))
+    return ConventionalCalibration(
+        K=K, dist=dist, rvec=rvec, tvec=tvec,
+        centre=objf.centre, scale=objf.scale, image_size=None if image_size is None else frame.size,
+        principal_point_source=frame.source, reprojection_rms=rms, heights=heights,
+        z_tol=_height_tol(pairs), units=pairs.units,
+        flags=names)
+
+
+def _checked_fit_input(pairs: PointPairs, radial: Any, tangential: bool) -> np.ndarray:
+    """Check :func:`fit`'s arguments and that there are enough pairs, in general position, for its
+    unknowns; returns the pairs' working heights."""
     if not isinstance(pairs, PointPairs):
         raise InputError("`pairs` must be PointPairs (use eyetohand.load_pairs or pairs_from_arrays)")
     if isinstance(radial, bool) or radial not in (1, 2, 3):
@@ -309,46 +345,67 @@ def fit(pairs: PointPairs, image_size: tuple[int, int] | None = None, *, radial:
                          f"{'s' if radial > 1 else ''}{', 2 tangential' if tangential else ''} and the pose); "
                          f"got {n}")
     check_geometry(pairs, "reference [19] method", need)
+    return heights
+
+
+def _image_frame(pairs: PointPairs, image_size: Any) -> _ImageFrame:
+    """The fixed principal point: the image's centre when its size is known, else the centre of the
+    calibration pixels' bounding box (the module docstring)."""
     uv = pairs.uv.astype(float)
-    if image_size is None:
-        image_size = getattr(pairs, "image_size", None)      # pairs that know their image's size
     if image_size is not None:
         w, h = _check_image_size(image_size, uv, pairs)
-        pp = np.array(image_norm((w, h))[1:])
-        offset = np.zeros(2)
-        size = (w, h)
-        pp_source = "image centre"
-    else:
-        lo, hi = uv.min(axis=0), uv.max(axis=0)
-        pp = (lo + hi) / 2.0
-        # OpenCV wants the principal point inside an image of positive coordinates: shift the
-        # pixels (and the principal point with them) so that the box sits inside one; the
-        # mapping does not depend on that shift
-        offset = 1.0 - lo
-        size = (int(math.ceil(hi[0] + offset[0])) + 2, int(math.ceil(hi[1] + offset[1])) + 2)
-        pp_source = "bounding box of the calibration pixels"
-    img = uv + offset
-    ppi = pp + offset
+        return _ImageFrame(uv, np.array(image_norm((w, h))[1:]), np.zeros(2), (w, h), "image centre")
+    lo, hi = uv.min(axis=0), uv.max(axis=0)
+    pp = (lo + hi) / 2.0
+    # OpenCV wants the principal point inside an image of positive coordinates: shift the
+    # pixels (and the principal point with them) so that the box sits inside one; the
+    # mapping does not depend on that shift
+    offset = 1.0 - lo
+    size = (int(math.ceil(hi[0] + offset[0])) + 2, int(math.ceil(hi[1] + offset[1])) + 2)
+    return _ImageFrame(uv + offset, pp + offset, offset, size, "bounding box of the calibration pixels")
 
+
+def _object_frame(pairs: PointPairs, heights: np.ndarray) -> _ObjectFrame:
+    """The object points: the robot points centred and scaled to unit rms radius (so that the robot
+    unit does not change the answer), on ``z = 0`` for a planar view."""
+    multi = len(heights) > 1
     centre = np.array([*pairs.xyz[:, :2].mean(axis=0), float(heights[0]) if not multi else float(pairs.z.mean())])
     r = float(np.sqrt(np.mean(np.sum((pairs.xyz[:, :2] - centre[:2]) ** 2, axis=1))))
     scale = 1.0 / r
     obj = (pairs.xyz - centre) * scale
     if not multi:
         obj[:, 2] = 0.0
+    return _ObjectFrame(obj, centre, scale)
 
-    if not multi:
-        Hm, _ = cv2.findHomography(obj[:, :2], img - ppi, 0)
-        f0 = None if Hm is None else _focal_from_homography(Hm)
-    else:
-        f0 = _focal_from_projection(obj, img, ppi)
-    if f0 is None or not (1e-2 * max(size) < f0 < 1e3 * max(size)):
-        f0 = float(max(size))
-    K0 = np.array([[f0, 0.0, ppi[0]], [0.0, f0, ppi[1]], [0.0, 0.0, 1.0]])
+
+def _calibration_flag_names(radial: int, tangential: bool) -> list[str]:
+    """The ``cv2.CALIB_*`` flags: principal point and aspect ratio fixed, the unfitted terms fixed."""
     names = ["CALIB_USE_INTRINSIC_GUESS", "CALIB_FIX_PRINCIPAL_POINT", "CALIB_FIX_ASPECT_RATIO"]
     if not tangential:
         names.append("CALIB_ZERO_TANGENT_DIST")
     names += [f"CALIB_FIX_K{k}" for k in (1, 2, 3) if k > radial]
+    return names
+
+
+def _focal_start(obj: np.ndarray, frame: _ImageFrame, multi: bool) -> float:
+    """The focal length's start: Zhang's closed form from the plane's homography (a non-planar rig:
+    the DLT projection's), else, when that gives none or an absurd one, the image's larger side."""
+    if not multi:
+        Hm, _ = _cv2().findHomography(obj[:, :2], frame.img - frame.pp, 0)
+        f0 = None if Hm is None else _focal_from_homography(Hm)
+    else:
+        f0 = _focal_from_projection(obj, frame.img, frame.pp)
+    if f0 is None or not (1e-2 * max(frame.size) < f0 < 1e3 * max(frame.size)):
+        f0 = float(max(frame.size))
+    return f0
+
+
+def _calibrate_camera(obj: np.ndarray, frame: _ImageFrame, f0: float, names: list[str],
+                      n: int) -> tuple[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``cv2.calibrateCamera`` on the one view from the start ``f0``: reprojection rms, camera
+    matrix (in the caller's pixels, the shift undone), distortion, rotation and translation."""
+    cv2 = _cv2()
+    K0 = np.array([[f0, 0.0, frame.pp[0]], [0.0, f0, frame.pp[1]], [0.0, 0.0, 1.0]])
     flags = 0
     for name in names:
         flags |= getattr(cv2, name)
@@ -356,7 +413,7 @@ def fit(pairs: PointPairs, image_size: tuple[int, int] | None = None, *, radial:
     try:
         rms, K, dist, rvecs, tvecs = cv2.calibrateCamera(
             [obj.reshape(-1, 1, 3)],
-            [img.reshape(-1, 1, 2)], size, K0, np.zeros(5), flags=flags, criteria=crit)
+            [frame.img.reshape(-1, 1, 2)], frame.size, K0, np.zeros(5), flags=flags, criteria=crit)
     except cv2.error as exc:
         msg = str(exc).strip().splitlines()[-1] if str(exc).strip() else "error"
         raise DegenerateError(f"the reference [19] method: OpenCV could not calibrate the camera from these "
@@ -366,14 +423,8 @@ def fit(pairs: PointPairs, image_size: tuple[int, int] | None = None, *, radial:
     if not (np.isfinite(K).all() and np.isfinite(dist).all() and np.isfinite(rms)):
         raise DegenerateError(f"the reference [19] method: the camera calibration of these {n} pairs did not "
                               "converge (non-finite parameters)")
-    K[0, 2] -= offset[0]
-    K[1, 2] -= offset[1]
-    return ConventionalCalibration(
-        K=K, dist=dist, rvec=np.asarray(rvecs[0], float).ravel(), tvec=np.asarray(tvecs[0], float).ravel(),
-        centre=centre, scale=scale, image_size=None if image_size is None else size,
-        principal_point_source=pp_source, reprojection_rms=float(rms), heights=heights,
-        z_tol=_height_tol(pairs), units=pairs.units,
-        flags=names)
-
+    K[0, 2] -= frame.offset[0]
+    K[1, 2] -= frame.offset[1]
+    return (float(rms), K, dist, np.asarray(rvecs[0], float).ravel(), np.asarray(tvecs[0], float).ravel())
 
 __all__ = ["ConventionalCalibration", "LABEL", "fit"]
