@@ -25,18 +25,16 @@ its keys are stable (``schema_version`` changes when they do).
 
 The modules: :mod:`.record` (the records and their JSON form), :mod:`.compute` (the methods
 computed, the printed tables' implications), :mod:`.report` (``report.md`` by sections, the
-tables, the files written), :mod:`.figures` (Fig. 4 and Fig. 5).  This package's names below are
-its public interface.
+tables, the files written); Fig. 4 and Fig. 5 are drawn by :mod:`eyetohand.plotting.paper`.  This
+package's names below are its public interface.
 """
 
 from __future__ import annotations
 
-from .figures import errors_figure, figure_errors, figure_fitness, fitness_figure
+from .compute import implied_by_printed, reference19, reproduce, solve_as_written
 from .record import PRINTED, REFERENCE19_LABEL, SCHEMA, SCHEMA_VERSION, MethodResult, PaperReproduction, error_summary
 from .report import point_table_rows, report_markdown, write_outputs
-from .compute import implied_by_printed, reference19, reproduce, solve_as_written
 
 __all__ = ["MethodResult", "PRINTED", "PaperReproduction", "REFERENCE19_LABEL", "SCHEMA", "SCHEMA_VERSION",
-           "error_summary", "errors_figure", "figure_errors", "figure_fitness", "fitness_figure",
-           "implied_by_printed", "point_table_rows", "reference19", "report_markdown", "reproduce",
+           "error_summary", "implied_by_printed", "point_table_rows", "reference19", "report_markdown", "reproduce",
            "solve_as_written", "write_outputs"]

@@ -13,8 +13,8 @@ import numpy as np
 
 from ...core.formatting import format_lengths
 from ...core.io import atomic_write_bytes, atomic_write_text
+from ...plotting.paper import figure_errors, figure_fitness
 from ...version import __version__
-from .figures import figure_errors, figure_fitness
 from .record import MethodResult, PaperReproduction
 
 

@@ -1,23 +1,19 @@
-"""The figures: Fig. 4 (fitness against generation) and Fig. 5 (check-point errors) reproduced.
-
-matplotlib is imported inside the functions that draw (it is heavy, and ``eyetohand paper``'s
-parser loads this package).
-"""
+"""Fig. 4 and Fig. 5 of the paper's reproduction (:func:`eyetohand.analysis.paper.reproduce`,
+``eyetohand paper``): the hybrid PSO's fitness against generation and the check points' errors.
+Drawn on figures of their own (:func:`~eyetohand.plotting.agg_figure`, outside pyplot): the
+service reproduces the paper in a worker thread."""
 
 from __future__ import annotations
 
-import io
 import math
+from typing import Any
 
 import numpy as np
 
-from .record import PaperReproduction
+from . import agg_figure, png
 
-
-def _png(fig) -> bytes:
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=120)
-    return buf.getvalue()
+#: resolution of the paper's figures
+DPI = 120
 
 
 #: a fitness curve whose whole change is below this fraction of its value is drawn as its change
@@ -25,7 +21,7 @@ def _png(fig) -> bytes:
 SMALL_CHANGE = 1e-3
 
 
-def fitness_figure(rep: PaperReproduction):
+def fitness_figure(rep: Any):
     """Fig. 4 as a matplotlib ``Figure``: best fitness of eq. (16) against generation.
 
     When the run barely moves the fitness (the paper's data: the linear start is already at the
@@ -33,8 +29,6 @@ def fitness_figure(rep: PaperReproduction):
     named on the axis, so that the ticks read 0, 1, 2 rather than 0.10583347..; a curve that does
     not move at all is said to be flat.
     """
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
     from matplotlib.ticker import ScalarFormatter
     m = rep.method("hybrid_pso")
     hist = np.array([m.info["fitness_start"]] + list(m.history), dtype=float)
@@ -43,8 +37,7 @@ def fitness_figure(rep: PaperReproduction):
     span = float(hist.max() - hist.min())
     u = rep.check.units
     note = ""
-    fig = Figure(figsize=(6.4, 4.2))
-    FigureCanvasAgg(fig)
+    fig = agg_figure(figsize=(6.4, 4.2))
     ax = fig.add_subplot()
     gens = np.arange(len(hist))
     label = "hybrid PSO, best of the population"
@@ -81,9 +74,9 @@ def fitness_figure(rep: PaperReproduction):
     return fig
 
 
-def figure_fitness(rep: PaperReproduction) -> bytes:
+def figure_fitness(rep: Any) -> bytes:
     """Fig. 4 (PNG bytes; :func:`fitness_figure`)."""
-    return _png(fitness_figure(rep))
+    return png(fitness_figure(rep), dpi=DPI)
 
 
 #: how the computed methods are told apart when their lines coincide (the paper's data: linear,
@@ -91,17 +84,14 @@ def figure_fitness(rep: PaperReproduction) -> bytes:
 _COMPUTED_STYLES = [("o", 8, "-"), ("^", 6, "--"), ("x", 7, ":"), ("D", 4, "-."), ("v", 6, (0, (5, 1, 1, 1)))]
 
 
-def errors_figure(rep: PaperReproduction):
+def errors_figure(rep: Any):
     """Fig. 5 as a matplotlib ``Figure``: 2-norm error of each check point for every method.
 
     The legend sits below the axes (it covered the peaks of Table 2's curve), and the computed
     methods, whose lines coincide, differ in marker, marker size and line style, the markers
     hollow so that those beneath show through.
     """
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-    fig = Figure(figsize=(8.0, 5.6))
-    FigureCanvasAgg(fig)
+    fig = agg_figure(figsize=(8.0, 5.6))
     ax = fig.add_subplot()
     x = np.arange(len(rep.check))
     k = 0
@@ -123,7 +113,9 @@ def errors_figure(rep: PaperReproduction):
     return fig
 
 
-def figure_errors(rep: PaperReproduction) -> bytes:
+def figure_errors(rep: Any) -> bytes:
     """Fig. 5 (PNG bytes; :func:`errors_figure`)."""
-    return _png(errors_figure(rep))
+    return png(errors_figure(rep), dpi=DPI)
 
+
+__all__ = ["SMALL_CHANGE", "errors_figure", "figure_errors", "figure_fitness", "fitness_figure"]
