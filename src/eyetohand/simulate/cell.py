@@ -373,20 +373,9 @@ class Cell:
         if n is None and grid is None:
             n, grid = self.n, self.grid
         grid = grid if grid is not None else self.grid
-        if z is not None and heights is not None:
-            raise InputError("give either `z` or `heights`, not both")
-        hs = [float(z)] if z is not None else [float(h) for h in (heights if heights is not None else self.heights)]
-        sp = self.pixel_noise if pixel_noise is None else float(pixel_noise)
-        sr = self.robot_noise if robot_noise is None else float(robot_noise)
-        k = self.n_outliers if n_outliers is None else int(n_outliers)
-        if not (0 <= sp < np.inf and 0 <= sr < np.inf):          # (NaN fails both)
-            raise InputError(f"noise levels must be finite and >= 0; got pixel {sp:g}, robot {sr:g}")
+        hs, sp, sr, k = self._pair_settings(z, heights, pixel_noise, robot_noise, n_outliers)
         rng = np.random.default_rng(seed)
-        xyz_cmd = []
-        for j, h in enumerate(hs):
-            px = self._pixels(rng, n, grid, j)
-            xyz_cmd.append(self.backproject(px, h))
-        xyz_cmd = np.concatenate(xyz_cmd)
+        xyz_cmd = np.concatenate([self.backproject(self._pixels(rng, n, grid, j), h) for j, h in enumerate(hs)])
         N = len(xyz_cmd)
         if N > MAX_ROWS:
             raise InputError(f"{N} pairs over {len(hs)} heights; at most {MAX_ROWS} (what a pair file may hold)")
@@ -397,26 +386,30 @@ class Cell:
         xyz_act = xyz_cmd + rnoise
         uv_true = self.project(xyz_act)
         uv = uv_true + pnoise
-        out_idx = np.sort(rng.choice(N, size=k, replace=False)) if k else np.zeros(0, dtype=int)
-        length = rng.uniform(outlier_px[0], outlier_px[1], k)
-        ang = rng.uniform(0.0, 2 * np.pi, k)
-        err = np.column_stack([length * np.cos(ang), length * np.sin(ang)])
+        out_idx, err = _gross_errors(rng, N, k, outlier_px)
         uv[out_idx] += err
         ids = [str(i) for i in range(N)]
         pairs = pairs_from_arrays(uv, xyz_cmd, ids=ids, units=self.units, source=f"simulated cell {self.name!r}")
-        info = {
-            "outlier_ids": [ids[i] for i in out_idx],
-            "outlier_index": out_idx,
-            "outlier_error": err,
-            "pixel_noise": pnoise,
-            "robot_noise": rnoise,
-            "uv_true": uv_true,
-            "xyz_actual": xyz_act,
-            "settings": {"n": n, "grid": list(grid) if n is None else None, "heights": hs,
-                         "pixel_noise": sp, "robot_noise": sr, "n_outliers": k,
-                         "outlier_px": list(outlier_px), "seed": seed},
-        }
+        info = {"outlier_ids": [ids[i] for i in out_idx], "outlier_index": out_idx, "outlier_error": err,
+                "pixel_noise": pnoise, "robot_noise": rnoise, "uv_true": uv_true, "xyz_actual": xyz_act,
+                "settings": {"n": n, "grid": list(grid) if n is None else None, "heights": hs,
+                             "pixel_noise": sp, "robot_noise": sr, "n_outliers": k,
+                             "outlier_px": list(outlier_px), "seed": seed}}
         return pairs, info
+
+    def _pair_settings(self, z: float | None, heights: Any, pixel_noise: float | None, robot_noise: float | None,
+                       n_outliers: int | None) -> tuple[list[float], float, float, int]:
+        """The heights, noise levels and number of gross errors of :meth:`calibration_pairs`: those
+        given, else the cell's; checked."""
+        if z is not None and heights is not None:
+            raise InputError("give either `z` or `heights`, not both")
+        hs = [float(z)] if z is not None else [float(h) for h in (heights if heights is not None else self.heights)]
+        sp = self.pixel_noise if pixel_noise is None else float(pixel_noise)
+        sr = self.robot_noise if robot_noise is None else float(robot_noise)
+        k = self.n_outliers if n_outliers is None else int(n_outliers)
+        if not (0 <= sp < np.inf and 0 <= sr < np.inf):          # (NaN fails both)
+            raise InputError(f"noise levels must be finite and >= 0; got pixel {sp:g}, robot {sr:g}")
+        return hs, sp, sr, k
 
     def rotation_pairs(self, offset: tuple[float, float] = (20.0, 0.0), rz_ref: float = 0.0, arc: float = 90.0,
                        n_poses: int = 5, grid: tuple[int, int] | None = None, z: float | None = None,
@@ -503,6 +496,16 @@ class Cell:
     def with_(self, **changes: Any) -> "Cell":
         """A copy with some fields changed."""
         return replace(self, **changes)
+
+
+def _gross_errors(rng: np.random.Generator, n: int, k: int,
+                  length_px: tuple[float, float]) -> tuple[np.ndarray, np.ndarray]:
+    """``k`` of ``n`` pairs (sorted indices) and their gross pixel errors (k, 2): a length uniform in
+    ``length_px``, a random direction (a mis-detection)."""
+    idx = np.sort(rng.choice(n, size=k, replace=False)) if k else np.zeros(0, dtype=int)
+    length = rng.uniform(length_px[0], length_px[1], k)
+    ang = rng.uniform(0.0, 2 * np.pi, k)
+    return idx, np.column_stack([length * np.cos(ang), length * np.sin(ang)])
 
 
 # ---------------------------------------------------------------- presets
