@@ -42,6 +42,7 @@ def default_grid(cls: type, ls: float, lt: float, n_heights: int = 1) -> tuple[i
     return (n_short, n_long) if lt <= ls else (n_long, n_short)
 
 
+# --------------------------------------------------------------------------- the plan
 
 @dataclass
 class Plan:
@@ -321,6 +322,7 @@ def _one_height_route(c4: np.ndarray, rows: int, cols: int, ms: float, mt: float
     route = insert_cheapest(xy_grid[:, :2], xy_edge[:, :2])
     layer = np.vstack([xy_grid, xy_edge])[route]
     return layer, [("grid" if i < len(xy_grid) else "edge") for i in route]
+
 
 def read_positions(path: str | Path) -> np.ndarray:
     """Calibration positions (N, 3) from a CSV with columns ``x,y,z`` (optional ``rz``: rows

@@ -33,6 +33,7 @@ MAX_TRIALS = 1000
 #: the error map: nodes along each side of the area
 MAP_NODES = 25
 
+
 def has_lens(cls: type) -> bool:
     """True for model classes with lens-distortion coefficients."""
     return int(getattr(cls, "n_dist", 0) or 0) > 0
