@@ -15,8 +15,10 @@ import argparse
 import getpass
 import json
 import os
+from typing import Any
 
 from ..core.errors import InputError
+from ..core.io import read_input_text
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -90,98 +92,10 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from sqlalchemy.exc import SQLAlchemyError
 
-    from ..registry import (
-        Conflict,
-        Registry,
-        RegistryError,
-        UnknownCell,
-        check_cell_name,
-        default_data_dir,
-        export_folder,
-        import_folder,
-        no_active_sentence,
-        sqlite_url,
-    )
-    folder = args.data_dir or default_data_dir()
-    url = args.db or os.environ.get("EYETOHAND_DB") or sqlite_url(folder)
-    creates = args.action == "import" or (args.action == "add" and args.create)
-    if not creates and url.startswith("sqlite:///"):
-        path = url[len("sqlite:///"):]
-        if not os.path.isfile(path):               # reading commands do not create a registry
-            raise InputError(f"no registry at {path}: give --db URL or --data-dir DIR")
+    from ..registry import Conflict, RegistryError
+    reg = _open(args)
     try:
-        reg = Registry(url)
-    except SQLAlchemyError as exc:
-        raise RegistryError(f"cannot open the registry: {str(getattr(exc, 'orig', exc)).strip()}") from None
-    actor = f"cli:{getpass.getuser()}"
-    try:
-        if args.action == "import":
-            if args.cell is not None:
-                check_cell_name(args.cell)
-                try:
-                    reg.active_id(args.cell)
-                except UnknownCell:
-                    reg.create_cell(args.cell, actor=actor)
-            rep = import_folder(reg, args.folder, actor=actor, cell=args.cell)
-            for p in rep.problems:
-                print(f"left out: {p}")
-            print(f"{args.folder}: {rep.summary()} (registry {reg.shown_url})")
-            return 1 if rep.problems else 0
-        if args.action == "export":
-            ids = None if args.cell is None else [v["id"] for v in reg.cell(args.cell)["versions"]]
-            done = export_folder(reg, args.folder, ids=ids, force=args.force)
-            print(f"{len(done)} calibration files in {args.folder}")
-            return 0
-        if args.action == "add":
-            from ..core.io import read_input_text
-            check_cell_name(args.cell)
-            text = read_input_text(args.file, InputError, "calibration file")
-            try:
-                reg.active_id(args.cell)
-            except UnknownCell:
-                if not args.create:
-                    raise InputError(f"no cell {args.cell!r} in the registry; add --create to create it") from None
-                reg.create_cell(args.cell, actor=actor)
-            cid = reg.upload(text, cell=args.cell, activate=True if args.activate else None, actor=actor,
-                             source_name=str(args.file), confirm="geometry" if args.confirm_geometry else None)
-            info = reg.info(cid)
-            active = reg.active_id(args.cell) == cid
-            print(f"added {cid} as version {info['version']} of cell {args.cell}"
-                  f"{' (active)' if active else ''} (registry {reg.shown_url})")
-            return 0
-        if args.action == "activate":
-            pv = reg.preview_activation(args.cell, args.id)
-            _print_preview(pv)
-            if args.dry_run:
-                return 0
-            reg.activate(args.cell, pv.target["id"], actor=actor,
-                         confirm="geometry" if args.confirm_geometry else None)
-            print(f"cell {args.cell}: active {pv.target['id']} (was {(pv.active or {}).get('id') or '-'})")
-            return 0
-        if args.action == "delete":
-            cid = args.id if args.cell is None else reg.version_id(args.cell, args.id)
-            pv = reg.preview_deletion(cid)
-            _print_preview(pv)
-            if args.dry_run:
-                return 0
-            reg.delete(cid, actor=actor, deactivate=args.deactivate)
-            print(f"deleted {cid}" + (f"; {no_active_sentence(pv.cell)}" if pv.after is None and pv.changes_map
-                                      else ""))
-            return 0
-        if args.action == "audit":
-            if args.limit < 1 or args.limit > 100_000:
-                raise InputError(f"--limit must be 1-100000; got {args.limit}")
-            return _show(reg.audit(cell=args.cell, limit=args.limit), args.json, "entries",
-                         lambda r: f"{r['at']}  {r['actor']:<20} {r['action']:<12} {r['cell'] or '-':<20} "
-                                   f"{r['calibration_id'] or '-'}")
-        if args.action == "cells":
-            return _show(reg.cells(), args.json, "cells",
-                         lambda c: f"{c['name']:<24} {c['versions']:>3} versions  "
-                                   f"{'active ' + c['active_id'] if c['active_id'] else no_active_sentence(c['name'])}"
-                                   f"  {c['description']}")
-        return _show(reg.list(cell=args.cell), args.json, "calibrations",
-                     lambda r: f"{r['id']:<24} {r['cell'] or '-':<20} v{r['version'] or '-':<3} "
-                               f"{r['model'] or '-':<12} {_expected(r)}  {r['created_by']}")
+        return _ACTIONS.get(args.action, _list)(reg, args, f"cli:{getpass.getuser()}")
     except SQLAlchemyError as exc:
         raise RegistryError(f"the registry database: {str(getattr(exc, 'orig', exc)).strip()}") from None
     except KeyError as exc:              # UnknownCell / UnknownCalibration / NoActiveCalibration
@@ -190,6 +104,116 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(str(exc)) from None
     finally:
         reg.close()
+
+
+def _open(args: argparse.Namespace) -> Any:
+    """The registry the arguments name; reading commands do not create one."""
+    from sqlalchemy.exc import SQLAlchemyError
+
+    from ..registry import Registry, RegistryError, default_data_dir, sqlite_url
+    folder = args.data_dir or default_data_dir()
+    url = args.db or os.environ.get("EYETOHAND_DB") or sqlite_url(folder)
+    creates = args.action == "import" or (args.action == "add" and args.create)
+    if not creates and url.startswith("sqlite:///"):
+        path = url[len("sqlite:///"):]
+        if not os.path.isfile(path):
+            raise InputError(f"no registry at {path}: give --db URL or --data-dir DIR")
+    try:
+        return Registry(url)
+    except SQLAlchemyError as exc:
+        raise RegistryError(f"cannot open the registry: {str(getattr(exc, 'orig', exc)).strip()}") from None
+
+
+def _ensure_cell(reg: Any, cell: str, actor: str, create: bool) -> None:
+    from ..registry import UnknownCell, check_cell_name
+    check_cell_name(cell)
+    try:
+        reg.active_id(cell)
+    except UnknownCell:
+        if not create:
+            raise InputError(f"no cell {cell!r} in the registry; add --create to create it") from None
+        reg.create_cell(cell, actor=actor)
+
+
+def _import(reg: Any, args: argparse.Namespace, actor: str) -> int:
+    from ..registry import import_folder
+    if args.cell is not None:
+        _ensure_cell(reg, args.cell, actor, create=True)
+    rep = import_folder(reg, args.folder, actor=actor, cell=args.cell)
+    for p in rep.problems:
+        print(f"left out: {p}")
+    print(f"{args.folder}: {rep.summary()} (registry {reg.shown_url})")
+    return 1 if rep.problems else 0
+
+
+def _export(reg: Any, args: argparse.Namespace, actor: str) -> int:
+    from ..registry import export_folder
+    ids = None if args.cell is None else [v["id"] for v in reg.cell(args.cell)["versions"]]
+    done = export_folder(reg, args.folder, ids=ids, force=args.force)
+    print(f"{len(done)} calibration files in {args.folder}")
+    return 0
+
+
+def _add(reg: Any, args: argparse.Namespace, actor: str) -> int:
+    from ..registry import check_cell_name
+    check_cell_name(args.cell)
+    text = read_input_text(args.file, InputError, "calibration file")
+    _ensure_cell(reg, args.cell, actor, create=args.create)
+    cid = reg.upload(text, cell=args.cell, activate=True if args.activate else None, actor=actor,
+                     source_name=str(args.file), confirm="geometry" if args.confirm_geometry else None)
+    info = reg.info(cid)
+    active = reg.active_id(args.cell) == cid
+    print(f"added {cid} as version {info['version']} of cell {args.cell}"
+          f"{' (active)' if active else ''} (registry {reg.shown_url})")
+    return 0
+
+
+def _activate(reg: Any, args: argparse.Namespace, actor: str) -> int:
+    pv = reg.preview_activation(args.cell, args.id)
+    _print_preview(pv)
+    if args.dry_run:
+        return 0
+    reg.activate(args.cell, pv.target["id"], actor=actor, confirm="geometry" if args.confirm_geometry else None)
+    print(f"cell {args.cell}: active {pv.target['id']} (was {(pv.active or {}).get('id') or '-'})")
+    return 0
+
+
+def _delete(reg: Any, args: argparse.Namespace, actor: str) -> int:
+    from ..registry import no_active_sentence
+    cid = args.id if args.cell is None else reg.version_id(args.cell, args.id)
+    pv = reg.preview_deletion(cid)
+    _print_preview(pv)
+    if args.dry_run:
+        return 0
+    reg.delete(cid, actor=actor, deactivate=args.deactivate)
+    print(f"deleted {cid}" + (f"; {no_active_sentence(pv.cell)}" if pv.after is None and pv.changes_map else ""))
+    return 0
+
+
+def _audit(reg: Any, args: argparse.Namespace, actor: str) -> int:
+    if args.limit < 1 or args.limit > 100_000:
+        raise InputError(f"--limit must be 1-100000; got {args.limit}")
+    return _show(reg.audit(cell=args.cell, limit=args.limit), args.json, "entries",
+                 lambda r: f"{r['at']}  {r['actor']:<20} {r['action']:<12} {r['cell'] or '-':<20} "
+                           f"{r['calibration_id'] or '-'}")
+
+
+def _cells(reg: Any, args: argparse.Namespace, actor: str) -> int:
+    from ..registry import no_active_sentence
+    return _show(reg.cells(), args.json, "cells",
+                 lambda c: f"{c['name']:<24} {c['versions']:>3} versions  "
+                           f"{'active ' + c['active_id'] if c['active_id'] else no_active_sentence(c['name'])}"
+                           f"  {c['description']}")
+
+
+def _list(reg: Any, args: argparse.Namespace, actor: str) -> int:
+    return _show(reg.list(cell=args.cell), args.json, "calibrations",
+                 lambda r: f"{r['id']:<24} {r['cell'] or '-':<20} v{r['version'] or '-':<3} "
+                           f"{r['model'] or '-':<12} {_expected(r)}  {r['created_by']}")
+
+
+_ACTIONS = {"import": _import, "export": _export, "add": _add, "activate": _activate, "delete": _delete,
+            "audit": _audit, "cells": _cells}
 
 
 def _expected(r: dict) -> str:
