@@ -392,9 +392,8 @@ class Cell:
         pairs = pairs_from_arrays(uv, xyz_cmd, ids=ids, units=self.units, source=f"simulated cell {self.name!r}")
         info = {"outlier_ids": [ids[i] for i in out_idx], "outlier_index": out_idx, "outlier_error": err,
                 "pixel_noise": pnoise, "robot_noise": rnoise, "uv_true": uv_true, "xyz_actual": xyz_act,
-                "settings": {"n": n, "grid": list(grid) if n is None else None, "heights": hs,
-                             "pixel_noise": sp, "robot_noise": sr, "n_outliers": k,
-                             "outlier_px": list(outlier_px), "seed": seed}}
+                "settings": {"n": n, "grid": list(grid) if n is None else None, "heights": hs, "pixel_noise": sp,
+                             "robot_noise": sr, "n_outliers": k, "outlier_px": list(outlier_px), "seed": seed}}
         return pairs, info
 
     def _pair_settings(self, z: float | None, heights: Any, pixel_noise: float | None, robot_noise: float | None,
