@@ -83,11 +83,11 @@ from .area import area_corners, bilinear, check_corners, parse_corners, side_len
 from .layout import (MARGIN_FRACTION, POSITIONS_PER_PARAMETER, Plan, decimals, default_grid, insert_cheapest, plan,
                      read_positions, serpentine)
 from .prediction import (AUTO_PLANS_FOR, FILL, FOCAL_PER_WIDTH, IMAGE_SIZE, MAP_NODES, MAX_TRIALS, NOMINAL_K1,
-                         PIXEL_NOISE, ROBOT_NOISE_MM, Prediction, evaluate, has_lens, n_parameters, nominal_cell,
+                         PIXEL_NOISE, ROBOT_NOISE_MM, Prediction, evaluate, has_lens, nominal_cell,
                          simulate_pairs)
 
 __all__ = ["AUTO_PLANS_FOR", "FILL", "FOCAL_PER_WIDTH", "IMAGE_SIZE", "MAP_NODES", "MARGIN_FRACTION", "MAX_TRIALS",
            "NOMINAL_K1", "PIXEL_NOISE", "POSITIONS_PER_PARAMETER", "ROBOT_NOISE_MM", "Plan", "Prediction",
            "area_corners", "bilinear", "check_corners", "decimals", "default_grid", "evaluate", "has_lens",
-           "insert_cheapest", "n_parameters", "nominal_cell", "parse_corners", "plan", "read_positions",
+           "insert_cheapest", "nominal_cell", "parse_corners", "plan", "read_positions",
            "serpentine", "side_lengths", "simulate_pairs"]

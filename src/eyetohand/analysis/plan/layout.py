@@ -17,9 +17,9 @@ from ...core.errors import InputError
 from ...core.io import atomic_write_text
 from ...core.units import UNIT_TO_MM, check_units
 from ...data.pairs import parse_number, read_table
-from ...models import MODELS
+from ...models import MODELS, HomographyModel
 from .area import area_corners, bilinear, side_lengths
-from .prediction import AUTO_PLANS_FOR, Prediction, evaluate, has_lens, n_parameters
+from .prediction import AUTO_PLANS_FOR, Prediction, evaluate, has_lens
 
 #: default grid: at least this many positions per model parameter
 POSITIONS_PER_PARAMETER = 1.5
@@ -31,7 +31,7 @@ def default_grid(cls: type, ls: float, lt: float, n_heights: int = 1) -> tuple[i
     """(rows along t, cols along s): the smallest grid with at least
     :data:`POSITIONS_PER_PARAMETER` positions per parameter over all heights,
     at least 3 along each side, spacing nearly equal along the two sides."""
-    need = max(math.ceil(POSITIONS_PER_PARAMETER * n_parameters(cls) / n_heights), int(cls.min_pairs()), 9)
+    need = max(math.ceil(POSITIONS_PER_PARAMETER * cls.n_parameters() / n_heights), int(cls.min_pairs()), 9)
     long_, short = max(ls, lt), min(ls, lt)
     n_short = 3
     while True:
@@ -126,7 +126,7 @@ class Plan:
         if n_rot:
             r = self.rz[np.array([k == "rotation" for k in self.kinds])]
             what += f" + {n_rot} rotation poses (rz {r.min():g} .. {r.max():g} deg at the centre)"
-        lines.append(f"plan for model {self.model} ({n_parameters(cls)} parameters): {what}")
+        lines.append(f"plan for model {self.model} ({cls.n_parameters()} parameters): {what}")
         p = self.prediction
         lines.append(p.line())
         cam = p.cell.camera
@@ -169,7 +169,7 @@ def insert_cheapest(route: np.ndarray, extra: np.ndarray) -> list[int]:
     return order
 
 
-def plan(corners: Any, model: str = "homography", grid: tuple[int, int] | None = None,
+def plan(corners: Any, model: str = HomographyModel.kind, grid: tuple[int, int] | None = None,
          margin: float | None = None, rotation_poses: int = 0, rotation_arc: float = 90.0,
          heights: Sequence[float] | None = None, edges: bool | None = None, units: str = "mm",
          cell: Any = None, trials: int = 5, seed: int = 0, **camera: Any) -> Plan:

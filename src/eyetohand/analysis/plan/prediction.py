@@ -15,12 +15,12 @@ from ...core.units import UNIT_TO_MM, check_units
 from ...data.pairs import PointPairs, pairs_from_arrays
 from ...fitting.pipeline import fit_model
 from ...fitting.uncertainty import fit_uncertainty
-from ...models import get_model
+from ...models import LensModel, get_model
 from ...simulate.cell import Camera, Cell
 from .area import area_corners, bilinear, side_lengths
 
 #: what ``model="auto"`` plans for
-AUTO_PLANS_FOR = "lens"
+AUTO_PLANS_FOR = LensModel.kind
 #: nominal camera of the predicted error
 IMAGE_SIZE = (1280, 1024)
 FILL = 0.9
@@ -37,11 +37,6 @@ MAP_NODES = 25
 def has_lens(cls: type) -> bool:
     """True for model classes with lens-distortion coefficients."""
     return int(getattr(cls, "n_dist", 0) or 0) > 0
-
-
-def n_parameters(cls: type) -> int:
-    names = getattr(cls, "param_names", None)
-    return len(names) if names is not None else int(cls.min_pairs())
 
 
 # --------------------------------------------------------------------------- the virtual cell
@@ -297,6 +292,6 @@ def _predicted_error(cls: type, kind: str, cell: Any, fitted: Any, pairs: PointP
     unc = fit_uncertainty(fitted, pairs)
     if not (np.isfinite(unc.sigma) and unc.sigma > 0):
         raise DegenerateError(f"these {len(pairs)} positions leave no spare equations for model {kind!r} "
-                              f"({n_parameters(cls)} parameters): the error cannot be predicted; add positions")
+                              f"({cls.n_parameters()} parameters): the error cannot be predicted; add positions")
     unc = replace(unc, sigma=sigma, cov=unc.cov * (sigma / unc.sigma) ** 2)
     return unc.predicted_error(uv_area, z_arg), sigma, robot_per_px
