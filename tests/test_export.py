@@ -16,7 +16,8 @@ import pytest
 
 import eyetohand as eh
 from eyetohand.cli import main
-from eyetohand.exchange.export import FORMATS, export, read_lut
+from eyetohand.exchange.export import FORMATS, export
+from eyetohand.exchange.lut import read_lut
 from eyetohand.simulate import CELLS
 
 CRITERIA = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 100, 1e-15)

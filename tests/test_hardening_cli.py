@@ -831,7 +831,7 @@ def test_lut_step_beyond_the_area(tmp_path, calfile, capsys):
             f"`step` 1e+308 px is larger than the calibrated area (bounding box of the calibration pixels' convex "
             f"hull), whose longer side is {extent:.4g} px", tmp_path)
     assert main(["export", str(calfile), "--format", "lut", "--step", repr(extent), "-o", str(tmp_path / "t.csv")]) == 0
-    from eyetohand.exchange.export import read_lut
+    from eyetohand.exchange.lut import read_lut
     table = read_lut(tmp_path / "t.csv")
     assert table.step == extent and np.isfinite(table.x).all()
     # no cell of so coarse a table lies wholly inside the hull: said so, not written as nan

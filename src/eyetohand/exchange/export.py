@@ -27,7 +27,7 @@ the formats that can carry it, what a format cannot express exactly.
     them the table's own error: bilinear interpolation of the written nodes against the model at
     every cell centre and cell-edge midpoint (where the error of bilinear interpolation of a
     smooth map is largest; for a locally quadratic map its maximum over a cell is at one of
-    them).  :func:`read_lut` reads it back.
+    them).  :func:`eyetohand.exchange.lut.read_lut` reads it back.
 
 Every format carries what the map uses besides the model: the units, the height, and the tool.
 With a tool offset (:class:`eyetohand.fitting.rotation.ToolOffset`) the exported map gives the target
@@ -50,12 +50,13 @@ from typing import Any, Callable
 import numpy as np
 
 from ..core.errors import InputError, MappingError
-from ..core.io import read_input_text, atomic_write_text
+from ..core.io import atomic_write_text
 from ..models.forms import EXPORT_FORMATS, JSON, LUT, OPENCV, refusal
-from ..fitting.rotation import ToolOffset, angle_refusal, other_angle
 from ..version import __version__
 from ..fitting.outliers import calibrated_hull
 from ..calibration.record import Calibration
+from .lut import LookupTable
+from .tool import COMMAND, Tool
 
 PIXEL_CONVENTION = ("pixel (u, v): (0, 0) is the centre of the top-left pixel, u to the right (columns), "
                     "v down (rows)")
@@ -63,9 +64,6 @@ PIXEL_CONVENTION = ("pixel (u, v): (0, 0) is the centre of the top-left pixel, u
 MAX_LUT_NODES = 4_000_000
 #: the position to command at tool angle rz, from the target point (x, y, z) and the offset [ox, oy]
 #: (eyetohand.fitting.rotation.ToolOffset.command), in every format's words
-COMMAND = ("x_cmd = x - (cos(rz)*ox - sin(rz)*oy), y_cmd = y - (sin(rz)*ox + cos(rz)*oy), z_cmd = z, "
-           "rz in degrees about robot +z")
-
 
 @dataclass
 class ExportResult:
@@ -88,73 +86,6 @@ class ExportResult:
 
 
 # --------------------------------------------------------------------------- what every format carries
-
-@dataclass
-class Tool:
-    """The tool angle part of a calibration's map, as the exports write it.
-
-    Attributes
-    ----------
-    offset : (2,) ndarray or None
-        The target's offset ``o`` from the robot's point (tool frame): the exported map gives the
-        target point, the position to command is ``T - R(rz) o``.
-    rz_ref : float or None
-        The reference angle of the offset (``map`` without ``rz``), degrees.
-    angle : float or None
-        The one tool angle of a calibration without an offset whose pairs all share it: the map
-        holds there only.
-    """
-
-    offset: np.ndarray | None = None
-    rz_ref: float | None = None
-    angle: float | None = None
-
-    @classmethod
-    def of(cls, cal: Any) -> "Tool":
-        to = cal.tool_offset
-        if to is not None:
-            return cls(np.asarray(to.offset, dtype=float).copy(), float(to.rz_ref))
-        if cal.target_on_axis:
-            # declared on the rotation axis: a zero offset, the same position at any angle
-            return cls(np.zeros(2), 0.0 if cal.tool_angle is None else float(cal.tool_angle))
-        return cls(angle=cal.tool_angle)
-
-    def command(self, xyz: np.ndarray, rz: Any = None) -> np.ndarray:
-        """The position to command (N, 3) at tool angle ``rz`` (default the reference) for the
-        target points ``xyz`` (N, 3), by :meth:`eyetohand.fitting.rotation.ToolOffset.command` (the package's
-        table reader; as ``Calibration.map``, another angle than a one-angle table's is refused)."""
-        if self.offset is not None:
-            return ToolOffset(self.offset, np.zeros((2, 2)), self.rz_ref, []).command(xyz, rz)
-        if rz is None:
-            return xyz
-        flat = np.atleast_1d(np.asarray(rz, dtype=float))
-        i = 0 if self.angle is None else other_angle(flat, self.angle)
-        if i is not None and flat.size:
-            angles = None if self.angle is None else [self.angle]
-            raise MappingError(f"point {i}: " + angle_refusal(float(flat[min(i, flat.size - 1)]), angles))
-        return xyz
-
-    def words(self, units: str) -> str:
-        """How to apply it, one sentence (the YAML's note); empty without a tool part."""
-        if self.offset is not None:
-            return (f"Tool offset: the map gives the target point (x, y, z); the position to command at tool "
-                    f"angle rz is {COMMAND}, where [ox, oy] = tool_offset ({self.offset[0]:.6g}, "
-                    f"{self.offset[1]:.6g} {units}, tool frame) and rz = tool_rz_ref ({self.rz_ref:g}) when no "
-                    "angle is given")
-        if self.angle is not None:
-            return (f"Tool angle: every calibration pair was at rz = {self.angle:g} (tool_rz): the map holds with "
-                    "the tool at that angle only (the target's offset from the robot's point is unknown)")
-        return ""
-
-    def summary(self, units: str) -> list[str]:
-        """The line the CLI prints about it."""
-        if self.offset is not None:
-            return [f"tool offset dx {self.offset[0]:.4g}, dy {self.offset[1]:.4g} {units} (tool frame), reference "
-                    f"rz = {self.rz_ref:g}: written with how to command at any angle (target - R(rz) offset)"]
-        if self.angle is not None:
-            return [f"tool angle rz = {self.angle:g} only: written"]
-        return []
-
 
 def _z0(model: Any) -> float:
     return float(model.state.get("z0", 0.0))
@@ -442,115 +373,6 @@ def _probes(us: np.ndarray, vs: np.ndarray, step: float, cal: Any) -> tuple[np.n
     parts.append(np.column_stack([wu.ravel(), wv.ravel()]))
     flags.append((inside[:-1, :] & inside[1:, :]).ravel())
     return np.vstack(parts), np.concatenate(flags)
-
-
-@dataclass
-class LookupTable:
-    """A lookup table read back (:func:`read_lut`): nodes every ``step`` px from ``(u0, v0)``.
-
-    Attributes
-    ----------
-    u0, v0, step : float
-    x, y : (nv, nu) ndarray
-        Robot x, y at node ``[i, j]`` = pixel ``(u0 + j step, v0 + i step)``.
-    z : float
-        The height the table holds at (its header's).
-    units, model : str
-    header : dict of str
-        Every ``key = value`` of the header lines.
-    tool : Tool
-        The tool offset (the nodes are then the target point) or the one tool angle, if any.
-    zs : (nv, nu) ndarray or None
-        Robot z at the nodes, when not all ``z`` (a model that maps each pixel to its own z, as the
-        paper's at several heights).
-    """
-
-    u0: float
-    v0: float
-    step: float
-    x: np.ndarray
-    y: np.ndarray
-    z: float
-    units: str
-    model: str
-    header: dict[str, str] = field(default_factory=dict)
-    tool: Tool = field(default_factory=Tool)
-    zs: np.ndarray | None = None
-
-    def __post_init__(self) -> None:
-        if self.zs is not None and np.all(self.zs == self.z):
-            self.zs = None
-
-    def map(self, uv: Any, rz: Any = None) -> np.ndarray:
-        """Robot points (N, 3) of pixels ``uv`` (N, 2) by bilinear interpolation (MappingError
-        for a pixel outside the table); with a tool offset, the position to command at tool angle
-        ``rz`` (default the reference angle), as ``Calibration.map``."""
-        uv = np.atleast_2d(np.asarray(uv, dtype=float))
-        nv, nu = self.x.shape
-        a = (uv[:, 0] - self.u0) / self.step
-        b = (uv[:, 1] - self.v0) / self.step
-        eps = 1e-9
-        bad = ~((a >= -eps) & (a <= nu - 1 + eps) & (b >= -eps) & (b <= nv - 1 + eps))
-        if bad.any():
-            i = int(np.argmax(bad))
-            raise MappingError(f"pixel {i} ({uv[i, 0]:g}, {uv[i, 1]:g}) is outside the lookup table "
-                               f"(u {self.u0:g} .. {self.u0 + (nu - 1) * self.step:g}, "
-                               f"v {self.v0:g} .. {self.v0 + (nv - 1) * self.step:g})")
-        j = np.clip(np.floor(a).astype(int), 0, nu - 2)
-        i = np.clip(np.floor(b).astype(int), 0, nv - 2)
-        s, t = a - j, b - i
-        out = np.empty((len(uv), 3))
-        out[:, 2] = self.z
-        for k, T in enumerate((self.x, self.y) if self.zs is None else (self.x, self.y, self.zs)):
-            out[:, k] = ((1 - s) * (1 - t) * T[i, j] + s * (1 - t) * T[i, j + 1]
-                         + (1 - s) * t * T[i + 1, j] + s * t * T[i + 1, j + 1])
-        return self.tool.command(out, rz)
-
-
-def read_lut(path: str | Path) -> LookupTable:
-    """Read a lookup table written by :func:`export` (format ``lut``), checking its grid."""
-    path = Path(path)
-    text = read_input_text(path, InputError, "lookup table")
-    header: dict[str, str] = {}
-    data = []
-    lines = text.splitlines()
-    for n, line in enumerate(lines, 1):
-        if line.startswith("#"):
-            if " = " in line:
-                k, v = line[1:].split(" = ", 1)
-                header[k.strip()] = v.strip()
-            continue
-        if not line.strip() or line.startswith("u,"):
-            continue
-        try:
-            data.append([float(c) for c in line.split(",")[:5]])
-        except ValueError:
-            raise InputError(f"{path.name} line {n}: not a row of numbers u,v,x,y,z") from None
-    try:
-        u0, v0, step = (float(header[k]) for k in ("u0", "v0", "step"))
-        nu, nv = int(header["nu"]), int(header["nv"])
-        z = float(header["z"])
-    except (KeyError, ValueError):
-        raise InputError(f"{path.name}: not an eyetohand lookup table "
-                         "(the header lacks u0, v0, step, nu, nv or z)") from None
-    d = np.array(data)
-    if d.shape != (nu * nv, 5):
-        raise InputError(f"{path.name}: {len(d)} rows for a grid of {nu} x {nv} nodes")
-    U, V = np.meshgrid(u0 + step * np.arange(nu), v0 + step * np.arange(nv))
-    if np.max(np.abs(d[:, 0] - U.ravel())) > 1e-6 * step or np.max(np.abs(d[:, 1] - V.ravel())) > 1e-6 * step:
-        raise InputError(f"{path.name}: the rows are not the grid the header describes")
-    tool = Tool()
-    try:
-        if "tool_offset_x" in header:
-            tool = Tool(np.array([float(header["tool_offset_x"]), float(header["tool_offset_y"])]),
-                        float(header["tool_rz_ref"]))
-        elif "tool_rz" in header:
-            tool = Tool(angle=float(header["tool_rz"]))
-    except (KeyError, ValueError):
-        raise InputError(f"{path.name}: the tool offset in the header needs tool_offset_x, tool_offset_y and "
-                         "tool_rz_ref, numbers") from None
-    return LookupTable(u0, v0, step, d[:, 2].reshape(nv, nu), d[:, 3].reshape(nv, nu), z,
-                       header.get("units", ""), header.get("model", ""), header, tool, d[:, 4].reshape(nv, nu))
 
 
 #: format name -> (summary, function(cal, **options) -> (text, summary lines, details))
