@@ -173,6 +173,62 @@ class Calibration:
             return out[0] if one else out
         return xyz
 
+    def inverse(self, xyz: Any, rz: Any = None) -> np.ndarray:
+        """Pixels where the camera sees the target when the robot is at ``xyz``: the inverse of
+        :meth:`map`, ``inverse(map(uv, z, rz), rz) == uv``.
+
+        Parameters
+        ----------
+        xyz : (N, 3) or (3,) array_like
+            Robot positions (as :meth:`map` returns them: with a tool offset, the position commanded
+            at tool angle ``rz``), each at its own height z; a single-height calibration refuses
+            heights other than its working one.
+        rz : float or (N,) array_like, optional
+            Tool angle (degrees about +z) of each position, as for :meth:`map`: with a tool offset
+            the target sits at ``xyz + R(rz) o`` (default: the reference angle); otherwise ``rz``,
+            if given, must be the pairs' own single angle.
+
+        Returns
+        -------
+        (N, 2) or (2,) ndarray
+
+        Raises
+        ------
+        MappingError
+            Naming the first position with no pixel (:meth:`eyetohand.models.Model.inverse`: behind
+            the camera, beyond the lens distortion's fold, Newton's method not converging, another
+            height), or a tool angle the calibration cannot command.
+
+        In closed form where the model has one; the polynomials and the residual-corrected kinds
+        by Newton's method on the map's pixel Jacobian, from the affine map of the calibration
+        pairs' robot points to their pixels.
+        """
+        xyz = np.asarray(xyz, dtype=float)
+        pts = np.atleast_2d(xyz)
+        if pts.ndim != 2 or pts.shape[1] != 3:
+            raise InputError(f"`xyz` must have shape (N, 3); got {np.shape(xyz)}")
+        angles = self._angles(rz, xyz)
+        if self.tool_offset is not None:
+            ang = np.broadcast_to(np.asarray(self.tool_offset.rz_ref if angles is None else angles, dtype=float),
+                                  (len(pts),))
+            pts = pts.copy()
+            pts[:, :2] += self.tool_offset.shift(ang)
+        with np.errstate(all="ignore"):
+            start = self._inverse_start(pts)
+        uv = self.model.inverse(pts, start=start)
+        return uv[0] if xyz.ndim == 1 else uv
+
+    def _inverse_start(self, xyz: np.ndarray) -> np.ndarray:
+        """Pixels (N, 2) near those of the target points ``xyz`` (N, 3): the least-squares affine
+        map of the fitted pairs' robot points (x, y, and z at several heights) to their pixels, where
+        Newton's method of a model without a closed-form inverse starts."""
+        p = self.fitted_pairs()
+        cols = [p.xyz[:, 0], p.xyz[:, 1]] + ([p.xyz[:, 2]] if self.model.multi_height else [])
+        A, *_ = np.linalg.lstsq(np.column_stack(cols + [np.ones(len(p))]), p.uv, rcond=None)
+        X = np.column_stack([xyz[:, 0], xyz[:, 1]] + ([xyz[:, 2]] if self.model.multi_height else [])
+                            + [np.ones(len(xyz))])
+        return X @ A
+
     def _angles(self, rz: Any, uv: np.ndarray) -> np.ndarray | None:
         """``rz`` checked for :meth:`map` of pixels ``uv``: None, or a scalar or (N,) array of finite
         angles this calibration can command (MappingError naming the first point it cannot)."""

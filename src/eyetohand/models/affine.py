@@ -113,6 +113,22 @@ class PlanarFastForward(Model):
         raise NotImplementedError
 
 
+class MatrixModel(PlanarFastForward):
+    """A planar model whose map is one 3x3 pixel-to-robot matrix (:meth:`matrix`): affine, similarity,
+    homography.  Its inverse is the inverse matrix's."""
+
+    def matrix(self, params: np.ndarray | None = None) -> np.ndarray:
+        raise NotImplementedError
+
+    def _inverse(self, xy: np.ndarray, z: np.ndarray, start: np.ndarray | None) -> tuple[np.ndarray, str]:
+        """``uv ~ M^-1 (x, y, 1)``; NaN where the robot point is on the image's vanishing line."""
+        Minv = np.linalg.inv(self.matrix())
+        q = xy @ Minv[:, :2].T + Minv[:, 2]                    # (N, 3)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            uv = q[:, :2] / q[:, 2:3]
+        return np.where(np.isfinite(uv), uv, np.nan), "it is on the image's vanishing line (seen at infinity)"
+
+
 def single_matrix(coefs: Any) -> np.ndarray | None:
     """The 3x3 pixel-to-robot matrix when ``coefs`` are the nine scalar entries of one projective
     map (what :func:`projective_coefs` returns for one parameter vector), else ``None``."""
@@ -211,7 +227,7 @@ def affine_opencv_form(model: Any) -> OpenCVForm:
 
 # --------------------------------------------------------------------------- the model
 
-class AffineModel(PlanarFastForward):
+class AffineModel(MatrixModel):
     """Affine map pixel -> robot (x, y) at one working height (6 parameters)."""
 
     kind = "affine"

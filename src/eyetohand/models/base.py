@@ -31,6 +31,10 @@ from .forms import LUT, OpenCVForm
 HORIZON_TOL = 1e-9
 #: points per block of the domain checks (their temporaries stay in cache)
 DOMAIN_BLOCK = 1 << 15
+#: Newton's method of the inverse map (:meth:`Model.newton_inverse`) stops for a point once its step
+#: is below this (pixels, times max(1, |u|, |v|)), and gives up after this many steps
+INVERSE_TOL_PX = 1e-10
+INVERSE_STEPS = 50
 
 
 class HeightMode(Enum):
@@ -312,6 +316,90 @@ class Model(ABC):
             raise MappingError.at(i, f"pixel ({uv[i, 0]:g}, {uv[i, 1]:g}) is {why}; it cannot be mapped", single)
         out = self.forward(self.params, uv, zz)
         return out[0] if single else out
+
+    # ----------------------------------------------------------------- the inverse
+    def inverse(self, xyz: Any, start: Any = None) -> np.ndarray:
+        """Pixels ``uv`` (N, 2) (or one (2,)) that the map sends to the robot points ``xyz`` (N, 3):
+        ``self(uv, z) == xyz`` at the points' heights ``z = xyz[:, 2]`` (which :meth:`heights_for`
+        checks: a single-height model refuses other heights than its working one).
+
+        In closed form where the model has one (the affine, similarity and homography matrices
+        inverted, the paper's eq. (9), the lens and camera kinds by projecting through the
+        homography or the camera and distorting), else by Newton's method on the pixel Jacobian
+        (:meth:`newton_inverse`: the polynomials, the residual-corrected kinds) from ``start``
+        (N, 2), or from the model's own :meth:`inverse_start` when none is given.
+
+        Raises
+        ------
+        MappingError
+            Naming the first point that has no pixel: one beyond the map's horizon (behind the
+            camera), one whose pixel would lie beyond the radius where the lens distortion folds
+            back, one where Newton's method does not converge, or one at a height the model does
+            not map.
+        """
+        xyz = np.asarray(xyz, dtype=float)
+        single = xyz.ndim == 1
+        xyz = np.atleast_2d(xyz)
+        if xyz.ndim != 2 or xyz.shape[1] != 3:
+            raise InputError(f"`xyz` must have shape (N, 3); got {np.shape(xyz)}")
+        finite = np.isfinite(xyz).all(axis=1)
+        if not finite.all():
+            raise InputError(f"`xyz` row {int(np.argmin(finite))} is not finite")
+        zz = self.heights_for(xyz[:, 2], len(xyz))
+        if start is not None:
+            start = np.array(np.broadcast_to(np.asarray(start, dtype=float), (len(xyz), 2)))
+        with np.errstate(all="ignore"):
+            uv, why = self._inverse(xyz[:, :2], zz, start)
+        ok = np.isfinite(uv).all(axis=1)
+        if not ok.all():
+            i = int(np.argmin(ok))
+            raise MappingError.at(i, f"robot point ({', '.join(f'{v:g}' for v in xyz[i])}) has no pixel: {why}", single)
+        bad = self.domain_check(uv, zz)
+        if bad is not None:
+            i, where = bad
+            raise MappingError.at(i, f"robot point ({', '.join(f'{v:g}' for v in xyz[i])}) would be seen at pixel "
+                                     f"({uv[i, 0]:g}, {uv[i, 1]:g}), which is {where}; it has no pixel", single)
+        return uv[0] if single else uv
+
+    def _inverse(self, xy: np.ndarray, z: np.ndarray, start: np.ndarray | None) -> tuple[np.ndarray, str]:
+        """The pixels (N, 2) of robot points ``xy`` (N, 2) at heights ``z`` (N,), NaN where there is
+        none, and the phrase that says why ("... has no pixel: <why>").  The default: Newton's method
+        (:meth:`newton_inverse`)."""
+        return self.newton_inverse(xy, z, self.inverse_start(xy, z) if start is None else start)
+
+    def inverse_start(self, xy: np.ndarray, z: np.ndarray) -> np.ndarray:
+        """Where Newton's method starts for the robot points ``xy`` (N, 2) at heights ``z`` (a model
+        without a closed-form inverse says; :meth:`eyetohand.Calibration.inverse` gives one from its
+        pairs).  The default: none (MappingError)."""
+        raise MappingError(f"model {self.kind!r} has no closed-form inverse and no start for Newton's method: "
+                           "give `start` (pixels near the answer), or use Calibration.inverse")
+
+    def newton_inverse(self, xy: np.ndarray, z: np.ndarray, start: np.ndarray) -> tuple[np.ndarray, str]:
+        """The pixels the map sends to ``xy`` (N, 2) at heights ``z``, by Newton's method on the
+        map's pixel Jacobian (:meth:`pixel_jacobian`) from ``start`` (N, 2), vectorised over the
+        points still moving.  A point converges when its step is below :data:`INVERSE_TOL_PX`
+        pixels; one that has not after :data:`INVERSE_STEPS` steps (or whose Jacobian is singular)
+        gets NaN."""
+        uv = np.array(start, dtype=float, copy=True)
+        todo = np.flatnonzero(np.isfinite(uv).all(axis=1))
+        done = np.zeros(len(uv), dtype=bool)
+        for _ in range(INVERSE_STEPS):
+            if not todo.size:
+                break
+            p, zt = uv[todo], z[todo]
+            r = self.forward(self.params, p, zt)[:, :2] - xy[todo]
+            J = self.pixel_jacobian(p, zt)[:, :2, :]
+            det = J[:, 0, 0] * J[:, 1, 1] - J[:, 0, 1] * J[:, 1, 0]
+            du = (J[:, 1, 1] * r[:, 0] - J[:, 0, 1] * r[:, 1]) / det
+            dv = (J[:, 0, 0] * r[:, 1] - J[:, 1, 0] * r[:, 0]) / det
+            uv[todo, 0] -= du
+            uv[todo, 1] -= dv
+            step = np.hypot(du, dv)
+            fine = step <= INVERSE_TOL_PX * np.maximum(1.0, np.abs(uv[todo]).max(axis=1))
+            done[todo[fine]] = True
+            todo = todo[~fine & np.isfinite(step)]
+        uv[~done] = np.nan
+        return uv, f"Newton's method on the {self.kind} map did not converge to it within {INVERSE_STEPS} steps"
 
     def domain_check(self, uv: np.ndarray, z: np.ndarray) -> tuple[int, str] | None:
         """Where the map has no meaningful answer: ``(i, why)`` for the first pixel ``uv[i]`` outside

@@ -426,6 +426,10 @@ class CorrectedModel(Model):
         out[:, :2] = -sp.held_out(lam, res)
         return out
 
+    def inverse_start(self, xy: np.ndarray, z: np.ndarray) -> np.ndarray:
+        """Newton's start: the base model's inverse (its pixels, NaN where it has none)."""
+        return self.base_model._inverse(xy, z, None)[0]
+
     def correction(self, uv: np.ndarray) -> np.ndarray:
         """The correction (N, 2) in robot x, y at pixels ``uv`` (N, 2)."""
         return self._eval(np.asarray(uv, float))

@@ -436,6 +436,30 @@ class DistortionDomain:
     def distortion(self) -> Distortion:
         raise NotImplementedError
 
+    def undistorted_of(self, xy: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The undistorted normalised points ``(x, y)`` (in the frame of :meth:`distortion`) the map
+        sends to the robot points ``xy`` (N, 2) at heights ``z``, and their depth relative to the
+        calibrated centre's (positive in front of the camera): the projective part of the inverse."""
+        raise NotImplementedError
+
+    def _inverse(self, xy: np.ndarray, z: np.ndarray, start: np.ndarray | None) -> tuple[np.ndarray, str]:
+        """In closed form: :meth:`undistorted_of`, then the distortion (:func:`distort`); NaN for a
+        point behind the camera, or whose pixel's undistortion would not give it back (beyond the
+        distortion's fold: :func:`verify_undistortion`)."""
+        dist, R, kind, _ = self.domain_limits()
+        x, y, depth = self.undistorted_of(xy, z)
+        xd, yd = distort(x, y, *dist.coefs)
+        good, bx, by, _ = verify_undistortion(dist, xd, yd)
+        back = good & (np.hypot(bx - x, by - y) <= VERIFY_RESIDUAL * np.maximum(1.0, np.hypot(x, y)))
+        behind = ~(depth > HORIZON_TOL)
+        (cx, cy), (sx, sy) = dist.centre, dist.scale
+        uv = np.column_stack([cx + xd / sx, cy + yd / sy])
+        bad = behind | ~back
+        uv[bad] = np.nan
+        if bad.any() and behind[np.argmax(bad)]:
+            return uv, f"it is behind the camera of the {self.kind} map (beyond its horizon)"
+        return uv, "its pixel would be " + domain_why(self, dist, R, kind)
+
     def domain_limits(self) -> tuple[Distortion, float, str, float]:
         """(the distortion, and :func:`domain_limits` of it), once per parameter vector."""
         def make():

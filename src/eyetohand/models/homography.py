@@ -18,7 +18,7 @@ import numpy as np
 from ..core import numerics
 from ..core.errors import DegenerateError
 from ..data.pairs import PointPairs
-from .affine import PlanarFastForward, apply_norm, norm_state, planar_flat_form, projective_coefs, raw_matrix
+from .affine import MatrixModel, apply_norm, norm_state, planar_flat_form, projective_coefs, raw_matrix
 from .base import MinimalSampler, Model, check_state, first_at_or_below, horizon_why, planar_state
 from .forms import JSON, LUT, OPENCV, OpenCVForm
 
@@ -40,7 +40,7 @@ def solve_dlt(src: np.ndarray, dst: np.ndarray, kind: str) -> tuple[np.ndarray, 
     return h.reshape(3, 3), float(cond)
 
 
-class HomographyModel(PlanarFastForward):
+class HomographyModel(MatrixModel):
     """Plane-to-plane homography pixel -> robot x, y at one working height (8 parameters)."""
 
     kind = "homography"

@@ -186,6 +186,15 @@ class LensModel(DistortionDomain, Model):
                 "camera_matrix": rows(K), "distortion_coefficients": floats(dist), "plane_homography": rows(H),
                 "formula": self.formula}
 
+    def undistorted_of(self, xy: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The homography's inverse of the normalised robot points: ``q ~ Hn^-1 (xn, yn, 1)``, its depth
+        ``q[2]`` (the reciprocal of the homography's denominator, 1 at the distortion centre)."""
+        H, _ = split_params(self.params, 8)
+        sr, cx, cy = self.state["xy_norm"]
+        Hinv = np.linalg.inv(np.append(H, 1.0).reshape(3, 3))
+        q = (sr * (xy - [cx, cy])) @ Hinv[:, :2].T + Hinv[:, 2]
+        return q[:, 0] / q[:, 2], q[:, 1] / q[:, 2], q[:, 2]
+
     def distortion(self) -> Distortion:
         """The pixels normalised by ``distortion_norm``, k1, k2, p1, p2, and the homography's
         denominator ``h31 x + h32 y + 1`` (1 at the distortion centre)."""
@@ -341,6 +350,12 @@ class FreeCentreLensModel(LensModel):
         _, (k1, k2, p1, p2, k3, du, dv) = split_params(self.params, 8)
         x, y = undistort((uv[:, 0] - cu) / f - du, (uv[:, 1] - cv) / f - dv, k1, k2, k3, p1, p2)
         return np.column_stack([cu + f * (x + du), cv + f * (y + dv)])
+
+    def undistorted_of(self, xy: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """As :meth:`LensModel.undistorted_of`, the homography's point shifted to the free centre."""
+        x, y, depth = super().undistorted_of(xy, z)
+        du, dv = self.params[-2:]
+        return x - du, y - dv, depth
 
     def distortion(self) -> Distortion:
         """About the free centre ``c + f (du, dv)``: k1, k2, k3, p1, p2, and the homography's

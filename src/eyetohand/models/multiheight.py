@@ -163,6 +163,16 @@ class _MultiHeight(DistortionDomain, Model):
                             "(p21 - yp*p31)*xn + (p22 - yp*p32)*yn = (yp*p33 - p23)*zn + yp*p34 - p24; "
                             "x = xn/s + cx; y = yn/s + cy; z as given (inside z_range)")}
 
+    def undistorted_of(self, xy: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The 3x4 projection of the normalised robot points at their heights: ``pn ~ Pn (Xn, 1)``, its
+        depth the third row (1 at the robot centroid)."""
+        P, _ = split_params(self.params, 11)
+        Pn = np.append(P, 1.0).reshape(3, 4)
+        s3, cx, cy, cz = self.state["xyz_norm"]
+        Xn = s3 * (np.column_stack([xy, z]) - [cx, cy, cz])
+        q = Xn @ Pn[:, :3].T + Pn[:, 3]
+        return q[:, 0] / q[:, 2], q[:, 1] / q[:, 2], q[:, 2]
+
     def distortion(self) -> Distortion:
         """The pixels normalised by ``distortion_norm``, the distortion terms (none for
         ``multiheight``), and the projection's horizon: ``l . (pu, pv, 1)`` with ``l`` the cross

@@ -94,6 +94,14 @@ class PaperModel(Model):
         """The 3x4 matrix B of eq. (8)."""
         return self.params.reshape(3, 4)
 
+    def _inverse(self, xy: np.ndarray, z: np.ndarray, start: np.ndarray | None) -> tuple[np.ndarray, str]:
+        """Rows 1-2 of eq. (9), the paper's own projection of a robot point: ``(u, v) = B[:2] (x, y, z, 1)``
+        (at one height the inverse of the affine map eq. (10)-(13) is; at several, the pixel that
+        eq. (10)-(13) maps to the point of the model's plane ``B[2] (x, y, z, 1) = 1`` seen there)."""
+        B = self.B
+        uv = xy @ B[:2, :2].T + np.outer(z, B[:2, 2]) + B[:2, 3]
+        return uv, "the paper's matrix B is singular"
+
     def pixel_to_xyz(self) -> np.ndarray:
         """Eq. (10)-(13) as one matrix (3, 3): ``[x, y, z] = pixel_to_xyz [u, v, 1]``."""
         B = self.B

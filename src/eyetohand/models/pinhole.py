@@ -309,6 +309,21 @@ class _Pinhole(DistortionDomain, Model):
         dist = rest[:5] if self.n_dist == 5 else [rest[0], 0.0, 0.0, 0.0, 0.0]
         return [*first[:3], aspect, *dist, *rest[self.n_dist:]]
 
+    def undistorted_of(self, xy: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The camera's projection of the robot points at their heights (a single-height camera: its
+        working height) without the distortion (as :meth:`project`), its depth relative to the robot
+        centroid's."""
+        s3, mx, my, mz = self.state["xyz_norm"]
+        zz = z if self.multi_height else np.full(len(xy), float(self.state.get("z0", 0.0)))
+        Xn = s3 * (np.column_stack([xy, zz]) - [mx, my, mz])
+        w, cu, cv, sy, k1, k2, k3, p1, p2, rx, ry, rz, tx, ty, a = self._unpack(self.params)
+        R = rodrigues(rx, ry, rz)
+        X, Y, Z = Xn[:, 0], Xn[:, 1], Xn[:, 2]
+        den = a + w * (R[2][0] * X + R[2][1] * Y + R[2][2] * Z)
+        x = (R[0][0] * X + R[0][1] * Y + R[0][2] * Z + tx) / den
+        y = (R[1][0] * X + R[1][1] * Y + R[1][2] * Z + ty) / den
+        return x, y, den / a
+
     def distortion(self) -> Distortion:
         """About the principal point ``c0 + s0 (cu, cv)``, in units of ``s0`` (``v`` also over the
         aspect): k1, k2, k3, p1, p2, and the horizon of the working plane seen by the camera (the ray

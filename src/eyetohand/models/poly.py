@@ -86,6 +86,17 @@ class _PolyModel(PlanarFastForward):
                       "solve": "linear least squares in normalised coordinates"})
         return cls(coef.T.ravel(), state)
 
+    def inverse_start(self, xy: np.ndarray, z: np.ndarray) -> np.ndarray:
+        """Newton's start: the inverse of the polynomial's linear part (its terms of degree 0 and 1)."""
+        T = self.n_terms()
+        c = self.params.reshape(2, T)                                # normalised: xn = sum c_T T(un, vn)
+        sr, cx, cy = self.state["xy_norm"]
+        s, cu, cv = self.state["uv_norm"]
+        xn = sr * (xy - [cx, cy]) - c[:, 0]
+        with np.errstate(all="ignore"):
+            un = np.linalg.solve(c[:, 1:3], xn.T).T if np.linalg.det(c[:, 1:3]) != 0 else np.full_like(xn, np.nan)
+        return un / s + [cu, cv]
+
     def flat_form(self) -> dict[str, Any]:
         """The coefficients named by their monomial, the normalisations and the formula."""
         return {"form": "polynomial", "params": named(self.names, self.params),

@@ -29,7 +29,7 @@ from ..core.errors import DegenerateError, InputError
 from ..data.pairs import PointPairs
 from .affine import (
     AffineModel,
-    PlanarFastForward,
+    MatrixModel,
     affine_opencv_form,
     apply_norm,
     norm_state,
@@ -41,7 +41,7 @@ from .base import Model, Sampling, check_state, planar_state
 from .forms import JSON, LUT, OPENCV, OpenCVForm
 
 
-class SimilarityModel(PlanarFastForward):
+class SimilarityModel(MatrixModel):
     """Rotation + uniform scale + translation (+ reflection) pixel -> robot x, y (4 parameters)."""
 
     kind = "similarity"
