@@ -229,7 +229,7 @@ def uncertainty_check(replicates: int) -> dict:
         err, pred, sig = [], [], []
         for seed in range(replicates):
             pairs, _ = cell.calibration_pairs(seed=seed)
-            m = fit_model(kind, pairs, "lsq").model
+            m = fit_model(pairs, kind, "lsq").model
             u = fit_uncertainty(m, pairs)
             err.append(np.linalg.norm(m(chk.uv, zc)[:, :2] - chk.xyz[:, :2], axis=1))
             pred.append(u.predicted_error(chk.uv, zc))
@@ -252,8 +252,8 @@ def uncertainty_check(replicates: int) -> dict:
 
 def fold_state(seeds: int) -> dict:
     """The choice with folds sharing the all-pairs model state (default) against every fold
-    fitting its own (``eyetohand.fitting.choice.OWN_FOLD_FITS``)."""
-    import eyetohand.fitting.choice as S
+    fitting its own (``eyetohand.fitting.crossval.OWN_FOLD_FITS``)."""
+    import eyetohand.fitting.crossval as S
     out = {}
     sets = [("paper data", eh.datasets.paper().calibration)]
     for name, make in CELLS.items():
@@ -329,7 +329,7 @@ def paper_data(quick: bool) -> dict:
         if cls.multi_height:
             continue
         try:
-            m = fit_model(cls, d.calibration, "lsq").model
+            m = fit_model(d.calibration, kind, "lsq").model
         except eh.EyetohandError as exc:
             out["rows"].append({"method": f"{kind} + lsq", "rms": None, "max": None, "note": str(exc)})
             continue

@@ -33,7 +33,7 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 
 import eyetohand as eh  # noqa: E402
-from eyetohand.fitting import choice as select
+from eyetohand.fitting import choice as select, crossval
 from eyetohand.fitting.pipeline import FitCache, fit_model
 from eyetohand.models import CORRECTED_KINDS, MODELS, get_model  # noqa: E402
 from eyetohand.simulate import CELLS  # noqa: E402
@@ -51,10 +51,10 @@ def _loo(kind: str, pairs: eh.PointPairs) -> float:
     cache = FitCache(pairs)
     mask = np.ones(len(pairs), dtype=bool)
     if kind.endswith("+rbf"):
-        err = select.corrected_held_out(cls, pairs, mask, mask, 0, cache)[1]
+        err = crossval.corrected_held_out(cls, pairs, mask, mask, 0, cache)[1]
     else:
-        folds, _ = select.folds_for(len(pairs), 0)
-        err = select.held_out_errors(cls, pairs, mask, folds, "lsq", 0, start=cache.fit(cls, mask, "lsq"))
+        folds, _ = crossval.folds_for(len(pairs), 0)
+        err = crossval.held_out_errors(cls, pairs, mask, folds, "lsq", 0, start=cache.fit(cls, mask, "lsq"))
     return float(np.sqrt(np.mean(err ** 2)))
 
 
@@ -84,7 +84,7 @@ def paper_data() -> dict:
         if cls.multi_height or kind == "paper":
             continue
         for k in (kind, kind + "+rbf"):
-            m = fit_model(k, d.calibration, "lsq").model
+            m = fit_model(d.calibration, k, "lsq").model
             c = m.state.get("correction", {})
             rows.append({"model": k, "loo_table1": _loo(k, d.calibration),
                          "table2": _rms(m(d.check.uv), d.check.xyz),
@@ -129,7 +129,7 @@ def cells(seeds: int) -> dict:
     for seed in range(seeds):
         pairs, _ = cell.calibration_pairs(seed=seed)
         chk = cell.check_pairs(400, seed=500 + seed)
-        lens.append({k: _rms(fit_model(k, pairs).model(chk.uv), chk.xyz) for k in ("homography", "homography+rbf")})
+        lens.append({k: _rms(fit_model(pairs, k).model(chk.uv), chk.xyz) for k in ("homography", "homography+rbf")})
     out["_strong_lens_by_name"] = lens
     return out
 
@@ -142,7 +142,7 @@ def speed(repeats: int) -> dict:
     for grid in ((4, 4), (5, 5), (10, 10)):
         pairs, _ = cell.calibration_pairs(grid=grid, seed=0)
         for kind in ("homography", "homography+rbf"):
-            m = fit_model(kind, pairs, "lsq").model
+            m = fit_model(pairs, kind, "lsq").model
             cal = eh.Calibration(model=m, pairs=pairs, optimizer={"name": "lsq"}, metrics={})
             cal.map(uv[:1000])
             ts = []

@@ -97,13 +97,13 @@ def run_cell(cell: Cell, replicates: int) -> dict:
         for k in kinds:
             if len(pairs) < MODELS[k].min_pairs():
                 continue
-            fit = fit_model(k, pairs)
+            fit = fit_model(pairs, k)
             ratios[k].append(rms(fit.model, chk) / e_or)
             if k == ("multiheight-pinhole" if multi else "pinhole"):
                 ratios["pinhole (px)"].append(rms(fit.start, chk) / e_or)
-        ratios["auto"].append(rms(fit_model(sel.kind, pairs).model, chk) / e_or)
+        ratios["auto"].append(rms(fit_model(pairs, sel.kind).model, chk) / e_or)
         sel2 = choose_model(pairs, candidates=alt)
-        ratios["auto, other set"].append(rms(fit_model(sel2.kind, pairs).model, chk) / e_or)
+        ratios["auto, other set"].append(rms(fit_model(pairs, sel2.kind).model, chk) / e_or)
     return {"cell": cell.name, "n_pairs": len(pairs), "replicates": replicates,
             "oracle_rms": float(np.mean(oracle)), "units": cell.units,
             "chosen": {k: chosen.count(k) for k in sorted(set(chosen))},

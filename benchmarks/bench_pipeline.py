@@ -86,7 +86,7 @@ def main(argv: list[str]) -> int:
     import cv2
 
     import eyetohand as eh
-    from eyetohand.calibration.record import MAX_PAIRS
+    from eyetohand.calibration import MAX_PAIRS
     from eyetohand.simulate import CELLS
 
     exe = Path(sys.executable)

@@ -53,7 +53,7 @@ import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
 import eyetohand as eh  # noqa: E402
-from eyetohand.fitting.outliers import calibrated_hull
+from eyetohand.fitting.diagnostics import calibrated_hull
 
 from .bench_heldout import fit_projective  # noqa: E402
 from .realphotos import CAMERAS, Photo, load_camera, manifest  # noqa: E402

@@ -157,7 +157,7 @@ def test_infinite_condition_number_saves_as_null(tmp_path, kind):
     14003, whose save() then raised "Out of range float values are not JSON compliant"); the file
     stores null there (the format's "not determined"), and the calibration saves, loads and maps
     the same."""
-    from eyetohand.calibration.record import describe_fit
+    from eyetohand.fitting.diagnostics import describe_fit
     pairs = eh.datasets.paper().calibration
     c = eh.calibrate(pairs, model=kind, outliers="none")
     c.model.state["condition_number"] = float("inf")

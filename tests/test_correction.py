@@ -52,7 +52,7 @@ def test_closed_form_leave_one_out_equals_refits(paper):
     pairs = paper.calibration
     n = len(pairs)
     for choice in [(0.7, 1e-6), (1.0, 1e-3), (0.5, 1.0)]:
-        full = fit_model("affine", pairs).model
+        full = fit_model(pairs, "affine").model
         T = C.normalisation(pairs.uv)
         p = C.normalised(pairs.uv, [T[0, 0], T[0, 2], T[1, 2]])
         U, _, _ = C.base_tangent(full, pairs)
@@ -71,7 +71,7 @@ def test_affine_base_is_scipy_rbf_interpolator(paper):
     polynomial on the normalised pixels (the same penalised least squares)."""
     pairs, chk = paper.calibration, paper.check
     eps, lam = 0.7, 1e-3
-    m = fit_model("affine+rbf", pairs, options={"choice": (eps, lam)}).model
+    m = fit_model(pairs, "affine+rbf", options={"choice": (eps, lam)}).model
     norm = m.state["correction"]["uv_norm"]
     ref = RBFInterpolator(C.normalised(pairs.uv, norm), pairs.xyz[:, :2], kernel="gaussian",
                           epsilon=eps, smoothing=lam, degree=1)
@@ -86,7 +86,7 @@ def test_noiseless_exact_model_gets_no_correction():
     cell = CELLS["tilt"]().with_(camera=dataclasses.replace(CELLS["tilt"]().camera, k1=0.0))
     pairs, _ = cell.calibration_pairs(pixel_noise=0.0, robot_noise=0.0, seed=0)
     chk = cell.check_pairs(50, seed=5)
-    m = fit_model("homography+rbf", pairs).model
+    m = fit_model(pairs, "homography+rbf").model
     assert m.state["correction"]["kernel"] == "none"
     assert np.abs(m(chk.uv) - chk.xyz).max() < 1e-6
 
@@ -99,8 +99,8 @@ def test_strong_lens_corrected_by_factor():
     for seed in range(3):
         pairs, _ = cell.calibration_pairs(seed=seed)
         chk = cell.check_pairs(400, seed=500 + seed)
-        h = fit_model("homography", pairs).model
-        c = fit_model("homography+rbf", pairs).model
+        h = fit_model(pairs, "homography").model
+        c = fit_model(pairs, "homography+rbf").model
         assert rms(h(chk.uv) - chk.xyz) > 10 * rms(c(chk.uv) - chk.xyz), seed
 
 
@@ -115,7 +115,7 @@ def test_pure_noise_not_chosen_and_correction_collapses():
     for seed in range(10):
         pairs, _ = cell.calibration_pairs(seed=seed)
         assert not choose_model(pairs).kind.endswith("+rbf"), seed
-        zero += fit_model("homography+rbf", pairs).model.state["correction"]["kernel"] == "none"
+        zero += fit_model(pairs, "homography+rbf").model.state["correction"]["kernel"] == "none"
     assert zero >= 7
 
 
@@ -139,8 +139,8 @@ def test_paper_automatic_choice_from_table1_alone(paper):
 def test_units_mm_and_m_give_the_same_map(paper):
     mm = paper.calibration
     m_pairs = pairs_from_arrays(mm.uv, mm.xyz / 1000.0, units="m")
-    a = fit_model("homography+rbf", mm).model
-    b = fit_model("homography+rbf", m_pairs).model
+    a = fit_model(mm, "homography+rbf").model
+    b = fit_model(m_pairs, "homography+rbf").model
     ca, cb = a.state["correction"], b.state["correction"]
     assert (ca["epsilon"], ca["smoothing"]) == (cb["epsilon"], cb["smoothing"])
     uv = paper.check.uv
@@ -149,7 +149,7 @@ def test_units_mm_and_m_give_the_same_map(paper):
 
 
 def test_batched_forward_equals_per_vector(paper):
-    m = fit_model("lens-k1+rbf", paper.calibration).model
+    m = fit_model(paper.calibration, "lens-k1+rbf").model
     rng = np.random.default_rng(3)
     P = m.params + 1e-4 * np.abs(m.params).max() * rng.standard_normal((2, 3, m.n_params))
     uv = paper.check.uv
@@ -222,7 +222,7 @@ def test_hostile_files_refused(tmp_path, paper, name):
 
 
 def test_wrong_parameter_count_refused(paper):
-    d = fit_model("homography+rbf", paper.calibration).model.to_dict()
+    d = fit_model(paper.calibration, "homography+rbf").model.to_dict()
     d["params"] = d["params"][:-1]
     with pytest.raises(CalibrationFileError, match="has 8 parameters"):
         model_from_dict(d)

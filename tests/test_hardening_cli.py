@@ -491,7 +491,7 @@ def _fitted_states():
     two, _ = get_cell("two-heights").calibration_pairs(seed=0)
     out = {}
     for kind, cls in MODELS.items():
-        out[kind] = fit_model(cls, two if kind.startswith("multiheight") else one, "none").model.to_dict()
+        out[kind] = fit_model(two if kind.startswith("multiheight") else one, kind, "none").model.to_dict()
     return out
 
 

@@ -28,7 +28,7 @@ from conftest import free_port
 from fastapi.testclient import TestClient
 
 import eyetohand
-from eyetohand.calibration.record import MAX_PAIRS
+from eyetohand.calibration import MAX_PAIRS
 from eyetohand.cli import main as cli_main
 from eyetohand.optimize import check_settings
 from eyetohand.service import create_app

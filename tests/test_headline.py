@@ -67,7 +67,7 @@ def _loo_by_refits(kind: str, pairs, optimizer: str = "lsq", options=None) -> np
     out = np.empty((n, 2))
     for i in range(n):
         keep = np.delete(np.arange(n), i)
-        m = fit_model(kind, pairs.subset(keep), optimizer, options=options).model
+        m = fit_model(pairs.subset(keep), kind, optimizer, options=options).model
         out[i] = m(pairs.uv[i:i + 1])[0, :2] - pairs.xyz[i, :2]
     return out
 
@@ -115,10 +115,10 @@ def test_an_affine_smoother_leave_one_out_is_exact_and_no_correction_gives_the_b
     turned down ("none") gives the base's own least-squares leave-one-out."""
     pairs = paper.calibration
     choice = (0.7, 1e-3)
-    m = fit_model("affine+rbf", pairs, options={"choice": choice}).model
+    m = fit_model(pairs, "affine+rbf", options={"choice": choice}).model
     assert m.state["correction"]["kernel"] == "gaussian"
     got = m.pair_residuals(pairs)[:, :2]
-    none = fit_model("affine+rbf", pairs, options={"choice": (1.0, math.inf)}).model
+    none = fit_model(pairs, "affine+rbf", options={"choice": (1.0, math.inf)}).model
     assert none.state["correction"]["kernel"] == "none"
     np.testing.assert_allclose(none.pair_residuals(pairs)[:, :2], _loo_by_refits("affine", pairs),
                                rtol=0, atol=1e-9)

@@ -44,7 +44,7 @@ def oracle_rms(cell: Cell, pairs, chk) -> float:
         x = cam.undistort(np.column_stack([(uv[:, 0] - cam.cx) / cam.fx, (uv[:, 1] - cam.cy) / cam.fy]))
         return x * [cam.fx, cam.fy] + [cam.cx, cam.cy]
 
-    m = fit_model("homography", pairs_from_arrays(undist(pairs.uv), pairs.xyz)).model
+    m = fit_model(pairs_from_arrays(undist(pairs.uv), pairs.xyz), "homography").model
     return rms(m(undist(chk.uv)), chk)
 
 
@@ -72,7 +72,7 @@ def test_rodrigues_matches_opencv():
 def test_pinhole_recovers_camera_from_noiseless_pairs():
     cell = strong_cell()
     pairs, _ = cell.calibration_pairs(pixel_noise=0.0, robot_noise=0.0, seed=0)
-    m = fit_model("pinhole", pairs.with_image_size((1920, 1080))).model
+    m = fit_model(pairs.with_image_size((1920, 1080)), "pinhole").model
     cam = m.camera()
     assert cam["K"][0, 0] == pytest.approx(1000.0, rel=1e-5)
     np.testing.assert_allclose(cam["K"][:2, 2], [967.5, 533.5], atol=1e-3)
@@ -92,13 +92,13 @@ def test_pinhole_aspect_recovers_non_square_pixels():
     pairs, _ = cell.calibration_pairs(pixel_noise=0.0, robot_noise=0.0, seed=0)
     pairs = pairs.with_image_size((1920, 1080))
     chk = cell.check_pairs(200, seed=1)
-    m = fit_model("pinhole-aspect", pairs).model
+    m = fit_model(pairs, "pinhole-aspect").model
     cam = m.camera()
     assert cam["K"][1, 1] / cam["K"][0, 0] == pytest.approx(1.004, rel=1e-7)
     assert cam["K"][0, 0] == pytest.approx(1000.0, rel=1e-6)
     np.testing.assert_allclose(cam["dist"], cell.camera.dist, atol=1e-7)
     assert np.abs(m(chk.uv)[:, :2] - chk.xyz[:, :2]).max() < 1e-6
-    assert np.abs(fit_model("pinhole", pairs).model(chk.uv)[:, :2] - chk.xyz[:, :2]).max() > 0.05
+    assert np.abs(fit_model(pairs, "pinhole").model(chk.uv)[:, :2] - chk.xyz[:, :2]).max() > 0.05
     # the exported camera: undistort with K, dist, then the plane's homography, as the file says
     out = m.flat_form()
     K, dist = np.array(out["camera_matrix"]), np.array(out["distortion_coefficients"])
@@ -109,7 +109,7 @@ def test_pinhole_aspect_recovers_non_square_pixels():
     a = []
     for seed in range(3):
         p, _ = square.calibration_pairs(seed=seed)
-        mm = fit_model("pinhole-aspect", p.with_image_size((1920, 1080))).model
+        mm = fit_model(p.with_image_size((1920, 1080)), "pinhole-aspect").model
         a.append(mm.params[3])
     assert max(abs(x) for x in a) < 1e-3, a
 
@@ -123,7 +123,7 @@ def test_strong_wide_angle_near_oracle_and_centre_recovered(kind):
         pairs, _ = cell.calibration_pairs(seed=seed)
         pairs = pairs.with_image_size((1920, 1080))
         chk = cell.check_pairs(200, seed=1000 + seed)
-        m = fit_model(kind, pairs).model
+        m = fit_model(pairs, kind).model
         ratios.append(rms(m(chk.uv), chk) / oracle_rms(cell, pairs, chk))
         if kind == "pinhole":
             centres.append(m.camera()["K"][:2, 2])
@@ -135,7 +135,7 @@ def test_strong_wide_angle_near_oracle_and_centre_recovered(kind):
     assert err.max() < 3.0, err
     # the 12-parameter lens with its centre fixed at the image centre and no k3 cannot (its fit may
     # even fold back inside the image, where mapping then refuses: its raw forward is compared)
-    m = fit_model("lens", pairs).model
+    m = fit_model(pairs, "lens").model
     assert rms(m.forward(m.params, chk.uv, chk.z), chk) > 10 * oracle_rms(cell, pairs, chk)
 
 
@@ -152,8 +152,8 @@ def test_mm_and_metres_give_the_same_map(kind, cell_name):
     metres = pairs_from_arrays(pairs.uv, pairs.xyz / 1000.0, units="m")
     chk = cell.check_pairs(100, seed=9)
     z = chk.z if eh.MODELS[kind].multi_height else None
-    a = fit_model(kind, pairs).model(chk.uv, z)
-    b = fit_model(kind, metres).model(chk.uv, None if z is None else z / 1000.0) * 1000.0
+    a = fit_model(pairs, kind).model(chk.uv, z)
+    b = fit_model(metres, kind).model(chk.uv, None if z is None else z / 1000.0) * 1000.0
     span = float(np.ptp(pairs.xyz[:, :2], axis=0).max())
     assert np.abs(a - b).max() < 1e-6 * span
 

@@ -99,7 +99,7 @@ def ground_truth(kind: str, seed: int = 0):
 @pytest.mark.parametrize("kind", KINDS)
 def test_exact_recovery_from_noiseless_pairs(kind):
     pairs, cuv, cxyz, opts = ground_truth(kind)
-    m = fit_model(kind, pairs, "lsq", options=opts).model
+    m = fit_model(pairs, kind, "lsq", options=opts).model
     assert np.abs(m.residuals(pairs)).max() < EXACT_TOL
     z = cxyz[:, 2] if m.multi_height else None
     assert np.abs(m(cuv, z) - cxyz).max() < EXACT_TOL
@@ -117,7 +117,7 @@ def test_noise_level_matches_injected_noise(kind):
         xyz = base.xyz.copy()
         xyz[:, :2] += rng.normal(0, sigma, (len(base), 2))
         pairs = pairs_from_arrays(base.uv, xyz)
-        m = fit_model(kind, pairs, "none", options=opts).model
+        m = fit_model(pairs, kind, "none", options=opts).model
         m = m.with_params(refine(m, pairs).params)
         r = m.residuals(pairs)[:, :2]
         J = m.jacobian(pairs)[:, :2, :]
@@ -153,7 +153,7 @@ def test_similarity_on_mirrored_preset_cell():
 @pytest.mark.parametrize("kind", MULTI)
 def test_multiheight_maps_intermediate_height(kind):
     pairs, cuv, cxyz, opts = ground_truth(kind)
-    m = fit_model(kind, pairs, "none", options=opts).model
+    m = fit_model(pairs, kind, "none", options=opts).model
     assert m.state["z_range"] == [0.0, 60.0]
     for z in (0.0, 17.5, 30.0, 60.0):
         cell = _camera_cell(_distortion(kind), heights=(0.0, 60.0))
@@ -169,7 +169,7 @@ def test_multiheight_on_two_height_preset_with_noise():
     cell = CELLS["two-heights"]()
     pairs, _ = cell.calibration_pairs(seed=0)
     chk = cell.check_pairs(200, seed=5)                     # at z = 40, between the two planes
-    m = fit_model("multiheight-lens", pairs, "none").model
+    m = fit_model(pairs, "multiheight-lens", "none").model
     err = np.linalg.norm(m(chk.uv, chk.z) - chk.xyz, axis=1)
     # 0.1 px noise at about 0.3 mm/px: each pair is known to about 0.03 mm
     assert np.sqrt(np.mean(err ** 2)) < 0.05
@@ -178,7 +178,7 @@ def test_multiheight_on_two_height_preset_with_noise():
 @pytest.mark.parametrize("kind", PLANAR)
 def test_single_height_models_refuse_other_heights(kind):
     pairs, cuv, _, opts = ground_truth(kind)
-    m = fit_model(kind, pairs, "none", options=opts).model
+    m = fit_model(pairs, kind, "none", options=opts).model
     with pytest.raises(MappingError, match="working height"):
         m(cuv, pairs.z[0] + 10.0)
     assert np.allclose(m(cuv)[:, 2], pairs.z[0])
@@ -252,7 +252,7 @@ def test_lens_says_why_it_needs_eight():
 @pytest.mark.parametrize("kind", KINDS)
 def test_to_dict_from_dict_identical_mapping(kind):
     pairs, cuv, cxyz, opts = ground_truth(kind)
-    m = fit_model(kind, pairs, "none", options=opts).model
+    m = fit_model(pairs, kind, "none", options=opts).model
     back = model_from_dict(json.loads(json.dumps(m.to_dict())))
     assert type(back) is type(m)
     z = cxyz[:, 2] if m.multi_height else None
@@ -263,7 +263,7 @@ def test_to_dict_from_dict_identical_mapping(kind):
 @pytest.mark.parametrize("kind", KINDS)
 def test_batched_forward_equals_per_vector(kind):
     pairs, cuv, cxyz, opts = ground_truth(kind)
-    m = fit_model(kind, pairs, "none", options=opts).model
+    m = fit_model(pairs, kind, "none", options=opts).model
     rng = np.random.default_rng(7)
     P = m.params + 1e-3 * np.abs(m.params).max() * rng.standard_normal((6, m.n_params))
     P = P.reshape(2, 3, -1)                                   # two batch dimensions
@@ -282,7 +282,7 @@ def test_batched_forward_equals_per_vector(kind):
 @pytest.mark.parametrize("kind", KINDS)
 def test_param_names_and_condition_number(kind):
     pairs, _, _, opts = ground_truth(kind)
-    m = fit_model(kind, pairs, "none", options=opts).model
+    m = fit_model(pairs, kind, "none", options=opts).model
     assert len(m.names) == m.n_params
     cond = m.state["condition_number"]
     assert np.isfinite(cond) and 1.0 <= cond < 1e6          # normalisation keeps the solves well conditioned
@@ -294,7 +294,7 @@ def test_lens_default_centre_close_to_oracle():
     cell = CELLS["wide-angle"]()
     pairs, _ = cell.calibration_pairs(seed=0)
     chk = cell.check_pairs(200, seed=9)
-    m = fit_model("lens", pairs, "none").model
+    m = fit_model(pairs, "lens", "none").model
     err = np.linalg.norm(m(chk.uv) - chk.xyz, axis=1)
     hom = np.linalg.norm(MODELS["homography"].fit(pairs)(chk.uv) - chk.xyz, axis=1)
     assert np.sqrt(np.mean(err ** 2)) < 0.1 * np.sqrt(np.mean(hom ** 2))

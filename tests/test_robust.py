@@ -19,7 +19,8 @@ from eyetohand import Calibration, calibrate
 from eyetohand.core.errors import DegenerateError, InputError
 from eyetohand.models import MODELS
 from eyetohand.data.pairs import pairs_from_arrays
-from eyetohand.fitting.outliers import calibrated_hull, conditioning_warnings, find_outliers, inside_hull
+from eyetohand.fitting.diagnostics import calibrated_hull, conditioning_warnings, inside_hull
+from eyetohand.fitting.outliers import find_outliers
 from eyetohand.simulate import CELLS
 
 

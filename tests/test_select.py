@@ -1,14 +1,12 @@
 """Automatic model choice: cross-validation values, the one-standard-error rule,
 candidate filtering and outlier-aware scoring.
 
-The models here are small local polynomial maps (not registered), so the tests
-check the selection logic against hand-computed values independently of the
-registry; one test runs the registry as it stands.
+The models here are small local polynomial maps, registered for these tests only (and given
+as candidates by name), so the tests check the selection logic against hand-computed values
+independently of the registry's own models; one test runs the registry as it stands.
 """
 
 import math
-import sys
-import types
 
 import numpy as np
 import pytest
@@ -16,7 +14,8 @@ import pytest
 import eyetohand as eh
 from eyetohand.core.errors import DegenerateError
 from eyetohand.models.base import Model, planar_state
-from eyetohand.fitting.choice import Selection, choose_model, cv_score, folds_for
+from eyetohand.fitting.choice import Selection, choose_model
+from eyetohand.fitting.crossval import cv_score, folds_for
 from eyetohand.simulate import CELLS, Camera, Cell
 
 
@@ -58,7 +57,20 @@ def poly_model(deg):
 
 
 P1, P2, P3 = poly_model(1), poly_model(2), poly_model(3)
-CANDS = [P1, P2, P3]
+CANDS = [P1.kind, P2.kind, P3.kind]
+
+
+@pytest.fixture(autouse=True)
+def _local_models():
+    """The local models in the registry for each test, and out of it after."""
+    from eyetohand.models import CORRECTED_KINDS, MODELS, register_model
+    before, corrected = dict(MODELS), list(CORRECTED_KINDS)
+    for cls in (P1, P2, P3):
+        register_model(cls)
+    yield
+    MODELS.clear()
+    MODELS.update(before)
+    CORRECTED_KINDS[:] = corrected
 
 
 def test_cv_rms_equals_hand_computed_leave_one_out():
@@ -200,13 +212,14 @@ def test_outlier_scoring_uses_consensus(monkeypatch):
         def __init__(self, inliers):
             self.inliers = inliers
 
-    def find_outliers(p, kind, mode="auto", seed=0, cache=None):
+    def search_outliers(p, cls, mode="auto", seed=0, alpha=0.001, cache=None):
         bad = set(planted)
-        if kind == "tpoly1":
+        if cls.kind == "tpoly1":
             bad |= {0, 4, 20, 24}                       # corners: wrongly rejected
         return Report(np.array([i for i in range(len(p)) if i not in bad]))
 
-    monkeypatch.setitem(sys.modules, "eyetohand.fitting.outliers", types.SimpleNamespace(find_outliers=find_outliers))
+    import eyetohand.fitting.choice as choice
+    monkeypatch.setattr(choice, "search_outliers", search_outliers)
     sel = choose_model(pairs, optimizer="none", outliers="auto", candidates=CANDS)
     r = {row.model: row for row in sel.rows}
     assert r["tpoly1"].n_outliers == 7 and r["tpoly2"].n_outliers == 3
@@ -214,7 +227,7 @@ def test_outlier_scoring_uses_consensus(monkeypatch):
     assert set(sel.excluded_ids) == set(info["outlier_ids"])
     # scored on the same 22 pairs: the affine row's max includes a corner it rejected
     clean = pairs.subset(np.array(sorted(set(range(25)) - planted)))
-    ref = choose_model(clean, optimizer="none", candidates=[P2])
+    ref = choose_model(clean, optimizer="none", candidates=[P2.kind])
     assert r["tpoly2"].cv_rms == pytest.approx(ref.rows[0].cv_rms, rel=1e-12)
     without = choose_model(pairs, optimizer="none", candidates=CANDS)
     assert min(x.cv_rms for x in sel.rows if x.ok) < 0.2 * min(x.cv_rms for x in without.rows if x.ok)
@@ -244,7 +257,7 @@ def test_calibrate_auto_is_default_and_stores_selection(tmp_path, capsys):
 
 @pytest.mark.slow
 def test_batched_gauss_newton_folds_equal_per_fold_least_squares(monkeypatch):
-    import eyetohand.fitting.choice as S
+    import eyetohand.fitting.crossval as S
     if "lsq" not in eh.OPTIMIZERS or "lens" not in eh.MODELS:
         pytest.skip("needs the lsq optimizer and the lens model")
     for name in ("tilt", "wide-angle"):

@@ -84,7 +84,7 @@ def test_no_import_cycle():
 def test_the_walk_sees_the_packages_imports():
     graph = _graph()
     assert "eyetohand.core.numerics" in graph["eyetohand.models.base"]
-    assert "eyetohand.fitting.pipeline" in graph["eyetohand.calibration.record"]
+    assert "eyetohand.fitting.pipeline" in graph["eyetohand.calibration.calibrate"]
     # the numerical core imports no other module of the package
     assert graph["eyetohand.core.numerics"] == set()
 

@@ -87,7 +87,7 @@ def test_predicted_error_matches_replicates_registered(kind, cell_name):
     cell = CELLS[cell_name]()
     if kind == "homography":  # a homography is exact only without lens distortion
         cell = cell.with_(camera=dataclasses.replace(cell.camera, k1=0.0))
-    err, pred = _replicates(cell, lambda p: fit_model(kind, p, "lsq").model, n_rep=100)
+    err, pred = _replicates(cell, lambda p: fit_model(p, kind, "lsq").model, n_rep=100)
     ratio = np.sqrt(np.mean(err ** 2, 0)) / np.sqrt(np.mean(pred ** 2, 0))
     # nonlinear models, first-order propagation: stated factor 1.5
     assert np.all((ratio > 0.67) & (ratio < 1.5)), ratio

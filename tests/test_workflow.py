@@ -221,7 +221,7 @@ def test_virtual_cell_images_to_calibration(tmp_path, capsys):
     """Images rendered where eyetohand.simulate's paper-like cell projects the robot positions:
     the calibration from the detected centres maps check points as well as the detection noise allows."""
     from eyetohand.simulate import CELLS
-    from eyetohand.calibration.record import calibrate
+    from eyetohand.calibration.calibrate import calibrate
 
     cell = CELLS["paper-like"]()
     exact, info = cell.calibration_pairs(pixel_noise=0.0, robot_noise=0.0, seed=0)

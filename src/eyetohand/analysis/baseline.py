@@ -58,6 +58,7 @@ import numpy as np
 from ..core.errors import DegenerateError, InputError, MappingError
 from ..core.numerics import dlt_solve, dlt_system, hartley
 from ..data.pairs import PointPairs, check_geometry, image_norm
+from ..fitting.checks import check_pairs
 
 #: what this module's method is called in tables
 LABEL = "reference [19] method (OpenCV calibrateCamera + plane intersection)"
@@ -293,8 +294,7 @@ def fit(pairs: PointPairs, image_size: tuple[int, int] | None = None, *, radial:
         Pixels or robot points on one line, or OpenCV cannot calibrate from them.
     """
     cv2 = _cv2()
-    if not isinstance(pairs, PointPairs):
-        raise InputError("`pairs` must be PointPairs (use eyetohand.load_pairs or pairs_from_arrays)")
+    check_pairs(pairs)
     if isinstance(radial, bool) or radial not in (1, 2, 3):
         raise InputError(f"`radial` must be 1, 2 or 3 (radial distortion terms); got {radial!r}")
     tangential = bool(tangential)

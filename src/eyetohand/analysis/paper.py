@@ -49,7 +49,7 @@ from ..core.numerics import dlt_system
 from ..data.pairs import PointPairs
 from ..fitting.uncertainty import ExpectedError, describe, expected_error
 from ..optimize.pso import PRESETS
-from ..calibration.record import calibrate
+from ..calibration.calibrate import calibrate
 
 SCHEMA = "eyetohand.paper_reproduction"
 #: 2: the computed reference [19] method (key ``reference19``) among the methods
@@ -302,7 +302,7 @@ def reproduce(seed: int = 0, preset: str = "paper", out_dir: str | Path | None =
     for key, label, opt, settings in runs:
         t = time.perf_counter()
         # the fit pipeline of eyetohand.calibrate, without its file-level diagnostics
-        fit = fit_model(PaperModel, cal_pairs, opt, settings=settings, seed=seed)
+        fit = fit_model(cal_pairs, PaperModel.kind, opt, settings=settings, seed=seed)
         model, res = fit.model, fit.result
         dt = time.perf_counter() - t
         pred = model.forward(model.params, check.uv, check.z)

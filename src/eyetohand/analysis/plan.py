@@ -86,6 +86,8 @@ import numpy as np
 
 from ..core.errors import DegenerateError, InputError
 from ..models import MODELS, get_model
+from ..models.homography import HomographyModel
+from ..models.lens import LensModel
 from ..core.units import UNIT_TO_MM, check_units
 from ..simulate.cell import Camera, Cell
 from ..fitting.pipeline import fit_model
@@ -93,8 +95,8 @@ from ..data.pairs import pairs_from_arrays, parse_number, PointPairs, read_table
 from ..fitting.uncertainty import fit_uncertainty
 from ..core.io import atomic_write_text
 
-#: what ``model="auto"`` plans for
-AUTO_PLANS_FOR = "lens"
+#: what ``model="auto"`` plans for: the lens model, which determines every candidate of the automatic choice
+AUTO_PLANS_FOR = LensModel.kind
 #: default grid: at least this many positions per model parameter
 POSITIONS_PER_PARAMETER = 1.5
 #: nominal camera of the predicted error
@@ -214,16 +216,11 @@ def has_lens(cls: type) -> bool:
     return int(getattr(cls, "n_dist", 0) or 0) > 0
 
 
-def n_parameters(cls: type) -> int:
-    names = getattr(cls, "param_names", None)
-    return len(names) if names is not None else int(cls.min_pairs())
-
-
 def default_grid(cls: type, ls: float, lt: float, n_heights: int = 1) -> tuple[int, int]:
     """(rows along t, cols along s): the smallest grid with at least
     :data:`POSITIONS_PER_PARAMETER` positions per parameter over all heights,
     at least 3 along each side, spacing nearly equal along the two sides."""
-    need = max(math.ceil(POSITIONS_PER_PARAMETER * n_parameters(cls) / n_heights), int(cls.min_pairs()), 9)
+    need = max(math.ceil(POSITIONS_PER_PARAMETER * cls.n_parameters() / n_heights), int(cls.min_pairs()), 9)
     long_, short = max(ls, lt), min(ls, lt)
     n_short = 3
     while True:
@@ -384,13 +381,7 @@ def evaluate(positions: Any, model: str, corners: Any, cell: Any = None, units: 
     kind = AUTO_PLANS_FOR if model == "auto" else model
     cls = get_model(kind)
     c4, _ = area_corners(corners)
-    xyz = np.asarray(positions, dtype=float)
-    if xyz.ndim != 2 or xyz.shape[1] != 3 or len(xyz) == 0:
-        raise InputError(f"`positions` must have shape (N, 3); got {xyz.shape}")
-    if not np.isfinite(xyz).all():
-        raise InputError(f"position {int(np.argwhere(~np.isfinite(xyz))[0, 0]) + 1} is not finite")
-    if isinstance(trials, bool) or not isinstance(trials, (int, np.integer)) or not 1 <= trials <= MAX_TRIALS:
-        raise InputError(f"`trials` must be an integer from 1 to {MAX_TRIALS}; got {trials!r}")
+    xyz = _checked_positions(positions, trials)
     if heights is None:                  # the package's one rule for what counts as one height
         heights = PointPairs(np.zeros((len(xyz), 2)), xyz, tuple(map(str, range(len(xyz))))).heights()
     heights = [float(h) for h in heights]
@@ -401,15 +392,8 @@ def evaluate(positions: Any, model: str, corners: Any, cell: Any = None, units: 
     elif camera:
         raise InputError(f"give either `cell` or camera settings ({', '.join(camera)}), not both")
     to_cell = UNIT_TO_MM[units] / UNIT_TO_MM[cell.units]      # robot units -> the cell's units
-    cscale = 1.0 / to_cell
     xyz_c = xyz * to_cell
-    uv0 = cell.project(xyz_c)
-    w, h = cell.camera.width, cell.camera.height
-    out = (uv0[:, 0] < -0.5) | (uv0[:, 0] > w - 0.5) | (uv0[:, 1] < -0.5) | (uv0[:, 1] > h - 0.5)
-    if out.any():
-        i = int(np.argmax(out))
-        raise InputError(f"position {i + 1} ({', '.join(f'{v:g}' for v in xyz[i])}) is outside the simulated "
-                         f"camera's image ({w} x {h} px)")
+    _check_in_view(cell, xyz, xyz_c)
     # the area grid, at the mean height of a multi-height plan
     z_map = float(np.mean(heights))
     g = np.linspace(0.0, 1.0, MAP_NODES)
@@ -418,16 +402,62 @@ def evaluate(positions: Any, model: str, corners: Any, cell: Any = None, units: 
     area[:, 2] = z_map
     uv_area = cell.project(area * to_cell)
     z_arg = np.full(len(area), z_map * to_cell) if cls.multi_height else None
+    errs, (fitted, pairs) = _simulated_checks(cls, kind, cell, xyz_c, area, uv_area, z_arg, to_cell, trials, seed)
+    J = fitted.pixel_jacobian(pairs.uv, pairs.z)[:, :2, :]
+    robot_per_px = float(np.mean(np.sqrt(np.abs(np.linalg.det(J)))))
+    sigma = math.sqrt(cell.robot_noise ** 2 + (cell.pixel_noise * robot_per_px) ** 2)
+    unc = fit_uncertainty(fitted, pairs)
+    if not (np.isfinite(unc.sigma) and unc.sigma > 0):
+        raise DegenerateError(f"these {len(xyz)} positions leave no spare equations for model {kind!r} "
+                              f"({cls.n_parameters()} parameters): the error cannot be predicted; add positions")
+    unc = replace(unc, sigma=sigma, cov=unc.cov * (sigma / unc.sigma) ** 2)
+    cscale = 1.0 / to_cell
+    pe = unc.predicted_error(uv_area, z_arg) * cscale
+    return Prediction(model=kind, n_pairs=len(xyz), xyz=area.reshape(MAP_NODES, MAP_NODES, 3),
+                      error=pe.reshape(MAP_NODES, MAP_NODES), rms=float(np.sqrt(np.mean(pe ** 2))),
+                      max=float(pe.max()), check_rms=float(np.sqrt(np.mean(errs ** 2))),
+                      check_max=float(np.mean(errs.max(axis=1))), noise_sigma=sigma * cscale,
+                      robot_per_px=robot_per_px * cscale, trials=int(trials), units=units, z=z_map, cell=cell)
 
+
+def _checked_positions(positions: Any, trials: Any) -> np.ndarray:
+    """``positions`` as an (N, 3) array of finite numbers and ``trials`` in range (InputError otherwise)."""
+    xyz = np.asarray(positions, dtype=float)
+    if xyz.ndim != 2 or xyz.shape[1] != 3 or len(xyz) == 0:
+        raise InputError(f"`positions` must have shape (N, 3); got {xyz.shape}")
+    if not np.isfinite(xyz).all():
+        raise InputError(f"position {int(np.argwhere(~np.isfinite(xyz))[0, 0]) + 1} is not finite")
+    if isinstance(trials, bool) or not isinstance(trials, (int, np.integer)) or not 1 <= trials <= MAX_TRIALS:
+        raise InputError(f"`trials` must be an integer from 1 to {MAX_TRIALS}; got {trials!r}")
+    return xyz
+
+
+def _check_in_view(cell: Any, xyz: np.ndarray, xyz_c: np.ndarray) -> None:
+    """InputError naming the first position (robot units ``xyz``, the cell's ``xyz_c``) outside the
+    simulated camera's image."""
+    uv0 = cell.project(xyz_c)
+    w, h = cell.camera.width, cell.camera.height
+    out = (uv0[:, 0] < -0.5) | (uv0[:, 0] > w - 0.5) | (uv0[:, 1] < -0.5) | (uv0[:, 1] > h - 0.5)
+    if out.any():
+        i = int(np.argmax(out))
+        raise InputError(f"position {i + 1} ({', '.join(f'{v:g}' for v in xyz[i])}) is outside the simulated "
+                         f"camera's image ({w} x {h} px)")
+
+
+def _simulated_checks(cls: type, kind: str, cell: Any, xyz_c: np.ndarray, area: np.ndarray, uv_area: np.ndarray,
+                      z_arg: np.ndarray | None, to_cell: float, trials: int, seed: int) -> tuple[np.ndarray, tuple]:
+    """The simulated check errors (trials, M) of ``cls`` fitted to ``trials`` noise draws of the
+    positions ``xyz_c`` (the cell's units) over the area grid (robot units), and the first draw's
+    fitted model and pairs."""
     rng = np.random.default_rng(seed)
     errs, first = [], None
     for k in range(trials):
         uv, cmd = simulate_pairs(cell, xyz_c, rng)
         pairs = pairs_from_arrays(uv, cmd, units=cell.units, source="planned positions")
         try:
-            fitted = fit_model(cls, pairs, "lsq").model
+            fitted = fit_model(pairs, kind, "lsq").model
         except DegenerateError as exc:
-            raise DegenerateError(f"these {len(xyz)} positions cannot determine model {kind!r}: {exc}") from None
+            raise DegenerateError(f"these {len(xyz_c)} positions cannot determine model {kind!r}: {exc}") from None
         if first is None:
             first = (fitted, pairs)
         # the fitted formula over the whole area, as the simulation's error measure: a poor plan's
@@ -435,23 +465,8 @@ def evaluate(positions: Any, model: str, corners: Any, cell: Any = None, units: 
         # to undistort its corners, and a map call refuses them); the error there is the raw
         # formula's, as before the domain check (tests/test_plan.py: far above a good plan's)
         got = fitted.forward(fitted.params, uv_area, fitted.heights_for(z_arg, len(uv_area)))[:, :2]
-        errs.append(np.linalg.norm(got - area[:, :2] * to_cell, axis=1) * cscale)
-    errs = np.array(errs)
-    fitted, pairs = first
-    J = fitted.pixel_jacobian(pairs.uv, pairs.z)[:, :2, :]
-    robot_per_px = float(np.mean(np.sqrt(np.abs(np.linalg.det(J)))))
-    sigma = math.sqrt(cell.robot_noise ** 2 + (cell.pixel_noise * robot_per_px) ** 2)
-    unc = fit_uncertainty(fitted, pairs)
-    if not (np.isfinite(unc.sigma) and unc.sigma > 0):
-        raise DegenerateError(f"these {len(xyz)} positions leave no spare equations for model {kind!r} "
-                              f"({n_parameters(cls)} parameters): the error cannot be predicted; add positions")
-    unc = replace(unc, sigma=sigma, cov=unc.cov * (sigma / unc.sigma) ** 2)
-    pe = unc.predicted_error(uv_area, z_arg) * cscale
-    return Prediction(model=kind, n_pairs=len(xyz), xyz=area.reshape(MAP_NODES, MAP_NODES, 3),
-                      error=pe.reshape(MAP_NODES, MAP_NODES), rms=float(np.sqrt(np.mean(pe ** 2))),
-                      max=float(pe.max()), check_rms=float(np.sqrt(np.mean(errs ** 2))),
-                      check_max=float(np.mean(errs.max(axis=1))), noise_sigma=sigma * cscale,
-                      robot_per_px=robot_per_px * cscale, trials=int(trials), units=units, z=z_map, cell=cell)
+        errs.append(np.linalg.norm(got - area[:, :2] * to_cell, axis=1) * (1.0 / to_cell))
+    return np.array(errs), first
 
 
 # --------------------------------------------------------------------------- the plan
@@ -538,7 +553,7 @@ class Plan:
         if n_rot:
             r = self.rz[np.array([k == "rotation" for k in self.kinds])]
             what += f" + {n_rot} rotation poses (rz {r.min():g} .. {r.max():g} deg at the centre)"
-        lines.append(f"plan for model {self.model} ({n_parameters(cls)} parameters): {what}")
+        lines.append(f"plan for model {self.model} ({cls.n_parameters()} parameters): {what}")
         p = self.prediction
         lines.append(p.line())
         cam = p.cell.camera
@@ -581,7 +596,7 @@ def insert_cheapest(route: np.ndarray, extra: np.ndarray) -> list[int]:
     return order
 
 
-def plan(corners: Any, model: str = "homography", grid: tuple[int, int] | None = None,
+def plan(corners: Any, model: str = HomographyModel.kind, grid: tuple[int, int] | None = None,
          margin: float | None = None, rotation_poses: int = 0, rotation_arc: float = 90.0,
          heights: Sequence[float] | None = None, edges: bool | None = None, units: str = "mm",
          cell: Any = None, trials: int = 5, seed: int = 0, **camera: Any) -> Plan:
@@ -625,70 +640,17 @@ def plan(corners: Any, model: str = "homography", grid: tuple[int, int] | None =
         raise InputError(f"unknown model {model!r}; choose one of auto, {', '.join(MODELS)}")
     cls = MODELS[kind]
     c4, shape = area_corners(corners)
-    if heights is not None:
-        heights = list(heights)
-        if not heights or not all(isinstance(h, (int, float, np.number)) and math.isfinite(h) for h in heights):
-            raise InputError(f"`heights` must be finite numbers (one or more); got {heights!r}")
-    if cls.multi_height:
-        if heights is None or len({float(h) for h in heights}) < 2:
-            raise InputError(f"model {kind!r} maps at several heights: give two or more `heights` for the grid")
-        hs = [float(h) for h in heights]
-        if not all(math.isfinite(h) for h in hs):
-            raise InputError("every height must be finite")
-    else:
-        if heights is not None and len({float(h) for h in heights}) > 1:
-            raise InputError(f"model {kind!r} maps one working height; `heights` are only for the multi-height "
-                             "models (or leave them out: the corners give the height)")
-        hs = [float(c4[:, 2].mean())] if heights is None else [float(next(iter(heights)))]
+    hs = _plan_heights(cls, c4, heights)
     ls, lt = side_lengths(c4)
-    if margin is None:
-        margin = MARGIN_FRACTION * min(ls, lt)
-    try:
-        margin = float(margin)
-    except (TypeError, ValueError):
-        raise InputError(f"`margin` must be a number; got {margin!r}") from None
-    if not math.isfinite(margin) or margin < 0:
-        raise InputError(f"`margin` must be >= 0; got {margin!r}")
-    if margin >= 0.25 * min(ls, lt):
-        raise InputError(f"the margin {margin:g} {units} leaves too little of the area ({ls:.4g} x {lt:.4g} {units}); "
-                         f"it must be below a quarter of the shorter side ({0.25 * min(ls, lt):.4g} {units})")
-    if grid is None:
-        rows, cols = default_grid(cls, ls, lt, len(hs))
-    else:
-        try:
-            rows, cols = (int(g) for g in grid)
-        except (TypeError, ValueError):
-            raise InputError(f"`grid` must be two integers (rows, cols); got {grid!r}") from None
-        if rows < 2 or cols < 2:
-            raise InputError(f"`grid` must be at least 2 x 2; got {rows} x {cols}")
-        if rows * cols > 10_000:
-            raise InputError(f"`grid` {rows} x {cols} has more than 10000 positions")
+    margin = _checked_margin(margin, ls, lt, units)
+    rows, cols = default_grid(cls, ls, lt, len(hs)) if grid is None else _checked_grid(grid)
     if isinstance(rotation_poses, bool) or not isinstance(rotation_poses, (int, np.integer)) \
             or rotation_poses < 0 or rotation_poses == 1:
         raise InputError(f"`rotation_poses` must be 0 or at least 2; got {rotation_poses!r}")
     if rotation_poses and not (0 < float(rotation_arc) <= 360):
         raise InputError(f"`rotation_arc` must be in (0, 360] degrees; got {rotation_arc!r}")
     use_edges = has_lens(cls) if edges is None else bool(edges)
-
-    ms, mt = margin / ls, margin / lt
-    s_nodes = np.linspace(ms, 1 - ms, cols)
-    t_nodes = np.linspace(mt, 1 - mt, rows)
-    TT, SS = np.meshgrid(t_nodes, s_nodes, indexing="ij")        # row-major: t outer, s inner
-    order = serpentine(rows, cols)
-    st_grid = np.column_stack([SS.ravel(), TT.ravel()])[order]
-    st_edge = np.zeros((0, 2))
-    if use_edges:
-        sm = 0.5 * (s_nodes[1:] + s_nodes[:-1])
-        tm = 0.5 * (t_nodes[1:] + t_nodes[:-1])
-        st_edge = np.vstack([np.column_stack([sm, np.full_like(sm, t_nodes[0])]),
-                             np.column_stack([np.full_like(tm, s_nodes[-1]), tm]),
-                             np.column_stack([sm[::-1], np.full_like(sm, t_nodes[-1])]),
-                             np.column_stack([np.full_like(tm, s_nodes[0]), tm[::-1]])])
-    xy_grid = bilinear(c4, st_grid[:, 0], st_grid[:, 1])
-    xy_edge = bilinear(c4, st_edge[:, 0], st_edge[:, 1]) if len(st_edge) else np.zeros((0, 3))
-    route = insert_cheapest(xy_grid[:, :2], xy_edge[:, :2])
-    layer = np.vstack([xy_grid, xy_edge])[route]
-    layer_kinds = [("grid" if i < len(xy_grid) else "edge") for i in route]
+    layer, layer_kinds = _layer(c4, rows, cols, margin / ls, margin / lt, use_edges)
     positions, kinds = [], []
     for k, h in enumerate(hs):
         L = layer.copy() if k % 2 == 0 else layer[::-1].copy()  # the next height starts where this one ended
@@ -708,6 +670,77 @@ def plan(corners: Any, model: str = "homography", grid: tuple[int, int] | None =
     pred = evaluate(cal_pos, kind, c4, cell=cell, units=units, trials=trials, seed=seed, heights=hs, **camera)
     return Plan(positions=pos, rz=rz, kinds=kinds, model=kind, corners=c4, shape=shape, grid=(rows, cols),
                 margin=margin, heights=hs, units=units, prediction=pred)
+
+
+def _plan_heights(cls: type, c4: np.ndarray, heights: Sequence[float] | None) -> list[float]:
+    """The heights of the grid: two or more given ones for a multi-height model, else the
+    corners' mean height or the one given (InputError for heights a model does not take)."""
+    kind = cls.kind
+    if heights is not None:
+        heights = list(heights)
+        if not heights or not all(isinstance(h, (int, float, np.number)) and math.isfinite(h) for h in heights):
+            raise InputError(f"`heights` must be finite numbers (one or more); got {heights!r}")
+    if cls.multi_height:
+        if heights is None or len({float(h) for h in heights}) < 2:
+            raise InputError(f"model {kind!r} maps at several heights: give two or more `heights` for the grid")
+        return [float(h) for h in heights]
+    if heights is not None and len({float(h) for h in heights}) > 1:
+        raise InputError(f"model {kind!r} maps one working height; `heights` are only for the multi-height "
+                         "models (or leave them out: the corners give the height)")
+    return [float(c4[:, 2].mean())] if heights is None else [float(next(iter(heights)))]
+
+
+def _checked_margin(margin: Any, ls: float, lt: float, units: str) -> float:
+    """The grid's inset: ``margin`` checked (default 5 % of the shorter side)."""
+    if margin is None:
+        margin = MARGIN_FRACTION * min(ls, lt)
+    try:
+        margin = float(margin)
+    except (TypeError, ValueError):
+        raise InputError(f"`margin` must be a number; got {margin!r}") from None
+    if not math.isfinite(margin) or margin < 0:
+        raise InputError(f"`margin` must be >= 0; got {margin!r}")
+    if margin >= 0.25 * min(ls, lt):
+        raise InputError(f"the margin {margin:g} {units} leaves too little of the area ({ls:.4g} x {lt:.4g} {units}); "
+                         f"it must be below a quarter of the shorter side ({0.25 * min(ls, lt):.4g} {units})")
+    return margin
+
+
+def _checked_grid(grid: Any) -> tuple[int, int]:
+    """A given ``grid`` (rows, cols) checked."""
+    try:
+        rows, cols = (int(g) for g in grid)
+    except (TypeError, ValueError):
+        raise InputError(f"`grid` must be two integers (rows, cols); got {grid!r}") from None
+    if rows < 2 or cols < 2:
+        raise InputError(f"`grid` must be at least 2 x 2; got {rows} x {cols}")
+    if rows * cols > 10_000:
+        raise InputError(f"`grid` {rows} x {cols} has more than 10000 positions")
+    return rows, cols
+
+
+def _layer(c4: np.ndarray, rows: int, cols: int, ms: float, mt: float, use_edges: bool) -> tuple[np.ndarray, list[str]]:
+    """The positions of one height in visiting order (M, 3) and their kinds: the serpentine grid
+    inset by ``ms``, ``mt`` (fractions of the sides) and, with ``use_edges``, the midpoints of the
+    outer ring inserted where they add the least travel."""
+    s_nodes = np.linspace(ms, 1 - ms, cols)
+    t_nodes = np.linspace(mt, 1 - mt, rows)
+    TT, SS = np.meshgrid(t_nodes, s_nodes, indexing="ij")        # row-major: t outer, s inner
+    order = serpentine(rows, cols)
+    st_grid = np.column_stack([SS.ravel(), TT.ravel()])[order]
+    st_edge = np.zeros((0, 2))
+    if use_edges:
+        sm = 0.5 * (s_nodes[1:] + s_nodes[:-1])
+        tm = 0.5 * (t_nodes[1:] + t_nodes[:-1])
+        st_edge = np.vstack([np.column_stack([sm, np.full_like(sm, t_nodes[0])]),
+                             np.column_stack([np.full_like(tm, s_nodes[-1]), tm]),
+                             np.column_stack([sm[::-1], np.full_like(sm, t_nodes[-1])]),
+                             np.column_stack([np.full_like(tm, s_nodes[0]), tm[::-1]])])
+    xy_grid = bilinear(c4, st_grid[:, 0], st_grid[:, 1])
+    xy_edge = bilinear(c4, st_edge[:, 0], st_edge[:, 1]) if len(st_edge) else np.zeros((0, 3))
+    route = insert_cheapest(xy_grid[:, :2], xy_edge[:, :2])
+    layer = np.vstack([xy_grid, xy_edge])[route]
+    return layer, [("grid" if i < len(xy_grid) else "edge") for i in route]
 
 
 def read_positions(path: str | Path) -> np.ndarray:

@@ -101,7 +101,8 @@ from typing import Any
 
 import numpy as np
 
-from ..calibration.record import Calibration, calibrate, residual_metrics
+from ..calibration.calibrate import calibrate
+from ..calibration.record import Calibration, residual_metrics
 from ..core.errors import InputError, MappingError
 from ..core.io import atomic_write_text, jsonable, read_input_text
 from ..data.pairs import PointPairs, pairs_from_arrays

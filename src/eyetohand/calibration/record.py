@@ -1,4 +1,5 @@
-"""A calibration: a fitted model with everything it was computed from.
+"""A calibration: a fitted model with everything it was computed from (:class:`Calibration`), and its
+file (:meth:`Calibration.save`, :meth:`Calibration.load`); :mod:`.calibrate` makes one.
 
 The file is self-describing (``docs/calibration-file.md``): model kind and
 parameters, units, the input pairs, the optimizer with its settings and seed,
@@ -16,40 +17,22 @@ from typing import Any
 
 import numpy as np
 
-from ..version import __version__
-from ..core.errors import CalibrationFileError, DegenerateError, InputError, MappingError
-from ..fitting.pipeline import FitCache, fit_model
-from ..core.io import atomic_write_text, read_input_text
-from ..models import MODELS, CorrectedModel, Model, get_model, model_from_dict
-from ..optimize import OptimResult, Progress, get_optimizer
-from ..data.pairs import PointPairs, pairs_from_records, load_json
-from ..fitting.outliers import (
-    OUTLIER_MODES,
-    OutlierReport,
-    calibrated_hull,
-    conditioning_warnings,
-    find_outliers,
-    inside_hull,
-)
-from ..fitting.rotation import (
-    ANGLE_TOL,
-    ToolOffset,
-    angle_groups,
-    angle_refusal,
-    other_angle,
-    check_identifiable,
-    estimate,
-    initial_offset,
-    reference_angle,
-)
-from ..fitting.choice import Selection, check_exportable, choose_model
-from ..fitting.uncertainty import ExpectedError, cv_estimate, expected_error, describe as describe_uncertainty
-from ..core.units import check_units
+from ..core.errors import CalibrationFileError, InputError, MappingError
 from ..core.formatting import format_lengths
+from ..core.io import atomic_write_text, read_input_text
+from ..core.units import check_units
+from ..data.pairs import PointPairs, load_json, pairs_from_records
+from ..fitting.choice import Selection
+from ..fitting.crossval import cv_estimate
+from ..fitting.diagnostics import calibrated_hull, inside_hull
+from ..fitting.outliers import OutlierReport
+from ..fitting.rotation import ToolOffset, angle_groups, angle_refusal, other_angle
+from ..fitting.uncertainty import ExpectedError, expected_error
+from ..models import Model, model_from_dict
+from ..optimize import OptimResult
+from ..version import __version__
 
 SCHEMA = "eyetohand.calibration"
-#: most pairs :func:`calibrate` takes (memory and time stay linear in the number of pairs below it)
-MAX_PAIRS = 10_000
 #: 2: the outlier report and the model selection at the top level, the optimizer's status;
 #: files of version 1 (both inside ``diagnostics``, no status) still load
 SCHEMA_VERSION = 2
@@ -568,205 +551,3 @@ def _check_diagnostics(d: dict[str, Any], bad: Any) -> None:
             if k in ("rms", "se", "max", "noise_sigma", "predicted_error_rms_at_pairs",
                      "predicted_error_max_at_pairs", "ssr") and v is not None and not _finite(v):
                 raise bad(f"'diagnostics.{key}.{k}' must be a finite number or null")
-
-
-def calibrate(pairs: PointPairs, model: str = "auto", optimizer: str = "lsq", seed: int | None = 0,
-              settings: dict[str, Any] | None = None, progress: Progress | None = None,
-              outliers: str = "auto", exportable: str | None = None,
-              target_on_axis: bool = False) -> Calibration:
-    """Fit ``model`` to ``pairs`` and refine it with ``optimizer``.
-
-    Parameters
-    ----------
-    pairs : PointPairs
-        From :func:`eyetohand.load_pairs` or :func:`eyetohand.pairs_from_arrays`.
-    model : str
-        A key of :data:`eyetohand.models.MODELS`, or ``"auto"`` (the default)
-        to choose one by cross-validation (:mod:`eyetohand.fitting.choice`).
-    optimizer : str
-        A key of :data:`eyetohand.optimize.OPTIMIZERS` (default ``lsq``: exact
-        least squares in robot units; ``none``, ``pso``, ...).
-    seed : int, optional
-        Seed of every random choice; the same seed gives the same calibration.
-    settings : dict, optional
-        Optimizer settings (for ``pso``: ``{"preset": "paper"}`` and overrides).
-    progress : callable, optional
-        ``progress(generation, n_generations, best_fitness)``.
-    outliers : str
-        ``"none"`` keeps every pair; ``"auto"`` (the default) and ``"ransac"``
-        (:mod:`eyetohand.fitting.outliers`) reject mis-detected pairs before the fit and
-        report them by id in :attr:`Calibration.outliers`.
-    exportable : str, optional
-        An export format (``"opencv"``, ``"json"``, ``"lut"``, :mod:`eyetohand.exchange.export`) the
-        calibration must be delivered in: the automatic choice considers only the models it can
-        express exactly, and its reason says what that costs in CV error
-        (:func:`eyetohand.fitting.choice.choose_model`); a model given by name must be one of them.
-    target_on_axis : bool
-        The target sits on the tool's rotation axis (its offset from the robot's point is zero),
-        as the user knows: recorded in the file, and :meth:`Calibration.map` then gives the same
-        position at any tool angle.  For pairs with no ``rz`` or all at one angle; pairs at several
-        angles estimate the offset instead, and are refused with it.
-
-    Returns
-    -------
-    Calibration
-    """
-    if not isinstance(pairs, PointPairs):
-        raise InputError("`pairs` must be PointPairs (use eyetohand.load_pairs or pairs_from_arrays)")
-    if len(pairs) > MAX_PAIRS:
-        raise InputError(f"calibrate takes at most {MAX_PAIRS} pairs; got {len(pairs)} (tens to a few thousand "
-                         "pairs spread over the image determine any model: use a subset)")
-    if outliers not in OUTLIER_MODES:
-        raise InputError(f"outlier mode must be one of {', '.join(OUTLIER_MODES)}; got {outliers!r}")
-    check_exportable(model, exportable)
-    if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0):
-        raise InputError(f"`seed` must be a non-negative integer or None; got {seed!r}")
-    check_target_on_axis(pairs, target_on_axis)
-    spec = get_optimizer(optimizer)
-    checked = spec.settings(settings)                 # bad settings fail before any work
-    if pairs.rz is not None and len(angle_groups(pairs.rz)[0]) > 1:
-        return _calibrate_rotation(pairs, model, optimizer, seed, checked, progress, outliers, exportable)
-    cal = _calibrate(pairs, model, optimizer, seed, settings, checked, progress, outliers, exportable)
-    cal.target_on_axis = bool(target_on_axis)
-    return cal
-
-
-def check_target_on_axis(pairs: PointPairs, target_on_axis: Any) -> None:
-    """InputError unless ``target_on_axis`` is a bool that ``pairs`` allow: pairs at several tool
-    angles estimate the target's offset (zero if it is on the axis), so the declaration is for
-    pairs with no ``rz`` or all at one angle."""
-    if not isinstance(target_on_axis, (bool, np.bool_)):
-        raise InputError(f"`target_on_axis` must be true or false; got {target_on_axis!r}")
-    angles = None if pairs.rz is None else angle_groups(pairs.rz)[0]
-    if target_on_axis and angles is not None and len(angles) > 1:
-        raise InputError(
-            f"target on axis: the pairs hold poses at {len(angles)} tool angles, from which the target's offset "
-            "is estimated (zero if it is on the axis); calibrate without --target-on-axis (target_on_axis), "
-            "which is for pairs at one tool angle or with no rz")
-
-
-def _calibrate(pairs: PointPairs, model: str, optimizer: str, seed: int | None, settings: Any, checked: Any,
-               progress: Progress | None, outliers: str, exportable: str | None = None) -> Calibration:
-    """:func:`calibrate` of pairs whose robot points are the target's (no tool offset to estimate)."""
-    cache = FitCache(pairs)
-    selection = None
-    if model == "auto":
-        selection = choose_model(pairs, optimizer=optimizer, seed=seed, outliers=outliers, cache=cache,
-                                 exportable=exportable)
-        model = selection.kind
-    cls = get_model(model)
-    report = None
-    fit_pairs, mask = pairs, None
-    if outliers != "none":
-        # a corrected model ``<base>+rbf`` keeps its base's inliers (the model choice scored it on them)
-        searched = cls.base if issubclass(cls, CorrectedModel) else cls
-        report = find_outliers(pairs, searched.kind, mode=outliers, seed=seed, cache=cache)
-        mask = report.inliers
-        fit_pairs = cache.subset(mask)
-    if settings is None and progress is None:          # the same fit as the model choice's, once
-        fit = cache.fit_result(cls, mask, optimizer, seed)
-    else:
-        fit = fit_model(cls, fit_pairs, optimizer, settings=checked, seed=seed, progress=progress)
-    final = fit.model
-    diagnostics = describe_fit(final, fit_pairs, selection=selection)
-    return Calibration(model=final, pairs=pairs, optimizer=fit.result,
-                       metrics=residual_metrics(final.residuals(fit_pairs)),  # on the pairs fitted
-                       outliers=report, selection=selection, diagnostics=diagnostics)
-
-
-
-#: pairs at the reference angle needed to start from a map fitted there (else from a zero offset)
-GRID_MIN = 8
-
-
-def _calibrate_rotation(pairs: PointPairs, model: str, optimizer: str, seed: int | None, checked: Any,
-                        progress: Progress | None, outliers: str, exportable: str | None = None) -> Calibration:
-    """:func:`calibrate` of pairs at several tool angles: the map and the target's offset together.
-
-    1. The pairs at the reference angle (the grid) choose the model, reject outliers and give a
-       first map; it sends a pixel to the robot's point at that angle.  With fewer than
-       :data:`GRID_MIN` pairs there (every pose at its own angle), the offset starts at zero and is
-       refined with a homography, then with the lens model (with 12 pairs or more), and the
-       model is then chosen on the targets at that offset, the offset refined with it, until the
-       choice stands.
-    2. The rotated poses give a first offset by linear least squares through that map
-       (:func:`eyetohand.fitting.rotation.initial_offset`).
-    3. Outliers are searched on all pairs with the robot points moved to the target at that
-       offset; the offset is then refined jointly with the map on the inliers
-       (:func:`eyetohand.fitting.rotation.estimate`).
-    4. The final calibration is the chosen model fitted (with the optimizer asked for) to the
-       targets at the refined offset, outliers searched again there.
-    """
-    check_identifiable(pairs)
-    ref = reference_angle(pairs.rz)
-    at_ref = np.flatnonzero(np.abs(pairs.rz - ref) <= ANGLE_TOL)
-    grid = pairs.subset(at_ref)
-    lsq = get_optimizer("lsq").settings(None)
-    first = None
-    if len(grid) >= GRID_MIN:
-        first = _calibrate(grid, model, "lsq", seed, None, lsq, None, outliers, exportable)
-        kind = first.model.kind
-        f = first.model.forward(first.model.params, pairs.uv, pairs.z)
-        o0 = initial_offset(f, pairs, ref)
-    else:
-        # no grid at one angle (every pose at its own angle, say): from a zero offset with a
-        # homography (a 3x4 projection at several heights), then on from there with the flexible
-        # model (the lens model, one radial coefficient at several heights) when the pairs allow
-        n_heights = len(pairs.heights())
-        steps = [model] if model != "auto" else [
-            c.kind for c in MODELS.values() if c.offset_start_pairs is not None
-            and c.height_mode.takes(n_heights) and len(pairs) >= c.offset_start_pairs]
-        o0 = np.zeros(2)
-        for kind in steps:
-            o0 = estimate(pairs, lambda t, k=kind: fit_model(k, t, "lsq").model, o0, ref)[0].offset
-    start = ToolOffset(o0, np.zeros((2, 2)), ref, [])
-    mask = np.ones(len(pairs), dtype=bool)
-    if outliers != "none":
-        mask = find_outliers(start.targets(pairs), kind, mode=outliers, seed=seed).inliers
-    fit_pairs = pairs if mask.all() else pairs.subset(np.flatnonzero(mask))
-    if not mask.all():
-        # the offset is estimated on the inliers: they must still determine it
-        try:
-            check_identifiable(fit_pairs)
-        except DegenerateError as exc:
-            turned = np.abs((pairs.rz - ref + 180.0) % 360.0 - 180.0) > ANGLE_TOL
-            lost = [pairs.ids[i] for i in np.flatnonzero(~mask & turned)]
-            raise DegenerateError(
-                f"the outlier search rejected {len(lost)} of the {int(turned.sum())} turned poses "
-                f"({', '.join(lost)}); without them {exc}; check those poses' detections, or add poses "
-                "at other angles") from None
-    offset, _ = estimate(fit_pairs, lambda t: fit_model(kind, t, "lsq").model, o0, ref)
-    targets = offset.targets(pairs)
-    chosen = None
-    for _ in range(3 if first is None and model == "auto" else 0):
-        # the model chosen on the targets at the current offset, the offset refined with it, until
-        # the choice stands (a homography's offset is biased under a strong lens)
-        chosen = _calibrate(targets, "auto", "lsq", seed, None, lsq, None, outliers, exportable)
-        changed = chosen.model.kind != kind
-        kind = chosen.model.kind
-        inl = chosen.inliers
-        sub = pairs if inl.all() else pairs.subset(np.flatnonzero(inl))
-        offset, _ = estimate(sub, lambda t: fit_model(kind, t, "lsq").model, offset.offset, ref)
-        targets = offset.targets(pairs)
-        if not changed:
-            break
-    cal = _calibrate(targets, kind, optimizer, seed, checked, checked, progress, outliers)
-    cal.pairs = pairs
-    cal.tool_offset = offset
-    if first is not None:
-        cal.selection = first.selection   # the model was chosen on the grid, at the reference angle
-    elif chosen is not None:
-        cal.selection = chosen.selection
-    return cal
-
-
-def describe_fit(model: Model, pairs: PointPairs, selection: Selection | None = None) -> dict[str, Any]:
-    """Diagnostics stored with every calibration: conditioning, calibrated area,
-    noise and uncertainty (JSON-serialisable)."""
-    out: dict[str, Any] = describe_uncertainty(model, pairs, selection=selection)  # noise_sigma, dof, cv
-    cond = model.state.get("condition_number")
-    if cond is not None:          # null when not finite (a singular solve): JSON has no infinity
-        out["condition_number"] = float(cond) if np.isfinite(cond) else None
-    out["hull"] = calibrated_hull(pairs.uv).tolist()
-    out.setdefault("warnings", []).extend(conditioning_warnings(model, pairs))
-    return out

@@ -14,16 +14,29 @@ from __future__ import annotations
 
 import argparse
 import csv
-import importlib
 import os
 import sys
 
 from ..core.errors import EyetohandError
 from ..version import __version__
+from . import (
+    calibrate_cmd,
+    detect_cmd,
+    export_cmd,
+    history_cmd,
+    map_cmd,
+    paper_cmd,
+    plan_cmd,
+    registry_cmd,
+    report_cmd,
+    serve_cmd,
+    simulate_cmd,
+    verify_cmd,
+)
 
 #: subcommand modules, in the order ``--help`` lists them
-COMMANDS = ["calibrate", "map", "verify", "history", "plan", "export", "paper", "simulate", "detect", "report",
-            "serve", "registry"]
+COMMANDS = [calibrate_cmd, map_cmd, verify_cmd, history_cmd, plan_cmd, export_cmd, paper_cmd, simulate_cmd,
+            detect_cmd, report_cmd, serve_cmd, registry_cmd]
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -32,8 +45,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Eye-to-hand robot calibration: pixels to robot coordinates.")
     parser.add_argument("--version", action="version", version=f"eyetohand {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for name in COMMANDS:
-        mod = importlib.import_module(f"{__name__}.{name}_cmd")
+    for mod in COMMANDS:
         mod.register(sub)
     return parser
 

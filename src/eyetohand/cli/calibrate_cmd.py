@@ -10,7 +10,7 @@ from ..models.forms import EXPORT_FORMATS
 from ..optimize import OPTIMIZERS
 from ..fitting.outliers import OUTLIER_MODES
 from .detect_cmd import add_polarity
-from ..calibration.record import calibrate
+from ..calibration.calibrate import calibrate
 from ..data.pairs import load_pairs
 from ..core.errors import InputError
 from ..core.io import check_output

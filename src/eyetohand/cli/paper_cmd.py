@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import argparse
-from ..optimize.pso import PRESETS
+from ..optimize.pso import PAPER_PRESET, PRESETS
 from ..analysis.paper import reproduce
 
 
@@ -17,7 +17,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", default="paper-results", metavar="DIR",
                    help="folder for the report, tables and figures (default: %(default)s)")
     p.add_argument("--seed", type=int, default=0, help="seed of the hybrid PSO (default: %(default)s)")
-    p.add_argument("--preset", default="paper", choices=list(PRESETS), help="PSO preset (default: %(default)s)")
+    p.add_argument("--preset", default=PAPER_PRESET, choices=list(PRESETS), help="PSO preset (default: %(default)s)")
     p.set_defaults(func=run)
 
 

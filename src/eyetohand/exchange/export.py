@@ -54,7 +54,7 @@ from ..core.io import read_input_text, atomic_write_text
 from ..models.forms import EXPORT_FORMATS, JSON, LUT, OPENCV, refusal
 from ..fitting.rotation import ToolOffset, angle_refusal, other_angle
 from ..version import __version__
-from ..fitting.outliers import calibrated_hull
+from ..fitting.diagnostics import calibrated_hull
 from ..calibration.record import Calibration
 
 PIXEL_CONVENTION = ("pixel (u, v): (0, 0) is the centre of the top-left pixel, u to the right (columns), "

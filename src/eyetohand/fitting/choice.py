@@ -70,35 +70,18 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from ..core import numerics
 from ..core.errors import DegenerateError, EyetohandError, InputError
-from .pipeline import FitCache, fit_model
-from ..models import MODELS, Model, corrected, get_model
-from ..models.forms import EXPORT_FORMATS, refusal
-from ..optimize.lsq import LSQSettings, refine as lsq_refine
 from ..data.pairs import PointPairs
+from ..models import MODELS, Model, catalogue, corrected, get_model
+from ..models.forms import EXPORT_FORMATS, refusal
+from ..optimize import get_optimizer
+from .checks import check_pairs, check_seed, model_class
+from .crossval import K_FOLDS, LOO_MAX, corrected_held_out, cv_score, folds_for, held_out_errors
+from .outliers import check_mode, search as search_outliers
+from .pipeline import FitCache
 
 #: candidates whose robust noise estimate is within this factor of the smallest vote on the scored pairs
 SHARP_FACTOR = 2.0
-#: pair count up to which leave-one-out is used
-LOO_MAX = 40
-#: folds of the k-fold cross-validation for more pairs
-K_FOLDS = 10
-#: lsq settings inside the folds: CV needs the error to 1e-4, not the parameters to 1e-12
-CV_LSQ_SETTINGS = LSQSettings(ftol=1e-8, xtol=1e-8, gtol=1e-8)
-#: every fold its own Model.fit (its own normalisation and state) then refinement: the textbook
-#: procedure, 4-6x slower; the default shares the all-pairs fit's state (see docs/errors.md)
-OWN_FOLD_FITS = False
-#: refit the folds by batched Gauss-Newton steps from the all-pairs fit (else one optimizer run per fold)
-FAST_FOLDS = True
-GN_STEPS = 3
-#: halvings of a fold's Gauss-Newton step that does not descend before the fold refits fall back to lsq
-GN_HALVINGS = 4
-#: most numbers in one batched forward call of the fold refits (folds are taken in groups below it)
-GN_BUDGET = 4_000_000
-#: the fold refits stop once no fold's sum of squares falls by more than this (relative): the
-#: ``ftol`` of :data:`CV_LSQ_SETTINGS`
-GN_FTOL = 1e-8
 #: add the residual-corrected candidates ``<base>+rbf`` (:func:`correction_candidates`)
 CORRECTION = True
 #: most pairs for which the corrected candidates are cross-validated (their folds cost O(N^3) each)
@@ -240,14 +223,6 @@ def format_rows(rows: Sequence[dict[str, Any]], chosen: str, units: str, scheme:
 
 # --------------------------------------------------------------------------- helpers
 
-def folds_for(n: int, seed: int | None) -> tuple[list[np.ndarray], str]:
-    """Held-out index sets: leave-one-out for ``n <= LOO_MAX``, else seeded 10-fold."""
-    if n <= LOO_MAX:
-        return [np.array([i]) for i in range(n)], "leave-one-out"
-    perm = np.random.default_rng(seed).permutation(n)
-    return [np.sort(f) for f in np.array_split(perm, K_FOLDS)], f"{K_FOLDS}-fold"
-
-
 def refine_name(optimizer: str) -> str:
     """The refinement used inside cross-validation for a requested ``optimizer``:
     ``"none"`` keeps the linear fits, anything else uses ``lsq``."""
@@ -263,206 +238,14 @@ def automatic_candidates(n_heights: int) -> list[type[Model]]:
     return [c for c in MODELS.values() if c.auto_candidate and c.height_mode.takes(n_heights)]
 
 
-def candidate_classes(pairs: PointPairs, candidates: Sequence[str | type[Model]] | None = None) -> list[type[Model]]:
-    """Model classes considered for ``pairs`` (see the module docstring)."""
+def candidate_classes(pairs: PointPairs, candidates: Sequence[str | Model] | None = None) -> list[type[Model]]:
+    """Model classes considered for ``pairs``: the automatic candidates (step 1), or the kinds of
+    ``candidates`` (InputError naming an unknown one)."""
     if candidates is None:
         return automatic_candidates(len(pairs.heights()))
-    out = []
-    for c in candidates:
-        out.append(get_model(c) if isinstance(c, str) else c)
-    return out
-
-
-def held_out_errors(cls: type[Model], pairs: PointPairs, train_mask: np.ndarray,
-                     folds: list[np.ndarray], refine: str, seed: int | None,
-                     start: Model | None = None, fold_params: dict | None = None) -> np.ndarray:
-    """(N,) held-out error of every pair in a fold (NaN for pairs never held out).
-
-    With ``refine`` not ``"none"`` and a ``start`` (the least-squares fit on
-    all training-eligible pairs ``train_mask``), every fold is the fold's own
-    least-squares minimum, reached from that start:
-
-    * models whose maps form a linear space (``linear_family``) by the hat
-      matrix, exactly and without a refit
-      (:func:`eyetohand.core.numerics.held_out_residuals`);
-    * the others by :func:`_gauss_newton_folds` (all folds at once), or, when
-      a step fails to descend, by ``lsq`` fold by fold.
-
-    A fold made of pairs outside ``train_mask`` (rejected as outliers) is
-    predicted by ``start`` itself.  Otherwise (``refine == "none"``) each fold
-    gets its own :func:`eyetohand.fitting.pipeline.fit_model` with ``"none"``.  ``fold_params`` (optional)
-    receives the refitted parameters of each Gauss-Newton fold, keyed by :func:`fold_key`
-    (the corrected candidates start their bases there).
-    """
-    n = len(pairs)
-    err = np.full(n, np.nan)
-    if OWN_FOLD_FITS:
-        start = None
-    if refine != "none" and start is not None:
-        inner = [f for f in folds if train_mask[f].all()]
-        outer = [f for f in folds if not train_mask[f].any()]
-        for f in outer:                                  # rejected pairs: predicted by the fit to all inliers
-            err[f] = _xy_error(start, pairs, f, start.params)
-        if getattr(start, "linear_family", False):
-            return _hat_folds(start, pairs, train_mask, inner, err)
-        if FAST_FOLDS:
-            fast = _gauss_newton_folds(start, pairs, train_mask, inner, thetas=fold_params)
-            if fast is not None:
-                return np.where(np.isnan(err), fast, err)
-        for f in inner:
-            keep = train_mask.copy()
-            keep[f] = False
-            train = pairs.subset(np.nonzero(keep)[0])
-            cls.check(train)
-            err[f] = _xy_error(start, pairs, f, _refit(start, train))
-        return err
-    for f in folds:
-        keep = train_mask.copy()
-        keep[f] = False
-        model = fit_model(cls, pairs.subset(np.nonzero(keep)[0]), "none", seed=seed).model
-        err[f] = _xy_error(model, pairs, f, model.params)
-    return err
-
-
-def fold_key(idx: np.ndarray) -> tuple[int, ...]:
-    """The key of a fold (its held-out pair indices) in the fold refits shared between candidates."""
-    return tuple(int(j) for j in idx)
-
-
-def _refit(start: Model, train: PointPairs) -> np.ndarray:
-    """Parameters of ``start`` refitted to ``train`` on the model's own objective
-    (:meth:`Model.own_refit`; least squares in robot units by default)."""
-    own = start.own_refit(train)
-    return own.params if own is not None else lsq_refine(start, train, CV_LSQ_SETTINGS).params
-
-
-def _xy_error(model: Model, pairs: PointPairs, idx: np.ndarray, params: np.ndarray) -> np.ndarray:
-    """x, y error (len(idx),) of pairs ``idx`` under ``params`` (inf where undefined; z is given or fixed)."""
-    with np.errstate(all="ignore"):
-        pred = model.forward(params, pairs.uv[idx], pairs.z[idx])
-        e = np.linalg.norm(pred[:, :2] - pairs.xyz[idx, :2], axis=1)
-    return np.where(np.isfinite(e), e, np.inf)
-
-
-#: a held-out pair whose leverage block is this close to singular cannot be predicted by the others
-LEVERAGE_MAX = 1 - 1e-9
-
-
-def _hat_folds(start: Model, pairs: PointPairs, train_mask: np.ndarray, folds: list[np.ndarray],
-               err: np.ndarray) -> np.ndarray:
-    """Held-out errors of a linear-family model by the hat matrix of its fit to the training pairs.
-
-    A pair that alone fixes some parameter (its leverage block has an eigenvalue of 1) gets an
-    infinite error: the other pairs cannot predict it.
-    """
-    idx = np.flatnonzero(train_mask)
-    pos = np.full(len(pairs), -1)
-    pos[idx] = np.arange(idx.size)
-    sub = pairs.subset(idx)
-    J = start.jacobian(sub)[:, :2, :]                                  # (M, 2, D)
-    r = start.residuals(sub)[:, :2]                                    # (M, 2)
-    local = [pos[f] for f in folds]
-    with np.errstate(all="ignore"):
-        held = numerics.held_out_residuals(J, r, local)               # (M, 2)
-        blocks, _ = numerics.hat_blocks(J)
-        lev = np.linalg.eigvalsh(blocks).max(axis=1)                   # (M,)
-    for f, lf in zip(folds, local):
-        e = np.linalg.norm(held[lf], axis=1)
-        e = np.where(np.isfinite(e) & (lev[lf] < LEVERAGE_MAX), e, np.inf)
-        err[f] = e
-    return err
-
-
-def _gauss_newton_folds(start: Model, pairs: PointPairs, train_mask: np.ndarray,
-                        folds: list[np.ndarray], steps: int = GN_STEPS,
-                        thetas: dict | None = None) -> np.ndarray | None:
-    """Held-out errors with every fold refitted by batched Gauss-Newton steps.
-
-    All folds start from ``start`` (the least-squares fit on all training
-    pairs) and take ``steps`` Gauss-Newton steps on their own training pairs,
-    on the model's own objective (:meth:`Model.fold_objective`: robot x and y, or the
-    reprojection in pixels of a camera model), the folds in groups: one batched :meth:`Model.forward` gives
-    the residuals and the central-difference Jacobians
-    (:func:`eyetohand.core.numerics.central_jacobian`) of a group at once, and
-    the groups keep that call below :data:`GN_BUDGET` numbers.  From a start
-    one pair away the steps converge quadratically; they stop once no fold's
-    sum of squares falls by more than :data:`GN_FTOL` (relative).  All folds
-    start at ``start``, so the first step's Jacobian is computed once for all.  A fold's step that
-    does not lower its sum of squares is halved (up to :data:`GN_HALVINGS` times); returns None
-    (the caller then refits each fold on its own objective, :func:`_refit`) when that does not help.  Raises DegenerateError when a training fold does
-    not determine the model: its Gauss-Newton matrix has a lower rank
-    (:data:`eyetohand.core.numerics.RTOL`) than that of all the training pairs.  ``thetas`` (optional)
-    receives each fold's parameters, keyed by :func:`fold_key`.
-    """
-    n = len(pairs)
-    p0 = start.params
-    D = p0.size
-    h = start.fd_steps(pairs)
-    f, target = start.fold_objective(pairs)
-    err = np.full(n, np.nan)
-    group = max(1, GN_BUDGET // max(1, (2 * D + 1) * n * 3))
-    for g0 in range(0, len(folds), group):
-        chunk = folds[g0:g0 + group]
-        F = len(chunk)
-        W = np.repeat(train_mask[None, :], F, axis=0).astype(float)      # (F, N) training weights
-        for i, fo in enumerate(chunk):
-            W[i, fo] = 0.0
-        theta = np.repeat(p0[None, :], F, axis=0)                          # (F, D)
-
-        def ssr(th: np.ndarray) -> np.ndarray:
-            r = f(th) - target                                             # (F, N, 2)
-            return np.einsum("fn,fnk->f", W, r * r)
-
-        with np.errstate(all="ignore"):
-            s_prev = ssr(theta)
-            J0 = numerics.central_jacobian(f, p0, h)[None]                    # every fold starts at p0
-            for step in range(steps):
-                # (F, N, 2, D): at the start one Jacobian serves every fold
-                J = J0 if step == 0 else numerics.central_jacobian(f, theta, h)
-                r = f(theta) - target                                      # (F, N, 2)
-                Jb = np.broadcast_to(J, (F,) + J.shape[1:])
-                A = np.einsum("fnkd,fn,fnke->fde", Jb, W, Jb)
-                g = np.einsum("fnkd,fn,fnk->fd", Jb, W, r)
-                if step == 0:
-                    _check_fold_ranks(start, pairs, train_mask, chunk, J[0], A)
-                delta = np.einsum("fde,fe->fd", numerics.pinv(A), g)
-                new = theta - delta
-                s_new = ssr(new)
-                # a fold whose full step does not descend (a weakly determined direction, as a camera's
-                # focal length against its distance) halves it, up to GN_HALVINGS times
-                for _ in range(GN_HALVINGS + 1):
-                    bad = ~np.isfinite(s_new) | (s_new > s_prev * (1 + 1e-6) + 1e-300)
-                    if not bad.any():
-                        break
-                    delta[bad] *= 0.5
-                    new = theta - delta
-                    s_new = ssr(new)
-                else:
-                    return None
-                done = np.all(s_prev - s_new <= GN_FTOL * s_prev)
-                theta, s_prev = new, s_new
-                if done:
-                    break
-            for i, fo in enumerate(chunk):
-                err[fo] = _xy_error(start, pairs, fo, theta[i])
-                if thetas is not None:
-                    thetas[fold_key(fo)] = theta[i].copy()
-    return err
-
-
-def _check_fold_ranks(start: Model, pairs: PointPairs, train_mask: np.ndarray, folds: list[np.ndarray],
-                      J: np.ndarray, A: np.ndarray) -> None:
-    """DegenerateError when a training fold determines fewer parameters than all training pairs
-    (``A`` (F, D, D): the folds' Gauss-Newton matrices; ``J`` (N, 2, D): the Jacobian at the start)."""
-    full = numerics.rank(J[train_mask].reshape(-1, J.shape[-1]))
-    with np.errstate(all="ignore"):
-        ev = np.sqrt(np.maximum(np.linalg.eigvalsh(A), 0.0))            # singular values of each fold's J
-    ranks = np.sum(ev > numerics.RTOL * ev.max(axis=1, keepdims=True), axis=1)
-    low = np.flatnonzero(ranks < full)
-    if low.size:
-        ids = ", ".join(pairs.ids[i] for i in folds[low[0]][:5])
-        raise DegenerateError(f"model {start.kind!r} cannot be determined from the pairs left when "
-                              f"holding out {ids}")
+    if isinstance(candidates, (str, Model)):
+        raise InputError("`candidates` must be a sequence of model kinds")
+    return [model_class(c) for c in candidates]
 
 
 def check_auto(pairs: PointPairs, classes: Sequence[type[Model]] | None = None) -> int:
@@ -481,21 +264,6 @@ def check_auto(pairs: PointPairs, classes: Sequence[type[Model]] | None = None) 
         raise DegenerateError(f"the automatic choice needs at least {fewest + 1} pairs (every model needs "
                               f"{fewest}, and cross-validation holds one out); got {n}; give a model by name")
     return fewest
-
-
-def cv_score(err: np.ndarray) -> tuple[float, float, float]:
-    """(rms, standard error of the rms, max) of held-out errors ``err`` (n,).
-
-    The standard error is the delta method on the mean squared error:
-    ``se(mse) = sd(e^2) / sqrt(n)``, ``se(rms) = se(mse) / (2 rms)``.
-    """
-    e2 = err ** 2
-    n = e2.size
-    mse = float(np.mean(e2))
-    rms = math.sqrt(mse)
-    se_mse = float(np.std(e2, ddof=1)) / math.sqrt(n) if n > 1 else math.inf
-    se = se_mse / (2 * rms) if rms > 0 else 0.0
-    return rms, se, float(np.max(err))
 
 
 def one_se_rule(ok: Sequence[CandidateRow], units: str) -> tuple[CandidateRow, str]:
@@ -562,34 +330,6 @@ def scored_errors(row: CandidateRow, held_out: Callable[[], tuple[Any, np.ndarra
     return fit, e
 
 
-def corrected_held_out(cls: type[Model], pairs: PointPairs, mask: np.ndarray, scored: np.ndarray,
-                       seed: int | None, cache: FitCache,
-                       fold_params: dict | None = None) -> tuple[Model, np.ndarray]:
-    """The corrected model ``cls`` (a ``<base>+rbf``) fitted to the pairs in ``mask``, and the
-    (N,) held-out errors of its nested cross-validation (see :func:`correction_candidates`;
-    NaN for pairs neither in a fold nor scored).  ``fold_params``: the base's own refits of the
-    same folds in its cross-validation (by held-out indices), used instead of refitting it."""
-    base = cls.base
-    start = cache.fit(base, mask, "lsq")
-    full = cache.fit(cls, mask, "lsq")                   # the fit calibrate() makes if it is chosen
-    idx_in = np.flatnonzero(mask)
-    folds, _ = folds_for(idx_in.size, seed)
-    err = np.full(len(pairs), np.nan)
-    for f in folds:
-        keep = mask.copy()
-        keep[idx_in[f]] = False
-        train = pairs.subset(np.flatnonzero(keep))
-        base.check(train)
-        known = None if fold_params is None else fold_params.get(fold_key(idx_in[f]))
-        b = start.with_params(known if known is not None else _refit(start, train))
-        m = cls.fit(train, base_model=b)
-        err[idx_in[f]] = _xy_error(m, pairs, idx_in[f], m.params)
-    extra = np.flatnonzero(scored & ~mask)
-    if extra.size:
-        err[extra] = _xy_error(full, pairs, extra, full.params)
-    return full, err
-
-
 def correction_candidates(pairs: PointPairs, bases: Sequence[type[Model]], masks: dict[str, np.ndarray],
                           scored: np.ndarray, seed: int | None, cache: FitCache,
                           errors: dict[str, np.ndarray] | None = None,
@@ -636,22 +376,22 @@ def correction_candidates(pairs: PointPairs, bases: Sequence[type[Model]], masks
 
 # --------------------------------------------------------------------------- main
 
-def check_exportable(model: str | type[Model], exportable: str | None) -> None:
+def check_exportable(model: Any, exportable: str | None) -> None:
     """InputError unless ``exportable`` is None or an export format, and a model given by name (not
     ``"auto"``) is one that format can express exactly (the message names the formats that can)."""
     if exportable is None:
         return
     if exportable not in EXPORT_FORMATS:
         raise InputError(f"`exportable` must be one of {', '.join(EXPORT_FORMATS)}; got {exportable!r}")
-    if model != "auto":
-        why = refusal(get_model(model), exportable)
+    if not (isinstance(model, str) and model == "auto"):
+        why = refusal(model_class(model), exportable)
         if why is not None:
             raise InputError(f"{why}; or let the model be chosen (model 'auto') among those format {exportable!r} "
                              "can express")
 
 
 def choose_model(pairs: PointPairs, optimizer: str = "lsq", seed: int | None = 0, outliers: str = "none",
-                 candidates: Sequence[str | type[Model]] | None = None, cache: FitCache | None = None,
+                 candidates: Sequence[str | Model] | None = None, cache: FitCache | None = None,
                  exportable: str | None = None) -> Selection:
     """Choose a model for ``pairs`` by cross-validation (see the module docstring).
 
@@ -661,13 +401,14 @@ def choose_model(pairs: PointPairs, optimizer: str = "lsq", seed: int | None = 0
         The calibration pairs (nothing else is used).
     optimizer : str
         The optimizer the final fit will use; inside the folds ``"none"`` keeps
-        the linear fits and anything else uses ``lsq`` (when registered).
+        the linear fits and anything else uses ``lsq``.
     seed : int, optional
         Seed of the k-fold permutation and of the outlier search.
     outliers : str
         ``"none"``, or a mode of :func:`eyetohand.fitting.outliers.find_outliers`.
-    candidates : sequence of str or Model classes, optional
-        Restrict (or extend) the candidates; default: the registry as described.
+    candidates : sequence of str or Model, optional
+        Restrict (or extend) the candidates to these kinds (a model stands for its kind); default:
+        the automatic candidates the model classes declare (step 1).
     cache : FitCache, optional
         Fits and outlier searches of these pairs to share with the caller (``calibrate`` reuses
         the chosen candidate's outlier report and fit from it).
@@ -684,39 +425,82 @@ def choose_model(pairs: PointPairs, optimizer: str = "lsq", seed: int | None = 0
     DegenerateError
         When no candidate can be fitted (with each candidate's reason).
     """
-    if not isinstance(pairs, PointPairs):
-        raise InputError("`pairs` must be PointPairs (use eyetohand.load_pairs or pairs_from_arrays)")
+    pairs = check_pairs(pairs)
+    get_optimizer(optimizer)
+    seed = check_seed(seed)
+    outliers = check_mode(outliers, allow_none=True)
     check_exportable("auto", exportable)
-    n = len(pairs)
     classes = candidate_classes(pairs, candidates)
-    fewest = check_auto(pairs, classes)
-    refine = refine_name(optimizer)
     if cache is None or cache.pairs is not pairs:
         cache = FitCache(pairs)
-    find_outliers = None
-    if outliers != "none":
-        from .outliers import find_outliers
+    return choose(pairs, classes, refine_name(optimizer), seed, outliers, cache, exportable,
+                  automatic=candidates is None)
 
-    rows: list[CandidateRow] = []
-    masks: dict[str, np.ndarray] = {}
-    sigmas: dict[str, float] = {}
-    fulls: dict[str, Model] = {}
-    refines: dict[str, str] = {}
-    usable: list[type[Model]] = []
-    reports: dict[str, Any] = {}
-    errors: dict[str, np.ndarray] = {}          # each candidate's held-out errors on the scored pairs
-    fold_fits: dict[str, dict] = {}             # each candidate's fold refits (Gauss-Newton folds)
+
+def choose(pairs: PointPairs, classes: Sequence[type[Model]], refine: str, seed: int | None, outliers: str,
+           cache: FitCache, exportable: str | None = None, automatic: bool = True) -> Selection:
+    """:func:`choose_model` on checked arguments: the candidate classes, the folds' refinement
+    (``"lsq"`` or ``"none"``), the outlier mode; ``automatic``: the candidates are the automatic
+    ones (their :meth:`Model.auto_pairs` apply, and the corrected candidates are tried).  The
+    entry of :func:`eyetohand.calibrate`."""
+    n = len(pairs)
+    fewest = check_auto(pairs, classes)
+    cands = _screen(pairs, classes, refine, seed, outliers, cache, automatic)
+    if not cands.usable:
+        if n <= fewest:     # enough for a fit, not for a fit with one pair held out
+            raise DegenerateError(f"the automatic choice needs at least {fewest + 1} pairs (every model needs "
+                                  f"{fewest}, and cross-validation holds one out); got {n}; give a model by name")
+        notes = "; ".join(f"{r.model}: {r.note}" for r in cands.rows)
+        raise DegenerateError(f"no candidate model can be fitted from these {n} pairs ({notes})")
+    scored = _scored_pairs(cands, n)
+    _cross_validate(pairs, cands, scored, seed)
+    ok = [r for r in cands.rows if r.ok]
+    if not ok:
+        notes = "; ".join(f"{r.model}: {r.note}" for r in cands.rows)
+        raise DegenerateError(f"no candidate model survives cross-validation on these {n} pairs ({notes})")
+    rule = _Rule(pairs, cands, ok, scored, seed, cache, corrections=CORRECTION and automatic)
+    chosen, reason = rule(lambda kind: True)
+    unrestricted = None
+    if exportable is not None:
+        chosen, reason, unrestricted = _restricted(rule, chosen, exportable, cands.rows, ok, pairs)
+    excluded = [pairs.ids[i] for i in np.nonzero(~scored)[0]]
+    scheme = "leave-one-out" if n <= LOO_MAX else f"{K_FOLDS}-fold"
+    return Selection(chosen.model, reason, cands.rows, scheme, refine, n, int(scored.sum()), pairs.units, excluded,
+                     exportable=exportable, unrestricted=unrestricted, reports=cands.reports)
+
+
+@dataclass
+class _Field:
+    """The candidates as the choice goes through them (rows in order; the rest by kind)."""
+
+    rows: list[CandidateRow] = field(default_factory=list)
+    usable: list[type[Model]] = field(default_factory=list)     #: fitted on their inliers
+    masks: dict[str, np.ndarray] = field(default_factory=dict)  #: each candidate's inliers
+    sigmas: dict[str, float] = field(default_factory=dict)      #: each candidate's robust noise estimate
+    fulls: dict[str, Model] = field(default_factory=dict)       #: each candidate's fit to its inliers
+    refines: dict[str, str] = field(default_factory=dict)       #: each candidate's fold refits
+    reports: dict[str, Any] = field(default_factory=dict)       #: each candidate's outlier report
+    errors: dict[str, np.ndarray] = field(default_factory=dict)  #: held-out errors on the scored pairs
+    fold_fits: dict[str, dict] = field(default_factory=dict)    #: each candidate's Gauss-Newton fold refits
+
+
+def _screen(pairs: PointPairs, classes: Sequence[type[Model]], refine: str, seed: int | None, outliers: str,
+            cache: FitCache, automatic: bool) -> _Field:
+    """Every candidate's row: its outlier search (with ``outliers`` other than ``"none"``), whether
+    a training fold holds the pairs it needs, and its fit to its inliers; the usable ones."""
+    n = len(pairs)
+    out = _Field()
     for cls in classes:
         row = CandidateRow(cls.kind, cls.n_parameters())
-        rows.append(row)
+        out.rows.append(row)
         mask = np.ones(n, dtype=bool)
-        if find_outliers is not None:
+        if outliers != "none":
             try:
-                rep = find_outliers(pairs, cls.kind, mode=outliers, seed=seed, cache=cache)
-                reports[cls.kind] = rep
+                rep = search_outliers(pairs, cls, outliers, seed, cache=cache)
+                out.reports[cls.kind] = rep
                 mask = np.zeros(n, dtype=bool)
                 mask[np.asarray(rep.inliers)] = True
-                sigmas[cls.kind] = float(getattr(rep, "sigma", math.nan))
+                out.sigmas[cls.kind] = float(getattr(rep, "sigma", math.nan))
             except (EyetohandError, np.linalg.LinAlgError) as exc:
                 row.note = f"outlier search failed: {exc}"
                 continue
@@ -724,7 +508,7 @@ def choose_model(pairs: PointPairs, optimizer: str = "lsq", seed: int | None = 0
         n_in = int(mask.sum())
         folds, _ = folds_for(n_in, seed)
         n_train = n_in - max(len(f) for f in folds)
-        need = cls.auto_pairs() if candidates is None else cls.min_pairs()
+        need = cls.auto_pairs() if automatic else cls.min_pairs()
         if need > n_train:
             row.note = f"needs {need} pairs, a training fold has {n_train}"
             continue
@@ -735,103 +519,118 @@ def choose_model(pairs: PointPairs, optimizer: str = "lsq", seed: int | None = 0
             continue
         row.n_params = full.n_params
         row.train_rms = float(np.sqrt(np.mean(np.sum(full.residuals(cache.subset(mask))[:, :2] ** 2, axis=1))))
-        masks[cls.kind] = mask
-        fulls[cls.kind] = full
+        out.masks[cls.kind] = mask
+        out.fulls[cls.kind] = full
         # folds: Gauss-Newton from the all-pairs least-squares fit when the final fit is least
         # squares (refinement asked for, or a model whose own fit is least squares); else
         # each fold gets the model's own linear fit
-        refines[cls.kind] = "lsq" if (refine != "none" or getattr(cls, "fit_is_least_squares", False)) else "none"
-        usable.append(cls)
+        out.refines[cls.kind] = "lsq" if (refine != "none" or cls.fit_is_least_squares) else "none"
+        out.usable.append(cls)
+    return out
 
-    if not usable:
-        if n <= fewest:     # enough for a fit, not for a fit with one pair held out
-            raise DegenerateError(f"the automatic choice needs at least {fewest + 1} pairs (every model needs "
-                                  f"{fewest}, and cross-validation holds one out); got {n}; give a model by name")
-        notes = "; ".join(f"{r.model}: {r.note}" for r in rows)
-        raise DegenerateError(f"no candidate model can be fitted from these {n} pairs ({notes})")
 
-    # the pairs scored: those that at least half of the sharpest candidates keep
-    sig = np.array([sigmas.get(c.kind, math.nan) for c in usable])
-    voters = usable
+def _scored_pairs(cands: _Field, n: int) -> np.ndarray:
+    """(N,) bool: the pairs the candidates are scored on, those that at least half of the sharpest
+    candidates keep (all of them without outlier rejection)."""
+    sig = np.array([cands.sigmas.get(c.kind, math.nan) for c in cands.usable])
+    voters = cands.usable
     if np.isfinite(sig).any():
-        voters = [c for c, sg in zip(usable, sig) if np.isfinite(sg) and sg <= SHARP_FACTOR * np.nanmin(sig)]
-    votes = np.sum([masks[c.kind] for c in voters], axis=0)
+        voters = [c for c, sg in zip(cands.usable, sig) if np.isfinite(sg) and sg <= SHARP_FACTOR * np.nanmin(sig)]
+    votes = np.sum([cands.masks[c.kind] for c in voters], axis=0)
     scored = votes * 2 >= len(voters)
-    if not scored.any():
-        scored = np.ones(n, dtype=bool)
-    scheme = "leave-one-out" if n <= LOO_MAX else f"{K_FOLDS}-fold"
-    for cls in usable:
-        row = next(r for r in rows if r.model == cls.kind)
-        mask = masks[cls.kind]
-        folds, scheme_c = folds_for(int(mask.sum()), seed)
+    return scored if scored.any() else np.ones(n, dtype=bool)
+
+
+def _cross_validate(pairs: PointPairs, cands: _Field, scored: np.ndarray, seed: int | None) -> None:
+    """Every usable candidate's row scored by the cross-validation on its inliers (:mod:`.crossval`),
+    the pairs it rejected but that are scored predicted from all its inliers; its held-out errors
+    and fold refits kept in ``cands``."""
+    for cls in cands.usable:
+        row = next(r for r in cands.rows if r.model == cls.kind)
+        mask = cands.masks[cls.kind]
+        folds, _ = folds_for(int(mask.sum()), seed)
         idx_in = np.nonzero(mask)[0]
         folds = [idx_in[f] for f in folds]
-        # pairs this candidate rejected but that are scored: predict them from all its inliers
         extra = np.nonzero(scored & ~mask)[0]
         if extra.size:
             folds.append(extra)
-        fold_fits[cls.kind] = {}
-        got = scored_errors(row, lambda: (None, held_out_errors(cls, pairs, mask, folds, refines[cls.kind], seed,
-                                                                start=fulls[cls.kind],
-                                                                fold_params=fold_fits[cls.kind])), scored)
-        if got is None:
-            continue
-        e = got[1]
-        errors[cls.kind] = e
+        fold_fits = cands.fold_fits[cls.kind] = {}
+        refine, start = cands.refines[cls.kind], cands.fulls[cls.kind]
+        got = scored_errors(row, lambda: (None, held_out_errors(cls, pairs, mask, folds, refine, seed, start=start,
+                                                                fold_params=fold_fits)), scored)
+        if got is not None:
+            cands.errors[cls.kind] = got[1]
 
-    ok = [r for r in rows if r.ok]
-    if not ok:
-        notes = "; ".join(f"{r.model}: {r.note}" for r in rows)
-        raise DegenerateError(f"no candidate model survives cross-validation on these {n} pairs ({notes})")
-    corrections: dict[str, CandidateRow] = {}        # corrected kind -> its row (cross-validated once)
 
-    def rule(allowed: Callable[[str], bool]) -> tuple[CandidateRow, str] | None:
-        """Step 4 and the corrected candidates over the rows whose model ``allowed`` accepts."""
-        ok_a = [r for r in ok if allowed(r.model)]
+class _Rule:
+    """Step 4 over the rows whose model a predicate allows, with the corrected candidates of the
+    plain choice and of the best plain row admitted when their held-out errors are clearly better
+    (:func:`correction_candidates`, each cross-validated once, its row appended to the table)."""
+
+    def __init__(self, pairs: PointPairs, cands: _Field, ok: list[CandidateRow], scored: np.ndarray,
+                 seed: int | None, cache: FitCache, corrections: bool):
+        self.pairs, self.cands, self.ok, self.scored = pairs, cands, ok, scored
+        self.seed, self.cache, self.corrections = seed, cache, corrections
+        self.tried: dict[str, CandidateRow] = {}        # corrected kind -> its row
+
+    def __call__(self, allowed: Callable[[str], bool]) -> tuple[CandidateRow, str] | None:
+        units = self.pairs.units
+        ok_a = [r for r in self.ok if allowed(r.model)]
         if not ok_a:
             return None
-        chosen, reason = one_se_rule(ok_a, pairs.units)
-        if CORRECTION and candidates is None:
-            best_plain = min(ok_a, key=lambda r: r.cv_rms)
-            tried = {chosen.model, best_plain.model}
-            bases = [c for c in usable if c.kind in tried and errors.get(c.kind) is not None
-                     and not c.multi_height and allowed(corrected(c).kind)]
-            kinds = [corrected(c).kind for c in bases]
-            new = [c for c, k in zip(bases, kinds) if k not in corrections]
-            for r in correction_candidates(pairs, new, masks, scored, seed, cache, errors, fold_fits):
-                corrections[r.model] = r
-                rows.append(r)
-            admitted = admit_corrections([corrections[k] for k in kinds if k in corrections], errors, chosen)
-            if admitted:
-                chosen, reason = one_se_rule(ok_a + admitted, pairs.units)
-                if chosen in admitted:
-                    reason += (f"; its held-out errors beat {ok_choice(ok_a, pairs.units)} by "
-                               f"{CORRECTION_T:g} paired standard errors or more")
+        chosen, reason = one_se_rule(ok_a, units)
+        if not self.corrections:
+            return chosen, reason
+        f = self.cands
+        best_plain = min(ok_a, key=lambda r: r.cv_rms)
+        tried = {chosen.model, best_plain.model}
+        bases = [c for c in f.usable if c.kind in tried and f.errors.get(c.kind) is not None
+                 and not c.multi_height and allowed(corrected(c).kind)]
+        kinds = [corrected(c).kind for c in bases]
+        new = [c for c, k in zip(bases, kinds) if k not in self.tried]
+        for r in correction_candidates(self.pairs, new, f.masks, self.scored, self.seed, self.cache, f.errors,
+                                       f.fold_fits):
+            self.tried[r.model] = r
+            f.rows.append(r)
+        admitted = admit_corrections([self.tried[k] for k in kinds if k in self.tried], f.errors, chosen)
+        if admitted:
+            chosen, reason = one_se_rule(ok_a + admitted, units)
+            if chosen in admitted:
+                reason += (f"; its held-out errors beat {ok_choice(ok_a, units)} by "
+                           f"{CORRECTION_T:g} paired standard errors or more")
         return chosen, reason
 
-    chosen, reason = rule(lambda kind: True)
-    unrestricted = None
-    if exportable is not None:
-        def expressible(kind: str) -> bool:
-            return exportable in get_model(kind).export_formats
-        free = chosen
-        got = rule(expressible)
-        if got is None:
-            raise DegenerateError(f"no candidate model that format {exportable!r} can express exactly can be "
-                                  f"chosen from these {n} pairs; the candidates were "
-                                  f"{', '.join(r.model for r in ok)}")
-        chosen, reason = got
-        unrestricted = free.model
-        what = f"among the models format {exportable!r} can express"
-        if chosen is free:
-            reason += f"; {what}, which is the unrestricted choice too"
-        else:
-            ratio = f", {chosen.cv_rms / free.cv_rms:.3g} times as large" if free.cv_rms > 0 else ""
-            reason += (f"; {what}: the unrestricted choice would be {free.model} with CV rms {free.cv_rms:.4g} "
-                       f"{pairs.units} against {chosen.model}'s {chosen.cv_rms:.4g} {pairs.units}{ratio}")
-        for r in rows:
-            if not expressible(r.model):
-                r.note = "; ".join(x for x in (r.note, f"not expressible as {exportable}") if x)
-    excluded = [pairs.ids[i] for i in np.nonzero(~scored)[0]]
-    return Selection(chosen.model, reason, rows, scheme, refine, n, int(scored.sum()), pairs.units, excluded,
-                     exportable=exportable, unrestricted=unrestricted, reports=reports)
+
+def _restricted(rule: _Rule, free: CandidateRow, exportable: str, rows: list[CandidateRow],
+                ok: list[CandidateRow], pairs: PointPairs) -> tuple[CandidateRow, str, str]:
+    """Step 5: the rule over the candidates format ``exportable`` can express exactly, its reason
+    saying what that costs against the unrestricted choice ``free``; the rows it cannot express
+    noted."""
+    def expressible(kind: str) -> bool:
+        return exportable in get_model(kind).export_formats
+
+    got = rule(expressible)
+    if got is None:
+        raise DegenerateError(f"no candidate model that format {exportable!r} can express exactly can be "
+                              f"chosen from these {len(pairs)} pairs; the candidates were "
+                              f"{', '.join(r.model for r in ok)}")
+    chosen, reason = got
+    what = f"among the models format {exportable!r} can express"
+    if chosen is free:
+        reason += f"; {what}, which is the unrestricted choice too"
+    else:
+        u = pairs.units
+        ratio = f", {chosen.cv_rms / free.cv_rms:.3g} times as large" if free.cv_rms > 0 else ""
+        reason += (f"; {what}: the unrestricted choice would be {free.model} with CV rms {free.cv_rms:.4g} "
+                   f"{u} against {chosen.model}'s {chosen.cv_rms:.4g} {u}{ratio}")
+    for r in rows:
+        if not expressible(r.model):
+            r.note = "; ".join(x for x in (r.note, f"not expressible as {exportable}") if x)
+    return chosen, reason, free.model
+
+
+def model_menu() -> list[dict[str, Any]]:
+    """The model menu of the service's ``/api/models`` and the page: every kind of the registry
+    (:func:`eyetohand.models.catalogue`), then ``auto``, the automatic choice."""
+    return catalogue() + [{"kind": "auto", "summary": "choose the model by cross-validation", "multi_height": False,
+                           "min_pairs": 0, "corrected": False, "export_formats": []}]

@@ -75,14 +75,14 @@ import numpy as np
 
 from ..core import numerics
 from ..core.errors import DegenerateError, EyetohandError, InputError
+from .checks import check_pairs, check_seed, model_class
 from .pipeline import FitCache
-from ..models import get_model
 from ..models.base import Model, Sampling
 from ..models.lens import LensModel
 from ..models.multiheight import MultiHeightLensModel
 from ..models.pinhole import PinholeModel
 from ..models.poly import Poly3Model
-from ..data.pairs import PointPairs, collinearity
+from ..data.pairs import PointPairs
 
 #: outlier modes of :func:`find_outliers`, and ``"none"`` (keep every pair) for
 #: :func:`eyetohand.calibrate`; the CLI and the service read this
@@ -281,15 +281,29 @@ def _scale_floor(pairs: PointPairs) -> float:
     return FLOOR_PX * numerics.rms_radius(pairs.xyz[:, :2]) / ru if ru > 0 else 1e-12
 
 
-def find_outliers(pairs: PointPairs, model_kind: str, mode: str = "auto", seed: int | None = 0,
-                  alpha: float = 0.001, cache: FitCache | None = None) -> OutlierReport:
-    """Find the pairs that disagree with ``model_kind`` (see the module docstring).
+#: the family-wise false-alarm rate of the test on clean data, by default
+ALPHA = 0.001
+
+
+def check_mode(mode: Any, allow_none: bool = False) -> str:
+    """``mode`` if it is an outlier mode (:data:`MODES`, and ``"none"`` with ``allow_none``), else
+    InputError naming the modes: the one check of the outlier mode (``calibrate``, the model
+    choice and the search itself)."""
+    modes = OUTLIER_MODES if allow_none else MODES
+    if not isinstance(mode, str) or mode not in modes:
+        raise InputError(f"outlier mode must be one of {', '.join(modes)}; got {mode!r}")
+    return mode
+
+
+def find_outliers(pairs: PointPairs, model: str | Model, mode: str = "auto", seed: int | None = 0,
+                  alpha: float = ALPHA, cache: FitCache | None = None) -> OutlierReport:
+    """Find the pairs that disagree with ``model`` (see the module docstring).
 
     Parameters
     ----------
     pairs : PointPairs
-    model_kind : str
-        Target model (a key of :data:`eyetohand.models.MODELS`).
+    model : str or Model
+        The target model's kind (a key of :data:`eyetohand.models.MODELS`), or a model of it.
     mode : {"auto", "ransac"}
         ``"auto"`` keeps every pair when there are too few to test; ``"ransac"``
         refuses then (DegenerateError), and always samples hypotheses.
@@ -311,16 +325,26 @@ def find_outliers(pairs: PointPairs, model_kind: str, mode: str = "auto", seed: 
     DegenerateError
         When more than half of the pairs, or so many that the rest cannot
         determine the model, disagree.
+
+    The arguments are checked here, once; the package's own searches call :func:`search`.
     """
-    if mode not in MODES:
-        raise InputError(f"outlier mode must be one of {', '.join(OUTLIER_MODES)}; got {mode!r}")
-    if not 0 < alpha < 1:
+    pairs = check_pairs(pairs)
+    cls = model_class(model)
+    mode = check_mode(mode)
+    seed = check_seed(seed)
+    if isinstance(alpha, bool) or not isinstance(alpha, (int, float)) or not 0 < alpha < 1:
         raise InputError(f"`alpha` must be in (0, 1); got {alpha!r}")
-    cls = get_model(model_kind)
+    return search(pairs, cls, mode, seed, float(alpha), cache)
+
+
+def search(pairs: PointPairs, cls: type[Model], mode: str, seed: int | None, alpha: float = ALPHA,
+           cache: FitCache | None = None) -> OutlierReport:
+    """:func:`find_outliers` on checked arguments (the model class ``cls``): the report, computed
+    once per ``cache`` (a new one when none is given for these pairs)."""
     if cache is None or cache.pairs is not pairs:
         cache = FitCache(pairs)
-    return cache.get(("outliers", cls.kind, mode, seed, alpha),
-                     lambda: _find_outliers(cls, pairs, mode, seed, alpha, cache))
+    return cache.memo(__name__, ("report", cls, mode, seed, alpha),
+                      lambda: _find_outliers(cls, pairs, mode, seed, alpha, cache))
 
 
 def _find_outliers(cls: type[Model], pairs: PointPairs, mode: str, seed: int | None, alpha: float,
@@ -378,13 +402,13 @@ def _first_consensus(pairs: PointPairs, sampling: Sampling, seed: int | None, fl
     one with the smaller least median of squares.  The same seed gives the same samples: one
     sampling per sampling model, whichever target asks (kept in ``cache``)."""
     model = sampling.model
-    first = cache.get(("lmeds", model.kind, seed), lambda: _lmeds(pairs, model, np.random.default_rng(seed), floor))
+    first = cache.memo(__name__, ("lmeds", model, seed), lambda: _lmeds(pairs, model, np.random.default_rng(seed), floor))
     lens = sampling.undistort
     if first is not None and lens is not None:
-        und = cache.get(("undistorted for sampling", lens.kind, seed),
+        und = cache.memo(__name__, ("undistorted for sampling", lens, seed),
                         lambda: _undistorted_for_sampling(pairs, lens, first[0], cache))
         if und is not pairs:
-            alt = cache.get(("lmeds undistorted", model.kind, lens.kind, seed),
+            alt = cache.memo(__name__, ("lmeds undistorted", model, lens, seed),
                             lambda: _lmeds(und, model, np.random.default_rng(seed), floor))
             if alt is not None and alt[1] < first[1]:
                 first = alt
@@ -504,7 +528,7 @@ def _confirm_with_reference(cls: type[Model], pairs: PointPairs, inl: np.ndarray
             d_eff = _effective_params(full, pairs)
             if q * len(pairs) - d_eff < 3 + q or not _determines(rcls, pairs.subset(np.flatnonzero(inl))):
                 continue
-            rin, _, _, s_ref, _ = cache.get(("verify", ref, inl.tobytes(), alpha),
+            rin, _, _, s_ref, _ = cache.memo(__name__, ("verify", rcls, inl.tobytes(), alpha),
                                             lambda: _verify(rcls, pairs, inl, floor, alpha, q, ref, cache))
         except EyetohandError:
             continue
@@ -625,67 +649,3 @@ def _report(model: Model, pairs: PointPairs, inl: np.ndarray, thr: float, sigma:
     rejected = [Rejection(pairs.ids[i], float(r[i])) for i in np.flatnonzero(~inl)]
     return OutlierReport(inliers=inl.copy(), rejected=rejected, threshold=float(thr), sigma=float(sigma),
                          mode=mode, model=kind, note=note, alpha=alpha, iterations=it)
-
-
-# --------------------------------------------------------------------------- calibrated area, conditioning
-
-#: a linear solve losing more than this many digits gets a warning
-COND_WARN = 1e6
-#: spread across / spread along the main axis below this (but not degenerate) gets a warning
-COLLINEAR_WARN = 0.05
-
-
-def calibrated_hull(uv: np.ndarray) -> np.ndarray:
-    """Convex hull (M, 2) of calibration pixels ``uv`` (N, 2), counter-clockwise in (u, v).
-
-    ``cv2.convexHull`` gives the vertex indices (it works in float32); the
-    vertices are the original float64 pixels.
-    """
-    import cv2
-    uv = np.asarray(uv, dtype=float)
-    idx = cv2.convexHull(uv.astype(np.float32), clockwise=False, returnPoints=False).ravel()
-    hull = uv[idx]
-    if len(hull) >= 3:
-        a = hull - hull.mean(axis=0)
-        area2 = np.sum(a[:, 0] * np.roll(a[:, 1], -1) - np.roll(a[:, 0], -1) * a[:, 1])
-        if area2 < 0:
-            hull = hull[::-1]
-    return hull
-
-
-def inside_hull(hull: np.ndarray, uv: Any, tol_px: float = 1e-6) -> np.ndarray:
-    """(N,) bool: pixels ``uv`` (N, 2) inside or on the convex polygon ``hull`` (M, 2, counter-clockwise).
-
-    A point is inside when it is on the inner side of every edge, within
-    ``tol_px`` pixels (so the calibration pixels themselves are inside).
-    """
-    uv = np.atleast_2d(np.asarray(uv, dtype=float))
-    hull = np.asarray(hull, dtype=float)
-    if len(hull) < 3:
-        return np.zeros(len(uv), bool)
-    a = hull
-    e = np.roll(hull, -1, axis=0) - a                                  # (M, 2) edges
-    length = np.maximum(np.hypot(e[:, 0], e[:, 1]), 1e-300)
-    out = np.ones(len(uv), bool)
-    for s in range(0, len(uv), 1 << 16):                               # bounded (chunk, M) temporaries
-        p = uv[s:s + (1 << 16)]
-        cross = (e[:, 0] * (p[:, 1, None] - a[:, 1]) - e[:, 1] * (p[:, 0, None] - a[:, 0])) / length
-        out[s:s + len(p)] = np.all(cross >= -tol_px, axis=1)
-    return out
-
-
-def conditioning_warnings(model: Model, pairs: PointPairs) -> list[str]:
-    """Warnings about a fit that is determined but poorly: nearly collinear
-    pixels or robot points, a badly conditioned linear solve."""
-    out = []
-    for name, pts in (("pixels", pairs.uv), ("robot points", pairs.xyz[:, :2])):
-        c = collinearity(pts)
-        if c < COLLINEAR_WARN:
-            out.append(f"the calibration {name} are nearly on one line (spread across it {c:.2g} of the "
-                       "spread along it): the mapping across that line is poorly determined; add pairs "
-                       "away from the line")
-    cond = model.state.get("condition_number")
-    if cond is not None and (not np.isfinite(cond) or cond > COND_WARN):
-        out.append(f"the linear solve of model {model.kind!r} is badly conditioned (condition number "
-                   f"{cond:.3g} after normalisation): the parameters are poorly determined by these pairs")
-    return out

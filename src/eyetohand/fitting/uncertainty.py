@@ -23,7 +23,7 @@ What it does not cover
 ----------------------
 * model bias: a model too simple for the lens or the perspective has a
   systematic error that the residuals show but the covariance does not (the
-  cross-validation estimate of :mod:`eyetohand.fitting.choice` does include it);
+  cross-validation estimate of :mod:`eyetohand.fitting.crossval` does include it);
 * the robot's repeatability when it later moves to a mapped point;
 * the detection error of the new point itself (a pixel measured with noise
   ``s`` px adds about ``s`` times the local scale in robot units);
@@ -43,10 +43,9 @@ from typing import Any
 import numpy as np
 
 from ..core import numerics
-from .pipeline import fit_model
-from ..models.base import Model
 from ..data.pairs import PointPairs
-from .choice import cv_score, folds_for, held_out_errors
+from ..models.base import Model
+from .crossval import cv_estimate
 
 
 def jacobian(model: Model, uv: np.ndarray, z: np.ndarray, h: np.ndarray) -> np.ndarray:
@@ -188,37 +187,6 @@ def error_map(unc: FitUncertainty, pairs: PointPairs, shape: tuple[int, int] = (
     return U, V, E
 
 
-def cv_estimate(model: Model, pairs: PointPairs, refine: str | None = None, seed: int | None = 0) -> dict[str, Any]:
-    """Cross-validation estimate of the error on new points for ``model``'s kind
-    (the scheme of :mod:`eyetohand.fitting.choice`; ``refine`` defaults to ``lsq``
-    when registered)."""
-    refine = refine if refine is not None else "lsq"
-    n = len(pairs)
-    folds, scheme = folds_for(n, seed)
-    n_train = n - max(len(f) for f in folds)
-    cls = type(model)
-    if cls.min_pairs() > n_train:
-        return {"scheme": scheme, "rms": None, "note": f"needs {cls.min_pairs()} pairs, a fold has {n_train}"}
-    try:
-        if model.smoother:                # a corrected model: nested folds (base and correction refitted)
-            from .pipeline import FitCache
-            from .choice import corrected_held_out
-            every = np.ones(n, dtype=bool)
-            err = corrected_held_out(cls, pairs, every, every, seed, FitCache(pairs))[1]
-        else:
-            # the folds are Gauss-Newton steps from the least-squares fit to all pairs (as in the
-            # model choice): from another start (a particle swarm's result, a linear fit that is
-            # not least squares in robot units) the hat-matrix folds would not be the folds' minima
-            start = fit_model(cls, pairs, "lsq", seed=seed).model if refine != "none" else None
-            err = held_out_errors(cls, pairs, np.ones(n, dtype=bool), folds, refine, seed, start=start)
-    except Exception as exc:  # a fold that cannot be fitted: report, do not fail the calibration
-        return {"scheme": scheme, "rms": None, "note": str(exc)}
-    if not np.all(np.isfinite(err)):
-        return {"scheme": scheme, "rms": None, "note": "a fold gives an undefined mapping"}
-    rms, se, mx = cv_score(err)
-    return {"scheme": scheme, "refine": refine, "rms": rms, "se": se, "max": mx, "n": n}
-
-
 #: how an expected error was obtained (:attr:`ExpectedError.method`)
 EXPECTED_METHODS = ("cross-validation", "leave-one-out", "predicted", "none")
 
@@ -297,7 +265,7 @@ def expected_error(diagnostics: Any, training_rms: float, smoother_loo: float | 
     """The expected error on new points of a calibration, from what its file stores.
 
     In order: the cross-validation estimate (``diagnostics["cv"]``: the model choice's, or
-    computed for a named model by :func:`describe`); for a smoother without one, its
+    computed for a named model by :func:`describe`, :func:`eyetohand.fitting.crossval.cv_estimate`); for a smoother without one, its
     closed-form leave-one-out rms ``smoother_loo`` (``model.state.correction.loo_rms``); for a
     parametric model, the uncertainty model's prediction ``sqrt(2 sigma^2 + p^2)``
     (``diagnostics["uncertainty"]``); else none, with the training rms and the reason.

@@ -217,6 +217,12 @@ class Model(ABC):
         return Sampling(cls)
 
     @classmethod
+    def outlier_target(cls) -> type["Model"]:
+        """The model whose outlier search gives this one's inliers in a calibration: the model
+        itself (a corrected model: its base, on whose inliers the model choice scored it)."""
+        return cls
+
+    @classmethod
     def minimal_sampler(cls, pairs: PointPairs) -> MinimalSampler | None:
         """The model's batched minimal-sample solver on ``pairs``, for the outlier search's
         hypotheses of the models whose :meth:`sampling` names this one.  The default: None (the
@@ -568,7 +574,7 @@ class Model(ABC):
 
     def fold_objective(self, pairs: PointPairs):
         """``(f, target)``: what this model's own least-squares fit makes close, for the
-        cross-validation's fold refits (:func:`eyetohand.fitting.choice.held_out_errors`).  ``f(P)`` maps a
+        cross-validation's fold refits (:func:`eyetohand.fitting.crossval.held_out_errors`).  ``f(P)`` maps a
         batch of parameter vectors (..., D) to (..., N, 2) and the fit minimises the sum of squares
         of ``f(P) - target``.  By default the mapped robot x, y of the pairs against theirs; a model
         fitted on another objective (the pinhole camera, on the reprojection error in pixels) says

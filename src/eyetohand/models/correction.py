@@ -346,6 +346,11 @@ class CorrectedModel(Model):
         return cls.base.min_pairs()
 
     @classmethod
+    def outlier_target(cls) -> type[Model]:
+        """The base: a calibration of the corrected model keeps its base's inliers."""
+        return cls.base
+
+    @classmethod
     def sampling(cls, pairs: PointPairs) -> Sampling:
         """The base's (the correction holds what the base cannot; outliers are the base's)."""
         return cls.base.sampling(pairs)

@@ -222,8 +222,14 @@ class OptimizerSpec:
 
     def __call__(self, model: Model, pairs: PointPairs, *, seed: int | None = 0, settings: Any = None,
                  progress: Progress | None = None) -> OptimResult:
-        """Check ``settings``, run, and stamp the result with this optimizer's name and the seed."""
-        res = self.run(model, pairs, seed=seed, settings=self.settings(settings), progress=progress)
+        """Check ``settings``, then :meth:`run_checked`."""
+        return self.run_checked(model, pairs, seed=seed, settings=self.settings(settings), progress=progress)
+
+    def run_checked(self, model: Model, pairs: PointPairs, *, seed: int | None, settings: Any,
+                    progress: Progress | None = None) -> OptimResult:
+        """Run with ``settings`` already checked (what :meth:`settings` returned), and stamp the
+        result with this optimizer's name and the seed (the fit pipeline's entry: it checks once)."""
+        res = self.run(model, pairs, seed=seed, settings=settings, progress=progress)
         res.name, res.seed = self.name, seed
         return res
 

@@ -93,6 +93,10 @@ MAX_GENERATIONS = 100_000
 MAX_PARTICLE_GENERATIONS = 20_000_000
 
 
+#: the preset of the paper's own settings (section IV), the default (a preset's name, not a model kind)
+PAPER_PRESET = "paper"
+
+
 @dataclass(frozen=True)
 class PSOSettings:
     """Settings of the hybrid PSO (all JSON-able).
@@ -135,7 +139,7 @@ class PSOSettings:
         ``model.forward``.  The reported fitness is recomputed directly either way.
     """
 
-    preset: str = setting("paper", "where the defaults came from", choices=("paper", "scaled"))
+    preset: str = setting(PAPER_PRESET, "where the defaults came from", choices=(PAPER_PRESET, "scaled"))
     # the maxima are checked in check(), not by ``below=``: a ``below`` bound would change the wording of
     # the lower-bound message ("an integer >= 2 and < 20001"), which tests/test_pso.py pins
     n_particles: int = setting(200, f"population size (paper: 200; at most {MAX_PARTICLES})", minimum=2)
@@ -173,7 +177,7 @@ class PSOSettings:
 
 #: the two presets; ``settings={"preset": ..., <field>: value}`` overrides fields
 PRESETS: dict[str, PSOSettings] = {
-    "paper": PSOSettings(),
+    PAPER_PRESET: PSOSettings(),
     "scaled": PSOSettings(preset="scaled", spread_mode="scaled", init_spread=0.05, mutation_spread=0.01,
                           tol=1e-9, patience=30),
 }

@@ -40,14 +40,15 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from sqlalchemy.exc import IntegrityError, OperationalError, SQLAlchemyError
 
 from ..version import __version__
-from ..calibration.record import MAX_PAIRS, Calibration, calibrate, check_target_on_axis
+from ..calibration.calibrate import MAX_PAIRS, calibrate, check_target_on_axis
+from ..calibration.record import Calibration
 from ..core.errors import EyetohandError, InputError, MappingError
 from ..exchange.export import FILE_TYPES, FORMATS, render
 from ..core.io import jsonable
-from ..models import CORRECTED_KINDS, MODELS, get_model
+from ..models import get_model
 from ..optimize import OPTIMIZERS, check_settings
 from ..fitting.outliers import OUTLIER_MODES
-from ..fitting.choice import check_exportable, check_auto
+from ..fitting.choice import check_auto, check_exportable, model_menu
 from ..data.pairs import PointPairs, load_pairs, pairs_from_records
 from ..registry import (
     Conflict,
@@ -782,18 +783,9 @@ def create_app(data_dir: str | Path | None = None, *, token: str | None = None,
     @app.get("/api/models", tags=["registries"])
     async def models() -> list[dict[str, Any]]:
         """The model registry (for the model menu): kind, summary, whether it maps at several heights;
-        then the residual-corrected kinds ``<base>+rbf`` (``corrected``: true) of the single-height ones."""
-        out = [{"kind": k, "summary": cls.summary, "multi_height": bool(cls.multi_height),
-                "min_pairs": int(cls.min_pairs()), "corrected": False,
-                "export_formats": list(cls.export_formats)} for k, cls in MODELS.items()]
-        for k in CORRECTED_KINDS:
-            cls = get_model(k)
-            out.append({"kind": k, "summary": cls.summary, "multi_height": False,
-                        "min_pairs": int(cls.min_pairs()), "corrected": True,
-                        "export_formats": list(cls.export_formats)})
-        out.append({"kind": "auto", "summary": "choose the model by cross-validation",
-                    "multi_height": False, "min_pairs": 0, "corrected": False, "export_formats": []})
-        return out
+        then the residual-corrected kinds ``<base>+rbf`` (``corrected``: true) of the single-height ones,
+        and ``auto`` (:func:`eyetohand.fitting.choice.model_menu`)."""
+        return model_menu()
 
     @app.get("/api/optimizers", tags=["registries"])
     async def optimizers() -> list[dict[str, Any]]:
