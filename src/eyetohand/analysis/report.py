@@ -37,6 +37,7 @@ from __future__ import annotations
 import csv
 import io
 import math
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -45,7 +46,8 @@ import numpy as np
 from ..calibration.record import Calibration, residual_metrics
 from ..core.io import atomic_write_bytes, atomic_write_text
 from ..fitting.choice import Selection, choose_model
-from ..fitting.uncertainty import error_map, fit_uncertainty, image_grid
+from ..fitting.uncertainty import ExpectedError, fit_uncertainty
+from ..plotting.report import plot_predicted_error, plot_residuals
 
 FILES = ("residuals.csv", "residuals.png", "predicted_error.png", "cv.csv", "report.md")
 
@@ -87,140 +89,6 @@ def _csv_residuals(t: dict[str, Any]) -> str:
     return buf.getvalue()
 
 
-def nice_number(x: float) -> float:
-    """A round number (1, 2 or 5 times a power of ten) close to ``x``."""
-    if not x > 0:
-        return 1.0
-    e = math.floor(math.log10(x))
-    f = x / 10 ** e
-    return (1 if f < 1.5 else 2 if f < 3.5 else 5 if f < 7.5 else 10) * 10 ** e
-
-
-def _png(fig) -> bytes:
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    return buf.getvalue()
-
-
-def _axes_image(ax, U: np.ndarray, V: np.ndarray) -> None:
-    ax.set_xlim(U.min(), U.max())
-    ax.set_ylim(V.max(), V.min())          # v down, as in the image
-    ax.set_aspect("equal")
-    ax.set_xlabel("u (px)")
-    ax.set_ylabel("v (px)")
-
-
-def plot_residuals(cal: Calibration, t: dict[str, Any]) -> bytes:
-    """PNG of the residual vectors drawn over the image area."""
-    import matplotlib
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
-
-    p = cal.pairs
-    U, V = image_grid(p, shape=(2, 2))
-    J = cal.model.pixel_jacobian(p.uv, p.z)[:, :2, :]
-    duv = cal.pixel_residuals()                                         # pixel-equivalent residual
-    dets = np.abs(np.linalg.det(J))
-    robot_per_px = float(np.sqrt(np.median(dets))) if np.all(np.isfinite(dets)) else 1.0
-    span = float(max(U.max() - U.min(), V.max() - V.min()))
-    inl = ~t["outlier"]
-    big = float(np.max(np.linalg.norm(duv[inl], axis=1))) if inl.any() else float(np.max(np.linalg.norm(duv, axis=1)))
-    scale = 0.08 * span / big if big > 0 else 1.0           # longest inlier arrow: 8 % of the area
-    key_robot = nice_number(big * robot_per_px * 0.5) if big > 0 else 1.0
-    key_px = key_robot / robot_per_px
-
-    fig, ax = plt.subplots(figsize=(7.5, 6.5))
-    ax.scatter(p.uv[:, 0], p.uv[:, 1], s=10, c="k", zorder=3)
-    q = ax.quiver(p.uv[inl, 0], p.uv[inl, 1], duv[inl, 0] * scale, duv[inl, 1] * scale, angles="xy",
-                  scale_units="xy", scale=1, color="tab:blue", width=0.004, zorder=4)
-    if (~inl).any():
-        # outliers would leave the picture at the inliers' magnification: direction only, labelled
-        d = duv[~inl]
-        length = np.linalg.norm(d, axis=1, keepdims=True)
-        d = d / np.where(length > 0, length, 1.0) * 0.12 * span
-        ax.quiver(p.uv[~inl, 0], p.uv[~inl, 1], d[:, 0], d[:, 1], angles="xy", scale_units="xy", scale=1,
-                  color="tab:red", width=0.004, zorder=4, label="rejected as outlier (direction only)")
-        for (uu, vv), e in zip(p.uv[~inl], t["error"][~inl]):
-            ax.text(uu, vv, f" {e:.3g} {cal.units}", color="tab:red", fontsize=8, zorder=5)
-        ax.legend(loc="lower right", fontsize=8)
-    # key arrow in robot units, above the plot on the right
-    ax.quiverkey(q, X=0.72, Y=1.025, U=key_px * scale, coordinates="axes", labelpos="E",
-                 label=f"{key_robot:g} {cal.units} (magnified {scale:.3g}x)", fontproperties={"size": 9})
-    _axes_image(ax, U, V)
-    m = residual_metrics(t["residual"][inl]) if inl.any() else cal.metrics
-    which = f" of {int(inl.sum())} inliers ({int((~inl).sum())} rejected)" if (~inl).any() else ""
-    ax.set_title(f"{t['kind']} residuals{which}, model {cal.model.kind}: rms {m['rms']:.4g} {cal.units}, "
-                 f"max {m['max']:.4g} {cal.units}\ndrawn as the equivalent pixel displacement", fontsize=10,
-                 loc="left", pad=14)
-    fig.tight_layout()
-    data = _png(fig)
-    plt.close(fig)
-    return data
-
-
-def plot_predicted_error(cal: Calibration) -> tuple[bytes, dict[str, float]]:
-    """PNG of the predicted 1-sigma error map with the pixels and their convex hull."""
-    import matplotlib.pyplot as plt
-    fig, stats = predicted_error_figure(cal)
-    data = _png(fig)
-    plt.close(fig)
-    return data, stats
-
-
-def predicted_error_figure(cal: Calibration) -> tuple[Any, dict[str, float]]:
-    """The figure of :func:`plot_predicted_error` (a pyplot ``Figure``: close it) and the map's
-    min and max.  The legend is the figure's, below the axes, where it covers no contour label."""
-    import matplotlib
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
-    from scipy.spatial import ConvexHull
-
-    fp = cal.fitted_pairs()
-    smoother = cal.model.smoother
-    unc = fit_uncertainty(cal.model, fp)
-    fig, ax = plt.subplots(figsize=(7.5, 6.5))
-    stats: dict[str, float] = {}
-    if math.isfinite(unc.sigma) and not smoother:
-        U, V, E = error_map(unc, cal.pairs, shape=(90, 120))
-        from matplotlib.colors import LogNorm
-        # geometric levels: the error grows fast outside the calibrated area, and the
-        # interesting variation is inside it
-        lo, hi = float(E.min()), float(E.max())
-        levels = np.geomspace(lo, hi * (1 + 1e-9), 15) if hi > lo > 0 else 14
-        cf = ax.contourf(U, V, E, levels=levels, cmap="viridis",
-                         norm=LogNorm(lo, hi) if hi > lo > 0 else None)
-        cs = ax.contour(U, V, E, levels=cf.levels[1::3], colors="w", linewidths=0.6)
-        ax.clabel(cs, fmt=lambda x: f"{x:.2g}", fontsize=7, inline_spacing=2)
-        cb = fig.colorbar(cf, ax=ax, label=f"predicted 1-sigma error ({cal.units})")
-        cb.set_ticks(cf.levels[::2])
-        cb.set_ticklabels([f"{x:.2g}" for x in cf.levels[::2]])
-        stats = {"min": float(E.min()), "max": float(E.max())}
-        at = f" at z = {float(np.mean(cal.pairs.z)):.4g}" if cal.model.multi_height else ""
-        title = f"predicted error{at}, model {cal.model.kind} (noise sigma {unc.sigma:.3g} {cal.units})"
-    else:
-        U, V = image_grid(cal.pairs, shape=(2, 2))
-        title = ("predicted error: not available for a residual-corrected model (its CV rms is its error "
-                 "estimate)" if smoother else "predicted error: not available (no degrees of freedom left)")
-    ax.scatter(cal.pairs.uv[:, 0], cal.pairs.uv[:, 1], s=12, c="w", edgecolors="k", zorder=3,
-               label="calibration pixels")
-    stored = cal.diagnostics.get("hull")
-    try:
-        if stored:      # the calibrated area kept in the file (hull of the pixels fitted)
-            hv = np.asarray(stored, dtype=float).reshape(-1, 2)
-        else:
-            hv = cal.pairs.uv[ConvexHull(cal.pairs.uv).vertices]
-        hv = np.vstack([hv, hv[:1]])
-        ax.plot(hv[:, 0], hv[:, 1], "r--", lw=1.2, label="convex hull (calibrated area)")
-    except Exception:  # collinear pixels have no hull
-        pass
-    _axes_image(ax, U, V)
-    ax.set_title(title + "\ncovers calibration noise only (not model bias)", fontsize=10)
-    handles, labels = ax.get_legend_handles_labels()
-    fig.legend(handles, labels, loc="lower center", ncol=len(handles) or 1, fontsize=8, frameon=False)
-    fig.tight_layout(rect=(0, 0.05, 1, 1))
-    return fig, stats
-
-
 def selection_for(cal: Calibration) -> tuple[Selection, str]:
     """The model-choice table: from the file, or recomputed from its pairs."""
     if cal.selection is not None and cal.selection.rows:
@@ -258,6 +126,113 @@ def _md_table(sel: Selection, units: str, fitted: str) -> str:
     return "\n".join(lines)
 
 
+@dataclass
+class _Numbers:
+    """What ``report.md`` and :func:`make_report`'s answer are made of."""
+
+    metrics_all: dict[str, float]       # training residuals, every pair
+    metrics_in: dict[str, float]        # training residuals, the pairs fitted
+    shown_in: dict[str, float]          # the residuals of residuals.csv (a smoother's leave-one-out), pairs fitted
+    expected: ExpectedError
+    sigma: float | None
+    dof: int | None
+    selection: Selection
+    selection_source: str
+    cond: Any
+    rejected: list[tuple[str, float]]   # (id, residual) of the rejected pairs
+
+    @property
+    def cv(self) -> dict[str, Any] | None:
+        e = self.expected
+        return {"scheme": e.scheme, "rms": e.rms, "se": e.se, "max": e.max} if e.method == "cross-validation" else None
+
+
+def _numbers(cal: Calibration, t: dict[str, Any]) -> _Numbers:
+    inl = ~t["outlier"]
+    metrics_all = residual_metrics(t["training"])
+    metrics_in = residual_metrics(t["training"][inl]) if inl.any() else metrics_all
+    shown_in = residual_metrics(t["residual"][inl]) if inl.any() else residual_metrics(t["residual"])
+    expected = cal.expected_error(compute=True)
+    try:
+        unc = fit_uncertainty(cal.model, cal.fitted_pairs())
+        sigma = unc.sigma if math.isfinite(unc.sigma) else None
+        dof = unc.dof
+    except Exception:
+        sigma, dof = None, None
+    sel, sel_source = selection_for(cal)
+    cond = cal.diagnostics.get("condition_number", cal.model.state.get("condition_number"))
+    rejected = [(i, float(e)) for i, e, o in zip(t["ids"], t["error"], t["outlier"]) if o]
+    return _Numbers(metrics_all, metrics_in, shown_in, expected, sigma, dof, sel, sel_source, cond, rejected)
+
+
+def _md_quantities(cal: Calibration, t: dict[str, Any], k: _Numbers, err_stats: dict[str, float]) -> list[str]:
+    """The report's first lines: what was fitted, and the table of its numbers."""
+    u = cal.units
+    expected = k.expected
+    if expected.rms is not None:
+        se = f", se {expected.se:.2g} {u}" if expected.se is not None else ""
+        headline = f"| **expected error on new points** ({expected.how}) | **{expected.rms:.4g} {u}** rms{se} |"
+    else:
+        headline = (f"| expected error on new points | not available ({expected.how}"
+                    f"{': ' + expected.note if expected.note else ''}) |")
+    md = [f"# Calibration report: model {cal.model.kind}", "",
+          f"{len(cal.pairs)} pairs, {cal.model.size_text()}, robot units {u}, optimizer "
+          f"{cal.optimizer.name or 'none'}, eyetohand {cal.eyetohand_version}.", "",
+          "| quantity | value |", "| --- | ---: |", headline,
+          f"| training rms residual, all pairs | {k.metrics_all['rms']:.4g} {u} |",
+          f"| training max residual, all pairs | {k.metrics_all['max']:.4g} {u} |"]
+    if k.rejected:
+        md += [f"| training rms residual, inliers ({int((~t['outlier']).sum())}) | {k.metrics_in['rms']:.4g} {u} |",
+               f"| training max residual, inliers | {k.metrics_in['max']:.4g} {u} |"]
+    if t["kind"] != "training":
+        md.append(f"| {t['kind']} rms residual, pairs fitted (closed form, at the chosen smoothing) | "
+                  f"{k.shown_in['rms']:.4g} {u} |")
+    if cal.model.smoother and k.sigma is None:
+        noise = (f"not available: the residual correction spends {cal.model.dof:.1f} of the "
+                 f"{2 * len(cal.fitted_pairs())} degrees of freedom (its CV rms is its error estimate) |")
+    else:
+        noise = f"{k.sigma:.4g} {u}, {k.dof} degrees of freedom |" if k.sigma is not None else "not available |"
+    md.append("| noise sigma per coordinate (SSR / (m - p)) | " + noise)
+    if err_stats:
+        md.append(f"| predicted 1-sigma error over the map | {err_stats['min']:.3g} to {err_stats['max']:.3g} {u} |")
+    md.append(f"| condition number | {k.cond:.3g} |" if isinstance(k.cond, (int, float))
+              else "| condition number | not stored |")
+    md.append(f"| outliers rejected | {len(k.rejected)} |")
+    md.append("")
+    return md
+
+
+def _md_sections(cal: Calibration, t: dict[str, Any], k: _Numbers) -> list[str]:
+    """The report's sections after its table: warnings, rejected pairs, model choice, figures."""
+    u = cal.units
+    md: list[str] = []
+    warns = [str(w) for w in cal.diagnostics.get("warnings", []) or []]
+    if warns:
+        md += ["## Warnings", ""] + [f"- {w}" for w in warns] + [""]
+    if k.rejected:
+        md += ["## Rejected pairs", "", "| id | residual |", "| --- | ---: |"]
+        md += [f"| {i} | {e:.4g} {u} |" for i, e in k.rejected]
+        md.append("")
+    if t["kind"] == "training":
+        kind_text = ("Training residuals: the fit's own, on the pairs it was fitted to (smaller than the "
+                     "error on new points).")
+    else:
+        kind_text = ("Leave-one-out residuals: each pair as the fit to the other pairs maps it (a "
+                     "residual-corrected model nearly interpolates its pairs: its training residuals, "
+                     f"rms {k.metrics_in['rms']:.2g} {u}, say nothing about new points).")
+    sel = k.selection
+    md += ["## Model choice", "", f"Cross-validation table ({sel.scheme}), {k.selection_source}; "
+           f"chosen: {sel.kind} ({sel.reason}).", "", _md_table(sel, u, cal.model.kind), "",
+           "## Residuals", "", "![residuals](residuals.png)", "",
+           f"{kind_text} Per pair: `residuals.csv`. Arrows: each pair's residual as the pixel displacement it "
+           "corresponds to, magnified; the key arrow is in robot units.", "",
+           "## Predicted error", "", "![predicted error](predicted_error.png)", "",
+           "Measurement noise of the calibration pairs propagated through the fit (1 sigma, radial). "
+           "It does not include model bias, the robot's repeatability at run time or the detection "
+           "error of new points (see docs/errors.md). Outside the convex hull it grows quickly.", ""]
+    return md
+
+
 def make_report(cal: Calibration | str | Path, out_dir: str | Path) -> dict[str, Any]:
     """Write the report files (:data:`FILES`) for ``cal`` into ``out_dir``.
 
@@ -284,89 +259,20 @@ def make_report(cal: Calibration | str | Path, out_dir: str | Path) -> dict[str,
         cal = Calibration.load(cal)
     out = Path(out_dir)
     t = residual_table(cal)
-    inl = ~t["outlier"]
-    metrics_all = residual_metrics(t["training"])
-    metrics_in = residual_metrics(t["training"][inl]) if inl.any() else metrics_all
-    shown_in = residual_metrics(t["residual"][inl]) if inl.any() else residual_metrics(t["residual"])
-    expected = cal.expected_error(compute=True)
-    fp = cal.fitted_pairs()
-    try:
-        unc = fit_uncertainty(cal.model, fp)
-        sigma = unc.sigma if math.isfinite(unc.sigma) else None
-        dof = unc.dof
-    except Exception:
-        sigma, dof = None, None
-    sel, sel_source = selection_for(cal)
-    cv = ({"scheme": expected.scheme, "rms": expected.rms, "se": expected.se, "max": expected.max}
-          if expected.method == "cross-validation" else None)
-    cond = cal.diagnostics.get("condition_number", cal.model.state.get("condition_number"))
+    k = _numbers(cal, t)
     res_png = plot_residuals(cal, t)
     err_png, err_stats = plot_predicted_error(cal)
-    u = cal.units
-    rejected = [(i, float(e)) for i, e, o in zip(t["ids"], t["error"], t["outlier"]) if o]
-
-    if expected.rms is not None:
-        se = f", se {expected.se:.2g} {u}" if expected.se is not None else ""
-        headline = f"| **expected error on new points** ({expected.how}) | **{expected.rms:.4g} {u}** rms{se} |"
-    else:
-        headline = (f"| expected error on new points | not available ({expected.how}"
-                    f"{': ' + expected.note if expected.note else ''}) |")
-    md = [f"# Calibration report: model {cal.model.kind}", "",
-          f"{len(cal.pairs)} pairs, {cal.model.size_text()}, robot units {u}, optimizer "
-          f"{cal.optimizer.name or 'none'}, eyetohand {cal.eyetohand_version}.", "",
-          "| quantity | value |", "| --- | ---: |", headline,
-          f"| training rms residual, all pairs | {metrics_all['rms']:.4g} {u} |",
-          f"| training max residual, all pairs | {metrics_all['max']:.4g} {u} |"]
-    if rejected:
-        md += [f"| training rms residual, inliers ({int(inl.sum())}) | {metrics_in['rms']:.4g} {u} |",
-               f"| training max residual, inliers | {metrics_in['max']:.4g} {u} |"]
-    if t["kind"] != "training":
-        md.append(f"| {t['kind']} rms residual, pairs fitted (closed form, at the chosen smoothing) | "
-                  f"{shown_in['rms']:.4g} {u} |")
-    if cal.model.smoother and sigma is None:
-        noise = (f"not available: the residual correction spends {cal.model.dof:.1f} of the "
-                 f"{2 * len(fp)} degrees of freedom (its CV rms is its error estimate) |")
-    else:
-        noise = f"{sigma:.4g} {u}, {dof} degrees of freedom |" if sigma is not None else "not available |"
-    md.append("| noise sigma per coordinate (SSR / (m - p)) | " + noise)
-    if err_stats:
-        md.append(f"| predicted 1-sigma error over the map | {err_stats['min']:.3g} to {err_stats['max']:.3g} {u} |")
-    md.append(f"| condition number | {cond:.3g} |" if isinstance(cond, (int, float)) else "| condition number | not stored |")
-    md.append(f"| outliers rejected | {len(rejected)} |")
-    md.append("")
-    warns = [str(w) for w in cal.diagnostics.get("warnings", []) or []]
-    if warns:
-        md += ["## Warnings", ""] + [f"- {w}" for w in warns] + [""]
-    if rejected:
-        md += ["## Rejected pairs", "", "| id | residual |", "| --- | ---: |"]
-        md += [f"| {i} | {e:.4g} {u} |" for i, e in rejected]
-        md.append("")
-    if t["kind"] == "training":
-        kind_text = ("Training residuals: the fit's own, on the pairs it was fitted to (smaller than the "
-                     "error on new points).")
-    else:
-        kind_text = ("Leave-one-out residuals: each pair as the fit to the other pairs maps it (a "
-                     "residual-corrected model nearly interpolates its pairs: its training residuals, "
-                     f"rms {metrics_in['rms']:.2g} {u}, say nothing about new points).")
-    md += ["## Model choice", "", f"Cross-validation table ({sel.scheme}), {sel_source}; "
-           f"chosen: {sel.kind} ({sel.reason}).", "", _md_table(sel, u, cal.model.kind), "",
-           "## Residuals", "", "![residuals](residuals.png)", "",
-           f"{kind_text} Per pair: `residuals.csv`. Arrows: each pair's residual as the pixel displacement it "
-           "corresponds to, magnified; the key arrow is in robot units.", "",
-           "## Predicted error", "", "![predicted error](predicted_error.png)", "",
-           "Measurement noise of the calibration pairs propagated through the fit (1 sigma, radial). "
-           "It does not include model bias, the robot's repeatability at run time or the detection "
-           "error of new points (see docs/errors.md). Outside the convex hull it grows quickly.", ""]
+    md = _md_quantities(cal, t, k, err_stats) + _md_sections(cal, t, k)
 
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out / "residuals.csv", _csv_residuals(t))
     atomic_write_bytes(out / "residuals.png", res_png)
     atomic_write_bytes(out / "predicted_error.png", err_png)
-    atomic_write_text(out / "cv.csv", _csv_cv(sel))
+    atomic_write_text(out / "cv.csv", _csv_cv(k.selection))
     atomic_write_text(out / "report.md", "\n".join(md))
-    return {"expected": expected.to_dict(), "rms": metrics_all["rms"], "max": metrics_all["max"],
-            "n": metrics_all["n"], "rms_inliers": metrics_in["rms"], "max_inliers": metrics_in["max"],
-            "n_inliers": int(inl.sum()), "residual_kind": t["kind"], "rms_shown": shown_in["rms"],
-            "cv": cv, "noise_sigma": sigma, "dof": dof,
-            "condition_number": cond, "outliers": [i for i, _ in rejected], "predicted_error": err_stats,
-            "chosen": sel.kind, "files": [str(out / f) for f in FILES]}
+    return {"expected": k.expected.to_dict(), "rms": k.metrics_all["rms"], "max": k.metrics_all["max"],
+            "n": k.metrics_all["n"], "rms_inliers": k.metrics_in["rms"], "max_inliers": k.metrics_in["max"],
+            "n_inliers": int((~t["outlier"]).sum()), "residual_kind": t["kind"], "rms_shown": k.shown_in["rms"],
+            "cv": k.cv, "noise_sigma": k.sigma, "dof": k.dof,
+            "condition_number": k.cond, "outliers": [i for i, _ in k.rejected], "predicted_error": err_stats,
+            "chosen": k.selection.kind, "files": [str(out / f) for f in FILES]}

@@ -39,9 +39,10 @@ from dataclasses import dataclass, field
 from pathlib import Path, PurePosixPath
 from typing import Any, Iterable, Sequence
 
+import cv2
 import numpy as np
 
-from .detect import IMAGE_EXTENSIONS, OK, UNREADABLE, Detection, detect_file, draw_detection, image_size
+from .detect import IMAGE_EXTENSIONS, OK, UNREADABLE, Detection, detect_file, draw_detection, image_size, read_image
 from ..core.errors import InputError
 from ..core.io import atomic_write_bytes, atomic_write_text, file_kind
 from ..data.pairs import PointPairs, parse_number, pairs_from_arrays, read_table
@@ -172,8 +173,6 @@ def write_overlays(folder: str | Path, results: Sequence[tuple[Path, Detection]]
     ``<stem>-2.png``... when two images share a stem).  Unreadable images get none; an overlay
     that would replace one of the images is an InputError before anything is written
     (:func:`check_overlay_folder`)."""
-    import cv2
-    from .detect import read_image
     check_overlay_folder(folder, [p for p, _ in results])
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
@@ -356,27 +355,3 @@ def pairs_from_images(paths: Sequence[str | Path], robot_csv: str | Path, units:
     if len(sizes) == 1:
         pairs = pairs.with_image_size(sizes.pop())
     return pairs, report, results
-
-
-def pairs_for_cli(args: Any) -> PointPairs:
-    """``eyetohand calibrate --detections D.csv --robot R.csv`` or ``--images DIR --robot R.csv``.
-
-    Prints to stderr which images were left out and why.
-    """
-    if getattr(args, "pairs", None):
-        raise InputError("give a point-pair file or --detections/--images, not both")
-    if args.detections and args.images:
-        raise InputError("give --detections or --images, not both")
-    if not args.robot:
-        raise InputError(f"--{'images' if args.images else 'detections'} needs --robot ROBOT.csv "
-                         "(the robot log, columns image,x,y,z)")
-    units = args.units or "mm"
-    if args.images:
-        pairs, report, _ = pairs_from_images([args.images], args.robot, units=units,
-                                             progress=not getattr(args, "quiet", False),
-                                             polarity=getattr(args, "polarity", None) or "dark")
-    else:
-        pairs, report = pairs_from_detections(args.detections, args.robot, units=units)
-    for line in report.lines():
-        print(line, file=sys.stderr)
-    return pairs
