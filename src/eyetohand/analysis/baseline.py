@@ -59,6 +59,7 @@ from ..core.errors import DegenerateError, InputError, MappingError
 from ..core.numerics import dlt_solve, dlt_system, hartley
 from ..data.pairs import PointPairs, check_geometry, image_norm
 from ..fitting.checks import check_pairs
+from ..models.base import checked_points
 
 #: what this module's method is called in tables
 LABEL = "reference [19] method (OpenCV calibrateCamera + plane intersection)"
@@ -170,14 +171,7 @@ class ConventionalCalibration:
         (N, 3) or (3,) ndarray
         """
         cv2 = _cv2()
-        uv = np.asarray(uv, dtype=float)
-        single = uv.ndim == 1
-        uv = np.atleast_2d(uv)
-        if uv.ndim != 2 or uv.shape[1] != 2:
-            raise InputError(f"`uv` must have shape (N, 2); got {np.shape(uv)}")
-        ok = np.isfinite(uv).all(axis=1)
-        if not ok.all():
-            raise InputError(f"`uv` row {int(np.argmin(ok))} is not finite")
+        uv, single = checked_points(uv, "uv", 2)
         zz = self._heights_for(z, len(uv))
         if len(uv) == 0:
             return np.zeros((0, 3))

@@ -29,6 +29,7 @@ from ..fitting.outliers import OutlierReport
 from ..fitting.rotation import ToolOffset, angle_groups, angle_refusal, other_angle
 from ..fitting.uncertainty import ExpectedError, expected_error
 from ..models import Model, model_from_dict
+from ..models.base import checked_points
 from ..optimize import OptimResult
 from ..version import __version__
 
@@ -186,11 +187,8 @@ class Calibration:
         by Newton's method on the map's pixel Jacobian, from the affine map of the calibration
         pairs' robot points to their pixels.
         """
-        xyz = np.asarray(xyz, dtype=float)
-        pts = np.atleast_2d(xyz)
-        if pts.ndim != 2 or pts.shape[1] != 3:
-            raise InputError(f"`xyz` must have shape (N, 3); got {np.shape(xyz)}")
-        angles = self._angles(rz, xyz)
+        pts, single = checked_points(xyz, "xyz", 3)
+        angles = self._angles(rz, pts[0] if single else pts)
         if self.tool_offset is not None:
             ang = np.broadcast_to(np.asarray(self.tool_offset.rz_ref if angles is None else angles, dtype=float),
                                   (len(pts),))
@@ -199,7 +197,7 @@ class Calibration:
         with np.errstate(all="ignore"):
             start = self._inverse_start(pts)
         uv = self.model.inverse(pts, start=start)
-        return uv[0] if xyz.ndim == 1 else uv
+        return uv[0] if single else uv
 
     def _inverse_start(self, xyz: np.ndarray) -> np.ndarray:
         """Pixels (N, 2) near those of the target points ``xyz`` (N, 3): the least-squares affine

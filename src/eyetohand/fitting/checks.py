@@ -23,10 +23,11 @@ from ..models import MODELS, Model, get_model
 from ..optimize import OptimizerSpec, get_optimizer
 
 
-def check_pairs(pairs: Any) -> PointPairs:
-    """``pairs`` if it is :class:`~eyetohand.data.pairs.PointPairs`, else InputError."""
+def check_pairs(pairs: Any, name: str = "pairs") -> PointPairs:
+    """``pairs`` if it is :class:`~eyetohand.data.pairs.PointPairs`, else InputError naming the
+    argument ``name``."""
     if not isinstance(pairs, PointPairs):
-        raise InputError("`pairs` must be PointPairs (use eyetohand.load_pairs or pairs_from_arrays)")
+        raise InputError(f"`{name}` must be PointPairs (use eyetohand.load_pairs or pairs_from_arrays)")
     return pairs
 
 

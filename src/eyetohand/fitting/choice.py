@@ -1,3 +1,5 @@
+# Long: the model choice is one procedure, specified step by step in the docstring below (about 60 lines);
+# its records, screening, scoring, rule and export restriction follow in that order.
 """Automatic model choice by cross-validation on the calibration pairs alone.
 
 :func:`choose_model` is what ``calibrate(model="auto")`` and

@@ -1,3 +1,5 @@
+# Long: the outlier search is one procedure, specified in the docstring below (about 75 lines); its
+# sampling, consensus, test and reference confirmation share that docstring's constants.
 """Outlier rejection: find mis-detected or mis-paired calibration pairs.
 
 :func:`find_outliers` returns an :class:`OutlierReport`; every rejected pair is

@@ -1,3 +1,5 @@
+# Long: the one interface every model implements (fit, forward, inverse, domain, Jacobians, file form)
+# and the class declarations the rest of the package reads; a model kind is one file because this is one.
 """The one interface every calibration model implements, and the registry.
 
 A model maps pixels ``uv`` (N, 2) to robot points ``xyz`` (N, 3).  Its
@@ -304,17 +306,7 @@ class Model(ABC):
         over ``uv`` (NaN or inf whenever an entry is not finite), and the rows
         are searched, a block at a time, only when it is not finite.
         """
-        uv = np.asarray(uv, dtype=float)
-        single = uv.ndim == 1
-        uv = np.atleast_2d(uv)
-        if uv.ndim != 2 or uv.shape[1] != 2:
-            raise InputError(f"`uv` must have shape (N, 2); got {np.shape(uv)}")
-        if not np.isfinite(np.sum(uv)):
-            # NaN/inf somewhere, or finite entries whose sum overflows: find the first bad row
-            for s in range(0, len(uv), 1 << 16):
-                ok = np.isfinite(uv[s:s + (1 << 16)]).all(axis=1)
-                if not ok.all():
-                    raise InputError(f"`uv` row {s + int(np.argmin(ok))} is not finite")
+        uv, single = checked_points(uv, "uv", 2)
         zz = self.heights_for(z, len(uv))
         bad = self.domain_check(uv, zz)
         if bad is not None:
@@ -343,14 +335,7 @@ class Model(ABC):
             back, one where Newton's method does not converge, or one at a height the model does
             not map.
         """
-        xyz = np.asarray(xyz, dtype=float)
-        single = xyz.ndim == 1
-        xyz = np.atleast_2d(xyz)
-        if xyz.ndim != 2 or xyz.shape[1] != 3:
-            raise InputError(f"`xyz` must have shape (N, 3); got {np.shape(xyz)}")
-        finite = np.isfinite(xyz).all(axis=1)
-        if not finite.all():
-            raise InputError(f"`xyz` row {int(np.argmin(finite))} is not finite")
+        xyz, single = checked_points(xyz, "xyz", 3)
         zz = self.heights_for(xyz[:, 2], len(xyz))
         if start is not None:
             start = np.array(np.broadcast_to(np.asarray(start, dtype=float), (len(xyz), 2)))
@@ -668,6 +653,25 @@ COMMON_STATE: dict[str, Any] = {"z0": "number", "z_tol": "number", "condition_nu
 
 #: state fields that are a normalisation ``[scale, centre...]``: the scale must be positive
 NORM_FIELDS = ("uv_norm", "xy_norm", "distortion_norm", "xyz_norm")
+
+
+def checked_points(points: Any, name: str, width: int) -> tuple[np.ndarray, bool]:
+    """``points`` as a float array (N, ``width``), and whether one point (a (``width``,) vector) was
+    given; InputError naming the argument ``name`` for another shape, or its first row that is not
+    finite.  No memory in proportion to N: finiteness is one sum (NaN or inf whenever an entry is
+    not finite), and the rows are searched, a block at a time, only when it is not finite."""
+    a = np.asarray(points, dtype=float)
+    single = a.ndim == 1
+    a = np.atleast_2d(a)
+    if a.ndim != 2 or a.shape[1] != width:
+        raise InputError(f"`{name}` must have shape (N, {width}); got {a.shape}")
+    if not np.isfinite(np.sum(a)):
+        # NaN/inf somewhere, or finite entries whose sum overflows: find the first bad row
+        for s in range(0, len(a), 1 << 16):
+            ok = np.isfinite(a[s:s + (1 << 16)]).all(axis=1)
+            if not ok.all():
+                raise InputError(f"`{name}` row {s + int(np.argmin(ok))} is not finite")
+    return a, single
 
 
 def check_state(kind: str, state: Any, required: dict[str, Any], optional: dict[str, Any] | None = None) -> None:

@@ -13,6 +13,7 @@ from ...calibration.calibrate import calibrate
 from ...calibration.record import Calibration
 from ...core.errors import InputError
 from ...data.pairs import PointPairs, pairs_from_arrays
+from ...fitting.checks import check_pairs
 from ...optimize import get_optimizer
 from ..compare import compare_maps
 from .statistics import working_height
@@ -69,8 +70,7 @@ def update_calibration(cal: Calibration, new_pairs: PointPairs, seed: int | None
     of ``cal`` and the new calibration) and the renamed new ids (:func:`merged_pairs`).  ``cal``
     is not changed.
     """
-    if not isinstance(new_pairs, PointPairs):
-        raise InputError("`new_pairs` must be PointPairs (use eyetohand.load_pairs)")
+    check_pairs(new_pairs, "new_pairs")
     _check_height(cal, new_pairs)
     merged, renamed = merged_pairs(cal.pairs, new_pairs)
     # the camera's image size: the new pairs', else the one the calibration's model kept

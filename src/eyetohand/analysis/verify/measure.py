@@ -11,6 +11,7 @@ import numpy as np
 from ...calibration.record import Calibration, residual_metrics
 from ...core.errors import InputError, MappingError
 from ...data.pairs import PointPairs
+from ...fitting.checks import check_pairs
 from .diagnosis import diagnose
 from .record import Verification, calibration_key
 from .statistics import default_tolerance, expectation, working_height
@@ -105,8 +106,7 @@ def verify(cal: Calibration, pairs: PointPairs, tolerance: float | None = None,
     """
     if not isinstance(cal, Calibration):
         raise InputError("`cal` must be a Calibration (use eyetohand.Calibration.load)")
-    if not isinstance(pairs, PointPairs):
-        raise InputError("`pairs` must be PointPairs (use eyetohand.load_pairs or pairs_from_arrays)")
+    check_pairs(pairs)
     if pairs.units != cal.units:
         raise InputError(f"{pairs.source}: the pairs are in {pairs.units} but the calibration is in {cal.units}; "
                          f"give the pairs in {cal.units}")
