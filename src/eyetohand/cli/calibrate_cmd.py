@@ -5,7 +5,8 @@ from __future__ import annotations
 import argparse
 
 from ..analysis.verify import update_calibration
-from ..calibration.record import Calibration, calibrate
+from ..calibration.calibrate import calibrate
+from ..calibration.record import Calibration
 from ..core.errors import InputError
 from ..core.formatting import length
 from ..core.io import check_output

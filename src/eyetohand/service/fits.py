@@ -14,7 +14,7 @@ from typing import Any, Callable, Optional
 from fastapi import Request
 from fastapi.responses import JSONResponse
 
-from ..calibration.record import calibrate, check_target_on_axis
+from ..calibration.calibrate import calibrate, check_target_on_axis
 from ..data.pairs import PointPairs, pairs_from_records
 from ..fitting.choice import check_auto, check_exportable
 from ..models import get_model

@@ -19,7 +19,7 @@ from fastapi import Path as PathParam
 from pydantic import BaseModel, ConfigDict, Field, create_model, field_validator, model_validator
 from pydantic_core import PydanticCustomError
 
-from ..calibration.record import MAX_PAIRS
+from ..calibration.calibrate import MAX_PAIRS
 from ..fitting.outliers import OUTLIER_MODES
 
 #: points in one /map request

@@ -8,7 +8,8 @@ from typing import Any
 
 import numpy as np
 
-from ..calibration.record import Calibration, calibrate
+from ..calibration.calibrate import calibrate
+from ..calibration.record import Calibration
 
 
 def residual_rows(cal: Calibration) -> list[dict[str, Any]]:

@@ -10,7 +10,7 @@ from fastapi import APIRouter
 from ...data.datasets import paper
 from ...exchange.export import FORMATS
 from ...fitting.outliers import OUTLIER_MODES
-from ...models import CORRECTED_KINDS, MODELS, get_model
+from ...fitting.choice import model_menu
 from ...optimize import OPTIMIZERS
 from ...version import __version__
 from ..lengths import length_format
@@ -30,18 +30,9 @@ def health(state: State) -> dict[str, Any]:
 @router.get("/api/models", tags=["registries"])
 async def models() -> list[dict[str, Any]]:
     """The model registry (for the model menu): kind, summary, whether it maps at several heights;
-    then the residual-corrected kinds ``<base>+rbf`` (``corrected``: true) of the single-height ones."""
-    out = [{"kind": k, "summary": cls.summary, "multi_height": bool(cls.multi_height),
-            "min_pairs": int(cls.min_pairs()), "corrected": False,
-            "export_formats": list(cls.export_formats)} for k, cls in MODELS.items()]
-    for k in CORRECTED_KINDS:
-        cls = get_model(k)
-        out.append({"kind": k, "summary": cls.summary, "multi_height": False,
-                    "min_pairs": int(cls.min_pairs()), "corrected": True,
-                    "export_formats": list(cls.export_formats)})
-    out.append({"kind": "auto", "summary": "choose the model by cross-validation",
-                "multi_height": False, "min_pairs": 0, "corrected": False, "export_formats": []})
-    return out
+    then the residual-corrected kinds ``<base>+rbf`` (``corrected``: true) of the single-height ones,
+    and ``auto`` (:func:`eyetohand.fitting.choice.model_menu`)."""
+    return model_menu()
 
 
 @router.get("/api/optimizers", tags=["registries"])

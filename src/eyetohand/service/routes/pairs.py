@@ -9,7 +9,7 @@ from typing import Any
 
 from fastapi import APIRouter
 
-from ...calibration.record import MAX_PAIRS
+from ...calibration.calibrate import MAX_PAIRS
 from ...core.errors import EyetohandError, InputError
 from ...data.pairs import load_pairs
 from ..schemas import ERRORS, PairsOut, ParseRequest
