@@ -79,7 +79,6 @@ def radial_series(r2: np.ndarray, k1: Any, k2: Any) -> np.ndarray:
     return s
 
 
-
 def undistort(xd: np.ndarray, yd: np.ndarray, k1, k2, k3, p1, p2, *, start: tuple[np.ndarray, np.ndarray] | None = None,
               tol: float = NEWTON_TOL, max_iter: int = NEWTON_MAX, step: str = "max") -> tuple[np.ndarray, np.ndarray]:
     """Invert :func:`distort` by Newton's method, vectorised over points and parameter vectors.
@@ -112,77 +111,10 @@ def undistort(xd: np.ndarray, yd: np.ndarray, k1, k2, k3, p1, p2, *, start: tupl
     iterating to ``max_iter``, harmlessly.
     """
     with_k3 = not (np.ndim(k3) == 0 and k3 == 0)
-    P1, P2 = 2.0 * p1, 2.0 * p2
-    K2, K3 = 4.0 * k2, 6.0 * k3
-    if start is None:
-        x2, y2, xy = xd * xd, yd * yd, xd * yd
-        r2 = x2 + y2
-        s = radial_series(r2, k1, k2)
-        x = xd * s
-        x -= P1 * xy
-        x -= p2 * r2
-        x -= P2 * x2
-        y = yd * s
-        y -= p1 * r2
-        y -= P1 * y2
-        y -= P2 * xy
-    else:
-        x, y = start
+    coeffs = (k1, k2, k3, p1, p2, 2.0 * p1, 2.0 * p2, 4.0 * k2, 6.0 * k3, with_k3)
+    x, y = _series_start(xd, yd, k1, k2, p1, p2) if start is None else start
     for _ in range(max_iter):
-        x2, y2, xy = x * x, y * y, x * y
-        r2 = x2 + y2
-        if with_k3:
-            rad = k3 * r2
-            rad += k2
-            rad *= r2
-            g = K3 * r2                               # d rad / d(r2), times 2
-            g += K2
-            g *= r2
-        else:
-            rad = k2 * r2
-            g = r2 * K2
-        rad += k1
-        rad *= r2
-        rad += 1.0
-        g += 2.0 * k1
-        # distorted minus target, x and y, in distort()'s arithmetic
-        ex = x * rad
-        t = P1 * x
-        t *= y
-        ex += t
-        t = x2 + x2
-        t += r2
-        t *= p2
-        ex += t
-        ex -= xd
-        ey = y * rad
-        t = y2 + y2
-        t += r2
-        t *= p1
-        ey += t
-        t = P2 * x
-        t *= y
-        ey += t
-        ey -= yd
-        b = g * xy                                    # Jacobian [[a, b], [b, d]]
-        b += P1 * x
-        b += P2 * y
-        a = g * x2
-        a += rad
-        a += P1 * y
-        a += (3.0 * P2) * x
-        d = g * y2
-        d += rad
-        d += (3.0 * P1) * y
-        d += P2 * x
-        det = a * d
-        det -= b * b
-        dx = d * ex
-        dx -= b * ey
-        dx /= det
-        dy = a * ey
-        dy -= b * ex
-        dy /= det
+        dx, dy = _newton_step(x, y, xd, yd, coeffs)
         x -= dx
         y -= dy
         np.abs(dx, out=dx)
@@ -194,6 +126,86 @@ def undistort(xd: np.ndarray, yd: np.ndarray, k1, k2, k3, p1, p2, *, start: tupl
         elif max(dx.max(initial=0.0), dy.max(initial=0.0)) <= tol:
             break
     return x, y
+
+
+def _series_start(xd: np.ndarray, yd: np.ndarray, k1, k2, p1, p2) -> tuple[np.ndarray, np.ndarray]:
+    """Newton's start: the series inverse of the radial part minus the tangential shift at the
+    distorted point."""
+    P1, P2 = 2.0 * p1, 2.0 * p2
+    x2, y2, xy = xd * xd, yd * yd, xd * yd
+    r2 = x2 + y2
+    s = radial_series(r2, k1, k2)
+    x = xd * s
+    x -= P1 * xy
+    x -= p2 * r2
+    x -= P2 * x2
+    y = yd * s
+    y -= p1 * r2
+    y -= P1 * y2
+    y -= P2 * xy
+    return x, y
+
+
+def _newton_step(x: np.ndarray, y: np.ndarray, xd: np.ndarray, yd: np.ndarray,
+                 coeffs: tuple) -> tuple[np.ndarray, np.ndarray]:
+    """One Newton step (dx, dy) of :func:`undistort` at (x, y): the residual is :func:`distort`'s
+    minus the target, in its arithmetic, and the 2x2 Jacobian is solved in closed form."""
+    k1, k2, k3, p1, p2, P1, P2, K2, K3, with_k3 = coeffs
+    x2, y2, xy = x * x, y * y, x * y
+    r2 = x2 + y2
+    if with_k3:
+        rad = k3 * r2
+        rad += k2
+        rad *= r2
+        g = K3 * r2                               # d rad / d(r2), times 2
+        g += K2
+        g *= r2
+    else:
+        rad = k2 * r2
+        g = r2 * K2
+    rad += k1
+    rad *= r2
+    rad += 1.0
+    g += 2.0 * k1
+    # distorted minus target, x and y, in distort()'s arithmetic
+    ex = x * rad
+    t = P1 * x
+    t *= y
+    ex += t
+    t = x2 + x2
+    t += r2
+    t *= p2
+    ex += t
+    ex -= xd
+    ey = y * rad
+    t = y2 + y2
+    t += r2
+    t *= p1
+    ey += t
+    t = P2 * x
+    t *= y
+    ey += t
+    ey -= yd
+    b = g * xy                                    # Jacobian [[a, b], [b, d]]
+    b += P1 * x
+    b += P2 * y
+    a = g * x2
+    a += rad
+    a += P1 * y
+    a += (3.0 * P2) * x
+    d = g * y2
+    d += rad
+    d += (3.0 * P1) * y
+    d += P2 * x
+    det = a * d
+    det -= b * b
+    dx = d * ex
+    dx -= b * ey
+    dx /= det
+    dy = a * ey
+    dy -= b * ex
+    dy /= det
+    return dx, dy
 
 
 def radial_undistort(xd: np.ndarray, yd: np.ndarray, k1: float, k2: float,

@@ -455,11 +455,7 @@ def _evolve(s: PSOSettings, rng: np.random.Generator, p0: np.ndarray, scale: np.
     D, K = p0.size, s.n_particles
     mut_sd = s.mutation_spread * scale
 
-    # initial population: normal around the linear solution, which is particle 0
-    X = p0 + rng.standard_normal((K, D)) * (s.init_spread * scale)
-    X[0] = p0
-    V = np.zeros((K, D))
-    f = evaluate(X)
+    X, V, f = _population(s, rng, p0, scale, evaluate)
     nfev = K
     B = np.empty((2, K, D))
     pbest, G = B                                    # personal bests; the global best in every row
@@ -526,14 +522,33 @@ def _evolve(s: PSOSettings, rng: np.random.Generator, p0: np.ndarray, scale: np.
         best_of_gen.append(len(bests) - 1)
         if progress is not None:
             progress(gen, s.n_generations, gbest_f)
-        if s.patience <= gen < s.n_generations:
-            ref = history[gen - 1 - s.patience] if gen > s.patience else f_init
-            progressed = (ref - gbest_f > s.tol * abs(ref)) if math.isfinite(ref) else math.isfinite(gbest_f)
-            if not progressed:
-                message = (f"stalled: no relative improvement above {s.tol:g} in {s.patience} generations "
-                           f"(stopped after {gen})")
-                break
+        stalled = _stalled(s, history, gen, f_init)
+        if stalled:
+            message = stalled
+            break
     return bests, best_of_gen, nfev, message
+
+
+def _population(s: PSOSettings, rng: np.random.Generator, p0: np.ndarray, scale: np.ndarray,
+                evaluate) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The initial population: normal around the linear solution, which is particle 0; zero
+    velocities; the fitness of each particle."""
+    X = p0 + rng.standard_normal((s.n_particles, p0.size)) * (s.init_spread * scale)
+    X[0] = p0
+    return X, np.zeros_like(X), evaluate(X)
+
+
+def _stalled(s: PSOSettings, history: list[float], gen: int, f_init: float) -> str | None:
+    """The stop message when the global best ``history[-1]`` improved by no more than ``s.tol``
+    (relative) in the last ``s.patience`` generations (``f_init`` before the first), else None."""
+    if not s.patience <= gen < s.n_generations:
+        return None
+    gbest_f = history[-1]
+    ref = history[gen - 1 - s.patience] if gen > s.patience else f_init
+    progressed = (ref - gbest_f > s.tol * abs(ref)) if math.isfinite(ref) else math.isfinite(gbest_f)
+    if progressed:
+        return None
+    return f"stalled: no relative improvement above {s.tol:g} in {s.patience} generations (stopped after {gen})"
 
 
 __all__ = ["PRESETS", "PSOSettings", "crossover", "keep_better", "mutate", "resolve_settings", "run",
