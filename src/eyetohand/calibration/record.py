@@ -13,7 +13,7 @@ import datetime as _dt
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -361,24 +361,12 @@ class Calibration:
 
     @classmethod
     def from_dict(cls, data: Any, source: str = "<calibration>") -> "Calibration":
-        """Calibration from :meth:`to_dict` output, validated."""
+        """Calibration from :meth:`to_dict` output, validated: the header, the pairs and the
+        model, the records, then the stored fit reproduced by the parameters."""
         def bad(msg: str) -> CalibrationFileError:
             return CalibrationFileError(f"{source}: {msg}")
 
-        if not isinstance(data, dict):
-            raise bad("not a calibration file (expected a JSON object)")
-        if data.get("schema") != SCHEMA:
-            raise bad(f"not an eyetohand calibration ('schema' is {data.get('schema')!r}, expected {SCHEMA!r})")
-        ver = data.get("schema_version")
-        if not isinstance(ver, int) or isinstance(ver, bool) or ver < 1:
-            raise bad("'schema_version' must be a positive integer")
-        if ver > SCHEMA_VERSION:
-            raise bad(f"written by a newer eyetohand (schema version {ver}); this one reads up to {SCHEMA_VERSION}")
-        for key, typ in (("model", dict), ("optimizer", dict), ("metrics", dict), ("pairs", list), ("units", str)):
-            if key not in data:
-                raise bad(f"missing {key!r}")
-            if not isinstance(data[key], typ):
-                raise bad(f"{key!r} must be a{'n' if typ is dict else ''} {'object' if typ is dict else typ.__name__ if typ is str else 'list'}")
+        ver = _checked_header(data, bad)
         try:
             check_units(data["units"])
             pairs = pairs_from_records({"units": data["units"], "pairs": data["pairs"]}, source="pairs")
@@ -394,62 +382,11 @@ class Calibration:
         for key in ("created", "eyetohand_version"):
             if not isinstance(data.get(key, ""), str):
                 raise bad(f"{key!r} must be a string")
-        diagnostics = data.get("diagnostics", {})
-        if diagnostics is None:
-            diagnostics = {}
-        if not isinstance(diagnostics, dict):
-            raise bad("'diagnostics' must be an object")
-        diagnostics = dict(diagnostics)
-        _check_diagnostics(diagnostics, bad)
-        for key in ("outliers", "selection", "tool_offset"):
-            for where, rec in ((key, data.get(key)), (f"diagnostics.{key}", diagnostics.get(key))):
-                if rec is not None and not isinstance(rec, dict):
-                    raise bad(f"{where!r} must be an object or null")
-        # schema 1 kept the outlier report and the selection inside the diagnostics
-        outl, sel = diagnostics.pop("outliers", None), diagnostics.pop("selection", None)
-        if ver >= 2:
-            outl, sel = data.get("outliers", outl), data.get("selection", sel)
-        try:
-            optim = OptimResult.from_dict(data["optimizer"], model.params, [float(f) for f in hist])
-            report = None if outl is None else OutlierReport.from_dict(outl, pairs.ids)
-            selection = None if sel is None else Selection.from_dict(sel)
-            toff = data.get("tool_offset")
-            tool_offset = None if toff is None else ToolOffset.from_dict(toff)
-            if tool_offset is not None and pairs.rz is None:
-                raise ValueError("'tool_offset' is given but the pairs have no tool angle 'rz'")
-            on_axis = data.get("target_on_axis", False)       # absent in files before it existed
-            if not isinstance(on_axis, bool):
-                raise ValueError("'target_on_axis' must be true or false")
-            if on_axis and tool_offset is not None:
-                raise ValueError("'target_on_axis' is true but the file holds an estimated 'tool_offset'; "
-                                 "the two exclude each other")
-        except (ValueError, TypeError, KeyError, AttributeError) as exc:
-            raise bad(str(exc) if isinstance(exc, ValueError) else f"a malformed record ({exc!r})") from None
-        cal = cls(model=model, pairs=pairs, optimizer=optim, metrics=data["metrics"], outliers=report,
-                  selection=selection, tool_offset=tool_offset, target_on_axis=on_axis, diagnostics=diagnostics,
+        diagnostics = _checked_diagnostics(data, bad)
+        records = _records(data, diagnostics, ver, model, pairs, hist, bad)
+        cal = cls(model=model, pairs=pairs, metrics=data["metrics"], diagnostics=diagnostics, **records,
                   created=str(data.get("created", "")), eyetohand_version=str(data.get("eyetohand_version", "?")))
-        # the parameters must reproduce the stored fit: catches edited or truncated files
-        stored = data["metrics"].get("rms")
-        if not _finite(stored):
-            raise bad("'metrics.rms' must be a finite number (the rms the parameters give on the pairs fitted)")
-        for key in ("mean", "max"):
-            if not _finite(data["metrics"].get(key)):
-                raise bad(f"'metrics.{key}' must be a finite number")
-        n = data["metrics"].get("n")
-        n_fit = int(cal.inliers.sum())
-        if not isinstance(n, int) or isinstance(n, bool) or n != n_fit:
-            raise bad(f"'metrics.n' must be the number of pairs fitted ({n_fit}); the file says {n!r}")
-        try:
-            with np.errstate(all="ignore"):
-                now = residual_metrics(cal.residuals()[cal.inliers])["rms"]
-        except (ArithmeticError, ValueError, TypeError, IndexError, KeyError) as exc:
-            # a state that passed its type checks but cannot be evaluated (a normalisation scale of
-            # 0 divides by zero; a correction's arrays of mismatched lengths do not broadcast)
-            raise bad(f"the model cannot be evaluated on the stored pairs ({type(exc).__name__}: "
-                      f"{' '.join(str(exc).split())[:120]}); the file was edited or damaged") from None
-        if not np.isfinite(now) or abs(now - stored) > 1e-6 * max(1.0, abs(stored)) + 1e-9:
-            raise bad(f"the parameters give rms {now:.6g} on the stored pairs but the file says {stored:.6g}; "
-                      "the file was edited or damaged")
+        _check_stored_fit(cal, data["metrics"], bad)
         return cal
 
     @classmethod
@@ -520,6 +457,94 @@ def _finite(v: Any) -> bool:
     return (isinstance(v, (int, float)) and not isinstance(v, bool) and abs(v) < 1e308
             and bool(np.isfinite(float(v))))
 
+
+
+def _checked_header(data: Any, bad: Callable[[str], Exception]) -> int:
+    """The schema, its version (returned) and the top-level keys of a calibration file's object."""
+    if not isinstance(data, dict):
+        raise bad("not a calibration file (expected a JSON object)")
+    if data.get("schema") != SCHEMA:
+        raise bad(f"not an eyetohand calibration ('schema' is {data.get('schema')!r}, expected {SCHEMA!r})")
+    ver = data.get("schema_version")
+    if not isinstance(ver, int) or isinstance(ver, bool) or ver < 1:
+        raise bad("'schema_version' must be a positive integer")
+    if ver > SCHEMA_VERSION:
+        raise bad(f"written by a newer eyetohand (schema version {ver}); this one reads up to {SCHEMA_VERSION}")
+    for key, typ in (("model", dict), ("optimizer", dict), ("metrics", dict), ("pairs", list), ("units", str)):
+        if key not in data:
+            raise bad(f"missing {key!r}")
+        if not isinstance(data[key], typ):
+            raise bad(f"{key!r} must be a{'n' if typ is dict else ''} {'object' if typ is dict else typ.__name__ if typ is str else 'list'}")
+    return ver
+
+
+def _checked_diagnostics(data: dict, bad: Callable[[str], Exception]) -> dict:
+    """The file's diagnostics object (a copy; {} when absent), checked, and the records' types."""
+    diagnostics = data.get("diagnostics", {})
+    if diagnostics is None:
+        diagnostics = {}
+    if not isinstance(diagnostics, dict):
+        raise bad("'diagnostics' must be an object")
+    diagnostics = dict(diagnostics)
+    _check_diagnostics(diagnostics, bad)
+    for key in ("outliers", "selection", "tool_offset"):
+        for where, rec in ((key, data.get(key)), (f"diagnostics.{key}", diagnostics.get(key))):
+            if rec is not None and not isinstance(rec, dict):
+                raise bad(f"{where!r} must be an object or null")
+    return diagnostics
+
+
+def _records(data: dict, diagnostics: dict, ver: int, model: Any, pairs: PointPairs, hist: list,
+             bad: Callable[[str], Exception]) -> dict[str, Any]:
+    """The typed records of a calibration file: optimizer result, outlier report, selection, tool
+    offset and the on-axis declaration (keyword arguments of :class:`Calibration`)."""
+    # schema 1 kept the outlier report and the selection inside the diagnostics
+    outl, sel = diagnostics.pop("outliers", None), diagnostics.pop("selection", None)
+    if ver >= 2:
+        outl, sel = data.get("outliers", outl), data.get("selection", sel)
+    try:
+        optim = OptimResult.from_dict(data["optimizer"], model.params, [float(f) for f in hist])
+        report = None if outl is None else OutlierReport.from_dict(outl, pairs.ids)
+        selection = None if sel is None else Selection.from_dict(sel)
+        toff = data.get("tool_offset")
+        tool_offset = None if toff is None else ToolOffset.from_dict(toff)
+        if tool_offset is not None and pairs.rz is None:
+            raise ValueError("'tool_offset' is given but the pairs have no tool angle 'rz'")
+        on_axis = data.get("target_on_axis", False)       # absent in files before it existed
+        if not isinstance(on_axis, bool):
+            raise ValueError("'target_on_axis' must be true or false")
+        if on_axis and tool_offset is not None:
+            raise ValueError("'target_on_axis' is true but the file holds an estimated 'tool_offset'; "
+                             "the two exclude each other")
+    except (ValueError, TypeError, KeyError, AttributeError) as exc:
+        raise bad(str(exc) if isinstance(exc, ValueError) else f"a malformed record ({exc!r})") from None
+    return {"optimizer": optim, "outliers": report, "selection": selection, "tool_offset": tool_offset,
+            "target_on_axis": on_axis}
+
+
+def _check_stored_fit(cal: "Calibration", metrics: dict, bad: Callable[[str], Exception]) -> None:
+    """The parameters must reproduce the stored fit: catches edited or truncated files."""
+    stored = metrics.get("rms")
+    if not _finite(stored):
+        raise bad("'metrics.rms' must be a finite number (the rms the parameters give on the pairs fitted)")
+    for key in ("mean", "max"):
+        if not _finite(metrics.get(key)):
+            raise bad(f"'metrics.{key}' must be a finite number")
+    n = metrics.get("n")
+    n_fit = int(cal.inliers.sum())
+    if not isinstance(n, int) or isinstance(n, bool) or n != n_fit:
+        raise bad(f"'metrics.n' must be the number of pairs fitted ({n_fit}); the file says {n!r}")
+    try:
+        with np.errstate(all="ignore"):
+            now = residual_metrics(cal.residuals()[cal.inliers])["rms"]
+    except (ArithmeticError, ValueError, TypeError, IndexError, KeyError) as exc:
+        # a state that passed its type checks but cannot be evaluated (a normalisation scale of
+        # 0 divides by zero; a correction's arrays of mismatched lengths do not broadcast)
+        raise bad(f"the model cannot be evaluated on the stored pairs ({type(exc).__name__}: "
+                  f"{' '.join(str(exc).split())[:120]}); the file was edited or damaged") from None
+    if not np.isfinite(now) or abs(now - stored) > 1e-6 * max(1.0, abs(stored)) + 1e-9:
+        raise bad(f"the parameters give rms {now:.6g} on the stored pairs but the file says {stored:.6g}; "
+                  "the file was edited or damaged")
 
 def _check_diagnostics(d: dict[str, Any], bad: Any) -> None:
     """The diagnostics fields the tools read, checked (``bad(message)`` makes the error)."""
