@@ -425,11 +425,17 @@ class Calibration:
             if "not a text file" in str(exc):
                 raise CalibrationFileError(f"{path}: not a calibration file (not a text file)") from None
             raise
-        if not text.lstrip().startswith("{"):          # a CSV, a YAML file, ...: not JSON at all
-            raise CalibrationFileError(f"{path.name}: not a calibration file (a calibration file is a JSON "
+        return cls.from_json(text, source=path.name)
+
+    @classmethod
+    def from_json(cls, text: str, source: str = "<calibration>") -> "Calibration":
+        """Calibration from the text of a calibration file (what :meth:`load` reads from a file, the
+        registry from its database), validated as :meth:`from_dict` does; ``source`` names it in
+        the messages (CalibrationFileError says what is wrong)."""
+        if not isinstance(text, str) or not text.lstrip().startswith("{"):   # a CSV, a YAML file, ...
+            raise CalibrationFileError(f"{source}: not a calibration file (a calibration file is a JSON "
                                        "object written by 'eyetohand calibrate')")
-        data = load_json(text, path.name, CalibrationFileError)
-        return cls.from_dict(data, source=path.name)
+        return cls.from_dict(load_json(text, source, CalibrationFileError), source=source)
 
     def summary(self) -> str:
         """Model and its size, optimizer, pairs and the expected error on new points

@@ -1,7 +1,7 @@
 """The registry's tables and its versioned schema.
 
 ``TABLES`` (SQLAlchemy Core) describe the current schema, version
-:data:`SCHEMA_VERSION`; the queries of :mod:`eyetohand.registry.core` use them.
+:data:`SCHEMA_VERSION`; the queries of the registry's parts use them.
 A database records the version it is at in the ``schema_version`` table (one
 row per applied step).  :func:`upgrade` applies the missing steps of
 :data:`STEPS` in order, each in its own transaction, under a lock that a
@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import json
 import datetime as dt
-from typing import Callable
+from typing import Any, Callable
 
 import sqlalchemy as sa
 
@@ -221,7 +221,7 @@ def expected_summary(text: str) -> tuple[float | None, str]:
     (:meth:`eyetohand.calibration.record.Calibration.expected_error`, from what the file stores); a file
     that no longer loads gives ``(None, why)``."""
     try:
-        e = Calibration.from_dict(json.loads(text), source="stored calibration").expected_error()
+        e = Calibration.from_json(text, source="stored calibration").expected_error()
     except (EyetohandError, ValueError) as exc:
         return None, f"not read: {exc}"[:120]
     return e.rms, e.how[:120]
@@ -232,6 +232,24 @@ def settings_summary(data: dict) -> str:
     opt = data.get("optimizer") if isinstance(data, dict) else None
     opt = opt if isinstance(opt, dict) else {}
     return json.dumps({k: opt.get(k) for k in ("name", "seed", "settings")}, sort_keys=True, default=str)
+
+
+def summary_columns() -> list[sa.Column]:
+    """The columns of a calibration's summary (:func:`summary`)."""
+    c = calibrations.c
+    return [c.id, c.cell, c.version, c.created, c.stored, c.created_by, c.source, c.model, c.optimizer,
+            c.units, c.n, c.rms, c.max, c.settings, c.expected_rms, c.expected_how]
+
+
+def summary(r: Any) -> dict[str, Any]:
+    """A calibration's summary (cell, version, who, when, model, rms, ...) from a row of
+    :func:`summary_columns`."""
+    return {"id": r["id"], "cell": r["cell"], "version": r["version"], "created": r["created"],
+            "stored": r["stored"], "created_by": r["created_by"], "source": r["source"], "model": r["model"],
+            "optimizer": r["optimizer"], "units": r["units"], "n": r["n"],
+            "expected_rms": r["expected_rms"], "expected_how": r["expected_how"],
+            "rms": r["rms"], "max": r["max"],
+            "settings": json.loads(r["settings"]) if r["settings"] else None}
 
 
 #: version -> step; step ``k`` takes a database at version ``k - 1`` to ``k``
@@ -270,5 +288,4 @@ def upgrade(engine: sa.Engine, target: int = SCHEMA_VERSION) -> list[int]:
 
 __all__ = ["SCHEMA_VERSION", "STEPS", "RegistryError", "audit", "calibrations", "cells", "current_version",
            "expected_summary", "instances", "jobs", "meta", "metadata", "now", "schema_version", "settings_summary",
-           "upgrade",
-           "verifications"]
+           "summary", "summary_columns", "upgrade", "verifications"]

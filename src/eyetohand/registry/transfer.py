@@ -2,7 +2,7 @@
 
 :func:`import_folder` reads ``<id>.json`` files (what the service kept before
 the registry, and what ``eyetohand calibrate --out`` writes), validates each
-as :meth:`Calibration.load` does, and stores its text byte for byte under its
+as :meth:`Calibration.load` does (:meth:`Calibration.from_json`), and stores its text byte for byte under its
 id.  It is idempotent: a file whose id is already stored with the same text is
 skipped; one stored with a different text is reported as a conflict and left
 alone.  Job records of the old ``jobs/`` subfolder come along (a job that was
@@ -25,7 +25,10 @@ import sqlalchemy as sa
 from ..core.errors import EyetohandError
 from ..core.io import atomic_write_text, read_input_text
 from . import schema as S
-from .core import ID_RE, Registry, parse_calibration
+from ..calibration.record import Calibration
+from .audit import append_audit
+from .core import Registry
+from .versions import ID_RE
 
 FINISHED = ("done", "failed", "cancelled", "interrupted")
 
@@ -67,7 +70,7 @@ def import_folder(reg: Registry, folder: str | Path, actor: str = "eyetohand", c
             continue
         try:
             text = read_input_text(p, EyetohandError, "calibration file")
-            cal = parse_calibration(text, p.name)
+            cal = Calibration.from_json(text, p.name)
         except EyetohandError as exc:
             rep.problems.append(str(exc))
             continue
@@ -152,8 +155,7 @@ def auto_import(reg: Registry, folder: str | Path) -> ImportReport | None:
         with reg.write() as conn:
             conn.execute(S.meta.insert().values(key=key, value=json.dumps(rep.to_dict())))
             if has_files:
-                Registry.append_audit(conn, "import-folder", "serve (first start)", folder=str(folder),
-                                      **rep.to_dict())
+                append_audit(conn, "import-folder", "serve (first start)", folder=str(folder), **rep.to_dict())
     except sa.exc.IntegrityError:
         return None                               # another process did it at the same time
     return rep
