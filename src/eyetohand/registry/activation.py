@@ -104,13 +104,12 @@ class Activation:
         hit, cid = self.db.cache.active(name)
         if hit:
             return cid
-        with self.db.engine.connect() as conn:
-            row = conn.execute(sa.select(S.cells.c.active_id).where(S.cells.c.name == name)).first()
+        row = self.db.first(sa.select(S.cells.c.active_id).where(S.cells.c.name == name))
         if row is None:
             self.db.cache.drop_active(name)
             raise UnknownCell(name)
-        self.db.cache.set_active(name, row[0])
-        return row[0]
+        self.db.cache.set_active(name, row["active_id"])
+        return row["active_id"]
 
     def resolve(self, name_or_id: str) -> Calibration:
         """A cell name -> its active calibration; else a calibration id -> that calibration.

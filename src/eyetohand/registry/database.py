@@ -98,11 +98,15 @@ class Database:
         """A write transaction (``with reg.write() as conn``)."""
         return self._writer.begin()
 
+    def first(self, query: sa.Select) -> Any:
+        """The first row ``query`` reads, by column name too (None: no row), in a connection of its own."""
+        with self.engine.connect() as conn:
+            return conn.execute(query).mappings().first()
+
     def get_meta(self, key: str) -> str | None:
         """The value of ``key`` in the ``meta`` table (None: not set)."""
-        with self.engine.connect() as conn:
-            r = conn.execute(sa.select(S.meta.c.value).where(S.meta.c.key == key)).first()
-        return None if r is None else r[0]
+        r = self.first(sa.select(S.meta.c.value).where(S.meta.c.key == key))
+        return None if r is None else r["value"]
 
 
 __all__ = ["Database", "SQLITE_NAME", "make_engine", "sqlite_url"]

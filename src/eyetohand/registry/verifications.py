@@ -65,11 +65,10 @@ class Verifications:
 
     def record(self, vid: int) -> dict[str, Any]:
         """The whole record of verification ``vid`` (KeyError when unknown)."""
-        with self.db.engine.connect() as conn:
-            row = conn.execute(sa.select(S.verifications.c.record).where(S.verifications.c.id == vid)).first()
+        row = self.db.first(sa.select(S.verifications.c.record).where(S.verifications.c.id == vid))
         if row is None:
             raise KeyError(vid)
-        return json.loads(row[0])
+        return json.loads(row["record"])
 
 
 __all__ = ["Verifications"]

@@ -155,9 +155,7 @@ class Versions:
             return None
         if self.db.cache.is_fresh(e):
             return e
-        with self.db.engine.connect() as conn:
-            ok = conn.execute(sa.select(S.calibrations.c.id).where(S.calibrations.c.id == cid)).first()
-        if ok is None:
+        if self.db.first(sa.select(S.calibrations.c.id).where(S.calibrations.c.id == cid)) is None:
             self.db.cache.drop(cid)
             raise UnknownCalibration(cid)
         self.db.cache.confirmed(e)
@@ -170,12 +168,11 @@ class Versions:
             return e.text
         if not isinstance(cid, str) or not ID_RE.fullmatch(cid):
             raise UnknownCalibration(cid)
-        with self.db.engine.connect() as conn:
-            row = conn.execute(sa.select(S.calibrations.c.json).where(S.calibrations.c.id == cid)).first()
+        row = self.db.first(sa.select(S.calibrations.c.json).where(S.calibrations.c.id == cid))
         if row is None:
             raise UnknownCalibration(cid)
-        self.db.cache.put(cid, None, row[0])
-        return row[0]
+        self.db.cache.put(cid, None, row["json"])
+        return row["json"]
 
     def get(self, cid: str) -> Calibration:
         """The calibration ``cid``: parsed and validated once (:meth:`Calibration.from_json`), then cached."""
@@ -189,8 +186,7 @@ class Versions:
 
     def info(self, cid: str) -> dict[str, Any]:
         """The registry's summary of one calibration (cell, version, who, when, model, rms, ...)."""
-        with self.db.engine.connect() as conn:
-            r = conn.execute(sa.select(*summary_columns()).where(S.calibrations.c.id == cid)).mappings().first()
+        r = self.db.first(sa.select(*summary_columns()).where(S.calibrations.c.id == cid))
         if r is None:
             raise UnknownCalibration(cid)
         return summary(r)
