@@ -7,42 +7,45 @@ from .actions import ChangePreview
 from .schema import RegistryError
 
 
-class UnknownCalibration(KeyError):
-    """No calibration with this id (the service answers 404)."""
+class _Missing(KeyError):
+    """A name or id the registry has nothing for; its message is ``sentence`` with it."""
 
-    def __init__(self, cid: str):
-        super().__init__(cid)
-        self.cid = cid
+    sentence = "{!r}"
 
-    def __str__(self) -> str:
-        return f"no calibration with id {self.cid!r}"
-
-
-class UnknownCell(KeyError):
-    """No cell of this name (404)."""
-
-    def __init__(self, name: str):
-        super().__init__(name)
-        self.name = name
+    def __init__(self, key: str):
+        super().__init__(key)
+        self.key = key
 
     def __str__(self) -> str:
-        return f"no cell named {self.name!r}"
+        return self.sentence.format(self.key)
+
+
+class UnknownCalibration(_Missing):
+    """No calibration with this id (the service answers 404); ``cid`` is the id."""
+
+    sentence = "no calibration with id {!r}"
+    cid = property(lambda self: self.key)
+
+
+class UnknownCell(_Missing):
+    """No cell of this name (404); ``name`` is the name."""
+
+    sentence = "no cell named {!r}"
+    name = property(lambda self: self.key)
 
 
 class Conflict(Exception):
     """The change contradicts the registry's state (409): the cell exists, is not empty, ..."""
 
 
-class NoActiveCalibration(KeyError):
+class NoActiveCalibration(_Missing):
     """The cell exists and has no active calibration (409); its message is
-    :func:`~.actions.no_active_sentence`, what every interface answers."""
+    :func:`~.actions.no_active_sentence`, what every interface answers; ``cell`` is the cell."""
 
-    def __init__(self, cell: str):
-        super().__init__(cell)
-        self.cell = cell
+    cell = property(lambda self: self.key)
 
     def __str__(self) -> str:
-        return A.no_active_sentence(self.cell)
+        return A.no_active_sentence(self.key)
 
 
 class NeedsConfirmation(Conflict):
