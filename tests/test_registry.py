@@ -178,6 +178,28 @@ def test_upload_is_validated_and_stored_byte_for_byte(reg, paper_cal):
     assert len(reg) == 1
 
 
+def test_the_registry_reads_a_calibration_file_as_calibration_load_does(reg, paper_cal, tmp_path):
+    """One loader (issue 19, point 5): an upload, a file the command line reads and a folder import
+    refuse a bad calibration file with the same message, and a good one maps the same."""
+    data = json.loads(paper_cal.to_json())
+    data["model"]["params"][0] *= 1.01
+    bad = [json.dumps(data), "{\"schema\": ", "u,v,x,y,z\n", "[1, 2]"]
+    for i, text in enumerate(bad):
+        path = tmp_path / f"bad{i}" / "20240101-000000-aaaaaa.json"
+        path.parent.mkdir()
+        path.write_text(text)
+        with pytest.raises(eyetohand.core.errors.CalibrationFileError) as by_load:
+            Calibration.load(path)
+        with pytest.raises(eyetohand.core.errors.CalibrationFileError) as by_upload:
+            reg.upload(text, source_name=path.name)
+        assert str(by_upload.value) == str(by_load.value)
+        assert import_folder(reg, path.parent).problems == [str(by_load.value)]
+    assert len(reg) == 0
+    cid = reg.upload(paper_cal.to_json())
+    uv = np.array([[100.0, 200.0], [640.0, 480.0]])
+    np.testing.assert_array_equal(reg.get(cid).map(uv), paper_cal.map(uv))
+
+
 # --------------------------------------------------------------------------- concurrency
 
 def test_concurrent_activations_and_versions_in_threads(db_url, paper_cal):
