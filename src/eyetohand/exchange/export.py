@@ -53,7 +53,7 @@ from ..core.errors import InputError, MappingError
 from ..core.io import atomic_write_text
 from ..models.forms import EXPORT_FORMATS, JSON, LUT, OPENCV, refusal
 from ..version import __version__
-from ..fitting.outliers import calibrated_hull
+from ..fitting.diagnostics import calibrated_hull
 from ..calibration.record import Calibration
 from .lut import LookupTable
 from .tool import COMMAND, Tool

@@ -1,3 +1,5 @@
+# Long: the one interface every model implements (fit, forward, inverse, domain, Jacobians, file form)
+# and the class declarations the rest of the package reads; a model kind is one file because this is one.
 """The one interface every calibration model implements, and the registry.
 
 A model maps pixels ``uv`` (N, 2) to robot points ``xyz`` (N, 3).  Its
@@ -31,6 +33,10 @@ from .forms import LUT, OpenCVForm
 HORIZON_TOL = 1e-9
 #: points per block of the domain checks (their temporaries stay in cache)
 DOMAIN_BLOCK = 1 << 15
+#: Newton's method of the inverse map (:meth:`Model.newton_inverse`) stops for a point once its step
+#: is below this (pixels, times max(1, |u|, |v|)), and gives up after this many steps
+INVERSE_TOL_PX = 1e-10
+INVERSE_STEPS = 50
 
 
 class HeightMode(Enum):
@@ -213,6 +219,12 @@ class Model(ABC):
         return Sampling(cls)
 
     @classmethod
+    def outlier_target(cls) -> type["Model"]:
+        """The model whose outlier search gives this one's inliers in a calibration: the model
+        itself (a corrected model: its base, on whose inliers the model choice scored it)."""
+        return cls
+
+    @classmethod
     def minimal_sampler(cls, pairs: PointPairs) -> MinimalSampler | None:
         """The model's batched minimal-sample solver on ``pairs``, for the outlier search's
         hypotheses of the models whose :meth:`sampling` names this one.  The default: None (the
@@ -294,17 +306,7 @@ class Model(ABC):
         over ``uv`` (NaN or inf whenever an entry is not finite), and the rows
         are searched, a block at a time, only when it is not finite.
         """
-        uv = np.asarray(uv, dtype=float)
-        single = uv.ndim == 1
-        uv = np.atleast_2d(uv)
-        if uv.ndim != 2 or uv.shape[1] != 2:
-            raise InputError(f"`uv` must have shape (N, 2); got {np.shape(uv)}")
-        if not np.isfinite(np.sum(uv)):
-            # NaN/inf somewhere, or finite entries whose sum overflows: find the first bad row
-            for s in range(0, len(uv), 1 << 16):
-                ok = np.isfinite(uv[s:s + (1 << 16)]).all(axis=1)
-                if not ok.all():
-                    raise InputError(f"`uv` row {s + int(np.argmin(ok))} is not finite")
+        uv, single = checked_points(uv, "uv", 2)
         zz = self.heights_for(z, len(uv))
         bad = self.domain_check(uv, zz)
         if bad is not None:
@@ -312,6 +314,83 @@ class Model(ABC):
             raise MappingError.at(i, f"pixel ({uv[i, 0]:g}, {uv[i, 1]:g}) is {why}; it cannot be mapped", single)
         out = self.forward(self.params, uv, zz)
         return out[0] if single else out
+
+    # ----------------------------------------------------------------- the inverse
+    def inverse(self, xyz: Any, start: Any = None) -> np.ndarray:
+        """Pixels ``uv`` (N, 2) (or one (2,)) that the map sends to the robot points ``xyz`` (N, 3):
+        ``self(uv, z) == xyz`` at the points' heights ``z = xyz[:, 2]`` (which :meth:`heights_for`
+        checks: a single-height model refuses other heights than its working one).
+
+        In closed form where the model has one (the affine, similarity and homography matrices
+        inverted, the paper's eq. (9), the lens and camera kinds by projecting through the
+        homography or the camera and distorting), else by Newton's method on the pixel Jacobian
+        (:meth:`newton_inverse`: the polynomials, the residual-corrected kinds) from ``start``
+        (N, 2), or from the model's own :meth:`inverse_start` when none is given.
+
+        Raises
+        ------
+        MappingError
+            Naming the first point that has no pixel: one beyond the map's horizon (behind the
+            camera), one whose pixel would lie beyond the radius where the lens distortion folds
+            back, one where Newton's method does not converge, or one at a height the model does
+            not map.
+        """
+        xyz, single = checked_points(xyz, "xyz", 3)
+        zz = self.heights_for(xyz[:, 2], len(xyz))
+        if start is not None:
+            start = np.array(np.broadcast_to(np.asarray(start, dtype=float), (len(xyz), 2)))
+        with np.errstate(all="ignore"):
+            uv, why = self._inverse(xyz[:, :2], zz, start)
+        ok = np.isfinite(uv).all(axis=1)
+        if not ok.all():
+            i = int(np.argmin(ok))
+            raise MappingError.at(i, f"robot point ({', '.join(f'{v:g}' for v in xyz[i])}) has no pixel: {why}", single)
+        bad = self.domain_check(uv, zz)
+        if bad is not None:
+            i, where = bad
+            raise MappingError.at(i, f"robot point ({', '.join(f'{v:g}' for v in xyz[i])}) would be seen at pixel "
+                                     f"({uv[i, 0]:g}, {uv[i, 1]:g}), which is {where}; it has no pixel", single)
+        return uv[0] if single else uv
+
+    def _inverse(self, xy: np.ndarray, z: np.ndarray, start: np.ndarray | None) -> tuple[np.ndarray, str]:
+        """The pixels (N, 2) of robot points ``xy`` (N, 2) at heights ``z`` (N,), NaN where there is
+        none, and the phrase that says why ("... has no pixel: <why>").  The default: Newton's method
+        (:meth:`newton_inverse`)."""
+        return self.newton_inverse(xy, z, self.inverse_start(xy, z) if start is None else start)
+
+    def inverse_start(self, xy: np.ndarray, z: np.ndarray) -> np.ndarray:
+        """Where Newton's method starts for the robot points ``xy`` (N, 2) at heights ``z`` (a model
+        without a closed-form inverse says; :meth:`eyetohand.Calibration.inverse` gives one from its
+        pairs).  The default: none (MappingError)."""
+        raise MappingError(f"model {self.kind!r} has no closed-form inverse and no start for Newton's method: "
+                           "give `start` (pixels near the answer), or use Calibration.inverse")
+
+    def newton_inverse(self, xy: np.ndarray, z: np.ndarray, start: np.ndarray) -> tuple[np.ndarray, str]:
+        """The pixels the map sends to ``xy`` (N, 2) at heights ``z``, by Newton's method on the
+        map's pixel Jacobian (:meth:`pixel_jacobian`) from ``start`` (N, 2), vectorised over the
+        points still moving.  A point converges when its step is below :data:`INVERSE_TOL_PX`
+        pixels; one that has not after :data:`INVERSE_STEPS` steps (or whose Jacobian is singular)
+        gets NaN."""
+        uv = np.array(start, dtype=float, copy=True)
+        todo = np.flatnonzero(np.isfinite(uv).all(axis=1))
+        done = np.zeros(len(uv), dtype=bool)
+        for _ in range(INVERSE_STEPS):
+            if not todo.size:
+                break
+            p, zt = uv[todo], z[todo]
+            r = self.forward(self.params, p, zt)[:, :2] - xy[todo]
+            J = self.pixel_jacobian(p, zt)[:, :2, :]
+            det = J[:, 0, 0] * J[:, 1, 1] - J[:, 0, 1] * J[:, 1, 0]
+            du = (J[:, 1, 1] * r[:, 0] - J[:, 0, 1] * r[:, 1]) / det
+            dv = (J[:, 0, 0] * r[:, 1] - J[:, 1, 0] * r[:, 0]) / det
+            uv[todo, 0] -= du
+            uv[todo, 1] -= dv
+            step = np.hypot(du, dv)
+            fine = step <= INVERSE_TOL_PX * np.maximum(1.0, np.abs(uv[todo]).max(axis=1))
+            done[todo[fine]] = True
+            todo = todo[~fine & np.isfinite(step)]
+        uv[~done] = np.nan
+        return uv, f"Newton's method on the {self.kind} map did not converge to it within {INVERSE_STEPS} steps"
 
     def domain_check(self, uv: np.ndarray, z: np.ndarray) -> tuple[int, str] | None:
         """Where the map has no meaningful answer: ``(i, why)`` for the first pixel ``uv[i]`` outside
@@ -480,7 +559,7 @@ class Model(ABC):
 
     def fold_objective(self, pairs: PointPairs):
         """``(f, target)``: what this model's own least-squares fit makes close, for the
-        cross-validation's fold refits (:func:`eyetohand.fitting.choice.held_out_errors`).  ``f(P)`` maps a
+        cross-validation's fold refits (:func:`eyetohand.fitting.crossval.held_out_errors`).  ``f(P)`` maps a
         batch of parameter vectors (..., D) to (..., N, 2) and the fit minimises the sum of squares
         of ``f(P) - target``.  By default the mapped robot x, y of the pairs against theirs; a model
         fitted on another objective (the pinhole camera, on the reprojection error in pixels) says
@@ -574,6 +653,25 @@ COMMON_STATE: dict[str, Any] = {"z0": "number", "z_tol": "number", "condition_nu
 
 #: state fields that are a normalisation ``[scale, centre...]``: the scale must be positive
 NORM_FIELDS = ("uv_norm", "xy_norm", "distortion_norm", "xyz_norm")
+
+
+def checked_points(points: Any, name: str, width: int) -> tuple[np.ndarray, bool]:
+    """``points`` as a float array (N, ``width``), and whether one point (a (``width``,) vector) was
+    given; InputError naming the argument ``name`` for another shape, or its first row that is not
+    finite.  No memory in proportion to N: finiteness is one sum (NaN or inf whenever an entry is
+    not finite), and the rows are searched, a block at a time, only when it is not finite."""
+    a = np.asarray(points, dtype=float)
+    single = a.ndim == 1
+    a = np.atleast_2d(a)
+    if a.ndim != 2 or a.shape[1] != width:
+        raise InputError(f"`{name}` must have shape (N, {width}); got {a.shape}")
+    if not np.isfinite(np.sum(a)):
+        # NaN/inf somewhere, or finite entries whose sum overflows: find the first bad row
+        for s in range(0, len(a), 1 << 16):
+            ok = np.isfinite(a[s:s + (1 << 16)]).all(axis=1)
+            if not ok.all():
+                raise InputError(f"`{name}` row {s + int(np.argmin(ok))} is not finite")
+    return a, single
 
 
 def check_state(kind: str, state: Any, required: dict[str, Any], optional: dict[str, Any] | None = None) -> None:

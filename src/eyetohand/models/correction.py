@@ -346,6 +346,11 @@ class CorrectedModel(Model):
         return cls.base.min_pairs()
 
     @classmethod
+    def outlier_target(cls) -> type[Model]:
+        """The base: a calibration of the corrected model keeps its base's inliers."""
+        return cls.base
+
+    @classmethod
     def sampling(cls, pairs: PointPairs) -> Sampling:
         """The base's (the correction holds what the base cannot; outliers are the base's)."""
         return cls.base.sampling(pairs)
@@ -425,6 +430,10 @@ class CorrectedModel(Model):
             sp = Spectrum(centres, complement(U), float(c["epsilon"]))
         out[:, :2] = -sp.held_out(lam, res)
         return out
+
+    def inverse_start(self, xy: np.ndarray, z: np.ndarray) -> np.ndarray:
+        """Newton's start: the base model's inverse (its pixels, NaN where it has none)."""
+        return self.base_model._inverse(xy, z, None)[0]
 
     def correction(self, uv: np.ndarray) -> np.ndarray:
         """The correction (N, 2) in robot x, y at pixels ``uv`` (N, 2)."""

@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 
 from .. import baseline
-from ...calibration.record import calibrate
+from ...calibration.calibrate import calibrate
 from ...core.errors import InputError
 from ...core.numerics import dlt_system
 from ...data.datasets import paper as paper_data
@@ -133,7 +133,7 @@ def reproduce(seed: int = 0, preset: str = "paper", out_dir: str | Path | None =
     for key, label, opt, settings in runs:
         t = time.perf_counter()
         # the fit pipeline of eyetohand.calibrate, without its file-level diagnostics
-        fit = fit_model(PaperModel, cal_pairs, opt, settings=settings, seed=seed)
+        fit = fit_model(cal_pairs, PaperModel.kind, opt, settings=settings, seed=seed)
         model, res = fit.model, fit.result
         dt = time.perf_counter() - t
         pred = model.forward(model.params, check.uv, check.z)

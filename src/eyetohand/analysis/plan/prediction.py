@@ -267,7 +267,7 @@ def _simulated_check(cls: type, kind: str, cell: Any, xyz_c: np.ndarray, area_xy
         uv, cmd = simulate_pairs(cell, xyz_c, rng)
         pairs = pairs_from_arrays(uv, cmd, units=cell.units, source="planned positions")
         try:
-            fitted = fit_model(cls, pairs, "lsq").model
+            fitted = fit_model(pairs, kind, "lsq").model
         except DegenerateError as exc:
             raise DegenerateError(f"these {len(xyz_c)} positions cannot determine model {kind!r}: {exc}") from None
         if first is None:
