@@ -380,7 +380,7 @@ DOCS_PAIRS = (9, 15)
 def ratio_table(rows: list[dict[str, Any]], docs: bool = False) -> str:
     """The main table: per camera and pair count, each contender's geometric mean of (check rms /
     the reference's) and, in brackets, the worst.  ``docs``: the rows docs/accuracy.md shows
-    (:data:`DOCS_PAIRS`; tests/test_realphotos.py checks its numbers against realphotos.json)."""
+    (:data:`DOCS_PAIRS`; tests/imaging/test_realphotos.py checks its numbers against realphotos.json)."""
     names = [c.name for c in CONTENDERS]
     lines = ["| camera | pairs | sets | reference rms mm | " + " | ".join(names) + " |",
              "|" + " --- |" * 2 + " ---: |" * (2 + len(names))]

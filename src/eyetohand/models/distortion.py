@@ -389,7 +389,7 @@ def domain_limits(dist: Distortion) -> tuple[float, str, float]:
     radius before the first that fails (the radial fold itself when none does); the smallest over
     the directions is taken, and called the fold when the determinant has fallen below
     :data:`FOLD_DET` there.  Measured: on the strong wide-angle cell of
-    ``tests/test_lens_models.py`` the fitted pinhole's Newton, from its series start, lands on the
+    ``tests/models/test_lens_models.py`` the fitted pinhole's Newton, from its series start, lands on the
     fold's far side from 4 % beyond the image corner on (a wrong position, mapped without a word
     before this check), well inside the radial fold.  For a radial lens (no p1, p2) this is the
     analytic fold whenever the undistortion converges up to it."""

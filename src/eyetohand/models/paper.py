@@ -237,7 +237,7 @@ _GATHER = np.concatenate([_C1, _C2, _C3, _C4, [0, 1, 2], [3, 7, 11]])
 # E and det are linear in the 12 cofactors C4[j, q] (q = 0 .. 3; q = 3 repeats C[j, 0]) and the
 # 12 products Z[j, q] = C4[j, q] F[j, q] with F[j, q] = b_j4 (q < 3), b_j1 (q = 3): one matrix
 # product W (10, 24) @ [C4; Z] (24, K), W built once from R and Y.  Same values as
-# LinearFormFitness's generic path (R @ feature_coefs - Y) to ~1e-12 relative (tests/test_pso.py).
+# LinearFormFitness's generic path (R @ feature_coefs - Y) to ~1e-12 relative (tests/optimize/test_pso.py).
 
 def _cofactor_factors(j: int, r: int) -> tuple[int, int, int, int]:
     # C[j, r] = M[j+1, r+1] M[j+2, r+2] - M[j+1, r+2] M[j+2, r+1] (mod 3) as a b - c d: flat indices

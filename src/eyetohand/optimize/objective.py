@@ -27,7 +27,7 @@ Two ways to compute the same number:
   plays the role of centring the data (a constant feature becomes the mean,
   the other features are made orthogonal to it).  Measured against
   :func:`fitness`: relative differences below 1e-12 near the optimum and on
-  far-off populations (``tests/test_pso.py``).  A model may evaluate the
+  far-off populations (``tests/optimize/test_pso.py``).  A model may evaluate the
   form itself (:meth:`~eyetohand.models.base.Model.linear_form_fitness`; the
   ``paper`` model does, from the cofactors of its matrix, without forming
   ``L^T``).  Models without the linear form fall back to :func:`fitness`.

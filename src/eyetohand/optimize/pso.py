@@ -141,7 +141,7 @@ class PSOSettings:
 
     preset: str = setting(PAPER_PRESET, "where the defaults came from", choices=(PAPER_PRESET, "scaled"))
     # the maxima are checked in check(), not by ``below=``: a ``below`` bound would change the wording of
-    # the lower-bound message ("an integer >= 2 and < 20001"), which tests/test_pso.py pins
+    # the lower-bound message ("an integer >= 2 and < 20001"), which tests/optimize/test_pso.py pins
     n_particles: int = setting(200, f"population size (paper: 200; at most {MAX_PARTICLES})", minimum=2)
     n_generations: int = setting(150, f"most generations (paper: 150; at most {MAX_GENERATIONS})", minimum=1)
     w: float = setting(0.7153, "inertia weight of eq. (14)", minimum=0)

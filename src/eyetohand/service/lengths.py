@@ -2,7 +2,7 @@
 
 ``GET /api/features`` serves it as ``length_format``; the page's ``static/format.js`` applies it,
 so the page prints a length with the digits the command line prints for it
-(``tests/test_browser.py`` compares the two on a grid of values in every unit).
+(``tests/service/test_browser.py`` compares the two on a grid of values in every unit).
 """
 
 from __future__ import annotations

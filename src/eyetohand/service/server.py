@@ -31,7 +31,7 @@ What it relies on: uvicorn's ``Config(http=...)``, which takes an
 it does not read) and talks to it only through the :class:`asyncio.Protocol`
 and :class:`asyncio.Transport` interfaces; httptools' parser; asyncio's
 timers.  No private name or method of uvicorn is used, and
-``tests/test_hardening_service.py`` runs the limit tests against the oldest
+``tests/service/test_service_limits.py`` runs the limit tests against the oldest
 and the newest uvicorn that ``pyproject.toml`` allows.
 
 :func:`server_config` builds the :class:`uvicorn.Config` that ``eyetohand

@@ -275,7 +275,7 @@ def _simulated_check(cls: type, kind: str, cell: Any, xyz_c: np.ndarray, area_xy
         # the fitted formula over the whole area, as the simulation's error measure: a poor plan's
         # model may not even cover the area (a lens fitted to a few middle points is not verified
         # to undistort its corners, and a map call refuses them); the error there is the raw
-        # formula's, as before the domain check (tests/test_plan.py: far above a good plan's)
+        # formula's, as before the domain check (tests/analysis/test_plan.py: far above a good plan's)
         got = fitted.forward(fitted.params, uv_area, fitted.heights_for(z_arg, len(uv_area)))[:, :2]
         errs.append(np.linalg.norm(got - area_xy, axis=1))
     return np.array(errs), first[0], first[1]

@@ -4,7 +4,7 @@
 whose image axes are the robot's, with its own scale along each): 4 parameters, fitted per axis by
 least squares, inverted in closed form, sampled for the outlier search two pairs at a time, written
 as a flat JSON formula (OpenCV's functions have no such map: the exporter refuses it and names the
-formats that can), and an automatic candidate.  ``tests/test_toy_model.py`` registers it with
+formats that can), and an automatic candidate.  ``tests/models/test_toy_model.py`` registers it with
 :func:`eyetohand.models.register_model` and finds it handled everywhere.
 """
 

@@ -857,7 +857,7 @@ def test_history_with_a_number_edited_away(tmp_path, calfile, capsys, value):
 def test_map_refuses_a_pixel_the_model_cannot_map(tmp_path, capsys):
     # a pixel at u = 1e9 through the pinhole model (its undistortion has no answer there): `map`
     # wrote x, y = nan with exit status 0; then a refusal of the non-finite position; now the
-    # library refuses the pixel as beyond its lens's fold (tests/test_domain.py), and `map` names
+    # library refuses the pixel as beyond its lens's fold (tests/models/test_domain.py), and `map` names
     # the line of the points file
     from eyetohand.core.errors import MappingError
     from eyetohand.simulate import CELLS

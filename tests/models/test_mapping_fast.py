@@ -139,7 +139,7 @@ def test_homography_near_the_horizon(path):
 @pytest.mark.parametrize("coefs", [(-0.075, 0.0064), (-0.3, 0.1), (0.05, 0.0), (0.2, 0.05), (-0.065, 0.0)])
 def test_radial_undistort_inverts_distort(coefs):
     """The radial-lens Newton (one unknown per point) meets the tolerance of the 2-D one
-    (tests/test_models.py::test_undistort_inverts_distort) and agrees with it."""
+    (tests/models/test_models.py::test_undistort_inverts_distort) and agrees with it."""
     from eyetohand.models.distortion import distort, radial_undistort, undistort
     rng = np.random.default_rng(0)
     xd, yd = rng.uniform(-0.8, 0.8, 20000), rng.uniform(-0.7, 0.7, 20000)
@@ -236,7 +236,7 @@ def test_checks_unchanged(fitted, kind, path):
             got = _outcome(m, uv, z)
         if ref[0] == "ok":
             uv2 = np.atleast_2d(np.asarray(uv, dtype=float))
-            outside = m.domain_check(uv2, ref[1])      # (its own tests: tests/test_domain.py)
+            outside = m.domain_check(uv2, ref[1])      # (its own tests: tests/models/test_domain.py)
             if outside is not None:                     # 1e308 px is beyond a lens's fold or a horizon
                 assert got[0] is MappingError and outside[1] in got[1], (kind, got, outside)
                 continue

@@ -177,10 +177,11 @@ def test_infinite_condition_number_saves_as_null(tmp_path, kind):
 
 
 def test_a_file_written_by_an_earlier_version_loads():
-    """tests/data/calibration-0.1.0-09cb459-homography.json was written by the commit before this
+    """tests/fixtures/calibration-0.1.0-09cb459-homography.json was written by the commit before this
     session's package layout (`calibrate(paper Table 1, model="homography")`): it must load as it is
     (the schema name is the file format's, not a module's) and map as a fit made now does."""
-    old = eh.Calibration.load(Path(__file__).parent / "data" / "calibration-0.1.0-09cb459-homography.json")
+    old = eh.Calibration.load(Path(__file__).resolve().parents[1] / "fixtures"
+                              / "calibration-0.1.0-09cb459-homography.json")
     assert old.to_dict()["schema"] == "eyetohand.calibration"
     now = eh.calibrate(eh.datasets.paper().calibration, model="homography")
     uv = eh.datasets.paper().check.uv

@@ -1305,7 +1305,7 @@ def _top_level_names() -> list[str]:
     return sorted(names)
 
 
-STATIC = Path(__file__).resolve().parents[1] / "src" / "eyetohand" / "service" / "static"
+STATIC = Path(__file__).resolve().parents[2] / "src" / "eyetohand" / "service" / "static"
 
 
 def test_the_page_leaves_no_names_in_the_global_scope(server, browser):

@@ -242,7 +242,7 @@ def test_the_docs_table_is_the_benchmarks_last_run():
     differ between machines; habit 20)."""
     import json
     from pathlib import Path
-    root = Path(__file__).resolve().parents[1]
+    root = Path(__file__).resolve().parents[2]
     text = (root / "docs" / "accuracy.md").read_text(encoding="utf-8")
     m = re.search(r"<!-- realphotos-table: begin[^\n]*-->\n\n(.*?)\n\n<!-- realphotos-table: end -->", text, re.S)
     assert m, "docs/accuracy.md: no real-photo table between the markers"

@@ -2,7 +2,7 @@
 concern, that import what they use; no plain scripts, no bundler, no package manager; small
 modules and functions; served with a JavaScript MIME type, which a module script requires.
 
-(How they behave in a browser, and that they leave no global names: tests/test_browser.py.)
+(How they behave in a browser, and that they leave no global names: tests/service/test_browser.py.)
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-STATIC = Path(__file__).resolve().parents[1] / "src" / "eyetohand" / "service" / "static"
+STATIC = Path(__file__).resolve().parents[2] / "src" / "eyetohand" / "service" / "static"
 PAGES = ("index.html", "api.html")
 MAX_MODULE_LINES = 600
 MAX_FUNCTION_LINES = 80

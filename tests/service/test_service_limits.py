@@ -612,7 +612,7 @@ def test_huge_and_subnormal_coordinates_are_422_not_500(client, data_dir, record
 # --------------------------------------------------------------------------- 13b: the uvicorn versions allowed
 
 #: the tests above that need a real uvicorn (its sockets, its parser, ``eyetohand serve``)
-LIMIT_TESTS = ("tests/test_hardening_service.py", "tests/test_robotlink.py", "tests/test_service.py", "-k",
+LIMIT_TESTS = ("tests/service/test_service_limits.py", "tests/service/test_robotlink.py", "tests/service/test_service.py", "-k",
                "huge_header or arrives_whole or pipelining or never_comes or idle_and_partial or connection_limit "
                "or absolute_form or disconnects or serve_passes or serve_robot_port or serve_with_a_token "
                "or chunked_body_on_a_real_socket")
@@ -623,7 +623,7 @@ OFFLINE = ("from versions: none", "NewConnectionError", "Network is unreachable"
 
 def _uvicorn_floor() -> str:
     import tomllib
-    deps = tomllib.loads((Path(__file__).resolve().parents[1] / "pyproject.toml").read_text())["project"]["dependencies"]
+    deps = tomllib.loads((Path(__file__).resolve().parents[2] / "pyproject.toml").read_text())["project"]["dependencies"]
     spec = next(d for d in deps if d.replace(" ", "").startswith("uvicorn>="))
     return spec.replace(" ", "").split(">=")[1].split(",")[0]
 
@@ -670,7 +670,7 @@ def test_the_limits_hold_on_the_oldest_and_the_newest_uvicorn(tmp_path, which):
     assert got[1].startswith(purelib), got                 # the venv's uvicorn, not this environment's
     assert Version(got[0]) == Version(version), got
     run = subprocess.run([str(python), "-m", "pytest", "-q", "-p", "no:cacheprovider", *LIMIT_TESTS],
-                         cwd=Path(__file__).resolve().parents[1], capture_output=True, text=True, env=env, timeout=900)
+                         cwd=Path(__file__).resolve().parents[2], capture_output=True, text=True, env=env, timeout=900)
     summary = run.stdout.strip().splitlines()[-1] if run.stdout.strip() else run.stderr
     assert run.returncode == 0, f"uvicorn {got[0]}: {run.stdout[-4000:]}{run.stderr[-2000:]}"
     assert " passed" in summary and "skipped" not in summary and "deselected" in summary, summary

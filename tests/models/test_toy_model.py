@@ -1,4 +1,4 @@
-"""A model kind added in one file (tests/toy_model.py) and registered in one call is handled by the
+"""A model kind added in one file (tests/models/toy_model.py) and registered in one call is handled by the
 whole package with no other edit: the command line's choices, the automatic choice, the outlier
 search (its own sampler), the inverse map, the exporters (its formula, and a refusal naming the
 formats that can), the service's model list (which the page's menu is built from) and the
