@@ -230,7 +230,7 @@ def uncertainty_check(replicates: int) -> dict:
         for seed in range(replicates):
             pairs, _ = cell.calibration_pairs(seed=seed)
             m = fit_model(pairs, kind, "lsq").model
-            u = fit_uncertainty(m, pairs)
+            u = fit_uncertainty(pairs, m)
             err.append(np.linalg.norm(m(chk.uv, zc)[:, :2] - chk.xyz[:, :2], axis=1))
             pred.append(u.predicted_error(chk.uv, zc))
             sig.append(u.sigma)

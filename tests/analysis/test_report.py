@@ -54,7 +54,7 @@ def test_report_values_from_file(outlier_calibration, tmp_path):
     inl = np.array([r["outlier"] == "no" for r in rows])
     assert rep["rms_inliers"] == pytest.approx(np.sqrt(np.mean(e[inl] ** 2)), rel=1e-12)
     # the predicted-error column is the covariance propagation on the inliers
-    unc = fit_uncertainty(cal.model, cal.pairs.subset(np.nonzero(inl)[0]))
+    unc = fit_uncertainty(cal.pairs.subset(np.nonzero(inl)[0]), cal.model)
     pred = np.array([float(r["predicted_1sigma"]) for r in rows])
     np.testing.assert_allclose(pred, unc.predicted_error(cal.pairs.uv), rtol=1e-9)
     assert rep["noise_sigma"] == pytest.approx(unc.sigma, rel=1e-12)

@@ -68,7 +68,7 @@ def with_field(pairs, field_xy):
 def test_clean_fresh_pairs_pass_with_the_stated_expectation(cal, cell):
     fp = fresh(cell)
     v = verify(cal, fp)
-    unc = fit_uncertainty(cal.model, cal.fitted_pairs())
+    unc = fit_uncertainty(cal.fitted_pairs(), cal.model)
     sigma = cal.diagnostics["noise_sigma"]
     assert v.noise_sigma == pytest.approx(sigma, rel=1e-12)
     pred = unc.predicted_error(fp.uv)

@@ -163,7 +163,7 @@ def test_infinite_condition_number_saves_as_null(tmp_path, kind):
     c.model.state["condition_number"] = float("inf")
     if "base" in c.model.state:
         c.model.state["base"]["condition_number"] = float("inf")
-    c.diagnostics = describe_fit(c.model, pairs)
+    c.diagnostics = describe_fit(pairs, c.model)
     assert c.diagnostics["condition_number"] is None
     assert any("badly conditioned (condition number inf" in w for w in c.diagnostics["warnings"])
     p = tmp_path / "c.json"

@@ -164,7 +164,7 @@ def test_files_without_a_cross_validation_show_the_prediction_or_say_they_have_n
     del d["diagnostics"]["cv"]
     old = eh.Calibration.from_dict(d)
     exp = old.expected_error()
-    unc = fit_uncertainty(old.model, old.fitted_pairs())
+    unc = fit_uncertainty(old.fitted_pairs(), old.model)
     pe = unc.predicted_error(pairs.uv)
     assert exp.method == "predicted" and exp.how == "predicted from the fit's noise, no cross-validation"
     assert exp.rms == pytest.approx(math.sqrt(2 * unc.sigma ** 2 + np.mean(pe ** 2)), rel=1e-9)

@@ -39,7 +39,7 @@ def test_noise_sigma_unbiased_with_dof_correction():
     s2, raw = [], []
     for seed in range(400):
         pairs, _ = cell.calibration_pairs(seed=seed)
-        u = fit_uncertainty(LocalAffine.fit(pairs), pairs)
+        u = fit_uncertainty(pairs, LocalAffine.fit(pairs))
         assert (u.m, u.p, u.dof) == (50, 6, 44)
         s2.append(u.sigma ** 2)
         raw.append(u.ssr / u.m)
@@ -53,7 +53,7 @@ def test_noise_sigma_includes_pixel_noise():
     cell = affine_cell(pixel_noise=0.2, robot_noise=0.03)
     mmpx = np.linalg.norm(np.diff(cell.backproject([[600, 500], [601, 500]], 0.0), axis=0))
     expect = np.sqrt(0.03 ** 2 + (0.2 * mmpx) ** 2)
-    s2 = [fit_uncertainty(LocalAffine.fit(p), p).sigma ** 2
+    s2 = [fit_uncertainty(p, LocalAffine.fit(p)).sigma ** 2
           for p, _ in (cell.calibration_pairs(seed=s) for s in range(300))]
     assert np.sqrt(np.mean(s2)) / expect == pytest.approx(1.0, abs=0.04)
 
@@ -65,7 +65,7 @@ def _replicates(cell, fit, n_rep=200):
         pairs, _ = cell.calibration_pairs(seed=seed)
         model = fit(pairs)
         err.append(np.linalg.norm(model(chk.uv, chk.z if model.multi_height else None) - chk.xyz, axis=1))
-        pred.append(fit_uncertainty(model, pairs).predicted_error(chk.uv, chk.z if model.multi_height else None))
+        pred.append(fit_uncertainty(pairs, model).predicted_error(chk.uv, chk.z if model.multi_height else None))
     return np.array(err), np.array(pred)
 
 
@@ -95,7 +95,7 @@ def test_predicted_error_matches_replicates_registered(kind, cell_name):
 
 def test_covariance_shape_symmetry_and_rank():
     pairs, _ = affine_cell(pixel_noise=0.1).calibration_pairs(seed=0)
-    u = fit_uncertainty(LocalAffine.fit(pairs), pairs)
+    u = fit_uncertainty(pairs, LocalAffine.fit(pairs))
     assert u.cov.shape == (6, 6)
     np.testing.assert_allclose(u.cov, u.cov.T, rtol=0, atol=0)
     assert np.all(np.linalg.eigvalsh(u.cov) > 0)
@@ -104,7 +104,7 @@ def test_covariance_shape_symmetry_and_rank():
     ref = u.sigma ** 2 * np.kron(np.eye(2), np.linalg.inv(A.T @ A))
     np.testing.assert_allclose(u.cov, ref, rtol=1e-5, atol=1e-9 * np.abs(ref).max())
     if "paper" in eh.MODELS:  # 12 parameters of which 6 are identifiable at one height
-        up = fit_uncertainty(eh.MODELS["paper"].fit(pairs), pairs)
+        up = fit_uncertainty(pairs, eh.MODELS["paper"].fit(pairs))
         assert up.cov.shape == (12, 12) and up.p == 6 and up.dof == 44
         assert up.sigma == pytest.approx(u.sigma, rel=1e-4)
         np.testing.assert_allclose(up.predicted_error(pairs.uv), u.predicted_error(pairs.uv), rtol=1e-3)
@@ -112,7 +112,7 @@ def test_covariance_shape_symmetry_and_rank():
 
 def test_error_map_grid_and_growth_outside():
     pairs, _ = affine_cell(pixel_noise=0.1).calibration_pairs(seed=0)
-    u = fit_uncertainty(LocalAffine.fit(pairs), pairs)
+    u = fit_uncertainty(pairs, LocalAffine.fit(pairs))
     U, V, E = error_map(u, pairs, shape=(30, 40))
     assert U.shape == V.shape == E.shape == (30, 40)
     assert U.min() >= 0 and np.all(np.isfinite(E))
@@ -130,7 +130,7 @@ def test_describe_is_jsonable_and_consistent():
     m = LocalAffine.fit(pairs)
     d = describe(m, pairs)
     json.dumps(d, allow_nan=False)
-    assert d["dof"] == 44 and d["noise_sigma"] == pytest.approx(fit_uncertainty(m, pairs).sigma)
+    assert d["dof"] == 44 and d["noise_sigma"] == pytest.approx(fit_uncertainty(pairs, m).sigma)
     assert d["cv"]["scheme"] == "leave-one-out" and d["cv"]["rms"] > 0
     # no degrees of freedom: sigma is reported as unknown, not as 0 or NaN
     d3 = describe(LocalAffine.fit(pairs.subset([0, 4, 20])), pairs.subset([0, 4, 20]), cv=False)

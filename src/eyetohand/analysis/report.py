@@ -65,7 +65,7 @@ def residual_table(cal: Calibration) -> dict[str, np.ndarray | list[str]]:
     err = np.linalg.norm(res, axis=1)
     pred = np.full(len(p), np.nan)
     try:
-        unc = fit_uncertainty(cal.model, cal.fitted_pairs())
+        unc = fit_uncertainty(cal.fitted_pairs(), cal.model)
         if math.isfinite(unc.sigma):
             pred = unc.predicted_error(p.uv, _z(cal, p.z))
     except Exception:  # a report without the predicted column rather than none
@@ -154,7 +154,7 @@ def _numbers(cal: Calibration, t: dict[str, Any]) -> _Numbers:
     shown_in = residual_metrics(t["residual"][inl]) if inl.any() else residual_metrics(t["residual"])
     expected = cal.expected_error(compute=True)
     try:
-        unc = fit_uncertainty(cal.model, cal.fitted_pairs())
+        unc = fit_uncertainty(cal.fitted_pairs(), cal.model)
         sigma = unc.sigma if math.isfinite(unc.sigma) else None
         dof = unc.dof
     except Exception:

@@ -175,7 +175,7 @@ def run(pairs: PointPairs, request: CalibrateRequest) -> Calibration:
     return Calibration(model=final, pairs=pairs, optimizer=fit_.result,
                        metrics=residual_metrics(final.residuals(fit_pairs)),  # on the pairs fitted
                        outliers=report, selection=selection,
-                       diagnostics=describe_fit(final, fit_pairs, selection=selection))
+                       diagnostics=describe_fit(fit_pairs, final, selection=selection))
 
 
 def reject_outliers(pairs: PointPairs, cls: type[Model], request: CalibrateRequest,

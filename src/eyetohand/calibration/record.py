@@ -297,7 +297,7 @@ class Calibration:
         out = expected_error(self.diagnostics, self.metrics["rms"], smoother_loo=loo)
         if compute and out.method in ("none", "leave-one-out", "predicted") \
                 and not (isinstance(self.diagnostics.get("cv"), dict) and "rms" in self.diagnostics["cv"]):
-            est = expected_error({"cv": cv_estimate(self.model, self.fitted_pairs())}, self.metrics["rms"])
+            est = expected_error({"cv": cv_estimate(self.fitted_pairs(), self.model)}, self.metrics["rms"])
             if est.rms is not None:
                 return est
         return out

@@ -300,7 +300,7 @@ def corrected_held_out(cls: type[Model], pairs: PointPairs, mask: np.ndarray, sc
     return full, err
 
 
-def cv_estimate(model: Model, pairs: PointPairs, refine: str | None = None, seed: int | None = 0) -> dict[str, Any]:
+def cv_estimate(pairs: PointPairs, model: Model, refine: str | None = None, seed: int | None = 0) -> dict[str, Any]:
     """Cross-validation estimate of the error on new points for ``model``'s kind on ``pairs`` (the
     scheme of the model choice; ``refine`` ``"lsq"`` by default, ``"none"``: each fold its own
     linear fit), as stored in a calibration's ``diagnostics["cv"]``; ``rms`` None with a ``note``

@@ -74,7 +74,7 @@ def conditioning_warnings(model: Model, pairs: PointPairs) -> list[str]:
     return out
 
 
-def describe_fit(model: Model, pairs: PointPairs, selection: Any = None) -> dict[str, Any]:
+def describe_fit(pairs: PointPairs, model: Model, selection: Any = None) -> dict[str, Any]:
     """Diagnostics stored with every calibration of ``model`` fitted to ``pairs``: conditioning,
     calibrated area, noise and uncertainty (JSON-serialisable); the cross-validation estimate from
     the model choice's ``selection`` when it made one."""

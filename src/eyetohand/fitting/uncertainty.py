@@ -110,7 +110,7 @@ class FitUncertainty:
                 "n_params_identifiable": int(self.p), "ssr": float(self.ssr)}
 
 
-def fit_uncertainty(model: Model, pairs: PointPairs) -> FitUncertainty:
+def fit_uncertainty(pairs: PointPairs, model: Model) -> FitUncertainty:
     """Noise level (degrees-of-freedom corrected) and parameter covariance of
     ``model`` fitted to ``pairs`` (see the module docstring).
 
@@ -330,10 +330,10 @@ def describe(model: Model, pairs: PointPairs, cv: bool = True, selection: Any = 
         out["uncertainty_note"] = ("not computed for a residual-corrected model (a smoother); the "
                                    "cross-validation error is its error estimate")
         if cv:
-            out["cv"] = cv_estimate(model, pairs)
+            out["cv"] = cv_estimate(pairs, model)
         return out
     try:
-        unc = fit_uncertainty(model, pairs)
+        unc = fit_uncertainty(pairs, model)
     except Exception as exc:  # never fail a calibration over its error report
         out["uncertainty_note"] = f"not computed: {exc}"
         return out
@@ -348,5 +348,5 @@ def describe(model: Model, pairs: PointPairs, cv: bool = True, selection: Any = 
     out["noise_sigma"] = d["noise_sigma"]
     out["dof"] = d["dof"]
     if cv:
-        out["cv"] = cv_estimate(model, pairs)
+        out["cv"] = cv_estimate(pairs, model)
     return out

@@ -83,7 +83,7 @@ def predicted_error_figure(cal: Calibration) -> tuple[Any, dict[str, float]]:
     plt = pyplot()
     fp = cal.fitted_pairs()
     smoother = cal.model.smoother
-    unc = fit_uncertainty(cal.model, fp)
+    unc = fit_uncertainty(fp, cal.model)
     fig, ax = plt.subplots(figsize=(7.5, 6.5))
     stats: dict[str, float] = {}
     if math.isfinite(unc.sigma) and not smoother:

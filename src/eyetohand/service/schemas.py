@@ -20,7 +20,8 @@ from pydantic import BaseModel, ConfigDict, Field, create_model, field_validator
 from pydantic_core import PydanticCustomError
 
 from ..calibration.calibrate import MAX_PAIRS
-from ..fitting.outliers import OUTLIER_MODES
+from ..core.errors import InputError
+from ..fitting.outliers import OUTLIER_MODES, check_mode
 
 #: points in one /map request
 MAX_POINTS = 100_000
@@ -114,9 +115,12 @@ class CalibrationRequest(BaseModel):
     @field_validator("outliers", mode="before")
     @classmethod
     def _outlier_mode(cls, mode: Any) -> Any:
-        # the library's sentence for an unknown mode (the answer before the schema held the modes)
-        if isinstance(mode, str) and mode not in OUTLIER_MODES:
-            raise refusal(f"outlier mode must be one of {', '.join(OUTLIER_MODES)}; got {mode!r}")
+        # the library's one check and its sentence for an unknown mode (a non-string is pydantic's)
+        if isinstance(mode, str):
+            try:
+                check_mode(mode, allow_none=True)
+            except InputError as exc:
+                raise refusal(str(exc)) from None
         return mode
 
     @field_validator("settings")

@@ -289,7 +289,7 @@ def _predicted_error(cls: type, kind: str, cell: Any, fitted: Any, pairs: PointP
     J = fitted.pixel_jacobian(pairs.uv, pairs.z)[:, :2, :]
     robot_per_px = float(np.mean(np.sqrt(np.abs(np.linalg.det(J)))))
     sigma = math.sqrt(cell.robot_noise ** 2 + (cell.pixel_noise * robot_per_px) ** 2)
-    unc = fit_uncertainty(fitted, pairs)
+    unc = fit_uncertainty(pairs, fitted)
     if not (np.isfinite(unc.sigma) and unc.sigma > 0):
         raise DegenerateError(f"these {len(pairs)} positions leave no spare equations for model {kind!r} "
                               f"({cls.n_parameters()} parameters): the error cannot be predicted; add positions")

@@ -100,7 +100,7 @@ def expectation(cal: Calibration, uv: np.ndarray, z: np.ndarray | None, zz: np.n
     if cal.model.smoother:
         rms = cal.expected_error().rms
         return Expectation(None, None, nan, np.full(len(uv), np.nan if rms is None else rms), rms, None)
-    unc = fit_uncertainty(cal.model, cal.fitted_pairs())
+    unc = fit_uncertainty(cal.fitted_pairs(), cal.model)
     if not (bool(np.isfinite(unc.sigma)) and unc.dof > 0):
         return Expectation(None, None, nan, nan.copy(), None, None)
     sigma = float(unc.sigma)
