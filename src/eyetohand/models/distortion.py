@@ -80,7 +80,8 @@ def radial_series(r2: np.ndarray, k1: Any, k2: Any) -> np.ndarray:
 
 
 def undistort(xd: np.ndarray, yd: np.ndarray, k1, k2, k3, p1, p2, *, start: tuple[np.ndarray, np.ndarray] | None = None,
-              tol: float = NEWTON_TOL, max_iter: int = NEWTON_MAX, step: str = "max") -> tuple[np.ndarray, np.ndarray]:
+              tol: float = NEWTON_TOL, max_iter: int = NEWTON_MAX, step: str = "max",
+              residual: str = "models") -> tuple[np.ndarray, np.ndarray]:
     """Invert :func:`distort` by Newton's method, vectorised over points and parameter vectors.
 
     Parameters
@@ -101,6 +102,12 @@ def undistort(xd: np.ndarray, yd: np.ndarray, k1, k2, k3, p1, p2, *, start: tupl
     step : {"max", "sum"}
         How a step is measured: the largest ``|dx|`` or ``|dy|`` over the points (``<= tol``; the
         models), or the largest ``|dx| + |dy|`` (``< tol``; the simulator's exact back-projection).
+    residual : {"models", "simulator"}
+        The order of operations of the residual Newton drives to zero, the same sum either way:
+        the models' (their fits, stopped at ``tol``, depend on its last bits: the held-out
+        benchmark's rotation and wide-angle fits move by up to 12 % with the other order), or
+        :func:`distort`'s (the simulator's, whose Newton runs to convergence, so that its data
+        are the distortion's exact inverse in its own arithmetic).
 
     Returns
     -------
@@ -111,7 +118,7 @@ def undistort(xd: np.ndarray, yd: np.ndarray, k1, k2, k3, p1, p2, *, start: tupl
     iterating to ``max_iter``, harmlessly.
     """
     with_k3 = not (np.ndim(k3) == 0 and k3 == 0)
-    coeffs = (k1, k2, k3, p1, p2, 2.0 * p1, 2.0 * p2, 4.0 * k2, 6.0 * k3, with_k3)
+    coeffs = (k1, k2, k3, p1, p2, 2.0 * p1, 2.0 * p2, 4.0 * k2, 6.0 * k3, with_k3, residual == "simulator")
     x, y = _series_start(xd, yd, k1, k2, p1, p2) if start is None else start
     for _ in range(max_iter):
         dx, dy = _newton_step(x, y, xd, yd, coeffs)
@@ -150,7 +157,7 @@ def _newton_step(x: np.ndarray, y: np.ndarray, xd: np.ndarray, yd: np.ndarray,
                  coeffs: tuple) -> tuple[np.ndarray, np.ndarray]:
     """One Newton step (dx, dy) of :func:`undistort` at (x, y): the residual is :func:`distort`'s
     minus the target, in its arithmetic, and the 2x2 Jacobian is solved in closed form."""
-    k1, k2, k3, p1, p2, P1, P2, K2, K3, with_k3 = coeffs
+    k1, k2, k3, p1, p2, P1, P2, K2, K3, with_k3, as_distort = coeffs
     x2, y2, xy = x * x, y * y, x * y
     r2 = x2 + y2
     if with_k3:
@@ -167,25 +174,38 @@ def _newton_step(x: np.ndarray, y: np.ndarray, xd: np.ndarray, yd: np.ndarray,
     rad *= r2
     rad += 1.0
     g += 2.0 * k1
-    # distorted minus target, x and y, in distort()'s arithmetic
-    ex = x * rad
-    t = P1 * x
-    t *= y
-    ex += t
-    t = x2 + x2
-    t += r2
-    t *= p2
-    ex += t
-    ex -= xd
-    ey = y * rad
-    t = y2 + y2
-    t += r2
-    t *= p1
-    ey += t
-    t = P2 * x
-    t *= y
-    ey += t
-    ey -= yd
+    if as_distort:
+        # distorted minus target, x and y, in distort()'s arithmetic (the simulator's)
+        ex = x * rad
+        t = P1 * x
+        t *= y
+        ex += t
+        t = x2 + x2
+        t += r2
+        t *= p2
+        ex += t
+        ex -= xd
+        ey = y * rad
+        t = y2 + y2
+        t += r2
+        t *= p1
+        ey += t
+        t = P2 * x
+        t *= y
+        ey += t
+        ey -= yd
+    else:
+        # the same residual in the models' order of operations (their fits depend on its last bits)
+        ex = x * rad
+        ex += P1 * xy
+        ex += p2 * r2
+        ex += P2 * x2
+        ex -= xd
+        ey = y * rad
+        ey += p1 * r2
+        ey += P1 * y2
+        ey += P2 * xy
+        ey -= yd
     b = g * xy                                    # Jacobian [[a, b], [b, d]]
     b += P1 * x
     b += P2 * y
