@@ -134,10 +134,9 @@ class Camera:
         Newton's method (:func:`eyetohand.models.distortion.undistort`) started from ``xd``,
         vectorised over the points; stops when every point's step ``|dx| + |dy|`` is below ``tol``.
         """
-        x, y = undistort(xd[:, 0], xd[:, 1], self.k1, self.k2, self.k3, self.p1, self.p2,
-                         start=(xd[:, 0].copy(), xd[:, 1].copy()), tol=tol, max_iter=max_iter, step="sum",
-                         residual="simulator")
-        return np.column_stack([x, y])
+        xy = undistort(xd[:, 0], xd[:, 1], self.k1, self.k2, self.k3, self.p1, self.p2, start=(xd[:, 0].copy(),
+                       xd[:, 1].copy()), tol=tol, max_iter=max_iter, step="sum", residual="simulator")
+        return np.column_stack(xy)
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
