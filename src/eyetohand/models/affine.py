@@ -227,6 +227,14 @@ def affine_opencv_form(model: Any) -> OpenCVForm:
 
 # --------------------------------------------------------------------------- the model
 
+def normalised_sampler(cls: type, pairs: PointPairs, k: int, solve: Any) -> MinimalSampler:
+    """The minimal-sample solver of a planar matrix model: ``k`` pairs per sample, ``solve`` given
+    the pixels and the robot points normalised as the model's own fit normalises them."""
+    uvs, xys = norm_state(pairs.uv), norm_state(pairs.xyz[:, :2])
+    model = cls(np.zeros(len(cls.param_names)), {"uv_norm": uvs, "xy_norm": xys, "z0": 0.0})
+    return MinimalSampler(model, k, apply_norm(uvs, pairs.uv), apply_norm(xys, pairs.xyz), solve, pairs)
+
+
 class AffineModel(MatrixModel):
     """Affine map pixel -> robot (x, y) at one working height (6 parameters)."""
 
@@ -249,9 +257,7 @@ class AffineModel(MatrixModel):
     @classmethod
     def minimal_sampler(cls, pairs: PointPairs) -> MinimalSampler:
         """Three pairs per sample, the affine map solved exactly in normalised coordinates."""
-        uvs, xys = norm_state(pairs.uv), norm_state(pairs.xyz[:, :2])
-        model = cls(np.zeros(6), {"uv_norm": uvs, "xy_norm": xys, "z0": 0.0})
-        return MinimalSampler(model, 3, apply_norm(uvs, pairs.uv), apply_norm(xys, pairs.xyz), _solve_samples, pairs)
+        return normalised_sampler(cls, pairs, 3, _solve_samples)
 
     def opencv_form(self, z: float) -> OpenCVForm:
         """``pixel_to_robot`` (2x3) for ``cv2.transform``."""

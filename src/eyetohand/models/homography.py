@@ -18,7 +18,8 @@ import numpy as np
 from ..core import numerics
 from ..core.errors import DegenerateError
 from ..data.pairs import PointPairs
-from .affine import MatrixModel, apply_norm, norm_state, planar_flat_form, projective_coefs, raw_matrix
+from .affine import (MatrixModel, apply_norm, norm_state, normalised_sampler, planar_flat_form, projective_coefs,
+                     raw_matrix)
 from .base import MinimalSampler, Model, check_state, first_at_or_below, horizon_why, planar_state
 from .forms import JSON, LUT, OPENCV, OpenCVForm
 
@@ -60,9 +61,7 @@ class HomographyModel(MatrixModel):
     @classmethod
     def minimal_sampler(cls, pairs: PointPairs) -> MinimalSampler:
         """Four pairs per sample, the normalised DLT of each (batched)."""
-        uvs, xys = norm_state(pairs.uv), norm_state(pairs.xyz[:, :2])
-        model = cls(np.zeros(8), {"uv_norm": uvs, "xy_norm": xys, "z0": 0.0})
-        return MinimalSampler(model, 4, apply_norm(uvs, pairs.uv), apply_norm(xys, pairs.xyz), _solve_samples, pairs)
+        return normalised_sampler(cls, pairs, 4, _solve_samples)
 
     def opencv_form(self, z: float) -> OpenCVForm:
         """``pixel_to_robot`` (3x3) for ``cv2.perspectiveTransform``."""
