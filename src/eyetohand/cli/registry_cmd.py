@@ -125,8 +125,8 @@ def _open(args: argparse.Namespace) -> Any:
 
 
 def _ensure_cell(reg: Any, cell: str, actor: str, create: bool) -> None:
-    from ..registry import UnknownCell, check_cell_name
-    check_cell_name(cell)
+    """Make sure the (checked) cell exists: create it, or refuse naming --create."""
+    from ..registry import UnknownCell
     try:
         reg.active_id(cell)
     except UnknownCell:
@@ -136,8 +136,9 @@ def _ensure_cell(reg: Any, cell: str, actor: str, create: bool) -> None:
 
 
 def _import(reg: Any, args: argparse.Namespace, actor: str) -> int:
-    from ..registry import import_folder
+    from ..registry import check_cell_name, import_folder
     if args.cell is not None:
+        check_cell_name(args.cell)
         _ensure_cell(reg, args.cell, actor, create=True)
     rep = import_folder(reg, args.folder, actor=actor, cell=args.cell)
     for p in rep.problems:

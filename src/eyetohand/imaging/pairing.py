@@ -218,9 +218,7 @@ def read_detections(path: str | Path) -> list[_Row]:
     rows: list[_Row] = []
     for i, line in enumerate(lines):
         where = f"{name} line {line}"
-        image = cols["image"][i].strip()
-        if not image:
-            raise InputError(f"{where}: column 'image' is empty")
+        image = _image(cols, i, where)
         status = cols["status"][i].strip()
         if not status:
             raise InputError(f"{where}: column 'status' is empty (expected 'ok' or the reason there is no target)")
@@ -247,13 +245,19 @@ def read_robot_log(path: str | Path) -> list[_Row]:
     rows: list[_Row] = []
     for i, line in enumerate(lines):
         where = f"{name} line {line}"
-        image = cols["image"][i].strip()
-        if not image:
-            raise InputError(f"{where}: column 'image' is empty")
+        image = _image(cols, i, where)
         xyz = np.array([parse_number(cols[c][i], where, c) for c in ("x", "y", "z")])
         rows.append(_Row(image_key(image), line, xyz=xyz))
     _no_duplicates(rows, name, "robot position")
     return rows
+
+
+def _image(cols: dict[str, list[str]], i: int, where: str) -> str:
+    """Row ``i``'s image name (the column both files share), refused when empty."""
+    image = cols["image"][i].strip()
+    if not image:
+        raise InputError(f"{where}: column 'image' is empty")
+    return image
 
 
 def _no_duplicates(rows: list[_Row], name: str, what: str) -> None:
