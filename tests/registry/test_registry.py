@@ -913,7 +913,7 @@ def test_deleting_the_active_version_needs_deactivate_and_the_cell_says_so(api, 
     MAP of its name, the cell and the command line answer one sentence."""
     from eyetohand.cli import main as cli_main
     from eyetohand.service.robotlink import RobotLink
-    from test_robotlink import Running
+    from linkclient import Running
     api.post("/api/cells", json={"name": "press-3"})
     v1, v2 = (_upload(api, "press-3", cal).json()["id"] for cal in (affine_cal(), affine_cal(shift=(0.3, -0.4))))
     reg = api.app.state.registry
